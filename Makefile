@@ -1,0 +1,15 @@
+# The two commands the README promises. Each does its own set-up: cargo fetches every crate.
+.PHONY: test demo bench-sgm
+
+# Whole test suite (unit, property and integration tests of every workspace crate).
+test:
+	cargo test --workspace --locked
+
+# The main job for now: render a synthetic stereo room and match it with SGM.
+demo:
+	cargo run --release --locked -- synth --out target/demo/rooms --count 1 --seed 1
+	cargo run --release --locked -- sgm --top target/demo/rooms/0_synth_color_0_Up_0.0.png \
+		--bottom target/demo/rooms/0_synth_color_0_Left_Down_0.0.png --baseline 0.26 --out target/demo/sgm
+
+bench-sgm:
+	bash scripts/bench-sgm.sh

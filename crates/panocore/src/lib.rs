@@ -1,0 +1,25 @@
+//! # panocore — the pure computation behind panodepth
+//!
+//! Nothing here links gRPC, ONNX Runtime or a training framework: the service (`panodepth`, the
+//! root package) and the offline training crate both build on these modules.
+//!
+//! | module | what it holds |
+//! |---|---|
+//! | [`geometry`] | equirectangular pixel ↔ ray, vertical-stereo triangulation (law of sines), back-projection |
+//! | [`raster`] | the image/plane types every module passes around |
+//! | [`io`] | PNG and EXR reading/writing with errors that name the file |
+//! | [`synth`] | deterministic ray-cast stereo rooms with exact depth (3D60-style trinocular rig) |
+//! | [`dataset`] | the 3D60 layout: file names, split files, a reader of (top, bottom, depth, mask) samples |
+//! | [`metrics`] | the paper's seven depth metrics, per image and aggregated |
+//! | [`sgm`] | semi-global matching for vertical 360° stereo, with confidence |
+
+pub mod dataset;
+pub mod error;
+pub mod geometry;
+pub mod io;
+pub mod metrics;
+pub mod raster;
+pub mod sgm;
+pub mod synth;
+
+pub use error::{Error, Result};

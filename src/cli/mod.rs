@@ -1,0 +1,33 @@
+//! Subcommands of the `panodepth` binary, one module each.
+
+mod bench;
+mod sgm;
+mod synth;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser, Debug)]
+#[command(name = "panodepth", version, about = "Dense metric depth from a vertical pair of 360° cameras")]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Render synthetic stereo rooms with exact depth, in the 3D60 layout.
+    Synth(synth::SynthArgs),
+    /// Semi-global matching on one vertical stereo pair.
+    Sgm(sgm::SgmArgs),
+    /// Benchmarks that print figures (SGM against OpenCV, …).
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Synth(args) => synth::run(args),
+        Command::Sgm(args) => sgm::run(args),
+        Command::Bench(cmd) => bench::run(cmd),
+    }
+}
