@@ -12,9 +12,11 @@
 //! | [`dataset`] | the 3D60 layout: file names, split files, a reader of (top, bottom, depth, mask) samples |
 //! | [`metrics`] | the paper's seven depth metrics, per image and aggregated |
 //! | [`sgm`] | semi-global matching for vertical 360° stereo, with confidence |
+//! | [`fusion`] | median scaling of the network's inverse depth to SGM's metric inverse depth |
 
 pub mod dataset;
 pub mod error;
+pub mod fusion;
 pub mod geometry;
 pub mod io;
 pub mod metrics;

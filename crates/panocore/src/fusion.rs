@@ -1,0 +1,160 @@
+//! Fusion of the network's relative depth with SGM's metric depth by median scaling (the paper's
+//! rule, in consistent units).
+//!
+//! The paper rescales the network output so that its median matches the median of SGM's output.
+//! Raw vertical angular disparity scales like `cos(lat)/ρ`, while the network predicts inverse depth
+//! `1/ρ`; comparing the two directly would bias the scale by the latitude mix of the valid pixels.
+//! So both sides are compared as **inverse depth** (SGM's depth comes from the exact triangulation),
+//! over the pixels where SGM is valid and confident only:
+//!
+//! ```text
+//! s = median(1/ρ_sgm) / median(1/ρ_net)      fused depth = ρ_net / s
+//! ```
+//!
+//! Medians are robust to SGM's outliers and holes, which is why the paper chose them.
+
+use crate::{Error, Result};
+
+/// What fusion needs to know besides the maps.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FusionParams {
+    /// SGM pixels below this confidence do not vote for the scale.
+    pub min_confidence: f32,
+    /// Fewer voting pixels than this fraction of the image → no trustworthy anchor: an error rather
+    /// than a scale drawn from a handful of pixels.
+    pub min_support_fraction: f32,
+}
+
+impl Default for FusionParams {
+    fn default() -> Self {
+        Self { min_confidence: 0.5, min_support_fraction: 0.01 }
+    }
+}
+
+/// The scale and the medians it came from.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Scale {
+    /// Multiply the network's inverse depth by this (divide its depth by it).
+    pub scale: f32,
+    /// Median network inverse depth (1/m) over the voting pixels.
+    pub median_network_inv: f32,
+    /// Median SGM inverse depth (1/m) over the voting pixels.
+    pub median_sgm_inv: f32,
+    /// How many pixels voted.
+    pub support: usize,
+}
+
+/// Computes the median-matching scale.
+///
+/// `network_inv_depth` (1/m), `sgm_depth_m` (NaN/∞ where invalid) and `sgm_confidence` are maps of
+/// the same size in the bottom camera's grid.
+///
+/// # Errors
+/// [`Error::InvalidInput`] if the maps differ in size, or fewer than
+/// `min_support_fraction` of the pixels are valid, confident and have a positive network value.
+pub fn median_scale(
+    network_inv_depth: &[f32],
+    sgm_depth_m: &[f32],
+    sgm_confidence: &[f32],
+    params: &FusionParams,
+) -> Result<Scale> {
+    let n = network_inv_depth.len();
+    if sgm_depth_m.len() != n || sgm_confidence.len() != n {
+        return Err(Error::invalid(format!(
+            "fusion maps differ in size: network {n}, SGM depth {}, confidence {}",
+            sgm_depth_m.len(),
+            sgm_confidence.len()
+        )));
+    }
+    let (mut net, mut sgm): (Vec<f32>, Vec<f32>) = network_inv_depth
+        .iter()
+        .zip(sgm_depth_m)
+        .zip(sgm_confidence)
+        .filter(|&((&q, &d), &c)| c >= params.min_confidence && d.is_finite() && d > 0.0 && q.is_finite() && q > 0.0)
+        .map(|((&q, &d), _)| (q, 1.0 / d))
+        .unzip();
+    let support = net.len();
+    let needed = ((params.min_support_fraction * n as f32).ceil() as usize).max(1);
+    if support < needed {
+        return Err(Error::invalid(format!(
+            "SGM has only {support} confident pixels ({:.2} % of the image, need {:.2} %): no metric anchor \
+             for fusion — check the baseline and that top/bottom are not swapped, or use network mode",
+            100.0 * support as f32 / n.max(1) as f32,
+            100.0 * params.min_support_fraction
+        )));
+    }
+    let median_network_inv = median(&mut net);
+    let median_sgm_inv = median(&mut sgm);
+    Ok(Scale { scale: median_sgm_inv / median_network_inv, median_network_inv, median_sgm_inv, support })
+}
+
+/// Fused depth in metres: the network's inverse depth times the scale, inverted. Non-positive or
+/// non-finite network values become NaN (unknown).
+pub fn fused_depth(network_inv_depth: &[f32], scale: f32) -> Vec<f32> {
+    network_inv_depth.iter().map(|&q| if q.is_finite() && q > 0.0 { 1.0 / (q * scale) } else { f32::NAN }).collect()
+}
+
+/// Median by selection (O(n)); the mean of the two middle values for an even count.
+///
+/// # Panics
+/// On an empty slice (callers check the support first).
+pub fn median(values: &mut [f32]) -> f32 {
+    assert!(!values.is_empty(), "median of nothing");
+    let mid = values.len() / 2;
+    let (_, upper, _) = values.select_nth_unstable_by(mid, f32::total_cmp);
+    let upper = *upper;
+    if values.len() % 2 == 1 {
+        upper
+    } else {
+        let lower = values[..mid].iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        0.5 * (lower + upper)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_of_odd_and_even_counts() {
+        assert_eq!(median(&mut [3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&mut [4.0, 1.0, 3.0, 2.0]), 2.5);
+        assert_eq!(median(&mut [5.0]), 5.0);
+    }
+
+    #[test]
+    fn recovers_a_known_scale_despite_outliers_and_holes() {
+        // The network is right up to a factor 2.5 in inverse depth; SGM is metric but has holes
+        // (NaN), unconfident pixels with wild values and a few confident outliers.
+        let truth_m: Vec<f32> = (0..1000).map(|i| 1.0 + (i % 97) as f32 * 0.05).collect();
+        let net: Vec<f32> = truth_m.iter().map(|d| 2.5 / d).collect();
+        let mut sgm = truth_m.clone();
+        let mut conf = vec![0.9f32; 1000];
+        for i in (0..1000).step_by(7) {
+            sgm[i] = f32::NAN;
+        }
+        for i in (3..1000).step_by(11) {
+            sgm[i] = 100.0;
+            conf[i] = 0.1;
+        }
+        for i in (5..1000).step_by(101) {
+            sgm[i] = 0.2;
+        }
+        let s = median_scale(&net, &sgm, &conf, &FusionParams::default()).unwrap();
+        assert!((s.scale - 0.4).abs() < 0.01, "{s:?}");
+        let fused = fused_depth(&net, s.scale);
+        let worst = fused.iter().zip(&truth_m).map(|(f, t)| (f / t - 1.0).abs()).fold(0.0, f32::max);
+        assert!(worst < 0.03, "worst relative error {worst}");
+    }
+
+    #[test]
+    fn too_little_support_is_an_error_not_a_guess() {
+        let net = vec![1.0f32; 1000];
+        let mut sgm = vec![f32::NAN; 1000];
+        sgm[0] = 2.0;
+        let conf = vec![1.0f32; 1000];
+        let err = median_scale(&net, &sgm, &conf, &FusionParams::default()).unwrap_err();
+        assert!(err.to_string().contains("confident pixels"), "{err}");
+        assert!(median_scale(&net, &sgm[..10], &conf, &FusionParams::default()).is_err());
+    }
+}
