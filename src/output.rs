@@ -44,3 +44,26 @@ fn colormap(t: f32) -> [u8; 3] {
     let c = |k: usize| (STOPS[i][k] * (1.0 - f) + STOPS[i + 1][k] * f).round() as u8;
     [c(0), c(1), c(2)]
 }
+
+/// Writes the valid pixels of a depth map as a coloured point cloud (binary little-endian PLY,
+/// bottom camera frame: +X at the image centre, +Z up, metres).
+pub fn write_ply(path: &Path, depth_m: &Plane<f32>, colour: &image::RgbImage) -> anyhow::Result<()> {
+    use std::io::Write;
+    let size = depth_m.equirect()?;
+    let points = panocore::geometry::back_project(size, depth_m.data());
+    let mut body = Vec::with_capacity(points.len() * 15);
+    for (i, p) in &points {
+        for c in p {
+            body.extend_from_slice(&(*c as f32).to_le_bytes());
+        }
+        let px = colour.get_pixel((i % size.width()) as u32, (i / size.width()) as u32);
+        body.extend_from_slice(&px.0);
+    }
+    let header = format!(
+        "ply\nformat binary_little_endian 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\n\
+         property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
+        points.len()
+    );
+    let mut file = std::io::BufWriter::new(std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?);
+    file.write_all(header.as_bytes()).and_then(|()| file.write_all(&body)).with_context(|| format!("writing {}", path.display()))
+}

@@ -1,6 +1,7 @@
 //! Subcommands of the `panodepth` binary, one module each.
 
 mod bench;
+mod estimate;
 mod sgm;
 mod synth;
 
@@ -19,6 +20,8 @@ enum Command {
     Synth(synth::SynthArgs),
     /// Semi-global matching on one vertical stereo pair.
     Sgm(sgm::SgmArgs),
+    /// Depth for one stereo pair, in-process: network + SGM + fusion.
+    Estimate(estimate::EstimateArgs),
     /// Benchmarks that print figures (SGM against OpenCV, …).
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -29,5 +32,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Synth(args) => synth::run(args),
         Command::Sgm(args) => sgm::run(args),
         Command::Bench(cmd) => bench::run(cmd),
+        Command::Estimate(args) => estimate::run(args),
     }
 }

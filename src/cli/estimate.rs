@@ -1,0 +1,72 @@
+//! `panodepth estimate`: depth for one stereo pair, in-process (the same pipeline the service runs).
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use panocore::io;
+use panocore::raster::Plane;
+
+use crate::inference::{Device, Engine, EngineConfig};
+use crate::output;
+use crate::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
+
+/// Largest input accepted from disk (pixels per image), checked from the header before decoding.
+const MAX_PIXELS: usize = 4096 * 2048;
+
+#[derive(clap::Args, Debug)]
+pub struct EstimateArgs {
+    /// Top (`Up`) panorama.
+    #[arg(long)]
+    top: PathBuf,
+    /// Bottom (`Left_Down`, reference) panorama.
+    #[arg(long)]
+    bottom: PathBuf,
+    /// Vertical baseline of the rig in metres.
+    #[arg(long)]
+    baseline: f64,
+    /// Nearest depth SGM must resolve, in metres (sizes the disparity search).
+    #[arg(long, default_value_t = Rig::DEFAULT_MIN_DEPTH_M)]
+    min_depth: f64,
+    #[arg(long, value_enum, default_value_t = Mode::Fused)]
+    mode: Mode,
+    /// ONNX model exported by `panodepth-train export`.
+    #[arg(long, env = "PANODEPTH_MODEL", default_value = crate::DEFAULT_MODEL)]
+    model: PathBuf,
+    #[arg(long, value_enum, default_value_t = Device::Auto)]
+    device: Device,
+    /// Threads for ONNX Runtime and for SGM (each).
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Output folder (created).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
+    let top = io::read_rgb(&args.top, MAX_PIXELS)?;
+    let bottom = io::read_rgb(&args.bottom, MAX_PIXELS)?;
+    let engine = Engine::load(&args.model, &EngineConfig { device: args.device, sessions: 1, intra_threads: args.threads })?;
+    let pipeline = Pipeline::new(engine, PipelineConfig { sgm_threads: args.threads, ..PipelineConfig::default() })?;
+    let rig = Rig { baseline_m: args.baseline, min_depth_m: args.min_depth };
+    let est = pipeline.estimate(&top, &bottom, &rig, args.mode)?;
+
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let out = |name: &str| args.out.join(name);
+    output::write_npy(&out("depth.npy"), &est.depth_m)?;
+    output::write_depth_png(&out("depth.png"), &est.depth_m)?;
+    output::write_ply(&out("points.ply"), &est.depth_m, &bottom)?;
+    let optional: [(&str, &Option<Plane<f32>>); 3] =
+        [("network_depth.npy", &est.network_depth_m), ("sgm_depth.npy", &est.sgm_depth_m), ("confidence.npy", &est.confidence)];
+    for (name, plane) in optional {
+        if let Some(plane) = plane {
+            output::write_npy(&out(name), plane)?;
+        }
+    }
+    let t = est.timings;
+    if let Some(s) = est.scale {
+        println!("scale={:.4} median_network_inv={:.4} median_sgm_inv={:.4} support={}", s.scale, s.median_network_inv, s.median_sgm_inv, s.support);
+    }
+    println!("sgm_valid_fraction={:.3}", est.sgm_valid_fraction);
+    println!("network_ms={:.1} sgm_ms={:.1} fusion_ms={:.1} total_ms={:.1}", t.network_ms, t.sgm_ms, t.fusion_ms, t.total_ms);
+    Ok(())
+}

@@ -1,0 +1,223 @@
+//! A pool of ONNX Runtime sessions for one model on one execution provider.
+//!
+//! `ort`'s `Session::run` takes `&mut self` (ONNX Runtime's allocators are not thread safe), so
+//! concurrency comes from several sessions, each used by one caller at a time. Callers block in
+//! [`Engine::infer`]; the service calls it from blocking threads, never from the async executor.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Condvar, Mutex};
+
+use anyhow::{Context, anyhow, bail};
+use image::RgbImage;
+use ort::session::Session;
+use ort::value::TensorRef;
+use panocore::raster::Plane;
+
+use super::contract::ModelContract;
+use super::{preprocess, runtime};
+
+/// Which execution provider the caller asks for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Device {
+    /// CUDA when it can be registered (GPU, driver and the CUDA build of ONNX Runtime present), else CPU.
+    Auto,
+    Cpu,
+    Cuda,
+}
+
+/// The execution provider that actually runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExecutionProvider {
+    Cpu,
+    Cuda,
+}
+
+impl ExecutionProvider {
+    pub fn name(self) -> &'static str {
+        match self {
+            ExecutionProvider::Cpu => "cpu",
+            ExecutionProvider::Cuda => "cuda",
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct EngineConfig {
+    pub device: Device,
+    /// Sessions in the pool: how many inferences may run at once.
+    pub sessions: usize,
+    /// ONNX Runtime intra-op threads per session (so ORT and the SGM pool share the cores).
+    pub intra_threads: usize,
+}
+
+impl Default for EngineConfig {
+    fn default() -> Self {
+        Self { device: Device::Auto, sessions: 1, intra_threads: 1 }
+    }
+}
+
+pub struct Engine {
+    contract: ModelContract,
+    provider: ExecutionProvider,
+    path: PathBuf,
+    pool: Mutex<Vec<Session>>,
+    returned: Condvar,
+}
+
+fn ort_err<R>(context: &'static str) -> impl FnOnce(ort::Error<R>) -> anyhow::Error {
+    move |e| anyhow!("{context}: {e}")
+}
+
+impl Engine {
+    /// Loads the model, checks its contract, and builds `config.sessions` sessions.
+    ///
+    /// # Errors
+    /// A missing/corrupt model file, a model without the panodepth contract or whose declared
+    /// input/output names are not in the graph, no ONNX Runtime library, or `--device cuda` when
+    /// CUDA cannot be registered.
+    pub fn load(path: &Path, config: &EngineConfig) -> anyhow::Result<Self> {
+        if config.sessions == 0 || config.intra_threads == 0 {
+            bail!("sessions and intra-op threads must be at least 1");
+        }
+        let bytes = std::fs::read(path).with_context(|| format!("reading model {}", path.display()))?;
+        let env = runtime::environment()?;
+        let mut provider = None;
+        let mut sessions = Vec::with_capacity(config.sessions);
+        for _ in 0..config.sessions {
+            let (session, ep) = build_session(&env, &bytes, config, provider)
+                .with_context(|| format!("loading model {}", path.display()))?;
+            provider = Some(ep);
+            sessions.push(session);
+        }
+        let provider = provider.expect("at least one session");
+        let contract = contract_of(&sessions[0]).with_context(|| format!("model {}", path.display()))?;
+        tracing::info!(model = %contract.model_name, version = %contract.model_version, ep = provider.name(),
+            sessions = config.sessions, "model loaded");
+        Ok(Self { contract, provider, path: path.to_owned(), pool: Mutex::new(sessions), returned: Condvar::new() })
+    }
+
+    pub fn contract(&self) -> &ModelContract {
+        &self.contract
+    }
+    pub fn provider(&self) -> ExecutionProvider {
+        self.provider
+    }
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Runs every session once on a blank frame so that the first real request does not pay for
+    /// ONNX Runtime's lazy initialisation.
+    pub fn warm_up(&self) -> anyhow::Result<()> {
+        let c = &self.contract;
+        let blank = RgbImage::new(c.native_width as u32, c.native_height as u32);
+        let sessions = self.pool.lock().expect("session pool poisoned").len();
+        for _ in 0..sessions {
+            self.infer(&[&blank])?;
+        }
+        Ok(())
+    }
+
+    /// Inverse depth (1/m) for each image, at the model's native resolution, in one batch.
+    pub fn infer(&self, images: &[&RgbImage]) -> anyhow::Result<Vec<Plane<f32>>> {
+        let (w, h) = (self.contract.native_width, self.contract.native_height);
+        let input = preprocess::input_tensor(images, w, h);
+        let mut session = self.checkout();
+        let result = run(&mut session, &self.contract, &input, images.len(), w, h);
+        self.checkin(session);
+        result
+    }
+
+    fn checkout(&self) -> Session {
+        let mut pool = self.pool.lock().expect("session pool poisoned");
+        loop {
+            if let Some(s) = pool.pop() {
+                return s;
+            }
+            pool = self.returned.wait(pool).expect("session pool poisoned");
+        }
+    }
+
+    fn checkin(&self, session: Session) {
+        self.pool.lock().expect("session pool poisoned").push(session);
+        self.returned.notify_one();
+    }
+}
+
+fn run(
+    session: &mut Session,
+    contract: &ModelContract,
+    input: &ndarray::Array4<f32>,
+    n: usize,
+    w: usize,
+    h: usize,
+) -> anyhow::Result<Vec<Plane<f32>>> {
+    let tensor = TensorRef::from_array_view(input.view()).map_err(ort_err("building the input tensor"))?;
+    let outputs = session
+        .run(ort::inputs![contract.input_name.as_str() => tensor])
+        .map_err(ort_err("running the network"))?;
+    let value = outputs
+        .get(contract.output_name.as_str())
+        .with_context(|| format!("the network produced no `{}` output", contract.output_name))?;
+    let (shape, data) = value.try_extract_tensor::<f32>().map_err(ort_err("reading the network output"))?;
+    let dims: Vec<i64> = shape.iter().copied().collect();
+    if dims != [n as i64, 1, h as i64, w as i64] {
+        bail!("the network output has shape {dims:?}, expected [{n}, 1, {h}, {w}]");
+    }
+    Ok(data.chunks_exact(w * h).map(|c| Plane::from_vec(w, h, c.to_vec())).collect())
+}
+
+/// Builds one session. `provider` is `None` for the first session (try what `config.device` asks)
+/// and the provider the first one got for the rest (all sessions of a pool agree).
+fn build_session(
+    env: &ort::environment::Environment,
+    bytes: &[u8],
+    config: &EngineConfig,
+    provider: Option<ExecutionProvider>,
+) -> anyhow::Result<(Session, ExecutionProvider)> {
+    let want_cuda = match provider {
+        Some(p) => p == ExecutionProvider::Cuda,
+        None => config.device != Device::Cpu,
+    };
+    let base = || -> anyhow::Result<ort::session::builder::SessionBuilder> {
+        Session::builder(env)
+            .map_err(|e| anyhow!("creating a session: {e}"))?
+            .with_intra_threads(config.intra_threads)
+            .map_err(ort_err("setting intra-op threads"))?
+            .with_inter_threads(1)
+            .map_err(ort_err("setting inter-op threads"))
+    };
+    if want_cuda {
+        let cuda = ort::ep::CUDA::default().build().error_on_failure();
+        match base()?.with_execution_providers([cuda]) {
+            Ok(mut builder) => {
+                let session = builder.commit_from_memory(bytes).map_err(|e| anyhow!("{e}"))?;
+                return Ok((session, ExecutionProvider::Cuda));
+            }
+            Err(e) if config.device == Device::Auto && provider.is_none() => {
+                tracing::info!(reason = %e, "CUDA execution provider unavailable; using CPU");
+            }
+            Err(e) => bail!(
+                "CUDA execution provider could not be registered: {e} (needs an NVIDIA GPU with its driver and the \
+                 onnxruntime-gpu build of ONNX Runtime with CUDA 13 and cuDNN 9 libraries; use --device cpu or auto)"
+            ),
+        }
+    }
+    let session = base()?.commit_from_memory(bytes).map_err(|e| anyhow!("{e}"))?;
+    Ok((session, ExecutionProvider::Cpu))
+}
+
+fn contract_of(session: &Session) -> anyhow::Result<ModelContract> {
+    let meta = session.metadata().map_err(|e| anyhow!("reading model metadata: {e}"))?;
+    let keys = meta.custom_keys().map_err(|e| anyhow!("reading model metadata: {e}"))?;
+    let props: HashMap<String, String> = keys.into_iter().filter_map(|k| meta.custom(&k).map(|v| (k, v))).collect();
+    let contract = ModelContract::from_metadata(&props)?;
+    if !session.inputs().iter().any(|i| i.name() == contract.input_name) {
+        bail!("the graph has no input `{}` named by its metadata", contract.input_name);
+    }
+    if !session.outputs().iter().any(|o| o.name() == contract.output_name) {
+        bail!("the graph has no output `{}` named by its metadata", contract.output_name);
+    }
+    Ok(contract)
+}

@@ -1,0 +1,21 @@
+//! # panodepth — the service package
+//!
+//! The binary (`src/main.rs`) only parses arguments and dispatches to [`cli`]; the library holds
+//! what the subcommands (and the integration tests in `tests/`) share:
+//!
+//! | module | what it holds |
+//! |---|---|
+//! | [`cli`] | one module per subcommand (`synth`, `sgm`, `estimate`, `bench`) |
+//! | [`inference`] | ONNX Runtime loading, the model contract, the session pool, pre/post-processing |
+//! | [`pipeline`] | network ∥ SGM on one pair, then median-scaling fusion |
+//! | [`output`] | `.npy`, colourised depth PNG and PLY writers |
+//!
+//! Pure computation (geometry, synthetic rooms, 3D60 I/O, metrics, SGM, fusion) lives in `panocore`.
+
+pub mod cli;
+pub mod inference;
+pub mod output;
+pub mod pipeline;
+
+/// The shipped default model, relative to the repository root (or the working directory).
+pub const DEFAULT_MODEL: &str = "models/padenet-lite.onnx";

@@ -1,0 +1,192 @@
+//! The fused pipeline: the network (ONNX Runtime) and SGM (rayon pool) run **concurrently** on one
+//! stereo pair, then the network's inverse depth is rescaled so that its median matches SGM's over
+//! the pixels where SGM is confident (`panocore::fusion`).
+//!
+//! Everything here blocks: the service calls it from blocking threads, never on the async executor.
+
+use std::sync::Mutex;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use image::RgbImage;
+use panocore::fusion::{self, FusionParams, Scale};
+use panocore::geometry::Equirect;
+use panocore::raster::Plane;
+use panocore::sgm::{self, Sgm, SgmOutput, SgmParams};
+
+use crate::inference::{Engine, preprocess};
+
+/// What to compute.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Mode {
+    /// Network depth rescaled to SGM's metric median (the paper's fusion).
+    #[default]
+    Fused,
+    /// Network depth alone, at the scale of its training rig.
+    Network,
+    /// SGM depth alone (NaN where SGM is not valid).
+    Sgm,
+}
+
+/// The rig that took the pair.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Rig {
+    pub baseline_m: f64,
+    /// Nearest depth SGM must resolve; sizes the disparity search.
+    pub min_depth_m: f64,
+}
+
+impl Rig {
+    pub const DEFAULT_MIN_DEPTH_M: f64 = 0.5;
+}
+
+/// Wall-clock time of each stage, in milliseconds. Network and SGM overlap, so `total_ms` is
+/// close to `max(network, sgm)` plus decode and fusion, not their sum.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StageTimings {
+    pub network_ms: f64,
+    pub sgm_ms: f64,
+    pub fusion_ms: f64,
+    pub total_ms: f64,
+}
+
+/// What one estimate returns; every map is in the bottom camera's grid at the input resolution.
+#[derive(Debug)]
+pub struct Estimate {
+    /// The answer for the requested mode (metres, NaN where unknown).
+    pub depth_m: Plane<f32>,
+    pub network_depth_m: Option<Plane<f32>>,
+    pub sgm_depth_m: Option<Plane<f32>>,
+    pub confidence: Option<Plane<f32>>,
+    pub scale: Option<Scale>,
+    /// Fraction of the pixels SGM marked valid (0 when SGM did not run).
+    pub sgm_valid_fraction: f32,
+    pub timings: StageTimings,
+}
+
+pub struct PipelineConfig {
+    pub sgm: SgmParams,
+    pub sgm_threads: usize,
+    pub fusion: FusionParams,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        Self { sgm: SgmParams::default(), sgm_threads: 1, fusion: FusionParams::default() }
+    }
+}
+
+pub struct Pipeline {
+    engine: Engine,
+    sgm_params: SgmParams,
+    fusion: FusionParams,
+    sgm_pool: rayon::ThreadPool,
+    /// Matchers with their workspaces, reused across calls (one per concurrent request).
+    matchers: Mutex<Vec<Sgm>>,
+}
+
+impl Pipeline {
+    pub fn new(engine: Engine, config: PipelineConfig) -> anyhow::Result<Self> {
+        let sgm_pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(config.sgm_threads.max(1))
+            .thread_name(|i| format!("sgm-{i}"))
+            .build()
+            .context("building the SGM thread pool")?;
+        Ok(Self { engine, sgm_params: config.sgm, fusion: config.fusion, sgm_pool, matchers: Mutex::new(Vec::new()) })
+    }
+
+    pub fn engine(&self) -> &Engine {
+        &self.engine
+    }
+
+    /// Estimates depth for one pair (top = `Up`, bottom = `Left_Down`, same 2:1 size).
+    ///
+    /// # Errors
+    /// Sizes that differ or are not 2:1, a non-positive baseline or minimum depth, an SGM search
+    /// range that does not fit the image, a network failure, or (fused mode) too few confident
+    /// SGM pixels to anchor the scale.
+    pub fn estimate(&self, top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode) -> anyhow::Result<Estimate> {
+        let t_all = Instant::now();
+        if top.dimensions() != bottom.dimensions() {
+            bail!("top image is {}×{} but bottom image is {}×{}: the pair must have the same size",
+                top.width(), top.height(), bottom.width(), bottom.height());
+        }
+        let size = Equirect::new(bottom.width() as usize, bottom.height() as usize)?;
+        if !(rig.baseline_m.is_finite() && rig.baseline_m > 0.0) {
+            bail!("baseline {} m must be a positive number of metres", rig.baseline_m);
+        }
+        if !(rig.min_depth_m.is_finite() && rig.min_depth_m > 0.0) {
+            bail!("minimum depth {} m must be a positive number of metres", rig.min_depth_m);
+        }
+        let need_net = mode != Mode::Sgm;
+        let need_sgm = mode != Mode::Network;
+
+        let mut timings = StageTimings::default();
+        let (net, sgm) = std::thread::scope(|scope| {
+            // SGM on its own pool in a scoped thread while this thread drives ONNX Runtime.
+            let sgm = need_sgm.then(|| scope.spawn(|| self.run_sgm(top, bottom, size, rig)));
+            let net = need_net.then(|| self.run_network(bottom, size));
+            (net, sgm.map(|h| h.join().expect("SGM thread panicked")))
+        });
+        let net = net.transpose()?;
+        let sgm = sgm.transpose()?;
+        if let Some((_, ms)) = &net {
+            timings.network_ms = *ms;
+        }
+        if let Some(out) = &sgm {
+            timings.sgm_ms = out.timings.total_ms;
+        }
+
+        let t_fuse = Instant::now();
+        let sgm_valid_fraction = sgm.as_ref().map_or(0.0, |s| {
+            s.valid.data().iter().filter(|v| **v).count() as f32 / size.pixels() as f32
+        });
+        let network_depth_m = net.as_ref().map(|(inv, _)| {
+            Plane::from_vec(size.width(), size.height(), inv.data().iter().map(|q| 1.0 / q).collect())
+        });
+        let (depth_m, scale) = match mode {
+            Mode::Network => (network_depth_m.clone().expect("network ran"), None),
+            Mode::Sgm => (sgm.as_ref().expect("SGM ran").depth_m.clone(), None),
+            Mode::Fused => {
+                let (inv, _) = net.as_ref().expect("network ran");
+                let s = sgm.as_ref().expect("SGM ran");
+                let scale = fusion::median_scale(inv.data(), s.depth_m.data(), s.confidence.data(), &self.fusion)?;
+                let fused = fusion::fused_depth(inv.data(), scale.scale);
+                (Plane::from_vec(size.width(), size.height(), fused), Some(scale))
+            }
+        };
+        timings.fusion_ms = t_fuse.elapsed().as_secs_f64() * 1e3;
+        timings.total_ms = t_all.elapsed().as_secs_f64() * 1e3;
+        let (sgm_depth_m, confidence) = match sgm {
+            Some(s) => (Some(s.depth_m), Some(s.confidence)),
+            None => (None, None),
+        };
+        Ok(Estimate { depth_m, network_depth_m, sgm_depth_m, confidence, scale, sgm_valid_fraction, timings })
+    }
+
+    /// Network inverse depth resized to the input size, and its wall time.
+    fn run_network(&self, bottom: &RgbImage, size: Equirect) -> anyhow::Result<(Plane<f32>, f64)> {
+        let t = Instant::now();
+        let c = self.engine.contract();
+        let inv = self.engine.infer(&[bottom])?.pop().expect("one output per input");
+        let resized = preprocess::resize_map(inv.data(), c.native_width, c.native_height, size.width(), size.height());
+        Ok((Plane::from_vec(size.width(), size.height(), resized), t.elapsed().as_secs_f64() * 1e3))
+    }
+
+    fn run_sgm(&self, top: &RgbImage, bottom: &RgbImage, size: Equirect, rig: &Rig) -> anyhow::Result<SgmOutput> {
+        let mut params = self.sgm_params.clone();
+        params.num_disparities = SgmParams::disparities_for_min_depth(size, rig.baseline_m, rig.min_depth_m);
+        // Reuse a matcher (and its buffers) made for the same parameters; the search range only
+        // changes with the image size or rig, so a steady stream of frames always finds one.
+        let mut matcher = {
+            let mut pool = self.matchers.lock().expect("matcher pool poisoned");
+            match pool.iter().position(|m| m.params() == &params) {
+                Some(i) => pool.swap_remove(i),
+                None => Sgm::new(params),
+            }
+        };
+        let result = matcher.compute(&self.sgm_pool, &sgm::luma(top), &sgm::luma(bottom), rig.baseline_m);
+        self.matchers.lock().expect("matcher pool poisoned").push(matcher);
+        Ok(result?)
+    }
+}
