@@ -400,10 +400,12 @@ impl Scene {
         let dist = norm(to_light);
         let ray = Ray::new(origin, scale(to_light, 1.0 / dist));
         if let Some(r) = hit.recess {
-            // Inside a recess the light (in the room) is reachable only through the opening.
+            // Inside a recess the light (in the room) is reachable only through the opening,
+            // which is the recess box's side facing the room: the opposite of the wall's face
+            // index (the −X wall's recess opens through its +X side).
             let recess = &self.recesses[r];
             let (_, ax) = recess.volume.exit(&ray);
-            if 2 * ax + usize::from(ray.dir[ax] > 0.0) != recess.face {
+            if 2 * ax + usize::from(ray.dir[ax] > 0.0) != recess.face ^ 1 {
                 return true;
             }
         }
@@ -946,12 +948,16 @@ mod tests {
         // Ambient only (albedo 0.5 with ±1.5 % paint noise, ambient 0.1).
         assert!((shadowed[0] - 0.5 * 0.1).abs() < 0.002, "only ambient in the shadow: {shadowed:?}");
         assert!(lit[0] > 3.0 * shadowed[0]);
-        // A deep corridor behind the −X wall: its far end cannot see the light in the room.
-        scene.recesses.push(Recess { face: 0, volume: Aabb::new([-4.0, -0.5, -1.0], [-2.0, 0.5, 1.0]), material: 0 });
+        // A deep low corridor (top at z = 0.2) behind the −X wall. From its far end at
+        // (−4, 0, −0.5) the segment to the ceiling light crosses the wall plane x = −2 at
+        // z = −0.5 + 2.2/2 = 0.6 (above the opening: blocked by the lintel); the segment to a
+        // light at (−1, 0, 0) crosses it at z = −0.5 + 0.5·2/3 ≈ −0.17 (through the opening).
+        scene.recesses.push(Recess { face: 0, volume: Aabb::new([-4.0, -0.5, -1.0], [-2.0, 0.5, 0.2]), material: 0 });
         let h = scene.intersect(&ray([0.0; 3], [-1.0, 0.0, 0.0])).unwrap();
         assert_eq!(h.recess, Some(0));
-        assert!(scene.occluded([-4.0, 0.0, 0.0], &h, [0.0, 0.0, 1.7]));
-        assert!(!scene.occluded([-4.0, 0.0, 0.0], &h, [-1.0, 0.0, 0.0]));
+        assert!((h.t - 4.0).abs() < 1e-12);
+        assert!(scene.occluded([-4.0, 0.0, -0.5], &h, [0.0, 0.0, 1.7]));
+        assert!(!scene.occluded([-4.0, 0.0, -0.5], &h, [-1.0, 0.0, 0.0]));
     }
 
     #[test]
