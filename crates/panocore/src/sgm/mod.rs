@@ -1,1 +1,325 @@
-//! (being written)
+//! Semi-global matching for a vertical pair of 360° equirectangular cameras, with confidence.
+//!
+//! Epipolar lines are image columns: bottom pixel `(x, y)` matches top pixel `(x, y + d)` for a
+//! disparity of `d ≥ 0` rows. The pipeline (one file per stage):
+//!
+//! | stage | file | what |
+//! |---|---|---|
+//! | census | [`census`] | 9×7 census (configurable), columns wrap across the seam, rows clamp |
+//! | cost | `cost.rs` | Hamming distance, computed per row inside the sweeps; `y + d ≥ H` costs the maximum |
+//! | aggregation | `aggregate.rs` | 8 (or 4) paths, P1 and intensity-adaptive P2, horizontal paths wrap the seam after a warm-up lap |
+//! | winner-take-all | `wta.rs` | smallest cost, uniqueness ratio, parabola sub-pixel; top winners for the consistency check |
+//! | consistency | `consistency.rs` | bottom↔top check from the same volume |
+//! | median | `median.rs` | 3×3 over valid pixels, wrapping in x |
+//! | output | here | rows → radians, exact triangulation, confidence, validity (polar rows out) |
+//!
+//! [`reference`] holds a plain implementation of every stage that the fast one is tested against.
+//!
+//! # Confidence
+//! For a valid pixel, `confidence = min(1, 2·m) · (1 − Δ / (t + 1))` where `m = (c₂ − c₁)/c₂` is
+//! the uniqueness margin between the best cost `c₁` and the best cost `c₂` more than one row away,
+//! `Δ` the bottom↔top disagreement in rows and `t` the consistency tolerance (`Δ = 0` without the
+//! check). Invalid pixels have confidence 0.
+//!
+//! # Validity
+//! A pixel is valid when it passes the uniqueness test and the consistency check, lies within the
+//! polar limit (`|latitude| ≤ polar_limit_deg`, 70° by default: closer to the poles the parallax of
+//! a 0.26 m rig falls below a row for most of a room), and triangulates to a finite depth.
+
+mod aggregate;
+pub mod census;
+mod consistency;
+mod cost;
+mod median;
+pub mod params;
+pub mod reference;
+pub mod simd;
+mod workspace;
+mod wta;
+
+#[cfg(test)]
+mod tests;
+
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+pub use params::{CensusWindow, Paths, SgmParams};
+pub use simd::Isa;
+
+use crate::geometry::{Equirect, VerticalRig};
+use crate::raster::{Plane, RgbImage};
+use crate::{Error, Result};
+use aggregate::{Frame, Phase, sweep};
+use workspace::Workspace;
+
+/// The largest workspace one call may allocate.
+pub const MAX_WORKSPACE_BYTES: usize = 8 << 30;
+
+/// Wall-clock milliseconds of each stage of one [`Sgm::compute`].
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SgmTimings {
+    /// Census of both images (and the top one's transpose).
+    pub census_ms: f64,
+    /// Phase 1 of the two sweeps: costs + 4 paths each on half the image, stored.
+    pub sweep_store_ms: f64,
+    /// Phase 2: costs + 4 paths each on the other half, + the stored sums, WTA, top winners.
+    pub sweep_finish_ms: f64,
+    pub consistency_ms: f64,
+    pub median_ms: f64,
+    /// Polar rule, radians, triangulation, confidence.
+    pub output_ms: f64,
+    pub total_ms: f64,
+}
+
+/// The matcher's result, in the bottom camera's pixel grid.
+#[derive(Clone, Debug)]
+pub struct SgmOutput {
+    /// Angular disparity `θ_bottom − θ_top` in radians (`rows · π/H`); NaN where invalid.
+    pub disparity_rad: Plane<f32>,
+    /// Radial depth from the bottom camera (law of sines), metres; NaN where invalid.
+    pub depth_m: Plane<f32>,
+    /// In `[0, 1]`, 0 where invalid (see the module docs).
+    pub confidence: Plane<f32>,
+    pub valid: Plane<bool>,
+    pub timings: SgmTimings,
+}
+
+/// Grey level of an RGB image, with OpenCV's `RGB2GRAY` fixed-point weights (0.299, 0.587, 0.114
+/// in 14-bit fixed point, rounded), so that both matchers of the benchmark see the same pixels.
+pub fn luma(rgb: &RgbImage) -> Plane<u8> {
+    let (w, h) = (rgb.width() as usize, rgb.height() as usize);
+    let data = rgb.pixels().map(|p| ((p[0] as u32 * 4899 + p[1] as u32 * 9617 + p[2] as u32 * 1868 + (1 << 13)) >> 14) as u8).collect();
+    Plane::from_vec(w, h, data)
+}
+
+/// A matcher with its reusable workspace: keep one per thread of work and call
+/// [`Sgm::compute`] for each pair; buffers grow to the largest image seen and are then reused.
+pub struct Sgm {
+    params: SgmParams,
+    isa: Isa,
+    ws: Workspace,
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+impl Sgm {
+    pub fn new(params: SgmParams) -> Self {
+        Self { params, isa: Isa::detect(), ws: Workspace::default() }
+    }
+
+    /// Forces an instruction-set level (tests compare them; the default is the best detected).
+    /// Levels the CPU lacks fall back to the best it has.
+    pub fn with_isa(mut self, isa: Isa) -> Self {
+        if Isa::available().contains(&isa) {
+            self.isa = isa;
+        }
+        self
+    }
+
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+
+    pub fn params(&self) -> &SgmParams {
+        &self.params
+    }
+
+    /// Matches one pair. `top` and `bottom` are grey images of the same equirectangular size.
+    ///
+    /// # Errors
+    /// [`Error::InvalidInput`] when the images differ in size, the parameters do not fit the size
+    /// (`D ≥ H`, …), the baseline is not positive or the workspace would exceed
+    /// [`MAX_WORKSPACE_BYTES`]; [`Error::Geometry`] when the size is not equirectangular.
+    pub fn compute(&mut self, pool: &rayon::ThreadPool, top: &Plane<u8>, bottom: &Plane<u8>, baseline_m: f64) -> Result<SgmOutput> {
+        let t_all = Instant::now();
+        if (top.width(), top.height()) != (bottom.width(), bottom.height()) {
+            return Err(Error::invalid(format!(
+                "top image is {}×{} but bottom image is {}×{}: the pair must have the same size",
+                top.width(),
+                top.height(),
+                bottom.width(),
+                bottom.height()
+            )));
+        }
+        let size = Equirect::new(bottom.width(), bottom.height())?;
+        let p = &self.params;
+        p.validate(size)?;
+        if !(baseline_m.is_finite() && baseline_m > 0.0) {
+            return Err(Error::invalid(format!("baseline {baseline_m} m must be a positive number of metres")));
+        }
+        let (w, h, d) = (size.width(), size.height(), p.num_disparities);
+        let dp = d.div_ceil(16) * 16;
+        let need = Workspace::bytes_needed(w, h, d, dp);
+        if need > MAX_WORKSPACE_BYTES {
+            return Err(Error::invalid(format!(
+                "{w}×{h} with D = {d} needs {} MiB of workspace, above the {} MiB limit: use a smaller image or D",
+                need >> 20,
+                MAX_WORKSPACE_BYTES >> 20
+            )));
+        }
+        let mut timings = SgmTimings::default();
+        let ws = &mut self.ws;
+        ws.ensure(w, h, dp);
+        let isa = self.isa;
+
+        let t = Instant::now();
+        census::census(isa, pool, bottom.data(), w, h, p.census, &mut ws.bcen);
+        census::census(isa, pool, top.data(), w, h, p.census, &mut ws.tcen);
+        census::transpose(pool, &ws.tcen[..w * h], w, h, &mut ws.tcen_t);
+        timings.census_ms = ms(t);
+
+        let lut = p.p2_table();
+        let p1l: Vec<u16> = (0..dp).map(|i| if i == 0 { u16::MAX } else { p.p1 }).collect();
+        let p1r: Vec<u16> = (0..dp).map(|i| if i + 1 >= d { u16::MAX } else { p.p1 }).collect();
+        let padmask: Vec<u16> = (0..dp).map(|i| if i >= d { u16::MAX } else { 0 }).collect();
+        let frame = Frame {
+            w,
+            h,
+            d,
+            dp,
+            img: bottom.data(),
+            bcen: &ws.bcen[..w * h],
+            tcen_t: &ws.tcen_t[..w * h],
+            max_cost: p.census.bits() as u8,
+            p1l: &p1l,
+            p1r: &p1r,
+            padmask: &padmask,
+            lut: &lut,
+            diag: p.paths == Paths::Eight,
+            warmup: p.warmup(w),
+            uniqueness_pct: p.uniqueness_pct,
+            subpixel: p.subpixel,
+        };
+        let mid = h / 2;
+        let [sa, sb] = &mut ws.sweeps;
+        sa.start(w, d, dp);
+        sb.start(w, d, dp);
+
+        let t = Instant::now();
+        {
+            let (vol_top, vol_bottom) = ws.vol[..w * h * dp].split_at_mut(mid * w * dp);
+            let fr = &frame;
+            pool.join(
+                || sweep(isa, fr, sa, 0..mid, true, &mut Phase::Store { vol: vol_top }),
+                || sweep(isa, fr, sb, mid..h, false, &mut Phase::Store { vol: vol_bottom }),
+            );
+        }
+        timings.sweep_store_ms = ms(t);
+
+        let t = Instant::now();
+        {
+            let (vol_top, vol_bottom) = ws.vol[..w * h * dp].split_at(mid * w * dp);
+            let (di_top, di_bottom) = ws.disp_int[..w * h].split_at_mut(mid * w);
+            let (d_top, d_bottom) = ws.disp[..w * h].split_at_mut(mid * w);
+            let (m_top, m_bottom) = ws.margin[..w * h].split_at_mut(mid * w);
+            let top_a = &mut ws.top_a[..w * h];
+            let top_b = &mut ws.top_b[..w * h];
+            top_a.fill(u32::MAX);
+            top_b.fill(u32::MAX);
+            let fr = &frame;
+            pool.join(
+                || {
+                    let mut ph = Phase::Finish { vol: vol_bottom, disp_int: di_bottom, disp: d_bottom, margin: m_bottom, top: top_a };
+                    sweep(isa, fr, sa, mid..h, true, &mut ph)
+                },
+                || {
+                    let mut ph = Phase::Finish { vol: vol_top, disp_int: di_top, disp: d_top, margin: m_top, top: top_b };
+                    sweep(isa, fr, sb, 0..mid, false, &mut ph)
+                },
+            );
+        }
+        timings.sweep_finish_ms = ms(t);
+
+        let t = Instant::now();
+        consistency::consistency(
+            pool,
+            &mut ws.disp[..w * h],
+            &ws.disp_int[..w * h],
+            &ws.top_a[..w * h],
+            &ws.top_b[..w * h],
+            w,
+            p.consistency_tolerance_px,
+            &mut ws.diff[..w * h],
+        );
+        // Polar rows take no part in the median either.
+        for y in (0..h).filter(|&y| reference::row_is_polar(y, h, p.polar_limit_deg)) {
+            ws.disp[y * w..(y + 1) * w].fill(f32::NAN);
+        }
+        timings.consistency_ms = ms(t);
+
+        let t = Instant::now();
+        let disp: &[f32] = if p.median {
+            median::median(pool, &ws.disp[..w * h], w, h, &mut ws.filtered);
+            &ws.filtered[..w * h]
+        } else {
+            &ws.disp[..w * h]
+        };
+        timings.median_ms = ms(t);
+
+        let t = Instant::now();
+        let out = outputs(pool, size, baseline_m, disp, &ws.margin[..w * h], &ws.diff[..w * h], p.consistency_tolerance_px);
+        timings.output_ms = ms(t);
+        timings.total_ms = ms(t_all);
+        Ok(SgmOutput { timings, ..out })
+    }
+
+    /// Intermediate results of the last [`Sgm::compute`], for the stage tests.
+    #[cfg(test)]
+    pub(crate) fn workspace(&self) -> &Workspace {
+        &self.ws
+    }
+}
+
+/// Rows → radians → depth, confidence and validity of every pixel.
+pub(crate) fn outputs(
+    pool: &rayon::ThreadPool,
+    size: Equirect,
+    baseline_m: f64,
+    disp_rows: &[f32],
+    margin: &[f32],
+    diff: &[u16],
+    tolerance: Option<u16>,
+) -> SgmOutput {
+    let (w, h) = (size.width(), size.height());
+    let rig = VerticalRig::new(baseline_m);
+    let mut rad = vec![f32::NAN; w * h];
+    let mut depth = vec![f32::NAN; w * h];
+    let mut conf = vec![0f32; w * h];
+    let mut valid = vec![false; w * h];
+    let tol = tolerance.unwrap_or(0) as f32;
+    pool.install(|| {
+        rad.par_chunks_mut(w)
+            .zip(depth.par_chunks_mut(w))
+            .zip(conf.par_chunks_mut(w).zip(valid.par_chunks_mut(w)))
+            .enumerate()
+            .for_each(|(y, ((rr, dr), (cr, vr)))| {
+                let lat = size.latitude(y as f64);
+                for x in 0..w {
+                    let i = y * w + x;
+                    let dpx = disp_rows[i];
+                    if dpx.is_nan() {
+                        continue;
+                    }
+                    let a = size.disparity_rad(dpx as f64);
+                    let z = rig.depth_from_disparity(lat, a);
+                    if !(z.is_finite() && z > 0.0) {
+                        continue;
+                    }
+                    rr[x] = a as f32;
+                    dr[x] = z as f32;
+                    vr[x] = true;
+                    cr[x] = (2.0 * margin[i]).clamp(0.0, 1.0) * (1.0 - diff[i] as f32 / (tol + 1.0));
+                }
+            })
+    });
+    SgmOutput {
+        disparity_rad: Plane::from_vec(w, h, rad),
+        depth_m: Plane::from_vec(w, h, depth),
+        confidence: Plane::from_vec(w, h, conf),
+        valid: Plane::from_vec(w, h, valid),
+        timings: SgmTimings::default(),
+    }
+}

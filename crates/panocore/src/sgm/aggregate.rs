@@ -1,0 +1,272 @@
+//! Path aggregation, fused with the matching cost and with winner-take-all.
+//!
+//! # Schedule
+//! Two sweeps run side by side on the pool, each owning four of the eight paths:
+//! * the **forward** sweep goes down the rows and carries the paths that arrive from above or from
+//!   the left: `+x` (horizontal, left → right), `+y` (vertical), and the diagonals from
+//!   `(x − 1, y − 1)` and `(x + 1, y − 1)`;
+//! * the **backward** sweep goes up the rows with the mirror set: `−x`, `−y`, and the diagonals
+//!   from `(x + 1, y + 1)` and `(x − 1, y + 1)`.
+//!
+//! Each sweep keeps only the previous row of its three vertical/diagonal paths (`W·D` `u16` each)
+//! and one vector for its horizontal path, computes the costs of the row it is on ([`cost_row`]),
+//! and adds its four paths into one sum per pixel. The image is cut at the middle row `H/2`:
+//! * phase 1: forward does rows `0..H/2`, backward does rows `H−1..H/2`; each stores its 4-path
+//!   sum for its half in the shared `u16` volume;
+//! * phase 2: forward continues `H/2..H` and backward `H/2−1..0`, each adding the other sweep's
+//!   stored sums, so the 8-path total of every pixel appears in registers exactly once, where
+//!   winner-take-all ([`wta_pixel`]) and the top image's running winner ([`ring_update`]) are
+//!   done on the spot. The volume is written once and read once, and never as a whole 8-path sum.
+//!
+//! With more than two threads the census stages and the post-processing use them; the sweeps use
+//! two.
+//!
+//! # Seam
+//! Columns wrap: the diagonals read column `x ± 1 mod W` of the previous row, and each horizontal
+//! path first runs `K` warm-up columns (a full lap by default) ending just before the seam, then
+//! records a full lap continuing the same chain (see [`super::reference::aggregate_path`]).
+//!
+//! # Arithmetic
+//! Costs per pixel are `dp` lanes (`D` rounded up to 16) of saturating `u16`. The `d ± 1`
+//! neighbours are unaligned loads at offset ±1 of the previous vector; lane-constant penalty
+//! vectors (`P1`, or `u16::MAX` at `d = 0` from the left and at `d ≥ D − 1` from the right) keep
+//! neighbouring pixels' lanes and padding out of the minimum without any branch.
+
+use std::ops::Range;
+
+use super::cost::cost_row;
+use super::simd::dispatch;
+use super::wta::{ring_update, wta_pixel};
+
+/// Read-only inputs of both sweeps.
+pub(crate) struct Frame<'a> {
+    pub w: usize,
+    pub h: usize,
+    /// `D`, the number of candidates.
+    pub d: usize,
+    /// Lanes per pixel (`D` rounded up to 16).
+    pub dp: usize,
+    /// Bottom luma (for the adaptive P2).
+    pub img: &'a [u8],
+    /// Bottom census, row-major.
+    pub bcen: &'a [u64],
+    /// Top census, column-major.
+    pub tcen_t: &'a [u64],
+    pub max_cost: u8,
+    /// `P1`, but `u16::MAX` at `d = 0` (penalty for coming from `d − 1`).
+    pub p1l: &'a [u16],
+    /// `P1`, but `u16::MAX` at `d ≥ D − 1` (penalty for coming from `d + 1`).
+    pub p1r: &'a [u16],
+    /// `u16::MAX` on padding lanes, else 0 (keeps them out of the per-pixel minimum).
+    pub padmask: &'a [u16],
+    pub lut: &'a [u16; 256],
+    pub diag: bool,
+    pub warmup: usize,
+    pub uniqueness_pct: u8,
+    pub subpixel: bool,
+}
+
+/// Reusable buffers of one sweep.
+#[derive(Default)]
+pub(crate) struct SweepState {
+    cost: Vec<u8>,
+    prev: [Vec<u16>; 3],
+    cur: [Vec<u16>; 3],
+    prev_min: [Vec<u16>; 3],
+    cur_min: [Vec<u16>; 3],
+    hprev: Vec<u16>,
+    hcur: Vec<u16>,
+    sum: Vec<u16>,
+    ring: Vec<u32>,
+}
+
+fn fit<T: Clone>(v: &mut Vec<T>, n: usize, value: T) {
+    if v.len() != n {
+        v.clear();
+        v.resize(n, value);
+    }
+}
+
+impl SweepState {
+    /// Sizes the buffers (reusing their allocations) and clears the path state so that the first
+    /// row starts every path (`L = C`).
+    pub fn start(&mut self, w: usize, d: usize, dp: usize) {
+        fit(&mut self.cost, w * dp, 0);
+        for v in self.prev.iter_mut().chain(self.cur.iter_mut()) {
+            fit(v, w * dp + 2, 0);
+        }
+        for v in &mut self.prev {
+            v.fill(0);
+        }
+        for v in self.prev_min.iter_mut().chain(self.cur_min.iter_mut()) {
+            fit(v, w, 0);
+        }
+        for v in &mut self.prev_min {
+            v.fill(0);
+        }
+        fit(&mut self.hprev, dp + 2, 0);
+        fit(&mut self.hcur, dp + 2, 0);
+        fit(&mut self.sum, dp, 0);
+        fit(&mut self.ring, w * d, u32::MAX);
+    }
+}
+
+/// What a sweep does with each pixel's 4-path sum, for rows `rows` (slices cover exactly those rows).
+pub(crate) enum Phase<'a> {
+    /// Store it in `vol` (`[y − rows.start][x][dp]`).
+    Store { vol: &'a mut [u16] },
+    /// Add the other sweep's `vol`, then WTA into `disp_int`/`disp`/`margin` (`[y − rows.start][x]`)
+    /// and the top image's winners into `top` (whole image, `[yt][x]` keys `cost << 16 | d`).
+    Finish { vol: &'a [u16], disp_int: &'a mut [u16], disp: &'a mut [f32], margin: &'a mut [f32], top: &'a mut [u32] },
+}
+
+/// Runs one sweep over `rows` (`forward`: ascending, else descending).
+pub(crate) fn sweep(isa: super::simd::Isa, f: &Frame<'_>, st: &mut SweepState, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
+    if let Phase::Finish { .. } = phase {
+        st.ring.fill(u32::MAX);
+    }
+    sweep_dispatch(isa, f, st, rows.clone(), forward, phase);
+    // The backward sweep's last rows: top rows 0..D−1 got all their candidates only now.
+    if let Phase::Finish { top, .. } = phase
+        && !forward
+        && rows.start == 0
+    {
+        for yt in 0..(f.d - 1).min(f.h) {
+            emit(f, &mut st.ring, top, yt);
+        }
+    }
+}
+
+dispatch!(fn sweep_dispatch(f: &Frame<'_>, st: &mut SweepState, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) => sweep_body);
+
+#[inline(always)]
+fn sweep_body(f: &Frame<'_>, st: &mut SweepState, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
+    let r0 = rows.start;
+    for i in 0..rows.len() {
+        let y = if forward { rows.start + i } else { rows.end - 1 - i };
+        row(f, st, y, r0, forward, phase);
+    }
+}
+
+/// One SGM step: `L(p, d) = C(p, d) + min(L(q, d), L(q, d ± 1) + P1, min L(q) + P2) − min L(q)`.
+/// `prev` is `L(q)` with one extra lane on each side (`prev[1 + d]` is `d`). Returns `min L(p)`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn step(c: &[u8], prev: &[u16], p1l: &[u16], p1r: &[u16], pad: &[u16], prev_min: u16, p2: u16, out: &mut [u16]) -> u16 {
+    let n = out.len();
+    let (c, pl, pc, pr) = (&c[..n], &prev[..n], &prev[1..n + 1], &prev[2..n + 2]);
+    let (p1l, p1r, pad) = (&p1l[..n], &p1r[..n], &pad[..n]);
+    let cap = prev_min.saturating_add(p2);
+    let mut m = u16::MAX;
+    for d in 0..n {
+        let v = pc[d].min(pl[d].saturating_add(p1l[d])).min(pr[d].saturating_add(p1r[d])).min(cap);
+        let l = (c[d] as u16).saturating_add(v).saturating_sub(prev_min);
+        out[d] = l;
+        m = m.min(l | pad[d]);
+    }
+    m
+}
+
+#[inline(always)]
+fn absdiff(a: u8, b: u8) -> usize {
+    a.abs_diff(b) as usize
+}
+
+/// Writes the finished top row `yt` from the ring and clears its slot.
+#[inline(always)]
+fn emit(f: &Frame<'_>, ring: &mut [u32], top: &mut [u32], yt: usize) {
+    let slot = yt % f.d;
+    let row = &mut top[yt * f.w..(yt + 1) * f.w];
+    for (x, t) in row.iter_mut().enumerate() {
+        *t = ring[x * f.d + slot];
+        ring[x * f.d + slot] = u32::MAX;
+    }
+}
+
+#[inline(always)]
+fn row(f: &Frame<'_>, st: &mut SweepState, y: usize, r0: usize, forward: bool, phase: &mut Phase<'_>) {
+    let (w, h, dp) = (f.w, f.h, f.dp);
+    let SweepState { cost, prev, cur, prev_min, cur_min, hprev, hcur, sum, ring } = st;
+    cost_row(&f.bcen[y * w..(y + 1) * w], f.tcen_t, h, y, f.d, dp, f.max_cost, cost);
+    let img = &f.img[y * w..(y + 1) * w];
+    // The row the vertical paths come from (its intensities only matter where that row exists).
+    let py = if forward { y.checked_sub(1) } else { (y + 1 < h).then_some(y + 1) };
+    let pimg = &f.img[py.unwrap_or(y) * w..(py.unwrap_or(y) + 1) * w];
+    let (p1l, p1r, pad) = (f.p1l, f.p1r, f.padmask);
+
+    // Horizontal warm-up: start the chain K columns before the seam.
+    hprev.fill(0);
+    let mut hmin = 0u16;
+    let k = f.warmup;
+    for j in 0..k {
+        let x = if forward { w - k + j } else { k - 1 - j };
+        let xq = if forward { (x + w - 1) % w } else { (x + 1) % w };
+        hmin = step(&cost[x * dp..(x + 1) * dp], hprev, p1l, p1r, pad, hmin, f.lut[absdiff(img[x], img[xq])], &mut hcur[1..dp + 1]);
+        std::mem::swap(hprev, hcur);
+    }
+
+    let [prev0, prev1, prev2] = &*prev;
+    let [cur0, cur1, cur2] = cur;
+    let [pmin0, pmin1, pmin2] = &*prev_min;
+    let [cmin0, cmin1, cmin2] = cur_min;
+    for i in 0..w {
+        let x = if forward { i } else { w - 1 - i };
+        let (xl, xr) = ((x + w - 1) % w, (x + 1) % w);
+        let c = &cost[x * dp..(x + 1) * dp];
+        let xq = if forward { xl } else { xr };
+        hmin = step(c, hprev, p1l, p1r, pad, hmin, f.lut[absdiff(img[x], img[xq])], &mut hcur[1..dp + 1]);
+        std::mem::swap(hprev, hcur);
+
+        let pv = f.lut[absdiff(img[x], pimg[x])];
+        let o = 1 + x * dp;
+        cmin0[x] = step(c, &prev0[x * dp..x * dp + dp + 2], p1l, p1r, pad, pmin0[x], pv, &mut cur0[o..o + dp]);
+        let lh = &hprev[1..dp + 1];
+        let l0 = &cur0[o..o + dp];
+        let s = &mut sum[..dp];
+        if f.diag {
+            let pa = f.lut[absdiff(img[x], pimg[xl])];
+            cmin1[x] = step(c, &prev1[xl * dp..xl * dp + dp + 2], p1l, p1r, pad, pmin1[xl], pa, &mut cur1[o..o + dp]);
+            let pb = f.lut[absdiff(img[x], pimg[xr])];
+            cmin2[x] = step(c, &prev2[xr * dp..xr * dp + dp + 2], p1l, p1r, pad, pmin2[xr], pb, &mut cur2[o..o + dp]);
+            let (l1, l2) = (&cur1[o..o + dp], &cur2[o..o + dp]);
+            for d in 0..dp {
+                s[d] = lh[d].saturating_add(l0[d]).saturating_add(l1[d]).saturating_add(l2[d]);
+            }
+        } else {
+            for d in 0..dp {
+                s[d] = lh[d].saturating_add(l0[d]);
+            }
+        }
+
+        match phase {
+            Phase::Store { vol } => {
+                let base = ((y - r0) * w + x) * dp;
+                vol[base..base + dp].copy_from_slice(s);
+            }
+            Phase::Finish { vol, disp_int, disp, margin, .. } => {
+                let base = ((y - r0) * w + x) * dp;
+                for (a, &b) in s.iter_mut().zip(&vol[base..base + dp]) {
+                    *a = a.saturating_add(b);
+                }
+                let n = f.d.min(h - y);
+                let win = wta_pixel(&s[..n], f.uniqueness_pct, f.subpixel);
+                let i = (y - r0) * w + x;
+                disp_int[i] = win.d;
+                disp[i] = win.disp;
+                margin[i] = win.margin;
+                ring_update(&mut ring[x * f.d..(x + 1) * f.d], &s[..n], y);
+            }
+        }
+    }
+    std::mem::swap(prev, cur);
+    std::mem::swap(prev_min, cur_min);
+
+    if let Phase::Finish { top, .. } = phase {
+        // Forward: top row y has all its candidates (bottom rows y − D + 1 ..= y). Backward: top
+        // row y + D − 1 has (no later bottom row reaches it).
+        let yt = if forward { Some(y) } else { Some(y + f.d - 1).filter(|&t| t < h) };
+        if let Some(yt) = yt {
+            emit(f, ring, top, yt);
+        }
+    }
+}

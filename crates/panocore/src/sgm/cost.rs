@@ -1,0 +1,20 @@
+//! Matching cost of one bottom row: the Hamming distance between the bottom descriptor at
+//! `(x, y)` and the top descriptor at `(x, y + d)`, for every candidate `d`. Computed on the fly
+//! by each aggregation sweep (twice per row in all), which costs less than storing and re-reading
+//! a `W·H·D` volume: the top descriptors are stored column-major, so the `D` candidates of one
+//! pixel are contiguous and the XOR + popcount vectorise.
+
+/// Costs of row `y` into `out[x·dp + d]`: `d < min(D, H − y)` real, other `d < dp` = `max_cost`
+/// (impossible: `y + d` is below the image, or padding).
+#[inline(always)]
+pub(crate) fn cost_row(bottom_row: &[u64], top_t: &[u64], h: usize, y: usize, d_count: usize, dp: usize, max_cost: u8, out: &mut [u8]) {
+    let n = d_count.min(h - y);
+    for (x, (o, &cb)) in out.chunks_exact_mut(dp).zip(bottom_row).enumerate() {
+        let col = &top_t[x * h + y..x * h + y + n];
+        let (real, rest) = o.split_at_mut(n);
+        for (c, &t) in real.iter_mut().zip(col) {
+            *c = (cb ^ t).count_ones() as u8;
+        }
+        rest.fill(max_cost);
+    }
+}

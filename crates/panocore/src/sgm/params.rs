@@ -1,0 +1,168 @@
+//! The knobs of the matcher, with the defaults that the accuracy tests and the benchmark use.
+
+use crate::geometry::{Equirect, VerticalRig};
+use crate::{Error, Result};
+
+/// Size of the census window (odd width and height, at most 64 pixels besides the centre).
+///
+/// The window is `width` columns by `height` rows. The epipolar lines of a vertical rig are
+/// columns, so a window taller than it is wide is libSGM's 9×7 turned by 90°.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CensusWindow {
+    pub width: usize,
+    pub height: usize,
+}
+
+impl CensusWindow {
+    /// 9 columns × 7 rows (libSGM's window).
+    pub const W9H7: Self = Self { width: 9, height: 7 };
+    /// 7 columns × 9 rows (libSGM's window turned along the vertical epipolar lines).
+    pub const W7H9: Self = Self { width: 7, height: 9 };
+    pub const W7H7: Self = Self { width: 7, height: 7 };
+    pub const W5H5: Self = Self { width: 5, height: 5 };
+
+    /// Number of bits of one census descriptor (= the largest Hamming cost).
+    pub fn bits(&self) -> usize {
+        self.width * self.height - 1
+    }
+}
+
+/// How many aggregation paths.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Paths {
+    /// Left↔right and up↔down only.
+    Four,
+    /// The four of [`Paths::Four`] and the four diagonals (Hirschmüller's usual choice).
+    Eight,
+}
+
+/// Parameters of [`super::Sgm`]. `SgmParams::default()` is what the tests and the benchmark use,
+/// except for `num_disparities`, which depends on the image size and rig (see
+/// [`SgmParams::disparities_for_min_depth`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SgmParams {
+    /// Census window. Default 9 columns × 7 rows.
+    pub census: CensusWindow,
+    /// Number of disparity candidates `D`: rows `0..D` are searched (OpenCV's `numDisparities`).
+    /// Must satisfy `1 ≤ D < H`. Default 64.
+    pub num_disparities: usize,
+    /// Penalty for a disparity change of one row between neighbours along a path. Default 10.
+    pub p1: u16,
+    /// Base penalty for larger disparity changes. Along a path step whose bottom-image intensities
+    /// differ by `ΔI`, the penalty used is `max(P1 + 1, P2 · k / (k + ΔI))` with
+    /// `k = p2_intensity_scale` (so edges, where depth jumps are likely, are cheaper to cross).
+    /// Default 120 (libSGM's P2 for a 9×7 census).
+    pub p2: u16,
+    /// `k` of the adaptive P2 above; `0` switches adaptivity off (constant P2). Default 32.
+    pub p2_intensity_scale: u16,
+    /// Uniqueness ratio in percent (OpenCV's `uniquenessRatio`): a pixel is kept only if every
+    /// disparity more than one row away from the best costs at least `best · 100 / (100 − u)`.
+    /// Default 10.
+    pub uniqueness_pct: u8,
+    /// Aggregation paths. Default [`Paths::Eight`].
+    pub paths: Paths,
+    /// 3×3 median filter of the disparity (over valid neighbours; wraps in x). Default true.
+    pub median: bool,
+    /// Bottom↔top consistency: a pixel whose winner `d` disagrees by more than this many rows with
+    /// the top image's winner at `(x, y + d)` is invalid. `None` disables the check. Default `Some(1)`.
+    pub consistency_tolerance_px: Option<u16>,
+    /// Rows whose |latitude| exceeds this (degrees) are invalid: near the poles the vertical
+    /// parallax `∂d/∂depth ∝ cos θ` vanishes. Default 70°.
+    pub polar_limit_deg: f64,
+    /// Parabola fit of the winner's cost and its two neighbours. Default true.
+    pub subpixel: bool,
+    /// Columns of warm-up that the two horizontal paths run before the seam, since a path around the
+    /// 360° circle has no start. `None` = a full lap (W columns). Default `None`.
+    pub seam_warmup_px: Option<usize>,
+}
+
+impl Default for SgmParams {
+    fn default() -> Self {
+        Self {
+            census: CensusWindow::W9H7,
+            num_disparities: 64,
+            p1: 10,
+            p2: 120,
+            p2_intensity_scale: 32,
+            uniqueness_pct: 10,
+            paths: Paths::Eight,
+            median: true,
+            consistency_tolerance_px: Some(1),
+            polar_limit_deg: 70.0,
+            subpixel: true,
+            seam_warmup_px: None,
+        }
+    }
+}
+
+/// The largest P2 allowed: the sum of 8 path costs, each at most `bits + P2`, must fit `u16`.
+pub const MAX_P2: u16 = 4000;
+
+impl SgmParams {
+    /// `D = max_disparity_rows + 1` for a rig whose nearest point is `min_depth_m` away.
+    pub fn disparities_for_min_depth(size: Equirect, baseline_m: f64, min_depth_m: f64) -> usize {
+        VerticalRig::new(baseline_m).max_disparity_rows(size, min_depth_m) + 1
+    }
+
+    /// Checks the parameters against an image of `size`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidInput`] naming the parameter to change.
+    pub fn validate(&self, size: Equirect) -> Result<()> {
+        let c = self.census;
+        if c.width % 2 == 0 || c.height % 2 == 0 || c.width == 0 || c.height == 0 || c.bits() > 64 || c.bits() == 0 {
+            return Err(Error::invalid(format!(
+                "census window {}×{} must have odd sides and at most 65 pixels",
+                c.width, c.height
+            )));
+        }
+        if c.width / 2 >= size.width() {
+            return Err(Error::invalid(format!("census window {} wide is too wide for width {}", c.width, size.width())));
+        }
+        if self.num_disparities == 0 || self.num_disparities >= size.height() {
+            return Err(Error::invalid(format!(
+                "number of disparities D = {} must satisfy 1 ≤ D < image height {}",
+                self.num_disparities,
+                size.height()
+            )));
+        }
+        if self.num_disparities > u16::MAX as usize {
+            return Err(Error::invalid(format!("number of disparities D = {} exceeds 65535", self.num_disparities)));
+        }
+        if self.p1 == 0 || self.p2 <= self.p1 || self.p2 > MAX_P2 {
+            return Err(Error::invalid(format!(
+                "penalties P1 = {}, P2 = {} must satisfy 0 < P1 < P2 ≤ {MAX_P2}",
+                self.p1, self.p2
+            )));
+        }
+        if self.uniqueness_pct >= 100 {
+            return Err(Error::invalid(format!("uniqueness ratio {} % must be below 100", self.uniqueness_pct)));
+        }
+        if !(0.0..=90.0).contains(&self.polar_limit_deg) {
+            return Err(Error::invalid(format!("polar limit {}° must be within 0..=90", self.polar_limit_deg)));
+        }
+        if let Some(k) = self.seam_warmup_px
+            && k > size.width()
+        {
+            return Err(Error::invalid(format!("seam warm-up {k} px exceeds the width {}", size.width())));
+        }
+        Ok(())
+    }
+
+    /// Warm-up columns for an image `width` wide.
+    pub(crate) fn warmup(&self, width: usize) -> usize {
+        self.seam_warmup_px.unwrap_or(width).min(width)
+    }
+
+    /// The adaptive P2 for every intensity difference `0..=255` (see [`SgmParams::p2`]).
+    pub(crate) fn p2_table(&self) -> [u16; 256] {
+        let mut t = [self.p2; 256];
+        if self.p2_intensity_scale > 0 {
+            let k = self.p2_intensity_scale as u32;
+            for (di, v) in t.iter_mut().enumerate() {
+                *v = ((self.p2 as u32 * k / (k + di as u32)) as u16).max(self.p1 + 1);
+            }
+        }
+        t
+    }
+}

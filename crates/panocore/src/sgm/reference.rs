@@ -1,0 +1,283 @@
+//! A plain, obviously-correct implementation of every stage, written for reading rather than speed:
+//! whole volumes, one direction at a time, no SIMD, no threads. The fast stages are tested to equal
+//! these bit for bit on random, odd-sized inputs.
+//!
+//! Volumes are row-major `[y][x][d]` with exactly `D` entries per pixel.
+
+use std::f64::consts::PI;
+
+use super::params::{Paths, SgmParams};
+use crate::raster::Plane;
+
+/// `(dx, dy)` of the eight paths: a path in direction `(dx, dy)` reaches pixel `p` from `p − (dx, dy)`.
+/// The first four are the [`Paths::Four`] set.
+pub const DIRECTIONS: [(isize, isize); 8] = [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, 1), (1, -1), (-1, -1)];
+
+fn wrap(x: isize, w: usize) -> usize {
+    x.rem_euclid(w as isize) as usize
+}
+
+/// Census descriptor of every pixel: bit `k` is set when the `k`-th window neighbour (row-major
+/// over the window, the centre skipped) is darker than the centre. Columns wrap around the seam,
+/// rows are clamped at the poles.
+pub fn census(img: &Plane<u8>, width: usize, height: usize) -> Vec<u64> {
+    let (w, h) = (img.width(), img.height());
+    let (hx, hy) = ((width / 2) as isize, (height / 2) as isize);
+    let mut out = vec![0u64; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let c = *img.get(x, y);
+            let mut k = 0;
+            let mut bits = 0u64;
+            for dy in -hy..=hy {
+                for dx in -hx..=hx {
+                    if dx == 0 && dy == 0 {
+                        continue;
+                    }
+                    let yy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
+                    let xx = wrap(x as isize + dx, w);
+                    if *img.get(xx, yy) < c {
+                        bits |= 1 << k;
+                    }
+                    k += 1;
+                }
+            }
+            out[y * w + x] = bits;
+        }
+    }
+    out
+}
+
+/// Matching cost `C(x, y, d)` = Hamming distance between the bottom descriptor at `(x, y)` and the
+/// top descriptor at `(x, y + d)`; `max_cost` (the descriptor's bit count) where `y + d` is outside.
+pub fn cost_volume(bottom: &[u64], top: &[u64], w: usize, h: usize, d_count: usize, max_cost: u8) -> Vec<u8> {
+    let mut out = vec![max_cost; w * h * d_count];
+    for y in 0..h {
+        for x in 0..w {
+            for d in 0..d_count {
+                if y + d < h {
+                    out[(y * w + x) * d_count + d] = (bottom[y * w + x] ^ top[(y + d) * w + x]).count_ones() as u8;
+                }
+            }
+        }
+    }
+    out
+}
+
+/// One SGM step: `L(p, d) = C(p, d) + min(L(q, d), L(q, d ± 1) + P1, min L(q) + P2) − min L(q)`.
+fn step(cost: &[u8], prev: Option<&[u16]>, p1: u16, p2: u16) -> Vec<u16> {
+    let Some(prev) = prev else {
+        return cost.iter().map(|&c| c as u16).collect();
+    };
+    let n = cost.len();
+    let m = *prev.iter().min().expect("D ≥ 1");
+    (0..n)
+        .map(|d| {
+            let mut v = prev[d];
+            if d > 0 {
+                v = v.min(prev[d - 1] + p1);
+            }
+            if d + 1 < n {
+                v = v.min(prev[d + 1] + p1);
+            }
+            v = v.min(m + p2);
+            cost[d] as u16 + v - m
+        })
+        .collect()
+}
+
+/// Aggregated costs `L_r` of one path direction `(dx, dy)`.
+///
+/// Vertical and diagonal paths start at the first row they meet (L = C there) and wrap in x.
+/// Horizontal paths go around the circle: the path in `+x` starts (L = C) at column `W − K`,
+/// runs `K` warm-up columns up to column `W − 1` without recording, then records columns
+/// `0..W` continuing the same chain across the seam; the path in `−x` mirrors this (start at
+/// column `K − 1`). `K = 0` means no warm-up (the first recorded pixel starts the path).
+pub fn aggregate_path(cost: &[u8], img: &Plane<u8>, d_count: usize, dir: (isize, isize), params: &SgmParams) -> Vec<u16> {
+    let (w, h) = (img.width(), img.height());
+    let lut = params.p2_table();
+    let p1 = params.p1;
+    let c = |x: usize, y: usize| &cost[(y * w + x) * d_count..(y * w + x + 1) * d_count];
+    let di = |a: (usize, usize), b: (usize, usize)| (*img.get(a.0, a.1) as i32 - *img.get(b.0, b.1) as i32).unsigned_abs() as usize;
+    let mut out = vec![0u16; w * h * d_count];
+    let (dx, dy) = dir;
+    if dy == 0 {
+        let k = params.warmup(w);
+        for y in 0..h {
+            // The chain of columns this path visits, warm-up first.
+            let order: Vec<usize> = if dx > 0 {
+                ((w - k)..w).chain(0..w).collect()
+            } else {
+                (0..k).rev().chain((0..w).rev()).collect()
+            };
+            let mut prev: Option<(Vec<u16>, usize)> = None;
+            for (i, &x) in order.iter().enumerate() {
+                let l = match &prev {
+                    None => step(c(x, y), None, p1, 0),
+                    Some((pl, px)) => step(c(x, y), Some(pl), p1, lut[di((x, y), (*px, y))]),
+                };
+                if i >= k {
+                    out[(y * w + x) * d_count..(y * w + x + 1) * d_count].copy_from_slice(&l);
+                }
+                prev = Some((l, x));
+            }
+        }
+    } else {
+        let rows: Vec<usize> = if dy > 0 { (0..h).collect() } else { (0..h).rev().collect() };
+        for (i, &y) in rows.iter().enumerate() {
+            for x in 0..w {
+                let l = if i == 0 {
+                    step(c(x, y), None, p1, 0)
+                } else {
+                    let (qx, qy) = (wrap(x as isize - dx, w), (y as isize - dy) as usize);
+                    let q = &out[(qy * w + qx) * d_count..(qy * w + qx + 1) * d_count];
+                    step(c(x, y), Some(q), p1, lut[di((x, y), (qx, qy))])
+                };
+                out[(y * w + x) * d_count..(y * w + x + 1) * d_count].copy_from_slice(&l);
+            }
+        }
+    }
+    out
+}
+
+/// Sum over the paths of [`aggregate_path`].
+pub fn aggregate(cost: &[u8], img: &Plane<u8>, d_count: usize, params: &SgmParams) -> Vec<u16> {
+    let n = match params.paths {
+        Paths::Four => 4,
+        Paths::Eight => 8,
+    };
+    let mut sum = vec![0u16; cost.len()];
+    for &dir in &DIRECTIONS[..n] {
+        let l = aggregate_path(cost, img, d_count, dir, params);
+        for (s, v) in sum.iter_mut().zip(l) {
+            *s = s.checked_add(v).expect("path sums fit u16 by the P2 bound");
+        }
+    }
+    sum
+}
+
+/// Winner-take-all of the bottom image.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Wta {
+    /// Integer winner (smallest cost, then smallest d).
+    pub disp_int: Vec<u16>,
+    /// Sub-pixel disparity in rows; NaN where the uniqueness test fails.
+    pub disp: Vec<f32>,
+    /// `(second − best) / second`, second = best cost more than one row from the winner; 0 if none.
+    pub margin: Vec<f32>,
+}
+
+/// Winner-take-all with uniqueness test and parabola refinement, over the candidates `d < min(D, H − y)`.
+pub fn wta(sum: &[u16], w: usize, h: usize, d_count: usize, params: &SgmParams) -> Wta {
+    let mut r = Wta { disp_int: vec![0; w * h], disp: vec![f32::NAN; w * h], margin: vec![0.0; w * h] };
+    for y in 0..h {
+        let n = d_count.min(h - y);
+        for x in 0..w {
+            let s = &sum[(y * w + x) * d_count..(y * w + x) * d_count + n];
+            let mut b = 0;
+            for d in 1..n {
+                if s[d] < s[b] {
+                    b = d;
+                }
+            }
+            let second = (0..n).filter(|d| d.abs_diff(b) > 1).map(|d| s[d]).min();
+            let i = y * w + x;
+            r.disp_int[i] = b as u16;
+            let best = s[b] as u32;
+            let unique = match second {
+                None => true,
+                Some(sc) => sc as u32 * (100 - params.uniqueness_pct as u32) >= best * 100,
+            };
+            r.margin[i] = match second {
+                Some(sc) if sc > 0 => (sc as f32 - best as f32) / sc as f32,
+                _ => 0.0,
+            };
+            if unique {
+                r.disp[i] = subpixel(s, b, params.subpixel);
+            }
+        }
+    }
+    r
+}
+
+/// Parabola through the winner and its two neighbours (where both exist).
+pub(crate) fn subpixel(s: &[u16], b: usize, enabled: bool) -> f32 {
+    if !enabled || b == 0 || b + 1 >= s.len() {
+        return b as f32;
+    }
+    let (l, c, r) = (s[b - 1] as i32, s[b] as i32, s[b + 1] as i32);
+    let denom = (l + r - 2 * c).max(1);
+    b as f32 + (l - r) as f32 / (2 * denom) as f32
+}
+
+/// Winner of the top image from the same volume: top pixel `(x, yt)` with candidate `d` is bottom
+/// pixel `(x, yt − d)`.
+pub fn top_wta(sum: &[u16], w: usize, h: usize, d_count: usize) -> Vec<u16> {
+    let mut out = vec![0u16; w * h];
+    for yt in 0..h {
+        for x in 0..w {
+            let mut best = (u16::MAX, 0usize);
+            for d in 0..d_count.min(yt + 1) {
+                let y = yt - d;
+                let c = sum[(y * w + x) * d_count + d];
+                if c < best.0 {
+                    best = (c, d);
+                }
+            }
+            out[yt * w + x] = best.1 as u16;
+        }
+    }
+    out
+}
+
+/// Bottom↔top consistency: sets `disp` to NaN where `|d − d_top(x, y + d)| > tolerance`; returns
+/// that difference per pixel (0 where `disp` is NaN).
+pub fn consistency(wta: &mut Wta, top: &[u16], w: usize, h: usize, tolerance: u16) -> Vec<u16> {
+    let mut diff = vec![0u16; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if wta.disp[i].is_nan() {
+                continue;
+            }
+            let d = wta.disp_int[i];
+            let dt = top[(y + d as usize) * w + x];
+            diff[i] = d.abs_diff(dt);
+            if diff[i] > tolerance {
+                wta.disp[i] = f32::NAN;
+            }
+        }
+    }
+    diff
+}
+
+/// 3×3 median over the valid (non-NaN) pixels of the window (columns wrap, rows outside the image
+/// are skipped); the upper median for an even count. NaN pixels stay NaN.
+pub fn median(disp: &[f32], w: usize, h: usize) -> Vec<f32> {
+    let mut out = vec![f32::NAN; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            if disp[y * w + x].is_nan() {
+                continue;
+            }
+            let mut v = Vec::new();
+            for yy in y.saturating_sub(1)..(y + 2).min(h) {
+                for dx in -1..=1 {
+                    let d = disp[yy * w + wrap(x as isize + dx, w)];
+                    if !d.is_nan() {
+                        v.push(d);
+                    }
+                }
+            }
+            v.sort_by(f32::total_cmp);
+            out[y * w + x] = v[v.len() / 2];
+        }
+    }
+    out
+}
+
+/// Rows inside the polar limit (`|latitude| ≤ limit`).
+pub fn row_is_polar(y: usize, h: usize, polar_limit_deg: f64) -> bool {
+    let lat = PI / 2.0 - (y as f64 + 0.5) * PI / h as f64;
+    lat.abs() > polar_limit_deg.to_radians()
+}

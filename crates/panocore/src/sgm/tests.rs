@@ -1,0 +1,417 @@
+//! Fast stages against [`super::reference`], bit for bit, on random odd-sized inputs and every
+//! instruction-set level this CPU has; accuracy and seam behaviour on an analytic room.
+
+use std::f64::consts::PI;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::aggregate::{Frame, Phase, SweepState, sweep};
+use super::reference as r;
+use super::*;
+use crate::geometry::Equirect;
+
+fn pool(n: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap()
+}
+
+/// A random pair with some structure: the top image is the bottom one shifted down by a
+/// smoothly varying number of rows, plus noise, so matching finds real minima.
+fn random_pair(w: usize, h: usize, seed: u64) -> (Plane<u8>, Plane<u8>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let bottom: Vec<u8> = (0..w * h).map(|_| rng.random()).collect();
+    let mut top = vec![0u8; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let s = (3.0 + 2.0 * (x as f64 * 0.3).sin()) as usize;
+            let src = y.saturating_sub(s);
+            let n: i16 = rng.random_range(-6..=6);
+            top[y * w + x] = (bottom[src * w + x] as i16 + n).clamp(0, 255) as u8;
+        }
+    }
+    (Plane::from_vec(w, h, top), Plane::from_vec(w, h, bottom))
+}
+
+#[test]
+fn census_matches_reference() {
+    let p = pool(2);
+    for (h, win, seed) in [(13, CensusWindow::W9H7, 1), (9, CensusWindow::W7H9, 2), (7, CensusWindow::W5H5, 3), (5, CensusWindow::W7H7, 4)] {
+        let w = 2 * h;
+        let (_, img) = random_pair(w, h, seed);
+        let want = r::census(&img, win.width, win.height);
+        for isa in Isa::available() {
+            let mut got = vec![0u64; w * h];
+            census::census(isa, &p, img.data(), w, h, win, &mut got);
+            assert_eq!(got, want, "{isa:?} {win:?} {w}×{h}");
+        }
+        let mut t = vec![0u64; w * h];
+        census::transpose(&p, &want, w, h, &mut t);
+        for y in 0..h {
+            for x in 0..w {
+                assert_eq!(t[x * h + y], want[y * w + x]);
+            }
+        }
+    }
+}
+
+#[test]
+fn cost_rows_match_reference() {
+    let p = pool(2);
+    let (h, d) = (11, 7);
+    let w = 2 * h;
+    let (top, bottom) = random_pair(w, h, 5);
+    let bc = r::census(&bottom, 9, 7);
+    let tc = r::census(&top, 9, 7);
+    let want = r::cost_volume(&bc, &tc, w, h, d, 62);
+    let mut tt = vec![0u64; w * h];
+    census::transpose(&p, &tc, w, h, &mut tt);
+    let dp = 16;
+    let mut row = vec![0u8; w * dp];
+    for y in 0..h {
+        cost::cost_row(&bc[y * w..(y + 1) * w], &tt, h, y, d, dp, 62, &mut row);
+        for x in 0..w {
+            assert_eq!(&row[x * dp..x * dp + d], &want[(y * w + x) * d..(y * w + x + 1) * d], "({x}, {y})");
+        }
+    }
+}
+
+/// The two fast sweeps run over the whole image in store mode, summed, against the reference sum.
+fn fast_aggregate(isa: Isa, top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams) -> Vec<u16> {
+    let p = pool(1);
+    let (w, h, d) = (bottom.width(), bottom.height(), params.num_disparities);
+    let dp = d.div_ceil(16) * 16;
+    let mut bc = vec![0; w * h];
+    let mut tc = vec![0; w * h];
+    let mut tt = vec![0; w * h];
+    census::census(isa, &p, bottom.data(), w, h, params.census, &mut bc);
+    census::census(isa, &p, top.data(), w, h, params.census, &mut tc);
+    census::transpose(&p, &tc, w, h, &mut tt);
+    let lut = params.p2_table();
+    let p1l: Vec<u16> = (0..dp).map(|i| if i == 0 { u16::MAX } else { params.p1 }).collect();
+    let p1r: Vec<u16> = (0..dp).map(|i| if i + 1 >= d { u16::MAX } else { params.p1 }).collect();
+    let padmask: Vec<u16> = (0..dp).map(|i| if i >= d { u16::MAX } else { 0 }).collect();
+    let f = Frame {
+        w,
+        h,
+        d,
+        dp,
+        img: bottom.data(),
+        bcen: &bc,
+        tcen_t: &tt,
+        max_cost: params.census.bits() as u8,
+        p1l: &p1l,
+        p1r: &p1r,
+        padmask: &padmask,
+        lut: &lut,
+        diag: params.paths == Paths::Eight,
+        warmup: params.warmup(w),
+        uniqueness_pct: params.uniqueness_pct,
+        subpixel: params.subpixel,
+    };
+    let mut fwd = vec![0u16; w * h * dp];
+    let mut bwd = vec![0u16; w * h * dp];
+    let mut st = SweepState::default();
+    st.start(w, d, dp);
+    sweep(isa, &f, &mut st, 0..h, true, &mut Phase::Store { vol: &mut fwd });
+    st.start(w, d, dp);
+    sweep(isa, &f, &mut st, 0..h, false, &mut Phase::Store { vol: &mut bwd });
+    let mut out = vec![0u16; w * h * d];
+    for px in 0..w * h {
+        for k in 0..d {
+            out[px * d + k] = fwd[px * dp + k] + bwd[px * dp + k];
+        }
+    }
+    out
+}
+
+#[test]
+fn aggregation_matches_reference() {
+    let cases = [
+        (15, 7, Paths::Eight, None, 32),
+        (17, 16, Paths::Eight, Some(5), 0),
+        (13, 12, Paths::Four, Some(0), 16),
+        (21, 17, Paths::Eight, Some(3), 8),
+        (9, 1, Paths::Eight, None, 32),
+    ];
+    for (i, &(h, d, paths, warm, k)) in cases.iter().enumerate() {
+        let w = 2 * h;
+        let (top, bottom) = random_pair(w, h, 10 + i as u64);
+        let params = SgmParams { num_disparities: d, paths, seam_warmup_px: warm, p2_intensity_scale: k, ..SgmParams::default() };
+        let bc = r::census(&bottom, 9, 7);
+        let tc = r::census(&top, 9, 7);
+        let cost = r::cost_volume(&bc, &tc, w, h, d, 62);
+        let want = r::aggregate(&cost, &bottom, d, &params);
+        for isa in Isa::available() {
+            let got = fast_aggregate(isa, &top, &bottom, &params);
+            assert!(got == want, "{isa:?} case {i}: first difference at {:?}", got.iter().zip(&want).position(|(a, b)| a != b));
+        }
+    }
+}
+
+/// The reference pipeline end to end: census → cost → aggregate → WTA → top WTA → consistency →
+/// polar rows → median → outputs.
+struct RefRun {
+    wta: r::Wta,
+    top: Vec<u16>,
+    out: SgmOutput,
+}
+
+fn reference_run(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, baseline_m: f64) -> RefRun {
+    let (w, h, d) = (bottom.width(), bottom.height(), params.num_disparities);
+    let bits = params.census.bits();
+    let bc = r::census(bottom, params.census.width, params.census.height);
+    let tc = r::census(top, params.census.width, params.census.height);
+    let cost = r::cost_volume(&bc, &tc, w, h, d, bits as u8);
+    let sum = r::aggregate(&cost, bottom, d, params);
+    let mut wta = r::wta(&sum, w, h, d, params);
+    let wta_raw = wta.clone();
+    let topd = r::top_wta(&sum, w, h, d);
+    let diff = match params.consistency_tolerance_px {
+        Some(t) => r::consistency(&mut wta, &topd, w, h, t),
+        None => vec![0; w * h],
+    };
+    for y in (0..h).filter(|&y| r::row_is_polar(y, h, params.polar_limit_deg)) {
+        wta.disp[y * w..(y + 1) * w].fill(f32::NAN);
+    }
+    let disp = if params.median { r::median(&wta.disp, w, h) } else { wta.disp.clone() };
+    let out = outputs(&pool(1), Equirect::new(w, h).unwrap(), baseline_m, &disp, &wta.margin, &diff, params.consistency_tolerance_px);
+    RefRun { wta: wta_raw, top: topd, out }
+}
+
+fn same_f32(a: &[f32], b: &[f32]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan()))
+}
+
+#[test]
+fn pipeline_matches_reference() {
+    let cases = [
+        (23, 9, SgmParams::default()),
+        (19, 16, SgmParams { paths: Paths::Four, median: false, uniqueness_pct: 0, ..SgmParams::default() }),
+        (25, 11, SgmParams { census: CensusWindow::W5H5, consistency_tolerance_px: None, polar_limit_deg: 90.0, ..SgmParams::default() }),
+        (17, 5, SgmParams { seam_warmup_px: Some(7), subpixel: false, consistency_tolerance_px: Some(0), ..SgmParams::default() }),
+    ];
+    for (i, (h, d, params)) in cases.into_iter().enumerate() {
+        let w = 2 * h;
+        let params = SgmParams { num_disparities: d, ..params };
+        let (top, bottom) = random_pair(w, h, 40 + i as u64);
+        let want = reference_run(&top, &bottom, &params, 0.26);
+        for isa in Isa::available() {
+            for threads in [1, 2, 3] {
+                let mut sgm = Sgm::new(params.clone()).with_isa(isa);
+                let got = sgm.compute(&pool(threads), &top, &bottom, 0.26).unwrap();
+                let ws = sgm.workspace();
+                assert_eq!(&ws.disp_int[..w * h], &want.wta.disp_int[..], "{isa:?} case {i}: integer WTA");
+                assert!(same_f32(&ws.margin[..w * h], &want.wta.margin), "{isa:?} case {i}: margin");
+                let topd = consistency::top_disparities(&ws.top_a[..w * h], &ws.top_b[..w * h]);
+                assert_eq!(topd, want.top, "{isa:?} case {i}: top WTA");
+                assert!(same_f32(got.disparity_rad.data(), want.out.disparity_rad.data()), "{isa:?} case {i} disparity");
+                assert!(same_f32(got.depth_m.data(), want.out.depth_m.data()), "{isa:?} case {i} depth");
+                assert!(same_f32(got.confidence.data(), want.out.confidence.data()), "{isa:?} case {i} confidence");
+                assert_eq!(got.valid, want.out.valid, "{isa:?} case {i} valid");
+                assert!(got.valid.data().iter().any(|&v| v), "case {i}: something must match");
+                // A second call on the same workspace gives the same result.
+                let again = sgm.compute(&pool(threads), &top, &bottom, 0.26).unwrap();
+                assert!(same_f32(again.depth_m.data(), got.depth_m.data()));
+            }
+        }
+    }
+}
+
+/// A textured cylindrical room (radius 2.6 m, floor 1.3 m below and ceiling 1.5 m above the bottom
+/// camera), seen by both cameras; everything computed per pixel by exact ray geometry.
+pub(crate) struct AnalyticRoom {
+    pub radius: f64,
+    pub floor_z: f64,
+    pub ceiling_z: f64,
+    pub seed: u64,
+}
+
+fn hash(ix: i64, iy: i64, seed: u64) -> f64 {
+    let mut z = (ix as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (iy as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F) ^ seed;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+}
+
+fn value_noise(u: f64, v: f64, seed: u64) -> f64 {
+    let (fu, fv) = (u.floor(), v.floor());
+    let (tu, tv) = (u - fu, v - fv);
+    let (iu, iv) = (fu as i64, fv as i64);
+    let s = |a: f64| a * a * (3.0 - 2.0 * a);
+    let (su, sv) = (s(tu), s(tv));
+    let a = hash(iu, iv, seed) * (1.0 - su) + hash(iu + 1, iv, seed) * su;
+    let b = hash(iu, iv + 1, seed) * (1.0 - su) + hash(iu + 1, iv + 1, seed) * su;
+    a * (1.0 - sv) + b * sv
+}
+
+impl AnalyticRoom {
+    pub fn new(seed: u64) -> Self {
+        Self { radius: 2.6, floor_z: -1.3, ceiling_z: 1.5, seed }
+    }
+
+    /// Distance along the unit ray `v` from `(0, 0, oz)` to the room's surface, and the texture there.
+    fn hit(&self, oz: f64, v: [f64; 3]) -> (f64, f64) {
+        let horizontal = v[0].hypot(v[1]);
+        let mut t = if horizontal > 1e-12 { self.radius / horizontal } else { f64::INFINITY };
+        let z = oz + t * v[2];
+        let (u, w, seed) = if z > self.ceiling_z || z < self.floor_z {
+            let zp = if z > self.ceiling_z { self.ceiling_z } else { self.floor_z };
+            t = (zp - oz) / v[2];
+            (t * v[0], t * v[1], self.seed ^ if zp > 0.0 { 1 } else { 2 })
+        } else {
+            (self.radius * v[1].atan2(v[0]), z, self.seed)
+        };
+        let tex = 0.6 * value_noise(u / 0.035, w / 0.035, seed) + 0.4 * value_noise(u / 0.2, w / 0.2, seed ^ 7);
+        (t, tex)
+    }
+
+    /// Colour of a camera at height `oz` (3×3 supersampled) as grey, and the depth of the centres.
+    pub fn render(&self, size: Equirect, oz: f64) -> (Plane<u8>, Plane<f32>) {
+        let (w, h) = (size.width(), size.height());
+        let mut img = vec![0u8; w * h];
+        let mut depth = vec![0f32; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = 0.0;
+                for sy in 0..3 {
+                    for sx in 0..3 {
+                        let v = size.ray(x as f64 + (sx as f64 - 1.0) / 3.0, y as f64 + (sy as f64 - 1.0) / 3.0);
+                        acc += self.hit(oz, v).1;
+                    }
+                }
+                img[y * w + x] = (acc / 9.0 * 255.0).round().clamp(0.0, 255.0) as u8;
+                depth[y * w + x] = self.hit(oz, size.ray(x as f64, y as f64)).0 as f32;
+            }
+        }
+        (Plane::from_vec(w, h, img), Plane::from_vec(w, h, depth))
+    }
+}
+
+/// Abs Rel, valid fraction of the non-polar pixels, and the fraction of valid pixels off by more
+/// than one row.
+fn score(out: &SgmOutput, gt: &Plane<f32>, baseline_m: f64, polar_limit_deg: f64) -> (f64, f64, f64) {
+    let (w, h) = (gt.width(), gt.height());
+    let size = Equirect::new(w, h).unwrap();
+    let rig = crate::geometry::VerticalRig::new(baseline_m);
+    let (mut absrel, mut n, mut bad, mut nonpolar) = (0.0, 0usize, 0usize, 0usize);
+    for y in 0..h {
+        if r::row_is_polar(y, h, polar_limit_deg) {
+            continue;
+        }
+        let lat = size.latitude(y as f64);
+        for x in 0..w {
+            nonpolar += 1;
+            if !*out.valid.get(x, y) {
+                continue;
+            }
+            let g = *gt.get(x, y) as f64;
+            let z = *out.depth_m.get(x, y) as f64;
+            absrel += (z - g).abs() / g;
+            n += 1;
+            let gd = size.disparity_rows(rig.disparity_from_depth(lat, g));
+            let dd = size.disparity_rows(*out.disparity_rad.get(x, y) as f64);
+            if (gd - dd).abs() > 1.0 {
+                bad += 1;
+            }
+        }
+    }
+    (absrel / n as f64, n as f64 / nonpolar as f64, bad as f64 / n as f64)
+}
+
+#[test]
+fn analytic_room_is_accurate() {
+    let size = Equirect::with_height(256);
+    let baseline = 0.26;
+    let room = AnalyticRoom::new(3);
+    let (bottom, gt) = room.render(size, 0.0);
+    let (top, _) = room.render(size, baseline);
+    let d = SgmParams::disparities_for_min_depth(size, baseline, 1.0);
+    let params = SgmParams { num_disparities: d, ..SgmParams::default() };
+    let out = Sgm::new(params.clone()).compute(&pool(2), &top, &bottom, baseline).unwrap();
+    let (absrel, valid, bad) = score(&out, &gt, baseline, params.polar_limit_deg);
+    eprintln!("analytic room 512×256 D={d}: AbsRel {absrel:.4}, valid {:.1} %, bad>1 {:.2} %", valid * 100.0, bad * 100.0);
+    assert!(absrel <= 0.03, "AbsRel {absrel}");
+    assert!(valid >= 0.65, "valid {valid}");
+    assert!(bad <= 0.05, "bad {bad}");
+    let c = out.confidence.data();
+    assert!(c.iter().all(|v| (0.0..=1.0).contains(v)));
+    assert!(out.valid.data().iter().zip(c).all(|(&v, &c)| v || c == 0.0));
+    assert!(out.depth_m.data().iter().zip(out.valid.data()).all(|(z, &v)| v == z.is_finite()));
+}
+
+fn rotate<T: Copy>(p: &Plane<T>, k: usize) -> Plane<T> {
+    let (w, h) = (p.width(), p.height());
+    let mut v = Vec::with_capacity(w * h);
+    for y in 0..h {
+        for x in 0..w {
+            v.push(*p.get((x + w - k % w) % w, y));
+        }
+    }
+    Plane::from_vec(w, h, v)
+}
+
+/// Fraction of pixels whose disparity (bits, NaN = NaN) equals the rotated result's.
+fn equivariance(params: &SgmParams, top: &Plane<u8>, bottom: &Plane<u8>, shifts: &[usize]) -> f64 {
+    let p = pool(2);
+    let mut sgm = Sgm::new(params.clone());
+    let base = sgm.compute(&p, top, bottom, 0.26).unwrap();
+    let (mut same, mut all) = (0usize, 0usize);
+    for &k in shifts {
+        let out = sgm.compute(&p, &rotate(top, k), &rotate(bottom, k), 0.26).unwrap();
+        let want = rotate(&base.disparity_rad, k);
+        for (a, b) in out.disparity_rad.data().iter().zip(want.data()) {
+            all += 1;
+            if a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()) {
+                same += 1;
+            }
+        }
+    }
+    same as f64 / all as f64
+}
+
+#[test]
+fn rotation_equivariance_across_the_seam() {
+    let size = Equirect::with_height(96);
+    let room = AnalyticRoom::new(11);
+    let (bottom, _) = room.render(size, 0.0);
+    let (top, _) = room.render(size, 0.26);
+    let shifts = [1, 37, 96, 191];
+    // Full warm-up lap (default): the horizontal chains forget their start within the lap.
+    let full = equivariance(&SgmParams { num_disparities: 24, ..SgmParams::default() }, &top, &bottom, &shifts);
+    eprintln!("rotation equivariance, full warm-up lap: {:.5}", full);
+    assert_eq!(full, 1.0, "a full warm-up lap should make rotation exact");
+    // No warm-up: an artificial border at column 0 — visibly not equivariant (the test can fail).
+    let none = equivariance(&SgmParams { num_disparities: 24, seam_warmup_px: Some(0), ..SgmParams::default() }, &top, &bottom, &shifts);
+    eprintln!("rotation equivariance, no warm-up: {:.5}", none);
+    assert!(none < 1.0);
+}
+
+#[test]
+fn bad_inputs_are_errors() {
+    let p = pool(1);
+    let mut sgm = Sgm::new(SgmParams { num_disparities: 8, ..SgmParams::default() });
+    let a = Plane::filled(32, 16, 0u8);
+    let b = Plane::filled(30, 15, 0u8);
+    let msg = sgm.compute(&p, &a, &b, 0.26).unwrap_err().to_string();
+    assert!(msg.contains("same size"), "{msg}");
+    let c = Plane::filled(30, 16, 0u8);
+    assert!(matches!(sgm.compute(&p, &c, &c, 0.26), Err(Error::Geometry(_))));
+    let z = Plane::filled(0, 0, 0u8);
+    assert!(sgm.compute(&p, &z, &z, 0.26).is_err());
+    let mut big_d = Sgm::new(SgmParams { num_disparities: 16, ..SgmParams::default() });
+    let msg = big_d.compute(&p, &a, &a, 0.26).unwrap_err().to_string();
+    assert!(msg.contains("D = 16"), "{msg}");
+    assert!(sgm.compute(&p, &a, &a, 0.0).is_err());
+    assert!(sgm.compute(&p, &a, &a, f64::NAN).is_err());
+    let mut bad = Sgm::new(SgmParams { p2: 5, ..SgmParams::default() });
+    assert!(bad.compute(&p, &a, &a, 0.26).is_err());
+}
+
+#[test]
+fn luma_matches_opencv_weights() {
+    let img = RgbImage::from_fn(2, 1, |x, _| if x == 0 { image::Rgb([255, 0, 0]) } else { image::Rgb([10, 200, 30]) });
+    let l = luma(&img);
+    // (255·4899 + 8192) >> 14 = 76; (10·4899 + 200·9617 + 30·1868 + 8192) >> 14 = 124 (as cv2.cvtColor).
+    assert_eq!(l.data(), &[76, 124]);
+    let _ = PI;
+}
