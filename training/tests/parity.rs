@@ -5,10 +5,12 @@
 //! Needs the ONNX Runtime library (`scripts/fetch-onnxruntime.sh`; `.cargo/config.toml` points
 //! `ORT_DYLIB_PATH` at it for `cargo test`).
 //!
-//! The latency benchmark is `#[ignore]`d: `cargo test -p panodepth-train --release --test
+//! The latency benchmark is `#[ignore]`d (ORT does the work, so the test profile is enough):
+//! `cargo test -p panodepth-train --test
 //! parity -- --ignored --nocapture ort_latency`.
 
 use std::collections::HashMap;
+use std::sync::OnceLock;
 use std::time::Instant;
 
 use burn::config::Config;
@@ -52,9 +54,14 @@ fn onnx_bytes(net: &PadeNet, config: &PadeNetConfig, options: &ExportOptions) ->
     export::to_onnx(net, config, options).unwrap().encode_to_vec()
 }
 
+/// ONNX Runtime allows one environment per process: the tests share it.
+fn environment() -> &'static ort::environment::Environment {
+    static ENV: OnceLock<ort::environment::Environment> = OnceLock::new();
+    ENV.get_or_init(|| ort::init().build().expect("ONNX Runtime (run scripts/fetch-onnxruntime.sh)"))
+}
+
 fn session(bytes: &[u8], threads: usize) -> Session {
-    let env = ort::init().build().expect("ONNX Runtime (run scripts/fetch-onnxruntime.sh)");
-    Session::builder(&env)
+    Session::builder(environment())
         .unwrap()
         .with_intra_threads(threads)
         .unwrap()
@@ -229,7 +236,7 @@ fn parity_detects_swapped_dilation_axes() {
 
 /// ONNX Runtime CPU latency at the native 512×256, batch 1, 2 intra-op threads.
 #[test]
-#[ignore = "benchmark: run with --release -- --ignored --nocapture"]
+#[ignore = "benchmark: run with -- --ignored --nocapture"]
 fn ort_latency() {
     for (name, config) in [("lite", PadeNetConfig::lite()), ("full", PadeNetConfig::full())] {
         let net = build(&config, 26);
