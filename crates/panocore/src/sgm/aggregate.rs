@@ -148,23 +148,76 @@ fn sweep_body(f: &Frame<'_>, st: &mut SweepState, rows: Range<usize>, forward: b
     }
 }
 
+/// Lanes of one chunk: the kernels work on fixed-size arrays of this many `u16`, which LLVM turns
+/// into single vector instructions (one `ymm`; `dp` is a multiple of it).
+pub(crate) const LANES: usize = 16;
+
+#[inline(always)]
+fn chunk<T: Copy>(s: &[T], i: usize) -> &[T; LANES] {
+    s[i..i + LANES].try_into().expect("chunk in range")
+}
+
+#[inline(always)]
+fn chunk_mut<T>(s: &mut [T], i: usize) -> &mut [T; LANES] {
+    (&mut s[i..i + LANES]).try_into().expect("chunk in range")
+}
+
 /// One SGM step: `L(p, d) = C(p, d) + min(L(q, d), L(q, d ± 1) + P1, min L(q) + P2) − min L(q)`.
 /// `prev` is `L(q)` with one extra lane on each side (`prev[1 + d]` is `d`). Returns `min L(p)`.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn step(c: &[u8], prev: &[u16], p1l: &[u16], p1r: &[u16], pad: &[u16], prev_min: u16, p2: u16, out: &mut [u16]) -> u16 {
     let n = out.len();
-    let (c, pl, pc, pr) = (&c[..n], &prev[..n], &prev[1..n + 1], &prev[2..n + 2]);
-    let (p1l, p1r, pad) = (&p1l[..n], &p1r[..n], &pad[..n]);
     let cap = prev_min.saturating_add(p2);
-    let mut m = u16::MAX;
-    for d in 0..n {
-        let v = pc[d].min(pl[d].saturating_add(p1l[d])).min(pr[d].saturating_add(p1r[d])).min(cap);
-        let l = (c[d] as u16).saturating_add(v).saturating_sub(prev_min);
-        out[d] = l;
-        m = m.min(l | pad[d]);
+    let mut m = [u16::MAX; LANES];
+    for k in (0..n).step_by(LANES) {
+        let (cc, pl, pc, pr) = (chunk(c, k), chunk(prev, k), chunk(prev, k + 1), chunk(prev, k + 2));
+        let (a, b, pd) = (chunk(p1l, k), chunk(p1r, k), chunk(pad, k));
+        let o = chunk_mut(out, k);
+        for j in 0..LANES {
+            let v = pc[j].min(pl[j].saturating_add(a[j])).min(pr[j].saturating_add(b[j])).min(cap);
+            let l = (cc[j] as u16).saturating_add(v).saturating_sub(prev_min);
+            o[j] = l;
+            m[j] = m[j].min(l | pd[j]);
+        }
     }
-    m
+    m.iter().fold(u16::MAX, |a, &b| a.min(b))
+}
+
+/// `s = a + b + c + d` (saturating), chunk by chunk.
+#[inline(always)]
+fn sum4(s: &mut [u16], a: &[u16], b: &[u16], c: &[u16], d: &[u16]) {
+    for k in (0..s.len()).step_by(LANES) {
+        let (a, b, c, d) = (chunk(a, k), chunk(b, k), chunk(c, k), chunk(d, k));
+        let o = chunk_mut(s, k);
+        for j in 0..LANES {
+            o[j] = a[j].saturating_add(b[j]).saturating_add(c[j]).saturating_add(d[j]);
+        }
+    }
+}
+
+/// `s = a + b` (saturating).
+#[inline(always)]
+fn sum2(s: &mut [u16], a: &[u16], b: &[u16]) {
+    for k in (0..s.len()).step_by(LANES) {
+        let (a, b) = (chunk(a, k), chunk(b, k));
+        let o = chunk_mut(s, k);
+        for j in 0..LANES {
+            o[j] = a[j].saturating_add(b[j]);
+        }
+    }
+}
+
+/// `s += a` (saturating).
+#[inline(always)]
+fn add_into(s: &mut [u16], a: &[u16]) {
+    for k in (0..s.len()).step_by(LANES) {
+        let a = chunk(a, k);
+        let o = chunk_mut(s, k);
+        for j in 0..LANES {
+            o[j] = o[j].saturating_add(a[j]);
+        }
+    }
 }
 
 #[inline(always)]
@@ -228,14 +281,9 @@ fn row(f: &Frame<'_>, st: &mut SweepState, y: usize, r0: usize, forward: bool, p
             cmin1[x] = step(c, &prev1[xl * dp..xl * dp + dp + 2], p1l, p1r, pad, pmin1[xl], pa, &mut cur1[o..o + dp]);
             let pb = f.lut[absdiff(img[x], pimg[xr])];
             cmin2[x] = step(c, &prev2[xr * dp..xr * dp + dp + 2], p1l, p1r, pad, pmin2[xr], pb, &mut cur2[o..o + dp]);
-            let (l1, l2) = (&cur1[o..o + dp], &cur2[o..o + dp]);
-            for d in 0..dp {
-                s[d] = lh[d].saturating_add(l0[d]).saturating_add(l1[d]).saturating_add(l2[d]);
-            }
+            sum4(s, lh, l0, &cur1[o..o + dp], &cur2[o..o + dp]);
         } else {
-            for d in 0..dp {
-                s[d] = lh[d].saturating_add(l0[d]);
-            }
+            sum2(s, lh, l0);
         }
 
         match phase {
@@ -245,11 +293,9 @@ fn row(f: &Frame<'_>, st: &mut SweepState, y: usize, r0: usize, forward: bool, p
             }
             Phase::Finish { vol, disp_int, disp, margin, .. } => {
                 let base = ((y - r0) * w + x) * dp;
-                for (a, &b) in s.iter_mut().zip(&vol[base..base + dp]) {
-                    *a = a.saturating_add(b);
-                }
+                add_into(s, &vol[base..base + dp]);
                 let n = f.d.min(h - y);
-                let win = wta_pixel(&s[..n], f.uniqueness_pct, f.subpixel);
+                let win = wta_pixel(s, n, f.uniqueness_pct, f.subpixel);
                 let i = (y - r0) * w + x;
                 disp_int[i] = win.d;
                 disp[i] = win.disp;

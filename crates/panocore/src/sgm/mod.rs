@@ -10,7 +10,7 @@
 //! | aggregation | `aggregate.rs` | 8 (or 4) paths, P1 and intensity-adaptive P2, horizontal paths wrap the seam after a warm-up lap |
 //! | winner-take-all | `wta.rs` | smallest cost, uniqueness ratio, parabola sub-pixel; top winners for the consistency check |
 //! | consistency | `consistency.rs` | bottom↔top check from the same volume |
-//! | median | `median.rs` | 3×3 over valid pixels, wrapping in x |
+//! | median | `median.rs` | 3×3 of valid pixels (invalid neighbours count as the centre), wrapping in x |
 //! | output | here | rows → radians, exact triangulation, confidence, validity (polar rows out) |
 //!
 //! [`reference`] holds a plain implementation of every stage that the fast one is tested against.
@@ -252,7 +252,7 @@ impl Sgm {
 
         let t = Instant::now();
         let disp: &[f32] = if p.median {
-            median::median(pool, &ws.disp[..w * h], w, h, &mut ws.filtered);
+            median::median(isa, pool, &ws.disp[..w * h], w, h, &mut ws.filtered);
             &ws.filtered[..w * h]
         } else {
             &ws.disp[..w * h]

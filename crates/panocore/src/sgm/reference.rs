@@ -251,26 +251,26 @@ pub fn consistency(wta: &mut Wta, top: &[u16], w: usize, h: usize, tolerance: u1
     diff
 }
 
-/// 3×3 median over the valid (non-NaN) pixels of the window (columns wrap, rows outside the image
-/// are skipped); the upper median for an even count. NaN pixels stay NaN.
+/// 3×3 median of the valid pixels (columns wrap); inside the window an invalid (NaN) neighbour
+/// or one beyond the top/bottom row counts as the centre's value. NaN pixels stay NaN.
 pub fn median(disp: &[f32], w: usize, h: usize) -> Vec<f32> {
     let mut out = vec![f32::NAN; w * h];
     for y in 0..h {
         for x in 0..w {
-            if disp[y * w + x].is_nan() {
+            let c = disp[y * w + x];
+            if c.is_nan() {
                 continue;
             }
             let mut v = Vec::new();
-            for yy in y.saturating_sub(1)..(y + 2).min(h) {
+            for dy in -1..=1 {
                 for dx in -1..=1 {
-                    let d = disp[yy * w + wrap(x as isize + dx, w)];
-                    if !d.is_nan() {
-                        v.push(d);
-                    }
+                    let yy = y as isize + dy;
+                    let d = if (0..h as isize).contains(&yy) { disp[yy as usize * w + wrap(x as isize + dx, w)] } else { f32::NAN };
+                    v.push(if d.is_nan() { c } else { d });
                 }
             }
             v.sort_by(f32::total_cmp);
-            out[y * w + x] = v[v.len() / 2];
+            out[y * w + x] = v[4];
         }
     }
     out

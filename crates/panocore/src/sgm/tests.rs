@@ -415,3 +415,46 @@ fn luma_matches_opencv_weights() {
     assert_eq!(l.data(), &[76, 124]);
     let _ = PI;
 }
+
+/// `cargo test --release -p panocore sgm::tests::timing -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn timing_1024x512_d64() {
+    let size = Equirect::with_height(512);
+    let room = AnalyticRoom::new(5);
+    let (bottom, gt) = room.render(size, 0.0);
+    let (top, _) = room.render(size, 0.26);
+    let threads: usize = std::env::var("SGM_THREADS").ok().and_then(|s| s.parse().ok()).unwrap_or(2);
+    let p = pool(threads);
+    for paths in [Paths::Eight, Paths::Four] {
+        let params = SgmParams { num_disparities: 64, paths, ..SgmParams::default() };
+        let mut sgm = Sgm::new(params.clone());
+        let mut all = Vec::new();
+        let mut out = None;
+        let cpu0 = cpu_ns();
+        for _ in 0..15 {
+            let o = sgm.compute(&p, &top, &bottom, 0.26).unwrap();
+            all.push(o.timings);
+            out = Some(o);
+        }
+        let cpu_ms = (cpu_ns() - cpu0) as f64 / 15.0 / 1e6;
+        eprintln!("  CPU time per call (all threads): {cpu_ms:.2} ms");
+        all.sort_by(|a, b| a.total_ms.total_cmp(&b.total_ms));
+        let t = all[all.len() / 2];
+        let (absrel, valid, bad) = score(out.as_ref().unwrap(), &gt, 0.26, params.polar_limit_deg);
+        eprintln!("{paths:?} {:?} threads={threads}: {t:?}\n  AbsRel {absrel:.4} valid {valid:.3} bad {bad:.4}", sgm.isa());
+    }
+}
+
+/// CPU time of all threads of this process so far (ns), from `/proc/self/task/*/schedstat`:
+/// contention from other processes does not inflate it.
+fn cpu_ns() -> u64 {
+    std::fs::read_dir("/proc/self/task")
+        .map(|d| {
+            d.flatten()
+                .filter_map(|t| std::fs::read_to_string(t.path().join("schedstat")).ok())
+                .filter_map(|s| s.split_whitespace().next().and_then(|v| v.parse::<u64>().ok()))
+                .sum()
+        })
+        .unwrap_or(0)
+}
