@@ -14,15 +14,18 @@ use anyhow::{Context, anyhow};
 pub const FETCH_SCRIPT: &str = "scripts/fetch-onnxruntime.sh";
 const LIB_NAME: &str = "libonnxruntime.so";
 
-/// Candidate library paths, in the order they are tried: `$ORT_DYLIB_PATH`; the project-local copy
+/// Candidate library paths, in the order they are tried: the project-local copy
 /// (`third_party/onnxruntime/lib/`) relative to the working directory and to the executable's
 /// ancestors (so `target/release/panodepth` finds the repo's copy); `lib/` and the folder beside the
 /// executable (the Docker image's layout).
+///
+/// An explicit `$ORT_DYLIB_PATH` is the only candidate: a user who points somewhere wants that
+/// library or an error, not a silent fallback to another copy.
 pub fn candidates() -> Vec<PathBuf> {
-    let mut out = Vec::new();
     if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
-        out.push(PathBuf::from(p));
+        return vec![PathBuf::from(p)];
     }
+    let mut out = Vec::new();
     let local = Path::new("third_party/onnxruntime/lib").join(LIB_NAME);
     out.push(local.clone());
     if let Ok(exe) = std::env::current_exe() {

@@ -1,0 +1,196 @@
+//! The inference engine and the fused pipeline against a real exported model
+//! (`tests/data/tiny-padenet.onnx`: random weights, the real export path and contract,
+//! native 128×64; made by `panodepth-train export --config tiny.json --random-init --seed 7
+//! --native-width 128 --name padenet-tiny-test --model-version 0.0.0-test`).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use image::RgbImage;
+use panocore::geometry::{Equirect, VerticalRig};
+use panocore::synth::{self, Preset};
+use panodepth::inference::{Device, Engine, EngineConfig, ExecutionProvider};
+use panodepth::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
+
+fn model() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny-padenet.onnx")
+}
+
+fn engine(sessions: usize) -> Engine {
+    Engine::load(&model(), &EngineConfig { device: Device::Auto, sessions, intra_threads: 1 }).expect("tiny model loads")
+}
+
+fn noise_image(w: u32, h: u32, seed: u32) -> RgbImage {
+    RgbImage::from_fn(w, h, |x, y| {
+        let v = (x.wrapping_mul(73856093) ^ y.wrapping_mul(19349663) ^ seed.wrapping_mul(83492791)) % 251;
+        image::Rgb([v as u8, (v * 3 % 251) as u8, (v * 7 % 251) as u8])
+    })
+}
+
+#[test]
+fn loads_the_contract_and_falls_back_to_cpu_without_a_gpu() {
+    let e = engine(1);
+    let c = e.contract();
+    assert_eq!((c.native_width, c.native_height), (128, 64));
+    assert_eq!(c.model_name, "padenet-tiny-test");
+    assert_eq!(c.model_version, "0.0.0-test");
+    assert_eq!(c.output_name, "inverse_depth");
+    // These machines have no GPU: auto must end on CPU, and say so.
+    assert_eq!(e.provider(), ExecutionProvider::Cpu);
+    e.warm_up().unwrap();
+}
+
+#[test]
+fn a_batch_equals_its_frames_run_alone() {
+    let e = engine(2);
+    let (a, b) = (noise_image(128, 64, 1), noise_image(256, 128, 2));
+    let batch = e.infer(&[&a, &b]).unwrap();
+    let alone_a = e.infer(&[&a]).unwrap().remove(0);
+    let alone_b = e.infer(&[&b]).unwrap().remove(0);
+    assert_eq!(batch.len(), 2);
+    for (x, y) in [(&batch[0], &alone_a), (&batch[1], &alone_b)] {
+        assert_eq!((x.width(), x.height()), (128, 64), "output at native size");
+        let worst = x.data().iter().zip(y.data()).map(|(p, q)| (p - q).abs()).fold(0.0f32, f32::max);
+        assert!(worst < 1e-5, "batched vs alone differ by {worst}");
+        let max_inv = e.contract().max_inverse_depth_per_m;
+        assert!(x.data().iter().all(|q| *q > 0.0 && *q < max_inv), "inverse depth out of (0, max)");
+    }
+    // Different inputs give different outputs (the network is really run).
+    assert!(batch[0].data() != batch[1].data());
+}
+
+#[test]
+fn bad_models_are_refused_with_a_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = EngineConfig::default();
+    let missing = dir.path().join("nope.onnx");
+    let err = format!("{:#}", Engine::load(&missing, &cfg).err().unwrap());
+    assert!(err.contains("nope.onnx"), "{err}");
+
+    let corrupt = dir.path().join("corrupt.onnx");
+    std::fs::write(&corrupt, b"this is not a protobuf model at all").unwrap();
+    let err = format!("{:#}", Engine::load(&corrupt, &cfg).err().unwrap());
+    assert!(err.contains("corrupt.onnx"), "{err}");
+
+    // Same graph, contract key renamed (same length, so the protobuf stays valid).
+    let mut bytes = std::fs::read(model()).unwrap();
+    let key = b"panodepth.contract_version";
+    let at = bytes.windows(key.len()).position(|w| w == key).expect("contract key present");
+    bytes[at + key.len() - 1] = b'X';
+    let renamed = dir.path().join("no-contract.onnx");
+    std::fs::write(&renamed, &bytes).unwrap();
+    let err = format!("{:#}", Engine::load(&renamed, &cfg).err().unwrap());
+    assert!(err.contains("panodepth.contract_version") && err.contains("not a panodepth model"), "{err}");
+}
+
+#[test]
+fn a_missing_runtime_names_the_fetch_script() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_panodepth"))
+        .args(["estimate", "--top", "t.png", "--bottom", "b.png", "--baseline", "0.26", "--out"])
+        .arg(dir.path())
+        .arg("--model")
+        .arg(model())
+        .current_dir(dir.path())
+        .env("ORT_DYLIB_PATH", dir.path().join("libonnxruntime.so"))
+        .output()
+        .unwrap();
+    // The images do not exist either: decoding comes first and must fail clearly.
+    assert!(!out.status.success());
+    let png = image::RgbImage::new(64, 32);
+    png.save(dir.path().join("t.png")).unwrap();
+    png.save(dir.path().join("b.png")).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_panodepth"))
+        .args(["estimate", "--top", "t.png", "--bottom", "b.png", "--baseline", "0.26", "--out", "o", "--model"])
+        .arg(model())
+        .current_dir(dir.path())
+        .env("ORT_DYLIB_PATH", dir.path().join("libonnxruntime.so"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(stderr.contains("scripts/fetch-onnxruntime.sh"), "{stderr}");
+}
+
+/// A synthetic room: top and bottom colour and the exact bottom depth.
+fn room(height: usize, seed: u64) -> (RgbImage, RgbImage, Vec<f32>) {
+    let size = Equirect::with_height(height);
+    let scene = synth::Scene::generate(Preset::Standard, seed, 0);
+    let b = Preset::Standard.default_baseline_m();
+    let bottom = synth::render_view(&scene, size, [0.0, 0.0, 0.0]);
+    let top = synth::render_view(&scene, size, VerticalRig::new(b).top_centre());
+    (top.color, bottom.color, bottom.depth.into_vec())
+}
+
+#[test]
+fn fused_mode_takes_sgm_scale_and_the_network_shape() {
+    let pipeline = Pipeline::new(engine(1), PipelineConfig { sgm_threads: 2, ..PipelineConfig::default() }).unwrap();
+    let (top, bottom, truth) = room(128, 11);
+    let rig = Rig { baseline_m: Preset::Standard.default_baseline_m(), min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
+    let fused = pipeline.estimate(&top, &bottom, &rig, Mode::Fused).unwrap();
+    let net = fused.network_depth_m.as_ref().unwrap();
+    let sgm = fused.sgm_depth_m.as_ref().unwrap();
+    let s = fused.scale.unwrap();
+    assert_eq!((fused.depth_m.width(), fused.depth_m.height()), (256, 128));
+    assert!(fused.sgm_valid_fraction > 0.3, "SGM valid on {}", fused.sgm_valid_fraction);
+    // Fused = network / scale, pixel by pixel.
+    for (f, n) in fused.depth_m.data().iter().zip(net.data()) {
+        assert!((f * s.scale - n).abs() <= 1e-4 * n.abs().max(1.0), "{f} * {} != {n}", s.scale);
+    }
+    // After fusion the median inverse depth over SGM's voting pixels equals SGM's (the rule),
+    // and SGM itself is metric: its median inverse depth is close to the truth's.
+    let mut sgm_inv: Vec<f32> = sgm.data().iter().zip(&truth).filter(|(d, _)| d.is_finite()).map(|(d, _)| 1.0 / d).collect();
+    let mut true_inv: Vec<f32> = sgm.data().iter().zip(&truth).filter(|(d, _)| d.is_finite()).map(|(_, t)| 1.0 / t).collect();
+    let (m_sgm, m_true) = (panocore::fusion::median(&mut sgm_inv), panocore::fusion::median(&mut true_inv));
+    assert!((m_sgm / m_true - 1.0).abs() < 0.05, "SGM median {m_sgm} vs truth {m_true}");
+    assert!((s.median_network_inv * s.scale / s.median_sgm_inv - 1.0).abs() < 1e-5);
+
+    let network_only = pipeline.estimate(&top, &bottom, &rig, Mode::Network).unwrap();
+    assert!(network_only.sgm_depth_m.is_none() && network_only.scale.is_none());
+    assert_eq!(network_only.depth_m.data(), net.data());
+    let sgm_only = pipeline.estimate(&top, &bottom, &rig, Mode::Sgm).unwrap();
+    assert!(sgm_only.network_depth_m.is_none());
+    let same = sgm_only.depth_m.data().iter().zip(sgm.data()).all(|(a, b)| a == b || (a.is_nan() && b.is_nan()));
+    assert!(same, "SGM mode and fused mode's SGM differ");
+}
+
+#[test]
+fn bad_pairs_are_errors() {
+    let pipeline = Pipeline::new(engine(1), PipelineConfig::default()).unwrap();
+    let rig = Rig { baseline_m: 0.26, min_depth_m: 0.5 };
+    let a = noise_image(128, 64, 1);
+    let err = pipeline.estimate(&a, &noise_image(256, 128, 1), &rig, Mode::Fused).unwrap_err().to_string();
+    assert!(err.contains("same size"), "{err}");
+    let err = pipeline.estimate(&noise_image(100, 64, 1), &noise_image(100, 64, 1), &rig, Mode::Fused).unwrap_err().to_string();
+    assert!(err.contains("width = 2 × height"), "{err}");
+    let err = pipeline.estimate(&a, &a, &Rig { baseline_m: -1.0, ..rig }, Mode::Fused).unwrap_err().to_string();
+    assert!(err.contains("baseline"), "{err}");
+    let err = pipeline.estimate(&a, &a, &Rig { min_depth_m: f64::NAN, ..rig }, Mode::Sgm).unwrap_err().to_string();
+    assert!(err.contains("minimum depth"), "{err}");
+}
+
+#[test]
+fn estimate_cli_writes_every_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let (top, bottom, _) = room(64, 5);
+    top.save(dir.path().join("top.png")).unwrap();
+    bottom.save(dir.path().join("bottom.png")).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_panodepth"))
+        .args(["estimate", "--top", "top.png", "--bottom", "bottom.png", "--baseline", "0.26", "--out", "o", "--mode", "fused"])
+        .arg("--model")
+        .arg(model())
+        .current_dir(dir.path())
+        .env("ORT_DYLIB_PATH", Path::new(env!("CARGO_MANIFEST_DIR")).join("third_party/onnxruntime/lib/libonnxruntime.so"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    for f in ["depth.npy", "network_depth.npy", "sgm_depth.npy", "confidence.npy", "depth.png", "points.ply"] {
+        let len = std::fs::metadata(dir.path().join("o").join(f)).map(|m| m.len()).unwrap_or(0);
+        assert!(len > 100, "{f} missing or empty");
+    }
+    let npy = std::fs::read(dir.path().join("o/depth.npy")).unwrap();
+    let header = String::from_utf8_lossy(&npy[..128]);
+    assert!(header.contains("'shape': (64, 128)") && header.contains("<f4"), "{header}");
+    let ply = std::fs::read(dir.path().join("o/points.ply")).unwrap();
+    assert!(ply.starts_with(b"ply\nformat binary_little_endian 1.0\nelement vertex "));
+}
