@@ -234,20 +234,40 @@ fn parity_detects_swapped_dilation_axes() {
     assert!(d > 10.0 * TOLERANCE, "swapped dilations moved scene features by only {d}");
 }
 
-/// ONNX Runtime CPU latency at the native 512×256, batch 1, 2 intra-op threads.
+/// CPU time (user + system) of this process in ms, from /proc/self/stat (Linux).
+fn process_cpu_ms() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap();
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = &stat[stat.rfind(')').unwrap() + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f[11].parse::<f64>().unwrap() + f[12].parse::<f64>().unwrap();
+    ticks * 10.0 // USER_HZ = 100 on Linux
+}
+
+/// ONNX Runtime CPU latency at the native 512×256, batch 1, 2 intra-op threads. Prints the wall
+/// time and, because a shared machine inflates wall time, the CPU time per run / 2 with
+/// spinning off (what 2 uncontended cores would take at perfect 2-thread scaling).
 #[test]
 #[ignore = "benchmark: run with -- --ignored --nocapture"]
 fn ort_latency() {
     for (name, config) in [("lite", PadeNetConfig::lite()), ("full", PadeNetConfig::full())] {
         let net = build(&config, 26);
         let bytes = onnx_bytes(&net, &config, &ExportOptions::new(name));
-        let mut s = session(&bytes, 2);
+        let mut s = Session::builder(environment())
+            .unwrap()
+            .with_intra_threads(2)
+            .unwrap()
+            .with_intra_op_spinning(false)
+            .unwrap()
+            .commit_from_memory(&bytes)
+            .unwrap();
         let dims = [1, 3, 256, 512];
         let data = pseudo_random(3 * 256 * 512, 9);
-        let runs = if name == "lite" { 30 } else { 5 };
+        let runs = if name == "lite" { 40 } else { 5 };
         for _ in 0..3 {
             run_ort(&mut s, dims, &data);
         }
+        let cpu0 = process_cpu_ms();
         let mut times: Vec<f64> = (0..runs)
             .map(|_| {
                 let t = Instant::now();
@@ -255,13 +275,16 @@ fn ort_latency() {
                 t.elapsed().as_secs_f64() * 1e3
             })
             .collect();
+        let cpu_per_run = (process_cpu_ms() - cpu0) / runs as f64;
         times.sort_by(f64::total_cmp);
         let cost = config.cost(256, 512);
         println!(
-            "ORT CPU {name}: median {:.1} ms, min {:.1} ms over {runs} runs (512x256, batch 1, 2 threads); \
-             {} params, {:.2} GFLOPs, {:.1} MB onnx",
+            "ORT CPU {name}: wall median {:.1} ms, min {:.1} ms; CPU {:.1} ms/run (/2 = {:.1} ms) over {runs} runs \
+             (512x256, batch 1, 2 threads); {} params, {:.2} GFLOPs, {:.1} MB onnx",
             times[runs / 2],
             times[0],
+            cpu_per_run,
+            cpu_per_run / 2.0,
             cost.params,
             cost.flops() as f64 / 1e9,
             bytes.len() as f64 / 1e6

@@ -45,7 +45,7 @@ pub const RGB_STD: [f32; 3] = [0.229, 0.224, 0.225];
 /// Which width preset a configuration is (recorded in the ONNX metadata).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Variant {
-    /// Narrow widths for CPU serving (≈1 GMAC at 512×256).
+    /// Narrow widths for CPU serving (1.1 GMAC at 512×256).
     Lite,
     /// VGG16 encoder widths (64-128-256-512-512, 2-2-3-3-3 convs).
     Full,
@@ -97,9 +97,9 @@ pub struct PadeNetConfig {
 }
 
 impl PadeNetConfig {
-    /// CPU-serving widths: ~1 GMAC at 512×256 (see [`cost`]).
+    /// CPU-serving widths: 1.1 GMAC (2.2 GFLOPs), 0.52 M parameters at 512×256 (see [`cost`]).
     pub fn lite() -> Self {
-        Self::new([16, 24, 48, 96, 128], [1, 1, 2, 2, 2], 32, 32, 32, 96, [48, 24, 12, 8])
+        Self::new([8, 16, 32, 64, 128], [1, 1, 2, 2, 2], 32, 32, 32, 96, [48, 24, 12, 8])
     }
 
     /// VGG16 encoder widths and conv counts, with a proportionally wide decoder.
@@ -298,9 +298,17 @@ impl PadeNet {
     /// # Errors
     /// [`ModelError::Weights`] when the file is missing, corrupt or holds other shapes.
     pub fn load_weights(self, path: &std::path::Path) -> Result<Self, ModelError> {
-        let err = |e: burn::store::RecordError| ModelError::Weights {
-            path: path.to_owned(),
-            message: format!("{e} (was it saved from the same --variant/config?)"),
+        let err = |e: burn::store::RecordError| {
+            // burn lists every mismatching parameter; the first few say enough.
+            let mut message = e.to_string();
+            if let Some((cut, _)) = message.char_indices().nth(400) {
+                message.truncate(cut);
+                message.push_str(" …");
+            }
+            ModelError::Weights {
+                path: path.to_owned(),
+                message: format!("{message} (was it saved from the same --variant/config?)"),
+            }
         };
         if !path.is_file() {
             return Err(ModelError::Weights {
