@@ -125,13 +125,13 @@ fn room(height: usize, seed: u64) -> (RgbImage, RgbImage, Vec<f32>) {
 #[test]
 fn fused_mode_takes_sgm_scale_and_the_network_shape() {
     let pipeline = Pipeline::new(engine(1), PipelineConfig { sgm_threads: 2, ..PipelineConfig::default() }).unwrap();
-    let (top, bottom, truth) = room(128, 11);
+    let (top, bottom, truth) = room(256, 11);
     let rig = Rig { baseline_m: Preset::Standard.default_baseline_m(), min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
     let fused = pipeline.estimate(&top, &bottom, &rig, Mode::Fused).unwrap();
     let net = fused.network_depth_m.as_ref().unwrap();
     let sgm = fused.sgm_depth_m.as_ref().unwrap();
     let s = fused.scale.unwrap();
-    assert_eq!((fused.depth_m.width(), fused.depth_m.height()), (256, 128));
+    assert_eq!((fused.depth_m.width(), fused.depth_m.height()), (512, 256));
     assert!(fused.sgm_valid_fraction > 0.3, "SGM valid on {}", fused.sgm_valid_fraction);
     // Fused = network / scale, pixel by pixel.
     for (f, n) in fused.depth_m.data().iter().zip(net.data()) {
