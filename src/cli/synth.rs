@@ -22,7 +22,7 @@ pub struct SynthArgs {
     width: usize,
     /// Rig baseline in metres (Left_Down–Up and Left_Down–Right); default: the preset's
     /// (standard 0.26, shifted 0.20).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     baseline: Option<f64>,
     /// Scene distribution: `standard` (training) or `shifted` (other domain).
     #[arg(long, default_value = "standard", value_parser = parse_preset)]
