@@ -1,0 +1,144 @@
+//! A small client of the service: `estimate --server`, `health` and `bench load` use it, and so
+//! do the integration tests.
+
+use std::time::Duration;
+
+use anyhow::Context;
+use image::RgbImage;
+use tonic::transport::{Channel, Endpoint};
+use tonic_health::pb::health_check_response::ServingStatus;
+use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
+
+use super::proto::{self, depth_estimation_client::DepthEstimationClient};
+use crate::pipeline::{Mode, Rig};
+
+/// Largest response accepted: a 4096×2048 float32 map is 32 MiB, four of them 128 MiB.
+const MAX_RESPONSE_BYTES: usize = 256 << 20;
+
+/// Connects to `url` (`http://host:port`).
+///
+/// # Errors
+/// An unparsable URL or a server that cannot be reached within 5 s.
+pub async fn connect(url: &str) -> anyhow::Result<DepthEstimationClient<Channel>> {
+    let channel = channel(url).await?;
+    Ok(DepthEstimationClient::new(channel)
+        .max_decoding_message_size(MAX_RESPONSE_BYTES)
+        .max_encoding_message_size(MAX_RESPONSE_BYTES))
+}
+
+/// An HTTP/2 channel to `url`.
+///
+/// # Errors
+/// As [`connect`].
+pub async fn channel(url: &str) -> anyhow::Result<Channel> {
+    Endpoint::from_shared(url.to_owned())
+        .with_context(|| format!("`{url}` is not a server URL (use http://HOST:PORT)"))?
+        .connect_timeout(Duration::from_secs(5))
+        .connect()
+        .await
+        .with_context(|| format!("connecting to {url}"))
+}
+
+/// The health of `service` (`""` = the whole server) as the server reports it.
+///
+/// # Errors
+/// The server cannot be reached or does not implement `grpc.health.v1`.
+pub async fn health(url: &str, service: &str) -> anyhow::Result<ServingStatus> {
+    let mut client = HealthClient::new(channel(url).await?);
+    let response = client
+        .check(HealthCheckRequest { service: service.to_owned() })
+        .await
+        .with_context(|| format!("health check of {url}"))?;
+    Ok(ServingStatus::try_from(response.into_inner().status).unwrap_or(ServingStatus::Unknown))
+}
+
+/// Proto enum for a pipeline mode.
+pub fn proto_mode(mode: Mode) -> proto::Mode {
+    match mode {
+        Mode::Fused => proto::Mode::Fused,
+        Mode::Network => proto::Mode::Network,
+        Mode::Sgm => proto::Mode::Sgm,
+    }
+}
+
+/// A request with raw RGB8 images and every optional output asked for.
+pub fn request(request_id: &str, top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode) -> proto::EstimateRequest {
+    proto::EstimateRequest {
+        request_id: request_id.to_owned(),
+        top: Some(super::convert::raw_image(top)),
+        bottom: Some(super::convert::raw_image(bottom)),
+        rig: Some(proto::Rig { baseline_m: rig.baseline_m as f32, min_depth_m: rig.min_depth_m as f32 }),
+        mode: proto_mode(mode) as i32,
+        return_network_depth: mode != Mode::Sgm,
+        return_sgm_depth: mode != Mode::Network,
+        return_confidence: mode != Mode::Network,
+        output_width: 0,
+        output_height: 0,
+    }
+}
+
+/// A rendered synthetic stereo pair (`panocore::synth`, exact geometry) for load tests and
+/// benchmarks that are given no images: `(top, bottom, baseline_m)`.
+///
+/// # Errors
+/// An invalid width (see `SynthOptions::new`) or a rendering/I/O failure in the scratch folder.
+pub fn synthetic_pair(width: usize, seed: u64) -> anyhow::Result<(RgbImage, RgbImage, f64)> {
+    use panocore::synth::{Preset, SynthOptions, write_dataset};
+    let dir = std::env::temp_dir().join(format!("panodepth-pair-{}-{width}-{seed}", std::process::id()));
+    let opts = SynthOptions::new(&dir, 1, seed, width, None, Preset::Standard)?;
+    write_dataset(&opts, |_| {})?;
+    let find = |view: &str| -> anyhow::Result<RgbImage> {
+        let entry = std::fs::read_dir(&dir)?
+            .filter_map(Result::ok)
+            .map(|e| e.path())
+            .find(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.contains("_color_") && n.contains(view)))
+            .with_context(|| format!("no {view} colour image rendered in {}", dir.display()))?;
+        Ok(panocore::io::read_rgb(&entry, panocore::io::DEFAULT_MAX_PIXELS)?)
+    };
+    let pair = (find("_Up_")?, find("_Left_Down_")?, opts.baseline_m);
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(pair)
+}
+
+/// `estimate --server`: one pair through a remote server, answered as the in-process
+/// [`crate::pipeline::Estimate`] so the caller writes the same files.
+///
+/// # Errors
+/// The server cannot be reached, refuses the request (its status message says why), or answers
+/// with tensors that do not match their shapes.
+pub fn estimate_blocking(url: &str, top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode) -> anyhow::Result<crate::pipeline::Estimate> {
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let response = runtime.block_on(async {
+        let mut client = connect(url).await?;
+        let response = client.estimate(request("", top, bottom, rig, mode)).await.map_err(|s| {
+            anyhow::anyhow!("the server refused the request ({:?}): {}", s.code(), s.message())
+        })?;
+        anyhow::Ok(response.into_inner())
+    })?;
+    estimate_from_response(&response, mode)
+}
+
+/// Converts a response back into planes and the pipeline's summary types.
+///
+/// # Errors
+/// A missing depth tensor or a tensor whose bytes do not match its shape.
+pub fn estimate_from_response(r: &proto::EstimateResponse, mode: Mode) -> anyhow::Result<crate::pipeline::Estimate> {
+    use super::convert::plane_from_tensor;
+    let depth = r.depth.as_ref().context("the response has no depth tensor")?;
+    let optional = |t: &Option<proto::Tensor>| t.as_ref().map(plane_from_tensor).transpose();
+    let t = r.timings.clone().unwrap_or_default();
+    Ok(crate::pipeline::Estimate {
+        depth_m: plane_from_tensor(depth)?,
+        network_depth_m: optional(&r.network_depth)?,
+        sgm_depth_m: optional(&r.sgm_depth)?,
+        confidence: optional(&r.confidence)?,
+        scale: (mode == Mode::Fused).then_some(panocore::fusion::Scale {
+            scale: r.scale,
+            median_network_inv: r.median_network,
+            median_sgm_inv: r.median_sgm,
+            support: r.scale_support as usize,
+        }),
+        sgm_valid_fraction: r.sgm_valid_fraction,
+        timings: crate::pipeline::StageTimings { network_ms: t.network_ms, sgm_ms: t.sgm_ms, fusion_ms: t.fusion_ms, total_ms: t.total_ms },
+    })
+}

@@ -1,0 +1,108 @@
+//! Configuration of `panodepth serve`: every option is a flag and a `PANODEPTH_*` environment
+//! variable (flags win), validated once at start-up. Names carry their unit.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use anyhow::bail;
+
+use crate::inference::Device;
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct ServeArgs {
+    /// gRPC listen address (port 0 picks a free port; the chosen address is logged).
+    #[arg(long, env = "PANODEPTH_LISTEN", default_value = "127.0.0.1:50051")]
+    pub listen: SocketAddr,
+    /// Prometheus scrape endpoint (`/metrics`).
+    #[arg(long, env = "PANODEPTH_METRICS_LISTEN", default_value = "127.0.0.1:9090")]
+    pub metrics_listen: Option<SocketAddr>,
+    /// ONNX model exported by `panodepth-train export`.
+    #[arg(long, env = "PANODEPTH_MODEL", default_value = crate::DEFAULT_MODEL)]
+    pub model: PathBuf,
+    /// Execution provider for the network.
+    #[arg(long, env = "PANODEPTH_DEVICE", value_enum, default_value_t = Device::Auto)]
+    pub device: Device,
+    /// ONNX Runtime sessions = requests computed at once (each also runs SGM concurrently).
+    #[arg(long, env = "PANODEPTH_SESSIONS", default_value_t = 1)]
+    pub sessions: usize,
+    /// ONNX Runtime intra-op threads per session.
+    #[arg(long, env = "PANODEPTH_INTRA_THREADS", default_value_t = 1)]
+    pub intra_threads: usize,
+    /// Threads of the SGM pool (shared by all requests).
+    #[arg(long, env = "PANODEPTH_SGM_THREADS", default_value_t = 1)]
+    pub sgm_threads: usize,
+    /// Largest image accepted, in pixels per image; checked from the header before decoding.
+    #[arg(long, env = "PANODEPTH_MAX_PIXELS", default_value_t = 4096 * 2048)]
+    pub max_pixels: usize,
+    /// Largest request message accepted, in bytes (two raw 4096×2048 RGB8 images are 48 MiB).
+    #[arg(long, env = "PANODEPTH_MAX_MESSAGE_BYTES", default_value_t = 64 << 20)]
+    pub max_message_bytes: usize,
+    /// Requests admitted at once (computing + queued); one more gets RESOURCE_EXHAUSTED at once.
+    #[arg(long, env = "PANODEPTH_MAX_IN_FLIGHT", default_value_t = 16)]
+    pub max_in_flight: usize,
+    /// Most frames of one stream computed ahead of the one being answered (answers stay in order).
+    #[arg(long, env = "PANODEPTH_STREAM_WINDOW", default_value_t = 2)]
+    pub stream_window: usize,
+    /// Per-frame deadline in streams, milliseconds: a frame not done by then is answered with a
+    /// DEADLINE_EXCEEDED frame error so one slow frame cannot stall the stream. 0 = none.
+    #[arg(long, env = "PANODEPTH_STREAM_FRAME_TIMEOUT_MS", default_value_t = 10_000)]
+    pub stream_frame_timeout_ms: u64,
+    /// Dynamic batching: most requests per network call (1 = off). See README (measured on CPU).
+    #[arg(long, env = "PANODEPTH_BATCH_MAX", default_value_t = 1)]
+    pub batch_max: usize,
+    /// Dynamic batching: longest wait for a batch to fill, milliseconds.
+    #[arg(long, env = "PANODEPTH_BATCH_WAIT_MS", default_value_t = 2)]
+    pub batch_wait_ms: u64,
+    /// On SIGTERM/SIGINT, longest wait for in-flight calls to finish, seconds.
+    #[arg(long, env = "PANODEPTH_DRAIN_TIMEOUT_S", default_value_t = 30.0)]
+    pub drain_timeout_s: f64,
+    /// PEM server certificate (TLS on when given with --tls-key).
+    #[arg(long, env = "PANODEPTH_TLS_CERT")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, env = "PANODEPTH_TLS_KEY")]
+    pub tls_key: Option<PathBuf>,
+    /// PEM CA that client certificates must chain to (mutual TLS).
+    #[arg(long, env = "PANODEPTH_TLS_CLIENT_CA")]
+    pub tls_client_ca: Option<PathBuf>,
+    /// Tests only: extra delay before the model loads, so the NOT_SERVING phase can be observed.
+    #[arg(long, hide = true, default_value_t = 0)]
+    pub debug_load_delay_ms: u64,
+    /// Logs as JSON lines (one object per event, request spans included).
+    #[arg(long, env = "PANODEPTH_LOG_JSON")]
+    pub log_json: bool,
+}
+
+impl ServeArgs {
+    /// Checks values that clap's types cannot.
+    ///
+    /// # Errors
+    /// A zero count or a non-finite/negative duration, naming the flag.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        for (flag, value) in [
+            ("--sessions", self.sessions),
+            ("--intra-threads", self.intra_threads),
+            ("--sgm-threads", self.sgm_threads),
+            ("--max-pixels", self.max_pixels),
+            ("--max-message-bytes", self.max_message_bytes),
+            ("--max-in-flight", self.max_in_flight),
+            ("--stream-window", self.stream_window),
+            ("--batch-max", self.batch_max),
+        ] {
+            if value == 0 {
+                bail!("{flag} must be at least 1");
+            }
+        }
+        if !(self.drain_timeout_s.is_finite() && self.drain_timeout_s >= 0.0) {
+            bail!("--drain-timeout-s {} must be a non-negative number of seconds", self.drain_timeout_s);
+        }
+        if self.batch_max > 1 {
+            bail!(
+                "--batch-max {} > 1: dynamic batching is not available in this build (the pipeline runs the network \
+                 per request); use --sessions to compute several requests at once",
+                self.batch_max
+            );
+        }
+        Ok(())
+    }
+}

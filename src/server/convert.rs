@@ -1,0 +1,264 @@
+//! Proto ↔ images and tensors, with every check done **before** anything large is allocated:
+//! image sizes come from the raw fields or the PNG/JPEG header (decompression bombs are refused
+//! before decoding), the pair must match and be 2:1, the rig must make sense.
+
+use std::io::Cursor;
+use std::path::Path;
+
+use bytes::Bytes;
+use image::{ImageReader, RgbImage};
+use panocore::raster::Plane;
+
+use super::error::ServiceError;
+use super::proto;
+use crate::pipeline::{Mode, Rig};
+
+/// Where one image's pixels are, once its size has been checked.
+#[derive(Debug, Clone)]
+pub enum Pixels {
+    Encoded(Bytes),
+    Raw(Bytes),
+}
+
+/// A checked image: its size is known and within limits; decoding is left for a worker thread.
+#[derive(Debug, Clone)]
+pub struct CheckedImage {
+    pub which: &'static str,
+    pub width: u32,
+    pub height: u32,
+    pub pixels: Pixels,
+}
+
+/// Which optional outputs to return, and at what size.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Outputs {
+    pub network_depth: bool,
+    pub sgm_depth: bool,
+    pub confidence: bool,
+    /// `None`: the input size.
+    pub size: Option<(usize, usize)>,
+}
+
+/// A request that passed every check that does not need decoding.
+#[derive(Debug, Clone)]
+pub struct CheckedRequest {
+    pub request_id: String,
+    pub top: CheckedImage,
+    pub bottom: CheckedImage,
+    pub rig: Rig,
+    pub mode: Mode,
+    pub outputs: Outputs,
+}
+
+/// Checks a request against the limits.
+///
+/// # Errors
+/// [`ServiceError::InvalidArgument`] naming the field to fix.
+pub fn check_request(req: proto::EstimateRequest, max_pixels: usize) -> Result<CheckedRequest, ServiceError> {
+    let top = check_image(req.top, "top", max_pixels)?;
+    let bottom = check_image(req.bottom, "bottom", max_pixels)?;
+    if (top.width, top.height) != (bottom.width, bottom.height) {
+        return Err(ServiceError::invalid(format!(
+            "top image is {}×{} but bottom image is {}×{}: the pair must have the same size",
+            top.width, top.height, bottom.width, bottom.height
+        )));
+    }
+    if bottom.width != 2 * bottom.height {
+        return Err(ServiceError::invalid(format!(
+            "images are {}×{}: equirectangular panoramas must be exactly twice as wide as high (width = 2·height)",
+            bottom.width, bottom.height
+        )));
+    }
+    let rig = req.rig.ok_or_else(|| ServiceError::invalid("rig is missing: set rig.baseline_m (metres between the camera centres)"))?;
+    if !(rig.baseline_m.is_finite() && rig.baseline_m > 0.0) {
+        return Err(ServiceError::invalid(format!("rig.baseline_m = {} must be a finite number of metres > 0", rig.baseline_m)));
+    }
+    let min_depth_m = if rig.min_depth_m == 0.0 { Rig::DEFAULT_MIN_DEPTH_M } else { f64::from(rig.min_depth_m) };
+    if !(min_depth_m.is_finite() && min_depth_m > 0.0) {
+        return Err(ServiceError::invalid(format!(
+            "rig.min_depth_m = {} must be a finite number of metres > 0 (or 0 for the default {} m)",
+            rig.min_depth_m,
+            Rig::DEFAULT_MIN_DEPTH_M
+        )));
+    }
+    let mode = match proto::Mode::try_from(req.mode) {
+        Ok(proto::Mode::Unspecified | proto::Mode::Fused) => Mode::Fused,
+        Ok(proto::Mode::Network) => Mode::Network,
+        Ok(proto::Mode::Sgm) => Mode::Sgm,
+        Err(_) => return Err(ServiceError::invalid(format!("mode = {} is not a Mode (use MODE_FUSED, MODE_NETWORK or MODE_SGM)", req.mode))),
+    };
+    let size = match (req.output_width, req.output_height) {
+        (0, 0) => None,
+        (0, _) | (_, 0) => {
+            return Err(ServiceError::invalid(format!(
+                "output_width = {} and output_height = {}: give both or neither",
+                req.output_width, req.output_height
+            )));
+        }
+        (w, h) => {
+            if u64::from(w) * u64::from(h) > max_pixels as u64 {
+                return Err(ServiceError::invalid(format!(
+                    "output size {w}×{h} exceeds the server limit of {max_pixels} pixels"
+                )));
+            }
+            Some((w as usize, h as usize))
+        }
+    };
+    let outputs = Outputs {
+        network_depth: req.return_network_depth,
+        sgm_depth: req.return_sgm_depth,
+        confidence: req.return_confidence,
+        size,
+    };
+    Ok(CheckedRequest {
+        request_id: req.request_id,
+        top,
+        bottom,
+        rig: Rig { baseline_m: f64::from(rig.baseline_m), min_depth_m },
+        mode,
+        outputs,
+    })
+}
+
+fn check_image(image: Option<proto::Image>, which: &'static str, max_pixels: usize) -> Result<CheckedImage, ServiceError> {
+    let missing = || ServiceError::invalid(format!("{which} image is missing: set {which}.encoded (PNG/JPEG bytes) or {which}.raw"));
+    let data = image.and_then(|i| i.data).ok_or_else(missing)?;
+    let (width, height, pixels) = match data {
+        proto::image::Data::Raw(raw) => {
+            check_pixels(which, raw.width, raw.height, max_pixels)?;
+            let want = u64::from(raw.width) * u64::from(raw.height) * 3;
+            if raw.rgb8.len() as u64 != want {
+                return Err(ServiceError::invalid(format!(
+                    "{which}.raw.rgb8 holds {} bytes but {}×{} RGB8 needs width·height·3 = {want}",
+                    raw.rgb8.len(),
+                    raw.width,
+                    raw.height
+                )));
+            }
+            (raw.width, raw.height, Pixels::Raw(raw.rgb8))
+        }
+        proto::image::Data::Encoded(bytes) => {
+            if bytes.is_empty() {
+                return Err(missing());
+            }
+            // Only the header is parsed here: the size is known before a pixel is allocated.
+            let (w, h) = ImageReader::new(Cursor::new(&bytes[..]))
+                .with_guessed_format()
+                .ok()
+                .filter(|r| r.format().is_some())
+                .ok_or_else(|| ServiceError::invalid(format!("{which}.encoded is not a PNG or JPEG image")))?
+                .into_dimensions()
+                .map_err(|e| ServiceError::invalid(format!("{which}.encoded has an unreadable header: {e}")))?;
+            check_pixels(which, w, h, max_pixels)?;
+            (w, h, Pixels::Encoded(bytes))
+        }
+    };
+    Ok(CheckedImage { which, width, height, pixels })
+}
+
+fn check_pixels(which: &str, width: u32, height: u32, max_pixels: usize) -> Result<(), ServiceError> {
+    if width == 0 || height == 0 {
+        return Err(ServiceError::invalid(format!("{which} image is {width}×{height}: it has no pixels")));
+    }
+    let pixels = u64::from(width) * u64::from(height);
+    if pixels > max_pixels as u64 {
+        return Err(ServiceError::invalid(format!(
+            "{which} image is {width}×{height} = {pixels} pixels, more than the server limit of {max_pixels} \
+             (--max-pixels): send a smaller panorama"
+        )));
+    }
+    Ok(())
+}
+
+/// Decodes a checked image (CPU work: call it on a worker thread).
+///
+/// # Errors
+/// [`ServiceError::InvalidArgument`] when the bytes do not decode (truncated, corrupt).
+pub fn decode(image: &CheckedImage, max_pixels: usize) -> Result<RgbImage, ServiceError> {
+    match &image.pixels {
+        Pixels::Raw(bytes) => RgbImage::from_raw(image.width, image.height, bytes.to_vec())
+            .ok_or_else(|| ServiceError::Internal(format!("{} raw image: size checked but buffer refused", image.which))),
+        Pixels::Encoded(bytes) => {
+            let origin = format!("{}.encoded", image.which);
+            let decoded = panocore::io::read_rgb_bytes(bytes, max_pixels, Path::new(&origin))
+                .map_err(|e| ServiceError::invalid(e.to_string()))?;
+            if decoded.dimensions() != (image.width, image.height) {
+                return Err(ServiceError::invalid(format!(
+                    "{origin}: header said {}×{} but the image decoded to {}×{}",
+                    image.width,
+                    image.height,
+                    decoded.width(),
+                    decoded.height()
+                )));
+            }
+            Ok(decoded)
+        }
+    }
+}
+
+/// A depth (or confidence) map as a float32 little-endian row-major tensor `[height, width]`,
+/// resampled to `size` by nearest neighbour (depth edges are not blended; NaN stays NaN).
+pub fn tensor(plane: &Plane<f32>, unit: &str, size: Option<(usize, usize)>) -> proto::Tensor {
+    let (w, h) = size.unwrap_or((plane.width(), plane.height()));
+    let mut data = Vec::with_capacity(w * h * 4);
+    if (w, h) == (plane.width(), plane.height()) {
+        for v in plane.data() {
+            data.extend_from_slice(&v.to_le_bytes());
+        }
+    } else {
+        let (sw, sh) = (plane.width(), plane.height());
+        for y in 0..h {
+            // Pixel centres map to pixel centres: (y + 0.5) · sh / h − 0.5, rounded.
+            let sy = ((y * sh * 2 + sh) / (2 * h)).min(sh - 1);
+            let row = plane.row(sy);
+            for x in 0..w {
+                let sx = ((x * sw * 2 + sw) / (2 * w)).min(sw - 1);
+                data.extend_from_slice(&row[sx].to_le_bytes());
+            }
+        }
+    }
+    proto::Tensor { shape: vec![h as u32, w as u32], data: data.into(), unit: unit.to_owned() }
+}
+
+/// Reads a tensor back into a plane (clients and tests).
+///
+/// # Errors
+/// A shape that is not `[height, width]` or a byte length that does not match it.
+pub fn plane_from_tensor(t: &proto::Tensor) -> anyhow::Result<Plane<f32>> {
+    let [h, w] = t.shape[..] else { anyhow::bail!("tensor shape {:?} is not [height, width]", t.shape) };
+    let (w, h) = (w as usize, h as usize);
+    if t.data.len() != w * h * 4 {
+        anyhow::bail!("tensor data holds {} bytes, shape {:?} needs {}", t.data.len(), t.shape, w * h * 4);
+    }
+    let data = t.data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    Ok(Plane::from_vec(w, h, data))
+}
+
+/// Raw RGB8 image message (clients and tests).
+pub fn raw_image(image: &RgbImage) -> proto::Image {
+    proto::Image {
+        data: Some(proto::image::Data::Raw(proto::RawImage {
+            width: image.width(),
+            height: image.height(),
+            rgb8: Bytes::copy_from_slice(image.as_raw()),
+        })),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nearest_resampling_keeps_values_and_nan() {
+        let plane = Plane::from_vec(4, 2, vec![1.0, 2.0, 3.0, f32::NAN, 5.0, 6.0, 7.0, 8.0]);
+        let t = tensor(&plane, "m", Some((2, 1)));
+        assert_eq!(t.shape, vec![1, 2]);
+        let back = plane_from_tensor(&t).unwrap();
+        // Output centre x=0.5 of 2 ↦ source 1.0 → column 1 (row 0 or 1: y 0.5·2 = 1 → row 1).
+        assert_eq!(back.data(), &[6.0, 8.0]);
+        let same = plane_from_tensor(&tensor(&plane, "m", None)).unwrap();
+        assert!(same.data()[3].is_nan());
+        assert_eq!(&same.data()[..3], &[1.0, 2.0, 3.0]);
+    }
+}

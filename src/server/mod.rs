@@ -1,0 +1,178 @@
+//! The gRPC depth service (`panodepth serve`).
+//!
+//! | module | what it holds |
+//! |---|---|
+//! | [`proto`] | the generated `panodepth.v1` messages, client and server, and the descriptor set |
+//! | [`config`] | `ServeArgs`: every flag (and `PANODEPTH_*` environment variable) of `serve` |
+//! | [`error`] | `ServiceError`, mapped to gRPC status codes in its one `From` impl |
+//! | [`convert`] | request validation (sizes before allocation), decoding, tensor encoding |
+//! | [`limits`] | admission (`--max-in-flight`), the worker queue, cancellation of abandoned work |
+//! | [`message_limit`] | `--max-message-bytes` violations answered as INVALID_ARGUMENT |
+//! | [`metrics`] | Prometheus series names and the exporter on `--metrics-listen` |
+//! | [`service`] | the `DepthEstimation` implementation (unary, stream, model info) |
+//! | [`shutdown`] | SIGTERM / SIGINT as a future |
+//! | [`client`] | a small client used by `estimate --server`, `health` and `bench load` |
+//!
+//! [`run`] is handed its listener and its shutdown signal (as in mini-redis), so tests bind
+//! `127.0.0.1:0` and drive it; the `serve` subcommand only parses flags and calls it.
+
+pub mod client;
+pub mod config;
+pub mod convert;
+pub mod error;
+pub mod limits;
+pub mod message_limit;
+pub mod metrics;
+pub mod service;
+pub mod shutdown;
+
+use std::future::Future;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::Context;
+use tokio::net::TcpListener;
+use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
+use tonic_health::ServingStatus;
+
+pub use config::ServeArgs;
+pub use error::ServiceError;
+
+use crate::inference::{Engine, EngineConfig};
+use crate::pipeline::{Pipeline, PipelineConfig};
+
+/// The generated `panodepth.v1` API.
+pub mod proto {
+    #![allow(clippy::all, missing_docs)]
+    tonic::include_proto!("panodepth.v1");
+
+    /// The encoded `FileDescriptorSet` of `depth.proto`, served by reflection.
+    pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("panodepth_descriptor");
+}
+
+/// The fully qualified service name, as health checks and reflection list it.
+pub const SERVICE_NAME: &str = "panodepth.v1.DepthEstimation";
+
+/// Serves on `listener` until `shutdown` resolves, then drains.
+///
+/// Order of events: bind (done by the caller) → health NOT_SERVING → load the model, check its
+/// contract, warm every session (on a blocking thread) → SERVING → … → `shutdown` resolves →
+/// NOT_SERVING → stop accepting, finish in-flight calls for at most `--drain-timeout-s` → return.
+///
+/// # Errors
+/// The model cannot be loaded (missing file, wrong contract, no ONNX Runtime), the TLS files cannot
+/// be read, or the metrics listener cannot bind. A drain that times out is logged, not an error.
+pub async fn run(listener: TcpListener, args: ServeArgs, shutdown: impl Future<Output = ()> + Send + 'static) -> anyhow::Result<()> {
+    args.validate()?;
+    if let Some(addr) = args.metrics_listen {
+        metrics::install(addr)?;
+        tracing::info!(%addr, "metrics listening");
+    }
+    metrics::describe();
+
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health.set_service_status("", ServingStatus::NotServing).await;
+    health.set_service_status(SERVICE_NAME, ServingStatus::NotServing).await;
+
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .context("building the reflection service")?;
+
+    let state = Arc::new(service::State::new(&args));
+    let depth_service = message_limit::MessageLimit::new(
+        proto::depth_estimation_server::DepthEstimationServer::from_arc(Arc::new(service::DepthService::new(state.clone())))
+            .max_decoding_message_size(args.max_message_bytes)
+            .max_encoding_message_size(usize::MAX),
+        args.max_message_bytes,
+    );
+
+    let mut builder = Server::builder();
+    if let Some(tls) = tls_config(&args)? {
+        builder = builder.tls_config(tls).context("configuring TLS")?;
+    }
+    let local = listener.local_addr().context("reading the listen address")?;
+    let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(
+        builder
+            .add_service(health_service)
+            .add_service(reflection)
+            .add_service(depth_service)
+            .serve_with_incoming_shutdown(incoming, async {
+                let _ = stop_rx.await;
+            }),
+    );
+    tracing::info!(addr = %local, "listening");
+
+    // Load and warm the model off the executor; health stays NOT_SERVING meanwhile.
+    let loader = {
+        let args = args.clone();
+        tokio::task::spawn_blocking(move || load_pipeline(&args))
+    };
+    tokio::pin!(shutdown);
+    let loaded = tokio::select! {
+        loaded = loader => Some(loaded.context("model loader panicked")?),
+        () = &mut shutdown => None,
+    };
+    if let Some(loaded) = loaded {
+        match loaded {
+            Ok(pipeline) => {
+                state.set_pipeline(pipeline);
+                health.set_service_status("", ServingStatus::Serving).await;
+                health.set_service_status(SERVICE_NAME, ServingStatus::Serving).await;
+                tracing::info!("serving");
+                shutdown.await;
+            }
+            Err(err) => {
+                let _ = stop_tx.send(());
+                let _ = server.await;
+                return Err(err);
+            }
+        }
+    }
+
+    tracing::info!(in_flight = state.in_flight(), "shutting down: draining");
+    health.set_service_status("", ServingStatus::NotServing).await;
+    health.set_service_status(SERVICE_NAME, ServingStatus::NotServing).await;
+    state.start_draining();
+    let _ = stop_tx.send(());
+    let drain = Duration::from_secs_f64(args.drain_timeout_s);
+    match tokio::time::timeout(drain, server).await {
+        Ok(Ok(Ok(()))) => tracing::info!("drained; bye"),
+        Ok(Ok(Err(err))) => return Err(anyhow::anyhow!("server error: {err}")),
+        Ok(Err(join)) => return Err(anyhow::anyhow!("server task failed: {join}")),
+        Err(_) => tracing::warn!(in_flight = state.in_flight(), drain_timeout_s = args.drain_timeout_s,
+            "drain timeout: exiting with calls still in flight"),
+    }
+    Ok(())
+}
+
+/// Loads the engine, builds the pipeline and warms every session (blocking).
+fn load_pipeline(args: &ServeArgs) -> anyhow::Result<Pipeline> {
+    std::thread::sleep(Duration::from_millis(args.debug_load_delay_ms));
+    let engine = Engine::load(&args.model, &EngineConfig { device: args.device, sessions: args.sessions, intra_threads: args.intra_threads })?;
+    engine.warm_up().context("warming up the model")?;
+    metrics::model_loaded(&engine);
+    Pipeline::new(engine, PipelineConfig { sgm_threads: args.sgm_threads, ..PipelineConfig::default() })
+}
+
+fn tls_config(args: &ServeArgs) -> anyhow::Result<Option<ServerTlsConfig>> {
+    let (cert, key) = match (&args.tls_cert, &args.tls_key) {
+        (None, None) => {
+            if args.tls_client_ca.is_some() {
+                anyhow::bail!("--tls-client-ca needs --tls-cert and --tls-key (mTLS is TLS plus client certificates)");
+            }
+            return Ok(None);
+        }
+        (Some(c), Some(k)) => (c, k),
+        _ => anyhow::bail!("--tls-cert and --tls-key go together: give both or neither"),
+    };
+    let read = |p: &std::path::Path| std::fs::read(p).with_context(|| format!("reading {}", p.display()));
+    let mut tls = ServerTlsConfig::new().identity(Identity::from_pem(read(cert)?, read(key)?));
+    if let Some(ca) = &args.tls_client_ca {
+        tls = tls.client_ca_root(Certificate::from_pem(read(ca)?));
+    }
+    Ok(Some(tls))
+}

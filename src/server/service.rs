@@ -1,0 +1,309 @@
+//! The `panodepth.v1.DepthEstimation` service.
+//!
+//! Every call follows the same path: check the request (sizes from headers, rig, limits — cheap,
+//! on the executor) → admit it or refuse at once (`RESOURCE_EXHAUSTED`) → wait for a worker slot
+//! (async, no thread held) → decode, run the pipeline and encode on a **blocking** thread (the
+//! pipeline drives ONNX Runtime there and SGM on its own rayon pool) → answer. Work whose caller
+//! left or whose deadline passed is skipped at the next stage boundary.
+
+use std::pin::Pin;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, OnceLock};
+use std::time::{Duration, Instant};
+
+use futures::{Stream, StreamExt};
+use tonic::{Request, Response, Status, Streaming};
+use tracing::Instrument;
+
+use super::config::ServeArgs;
+use super::convert::{self, CheckedRequest};
+use super::error::ServiceError;
+use super::limits::{self, Abandoned, CancelOnDrop, Limits};
+use super::metrics;
+use super::proto;
+use crate::pipeline::{Mode, Pipeline};
+
+/// What all calls share.
+pub struct State {
+    pipeline: OnceLock<Arc<Pipeline>>,
+    limits: Limits,
+    draining: AtomicBool,
+    next_id: AtomicU64,
+    max_pixels: usize,
+    stream_window: usize,
+    stream_frame_timeout: Option<Duration>,
+    info_limits: proto::Limits,
+}
+
+impl State {
+    pub fn new(args: &ServeArgs) -> Self {
+        Self {
+            pipeline: OnceLock::new(),
+            limits: Limits::new(args.max_in_flight, args.sessions),
+            draining: AtomicBool::new(false),
+            next_id: AtomicU64::new(1),
+            max_pixels: args.max_pixels,
+            stream_window: args.stream_window,
+            stream_frame_timeout: (args.stream_frame_timeout_ms > 0).then(|| Duration::from_millis(args.stream_frame_timeout_ms)),
+            info_limits: proto::Limits {
+                max_pixels: args.max_pixels as u64,
+                max_message_bytes: args.max_message_bytes as u64,
+                max_in_flight: args.max_in_flight as u32,
+                batch_max: args.batch_max as u32,
+                batch_wait_ms: args.batch_wait_ms as u32,
+                stream_frame_timeout_ms: args.stream_frame_timeout_ms as u32,
+            },
+        }
+    }
+
+    pub fn set_pipeline(&self, pipeline: Pipeline) {
+        if self.pipeline.set(Arc::new(pipeline)).is_err() {
+            tracing::warn!("pipeline set twice; keeping the first");
+        }
+    }
+
+    pub fn start_draining(&self) {
+        self.draining.store(true, Ordering::Relaxed);
+    }
+
+    pub fn in_flight(&self) -> usize {
+        self.limits.in_flight()
+    }
+
+    fn pipeline(&self) -> Result<Arc<Pipeline>, ServiceError> {
+        if self.draining.load(Ordering::Relaxed) {
+            return Err(ServiceError::Unavailable("the server is shutting down: retry on another instance".into()));
+        }
+        self.pipeline
+            .get()
+            .cloned()
+            .ok_or_else(|| ServiceError::Unavailable("the model is still loading (health is NOT_SERVING): retry shortly".into()))
+    }
+
+    /// One request, from proto to proto.
+    async fn estimate_one(
+        self: &Arc<Self>,
+        req: proto::EstimateRequest,
+        deadline: Option<Instant>,
+    ) -> Result<proto::EstimateResponse, ServiceError> {
+        let pipeline = self.pipeline()?;
+        let mut req = req;
+        if req.request_id.is_empty() {
+            req.request_id = format!("srv-{}", self.next_id.fetch_add(1, Ordering::Relaxed));
+        }
+        let span = tracing::info_span!("request", request_id = %req.request_id);
+        let checked = convert::check_request(req, self.max_pixels).inspect_err(|e| {
+            tracing::info!(parent: &span, error = %e, "rejected");
+        })?;
+        let admission = self.limits.admit()?;
+        metrics::in_flight(self.limits.in_flight());
+
+        let t_queue = Instant::now();
+        let worker = self.limits.worker().instrument(span.clone()).await;
+        let queue_ms = t_queue.elapsed().as_secs_f64() * 1e3;
+        metrics::queue_wait(queue_ms / 1e3);
+        if deadline.is_some_and(|d| Instant::now() >= d) {
+            return Err(ServiceError::DeadlineExceeded(format!(
+                "the deadline passed while the request waited {queue_ms:.0} ms for a worker; it was not computed"
+            )));
+        }
+
+        let (guard, abandoned) = CancelOnDrop::new();
+        let state = self.clone();
+        let job = tokio::task::spawn_blocking(move || {
+            let _slots = (admission, worker);
+            let _enter = span.enter();
+            let result = compute(&pipeline, checked, state.max_pixels, deadline, &abandoned, queue_ms);
+            drop(_slots);
+            metrics::in_flight(state.limits.in_flight());
+            result
+        });
+        let result = job.await.map_err(|e| ServiceError::Internal(format!("the worker failed: {e}")))?;
+        guard.disarm();
+        result
+    }
+}
+
+/// The blocking part: decode, pipeline, encode.
+fn compute(
+    pipeline: &Pipeline,
+    req: CheckedRequest,
+    max_pixels: usize,
+    deadline: Option<Instant>,
+    abandoned: &Abandoned,
+    queue_ms: f64,
+) -> Result<proto::EstimateResponse, ServiceError> {
+    let still_wanted = |stage: &str| -> Result<(), ServiceError> {
+        if abandoned.is_set() {
+            return Err(ServiceError::DeadlineExceeded(format!("the caller left (cancelled or past its deadline) before {stage}")));
+        }
+        if deadline.is_some_and(|d| Instant::now() >= d) {
+            return Err(ServiceError::DeadlineExceeded(format!("the deadline passed before {stage}")));
+        }
+        Ok(())
+    };
+    let t_all = Instant::now();
+    still_wanted("decoding")?;
+    let top = convert::decode(&req.top, max_pixels)?;
+    let bottom = convert::decode(&req.bottom, max_pixels)?;
+    let decode_ms = t_all.elapsed().as_secs_f64() * 1e3;
+    still_wanted("the pipeline")?;
+    let est = pipeline.estimate(&top, &bottom, &req.rig, req.mode).map_err(ServiceError::from_pipeline)?;
+
+    let t_encode = Instant::now();
+    let size = req.outputs.size;
+    let want = |on: bool, plane: &Option<panocore::raster::Plane<f32>>, unit: &str| {
+        if on { plane.as_ref().map(|p| convert::tensor(p, unit, size)) } else { None }
+    };
+    let scale = est.scale.unwrap_or(panocore::fusion::Scale { scale: 0.0, median_network_inv: 0.0, median_sgm_inv: 0.0, support: 0 });
+    let mut response = proto::EstimateResponse {
+        request_id: req.request_id,
+        depth: Some(convert::tensor(&est.depth_m, "m", size)),
+        network_depth: want(req.outputs.network_depth, &est.network_depth_m, "m"),
+        sgm_depth: want(req.outputs.sgm_depth, &est.sgm_depth_m, "m"),
+        confidence: want(req.outputs.confidence, &est.confidence, "1"),
+        scale: scale.scale,
+        median_network: scale.median_network_inv,
+        median_sgm: scale.median_sgm_inv,
+        scale_support: scale.support as u32,
+        sgm_valid_fraction: est.sgm_valid_fraction,
+        timings: None,
+        model_version: pipeline.engine().contract().model_version.clone(),
+        error: None,
+    };
+    let encode_ms = t_encode.elapsed().as_secs_f64() * 1e3;
+    let total_ms = t_all.elapsed().as_secs_f64() * 1e3;
+    let t = est.timings;
+    response.timings = Some(proto::Timings {
+        decode_ms,
+        network_ms: t.network_ms,
+        sgm_ms: t.sgm_ms,
+        fusion_ms: t.fusion_ms,
+        total_ms,
+        queue_ms,
+        encode_ms,
+    });
+    let (ran_network, ran_sgm) = (req.mode != Mode::Sgm, req.mode != Mode::Network);
+    metrics::stages(decode_ms, &t, ran_network, ran_sgm, encode_ms, total_ms);
+    if ran_sgm {
+        metrics::sgm_valid_fraction(est.sgm_valid_fraction);
+    }
+    tracing::info!(decode_ms, network_ms = t.network_ms, sgm_ms = t.sgm_ms, fusion_ms = t.fusion_ms, encode_ms, total_ms, queue_ms,
+        sgm_valid_fraction = est.sgm_valid_fraction, "estimated");
+    Ok(response)
+}
+
+/// Records a call's outcome when it ends — also when tonic drops the handler (client gone,
+/// deadline passed), which is counted as CANCELLED.
+struct CallRecord {
+    method: &'static str,
+    start: Instant,
+    code: tonic::Code,
+}
+
+impl CallRecord {
+    fn new(method: &'static str) -> Self {
+        Self { method, start: Instant::now(), code: tonic::Code::Cancelled }
+    }
+}
+
+impl Drop for CallRecord {
+    fn drop(&mut self) {
+        metrics::call_finished(self.method, self.code, self.start.elapsed().as_secs_f64());
+    }
+}
+
+/// The tonic service object.
+pub struct DepthService {
+    state: Arc<State>,
+}
+
+impl DepthService {
+    pub fn new(state: Arc<State>) -> Self {
+        Self { state }
+    }
+}
+
+type ResponseStream = Pin<Box<dyn Stream<Item = Result<proto::EstimateResponse, Status>> + Send>>;
+
+#[tonic::async_trait]
+impl proto::depth_estimation_server::DepthEstimation for DepthService {
+    async fn estimate(&self, request: Request<proto::EstimateRequest>) -> Result<Response<proto::EstimateResponse>, Status> {
+        let mut record = CallRecord::new("Estimate");
+        let deadline = limits::deadline(request.metadata(), record.start);
+        let result = self.state.estimate_one(request.into_inner(), deadline).await;
+        record.code = result.as_ref().map_or_else(ServiceError::code, |_| tonic::Code::Ok);
+        result.map(Response::new).map_err(Status::from)
+    }
+
+    type EstimateStreamStream = ResponseStream;
+
+    async fn estimate_stream(
+        &self,
+        request: Request<Streaming<proto::EstimateRequest>>,
+    ) -> Result<Response<Self::EstimateStreamStream>, Status> {
+        let record = CallRecord::new("EstimateStream");
+        let state = self.state.clone();
+        state.pipeline()?;
+        let window = state.stream_window;
+        let frame_timeout = state.stream_frame_timeout;
+        let frames = request.into_inner().map(move |message| {
+            let state = state.clone();
+            async move {
+                let req = message?;
+                let request_id = req.request_id.clone();
+                let work = state.estimate_one(req, frame_timeout.map(|t| Instant::now() + t));
+                let result = match frame_timeout {
+                    Some(limit) => tokio::time::timeout(limit, work).await.unwrap_or_else(|_| {
+                        Err(ServiceError::DeadlineExceeded(format!(
+                            "frame not done within the per-frame deadline of {} ms (--stream-frame-timeout-ms)",
+                            limit.as_millis()
+                        )))
+                    }),
+                    None => work.await,
+                };
+                Ok(match result {
+                    Ok(response) => {
+                        metrics::frame_finished(tonic::Code::Ok);
+                        response
+                    }
+                    Err(err) => {
+                        metrics::frame_finished(err.code());
+                        proto::EstimateResponse {
+                            request_id,
+                            error: Some(proto::FrameError { code: err.code() as i32, message: err.to_string() }),
+                            ..Default::default()
+                        }
+                    }
+                })
+            }
+        });
+        // `buffered` computes up to `window` frames ahead and yields answers in arrival order.
+        let ordered = frames.buffered(window);
+        // The call is recorded when the response stream ends (or is dropped with the connection).
+        let ordered = ordered.chain(futures::stream::once(async move {
+            let mut record = record;
+            record.code = tonic::Code::Ok;
+            drop(record);
+            None
+        }).filter_map(futures::future::ready));
+        Ok(Response::new(Box::pin(ordered)))
+    }
+
+    async fn get_model_info(&self, _request: Request<proto::GetModelInfoRequest>) -> Result<Response<proto::ModelInfo>, Status> {
+        let mut record = CallRecord::new("GetModelInfo");
+        let pipeline = self.state.pipeline().map_err(Status::from)?;
+        let engine = pipeline.engine();
+        let c = engine.contract();
+        record.code = tonic::Code::Ok;
+        Ok(Response::new(proto::ModelInfo {
+            model_name: c.model_name.clone(),
+            model_version: c.model_version.clone(),
+            native_width: c.native_width as u32,
+            native_height: c.native_height as u32,
+            execution_provider: engine.provider().name().to_owned(),
+            training_baseline_m: c.training_baseline_m,
+            limits: Some(self.state.info_limits.clone()),
+        }))
+    }
+}
