@@ -8,6 +8,7 @@
 //! | [`cli`] | one module per subcommand (`synth`, `sgm`, `estimate`, `bench`) |
 //! | [`inference`] | ONNX Runtime loading, the model contract, the session pool, pre/post-processing |
 //! | [`pipeline`] | network ∥ SGM on one pair, then median-scaling fusion |
+//! | [`server`] | the gRPC service (`serve`): API, validation, limits, metrics, health, shutdown |
 //! | [`output`] | `.npy`, colourised depth PNG and PLY writers |
 //!
 //! Pure computation (geometry, synthetic rooms, 3D60 I/O, metrics, SGM, fusion) lives in `panocore`.
@@ -16,6 +17,7 @@ pub mod cli;
 pub mod inference;
 pub mod output;
 pub mod pipeline;
+pub mod server;
 
 /// The shipped default model, relative to the repository root (or the working directory).
 pub const DEFAULT_MODEL: &str = "models/padenet-lite.onnx";

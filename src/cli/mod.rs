@@ -1,7 +1,10 @@
 //! Subcommands of the `panodepth` binary, one module each.
 
 mod bench;
+mod bench_load;
 mod estimate;
+mod health;
+mod serve;
 mod sgm;
 mod synth;
 
@@ -25,6 +28,10 @@ enum Command {
     /// Benchmarks that print figures (SGM against OpenCV, …).
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// The gRPC depth service (health, reflection, Prometheus metrics, graceful shutdown).
+    Serve(Box<serve::ServeArgs>),
+    /// Asks a server's health service; exits 0 only when it is SERVING.
+    Health(health::HealthArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -33,5 +40,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Sgm(args) => sgm::run(args),
         Command::Bench(cmd) => bench::run(cmd),
         Command::Estimate(args) => estimate::run(args),
+        Command::Serve(args) => serve::run(*args),
+        Command::Health(args) => health::run(args),
     }
 }
