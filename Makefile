@@ -1,5 +1,5 @@
 # The two commands the README promises. Each does its own set-up: cargo fetches every crate.
-.PHONY: test demo bench-sgm
+.PHONY: test demo bench-sgm serve
 
 # Whole test suite (unit, property and integration tests of every workspace crate).
 test:
@@ -13,3 +13,8 @@ demo:
 
 bench-sgm:
 	bash scripts/bench-sgm.sh
+
+# The gRPC depth service on 127.0.0.1:50051 (metrics on :9090) with the shipped model.
+serve:
+	bash scripts/fetch-onnxruntime.sh
+	cargo run --release --locked -- serve --model models/padenet-lite.onnx
