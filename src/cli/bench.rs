@@ -1,9 +1,280 @@
-//! `panodepth bench …` (being written).
+//! `panodepth bench …`: benchmarks that print figures.
+//!
+//! `bench sgm` renders synthetic rooms (standard preset), writes the pairs as PNGs to a temporary
+//! folder, then interleaves rounds of this crate's SGM (on a pool of `--threads` threads) and of
+//! `scripts/opencv_sgbm.py` (OpenCV `StereoSGBM` in modes HH, SGBM_3WAY and SGBM, timed inside the
+//! Python process with `time.perf_counter`, same D, block size 5), and prints a table of times,
+//! ratios, bad-pixel rates (> 1 row off the exact disparity) and coverage on the non-polar pixels.
+
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use panocore::geometry::{Equirect, VerticalRig};
+use panocore::raster::Plane;
+use panocore::sgm::{Sgm, SgmParams, SgmTimings, luma};
+use panocore::synth::{Preset, Scene, render_view};
+
 #[derive(clap::Subcommand, Debug)]
 pub enum BenchCommand {
-    /// (being written)
-    Sgm,
+    /// This SGM against OpenCV's StereoSGBM (HH, SGBM_3WAY, SGBM) on synthetic rooms.
+    Sgm(SgmBenchArgs),
 }
-pub fn run(_cmd: BenchCommand) -> anyhow::Result<()> {
-    anyhow::bail!("bench is not written yet")
+
+#[derive(clap::Args, Debug)]
+pub struct SgmBenchArgs {
+    /// Python with numpy and opencv-python-headless (see scripts/setup-bench-venv.sh).
+    #[arg(long, default_value = ".venvs/bench/bin/python")]
+    pub python: PathBuf,
+    /// The OpenCV side of the benchmark.
+    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/opencv_sgbm.py"))]
+    pub script: PathBuf,
+    /// Image width (height = width / 2).
+    #[arg(long, default_value_t = 1024)]
+    pub width: usize,
+    /// Number of disparities D (a multiple of 16, for OpenCV).
+    #[arg(long, default_value_t = 64)]
+    pub max_disparity: usize,
+    /// Rooms to render.
+    #[arg(long, default_value_t = 3)]
+    pub pairs: usize,
+    /// Timed matchings per pair and round.
+    #[arg(long, default_value_t = 10)]
+    pub repeat: usize,
+    /// Interleaved rounds (ours, then OpenCV, per round).
+    #[arg(long, default_value_t = 3)]
+    pub rounds: usize,
+    /// Threads for both matchers.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// Scene stream.
+    #[arg(long, default_value_t = 2024)]
+    pub seed: u64,
+    /// OpenCV modes to run (comma-separated).
+    #[arg(long, default_value = "HH,SGBM_3WAY,SGBM")]
+    pub modes: String,
+    /// Keep the PNGs and disparities in this folder instead of a temporary one.
+    #[arg(long)]
+    pub keep: Option<PathBuf>,
 }
+
+pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
+    match cmd {
+        BenchCommand::Sgm(args) => bench_sgm(args),
+    }
+}
+
+/// Accuracy of a disparity map (rows, NaN invalid) on the non-polar pixels with finite truth.
+#[derive(Default, Clone, Copy)]
+struct Score {
+    evaluated: usize,
+    valid: usize,
+    bad: usize,
+    abs_rel: f64,
+}
+
+impl Score {
+    fn add(&mut self, other: Score) {
+        self.evaluated += other.evaluated;
+        self.valid += other.valid;
+        self.bad += other.bad;
+        self.abs_rel += other.abs_rel;
+    }
+}
+
+fn score(size: Equirect, rig: VerticalRig, gt_depth: &Plane<f32>, disp_rows: &[f32], polar_limit_deg: f64) -> Score {
+    let mut s = Score::default();
+    let (w, h) = (size.width(), size.height());
+    for y in 0..h {
+        let lat = size.latitude(y as f64);
+        if lat.abs() > polar_limit_deg.to_radians() {
+            continue;
+        }
+        for x in 0..w {
+            let g = *gt_depth.get(x, y) as f64;
+            if !(g.is_finite() && g > 0.0) {
+                continue;
+            }
+            s.evaluated += 1;
+            let d = disp_rows[y * w + x] as f64;
+            if !d.is_finite() {
+                continue;
+            }
+            let gd = size.disparity_rows(rig.disparity_from_depth(lat, g));
+            s.valid += 1;
+            if (d - gd).abs() > 1.0 {
+                s.bad += 1;
+            }
+            let z = rig.depth_from_disparity(lat, size.disparity_rad(d));
+            s.abs_rel += if z.is_finite() { ((z - g).abs() / g).min(1.0) } else { 1.0 };
+        }
+    }
+    s
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() { f64::NAN } else { v[v.len() / 2] }
+}
+
+struct Pair {
+    top: Plane<u8>,
+    bottom: Plane<u8>,
+    gt: Plane<f32>,
+}
+
+fn bench_sgm(a: SgmBenchArgs) -> anyhow::Result<()> {
+    if a.width == 0 || a.width % 2 != 0 {
+        bail!("--width {} must be even and positive (height = width / 2)", a.width);
+    }
+    if a.max_disparity == 0 || a.max_disparity % 16 != 0 {
+        bail!("--max-disparity {} must be a positive multiple of 16 (OpenCV's numDisparities)", a.max_disparity);
+    }
+    if a.pairs == 0 || a.repeat == 0 || a.rounds == 0 || a.threads == 0 {
+        bail!("--pairs, --repeat, --rounds and --threads must be at least 1");
+    }
+    if !a.python.exists() {
+        bail!("{} not found: run scripts/setup-bench-venv.sh or pass --python", a.python.display());
+    }
+    if !a.script.exists() {
+        bail!("{} not found: pass --script", a.script.display());
+    }
+    let size = Equirect::new(a.width, a.width / 2)?;
+    let preset = Preset::Standard;
+    let baseline = preset.default_baseline_m();
+    let rig = VerticalRig::new(baseline);
+    let dir = match &a.keep {
+        Some(d) => d.clone(),
+        None => std::env::temp_dir().join(format!("panodepth-bench-sgm-{}", std::process::id())),
+    };
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+
+    eprintln!("rendering {} rooms at {}×{} …", a.pairs, size.width(), size.height());
+    let mut pairs = Vec::new();
+    for i in 0..a.pairs {
+        let scene = Scene::generate_for_baseline(preset, a.seed, i, baseline);
+        let bottom = render_view(&scene, size, [0.0, 0.0, 0.0]);
+        let top = render_view(&scene, size, rig.top_centre());
+        panocore::io::write_png(&dir.join(format!("pair_{i}_top.png")), &top.color)?;
+        panocore::io::write_png(&dir.join(format!("pair_{i}_bottom.png")), &bottom.color)?;
+        pairs.push(Pair { top: luma(&top.color), bottom: luma(&bottom.color), gt: bottom.depth });
+    }
+
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads).build()?;
+    let params = SgmParams { num_disparities: a.max_disparity, ..SgmParams::default() };
+    let polar = params.polar_limit_deg;
+    let mut sgm = Sgm::new(params);
+    let modes: Vec<String> = a.modes.split(',').map(str::to_owned).collect();
+    let mut ours_ms: Vec<Vec<f64>> = vec![Vec::new(); a.pairs];
+    let mut ours_stages: Vec<SgmTimings> = Vec::new();
+    let mut cv_ms: Vec<Vec<Vec<f64>>> = vec![vec![Vec::new(); a.pairs]; modes.len()];
+    let mut ours_disp: Vec<Vec<f32>> = vec![Vec::new(); a.pairs];
+    for round in 0..a.rounds {
+        eprintln!("round {}/{}: ours …", round + 1, a.rounds);
+        for (i, p) in pairs.iter().enumerate() {
+            sgm.compute(&pool, &p.top, &p.bottom, baseline)?; // warm-up (workspace, caches)
+            for _ in 0..a.repeat {
+                let t = Instant::now();
+                let out = sgm.compute(&pool, &p.top, &p.bottom, baseline)?;
+                ours_ms[i].push(t.elapsed().as_secs_f64() * 1e3);
+                ours_stages.push(out.timings);
+                if ours_disp[i].is_empty() {
+                    ours_disp[i] = out.disparity_rad.data().iter().map(|&r| size.disparity_rows(r as f64) as f32).collect();
+                }
+            }
+        }
+        eprintln!("round {}/{}: OpenCV …", round + 1, a.rounds);
+        let output = Command::new(&a.python)
+            .arg(&a.script)
+            .args(["--pairs-dir", &dir.to_string_lossy(), "--out-dir", &dir.to_string_lossy()])
+            .args(["--pairs", &a.pairs.to_string(), "--num-disparities", &a.max_disparity.to_string()])
+            .args(["--block-size", "5", "--repeat", &a.repeat.to_string(), "--threads", &a.threads.to_string()])
+            .args(["--modes", &a.modes])
+            .output()
+            .with_context(|| format!("running {}", a.python.display()))?;
+        if !output.status.success() {
+            bail!("{} failed:\n{}", a.script.display(), String::from_utf8_lossy(&output.stderr));
+        }
+        let stdout = String::from_utf8_lossy(&output.stdout);
+        let line = stdout.lines().last().context("OpenCV script printed nothing")?;
+        for (m, mode) in modes.iter().enumerate() {
+            let per_pair = json_list(line, mode).with_context(|| format!("no timings for {mode} in {line}"))?;
+            for (i, v) in per_pair.into_iter().enumerate().take(a.pairs) {
+                cv_ms[m][i].push(v);
+            }
+        }
+    }
+
+    // Times: per pair the median over rounds × repeats, then the mean over pairs.
+    let ours_t = ours_ms.iter_mut().map(|v| median(v)).sum::<f64>() / a.pairs as f64;
+    let mut ours_score = Score::default();
+    for (i, p) in pairs.iter().enumerate() {
+        ours_score.add(score(size, rig, &p.gt, &ours_disp[i], polar));
+    }
+    let pct = |n: usize, d: usize| 100.0 * n as f64 / d.max(1) as f64;
+    println!(
+        "SGM benchmark: {} pairs {}×{}, D = {}, {} thread(s), {} rounds × {} repeats; bad = |d − d_gt| > 1 row on valid non-polar pixels (|lat| ≤ {polar}°)",
+        a.pairs,
+        size.width(),
+        size.height(),
+        a.max_disparity,
+        a.threads,
+        a.rounds,
+        a.repeat
+    );
+    println!("{:<22} {:>10} {:>14} {:>9} {:>10} {:>9}", "method", "ms", "ours / this", "bad %", "coverage %", "AbsRel");
+    let row = |name: &str, ms: f64, s: Score| {
+        println!(
+            "{:<22} {:>10.2} {:>14.3} {:>9.2} {:>10.1} {:>9.4}",
+            name,
+            ms,
+            ours_t / ms,
+            pct(s.bad, s.valid),
+            pct(s.valid, s.evaluated),
+            s.abs_rel / s.valid.max(1) as f64
+        )
+    };
+    row("panodepth SGM 8-path", ours_t, ours_score);
+    for (m, mode) in modes.iter().enumerate() {
+        let t = cv_ms[m].iter_mut().map(|v| median(v)).sum::<f64>() / a.pairs as f64;
+        let mut s = Score::default();
+        for (i, p) in pairs.iter().enumerate() {
+            let path = dir.join(format!("{mode}_{i}.npy"));
+            let d: ndarray::Array2<f32> = ndarray_npy::read_npy(&path).with_context(|| format!("reading {}", path.display()))?;
+            if d.dim() != (size.height(), size.width()) {
+                bail!("{} is {:?}, expected {}×{}", path.display(), d.dim(), size.height(), size.width());
+            }
+            let v: Vec<f32> = d.iter().copied().collect();
+            s.add(score(size, rig, &p.gt, &v, polar));
+        }
+        row(&format!("OpenCV {mode}"), t, s);
+    }
+    let n = ours_stages.len() as f64;
+    let mean = |f: fn(&SgmTimings) -> f64| ours_stages.iter().map(f).sum::<f64>() / n;
+    println!(
+        "our stages (mean ms): census {:.2}, sweep phase 1 {:.2}, sweep phase 2 + WTA {:.2}, consistency {:.2}, median {:.2}, output {:.2}, total {:.2} ({:?})",
+        mean(|t| t.census_ms),
+        mean(|t| t.sweep_store_ms),
+        mean(|t| t.sweep_finish_ms),
+        mean(|t| t.consistency_ms),
+        mean(|t| t.median_ms),
+        mean(|t| t.output_ms),
+        mean(|t| t.total_ms),
+        sgm.isa()
+    );
+    if a.keep.is_none() {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    Ok(())
+}
+
+/// The numbers of `"key": [a, b, …]` in a one-line JSON object (the script's output).
+fn json_list(line: &str, key: &str) -> Option<Vec<f64>> {
+    let start = line.find(&format!("\"{key}\""))?;
+    let rest = &line[start..];
+    let open = rest.find('[')?;
+    let close = rest.find(']')?;
+    rest[open + 1..close].split(',').map(|s| s.trim().parse().ok()).collect()
+}
+

@@ -1,6 +1,130 @@
-//! `panodepth sgm` (being written).
+//! `panodepth sgm`: semi-global matching of one vertical pair; writes disparity (radians), depth
+//! (metres), confidence (.npy, H×W float32, NaN where invalid) and a colourised depth PNG, all in
+//! the bottom camera's grid, and prints `sgm_ms_median=<ms>` as its last line (the median wall time
+//! of `--repeat` matchings; decoding and file output excluded).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use clap::builder::TypedValueParser;
+use panocore::geometry::Equirect;
+use panocore::sgm::{Paths, Sgm, SgmParams, luma};
+
+use crate::output::{write_depth_png, write_npy};
+
+/// Largest image the command decodes (pixels), checked from the header before decoding.
+const MAX_PIXELS: usize = 64 << 20;
+
 #[derive(clap::Args, Debug)]
-pub struct SgmArgs {}
-pub fn run(_args: SgmArgs) -> anyhow::Result<()> {
-    anyhow::bail!("sgm is not written yet")
+pub struct SgmArgs {
+    /// Top camera image (PNG/JPEG, equirectangular, W = 2·H).
+    #[arg(long)]
+    pub top: PathBuf,
+    /// Bottom (reference) camera image, same size as the top one.
+    #[arg(long)]
+    pub bottom: PathBuf,
+    /// Vertical baseline in metres (3D60: 0.26).
+    #[arg(long)]
+    pub baseline: f64,
+    /// Number of disparity candidates D (rows 0..D); default: from --min-depth.
+    #[arg(long, conflicts_with = "min_depth")]
+    pub max_disparity: Option<usize>,
+    /// Nearest depth to resolve, metres (sets D = max_disparity_rows(min_depth) + 1). Default 0.5.
+    #[arg(long)]
+    pub min_depth: Option<f64>,
+    /// Aggregation paths: 8 or 4.
+    #[arg(long, default_value_t = 8, value_parser = clap::builder::PossibleValuesParser::new(["8", "4"]).map(|s| s.parse::<u8>().unwrap()))]
+    pub paths: u8,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Match this many times and report the median time.
+    #[arg(long, default_value_t = 1)]
+    pub repeat: usize,
+    /// Output directory (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+pub fn run(args: SgmArgs) -> anyhow::Result<()> {
+    if args.repeat == 0 {
+        bail!("--repeat must be at least 1");
+    }
+    let top = panocore::io::read_rgb(&args.top, MAX_PIXELS)?;
+    let bottom = panocore::io::read_rgb(&args.bottom, MAX_PIXELS)?;
+    if top.dimensions() != bottom.dimensions() {
+        bail!(
+            "{} is {}×{} but {} is {}×{}: the pair must have the same size",
+            args.top.display(),
+            top.width(),
+            top.height(),
+            args.bottom.display(),
+            bottom.width(),
+            bottom.height()
+        );
+    }
+    let size = Equirect::new(bottom.width() as usize, bottom.height() as usize)
+        .with_context(|| format!("{}", args.bottom.display()))?;
+    if !(args.baseline.is_finite() && args.baseline > 0.0) {
+        bail!("--baseline {} must be a positive number of metres", args.baseline);
+    }
+    let num_disparities = match (args.max_disparity, args.min_depth) {
+        (Some(d), _) => d,
+        (None, m) => {
+            let m = m.unwrap_or(0.5);
+            if !(m.is_finite() && m > 0.0) {
+                bail!("--min-depth {m} must be a positive number of metres");
+            }
+            SgmParams::disparities_for_min_depth(size, args.baseline, m)
+        }
+    };
+    let params = SgmParams {
+        num_disparities,
+        paths: if args.paths == 4 { Paths::Four } else { Paths::Eight },
+        ..SgmParams::default()
+    };
+    let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if threads == 0 {
+        bail!("--threads must be at least 1");
+    }
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().context("starting the thread pool")?;
+    let (top, bottom) = (luma(&top), luma(&bottom));
+
+    let mut sgm = Sgm::new(params);
+    let mut times = Vec::with_capacity(args.repeat);
+    let mut out = None;
+    for _ in 0..args.repeat {
+        let t = Instant::now();
+        let o = sgm.compute(&pool, &top, &bottom, args.baseline)?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+        out = Some(o);
+    }
+    let out = out.expect("repeat ≥ 1");
+    times.sort_by(f64::total_cmp);
+    let median = times[times.len() / 2];
+
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    write_npy(&args.out.join("disparity.npy"), &out.disparity_rad)?;
+    write_npy(&args.out.join("depth.npy"), &out.depth_m)?;
+    write_npy(&args.out.join("confidence.npy"), &out.confidence)?;
+    write_depth_png(&args.out.join("depth.png"), &out.depth_m)?;
+    let valid = out.valid.data().iter().filter(|&&v| v).count() as f64 / out.valid.data().len() as f64;
+    let t = out.timings;
+    println!(
+        "{}×{} D={} paths={} threads={threads} valid={:.1}% stages(ms): census={:.2} sweep_store={:.2} sweep_finish={:.2} consistency={:.2} median={:.2} output={:.2}",
+        size.width(),
+        size.height(),
+        sgm.params().num_disparities,
+        args.paths,
+        valid * 100.0,
+        t.census_ms,
+        t.sweep_store_ms,
+        t.sweep_finish_ms,
+        t.consistency_ms,
+        t.median_ms,
+        t.output_ms
+    );
+    println!("sgm_ms_median={median:.3}");
+    Ok(())
 }

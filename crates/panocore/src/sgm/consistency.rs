@@ -38,6 +38,7 @@ pub(crate) fn consistency(
 }
 
 /// The top winners (`d`) of the two key planes, for tests.
+#[cfg(test)]
 pub(crate) fn top_disparities(top_a: &[u32], top_b: &[u32]) -> Vec<u16> {
     top_a.iter().zip(top_b).map(|(a, b)| ((*a).min(*b) & 0xFFFF) as u16).collect()
 }
