@@ -2,7 +2,9 @@
 .PHONY: test demo bench-sgm serve
 
 # Whole test suite (unit, property and integration tests of every workspace crate).
+# ONNX Runtime (the inference engine and the export parity tests load it) is fetched first.
 test:
+	bash scripts/fetch-onnxruntime.sh
 	cargo test --workspace --locked
 
 # The main job for now: render a synthetic stereo room and match it with SGM.
