@@ -20,6 +20,10 @@ use panocore::synth::{Preset, Scene, render_view};
 pub enum BenchCommand {
     /// This SGM against OpenCV's StereoSGBM (HH, SGBM_3WAY, SGBM) on synthetic rooms.
     Sgm(SgmBenchArgs),
+    /// Network, SGM and fused pipeline side by side: do network and SGM overlap?
+    Pipeline(super::bench_pipeline::PipelineBenchArgs),
+    /// Closed-loop load on a running server: throughput and latency percentiles.
+    Load(super::bench_load::LoadArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -62,6 +66,8 @@ pub struct SgmBenchArgs {
 pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     match cmd {
         BenchCommand::Sgm(args) => bench_sgm(args),
+        BenchCommand::Pipeline(args) => super::bench_pipeline::run(args),
+        BenchCommand::Load(args) => super::bench_load::run(args),
     }
 }
 

@@ -3,8 +3,6 @@
 //! prints throughput and latency percentiles. With `--in-process-model` it also runs the same
 //! requests through the in-process pipeline, for the service overhead.
 
-// Reached through `bench load` once `src/cli/bench.rs` (owned by the SGM helper) adds its variant.
-#![allow(dead_code)]
 
 use std::path::PathBuf;
 use std::sync::Arc;

@@ -40,15 +40,25 @@ pub struct EstimateArgs {
     /// Output folder (created).
     #[arg(long)]
     out: PathBuf,
+    /// Ask a running `panodepth serve` (e.g. http://127.0.0.1:50051) instead of computing in-process;
+    /// the files written are the same.
+    #[arg(long)]
+    server: Option<String>,
 }
 
 pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
     let top = io::read_rgb(&args.top, MAX_PIXELS)?;
     let bottom = io::read_rgb(&args.bottom, MAX_PIXELS)?;
-    let engine = Engine::load(&args.model, &EngineConfig { device: args.device, sessions: 1, intra_threads: args.threads })?;
-    let pipeline = Pipeline::new(engine, PipelineConfig { sgm_threads: args.threads, ..PipelineConfig::default() })?;
     let rig = Rig { baseline_m: args.baseline, min_depth_m: args.min_depth };
-    let est = pipeline.estimate(&top, &bottom, &rig, args.mode)?;
+    let est = match &args.server {
+        Some(url) => crate::server::client::estimate_blocking(url, &top, &bottom, &rig, args.mode)?,
+        None => {
+            let config = EngineConfig { device: args.device, sessions: 1, intra_threads: args.threads };
+            let engine = Engine::load(&args.model, &config)?;
+            let pipeline = Pipeline::new(engine, PipelineConfig { sgm_threads: args.threads, ..PipelineConfig::default() })?;
+            pipeline.estimate(&top, &bottom, &rig, args.mode)?
+        }
+    };
 
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let out = |name: &str| args.out.join(name);

@@ -1,0 +1,75 @@
+//! `panodepth bench pipeline`: where the time of one fused estimate goes, and whether the network
+//! and SGM really overlap. Runs, interleaved in one process on the same synthetic pair: network
+//! alone, SGM alone, and the fused pipeline (both concurrently + fusion), and prints the medians
+//! with `fused / max(network, sgm)` (≈ 1 when they overlap) and `fused / (network + sgm)`.
+
+use std::path::PathBuf;
+
+use anyhow::bail;
+use panocore::geometry::{Equirect, VerticalRig};
+use panocore::synth::{Preset, Scene, render_view};
+
+use crate::inference::{Device, Engine, EngineConfig};
+use crate::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
+
+#[derive(clap::Args, Debug)]
+pub struct PipelineBenchArgs {
+    /// ONNX model (any exported PadeNet; weights do not change the timing).
+    #[arg(long, default_value = crate::DEFAULT_MODEL)]
+    pub model: PathBuf,
+    /// Input width (height = width / 2); the network runs at the model's native size.
+    #[arg(long, default_value_t = 512)]
+    pub width: usize,
+    #[arg(long, value_enum, default_value_t = Device::Auto)]
+    pub device: Device,
+    /// ONNX Runtime intra-op threads.
+    #[arg(long, default_value_t = 1)]
+    pub ort_threads: usize,
+    /// SGM pool threads.
+    #[arg(long, default_value_t = 1)]
+    pub sgm_threads: usize,
+    /// Timed runs of each kind (interleaved).
+    #[arg(long, default_value_t = 15)]
+    pub repeat: usize,
+}
+
+pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
+    if args.width < 64 || args.width % 2 != 0 || args.repeat == 0 {
+        bail!("--width must be even and ≥ 64, --repeat ≥ 1");
+    }
+    let engine = Engine::load(&args.model, &EngineConfig { device: args.device, sessions: 1, intra_threads: args.ort_threads })?;
+    engine.warm_up()?;
+    let contract = engine.contract().clone();
+    let provider = engine.provider().name();
+    let pipeline = Pipeline::new(engine, PipelineConfig { sgm_threads: args.sgm_threads, ..PipelineConfig::default() })?;
+    let size = Equirect::with_height(args.width / 2);
+    let scene = Scene::generate(Preset::Standard, 7, 0);
+    let b = Preset::Standard.default_baseline_m();
+    let bottom = render_view(&scene, size, [0.0; 3]).color;
+    let top = render_view(&scene, size, VerticalRig::new(b).top_centre()).color;
+    let rig = Rig { baseline_m: b, min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
+
+    let (mut net, mut sgm, mut fused) = (Vec::new(), Vec::new(), Vec::new());
+    pipeline.estimate(&top, &bottom, &rig, Mode::Fused)?; // warm the SGM workspace
+    for _ in 0..args.repeat {
+        net.push(pipeline.estimate(&top, &bottom, &rig, Mode::Network)?.timings.total_ms);
+        sgm.push(pipeline.estimate(&top, &bottom, &rig, Mode::Sgm)?.timings.total_ms);
+        fused.push(pipeline.estimate(&top, &bottom, &rig, Mode::Fused)?.timings.total_ms);
+    }
+    let (n, s, f) = (median(&mut net), median(&mut sgm), median(&mut fused));
+    println!(
+        "model {} {}×{} on {provider} ({} ORT threads), SGM on {} threads, input {}×{}, {} runs each",
+        contract.model_name, contract.native_width, contract.native_height, args.ort_threads, args.sgm_threads,
+        size.width(), size.height(), args.repeat
+    );
+    println!("network_ms_median={n:.1}");
+    println!("sgm_ms_median={s:.1}");
+    println!("fused_ms_median={f:.1}");
+    println!("fused_over_max={:.2} fused_over_sum={:.2}", f / n.max(s), f / (n + s));
+    Ok(())
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
