@@ -52,17 +52,28 @@ pub fn render_view(scene: &Scene, size: Equirect, camera_centre: Vec3) -> ViewRe
         .for_each(|(y, ((color_row, depth_row), normal_row))| {
             for x in 0..w {
                 let ray = Ray::new(camera_centre, size.ray(x as f64, y as f64));
-                if let Some(hit) = scene.intersect(&ray) {
+                let centre = scene.intersect(&ray);
+                if let Some(hit) = centre {
                     depth_row[x] = hit.t as f32;
                     normal_row[x] = hit.normal.map(|c| c as f32);
                 }
+                // Lighting (the shadow rays: most of the cost) is computed once at the pixel
+                // centre and shared by the sub-pixel rays that land on the same surface; texture
+                // is still sampled per ray, so it stays anti-aliased. Rays that land elsewhere
+                // (silhouettes) are lit on their own.
+                let centre_light = centre.map(|hit| (hit, scene.irradiance(ray.at(hit.t), &hit)));
                 let mut sum = [0.0f64; 3];
                 for (dx, dy) in SUBPIXELS {
                     let ray = Ray::new(camera_centre, size.ray(x as f64 + dx, y as f64 + dy));
                     if let Some(hit) = scene.intersect(&ray) {
-                        let radiance = scene.shade(ray.at(hit.t), &hit);
+                        let p = ray.at(hit.t);
+                        let irradiance = match centre_light {
+                            Some((c, light)) if c.same_surface(&hit) => light,
+                            _ => scene.irradiance(p, &hit),
+                        };
+                        let albedo = scene.albedo(p, &hit);
                         for c in 0..3 {
-                            sum[c] += radiance[c];
+                            sum[c] += albedo[c] * irradiance[c];
                         }
                     }
                 }

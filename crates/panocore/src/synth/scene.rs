@@ -282,6 +282,12 @@ pub struct Hit {
 }
 
 impl Hit {
+    /// Whether two hits lie on the same flat or curved surface piece (same material, normal and
+    /// recess), so that lighting computed at one is a good estimate at the other.
+    pub(crate) fn same_surface(&self, other: &Hit) -> bool {
+        self.material == other.material && self.recess == other.recess && self.normal == other.normal
+    }
+
     /// Surface coordinates (metres) of point `p` on this surface: for walls `u` runs
     /// horizontally and `v` up; for floors and ceilings `(x, y)`; around a cylinder `u` is arc
     /// length.
@@ -416,9 +422,22 @@ impl Scene {
     }
 
     /// Linear-RGB radiance leaving the hit point (Lambertian; independent of the viewer).
+    #[cfg(test)]
     pub(crate) fn shade(&self, p: Vec3, hit: &Hit) -> Rgb {
+        let albedo = self.albedo(p, hit);
+        let irradiance = self.irradiance(p, hit);
+        std::array::from_fn(|c| albedo[c] * irradiance[c])
+    }
+
+    /// Surface colour (texture) at `p` on the hit surface.
+    pub(crate) fn albedo(&self, p: Vec3, hit: &Hit) -> Rgb {
         let (u, v) = hit.uv(p);
-        let albedo = self.materials[hit.material].albedo(u, v);
+        self.materials[hit.material].albedo(u, v)
+    }
+
+    /// Light arriving at `p` (ambient + unshadowed point lights): smooth across a surface except
+    /// at shadow edges, which is why the renderer may share it between the rays of one pixel.
+    pub(crate) fn irradiance(&self, p: Vec3, hit: &Hit) -> Rgb {
         let mut irradiance = self.ambient;
         for light in &self.lights {
             let to_light = sub(light.position, p);
@@ -432,7 +451,7 @@ impl Scene {
                 irradiance[c] += light.intensity[c] * k;
             }
         }
-        std::array::from_fn(|c| albedo[c] * irradiance[c])
+        irradiance
     }
 
     /// Distance from `p` to the nearest surface of the room or its solids (recesses only lie
