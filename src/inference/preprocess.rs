@@ -2,7 +2,7 @@
 //! native resolution; the model's output map → the caller's resolution.
 
 use image::imageops::{self, FilterType};
-use image::{ImageBuffer, Luma, RgbImage};
+use image::RgbImage;
 use ndarray::Array4;
 
 /// Packs images into one `[N, 3, height, width]` tensor of RGB / 255, resizing each to the model's
@@ -28,14 +28,38 @@ pub fn input_tensor(images: &[&RgbImage], width: usize, height: usize) -> Array4
 }
 
 /// Resizes a single-channel map (row-major `height × width`) to `out_width × out_height`
-/// bilinearly; a no-op copy when the sizes agree.
+/// bilinearly with pixel-centre alignment (ONNX `half_pixel`), wrapping across the longitude seam
+/// and clamping at the poles; a copy when the sizes agree. Values are metric (inverse depth up to
+/// 10/m), so this is done here rather than with `image`, whose float resize clamps to [0, 1].
 pub fn resize_map(map: &[f32], width: usize, height: usize, out_width: usize, out_height: usize) -> Vec<f32> {
+    assert_eq!(map.len(), width * height, "map does not match {width}×{height}");
     if (width, height) == (out_width, out_height) {
         return map.to_vec();
     }
-    let buffer: ImageBuffer<Luma<f32>, Vec<f32>> =
-        ImageBuffer::from_raw(width as u32, height as u32, map.to_vec()).expect("map matches its size");
-    imageops::resize(&buffer, out_width as u32, out_height as u32, FilterType::Triangle).into_raw()
+    let (sx, sy) = (width as f32 / out_width as f32, height as f32 / out_height as f32);
+    // Horizontal taps per output column, computed once: (left, right, weight of right).
+    let columns: Vec<(usize, usize, f32)> = (0..out_width)
+        .map(|x| {
+            let fx = (x as f32 + 0.5) * sx - 0.5;
+            let x0 = fx.floor();
+            let left = (x0 as isize).rem_euclid(width as isize) as usize;
+            (left, (left + 1) % width, fx - x0)
+        })
+        .collect();
+    let mut out = Vec::with_capacity(out_width * out_height);
+    for y in 0..out_height {
+        let fy = ((y as f32 + 0.5) * sy - 0.5).clamp(0.0, (height - 1) as f32);
+        let y0 = fy.floor() as usize;
+        let y1 = (y0 + 1).min(height - 1);
+        let wy = fy - y0 as f32;
+        let (r0, r1) = (&map[y0 * width..(y0 + 1) * width], &map[y1 * width..(y1 + 1) * width]);
+        out.extend(columns.iter().map(|&(l, r, wx)| {
+            let top = r0[l] + (r0[r] - r0[l]) * wx;
+            let bottom = r1[l] + (r1[r] - r1[l]) * wx;
+            top + (bottom - top) * wy
+        }));
+    }
+    out
 }
 
 #[cfg(test)]
@@ -53,14 +77,26 @@ mod tests {
     }
 
     #[test]
-    fn resizing_keeps_a_constant_and_a_linear_ramp() {
-        let constant = vec![2.5f32; 8 * 4];
-        assert!(resize_map(&constant, 8, 4, 16, 8).iter().all(|v| (v - 2.5).abs() < 1e-6));
-        // Upsampling a horizontal ramp ×2 keeps it monotone and within range.
-        let ramp: Vec<f32> = (0..32).map(|i| (i % 8) as f32).collect();
+    fn resizing_keeps_metric_values_and_interpolates_linearly() {
+        // Values above 1 must survive (inverse depth reaches 10/m).
+        let constant = vec![7.5f32; 8 * 4];
+        assert!(resize_map(&constant, 8, 4, 16, 8).iter().all(|v| (v - 7.5).abs() < 1e-6));
+        // A vertical ramp v(y) = y is reproduced exactly at half-pixel positions inside the image.
+        let ramp: Vec<f32> = (0..32).map(|i| (i / 8) as f32).collect();
         let up = resize_map(&ramp, 8, 4, 16, 8);
-        let row = &up[16 * 3..16 * 4];
-        assert!(row.windows(2).all(|w| w[1] >= w[0] - 1e-6), "{row:?}");
-        assert!(row[0] >= 0.0 && row[15] <= 7.0);
+        // Output row 3 has centre 3.5 → input coordinate 3.5·0.5 − 0.5 = 1.25.
+        assert!(up[16 * 3..16 * 4].iter().all(|v| (v - 1.25).abs() < 1e-6), "{:?}", &up[48..64]);
+        // Rows beyond the last input centre clamp (the poles), they do not extrapolate.
+        assert!(up[16 * 7..].iter().all(|v| (v - 3.0).abs() < 1e-6));
+        // Longitude wraps: output column 0 blends input columns 7 and 0.
+        let mut seam = vec![0.0f32; 8 * 4];
+        for y in 0..4 {
+            seam[y * 8 + 7] = 4.0;
+        }
+        let up = resize_map(&seam, 8, 4, 16, 8);
+        assert!((up[0] - 4.0 * 0.25).abs() < 1e-6, "{}", up[0]);
+        // Downsampling a map to half size averages pairs.
+        let down = resize_map(&ramp, 8, 4, 4, 2);
+        assert!((down[0] - 0.5).abs() < 1e-6 && (down[4] - 2.5).abs() < 1e-6, "{down:?}");
     }
 }
