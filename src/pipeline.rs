@@ -141,9 +141,10 @@ impl Pipeline {
         let sgm_valid_fraction = sgm.as_ref().map_or(0.0, |s| {
             s.valid.data().iter().filter(|v| **v).count() as f32 / size.pixels() as f32
         });
-        let network_depth_m = net.as_ref().map(|(inv, _)| {
-            Plane::from_vec(size.width(), size.height(), inv.data().iter().map(|q| 1.0 / q).collect())
-        });
+        // The network's own depth is the fused formula at scale 1 (one inversion rule for both).
+        let network_depth_m = net
+            .as_ref()
+            .map(|(inv, _)| Plane::from_vec(size.width(), size.height(), fusion::fused_depth(inv.data(), 1.0)));
         let (depth_m, scale) = match mode {
             Mode::Network => (network_depth_m.clone().expect("network ran"), None),
             Mode::Sgm => (sgm.as_ref().expect("SGM ran").depth_m.clone(), None),
