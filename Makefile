@@ -1,11 +1,16 @@
 # The two commands the README promises. Each does its own set-up: cargo fetches every crate.
-.PHONY: test demo bench-sgm serve
+.PHONY: test demo bench-sgm serve deploy-check
+
+deploy-check:
+	bash deploy/check.sh
 
 # Whole test suite (unit, property and integration tests of every workspace crate).
-# ONNX Runtime (the inference engine and the export parity tests load it) is fetched first.
+# ONNX Runtime (the inference engine and the export parity tests load it) is fetched first;
+# deploy/check.sh then validates the deployment files and scrapes a live server with Prometheus.
 test:
 	bash scripts/fetch-onnxruntime.sh
 	cargo test --workspace --locked
+	bash deploy/check.sh
 
 # The main job for now: render a synthetic stereo room and match it with SGM.
 demo:

@@ -5,7 +5,8 @@
 //!
 //! | module | what it holds |
 //! |---|---|
-//! | [`cli`] | one module per subcommand (`synth`, `sgm`, `estimate`, `bench`) |
+//! | [`cli`] | one module per subcommand (`synth`, `sgm`, `estimate`, `eval`, `serve`, `health`, `bench`) |
+//! | [`evaluation`] | `eval`'s data-set metrics and the no-ground-truth reprojection check |
 //! | [`inference`] | ONNX Runtime loading, the model contract, the session pool, pre/post-processing |
 //! | [`pipeline`] | network ∥ SGM on one pair, then median-scaling fusion |
 //! | [`server`] | the gRPC service (`serve`): API, validation, limits, metrics, health, shutdown |
@@ -14,6 +15,7 @@
 //! Pure computation (geometry, synthetic rooms, 3D60 I/O, metrics, SGM, fusion) lives in `panocore`.
 
 pub mod cli;
+pub mod evaluation;
 pub mod inference;
 pub mod output;
 pub mod pipeline;

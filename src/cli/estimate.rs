@@ -13,8 +13,9 @@ use crate::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
 /// Largest input accepted from disk (pixels per image), checked from the header before decoding.
 const MAX_PIXELS: usize = 4096 * 2048;
 
+/// A stereo pair on disk and its rig (shared by `estimate` and `eval-reprojection`).
 #[derive(clap::Args, Debug)]
-pub struct EstimateArgs {
+pub struct PairArgs {
     /// Top (`Up`) panorama.
     #[arg(long)]
     top: PathBuf,
@@ -27,6 +28,21 @@ pub struct EstimateArgs {
     /// Nearest depth SGM must resolve, in metres (sizes the disparity search).
     #[arg(long, default_value_t = Rig::DEFAULT_MIN_DEPTH_M)]
     min_depth: f64,
+}
+
+impl PairArgs {
+    /// Decodes both images (sizes checked from the headers first) and returns them with the rig.
+    pub fn load(&self) -> anyhow::Result<(image::RgbImage, image::RgbImage, Rig)> {
+        let top = io::read_rgb(&self.top, MAX_PIXELS)?;
+        let bottom = io::read_rgb(&self.bottom, MAX_PIXELS)?;
+        Ok((top, bottom, Rig { baseline_m: self.baseline, min_depth_m: self.min_depth }))
+    }
+}
+
+#[derive(clap::Args, Debug)]
+pub struct EstimateArgs {
+    #[command(flatten)]
+    pair: PairArgs,
     #[arg(long, value_enum, default_value_t = Mode::Fused)]
     mode: Mode,
     /// ONNX model exported by `panodepth-train export`.
@@ -47,9 +63,7 @@ pub struct EstimateArgs {
 }
 
 pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
-    let top = io::read_rgb(&args.top, MAX_PIXELS)?;
-    let bottom = io::read_rgb(&args.bottom, MAX_PIXELS)?;
-    let rig = Rig { baseline_m: args.baseline, min_depth_m: args.min_depth };
+    let (top, bottom, rig) = args.pair.load()?;
     let est = match &args.server {
         Some(url) => crate::server::client::estimate_blocking(url, &top, &bottom, &rig, args.mode)?,
         None => {

@@ -4,6 +4,7 @@ mod bench;
 mod bench_pipeline;
 mod bench_load;
 mod estimate;
+mod eval;
 mod health;
 mod serve;
 mod sgm;
@@ -26,6 +27,11 @@ enum Command {
     Sgm(sgm::SgmArgs),
     /// Depth for one stereo pair, in-process: network + SGM + fusion.
     Estimate(estimate::EstimateArgs),
+    /// The paper's seven metrics of network, SGM and fused depth over a data set (3D60 layout).
+    Eval(Box<eval::EvalArgs>),
+    /// Photometric error of rebuilding the bottom view from the top one through the estimated
+    /// depth, against a constant depth (a check for real pairs without ground truth).
+    EvalReprojection(Box<eval::ReprojectionArgs>),
     /// Benchmarks that print figures (SGM against OpenCV, …).
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -41,6 +47,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Sgm(args) => sgm::run(args),
         Command::Bench(cmd) => bench::run(cmd),
         Command::Estimate(args) => estimate::run(args),
+        Command::Eval(args) => eval::run(*args),
+        Command::EvalReprojection(args) => eval::run_reprojection(*args),
         Command::Serve(args) => serve::run(*args),
         Command::Health(args) => health::run(args),
     }

@@ -231,6 +231,16 @@ impl Dataset {
         VerticalRig::new(self.baseline_m)
     }
 
+    /// Splits into the first `mid` samples and the rest (e.g. a held-out validation tail).
+    /// `mid` is clamped to `len()`.
+    pub fn split_at(&self, mid: usize) -> (Dataset, Dataset) {
+        let mid = mid.min(self.samples.len());
+        let mut head = self.clone();
+        let tail_samples = head.samples.split_off(mid);
+        let tail = Dataset { samples: tail_samples, ..self.clone() };
+        (head, tail)
+    }
+
     /// The files of sample `i`.
     ///
     /// # Panics

@@ -8,9 +8,10 @@ use burn::tensor::Device;
 use clap::{Args, Parser, Subcommand};
 
 use panodepth_train::export::{self, ExportOptions};
+use panodepth_train::fit::{self, AugmentConfig, Backend, FitConfig, Regimen, steady::SteadyRule};
 use panodepth_train::model::{PadeNet, PadeNetConfig, Variant};
 
-/// PADENet tooling: random-init weights, ONNX export, size/cost report.
+/// PADENet tooling: training, random-init weights, ONNX export, size/cost report.
 #[derive(Parser, Debug)]
 #[command(name = "panodepth-train", version, about)]
 pub struct Cli {
@@ -20,6 +21,8 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Train with the supervised, unsupervised or fused regimen (resumes an interrupted run).
+    Fit(Box<FitArgs>),
     /// Write a randomly initialised weight record (burnpack).
     Init(InitArgs),
     /// Export weights to ONNX (symbolic batch/height/width, contract in metadata_props).
@@ -106,6 +109,78 @@ struct ExportArgs {
 }
 
 #[derive(Args, Debug)]
+struct FitArgs {
+    #[command(flatten)]
+    model: ModelArgs,
+    /// Training data (3D60 layout with split.txt, e.g. `panodepth synth` output).
+    #[arg(long)]
+    data: PathBuf,
+    /// Validation data; default: the last --val-fraction of --data.
+    #[arg(long)]
+    val: Option<PathBuf>,
+    /// Held-out fraction of --data when --val is not given.
+    #[arg(long, default_value_t = 0.1)]
+    val_fraction: f64,
+    /// Regimen (the paper's best is fused).
+    #[arg(long, value_enum, default_value = "fused")]
+    regimen: Regimen,
+    /// Epochs.
+    #[arg(long, default_value_t = 20)]
+    epochs: usize,
+    /// Run folder (checkpoints, logs, best weights); an existing run there is resumed.
+    #[arg(long)]
+    out: PathBuf,
+    /// Delete an existing run in --out and start over.
+    #[arg(long)]
+    restart: bool,
+    /// Batch size.
+    #[arg(long, default_value_t = 2)]
+    batch_size: usize,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 1e-4)]
+    lr: f64,
+    /// Training width (height = width/2); stored images are downscaled by an integer factor.
+    #[arg(long, default_value_t = 256)]
+    width: usize,
+    /// Seed of initialisation, data order and augmentation.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Stop each epoch after this many batches (smoke runs).
+    #[arg(long)]
+    max_batches_per_epoch: Option<usize>,
+    /// Validate on at most this many samples.
+    #[arg(long)]
+    max_val_samples: Option<usize>,
+    /// Checkpoint every N steps (and at every epoch end).
+    #[arg(long, default_value_t = 50)]
+    checkpoint_every: usize,
+    /// Fused regimen: steps per window of the plateau test.
+    #[arg(long, default_value_t = 100)]
+    steady_window: usize,
+    /// Fused regimen: relative improvement between windows below which the loss is steady.
+    #[arg(long, default_value_t = 0.02)]
+    steady_tolerance: f64,
+    /// Fused regimen: switch at the latest after this fraction of the planned steps.
+    #[arg(long, default_value_t = 0.5)]
+    switch_max_fraction: f64,
+    /// Disable the random longitude roll.
+    #[arg(long)]
+    no_roll: bool,
+    /// Disable the random horizontal flip.
+    #[arg(long)]
+    no_flip: bool,
+    /// Colour jitter amplitude (0 disables).
+    #[arg(long, default_value_t = 0.2)]
+    jitter: f32,
+    /// Training backend.
+    #[arg(long, value_enum, default_value = "flex")]
+    backend: Backend,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Args, Debug)]
 struct CostArgs {
     #[command(flatten)]
     model: ModelArgs,
@@ -117,10 +192,59 @@ struct CostArgs {
 /// Runs one parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Fit(args) => fit_cmd(*args),
         Command::Init(args) => init(args),
         Command::Export(args) => export_cmd(args),
         Command::Cost(args) => cost(args),
     }
+}
+
+fn fit_cmd(args: FitArgs) -> anyhow::Result<()> {
+    let (model, _) = args.model.resolve()?;
+    let cfg = FitConfig {
+        data: args.data,
+        val: args.val,
+        val_fraction: args.val_fraction,
+        regimen: args.regimen,
+        epochs: args.epochs,
+        batch_size: args.batch_size,
+        learning_rate: args.lr,
+        width: args.width,
+        seed: args.seed,
+        max_batches_per_epoch: args.max_batches_per_epoch,
+        max_val_samples: args.max_val_samples,
+        checkpoint_every: args.checkpoint_every,
+        steady: SteadyRule {
+            window: args.steady_window,
+            tolerance: args.steady_tolerance,
+            max_fraction: args.switch_max_fraction,
+        },
+        augment: AugmentConfig { roll: !args.no_roll, flip: !args.no_flip, jitter: args.jitter },
+        model,
+        backend: args.backend,
+    };
+    if args.restart && args.out.exists() {
+        std::fs::remove_dir_all(&args.out).with_context(|| format!("removing {}", args.out.display()))?;
+    }
+    let summary = fit::fit(&cfg, &args.out, !args.quiet)?;
+    if let Some(step) = summary.switched_at_step {
+        eprintln!("fused regimen switched to supervised at step {step}");
+    }
+    match &summary.best {
+        Some((epoch, m)) => println!(
+            "best epoch {}: val abs_rel {:.4} δ1 {:.2}% (median-scaled abs_rel {:.4} δ1 {:.2}%) · {} steps in {:.0} s · {}",
+            epoch + 1,
+            m.raw.abs_rel,
+            100.0 * m.raw.delta1,
+            m.median_scaled.abs_rel,
+            100.0 * m.median_scaled.delta1,
+            summary.steps,
+            summary.seconds,
+            summary.best_weights.display()
+        ),
+        None => println!("no epoch finished"),
+    }
+    Ok(())
 }
 
 fn build(config: &PadeNetConfig, seed: u64) -> anyhow::Result<PadeNet> {

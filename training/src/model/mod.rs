@@ -22,7 +22,7 @@ pub mod encoder;
 pub mod scene;
 
 use burn::config::Config;
-use burn::module::Module;
+use burn::module::{Module, Param};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::tensor::activation::sigmoid;
@@ -34,6 +34,9 @@ use scene::{SceneConfig, SceneUnderstanding};
 
 /// The input's height and width must be multiples of this (4 poolings of 2×2).
 pub const SIZE_MULTIPLE: usize = 16;
+/// Inverse depth (1/m) the freshly initialised heads predict: 2.5 m, a typical indoor distance.
+pub const INITIAL_INVERSE_DEPTH_PER_M: f32 = 0.4;
+
 /// Number of prediction scales (1/8, 1/4, 1/2, 1/1 of the input).
 pub const NUM_SCALES: usize = 4;
 
@@ -159,7 +162,7 @@ impl PadeNetConfig {
             out_channels: self.scene_channels,
         }
         .init(device);
-        let decoder = DecoderConfig {
+        let mut decoder = DecoderConfig {
             in_channels: self.scene_channels,
             skip_channels: [
                 self.encoder_channels[3],
@@ -170,6 +173,14 @@ impl PadeNetConfig {
             channels: self.decoder_channels,
         }
         .init(device);
+        // Start every head at a typical indoor inverse depth instead of sigmoid(0) = half the
+        // bound (0.2 m for the default bound): the early steps then refine a plausible room
+        // rather than spend themselves pulling the whole map out of the sigmoid's flat top.
+        let p = (INITIAL_INVERSE_DEPTH_PER_M / self.max_inverse_depth_per_m).clamp(1e-4, 1.0 - 1e-4);
+        let bias = (p / (1.0 - p)).ln();
+        for level in &mut decoder.levels {
+            level.head.bias = Some(Param::from_tensor(Tensor::full([1], bias, device)));
+        }
         Ok(PadeNet {
             encoder,
             scene,

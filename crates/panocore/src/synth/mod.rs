@@ -12,12 +12,16 @@
 //! Everything is a pure function of `(preset, seed, index, size, baseline)`: the same arguments
 //! give byte-identical files on any machine and any number of threads.
 
+mod cull;
+mod files;
 mod preset;
 mod render;
 mod scene;
 mod texture;
 
 use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
 
 pub use preset::Preset;
 pub use render::{ViewRender, apply_sensor_model, render_sample, render_view, view_centre};
@@ -167,17 +171,24 @@ pub fn write_dataset(opts: &SynthOptions, on_progress: impl Fn(usize)) -> Result
     for idx in 0..opts.count {
         let scene = Scene::generate_for_baseline(opts.preset, opts.seed, idx, opts.baseline_m);
         let mut views = render_sample(&scene, opts.size, opts.baseline_m);
-        for (view, render) in View::ALL.into_iter().zip(views.iter_mut()) {
-            if opts.sensor_noise {
-                let seed = texture::hash(opts.seed as i64, (idx * 3 + view as usize) as i64, 0x5E45) as u32;
-                let gain = 0.97 + 0.06 * texture::hash01(i64::from(seed), 1, 2);
-                apply_sensor_model(&mut render.color, gain, 1.0, seed);
-            }
-            let path = |kind| opts.out.join(dataset::file_name(idx, SCENE_NAME, kind, view));
-            io::write_png(&path(Kind::Color), &render.color)?;
-            io::write_depth_exr(&path(Kind::Depth), &render.depth)?;
-            io::write_normal_exr(&path(Kind::Normal), &render.normal)?;
-        }
+        // The three views' files are independent: write them in parallel (each file is
+        // compressed on one thread, see `files`); errors are reported in view order.
+        let written: Vec<Result<()>> = View::ALL
+            .into_par_iter()
+            .zip(views.par_iter_mut())
+            .map(|(view, render)| {
+                if opts.sensor_noise {
+                    let seed = texture::hash(opts.seed as i64, (idx * 3 + view as usize) as i64, 0x5E45) as u32;
+                    let gain = 0.97 + 0.06 * texture::hash01(i64::from(seed), 1, 2);
+                    apply_sensor_model(&mut render.color, gain, 1.0, seed);
+                }
+                let path = |kind| opts.out.join(dataset::file_name(idx, SCENE_NAME, kind, view));
+                io::write_png(&path(Kind::Color), &render.color)?;
+                files::write_depth_exr(&path(Kind::Depth), &render.depth)?;
+                files::write_normal_exr(&path(Kind::Normal), &render.normal)
+            })
+            .collect();
+        written.into_iter().collect::<Result<()>>()?;
         on_progress(idx + 1);
     }
     let split: String = (0..opts.count).map(|i| split_entry(i) + "\n").collect();

@@ -113,6 +113,11 @@ impl Aabb {
         norm(d)
     }
 
+    /// Whether `p` is in the box, faces included (`distance(p) == 0`, without the square root).
+    pub fn contains(&self, p: Vec3) -> bool {
+        (0..3).all(|a| self.lo[a] <= p[a] && p[a] <= self.hi[a])
+    }
+
     /// Distance from an inside point to the nearest face.
     pub fn inner_clearance(&self, p: Vec3) -> f64 {
         (0..3).map(|a| (p[a] - self.lo[a]).min(self.hi[a] - p[a])).fold(f64::INFINITY, f64::min)
@@ -211,7 +216,8 @@ impl Shape {
             Shape::Cylinder(c) => c.distance(p),
         }
     }
-    fn bounds(&self) -> Aabb {
+    /// The axis-aligned box around the shape (what the renderer's culling index tests).
+    pub(crate) fn bounds(&self) -> Aabb {
         match self {
             Shape::Box(b) => *b,
             Shape::Cylinder(c) => c.bounds(),
@@ -278,6 +284,8 @@ pub struct Hit {
     pub material: usize,
     /// The recess the hit lies in, if any (shadow rays from there must leave through its opening).
     pub recess: Option<usize>,
+    /// The solid hit (index into [`Scene::solids`]), `None` for the room and recesses.
+    solid: Option<usize>,
     surface: Surface,
 }
 
@@ -286,6 +294,30 @@ impl Hit {
     /// recess), so that lighting computed at one is a good estimate at the other.
     pub(crate) fn same_surface(&self, other: &Hit) -> bool {
         self.material == other.material && self.recess == other.recess && self.normal == other.normal
+    }
+
+    /// The axis of a flat hit's normal; `None` on a cylinder's side.
+    pub(crate) fn plane_axis(&self) -> Option<usize> {
+        match self.surface {
+            Surface::Plane(axis) => Some(axis),
+            Surface::CylinderSide { .. } => None,
+        }
+    }
+
+    /// A number naming the flat face of one object the hit lies on (a face of one box, one
+    /// cylinder cap, one face of the room or of one recess: a convex piece of a plane), so that
+    /// two hits lie on the same face exactly when their keys are equal; `None` on a cylinder's
+    /// side. Cheaper to store and compare per pixel than whole hits.
+    pub(crate) fn face_key(&self) -> Option<u64> {
+        let Surface::Plane(axis) = self.surface else { return None };
+        // Which object: 0 = the room, 1 + r = recess r, 1 + 2³² + s = solid s.
+        let object = match (self.recess, self.solid) {
+            (Some(r), _) => 1 + r as u64,
+            (None, Some(s)) => 1 + (1 << 32) + s as u64,
+            (None, None) => 0,
+        };
+        let side = 2 * axis as u64 + u64::from(self.normal[axis] > 0.0);
+        Some(object << 3 | side)
     }
 
     /// Surface coordinates (metres) of point `p` on this surface: for walls `u` runs
@@ -362,8 +394,16 @@ impl Scene {
 
     /// The nearest surface along `ray`, or `None` when the ray starts outside the room.
     pub fn intersect(&self, ray: &Ray) -> Option<Hit> {
+        self.intersect_among(ray, 0..self.solids.len())
+    }
+
+    /// [`Scene::intersect`] testing only the solids `candidates` (indices into
+    /// [`Scene::solids`], ascending): the renderer passes the few its culling index says the ray
+    /// can meet. Any superset of the solids the ray meets gives the same hit as testing all,
+    /// because solids are tried in the same order and a skipped one could not have won.
+    pub(crate) fn intersect_among(&self, ray: &Ray, candidates: impl IntoIterator<Item = usize>) -> Option<Hit> {
         let (t_room, axis) = self.room.exit(ray);
-        if !(t_room > T_MIN && t_room.is_finite()) || self.room.distance(ray.origin) > 0.0 {
+        if !(t_room > T_MIN && t_room.is_finite() && self.room.contains(ray.origin)) {
             return None;
         }
         let face = 2 * axis + usize::from(ray.dir[axis] > 0.0);
@@ -372,26 +412,28 @@ impl Scene {
             normal: axis_normal(axis, -ray.dir[axis].signum()),
             material: self.room_materials[face],
             recess: None,
+            solid: None,
             surface: Surface::Plane(axis),
         };
         if face < 4 {
             let p = ray.at(t_room);
             if let Some((i, r)) = self.recesses.iter().enumerate().find(|(_, r)| r.face == face && r.opening_contains(p)) {
                 let (t, ax) = r.volume.exit(ray);
-                best = Hit { t, normal: axis_normal(ax, -ray.dir[ax].signum()), material: r.material, recess: Some(i), surface: Surface::Plane(ax) };
+                best = Hit { t, normal: axis_normal(ax, -ray.dir[ax].signum()), material: r.material, recess: Some(i), solid: None, surface: Surface::Plane(ax) };
             }
         }
-        for solid in &self.solids {
+        for index in candidates {
+            let solid = &self.solids[index];
             match solid.shape {
                 Shape::Box(b) => {
                     if let Some((t, ax)) = b.entry(ray, best.t) {
-                        best = Hit { t, normal: axis_normal(ax, -ray.dir[ax].signum()), material: solid.material, recess: None, surface: Surface::Plane(ax) };
+                        best = Hit { t, normal: axis_normal(ax, -ray.dir[ax].signum()), material: solid.material, recess: None, solid: Some(index), surface: Surface::Plane(ax) };
                     }
                 }
                 Shape::Cylinder(c) => {
                     if let Some((t, n)) = c.entry(ray, best.t) {
                         let surface = if n[2] == 0.0 { Surface::CylinderSide { centre: c.centre, radius: c.radius } } else { Surface::Plane(2) };
-                        best = Hit { t, normal: n, material: solid.material, recess: None, surface };
+                        best = Hit { t, normal: n, material: solid.material, recess: None, solid: Some(index), surface };
                     }
                 }
             }
@@ -399,9 +441,47 @@ impl Scene {
         Some(best)
     }
 
+    /// The distance at which the ray from `origin` along unit `dir` meets the plane of `face`, a
+    /// planar hit whose plane is at coordinate `plane` on its axis; `None` if the plane is not
+    /// ahead of the ray or the point falls into an opening of a room wall.
+    ///
+    /// The renderer uses this for the sub-pixel rays of a pixel whose own and neighbouring
+    /// centre rays all hit the same face: the sub-pixel rays point between those rays, and a
+    /// face is convex, so they land on it too — unless something thinner than the pixel spacing
+    /// stands in front, which the depth map (from centre rays) does not show either. The room's
+    /// walls are not convex (openings are cut into them), hence the opening check.
+    pub(crate) fn distance_on_face(&self, origin: Vec3, dir: Vec3, face: &Hit, plane: f64) -> Option<f64> {
+        let Surface::Plane(axis) = face.surface else { return None };
+        let t = (plane - origin[axis]) / dir[axis];
+        if !(t > T_MIN && t.is_finite()) {
+            return None;
+        }
+        if face.solid.is_none() && face.recess.is_none() && axis < 2 {
+            let wall = 2 * axis + usize::from(dir[axis] > 0.0);
+            let p = add(origin, scale(dir, t));
+            if self.recesses.iter().any(|r| r.face == wall && r.opening_contains(p)) {
+                return None;
+            }
+        }
+        Some(t)
+    }
+
+    /// Where the shadow ray of surface point `p` (of `hit`) starts: just off the surface, so it
+    /// does not hit the surface itself.
+    pub(crate) fn shadow_origin(p: Vec3, hit: &Hit) -> Vec3 {
+        add(p, scale(hit.normal, 1e-6))
+    }
+
     /// Whether the segment from surface point `p` (of `hit`) to `light` is blocked.
+    #[cfg(test)]
     pub(crate) fn occluded(&self, p: Vec3, hit: &Hit, light: Vec3) -> bool {
-        let origin = add(p, scale(hit.normal, 1e-6));
+        self.occluded_among(p, hit, light, 0..self.solids.len())
+    }
+
+    /// [`Scene::occluded`] testing only the solids `candidates` (any superset of the solids that
+    /// meet the segment from [`Scene::shadow_origin`] to the light gives the same answer).
+    pub(crate) fn occluded_among(&self, p: Vec3, hit: &Hit, light: Vec3, candidates: impl IntoIterator<Item = usize>) -> bool {
+        let origin = Self::shadow_origin(p, hit);
         let to_light = sub(light, origin);
         let dist = norm(to_light);
         let ray = Ray::new(origin, scale(to_light, 1.0 / dist));
@@ -415,7 +495,7 @@ impl Scene {
                 return true;
             }
         }
-        self.solids.iter().any(|s| match s.shape {
+        candidates.into_iter().any(|i| match self.solids[i].shape {
             Shape::Box(b) => b.entry(&ray, dist).is_some(),
             Shape::Cylinder(c) => c.entry(&ray, dist).is_some(),
         })
@@ -437,13 +517,21 @@ impl Scene {
 
     /// Light arriving at `p` (ambient + unshadowed point lights): smooth across a surface except
     /// at shadow edges, which is why the renderer may share it between the rays of one pixel.
+    /// (The renderer calls [`Scene::irradiance_with`] with culled shadow tests.)
+    #[cfg(test)]
     pub(crate) fn irradiance(&self, p: Vec3, hit: &Hit) -> Rgb {
+        self.irradiance_with(p, hit, |light| self.occluded(p, hit, self.lights[light].position))
+    }
+
+    /// [`Scene::irradiance`] with the shadow test supplied: `occluded(i)` says whether light `i`
+    /// is blocked from `p` (asked only for lights in front of the surface).
+    pub(crate) fn irradiance_with(&self, p: Vec3, hit: &Hit, occluded: impl Fn(usize) -> bool) -> Rgb {
         let mut irradiance = self.ambient;
-        for light in &self.lights {
+        for (i, light) in self.lights.iter().enumerate() {
             let to_light = sub(light.position, p);
             let r2 = dot(to_light, to_light);
             let cos = dot(hit.normal, to_light) / r2.sqrt();
-            if cos <= 0.0 || self.occluded(p, hit, light.position) {
+            if cos <= 0.0 || occluded(i) {
                 continue;
             }
             let k = cos / (r2 + LIGHT_SOFTENING_M * LIGHT_SOFTENING_M);

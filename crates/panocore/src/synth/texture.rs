@@ -48,10 +48,10 @@ impl Material {
                 mul(c0, 1.0 + 0.03 * n)
             }
             Pattern::Wood => {
-                let row = (v / s).floor();
+                let row = floor(v / s);
                 let plank_len = 4.0 * s + 1.0;
                 let offset = hash01(row as i64, 0, seed) * plank_len;
-                let col = ((u + offset) / plank_len).floor();
+                let col = floor((u + offset) / plank_len);
                 let tone = hash01(row as i64, col as i64, seed ^ 0x55);
                 let local_v = v / s - row;
                 let local_u = (u + offset) / plank_len - col;
@@ -62,7 +62,7 @@ impl Material {
                 if edge { mul(base, 0.45) } else { mul(base, 0.78 + 0.22 * grain) }
             }
             Pattern::Tiles => {
-                let (iu, iv) = ((u / s).floor(), (v / s).floor());
+                let (iu, iv) = (floor(u / s), floor(v / s));
                 let (fu, fv) = (u / s - iu, v / s - iv);
                 let grout = 0.012 / s;
                 if fu < grout || fv < grout {
@@ -73,10 +73,10 @@ impl Material {
                 mul(base, 0.9 + 0.2 * fbm(u / (0.3 * s), v / (0.3 * s), 2, seed ^ 3))
             }
             Pattern::Wallpaper => {
-                let stripe = ((u / s).floor() as i64).rem_euclid(2) == 0;
+                let stripe = (floor(u / s) as i64).rem_euclid(2) == 0;
                 let base = if stripe { c0 } else { c1 };
                 let period = 0.5 * s;
-                let (cu, cv) = (u / period - (u / period).floor() - 0.5, v / period - (v / period).floor() - 0.5);
+                let (cu, cv) = (u / period - floor(u / period) - 0.5, v / period - floor(v / period) - 0.5);
                 let dot = cu * cu + cv * cv < 0.06;
                 let fine = 0.92 + 0.16 * fbm(u / 0.015, v / 0.015, 1, seed);
                 mul(if dot { c2 } else { base }, fine)
@@ -84,11 +84,11 @@ impl Material {
             Pattern::Noise => {
                 let n = fbm(u / s, v / s, 5, seed);
                 let t = ((n - 0.5) * 2.2 + 0.5).clamp(0.0, 1.0);
-                let speck = hash01((u / 0.02).floor() as i64, (v / 0.02).floor() as i64, seed ^ 0x1234) > 0.94;
+                let speck = cell_value(u, v, 0.02, seed ^ 0x1234) > 0.94;
                 if speck { c2 } else { mix(c0, c1, t) }
             }
             Pattern::Stripes => {
-                let k = (u / s).floor() as i64;
+                let k = floor(u / s) as i64;
                 let f = u / s - k as f64;
                 let pick = hash01(k, 17, seed);
                 let base = if pick < 0.4 { c0 } else if pick < 0.8 { c1 } else { c2 };
@@ -124,16 +124,54 @@ pub(crate) fn hash01(a: i64, b: i64, seed: u32) -> f64 {
     (hash(a, b, seed) >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
 }
 
+/// `x.floor()` without a libm call: the baseline x86-64 target has no rounding instruction
+/// (SSE4.1 `roundsd`), so `f64::floor` is a function call, and the patterns call it at every
+/// sub-pixel ray. Exact for `|x| < 2⁶³`; texture coordinates are far smaller.
+fn floor(x: f64) -> f64 {
+    let t = x as i64 as f64; // rounds towards zero
+    if t > x { t - 1.0 } else { t }
+}
+
+/// `(⌊x⌋, x − ⌊x⌋)` for the noise lattice, with no float → integer conversion at all (Rust's
+/// saturating `as` casts cost several instructions each): adding 1.5·2⁵² rounds `x` to an integer
+/// that then sits, in two's complement, in the low bits of the sum's mantissa. Exact for
+/// `|x| < 2³¹`; noise coordinates (metres over centimetre cells) stay far below that.
+fn floor_split(x: f64) -> (i32, f64) {
+    const ROUNDER: f64 = 6_755_399_441_055_744.0; // 1.5 · 2⁵²
+    let biased = x + ROUNDER;
+    let (mut cell, mut corner) = (biased.to_bits() as i32, biased - ROUNDER); // round(x), twice
+    if corner > x {
+        cell -= 1;
+        corner -= 1.0;
+    }
+    (cell, x - corner)
+}
+
+/// The value of value-noise lattice point `(a, b)` in `[0, 1)`, for a `seed` already mixed by
+/// [`fbm`]: a much cheaper hash than [`hash`] (32-bit: one multiply per coordinate, then one
+/// xorshift-multiply round, whose high bits — the ones that matter in the value — are well
+/// mixed), plenty for noise, which samples it four times per octave and is averaged over octaves
+/// and sub-pixel rays.
+fn lattice(a: i32, b: i32, seed: u32) -> f64 {
+    let h = (a as u32).wrapping_mul(0x9E37_79B1) ^ (b as u32).wrapping_mul(0x85EB_CA77) ^ seed;
+    let h = (h ^ (h >> 15)).wrapping_mul(0x2C1B_3C6D);
+    f64::from(h) * (1.0 / 4_294_967_296.0)
+}
+
+/// A value in `[0, 1)` per square cell of side `cell_m` metres (like [`hash01`] of the cell, but
+/// with the cheap lattice hash, for patterns evaluated at every sub-pixel ray).
+fn cell_value(u: f64, v: f64, cell_m: f64, seed: u32) -> f64 {
+    lattice(floor_split(u / cell_m).0, floor_split(v / cell_m).0, seed.wrapping_mul(0xC2B2_AE3D))
+}
+
 /// Smoothly interpolated lattice noise in `[0, 1]`.
 fn value_noise(u: f64, v: f64, seed: u32) -> f64 {
-    let (iu, iv) = (u.floor(), v.floor());
-    let (fu, fv) = (u - iu, v - iv);
+    let ((a, fu), (b, fv)) = (floor_split(u), floor_split(v));
     let (su, sv) = (fu * fu * (3.0 - 2.0 * fu), fv * fv * (3.0 - 2.0 * fv));
-    let (a, b) = (iu as i64, iv as i64);
-    let n00 = hash01(a, b, seed);
-    let n10 = hash01(a + 1, b, seed);
-    let n01 = hash01(a, b + 1, seed);
-    let n11 = hash01(a + 1, b + 1, seed);
+    let n00 = lattice(a, b, seed);
+    let n10 = lattice(a.wrapping_add(1), b, seed);
+    let n01 = lattice(a, b.wrapping_add(1), seed);
+    let n11 = lattice(a.wrapping_add(1), b.wrapping_add(1), seed);
     let top = n00 + (n10 - n00) * su;
     let bottom = n01 + (n11 - n01) * su;
     top + (bottom - top) * sv
@@ -143,7 +181,8 @@ fn value_noise(u: f64, v: f64, seed: u32) -> f64 {
 fn fbm(u: f64, v: f64, octaves: u32, seed: u32) -> f64 {
     let (mut sum, mut amp, mut total, mut f) = (0.0, 1.0, 0.0, 1.0);
     for o in 0..octaves {
-        sum += amp * value_noise(u * f, v * f, seed.wrapping_add(o.wrapping_mul(0x9E37)));
+        let octave_seed = seed.wrapping_add(o.wrapping_mul(0x9E37)).wrapping_mul(0xC2B2_AE3D);
+        sum += amp * value_noise(u * f, v * f, octave_seed);
         total += amp;
         amp *= 0.5;
         f *= 2.03;
@@ -194,6 +233,58 @@ mod tests {
                 assert!(a.iter().all(|c| (0.0..=1.2).contains(c)), "{p:?} {a:?}");
             }
         }
+    }
+
+    #[test]
+    fn fast_floor_is_floor() {
+        for x in [-3.5, -3.0, -2.999_999, -1e-300, -0.0, 0.0, 1e-300, 0.5, 1.0, 7.25, 1e15 + 0.5, -1e15 - 0.5, 4.5e15] {
+            assert_eq!(floor(x), x.floor(), "{x}");
+        }
+        for k in -2000..2000 {
+            let x = k as f64 * 0.013_7;
+            assert_eq!(floor(x), x.floor(), "{x}");
+        }
+    }
+
+    #[test]
+    fn floor_split_is_floor_and_fraction() {
+        for k in -40_000..40_000 {
+            let x = k as f64 * 0.031_3 + 0.000_7;
+            let (cell, frac) = floor_split(x);
+            assert_eq!(f64::from(cell), x.floor(), "{x}");
+            assert_eq!(frac, x - x.floor(), "{x}");
+        }
+        for x in [-2.5, -2.0, -1.5, -0.5, -0.0, 0.0, 0.5, 1.5, 2.5, -1e-300, 1e-300, 0.999_999_999_999_999_9, -2e9, 2e9 + 0.5] {
+            let (cell, frac) = floor_split(x);
+            assert_eq!((f64::from(cell), frac), (x.floor(), x - x.floor()), "{x}");
+        }
+    }
+
+    #[test]
+    fn lattice_values_are_spread_evenly() {
+        let vals: Vec<f64> = (-50..50).flat_map(|a| (-50..50).map(move |b| lattice(a, b, 7))).collect();
+        let mean = vals.iter().sum::<f64>() / vals.len() as f64;
+        assert!((mean - 0.5).abs() < 0.01, "{mean}");
+        let mut bins = [0usize; 10];
+        for v in &vals {
+            bins[(v * 10.0) as usize] += 1;
+        }
+        assert!(bins.iter().all(|&n| (900..1100).contains(&n)), "{bins:?}");
+        // Neighbours (which value noise interpolates between) are uncorrelated, also across
+        // neighbouring seeds once mixed as `fbm` mixes them.
+        let centred = |a: i32, b: i32, seed: u32| lattice(a, b, seed.wrapping_mul(0xC2B2_AE3D)) - 0.5;
+        let pairs = (-50..50).flat_map(|a| (-50..50).map(move |b| (a, b)));
+        let n = 10_000.0;
+        let right = pairs.clone().map(|(a, b)| centred(a, b, 7) * centred(a + 1, b, 7)).sum::<f64>() / n;
+        let up = pairs.clone().map(|(a, b)| centred(a, b, 7) * centred(a, b + 1, 7)).sum::<f64>() / n;
+        let diagonal = pairs.clone().map(|(a, b)| centred(a, b, 7) * centred(a + 1, b + 1, 7)).sum::<f64>() / n;
+        let seeds = pairs.map(|(a, b)| centred(a, b, 7) * centred(a, b, 8)).sum::<f64>() / n;
+        // Variance is 1/12 ≈ 0.083; the sampling error of these means is ≈ 0.0008.
+        for c in [right, up, diagonal, seeds] {
+            assert!(c.abs() < 0.004, "correlation {c} (right {right}, up {up}, diagonal {diagonal}, seeds {seeds})");
+        }
+        assert_ne!(lattice(3, 4, 1), lattice(3, 4, 2));
+        assert_ne!(lattice(3, 4, 1), lattice(4, 3, 1));
     }
 
     #[test]

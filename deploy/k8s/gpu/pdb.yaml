@@ -1,0 +1,15 @@
+# Voluntary disruptions (node drains, upgrades) take at most one pod at a time.
+apiVersion: policy/v1
+kind: PodDisruptionBudget
+metadata:
+  name: panodepth-gpu
+  labels:
+    app.kubernetes.io/name: panodepth
+    app.kubernetes.io/variant: gpu
+spec:
+  maxUnavailable: 1
+  unhealthyPodEvictionPolicy: AlwaysAllow
+  selector:
+    matchLabels:
+      app.kubernetes.io/name: panodepth
+      app.kubernetes.io/variant: gpu

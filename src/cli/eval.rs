@@ -1,0 +1,111 @@
+//! `panodepth eval`: the paper's seven metrics per result (network, SGM, fused) over a data set
+//! in 3D60 layout; `panodepth eval-reprojection`: the no-ground-truth check for real pairs.
+
+use std::path::PathBuf;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use panocore::dataset::Dataset;
+use panocore::metrics::MetricOptions;
+
+use crate::evaluation::{self, EvalMode, EvalOptions};
+use crate::inference::{Device, Engine, EngineConfig};
+use crate::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
+
+/// Model and compute settings shared by both commands.
+#[derive(clap::Args, Debug)]
+pub struct ModelArgs {
+    /// ONNX model exported by `panodepth-train export`.
+    #[arg(long, env = "PANODEPTH_MODEL", default_value = crate::DEFAULT_MODEL)]
+    model: PathBuf,
+    #[arg(long, value_enum, default_value_t = Device::Auto)]
+    device: Device,
+    /// Threads for ONNX Runtime and for SGM (each).
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+}
+
+impl ModelArgs {
+    fn pipeline(&self) -> anyhow::Result<Pipeline> {
+        let config = EngineConfig { device: self.device, sessions: 1, intra_threads: self.threads };
+        let engine = Engine::load(&self.model, &config)?;
+        Pipeline::new(engine, PipelineConfig { sgm_threads: self.threads, ..PipelineConfig::default() })
+    }
+}
+
+#[derive(clap::Args, Debug)]
+pub struct EvalArgs {
+    /// Data set folder with split.txt (e.g. `panodepth synth` output), or a split file.
+    #[arg(long)]
+    data: PathBuf,
+    /// Which results to score.
+    #[arg(long, value_enum, default_value_t = EvalMode::All)]
+    mode: EvalMode,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
+    /// Ground truth above this is left out (metres; the paper: 20).
+    #[arg(long, default_value_t = 20.0)]
+    max_depth: f32,
+    /// Scale each prediction by median(gt)/median(pred) first.
+    #[arg(long)]
+    median_scaling: bool,
+    /// Score at most this many samples.
+    #[arg(long)]
+    max_samples: Option<usize>,
+    /// Nearest depth SGM must resolve, metres.
+    #[arg(long, default_value_t = Rig::DEFAULT_MIN_DEPTH_M)]
+    min_depth: f64,
+    #[command(flatten)]
+    model: ModelArgs,
+}
+
+pub fn run(args: EvalArgs) -> anyhow::Result<()> {
+    let data = if args.data.is_dir() { Dataset::open_dir(&args.data)? } else { Dataset::open(&args.data, None)? };
+    let pipeline = args.model.pipeline()?;
+    let opts = EvalOptions {
+        mode: args.mode,
+        metrics: MetricOptions { max_depth_m: args.max_depth, median_scaling: args.median_scaling, ..MetricOptions::default() },
+        max_samples: args.max_samples,
+        min_depth_m: args.min_depth,
+    };
+    let bar = if args.json { ProgressBar::hidden() } else { ProgressBar::new(0) };
+    bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} samples · ETA {eta}").expect("valid template"));
+    let report = evaluation::evaluate_dataset(&pipeline, &data, &opts, |done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })?;
+    bar.finish_and_clear();
+    if args.json {
+        println!("{}", report.to_json());
+    } else {
+        println!("{}", report.to_table());
+    }
+    Ok(())
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ReprojectionArgs {
+    #[command(flatten)]
+    pair: super::estimate::PairArgs,
+    /// Which depth to test.
+    #[arg(long, value_enum, default_value_t = Mode::Fused)]
+    mode: Mode,
+    /// Only rows with |latitude| below this many degrees are compared.
+    #[arg(long, default_value_t = 60.0)]
+    max_latitude: f64,
+    #[command(flatten)]
+    model: ModelArgs,
+}
+
+pub fn run_reprojection(args: ReprojectionArgs) -> anyhow::Result<()> {
+    let (top, bottom, rig) = args.pair.load()?;
+    let pipeline = args.model.pipeline()?;
+    let est = pipeline.estimate(&top, &bottom, &rig, args.mode)?;
+    let r = evaluation::reprojection_error(&top, &bottom, &est.depth_m, rig.baseline_m, args.max_latitude)?;
+    println!(
+        "depth_error={:.4} constant_error={:.4} (constant {:.2} m) pixels={}",
+        r.depth_error, r.constant_error, r.constant_depth_m, r.pixels
+    );
+    println!("ratio={:.3}", r.ratio());
+    Ok(())
+}

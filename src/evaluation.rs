@@ -1,0 +1,294 @@
+//! Evaluation behind `panodepth eval` and `panodepth eval-reprojection`.
+//!
+//! - [`evaluate_dataset`]: the paper's seven metrics of the network alone, SGM alone (over its
+//!   valid pixels, with its coverage) and the fused result, over a data set in 3D60 layout —
+//!   the structure of the paper's Tables 1 and 2 ("w/o SGM" = network, "w SGM" = fused).
+//! - [`reprojection_error`]: a check that needs no ground truth, for real photographs: rebuild
+//!   the bottom view from the top one through a depth map with the exact vertical-stereo
+//!   geometry and measure the photometric error, against the same for a constant depth.
+
+use image::RgbImage;
+use panocore::dataset::Dataset;
+use panocore::geometry::{Equirect, VerticalRig};
+use panocore::metrics::{self, DepthMetrics, MetricOptions, MetricsAggregate};
+use panocore::raster::Plane;
+use serde_json::{Value, json};
+
+use crate::pipeline::{Mode, Pipeline, Rig};
+
+/// Which results `eval` scores.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum EvalMode {
+    /// The network alone (its training-rig scale).
+    Network,
+    /// SGM alone, over its valid pixels.
+    Sgm,
+    /// Network rescaled by SGM (the product's default).
+    Fused,
+    /// All three.
+    All,
+}
+
+impl EvalMode {
+    fn includes(self, m: Mode) -> bool {
+        match self {
+            EvalMode::All => true,
+            EvalMode::Network => m == Mode::Network,
+            EvalMode::Sgm => m == Mode::Sgm,
+            EvalMode::Fused => m == Mode::Fused,
+        }
+    }
+
+    /// The pipeline mode that produces everything this evaluation needs.
+    fn pipeline_mode(self) -> Mode {
+        match self {
+            EvalMode::Network => Mode::Network,
+            EvalMode::Sgm => Mode::Sgm,
+            EvalMode::Fused | EvalMode::All => Mode::Fused,
+        }
+    }
+}
+
+/// Options of [`evaluate_dataset`].
+#[derive(Clone, Copy, Debug)]
+pub struct EvalOptions {
+    pub mode: EvalMode,
+    /// Metric options (ground truth ≤ 20 m by default; median scaling off).
+    pub metrics: MetricOptions,
+    /// Score at most this many samples.
+    pub max_samples: Option<usize>,
+    /// SGM's minimum depth in metres (sizes its search).
+    pub min_depth_m: f64,
+}
+
+/// Mean metrics per result over the data set.
+#[derive(Clone, Debug, Default)]
+pub struct EvalReport {
+    pub network: Option<DepthMetrics>,
+    pub sgm: Option<DepthMetrics>,
+    pub fused: Option<DepthMetrics>,
+    /// Mean fraction of pixels SGM marked valid.
+    pub sgm_valid_fraction: Option<f64>,
+    /// Samples evaluated.
+    pub samples: usize,
+    /// Samples whose fused estimate failed (too few confident SGM pixels) and were scored with
+    /// the network's own scale instead.
+    pub fusion_fallbacks: usize,
+}
+
+/// Runs the pipeline on every sample (bottom = `Left_Down`, top = `Up`, the data set's baseline)
+/// and scores it against the ground truth.
+///
+/// # Errors
+/// Unreadable samples; pipeline errors other than a fused estimate that could not be anchored.
+pub fn evaluate_dataset(
+    pipeline: &Pipeline,
+    data: &Dataset,
+    opts: &EvalOptions,
+    mut progress: impl FnMut(usize, usize),
+) -> anyhow::Result<EvalReport> {
+    let n = opts.max_samples.map_or(data.len(), |m| m.min(data.len()));
+    let rig = Rig { baseline_m: data.baseline_m(), min_depth_m: opts.min_depth_m };
+    let (mut net, mut sgm, mut fused) = (MetricsAggregate::new(), MetricsAggregate::new(), MetricsAggregate::new());
+    let (mut valid_sum, mut fallbacks) = (0.0, 0);
+    for i in 0..n {
+        let s = data.load(i)?;
+        let mode = opts.mode.pipeline_mode();
+        let est = match pipeline.estimate(&s.top, &s.bottom, &rig, mode) {
+            Ok(e) => e,
+            // A scene SGM cannot anchor still counts, at the network's scale (what the service
+            // would have to fall back to); the report says how often.
+            Err(e) if mode == Mode::Fused && e.to_string().contains("confident") => {
+                fallbacks += 1;
+                let mut e = pipeline.estimate(&s.top, &s.bottom, &rig, Mode::Network)?;
+                e.sgm_depth_m = None;
+                e
+            }
+            Err(e) => return Err(e.context(format!("sample {} ({})", i, s.name))),
+        };
+        let score = |pred: &Plane<f32>| metrics::compute(pred, &s.depth_m, Some(&s.valid), &opts.metrics);
+        if opts.mode.includes(Mode::Network) {
+            if let Some(d) = &est.network_depth_m {
+                net.add(&score(d)?);
+            }
+        }
+        if opts.mode.includes(Mode::Sgm) {
+            if let Some(d) = &est.sgm_depth_m {
+                sgm.add(&score(d)?);
+            }
+            valid_sum += f64::from(est.sgm_valid_fraction);
+        }
+        if opts.mode.includes(Mode::Fused) {
+            fused.add(&score(&est.depth_m)?);
+        }
+        progress(i + 1, n);
+    }
+    Ok(EvalReport {
+        network: net.mean(),
+        sgm: sgm.mean(),
+        fused: fused.mean(),
+        sgm_valid_fraction: opts.mode.includes(Mode::Sgm).then(|| valid_sum / n.max(1) as f64),
+        samples: n,
+        fusion_fallbacks: fallbacks,
+    })
+}
+
+fn metrics_json(m: &DepthMetrics) -> Value {
+    json!({
+        "abs_rel": m.abs_rel, "sq_rel": m.sq_rel, "rmse": m.rmse, "rmse_log": m.rmse_log,
+        "delta1": m.delta1, "delta2": m.delta2, "delta3": m.delta3,
+    })
+}
+
+impl EvalReport {
+    /// `{"network": {...}, "sgm": {..., "valid_fraction"}, "fused": {...}, "samples": n}`.
+    pub fn to_json(&self) -> Value {
+        let mut v = json!({ "samples": self.samples, "fusion_fallbacks": self.fusion_fallbacks });
+        if let Some(m) = &self.network {
+            v["network"] = metrics_json(m);
+        }
+        if let Some(m) = &self.sgm {
+            v["sgm"] = metrics_json(m);
+            v["sgm"]["valid_fraction"] = json!(self.sgm_valid_fraction.unwrap_or(f64::NAN));
+            v["sgm"]["coverage"] = json!(m.coverage());
+        }
+        if let Some(m) = &self.fused {
+            v["fused"] = metrics_json(m);
+        }
+        v
+    }
+
+    /// A table like the paper's (errors lower-better, δ accuracies higher-better, in %).
+    pub fn to_table(&self) -> String {
+        let mut s = String::from("| result | AbsRel | SqRel | RMSE | RMSElog | δ<1.25 | δ<1.25² | δ<1.25³ |\n|---|---|---|---|---|---|---|---|\n");
+        for (name, m) in [("network", &self.network), ("sgm (valid px)", &self.sgm), ("fused", &self.fused)] {
+            if let Some(m) = m {
+                s.push_str(&format!(
+                    "| {name} | {:.3} | {:.3} | {:.3} | {:.3} | {:.1}% | {:.1}% | {:.1}% |\n",
+                    m.abs_rel,
+                    m.sq_rel,
+                    m.rmse,
+                    m.rmse_log,
+                    100.0 * m.delta1,
+                    100.0 * m.delta2,
+                    100.0 * m.delta3
+                ));
+            }
+        }
+        if let Some(f) = self.sgm_valid_fraction {
+            s.push_str(&format!("\nSGM valid fraction {:.1}% · {} samples", 100.0 * f, self.samples));
+        } else {
+            s.push_str(&format!("\n{} samples", self.samples));
+        }
+        if self.fusion_fallbacks > 0 {
+            s.push_str(&format!(" · {} fused estimates fell back to the network's scale", self.fusion_fallbacks));
+        }
+        s
+    }
+}
+
+/// Photometric error of rebuilding the bottom view from the top one.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ReprojectionError {
+    /// Mean absolute error (RGB in [0, 1], mean over channels) through the given depth.
+    pub depth_error: f64,
+    /// The same through a constant depth equal to the median of the given depth.
+    pub constant_error: f64,
+    /// The constant depth used, metres.
+    pub constant_depth_m: f64,
+    /// Pixels compared.
+    pub pixels: usize,
+}
+
+impl ReprojectionError {
+    /// `depth_error / constant_error` (lower is better; 1 = no better than a constant).
+    pub fn ratio(&self) -> f64 {
+        self.depth_error / self.constant_error
+    }
+}
+
+/// Rebuilds the bottom view from the top view through `depth_m` (radial depth from the bottom
+/// camera, bottom grid) with the exact geometry, over the pixels with |latitude| < `max_lat_deg`
+/// and a finite depth whose sample falls inside the top image, and compares with a constant
+/// depth (the median of `depth_m` over those pixels) on the same pixels.
+///
+/// # Errors
+/// Sizes that differ or are not 2:1; no pixel to compare.
+pub fn reprojection_error(
+    top: &RgbImage,
+    bottom: &RgbImage,
+    depth_m: &Plane<f32>,
+    baseline_m: f64,
+    max_lat_deg: f64,
+) -> anyhow::Result<ReprojectionError> {
+    let size = Equirect::new(bottom.width() as usize, bottom.height() as usize)?;
+    if top.dimensions() != bottom.dimensions() || (depth_m.width(), depth_m.height()) != (size.width(), size.height()) {
+        anyhow::bail!("top, bottom and depth must have the same size");
+    }
+    let rig = VerticalRig::new(baseline_m);
+    let (w, h) = (size.width(), size.height());
+    let eligible = |x: usize, y: usize| {
+        let d = *depth_m.get(x, y);
+        size.latitude(y as f64).abs() < max_lat_deg.to_radians() && d.is_finite() && d > 0.0
+    };
+    let mut depths: Vec<f32> = (0..h).flat_map(|y| (0..w).map(move |x| (x, y))).filter(|&(x, y)| eligible(x, y)).map(|(x, y)| *depth_m.get(x, y)).collect();
+    if depths.is_empty() {
+        anyhow::bail!("no pixel with a finite depth within ±{max_lat_deg}° latitude");
+    }
+    let constant = f64::from(panocore::fusion::median(&mut depths));
+    let (mut e_depth, mut e_const, mut n) = (0.0, 0.0, 0usize);
+    for y in 0..h {
+        let lat_b = size.latitude(y as f64);
+        let row_const = size.row(rig.top_latitude(lat_b, constant));
+        for x in 0..w {
+            if !eligible(x, y) {
+                continue;
+            }
+            let row = size.row(rig.top_latitude(lat_b, f64::from(*depth_m.get(x, y))));
+            let (Some(a), Some(b)) = (sample_column(top, x, row), sample_column(top, x, row_const)) else {
+                continue;
+            };
+            let p = bottom.get_pixel(x as u32, y as u32).0;
+            let err = |s: [f64; 3]| (0..3).map(|c| (f64::from(p[c]) - s[c]).abs()).sum::<f64>() / (3.0 * 255.0);
+            e_depth += err(a);
+            e_const += err(b);
+            n += 1;
+        }
+    }
+    if n == 0 {
+        anyhow::bail!("no pixel's sample falls inside the top image");
+    }
+    Ok(ReprojectionError { depth_error: e_depth / n as f64, constant_error: e_const / n as f64, constant_depth_m: constant, pixels: n })
+}
+
+/// Linear interpolation of `img` between rows at fractional row `row` of column `x`.
+fn sample_column(img: &RgbImage, x: usize, row: f64) -> Option<[f64; 3]> {
+    let h = img.height() as f64;
+    if !(0.0..=h - 1.0).contains(&row) {
+        return None;
+    }
+    let r0 = (row.floor() as u32).min(img.height() - 2);
+    let t = row - f64::from(r0);
+    let (a, b) = (img.get_pixel(x as u32, r0).0, img.get_pixel(x as u32, r0 + 1).0);
+    Some([0, 1, 2].map(|c| f64::from(a[c]) * (1.0 - t) + f64::from(b[c]) * t))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use panocore::synth::{Preset, Scene, render_view};
+
+    /// On a synthetic pair, the exact depth explains the stereo pair far better than a constant
+    /// depth, and a wrong baseline makes it worse.
+    #[test]
+    fn true_depth_rebuilds_the_bottom_view_better_than_a_constant() {
+        let scene = Scene::generate(Preset::Standard, 7, 0);
+        let size = Equirect::new(256, 128).unwrap();
+        let bottom = render_view(&scene, size, [0.0, 0.0, 0.0]);
+        let top = render_view(&scene, size, VerticalRig::new(0.26).top_centre());
+        let r = reprojection_error(&top.color, &bottom.color, &bottom.depth, 0.26, 60.0).unwrap();
+        assert!(r.ratio() < 0.5, "{r:?}");
+        let wrong = reprojection_error(&top.color, &bottom.color, &bottom.depth, 0.13, 60.0).unwrap();
+        assert!(wrong.depth_error > 1.3 * r.depth_error, "{wrong:?} vs {r:?}");
+    }
+}
