@@ -242,7 +242,7 @@ mod tests {
             let loss = masked_mean((warped - bottom.clone()).abs(), inside * polar);
             let grads = loss.backward();
             let g: f32 = inv.grad(&grads).unwrap().sum().into_scalar();
-            (loss.into_scalar(), g)
+            (loss.into_scalar::<f32>(), g)
         };
         let (l_true, _) = loss_at(0.5);
         let (l_near, g_near) = loss_at(0.8);
