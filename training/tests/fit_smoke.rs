@@ -161,7 +161,7 @@ fn fusion_fixes_the_scale_of_a_briefly_trained_network_on_rooms_of_another_scale
     let mut options = ExportOptions::new("smoke");
     options.native_size_hw = [WIDTH / 2, WIDTH];
     let bytes = export::to_onnx(&net, &cfg_model, &options).unwrap().encode_to_vec();
-    let mut session = Session::builder().unwrap().commit_from_memory(&bytes).unwrap();
+    let mut session = Session::builder(environment()).unwrap().commit_from_memory(&bytes).unwrap();
 
     // Rooms of the shifted preset: larger halls, another baseline and camera height.
     let test = Dataset::open_dir(&rooms("shifted", Preset::Shifted, 9, 3)).unwrap();
