@@ -315,8 +315,8 @@ impl Iterator for Loader {
 
 impl Drop for Loader {
     fn drop(&mut self) {
-        // Drain so the thread's blocked send returns, then join it.
-        while self.rx.try_recv().is_ok() {}
+        // Dropping the receiver makes the thread's pending or next send fail, so it returns;
+        // then join it.
         if let Some(h) = self.handle.take() {
             drop(std::mem::replace(&mut self.rx, mpsc::sync_channel(1).1));
             let _ = h.join();
