@@ -38,9 +38,7 @@ fn pseudo_random(n: usize, seed: u64) -> Vec<f32> {
 }
 
 fn build(config: &PadeNetConfig, seed: u64) -> PadeNet {
-    let device = Device::flex();
-    device.seed(seed);
-    config.init(&device).unwrap()
+    config.init(&Device::flex(), seed).unwrap()
 }
 
 fn debug_options() -> ExportOptions {

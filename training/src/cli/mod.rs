@@ -248,9 +248,7 @@ fn fit_cmd(args: FitArgs) -> anyhow::Result<()> {
 }
 
 fn build(config: &PadeNetConfig, seed: u64) -> anyhow::Result<PadeNet> {
-    let device = Device::flex();
-    device.seed(seed);
-    Ok(config.init(&device)?)
+    Ok(config.init(&Device::flex(), seed)?)
 }
 
 fn config_path(weights: &Path) -> PathBuf {

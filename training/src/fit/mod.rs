@@ -203,8 +203,7 @@ fn run(cfg: &FitConfig, out: &Path, progress: bool, stop_after_step: Option<usiz
                     files.run_json().display()
                 );
             }
-            train_device.seed(cfg.seed);
-            let model = cfg.model.init(&train_device)?.load_weights(&files.last_weights())?;
+            let model = cfg.model.init(&train_device, cfg.seed)?.load_weights(&files.last_weights())?;
             let optim = AdamConfig::new().init().load(files.last_optim()).map_err(|e| {
                 anyhow::anyhow!("{}: {e}", files.last_optim().display())
             })?;
@@ -220,8 +219,7 @@ fn run(cfg: &FitConfig, out: &Path, progress: bool, stop_after_step: Option<usiz
         None => {
             std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
             files.save_config(cfg)?;
-            train_device.seed(cfg.seed);
-            let model = cfg.model.init(&train_device)?;
+            let model = cfg.model.init(&train_device, cfg.seed)?;
             let phase = match cfg.regimen {
                 Regimen::Supervised => Phase::Supervised,
                 Regimen::Unsupervised | Regimen::Fused => Phase::Unsupervised,

@@ -142,12 +142,20 @@ impl PadeNetConfig {
         Ok(())
     }
 
-    /// Builds the network with freshly initialised weights (seed the device for reproducibility).
+    /// Builds the network with weights drawn from `seed` on `device`: the same seed gives the
+    /// same weights bit for bit.
+    ///
+    /// burn's random state is global to the backend, so seeding it and drawing the weights
+    /// happen under one process-wide lock: concurrent initialisations (parallel tests, two runs
+    /// in one process) would otherwise interleave their draws and get other weights.
     ///
     /// # Errors
     /// [`ModelError::Config`] when [`validate`](Self::validate) fails.
-    pub fn init(&self, device: &Device) -> Result<PadeNet, ModelError> {
+    pub fn init(&self, device: &Device, seed: u64) -> Result<PadeNet, ModelError> {
+        static INIT_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
         self.validate()?;
+        let _guard = INIT_LOCK.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        device.seed(seed);
         let encoder = EncoderConfig {
             channels: self.encoder_channels,
             convs: self.encoder_convs,
@@ -181,12 +189,24 @@ impl PadeNetConfig {
         for level in &mut decoder.levels {
             level.head.bias = Some(Param::from_tensor(Tensor::full([1], bias, device)));
         }
-        Ok(PadeNet {
+        let net = PadeNet {
             encoder,
             scene,
             decoder,
             max_inverse_depth_per_m: self.max_inverse_depth_per_m,
-        })
+        };
+        // burn draws a parameter's values lazily, on its first use: draw them all now, under the lock.
+        net.visit(&mut Materialise);
+        Ok(net)
+    }
+}
+
+/// Reads every parameter once, which makes burn initialise the lazy ones.
+struct Materialise;
+
+impl burn::module::ModuleVisitor for Materialise {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let _ = param.val();
     }
 }
 
