@@ -4,7 +4,10 @@
 //! - [`supervised`]: smooth-L1 between predicted and ground-truth inverse depth.
 //! - [`unsupervised`]: rebuild the bottom view from the top one by sampling along latitude with
 //!   the exact vertical-stereo geometry ([`warp_top_to_bottom`]), L1 photometric error, plus the
-//!   edge-aware smoothness term with λ = 1.
+//!   edge-aware smoothness term with λ = 1 on the disparity in the paper's unit (a fraction of
+//!   the image height, B·q/π at the equator for inverse depth q). Taken on mean-normalised
+//!   inverse depth instead (Monodepth2's habit, which pairs with λ = 1e-3), λ = 1 let the
+//!   smoothness term dominate and the unsupervised runs collapsed to a flat map.
 //!
 //! Every scale is compared at the input resolution (the prediction is upsampled bilinearly, as
 //! in Monodepth2), so coarse scales are not judged against a blurred target; the smoothness term
@@ -127,13 +130,12 @@ fn non_polar_rows(h: usize, limit_deg: f32, device: &Device) -> Tensor<4> {
     Tensor::from_data(TensorData::new(v, [1, 1, h, 1]), device)
 }
 
-/// Edge-aware smoothness of mean-normalised inverse depth against `image` (same size):
+/// Edge-aware smoothness of `disparity` against `image` (same size):
 /// mean |∂x d|·e^(−|∂x I|) + mean |∂y d|·e^(−|∂y I|). Longitude wraps: the column difference
 /// includes the seam pair (column 0 vs column w−1), as the panorama has no border there.
-pub fn edge_aware_smoothness(inv_depth: Tensor<4>, image: Tensor<4>) -> Tensor<1> {
-    let [b, _, h, w] = inv_depth.dims();
-    let mean = inv_depth.clone().mean_dims(&[2, 3]).clamp_min(1e-6);
-    let d = inv_depth / mean;
+pub fn edge_aware_smoothness(disparity: Tensor<4>, image: Tensor<4>) -> Tensor<1> {
+    let [b, _, h, w] = disparity.dims();
+    let d = disparity;
     let grey = image.mean_dim(1);
     let dx = |t: Tensor<4>| t.clone().roll_dim(-1, 3) - t;
     let dy = |t: Tensor<4>| t.clone().slice([0..b, 0..1, 1..h, 0..w]) - t.slice([0..b, 0..1, 0..h - 1, 0..w]);
@@ -156,7 +158,9 @@ pub fn unsupervised(out: &PadeNetOutput, top: Tensor<4>, bottom: Tensor<4>, cfg:
         let f = w / wi;
         let image_i = if f == 1 { bottom.clone() } else { avg_pool2d(bottom.clone(), AvgPoolOptions::new([f, f]).with_stride([f, f])) };
         debug_assert_eq!(image_i.dims()[2..], [hi, wi]);
-        let smooth = edge_aware_smoothness(inv.clone(), image_i);
+        // Disparity as a fraction of the image height: angular disparity ≈ B·q (radians, small
+        // angle, equator) over the π radians the rows span.
+        let smooth = edge_aware_smoothness(inv.clone().mul_scalar(cfg.baseline_m / PI), image_i);
         let l = (photo + smooth.mul_scalar(cfg.lambda_smooth)).mul_scalar(scale_weight(i));
         total = Some(match total {
             Some(t) => t + l,

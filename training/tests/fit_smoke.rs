@@ -81,7 +81,10 @@ fn every_regimen_trains_and_the_fused_one_switches() {
     let data = rooms("train", Preset::Standard, 1, 10);
     for regimen in [Regimen::Supervised, Regimen::Unsupervised, Regimen::Fused] {
         let run = tempfile::tempdir().unwrap();
-        let summary = fit::fit(&config(&data, regimen, 3, 4), run.path(), false).unwrap();
+        // Without augmentation every epoch sees the same 8 images, so the epoch means of the
+        // loss compare like with like.
+        let cfg = FitConfig { augment: AugmentConfig { roll: false, flip: false, jitter: 0.0 }, ..config(&data, regimen, 3, 4) };
+        let summary = fit::fit(&cfg, run.path(), false).unwrap();
         assert_eq!(summary.steps, 12, "{regimen:?}");
         let losses = step_losses(run.path());
         assert_eq!(losses.len(), 12);
@@ -127,6 +130,17 @@ fn an_interrupted_run_resumes_to_the_same_result() {
     }
     let (ma, mb) = (full.best.unwrap().1, resumed.best.unwrap().1);
     assert!((ma.raw.abs_rel - mb.raw.abs_rel).abs() < 1e-4, "{ma:?} vs {mb:?}");
+
+    // A finished one-epoch run extended to two epochs continues exactly as the two-epoch run.
+    let extended = tempfile::tempdir().unwrap();
+    fit::fit(&FitConfig { epochs: 1, ..cfg.clone() }, extended.path(), false).unwrap();
+    assert_eq!(step_losses(extended.path()).len(), 4);
+    fit::fit(&cfg, extended.path(), false).unwrap();
+    let c = step_losses(extended.path());
+    assert_eq!(a.len(), c.len());
+    for (i, ((_, x), (_, y))) in a.iter().zip(&c).enumerate() {
+        assert!((x - y).abs() <= 1e-4 * x.abs().max(1e-3), "extended, step {}: {x} vs {y}", i + 1);
+    }
 
     // A different configuration in the same folder is refused, not silently mixed.
     let mut other = cfg.clone();

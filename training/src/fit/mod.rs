@@ -75,7 +75,8 @@ pub enum Backend {
     Cuda,
 }
 
-/// Everything that defines a run (saved as `run.json`; a resumed run must match it).
+/// Everything that defines a run (saved as `run.json`; a resumed run must match it, except for
+/// `epochs`, which a resume may raise to extend the run).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FitConfig {
     /// Training data folder (3D60 layout with `split.txt`).
@@ -195,13 +196,18 @@ fn run(cfg: &FitConfig, out: &Path, progress: bool, stop_after_step: Option<usiz
     // Start fresh or resume.
     let (mut model, mut optim, mut state) = match files.load_state()? {
         Some(state) => {
+            // Only the epoch count may change on a resume: more epochs extend a finished or
+            // interrupted run; anything else would silently mix two configurations.
             let saved = files.load_config()?;
-            if &saved != cfg {
+            if (FitConfig { epochs: cfg.epochs, ..saved.clone() }) != *cfg {
                 bail!(
                     "{} holds a run with a different configuration (see {}); use another --out or --restart",
                     out.display(),
                     files.run_json().display()
                 );
+            }
+            if saved.epochs != cfg.epochs {
+                files.save_config(cfg)?;
             }
             let model = cfg.model.init(&train_device, cfg.seed)?.load_weights(&files.last_weights())?;
             let optim = AdamConfig::new().init().load(files.last_optim()).map_err(|e| {
