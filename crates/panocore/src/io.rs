@@ -19,8 +19,8 @@ use std::io::{BufWriter, Cursor, Write};
 use std::path::Path;
 
 use exr::prelude::{
-    AnyChannel, AnyChannels, Encoding, FlatSamples, Image, Layer, LayerAttributes, MetaData,
-    ReadChannels, ReadLayers, SmallVec, WritableImage,
+    AnyChannel, AnyChannels, Blocks, Compression, Encoding, FlatSamples, Image, Layer, LayerAttributes, LineOrder,
+    MetaData, ReadChannels, ReadLayers, SmallVec, WritableImage,
 };
 use image::{ImageFormat, ImageReader, Limits};
 
@@ -121,6 +121,17 @@ pub fn read_depth_exr_limited(path: &Path, max_pixels: usize) -> Result<DepthMap
     Ok(Plane::from_vec(width, height, data))
 }
 
+/// Depth EXRs: ZIP, 16 scan lines per block. Depth varies smoothly, so only deflate shrinks it
+/// (516 → 209 KiB at 512 × 256; RLE does not shrink it at all). Measured at 512 × 256 while
+/// rendering synthetic rooms, release build: `Uncompressed` would save ≈ 7 % of a whole sample's
+/// CPU time for 2.5 times the depth files.
+const DEPTH_COMPRESSION: Compression = Compression::ZIP16;
+
+/// Normal EXRs: RLE. Normals are constant over each face, so run lengths alone shrink them
+/// five-fold (1540 → 296 KiB per view) at ≈ 40 % of ZIP's CPU time; ZIP (which reaches 15 KiB)
+/// would cost ≈ 4 % more CPU time per synthetic sample.
+const NORMAL_COMPRESSION: Compression = Compression::RLE;
+
 /// Writes a single-channel 32-bit float EXR depth map (channel `Y`), losslessly compressed.
 /// Every value, `+∞` and NaN included, reads back bit for bit.
 ///
@@ -128,7 +139,7 @@ pub fn read_depth_exr_limited(path: &Path, max_pixels: usize) -> Result<DepthMap
 /// [`Error::Io`] naming the file if it cannot be created or written.
 pub fn write_depth_exr(path: &Path, depth: &DepthMap) -> Result<()> {
     let channel = AnyChannel::new("Y", FlatSamples::F32(depth.data().to_vec()));
-    write_channels(path, depth.width(), depth.height(), SmallVec::from_vec(vec![channel]))
+    write_channels(path, depth.width(), depth.height(), DEPTH_COMPRESSION, vec![channel])
 }
 
 /// Reads a three-channel float EXR normal map: channels `R`, `G`, `B` (or `X`, `Y`, `Z`) of the
@@ -166,7 +177,7 @@ pub fn write_normal_exr(path: &Path, normals: &NormalMap) -> Result<()> {
         AnyChannel::new("G", component(1)),
         AnyChannel::new("B", component(2)),
     ];
-    write_channels(path, normals.width(), normals.height(), SmallVec::from_vec(channels))
+    write_channels(path, normals.width(), normals.height(), NORMAL_COMPRESSION, channels)
 }
 
 type FlatLayer = Layer<AnyChannels<FlatSamples>>;
@@ -234,21 +245,26 @@ fn samples_f32(path: &Path, channel: &AnyChannel<FlatSamples>, pixels: usize) ->
     })
 }
 
+/// Writes `channels` as one lossless f32 layer. Blocks are compressed on the calling thread
+/// (`non_parallel`): the exr crate would otherwise start a thread pool for every file, and the
+/// callers that write many files (`synth`) already write them in parallel.
 fn write_channels(
     path: &Path,
     width: usize,
     height: usize,
-    channels: SmallVec<[AnyChannel<FlatSamples>; 4]>,
+    compression: Compression,
+    channels: Vec<AnyChannel<FlatSamples>>,
 ) -> Result<()> {
     if width == 0 || height == 0 {
         return Err(Error::invalid(format!("{}: cannot write an empty {width}×{height} EXR", path.display())));
     }
-    // ZIP (16 scan lines per block) is lossless on the raw bytes, so +∞ and NaN survive exactly.
+    // Both compressions are lossless on the raw bytes, so +∞ and NaN survive exactly.
+    let encoding = Encoding { compression, blocks: Blocks::ScanLines, line_order: LineOrder::Increasing };
     let layer =
-        Layer::new((width, height), LayerAttributes::default(), Encoding::SMALL_LOSSLESS, AnyChannels::sort(channels));
+        Layer::new((width, height), LayerAttributes::default(), encoding, AnyChannels::sort(SmallVec::from_vec(channels)));
     let file = File::create(path).map_err(|e| Error::io(path, e))?;
     let mut out = BufWriter::new(file);
-    Image::from_layer(layer).write().to_buffered(&mut out).map_err(|e| match e {
+    Image::from_layer(layer).write().non_parallel().to_buffered(&mut out).map_err(|e| match e {
         exr::error::Error::Io(io) => Error::io(path, io),
         other => Error::io(path, std::io::Error::other(other)),
     })?;
@@ -284,6 +300,8 @@ mod tests {
         assert_eq!((back.width(), back.height()), (16, 8));
         assert_eq!(bits(&back), bits(&depth));
         assert!(back.data()[3].is_infinite() && back.data()[7].is_nan());
+        let err = write_depth_exr(&dir.path().join("no-such-dir").join("d.exr"), &depth).unwrap_err();
+        assert!(err.to_string().contains("no-such-dir"), "{err}");
     }
 
     #[test]
@@ -443,7 +461,7 @@ mod tests {
             AnyChannel::new("G", FlatSamples::F32(vec![7.0; 8])),
             AnyChannel::new("R", FlatSamples::F16((0..8).map(|i| f16(i as f32 * 0.5)).collect())),
         ];
-        write_channels(&path, 4, 2, SmallVec::from_vec(channels)).unwrap();
+        write_channels(&path, 4, 2, Compression::ZIP16, channels).unwrap();
         let d = read_depth_exr(&path).unwrap();
         assert_eq!(d.data(), &[0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5]);
         // No Y/Z/R: the first channel.
@@ -451,7 +469,7 @@ mod tests {
             AnyChannel::new("depth", FlatSamples::U32(vec![3; 8])),
             AnyChannel::new("zz", FlatSamples::F32(vec![1.0; 8])),
         ];
-        write_channels(&path, 4, 2, SmallVec::from_vec(channels)).unwrap();
+        write_channels(&path, 4, 2, Compression::ZIP16, channels).unwrap();
         assert_eq!(read_depth_exr(&path).unwrap().data(), &[3.0; 8]);
         // A normal reader on a one-channel file says which channels are missing.
         write_depth_exr(&path, &Plane::filled(4, 2, 1.0)).unwrap();

@@ -13,7 +13,6 @@
 //! give byte-identical files on any machine and any number of threads.
 
 mod cull;
-mod files;
 mod preset;
 mod render;
 mod scene;
@@ -172,7 +171,7 @@ pub fn write_dataset(opts: &SynthOptions, on_progress: impl Fn(usize)) -> Result
         let scene = Scene::generate_for_baseline(opts.preset, opts.seed, idx, opts.baseline_m);
         let mut views = render_sample(&scene, opts.size, opts.baseline_m);
         // The three views' files are independent: write them in parallel (each file is
-        // compressed on one thread, see `files`); errors are reported in view order.
+        // compressed on one thread, see `crate::io`); errors are reported in view order.
         let written: Vec<Result<()>> = View::ALL
             .into_par_iter()
             .zip(views.par_iter_mut())
@@ -184,8 +183,8 @@ pub fn write_dataset(opts: &SynthOptions, on_progress: impl Fn(usize)) -> Result
                 }
                 let path = |kind| opts.out.join(dataset::file_name(idx, SCENE_NAME, kind, view));
                 io::write_png(&path(Kind::Color), &render.color)?;
-                files::write_depth_exr(&path(Kind::Depth), &render.depth)?;
-                files::write_normal_exr(&path(Kind::Normal), &render.normal)
+                crate::io::write_depth_exr(&path(Kind::Depth), &render.depth)?;
+                crate::io::write_normal_exr(&path(Kind::Normal), &render.normal)
             })
             .collect();
         written.into_iter().collect::<Result<()>>()?;
