@@ -2,10 +2,14 @@
 //! stereo pair, then the network's inverse depth is rescaled so that its median matches SGM's over
 //! the pixels where SGM is confident (`panocore::fusion`).
 //!
+//! With `batch_max > 1` the network stage goes through a [`Batcher`]: concurrent callers' frames
+//! are run as one ONNX Runtime batch (every input is resized to the model's native size first, so
+//! any two requests can share a batch), while each caller's SGM still runs beside its own wait.
+//!
 //! Everything here blocks: the service calls it from blocking threads, never on the async executor.
 
-use std::sync::Mutex;
-use std::time::Instant;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use image::RgbImage;
@@ -14,7 +18,9 @@ use panocore::geometry::Equirect;
 use panocore::raster::Plane;
 use panocore::sgm::{self, Sgm, SgmOutput, SgmParams};
 
-use crate::inference::{Engine, preprocess};
+pub use crate::inference::Cancel;
+use crate::inference::batcher::{BATCH_SIZE_METRIC, BatchError, BatchStatsSnapshot};
+use crate::inference::{BatchConfig, Batcher, Engine, preprocess};
 
 /// What to compute.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
@@ -68,16 +74,31 @@ pub struct PipelineConfig {
     pub sgm: SgmParams,
     pub sgm_threads: usize,
     pub fusion: FusionParams,
+    /// Dynamic batching of the network: most requests per network call (1 = off, each request
+    /// runs its own call as before).
+    pub batch_max: usize,
+    /// Longest wait for a batch to fill, from its first request.
+    pub batch_wait: Duration,
 }
 
 impl Default for PipelineConfig {
     fn default() -> Self {
-        Self { sgm: SgmParams::default(), sgm_threads: 1, fusion: FusionParams::default() }
+        Self {
+            sgm: SgmParams::default(),
+            sgm_threads: 1,
+            fusion: FusionParams::default(),
+            batch_max: 1,
+            batch_wait: Duration::from_millis(2),
+        }
     }
 }
 
+type NetworkBatcher = Batcher<Vec<f32>, Plane<f32>>;
+
 pub struct Pipeline {
-    engine: Engine,
+    engine: Arc<Engine>,
+    /// `Some` when `batch_max > 1`: one batch worker per session.
+    batcher: Option<NetworkBatcher>,
     sgm_params: SgmParams,
     fusion: FusionParams,
     sgm_pool: rayon::ThreadPool,
@@ -92,11 +113,30 @@ impl Pipeline {
             .thread_name(|i| format!("sgm-{i}"))
             .build()
             .context("building the SGM thread pool")?;
-        Ok(Self { engine, sgm_params: config.sgm, fusion: config.fusion, sgm_pool, matchers: Mutex::new(Vec::new()) })
+        anyhow::ensure!(config.batch_max >= 1, "batch size must be at least 1");
+        let engine = Arc::new(engine);
+        let batcher = if config.batch_max > 1 {
+            let runner = engine.clone();
+            let batch = BatchConfig::new(config.batch_max, config.batch_wait, engine.sessions());
+            Some(Batcher::start(batch, move |frames: Vec<Vec<f32>>| runner.infer_frames(&frames))?)
+        } else {
+            None
+        };
+        Ok(Self { engine, batcher, sgm_params: config.sgm, fusion: config.fusion, sgm_pool, matchers: Mutex::new(Vec::new()) })
     }
 
     pub fn engine(&self) -> &Engine {
         &self.engine
+    }
+
+    /// Batching counts since start; `None` when batching is off.
+    pub fn batch_stats(&self) -> Option<BatchStatsSnapshot> {
+        self.batcher.as_ref().map(Batcher::stats)
+    }
+
+    /// Most requests per network call (1 = no batching).
+    pub fn batch_max(&self) -> usize {
+        self.batcher.as_ref().map_or(1, |b| b.config().max)
     }
 
     /// Estimates depth for one pair (top = `Up`, bottom = `Left_Down`, same 2:1 size).
@@ -106,6 +146,16 @@ impl Pipeline {
     /// range that does not fit the image, a network failure, or (fused mode) too few confident
     /// SGM pixels to anchor the scale.
     pub fn estimate(&self, top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode) -> anyhow::Result<Estimate> {
+        self.estimate_cancellable(top, bottom, rig, mode, &Cancel::never())
+    }
+
+    /// As [`Pipeline::estimate`] for a caller that may leave: once `cancel` fires, its frame no
+    /// longer takes a seat in a network batch (the error then has a [`BatchError::Cancelled`] in
+    /// its chain, see [`is_cancelled`]).
+    ///
+    /// # Errors
+    /// As [`Pipeline::estimate`], and `cancel` firing before the network ran.
+    pub fn estimate_cancellable(&self, top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode, cancel: &Cancel) -> anyhow::Result<Estimate> {
         let t_all = Instant::now();
         if top.dimensions() != bottom.dimensions() {
             bail!("top image is {}×{} but bottom image is {}×{}: the pair must have the same size",
@@ -125,7 +175,7 @@ impl Pipeline {
         let (net, sgm) = std::thread::scope(|scope| {
             // SGM on its own pool in a scoped thread while this thread drives ONNX Runtime.
             let sgm = need_sgm.then(|| scope.spawn(|| self.run_sgm(top, bottom, size, rig)));
-            let net = need_net.then(|| self.run_network(bottom, size));
+            let net = need_net.then(|| self.run_network(bottom, size, cancel));
             (net, sgm.map(|h| h.join().expect("SGM thread panicked")))
         });
         let net = net.transpose()?;
@@ -166,10 +216,20 @@ impl Pipeline {
     }
 
     /// Network inverse depth resized to the input size, and its wall time.
-    fn run_network(&self, bottom: &RgbImage, size: Equirect) -> anyhow::Result<(Plane<f32>, f64)> {
+    fn run_network(&self, bottom: &RgbImage, size: Equirect, cancel: &Cancel) -> anyhow::Result<(Plane<f32>, f64)> {
         let t = Instant::now();
         let c = self.engine.contract();
-        let inv = self.engine.infer(&[bottom])?.pop().expect("one output per input");
+        let inv = match &self.batcher {
+            Some(batcher) => {
+                // Resized and packed here, on the caller's thread; the batch worker only stacks.
+                let frame = preprocess::input_frame(bottom, c.native_width, c.native_height);
+                batcher.submit(frame, cancel)?
+            }
+            None => {
+                metrics::histogram!(BATCH_SIZE_METRIC).record(1.0);
+                self.engine.infer(&[bottom])?.pop().context("the network returned no output")?
+            }
+        };
         let resized = preprocess::resize_map(inv.data(), c.native_width, c.native_height, size.width(), size.height());
         Ok((Plane::from_vec(size.width(), size.height(), resized), t.elapsed().as_secs_f64() * 1e3))
     }
@@ -190,4 +250,9 @@ impl Pipeline {
         self.matchers.lock().expect("matcher pool poisoned").push(matcher);
         Ok(result?)
     }
+}
+
+/// Whether `err` says the caller's [`Cancel`] fired before its network batch ran.
+pub fn is_cancelled(err: &anyhow::Error) -> bool {
+    err.chain().any(|cause| cause.downcast_ref::<BatchError>() == Some(&BatchError::Cancelled))
 }

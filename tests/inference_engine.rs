@@ -194,3 +194,93 @@ fn estimate_cli_writes_every_file() {
     let ply = std::fs::read(dir.path().join("o/points.ply")).unwrap();
     assert!(ply.starts_with(b"ply\nformat binary_little_endian 1.0\nelement vertex "));
 }
+
+/// Runs `pairs` through `pipeline` from one thread each, all released at once.
+fn concurrent_estimates(pipeline: &Pipeline, pairs: &[(RgbImage, RgbImage)], rig: &Rig, mode: Mode) -> Vec<panodepth::pipeline::Estimate> {
+    let barrier = std::sync::Barrier::new(pairs.len());
+    std::thread::scope(|s| {
+        let handles: Vec<_> = pairs
+            .iter()
+            .map(|(top, bottom)| {
+                let barrier = &barrier;
+                s.spawn(move || {
+                    barrier.wait();
+                    pipeline.estimate(top, bottom, rig, mode).unwrap()
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    })
+}
+
+fn worst_difference(a: &panocore::raster::Plane<f32>, b: &panocore::raster::Plane<f32>) -> f32 {
+    assert_eq!((a.width(), a.height()), (b.width(), b.height()));
+    a.data().iter().zip(b.data()).map(|(p, q)| if p.is_nan() && q.is_nan() { 0.0 } else { (p - q).abs() }).fold(0.0f32, f32::max)
+}
+
+#[test]
+fn dynamic_batching_groups_concurrent_requests_and_answers_each_with_its_own_image() {
+    // Different images (and two input sizes: everything is resized to the native size first).
+    let pairs: Vec<(RgbImage, RgbImage)> = (0..4u32)
+        .map(|i| {
+            let (w, h) = if i % 2 == 0 { (128, 64) } else { (256, 128) };
+            (noise_image(w, h, 10 + i), noise_image(w, h, 20 + i))
+        })
+        .collect();
+    let rig = Rig { baseline_m: 0.26, min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
+    let alone = Pipeline::new(engine(1), PipelineConfig::default()).unwrap();
+    assert_eq!((alone.batch_max(), alone.batch_stats()), (1, None), "batch_max 1 is the unbatched pipeline");
+    let want: Vec<_> = pairs.iter().map(|(t, b)| alone.estimate(t, b, &rig, Mode::Network).unwrap()).collect();
+    // batch_max = 1 with concurrent callers answers exactly as before.
+    for (got, want) in concurrent_estimates(&alone, &pairs, &rig, Mode::Network).iter().zip(&want) {
+        assert_eq!(got.depth_m.data(), want.depth_m.data());
+    }
+
+    // A long wait: a batch closes as soon as it holds 4, so this is not slowed by it.
+    let config = PipelineConfig { batch_max: 4, batch_wait: std::time::Duration::from_secs(5), ..PipelineConfig::default() };
+    let batched = Pipeline::new(engine(1), config).unwrap();
+    assert_eq!(batched.batch_max(), 4);
+    let got = concurrent_estimates(&batched, &pairs, &rig, Mode::Network);
+    let stats = batched.batch_stats().unwrap();
+    assert_eq!(stats.inputs, 4, "{stats:?}");
+    assert!(stats.largest > 1 && stats.batches < 4, "concurrent requests were not batched: {stats:?}");
+    for (i, (got, expected)) in got.iter().zip(&want).enumerate() {
+        let worst = worst_difference(&got.depth_m, &expected.depth_m);
+        assert!(worst < 1e-4, "request {i}: batched vs alone differ by {worst} m");
+        // …and it is not some other request's answer.
+        for (j, other) in want.iter().enumerate().filter(|(j, o)| *j != i && o.depth_m.width() == got.depth_m.width()) {
+            assert!(worst_difference(&got.depth_m, &other.depth_m) > 1e-3, "request {i} got request {j}'s depth");
+        }
+    }
+    // Fused mode through the batcher: SGM runs per request beside the batched network.
+    let fused_alone: Vec<_> = pairs.iter().map(|(t, b)| alone.estimate(t, b, &rig, Mode::Fused)).collect();
+    let fused = std::thread::scope(|s| {
+        let hs: Vec<_> = pairs.iter().map(|(t, b)| s.spawn(|| batched.estimate(t, b, &rig, Mode::Fused))).collect();
+        hs.into_iter().map(|h| h.join().unwrap()).collect::<Vec<_>>()
+    });
+    for (got, want) in fused.iter().zip(&fused_alone) {
+        match (got, want) {
+            (Ok(g), Ok(w)) => {
+                assert!(worst_difference(g.sgm_depth_m.as_ref().unwrap(), w.sgm_depth_m.as_ref().unwrap()) == 0.0);
+                assert!(worst_difference(g.network_depth_m.as_ref().unwrap(), w.network_depth_m.as_ref().unwrap()) < 1e-4);
+            }
+            (Err(g), Err(w)) => assert_eq!(g.to_string(), w.to_string()),
+            (g, w) => panic!("batched {:?} vs alone {:?}", g.as_ref().err(), w.as_ref().err()),
+        }
+    }
+}
+
+#[test]
+fn a_cancelled_caller_is_not_computed() {
+    let config = PipelineConfig { batch_max: 2, batch_wait: std::time::Duration::from_millis(1), ..PipelineConfig::default() };
+    let pipeline = Pipeline::new(engine(1), config).unwrap();
+    let img = noise_image(128, 64, 3);
+    let rig = Rig { baseline_m: 0.26, min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
+    let cancel = panodepth::pipeline::Cancel::new(None, Some(std::time::Instant::now()));
+    let err = pipeline.estimate_cancellable(&img, &img, &rig, Mode::Network, &cancel).unwrap_err();
+    assert!(panodepth::pipeline::is_cancelled(&err), "{err:#}");
+    assert_eq!(pipeline.batch_stats().unwrap().inputs, 0);
+    // The pipeline still serves.
+    pipeline.estimate(&img, &img, &rig, Mode::Network).unwrap();
+    assert_eq!(pipeline.batch_stats().unwrap().inputs, 1);
+}

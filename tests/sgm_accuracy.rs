@@ -90,3 +90,109 @@ fn hard_room_512x256() {
 fn room_1024x512() {
     check(512, 3, 0.03, 0.05);
 }
+
+/// Diagnostics of one room (not a check): writes the bottom image, the valid mask and the error
+/// map as PNGs to `$SGM_DIAG_DIR` (default `target/sgm-diag`) and prints where the bad pixels are.
+/// `SGM_DIAG_ROOM=1 cargo test --release --test sgm_accuracy diagnose -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn diagnose() {
+    let index: usize = std::env::var("SGM_DIAG_ROOM").ok().and_then(|s| s.parse().ok()).unwrap_or(1);
+    let height: usize = std::env::var("SGM_DIAG_HEIGHT").ok().and_then(|s| s.parse().ok()).unwrap_or(256);
+    let dir = std::path::PathBuf::from(std::env::var("SGM_DIAG_DIR").unwrap_or_else(|_| "target/sgm-diag".into()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let size = Equirect::with_height(height);
+    let rig = VerticalRig::new(0.26);
+    let scene = Scene::generate_for_baseline(Preset::Standard, 7, index, rig.baseline_m);
+    let bottom = render_view(&scene, size, [0.0; 3]);
+    let top = render_view(&scene, size, rig.top_centre());
+    let params = SgmParams::default();
+    let min_depth = (0..size.height())
+        .filter(|&y| size.latitude(y as f64).abs() <= params.polar_limit_deg.to_radians())
+        .flat_map(|y| bottom.depth.row(y).iter().copied())
+        .filter(|d| d.is_finite())
+        .fold(f32::INFINITY, f32::min) as f64;
+    let d = SgmParams::disparities_for_min_depth(size, rig.baseline_m, min_depth).min(size.height() - 1);
+    let params = SgmParams { num_disparities: d, ..params };
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    let out = Sgm::new(params.clone()).compute(&pool, &luma(&top.color), &luma(&bottom.color), rig.baseline_m).unwrap();
+    let (w, h) = (size.width(), size.height());
+    let mut err = image::RgbImage::new(w as u32, h as u32);
+    let (mut bad_rows, mut bad_cols) = (vec![0usize; h], vec![0usize; w]);
+    let (mut abs_rel_bad, mut n_bad) = (0.0, 0usize);
+    for y in 0..h {
+        let lat = size.latitude(y as f64);
+        for x in 0..w {
+            let g = *bottom.depth.get(x, y) as f64;
+            let px = if !*out.valid.get(x, y) {
+                [0, 0, 0]
+            } else {
+                let gd = size.disparity_rows(rig.disparity_from_depth(lat, g));
+                let dd = size.disparity_rows(*out.disparity_rad.get(x, y) as f64);
+                let e = (dd - gd).abs();
+                if e > 1.0 && lat.abs() <= params.polar_limit_deg.to_radians() {
+                    bad_rows[y] += 1;
+                    bad_cols[x] += 1;
+                    n_bad += 1;
+                    abs_rel_bad += (*out.depth_m.get(x, y) as f64 - g).abs() / g;
+                }
+                if e > 1.0 { [255, 0, 0] } else { [0, (255.0 * (1.0 - e)) as u8, 0] }
+            };
+            err.put_pixel(x as u32, y as u32, image::Rgb(px));
+        }
+    }
+    panocore::io::write_png(&dir.join(format!("room{index}_bottom.png")), &bottom.color).unwrap();
+    panocore::io::write_png(&dir.join(format!("room{index}_top.png")), &top.color).unwrap();
+    panocore::io::write_png(&dir.join(format!("room{index}_error.png")), &err).unwrap();
+    let s = score(&out, &bottom.depth, rig, params.polar_limit_deg);
+    eprintln!("room {index}: D = {d}, AbsRel {:.4}, valid {:.1} %, bad {:.2} %", s.abs_rel, s.valid * 100.0, s.bad * 100.0);
+    eprintln!("bad pixels: {n_bad}, their AbsRel sum {abs_rel_bad:.1} (mean {:.3})", abs_rel_bad / n_bad.max(1) as f64);
+    let band = |v: &[usize], k: usize| v.chunks(k).map(|c| c.iter().sum::<usize>()).collect::<Vec<_>>();
+    eprintln!("bad per 16 rows: {:?}", band(&bad_rows, 16));
+    eprintln!("bad per 32 cols: {:?}", band(&bad_cols, 32));
+}
+
+/// Parameter variants on one room (not a check): AbsRel / valid / bad for each, to tune the
+/// defaults. `SGM_DIAG_ROOM=1 cargo test --release --test sgm_accuracy variants -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn variants() {
+    let index: usize = std::env::var("SGM_DIAG_ROOM").ok().and_then(|s| s.parse().ok()).unwrap_or(1);
+    let height: usize = std::env::var("SGM_DIAG_HEIGHT").ok().and_then(|s| s.parse().ok()).unwrap_or(256);
+    let size = Equirect::with_height(height);
+    let rig = VerticalRig::new(0.26);
+    let scene = Scene::generate_for_baseline(Preset::Standard, 7, index, rig.baseline_m);
+    let bottom = render_view(&scene, size, [0.0; 3]);
+    let top = render_view(&scene, size, rig.top_centre());
+    let base = SgmParams::default();
+    let min_depth = (0..size.height())
+        .filter(|&y| size.latitude(y as f64).abs() <= base.polar_limit_deg.to_radians())
+        .flat_map(|y| bottom.depth.row(y).iter().copied())
+        .filter(|d| d.is_finite())
+        .fold(f32::INFINITY, f32::min) as f64;
+    let d = SgmParams::disparities_for_min_depth(size, rig.baseline_m, min_depth).min(size.height() - 1);
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    let (tl, bl) = (luma(&top.color), luma(&bottom.color));
+    let b = SgmParams { num_disparities: d, ..base };
+    let variants: Vec<(&str, SgmParams)> = vec![
+        ("default", b.clone()),
+        ("u=15", SgmParams { uniqueness_pct: 15, ..b.clone() }),
+        ("u=20", SgmParams { uniqueness_pct: 20, ..b.clone() }),
+        ("u=30", SgmParams { uniqueness_pct: 30, ..b.clone() }),
+        ("tol=0", SgmParams { consistency_tolerance_px: Some(0), ..b.clone() }),
+        ("p2=200", SgmParams { p2: 200, ..b.clone() }),
+        ("p2=60", SgmParams { p2: 60, ..b.clone() }),
+        ("p1=5", SgmParams { p1: 5, ..b.clone() }),
+        ("p1=20", SgmParams { p1: 20, p2: 160, ..b.clone() }),
+        ("k=0", SgmParams { p2_intensity_scale: 0, ..b.clone() }),
+        ("k=8", SgmParams { p2_intensity_scale: 8, ..b.clone() }),
+        ("w7h9", SgmParams { census: panocore::sgm::CensusWindow::W7H9, ..b.clone() }),
+        ("4 paths", SgmParams { paths: panocore::sgm::Paths::Four, ..b.clone() }),
+        ("u=20 tol=0", SgmParams { uniqueness_pct: 20, consistency_tolerance_px: Some(0), ..b.clone() }),
+    ];
+    for (name, p) in variants {
+        let out = Sgm::new(p.clone()).compute(&pool, &tl, &bl, rig.baseline_m).unwrap();
+        let s = score(&out, &bottom.depth, rig, p.polar_limit_deg);
+        eprintln!("room {index} {name:<12} AbsRel {:.4} valid {:5.1} % bad {:5.2} %", s.abs_rel, s.valid * 100.0, s.bad * 100.0);
+    }
+}

@@ -13,7 +13,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use panocore::geometry::{Equirect, VerticalRig};
 use panocore::raster::Plane;
-use panocore::sgm::{Sgm, SgmParams, SgmTimings, luma};
+use panocore::sgm::{Paths, Sgm, SgmParams, SgmTimings, luma};
 use panocore::synth::{Preset, Scene, render_view};
 
 #[derive(clap::Subcommand, Debug)]
@@ -29,7 +29,7 @@ pub enum BenchCommand {
 #[derive(clap::Args, Debug)]
 pub struct SgmBenchArgs {
     /// Python with numpy and opencv-python-headless (see scripts/setup-bench-venv.sh).
-    #[arg(long, default_value = ".venvs/bench/bin/python")]
+    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/.venvs/bench/bin/python"))]
     pub python: PathBuf,
     /// The OpenCV side of the benchmark.
     #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/opencv_sgbm.py"))]
@@ -46,7 +46,7 @@ pub struct SgmBenchArgs {
     /// Timed matchings per pair and round.
     #[arg(long, default_value_t = 10)]
     pub repeat: usize,
-    /// Interleaved rounds (ours, then OpenCV, per round).
+    /// Interleaved rounds (ours 8-path, ours 4-path, then OpenCV, per round).
     #[arg(long, default_value_t = 3)]
     pub rounds: usize,
     /// Threads for both matchers.
@@ -170,23 +170,28 @@ fn bench_sgm(a: SgmBenchArgs) -> anyhow::Result<()> {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads).build()?;
     let params = SgmParams { num_disparities: a.max_disparity, ..SgmParams::default() };
     let polar = params.polar_limit_deg;
-    let mut sgm = Sgm::new(params);
+    // Ours with 8 and with 4 paths, each with its own reusable workspace.
+    let mut ours = [Paths::Eight, Paths::Four].map(|paths| Ours {
+        sgm: Sgm::new(SgmParams { paths, ..params.clone() }),
+        ms: vec![Vec::new(); a.pairs],
+        stages: Vec::new(),
+        disp: vec![Vec::new(); a.pairs],
+    });
     let modes: Vec<String> = a.modes.split(',').map(str::to_owned).collect();
-    let mut ours_ms: Vec<Vec<f64>> = vec![Vec::new(); a.pairs];
-    let mut ours_stages: Vec<SgmTimings> = Vec::new();
     let mut cv_ms: Vec<Vec<Vec<f64>>> = vec![vec![Vec::new(); a.pairs]; modes.len()];
-    let mut ours_disp: Vec<Vec<f32>> = vec![Vec::new(); a.pairs];
     for round in 0..a.rounds {
-        eprintln!("round {}/{}: ours …", round + 1, a.rounds);
-        for (i, p) in pairs.iter().enumerate() {
-            sgm.compute(&pool, &p.top, &p.bottom, baseline)?; // warm-up (workspace, caches)
-            for _ in 0..a.repeat {
-                let t = Instant::now();
-                let out = sgm.compute(&pool, &p.top, &p.bottom, baseline)?;
-                ours_ms[i].push(t.elapsed().as_secs_f64() * 1e3);
-                ours_stages.push(out.timings);
-                if ours_disp[i].is_empty() {
-                    ours_disp[i] = out.disparity_rad.data().iter().map(|&r| size.disparity_rows(r as f64) as f32).collect();
+        for o in ours.iter_mut() {
+            eprintln!("round {}/{}: ours ({:?} paths) …", round + 1, a.rounds, o.sgm.params().paths);
+            for (i, p) in pairs.iter().enumerate() {
+                o.sgm.compute(&pool, &p.top, &p.bottom, baseline)?; // warm-up (workspace, caches)
+                for _ in 0..a.repeat {
+                    let t = Instant::now();
+                    let out = o.sgm.compute(&pool, &p.top, &p.bottom, baseline)?;
+                    o.ms[i].push(t.elapsed().as_secs_f64() * 1e3);
+                    o.stages.push(out.timings);
+                    if o.disp[i].is_empty() {
+                        o.disp[i] = out.disparity_rad.data().iter().map(|&r| size.disparity_rows(r as f64) as f32).collect();
+                    }
                 }
             }
         }
@@ -206,44 +211,30 @@ fn bench_sgm(a: SgmBenchArgs) -> anyhow::Result<()> {
         let line = stdout.lines().last().context("OpenCV script printed nothing")?;
         for (m, mode) in modes.iter().enumerate() {
             let per_pair = json_list(line, mode).with_context(|| format!("no timings for {mode} in {line}"))?;
-            for (i, v) in per_pair.into_iter().enumerate().take(a.pairs) {
+            if per_pair.len() != a.pairs {
+                bail!("{mode}: {} timings for {} pairs in {line}", per_pair.len(), a.pairs);
+            }
+            for (i, v) in per_pair.into_iter().enumerate() {
                 cv_ms[m][i].push(v);
             }
         }
     }
 
     // Times: per pair the median over rounds × repeats, then the mean over pairs.
-    let ours_t = ours_ms.iter_mut().map(|v| median(v)).sum::<f64>() / a.pairs as f64;
-    let mut ours_score = Score::default();
-    for (i, p) in pairs.iter().enumerate() {
-        ours_score.add(score(size, rig, &p.gt, &ours_disp[i], polar));
+    let mean_of_medians = |v: &mut [Vec<f64>]| v.iter_mut().map(|v| median(v)).sum::<f64>() / a.pairs as f64;
+    let mut rows: Vec<(String, f64, Score)> = Vec::new();
+    for o in ours.iter_mut() {
+        let mut s = Score::default();
+        for (i, p) in pairs.iter().enumerate() {
+            s.add(score(size, rig, &p.gt, &o.disp[i], polar));
+        }
+        let name = match o.sgm.params().paths {
+            Paths::Eight => "panodepth SGM 8-path",
+            Paths::Four => "panodepth SGM 4-path",
+        };
+        rows.push((name.to_owned(), mean_of_medians(&mut o.ms), s));
     }
-    let pct = |n: usize, d: usize| 100.0 * n as f64 / d.max(1) as f64;
-    println!(
-        "SGM benchmark: {} pairs {}×{}, D = {}, {} thread(s), {} rounds × {} repeats; bad = |d − d_gt| > 1 row on valid non-polar pixels (|lat| ≤ {polar}°)",
-        a.pairs,
-        size.width(),
-        size.height(),
-        a.max_disparity,
-        a.threads,
-        a.rounds,
-        a.repeat
-    );
-    println!("{:<22} {:>10} {:>14} {:>9} {:>10} {:>9}", "method", "ms", "ours / this", "bad %", "coverage %", "AbsRel");
-    let row = |name: &str, ms: f64, s: Score| {
-        println!(
-            "{:<22} {:>10.2} {:>14.3} {:>9.2} {:>10.1} {:>9.4}",
-            name,
-            ms,
-            ours_t / ms,
-            pct(s.bad, s.valid),
-            pct(s.valid, s.evaluated),
-            s.abs_rel / s.valid.max(1) as f64
-        )
-    };
-    row("panodepth SGM 8-path", ours_t, ours_score);
     for (m, mode) in modes.iter().enumerate() {
-        let t = cv_ms[m].iter_mut().map(|v| median(v)).sum::<f64>() / a.pairs as f64;
         let mut s = Score::default();
         for (i, p) in pairs.iter().enumerate() {
             let path = dir.join(format!("{mode}_{i}.npy"));
@@ -254,25 +245,79 @@ fn bench_sgm(a: SgmBenchArgs) -> anyhow::Result<()> {
             let v: Vec<f32> = d.iter().copied().collect();
             s.add(score(size, rig, &p.gt, &v, polar));
         }
-        row(&format!("OpenCV {mode}"), t, s);
+        rows.push((format!("OpenCV {mode}"), mean_of_medians(&mut cv_ms[m]), s));
     }
-    let n = ours_stages.len() as f64;
-    let mean = |f: fn(&SgmTimings) -> f64| ours_stages.iter().map(f).sum::<f64>() / n;
+
+    let pct = |n: usize, d: usize| 100.0 * n as f64 / d.max(1) as f64;
     println!(
-        "our stages (mean ms): census {:.2}, sweep phase 1 {:.2}, sweep phase 2 + WTA {:.2}, consistency {:.2}, median {:.2}, output {:.2}, total {:.2} ({:?})",
-        mean(|t| t.census_ms),
-        mean(|t| t.sweep_store_ms),
-        mean(|t| t.sweep_finish_ms),
-        mean(|t| t.consistency_ms),
-        mean(|t| t.median_ms),
-        mean(|t| t.output_ms),
-        mean(|t| t.total_ms),
-        sgm.isa()
+        "SGM benchmark: {} pairs {}×{}, D = {}, {} thread(s), {} rounds × {} repeats, {:?}; times = mean over pairs of the median; bad = |d − d_gt| > 1 row on valid non-polar pixels (|lat| ≤ {polar}°)",
+        a.pairs,
+        size.width(),
+        size.height(),
+        a.max_disparity,
+        a.threads,
+        a.rounds,
+        a.repeat,
+        ours[0].sgm.isa()
     );
+    let (t8, t4) = (rows[0].1, rows[1].1);
+    println!("{:<22} {:>10} {:>12} {:>12} {:>9} {:>10} {:>9}", "method", "ms", "8-path/this", "4-path/this", "bad %", "coverage %", "AbsRel");
+    for (name, ms, s) in &rows {
+        println!(
+            "{:<22} {:>10.2} {:>12.3} {:>12.3} {:>9.2} {:>10.1} {:>9.4}",
+            name,
+            ms,
+            t8 / ms,
+            t4 / ms,
+            pct(s.bad, s.valid),
+            pct(s.valid, s.evaluated),
+            s.abs_rel / s.valid.max(1) as f64
+        );
+    }
+    for o in &ours {
+        let n = o.stages.len() as f64;
+        let mean = |f: fn(&SgmTimings) -> f64| o.stages.iter().map(f).sum::<f64>() / n;
+        println!(
+            "{:?}-path stages (mean ms): census {:.2}, sweep phase 1 {:.2}, sweep phase 2 + WTA {:.2}, consistency {:.2}, median {:.2}, output {:.2}, total {:.2}",
+            o.sgm.params().paths,
+            mean(|t| t.census_ms),
+            mean(|t| t.sweep_store_ms),
+            mean(|t| t.sweep_finish_ms),
+            mean(|t| t.consistency_ms),
+            mean(|t| t.median_ms),
+            mean(|t| t.output_ms),
+            mean(|t| t.total_ms),
+        );
+    }
+    // The targets (#3), where the modes were run.
+    let bad = |s: &Score| pct(s.bad, s.valid);
+    let find = |m: &str| rows.iter().find(|r| r.0 == format!("OpenCV {m}"));
+    for (m, limit) in [("HH", 0.15), ("SGBM_3WAY", 0.6)] {
+        if let Some((_, ms, s)) = find(m) {
+            let (r, lower) = (t8 / ms, bad(&rows[0].2) < bad(s));
+            println!(
+                "target 8-path ≤ {limit} × {m}: {r:.3} {}; bad {:.2} % vs {:.2} % {}",
+                if r <= limit { "met" } else { "NOT met" },
+                bad(&rows[0].2),
+                bad(s),
+                if lower { "(lower: met)" } else { "(NOT lower)" }
+            );
+        }
+    }
     if a.keep.is_none() {
         let _ = std::fs::remove_dir_all(&dir);
     }
     Ok(())
+}
+
+/// One of our configurations: its matcher and what it measured.
+struct Ours {
+    sgm: Sgm,
+    /// Per pair, every timed call (ms).
+    ms: Vec<Vec<f64>>,
+    stages: Vec<SgmTimings>,
+    /// Per pair, the disparity in rows of the first call (NaN invalid).
+    disp: Vec<Vec<f32>>,
 }
 
 /// The numbers of `"key": [a, b, …]` in a one-line JSON object (the script's output).

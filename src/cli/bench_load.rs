@@ -1,13 +1,16 @@
 //! `panodepth bench load --server URL --concurrency C --requests N`: closed-loop load against a
 //! running server (C callers, each sending its next request when the previous one returns);
 //! prints throughput and latency percentiles. With `--in-process-model` it also runs the same
-//! requests through the in-process pipeline, for the service overhead.
-
+//! requests through the in-process pipeline, for the service overhead. The in-process run uses
+//! the server's batching settings (read from `GetModelInfo`), the same C closed-loop callers, and
+//! lets at most as many compute at once as the server does (`--sessions` × batch size; the rest
+//! wait, as they queue for a worker in the server), so both sides do the same work and latencies
+//! include the same queueing.
 
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use image::RgbImage;
@@ -52,6 +55,9 @@ pub struct LoadArgs {
     intra_threads: usize,
     #[arg(long, default_value_t = 1)]
     sgm_threads: usize,
+    /// TLS to an https:// --server.
+    #[command(flatten)]
+    tls: client::ClientTls,
 }
 
 /// Latency summary of one run.
@@ -107,23 +113,51 @@ pub fn run(args: LoadArgs) -> anyhow::Result<()> {
     println!("pair {}×{}, mode {:?}, {} requests", bottom.width(), bottom.height(), args.mode, args.requests);
 
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
-    let service = runtime.block_on(remote(&args, &top, &bottom, &rig))?;
+    let (service, batching) = runtime.block_on(async {
+        let limits = client::connect_with(&args.server, &args.tls)
+            .await?
+            .get_model_info(crate::server::proto::GetModelInfoRequest {})
+            .await
+            .map_err(|s| anyhow::anyhow!("GetModelInfo: {}", s.message()))?
+            .into_inner()
+            .limits
+            .unwrap_or_default();
+        let batching = Batching { max: (limits.batch_max as usize).max(1), wait_ms: u64::from(limits.batch_wait_ms) };
+        anyhow::Ok((remote(&args, &top, &bottom, &rig).await?, batching))
+    })?;
+    println!("server batching: batch_max={} batch_wait_ms={}", batching.max, batching.wait_ms);
     print("service", args.concurrency, &service);
 
     if let Some(model) = &args.in_process_model {
-        let local = in_process(&args, model, &top, &bottom, &rig)?;
+        let local = in_process(&args, model, batching, &top, &bottom, &rig)?;
         print("in-process", args.concurrency, &local);
-        println!(
-            "service overhead: mean {:+.1} % , throughput {:+.1} %",
-            100.0 * (service.mean_ms / local.mean_ms - 1.0),
-            100.0 * (service.throughput_per_s / local.throughput_per_s - 1.0)
-        );
+        println!("{}", overhead_line(&service, &local));
     }
     Ok(())
 }
 
+/// The server's dynamic batching, mirrored by the in-process run.
+#[derive(Clone, Copy, Debug)]
+struct Batching {
+    max: usize,
+    wait_ms: u64,
+}
+
+/// Service versus in-process on the same requests: positive latency and negative throughput
+/// figures are what the service costs.
+pub fn overhead_line(service: &Summary, local: &Summary) -> String {
+    let pct = |a: f64, b: f64| 100.0 * (a / b - 1.0);
+    format!(
+        "service overhead: mean {:+.1} %, p50 {:+.1} %, p99 {:+.1} %, throughput {:+.1} %",
+        pct(service.mean_ms, local.mean_ms),
+        pct(service.p50_ms, local.p50_ms),
+        pct(service.p99_ms, local.p99_ms),
+        pct(service.throughput_per_s, local.throughput_per_s)
+    )
+}
+
 async fn remote(args: &LoadArgs, top: &RgbImage, bottom: &RgbImage, rig: &Rig) -> anyhow::Result<Summary> {
-    let client = client::connect(&args.server).await?;
+    let client = client::connect_with(&args.server, &args.tls).await?;
     let request = client::request("bench", top, bottom, rig, args.mode);
     for _ in 0..args.warmup {
         client.clone().estimate(request.clone()).await.context("warm-up request")?;
@@ -157,17 +191,33 @@ async fn remote(args: &LoadArgs, top: &RgbImage, bottom: &RgbImage, rig: &Rig) -
     Ok(summarise(all, start.elapsed().as_secs_f64(), errors))
 }
 
-fn in_process(args: &LoadArgs, model: &std::path::Path, top: &RgbImage, bottom: &RgbImage, rig: &Rig) -> anyhow::Result<Summary> {
+fn in_process(
+    args: &LoadArgs,
+    model: &std::path::Path,
+    batching: Batching,
+    top: &RgbImage,
+    bottom: &RgbImage,
+    rig: &Rig,
+) -> anyhow::Result<Summary> {
     let engine = Engine::load(model, &EngineConfig { device: Device::Auto, sessions: args.sessions, intra_threads: args.intra_threads })?;
-    engine.warm_up()?;
-    let pipeline = Pipeline::new(engine, PipelineConfig { sgm_threads: args.sgm_threads, ..PipelineConfig::default() })?;
+    engine.warm_up_batch(batching.max)?;
+    let pipeline = Pipeline::new(
+        engine,
+        PipelineConfig {
+            sgm_threads: args.sgm_threads,
+            batch_max: batching.max,
+            batch_wait: Duration::from_millis(batching.wait_ms),
+            ..PipelineConfig::default()
+        },
+    )?;
     for _ in 0..args.warmup {
         pipeline.estimate(top, bottom, rig, args.mode)?;
     }
     let next = AtomicUsize::new(0);
-    // As many concurrent callers as the server computes at once (its workers = sessions);
-    // more would only queue.
-    let callers = args.concurrency.min(args.sessions);
+    // C callers, at most `workers` computing at once (the server's worker slots = sessions ×
+    // batch size); the others wait, as in the server's queue.
+    let callers = args.concurrency;
+    let slots = Slots::new(args.sessions * batching.max);
     let start = Instant::now();
     let results: Vec<(Vec<f64>, usize)> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..callers)
@@ -176,6 +226,7 @@ fn in_process(args: &LoadArgs, model: &std::path::Path, top: &RgbImage, bottom: 
                     let (mut lat, mut errors) = (Vec::new(), 0);
                     while next.fetch_add(1, Ordering::Relaxed) < args.requests {
                         let t = Instant::now();
+                        let _slot = slots.acquire();
                         match pipeline.estimate(top, bottom, rig, args.mode) {
                             Ok(_) => lat.push(t.elapsed().as_secs_f64() * 1e3),
                             Err(_) => errors += 1,
@@ -192,6 +243,35 @@ fn in_process(args: &LoadArgs, model: &std::path::Path, top: &RgbImage, bottom: 
     Ok(summarise(results.into_iter().flat_map(|r| r.0).collect(), wall, errors))
 }
 
+/// A counting semaphore for the in-process callers (std has none).
+struct Slots {
+    free: std::sync::Mutex<usize>,
+    returned: std::sync::Condvar,
+}
+
+struct Slot<'a>(&'a Slots);
+
+impl Slots {
+    fn new(n: usize) -> Self {
+        Self { free: std::sync::Mutex::new(n.max(1)), returned: std::sync::Condvar::new() }
+    }
+    fn acquire(&self) -> Slot<'_> {
+        let mut free = self.free.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        while *free == 0 {
+            free = self.returned.wait(free).unwrap_or_else(std::sync::PoisonError::into_inner);
+        }
+        *free -= 1;
+        Slot(self)
+    }
+}
+
+impl Drop for Slot<'_> {
+    fn drop(&mut self) {
+        *self.0.free.lock().unwrap_or_else(std::sync::PoisonError::into_inner) += 1;
+        self.0.returned.notify_one();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -201,5 +281,13 @@ mod tests {
         let s = summarise((1..=100).map(f64::from).collect(), 2.0, 0);
         assert_eq!((s.p50_ms, s.p90_ms, s.p99_ms), (50.0, 90.0, 99.0));
         assert_eq!(s.throughput_per_s, 50.0);
+    }
+
+    #[test]
+    fn overhead_is_relative_to_in_process() {
+        let local = summarise(vec![100.0; 10], 1.0, 0);
+        let service = summarise(vec![105.0; 10], 1.0 / 0.95, 0);
+        let line = overhead_line(&service, &local);
+        assert!(line.contains("mean +5.0 %") && line.contains("p99 +5.0 %") && line.contains("throughput -5.0 %"), "{line}");
     }
 }

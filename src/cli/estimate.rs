@@ -60,13 +60,17 @@ pub struct EstimateArgs {
     /// the files written are the same.
     #[arg(long)]
     server: Option<String>,
+    /// TLS to an https:// --server.
+    #[command(flatten)]
+    tls: crate::server::client::ClientTls,
 }
 
 pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
     let (top, bottom, rig) = args.pair.load()?;
     let est = match &args.server {
-        Some(url) => crate::server::client::estimate_blocking(url, &top, &bottom, &rig, args.mode)?,
+        Some(url) => crate::server::client::estimate_blocking_with(url, &args.tls, &top, &bottom, &rig, args.mode)?,
         None => {
+            anyhow::ensure!(args.tls.is_empty(), "--tls-* options are for --server https://…; without --server the estimate runs in-process");
             let config = EngineConfig { device: args.device, sessions: 1, intra_threads: args.threads };
             let engine = Engine::load(&args.model, &config)?;
             let pipeline = Pipeline::new(engine, PipelineConfig { sgm_threads: args.threads, ..PipelineConfig::default() })?;

@@ -61,6 +61,7 @@ pub struct Engine {
     contract: ModelContract,
     provider: ExecutionProvider,
     path: PathBuf,
+    sessions: usize,
     pool: Mutex<Vec<Session>>,
     returned: Condvar,
 }
@@ -94,7 +95,14 @@ impl Engine {
         let contract = contract_of(&sessions[0]).with_context(|| format!("model {}", path.display()))?;
         tracing::info!(model = %contract.model_name, version = %contract.model_version, ep = provider.name(),
             sessions = config.sessions, "model loaded");
-        Ok(Self { contract, provider, path: path.to_owned(), pool: Mutex::new(sessions), returned: Condvar::new() })
+        Ok(Self {
+            contract,
+            provider,
+            path: path.to_owned(),
+            sessions: config.sessions,
+            pool: Mutex::new(sessions),
+            returned: Condvar::new(),
+        })
     }
 
     pub fn contract(&self) -> &ModelContract {
@@ -106,15 +114,25 @@ impl Engine {
     pub fn path(&self) -> &Path {
         &self.path
     }
+    /// Sessions in the pool (inferences that can run at once).
+    pub fn sessions(&self) -> usize {
+        self.sessions
+    }
 
     /// Runs every session once on a blank frame so that the first real request does not pay for
     /// ONNX Runtime's lazy initialisation.
     pub fn warm_up(&self) -> anyhow::Result<()> {
+        self.warm_up_batch(1)
+    }
+
+    /// As [`Engine::warm_up`] with a batch of `n` blank frames per session, so that the first
+    /// full dynamic batch does not pay for ONNX Runtime sizing its buffers for it.
+    pub fn warm_up_batch(&self, n: usize) -> anyhow::Result<()> {
         let c = &self.contract;
         let blank = RgbImage::new(c.native_width as u32, c.native_height as u32);
-        let sessions = self.pool.lock().expect("session pool poisoned").len();
-        for _ in 0..sessions {
-            self.infer(&[&blank])?;
+        let batch = vec![&blank; n.max(1)];
+        for _ in 0..self.sessions {
+            self.infer(&batch)?;
         }
         Ok(())
     }
@@ -123,8 +141,23 @@ impl Engine {
     pub fn infer(&self, images: &[&RgbImage]) -> anyhow::Result<Vec<Plane<f32>>> {
         let (w, h) = (self.contract.native_width, self.contract.native_height);
         let input = preprocess::input_tensor(images, w, h);
+        self.infer_tensor(&input)
+    }
+
+    /// As [`Engine::infer`], for frames already prepared by [`preprocess::input_frame`] at the
+    /// native size (what the batcher's callers send).
+    ///
+    /// # Errors
+    /// A frame of the wrong length, or the network failing.
+    pub fn infer_frames(&self, frames: &[Vec<f32>]) -> anyhow::Result<Vec<Plane<f32>>> {
+        let input = preprocess::stack_frames(frames, self.contract.native_width, self.contract.native_height)?;
+        self.infer_tensor(&input)
+    }
+
+    fn infer_tensor(&self, input: &ndarray::Array4<f32>) -> anyhow::Result<Vec<Plane<f32>>> {
+        let (w, h) = (self.contract.native_width, self.contract.native_height);
         let mut session = self.checkout();
-        let result = run(&mut session, &self.contract, &input, images.len(), w, h);
+        let result = run(&mut session, &self.contract, input, input.shape()[0], w, h);
         self.checkin(session);
         result
     }

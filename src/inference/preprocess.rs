@@ -9,22 +9,43 @@ use ndarray::Array4;
 /// native size first (triangle filter: bilinear when enlarging, area-weighted when shrinking, so a
 /// 1024×512 input is not aliased down to 512×256).
 pub fn input_tensor(images: &[&RgbImage], width: usize, height: usize) -> Array4<f32> {
-    let mut tensor = Array4::<f32>::zeros((images.len(), 3, height, width));
-    for (n, image) in images.iter().enumerate() {
-        let resized;
-        let image = if image.width() as usize == width && image.height() as usize == height {
-            *image
-        } else {
-            resized = imageops::resize(*image, width as u32, height as u32, FilterType::Triangle);
-            &resized
-        };
-        for (x, y, px) in image.enumerate_pixels() {
-            for c in 0..3 {
-                tensor[[n, c, y as usize, x as usize]] = f32::from(px.0[c]) / 255.0;
-            }
+    let frames: Vec<Vec<f32>> = images.iter().map(|image| input_frame(image, width, height)).collect();
+    stack_frames(&frames, width, height).expect("frames made at the tensor's size")
+}
+
+/// One image as a `[3, height, width]` frame (row-major, RGB / 255) at the given size, resized as
+/// [`input_tensor`] does. The batcher's callers prepare their frame this way, each on its own
+/// thread, so that only the copy into the batch happens on the batch worker.
+pub fn input_frame(image: &RgbImage, width: usize, height: usize) -> Vec<f32> {
+    let resized;
+    let image = if image.width() as usize == width && image.height() as usize == height {
+        image
+    } else {
+        resized = imageops::resize(image, width as u32, height as u32, FilterType::Triangle);
+        &resized
+    };
+    let plane = width * height;
+    let mut frame = vec![0.0f32; 3 * plane];
+    for (i, px) in image.pixels().enumerate() {
+        for c in 0..3 {
+            frame[c * plane + i] = f32::from(px.0[c]) / 255.0;
         }
     }
-    tensor
+    frame
+}
+
+/// Frames made by [`input_frame`] stacked into one `[N, 3, height, width]` tensor.
+///
+/// # Errors
+/// A frame whose length is not `3 · width · height`.
+pub fn stack_frames(frames: &[Vec<f32>], width: usize, height: usize) -> anyhow::Result<Array4<f32>> {
+    let len = 3 * width * height;
+    let mut data = Vec::with_capacity(frames.len() * len);
+    for (i, frame) in frames.iter().enumerate() {
+        anyhow::ensure!(frame.len() == len, "input frame {i} has {} values, expected 3×{height}×{width} = {len}", frame.len());
+        data.extend_from_slice(frame);
+    }
+    Ok(Array4::from_shape_vec((frames.len(), 3, height, width), data)?)
 }
 
 /// Resizes a single-channel map (row-major `height × width`) to `out_width × out_height`
@@ -74,6 +95,11 @@ mod tests {
         assert_eq!(t[[1, 0, 1, 3]], 30.0 / 255.0);
         assert_eq!(t[[0, 1, 1, 0]], 100.0 / 255.0);
         assert_eq!(t[[0, 2, 0, 0]], 1.0);
+        // A frame is one image of that tensor; stacking frames gives the same tensor.
+        let f = input_frame(&img, 4, 2);
+        assert_eq!(f.len(), 3 * 4 * 2);
+        assert_eq!(stack_frames(&[f.clone(), f], 4, 2).unwrap(), t);
+        assert!(stack_frames(&[vec![0.0; 5]], 4, 2).unwrap_err().to_string().contains("frame 0"));
     }
 
     #[test]

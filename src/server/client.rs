@@ -1,26 +1,92 @@
 //! A small client of the service: `estimate --server`, `health` and `bench load` use it, and so
 //! do the integration tests.
 
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use anyhow::Context;
+use anyhow::{Context, bail};
 use image::RgbImage;
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity};
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
 
 use super::proto::{self, depth_estimation_client::DepthEstimationClient};
 use crate::pipeline::{Mode, Rig};
 
+/// The generated client on a tonic channel.
+pub type DepthClient = DepthEstimationClient<Channel>;
+
 /// Largest response accepted: a 4096×2048 float32 map is 32 MiB, four of them 128 MiB.
 const MAX_RESPONSE_BYTES: usize = 256 << 20;
+
+/// How a client talks TLS to an `https://` server (flags of `estimate --server` and `bench load`).
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct ClientTls {
+    /// PEM CA certificate(s) the server's certificate must chain to (needed for https://: this
+    /// build carries no system roots).
+    #[arg(long = "tls-ca", env = "PANODEPTH_CLIENT_TLS_CA")]
+    pub ca: Option<PathBuf>,
+    /// PEM client certificate, for a server with --tls-client-ca (mutual TLS).
+    #[arg(long = "tls-cert", env = "PANODEPTH_CLIENT_TLS_CERT", requires = "key")]
+    pub cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long = "tls-key", env = "PANODEPTH_CLIENT_TLS_KEY", requires = "cert")]
+    pub key: Option<PathBuf>,
+    /// Name to verify the server's certificate against (default: the host of the URL).
+    #[arg(long = "tls-domain")]
+    pub domain: Option<String>,
+}
+
+impl ClientTls {
+    /// No TLS option given.
+    pub fn is_empty(&self) -> bool {
+        self.ca.is_none() && self.cert.is_none() && self.key.is_none() && self.domain.is_none()
+    }
+
+    /// The tonic TLS configuration, or `None` for a plaintext `http://` URL.
+    ///
+    /// # Errors
+    /// TLS options with an `http://` URL, an `https://` URL without `--tls-ca`, a certificate
+    /// without its key (or the reverse), or a file that cannot be read.
+    pub fn config(&self, url: &str) -> anyhow::Result<Option<ClientTlsConfig>> {
+        let https = url.starts_with("https://");
+        if !https {
+            if !self.is_empty() {
+                bail!("TLS options were given but `{url}` is not an https:// URL");
+            }
+            return Ok(None);
+        }
+        let read = |p: &Path| std::fs::read(p).with_context(|| format!("reading {}", p.display()));
+        let ca = self.ca.as_ref().with_context(|| {
+            format!("`{url}` is https://: give the CA that signed the server's certificate with --tls-ca (this build has no system roots)")
+        })?;
+        let mut tls = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(read(ca)?));
+        match (&self.cert, &self.key) {
+            (Some(cert), Some(key)) => tls = tls.identity(Identity::from_pem(read(cert)?, read(key)?)),
+            (None, None) => {}
+            _ => bail!("--tls-cert and --tls-key go together: give both or neither"),
+        }
+        if let Some(domain) = &self.domain {
+            tls = tls.domain_name(domain.clone());
+        }
+        Ok(Some(tls))
+    }
+}
 
 /// Connects to `url` (`http://host:port`).
 ///
 /// # Errors
 /// An unparsable URL or a server that cannot be reached within 5 s.
 pub async fn connect(url: &str) -> anyhow::Result<DepthEstimationClient<Channel>> {
-    let channel = channel(url).await?;
+    connect_with(url, &ClientTls::default()).await
+}
+
+/// Connects to `url`, over TLS when it is `https://` (see [`ClientTls`]).
+///
+/// # Errors
+/// As [`connect`], and bad TLS options or a failed handshake (untrusted or missing certificate).
+pub async fn connect_with(url: &str, tls: &ClientTls) -> anyhow::Result<DepthEstimationClient<Channel>> {
+    let channel = channel_with(url, tls).await?;
     Ok(DepthEstimationClient::new(channel)
         .max_decoding_message_size(MAX_RESPONSE_BYTES)
         .max_encoding_message_size(MAX_RESPONSE_BYTES))
@@ -31,12 +97,21 @@ pub async fn connect(url: &str) -> anyhow::Result<DepthEstimationClient<Channel>
 /// # Errors
 /// As [`connect`].
 pub async fn channel(url: &str) -> anyhow::Result<Channel> {
-    Endpoint::from_shared(url.to_owned())
-        .with_context(|| format!("`{url}` is not a server URL (use http://HOST:PORT)"))?
-        .connect_timeout(Duration::from_secs(5))
-        .connect()
-        .await
-        .with_context(|| format!("connecting to {url}"))
+    channel_with(url, &ClientTls::default()).await
+}
+
+/// An HTTP/2 channel to `url`, over TLS when it is `https://`.
+///
+/// # Errors
+/// As [`connect_with`].
+pub async fn channel_with(url: &str, tls: &ClientTls) -> anyhow::Result<Channel> {
+    let mut endpoint = Endpoint::from_shared(url.to_owned())
+        .with_context(|| format!("`{url}` is not a server URL (use http://HOST:PORT or https://HOST:PORT)"))?
+        .connect_timeout(Duration::from_secs(5));
+    if let Some(config) = tls.config(url)? {
+        endpoint = endpoint.tls_config(config).context("configuring TLS")?;
+    }
+    endpoint.connect().await.with_context(|| format!("connecting to {url}"))
 }
 
 /// The health of `service` (`""` = the whole server) as the server reports it.
@@ -44,7 +119,15 @@ pub async fn channel(url: &str) -> anyhow::Result<Channel> {
 /// # Errors
 /// The server cannot be reached or does not implement `grpc.health.v1`.
 pub async fn health(url: &str, service: &str) -> anyhow::Result<ServingStatus> {
-    let mut client = HealthClient::new(channel(url).await?);
+    health_with(url, service, &ClientTls::default()).await
+}
+
+/// As [`health`], over TLS when `url` is `https://`.
+///
+/// # Errors
+/// As [`health`], and as [`connect_with`].
+pub async fn health_with(url: &str, service: &str, tls: &ClientTls) -> anyhow::Result<ServingStatus> {
+    let mut client = HealthClient::new(channel_with(url, tls).await?);
     let response = client
         .check(HealthCheckRequest { service: service.to_owned() })
         .await
@@ -84,7 +167,10 @@ pub fn request(request_id: &str, top: &RgbImage, bottom: &RgbImage, rig: &Rig, m
 /// An invalid width (see `SynthOptions::new`) or a rendering/I/O failure in the scratch folder.
 pub fn synthetic_pair(width: usize, seed: u64) -> anyhow::Result<(RgbImage, RgbImage, f64)> {
     use panocore::synth::{Preset, SynthOptions, write_dataset};
-    let dir = std::env::temp_dir().join(format!("panodepth-pair-{}-{width}-{seed}", std::process::id()));
+    // A scratch folder per call: two threads rendering the same pair must not share (and delete) one.
+    static CALLS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let dir = std::env::temp_dir().join(format!("panodepth-pair-{}-{call}-{width}-{seed}", std::process::id()));
     let opts = SynthOptions::new(&dir, 1, seed, width, None, Preset::Standard)?;
     write_dataset(&opts, |_| {})?;
     let find = |view: &str| -> anyhow::Result<RgbImage> {
@@ -107,9 +193,24 @@ pub fn synthetic_pair(width: usize, seed: u64) -> anyhow::Result<(RgbImage, RgbI
 /// The server cannot be reached, refuses the request (its status message says why), or answers
 /// with tensors that do not match their shapes.
 pub fn estimate_blocking(url: &str, top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode) -> anyhow::Result<crate::pipeline::Estimate> {
+    estimate_blocking_with(url, &ClientTls::default(), top, bottom, rig, mode)
+}
+
+/// As [`estimate_blocking`], over TLS when `url` is `https://`.
+///
+/// # Errors
+/// As [`estimate_blocking`] and [`connect_with`].
+pub fn estimate_blocking_with(
+    url: &str,
+    tls: &ClientTls,
+    top: &RgbImage,
+    bottom: &RgbImage,
+    rig: &Rig,
+    mode: Mode,
+) -> anyhow::Result<crate::pipeline::Estimate> {
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let response = runtime.block_on(async {
-        let mut client = connect(url).await?;
+        let mut client = connect_with(url, tls).await?;
         let response = client.estimate(request("", top, bottom, rig, mode)).await.map_err(|s| {
             anyhow::anyhow!("the server refused the request ({:?}): {}", s.code(), s.message())
         })?;

@@ -47,7 +47,8 @@ pub struct ServeArgs {
     /// DEADLINE_EXCEEDED frame error so one slow frame cannot stall the stream. 0 = none.
     #[arg(long, env = "PANODEPTH_STREAM_FRAME_TIMEOUT_MS", default_value_t = 10_000)]
     pub stream_frame_timeout_ms: u64,
-    /// Dynamic batching: most requests per network call (1 = off). See README (measured on CPU).
+    /// Dynamic batching: most requests per network call (1 = off). With B > 1, B × --sessions
+    /// requests compute at once so that batches can fill. See README (measured on CPU).
     #[arg(long, env = "PANODEPTH_BATCH_MAX", default_value_t = 1)]
     pub batch_max: usize,
     /// Dynamic batching: longest wait for a batch to fill, milliseconds.
@@ -73,7 +74,17 @@ pub struct ServeArgs {
     pub log_json: bool,
 }
 
+/// Largest `--batch-max` accepted.
+pub const MAX_BATCH: usize = 64;
+/// Largest `--batch-wait-ms` accepted.
+pub const MAX_BATCH_WAIT_MS: u64 = 1000;
+
 impl ServeArgs {
+    /// Requests computed at once: one per session, times the batch size so batches can fill.
+    pub fn workers(&self) -> usize {
+        self.sessions.saturating_mul(self.batch_max)
+    }
+
     /// Checks values that clap's types cannot.
     ///
     /// # Errors
@@ -96,12 +107,11 @@ impl ServeArgs {
         if !(self.drain_timeout_s.is_finite() && self.drain_timeout_s >= 0.0) {
             bail!("--drain-timeout-s {} must be a non-negative number of seconds", self.drain_timeout_s);
         }
-        if self.batch_max > 1 {
-            bail!(
-                "--batch-max {} > 1: dynamic batching is not available in this build (the pipeline runs the network \
-                 per request); use --sessions to compute several requests at once",
-                self.batch_max
-            );
+        if self.batch_max > MAX_BATCH {
+            bail!("--batch-max {} is over {MAX_BATCH}: a batch that large only adds memory and latency", self.batch_max);
+        }
+        if self.batch_wait_ms > MAX_BATCH_WAIT_MS {
+            bail!("--batch-wait-ms {} is over {MAX_BATCH_WAIT_MS}: batching should cost milliseconds, not seconds", self.batch_wait_ms);
         }
         Ok(())
     }

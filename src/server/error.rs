@@ -30,6 +30,9 @@ impl ServiceError {
     /// anything else is ours.
     pub fn from_pipeline(err: anyhow::Error) -> Self {
         let message = format!("{err:#}");
+        if crate::pipeline::is_cancelled(&err) {
+            return Self::DeadlineExceeded(message);
+        }
         let callers = err.chain().any(|cause| {
             matches!(
                 cause.downcast_ref::<panocore::Error>(),

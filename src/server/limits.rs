@@ -3,7 +3,8 @@
 //! * **Admission**: at most `--max-in-flight` requests are admitted (computing or queued); the
 //!   next one is refused at once with `RESOURCE_EXHAUSTED` instead of queueing without bound.
 //! * **Workers**: admitted requests wait (asynchronously, holding no thread) for one of
-//!   `--sessions` worker slots; the wait is the queue time.
+//!   `--sessions` × `--batch-max` worker slots (so that dynamic batches can fill); the wait is the
+//!   queue time.
 //! * **Abandonment**: tonic drops a handler's future when its client cancels or its
 //!   `grpc-timeout` passes. A [`CancelOnDrop`] guard then raises a flag that the blocking worker
 //!   checks before each stage, so abandoned work stops costing CPU at the next stage boundary.
@@ -72,6 +73,10 @@ pub struct Abandoned(Arc<AtomicBool>);
 impl Abandoned {
     pub fn is_set(&self) -> bool {
         self.0.load(Ordering::Relaxed)
+    }
+    /// The shared flag itself (handed to the pipeline's batcher as a [`crate::pipeline::Cancel`]).
+    pub fn flag(&self) -> Arc<AtomicBool> {
+        self.0.clone()
     }
 }
 

@@ -28,7 +28,8 @@ pub const IN_FLIGHT: &str = "panodepth_requests_in_flight";
 pub const QUEUE_WAIT_SECONDS: &str = "panodepth_queue_wait_seconds";
 pub const STAGE_SECONDS: &str = "panodepth_stage_duration_seconds";
 pub const REQUEST_SECONDS: &str = "panodepth_request_duration_seconds";
-pub const BATCH_SIZE: &str = "panodepth_batch_size";
+/// Recorded per network call by the pipeline (1) or its batcher (the batch's size).
+pub const BATCH_SIZE: &str = crate::inference::batcher::BATCH_SIZE_METRIC;
 pub const SGM_VALID_FRACTION: &str = "panodepth_sgm_valid_fraction";
 pub const PROVIDER_INFO: &str = "panodepth_execution_provider_info";
 pub const MODEL_INFO: &str = "panodepth_model_info";
@@ -92,7 +93,6 @@ pub fn stages(decode_ms: f64, t: &StageTimings, ran_network: bool, ran_sgm: bool
     stage("decode", decode_ms);
     if ran_network {
         stage("network", t.network_ms);
-        histogram!(BATCH_SIZE).record(1.0);
     }
     if ran_sgm {
         stage("sgm", t.sgm_ms);

@@ -153,9 +153,21 @@ pub async fn run(listener: TcpListener, args: ServeArgs, shutdown: impl Future<O
 fn load_pipeline(args: &ServeArgs) -> anyhow::Result<Pipeline> {
     std::thread::sleep(Duration::from_millis(args.debug_load_delay_ms));
     let engine = Engine::load(&args.model, &EngineConfig { device: args.device, sessions: args.sessions, intra_threads: args.intra_threads })?;
-    engine.warm_up().context("warming up the model")?;
+    engine.warm_up_batch(args.batch_max).context("warming up the model")?;
     metrics::model_loaded(&engine);
-    Pipeline::new(engine, PipelineConfig { sgm_threads: args.sgm_threads, ..PipelineConfig::default() })
+    let pipeline = Pipeline::new(
+        engine,
+        PipelineConfig {
+            sgm_threads: args.sgm_threads,
+            batch_max: args.batch_max,
+            batch_wait: Duration::from_millis(args.batch_wait_ms),
+            ..PipelineConfig::default()
+        },
+    )?;
+    if args.batch_max > 1 {
+        tracing::info!(batch_max = args.batch_max, batch_wait_ms = args.batch_wait_ms, workers = args.workers(), "dynamic batching on");
+    }
+    Ok(pipeline)
 }
 
 fn tls_config(args: &ServeArgs) -> anyhow::Result<Option<ServerTlsConfig>> {

@@ -21,7 +21,7 @@ use super::error::ServiceError;
 use super::limits::{self, Abandoned, CancelOnDrop, Limits};
 use super::metrics;
 use super::proto;
-use crate::pipeline::{Mode, Pipeline};
+use crate::pipeline::{Cancel, Mode, Pipeline};
 
 /// What all calls share.
 pub struct State {
@@ -39,7 +39,7 @@ impl State {
     pub fn new(args: &ServeArgs) -> Self {
         Self {
             pipeline: OnceLock::new(),
-            limits: Limits::new(args.max_in_flight, args.sessions),
+            limits: Limits::new(args.max_in_flight, args.workers()),
             draining: AtomicBool::new(false),
             next_id: AtomicU64::new(1),
             max_pixels: args.max_pixels,
@@ -148,7 +148,8 @@ fn compute(
     let bottom = convert::decode(&req.bottom, max_pixels)?;
     let decode_ms = t_all.elapsed().as_secs_f64() * 1e3;
     still_wanted("the pipeline")?;
-    let est = pipeline.estimate(&top, &bottom, &req.rig, req.mode).map_err(ServiceError::from_pipeline)?;
+    let cancel = Cancel::new(Some(abandoned.flag()), deadline);
+    let est = pipeline.estimate_cancellable(&top, &bottom, &req.rig, req.mode, &cancel).map_err(ServiceError::from_pipeline)?;
 
     let t_encode = Instant::now();
     let size = req.outputs.size;

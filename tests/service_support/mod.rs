@@ -81,9 +81,14 @@ impl Server {
     }
 
     pub async fn wait_serving(&self) {
+        self.wait_serving_at(&self.url, &client::ClientTls::default()).await;
+    }
+
+    /// Waits for SERVING as seen at `url` with `tls` (a TLS server does not answer plaintext).
+    pub async fn wait_serving_at(&self, url: &str, tls: &client::ClientTls) {
         let deadline = Instant::now() + Duration::from_secs(60);
         loop {
-            if let Ok(status) = client::health(&self.url, panodepth::server::SERVICE_NAME).await
+            if let Ok(status) = client::health_with(url, panodepth::server::SERVICE_NAME, tls).await
                 && status == tonic_health::pb::health_check_response::ServingStatus::Serving
             {
                 return;
@@ -91,6 +96,16 @@ impl Server {
             assert!(Instant::now() < deadline, "server never became SERVING; log:\n{}", self.log_text());
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
+    }
+
+    /// `host:port` the server listens on.
+    pub fn addr(&self) -> &str {
+        self.url.trim_start_matches("http://")
+    }
+
+    /// The value of an unlabelled series (`name value`) in a scrape, if present.
+    pub fn metric(scrape: &str, name: &str) -> Option<f64> {
+        scrape.lines().find_map(|line| line.strip_prefix(name)?.strip_prefix(' ')?.trim().parse().ok())
     }
 
     pub fn log_text(&self) -> String {

@@ -244,18 +244,21 @@ fn process_cpu_ms() -> f64 {
 
 /// ONNX Runtime CPU latency at the native 512×256, batch 1, 2 intra-op threads. Prints the wall
 /// time and, because a shared machine inflates wall time, the CPU time per run / 2 with
-/// spinning off (what 2 uncontended cores would take at perfect 2-thread scaling).
+/// spinning off (what 2 uncontended cores would take at perfect 2-thread scaling). The lite
+/// variant is also timed with ONNX Runtime's default intra-op spinning (what the service uses),
+/// which trades CPU for lower wall time on a quiet machine.
 #[test]
 #[ignore = "benchmark: run with -- --ignored --nocapture"]
 fn ort_latency() {
-    for (name, config) in [("lite", PadeNetConfig::lite()), ("full", PadeNetConfig::full())] {
+    let cases = [("lite", PadeNetConfig::lite(), false), ("lite", PadeNetConfig::lite(), true), ("full", PadeNetConfig::full(), false)];
+    for (name, config, spinning) in cases {
         let net = build(&config, 26);
         let bytes = onnx_bytes(&net, &config, &ExportOptions::new(name));
         let mut s = Session::builder(environment())
             .unwrap()
             .with_intra_threads(2)
             .unwrap()
-            .with_intra_op_spinning(false)
+            .with_intra_op_spinning(spinning)
             .unwrap()
             .commit_from_memory(&bytes)
             .unwrap();
@@ -277,8 +280,8 @@ fn ort_latency() {
         times.sort_by(f64::total_cmp);
         let cost = config.cost(256, 512);
         println!(
-            "ORT CPU {name}: wall median {:.1} ms, min {:.1} ms; CPU {:.1} ms/run (/2 = {:.1} ms) over {runs} runs \
-             (512x256, batch 1, 2 threads); {} params, {:.2} GFLOPs, {:.1} MB onnx",
+            "ORT CPU {name} (spinning {spinning}): wall median {:.1} ms, min {:.1} ms; CPU {:.1} ms/run (/2 = {:.1} ms) \
+             over {runs} runs (512x256, batch 1, 2 threads); {} params, {:.2} GFLOPs, {:.1} MB onnx",
             times[runs / 2],
             times[0],
             cpu_per_run,

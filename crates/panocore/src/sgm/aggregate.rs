@@ -35,7 +35,7 @@
 use std::ops::Range;
 
 use super::cost::cost_row;
-use super::simd::dispatch;
+use super::simd::{Isa, dispatch};
 use super::wta::{ring_update, wta_pixel};
 
 /// Read-only inputs of both sweeps.
@@ -50,7 +50,8 @@ pub(crate) struct Frame<'a> {
     pub img: &'a [u8],
     /// Bottom census, row-major.
     pub bcen: &'a [u64],
-    /// Top census, column-major.
+    /// Top census, column-major: stride `H` for this file's sweeps ([`super::census::transpose`]),
+    /// `avx512::column_stride` for the AVX-512 ones (`avx512::columns`).
     pub tcen_t: &'a [u64],
     pub max_cost: u8,
     /// `P1`, but `u16::MAX` at `d = 0` (penalty for coming from `d − 1`).
@@ -78,6 +79,9 @@ pub(crate) struct SweepState {
     hcur: Vec<u16>,
     sum: Vec<u16>,
     ring: Vec<u32>,
+    /// The AVX-512 sweeps' buffers.
+    #[cfg(target_arch = "x86_64")]
+    fast: super::avx512::State,
 }
 
 fn fit<T: Clone>(v: &mut Vec<T>, n: usize, value: T) {
@@ -89,8 +93,14 @@ fn fit<T: Clone>(v: &mut Vec<T>, n: usize, value: T) {
 
 impl SweepState {
     /// Sizes the buffers (reusing their allocations) and clears the path state so that the first
-    /// row starts every path (`L = C`).
-    pub fn start(&mut self, w: usize, d: usize, dp: usize) {
+    /// row starts every path (`L = C`), for the kernel that [`sweep`] picks for `isa` and `dp`.
+    pub fn start(&mut self, isa: Isa, w: usize, d: usize, dp: usize) {
+        #[cfg(target_arch = "x86_64")]
+        if uses_avx512(isa, dp) {
+            self.fast.start(w, dp);
+            return;
+        }
+        let _ = isa;
         fit(&mut self.cost, w * dp, 0);
         for v in self.prev.iter_mut().chain(self.cur.iter_mut()) {
             fit(v, w * dp + 2, 0);
@@ -111,17 +121,49 @@ impl SweepState {
     }
 }
 
+/// Whether [`sweep`] runs the AVX-512 kernel (whose `Frame::tcen_t` is laid out by
+/// `avx512::columns`) for this level and `dp`.
+pub(crate) fn uses_avx512(isa: Isa, dp: usize) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        isa == Isa::Avx512 && super::avx512::supports(dp)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (isa, dp);
+        false
+    }
+}
+
 /// What a sweep does with each pixel's 4-path sum, for rows `rows` (slices cover exactly those rows).
 pub(crate) enum Phase<'a> {
     /// Store it in `vol` (`[y − rows.start][x][dp]`).
     Store { vol: &'a mut [u16] },
     /// Add the other sweep's `vol`, then WTA into `disp_int`/`disp`/`margin` (`[y − rows.start][x]`)
     /// and the top image's winners into `top` (whole image, `[yt][x]` keys `cost << 16 | d`).
-    Finish { vol: &'a [u16], disp_int: &'a mut [u16], disp: &'a mut [f32], margin: &'a mut [f32], top: &'a mut [u32] },
+    /// The AVX-512 kernel leaves `disp` and `margin` alone and writes each pixel's best cost, best
+    /// cost more than a row away and the costs at `d ± 1` to `raw` instead, for
+    /// [`super::wta::finish`].
+    Finish {
+        vol: &'a [u16],
+        disp_int: &'a mut [u16],
+        disp: &'a mut [f32],
+        margin: &'a mut [f32],
+        raw: &'a mut [[u16; 4]],
+        top: &'a mut [u32],
+    },
 }
 
 /// Runs one sweep over `rows` (`forward`: ascending, else descending).
-pub(crate) fn sweep(isa: super::simd::Isa, f: &Frame<'_>, st: &mut SweepState, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
+pub(crate) fn sweep(isa: Isa, f: &Frame<'_>, st: &mut SweepState, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
+    #[cfg(target_arch = "x86_64")]
+    if uses_avx512(isa, f.dp) {
+        // SAFETY: `Isa::Avx512` is only chosen after detecting every feature the kernel uses;
+        // `supports(dp)` holds; callers lay `tcen_t` out with `avx512::columns` whenever `uses_avx512` and `start` the
+        // state with the same level.
+        unsafe { super::avx512::sweep(f, &mut st.fast, rows, forward, phase) };
+        return;
+    }
     if let Phase::Finish { .. } = phase {
         st.ring.fill(u32::MAX);
     }
@@ -239,7 +281,7 @@ fn emit(f: &Frame<'_>, ring: &mut [u32], top: &mut [u32], yt: usize) {
 #[inline(always)]
 fn row(f: &Frame<'_>, st: &mut SweepState, y: usize, r0: usize, forward: bool, phase: &mut Phase<'_>) {
     let (w, h, dp) = (f.w, f.h, f.dp);
-    let SweepState { cost, prev, cur, prev_min, cur_min, hprev, hcur, sum, ring } = st;
+    let SweepState { cost, prev, cur, prev_min, cur_min, hprev, hcur, sum, ring, .. } = st;
     cost_row(&f.bcen[y * w..(y + 1) * w], f.tcen_t, h, y, f.d, dp, f.max_cost, cost);
     let img = &f.img[y * w..(y + 1) * w];
     // The row the vertical paths come from (its intensities only matter where that row exists).

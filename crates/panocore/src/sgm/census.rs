@@ -24,9 +24,10 @@ pub fn census(isa: Isa, pool: &rayon::ThreadPool, img: &[u8], w: usize, h: usize
                     let yy = (y + j).saturating_sub(hy).min(h - 1);
                     let src = &img[yy * w..(yy + 1) * w];
                     let dst = &mut padded[j * (w + 2 * hx)..(j + 1) * (w + 2 * hx)];
-                    for (i, p) in dst.iter_mut().enumerate() {
-                        *p = src[(i + w - hx) % w];
-                    }
+                    // dst[i] = src[(i + w − hx) mod w]: the last hx columns, the row, the first hx.
+                    dst[..hx].copy_from_slice(&src[w - hx..]);
+                    dst[hx..hx + w].copy_from_slice(src);
+                    dst[hx + w..].copy_from_slice(&src[..hx]);
                 }
                 census_row(isa, &img[y * w..(y + 1) * w], &padded, win, &mut acc, row);
             }

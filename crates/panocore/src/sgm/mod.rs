@@ -27,6 +27,8 @@
 //! a 0.26 m rig falls below a row for most of a room), and triangulates to a finite depth.
 
 mod aggregate;
+#[cfg(target_arch = "x86_64")]
+mod avx512;
 pub mod census;
 mod consistency;
 mod cost;
@@ -47,10 +49,13 @@ use rayon::prelude::*;
 pub use params::{CensusWindow, Paths, SgmParams};
 pub use simd::Isa;
 
-use crate::geometry::{Equirect, VerticalRig};
+use crate::geometry::Equirect;
+#[cfg(doc)]
+use crate::geometry::VerticalRig;
 use crate::raster::{Plane, RgbImage};
 use crate::{Error, Result};
 use aggregate::{Frame, Phase, sweep};
+use simd::dispatch;
 use workspace::Workspace;
 
 /// The largest workspace one call may allocate.
@@ -91,6 +96,12 @@ pub fn luma(rgb: &RgbImage) -> Plane<u8> {
     let (w, h) = (rgb.width() as usize, rgb.height() as usize);
     let data = rgb.pixels().map(|p| ((p[0] as u32 * 4899 + p[1] as u32 * 9617 + p[2] as u32 * 1868 + (1 << 13)) >> 14) as u8).collect();
     Plane::from_vec(w, h, data)
+}
+
+/// Lanes per pixel for `d` candidates: `d` rounded up to a multiple of 32 (one AVX-512 register of
+/// `u16`, two AVX2 ones).
+pub(crate) fn lanes(d: usize) -> usize {
+    d.div_ceil(32) * 32
 }
 
 /// A matcher with its reusable workspace: keep one per thread of work and call
@@ -151,7 +162,7 @@ impl Sgm {
             return Err(Error::invalid(format!("baseline {baseline_m} m must be a positive number of metres")));
         }
         let (w, h, d) = (size.width(), size.height(), p.num_disparities);
-        let dp = d.div_ceil(16) * 16;
+        let dp = lanes(d);
         let need = Workspace::bytes_needed(w, h, d, dp);
         if need > MAX_WORKSPACE_BYTES {
             return Err(Error::invalid(format!(
@@ -166,9 +177,19 @@ impl Sgm {
         let isa = self.isa;
 
         let t = Instant::now();
+        let fast = aggregate::uses_avx512(isa, dp);
         census::census(isa, pool, bottom.data(), w, h, p.census, &mut ws.bcen);
         census::census(isa, pool, top.data(), w, h, p.census, &mut ws.tcen);
-        census::transpose(pool, &ws.tcen[..w * h], w, h, &mut ws.tcen_t);
+        #[cfg(target_arch = "x86_64")]
+        if fast {
+            let hs = avx512::column_stride(h, dp);
+            workspace::grow(&mut ws.tcen_t, w * hs);
+            avx512::columns(pool, &ws.tcen[..w * h], w, h, dp, &mut ws.tcen_t);
+        }
+        if !fast {
+            workspace::grow(&mut ws.tcen_t, w * h);
+            census::transpose(pool, &ws.tcen[..w * h], w, h, &mut ws.tcen_t);
+        }
         timings.census_ms = ms(t);
 
         let lut = p.p2_table();
@@ -182,7 +203,7 @@ impl Sgm {
             dp,
             img: bottom.data(),
             bcen: &ws.bcen[..w * h],
-            tcen_t: &ws.tcen_t[..w * h],
+            tcen_t: &ws.tcen_t,
             max_cost: p.census.bits() as u8,
             p1l: &p1l,
             p1r: &p1r,
@@ -195,12 +216,12 @@ impl Sgm {
         };
         let mid = h / 2;
         let [sa, sb] = &mut ws.sweeps;
-        sa.start(w, d, dp);
-        sb.start(w, d, dp);
+        sa.start(isa, w, d, dp);
+        sb.start(isa, w, d, dp);
 
         let t = Instant::now();
         {
-            let (vol_top, vol_bottom) = ws.vol[..w * h * dp].split_at_mut(mid * w * dp);
+            let (vol_top, vol_bottom) = ws.vol.as_mut_slice()[..w * h * dp].split_at_mut(mid * w * dp);
             let fr = &frame;
             pool.join(
                 || sweep(isa, fr, sa, 0..mid, true, &mut Phase::Store { vol: vol_top }),
@@ -211,10 +232,11 @@ impl Sgm {
 
         let t = Instant::now();
         {
-            let (vol_top, vol_bottom) = ws.vol[..w * h * dp].split_at(mid * w * dp);
+            let (vol_top, vol_bottom) = ws.vol.as_slice()[..w * h * dp].split_at(mid * w * dp);
             let (di_top, di_bottom) = ws.disp_int[..w * h].split_at_mut(mid * w);
             let (d_top, d_bottom) = ws.disp[..w * h].split_at_mut(mid * w);
             let (m_top, m_bottom) = ws.margin[..w * h].split_at_mut(mid * w);
+            let (r_top, r_bottom) = ws.raw[..w * h].split_at_mut(mid * w);
             let top_a = &mut ws.top_a[..w * h];
             let top_b = &mut ws.top_b[..w * h];
             top_a.fill(u32::MAX);
@@ -222,14 +244,17 @@ impl Sgm {
             let fr = &frame;
             pool.join(
                 || {
-                    let mut ph = Phase::Finish { vol: vol_bottom, disp_int: di_bottom, disp: d_bottom, margin: m_bottom, top: top_a };
+                    let mut ph = Phase::Finish { vol: vol_bottom, disp_int: di_bottom, disp: d_bottom, margin: m_bottom, raw: r_bottom, top: top_a };
                     sweep(isa, fr, sa, mid..h, true, &mut ph)
                 },
                 || {
-                    let mut ph = Phase::Finish { vol: vol_top, disp_int: di_top, disp: d_top, margin: m_top, top: top_b };
+                    let mut ph = Phase::Finish { vol: vol_top, disp_int: di_top, disp: d_top, margin: m_top, raw: r_top, top: top_b };
                     sweep(isa, fr, sb, 0..mid, false, &mut ph)
                 },
             );
+        }
+        if fast {
+            wta::finish(isa, pool, &ws.raw[..w * h], &ws.disp_int[..w * h], w, d, p.uniqueness_pct, p.subpixel, &mut ws.disp[..w * h], &mut ws.margin[..w * h]);
         }
         timings.sweep_finish_ms = ms(t);
 
@@ -260,7 +285,7 @@ impl Sgm {
         timings.median_ms = ms(t);
 
         let t = Instant::now();
-        let out = outputs(pool, size, baseline_m, disp, &ws.margin[..w * h], &ws.diff[..w * h], p.consistency_tolerance_px);
+        let out = outputs(isa, pool, size, baseline_m, disp, &ws.margin[..w * h], &ws.diff[..w * h], p.consistency_tolerance_px);
         timings.output_ms = ms(t);
         timings.total_ms = ms(t_all);
         Ok(SgmOutput { timings, ..out })
@@ -273,8 +298,67 @@ impl Sgm {
     }
 }
 
-/// Rows → radians → depth, confidence and validity of every pixel.
+/// `(sin a, cos a)` for `0 ≤ a < π`: Taylor series of degree 17/16 at `a/4` (error below 1e-16
+/// there) and two angle doublings — accurate to a few ulp of `f64`, far below the `f32` of the
+/// outputs, and branch-free, so that the output loop vectorises.
+#[inline(always)]
+fn sin_cos_small(a: f64) -> (f64, f64) {
+    let b = a * 0.25;
+    let b2 = b * b;
+    let mut s = 1.0;
+    let mut c = 1.0;
+    // sin b = b·(1 − b²/(2·3)·(1 − b²/(4·5)·(…))), cos b = 1 − b²/(1·2)·(1 − b²/(3·4)·(…)).
+    const INV_S: [f64; 8] = [1.0 / 6.0, 1.0 / 20.0, 1.0 / 42.0, 1.0 / 72.0, 1.0 / 110.0, 1.0 / 156.0, 1.0 / 210.0, 1.0 / 272.0];
+    const INV_C: [f64; 8] = [1.0 / 2.0, 1.0 / 12.0, 1.0 / 30.0, 1.0 / 56.0, 1.0 / 90.0, 1.0 / 132.0, 1.0 / 182.0, 1.0 / 240.0];
+    for k in (0..8).rev() {
+        s = 1.0 - b2 * INV_S[k] * s;
+        c = 1.0 - b2 * INV_C[k] * c;
+    }
+    let (s, c) = (b * s, c);
+    let (s, c) = (2.0 * s * c, (c - s) * (c + s));
+    (2.0 * s * c, (c - s) * (c + s))
+}
+
+/// What the output stage needs of one row.
+struct OutRow<'a> {
+    rad_per_px: f64,
+    baseline_m: f64,
+    lat: f64,
+    tol: f32,
+    disp: &'a [f32],
+    margin: &'a [f32],
+    diff: &'a [u16],
+}
+
+dispatch!(fn output_row(r: &OutRow<'_>, rad: &mut [f32], depth: &mut [f32], conf: &mut [f32], valid: &mut [bool]) => output_row_body);
+
+#[inline(always)]
+fn output_row_body(r: &OutRow<'_>, rad: &mut [f32], depth: &mut [f32], conf: &mut [f32], valid: &mut [bool]) {
+    use std::f64::consts::PI;
+    let (sl, cl) = r.lat.sin_cos();
+    let pixels = r.disp.iter().zip(r.margin).zip(r.diff).zip(rad.iter_mut().zip(depth.iter_mut())).zip(conf.iter_mut().zip(valid.iter_mut()));
+    for ((((&dpx, &m), &df), (ra, de)), (co, va)) in pixels {
+        // NaN, and disparities ≤ 0 (at or beyond infinity: no finite depth), are invalid.
+        let given = dpx > 0.0;
+        let rows = if given { dpx as f64 } else { 1.0 };
+        let a = rows * r.rad_per_px;
+        let (sa, ca) = sin_cos_small(a);
+        let z = r.baseline_m * (cl * ca + sl * sa) / sa;
+        // Beyond θ_top = −π/2 (or a ≥ π) no point in front of both cameras has this disparity.
+        let ok = given & (r.lat - a >= -PI / 2.0) & (a < PI) & (z.abs() < f64::INFINITY) & (z > 0.0);
+        *ra = if ok { a as f32 } else { f32::NAN };
+        *de = if ok { z as f32 } else { f32::NAN };
+        *va = ok;
+        *co = if ok { (2.0 * m).clamp(0.0, 1.0) * (1.0 - df as f32 / (r.tol + 1.0)) } else { 0.0 };
+    }
+}
+
+/// Rows → radians → depth, confidence and validity of every pixel. Depth is the exact law-of-sines
+/// triangulation of [`VerticalRig::depth_from_disparity`], `B·cos(θ − a)/sin a`, evaluated as
+/// `B·(cos θ·cos a + sin θ·sin a)/sin a` with per-row `θ` and [`sin_cos_small`].
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn outputs(
+    isa: Isa,
     pool: &rayon::ThreadPool,
     size: Equirect,
     baseline_m: f64,
@@ -284,9 +368,8 @@ pub(crate) fn outputs(
     tolerance: Option<u16>,
 ) -> SgmOutput {
     let (w, h) = (size.width(), size.height());
-    let rig = VerticalRig::new(baseline_m);
-    let mut rad = vec![f32::NAN; w * h];
-    let mut depth = vec![f32::NAN; w * h];
+    let mut rad = vec![0f32; w * h];
+    let mut depth = vec![0f32; w * h];
     let mut conf = vec![0f32; w * h];
     let mut valid = vec![false; w * h];
     let tol = tolerance.unwrap_or(0) as f32;
@@ -296,23 +379,16 @@ pub(crate) fn outputs(
             .zip(conf.par_chunks_mut(w).zip(valid.par_chunks_mut(w)))
             .enumerate()
             .for_each(|(y, ((rr, dr), (cr, vr)))| {
-                let lat = size.latitude(y as f64);
-                for x in 0..w {
-                    let i = y * w + x;
-                    let dpx = disp_rows[i];
-                    if dpx.is_nan() {
-                        continue;
-                    }
-                    let a = size.disparity_rad(dpx as f64);
-                    let z = rig.depth_from_disparity(lat, a);
-                    if !(z.is_finite() && z > 0.0) {
-                        continue;
-                    }
-                    rr[x] = a as f32;
-                    dr[x] = z as f32;
-                    vr[x] = true;
-                    cr[x] = (2.0 * margin[i]).clamp(0.0, 1.0) * (1.0 - diff[i] as f32 / (tol + 1.0));
-                }
+                let row = OutRow {
+                    rad_per_px: size.rad_per_px(),
+                    baseline_m,
+                    lat: size.latitude(y as f64),
+                    tol,
+                    disp: &disp_rows[y * w..(y + 1) * w],
+                    margin: &margin[y * w..(y + 1) * w],
+                    diff: &diff[y * w..(y + 1) * w],
+                };
+                output_row(isa, &row, rr, dr, cr, vr);
             })
     });
     SgmOutput {

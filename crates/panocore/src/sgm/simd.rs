@@ -8,9 +8,10 @@
 /// An instruction-set level the kernels are compiled for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Isa {
-    /// AVX-512 F/BW/VL/VPOPCNTDQ (+ AVX2, BMI2, POPCNT).
+    /// AVX-512 F/BW/VL/VPOPCNTDQ (+ AVX2, BMI1/2, POPCNT, FMA): the hand-written kernels of
+    /// `sgm::avx512` for the sweeps.
     Avx512,
-    /// AVX2 (+ BMI2, POPCNT).
+    /// AVX2 (+ BMI2, POPCNT, FMA).
     Avx2,
     /// Whatever the build target guarantees.
     Portable,
@@ -26,12 +27,18 @@ impl Isa {
                 && is_x86_feature_detected!("avx512vl")
                 && is_x86_feature_detected!("avx512vpopcntdq")
                 && is_x86_feature_detected!("avx2")
+                && is_x86_feature_detected!("bmi1")
                 && is_x86_feature_detected!("bmi2")
                 && is_x86_feature_detected!("popcnt")
+                && is_x86_feature_detected!("fma")
             {
                 return Isa::Avx512;
             }
-            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("bmi2") && is_x86_feature_detected!("popcnt") {
+            if is_x86_feature_detected!("avx2")
+                && is_x86_feature_detected!("bmi2")
+                && is_x86_feature_detected!("popcnt")
+                && is_x86_feature_detected!("fma")
+            {
                 return Isa::Avx2;
             }
         }

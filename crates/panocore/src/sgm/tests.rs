@@ -6,7 +6,7 @@ use std::f64::consts::PI;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::aggregate::{Frame, Phase, SweepState, sweep};
+use super::aggregate::{self, Frame, Phase, SweepState, sweep};
 use super::reference as r;
 use super::*;
 use crate::geometry::Equirect;
@@ -79,13 +79,18 @@ fn cost_rows_match_reference() {
 fn fast_aggregate(isa: Isa, top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams) -> Vec<u16> {
     let p = pool(1);
     let (w, h, d) = (bottom.width(), bottom.height(), params.num_disparities);
-    let dp = d.div_ceil(16) * 16;
+    let dp = lanes(d);
     let mut bc = vec![0; w * h];
     let mut tc = vec![0; w * h];
     let mut tt = vec![0; w * h];
     census::census(isa, &p, bottom.data(), w, h, params.census, &mut bc);
     census::census(isa, &p, top.data(), w, h, params.census, &mut tc);
     census::transpose(&p, &tc, w, h, &mut tt);
+    #[cfg(target_arch = "x86_64")]
+    if aggregate::uses_avx512(isa, dp) {
+        tt = vec![0; w * avx512::column_stride(h, dp)];
+        avx512::columns(&p, &tc, w, h, dp, &mut tt);
+    }
     let lut = params.p2_table();
     let p1l: Vec<u16> = (0..dp).map(|i| if i == 0 { u16::MAX } else { params.p1 }).collect();
     let p1r: Vec<u16> = (0..dp).map(|i| if i + 1 >= d { u16::MAX } else { params.p1 }).collect();
@@ -111,9 +116,9 @@ fn fast_aggregate(isa: Isa, top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmPar
     let mut fwd = vec![0u16; w * h * dp];
     let mut bwd = vec![0u16; w * h * dp];
     let mut st = SweepState::default();
-    st.start(w, d, dp);
+    st.start(isa, w, d, dp);
     sweep(isa, &f, &mut st, 0..h, true, &mut Phase::Store { vol: &mut fwd });
-    st.start(w, d, dp);
+    st.start(isa, w, d, dp);
     sweep(isa, &f, &mut st, 0..h, false, &mut Phase::Store { vol: &mut bwd });
     let mut out = vec![0u16; w * h * d];
     for px in 0..w * h {
@@ -132,6 +137,9 @@ fn aggregation_matches_reference() {
         (13, 12, Paths::Four, Some(0), 16),
         (21, 17, Paths::Eight, Some(3), 8),
         (9, 1, Paths::Eight, None, 32),
+        // Two and three AVX-512 chunks per pixel.
+        (37, 33, Paths::Eight, None, 32),
+        (41, 70, Paths::Four, Some(11), 32),
     ];
     for (i, &(h, d, paths, warm, k)) in cases.iter().enumerate() {
         let w = 2 * h;
@@ -174,7 +182,7 @@ fn reference_run(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, baseli
         wta.disp[y * w..(y + 1) * w].fill(f32::NAN);
     }
     let disp = if params.median { r::median(&wta.disp, w, h) } else { wta.disp.clone() };
-    let out = outputs(&pool(1), Equirect::new(w, h).unwrap(), baseline_m, &disp, &wta.margin, &diff, params.consistency_tolerance_px);
+    let out = outputs(Isa::Portable, &pool(1), Equirect::new(w, h).unwrap(), baseline_m, &disp, &wta.margin, &diff, params.consistency_tolerance_px);
     RefRun { wta: wta_raw, top: topd, out }
 }
 
@@ -189,6 +197,8 @@ fn pipeline_matches_reference() {
         (19, 16, SgmParams { paths: Paths::Four, median: false, uniqueness_pct: 0, ..SgmParams::default() }),
         (25, 11, SgmParams { census: CensusWindow::W5H5, consistency_tolerance_px: None, polar_limit_deg: 90.0, ..SgmParams::default() }),
         (17, 5, SgmParams { seam_warmup_px: Some(7), subpixel: false, consistency_tolerance_px: Some(0), ..SgmParams::default() }),
+        // Two chunks per pixel, D above H/2 (the backward sweep's top rows reach past the middle).
+        (45, 40, SgmParams::default()),
     ];
     for (i, (h, d, params)) in cases.into_iter().enumerate() {
         let w = 2 * h;
@@ -420,7 +430,8 @@ fn luma_matches_opencv_weights() {
 #[test]
 #[ignore]
 fn timing_1024x512_d64() {
-    let size = Equirect::with_height(512);
+    let height: usize = std::env::var("SGM_HEIGHT").ok().and_then(|s| s.parse().ok()).unwrap_or(512);
+    let size = Equirect::with_height(height);
     let room = AnalyticRoom::new(5);
     let (bottom, gt) = room.render(size, 0.0);
     let (top, _) = room.render(size, 0.26);
@@ -429,16 +440,34 @@ fn timing_1024x512_d64() {
     for paths in [Paths::Eight, Paths::Four] {
         let params = SgmParams { num_disparities: 64, paths, ..SgmParams::default() };
         let mut sgm = Sgm::new(params.clone());
+        if let Ok(isa) = std::env::var("SGM_ISA") {
+            sgm = sgm.with_isa(match isa.as_str() {
+                "avx2" => Isa::Avx2,
+                "portable" => Isa::Portable,
+                _ => Isa::Avx512,
+            });
+        }
         let mut all = Vec::new();
         let mut out = None;
         let cpu0 = cpu_ns();
-        for _ in 0..15 {
+        for _ in 0..25 {
             let o = sgm.compute(&p, &top, &bottom, 0.26).unwrap();
             all.push(o.timings);
             out = Some(o);
         }
-        let cpu_ms = (cpu_ns() - cpu0) as f64 / 15.0 / 1e6;
+        let cpu_ms = (cpu_ns() - cpu0) as f64 / 25.0 / 1e6;
         eprintln!("  CPU time per call (all threads): {cpu_ms:.2} ms");
+        let min = |f: fn(&SgmTimings) -> f64| all.iter().map(f).fold(f64::INFINITY, f64::min);
+        eprintln!(
+            "  min ms: census {:.2} phase1 {:.2} phase2 {:.2} consistency {:.2} median {:.2} output {:.2} total {:.2}",
+            min(|t| t.census_ms),
+            min(|t| t.sweep_store_ms),
+            min(|t| t.sweep_finish_ms),
+            min(|t| t.consistency_ms),
+            min(|t| t.median_ms),
+            min(|t| t.output_ms),
+            min(|t| t.total_ms)
+        );
         all.sort_by(|a, b| a.total_ms.total_cmp(&b.total_ms));
         let t = all[all.len() / 2];
         let (absrel, valid, bad) = score(out.as_ref().unwrap(), &gt, 0.26, params.polar_limit_deg);
@@ -457,4 +486,46 @@ fn cpu_ns() -> u64 {
                 .sum()
         })
         .unwrap_or(0)
+}
+
+/// The output stage's depth equals the exact law-of-sines triangulation of `geometry` (to f32
+/// rounding) on every ISA, validity included, for sub-pixel disparities over the whole range.
+#[test]
+fn output_depth_matches_geometry() {
+    for h in [16, 64, 256, 512] {
+        let w = 2 * h;
+        let size = Equirect::new(w, h).unwrap();
+        let rig = crate::geometry::VerticalRig::new(0.26);
+        let mut rng = ChaCha8Rng::seed_from_u64(h as u64);
+        let disp: Vec<f32> = (0..w * h)
+            .map(|i| match i % 11 {
+                0 => f32::NAN,
+                1 => 0.0,
+                _ => rng.random_range(0.0..(h as f32 * 0.9)),
+            })
+            .collect();
+        let margin = vec![0.25f32; w * h];
+        let diff = vec![1u16; w * h];
+        for isa in Isa::available() {
+            let out = outputs(isa, &pool(2), size, rig.baseline_m, &disp, &margin, &diff, Some(1));
+            for y in 0..h {
+                let lat = size.latitude(y as f64);
+                for x in 0..w {
+                    let i = y * w + x;
+                    let a = size.disparity_rad(disp[i] as f64);
+                    let z = rig.depth_from_disparity(lat, a);
+                    let want_valid = disp[i].is_finite() && z.is_finite() && z > 0.0;
+                    assert_eq!(*out.valid.get(x, y), want_valid, "{isa:?} h={h} ({x}, {y}) d={} z={z}", disp[i]);
+                    if want_valid {
+                        let got = *out.depth_m.get(x, y) as f64;
+                        assert!((got - z).abs() <= 1e-6 * z, "{isa:?} h={h} ({x}, {y}): {got} vs {z}");
+                        assert_eq!(*out.disparity_rad.get(x, y), a as f32);
+                        assert_eq!(*out.confidence.get(x, y), 0.25);
+                    } else {
+                        assert!(out.depth_m.get(x, y).is_nan() && *out.confidence.get(x, y) == 0.0);
+                    }
+                }
+            }
+        }
+    }
 }

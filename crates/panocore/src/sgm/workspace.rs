@@ -2,16 +2,73 @@
 
 use super::aggregate::SweepState;
 
+/// 64 bytes aligned to 64 (one cache line, one `zmm`).
+#[derive(Clone, Copy, Default)]
+#[repr(C, align(64))]
+pub(crate) struct Line(pub [u64; 8]);
+
+/// A growable buffer of `T` (`u8`, `u16`, `u32` or `u64`) whose start is 64-byte aligned, so that
+/// vector loads of whole chunks never split a cache line.
+#[derive(Default)]
+pub(crate) struct Aligned<T> {
+    lines: Vec<Line>,
+    len: usize,
+    _t: std::marker::PhantomData<T>,
+}
+
+/// Element types an [`Aligned`] may hold: plain integers, valid for every bit pattern.
+pub(crate) trait Plain: Copy {}
+impl Plain for u8 {}
+impl Plain for u16 {}
+impl Plain for u32 {}
+impl Plain for u64 {}
+
+impl<T: Plain> Aligned<T> {
+    /// Makes the buffer `n` elements long (reusing the allocation) with every element `value`.
+    pub fn fit_fill(&mut self, n: usize, value: T) {
+        let bytes = n * size_of::<T>();
+        let lines = bytes.div_ceil(64);
+        if self.lines.len() < lines {
+            self.lines.resize(lines, Line::default());
+        }
+        self.len = n;
+        self.as_mut_slice().fill(value);
+    }
+
+    /// Makes the buffer at least `n` elements long, keeping the contents of what existed.
+    pub fn grow(&mut self, n: usize) {
+        let lines = (n * size_of::<T>()).div_ceil(64);
+        if self.lines.len() < lines {
+            self.lines.resize(lines, Line::default());
+        }
+        self.len = self.len.max(n);
+    }
+
+    pub fn as_slice(&self) -> &[T] {
+        // SAFETY: `lines` holds at least `len · size_of::<T>()` initialised bytes, aligned to 64
+        // (≥ align_of::<T>()), and `T` is a plain integer valid for any bit pattern.
+        unsafe { std::slice::from_raw_parts(self.lines.as_ptr().cast::<T>(), self.len) }
+    }
+
+    pub fn as_mut_slice(&mut self) -> &mut [T] {
+        // SAFETY: as in `as_slice`, with unique access through `&mut self`.
+        unsafe { std::slice::from_raw_parts_mut(self.lines.as_mut_ptr().cast::<T>(), self.len) }
+    }
+}
+
 #[derive(Default)]
 pub(crate) struct Workspace {
     pub bcen: Vec<u64>,
     pub tcen: Vec<u64>,
+    /// Top census column-major (`Frame::tcen_t`).
     pub tcen_t: Vec<u64>,
     /// 4-path sums of both halves: `[y][x][dp]`.
-    pub vol: Vec<u16>,
+    pub vol: Aligned<u16>,
     pub disp_int: Vec<u16>,
     pub disp: Vec<f32>,
     pub margin: Vec<f32>,
+    /// The AVX-512 kernel's WTA intermediates (`aggregate::Phase::Finish`).
+    pub raw: Vec<[u16; 4]>,
     pub top_a: Vec<u32>,
     pub top_b: Vec<u32>,
     pub diff: Vec<u16>,
@@ -27,21 +84,23 @@ pub(crate) fn grow<T: Clone + Default>(v: &mut Vec<T>, n: usize) {
 }
 
 impl Workspace {
-    /// Bytes the workspace needs for a `w × h` image with `dp` lanes per pixel.
+    /// Bytes the workspace needs for a `w × h` image with `dp` lanes per pixel (an upper bound of
+    /// what either kernel allocates).
     pub fn bytes_needed(w: usize, h: usize, d: usize, dp: usize) -> usize {
         let px = w * h;
-        px * dp * 2 + px * (3 * 8 + 2 + 4 + 4 + 4 + 4 + 2 + 4) + 2 * (w * dp * (1 + 12) + w * d * 4)
+        let q = w * (h + dp + 24) * 8;
+        px * dp * 2 + px * (3 * 8 + 2 + 4 + 4 + 8 + 4 + 4 + 2 + 4) + q + 2 * (w * (dp + 64) * 2 * (1 + 12) + w * (d + 64) * 8)
     }
 
     pub fn ensure(&mut self, w: usize, h: usize, dp: usize) {
         let px = w * h;
         grow(&mut self.bcen, px);
         grow(&mut self.tcen, px);
-        grow(&mut self.tcen_t, px);
-        grow(&mut self.vol, px * dp);
+        self.vol.grow(px * dp);
         grow(&mut self.disp_int, px);
         grow(&mut self.disp, px);
         grow(&mut self.margin, px);
+        grow(&mut self.raw, px);
         grow(&mut self.top_a, px);
         grow(&mut self.top_b, px);
         grow(&mut self.diff, px);

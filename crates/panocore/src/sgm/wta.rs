@@ -68,3 +68,51 @@ pub(crate) fn ring_update(ring: &mut [u32], s: &[u16], y: usize) {
         *r = (*r).min(((c as u32) << 16) | (d + first) as u32);
     }
 }
+
+/// Completes the AVX-512 kernel's winner-take-all (see `aggregate::Phase::Finish`): from each
+/// pixel's `raw = [best, second, s[b − 1], s[b + 1]]` and winner `b`, the uniqueness test, the margin
+/// and the parabola — the same arithmetic as [`wta_pixel`], vectorised over a row.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn finish(
+    isa: super::simd::Isa,
+    pool: &rayon::ThreadPool,
+    raw: &[[u16; 4]],
+    disp_int: &[u16],
+    w: usize,
+    d: usize,
+    uniqueness_pct: u8,
+    subpix: bool,
+    disp: &mut [f32],
+    margin: &mut [f32],
+) {
+    use rayon::prelude::*;
+    let h = disp.len() / w;
+    pool.install(|| {
+        disp.par_chunks_mut(w).zip(margin.par_chunks_mut(w)).enumerate().for_each(|(y, (dr, mr))| {
+            let n = d.min(h - y);
+            let (r, b) = (&raw[y * w..(y + 1) * w], &disp_int[y * w..(y + 1) * w]);
+            finish_row(isa, r, b, n, uniqueness_pct, subpix, dr, mr);
+        })
+    });
+}
+
+super::simd::dispatch!(fn finish_row(raw: &[[u16; 4]], b: &[u16], n: usize, uniqueness_pct: u8, subpix: bool, disp: &mut [f32], margin: &mut [f32]) => finish_row_body);
+
+#[inline(always)]
+fn finish_row_body(raw: &[[u16; 4]], b: &[u16], n: usize, uniqueness_pct: u8, subpix: bool, disp: &mut [f32], margin: &mut [f32]) {
+    let keep = 100 - uniqueness_pct as u32;
+    for (((r, &b), dp), mg) in raw.iter().zip(b).zip(disp.iter_mut()).zip(margin.iter_mut()) {
+        let [best, second, l, rr] = *r;
+        let (bc, sc) = (best as u32, second as u32);
+        let none = second == u16::MAX;
+        let unique = none || sc * keep >= bc * 100;
+        *mg = if none || sc == 0 { 0.0 } else { (sc as f32 - bc as f32) / sc as f32 };
+        // As `reference::subpixel`.
+        let (l, c, r) = (l as i32, best as i32, rr as i32);
+        let denom = (l + r - 2 * c).max(1);
+        let refined = b as f32 + (l - r) as f32 / (2 * denom) as f32;
+        let bf = b as f32;
+        let v = if !subpix || b == 0 || b as usize + 1 >= n { bf } else { refined };
+        *dp = if unique { v } else { f32::NAN };
+    }
+}

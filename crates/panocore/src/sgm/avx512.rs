@@ -1,0 +1,705 @@
+//! The sweeps of [`super::aggregate`] written with AVX-512 intrinsics (F + BW + VPOPCNTDQ), for
+//! `dp = 32·N` lanes per pixel with `N ≤ 8` (D ≤ 256). Same schedule, same arithmetic, same
+//! results bit for bit; only the way each row is computed differs:
+//!
+//! * **costs in registers**: the top census is stored column-major with a padded stride
+//!   ([`columns`]), so the candidates of one pixel are contiguous: per chunk of 32, four
+//!   8-descriptor loads, XOR with the bottom descriptor, `vpopcntq`, and two `vpermt2w` + a blend
+//!   give the 32 `u16` costs in natural order;
+//! * **one pixel = `N` `zmm`** per path: the vertical and diagonal paths read the previous row with
+//!   unaligned loads at lane offsets −1/0/+1; the horizontal path keeps its state in registers and
+//!   shifts it by one lane with `vpermt2w`; `min L` of a path is a `vpminuw` tree plus
+//!   `vphminposuw`;
+//! * **horizontal paths software-pipelined**: while row `y` is aggregated, the horizontal chain of
+//!   the next row (and its costs) is computed in the same loop, so that the chain's latency hides
+//!   behind independent work. With the default full warm-up lap (K = W), that pipelined pass is the
+//!   warm-up lap; the recorded lap then only runs until its state equals the warm-up lap's at the
+//!   same column (from there on the two laps are identical, the step being a function of the
+//!   state and the column), typically a few dozen columns instead of W;
+//! * **winner-take-all and the top winners in registers**: the best cost is a `vpminuw` tree, its
+//!   first lane a compare mask + `tzcnt`; the top image's running winner of each column is a
+//!   vector of `D` (cost, bottom row) pairs shifted by one lane per row (the candidate `d` of
+//!   bottom row `y` belongs to top row `y + d`), updated with one compare and two selects.
+
+use std::arch::x86_64::*;
+use std::ops::Range;
+
+use super::aggregate::{Frame, Phase};
+use super::workspace::Aligned;
+
+type V = __m512i;
+
+/// Lanes of one chunk.
+pub(crate) const LANES: usize = 32;
+/// How many columns ahead the census window is prefetched.
+const PREFETCH: usize = 6;
+/// The largest number of chunks per pixel the kernel is instantiated for.
+pub(crate) const MAX_CHUNKS: usize = 8;
+
+/// Column stride of [`columns`] for an image `h` rows high and `dp` lanes: room for the
+/// window `y .. y + dp` of every row, rounded to whole cache lines, and an odd number of lines so
+/// that consecutive columns do not alias in the caches (a power-of-two stride would).
+pub(crate) fn column_stride(h: usize, dp: usize) -> usize {
+    let lines = (h + dp).div_ceil(8) + 1;
+    8 * (lines | 1)
+}
+
+/// The row-major top census `src` (`w × h`) column-major: `out[x·hs + y] = src[y·w + x]`, zero for
+/// `y ≥ h`, `hs = column_stride(h, dp)`. One pixel's `D` candidates are then contiguous.
+pub(crate) fn columns(pool: &rayon::ThreadPool, src: &[u64], w: usize, h: usize, dp: usize, out: &mut [u64]) {
+    use rayon::prelude::*;
+    const COLS: usize = 8;
+    let hs = column_stride(h, dp);
+    pool.install(|| {
+        out[..w * hs].par_chunks_mut(hs * COLS).enumerate().for_each(|(chunk, cols)| {
+            let x0 = chunk * COLS;
+            let n = cols.len() / hs;
+            for y in 0..h {
+                let row = &src[y * w + x0..y * w + x0 + n];
+                for (i, &v) in row.iter().enumerate() {
+                    cols[i * hs + y] = v;
+                }
+            }
+            for i in 0..n {
+                cols[i * hs + h..(i + 1) * hs].fill(0);
+            }
+        })
+    });
+}
+
+/// Reusable buffers of one AVX-512 sweep, each one row (about 1.1 MB in all at 1024 columns and
+/// D = 64, so that together with the census window of a row they stay in L2). Every buffer is
+/// updated in place: column `x` of the next row replaces column `x` of the current one as soon as
+/// it has been read.
+#[derive(Default)]
+pub(crate) struct State {
+    /// Costs, `u8`, `dp` per pixel (chunk pairs packed with `vpackuswb`).
+    cost: Aligned<u8>,
+    /// Horizontal path, `dp` per pixel.
+    hor: Aligned<u16>,
+    /// Vertical path, the diagonal from `x − 1` and the diagonal from `x + 1`: `dp` per pixel after
+    /// a margin of `LANES` (the lane −1 / lane `W·dp` loads stay in bounds).
+    paths: [Aligned<u16>; 3],
+    mins: [Vec<u16>; 3],
+    /// Three pixels with margins: two alternating copies of the previous column of the diagonal
+    /// whose source was already overwritten, and the seam column of the other diagonal.
+    scratch: Aligned<u16>,
+    /// Top winners in progress: per column `dp` lanes, columns separated by `LANES` sentinel lanes
+    /// (the ±1 loads read a sentinel): costs (`u16::MAX` = none) and disparities (`u8`).
+    vc: Aligned<u16>,
+    vd: Aligned<u8>,
+}
+
+/// Lanes of one scratch slot.
+fn slot(dp: usize) -> usize {
+    dp + 2 * LANES
+}
+
+fn fit_vec<T: Clone>(v: &mut Vec<T>, n: usize, value: T) {
+    v.clear();
+    v.resize(n, value);
+}
+
+impl State {
+    /// Sizes the buffers and clears the path state so that the first row starts every path.
+    pub fn start(&mut self, w: usize, dp: usize) {
+        self.cost.fit_fill(w * dp, 0);
+        self.hor.fit_fill(w * dp, 0);
+        for b in &mut self.paths {
+            b.fit_fill(w * dp + 2 * LANES, 0);
+        }
+        for v in &mut self.mins {
+            fit_vec(v, w, 0);
+        }
+        self.scratch.fit_fill(3 * slot(dp), 0);
+    }
+}
+
+/// Whether the kernel handles `dp` lanes.
+pub(crate) fn supports(dp: usize) -> bool {
+    dp % LANES == 0 && (1..=MAX_CHUNKS).contains(&(dp / LANES))
+}
+
+/// Runs one sweep (see [`super::aggregate::sweep`]).
+///
+/// # Safety
+/// The CPU must support AVX-512 F/BW/VL/VPOPCNTDQ, BMI1/2 and POPCNT ([`super::simd::Isa::Avx512`]);
+/// `supports(f.dp)`; `f.tcen_t` is the top census laid out by [`columns`]; `st` was `start`ed for
+/// this frame.
+pub(crate) unsafe fn sweep(f: &Frame<'_>, st: &mut State, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
+    // SAFETY (all arms): the caller guarantees the features and the frame.
+    unsafe {
+        match f.dp / LANES {
+            1 => sweep_n::<1>(f, st, rows, forward, phase),
+            2 => sweep_n::<2>(f, st, rows, forward, phase),
+            3 => sweep_n::<3>(f, st, rows, forward, phase),
+            4 => sweep_n::<4>(f, st, rows, forward, phase),
+            5 => sweep_n::<5>(f, st, rows, forward, phase),
+            6 => sweep_n::<6>(f, st, rows, forward, phase),
+            7 => sweep_n::<7>(f, st, rows, forward, phase),
+            8 => sweep_n::<8>(f, st, rows, forward, phase),
+            _ => unreachable!("supports(dp)"),
+        }
+    }
+}
+
+/// Lane-constant vectors of one frame.
+#[derive(Clone, Copy)]
+struct Consts<const N: usize> {
+    p1l: [V; N],
+    p1r: [V; N],
+    pad: [V; N],
+    max_cost: V,
+    ones: V,
+    /// `32i + l` in byte lane `l` of chunk `i`.
+    iota: [__m256i; N],
+    /// Whether `D < dp` (padding lanes to keep out of the minima).
+    padded: bool,
+}
+
+/// Everything of one sweep that the row kernels read.
+struct Ctx<'a, const N: usize> {
+    f: &'a Frame<'a>,
+    k: Consts<N>,
+    forward: bool,
+    /// Column stride of `f.tcen_t`.
+    hs: usize,
+}
+
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+fn hmin(a: V) -> u16 {
+    let y = _mm256_min_epu16(_mm512_castsi512_si256(a), _mm512_extracti64x4_epi64::<1>(a));
+    let x = _mm_min_epu16(_mm256_castsi256_si128(y), _mm256_extracti128_si256::<1>(y));
+    _mm_extract_epi16::<0>(_mm_minpos_epu16(x)) as u16
+}
+
+/// `min` of all lanes, broadcast to every lane.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+fn hmin_v(a: V) -> V {
+    let y = _mm256_min_epu16(_mm512_castsi512_si256(a), _mm512_extracti64x4_epi64::<1>(a));
+    let x = _mm_min_epu16(_mm256_castsi256_si128(y), _mm256_extracti128_si256::<1>(y));
+    _mm512_broadcastw_epi16(_mm_minpos_epu16(x))
+}
+
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+fn splat(v: u16) -> V {
+    _mm512_set1_epi16(v as i16)
+}
+
+/// Lanes `l` of chunk `i` with `32i + l < n`.
+#[inline(always)]
+fn lanes_below(n: usize, i: usize) -> u32 {
+    let k = n.saturating_sub(i * LANES).min(LANES);
+    if k == LANES { u32::MAX } else { (1u32 << k) - 1 }
+}
+
+/// The candidates' costs of bottom pixel `(x, y)`: Hamming distances to top `(x, y + d)`;
+/// `max_cost` for `d ≥ min(D, H − y)`. `valid[i]` = [`lanes_below`]`(min(D, H − y), i)`.
+///
+/// Per chunk: four 8-descriptor loads, XOR, `vpopcntq` (counts in `u64` lanes), then two
+/// `vpermt2w` gather the low words of two loads each into one half of the chunk.
+///
+/// # Safety
+/// `x < W`, `y < H`, and `f.tcen_t` holds [`columns`] for this frame.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+unsafe fn costs<const N: usize>(c: &Ctx<'_, N>, x: usize, y: usize, valid: &[u32; N]) -> [V; N] {
+    let f = c.f;
+    let b = _mm512_set1_epi64(f.bcen[y * f.w + x] as i64);
+    let col = f.tcen_t.as_ptr().wrapping_add(x * c.hs + y);
+    let idx = _mm512_set_epi16(60, 56, 52, 48, 44, 40, 36, 32, 28, 24, 20, 16, 12, 8, 4, 0, 60, 56, 52, 48, 44, 40, 36, 32, 28, 24, 20, 16, 12, 8, 4, 0);
+    let mut out = [_mm512_setzero_si512(); N];
+    for (i, o) in out.iter_mut().enumerate() {
+        // SAFETY: y + 32N ≤ hs: the window stays within column x.
+        let v = unsafe {
+            let p = col.add(LANES * i);
+            let lo = _mm512_permutex2var_epi16(hamming(p, b), idx, hamming(p.add(8), b));
+            let hi = _mm512_permutex2var_epi16(hamming(p.add(16), b), idx, hamming(p.add(24), b));
+            _mm512_mask_blend_epi16(0xFFFF_0000, lo, hi)
+        };
+        *o = _mm512_mask_mov_epi16(c.k.max_cost, valid[i], v);
+    }
+    out
+}
+
+/// Popcounts of `b ^ p[0..8]`, one per `u64` lane.
+///
+/// # Safety
+/// `p .. p + 8` readable.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+unsafe fn hamming(p: *const u64, b: V) -> V {
+    // SAFETY: the caller's range.
+    _mm512_popcnt_epi64(_mm512_xor_si512(unsafe { _mm512_loadu_si512(p.cast()) }, b))
+}
+
+/// One SGM step with the previous pixel's `L` in memory at `prev` (lane 0; lanes −1 and `32N` must
+/// be readable). Writes `L` to `out` (aligned; may be `prev`) and returns it with `min L` (over
+/// real lanes).
+///
+/// # Safety
+/// `prev − 1 .. prev + 32N + 1` readable, `out .. out + 32N` writable and 64-byte aligned.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+unsafe fn step_mem<const N: usize>(k: &Consts<N>, c: &[V; N], prev: *const u16, pmin: u16, p2: u16, out: *mut u16) -> ([V; N], u16) {
+    let pm = splat(pmin);
+    let cap = splat(pmin.saturating_add(p2));
+    let mut acc = k.ones;
+    let mut l = [_mm512_setzero_si512(); N];
+    for i in 0..N {
+        // SAFETY: within the ranges the caller guarantees.
+        let (pc, pl, pr) = unsafe {
+            let p = prev.add(LANES * i);
+            (_mm512_loadu_si512(p.cast()), _mm512_loadu_si512(p.sub(1).cast()), _mm512_loadu_si512(p.add(1).cast()))
+        };
+        let v = _mm512_min_epu16(
+            _mm512_min_epu16(pc, _mm512_adds_epu16(pl, k.p1l[i])),
+            _mm512_min_epu16(_mm512_adds_epu16(pr, k.p1r[i]), cap),
+        );
+        l[i] = _mm512_subs_epu16(_mm512_adds_epu16(c[i], v), pm);
+        acc = _mm512_min_epu16(acc, if k.padded { _mm512_or_si512(l[i], k.pad[i]) } else { l[i] });
+    }
+    // Stores after every load: `out` may be `prev` (the vertical path is updated in place).
+    for (i, &v) in l.iter().enumerate() {
+        // SAFETY: as above.
+        unsafe { _mm512_store_si512(out.add(LANES * i).cast(), v) };
+    }
+    (l, hmin(acc))
+}
+
+/// One SGM step with the previous `L` in registers and its minimum broadcast in `pm`; returns `L`
+/// and its minimum broadcast.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+fn step_reg<const N: usize>(k: &Consts<N>, c: &[V; N], prev: &[V; N], pm: V, p2: u16) -> ([V; N], V) {
+    // Lane j of `down` is lane j − 1 (across chunks); of `up`, lane j + 1.
+    let idx_down = _mm512_set_epi16(
+        62, 61, 60, 59, 58, 57, 56, 55, 54, 53, 52, 51, 50, 49, 48, 47, 46, 45, 44, 43, 42, 41, 40, 39, 38, 37, 36, 35, 34, 33, 32, 31,
+    );
+    let idx_up = _mm512_set_epi16(32, 31, 30, 29, 28, 27, 26, 25, 24, 23, 22, 21, 20, 19, 18, 17, 16, 15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1);
+    let cap = _mm512_adds_epu16(pm, splat(p2));
+    let mut acc = k.ones;
+    let mut l = [_mm512_setzero_si512(); N];
+    for i in 0..N {
+        let pl = _mm512_permutex2var_epi16(prev[if i == 0 { 0 } else { i - 1 }], idx_down, prev[i]);
+        let pr = _mm512_permutex2var_epi16(prev[i], idx_up, prev[if i + 1 < N { i + 1 } else { i }]);
+        let v = _mm512_min_epu16(
+            _mm512_min_epu16(prev[i], _mm512_adds_epu16(pl, k.p1l[i])),
+            _mm512_min_epu16(_mm512_adds_epu16(pr, k.p1r[i]), cap),
+        );
+        l[i] = _mm512_subs_epu16(_mm512_adds_epu16(c[i], v), pm);
+        acc = _mm512_min_epu16(acc, if k.padded { _mm512_or_si512(l[i], k.pad[i]) } else { l[i] });
+    }
+    (l, hmin_v(acc))
+}
+
+/// # Safety
+/// `p .. p + 32N` readable.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+unsafe fn load<const N: usize>(p: *const u16) -> [V; N] {
+    let mut out = [_mm512_setzero_si512(); N];
+    for (i, o) in out.iter_mut().enumerate() {
+        // SAFETY: the caller's range.
+        *o = unsafe { _mm512_loadu_si512(p.add(LANES * i).cast()) };
+    }
+    out
+}
+
+/// # Safety
+/// `p .. p + 32N` writable.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+unsafe fn store<const N: usize>(p: *mut u16, v: &[V; N]) {
+    for (i, &o) in v.iter().enumerate() {
+        // SAFETY: the caller's range.
+        unsafe { _mm512_storeu_si512(p.add(LANES * i).cast(), o) };
+    }
+}
+
+/// Stores `N` chunks of costs (each ≤ 64) as `dp` bytes: pairs of chunks packed by `vpackuswb`
+/// (which interleaves them per 128-bit lane, undone by [`load_costs`]), an odd last one narrowed.
+///
+/// # Safety
+/// `p .. p + 32N` writable.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+unsafe fn store_costs<const N: usize>(p: *mut u8, c: &[V; N]) {
+    let mut i = 0;
+    while i + 1 < N {
+        // SAFETY: the caller's range.
+        unsafe { _mm512_storeu_si512(p.add(LANES * i).cast(), _mm512_packus_epi16(c[i], c[i + 1])) };
+        i += 2;
+    }
+    if i < N {
+        // SAFETY: the caller's range.
+        unsafe { _mm256_storeu_si256(p.add(LANES * i).cast(), _mm512_cvtepi16_epi8(c[i])) };
+    }
+}
+
+/// # Safety
+/// `p .. p + 32N` readable, written by [`store_costs`].
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+unsafe fn load_costs<const N: usize>(p: *const u8) -> [V; N] {
+    let mut out = [_mm512_setzero_si512(); N];
+    let z = _mm512_setzero_si512();
+    let mut i = 0;
+    while i + 1 < N {
+        // SAFETY: the caller's range.
+        let v = unsafe { _mm512_loadu_si512(p.add(LANES * i).cast()) };
+        out[i] = _mm512_unpacklo_epi8(v, z);
+        out[i + 1] = _mm512_unpackhi_epi8(v, z);
+        i += 2;
+    }
+    if i < N {
+        // SAFETY: the caller's range.
+        out[i] = _mm512_cvtepu8_epi16(unsafe { _mm256_loadu_si256(p.add(LANES * i).cast()) });
+    }
+    out
+}
+
+/// Column visited `i`-th by a sweep in this direction, and the column its horizontal path comes
+/// from.
+#[inline(always)]
+fn col(forward: bool, w: usize, i: usize) -> (usize, usize) {
+    if forward {
+        (i, if i == 0 { w - 1 } else { i - 1 })
+    } else {
+        let x = w - 1 - i;
+        (x, if x + 1 == w { 0 } else { x + 1 })
+    }
+}
+
+/// The horizontal chain's state before the first recorded column: the zero state (`L = C` at the
+/// next step), or, with `0 < K < W`, after `K` warm-up columns ending just before the seam.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+unsafe fn chain_start<const N: usize>(c: &Ctx<'_, N>, y: usize, valid: &[u32; N]) -> ([V; N], V) {
+    let f = c.f;
+    let mut l = [_mm512_setzero_si512(); N];
+    let mut m = _mm512_setzero_si512();
+    let k = f.warmup;
+    if k > 0 && k < f.w {
+        let img = &f.img[y * f.w..(y + 1) * f.w];
+        for j in 0..k {
+            let x = if c.forward { f.w - k + j } else { k - 1 - j };
+            let xq = if c.forward { (x + f.w - 1) % f.w } else { (x + 1) % f.w };
+            // SAFETY: x < W, y < H.
+            let cost = unsafe { costs(c, x, y, valid) };
+            (l, m) = step_reg(&c.k, &cost, &l, m, f.lut[img[x].abs_diff(img[xq]) as usize]);
+        }
+    }
+    (l, m)
+}
+
+/// With a full warm-up lap (K = W), `hor` holds the warm-up lap and `(l, m)` the state after it:
+/// runs the recorded lap until it meets the warm-up lap, overwriting `hor` up to there.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+unsafe fn second_lap<const N: usize>(c: &Ctx<'_, N>, y: usize, cost: &[u8], hor: &mut [u16], mut l: [V; N], mut m: V) {
+    let f = c.f;
+    if f.warmup != f.w {
+        return;
+    }
+    let (w, dp) = (f.w, f.dp);
+    let img = &f.img[y * w..(y + 1) * w];
+    for i in 0..w {
+        let (x, xq) = col(c.forward, w, i);
+        // SAFETY: pixel x's `dp` lanes are in bounds of both buffers.
+        let cx: [V; N] = unsafe { load_costs(cost.as_ptr().add(x * dp)) };
+        (l, m) = step_reg(&c.k, &cx, &l, m, f.lut[img[x].abs_diff(img[xq]) as usize]);
+        let hp = hor[x * dp..(x + 1) * dp].as_mut_ptr();
+        // SAFETY: as above.
+        let old: [V; N] = unsafe { load(hp) };
+        let mut same = true;
+        for j in 0..N {
+            same &= _mm512_cmpneq_epu16_mask(old[j], l[j]) == 0;
+        }
+        if same {
+            return;
+        }
+        // SAFETY: as above.
+        unsafe { store(hp, &l) };
+    }
+}
+
+/// Costs and horizontal path of row `y`, serially (the first row of a sweep).
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+unsafe fn row_prologue<const N: usize>(c: &Ctx<'_, N>, y: usize, cost: &mut [u8], hor: &mut [u16]) {
+    let f = c.f;
+    let (w, dp) = (f.w, f.dp);
+    let valid = valid_masks::<N>(f.d.min(f.h - y));
+    // SAFETY: y < H.
+    let (mut l, mut m) = unsafe { chain_start(c, y, &valid) };
+    let img = &f.img[y * w..(y + 1) * w];
+    for i in 0..w {
+        let (x, xq) = col(c.forward, w, i);
+        // SAFETY: x < W, y < H; pixel x's lanes are in bounds.
+        unsafe {
+            let cx = costs(c, x, y, &valid);
+            store_costs(cost.as_mut_ptr().add(x * dp), &cx);
+            (l, m) = step_reg(&c.k, &cx, &l, m, f.lut[img[x].abs_diff(img[xq]) as usize]);
+            store(hor.as_mut_ptr().add(x * dp), &l);
+        }
+    }
+    // SAFETY: as above.
+    unsafe { second_lap(c, y, cost, hor, l, m) };
+}
+
+#[inline(always)]
+fn valid_masks<const N: usize>(n: usize) -> [u32; N] {
+    std::array::from_fn(|i| lanes_below(n, i))
+}
+
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+unsafe fn sweep_n<const N: usize>(f: &Frame<'_>, st: &mut State, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
+    if rows.is_empty() {
+        return;
+    }
+    let (w, h, dp) = (f.w, f.h, f.dp);
+    let ld = |s: &[u16]| -> [V; N] {
+        // SAFETY: the tables have `dp = 32N` lanes.
+        assert!(s.len() >= dp);
+        unsafe { load(s.as_ptr()) }
+    };
+    let iota = std::array::from_fn(|i| {
+        let b: [u8; LANES] = std::array::from_fn(|l| (LANES * i + l) as u8);
+        // SAFETY: 32 bytes.
+        unsafe { _mm256_loadu_si256(b.as_ptr().cast()) }
+    });
+    let k = Consts {
+        p1l: ld(f.p1l),
+        p1r: ld(f.p1r),
+        pad: ld(f.padmask),
+        max_cost: splat(f.max_cost as u16),
+        ones: splat(u16::MAX),
+        iota,
+        padded: f.d < dp,
+    };
+    let c = Ctx { f, k, forward, hs: column_stride(h, dp) };
+    assert!(f.tcen_t.len() >= w * c.hs && f.bcen.len() >= w * h && f.img.len() >= w * h);
+    let finish = matches!(phase, Phase::Finish { .. });
+    let vs = dp + LANES;
+    if finish {
+        st.vc.fit_fill(LANES + w * vs, u16::MAX);
+        st.vd.fit_fill(LANES + w * vs, 0);
+    }
+    let nrows = rows.len();
+    let y_at = |i: usize| if forward { rows.start + i } else { rows.end - 1 - i };
+    // SAFETY: y < H; buffers sized by `start`.
+    unsafe { row_prologue(&c, y_at(0), st.cost.as_mut_slice(), st.hor.as_mut_slice()) };
+    for i in 0..nrows {
+        let y = y_at(i);
+        let next = (i + 1 < nrows).then(|| y_at(i + 1));
+        // SAFETY: as above.
+        unsafe { row(&c, st, y, next, rows.start, phase) };
+    }
+    // The backward sweep's last row: top rows 0..D−1 got all their candidates only now.
+    if let Phase::Finish { top, .. } = phase
+        && !forward
+        && rows.start == 0
+    {
+        let (vc, vd) = (st.vc.as_slice(), st.vd.as_slice());
+        for j in 0..f.d.min(h) {
+            for x in 0..w {
+                let o = LANES + x * vs + j;
+                top[j * w + x] = key(vc[o], vd[o]);
+            }
+        }
+    }
+}
+
+/// The top winner key `cost << 16 | d` (`u32::MAX` when no candidate reached the top pixel).
+#[inline(always)]
+fn key(cost: u16, d: u8) -> u32 {
+    if cost == u16::MAX { u32::MAX } else { (cost as u32) << 16 | d as u32 }
+}
+
+/// One row: the paths of row `y` (costs and horizontal path already in `st`), their sums stored or
+/// finished, and — pipelined in the same loop — the costs and horizontal path of row `next`.
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+unsafe fn row<const N: usize>(c: &Ctx<'_, N>, st: &mut State, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>) {
+    let f = c.f;
+    let (w, h, dp) = (f.w, f.h, f.dp);
+    let forward = c.forward;
+    let State { cost, hor, paths, mins, scratch, vc, vd } = st;
+    let costp = cost.as_mut_slice().as_mut_ptr();
+    let horp = hor.as_mut_slice().as_mut_ptr();
+    let pp: [*mut u16; 3] = {
+        let [a, b, d] = paths;
+        [a, b, d].map(|p| p.as_mut_slice().as_mut_ptr().wrapping_add(LANES))
+    };
+    let [m0, m1, m2] = mins;
+    let img = &f.img[y * w..(y + 1) * w];
+    let py = if forward { y.checked_sub(1) } else { (y + 1 < h).then_some(y + 1) }.unwrap_or(y);
+    let pimg = &f.img[py * w..(py + 1) * w];
+    let valid = valid_masks::<N>(f.d.min(h - y));
+
+    // The diagonal whose source column (the horizontal predecessor xq) is overwritten before it is
+    // read ("carried": its old values go to two alternating scratch slots), and the other one
+    // ("ahead", source = the next column; at the last column, the seam column saved here).
+    let (carry, ahead) = if forward { (1, 2) } else { (2, 1) };
+    let (mc, ma): (&mut [u16], &mut [u16]) = if forward { (m1, m2) } else { (m2, m1) };
+    let sl = slot(dp);
+    let scr = scratch.as_mut_slice().as_mut_ptr().wrapping_add(LANES);
+    let (first, _) = col(forward, w, 0);
+    let mut carry_min = 0u16;
+    let ahead_min_seam;
+    // SAFETY: pixel `first`'s lanes and scratch slot 2.
+    unsafe {
+        let v: [V; N] = load(pp[ahead].add(first * dp));
+        store(scr.add(2 * sl), &v);
+        ahead_min_seam = ma[first];
+    }
+
+    // The next row's horizontal chain, pipelined.
+    let (nvalid, nimg) = match next {
+        Some(yn) => (valid_masks::<N>(f.d.min(h - yn)), &f.img[yn * w..(yn + 1) * w]),
+        None => ([0; N], img),
+    };
+    let (mut hl, mut hm) = match next {
+        // SAFETY: yn < H.
+        Some(yn) => unsafe { chain_start(c, yn, &nvalid) },
+        None => ([_mm512_setzero_si512(); N], _mm512_setzero_si512()),
+    };
+    let vs = dp + LANES;
+    let (vcp, vdp) = (vc.as_mut_slice().as_mut_ptr(), vd.as_mut_slice().as_mut_ptr());
+    let mut sbuf = [0u16; LANES * MAX_CHUNKS];
+    for i in 0..w {
+        let (x, xq) = col(forward, w, i);
+        let xa = if forward { if x + 1 == w { 0 } else { x + 1 } } else if x == 0 { w - 1 } else { x - 1 };
+        let o = x * dp;
+        // This row's costs and horizontal path of column x, before the next row's replace them.
+        // SAFETY: pixel x's lanes.
+        let (cx, lh): ([V; N], [V; N]) = unsafe { (load_costs(costp.add(o)), load(horp.add(o))) };
+        if let Some(yn) = next {
+            // The census columns are a page apart: no hardware prefetcher follows them.
+            let ip = i + PREFETCH;
+            let (xp, _) = col(forward, w, if ip >= w { ip - w } else { ip });
+            let pf = f.tcen_t.as_ptr().wrapping_add(xp * c.hs + yn);
+            for l in 0..=dp / 8 {
+                _mm_prefetch::<_MM_HINT_T0>(pf.wrapping_add(8 * l).cast());
+            }
+            // SAFETY: x < W, yn < H, pixel x's lanes in bounds.
+            unsafe {
+                let cn = costs(c, x, yn, &nvalid);
+                store_costs(costp.add(o), &cn);
+                (hl, hm) = step_reg(&c.k, &cn, &hl, hm, f.lut[nimg[x].abs_diff(nimg[xq]) as usize]);
+                store(horp.add(o), &hl);
+            }
+        }
+        // SAFETY: pixel x's lanes; path rows and scratch slots have LANES margins on both sides.
+        let s = unsafe {
+            let pv = f.lut[img[x].abs_diff(pimg[x]) as usize];
+            let (l0, mv) = step_mem(&c.k, &cx, pp[0].add(o), m0[x], pv, pp[0].add(o));
+            m0[x] = mv;
+            let mut s = [_mm512_setzero_si512(); N];
+            if f.diag {
+                // Carried diagonal: save column x's old values, then read the previous column's.
+                let cur = i & 1;
+                let old: [V; N] = load(pp[carry].add(o));
+                store(scr.add(cur * sl), &old);
+                let old_min = mc[x];
+                let (src, smin) = if i == 0 { (pp[carry].add(xq * dp) as *const u16, mc[xq]) } else { (scr.add((cur ^ 1) * sl) as *const u16, carry_min) };
+                carry_min = old_min;
+                let pc = f.lut[img[x].abs_diff(pimg[xq]) as usize];
+                let (lc, mv) = step_mem(&c.k, &cx, src, smin, pc, pp[carry].add(o));
+                mc[x] = mv;
+                // Ahead diagonal.
+                let (src, amin) = if i + 1 == w { (scr.add(2 * sl) as *const u16, ahead_min_seam) } else { (pp[ahead].add(xa * dp) as *const u16, ma[xa]) };
+                let pa = f.lut[img[x].abs_diff(pimg[xa]) as usize];
+                let (la, mv) = step_mem(&c.k, &cx, src, amin, pa, pp[ahead].add(o));
+                ma[x] = mv;
+                for j in 0..N {
+                    s[j] = _mm512_adds_epu16(_mm512_adds_epu16(lh[j], l0[j]), _mm512_adds_epu16(lc[j], la[j]));
+                }
+            } else {
+                for j in 0..N {
+                    s[j] = _mm512_adds_epu16(lh[j], l0[j]);
+                }
+            }
+            s
+        };
+        let px = (y - r0) * w + x;
+        match phase {
+            Phase::Store { vol } => {
+                let dst = &mut vol[px * dp..(px + 1) * dp];
+                // SAFETY: `dp` lanes.
+                unsafe { store(dst.as_mut_ptr(), &s) };
+            }
+            Phase::Finish { vol, disp_int, raw, top, .. } => {
+                let src = &vol[px * dp..(px + 1) * dp];
+                // SAFETY: `dp` lanes.
+                let other: [V; N] = unsafe { load(src.as_ptr()) };
+                let mut sm = [_mm512_setzero_si512(); N];
+                let mut mn = c.k.ones;
+                for j in 0..N {
+                    let t = _mm512_adds_epu16(s[j], other[j]);
+                    // SAFETY: sbuf holds MAX_CHUNKS chunks.
+                    unsafe { _mm512_storeu_si512(sbuf.as_mut_ptr().add(LANES * j).cast(), t) };
+                    sm[j] = _mm512_mask_mov_epi16(c.k.ones, valid[j], t);
+                    mn = _mm512_min_epu16(mn, sm[j]);
+                }
+                // The winner: the first lane holding the minimum.
+                let best = hmin(mn);
+                let bv = splat(best);
+                let mut b = usize::MAX;
+                for (j, &v) in sm.iter().enumerate().rev() {
+                    let e = _mm512_cmpeq_epi16_mask(v, bv);
+                    b = if e != 0 { LANES * j + e.trailing_zeros() as usize } else { b };
+                }
+                // The best more than one row away (u16::MAX: none).
+                let mut mn2 = c.k.ones;
+                for (j, &v) in sm.iter().enumerate() {
+                    let rel = b as isize - (LANES * j) as isize;
+                    let excl = if (-1..=LANES as isize).contains(&rel) { ((7u64 << (rel + 1)) >> 2) as u32 } else { 0 };
+                    mn2 = _mm512_min_epu16(mn2, _mm512_mask_mov_epi16(c.k.ones, !excl, v));
+                }
+                disp_int[px] = b as u16;
+                raw[px] = [best, hmin(mn2), sbuf[b.saturating_sub(1)], sbuf[b + 1]];
+
+                // Top winners: candidate d of this pixel belongs to top row y + d, lane d of the
+                // column's vector; each row shifts the vector by one lane.
+                let cb = LANES + x * vs;
+                // SAFETY: column x's `dp` lanes; the ±1 loads read the sentinels around them.
+                unsafe {
+                    let (vcx, vdx) = (vcp.add(cb), vdp.add(cb));
+                    if forward {
+                        for j in 0..N {
+                            let oc = _mm512_loadu_si512(vcx.add(LANES * j + 1).cast());
+                            let od = _mm256_loadu_si256(vdx.add(LANES * j + 1).cast());
+                            // Going down, the new candidate has the smaller d: it wins ties.
+                            let take = _mm512_cmple_epu16_mask(sm[j], oc);
+                            _mm512_storeu_si512(vcx.add(LANES * j).cast(), _mm512_min_epu16(sm[j], oc));
+                            _mm256_storeu_si256(vdx.add(LANES * j).cast(), _mm256_mask_blend_epi8(take, od, c.k.iota[j]));
+                        }
+                        // Top row y has all its candidates now (bottom rows y − D + 1 ..= y).
+                        top[y * w + x] = key(*vcx, *vdx);
+                    } else {
+                        // Top row y + D has all its candidates (bottom rows y + 1 ..= y + D).
+                        if y + f.d < h {
+                            top[(y + f.d) * w + x] = key(*vcx.add(f.d - 1), *vdx.add(f.d - 1));
+                        }
+                        for j in (0..N).rev() {
+                            let oc = _mm512_loadu_si512(vcx.add(LANES * j).sub(1).cast());
+                            let od = _mm256_loadu_si256(vdx.add(LANES * j).sub(1).cast());
+                            // Going up, the new candidate has the larger d: it wins only if cheaper.
+                            let take = _mm512_cmplt_epu16_mask(sm[j], oc);
+                            _mm512_storeu_si512(vcx.add(LANES * j).cast(), _mm512_min_epu16(sm[j], oc));
+                            _mm256_storeu_si256(vdx.add(LANES * j).cast(), _mm256_mask_blend_epi8(take, od, c.k.iota[j]));
+                        }
+                    }
+                }
+            }
+        }
+    }
+    if let Some(yn) = next {
+        // SAFETY: yn < H; buffers sized by `start`.
+        unsafe { second_lap(c, yn, cost.as_slice(), hor.as_mut_slice(), hl, hm) };
+    }
+}
