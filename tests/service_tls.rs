@@ -2,7 +2,7 @@
 //! needed): a client trusting the CA is served over TLS, a plaintext client and one trusting
 //! another CA are not; with `--tls-client-ca`, a client without a certificate (or with one from
 //! another CA) is refused and one whose certificate the CA signed is served; and
-//! `panodepth estimate --server https://…` works with its `--tls-*` flags.
+//! `panodepth estimate --server https://…` and `panodepth health` work with their `--tls-*` flags.
 
 mod service_support;
 
@@ -150,4 +150,14 @@ async fn mutual_tls_needs_a_client_certificate_signed_by_the_client_ca() {
     assert!(!refused.status.success(), "the CLI without a client certificate was served");
     let missing_key = cli(&["--out", "o3", "--tls-ca", path_str(&ca.cert_pem), "--tls-cert", path_str(&client_id.0)]);
     assert!(!missing_key.status.success() && String::from_utf8_lossy(&missing_key.stderr).contains("--tls-key"));
+
+    // `panodepth health` (the container health check) takes the same flags.
+    let health = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_panodepth")).args(["health", "--server", &https]).args(extra).output().unwrap()
+    };
+    let ca_pem = path_str(&ca.cert_pem);
+    let serving = health(&["--tls-ca", ca_pem, "--tls-cert", path_str(&client_id.0), "--tls-key", path_str(&client_id.1)]);
+    assert!(serving.status.success(), "{}", String::from_utf8_lossy(&serving.stderr));
+    assert_eq!(String::from_utf8_lossy(&serving.stdout).trim(), "SERVING");
+    assert!(!health(&["--tls-ca", ca_pem]).status.success(), "health without a client certificate must fail");
 }

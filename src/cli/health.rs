@@ -11,11 +11,14 @@ pub struct HealthArgs {
     /// Service to ask about ("" = the whole server).
     #[arg(long, default_value = crate::server::SERVICE_NAME)]
     service: String,
+    /// TLS options for an `https://` server.
+    #[command(flatten)]
+    tls: crate::server::client::ClientTls,
 }
 
 pub fn run(args: HealthArgs) -> anyhow::Result<()> {
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-    let status = runtime.block_on(crate::server::client::health(&args.server, &args.service))?;
+    let status = runtime.block_on(crate::server::client::health_with(&args.server, &args.service, &args.tls))?;
     println!("{}", status.as_str_name());
     if status != tonic_health::pb::health_check_response::ServingStatus::Serving {
         bail!("{} is {} (not SERVING)", args.server, status.as_str_name());
