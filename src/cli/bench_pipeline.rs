@@ -1,7 +1,8 @@
 //! `panodepth bench pipeline`: where the time of one fused estimate goes, and whether the network
 //! and SGM really overlap. Runs, interleaved in one process on the same synthetic pair: network
 //! alone, SGM alone, and the fused pipeline (both concurrently + fusion), and prints the medians
-//! with `fused / max(network, sgm)` (≈ 1 when they overlap) and `fused / (network + sgm)`.
+//! with `fused / max(network, sgm)` and `fused / (network + sgm)`, and the same ratios for the
+//! concurrent section alone (the fused run up to its fusion stage: ≈ 1 × max when they overlap).
 
 use std::path::PathBuf;
 
@@ -49,14 +50,19 @@ pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
     let top = render_view(&scene, size, VerticalRig::new(b).top_centre()).color;
     let rig = Rig { baseline_m: b, min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
 
-    let (mut net, mut sgm, mut fused) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut net, mut sgm, mut fused, mut overlapped, mut fusion) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     pipeline.estimate(&top, &bottom, &rig, Mode::Fused)?; // warm the SGM workspace
     for _ in 0..args.repeat {
         net.push(pipeline.estimate(&top, &bottom, &rig, Mode::Network)?.timings.total_ms);
         sgm.push(pipeline.estimate(&top, &bottom, &rig, Mode::Sgm)?.timings.total_ms);
-        fused.push(pipeline.estimate(&top, &bottom, &rig, Mode::Fused)?.timings.total_ms);
+        let t = pipeline.estimate(&top, &bottom, &rig, Mode::Fused)?.timings;
+        fused.push(t.total_ms);
+        // The concurrent section alone: everything before the fusion stage starts.
+        overlapped.push(t.total_ms - t.fusion_ms);
+        fusion.push(t.fusion_ms);
     }
     let (n, s, f) = (median(&mut net), median(&mut sgm), median(&mut fused));
+    let (o, fu) = (median(&mut overlapped), median(&mut fusion));
     println!(
         "model {} {}×{} on {provider} ({} ORT threads), SGM on {} threads, input {}×{}, {} runs each",
         contract.model_name, contract.native_width, contract.native_height, args.ort_threads, args.sgm_threads,
@@ -65,6 +71,8 @@ pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
     println!("network_ms_median={n:.1}");
     println!("sgm_ms_median={s:.1}");
     println!("fused_ms_median={f:.1}");
+    println!("fused_concurrent_ms_median={o:.1} (network ∥ SGM) fusion_stage_ms_median={fu:.1}");
+    println!("concurrent_over_max={:.2} concurrent_over_sum={:.2}", o / n.max(s), o / (n + s));
     println!("fused_over_max={:.2} fused_over_sum={:.2}", f / n.max(s), f / (n + s));
     Ok(())
 }
