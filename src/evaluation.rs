@@ -98,7 +98,7 @@ pub fn evaluate_dataset(
             Ok(e) => e,
             // A scene SGM cannot anchor still counts, at the network's scale (what the service
             // would have to fall back to); the report says how often.
-            Err(e) if mode == Mode::Fused && e.to_string().contains("confident") => {
+            Err(e) if mode == Mode::Fused && no_metric_anchor(&e) => {
                 fallbacks += 1;
                 let mut e = pipeline.estimate(&s.top, &s.bottom, &rig, Mode::Network)?;
                 e.sgm_depth_m = None;
@@ -131,6 +131,11 @@ pub fn evaluate_dataset(
         samples: n,
         fusion_fallbacks: fallbacks,
     })
+}
+
+/// Whether `err` is fusion finding too few confident SGM pixels (see [`panocore::Error::NoMetricAnchor`]).
+fn no_metric_anchor(err: &anyhow::Error) -> bool {
+    err.chain().any(|c| matches!(c.downcast_ref::<panocore::Error>(), Some(panocore::Error::NoMetricAnchor { .. })))
 }
 
 fn metrics_json(m: &DepthMetrics) -> Value {
@@ -277,6 +282,15 @@ fn sample_column(img: &RgbImage, x: usize, row: f64) -> Option<[f64; 3]> {
 mod tests {
     use super::*;
     use panocore::synth::{Preset, Scene, render_view};
+
+    /// The fallback is chosen by the error's type, through any context the pipeline adds.
+    #[test]
+    fn only_a_missing_metric_anchor_falls_back() {
+        let anchor = anyhow::Error::new(panocore::Error::NoMetricAnchor { support: 3, needed: 100, pixels: 1000 });
+        assert!(no_metric_anchor(&anchor.context("sample 4")));
+        let other = anyhow::Error::new(panocore::Error::invalid("too few confident pixels, said in words"));
+        assert!(!no_metric_anchor(&other));
+    }
 
     /// On a synthetic pair, the exact depth explains the stereo pair far better than a constant
     /// depth, and a wrong baseline makes it worse.

@@ -36,7 +36,12 @@ impl ServiceError {
         let callers = err.chain().any(|cause| {
             matches!(
                 cause.downcast_ref::<panocore::Error>(),
-                Some(panocore::Error::InvalidInput(_) | panocore::Error::Geometry(_) | panocore::Error::Decode { .. })
+                Some(
+                    panocore::Error::InvalidInput(_)
+                        | panocore::Error::NoMetricAnchor { .. }
+                        | panocore::Error::Geometry(_)
+                        | panocore::Error::Decode { .. }
+                )
             ) || cause.downcast_ref::<panocore::geometry::GeometryError>().is_some()
         });
         if callers { Self::InvalidArgument(message) } else { Self::Internal(message) }

@@ -24,6 +24,14 @@ pub enum Error {
     /// Arguments that cannot be used, with what to change.
     #[error("invalid input: {0}")]
     InvalidInput(String),
+    /// Fusion found too few confident SGM pixels to fix the network's scale.
+    #[error(
+        "SGM has only {support} confident pixels ({:.2} % of the image, need {:.2} %): no metric anchor for fusion — \
+         check the baseline and that top/bottom are not swapped, or use network mode",
+        100.0 * *support as f64 / (*pixels).max(1) as f64,
+        100.0 * *needed as f64 / (*pixels).max(1) as f64
+    )]
+    NoMetricAnchor { support: usize, needed: usize, pixels: usize },
 }
 
 impl Error {

@@ -76,12 +76,7 @@ pub fn median_scale(
     let support = net.len();
     let needed = ((params.min_support_fraction * n as f32).ceil() as usize).max(1);
     if support < needed {
-        return Err(Error::invalid(format!(
-            "SGM has only {support} confident pixels ({:.2} % of the image, need {:.2} %): no metric anchor \
-             for fusion — check the baseline and that top/bottom are not swapped, or use network mode",
-            100.0 * support as f32 / n.max(1) as f32,
-            100.0 * params.min_support_fraction
-        )));
+        return Err(Error::NoMetricAnchor { support, needed, pixels: n });
     }
     let median_network_inv = median(&mut net);
     let median_sgm_inv = median(&mut sgm);
@@ -154,6 +149,7 @@ mod tests {
         sgm[0] = 2.0;
         let conf = vec![1.0f32; 1000];
         let err = median_scale(&net, &sgm, &conf, &FusionParams::default()).unwrap_err();
+        assert!(matches!(err, Error::NoMetricAnchor { support: 1, pixels: 1000, .. }), "{err}");
         assert!(err.to_string().contains("confident pixels"), "{err}");
         assert!(median_scale(&net, &sgm[..10], &conf, &FusionParams::default()).is_err());
     }
