@@ -55,6 +55,10 @@ pub struct LoadArgs {
     intra_threads: usize,
     #[arg(long, default_value_t = 1)]
     sgm_threads: usize,
+    /// Ask for every optional output (network and SGM depth, confidence: 4 tensors instead of 1).
+    /// Off by default: a robot asks for the fused depth only.
+    #[arg(long)]
+    all_outputs: bool,
     /// TLS to an https:// --server.
     #[command(flatten)]
     tls: client::ClientTls,
@@ -158,7 +162,10 @@ pub fn overhead_line(service: &Summary, local: &Summary) -> String {
 
 async fn remote(args: &LoadArgs, top: &RgbImage, bottom: &RgbImage, rig: &Rig) -> anyhow::Result<Summary> {
     let client = client::connect_with(&args.server, &args.tls).await?;
-    let request = client::request("bench", top, bottom, rig, args.mode);
+    let mut request = client::request("bench", top, bottom, rig, args.mode);
+    if !args.all_outputs {
+        (request.return_network_depth, request.return_sgm_depth, request.return_confidence) = (false, false, false);
+    }
     for _ in 0..args.warmup {
         client.clone().estimate(request.clone()).await.context("warm-up request")?;
     }
