@@ -107,7 +107,10 @@ pub async fn channel(url: &str) -> anyhow::Result<Channel> {
 pub async fn channel_with(url: &str, tls: &ClientTls) -> anyhow::Result<Channel> {
     let mut endpoint = Endpoint::from_shared(url.to_owned())
         .with_context(|| format!("`{url}` is not a server URL (use http://HOST:PORT or https://HOST:PORT)"))?
-        .connect_timeout(Duration::from_secs(5));
+        .connect_timeout(Duration::from_secs(5))
+        .tcp_nodelay(true)
+        .initial_stream_window_size(super::HTTP2_STREAM_WINDOW)
+        .initial_connection_window_size(super::HTTP2_CONNECTION_WINDOW);
     if let Some(config) = tls.config(url)? {
         endpoint = endpoint.tls_config(config).context("configuring TLS")?;
     }

@@ -35,6 +35,10 @@ use tokio::net::TcpListener;
 use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
 use tonic_health::ServingStatus;
 
+/// HTTP/2 flow-control windows of the server and of the project's client (see `run`).
+pub const HTTP2_STREAM_WINDOW: u32 = 8 << 20;
+pub const HTTP2_CONNECTION_WINDOW: u32 = 32 << 20;
+
 pub use config::ServeArgs;
 pub use error::ServiceError;
 
@@ -88,12 +92,24 @@ pub async fn run(listener: TcpListener, args: ServeArgs, shutdown: impl Future<O
         args.max_message_bytes,
     );
 
-    let mut builder = Server::builder();
+    // A request carries two raw panoramas (~0.8 MB at 512×256) and the answer up to four float
+    // maps: HTTP/2's default 64 KiB flow-control window would stall each one for round trips of
+    // window updates. The windows are credit, not buffers, and messages stay bounded by
+    // --max-message-bytes.
+    let mut builder = Server::builder()
+        .initial_stream_window_size(HTTP2_STREAM_WINDOW)
+        .initial_connection_window_size(HTTP2_CONNECTION_WINDOW);
     if let Some(tls) = tls_config(&args)? {
         builder = builder.tls_config(tls).context("configuring TLS")?;
     }
     let local = listener.local_addr().context("reading the listen address")?;
-    let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
+    // Replies go out at once: without TCP_NODELAY, Nagle's algorithm holds a reply's last small
+    // frame until the client's delayed ACK.
+    let incoming = tokio_stream::StreamExt::map(tokio_stream::wrappers::TcpListenerStream::new(listener), |conn| {
+        conn.inspect(|stream| {
+            let _ = stream.set_nodelay(true);
+        })
+    });
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let server = tokio::spawn(
         builder
