@@ -5,7 +5,7 @@
 use panocore::geometry::{Equirect, VerticalRig};
 use panocore::raster::Plane;
 use panocore::sgm::{Sgm, SgmOutput, SgmParams, luma};
-use panocore::synth::{Preset, Scene, render_view};
+use panocore::synth::{Preset, Scene, ViewRender, render_view};
 
 struct Score {
     abs_rel: f64,
@@ -41,21 +41,42 @@ fn score(out: &SgmOutput, gt: &Plane<f32>, rig: VerticalRig, polar_limit_deg: f6
     Score { abs_rel: abs_rel / n.max(1) as f64, valid: n as f64 / evaluated.max(1) as f64, bad: bad as f64 / n.max(1) as f64 }
 }
 
-fn check(height: usize, index: usize, max_abs_rel: f64, max_bad: f64) {
+/// One standard-preset room (seed 7, sample `index`) seen by a 0.26 m rig, with the default SGM
+/// parameters and D sized from the nearest surface seen within the polar limit (as a rig's
+/// minimum depth would give).
+struct Room {
+    size: Equirect,
+    rig: VerticalRig,
+    bottom: ViewRender,
+    top: ViewRender,
+    min_depth_m: f64,
+    params: SgmParams,
+}
+
+fn room(height: usize, index: usize) -> Room {
     let size = Equirect::with_height(height);
     let rig = VerticalRig::new(0.26);
     let scene = Scene::generate_for_baseline(Preset::Standard, 7, index, rig.baseline_m);
     let bottom = render_view(&scene, size, [0.0; 3]);
     let top = render_view(&scene, size, rig.top_centre());
     let params = SgmParams::default();
-    // D from the nearest surface seen within the polar limit (as a rig's minimum depth would give).
-    let min_depth = (0..size.height())
+    let min_depth_m = (0..size.height())
         .filter(|&y| size.latitude(y as f64).abs() <= params.polar_limit_deg.to_radians())
         .flat_map(|y| bottom.depth.row(y).iter().copied())
         .filter(|d| d.is_finite())
         .fold(f32::INFINITY, f32::min) as f64;
-    let d = SgmParams::disparities_for_min_depth(size, rig.baseline_m, min_depth).min(size.height() - 1);
-    let params = SgmParams { num_disparities: d, ..params };
+    let d = SgmParams::disparities_for_min_depth(size, rig.baseline_m, min_depth_m).min(size.height() - 1);
+    Room { size, rig, bottom, top, min_depth_m, params: SgmParams { num_disparities: d, ..params } }
+}
+
+/// A diagnostic's setting from the environment (`SGM_DIAG_ROOM`, `SGM_DIAG_HEIGHT`).
+fn diag_setting(name: &str, default: usize) -> usize {
+    std::env::var(name).ok().and_then(|s| s.parse().ok()).unwrap_or(default)
+}
+
+fn check(height: usize, index: usize, max_abs_rel: f64, max_bad: f64) {
+    let Room { size, rig, bottom, top, min_depth_m: min_depth, params } = room(height, index);
+    let d = params.num_disparities;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
     let out = Sgm::new(params.clone()).compute(&pool, &luma(&top.color), &luma(&bottom.color), rig.baseline_m).unwrap();
     let s = score(&out, &bottom.depth, rig, params.polar_limit_deg);
@@ -97,23 +118,11 @@ fn room_1024x512() {
 #[test]
 #[ignore]
 fn diagnose() {
-    let index: usize = std::env::var("SGM_DIAG_ROOM").ok().and_then(|s| s.parse().ok()).unwrap_or(1);
-    let height: usize = std::env::var("SGM_DIAG_HEIGHT").ok().and_then(|s| s.parse().ok()).unwrap_or(256);
+    let index = diag_setting("SGM_DIAG_ROOM", 1);
     let dir = std::path::PathBuf::from(std::env::var("SGM_DIAG_DIR").unwrap_or_else(|_| "target/sgm-diag".into()));
     std::fs::create_dir_all(&dir).unwrap();
-    let size = Equirect::with_height(height);
-    let rig = VerticalRig::new(0.26);
-    let scene = Scene::generate_for_baseline(Preset::Standard, 7, index, rig.baseline_m);
-    let bottom = render_view(&scene, size, [0.0; 3]);
-    let top = render_view(&scene, size, rig.top_centre());
-    let params = SgmParams::default();
-    let min_depth = (0..size.height())
-        .filter(|&y| size.latitude(y as f64).abs() <= params.polar_limit_deg.to_radians())
-        .flat_map(|y| bottom.depth.row(y).iter().copied())
-        .filter(|d| d.is_finite())
-        .fold(f32::INFINITY, f32::min) as f64;
-    let d = SgmParams::disparities_for_min_depth(size, rig.baseline_m, min_depth).min(size.height() - 1);
-    let params = SgmParams { num_disparities: d, ..params };
+    let Room { size, rig, bottom, top, params, .. } = room(diag_setting("SGM_DIAG_HEIGHT", 256), index);
+    let d = params.num_disparities;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
     let out = Sgm::new(params.clone()).compute(&pool, &luma(&top.color), &luma(&bottom.color), rig.baseline_m).unwrap();
     let (w, h) = (size.width(), size.height());
@@ -157,23 +166,10 @@ fn diagnose() {
 #[test]
 #[ignore]
 fn variants() {
-    let index: usize = std::env::var("SGM_DIAG_ROOM").ok().and_then(|s| s.parse().ok()).unwrap_or(1);
-    let height: usize = std::env::var("SGM_DIAG_HEIGHT").ok().and_then(|s| s.parse().ok()).unwrap_or(256);
-    let size = Equirect::with_height(height);
-    let rig = VerticalRig::new(0.26);
-    let scene = Scene::generate_for_baseline(Preset::Standard, 7, index, rig.baseline_m);
-    let bottom = render_view(&scene, size, [0.0; 3]);
-    let top = render_view(&scene, size, rig.top_centre());
-    let base = SgmParams::default();
-    let min_depth = (0..size.height())
-        .filter(|&y| size.latitude(y as f64).abs() <= base.polar_limit_deg.to_radians())
-        .flat_map(|y| bottom.depth.row(y).iter().copied())
-        .filter(|d| d.is_finite())
-        .fold(f32::INFINITY, f32::min) as f64;
-    let d = SgmParams::disparities_for_min_depth(size, rig.baseline_m, min_depth).min(size.height() - 1);
+    let index = diag_setting("SGM_DIAG_ROOM", 1);
+    let Room { rig, bottom, top, params: b, .. } = room(diag_setting("SGM_DIAG_HEIGHT", 256), index);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
     let (tl, bl) = (luma(&top.color), luma(&bottom.color));
-    let b = SgmParams { num_disparities: d, ..base };
     let variants: Vec<(&str, SgmParams)> = vec![
         ("default", b.clone()),
         ("u=15", SgmParams { uniqueness_pct: 15, ..b.clone() }),
