@@ -39,12 +39,9 @@ impl PairArgs {
     }
 }
 
+/// Model and compute settings of every in-process command (`estimate`, `eval`, `eval-reprojection`).
 #[derive(clap::Args, Debug)]
-pub struct EstimateArgs {
-    #[command(flatten)]
-    pair: PairArgs,
-    #[arg(long, value_enum, default_value_t = Mode::Fused)]
-    mode: Mode,
+pub struct ModelArgs {
     /// ONNX model exported by `panodepth-train export`.
     #[arg(long, env = "PANODEPTH_MODEL", default_value = crate::DEFAULT_MODEL)]
     model: PathBuf,
@@ -53,6 +50,24 @@ pub struct EstimateArgs {
     /// Threads for ONNX Runtime and for SGM (each).
     #[arg(long, default_value_t = 2)]
     threads: usize,
+}
+
+impl ModelArgs {
+    pub fn pipeline(&self) -> anyhow::Result<Pipeline> {
+        let config = EngineConfig { device: self.device, sessions: 1, intra_threads: self.threads };
+        let engine = Engine::load(&self.model, &config)?;
+        Pipeline::new(engine, PipelineConfig { sgm_threads: self.threads, ..PipelineConfig::default() })
+    }
+}
+
+#[derive(clap::Args, Debug)]
+pub struct EstimateArgs {
+    #[command(flatten)]
+    pair: PairArgs,
+    #[arg(long, value_enum, default_value_t = Mode::Fused)]
+    mode: Mode,
+    #[command(flatten)]
+    model: ModelArgs,
     /// Output folder (created).
     #[arg(long)]
     out: PathBuf,
@@ -71,10 +86,7 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
         Some(url) => crate::server::client::estimate_blocking_with(url, &args.tls, &top, &bottom, &rig, args.mode)?,
         None => {
             anyhow::ensure!(args.tls.is_empty(), "--tls-* options are for --server https://…; without --server the estimate runs in-process");
-            let config = EngineConfig { device: args.device, sessions: 1, intra_threads: args.threads };
-            let engine = Engine::load(&args.model, &config)?;
-            let pipeline = Pipeline::new(engine, PipelineConfig { sgm_threads: args.threads, ..PipelineConfig::default() })?;
-            pipeline.estimate(&top, &bottom, &rig, args.mode)?
+            args.model.pipeline()?.estimate(&top, &bottom, &rig, args.mode)?
         }
     };
 

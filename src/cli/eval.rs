@@ -8,29 +8,8 @@ use panocore::dataset::Dataset;
 use panocore::metrics::MetricOptions;
 
 use crate::evaluation::{self, EvalMode, EvalOptions};
-use crate::inference::{Device, Engine, EngineConfig};
-use crate::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
-
-/// Model and compute settings shared by both commands.
-#[derive(clap::Args, Debug)]
-pub struct ModelArgs {
-    /// ONNX model exported by `panodepth-train export`.
-    #[arg(long, env = "PANODEPTH_MODEL", default_value = crate::DEFAULT_MODEL)]
-    model: PathBuf,
-    #[arg(long, value_enum, default_value_t = Device::Auto)]
-    device: Device,
-    /// Threads for ONNX Runtime and for SGM (each).
-    #[arg(long, default_value_t = 2)]
-    threads: usize,
-}
-
-impl ModelArgs {
-    fn pipeline(&self) -> anyhow::Result<Pipeline> {
-        let config = EngineConfig { device: self.device, sessions: 1, intra_threads: self.threads };
-        let engine = Engine::load(&self.model, &config)?;
-        Pipeline::new(engine, PipelineConfig { sgm_threads: self.threads, ..PipelineConfig::default() })
-    }
-}
+use super::estimate::ModelArgs;
+use crate::pipeline::{Mode, Rig};
 
 #[derive(clap::Args, Debug)]
 pub struct EvalArgs {
