@@ -232,15 +232,6 @@ fn parity_detects_swapped_dilation_axes() {
     assert!(d > 10.0 * TOLERANCE, "swapped dilations moved scene features by only {d}");
 }
 
-/// CPU time (user + system) of this process in ms, from /proc/self/stat (Linux).
-fn process_cpu_ms() -> f64 {
-    let stat = std::fs::read_to_string("/proc/self/stat").unwrap();
-    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
-    let rest = &stat[stat.rfind(')').unwrap() + 2..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks: f64 = f[11].parse::<f64>().unwrap() + f[12].parse::<f64>().unwrap();
-    ticks * 10.0 // USER_HZ = 100 on Linux
-}
 
 /// ONNX Runtime CPU latency at the native 512×256, batch 1, 2 intra-op threads. Prints the wall
 /// time and, because a shared machine inflates wall time, the CPU time per run / 2 with
@@ -268,7 +259,7 @@ fn ort_latency() {
         for _ in 0..3 {
             run_ort(&mut s, dims, &data);
         }
-        let cpu0 = process_cpu_ms();
+        let cpu0 = panocore::cpu_time::process_cpu_ns();
         let mut times: Vec<f64> = (0..runs)
             .map(|_| {
                 let t = Instant::now();
@@ -276,7 +267,7 @@ fn ort_latency() {
                 t.elapsed().as_secs_f64() * 1e3
             })
             .collect();
-        let cpu_per_run = (process_cpu_ms() - cpu0) / runs as f64;
+        let cpu_per_run = (panocore::cpu_time::process_cpu_ns() - cpu0) as f64 / 1e6 / runs as f64;
         times.sort_by(f64::total_cmp);
         let cost = config.cost(256, 512);
         println!(

@@ -39,18 +39,6 @@ fn bench(c: &mut Criterion) {
 
 criterion_group!(benches, bench);
 
-/// CPU time of all threads of this process so far (ns), from `/proc/self/task/*/schedstat`
-/// (Linux; 0 elsewhere).
-fn cpu_ns() -> u64 {
-    std::fs::read_dir("/proc/self/task")
-        .map(|d| {
-            d.flatten()
-                .filter_map(|t| std::fs::read_to_string(t.path().join("schedstat")).ok())
-                .filter_map(|s| s.split_whitespace().next().and_then(|v| v.parse::<u64>().ok()))
-                .sum()
-        })
-        .unwrap_or(0)
-}
 
 fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
     args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(default)
@@ -80,14 +68,14 @@ fn quick(args: &[String]) {
             sgm.compute(&pool, &top, &bottom, rig.baseline_m).unwrap();
             let mut wall = Vec::new();
             let mut stages: Vec<SgmTimings> = Vec::new();
-            let cpu0 = cpu_ns();
+            let cpu0 = panocore::cpu_time::process_cpu_ns();
             for _ in 0..calls {
                 let t = Instant::now();
                 let out = sgm.compute(&pool, &top, &bottom, rig.baseline_m).unwrap();
                 wall.push(t.elapsed().as_secs_f64() * 1e3);
                 stages.push(out.timings);
             }
-            let cpu = (cpu_ns() - cpu0) as f64 / calls as f64 / 1e6;
+            let cpu = (panocore::cpu_time::process_cpu_ns() - cpu0) as f64 / calls as f64 / 1e6;
             let med = |mut v: Vec<f64>| {
                 v.sort_by(f64::total_cmp);
                 v[v.len() / 2]

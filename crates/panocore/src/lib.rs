@@ -14,6 +14,7 @@
 //! | [`sgm`] | semi-global matching for vertical 360° stereo, with confidence |
 //! | [`fusion`] | median scaling of the network's inverse depth to SGM's metric inverse depth |
 
+pub mod cpu_time;
 pub mod dataset;
 pub mod error;
 pub mod fusion;

@@ -449,13 +449,13 @@ fn timing_1024x512_d64() {
         }
         let mut all = Vec::new();
         let mut out = None;
-        let cpu0 = cpu_ns();
+        let cpu0 = crate::cpu_time::process_cpu_ns();
         for _ in 0..25 {
             let o = sgm.compute(&p, &top, &bottom, 0.26).unwrap();
             all.push(o.timings);
             out = Some(o);
         }
-        let cpu_ms = (cpu_ns() - cpu0) as f64 / 25.0 / 1e6;
+        let cpu_ms = (crate::cpu_time::process_cpu_ns() - cpu0) as f64 / 25.0 / 1e6;
         eprintln!("  CPU time per call (all threads): {cpu_ms:.2} ms");
         let min = |f: fn(&SgmTimings) -> f64| all.iter().map(f).fold(f64::INFINITY, f64::min);
         eprintln!(
@@ -475,18 +475,6 @@ fn timing_1024x512_d64() {
     }
 }
 
-/// CPU time of all threads of this process so far (ns), from `/proc/self/task/*/schedstat`:
-/// contention from other processes does not inflate it.
-fn cpu_ns() -> u64 {
-    std::fs::read_dir("/proc/self/task")
-        .map(|d| {
-            d.flatten()
-                .filter_map(|t| std::fs::read_to_string(t.path().join("schedstat")).ok())
-                .filter_map(|s| s.split_whitespace().next().and_then(|v| v.parse::<u64>().ok()))
-                .sum()
-        })
-        .unwrap_or(0)
-}
 
 /// The output stage's depth equals the exact law-of-sines triangulation of `geometry` (to f32
 /// rounding) on every ISA, validity included, for sub-pixel disparities over the whole range.
