@@ -57,6 +57,7 @@ fn config(data: &Path, regimen: Regimen, epochs: usize, batches: usize) -> FitCo
         augment: AugmentConfig { roll: true, flip: true, jitter: 0.1 },
         model: tiny(),
         backend: Backend::Flex,
+        init_weights: None,
     }
 }
 

@@ -175,6 +175,10 @@ struct FitArgs {
     /// Training backend.
     #[arg(long, value_enum, default_value = "flex")]
     backend: Backend,
+    /// Start from these weights instead of a random initialisation: a burnpack (`.bpk`) or an
+    /// ONNX file written by `export`, e.g. models/padenet-lite.onnx (ignored on a resume).
+    #[arg(long)]
+    init_weights: Option<PathBuf>,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
@@ -222,6 +226,7 @@ fn fit_cmd(args: FitArgs) -> anyhow::Result<()> {
         augment: AugmentConfig { roll: !args.no_roll, flip: !args.no_flip, jitter: args.jitter },
         model,
         backend: args.backend,
+        init_weights: args.init_weights,
     };
     if args.restart && args.out.exists() {
         std::fs::remove_dir_all(&args.out).with_context(|| format!("removing {}", args.out.display()))?;

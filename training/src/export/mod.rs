@@ -8,8 +8,11 @@
 //! - [`proto`]: the ONNX IR types, generated from the vendored `proto/onnx.proto`.
 //! - [`graph`]: a tiny graph builder (initializers, nodes, value infos).
 //! - [`padenet`]: the walk over the network's layers.
+//! - [`import`]: the inverse, an exported file read back into a network (to start a run from the
+//!   shipped model).
 
 pub mod graph;
+pub mod import;
 pub mod padenet;
 pub mod proto;
 

@@ -111,6 +111,11 @@ pub struct FitConfig {
     pub model: PadeNetConfig,
     /// Backend.
     pub backend: Backend,
+    /// Weights to start from instead of a random initialisation: a burnpack saved by a run or
+    /// `init`, or an `.onnx` file written by `export` (read back by [`crate::export::import`]),
+    /// e.g. the shipped model. Its configuration must be `model`. `None`: random, from `seed`.
+    #[serde(default)]
+    pub init_weights: Option<PathBuf>,
 }
 
 /// Serializable form of [`Augment`].
@@ -158,6 +163,23 @@ fn device(backend: Backend) -> anyhow::Result<Device> {
 
 fn tensor4(v: Vec<f32>, dims: [usize; 4], device: &Device) -> Tensor<4> {
     Tensor::from_data(TensorData::new(v, dims), device)
+}
+
+
+/// The network a fresh run starts from: `cfg.init_weights` when given, else a random
+/// initialisation from `cfg.seed`.
+pub(crate) fn initial_model(cfg: &FitConfig, device: &Device) -> anyhow::Result<PadeNet> {
+    let Some(path) = &cfg.init_weights else {
+        return Ok(cfg.model.init(device, cfg.seed)?);
+    };
+    if path.extension().is_some_and(|e| e == "onnx") {
+        let (config, net) = crate::export::import::read_onnx(path, device)?;
+        if config != cfg.model {
+            bail!("{} holds a network of another configuration ({config}); pick the matching --variant/--config", path.display());
+        }
+        return Ok(net);
+    }
+    Ok(cfg.model.init(device, cfg.seed)?.load_weights(path)?)
 }
 
 /// Trains according to `cfg` into the run folder `out`, resuming if `out` holds a checkpoint of
@@ -225,7 +247,7 @@ fn run(cfg: &FitConfig, out: &Path, progress: bool, stop_after_step: Option<usiz
         None => {
             std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
             files.save_config(cfg)?;
-            let model = cfg.model.init(&train_device, cfg.seed)?;
+            let model = initial_model(cfg, &train_device)?;
             let phase = match cfg.regimen {
                 Regimen::Supervised => Phase::Supervised,
                 Regimen::Unsupervised | Regimen::Fused => Phase::Unsupervised,

@@ -15,39 +15,13 @@ use super::FitConfig;
 use crate::data::{self, Augment};
 use crate::model::PadeNet;
 
-/// The seven metrics (mean over images).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Scores {
-    pub abs_rel: f64,
-    pub sq_rel: f64,
-    pub rmse: f64,
-    pub rmse_log: f64,
-    pub delta1: f64,
-    pub delta2: f64,
-    pub delta3: f64,
-}
-
-impl From<DepthMetrics> for Scores {
-    fn from(m: DepthMetrics) -> Self {
-        Self {
-            abs_rel: m.abs_rel,
-            sq_rel: m.sq_rel,
-            rmse: m.rmse,
-            rmse_log: m.rmse_log,
-            delta1: m.delta1,
-            delta2: m.delta2,
-            delta3: m.delta3,
-        }
-    }
-}
-
 /// Validation result of one epoch.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ValidationMetrics {
     /// As predicted (metres at the training rig's scale).
-    pub raw: Scores,
+    pub raw: DepthMetrics,
     /// After median scaling per image.
-    pub median_scaled: Scores,
+    pub median_scaled: DepthMetrics,
     /// Images scored.
     pub samples: usize,
 }
@@ -85,5 +59,5 @@ pub fn run(model: &PadeNet, val: &Dataset, cfg: &FitConfig, device: &Device) -> 
     let (Some(r), Some(s)) = (raw.mean(), scaled.mean()) else {
         anyhow::bail!("validation: no sample had scorable pixels");
     };
-    Ok(ValidationMetrics { raw: r.into(), median_scaled: s.into(), samples: raw.images() })
+    Ok(ValidationMetrics { raw: r, median_scaled: s, samples: raw.images() })
 }

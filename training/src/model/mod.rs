@@ -369,4 +369,4 @@ pub(crate) fn same_conv(
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;
