@@ -95,16 +95,19 @@ fn check(height: usize, index: usize, max_abs_rel: f64, max_bad: f64) {
 
 #[test]
 fn rooms_512x256() {
-    for index in [0, 2] {
+    for index in [0, 2, 3] {
         check(256, index, 0.03, 0.05);
     }
 }
 
-/// Room 1 of this stream is the hard case measured so far (AbsRel 0.068–0.073, bad 5.4–6.1 % at
-/// 512×256 over every parameter variant tried): held to what it reaches, so a regression shows.
+/// Room 1 of this stream is the hard case: a far half (a long room, 2–4 rows of disparity at this
+/// size) under a textureless ceiling. Without the local-support and speckle stages it measured
+/// AbsRel 0.066, bad 5.65 %; with them AbsRel 0.032, valid 70 %, bad 1.2 %. The bad-pixel limit
+/// is the issue's; AbsRel is held near what it reaches, the rest being the sub-pixel precision
+/// (≈ 0.19 rows) of the far surfaces, so a regression shows.
 #[test]
 fn hard_room_512x256() {
-    check(256, 1, 0.08, 0.065);
+    check(256, 1, 0.035, 0.05);
 }
 
 #[test]
@@ -185,6 +188,10 @@ fn variants() {
         ("w7h9", SgmParams { census: panocore::sgm::CensusWindow::W7H9, ..b.clone() }),
         ("4 paths", SgmParams { paths: panocore::sgm::Paths::Four, ..b.clone() }),
         ("u=20 tol=0", SgmParams { uniqueness_pct: 20, consistency_tolerance_px: Some(0), ..b.clone() }),
+        ("no support", SgmParams { min_support_bits: None, ..b.clone() }),
+        ("support 0.5", SgmParams { min_support_bits: Some(0.5), ..b.clone() }),
+        ("no speckle", SgmParams { speckle_max_px: 0, ..b.clone() }),
+        ("neither", SgmParams { min_support_bits: None, speckle_max_px: 0, ..b.clone() }),
     ];
     for (name, p) in variants {
         let out = Sgm::new(p.clone()).compute(&pool, &tl, &bl, rig.baseline_m).unwrap();

@@ -278,12 +278,13 @@ fn bench_sgm(a: SgmBenchArgs) -> anyhow::Result<()> {
         let n = o.stages.len() as f64;
         let mean = |f: fn(&SgmTimings) -> f64| o.stages.iter().map(f).sum::<f64>() / n;
         println!(
-            "{:?}-path stages (mean ms): census {:.2}, sweep phase 1 {:.2}, sweep phase 2 + WTA {:.2}, consistency {:.2}, median {:.2}, output {:.2}, total {:.2}",
+            "{:?}-path stages (mean ms): census {:.2}, sweep phase 1 {:.2}, sweep phase 2 + WTA {:.2}, consistency {:.2}, support + speckle {:.2}, median {:.2}, output {:.2}, total {:.2}",
             o.sgm.params().paths,
             mean(|t| t.census_ms),
             mean(|t| t.sweep_store_ms),
             mean(|t| t.sweep_finish_ms),
             mean(|t| t.consistency_ms),
+            mean(|t| t.filter_ms),
             mean(|t| t.median_ms),
             mean(|t| t.output_ms),
             mean(|t| t.total_ms),

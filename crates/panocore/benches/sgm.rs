@@ -59,8 +59,8 @@ fn quick(args: &[String]) {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
     println!("{}×{height}, D = {d}, {threads} thread(s), {calls} calls (ms)", 2 * height);
     println!(
-        "{:<18} {:>8} {:>8} {:>8} | {:>7} {:>8} {:>8} {:>7} {:>7} {:>7}",
-        "config", "median", "min", "cpu", "census", "phase1", "phase2", "consist", "median", "output"
+        "{:<18} {:>8} {:>8} {:>8} | {:>7} {:>8} {:>8} {:>7} {:>7} {:>7} {:>7}",
+        "config", "median", "min", "cpu", "census", "phase1", "phase2", "consist", "filter", "median", "output"
     );
     for isa in isas {
         for paths in [Paths::Eight, Paths::Four] {
@@ -83,7 +83,7 @@ fn quick(args: &[String]) {
             let st = |f: fn(&SgmTimings) -> f64| med(stages.iter().map(f).collect());
             let min = wall.iter().copied().fold(f64::INFINITY, f64::min);
             println!(
-                "{:<18} {:>8.2} {:>8.2} {:>8.2} | {:>7.2} {:>8.2} {:>8.2} {:>7.2} {:>7.2} {:>7.2}",
+                "{:<18} {:>8.2} {:>8.2} {:>8.2} | {:>7.2} {:>8.2} {:>8.2} {:>7.2} {:>7.2} {:>7.2} {:>7.2}",
                 format!("{:?} {:?}", sgm.isa(), paths),
                 med(wall),
                 min,
@@ -92,6 +92,7 @@ fn quick(args: &[String]) {
                 st(|t| t.sweep_store_ms),
                 st(|t| t.sweep_finish_ms),
                 st(|t| t.consistency_ms),
+                st(|t| t.filter_ms),
                 st(|t| t.median_ms),
                 st(|t| t.output_ms),
             );

@@ -36,6 +36,7 @@ use std::ops::Range;
 
 use super::cost::cost_row;
 use super::simd::{Isa, dispatch};
+use super::support::pixel_support;
 use super::wta::{ring_update, wta_pixel};
 
 /// Read-only inputs of both sweeps.
@@ -150,6 +151,8 @@ pub(crate) enum Phase<'a> {
         disp: &'a mut [f32],
         margin: &'a mut [f32],
         raw: &'a mut [[u16; 4]],
+        /// Each pixel's local support `c_far − c_b` from its raw costs ([`super::support`]).
+        support: &'a mut [i8],
         top: &'a mut [u32],
     },
 }
@@ -333,7 +336,7 @@ fn row(f: &Frame<'_>, st: &mut SweepState, y: usize, r0: usize, forward: bool, p
                 let base = ((y - r0) * w + x) * dp;
                 vol[base..base + dp].copy_from_slice(s);
             }
-            Phase::Finish { vol, disp_int, disp, margin, .. } => {
+            Phase::Finish { vol, disp_int, disp, margin, support, .. } => {
                 let base = ((y - r0) * w + x) * dp;
                 add_into(s, &vol[base..base + dp]);
                 let n = f.d.min(h - y);
@@ -342,6 +345,7 @@ fn row(f: &Frame<'_>, st: &mut SweepState, y: usize, r0: usize, forward: bool, p
                 disp_int[i] = win.d;
                 disp[i] = win.disp;
                 margin[i] = win.margin;
+                support[i] = pixel_support(c, win.d as usize);
                 ring_update(&mut ring[x * f.d..(x + 1) * f.d], &s[..n], y);
             }
         }

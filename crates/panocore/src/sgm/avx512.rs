@@ -570,6 +570,7 @@ unsafe fn row<const N: usize>(c: &Ctx<'_, N>, st: &mut State, y: usize, next: Op
     let vs = dp + LANES;
     let (vcp, vdp) = (vc.as_mut_slice().as_mut_ptr(), vd.as_mut_slice().as_mut_ptr());
     let mut sbuf = [0u16; LANES * MAX_CHUNKS];
+    let mut cbuf = [0u16; LANES * MAX_CHUNKS];
     for i in 0..w {
         let (x, xq) = col(forward, w, i);
         let xa = if forward { if x + 1 == w { 0 } else { x + 1 } } else if x == 0 { w - 1 } else { x - 1 };
@@ -632,7 +633,7 @@ unsafe fn row<const N: usize>(c: &Ctx<'_, N>, st: &mut State, y: usize, next: Op
                 // SAFETY: `dp` lanes.
                 unsafe { store(dst.as_mut_ptr(), &s) };
             }
-            Phase::Finish { vol, disp_int, raw, top, .. } => {
+            Phase::Finish { vol, disp_int, raw, support, top, .. } => {
                 let src = &vol[px * dp..(px + 1) * dp];
                 // SAFETY: `dp` lanes.
                 let other: [V; N] = unsafe { load(src.as_ptr()) };
@@ -653,15 +654,21 @@ unsafe fn row<const N: usize>(c: &Ctx<'_, N>, st: &mut State, y: usize, next: Op
                     let e = _mm512_cmpeq_epi16_mask(v, bv);
                     b = if e != 0 { LANES * j + e.trailing_zeros() as usize } else { b };
                 }
-                // The best more than one row away (u16::MAX: none).
+                // The best more than one row away (u16::MAX: none), of the sums and of the raw
+                // costs (lanes past the candidates hold the largest cost).
                 let mut mn2 = c.k.ones;
+                let mut mn3 = c.k.ones;
                 for (j, &v) in sm.iter().enumerate() {
                     let rel = b as isize - (LANES * j) as isize;
                     let excl = if (-1..=LANES as isize).contains(&rel) { ((7u64 << (rel + 1)) >> 2) as u32 } else { 0 };
                     mn2 = _mm512_min_epu16(mn2, _mm512_mask_mov_epi16(c.k.ones, !excl, v));
+                    mn3 = _mm512_min_epu16(mn3, _mm512_mask_mov_epi16(c.k.ones, !excl, cx[j]));
+                    // SAFETY: cbuf holds MAX_CHUNKS chunks.
+                    unsafe { _mm512_storeu_si512(cbuf.as_mut_ptr().add(LANES * j).cast(), cx[j]) };
                 }
                 disp_int[px] = b as u16;
                 raw[px] = [best, hmin(mn2), sbuf[b.saturating_sub(1)], sbuf[b + 1]];
+                support[px] = (hmin(mn3) as i16 - cbuf[b] as i16) as i8;
 
                 // Top winners: candidate d of this pixel belongs to top row y + d, lane d of the
                 // column's vector; each row shifts the vector by one lane.

@@ -8,8 +8,10 @@
 //! | census | [`census`] | 9×7 census (configurable), columns wrap across the seam, rows clamp |
 //! | cost | `cost.rs` | Hamming distance, computed per row inside the sweeps; `y + d ≥ H` costs the maximum |
 //! | aggregation | `aggregate.rs` | 8 (or 4) paths, P1 and intensity-adaptive P2, horizontal paths wrap the seam after a warm-up lap |
-//! | winner-take-all | `wta.rs` | smallest cost, uniqueness ratio, parabola sub-pixel; top winners for the consistency check |
+//! | winner-take-all | `wta.rs` | smallest cost, uniqueness ratio, parabola sub-pixel; top winners for the consistency check; each pixel's raw-cost support `c_far − c_b` |
 //! | consistency | `consistency.rs` | bottom↔top check from the same volume |
+//! | local support | `support.rs` | invalid where, over a 7×7 window, the pixels' own census costs prefer another disparity than the winner (textureless / repetitive surfaces filled in by the penalties) |
+//! | speckle | `speckle.rs` | 4-connected regions (wrapping in x) of < 100 pixels whose steps are ≤ 1 row are invalid (OpenCV's `filterSpeckles`) |
 //! | median | `median.rs` | 3×3 of valid pixels (invalid neighbours count as the centre), wrapping in x |
 //! | output | here | rows → radians, exact triangulation, confidence, validity (polar rows out) |
 //!
@@ -21,8 +23,12 @@
 //! `Δ` the bottom↔top disagreement in rows and `t` the consistency tolerance (`Δ = 0` without the
 //! check). Invalid pixels have confidence 0.
 //!
+//! The local-support and speckle tests only invalidate pixels (confidence 0); they do not enter
+//! the confidence of the pixels they keep.
+//!
 //! # Validity
-//! A pixel is valid when it passes the uniqueness test and the consistency check, lies within the
+//! A pixel is valid when it passes the uniqueness test, the consistency check, the local-support
+//! test ([`SgmParams::min_support_bits`]) and the speckle filter ([`SgmParams::speckle_max_px`]), lies within the
 //! polar limit (`|latitude| ≤ polar_limit_deg`, 70° by default: closer to the poles the parallax of
 //! a 0.26 m rig falls below a row for most of a room), and triangulates to a finite depth.
 
@@ -36,6 +42,8 @@ mod median;
 pub mod params;
 pub mod reference;
 pub mod simd;
+mod speckle;
+mod support;
 mod workspace;
 mod wta;
 
@@ -71,6 +79,8 @@ pub struct SgmTimings {
     /// Phase 2: costs + 4 paths each on the other half, + the stored sums, WTA, top winners.
     pub sweep_finish_ms: f64,
     pub consistency_ms: f64,
+    /// Local-support test and speckle filter.
+    pub filter_ms: f64,
     pub median_ms: f64,
     /// Polar rule, radians, triangulation, confidence.
     pub output_ms: f64,
@@ -237,6 +247,7 @@ impl Sgm {
             let (d_top, d_bottom) = ws.disp[..w * h].split_at_mut(mid * w);
             let (m_top, m_bottom) = ws.margin[..w * h].split_at_mut(mid * w);
             let (r_top, r_bottom) = ws.raw[..w * h].split_at_mut(mid * w);
+            let (s_top, s_bottom) = ws.support[..w * h].split_at_mut(mid * w);
             let top_a = &mut ws.top_a[..w * h];
             let top_b = &mut ws.top_b[..w * h];
             top_a.fill(u32::MAX);
@@ -244,11 +255,11 @@ impl Sgm {
             let fr = &frame;
             pool.join(
                 || {
-                    let mut ph = Phase::Finish { vol: vol_bottom, disp_int: di_bottom, disp: d_bottom, margin: m_bottom, raw: r_bottom, top: top_a };
+                    let mut ph = Phase::Finish { vol: vol_bottom, disp_int: di_bottom, disp: d_bottom, margin: m_bottom, raw: r_bottom, support: s_bottom, top: top_a };
                     sweep(isa, fr, sa, mid..h, true, &mut ph)
                 },
                 || {
-                    let mut ph = Phase::Finish { vol: vol_top, disp_int: di_top, disp: d_top, margin: m_top, raw: r_top, top: top_b };
+                    let mut ph = Phase::Finish { vol: vol_top, disp_int: di_top, disp: d_top, margin: m_top, raw: r_top, support: s_top, top: top_b };
                     sweep(isa, fr, sb, 0..mid, false, &mut ph)
                 },
             );
@@ -274,6 +285,13 @@ impl Sgm {
             ws.disp[y * w..(y + 1) * w].fill(f32::NAN);
         }
         timings.consistency_ms = ms(t);
+
+        let t = Instant::now();
+        if let Some(min_bits) = p.min_support_bits {
+            support::apply(pool, &mut ws.disp[..w * h], &ws.support[..w * h], w, h, min_bits);
+        }
+        speckle::filter(&mut ws.disp[..w * h], w, h, p.speckle_max_px, p.speckle_range_rows, &mut ws.speckle);
+        timings.filter_ms = ms(t);
 
         let t = Instant::now();
         let disp: &[f32] = if p.median {

@@ -74,7 +74,24 @@ pub struct SgmParams {
     /// Columns of warm-up that the two horizontal paths run before the seam, since a path around the
     /// 360° circle has no start. `None` = a full lap (W columns). Default `None`.
     pub seam_warmup_px: Option<usize>,
+    /// Local support (see `sgm::support`): a pixel is invalid when, averaged over the
+    /// [`SUPPORT_WINDOW`]² window around it, its own matching cost does not prefer the winner by
+    /// at least this many Hamming bits over the best candidate more than one row away — i.e. the
+    /// winner was carried in by the path penalties (textureless or repetitive surfaces) rather than
+    /// seen by the census. `Some(0.0)`: the window's own costs must not, on average, prefer another
+    /// disparity. `None` disables the test. Default `Some(0.0)`.
+    pub min_support_bits: Option<f32>,
+    /// Speckle filter (OpenCV's `filterSpeckles`, see `sgm::speckle`): 4-connected regions of valid
+    /// pixels (wrapping in longitude) whose neighbours differ by at most
+    /// [`SgmParams::speckle_range_rows`], smaller than this many pixels, are invalid. `0` disables
+    /// the filter. Default 100.
+    pub speckle_max_px: usize,
+    /// Largest disparity step (rows) inside one speckle region. Default 1.
+    pub speckle_range_rows: f32,
 }
+
+/// Side of the square window of the local-support average ([`SgmParams::min_support_bits`]).
+pub const SUPPORT_WINDOW: usize = 7;
 
 impl Default for SgmParams {
     fn default() -> Self {
@@ -91,6 +108,9 @@ impl Default for SgmParams {
             polar_limit_deg: 70.0,
             subpixel: true,
             seam_warmup_px: None,
+            min_support_bits: Some(0.0),
+            speckle_max_px: 100,
+            speckle_range_rows: 1.0,
         }
     }
 }
@@ -140,6 +160,14 @@ impl SgmParams {
         }
         if !(0.0..=90.0).contains(&self.polar_limit_deg) {
             return Err(Error::invalid(format!("polar limit {}° must be within 0..=90", self.polar_limit_deg)));
+        }
+        if let Some(s) = self.min_support_bits
+            && !s.is_finite()
+        {
+            return Err(Error::invalid(format!("minimum support {s} bits must be a finite number")));
+        }
+        if !(self.speckle_range_rows.is_finite() && self.speckle_range_rows >= 0.0) {
+            return Err(Error::invalid(format!("speckle range {} rows must be a non-negative number", self.speckle_range_rows)));
         }
         if let Some(k) = self.seam_warmup_px
             && k > size.width()

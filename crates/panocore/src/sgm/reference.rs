@@ -210,6 +210,23 @@ pub(crate) fn subpixel(s: &[u16], b: usize, enabled: bool) -> f32 {
     b as f32 + (l - r) as f32 / (2 * denom) as f32
 }
 
+/// Local support of every pixel (see `sgm::support`): the smallest raw cost more than one row from
+/// the winner (the largest cost `max_cost` where there is none) minus the raw cost at the winner.
+pub fn support(cost: &[u8], disp_int: &[u16], w: usize, h: usize, d_count: usize, max_cost: u8) -> Vec<i8> {
+    let mut out = vec![0i8; w * h];
+    for y in 0..h {
+        let n = d_count.min(h - y);
+        for x in 0..w {
+            let i = y * w + x;
+            let c = &cost[i * d_count..i * d_count + n];
+            let b = disp_int[i] as usize;
+            let far = (0..n).filter(|d| d.abs_diff(b) > 1).map(|d| c[d]).min().unwrap_or(max_cost).min(max_cost);
+            out[i] = (far as i16 - c[b] as i16) as i8;
+        }
+    }
+    out
+}
+
 /// Winner of the top image from the same volume: top pixel `(x, yt)` with candidate `d` is bottom
 /// pixel `(x, yt − d)`.
 pub fn top_wta(sum: &[u16], w: usize, h: usize, d_count: usize) -> Vec<u16> {

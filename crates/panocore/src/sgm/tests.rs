@@ -160,6 +160,7 @@ fn aggregation_matches_reference() {
 /// polar rows → median → outputs.
 struct RefRun {
     wta: r::Wta,
+    support: Vec<i8>,
     top: Vec<u16>,
     out: SgmOutput,
 }
@@ -181,9 +182,14 @@ fn reference_run(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, baseli
     for y in (0..h).filter(|&y| r::row_is_polar(y, h, params.polar_limit_deg)) {
         wta.disp[y * w..(y + 1) * w].fill(f32::NAN);
     }
+    let sup = r::support(&cost, &wta.disp_int, w, h, d, bits as u8);
+    if let Some(m) = params.min_support_bits {
+        support::apply(&pool(1), &mut wta.disp, &sup, w, h, m);
+    }
+    speckle::filter(&mut wta.disp, w, h, params.speckle_max_px, params.speckle_range_rows, &mut Default::default());
     let disp = if params.median { r::median(&wta.disp, w, h) } else { wta.disp.clone() };
     let out = outputs(Isa::Portable, &pool(1), Equirect::new(w, h).unwrap(), baseline_m, &disp, &wta.margin, &diff, params.consistency_tolerance_px);
-    RefRun { wta: wta_raw, top: topd, out }
+    RefRun { wta: wta_raw, top: topd, support: sup, out }
 }
 
 fn same_f32(a: &[f32], b: &[f32]) -> bool {
@@ -199,6 +205,9 @@ fn pipeline_matches_reference() {
         (17, 5, SgmParams { seam_warmup_px: Some(7), subpixel: false, consistency_tolerance_px: Some(0), ..SgmParams::default() }),
         // Two chunks per pixel, D above H/2 (the backward sweep's top rows reach past the middle).
         (45, 40, SgmParams::default()),
+        // Filters off, and strong enough to remove much.
+        (21, 9, SgmParams { min_support_bits: None, speckle_max_px: 0, ..SgmParams::default() }),
+        (27, 13, SgmParams { min_support_bits: Some(-1.5), speckle_max_px: 12, speckle_range_rows: 0.5, ..SgmParams::default() }),
     ];
     for (i, (h, d, params)) in cases.into_iter().enumerate() {
         let w = 2 * h;
@@ -212,6 +221,7 @@ fn pipeline_matches_reference() {
                 let ws = sgm.workspace();
                 assert_eq!(&ws.disp_int[..w * h], &want.wta.disp_int[..], "{isa:?} case {i}: integer WTA");
                 assert!(same_f32(&ws.margin[..w * h], &want.wta.margin), "{isa:?} case {i}: margin");
+                assert_eq!(&ws.support[..w * h], &want.support[..], "{isa:?} case {i}: support");
                 let topd = consistency::top_disparities(&ws.top_a[..w * h], &ws.top_b[..w * h]);
                 assert_eq!(topd, want.top, "{isa:?} case {i}: top WTA");
                 assert!(same_f32(got.disparity_rad.data(), want.out.disparity_rad.data()), "{isa:?} case {i} disparity");
@@ -396,6 +406,63 @@ fn rotation_equivariance_across_the_seam() {
     assert!(none < 1.0);
 }
 
+/// The window mean of the support test against a direct sum, on random supports and sizes
+/// (including a window wider than the image).
+#[test]
+fn support_window_matches_direct_mean() {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    for (w, h) in [(5, 3), (22, 11), (40, 20)] {
+        let sup: Vec<i8> = (0..w * h).map(|_| rng.random_range(-20..=20)).collect();
+        for min_bits in [-2.0f32, 0.0, 0.25, 3.0] {
+            let mut disp = vec![1.0f32; w * h];
+            support::apply(&pool(2), &mut disp, &sup, w, h, min_bits);
+            let r = (params::SUPPORT_WINDOW / 2) as isize;
+            for y in 0..h as isize {
+                for x in 0..w as isize {
+                    let (mut s, mut n) = (0i32, 0i32);
+                    for yy in (y - r).max(0)..(y + r + 1).min(h as isize) {
+                        let xs: Vec<usize> = if 2 * r + 1 > w as isize { (0..w).collect() } else { (x - r..=x + r).map(|v| v.rem_euclid(w as isize) as usize).collect() };
+                        for xx in xs {
+                            s += sup[yy as usize * w + xx] as i32;
+                            n += 1;
+                        }
+                    }
+                    let keep = s as f32 >= min_bits * n as f32;
+                    assert_eq!(!disp[y as usize * w + x as usize].is_nan(), keep, "{w}×{h} ({x}, {y}) min {min_bits}");
+                }
+            }
+        }
+    }
+}
+
+/// Small islands go, large regions and those joined across the seam stay.
+#[test]
+fn speckle_filter_removes_small_islands() {
+    let (w, h) = (20, 10);
+    let mut disp = vec![5.0f32; w * h];
+    // A 2×2 island 3 rows off, a 4-pixel region cut by the seam at 9 rows, one lone NaN hole.
+    for (x, y) in [(4, 4), (5, 4), (4, 5), (5, 5)] {
+        disp[y * w + x] = 8.0;
+    }
+    for x in [18, 19, 0, 1] {
+        disp[2 * w + x] = 9.0;
+    }
+    disp[7 * w + 10] = f32::NAN;
+    let mut a = disp.clone();
+    speckle::filter(&mut a, w, h, 4, 1.0, &mut Default::default());
+    assert!((0..w * h).all(|i| a[i].to_bits() == disp[i].to_bits() || a[i].is_nan() && disp[i].is_nan()), "regions of 4 stay");
+    let mut b = disp.clone();
+    speckle::filter(&mut b, w, h, 5, 1.0, &mut Default::default());
+    for i in 0..w * h {
+        let island = disp[i] == 8.0 || disp[i] == 9.0;
+        assert_eq!(b[i].is_nan(), island || disp[i].is_nan(), "pixel {i}");
+    }
+    // A smooth ramp (steps ≤ range) is one region.
+    let mut ramp: Vec<f32> = (0..w * h).map(|i| (i / w) as f32 * 0.9).collect();
+    speckle::filter(&mut ramp, w, h, 50, 1.0, &mut Default::default());
+    assert!(ramp.iter().all(|v| !v.is_nan()));
+}
+
 #[test]
 fn bad_inputs_are_errors() {
     let p = pool(1);
@@ -459,11 +526,12 @@ fn timing_1024x512_d64() {
         eprintln!("  CPU time per call (all threads): {cpu_ms:.2} ms");
         let min = |f: fn(&SgmTimings) -> f64| all.iter().map(f).fold(f64::INFINITY, f64::min);
         eprintln!(
-            "  min ms: census {:.2} phase1 {:.2} phase2 {:.2} consistency {:.2} median {:.2} output {:.2} total {:.2}",
+            "  min ms: census {:.2} phase1 {:.2} phase2 {:.2} consistency {:.2} support+speckle {:.2} median {:.2} output {:.2} total {:.2}",
             min(|t| t.census_ms),
             min(|t| t.sweep_store_ms),
             min(|t| t.sweep_finish_ms),
             min(|t| t.consistency_ms),
+            min(|t| t.filter_ms),
             min(|t| t.median_ms),
             min(|t| t.output_ms),
             min(|t| t.total_ms)
@@ -517,3 +585,121 @@ fn output_depth_matches_geometry() {
         }
     }
 }
+
+/// Scores of the standard-preset rooms (seed 7, the accuracy test's stream) with the default
+/// parameters — a survey, not a check. `SGM_ROOMS=0,1,2 SGM_HEIGHT=256 cargo test --release -p
+/// panocore --lib sgm::tests::room_survey -- --ignored --nocapture`; `SGM_SUPPORT=none|<bits>`
+/// and `SGM_SPECKLE=<px>` override those filters, `SGM_DETAIL=1` breaks Abs Rel down by disparity.
+#[test]
+#[ignore]
+fn room_survey() {
+    use crate::synth::{Preset, Scene, render_view};
+    let height: usize = std::env::var("SGM_HEIGHT").ok().and_then(|s| s.parse().ok()).unwrap_or(256);
+    let rooms: Vec<usize> = std::env::var("SGM_ROOMS").ok().map(|s| s.split(',').filter_map(|v| v.parse().ok()).collect()).unwrap_or((0..6).collect());
+    let size = Equirect::with_height(height);
+    let rig = crate::geometry::VerticalRig::new(0.26);
+    let p = pool(2);
+    for index in rooms {
+        let scene = Scene::generate_for_baseline(Preset::Standard, 7, index, rig.baseline_m);
+        let bottom = render_view(&scene, size, [0.0; 3]);
+        let top = render_view(&scene, size, rig.top_centre());
+        let params = SgmParams::default();
+        let min_depth = (0..size.height())
+            .filter(|&y| size.latitude(y as f64).abs() <= params.polar_limit_deg.to_radians())
+            .flat_map(|y| bottom.depth.row(y).iter().copied())
+            .filter(|d| d.is_finite())
+            .fold(f32::INFINITY, f32::min) as f64;
+        let d = SgmParams::disparities_for_min_depth(size, rig.baseline_m, min_depth).min(size.height() - 1);
+        let mut params = SgmParams { num_disparities: d, ..params };
+        if let Ok(v) = std::env::var("SGM_SUPPORT") {
+            params.min_support_bits = v.parse().ok();
+        }
+        if let Some(v) = std::env::var("SGM_SPECKLE").ok().and_then(|v| v.parse().ok()) {
+            params.speckle_max_px = v;
+        }
+        let out = Sgm::new(params.clone()).compute(&p, &luma(&top.color), &luma(&bottom.color), rig.baseline_m).unwrap();
+        let gt = Plane::from_vec(size.width(), size.height(), bottom.depth.data().iter().map(|&v| if v.is_finite() { v } else { f32::NAN }).collect());
+        let (absrel, valid, bad) = score_finite(&out, &gt, rig.baseline_m, params.polar_limit_deg);
+        eprintln!("room {index} {}×{} D={d}: AbsRel {absrel:.4} valid {:.1} % bad {:.2} %", size.width(), size.height(), valid * 100.0, bad * 100.0);
+        if std::env::var("SGM_DETAIL").is_ok_and(|v| v == "1") {
+            detail(&out, &gt, size, rig, params.polar_limit_deg);
+        }
+    }
+}
+
+/// As [`score`], over the pixels with a finite ground truth (as `tests/sgm_accuracy.rs`).
+fn score_finite(out: &SgmOutput, gt: &Plane<f32>, baseline_m: f64, polar_limit_deg: f64) -> (f64, f64, f64) {
+    let (w, h) = (gt.width(), gt.height());
+    let size = Equirect::new(w, h).unwrap();
+    let rig = crate::geometry::VerticalRig::new(baseline_m);
+    let (mut absrel, mut n, mut bad, mut evaluated) = (0.0, 0usize, 0usize, 0usize);
+    for y in 0..h {
+        if r::row_is_polar(y, h, polar_limit_deg) {
+            continue;
+        }
+        let lat = size.latitude(y as f64);
+        for x in 0..w {
+            let g = *gt.get(x, y) as f64;
+            if !(g.is_finite() && g > 0.0) {
+                continue;
+            }
+            evaluated += 1;
+            if !*out.valid.get(x, y) {
+                continue;
+            }
+            absrel += (*out.depth_m.get(x, y) as f64 - g).abs() / g;
+            n += 1;
+            let gd = size.disparity_rows(rig.disparity_from_depth(lat, g));
+            let dd = size.disparity_rows(*out.disparity_rad.get(x, y) as f64);
+            if (gd - dd).abs() > 1.0 {
+                bad += 1;
+            }
+        }
+    }
+    (absrel / n.max(1) as f64, n as f64 / evaluated.max(1) as f64, bad as f64 / n.max(1) as f64)
+}
+
+/// Where a room's Abs Rel comes from (survey detail).
+fn detail(out: &SgmOutput, gt: &Plane<f32>, size: Equirect, rig: crate::geometry::VerticalRig, polar_limit_deg: f64) {
+    let (w, h) = (size.width(), size.height());
+    let (mut n, mut ar_good, mut ar_bad, mut e_good, mut ng) = (0usize, 0.0, 0.0, 0.0, 0usize);
+    let mut ar_by_gd = [0.0f64; 8];
+    let mut n_by_gd = [0usize; 8];
+    let mut big = 0usize;
+    for y in 0..h {
+        if r::row_is_polar(y, h, polar_limit_deg) {
+            continue;
+        }
+        let lat = size.latitude(y as f64);
+        for x in 0..w {
+            let g = *gt.get(x, y) as f64;
+            if !(g.is_finite() && g > 0.0) || !*out.valid.get(x, y) {
+                continue;
+            }
+            n += 1;
+            let a = (*out.depth_m.get(x, y) as f64 - g).abs() / g;
+            let gd = size.disparity_rows(rig.disparity_from_depth(lat, g));
+            let dd = size.disparity_rows(*out.disparity_rad.get(x, y) as f64);
+            let e = (gd - dd).abs();
+            if e > 1.0 { ar_bad += a } else { ar_good += a; e_good += e; ng += 1 }
+            if a > 0.3 { big += 1 }
+            let b = (gd.log2().max(0.0) as usize).min(7);
+            ar_by_gd[b] += a;
+            n_by_gd[b] += 1;
+        }
+    }
+    let nf = n as f64;
+    eprintln!("  AbsRel from good {:.4}, from bad {:.4}; mean |e| good {:.3} rows; pixels AbsRel>0.3: {:.2} %", ar_good / nf, ar_bad / nf, e_good / ng as f64, big as f64 / nf * 100.0);
+    eprintln!("  by true d in [2^k, 2^k+1): share {:?}", n_by_gd.iter().map(|&c| format!("{:.1}", c as f64 / nf * 100.0)).collect::<Vec<_>>());
+    eprintln!("  AbsRel contribution          : {:?}", ar_by_gd.iter().map(|&c| format!("{:.4}", c / nf)).collect::<Vec<_>>());
+    eprintln!("  mean AbsRel in bin           : {:?}", ar_by_gd.iter().zip(&n_by_gd).map(|(&c, &k)| format!("{:.3}", c / k.max(1) as f64)).collect::<Vec<_>>());
+}
+
+
+
+
+
+
+
+
+

@@ -69,6 +69,9 @@ pub(crate) struct Workspace {
     pub margin: Vec<f32>,
     /// The AVX-512 kernel's WTA intermediates (`aggregate::Phase::Finish`).
     pub raw: Vec<[u16; 4]>,
+    /// Local support of each pixel (`sgm::support`).
+    pub support: Vec<i8>,
+    pub speckle: super::speckle::Scratch,
     pub top_a: Vec<u32>,
     pub top_b: Vec<u32>,
     pub diff: Vec<u16>,
@@ -89,7 +92,7 @@ impl Workspace {
     pub fn bytes_needed(w: usize, h: usize, d: usize, dp: usize) -> usize {
         let px = w * h;
         let q = w * (h + dp + 24) * 8;
-        px * dp * 2 + px * (3 * 8 + 2 + 4 + 4 + 8 + 4 + 4 + 2 + 4) + q + 2 * (w * (dp + 64) * 2 * (1 + 12) + w * (d + 64) * 8)
+        px * dp * 2 + px * (3 * 8 + 2 + 4 + 4 + 8 + 1 + 4 + 4 + 2 + 4 + 12) + q + 2 * (w * (dp + 64) * 2 * (1 + 12) + w * (d + 64) * 8)
     }
 
     pub fn ensure(&mut self, w: usize, h: usize, dp: usize) {
@@ -101,6 +104,7 @@ impl Workspace {
         grow(&mut self.disp, px);
         grow(&mut self.margin, px);
         grow(&mut self.raw, px);
+        grow(&mut self.support, px);
         grow(&mut self.top_a, px);
         grow(&mut self.top_b, px);
         grow(&mut self.diff, px);
