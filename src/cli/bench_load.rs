@@ -17,7 +17,7 @@ use image::RgbImage;
 
 use crate::inference::{Device, Engine, EngineConfig};
 use crate::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
-use crate::server::client;
+use crate::server::{client, convert};
 
 #[derive(clap::Args, Debug)]
 pub struct LoadArgs {
@@ -29,9 +29,13 @@ pub struct LoadArgs {
     /// Requests in all (after --warmup).
     #[arg(long, default_value_t = 32)]
     requests: usize,
-    /// Unmeasured requests first.
+    /// Unmeasured requests first (on each side, each round).
     #[arg(long, default_value_t = 2)]
     warmup: usize,
+    /// Rounds of --requests on each side, alternating which side goes first; the medians over
+    /// rounds are printed last.
+    #[arg(long, default_value_t = 1)]
+    rounds: usize,
     /// Pair to send; a synthetic room of --width is rendered when omitted.
     #[arg(long, requires = "bottom")]
     top: Option<PathBuf>,
@@ -59,6 +63,13 @@ pub struct LoadArgs {
     /// Off by default: a robot asks for the fused depth only.
     #[arg(long)]
     all_outputs: bool,
+    /// Largest HTTP/2 frame the client accepts (the server's own limit is `serve
+    /// --http2-max-frame-bytes`); 16384 is HTTP/2's default.
+    #[arg(long, default_value_t = crate::server::HTTP2_MAX_FRAME_BYTES)]
+    http2_max_frame_bytes: u32,
+    /// Threads of the client's async runtime (1: a current-thread runtime).
+    #[arg(long, default_value_t = 1)]
+    client_threads: usize,
     /// TLS to an https:// --server.
     #[command(flatten)]
     tls: client::ClientTls,
@@ -73,6 +84,50 @@ pub struct Summary {
     pub p90_ms: f64,
     pub p99_ms: f64,
     pub errors: usize,
+}
+
+/// Where the time of a run went, beside the caller-side latencies: the pipeline's own wall time
+/// per request (for the service, as the server reports it in `Timings`, decode and encode
+/// included) and this process's CPU time per request (the client's, for the service).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Breakdown {
+    pub compute_mean_ms: f64,
+    pub network_mean_ms: f64,
+    pub sgm_mean_ms: f64,
+    pub cpu_per_request_ms: f64,
+}
+
+impl Breakdown {
+    fn add(&mut self, total_ms: f64, network_ms: f64, sgm_ms: f64) {
+        self.compute_mean_ms += total_ms;
+        self.network_mean_ms += network_ms;
+        self.sgm_mean_ms += sgm_ms;
+    }
+    /// Sums to means over `n` requests, with `cpu_ms` of this process's CPU time in all.
+    fn finish(mut self, n: usize, cpu_ms: f64) -> Self {
+        let n = n.max(1) as f64;
+        self.compute_mean_ms /= n;
+        self.network_mean_ms /= n;
+        self.sgm_mean_ms /= n;
+        self.cpu_per_request_ms = cpu_ms / n;
+        self
+    }
+    fn merge(mut self, other: &Self) -> Self {
+        self.add(other.compute_mean_ms, other.network_mean_ms, other.sgm_mean_ms);
+        self
+    }
+}
+
+/// CPU time of this process so far (user + system, every thread that ever ran, exited ones
+/// included), in milliseconds; from `/proc/self/stat` (clock ticks), 0 where unavailable.
+fn process_cpu_ms() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else { return 0.0 };
+    // Fields after the command name (which may hold spaces) start at state (field 3).
+    let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else { return 0.0 };
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| fields.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    // utime is field 14 and stime field 15, i.e. indices 11 and 12 after the state field; 100 ticks/s.
+    (ticks(11) + ticks(12)) * 10.0
 }
 
 /// Nearest-rank percentiles of `latencies_ms` over a run of `wall_s` seconds.
@@ -96,15 +151,26 @@ pub fn summarise(mut latencies_ms: Vec<f64>, wall_s: f64, errors: usize) -> Summ
     }
 }
 
-fn print(label: &str, concurrency: usize, s: &Summary) {
+fn print_summary(label: &str, concurrency: usize, s: &Summary) {
     println!(
         "{label}: concurrency={concurrency} throughput={:.2}/s mean={:.1}ms p50={:.1}ms p90={:.1}ms p99={:.1}ms errors={}",
         s.throughput_per_s, s.mean_ms, s.p50_ms, s.p90_ms, s.p99_ms, s.errors
     );
 }
 
+fn print(label: &str, concurrency: usize, s: &Summary, b: &Breakdown, compute: &str) {
+    print_summary(label, concurrency, s);
+    println!(
+        "  {label}: {compute} mean={:.1}ms (network {:.1}ms, SGM {:.1}ms, concurrent); this process's CPU per request={:.1}ms",
+        b.compute_mean_ms, b.network_mean_ms, b.sgm_mean_ms, b.cpu_per_request_ms
+    );
+}
+
 pub fn run(args: LoadArgs) -> anyhow::Result<()> {
-    anyhow::ensure!(args.concurrency >= 1 && args.requests >= 1, "--concurrency and --requests must be at least 1");
+    anyhow::ensure!(
+        args.concurrency >= 1 && args.requests >= 1 && args.rounds >= 1,
+        "--concurrency, --requests and --rounds must be at least 1"
+    );
     let (top, bottom, baseline_m) = match (&args.top, &args.bottom) {
         (Some(t), Some(b)) => (
             panocore::io::read_rgb(t, panocore::io::DEFAULT_MAX_PIXELS)?,
@@ -116,8 +182,13 @@ pub fn run(args: LoadArgs) -> anyhow::Result<()> {
     let rig = Rig { baseline_m, min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
     println!("pair {}×{}, mode {:?}, {} requests", bottom.width(), bottom.height(), args.mode, args.requests);
 
-    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
-    let (service, batching) = runtime.block_on(async {
+    // The load generator shares the cores with the server: one thread (no cross-thread wake-ups
+    // between the caller tasks, the channel's buffer task and the connection) unless asked.
+    let runtime = match args.client_threads {
+        0 | 1 => tokio::runtime::Builder::new_current_thread().enable_all().build()?,
+        n => tokio::runtime::Builder::new_multi_thread().worker_threads(n).enable_all().build()?,
+    };
+    let batching = runtime.block_on(async {
         let limits = client::connect_with(&args.server, &args.tls)
             .await?
             .get_model_info(crate::server::proto::GetModelInfoRequest {})
@@ -126,18 +197,75 @@ pub fn run(args: LoadArgs) -> anyhow::Result<()> {
             .into_inner()
             .limits
             .unwrap_or_default();
-        let batching = Batching { max: (limits.batch_max as usize).max(1), wait_ms: u64::from(limits.batch_wait_ms) };
-        anyhow::Ok((remote(&args, &top, &bottom, &rig).await?, batching))
+        anyhow::Ok(Batching { max: (limits.batch_max as usize).max(1), wait_ms: u64::from(limits.batch_wait_ms) })
     })?;
     println!("server batching: batch_max={} batch_wait_ms={}", batching.max, batching.wait_ms);
-    print("service", args.concurrency, &service);
+    let shared = (Arc::new(top.clone()), Arc::new(bottom.clone()));
+    let local = args.in_process_model.as_deref().map(|model| local_pipeline(&args, model, batching)).transpose()?;
 
-    if let Some(model) = &args.in_process_model {
-        let local = in_process(&args, model, batching, &top, &bottom, &rig)?;
-        print("in-process", args.concurrency, &local);
-        println!("{}", overhead_line(&service, &local));
+    // Rounds alternate which side goes first (S I, I S, …), so a host whose speed drifts during
+    // the run weighs on both sides alike.
+    const SERVICE: &str = "server-side compute (Timings.total_ms: decode, pipeline, encode)";
+    const LOCAL: &str = "pipeline (StageTimings.total_ms)";
+    let (mut services, mut locals) = (Vec::new(), Vec::new());
+    for round in 0..args.rounds {
+        if args.rounds > 1 {
+            println!("round {}/{}", round + 1, args.rounds);
+        }
+        let local_first = round % 2 == 1;
+        let mut run_local = || -> anyhow::Result<()> {
+            if let Some(pipeline) = &local {
+                let (summary, breakdown) = in_process(&args, pipeline, batching, &top, &bottom, &rig)?;
+                print("in-process", args.concurrency, &summary, &breakdown, LOCAL);
+                locals.push(summary);
+            }
+            Ok(())
+        };
+        if local_first {
+            run_local()?;
+        }
+        let (summary, breakdown) = runtime.block_on(remote(&args, &shared.0, &shared.1, &rig))?;
+        print("service", args.concurrency, &summary, &breakdown, SERVICE);
+        services.push(summary);
+        if !local_first {
+            run_local()?;
+        }
+        if let (Some(s), Some(l)) = (services.last(), locals.last()) {
+            println!("{}", overhead_line(s, l));
+        }
+    }
+    if args.rounds > 1 {
+        let service = median_summary(&services);
+        println!("median of {} rounds:", args.rounds);
+        print_summary("service", args.concurrency, &service);
+        if !locals.is_empty() {
+            let local = median_summary(&locals);
+            print_summary("in-process", args.concurrency, &local);
+            println!("{}", overhead_line(&service, &local));
+        }
     }
     Ok(())
+}
+
+/// Each figure's median over rounds (errors summed).
+fn median_summary(rounds: &[Summary]) -> Summary {
+    let median = |f: fn(&Summary) -> f64| {
+        let mut v: Vec<f64> = rounds.iter().map(f).collect();
+        v.sort_by(f64::total_cmp);
+        match v.len() {
+            0 => f64::NAN,
+            n if n % 2 == 1 => v[n / 2],
+            n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+        }
+    };
+    Summary {
+        throughput_per_s: median(|s| s.throughput_per_s),
+        mean_ms: median(|s| s.mean_ms),
+        p50_ms: median(|s| s.p50_ms),
+        p90_ms: median(|s| s.p90_ms),
+        p99_ms: median(|s| s.p99_ms),
+        errors: rounds.iter().map(|s| s.errors).sum(),
+    }
 }
 
 /// The server's dynamic batching, mirrored by the in-process run.
@@ -160,52 +288,73 @@ pub fn overhead_line(service: &Summary, local: &Summary) -> String {
     )
 }
 
-async fn remote(args: &LoadArgs, top: &RgbImage, bottom: &RgbImage, rig: &Rig) -> anyhow::Result<Summary> {
-    let client = client::connect_with(&args.server, &args.tls).await?;
-    let mut request = client::request("bench", top, bottom, rig, args.mode);
-    if !args.all_outputs {
-        (request.return_network_depth, request.return_sgm_depth, request.return_confidence) = (false, false, false);
-    }
+async fn remote(args: &LoadArgs, top: &Arc<RgbImage>, bottom: &Arc<RgbImage>, rig: &Rig) -> anyhow::Result<(Summary, Breakdown)> {
+    let client = client::client_on(client::channel_framed(&args.server, &args.tls, args.http2_max_frame_bytes).await?);
+    // What a caller does per frame on each side of the call, so that the comparison with the
+    // in-process pipeline (images in, `Plane<f32>` depth out) is like for like: copy the images
+    // into a request, and turn the answer's depth tensor back into a plane.
+    let all_outputs = args.all_outputs;
+    let build = move |top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode| {
+        let mut request = client::request("bench", top, bottom, rig, mode);
+        if !all_outputs {
+            (request.return_network_depth, request.return_sgm_depth, request.return_confidence) = (false, false, false);
+        }
+        request
+    };
     for _ in 0..args.warmup {
-        client.clone().estimate(request.clone()).await.context("warm-up request")?;
+        client.clone().estimate(build(top, bottom, rig, args.mode)).await.context("warm-up request")?;
     }
     let next = Arc::new(AtomicUsize::new(0));
-    let start = Instant::now();
+    let (start, cpu0) = (Instant::now(), process_cpu_ms());
     let mut tasks = Vec::new();
     for _ in 0..args.concurrency {
-        let (mut client, request, next, total) = (client.clone(), request.clone(), next.clone(), args.requests);
+        let (mut client, next, total) = (client.clone(), next.clone(), args.requests);
+        let (top, bottom, rig, mode) = (top.clone(), bottom.clone(), *rig, args.mode);
         tasks.push(tokio::spawn(async move {
-            let (mut latencies, mut errors) = (Vec::new(), 0usize);
+            let (mut latencies, mut errors, mut server) = (Vec::new(), 0usize, Breakdown::default());
             while next.fetch_add(1, Ordering::Relaxed) < total {
                 let t = Instant::now();
-                match client.estimate(request.clone()).await {
-                    Ok(_) => latencies.push(t.elapsed().as_secs_f64() * 1e3),
+                let answer = match client.estimate(build(&top, &bottom, &rig, mode)).await {
+                    Ok(response) => {
+                        let response = response.into_inner();
+                        let depth = response.depth.as_ref().map(convert::plane_from_tensor);
+                        (depth, response.timings.unwrap_or_default())
+                    }
                     Err(status) => {
                         errors += 1;
                         tracing::warn!(code = ?status.code(), message = status.message(), "request failed");
+                        continue;
+                    }
+                };
+                match answer {
+                    (Some(Ok(depth)), timings) => {
+                        latencies.push(t.elapsed().as_secs_f64() * 1e3);
+                        std::hint::black_box(depth);
+                        server.add(timings.total_ms, timings.network_ms, timings.sgm_ms);
+                    }
+                    (depth, _) => {
+                        errors += 1;
+                        tracing::warn!(depth = ?depth.map(|d| d.map(|_| ())), "response without a readable depth tensor");
                     }
                 }
             }
-            (latencies, errors)
+            (latencies, errors, server)
         }));
     }
-    let (mut all, mut errors) = (Vec::new(), 0);
+    let (mut all, mut errors, mut server) = (Vec::new(), 0, Breakdown::default());
     for task in tasks {
-        let (l, e) = task.await?;
+        let (l, e, s) = task.await?;
         all.extend(l);
         errors += e;
+        server = server.merge(&s);
     }
-    Ok(summarise(all, start.elapsed().as_secs_f64(), errors))
+    let (wall, cpu) = (start.elapsed().as_secs_f64(), process_cpu_ms() - cpu0);
+    let n = all.len();
+    Ok((summarise(all, wall, errors), server.finish(n, cpu)))
 }
 
-fn in_process(
-    args: &LoadArgs,
-    model: &std::path::Path,
-    batching: Batching,
-    top: &RgbImage,
-    bottom: &RgbImage,
-    rig: &Rig,
-) -> anyhow::Result<Summary> {
+/// The in-process side: the server's engine and pipeline settings, loaded and warmed once.
+fn local_pipeline(args: &LoadArgs, model: &std::path::Path, batching: Batching) -> anyhow::Result<Pipeline> {
     let engine = Engine::load(model, &EngineConfig { device: Device::Auto, sessions: args.sessions, intra_threads: args.intra_threads })?;
     engine.warm_up_batch(batching.max)?;
     let pipeline = Pipeline::new(
@@ -217,6 +366,17 @@ fn in_process(
             ..PipelineConfig::default()
         },
     )?;
+    Ok(pipeline)
+}
+
+fn in_process(
+    args: &LoadArgs,
+    pipeline: &Pipeline,
+    batching: Batching,
+    top: &RgbImage,
+    bottom: &RgbImage,
+    rig: &Rig,
+) -> anyhow::Result<(Summary, Breakdown)> {
     for _ in 0..args.warmup {
         pipeline.estimate(top, bottom, rig, args.mode)?;
     }
@@ -225,57 +385,78 @@ fn in_process(
     // batch size); the others wait, as in the server's queue.
     let callers = args.concurrency;
     let slots = Slots::new(args.sessions * batching.max);
-    let start = Instant::now();
-    let results: Vec<(Vec<f64>, usize)> = std::thread::scope(|scope| {
+    let (start, cpu0) = (Instant::now(), process_cpu_ms());
+    let results: Vec<(Vec<f64>, usize, Breakdown)> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..callers)
             .map(|_| {
                 scope.spawn(|| {
-                    let (mut lat, mut errors) = (Vec::new(), 0);
+                    let (mut lat, mut errors, mut compute) = (Vec::new(), 0, Breakdown::default());
                     while next.fetch_add(1, Ordering::Relaxed) < args.requests {
                         let t = Instant::now();
                         let _slot = slots.acquire();
                         match pipeline.estimate(top, bottom, rig, args.mode) {
-                            Ok(_) => lat.push(t.elapsed().as_secs_f64() * 1e3),
+                            Ok(est) => {
+                                lat.push(t.elapsed().as_secs_f64() * 1e3);
+                                let t = est.timings;
+                                compute.add(t.total_ms, t.network_ms, t.sgm_ms);
+                            }
                             Err(_) => errors += 1,
                         }
                     }
-                    (lat, errors)
+                    (lat, errors, compute)
                 })
             })
             .collect();
         handles.into_iter().map(|h| h.join().expect("in-process caller panicked")).collect()
     });
-    let wall = start.elapsed().as_secs_f64();
+    let (wall, cpu) = (start.elapsed().as_secs_f64(), process_cpu_ms() - cpu0);
     let errors = results.iter().map(|r| r.1).sum();
-    Ok(summarise(results.into_iter().flat_map(|r| r.0).collect(), wall, errors))
+    let compute = results.iter().fold(Breakdown::default(), |acc, r| acc.merge(&r.2));
+    let latencies: Vec<f64> = results.into_iter().flat_map(|r| r.0).collect();
+    let n = latencies.len();
+    Ok((summarise(latencies, wall, errors), compute.finish(n, cpu)))
 }
 
-/// A counting semaphore for the in-process callers (std has none).
+/// A first-come-first-served counting semaphore for the in-process callers (std has none). FIFO
+/// like the server's tokio semaphore: with a plain mutex and condvar the caller that just released
+/// a slot usually takes it straight back, and the others starve into a tail the service never has.
 struct Slots {
-    free: std::sync::Mutex<usize>,
-    returned: std::sync::Condvar,
+    state: std::sync::Mutex<Tickets>,
+    changed: std::sync::Condvar,
+}
+
+struct Tickets {
+    free: usize,
+    next: u64,
+    serving: u64,
 }
 
 struct Slot<'a>(&'a Slots);
 
 impl Slots {
     fn new(n: usize) -> Self {
-        Self { free: std::sync::Mutex::new(n.max(1)), returned: std::sync::Condvar::new() }
+        Self { state: std::sync::Mutex::new(Tickets { free: n.max(1), next: 0, serving: 0 }), changed: std::sync::Condvar::new() }
     }
     fn acquire(&self) -> Slot<'_> {
-        let mut free = self.free.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-        while *free == 0 {
-            free = self.returned.wait(free).unwrap_or_else(std::sync::PoisonError::into_inner);
+        let mut state = self.state.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        let ticket = state.next;
+        state.next += 1;
+        while state.serving != ticket || state.free == 0 {
+            state = self.changed.wait(state).unwrap_or_else(std::sync::PoisonError::into_inner);
         }
-        *free -= 1;
+        state.free -= 1;
+        state.serving += 1;
+        drop(state);
+        // The next ticket may find a free slot too.
+        self.changed.notify_all();
         Slot(self)
     }
 }
 
 impl Drop for Slot<'_> {
     fn drop(&mut self) {
-        *self.0.free.lock().unwrap_or_else(std::sync::PoisonError::into_inner) += 1;
-        self.0.returned.notify_one();
+        self.0.state.lock().unwrap_or_else(std::sync::PoisonError::into_inner).free += 1;
+        self.0.changed.notify_all();
     }
 }
 
@@ -288,6 +469,28 @@ mod tests {
         let s = summarise((1..=100).map(f64::from).collect(), 2.0, 0);
         assert_eq!((s.p50_ms, s.p90_ms, s.p99_ms), (50.0, 90.0, 99.0));
         assert_eq!(s.throughput_per_s, 50.0);
+    }
+
+    #[test]
+    fn slots_are_served_in_arrival_order() {
+        let slots = Slots::new(1);
+        let order = std::sync::Mutex::new(Vec::new());
+        std::thread::scope(|scope| {
+            let first = slots.acquire();
+            for i in 0..4 {
+                // Take tickets in order 0..4 while the only slot is held.
+                let (slots, order) = (&slots, &order);
+                scope.spawn(move || {
+                    let _slot = slots.acquire();
+                    order.lock().unwrap().push(i);
+                });
+                while slots.state.lock().unwrap().next < i + 2 {
+                    std::thread::yield_now();
+                }
+            }
+            drop(first);
+        });
+        assert_eq!(*order.lock().unwrap(), vec![0, 1, 2, 3]);
     }
 
     #[test]

@@ -86,10 +86,12 @@ pub async fn connect(url: &str) -> anyhow::Result<DepthEstimationClient<Channel>
 /// # Errors
 /// As [`connect`], and bad TLS options or a failed handshake (untrusted or missing certificate).
 pub async fn connect_with(url: &str, tls: &ClientTls) -> anyhow::Result<DepthEstimationClient<Channel>> {
-    let channel = channel_with(url, tls).await?;
-    Ok(DepthEstimationClient::new(channel)
-        .max_decoding_message_size(MAX_RESPONSE_BYTES)
-        .max_encoding_message_size(MAX_RESPONSE_BYTES))
+    Ok(client_on(channel_with(url, tls).await?))
+}
+
+/// The depth client on `channel`, with the response size limit every caller here uses.
+pub fn client_on(channel: Channel) -> DepthEstimationClient<Channel> {
+    DepthEstimationClient::new(channel).max_decoding_message_size(MAX_RESPONSE_BYTES).max_encoding_message_size(MAX_RESPONSE_BYTES)
 }
 
 /// An HTTP/2 channel to `url`.
@@ -105,12 +107,22 @@ pub async fn channel(url: &str) -> anyhow::Result<Channel> {
 /// # Errors
 /// As [`connect_with`].
 pub async fn channel_with(url: &str, tls: &ClientTls) -> anyhow::Result<Channel> {
+    channel_framed(url, tls, super::HTTP2_MAX_FRAME_BYTES).await
+}
+
+/// As [`channel_with`], accepting HTTP/2 frames of up to `max_frame_bytes` (16384 … 16777215)
+/// from the server (`bench load --http2-max-frame-bytes` compares settings).
+///
+/// # Errors
+/// As [`connect_with`].
+pub async fn channel_framed(url: &str, tls: &ClientTls, max_frame_bytes: u32) -> anyhow::Result<Channel> {
     let mut endpoint = Endpoint::from_shared(url.to_owned())
         .with_context(|| format!("`{url}` is not a server URL (use http://HOST:PORT or https://HOST:PORT)"))?
         .connect_timeout(Duration::from_secs(5))
         .tcp_nodelay(true)
         .initial_stream_window_size(super::HTTP2_STREAM_WINDOW)
-        .initial_connection_window_size(super::HTTP2_CONNECTION_WINDOW);
+        .initial_connection_window_size(super::HTTP2_CONNECTION_WINDOW)
+        .max_frame_size(max_frame_bytes);
     if let Some(config) = tls.config(url)? {
         endpoint = endpoint.tls_config(config).context("configuring TLS")?;
     }

@@ -54,6 +54,11 @@ pub struct ServeArgs {
     /// Dynamic batching: longest wait for a batch to fill, milliseconds.
     #[arg(long, env = "PANODEPTH_BATCH_WAIT_MS", default_value_t = 2)]
     pub batch_wait_ms: u64,
+    /// Largest HTTP/2 frame this server accepts, in bytes (16384 … 16777215). HTTP/2's default of
+    /// 16 KiB cuts a request of two raw 512×256 panoramas (0.8 MB) into ~50 DATA frames, each
+    /// read and handled on its own; with 1 MiB it arrives in one.
+    #[arg(long, env = "PANODEPTH_HTTP2_MAX_FRAME_BYTES", default_value_t = super::HTTP2_MAX_FRAME_BYTES)]
+    pub http2_max_frame_bytes: u32,
     /// On SIGTERM/SIGINT, longest wait for in-flight calls to finish, seconds.
     #[arg(long, env = "PANODEPTH_DRAIN_TIMEOUT_S", default_value_t = 30.0)]
     pub drain_timeout_s: f64,
@@ -76,6 +81,9 @@ pub struct ServeArgs {
 
 /// Largest `--batch-max` accepted.
 pub const MAX_BATCH: usize = 64;
+/// HTTP/2's bounds on SETTINGS_MAX_FRAME_SIZE (RFC 9113 §6.5.2).
+pub const HTTP2_MIN_FRAME_BYTES: u32 = 1 << 14;
+pub const HTTP2_MAX_FRAME_LIMIT: u32 = (1 << 24) - 1;
 /// Largest `--batch-wait-ms` accepted.
 pub const MAX_BATCH_WAIT_MS: u64 = 1000;
 
@@ -103,6 +111,12 @@ impl ServeArgs {
             if value == 0 {
                 bail!("{flag} must be at least 1");
             }
+        }
+        if !(HTTP2_MIN_FRAME_BYTES..=HTTP2_MAX_FRAME_LIMIT).contains(&self.http2_max_frame_bytes) {
+            bail!(
+                "--http2-max-frame-bytes {} is outside HTTP/2's range {HTTP2_MIN_FRAME_BYTES} … {HTTP2_MAX_FRAME_LIMIT}",
+                self.http2_max_frame_bytes
+            );
         }
         if !(self.drain_timeout_s.is_finite() && self.drain_timeout_s >= 0.0) {
             bail!("--drain-timeout-s {} must be a non-negative number of seconds", self.drain_timeout_s);

@@ -38,6 +38,8 @@ use tonic_health::ServingStatus;
 /// HTTP/2 flow-control windows of the server and of the project's client (see `run`).
 pub const HTTP2_STREAM_WINDOW: u32 = 8 << 20;
 pub const HTTP2_CONNECTION_WINDOW: u32 = 32 << 20;
+/// Largest HTTP/2 frame the server and the project's client accept (HTTP/2's default: 16 KiB).
+pub const HTTP2_MAX_FRAME_BYTES: u32 = 1 << 20;
 
 pub use config::ServeArgs;
 pub use error::ServiceError;
@@ -95,10 +97,13 @@ pub async fn run(listener: TcpListener, args: ServeArgs, shutdown: impl Future<O
     // A request carries two raw panoramas (~0.8 MB at 512×256) and the answer up to four float
     // maps: HTTP/2's default 64 KiB flow-control window would stall each one for round trips of
     // window updates. The windows are credit, not buffers, and messages stay bounded by
-    // --max-message-bytes.
+    // --max-message-bytes. Frames of up to --http2-max-frame-bytes (1 MiB) let such a message
+    // travel as one or a few DATA frames instead of ~50 of 16 KiB, each costing a read, a
+    // dispatch and a copy on its own.
     let mut builder = Server::builder()
         .initial_stream_window_size(HTTP2_STREAM_WINDOW)
-        .initial_connection_window_size(HTTP2_CONNECTION_WINDOW);
+        .initial_connection_window_size(HTTP2_CONNECTION_WINDOW)
+        .max_frame_size(args.http2_max_frame_bytes);
     if let Some(tls) = tls_config(&args)? {
         builder = builder.tls_config(tls).context("configuring TLS")?;
     }
