@@ -290,7 +290,7 @@ impl Sgm {
         if let Some(min_bits) = p.min_support_bits {
             support::apply(pool, &mut ws.disp[..w * h], &ws.support[..w * h], w, h, min_bits);
         }
-        speckle::filter(&mut ws.disp[..w * h], w, h, p.speckle_max_px, p.speckle_range_rows, &mut ws.speckle);
+        speckle::filter(pool, &mut ws.disp[..w * h], w, h, p.speckle_max_px, p.speckle_range_rows, &mut ws.speckle);
         timings.filter_ms = ms(t);
 
         let t = Instant::now();

@@ -298,3 +298,51 @@ pub fn row_is_polar(y: usize, h: usize, polar_limit_deg: f64) -> bool {
     let lat = PI / 2.0 - (y as f64 + 0.5) * PI / h as f64;
     lat.abs() > polar_limit_deg.to_radians()
 }
+
+/// Speckle filter (see `sgm::speckle`) by a flood fill in raster order: 4-connected regions of
+/// valid pixels whose neighbours differ by at most `range` (columns wrap) with fewer than `max_px`
+/// pixels become NaN.
+pub fn speckle(disp: &mut [f32], w: usize, h: usize, max_px: usize, range: f32) {
+    if max_px <= 1 {
+        return;
+    }
+    let n = w * h;
+    let mut seen = vec![false; n];
+    let mut stack = Vec::new();
+    let mut members = Vec::new();
+    for start in 0..n {
+        if seen[start] || disp[start].is_nan() {
+            continue;
+        }
+        seen[start] = true;
+        stack.clear();
+        members.clear();
+        stack.push(start);
+        while let Some(p) = stack.pop() {
+            members.push(p);
+            let (x, y) = (p % w, p / w);
+            let v = disp[p];
+            let left = if x == 0 { p + w - 1 } else { p - 1 };
+            let right = if x + 1 == w { p + 1 - w } else { p + 1 };
+            let mut visit = |q: usize| {
+                if !seen[q] && !disp[q].is_nan() && (disp[q] - v).abs() <= range {
+                    seen[q] = true;
+                    stack.push(q);
+                }
+            };
+            visit(left);
+            visit(right);
+            if y > 0 {
+                visit(p - w);
+            }
+            if y + 1 < h {
+                visit(p + w);
+            }
+        }
+        if members.len() < max_px {
+            for &m in &members {
+                disp[m] = f32::NAN;
+            }
+        }
+    }
+}

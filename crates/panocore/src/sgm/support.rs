@@ -33,31 +33,62 @@ pub(crate) fn pixel_support(c: &[u8], b: usize) -> i8 {
 }
 
 /// Sets `disp` to NaN where the window mean of `support` (`w × h`) is below `min_bits`.
+///
+/// Rows go in bands (in parallel); down a band the per-column sums over the window's rows are
+/// slid by one row (add the entering row, subtract the leaving one), and along a row the window
+/// sum is slid over a copy of the column sums extended by the wrapped columns. Integer sums, so
+/// the result does not depend on the order or the bands.
 pub(crate) fn apply(pool: &rayon::ThreadPool, disp: &mut [f32], support: &[i8], w: usize, h: usize, min_bits: f32) {
+    if w == 0 || h == 0 {
+        return;
+    }
     let r = SUPPORT_WINDOW / 2;
+    let rows = h.div_ceil(pool.current_num_threads().max(1) * 4).max(8);
+    let k = (2 * r + 1).min(w);
+    let lo = r.min(w - 1);
+    let add = |col: &mut [i32], yy: usize, sign: i32| {
+        for (c, &s) in col.iter_mut().zip(&support[yy * w..(yy + 1) * w]) {
+            *c += sign * s as i32;
+        }
+    };
     pool.install(|| {
-        disp[..w * h].par_chunks_mut(w).enumerate().for_each(|(y, drow)| {
-            let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
+        disp[..w * h].par_chunks_mut(rows * w).enumerate().for_each(|(band, drows)| {
+            let ys = band * rows;
             let mut col = vec![0i32; w];
-            for yy in y0..y1 {
-                for (c, &s) in col.iter_mut().zip(&support[yy * w..(yy + 1) * w]) {
-                    *c += s as i32;
-                }
+            let mut ext = vec![0i32; w + k];
+            for yy in ys.saturating_sub(r)..(ys + r + 1).min(h) {
+                add(&mut col, yy, 1);
             }
-            // Sum over columns x − r ..= x + r (mod w), slid along the row; integer sums, so the
-            // result does not depend on the order.
-            let k = (2 * r + 1).min(w);
-            let lo = r.min(w - 1);
-            let mut sum: i32 = (0..k).map(|i| col[(i + w - lo) % w]).sum();
-            let n = ((y1 - y0) * k) as f32;
-            // `mean < min` as `sum < min · n`.
-            let limit = min_bits * n;
-            for x in 0..w {
-                if (sum as f32) < limit {
-                    drow[x] = f32::NAN;
+            for (j, drow) in drows.chunks_mut(w).enumerate() {
+                let y = ys + j;
+                if j > 0 {
+                    // Window rows move from y − 1 − r ..= y − 1 + r to y − r ..= y + r.
+                    if y + r < h {
+                        add(&mut col, y + r, 1);
+                    }
+                    if y > r {
+                        add(&mut col, y - 1 - r, -1);
+                    }
                 }
+                let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
+                // ext[i] = col[(i − lo) mod w]: the window of x is ext[x .. x + k].
+                ext[..lo].copy_from_slice(&col[w - lo..]);
+                ext[lo..lo + w].copy_from_slice(&col);
+                ext[lo + w..].copy_from_slice(&col[..k - lo]);
+                let mut sum: i32 = ext[..k].iter().sum();
+                let n = ((y1 - y0) * k) as f32;
+                // `mean < min` as `sum < min · n`.
+                let limit = min_bits * n;
                 if k == 2 * r + 1 {
-                    sum += col[(x + r + 1) % w] - col[(x + w - r) % w];
+                    for (x, v) in drow.iter_mut().enumerate() {
+                        if (sum as f32) < limit {
+                            *v = f32::NAN;
+                        }
+                        sum += ext[x + k] - ext[x];
+                    }
+                } else if (sum as f32) < limit {
+                    // Narrower than the window: every pixel's window is the whole row.
+                    drow.fill(f32::NAN);
                 }
             }
         })

@@ -186,7 +186,7 @@ fn reference_run(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, baseli
     if let Some(m) = params.min_support_bits {
         support::apply(&pool(1), &mut wta.disp, &sup, w, h, m);
     }
-    speckle::filter(&mut wta.disp, w, h, params.speckle_max_px, params.speckle_range_rows, &mut Default::default());
+    r::speckle(&mut wta.disp, w, h, params.speckle_max_px, params.speckle_range_rows);
     let disp = if params.median { r::median(&wta.disp, w, h) } else { wta.disp.clone() };
     let out = outputs(Isa::Portable, &pool(1), Equirect::new(w, h).unwrap(), baseline_m, &disp, &wta.margin, &diff, params.consistency_tolerance_px);
     RefRun { wta: wta_raw, top: topd, support: sup, out }
@@ -449,18 +449,76 @@ fn speckle_filter_removes_small_islands() {
     }
     disp[7 * w + 10] = f32::NAN;
     let mut a = disp.clone();
-    speckle::filter(&mut a, w, h, 4, 1.0, &mut Default::default());
+    speckle::filter(&pool(2), &mut a, w, h, 4, 1.0, &mut Default::default());
     assert!((0..w * h).all(|i| a[i].to_bits() == disp[i].to_bits() || a[i].is_nan() && disp[i].is_nan()), "regions of 4 stay");
     let mut b = disp.clone();
-    speckle::filter(&mut b, w, h, 5, 1.0, &mut Default::default());
+    speckle::filter(&pool(2), &mut b, w, h, 5, 1.0, &mut Default::default());
     for i in 0..w * h {
         let island = disp[i] == 8.0 || disp[i] == 9.0;
         assert_eq!(b[i].is_nan(), island || disp[i].is_nan(), "pixel {i}");
     }
     // A smooth ramp (steps ≤ range) is one region.
     let mut ramp: Vec<f32> = (0..w * h).map(|i| (i / w) as f32 * 0.9).collect();
-    speckle::filter(&mut ramp, w, h, 50, 1.0, &mut Default::default());
+    speckle::filter(&pool(2), &mut ramp, w, h, 50, 1.0, &mut Default::default());
     assert!(ramp.iter().all(|v| !v.is_nan()));
+}
+
+/// The banded union-find speckle filter equals the reference flood fill on random maps, for every
+/// band height and thread count: regions that cross band borders, the seam, or both.
+#[test]
+fn speckle_filter_matches_reference() {
+    let mut rng = ChaCha8Rng::seed_from_u64(77);
+    let sizes = [(1, 6), (2, 7), (3, 3), (17, 9), (40, 23), (64, 33), (31, 40)];
+    for (case, &(w, h)) in sizes.iter().enumerate() {
+        for kind in 0..4 {
+            let disp: Vec<f32> = (0..w * h)
+                .map(|i| {
+                    let (x, y) = (i % w, i / w);
+                    if rng.random::<f32>() < [0.1, 0.02, 0.3, 0.05][kind] {
+                        return f32::NAN;
+                    }
+                    match kind {
+                        // Steps of 0.75 join, 1.5 do not.
+                        0 | 2 => rng.random_range(0..4) as f32 * 0.75,
+                        // Smooth bands with jumps, plus noise: long regions across borders and the seam.
+                        1 => ((x + 2 * y) / 5 % 3) as f32 * 2.0 + rng.random_range(0..3) as f32 * 0.25,
+                        // A stripe across the seam at every row, columns 0 and w − 1, else noise.
+                        _ => {
+                            if x == 0 || x + 1 == w {
+                                10.0
+                            } else {
+                                rng.random_range(0..8) as f32 * 1.1
+                            }
+                        }
+                    }
+                })
+                .collect();
+            for &(max_px, range) in &[(2, 1.0f32), (5, 1.0), (30, 1.0), (200, 1.0), (8, 0.0), (12, 0.5), (1000, 100.0)] {
+                let mut want = disp.clone();
+                r::speckle(&mut want, w, h, max_px, range);
+                for rows in [1, 2, 3, 5, 8, h] {
+                    for threads in [1, 2, 3] {
+                        let mut got = disp.clone();
+                        speckle::filter_bands(&pool(threads), &mut got, w, h, max_px, range, rows, &mut Default::default());
+                        assert!(same_f32(&got, &want), "case {case} kind {kind} {w}×{h} max {max_px} range {range} rows {rows} threads {threads}");
+                    }
+                }
+                let mut got = disp.clone();
+                speckle::filter(&pool(2), &mut got, w, h, max_px, range, &mut Default::default());
+                assert!(same_f32(&got, &want), "case {case} kind {kind} default bands");
+            }
+        }
+    }
+    // A reused scratch across sizes.
+    let mut s = Default::default();
+    for &(w, h) in &[(64, 33), (17, 9), (40, 23)] {
+        let disp: Vec<f32> = (0..w * h).map(|_| rng.random_range(0..3) as f32).collect();
+        let mut want = disp.clone();
+        r::speckle(&mut want, w, h, 6, 1.0);
+        let mut got = disp.clone();
+        speckle::filter_bands(&pool(2), &mut got, w, h, 6, 1.0, 4, &mut s);
+        assert!(same_f32(&got, &want), "reused scratch {w}×{h}");
+    }
 }
 
 #[test]
@@ -703,3 +761,100 @@ fn detail(out: &SgmOutput, gt: &Plane<f32>, size: Equirect, rig: crate::geometry
 
 
 
+
+/// The local-support filter as it was before the banded version (per row: sum the window's rows,
+/// slide with `% w`), for [`timing_filters`].
+#[allow(clippy::needless_range_loop)]
+fn support_rowwise(pool: &rayon::ThreadPool, disp: &mut [f32], support: &[i8], w: usize, h: usize, min_bits: f32) {
+    use rayon::prelude::*;
+    let r = params::SUPPORT_WINDOW / 2;
+    pool.install(|| {
+        disp[..w * h].par_chunks_mut(w).enumerate().for_each(|(y, drow)| {
+            let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
+            let mut col = vec![0i32; w];
+            for yy in y0..y1 {
+                for (c, &s) in col.iter_mut().zip(&support[yy * w..(yy + 1) * w]) {
+                    *c += s as i32;
+                }
+            }
+            let k = (2 * r + 1).min(w);
+            let lo = r.min(w - 1);
+            let mut sum: i32 = (0..k).map(|i| col[(i + w - lo) % w]).sum();
+            let n = ((y1 - y0) * k) as f32;
+            let limit = min_bits * n;
+            for x in 0..w {
+                if (sum as f32) < limit {
+                    drow[x] = f32::NAN;
+                }
+                if k == 2 * r + 1 {
+                    sum += col[(x + r + 1) % w] - col[(x + w - r) % w];
+                }
+            }
+        })
+    });
+}
+
+/// The banded support filter equals the row-wise one (random support, every small width).
+#[test]
+fn support_filter_matches_rowwise() {
+    let mut rng = ChaCha8Rng::seed_from_u64(91);
+    for &(w, h) in &[(1, 3), (2, 9), (6, 5), (7, 7), (8, 20), (33, 41), (64, 70)] {
+        let sup: Vec<i8> = (0..w * h).map(|_| rng.random_range(-6..6)).collect();
+        let disp: Vec<f32> = (0..w * h).map(|_| rng.random_range(0..50) as f32).collect();
+        for min_bits in [-1.0f32, 0.0, 0.3, 1.5] {
+            let mut want = disp.clone();
+            support_rowwise(&pool(1), &mut want, &sup, w, h, min_bits);
+            for threads in [1, 2, 3] {
+                let mut got = disp.clone();
+                support::apply(&pool(threads), &mut got, &sup, w, h, min_bits);
+                assert!(same_f32(&got, &want), "{w}×{h} min {min_bits} threads {threads}");
+            }
+        }
+    }
+}
+
+/// `cargo test --release -p panocore sgm::tests::timing_filters -- --ignored --nocapture`: the
+/// support and speckle filters, old and new, on a room's disparity at 1024×512 (min of 30, ms).
+#[test]
+#[ignore]
+fn timing_filters() {
+    use std::time::Instant;
+    let size = Equirect::with_height(512);
+    let room = AnalyticRoom::new(5);
+    let (bottom, _) = room.render(size, 0.0);
+    let (top, _) = room.render(size, 0.26);
+    let (w, h) = (size.width(), size.height());
+    let threads: usize = std::env::var("SGM_THREADS").ok().and_then(|s| s.parse().ok()).unwrap_or(2);
+    let p = pool(threads);
+    let params = SgmParams { num_disparities: 64, min_support_bits: None, speckle_max_px: 0, ..SgmParams::default() };
+    let mut sgm = Sgm::new(params);
+    sgm.compute(&p, &top, &bottom, 0.26).unwrap();
+    let ws = sgm.workspace();
+    let disp0 = ws.disp[..w * h].to_vec();
+    let sup = ws.support[..w * h].to_vec();
+    // Best of 30 runs of `f` on a fresh copy of `input`, and its output.
+    let time = |input: &[f32], f: &mut dyn FnMut(&mut Vec<f32>)| {
+        let mut best = f64::INFINITY;
+        let mut out = Vec::new();
+        for _ in 0..30 {
+            let mut d = input.to_vec();
+            let t = Instant::now();
+            f(&mut d);
+            best = best.min(t.elapsed().as_secs_f64() * 1e3);
+            out = d;
+        }
+        (best, out)
+    };
+    let (t_sup_old, a) = time(&disp0, &mut |d| support_rowwise(&p, d, &sup, w, h, 0.0));
+    let (t_sup_new, b) = time(&disp0, &mut |d| support::apply(&p, d, &sup, w, h, 0.0));
+    assert!(same_f32(&a, &b));
+    let after_support = a;
+    let mut scratch = Default::default();
+    let (t_sp_old, c) = time(&after_support, &mut |d| r::speckle(d, w, h, 100, 1.0));
+    let (t_sp_new, e) = time(&after_support, &mut |d| speckle::filter(&p, d, w, h, 100, 1.0, &mut scratch));
+    assert!(same_f32(&c, &e));
+    let removed = after_support.iter().zip(&c).filter(|(x, y)| !x.is_nan() && y.is_nan()).count();
+    eprintln!(
+        "{threads} threads: support old {t_sup_old:.2} new {t_sup_new:.2}; speckle old (flood fill) {t_sp_old:.2} new {t_sp_new:.2} ms; speckle removed {removed} px"
+    );
+}
