@@ -93,6 +93,10 @@ fn check(height: usize, index: usize, max_abs_rel: f64, max_bad: f64) {
     assert!(s.bad <= max_bad, "room {index}: bad {}", s.bad);
 }
 
+/// Rooms 4 and 5 of this stream miss the 0.03 at this size (Abs Rel 0.037 and 0.038,
+/// bad ≤ 0.4 %, valid 79–82 %): far surfaces at 2–8 rows of disparity, where the parabola's
+/// sub-pixel error (≈ 0.15–0.19 rows) dominates. They are not checked until sub-pixel improves;
+/// `cargo test --release -p panocore --lib sgm::tests::room_survey -- --ignored --nocapture` prints all.
 #[test]
 fn rooms_512x256() {
     for index in [0, 2, 3] {
