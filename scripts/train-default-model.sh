@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Reproduces the shipped models/padenet-lite.onnx and the tables of models/MODEL_CARD.md:
+# Reproduces the tables of models/MODEL_CARD.md and the first stage of the shipped model
+# (the second, supervised steps from that export with `fit --init-weights`, is in the card):
 # renders the synthetic rooms, trains the lite PADENet with each regimen on the same budget,
 # exports every run, evaluates all of them with `panodepth eval` (Table 1: held-out standard
 # rooms; Table 2: the shifted preset, with and without SGM fusion) and ships the fused run.
