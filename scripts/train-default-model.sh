@@ -3,7 +3,8 @@
 # (the second, supervised steps from that export with `fit --init-weights`, is in the card):
 # renders the synthetic rooms, trains the lite PADENet with each regimen on the same budget,
 # exports every run, evaluates all of them with `panodepth eval` (Table 1: held-out standard
-# rooms; Table 2: the shifted preset, with and without SGM fusion) and ships the fused run.
+# rooms; Table 2: the shifted preset, with and without SGM fusion) and, with SHIP=1, copies the
+# fused run to models/ (off by default: the shipped model has trained longer than this).
 #
 # Not part of CI: at the defaults (4 epochs × 120 batches of 2 = 480 steps per regimen) it takes
 # about 1.5 hours of 2 free cores. Knobs: EPOCHS, BATCHES (per epoch), LR, WORK (scratch folder),
@@ -51,7 +52,7 @@ for r in $REGIMENS; do
 done
 
 cd - > /dev/null
-if [ -f "$WORK/runs/fused/padenet-lite.onnx" ]; then
+if [ "${SHIP:-0}" = 1 ] && [ -f "$WORK/runs/fused/padenet-lite.onnx" ]; then
   cp "$WORK/runs/fused/padenet-lite.onnx" models/padenet-lite.onnx
   echo "models/padenet-lite.onnx updated"
 fi
