@@ -13,9 +13,10 @@ struct Score {
     bad: f64,
 }
 
-fn score(out: &SgmOutput, gt: &Plane<f32>, rig: VerticalRig, polar_limit_deg: f64) -> Score {
+/// Calls `f(x, y, latitude, true depth, valid)` for every scored pixel: within the polar limit,
+/// with a finite positive ground truth.
+fn for_each_scored(out: &SgmOutput, gt: &Plane<f32>, polar_limit_deg: f64, mut f: impl FnMut(usize, usize, f64, f64, bool)) {
     let size = Equirect::new(gt.width(), gt.height()).unwrap();
-    let (mut abs_rel, mut n, mut bad, mut evaluated) = (0.0, 0usize, 0usize, 0usize);
     for y in 0..size.height() {
         let lat = size.latitude(y as f64);
         if lat.abs() > polar_limit_deg.to_radians() {
@@ -23,21 +24,28 @@ fn score(out: &SgmOutput, gt: &Plane<f32>, rig: VerticalRig, polar_limit_deg: f6
         }
         for x in 0..size.width() {
             let g = *gt.get(x, y) as f64;
-            if !(g.is_finite() && g > 0.0) {
-                continue;
-            }
-            evaluated += 1;
-            if !*out.valid.get(x, y) {
-                continue;
-            }
-            n += 1;
-            abs_rel += (*out.depth_m.get(x, y) as f64 - g).abs() / g;
-            let gd = size.disparity_rows(rig.disparity_from_depth(lat, g));
-            if (size.disparity_rows(*out.disparity_rad.get(x, y) as f64) - gd).abs() > 1.0 {
-                bad += 1;
+            if g.is_finite() && g > 0.0 {
+                f(x, y, lat, g, *out.valid.get(x, y));
             }
         }
     }
+}
+
+fn score(out: &SgmOutput, gt: &Plane<f32>, rig: VerticalRig, polar_limit_deg: f64) -> Score {
+    let size = Equirect::new(gt.width(), gt.height()).unwrap();
+    let (mut abs_rel, mut n, mut bad, mut evaluated) = (0.0, 0usize, 0usize, 0usize);
+    for_each_scored(out, gt, polar_limit_deg, |x, y, lat, g, valid| {
+        evaluated += 1;
+        if !valid {
+            return;
+        }
+        n += 1;
+        abs_rel += (*out.depth_m.get(x, y) as f64 - g).abs() / g;
+        let gd = size.disparity_rows(rig.disparity_from_depth(lat, g));
+        if (size.disparity_rows(*out.disparity_rad.get(x, y) as f64) - gd).abs() > 1.0 {
+            bad += 1;
+        }
+    });
     Score { abs_rel: abs_rel / n.max(1) as f64, valid: n as f64 / evaluated.max(1) as f64, bad: bad as f64 / n.max(1) as f64 }
 }
 
@@ -96,7 +104,7 @@ fn check(height: usize, index: usize, max_abs_rel: f64, max_bad: f64) {
 /// Rooms 4 and 5 of this stream miss the 0.03 at this size (Abs Rel 0.037 and 0.038,
 /// bad ≤ 0.4 %, valid 79–82 %): far surfaces at 2–8 rows of disparity, where the parabola's
 /// sub-pixel error (≈ 0.15–0.19 rows) dominates. They are not checked until sub-pixel improves;
-/// `cargo test --release -p panocore --lib sgm::tests::room_survey -- --ignored --nocapture` prints all.
+/// `cargo test --release --test sgm_accuracy room_survey -- --ignored --nocapture` prints all.
 #[test]
 fn rooms_512x256() {
     for index in [0, 2, 3] {
@@ -202,4 +210,85 @@ fn variants() {
         let s = score(&out, &bottom.depth, rig, p.polar_limit_deg);
         eprintln!("room {index} {name:<12} AbsRel {:.4} valid {:5.1} % bad {:5.2} %", s.abs_rel, s.valid * 100.0, s.bad * 100.0);
     }
+}
+
+/// Scores of rooms 0–5 with the default parameters (a survey, not a check).
+/// `SGM_ROOMS=0,1,2 SGM_DIAG_HEIGHT=256 cargo test --release --test sgm_accuracy room_survey -- --ignored --nocapture`;
+/// `SGM_SUPPORT=none|<bits>` and `SGM_SPECKLE=<px>` override those filters, `SGM_DETAIL=1` breaks
+/// Abs Rel down by the true disparity.
+#[test]
+#[ignore]
+fn room_survey() {
+    let rooms: Vec<usize> = std::env::var("SGM_ROOMS")
+        .ok()
+        .map(|s| s.split(',').filter_map(|v| v.parse().ok()).collect())
+        .unwrap_or((0..6).collect());
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    for index in rooms {
+        let Room { size, rig, bottom, top, mut params, .. } = room(diag_setting("SGM_DIAG_HEIGHT", 256), index);
+        if let Ok(v) = std::env::var("SGM_SUPPORT") {
+            params.min_support_bits = v.parse().ok();
+        }
+        if let Some(v) = std::env::var("SGM_SPECKLE").ok().and_then(|v| v.parse().ok()) {
+            params.speckle_max_px = v;
+        }
+        let out = Sgm::new(params.clone()).compute(&pool, &luma(&top.color), &luma(&bottom.color), rig.baseline_m).unwrap();
+        let s = score(&out, &bottom.depth, rig, params.polar_limit_deg);
+        eprintln!(
+            "room {index} {}×{} D={}: AbsRel {:.4} valid {:.1} % bad {:.2} %",
+            size.width(),
+            size.height(),
+            params.num_disparities,
+            s.abs_rel,
+            s.valid * 100.0,
+            s.bad * 100.0
+        );
+        if std::env::var("SGM_DETAIL").is_ok_and(|v| v == "1") {
+            detail(&out, &bottom.depth, size, rig, params.polar_limit_deg);
+        }
+    }
+}
+
+/// Where a room's Abs Rel comes from (survey detail): good vs bad pixels, and by true disparity.
+fn detail(out: &SgmOutput, gt: &Plane<f32>, size: Equirect, rig: VerticalRig, polar_limit_deg: f64) {
+    let (mut n, mut ar_good, mut ar_bad, mut e_good, mut ng) = (0usize, 0.0, 0.0, 0.0, 0usize);
+    let mut ar_by_gd = [0.0f64; 8];
+    let mut n_by_gd = [0usize; 8];
+    let mut big = 0usize;
+    for_each_scored(out, gt, polar_limit_deg, |x, y, lat, g, valid| {
+        if !valid {
+            return;
+        }
+        n += 1;
+        let a = (*out.depth_m.get(x, y) as f64 - g).abs() / g;
+        let gd = size.disparity_rows(rig.disparity_from_depth(lat, g));
+        let e = (gd - size.disparity_rows(*out.disparity_rad.get(x, y) as f64)).abs();
+        if e > 1.0 {
+            ar_bad += a;
+        } else {
+            ar_good += a;
+            e_good += e;
+            ng += 1;
+        }
+        if a > 0.3 {
+            big += 1;
+        }
+        let b = (gd.log2().max(0.0) as usize).min(7);
+        ar_by_gd[b] += a;
+        n_by_gd[b] += 1;
+    });
+    let nf = n as f64;
+    eprintln!(
+        "  AbsRel from good {:.4}, from bad {:.4}; mean |e| good {:.3} rows; pixels AbsRel>0.3: {:.2} %",
+        ar_good / nf,
+        ar_bad / nf,
+        e_good / ng as f64,
+        big as f64 / nf * 100.0
+    );
+    eprintln!("  by true d in [2^k, 2^k+1): share {:?}", n_by_gd.iter().map(|&c| format!("{:.1}", c as f64 / nf * 100.0)).collect::<Vec<_>>());
+    eprintln!("  AbsRel contribution          : {:?}", ar_by_gd.iter().map(|&c| format!("{:.4}", c / nf)).collect::<Vec<_>>());
+    eprintln!(
+        "  mean AbsRel in bin           : {:?}",
+        ar_by_gd.iter().zip(&n_by_gd).map(|(&c, &k)| format!("{:.3}", c / k.max(1) as f64)).collect::<Vec<_>>()
+    );
 }

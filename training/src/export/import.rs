@@ -94,22 +94,19 @@ impl Weights {
     }
 
     fn conv(&mut self, layer: &mut Conv2d, name: &str) -> Result<(), String> {
-        let dims = layer.weight.val().dims();
-        layer.weight = Param::from_tensor(self.take::<4>(&format!("{name}.weight"), &dims)?);
-        if let Some(bias) = &mut layer.bias {
-            let dims = bias.val().dims();
-            *bias = Param::from_tensor(self.take::<1>(&format!("{name}.bias"), &dims)?);
-        }
-        Ok(())
+        self.param(&mut layer.weight, &format!("{name}.weight"))?;
+        layer.bias.as_mut().map_or(Ok(()), |b| self.param(b, &format!("{name}.bias")))
     }
 
     fn linear(&mut self, layer: &mut Linear, name: &str) -> Result<(), String> {
-        let dims = layer.weight.val().dims();
-        layer.weight = Param::from_tensor(self.take::<2>(&format!("{name}.weight"), &dims)?);
-        if let Some(bias) = &mut layer.bias {
-            let dims = bias.val().dims();
-            *bias = Param::from_tensor(self.take::<1>(&format!("{name}.bias"), &dims)?);
-        }
+        self.param(&mut layer.weight, &format!("{name}.weight"))?;
+        layer.bias.as_mut().map_or(Ok(()), |b| self.param(b, &format!("{name}.bias")))
+    }
+
+    /// Replaces `param` by initializer `name`, which must have its shape.
+    fn param<const D: usize>(&mut self, param: &mut Param<Tensor<D>>, name: &str) -> Result<(), String> {
+        let dims = param.val().dims();
+        *param = Param::from_tensor(self.take::<D>(name, &dims)?);
         Ok(())
     }
 
