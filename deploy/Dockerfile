@@ -32,6 +32,11 @@ RUN ORT_FETCH_DEST=/opt/onnxruntime bash /src/scripts/fetch-onnxruntime.sh \
 # Release build of the one binary. protox compiles the proto (no protoc); ort is built with
 # load-dynamic (nothing downloaded, nothing linked: the library is opened at run time).
 FROM ${RUST_IMAGE} AS build
+# make: tikv-jemalloc-sys builds jemalloc (the service's allocator) from source with it; the slim
+# image has gcc but not make.
+RUN apt-get update \
+ && apt-get install -y --no-install-recommends make \
+ && rm -rf /var/lib/apt/lists/*
 WORKDIR /src
 # Debug info off in the image (the release profile keeps it for local profiling).
 ENV CARGO_PROFILE_RELEASE_DEBUG=0 CARGO_TERM_COLOR=never

@@ -2,6 +2,12 @@
 
 use clap::Parser;
 
+/// jemalloc rather than the system allocator: see the comment on `tikv-jemallocator` in Cargo.toml
+/// (per-request buffers of ~1 MB would otherwise page-fault in on every call).
+#[cfg(all(unix, not(target_env = "musl")))]
+#[global_allocator]
+static ALLOCATOR: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
+
 fn main() -> std::process::ExitCode {
     let args = panodepth::cli::Cli::parse();
     match panodepth::cli::run(args) {

@@ -208,6 +208,7 @@ pub fn run(args: LoadArgs) -> anyhow::Result<()> {
     const SERVICE: &str = "server-side compute (Timings.total_ms: decode, pipeline, encode)";
     const LOCAL: &str = "pipeline (StageTimings.total_ms)";
     let (mut services, mut locals) = (Vec::new(), Vec::new());
+    let (mut added_ms, mut compute_ms) = (Vec::new(), Vec::new());
     for round in 0..args.rounds {
         if args.rounds > 1 {
             println!("round {}/{}", round + 1, args.rounds);
@@ -226,7 +227,14 @@ pub fn run(args: LoadArgs) -> anyhow::Result<()> {
         }
         let (summary, breakdown) = runtime.block_on(remote(&args, &shared.0, &shared.1, &rig))?;
         print("service", args.concurrency, &summary, &breakdown, SERVICE);
+        // What the service adds to the same requests' compute: transport, copies, thread hops
+        // and the client's own work. Unlike service-vs-in-process, this difference is taken
+        // on the same requests, so the host's speed drifting between the two runs cancels.
+        let added = summary.mean_ms - breakdown.compute_mean_ms;
+        println!("  service: added to the server's compute: {added:.2}ms per request (mean latency − mean Timings.total_ms)");
         services.push(summary);
+        added_ms.push(added);
+        compute_ms.push(breakdown.compute_mean_ms);
         if !local_first {
             run_local()?;
         }
@@ -243,21 +251,28 @@ pub fn run(args: LoadArgs) -> anyhow::Result<()> {
             print_summary("in-process", args.concurrency, &local);
             println!("{}", overhead_line(&service, &local));
         }
+        let (added, compute) = (median(&mut added_ms), median(&mut compute_ms));
+        println!(
+            "added to the server's compute: {added:.2}ms per request = {:+.1} % of its {compute:.1}ms (same requests)",
+            100.0 * added / compute
+        );
     }
     Ok(())
 }
 
+/// The median of `v` (NaN when empty); sorts `v`.
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+    }
+}
+
 /// Each figure's median over rounds (errors summed).
 fn median_summary(rounds: &[Summary]) -> Summary {
-    let median = |f: fn(&Summary) -> f64| {
-        let mut v: Vec<f64> = rounds.iter().map(f).collect();
-        v.sort_by(f64::total_cmp);
-        match v.len() {
-            0 => f64::NAN,
-            n if n % 2 == 1 => v[n / 2],
-            n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
-        }
-    };
+    let median = |f: fn(&Summary) -> f64| median(&mut rounds.iter().map(f).collect::<Vec<f64>>());
     Summary {
         throughput_per_s: median(|s| s.throughput_per_s),
         mean_ms: median(|s| s.mean_ms),

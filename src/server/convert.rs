@@ -202,9 +202,7 @@ pub fn tensor(plane: &Plane<f32>, unit: &str, size: Option<(usize, usize)>) -> p
     let (w, h) = size.unwrap_or((plane.width(), plane.height()));
     let mut data = Vec::with_capacity(w * h * 4);
     if (w, h) == (plane.width(), plane.height()) {
-        for v in plane.data() {
-            data.extend_from_slice(&v.to_le_bytes());
-        }
+        extend_le(&mut data, plane.data());
     } else {
         let (sw, sh) = (plane.width(), plane.height());
         for y in 0..h {
@@ -230,8 +228,26 @@ pub fn plane_from_tensor(t: &proto::Tensor) -> anyhow::Result<Plane<f32>> {
     if t.data.len() != w * h * 4 {
         anyhow::bail!("tensor data holds {} bytes, shape {:?} needs {}", t.data.len(), t.shape, w * h * 4);
     }
-    let data = t.data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-    Ok(Plane::from_vec(w, h, data))
+    Ok(Plane::from_vec(w, h, f32s_from_le(&t.data)))
+}
+
+/// Appends `values` as little-endian bytes: one copy on little-endian machines (the tensor
+/// format's byte order is the native one there), a per-value swap elsewhere.
+fn extend_le(data: &mut Vec<u8>, values: &[f32]) {
+    if cfg!(target_endian = "little") {
+        data.extend_from_slice(bytemuck::cast_slice(values));
+    } else {
+        values.iter().for_each(|v| data.extend_from_slice(&v.to_le_bytes()));
+    }
+}
+
+/// Little-endian bytes (any alignment, length a multiple of 4) to floats; see [`extend_le`].
+fn f32s_from_le(bytes: &[u8]) -> Vec<f32> {
+    if cfg!(target_endian = "little") {
+        bytemuck::pod_collect_to_vec(bytes)
+    } else {
+        bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
+    }
 }
 
 /// Raw RGB8 image message (clients and tests).
@@ -257,7 +273,10 @@ mod tests {
         let back = plane_from_tensor(&t).unwrap();
         // Output centre x=0.5 of 2 ↦ source 1.0 → column 1 (row 0 or 1: y 0.5·2 = 1 → row 1).
         assert_eq!(back.data(), &[6.0, 8.0]);
-        let same = plane_from_tensor(&tensor(&plane, "m", None)).unwrap();
+        let same_tensor = tensor(&plane, "m", None);
+        // The wire format is little-endian float32, whatever the machine.
+        assert_eq!(&same_tensor.data[..8], &[0, 0, 0x80, 0x3f, 0, 0, 0, 0x40]);
+        let same = plane_from_tensor(&same_tensor).unwrap();
         assert!(same.data()[3].is_nan());
         assert_eq!(&same.data()[..3], &[1.0, 2.0, 3.0]);
     }
