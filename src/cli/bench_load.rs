@@ -230,11 +230,14 @@ pub fn run(args: LoadArgs) -> anyhow::Result<()> {
         // What the service adds to the same requests' compute: transport, copies, thread hops
         // and the client's own work. Unlike service-vs-in-process, this difference is taken
         // on the same requests, so the host's speed drifting between the two runs cancels.
-        let added = summary.mean_ms - breakdown.compute_mean_ms;
-        println!("  service: added to the server's compute: {added:.2}ms per request (mean latency − mean Timings.total_ms)");
+        // Only a lone caller never queues, so only then is the difference all service cost.
+        if args.concurrency == 1 {
+            let added = summary.mean_ms - breakdown.compute_mean_ms;
+            println!("  service: added to the server's compute: {added:.2}ms per request (mean latency − mean Timings.total_ms)");
+            added_ms.push(added);
+            compute_ms.push(breakdown.compute_mean_ms);
+        }
         services.push(summary);
-        added_ms.push(added);
-        compute_ms.push(breakdown.compute_mean_ms);
         if !local_first {
             run_local()?;
         }
@@ -251,11 +254,13 @@ pub fn run(args: LoadArgs) -> anyhow::Result<()> {
             print_summary("in-process", args.concurrency, &local);
             println!("{}", overhead_line(&service, &local));
         }
-        let (added, compute) = (median(&mut added_ms), median(&mut compute_ms));
-        println!(
-            "added to the server's compute: {added:.2}ms per request = {:+.1} % of its {compute:.1}ms (same requests)",
-            100.0 * added / compute
-        );
+        if !added_ms.is_empty() {
+            let (added, compute) = (median(&mut added_ms), median(&mut compute_ms));
+            println!(
+                "added to the server's compute: {added:.2}ms per request = {:+.1} % of its {compute:.1}ms (same requests)",
+                100.0 * added / compute
+            );
+        }
     }
     Ok(())
 }
