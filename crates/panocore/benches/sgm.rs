@@ -4,9 +4,12 @@
 //! * `cargo bench -p panocore --bench sgm` — Criterion;
 //! * `cargo bench -p panocore --bench sgm -- --quick [--height 512] [--threads 2] [--calls 30]` —
 //!   a quick table instead: per configuration (8/4 paths × every instruction-set level this CPU
-//!   has, or `--isa avx512|avx2|portable`), the median and minimum wall time of `--calls` calls,
-//!   the CPU time of all threads per call, and the median of each stage. On a shared machine the
-//!   minimum and the CPU time are the steadier figures.
+//!   has, or `--isa avx512|avx2|portable`, `--only TEXT` to keep those whose name contains it, `--save-pairs DIR` to write the pair as
+//!   PNG for `scripts/opencv_sgbm.py`, `--stages min` for stage minima instead of medians; on AVX-512 with VBMI both the `u8`-lane kernel and the
+//!   `u16` one), the median and minimum wall time of `--calls` calls, the CPU time of all threads
+//!   per call, and the median of each stage. The configurations take turns call by call, so
+//!   that they share the machine's load alike; on a shared machine the minimum and the CPU time
+//!   are the steadier figures.
 
 use std::time::Instant;
 
@@ -17,12 +20,22 @@ use panocore::sgm::{Isa, Paths, Sgm, SgmParams, SgmTimings, luma};
 use panocore::synth::{Preset, Scene, render_view};
 
 fn pair(height: usize) -> (Plane<u8>, Plane<u8>, VerticalRig) {
+    pair_saved(height, None)
+}
+
+/// The benchmark's pair; with `save`, also written as `pair_0_{top,bottom}.png` there (the
+/// layout `scripts/opencv_sgbm.py --pairs-dir` reads).
+fn pair_saved(height: usize, save: Option<&std::path::Path>) -> (Plane<u8>, Plane<u8>, VerticalRig) {
     let size = Equirect::with_height(height);
     let rig = VerticalRig::new(0.26);
     let scene = Scene::generate_for_baseline(Preset::Standard, 2024, 0, rig.baseline_m);
-    let bottom = luma(&render_view(&scene, size, [0.0; 3]).color);
-    let top = luma(&render_view(&scene, size, rig.top_centre()).color);
-    (top, bottom, rig)
+    let bottom_rgb = render_view(&scene, size, [0.0; 3]).color;
+    let top_rgb = render_view(&scene, size, rig.top_centre()).color;
+    if let Some(dir) = save {
+        panocore::io::write_png(&dir.join("pair_0_top.png"), &top_rgb).unwrap();
+        panocore::io::write_png(&dir.join("pair_0_bottom.png"), &bottom_rgb).unwrap();
+    }
+    (luma(&top_rgb), luma(&bottom_rgb), rig)
 }
 
 fn bench(c: &mut Criterion) {
@@ -55,48 +68,77 @@ fn quick(args: &[String]) {
         "portable" => vec![Isa::Portable],
         _ => Isa::available(),
     };
-    let (top, bottom, rig) = pair(height);
+    // `--save-pairs DIR`: also write the pair as PNG for OpenCV.
+    let save = arg(args, "--save-pairs", String::new());
+    let (top, bottom, rig) = pair_saved(height, (!save.is_empty()).then(|| std::path::Path::new(&save)));
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-    println!("{}×{height}, D = {d}, {threads} thread(s), {calls} calls (ms)", 2 * height);
+    println!("{}×{height}, D = {d}, {threads} thread(s), {calls} calls per configuration, interleaved (ms)", 2 * height);
     println!(
-        "{:<18} {:>8} {:>8} {:>8} | {:>7} {:>8} {:>8} {:>7} {:>7} {:>7} {:>7}",
+        "{:<22} {:>8} {:>8} {:>8} | {:>7} {:>8} {:>8} {:>7} {:>7} {:>7} {:>7}",
         "config", "median", "min", "cpu", "census", "phase1", "phase2", "consist", "filter", "median", "output"
     );
-    for isa in isas {
+    // Every configuration: per level and path count, the `u8`-lane AVX-512 kernel where it runs
+    // and the `u16` one beside it.
+    let mut configs = Vec::new();
+    for &isa in &isas {
         for paths in [Paths::Eight, Paths::Four] {
-            let mut sgm = Sgm::new(SgmParams { num_disparities: d, paths, ..SgmParams::default() }).with_isa(isa);
-            sgm.compute(&pool, &top, &bottom, rig.baseline_m).unwrap();
-            let mut wall = Vec::new();
-            let mut stages: Vec<SgmTimings> = Vec::new();
-            let cpu0 = panocore::cpu_time::process_cpu_ns();
-            for _ in 0..calls {
-                let t = Instant::now();
-                let out = sgm.compute(&pool, &top, &bottom, rig.baseline_m).unwrap();
-                wall.push(t.elapsed().as_secs_f64() * 1e3);
-                stages.push(out.timings);
+            let sgm = Sgm::new(SgmParams { num_disparities: d, paths, ..SgmParams::default() }).with_isa(isa);
+            if sgm.uses_u8_paths() {
+                configs.push((format!("{:?}/u8 {:?}", sgm.isa(), paths), sgm));
+                let wide = Sgm::new(SgmParams { num_disparities: d, paths, ..SgmParams::default() }).with_isa(isa).with_u8_paths(false);
+                configs.push((format!("{:?}/u16 {:?}", wide.isa(), paths), wide));
+            } else {
+                configs.push((format!("{:?} {:?}", sgm.isa(), paths), sgm));
             }
-            let cpu = (panocore::cpu_time::process_cpu_ns() - cpu0) as f64 / calls as f64 / 1e6;
-            let med = |mut v: Vec<f64>| {
-                v.sort_by(f64::total_cmp);
-                v[v.len() / 2]
-            };
-            let st = |f: fn(&SgmTimings) -> f64| med(stages.iter().map(f).collect());
-            let min = wall.iter().copied().fold(f64::INFINITY, f64::min);
-            println!(
-                "{:<18} {:>8.2} {:>8.2} {:>8.2} | {:>7.2} {:>8.2} {:>8.2} {:>7.2} {:>7.2} {:>7.2} {:>7.2}",
-                format!("{:?} {:?}", sgm.isa(), paths),
-                med(wall),
-                min,
-                cpu,
-                st(|t| t.census_ms),
-                st(|t| t.sweep_store_ms),
-                st(|t| t.sweep_finish_ms),
-                st(|t| t.consistency_ms),
-                st(|t| t.filter_ms),
-                st(|t| t.median_ms),
-                st(|t| t.output_ms),
-            );
         }
+    }
+    // `--only TEXT`: the configurations whose name contains it (e.g. `u8`, `u16 Eight`).
+    let only = arg(args, "--only", String::new());
+    configs.retain(|(name, _)| name.contains(&only));
+    let mut wall = vec![Vec::new(); configs.len()];
+    let mut stages: Vec<Vec<SgmTimings>> = vec![Vec::new(); configs.len()];
+    let mut cpu = vec![0u64; configs.len()];
+    for (_, sgm) in &mut configs {
+        sgm.compute(&pool, &top, &bottom, rig.baseline_m).unwrap();
+    }
+    // Round-robin, so that the configurations share whatever else the machine is doing.
+    for _ in 0..calls {
+        for (k, (_, sgm)) in configs.iter_mut().enumerate() {
+            let cpu0 = panocore::cpu_time::process_cpu_ns();
+            let t = Instant::now();
+            let out = sgm.compute(&pool, &top, &bottom, rig.baseline_m).unwrap();
+            wall[k].push(t.elapsed().as_secs_f64() * 1e3);
+            cpu[k] += panocore::cpu_time::process_cpu_ns() - cpu0;
+            stages[k].push(out.timings);
+        }
+    }
+    let med = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    // `--stages min`: each stage's minimum over the calls instead of its median (on a shared
+    // machine the least disturbed figure).
+    let stage_min = arg(args, "--stages", String::new()) == "min";
+    for (k, (name, _)) in configs.iter().enumerate() {
+        let st = |f: fn(&SgmTimings) -> f64| {
+            let v: Vec<f64> = stages[k].iter().map(f).collect();
+            if stage_min { v.iter().copied().fold(f64::INFINITY, f64::min) } else { med(v) }
+        };
+        let min = wall[k].iter().copied().fold(f64::INFINITY, f64::min);
+        println!(
+            "{:<22} {:>8.2} {:>8.2} {:>8.2} | {:>7.2} {:>8.2} {:>8.2} {:>7.2} {:>7.2} {:>7.2} {:>7.2}",
+            name,
+            med(wall[k].clone()),
+            min,
+            cpu[k] as f64 / calls as f64 / 1e6,
+            st(|t| t.census_ms),
+            st(|t| t.sweep_store_ms),
+            st(|t| t.sweep_finish_ms),
+            st(|t| t.consistency_ms),
+            st(|t| t.filter_ms),
+            st(|t| t.median_ms),
+            st(|t| t.output_ms),
+        );
     }
 }
 

@@ -31,6 +31,12 @@
 //! neighbours are unaligned loads at offset ±1 of the previous vector; lane-constant penalty
 //! vectors (`P1`, or `u16::MAX` at `d = 0` from the left and at `d ≥ D − 1` from the right) keep
 //! neighbouring pixels' lanes and padding out of the minimum without any branch.
+//!
+//! # Kernels
+//! Which one runs: the AVX-512 kernel with `u8` path lanes (`avx512_u8`) where
+//! [`uses_u8_paths`] (AVX-512 + VBMI, `dp` a multiple of 64, every path cost within `u8`, and not
+//! forbidden by `Sgm::with_u8_paths`), else the AVX-512 `u16` kernel (`avx512`) where
+//! [`uses_avx512`], else the auto-vectorised sweeps of this file. All give the same bits.
 
 use std::ops::Range;
 
@@ -66,6 +72,8 @@ pub(crate) struct Frame<'a> {
     pub warmup: usize,
     pub uniqueness_pct: u8,
     pub subpixel: bool,
+    /// Run the AVX-512 kernel with `u8` path lanes (`avx512_u8`); only where [`uses_u8_paths`].
+    pub narrow: bool,
 }
 
 /// Reusable buffers of one sweep.
@@ -83,6 +91,9 @@ pub(crate) struct SweepState {
     /// The AVX-512 sweeps' buffers.
     #[cfg(target_arch = "x86_64")]
     fast: super::avx512::State,
+    /// The `u8`-lane AVX-512 sweeps' buffers.
+    #[cfg(target_arch = "x86_64")]
+    narrow: super::avx512_u8::State,
 }
 
 fn fit<T: Clone>(v: &mut Vec<T>, n: usize, value: T) {
@@ -94,14 +105,19 @@ fn fit<T: Clone>(v: &mut Vec<T>, n: usize, value: T) {
 
 impl SweepState {
     /// Sizes the buffers (reusing their allocations) and clears the path state so that the first
-    /// row starts every path (`L = C`), for the kernel that [`sweep`] picks for `isa` and `dp`.
-    pub fn start(&mut self, isa: Isa, w: usize, d: usize, dp: usize) {
+    /// row starts every path (`L = C`), for the kernel that [`sweep`] picks for `isa`, `dp` and
+    /// `narrow` ([`Frame::narrow`]).
+    pub fn start(&mut self, isa: Isa, w: usize, d: usize, dp: usize, narrow: bool) {
         #[cfg(target_arch = "x86_64")]
         if uses_avx512(isa, dp) {
-            self.fast.start(w, dp);
+            if narrow {
+                self.narrow.start(w, dp);
+            } else {
+                self.fast.start(w, dp);
+            }
             return;
         }
-        let _ = isa;
+        let _ = (isa, narrow);
         fit(&mut self.cost, w * dp, 0);
         for v in self.prev.iter_mut().chain(self.cur.iter_mut()) {
             fit(v, w * dp + 2, 0);
@@ -136,6 +152,29 @@ pub(crate) fn uses_avx512(isa: Isa, dp: usize) -> bool {
     }
 }
 
+/// Whether every path cost fits `u8` for census costs up to `max_cost` and the adaptive P2 table
+/// `lut`: path costs lie in `0 ..= max C + max P2` (see `avx512_u8`), so the rule is
+/// `max_cost + max(lut) ≤ 255`. (P1 < P2 needs no term of its own.)
+pub(crate) fn u8_paths_fit(max_cost: u8, lut: &[u16; 256]) -> bool {
+    let p2 = lut.iter().copied().max().unwrap_or(0);
+    max_cost as u32 + p2 as u32 <= u8::MAX as u32
+}
+
+/// Whether the AVX-512 kernel may run with `u8` path lanes: AVX-512 is in use for `dp`, `dp` is a
+/// whole number of 64-byte registers, the CPU has AVX512_VBMI, and the costs fit
+/// ([`u8_paths_fit`]). Otherwise the `u16` kernel runs.
+pub(crate) fn uses_u8_paths(isa: Isa, dp: usize, max_cost: u8, lut: &[u16; 256]) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        uses_avx512(isa, dp) && super::avx512_u8::supports(dp) && super::avx512_u8::detected() && u8_paths_fit(max_cost, lut)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (isa, dp, max_cost, lut);
+        false
+    }
+}
+
 /// What a sweep does with each pixel's 4-path sum, for rows `rows` (slices cover exactly those rows).
 pub(crate) enum Phase<'a> {
     /// Store it in `vol` (`[y − rows.start][x][dp]`).
@@ -159,6 +198,15 @@ pub(crate) enum Phase<'a> {
 
 /// Runs one sweep over `rows` (`forward`: ascending, else descending).
 pub(crate) fn sweep(isa: Isa, f: &Frame<'_>, st: &mut SweepState, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
+    #[cfg(target_arch = "x86_64")]
+    if f.narrow && uses_avx512(isa, f.dp) {
+        // Checked here (once per sweep) so that the kernel's preconditions never rest on the caller.
+        assert!(uses_u8_paths(isa, f.dp, f.max_cost, f.lut), "u8 path lanes requested where they are not exact");
+        // SAFETY: as below, plus AVX512_VBMI detected, `avx512_u8::supports(dp)` and every path
+        // cost within `u8` (all asserted just above); `start` was called with `narrow`.
+        unsafe { super::avx512_u8::sweep(f, &mut st.narrow, rows, forward, phase) };
+        return;
+    }
     #[cfg(target_arch = "x86_64")]
     if uses_avx512(isa, f.dp) {
         // SAFETY: `Isa::Avx512` is only chosen after detecting every feature the kernel uses;

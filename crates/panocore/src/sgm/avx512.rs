@@ -16,6 +16,9 @@
 //!   warm-up lap; the recorded lap then only runs until its state equals the warm-up lap's at the
 //!   same column (from there on the two laps are identical, the step being a function of the
 //!   state and the column), typically a few dozen columns instead of W;
+//! * **the volume around the caches**: phase 1 writes its 4-path sums with non-temporal stores
+//!   (read back only in phase 2, long after), so they neither evict the rows' working set from L2
+//!   nor cost a read-for-ownership per line; phase 2 prefetches them a few pixels ahead;
 //! * **winner-take-all and the top winners in registers**: the best cost is a `vpminuw` tree, its
 //!   first lane a compare mask + `tzcnt`; the top image's running winner of each column is a
 //!   vector of `D` (cost, bottom row) pairs shifted by one lane per row (the candidate `d` of
@@ -32,7 +35,7 @@ type V = __m512i;
 /// Lanes of one chunk.
 pub(crate) const LANES: usize = 32;
 /// How many columns ahead the census window is prefetched.
-const PREFETCH: usize = 6;
+pub(super) const PREFETCH: usize = 6;
 /// The largest number of chunks per pixel the kernel is instantiated for.
 pub(crate) const MAX_CHUNKS: usize = 8;
 
@@ -46,15 +49,30 @@ pub(crate) fn column_stride(h: usize, dp: usize) -> usize {
 
 /// The row-major top census `src` (`w × h`) column-major: `out[x·hs + y] = src[y·w + x]`, zero for
 /// `y ≥ h`, `hs = column_stride(h, dp)`. One pixel's `D` candidates are then contiguous.
+///
+/// Each task owns 8 columns; with AVX-512 F (detected here) it moves 8 × 8 blocks through
+/// registers (8 row loads, an in-register transpose, 8 column stores), else one `u64` at a time.
 pub(crate) fn columns(pool: &rayon::ThreadPool, src: &[u64], w: usize, h: usize, dp: usize, out: &mut [u64]) {
     use rayon::prelude::*;
     const COLS: usize = 8;
     let hs = column_stride(h, dp);
+    let simd = is_x86_feature_detected!("avx512f");
+    assert!(src.len() >= w * h && out.len() >= w * hs);
     pool.install(|| {
         out[..w * hs].par_chunks_mut(hs * COLS).enumerate().for_each(|(chunk, cols)| {
             let x0 = chunk * COLS;
             let n = cols.len() / hs;
-            for y in 0..h {
+            let mut y0 = 0;
+            if simd && n == COLS {
+                while y0 + 8 <= h {
+                    // SAFETY: AVX-512 F detected; rows y0 .. y0 + 8 of columns x0 .. x0 + 8 are
+                    // within `src` (x0 + 8 ≤ w, y0 + 8 ≤ h) and rows y0 .. y0 + 8 of the 8
+                    // columns within `cols` (y0 + 8 ≤ h < hs).
+                    unsafe { transpose_block(src.as_ptr().add(y0 * w + x0), w, cols.as_mut_ptr().add(y0), hs) };
+                    y0 += 8;
+                }
+            }
+            for y in y0..h {
                 let row = &src[y * w + x0..y * w + x0 + n];
                 for (i, &v) in row.iter().enumerate() {
                     cols[i * hs + y] = v;
@@ -65,6 +83,62 @@ pub(crate) fn columns(pool: &rayon::ThreadPool, src: &[u64], w: usize, h: usize,
             }
         })
     });
+}
+
+/// `out[c·stride + r] = src[r·w + c]` for an 8 × 8 block: after `vpunpck{l,h}qdq` of row pairs,
+/// column `2l + e` is lane `l` of registers `e`, `2 + e`, `4 + e`, `6 + e` ([`lanes4x4`]).
+///
+/// # Safety
+/// AVX-512 F; `src + r·w .. + 8` readable and `out + c·stride .. + 8` writable for `r, c < 8`.
+#[target_feature(enable = "avx512f")]
+unsafe fn transpose_block(src: *const u64, w: usize, out: *mut u64, stride: usize) {
+    // SAFETY: the caller's ranges.
+    let r: [V; 8] = std::array::from_fn(|i| unsafe { _mm512_loadu_si512(src.add(i * w).cast()) });
+    let t: [V; 8] = std::array::from_fn(|i| {
+        let (a, b) = (r[2 * (i / 2)], r[2 * (i / 2) + 1]);
+        if i % 2 == 0 { _mm512_unpacklo_epi64(a, b) } else { _mm512_unpackhi_epi64(a, b) }
+    });
+    // t[2p + e], lane l: rows 2p, 2p + 1 of column 2l + e.
+    for e in 0..2 {
+        let cols = lanes4x4([t[e], t[2 + e], t[4 + e], t[6 + e]]);
+        for (l, &v) in cols.iter().enumerate() {
+            // SAFETY: column 2l + e, rows 0 .. 8.
+            unsafe { _mm512_storeu_si512(out.add((2 * l + e) * stride).cast(), v) };
+        }
+    }
+}
+
+/// How many pixels ahead phase 2 prefetches the other sweep's stored sums.
+const VOL_PREFETCH: usize = 24;
+
+/// Prefetches the stored 4-path sums [`VOL_PREFETCH`] pixels ahead of `px` in the sweep's order
+/// (`forward`: ascending addresses, else descending). The volume streams from memory once, and
+/// measured without this the read of it took about a third of phase 2.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+pub(super) fn prefetch_vol(vol: &[u16], px: usize, dp: usize, forward: bool) {
+    let ahead = if forward { px.wrapping_add(VOL_PREFETCH) } else { px.wrapping_sub(VOL_PREFETCH) };
+    // Prefetches never fault: past either end of the volume they are merely wasted.
+    let p = vol.as_ptr().wrapping_add(ahead.wrapping_mul(dp));
+    for l in 0..dp / LANES {
+        _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(LANES * l).cast());
+    }
+}
+
+/// A 4 × 4 transpose of 128-bit lanes: lane `k` of result `l` is lane `l` of `q[k]`.
+#[inline]
+#[target_feature(enable = "avx512f")]
+pub(super) fn lanes4x4(q: [V; 4]) -> [V; 4] {
+    let t0 = _mm512_shuffle_i64x2::<0b01_00_01_00>(q[0], q[1]);
+    let t1 = _mm512_shuffle_i64x2::<0b11_10_11_10>(q[0], q[1]);
+    let t2 = _mm512_shuffle_i64x2::<0b01_00_01_00>(q[2], q[3]);
+    let t3 = _mm512_shuffle_i64x2::<0b11_10_11_10>(q[2], q[3]);
+    [
+        _mm512_shuffle_i64x2::<0b10_00_10_00>(t0, t2),
+        _mm512_shuffle_i64x2::<0b11_01_11_01>(t0, t2),
+        _mm512_shuffle_i64x2::<0b10_00_10_00>(t1, t3),
+        _mm512_shuffle_i64x2::<0b11_01_11_01>(t1, t3),
+    ]
 }
 
 /// Reusable buffers of one AVX-512 sweep, each one row (about 1.1 MB in all at 1024 columns and
@@ -145,7 +219,7 @@ pub(crate) unsafe fn sweep(f: &Frame<'_>, st: &mut State, rows: Range<usize>, fo
 
 /// Lane-constant vectors of one frame.
 #[derive(Clone, Copy)]
-struct Consts<const N: usize> {
+pub(super) struct Consts<const N: usize> {
     p1l: [V; N],
     p1r: [V; N],
     pad: [V; N],
@@ -158,12 +232,41 @@ struct Consts<const N: usize> {
 }
 
 /// Everything of one sweep that the row kernels read.
-struct Ctx<'a, const N: usize> {
-    f: &'a Frame<'a>,
-    k: Consts<N>,
-    forward: bool,
+pub(super) struct Ctx<'a, const N: usize> {
+    pub f: &'a Frame<'a>,
+    pub k: Consts<N>,
+    pub forward: bool,
     /// Column stride of `f.tcen_t`.
-    hs: usize,
+    pub hs: usize,
+}
+
+impl<'a, const N: usize> Ctx<'a, N> {
+    /// The constants of a sweep over frame `f` (`f.dp = 32·N`).
+    #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+    pub(super) fn new(f: &'a Frame<'a>, forward: bool) -> Self {
+        let dp = f.dp;
+        assert_eq!(dp, LANES * N);
+        let ld = |s: &[u16]| -> [V; N] {
+            // SAFETY: the tables have `dp = 32N` lanes.
+            assert!(s.len() >= dp);
+            unsafe { load(s.as_ptr()) }
+        };
+        let iota = std::array::from_fn(|i| {
+            let b: [u8; LANES] = std::array::from_fn(|l| (LANES * i + l) as u8);
+            // SAFETY: 32 bytes.
+            unsafe { _mm256_loadu_si256(b.as_ptr().cast()) }
+        });
+        let k = Consts {
+            p1l: ld(f.p1l),
+            p1r: ld(f.p1r),
+            pad: ld(f.padmask),
+            max_cost: splat(f.max_cost as u16),
+            ones: splat(u16::MAX),
+            iota,
+            padded: f.d < dp,
+        };
+        Ctx { f, k, forward, hs: column_stride(f.h, dp) }
+    }
 }
 
 #[inline]
@@ -300,7 +403,7 @@ fn step_reg<const N: usize>(k: &Consts<N>, c: &[V; N], prev: &[V; N], pm: V, p2:
 /// `p .. p + 32N` readable.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
-unsafe fn load<const N: usize>(p: *const u16) -> [V; N] {
+pub(super) unsafe fn load<const N: usize>(p: *const u16) -> [V; N] {
     let mut out = [_mm512_setzero_si512(); N];
     for (i, o) in out.iter_mut().enumerate() {
         // SAFETY: the caller's range.
@@ -313,10 +416,25 @@ unsafe fn load<const N: usize>(p: *const u16) -> [V; N] {
 /// `p .. p + 32N` writable.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
-unsafe fn store<const N: usize>(p: *mut u16, v: &[V; N]) {
+pub(super) unsafe fn store<const N: usize>(p: *mut u16, v: &[V; N]) {
     for (i, &o) in v.iter().enumerate() {
         // SAFETY: the caller's range.
         unsafe { _mm512_storeu_si512(p.add(LANES * i).cast(), o) };
+    }
+}
+
+/// Stores `N` chunks of `u16` with non-temporal stores: the volume is read only in the other phase,
+/// long after, so writing it around the caches keeps the rows' working set in L2 (and saves the
+/// read-for-ownership of every line).
+///
+/// # Safety
+/// `p .. p + 32N` writable and 64-byte aligned.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+pub(super) unsafe fn stream<const N: usize>(p: *mut u16, v: &[V; N]) {
+    for (i, &o) in v.iter().enumerate() {
+        // SAFETY: the caller's range and alignment.
+        unsafe { _mm512_stream_si512(p.add(LANES * i).cast(), o) };
     }
 }
 
@@ -365,7 +483,7 @@ unsafe fn load_costs<const N: usize>(p: *const u8) -> [V; N] {
 /// Column visited `i`-th by a sweep in this direction, and the column its horizontal path comes
 /// from.
 #[inline(always)]
-fn col(forward: bool, w: usize, i: usize) -> (usize, usize) {
+pub(super) fn col(forward: bool, w: usize, i: usize) -> (usize, usize) {
     if forward {
         (i, if i == 0 { w - 1 } else { i - 1 })
     } else {
@@ -452,7 +570,7 @@ unsafe fn row_prologue<const N: usize>(c: &Ctx<'_, N>, y: usize, cost: &mut [u8]
 }
 
 #[inline(always)]
-fn valid_masks<const N: usize>(n: usize) -> [u32; N] {
+pub(super) fn valid_masks<const N: usize>(n: usize) -> [u32; N] {
     std::array::from_fn(|i| lanes_below(n, i))
 }
 
@@ -462,26 +580,7 @@ unsafe fn sweep_n<const N: usize>(f: &Frame<'_>, st: &mut State, rows: Range<usi
         return;
     }
     let (w, h, dp) = (f.w, f.h, f.dp);
-    let ld = |s: &[u16]| -> [V; N] {
-        // SAFETY: the tables have `dp = 32N` lanes.
-        assert!(s.len() >= dp);
-        unsafe { load(s.as_ptr()) }
-    };
-    let iota = std::array::from_fn(|i| {
-        let b: [u8; LANES] = std::array::from_fn(|l| (LANES * i + l) as u8);
-        // SAFETY: 32 bytes.
-        unsafe { _mm256_loadu_si256(b.as_ptr().cast()) }
-    });
-    let k = Consts {
-        p1l: ld(f.p1l),
-        p1r: ld(f.p1r),
-        pad: ld(f.padmask),
-        max_cost: splat(f.max_cost as u16),
-        ones: splat(u16::MAX),
-        iota,
-        padded: f.d < dp,
-    };
-    let c = Ctx { f, k, forward, hs: column_stride(h, dp) };
+    let c = Ctx::<N>::new(f, forward);
     assert!(f.tcen_t.len() >= w * c.hs && f.bcen.len() >= w * h && f.img.len() >= w * h);
     let finish = matches!(phase, Phase::Finish { .. });
     let vs = dp + LANES;
@@ -498,6 +597,11 @@ unsafe fn sweep_n<const N: usize>(f: &Frame<'_>, st: &mut State, rows: Range<usi
         let next = (i + 1 < nrows).then(|| y_at(i + 1));
         // SAFETY: as above.
         unsafe { row(&c, st, y, next, rows.start, phase) };
+    }
+    if !finish {
+        // The volume went out with non-temporal stores: make them visible before the other
+        // sweep (another thread, after the join) reads them.
+        _mm_sfence();
     }
     // The backward sweep's last row: top rows 0..D−1 got all their candidates only now.
     if let Phase::Finish { top, .. } = phase
@@ -516,7 +620,7 @@ unsafe fn sweep_n<const N: usize>(f: &Frame<'_>, st: &mut State, rows: Range<usi
 
 /// The top winner key `cost << 16 | d` (`u32::MAX` when no candidate reached the top pixel).
 #[inline(always)]
-fn key(cost: u16, d: u8) -> u32 {
+pub(super) fn key(cost: u16, d: u8) -> u32 {
     if cost == u16::MAX { u32::MAX } else { (cost as u32) << 16 | d as u32 }
 }
 
@@ -567,10 +671,10 @@ unsafe fn row<const N: usize>(c: &Ctx<'_, N>, st: &mut State, y: usize, next: Op
         Some(yn) => unsafe { chain_start(c, yn, &nvalid) },
         None => ([_mm512_setzero_si512(); N], _mm512_setzero_si512()),
     };
-    let vs = dp + LANES;
     let (vcp, vdp) = (vc.as_mut_slice().as_mut_ptr(), vd.as_mut_slice().as_mut_ptr());
-    let mut sbuf = [0u16; LANES * MAX_CHUNKS];
-    let mut cbuf = [0u16; LANES * MAX_CHUNKS];
+    let mut fscratch = FinishScratch::new();
+    // Non-temporal stores for the volume where it is aligned (always, in `Sgm::compute`).
+    let nt = matches!(phase, Phase::Store { vol } if (vol.as_ptr() as usize).is_multiple_of(64));
     for i in 0..w {
         let (x, xq) = col(forward, w, i);
         let xa = if forward { if x + 1 == w { 0 } else { x + 1 } } else if x == 0 { w - 1 } else { x - 1 };
@@ -630,83 +734,144 @@ unsafe fn row<const N: usize>(c: &Ctx<'_, N>, st: &mut State, y: usize, next: Op
         match phase {
             Phase::Store { vol } => {
                 let dst = &mut vol[px * dp..(px + 1) * dp];
-                // SAFETY: `dp` lanes.
-                unsafe { store(dst.as_mut_ptr(), &s) };
+                // SAFETY: `dp` lanes; `stream` only where 64-byte aligned (`dp` is a multiple of 32).
+                unsafe {
+                    if nt {
+                        stream(dst.as_mut_ptr(), &s);
+                    } else {
+                        store(dst.as_mut_ptr(), &s);
+                    }
+                }
             }
             Phase::Finish { vol, disp_int, raw, support, top, .. } => {
+                prefetch_vol(vol, px, dp, forward);
                 let src = &vol[px * dp..(px + 1) * dp];
                 // SAFETY: `dp` lanes.
                 let other: [V; N] = unsafe { load(src.as_ptr()) };
-                let mut sm = [_mm512_setzero_si512(); N];
-                let mut mn = c.k.ones;
-                for j in 0..N {
-                    let t = _mm512_adds_epu16(s[j], other[j]);
-                    // SAFETY: sbuf holds MAX_CHUNKS chunks.
-                    unsafe { _mm512_storeu_si512(sbuf.as_mut_ptr().add(LANES * j).cast(), t) };
-                    sm[j] = _mm512_mask_mov_epi16(c.k.ones, valid[j], t);
-                    mn = _mm512_min_epu16(mn, sm[j]);
-                }
-                // The winner: the first lane holding the minimum.
-                let best = hmin(mn);
-                let bv = splat(best);
-                let mut b = usize::MAX;
-                for (j, &v) in sm.iter().enumerate().rev() {
-                    let e = _mm512_cmpeq_epi16_mask(v, bv);
-                    b = if e != 0 { LANES * j + e.trailing_zeros() as usize } else { b };
-                }
-                // The best more than one row away (u16::MAX: none), of the sums and of the raw
-                // costs (lanes past the candidates hold the largest cost).
-                let mut mn2 = c.k.ones;
-                let mut mn3 = c.k.ones;
-                for (j, &v) in sm.iter().enumerate() {
-                    let rel = b as isize - (LANES * j) as isize;
-                    let excl = if (-1..=LANES as isize).contains(&rel) { ((7u64 << (rel + 1)) >> 2) as u32 } else { 0 };
-                    mn2 = _mm512_min_epu16(mn2, _mm512_mask_mov_epi16(c.k.ones, !excl, v));
-                    mn3 = _mm512_min_epu16(mn3, _mm512_mask_mov_epi16(c.k.ones, !excl, cx[j]));
-                    // SAFETY: cbuf holds MAX_CHUNKS chunks.
-                    unsafe { _mm512_storeu_si512(cbuf.as_mut_ptr().add(LANES * j).cast(), cx[j]) };
-                }
-                disp_int[px] = b as u16;
-                raw[px] = [best, hmin(mn2), sbuf[b.saturating_sub(1)], sbuf[b + 1]];
-                support[px] = (hmin(mn3) as i16 - cbuf[b] as i16) as i8;
-
-                // Top winners: candidate d of this pixel belongs to top row y + d, lane d of the
-                // column's vector; each row shifts the vector by one lane.
-                let cb = LANES + x * vs;
-                // SAFETY: column x's `dp` lanes; the ±1 loads read the sentinels around them.
-                unsafe {
-                    let (vcx, vdx) = (vcp.add(cb), vdp.add(cb));
-                    if forward {
-                        for j in 0..N {
-                            let oc = _mm512_loadu_si512(vcx.add(LANES * j + 1).cast());
-                            let od = _mm256_loadu_si256(vdx.add(LANES * j + 1).cast());
-                            // Going down, the new candidate has the smaller d: it wins ties.
-                            let take = _mm512_cmple_epu16_mask(sm[j], oc);
-                            _mm512_storeu_si512(vcx.add(LANES * j).cast(), _mm512_min_epu16(sm[j], oc));
-                            _mm256_storeu_si256(vdx.add(LANES * j).cast(), _mm256_mask_blend_epi8(take, od, c.k.iota[j]));
-                        }
-                        // Top row y has all its candidates now (bottom rows y − D + 1 ..= y).
-                        top[y * w + x] = key(*vcx, *vdx);
-                    } else {
-                        // Top row y + D has all its candidates (bottom rows y + 1 ..= y + D).
-                        if y + f.d < h {
-                            top[(y + f.d) * w + x] = key(*vcx.add(f.d - 1), *vdx.add(f.d - 1));
-                        }
-                        for j in (0..N).rev() {
-                            let oc = _mm512_loadu_si512(vcx.add(LANES * j).sub(1).cast());
-                            let od = _mm256_loadu_si256(vdx.add(LANES * j).sub(1).cast());
-                            // Going up, the new candidate has the larger d: it wins only if cheaper.
-                            let take = _mm512_cmplt_epu16_mask(sm[j], oc);
-                            _mm512_storeu_si512(vcx.add(LANES * j).cast(), _mm512_min_epu16(sm[j], oc));
-                            _mm256_storeu_si256(vdx.add(LANES * j).cast(), _mm256_mask_blend_epi8(take, od, c.k.iota[j]));
-                        }
-                    }
-                }
+                let t = std::array::from_fn(|j| _mm512_adds_epu16(s[j], other[j]));
+                let out = FinishOut { disp_int: &mut disp_int[..], raw: &mut raw[..], support: &mut support[..], top: &mut top[..] };
+                // SAFETY: column x's lanes of the top winners (sized in `sweep_n`).
+                unsafe { finish_pixel(c, &t, &cx, &valid, x, y, px, (vcp, vdp), &mut fscratch, out) };
             }
         }
     }
     if let Some(yn) = next {
         // SAFETY: yn < H; buffers sized by `start`.
         unsafe { second_lap(c, yn, cost.as_slice(), hor.as_mut_slice(), hl, hm) };
+    }
+}
+
+/// Where [`finish_pixel`] writes (the slices of [`Phase::Finish`]).
+pub(super) struct FinishOut<'a> {
+    pub disp_int: &'a mut [u16],
+    pub raw: &'a mut [[u16; 4]],
+    pub support: &'a mut [i8],
+    pub top: &'a mut [u32],
+}
+
+/// Scratch of [`finish_pixel`], made once per row: a pixel's sums and raw costs in memory for the
+/// scalar reads at `b ± 1`, with a zero chunk past the largest `dp` (read at `b + 1 = dp`).
+pub(super) struct FinishScratch {
+    sums: [u16; LANES * (MAX_CHUNKS + 1)],
+    costs: [u16; LANES * (MAX_CHUNKS + 1)],
+}
+
+impl FinishScratch {
+    pub(super) fn new() -> Self {
+        Self { sums: [0; LANES * (MAX_CHUNKS + 1)], costs: [0; LANES * (MAX_CHUNKS + 1)] }
+    }
+}
+
+/// Winner-take-all of bottom pixel `(x, y)` (index `px` in the phase's slices) from its 8-path
+/// sums `t` and raw costs `cx` (both `u16`, natural lane order), and the top winners' update of
+/// column `x` (`vc`/`vd`: the sweep's running top winners, see [`State`]).
+///
+/// # Safety
+/// `vc`/`vd` point at [`State::vc`]/[`State::vd`], sized by [`sweep_n`] for this frame; `x < W`,
+/// `y < H`, `px` within the slices.
+#[inline]
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+pub(super) unsafe fn finish_pixel<const N: usize>(
+    c: &Ctx<'_, N>,
+    t: &[V; N],
+    cx: &[V; N],
+    valid: &[u32; N],
+    x: usize,
+    y: usize,
+    px: usize,
+    (vcp, vdp): (*mut u16, *mut u8),
+    scratch: &mut FinishScratch,
+    out: FinishOut<'_>,
+) {
+    let f = c.f;
+    let (w, h, forward) = (f.w, f.h, c.forward);
+    let vs = f.dp + LANES;
+    let FinishOut { disp_int, raw, support, top } = out;
+    let FinishScratch { sums: sbuf, costs: cbuf } = scratch;
+    let mut sm = [_mm512_setzero_si512(); N];
+    let mut mn = c.k.ones;
+    for j in 0..N {
+        let t = t[j];
+        // SAFETY: sbuf holds MAX_CHUNKS (≥ N) chunks.
+        unsafe { _mm512_storeu_si512(sbuf.as_mut_ptr().add(LANES * j).cast(), t) };
+        sm[j] = _mm512_mask_mov_epi16(c.k.ones, valid[j], t);
+        mn = _mm512_min_epu16(mn, sm[j]);
+    }
+    // The winner: the first lane holding the minimum.
+    let best = hmin(mn);
+    let bv = splat(best);
+    let mut b = usize::MAX;
+    for (j, &v) in sm.iter().enumerate().rev() {
+        let e = _mm512_cmpeq_epi16_mask(v, bv);
+        b = if e != 0 { LANES * j + e.trailing_zeros() as usize } else { b };
+    }
+    // The best more than one row away (u16::MAX: none), of the sums and of the raw
+    // costs (lanes past the candidates hold the largest cost).
+    let mut mn2 = c.k.ones;
+    let mut mn3 = c.k.ones;
+    for (j, &v) in sm.iter().enumerate() {
+        let rel = b as isize - (LANES * j) as isize;
+        let excl = if (-1..=LANES as isize).contains(&rel) { ((7u64 << (rel + 1)) >> 2) as u32 } else { 0 };
+        mn2 = _mm512_min_epu16(mn2, _mm512_mask_mov_epi16(c.k.ones, !excl, v));
+        mn3 = _mm512_min_epu16(mn3, _mm512_mask_mov_epi16(c.k.ones, !excl, cx[j]));
+        // SAFETY: cbuf holds MAX_CHUNKS (≥ N) chunks.
+        unsafe { _mm512_storeu_si512(cbuf.as_mut_ptr().add(LANES * j).cast(), cx[j]) };
+    }
+    disp_int[px] = b as u16;
+    raw[px] = [best, hmin(mn2), sbuf[b.saturating_sub(1)], sbuf[b + 1]];
+    support[px] = (hmin(mn3) as i16 - cbuf[b] as i16) as i8;
+
+    // Top winners: candidate d of this pixel belongs to top row y + d, lane d of the
+    // column's vector; each row shifts the vector by one lane.
+    let cb = LANES + x * vs;
+    // SAFETY: column x's `dp` lanes; the ±1 loads read the sentinels around them.
+    unsafe {
+        let (vcx, vdx) = (vcp.add(cb), vdp.add(cb));
+        if forward {
+            for (j, &v) in sm.iter().enumerate() {
+                let oc = _mm512_loadu_si512(vcx.add(LANES * j + 1).cast());
+                let od = _mm256_loadu_si256(vdx.add(LANES * j + 1).cast());
+                // Going down, the new candidate has the smaller d: it wins ties.
+                let take = _mm512_cmple_epu16_mask(v, oc);
+                _mm512_storeu_si512(vcx.add(LANES * j).cast(), _mm512_min_epu16(v, oc));
+                _mm256_storeu_si256(vdx.add(LANES * j).cast(), _mm256_mask_blend_epi8(take, od, c.k.iota[j]));
+            }
+            // Top row y has all its candidates now (bottom rows y − D + 1 ..= y).
+            top[y * w + x] = key(*vcx, *vdx);
+        } else {
+            // Top row y + D has all its candidates (bottom rows y + 1 ..= y + D).
+            if y + f.d < h {
+                top[(y + f.d) * w + x] = key(*vcx.add(f.d - 1), *vdx.add(f.d - 1));
+            }
+            for j in (0..N).rev() {
+                let oc = _mm512_loadu_si512(vcx.add(LANES * j).sub(1).cast());
+                let od = _mm256_loadu_si256(vdx.add(LANES * j).sub(1).cast());
+                // Going up, the new candidate has the larger d: it wins only if cheaper.
+                let take = _mm512_cmplt_epu16_mask(sm[j], oc);
+                _mm512_storeu_si512(vcx.add(LANES * j).cast(), _mm512_min_epu16(sm[j], oc));
+                _mm256_storeu_si256(vdx.add(LANES * j).cast(), _mm256_mask_blend_epi8(take, od, c.k.iota[j]));
+            }
+        }
     }
 }

@@ -35,6 +35,8 @@
 mod aggregate;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
+#[cfg(target_arch = "x86_64")]
+mod avx512_u8;
 pub mod census;
 mod consistency;
 mod cost;
@@ -119,6 +121,8 @@ pub(crate) fn lanes(d: usize) -> usize {
 pub struct Sgm {
     params: SgmParams,
     isa: Isa,
+    /// Whether the AVX-512 sweeps may use `u8` path lanes where they are exact.
+    u8_paths: bool,
     ws: Workspace,
 }
 
@@ -128,7 +132,23 @@ fn ms(t: Instant) -> f64 {
 
 impl Sgm {
     pub fn new(params: SgmParams) -> Self {
-        Self { params, isa: Isa::detect(), ws: Workspace::default() }
+        Self { params, isa: Isa::detect(), u8_paths: true, ws: Workspace::default() }
+    }
+
+    /// Allows (the default) or forbids the AVX-512 sweeps' `u8` path lanes. They run only where
+    /// exact ([`Sgm::uses_u8_paths`]), so this changes the speed, never the result; benchmarks and
+    /// tests use `false` to run the `u16` kernel.
+    pub fn with_u8_paths(mut self, allow: bool) -> Self {
+        self.u8_paths = allow;
+        self
+    }
+
+    /// Whether [`Sgm::compute`] runs the sweeps with `u8` path lanes: allowed, the AVX-512 level
+    /// with AVX512_VBMI, `D` rounded up to 32 a multiple of 64, and every path cost within `u8`
+    /// ([`SgmParams::path_costs_fit_u8`]).
+    pub fn uses_u8_paths(&self) -> bool {
+        let p = &self.params;
+        self.u8_paths && aggregate::uses_u8_paths(self.isa, lanes(p.num_disparities), p.census.bits() as u8, &p.p2_table())
     }
 
     /// Forces an instruction-set level (tests compare them; the default is the best detected).
@@ -181,6 +201,7 @@ impl Sgm {
                 MAX_WORKSPACE_BYTES >> 20
             )));
         }
+        let narrow = self.uses_u8_paths();
         let mut timings = SgmTimings::default();
         let ws = &mut self.ws;
         ws.ensure(w, h, dp);
@@ -193,12 +214,12 @@ impl Sgm {
         #[cfg(target_arch = "x86_64")]
         if fast {
             let hs = avx512::column_stride(h, dp);
-            workspace::grow(&mut ws.tcen_t, w * hs);
-            avx512::columns(pool, &ws.tcen[..w * h], w, h, dp, &mut ws.tcen_t);
+            ws.tcen_t.grow(w * hs);
+            avx512::columns(pool, &ws.tcen[..w * h], w, h, dp, ws.tcen_t.as_mut_slice());
         }
         if !fast {
-            workspace::grow(&mut ws.tcen_t, w * h);
-            census::transpose(pool, &ws.tcen[..w * h], w, h, &mut ws.tcen_t);
+            ws.tcen_t.grow(w * h);
+            census::transpose(pool, &ws.tcen[..w * h], w, h, ws.tcen_t.as_mut_slice());
         }
         timings.census_ms = ms(t);
 
@@ -213,7 +234,7 @@ impl Sgm {
             dp,
             img: bottom.data(),
             bcen: &ws.bcen[..w * h],
-            tcen_t: &ws.tcen_t,
+            tcen_t: ws.tcen_t.as_slice(),
             max_cost: p.census.bits() as u8,
             p1l: &p1l,
             p1r: &p1r,
@@ -223,11 +244,12 @@ impl Sgm {
             warmup: p.warmup(w),
             uniqueness_pct: p.uniqueness_pct,
             subpixel: p.subpixel,
+            narrow,
         };
         let mid = h / 2;
         let [sa, sb] = &mut ws.sweeps;
-        sa.start(isa, w, d, dp);
-        sb.start(isa, w, d, dp);
+        sa.start(isa, w, d, dp, narrow);
+        sb.start(isa, w, d, dp, narrow);
 
         let t = Instant::now();
         {

@@ -182,6 +182,13 @@ impl SgmParams {
         self.seam_warmup_px.unwrap_or(width).min(width)
     }
 
+    /// Whether every path cost fits `u8` (`bits + max P2 ≤ 255`, see `sgm::avx512_u8`), so
+    /// that the AVX-512 sweeps can use `u8` path lanes (the default 9×7 census with P2 = 120:
+    /// 62 + 120). Above that the `u16` kernel runs; P2 may go up to [`MAX_P2`].
+    pub fn path_costs_fit_u8(&self) -> bool {
+        super::aggregate::u8_paths_fit(self.census.bits() as u8, &self.p2_table())
+    }
+
     /// The adaptive P2 for every intensity difference `0..=255` (see [`SgmParams::p2`]).
     pub(crate) fn p2_table(&self) -> [u16; 256] {
         let mut t = [self.p2; 256];

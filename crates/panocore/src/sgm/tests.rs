@@ -35,8 +35,18 @@ fn random_pair(w: usize, h: usize, seed: u64) -> (Plane<u8>, Plane<u8>) {
 #[test]
 fn census_matches_reference() {
     let p = pool(2);
-    for (h, win, seed) in [(13, CensusWindow::W9H7, 1), (9, CensusWindow::W7H9, 2), (7, CensusWindow::W5H5, 3), (5, CensusWindow::W7H7, 4)] {
-        let w = 2 * h;
+    // Narrow rows, and rows of one or more 64-pixel AVX-512 blocks with and without a tail.
+    let cases = [
+        (13, 26, CensusWindow::W9H7, 1),
+        (9, 18, CensusWindow::W7H9, 2),
+        (7, 14, CensusWindow::W5H5, 3),
+        (5, 10, CensusWindow::W7H7, 4),
+        (11, 64, CensusWindow::W9H7, 5),
+        (9, 133, CensusWindow::W7H9, 6),
+        (12, 256, CensusWindow::W9H7, 7),
+        (6, 71, CensusWindow::W5H5, 8),
+    ];
+    for (h, w, win, seed) in cases {
         let (_, img) = random_pair(w, h, seed);
         let want = r::census(&img, win.width, win.height);
         for isa in Isa::available() {
@@ -49,6 +59,26 @@ fn census_matches_reference() {
         for y in 0..h {
             for x in 0..w {
                 assert_eq!(t[x * h + y], want[y * w + x]);
+            }
+        }
+    }
+}
+
+/// The AVX-512 column-major census layout (8 × 8 blocks and the scalar edges).
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn columns_layout() {
+    let p = pool(2);
+    for (w, h, dp) in [(8, 8, 32), (24, 17, 64), (13, 40, 32), (70, 9, 96), (5, 3, 32)] {
+        let mut rng = ChaCha8Rng::seed_from_u64((w * h) as u64);
+        let src: Vec<u64> = (0..w * h).map(|_| rng.random()).collect();
+        let hs = avx512::column_stride(h, dp);
+        let mut out = vec![u64::MAX; w * hs];
+        avx512::columns(&p, &src, w, h, dp, &mut out);
+        for x in 0..w {
+            for y in 0..hs {
+                let want = if y < h { src[y * w + x] } else { 0 };
+                assert_eq!(out[x * hs + y], want, "{w}×{h} ({x}, {y})");
             }
         }
     }
@@ -75,8 +105,9 @@ fn cost_rows_match_reference() {
     }
 }
 
-/// The two fast sweeps run over the whole image in store mode, summed, against the reference sum.
-fn fast_aggregate(isa: Isa, top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams) -> Vec<u16> {
+/// The two fast sweeps run over the whole image in store mode, summed, against the reference sum;
+/// `narrow`: with `u8` path lanes where [`aggregate::uses_u8_paths`] allows them.
+fn fast_aggregate(isa: Isa, top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, narrow: bool) -> Vec<u16> {
     let p = pool(1);
     let (w, h, d) = (bottom.width(), bottom.height(), params.num_disparities);
     let dp = lanes(d);
@@ -86,12 +117,16 @@ fn fast_aggregate(isa: Isa, top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmPar
     census::census(isa, &p, bottom.data(), w, h, params.census, &mut bc);
     census::census(isa, &p, top.data(), w, h, params.census, &mut tc);
     census::transpose(&p, &tc, w, h, &mut tt);
+    // The AVX-512 layout, 64-byte aligned as in the workspace.
+    let mut cols = workspace::Aligned::<u64>::default();
     #[cfg(target_arch = "x86_64")]
     if aggregate::uses_avx512(isa, dp) {
-        tt = vec![0; w * avx512::column_stride(h, dp)];
-        avx512::columns(&p, &tc, w, h, dp, &mut tt);
+        cols.fit_fill(w * avx512::column_stride(h, dp), 0);
+        avx512::columns(&p, &tc, w, h, dp, cols.as_mut_slice());
     }
+    let tt: &[u64] = if aggregate::uses_avx512(isa, dp) { cols.as_slice() } else { &tt };
     let lut = params.p2_table();
+    let narrow = narrow && aggregate::uses_u8_paths(isa, dp, params.census.bits() as u8, &lut);
     let p1l: Vec<u16> = (0..dp).map(|i| if i == 0 { u16::MAX } else { params.p1 }).collect();
     let p1r: Vec<u16> = (0..dp).map(|i| if i + 1 >= d { u16::MAX } else { params.p1 }).collect();
     let padmask: Vec<u16> = (0..dp).map(|i| if i >= d { u16::MAX } else { 0 }).collect();
@@ -102,7 +137,7 @@ fn fast_aggregate(isa: Isa, top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmPar
         dp,
         img: bottom.data(),
         bcen: &bc,
-        tcen_t: &tt,
+        tcen_t: tt,
         max_cost: params.census.bits() as u8,
         p1l: &p1l,
         p1r: &p1r,
@@ -112,13 +147,14 @@ fn fast_aggregate(isa: Isa, top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmPar
         warmup: params.warmup(w),
         uniqueness_pct: params.uniqueness_pct,
         subpixel: params.subpixel,
+        narrow,
     };
     let mut fwd = vec![0u16; w * h * dp];
     let mut bwd = vec![0u16; w * h * dp];
     let mut st = SweepState::default();
-    st.start(isa, w, d, dp);
+    st.start(isa, w, d, dp, narrow);
     sweep(isa, &f, &mut st, 0..h, true, &mut Phase::Store { vol: &mut fwd });
-    st.start(isa, w, d, dp);
+    st.start(isa, w, d, dp, narrow);
     sweep(isa, &f, &mut st, 0..h, false, &mut Phase::Store { vol: &mut bwd });
     let mut out = vec![0u16; w * h * d];
     for px in 0..w * h {
@@ -150,10 +186,93 @@ fn aggregation_matches_reference() {
         let cost = r::cost_volume(&bc, &tc, w, h, d, 62);
         let want = r::aggregate(&cost, &bottom, d, &params);
         for isa in Isa::available() {
-            let got = fast_aggregate(isa, &top, &bottom, &params);
+            for narrow in [false, true] {
+                let got = fast_aggregate(isa, &top, &bottom, &params, narrow);
+                assert!(got == want, "{isa:?} u8 {narrow} case {i}: first difference at {:?}", got.iter().zip(&want).position(|(a, b)| a != b));
+            }
+        }
+    }
+}
+
+/// Whether this CPU runs the `u8`-lane kernel at all (AVX-512 with VBMI).
+fn has_u8_kernel() -> bool {
+    Isa::available().contains(&Isa::Avx512) && aggregate::uses_u8_paths(Isa::Avx512, 64, 62, &SgmParams::default().p2_table())
+}
+
+/// The selection rule for `u8` path lanes: census bits + the largest adaptive P2 ≤ 255, and only
+/// for a whole number of 64-lane registers on the AVX-512 level.
+#[test]
+fn u8_path_rule() {
+    let p = SgmParams::default();
+    assert!(p.path_costs_fit_u8(), "the defaults (62 + 120) fit");
+    assert!(SgmParams { p2: 193, ..p.clone() }.path_costs_fit_u8(), "62 + 193 = 255 fits");
+    assert!(!SgmParams { p2: 194, ..p.clone() }.path_costs_fit_u8(), "62 + 194 does not");
+    assert!(!SgmParams { p2: params::MAX_P2, ..p.clone() }.path_costs_fit_u8());
+    assert!(SgmParams { census: CensusWindow::W5H5, p2: 231, ..p.clone() }.path_costs_fit_u8(), "24 + 231");
+    assert!(!SgmParams { census: CensusWindow::W5H5, p2: 232, ..p.clone() }.path_costs_fit_u8());
+    // The adaptive table never exceeds P2 itself, and P1 + 1 stays below it.
+    assert!(SgmParams { p2: 193, p1: 192, p2_intensity_scale: 1, ..p.clone() }.path_costs_fit_u8());
+    let lut = p.p2_table();
+    assert!(aggregate::u8_paths_fit(62, &lut) && !aggregate::u8_paths_fit(136, &lut));
+    // The kernel is exercised wherever the CPU has it (these tests would otherwise pass vacuously).
+    #[cfg(target_arch = "x86_64")]
+    if Isa::detect() == Isa::Avx512 && is_x86_feature_detected!("avx512vbmi") {
+        assert!(has_u8_kernel());
+    }
+    for isa in Isa::available() {
+        // D = 64 and D = 40 (64 lanes) qualify on AVX-512 (with VBMI); D = 16 (32 lanes) and
+        // D = 70 (96 lanes) do not; other levels never.
+        let with = |d: usize, p2: u16| Sgm::new(SgmParams { num_disparities: d, p2, ..SgmParams::default() }).with_isa(isa).uses_u8_paths();
+        let on = isa == Isa::Avx512 && has_u8_kernel();
+        assert_eq!(with(64, 120), on, "{isa:?}");
+        assert_eq!(with(40, 120), on, "{isa:?}");
+        assert_eq!(with(128, 193), on, "{isa:?}");
+        assert!(!with(64, 194) && !with(16, 120) && !with(70, 120), "{isa:?}");
+        assert!(!Sgm::new(SgmParams::default()).with_isa(isa).with_u8_paths(false).uses_u8_paths());
+    }
+}
+
+/// The `u8`-lane sweeps against the reference: one to four registers per pixel, padding lanes,
+/// constant and adaptive P2 up to the bound (costs + P2 = 255), uncorrelated images (high costs),
+/// and P2 just past the bound (the `u16` kernel runs instead).
+#[test]
+fn u8_path_lanes_match_reference() {
+    let default = SgmParams::default();
+    let cases = [
+        // (h, w, D, correlated, params)
+        (37, 20, 33, true, SgmParams { ..default.clone() }),
+        (70, 30, 64, true, SgmParams { ..default.clone() }),
+        (69, 24, 64, true, SgmParams { paths: Paths::Four, seam_warmup_px: Some(5), p2_intensity_scale: 0, ..default.clone() }),
+        (66, 22, 64, false, SgmParams { p2: 193, p2_intensity_scale: 0, ..default.clone() }),
+        (66, 22, 50, false, SgmParams { p1: 150, p2: 193, p2_intensity_scale: 8, ..default.clone() }),
+        (67, 21, 64, false, SgmParams { census: CensusWindow::W5H5, p2: 231, p2_intensity_scale: 0, seam_warmup_px: Some(0), ..default.clone() }),
+        (110, 18, 100, true, SgmParams { seam_warmup_px: Some(3), p2_intensity_scale: 8, ..default.clone() }),
+        (200, 12, 190, true, SgmParams { ..default.clone() }),
+        (258, 9, 256, false, SgmParams { paths: Paths::Four, ..default.clone() }),
+        (66, 22, 64, false, SgmParams { p2: 194, p2_intensity_scale: 0, ..default.clone() }),
+    ];
+    for (i, (h, w, d, correlated, params)) in cases.into_iter().enumerate() {
+        let params = SgmParams { num_disparities: d, ..params };
+        let (t, bottom) = random_pair(w, h, 70 + i as u64);
+        let top = if correlated { t } else { random_pair(w, h, 170 + i as u64).1 };
+        let c = params.census;
+        let bc = r::census(&bottom, c.width, c.height);
+        let tc = r::census(&top, c.width, c.height);
+        let cost = r::cost_volume(&bc, &tc, w, h, d, c.bits() as u8);
+        let want = r::aggregate(&cost, &bottom, d, &params);
+        let dp = lanes(d);
+        let fits = params.path_costs_fit_u8();
+        assert_eq!(fits, i + 1 < cases_len(), "case {i}: only the last case is past the bound");
+        assert_eq!(aggregate::uses_u8_paths(Isa::Avx512, dp, c.bits() as u8, &params.p2_table()), fits && has_u8_kernel(), "case {i}");
+        for isa in Isa::available() {
+            let got = fast_aggregate(isa, &top, &bottom, &params, true);
             assert!(got == want, "{isa:?} case {i}: first difference at {:?}", got.iter().zip(&want).position(|(a, b)| a != b));
         }
     }
+}
+
+fn cases_len() -> usize {
+    10
 }
 
 /// The reference pipeline end to end: census → cost → aggregate → WTA → top WTA → consistency →
@@ -203,8 +322,11 @@ fn pipeline_matches_reference() {
         (19, 16, SgmParams { paths: Paths::Four, median: false, uniqueness_pct: 0, ..SgmParams::default() }),
         (25, 11, SgmParams { census: CensusWindow::W5H5, consistency_tolerance_px: None, polar_limit_deg: 90.0, ..SgmParams::default() }),
         (17, 5, SgmParams { seam_warmup_px: Some(7), subpixel: false, consistency_tolerance_px: Some(0), ..SgmParams::default() }),
-        // Two chunks per pixel, D above H/2 (the backward sweep's top rows reach past the middle).
+        // Two chunks per pixel, D above H/2 (the backward sweep's top rows reach past the middle);
+        // one `u8` register with padding lanes.
         (45, 40, SgmParams::default()),
+        // D = 64: one `u8` register, no padding.
+        (70, 64, SgmParams::default()),
         // Filters off, and strong enough to remove much.
         (21, 9, SgmParams { min_support_bits: None, speckle_max_px: 0, ..SgmParams::default() }),
         (27, 13, SgmParams { min_support_bits: Some(-1.5), speckle_max_px: 12, speckle_range_rows: 0.5, ..SgmParams::default() }),
@@ -214,9 +336,9 @@ fn pipeline_matches_reference() {
         let params = SgmParams { num_disparities: d, ..params };
         let (top, bottom) = random_pair(w, h, 40 + i as u64);
         let want = reference_run(&top, &bottom, &params, 0.26);
-        for isa in Isa::available() {
+        for (isa, u8_paths) in Isa::available().into_iter().flat_map(|isa| [(isa, true), (isa, false)]) {
             for threads in [1, 2, 3] {
-                let mut sgm = Sgm::new(params.clone()).with_isa(isa);
+                let mut sgm = Sgm::new(params.clone()).with_isa(isa).with_u8_paths(u8_paths);
                 let got = sgm.compute(&pool(threads), &top, &bottom, 0.26).unwrap();
                 let ws = sgm.workspace();
                 assert_eq!(&ws.disp_int[..w * h], &want.wta.disp_int[..], "{isa:?} case {i}: integer WTA");
@@ -234,6 +356,28 @@ fn pipeline_matches_reference() {
                 assert!(same_f32(again.depth_m.data(), got.depth_m.data()));
             }
         }
+    }
+}
+
+/// D = 256 (the largest the AVX-512 kernels take; the winner's right neighbour can be lane 256),
+/// on the best level only, `u8` lanes on and off.
+#[test]
+fn pipeline_d256_matches_reference() {
+    let (h, d) = (257, 256);
+    let w = 2 * h;
+    let params = SgmParams { num_disparities: d, ..SgmParams::default() };
+    let (top, bottom) = random_pair(w, h, 90);
+    let want = reference_run(&top, &bottom, &params, 0.26);
+    for u8_paths in [true, false] {
+        let mut sgm = Sgm::new(params.clone()).with_u8_paths(u8_paths);
+        let got = sgm.compute(&pool(2), &top, &bottom, 0.26).unwrap();
+        let ws = sgm.workspace();
+        assert_eq!(&ws.disp_int[..w * h], &want.wta.disp_int[..], "u8 {u8_paths}: integer WTA");
+        assert!(same_f32(&ws.margin[..w * h], &want.wta.margin), "u8 {u8_paths}: margin");
+        assert_eq!(&ws.support[..w * h], &want.support[..], "u8 {u8_paths}: support");
+        assert!(same_f32(got.depth_m.data(), want.out.depth_m.data()), "u8 {u8_paths}: depth");
+        assert!(same_f32(got.confidence.data(), want.out.confidence.data()), "u8 {u8_paths}: confidence");
+        assert_eq!(got.valid, want.out.valid, "u8 {u8_paths}: valid");
     }
 }
 
@@ -564,7 +708,8 @@ fn timing_1024x512_d64() {
     let p = pool(threads);
     for paths in [Paths::Eight, Paths::Four] {
         let params = SgmParams { num_disparities: 64, paths, ..SgmParams::default() };
-        let mut sgm = Sgm::new(params.clone());
+        // `SGM_U8=0`: the `u16` AVX-512 kernel even where `u8` path lanes would run.
+        let mut sgm = Sgm::new(params.clone()).with_u8_paths(std::env::var("SGM_U8").as_deref() != Ok("0"));
         if let Ok(isa) = std::env::var("SGM_ISA") {
             sgm = sgm.with_isa(match isa.as_str() {
                 "avx2" => Isa::Avx2,
@@ -597,7 +742,7 @@ fn timing_1024x512_d64() {
         all.sort_by(|a, b| a.total_ms.total_cmp(&b.total_ms));
         let t = all[all.len() / 2];
         let (absrel, valid, bad) = score(out.as_ref().unwrap(), &gt, 0.26, params.polar_limit_deg);
-        eprintln!("{paths:?} {:?} threads={threads}: {t:?}\n  AbsRel {absrel:.4} valid {valid:.3} bad {bad:.4}", sgm.isa());
+        eprintln!("{paths:?} {:?} u8 paths {} threads={threads}: {t:?}\n  AbsRel {absrel:.4} valid {valid:.3} bad {bad:.4}", sgm.isa(), sgm.uses_u8_paths());
     }
 }
 

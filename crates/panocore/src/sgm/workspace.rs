@@ -60,8 +60,8 @@ impl<T: Plain> Aligned<T> {
 pub(crate) struct Workspace {
     pub bcen: Vec<u64>,
     pub tcen: Vec<u64>,
-    /// Top census column-major (`Frame::tcen_t`).
-    pub tcen_t: Vec<u64>,
+    /// Top census column-major (`Frame::tcen_t`), 64-byte aligned (`avx512_u8` reads whole lines).
+    pub tcen_t: Aligned<u64>,
     /// 4-path sums of both halves: `[y][x][dp]`.
     pub vol: Aligned<u16>,
     pub disp_int: Vec<u16>,
