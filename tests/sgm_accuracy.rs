@@ -101,9 +101,7 @@ fn check(height: usize, index: usize, max_abs_rel: f64, max_bad: f64) {
     assert!(s.bad <= max_bad, "room {index}: bad {}", s.bad);
 }
 
-/// Rooms 4 and 5 of this stream miss the 0.03 at this size (Abs Rel 0.037 and 0.038,
-/// bad ≤ 0.4 %, valid 79–82 %): far surfaces at 2–8 rows of disparity, where the parabola's
-/// sub-pixel error (≈ 0.15–0.19 rows) dominates. They are not checked until sub-pixel improves;
+/// Rooms 0, 2 and 3 meet the 512×256 targets; rooms 1, 4 and 5 are checked below.
 /// `cargo test --release --test sgm_accuracy room_survey -- --ignored --nocapture` prints all.
 #[test]
 fn rooms_512x256() {
@@ -114,12 +112,23 @@ fn rooms_512x256() {
 
 /// Room 1 of this stream is the hard case: a far half (a long room, 2–4 rows of disparity at this
 /// size) under a textureless ceiling. Without the local-support and speckle stages it measured
-/// AbsRel 0.066, bad 5.65 %; with them AbsRel 0.032, valid 70 %, bad 1.2 %. The bad-pixel limit
-/// is the issue's; AbsRel is held near what it reaches, the rest being the sub-pixel precision
-/// (≈ 0.19 rows) of the far surfaces, so a regression shows.
+/// AbsRel 0.066, bad 5.65 %; with them 0.032, valid 70 %, bad 1.2 %; with the equiangular
+/// sub-pixel fit 0.031. The bad-pixel limit is the issue's; AbsRel is held near what it reaches,
+/// the rest being the sub-pixel precision (≈ 0.17 rows) of the far surfaces, so a regression shows.
 #[test]
 fn hard_room_512x256() {
-    check(256, 1, 0.035, 0.05);
+    check(256, 1, 0.032, 0.05);
+}
+
+/// Rooms 4 and 5 miss the 0.03 at this size: large rooms whose far walls sit at 2–8 rows
+/// of disparity, where a sub-pixel error of ≈ 0.15–0.17 rows is 2–8 % of depth. The equiangular
+/// fit took them from 0.037 / 0.038 (parabola) to 0.034 / 0.035; valid 79–82 %, bad ≤ 0.4 %.
+/// Held at what they reach, as regression guards, until sub-pixel precision improves.
+#[test]
+fn far_rooms_512x256() {
+    for index in [4, 5] {
+        check(256, index, 0.036, 0.05);
+    }
 }
 
 #[test]

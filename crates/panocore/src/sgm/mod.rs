@@ -8,7 +8,7 @@
 //! | census | [`census`] | 9×7 census (configurable), columns wrap across the seam, rows clamp |
 //! | cost | `cost.rs` | Hamming distance, computed per row inside the sweeps; `y + d ≥ H` costs the maximum |
 //! | aggregation | `aggregate.rs` | 8 (or 4) paths, P1 and intensity-adaptive P2, horizontal paths wrap the seam after a warm-up lap |
-//! | winner-take-all | `wta.rs` | smallest cost, uniqueness ratio, parabola sub-pixel; top winners for the consistency check; each pixel's raw-cost support `c_far − c_b` |
+//! | winner-take-all | `wta.rs` | smallest cost, uniqueness ratio, equiangular sub-pixel; top winners for the consistency check; each pixel's raw-cost support `c_far − c_b` |
 //! | consistency | `consistency.rs` | bottom↔top check from the same volume |
 //! | local support | `support.rs` | invalid where, over a 7×7 window, the pixels' own census costs prefer another disparity than the winner (textureless / repetitive surfaces filled in by the penalties) |
 //! | speckle | `speckle.rs` | 4-connected regions (wrapping in x) of < 100 pixels whose steps are ≤ 1 row are invalid (OpenCV's `filterSpeckles`) |

@@ -69,7 +69,7 @@ pub struct SgmParams {
     /// Rows whose |latitude| exceeds this (degrees) are invalid: near the poles the vertical
     /// parallax `∂d/∂depth ∝ cos θ` vanishes. Default 70°.
     pub polar_limit_deg: f64,
-    /// Parabola fit of the winner's cost and its two neighbours. Default true.
+    /// Sub-pixel fit (equiangular) of the winner's cost and its two neighbours. Default true.
     pub subpixel: bool,
     /// Columns of warm-up that the two horizontal paths run before the seam, since a path around the
     /// 360° circle has no start. `None` = a full lap (W columns). Default `None`.

@@ -1,11 +1,11 @@
-//! Winner-take-all on one pixel's aggregated costs, with the uniqueness test and parabola
+//! Winner-take-all on one pixel's aggregated costs, with the uniqueness test and equiangular
 //! refinement, and the running winner of the top image (OpenCV's `disp2`) kept in a ring per column.
 //!
 //! Candidates are compared as `u32` keys `cost << 16 | d`, so one vector `min` finds the smallest
 //! cost and, among equal costs, the smallest `d` — the same tie rule as the reference.
 
 use super::aggregate::LANES;
-use super::reference::subpixel;
+use super::reference::{subpixel, subpixel_offset};
 
 /// What WTA decides for one bottom pixel.
 #[derive(Clone, Copy, Debug)]
@@ -71,7 +71,7 @@ pub(crate) fn ring_update(ring: &mut [u32], s: &[u16], y: usize) {
 
 /// Completes the AVX-512 kernel's winner-take-all (see `aggregate::Phase::Finish`): from each
 /// pixel's `raw = [best, second, s[b − 1], s[b + 1]]` and winner `b`, the uniqueness test, the margin
-/// and the parabola — the same arithmetic as [`wta_pixel`], vectorised over a row.
+/// and the equiangular sub-pixel fit — the same arithmetic as [`wta_pixel`], vectorised over a row.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn finish(
     isa: super::simd::Isa,
@@ -108,9 +108,7 @@ fn finish_row_body(raw: &[[u16; 4]], b: &[u16], n: usize, uniqueness_pct: u8, su
         let unique = none || sc * keep >= bc * 100;
         *mg = if none || sc == 0 { 0.0 } else { (sc as f32 - bc as f32) / sc as f32 };
         // As `reference::subpixel`.
-        let (l, c, r) = (l as i32, best as i32, rr as i32);
-        let denom = (l + r - 2 * c).max(1);
-        let refined = b as f32 + (l - r) as f32 / (2 * denom) as f32;
+        let refined = b as f32 + subpixel_offset(l as i32, best as i32, rr as i32);
         let bf = b as f32;
         let v = if !subpix || b == 0 || b as usize + 1 >= n { bf } else { refined };
         *dp = if unique { v } else { f32::NAN };
