@@ -169,7 +169,8 @@ fn slot(dp: usize) -> usize {
     dp + 2 * LANES
 }
 
-fn fit_vec<T: Clone>(v: &mut Vec<T>, n: usize, value: T) {
+/// `v` as `n` copies of `value`, reusing its allocation (also the `u8` kernel's `State::start`).
+pub(super) fn fit_vec<T: Clone>(v: &mut Vec<T>, n: usize, value: T) {
     v.clear();
     v.resize(n, value);
 }

@@ -85,8 +85,7 @@ impl State {
             b.fit_fill(w * dp + 2 * BLANES, 0);
         }
         for v in &mut self.mins {
-            v.clear();
-            v.resize(w, 0);
+            super::avx512::fit_vec(v, w, 0);
         }
         self.scratch.fit_fill(3 * slot(dp), 0);
     }
