@@ -77,17 +77,25 @@ fn room(height: usize, index: usize) -> Room {
     Room { size, rig, bottom, top, min_depth_m, params: SgmParams { num_disparities: d, ..params } }
 }
 
+impl Room {
+    /// SGM with `params` on this room's pair, and its score against the true depth.
+    fn matched(&self, pool: &rayon::ThreadPool, params: &SgmParams) -> (SgmOutput, Score) {
+        let out = Sgm::new(params.clone()).compute(pool, &luma(&self.top.color), &luma(&self.bottom.color), self.rig.baseline_m).unwrap();
+        let s = score(&out, &self.bottom.depth, self.rig, params.polar_limit_deg);
+        (out, s)
+    }
+}
+
 /// A diagnostic's setting from the environment (`SGM_DIAG_ROOM`, `SGM_DIAG_HEIGHT`).
 fn diag_setting(name: &str, default: usize) -> usize {
     std::env::var(name).ok().and_then(|s| s.parse().ok()).unwrap_or(default)
 }
 
 fn check(height: usize, index: usize, max_abs_rel: f64, max_bad: f64) {
-    let Room { size, rig, bottom, top, min_depth_m: min_depth, params } = room(height, index);
-    let d = params.num_disparities;
+    let room = room(height, index);
+    let (size, min_depth, d) = (room.size, room.min_depth_m, room.params.num_disparities);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
-    let out = Sgm::new(params.clone()).compute(&pool, &luma(&top.color), &luma(&bottom.color), rig.baseline_m).unwrap();
-    let s = score(&out, &bottom.depth, rig, params.polar_limit_deg);
+    let (_, s) = room.matched(&pool, &room.params);
     eprintln!(
         "room {index} at {}×{} (min depth {min_depth:.2} m, D = {d}): AbsRel {:.4}, valid {:.1} %, bad>1 {:.2} %",
         size.width(),
@@ -239,15 +247,15 @@ fn room_survey() {
         .unwrap_or((0..6).collect());
     let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
     for index in rooms {
-        let Room { size, rig, bottom, top, mut params, .. } = room(diag_setting("SGM_DIAG_HEIGHT", 256), index);
+        let room = room(diag_setting("SGM_DIAG_HEIGHT", 256), index);
+        let (size, rig, mut params) = (room.size, room.rig, room.params.clone());
         if let Ok(v) = std::env::var("SGM_SUPPORT") {
             params.min_support_bits = v.parse().ok();
         }
         if let Some(v) = std::env::var("SGM_SPECKLE").ok().and_then(|v| v.parse().ok()) {
             params.speckle_max_px = v;
         }
-        let out = Sgm::new(params.clone()).compute(&pool, &luma(&top.color), &luma(&bottom.color), rig.baseline_m).unwrap();
-        let s = score(&out, &bottom.depth, rig, params.polar_limit_deg);
+        let (out, s) = room.matched(&pool, &params);
         eprintln!(
             "room {index} {}×{} D={}: AbsRel {:.4} valid {:.1} % bad {:.2} %",
             size.width(),
@@ -258,7 +266,7 @@ fn room_survey() {
             s.bad * 100.0
         );
         if std::env::var("SGM_DETAIL").is_ok_and(|v| v == "1") {
-            detail(&out, &bottom.depth, size, rig, params.polar_limit_deg);
+            detail(&out, &room.bottom.depth, size, rig, params.polar_limit_deg);
         }
     }
 }
