@@ -277,13 +277,13 @@ fn median(v: &mut [f64]) -> f64 {
 
 /// Each figure's median over rounds (errors summed).
 fn median_summary(rounds: &[Summary]) -> Summary {
-    let median = |f: fn(&Summary) -> f64| median(&mut rounds.iter().map(f).collect::<Vec<f64>>());
+    let over_rounds = |f: fn(&Summary) -> f64| median(&mut rounds.iter().map(f).collect::<Vec<f64>>());
     Summary {
-        throughput_per_s: median(|s| s.throughput_per_s),
-        mean_ms: median(|s| s.mean_ms),
-        p50_ms: median(|s| s.p50_ms),
-        p90_ms: median(|s| s.p90_ms),
-        p99_ms: median(|s| s.p99_ms),
+        throughput_per_s: over_rounds(|s| s.throughput_per_s),
+        mean_ms: over_rounds(|s| s.mean_ms),
+        p50_ms: over_rounds(|s| s.p50_ms),
+        p90_ms: over_rounds(|s| s.p90_ms),
+        p99_ms: over_rounds(|s| s.p99_ms),
         errors: rounds.iter().map(|s| s.errors).sum(),
     }
 }
