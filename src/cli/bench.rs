@@ -13,7 +13,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use panocore::geometry::{Equirect, VerticalRig};
 use panocore::raster::Plane;
-use panocore::sgm::{Paths, Sgm, SgmParams, SgmTimings, luma};
+use panocore::sgm::{Paths, Sgm, SgmParams, SgmTimings, Stat, luma};
 use panocore::synth::{Preset, Scene, render_view};
 
 #[derive(clap::Subcommand, Debug)]
@@ -275,20 +275,9 @@ fn bench_sgm(a: SgmBenchArgs) -> anyhow::Result<()> {
         );
     }
     for o in &ours {
-        let n = o.stages.len() as f64;
-        let mean = |f: fn(&SgmTimings) -> f64| o.stages.iter().map(f).sum::<f64>() / n;
-        println!(
-            "{:?}-path stages (mean ms): census {:.2}, sweep phase 1 {:.2}, sweep phase 2 + WTA {:.2}, consistency {:.2}, support + speckle {:.2}, median {:.2}, output {:.2}, total {:.2}",
-            o.sgm.params().paths,
-            mean(|t| t.census_ms),
-            mean(|t| t.sweep_store_ms),
-            mean(|t| t.sweep_finish_ms),
-            mean(|t| t.consistency_ms),
-            mean(|t| t.filter_ms),
-            mean(|t| t.median_ms),
-            mean(|t| t.output_ms),
-            mean(|t| t.total_ms),
-        );
+        if let Some(mean) = SgmTimings::per_stage(&o.stages, Stat::Mean) {
+            println!("{:?}-path stages (mean ms): {mean}", o.sgm.params().paths);
+        }
     }
     // The targets (#3), where the modes were run.
     let bad = |s: &Score| pct(s.bad, s.valid);

@@ -16,7 +16,7 @@ use std::time::Instant;
 use criterion::{Criterion, criterion_group};
 use panocore::geometry::{Equirect, VerticalRig};
 use panocore::raster::Plane;
-use panocore::sgm::{Isa, Paths, Sgm, SgmParams, SgmTimings, luma};
+use panocore::sgm::{Isa, Paths, Sgm, SgmParams, SgmTimings, Stat, luma};
 use panocore::synth::{Preset, Scene, render_view};
 
 fn pair(height: usize) -> (Plane<u8>, Plane<u8>, VerticalRig) {
@@ -74,7 +74,7 @@ fn quick(args: &[String]) {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
     println!("{}×{height}, D = {d}, {threads} thread(s), {calls} calls per configuration, interleaved (ms)", 2 * height);
     println!(
-        "{:<22} {:>8} {:>8} {:>8} | {:>7} {:>8} {:>8} {:>7} {:>7} {:>7} {:>7}",
+        "{:<22} {:>8} {:>8} {:>8} | {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7}",
         "config", "median", "min", "cpu", "census", "phase1", "phase2", "consist", "filter", "median", "output"
     );
     // Every configuration: per level and path count, the `u8`-lane AVX-512 kernel where it runs
@@ -118,27 +118,16 @@ fn quick(args: &[String]) {
     };
     // `--stages min`: each stage's minimum over the calls instead of its median (on a shared
     // machine the least disturbed figure).
-    let stage_min = arg(args, "--stages", String::new()) == "min";
+    let stat = if arg(args, "--stages", String::new()) == "min" { Stat::Min } else { Stat::Median };
     for (k, (name, _)) in configs.iter().enumerate() {
-        let st = |f: fn(&SgmTimings) -> f64| {
-            let v: Vec<f64> = stages[k].iter().map(f).collect();
-            if stage_min { v.iter().copied().fold(f64::INFINITY, f64::min) } else { med(v) }
-        };
         let min = wall[k].iter().copied().fold(f64::INFINITY, f64::min);
-        println!(
-            "{:<22} {:>8.2} {:>8.2} {:>8.2} | {:>7.2} {:>8.2} {:>8.2} {:>7.2} {:>7.2} {:>7.2} {:>7.2}",
-            name,
-            med(wall[k].clone()),
-            min,
-            cpu[k] as f64 / calls as f64 / 1e6,
-            st(|t| t.census_ms),
-            st(|t| t.sweep_store_ms),
-            st(|t| t.sweep_finish_ms),
-            st(|t| t.consistency_ms),
-            st(|t| t.filter_ms),
-            st(|t| t.median_ms),
-            st(|t| t.output_ms),
-        );
+        print!("{:<22} {:>8.2} {:>8.2} {:>8.2} |", name, med(wall[k].clone()), min, cpu[k] as f64 / calls as f64 / 1e6);
+        // Every stage but the total, in the header's order.
+        let st = SgmTimings::per_stage(&stages[k], stat).unwrap().stages();
+        for ms in &st[..st.len() - 1] {
+            print!(" {ms:>7.2}");
+        }
+        println!();
     }
 }
 

@@ -46,6 +46,7 @@ pub mod reference;
 pub mod simd;
 mod speckle;
 mod support;
+mod timings;
 mod workspace;
 mod wta;
 
@@ -58,6 +59,7 @@ use rayon::prelude::*;
 
 pub use params::{CensusWindow, Paths, SgmParams};
 pub use simd::Isa;
+pub use timings::{STAGE_NAMES, SgmTimings, Stat};
 
 use crate::geometry::Equirect;
 #[cfg(doc)]
@@ -70,24 +72,6 @@ use workspace::Workspace;
 
 /// The largest workspace one call may allocate.
 pub const MAX_WORKSPACE_BYTES: usize = 8 << 30;
-
-/// Wall-clock milliseconds of each stage of one [`Sgm::compute`].
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct SgmTimings {
-    /// Census of both images (and the top one's transpose).
-    pub census_ms: f64,
-    /// Phase 1 of the two sweeps: costs + 4 paths each on half the image, stored.
-    pub sweep_store_ms: f64,
-    /// Phase 2: costs + 4 paths each on the other half, + the stored sums, WTA, top winners.
-    pub sweep_finish_ms: f64,
-    pub consistency_ms: f64,
-    /// Local-support test and speckle filter.
-    pub filter_ms: f64,
-    pub median_ms: f64,
-    /// Polar rule, radians, triangulation, confidence.
-    pub output_ms: f64,
-    pub total_ms: f64,
-}
 
 /// The matcher's result, in the bottom camera's pixel grid.
 #[derive(Clone, Debug)]

@@ -727,18 +727,7 @@ fn timing_1024x512_d64() {
         }
         let cpu_ms = (crate::cpu_time::process_cpu_ns() - cpu0) as f64 / 25.0 / 1e6;
         eprintln!("  CPU time per call (all threads): {cpu_ms:.2} ms");
-        let min = |f: fn(&SgmTimings) -> f64| all.iter().map(f).fold(f64::INFINITY, f64::min);
-        eprintln!(
-            "  min ms: census {:.2} phase1 {:.2} phase2 {:.2} consistency {:.2} support+speckle {:.2} median {:.2} output {:.2} total {:.2}",
-            min(|t| t.census_ms),
-            min(|t| t.sweep_store_ms),
-            min(|t| t.sweep_finish_ms),
-            min(|t| t.consistency_ms),
-            min(|t| t.filter_ms),
-            min(|t| t.median_ms),
-            min(|t| t.output_ms),
-            min(|t| t.total_ms)
-        );
+        eprintln!("  min ms: {}", SgmTimings::per_stage(&all, Stat::Min).unwrap());
         all.sort_by(|a, b| a.total_ms.total_cmp(&b.total_ms));
         let t = all[all.len() / 2];
         let (absrel, valid, bad) = score(out.as_ref().unwrap(), &gt, 0.26, params.polar_limit_deg);
