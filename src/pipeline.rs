@@ -172,11 +172,16 @@ impl Pipeline {
         let need_sgm = mode != Mode::Network;
 
         let mut timings = StageTimings::default();
-        let (net, sgm) = std::thread::scope(|scope| {
-            // SGM on its own pool in a scoped thread while this thread drives ONNX Runtime.
-            let sgm = need_sgm.then(|| scope.spawn(|| self.run_sgm(top, bottom, size, rig)));
-            let net = need_net.then(|| self.run_network(bottom, size, cancel));
-            (net, sgm.map(|h| h.join().expect("SGM thread panicked")))
+        // SGM as a job on its own pool while this thread drives ONNX Runtime. `in_place_scope`
+        // keeps this thread out of the pool and hands the job to a pool worker that is already
+        // running: no thread is created per request (a scoped OS thread cost a clone, a stack
+        // mapping and a wake-up on every call).
+        let mut sgm = None;
+        let net = self.sgm_pool.in_place_scope(|scope| {
+            if need_sgm {
+                scope.spawn(|_| sgm = Some(self.run_sgm(top, bottom, size, rig)));
+            }
+            need_net.then(|| self.run_network(bottom, size, cancel))
         });
         let net = net.transpose()?;
         let sgm = sgm.transpose()?;
