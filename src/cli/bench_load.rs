@@ -21,6 +21,7 @@ use crate::server::{client, convert};
 
 #[derive(clap::Args, Debug)]
 pub struct LoadArgs {
+    /// Server URL: http://HOST:PORT, https://HOST:PORT or unix:PATH (`serve --listen-unix`).
     #[arg(long, default_value = "http://127.0.0.1:50051")]
     server: String,
     /// Callers running at once.

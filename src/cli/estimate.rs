@@ -71,7 +71,8 @@ pub struct EstimateArgs {
     /// Output folder (created).
     #[arg(long)]
     out: PathBuf,
-    /// Ask a running `panodepth serve` (e.g. http://127.0.0.1:50051) instead of computing in-process;
+    /// Ask a running `panodepth serve` (e.g. http://127.0.0.1:50051, or unix:PATH for its
+    /// --listen-unix socket) instead of computing in-process;
     /// the files written are the same.
     #[arg(long)]
     server: Option<String>,

@@ -5,7 +5,7 @@ use anyhow::bail;
 
 #[derive(clap::Args, Debug)]
 pub struct HealthArgs {
-    /// Server URL.
+    /// Server URL: http://HOST:PORT, https://HOST:PORT or unix:PATH.
     #[arg(long, env = "PANODEPTH_SERVER", default_value = "http://127.0.0.1:50051")]
     server: String,
     /// Service to ask about ("" = the whole server).

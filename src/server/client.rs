@@ -73,7 +73,7 @@ impl ClientTls {
     }
 }
 
-/// Connects to `url` (`http://host:port`).
+/// Connects to `url` (`http://host:port`, or `unix:PATH` for a server's `--listen-unix` socket).
 ///
 /// # Errors
 /// An unparsable URL or a server that cannot be reached within 5 s.
@@ -116,13 +116,21 @@ pub async fn channel_with(url: &str, tls: &ClientTls) -> anyhow::Result<Channel>
 /// # Errors
 /// As [`connect_with`].
 pub async fn channel_framed(url: &str, tls: &ClientTls, max_frame_bytes: u32) -> anyhow::Result<Channel> {
-    let mut endpoint = Endpoint::from_shared(url.to_owned())
-        .with_context(|| format!("`{url}` is not a server URL (use http://HOST:PORT or https://HOST:PORT)"))?
+    let unix = super::unix_socket::path_of(url);
+    let target = if unix.is_some() { "http://localhost" } else { url };
+    let mut endpoint = Endpoint::from_shared(target.to_owned())
+        .with_context(|| format!("`{url}` is not a server URL (use http://HOST:PORT, https://HOST:PORT or unix:PATH)"))?
         .connect_timeout(Duration::from_secs(5))
         .tcp_nodelay(true)
         .initial_stream_window_size(super::HTTP2_STREAM_WINDOW)
         .initial_connection_window_size(super::HTTP2_CONNECTION_WINDOW)
         .max_frame_size(max_frame_bytes);
+    if let Some(path) = unix {
+        if !tls.is_empty() {
+            bail!("TLS options were given but `{url}` is a Unix socket (its file permissions guard it; no TLS there)");
+        }
+        return super::unix_socket::channel(endpoint, path).await;
+    }
     if let Some(config) = tls.config(url)? {
         endpoint = endpoint.tls_config(config).context("configuring TLS")?;
     }

@@ -13,6 +13,11 @@ pub struct ServeArgs {
     /// gRPC listen address (port 0 picks a free port; the chosen address is logged).
     #[arg(long, env = "PANODEPTH_LISTEN", default_value = "127.0.0.1:50051")]
     pub listen: SocketAddr,
+    /// Also serve on this Unix domain socket, for clients on the same machine (they connect with
+    /// `--server unix:PATH`): no TCP/IP stack between robot and server. A stale socket file left by
+    /// a server that is gone is replaced; one that a live server answers on is an error.
+    #[arg(long, env = "PANODEPTH_LISTEN_UNIX")]
+    pub listen_unix: Option<PathBuf>,
     /// Prometheus scrape endpoint (`/metrics`).
     #[arg(long, env = "PANODEPTH_METRICS_LISTEN", default_value = "127.0.0.1:9090")]
     pub metrics_listen: Option<SocketAddr>,
@@ -120,6 +125,9 @@ impl ServeArgs {
         }
         if !(self.drain_timeout_s.is_finite() && self.drain_timeout_s >= 0.0) {
             bail!("--drain-timeout-s {} must be a non-negative number of seconds", self.drain_timeout_s);
+        }
+        if self.listen_unix.is_some() && (self.tls_cert.is_some() || self.tls_key.is_some()) {
+            bail!("--listen-unix with TLS: a Unix socket is guarded by its file permissions and is served without TLS; drop --listen-unix or the TLS flags");
         }
         if self.batch_max > MAX_BATCH {
             bail!("--batch-max {} is over {MAX_BATCH}: a batch that large only adds memory and latency", self.batch_max);

@@ -11,6 +11,7 @@
 //! | [`metrics`] | Prometheus series names and the exporter on `--metrics-listen` |
 //! | [`service`] | the `DepthEstimation` implementation (unary, stream, model info) |
 //! | [`shutdown`] | SIGTERM / SIGINT as a future |
+//! | [`unix_socket`] | `--listen-unix`: binding the socket file (stale ones replaced), the client's connector |
 //! | [`client`] | a small client used by `estimate --server`, `health` and `bench load` |
 //!
 //! [`run`] is handed its listener and its shutdown signal (as in mini-redis), so tests bind
@@ -25,6 +26,7 @@ pub mod message_limit;
 pub mod metrics;
 pub mod service;
 pub mod shutdown;
+pub mod unix_socket;
 
 use std::future::Future;
 use std::sync::Arc;
@@ -115,16 +117,28 @@ pub async fn run(listener: TcpListener, args: ServeArgs, shutdown: impl Future<O
             let _ = stream.set_nodelay(true);
         })
     });
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(
-        builder
-            .add_service(health_service)
-            .add_service(reflection)
-            .add_service(depth_service)
-            .serve_with_incoming_shutdown(incoming, async {
-                let _ = stop_rx.await;
-            }),
-    );
+    // One stop signal for every listener: a watch channel whose receivers resolve on the send.
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(());
+    let stopped = |mut rx: tokio::sync::watch::Receiver<()>| async move {
+        let _ = rx.changed().await;
+    };
+    let router = builder.add_service(health_service).add_service(reflection).add_service(depth_service);
+    // Bound before the TCP server starts, so that a bad path fails start-up rather than a task.
+    let unix = args.listen_unix.as_deref().map(unix_socket::bind).transpose()?;
+    let mut servers = Vec::new();
+    if let Some((listener, path)) = unix {
+        tracing::info!(path = %path.display(), "listening on a Unix socket");
+        let incoming = tokio_stream::wrappers::UnixListenerStream::new(listener);
+        let serve = router.clone().serve_with_incoming_shutdown(incoming, stopped(stop_rx.clone()));
+        servers.push(tokio::spawn(async move {
+            let result = serve.await;
+            // The socket file outlives its listener: remove it, so the next start need not.
+            let _ = std::fs::remove_file(&path);
+            result
+        }));
+    }
+    servers.push(tokio::spawn(router.serve_with_incoming_shutdown(incoming, stopped(stop_rx))));
+    let server = futures::future::join_all(servers);
     tracing::info!(addr = %local, "listening");
 
     // Load and warm the model off the executor; health stays NOT_SERVING meanwhile.
@@ -161,11 +175,23 @@ pub async fn run(listener: TcpListener, args: ServeArgs, shutdown: impl Future<O
     let _ = stop_tx.send(());
     let drain = Duration::from_secs_f64(args.drain_timeout_s);
     match tokio::time::timeout(drain, server).await {
-        Ok(Ok(Ok(()))) => tracing::info!("drained; bye"),
-        Ok(Ok(Err(err))) => return Err(anyhow::anyhow!("server error: {err}")),
-        Ok(Err(join)) => return Err(anyhow::anyhow!("server task failed: {join}")),
-        Err(_) => tracing::warn!(in_flight = state.in_flight(), drain_timeout_s = args.drain_timeout_s,
-            "drain timeout: exiting with calls still in flight"),
+        Ok(results) => {
+            for result in results {
+                match result {
+                    Ok(Ok(())) => {}
+                    Ok(Err(err)) => return Err(anyhow::anyhow!("server error: {err}")),
+                    Err(join) => return Err(anyhow::anyhow!("server task failed: {join}")),
+                }
+            }
+            tracing::info!("drained; bye");
+        }
+        Err(_) => {
+            if let Some(path) = &args.listen_unix {
+                let _ = std::fs::remove_file(path);
+            }
+            tracing::warn!(in_flight = state.in_flight(), drain_timeout_s = args.drain_timeout_s,
+                "drain timeout: exiting with calls still in flight");
+        }
     }
     Ok(())
 }
