@@ -1,6 +1,9 @@
 //! The sweeps of [`super::aggregate`] written with AVX-512 intrinsics (F + BW + VPOPCNTDQ), for
-//! `dp = 32·N` lanes per pixel with `N ≤ 8` (D ≤ 256). Same schedule, same arithmetic, same
-//! results bit for bit; only the way each row is computed differs:
+//! `dp = 32·N` lanes per pixel with `N ≤ 8` (D ≤ 256), with `u16` path lanes. Same schedule, same
+//! arithmetic, same results bit for bit; only the way each row is computed differs. The row
+//! schedule itself is shared with the `u8`-lane kernel ([`super::avx512_u8`]) in
+//! [`super::avx512_schedule`]; this module holds the census layout, the `u16` arithmetic
+//! ([`avx512_schedule::Lanes`]) and the per-pixel finish both kernels use:
 //!
 //! * **costs in registers**: the top census is stored column-major with a padded stride
 //!   ([`columns`]), so the candidates of one pixel are contiguous: per chunk of 32, four
@@ -28,7 +31,7 @@ use std::arch::x86_64::*;
 use std::ops::Range;
 
 use super::aggregate::{Frame, Phase};
-use super::workspace::Aligned;
+use super::avx512_schedule;
 
 type V = __m512i;
 
@@ -141,54 +144,8 @@ pub(super) fn lanes4x4(q: [V; 4]) -> [V; 4] {
     ]
 }
 
-/// Reusable buffers of one AVX-512 sweep, each one row (about 1.1 MB in all at 1024 columns and
-/// D = 64, so that together with the census window of a row they stay in L2). Every buffer is
-/// updated in place: column `x` of the next row replaces column `x` of the current one as soon as
-/// it has been read.
-#[derive(Default)]
-pub(crate) struct State {
-    /// Costs, `u8`, `dp` per pixel (chunk pairs packed with `vpackuswb`).
-    cost: Aligned<u8>,
-    /// Horizontal path, `dp` per pixel.
-    hor: Aligned<u16>,
-    /// Vertical path, the diagonal from `x − 1` and the diagonal from `x + 1`: `dp` per pixel after
-    /// a margin of `LANES` (the lane −1 / lane `W·dp` loads stay in bounds).
-    paths: [Aligned<u16>; 3],
-    mins: [Vec<u16>; 3],
-    /// Three pixels with margins: two alternating copies of the previous column of the diagonal
-    /// whose source was already overwritten, and the seam column of the other diagonal.
-    scratch: Aligned<u16>,
-    /// Top winners in progress: per column `dp` lanes, columns separated by `LANES` sentinel lanes
-    /// (the ±1 loads read a sentinel): costs (`u16::MAX` = none) and disparities (`u8`).
-    vc: Aligned<u16>,
-    vd: Aligned<u8>,
-}
-
-/// Lanes of one scratch slot.
-fn slot(dp: usize) -> usize {
-    dp + 2 * LANES
-}
-
-/// `v` as `n` copies of `value`, reusing its allocation (also the `u8` kernel's `State::start`).
-pub(super) fn fit_vec<T: Clone>(v: &mut Vec<T>, n: usize, value: T) {
-    v.clear();
-    v.resize(n, value);
-}
-
-impl State {
-    /// Sizes the buffers and clears the path state so that the first row starts every path.
-    pub fn start(&mut self, w: usize, dp: usize) {
-        self.cost.fit_fill(w * dp, 0);
-        self.hor.fit_fill(w * dp, 0);
-        for b in &mut self.paths {
-            b.fit_fill(w * dp + 2 * LANES, 0);
-        }
-        for v in &mut self.mins {
-            fit_vec(v, w, 0);
-        }
-        self.scratch.fit_fill(3 * slot(dp), 0);
-    }
-}
+/// Reusable buffers of one sweep with `u16` path lanes (see [`avx512_schedule::State`]).
+pub(crate) type State = avx512_schedule::State<u16>;
 
 /// Whether the kernel handles `dp` lanes.
 pub(crate) fn supports(dp: usize) -> bool {
@@ -493,81 +450,117 @@ pub(super) fn col(forward: bool, w: usize, i: usize) -> (usize, usize) {
     }
 }
 
-/// The horizontal chain's state before the first recorded column: the zero state (`L = C` at the
-/// next step), or, with `0 < K < W`, after `K` warm-up columns ending just before the seam.
+/// Lane-wise saturating `a + b` (the paths' sum, and the two sweeps' sums in the finish).
+///
+/// The helpers that loop over lanes carry the target features themselves: a closure or loop in
+/// the feature-less shared schedule would call the intrinsics out of line.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
-unsafe fn chain_start<const N: usize>(c: &Ctx<'_, N>, y: usize, valid: &[u32; N]) -> ([V; N], V) {
-    let f = c.f;
-    let mut l = [_mm512_setzero_si512(); N];
-    let mut m = _mm512_setzero_si512();
-    let k = f.warmup;
-    if k > 0 && k < f.w {
-        let img = &f.img[y * f.w..(y + 1) * f.w];
-        for j in 0..k {
-            let x = if c.forward { f.w - k + j } else { k - 1 - j };
-            let xq = if c.forward { (x + f.w - 1) % f.w } else { (x + 1) % f.w };
-            // SAFETY: x < W, y < H.
-            let cost = unsafe { costs(c, x, y, valid) };
-            (l, m) = step_reg(&c.k, &cost, &l, m, f.lut[img[x].abs_diff(img[xq]) as usize]);
-        }
-    }
-    (l, m)
+pub(super) fn adds<const N: usize>(a: &[V; N], b: &[V; N]) -> [V; N] {
+    std::array::from_fn(|j| _mm512_adds_epu16(a[j], b[j]))
 }
 
-/// With a full warm-up lap (K = W), `hor` holds the warm-up lap and `(l, m)` the state after it:
-/// runs the recorded lap until it meets the warm-up lap, overwriting `hor` up to there.
+/// Whether `a` and `b` hold the same lanes.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
-unsafe fn second_lap<const N: usize>(c: &Ctx<'_, N>, y: usize, cost: &[u8], hor: &mut [u16], mut l: [V; N], mut m: V) {
-    let f = c.f;
-    if f.warmup != f.w {
-        return;
+fn same<const N: usize>(a: &[V; N], b: &[V; N]) -> bool {
+    let mut same = true;
+    for j in 0..N {
+        same &= _mm512_cmpneq_epu16_mask(a[j], b[j]) == 0;
     }
-    let (w, dp) = (f.w, f.dp);
-    let img = &f.img[y * w..(y + 1) * w];
-    for i in 0..w {
-        let (x, xq) = col(c.forward, w, i);
-        // SAFETY: pixel x's `dp` lanes are in bounds of both buffers.
-        let cx: [V; N] = unsafe { load_costs(cost.as_ptr().add(x * dp)) };
-        (l, m) = step_reg(&c.k, &cx, &l, m, f.lut[img[x].abs_diff(img[xq]) as usize]);
-        let hp = hor[x * dp..(x + 1) * dp].as_mut_ptr();
-        // SAFETY: as above.
-        let old: [V; N] = unsafe { load(hp) };
-        let mut same = true;
-        for j in 0..N {
-            same &= _mm512_cmpneq_epu16_mask(old[j], l[j]) == 0;
-        }
-        if same {
-            return;
-        }
-        // SAFETY: as above.
-        unsafe { store(hp, &l) };
-    }
+    same
 }
 
-/// Costs and horizontal path of row `y`, serially (the first row of a sweep).
-#[inline]
-#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
-unsafe fn row_prologue<const N: usize>(c: &Ctx<'_, N>, y: usize, cost: &mut [u8], hor: &mut [u16]) {
-    let f = c.f;
-    let (w, dp) = (f.w, f.dp);
-    let valid = valid_masks::<N>(f.d.min(f.h - y));
-    // SAFETY: y < H.
-    let (mut l, mut m) = unsafe { chain_start(c, y, &valid) };
-    let img = &f.img[y * w..(y + 1) * w];
-    for i in 0..w {
-        let (x, xq) = col(c.forward, w, i);
-        // SAFETY: x < W, y < H; pixel x's lanes are in bounds.
+/// The `u16` lanes' arithmetic for the shared row schedule.
+impl<const N: usize> avx512_schedule::Lanes<N> for Ctx<'_, N> {
+    type E = u16;
+    type P = [V; N];
+    type M = [u32; N];
+
+    #[inline(always)]
+    fn ctx(&self) -> &Ctx<'_, N> {
+        self
+    }
+    #[inline(always)]
+    fn masks(n: usize) -> [u32; N] {
+        valid_masks(n)
+    }
+    #[inline(always)]
+    fn none() -> [u32; N] {
+        [0; N]
+    }
+    #[inline(always)]
+    unsafe fn zero() -> [V; N] {
+        // SAFETY: the trait's contract (the kernel's features).
+        [unsafe { _mm512_setzero_si512() }; N]
+    }
+    #[inline(always)]
+    unsafe fn costs(&self, x: usize, y: usize, valid: &[u32; N]) -> [V; N] {
+        // SAFETY: the trait's contract and the caller's pixel.
+        unsafe { costs(self, x, y, valid) }
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const u16) -> [V; N] {
+        // SAFETY: as above.
+        unsafe { load(p) }
+    }
+    #[inline(always)]
+    unsafe fn store(p: *mut u16, v: &[V; N]) {
+        // SAFETY: as above.
+        unsafe { store(p, v) }
+    }
+    #[inline(always)]
+    unsafe fn load_costs(p: *const u8) -> [V; N] {
+        // SAFETY: as above.
+        unsafe { load_costs(p) }
+    }
+    #[inline(always)]
+    unsafe fn store_costs(p: *mut u8, c: &[V; N]) {
+        // SAFETY: as above.
+        unsafe { store_costs(p, c) }
+    }
+    #[inline(always)]
+    unsafe fn step_reg(&self, c: &[V; N], prev: &[V; N], pm: V, p2: u16) -> ([V; N], V) {
+        // SAFETY: as above.
+        unsafe { step_reg(&self.k, c, prev, pm, p2) }
+    }
+    #[inline(always)]
+    unsafe fn step_mem(&self, c: &[V; N], prev: *const u16, pmin: u16, p2: u16, out: *mut u16) -> ([V; N], u16) {
+        // SAFETY: as above.
+        unsafe { step_mem(&self.k, c, prev, pmin, p2, out) }
+    }
+    #[inline(always)]
+    unsafe fn same(a: &[V; N], b: &[V; N]) -> bool {
+        // SAFETY: as above.
+        unsafe { same(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn sum(paths: &[&[V; N]]) -> [V; N] {
+        // SAFETY: as above.
         unsafe {
-            let cx = costs(c, x, y, &valid);
-            store_costs(cost.as_mut_ptr().add(x * dp), &cx);
-            (l, m) = step_reg(&c.k, &cx, &l, m, f.lut[img[x].abs_diff(img[xq]) as usize]);
-            store(hor.as_mut_ptr().add(x * dp), &l);
+            match paths {
+                [a, b] => adds(a, b),
+                [a, b, c, d] => adds(&adds(a, b), &adds(c, d)),
+                _ => unreachable!("a sweep has 2 or 4 paths"),
+            }
         }
     }
-    // SAFETY: as above.
-    unsafe { second_lap(c, y, cost, hor, l, m) };
+    #[inline(always)]
+    unsafe fn widen(c: &[V; N]) -> [V; N] {
+        *c
+    }
+    #[inline(always)]
+    unsafe fn row(&self, st: &mut State, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>) {
+        // SAFETY: as above.
+        unsafe { row_n(self, st, y, next, r0, phase) }
+    }
+}
+
+/// One row of the shared schedule with `u16` lanes (see [`avx512_schedule::Lanes::row`]).
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
+unsafe fn row_n<const N: usize>(c: &Ctx<'_, N>, st: &mut State, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>) {
+    // SAFETY: this function's features; the caller's row and state.
+    unsafe { avx512_schedule::row(c, st, y, next, r0, phase) }
 }
 
 #[inline(always)]
@@ -575,191 +568,21 @@ pub(super) fn valid_masks<const N: usize>(n: usize) -> [u32; N] {
     std::array::from_fn(|i| lanes_below(n, i))
 }
 
+/// One sweep of `N` chunks: the constants, then the shared schedule with `u16` lanes.
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
 unsafe fn sweep_n<const N: usize>(f: &Frame<'_>, st: &mut State, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
     if rows.is_empty() {
         return;
     }
-    let (w, h, dp) = (f.w, f.h, f.dp);
     let c = Ctx::<N>::new(f, forward);
-    assert!(f.tcen_t.len() >= w * c.hs && f.bcen.len() >= w * h && f.img.len() >= w * h);
-    let finish = matches!(phase, Phase::Finish { .. });
-    let vs = dp + LANES;
-    if finish {
-        st.vc.fit_fill(LANES + w * vs, u16::MAX);
-        st.vd.fit_fill(LANES + w * vs, 0);
-    }
-    let nrows = rows.len();
-    let y_at = |i: usize| if forward { rows.start + i } else { rows.end - 1 - i };
-    // SAFETY: y < H; buffers sized by `start`.
-    unsafe { row_prologue(&c, y_at(0), st.cost.as_mut_slice(), st.hor.as_mut_slice()) };
-    for i in 0..nrows {
-        let y = y_at(i);
-        let next = (i + 1 < nrows).then(|| y_at(i + 1));
-        // SAFETY: as above.
-        unsafe { row(&c, st, y, next, rows.start, phase) };
-    }
-    if !finish {
-        // The volume went out with non-temporal stores: make them visible before the other
-        // sweep (another thread, after the join) reads them.
-        _mm_sfence();
-    }
-    // The backward sweep's last row: top rows 0..D−1 got all their candidates only now.
-    if let Phase::Finish { top, .. } = phase
-        && !forward
-        && rows.start == 0
-    {
-        let (vc, vd) = (st.vc.as_slice(), st.vd.as_slice());
-        for j in 0..f.d.min(h) {
-            for x in 0..w {
-                let o = LANES + x * vs + j;
-                top[j * w + x] = key(vc[o], vd[o]);
-            }
-        }
-    }
+    // SAFETY: this function's features; the caller's frame and state.
+    unsafe { avx512_schedule::sweep(&c, st, rows, forward, phase) };
 }
 
 /// The top winner key `cost << 16 | d` (`u32::MAX` when no candidate reached the top pixel).
 #[inline(always)]
 pub(super) fn key(cost: u16, d: u8) -> u32 {
     if cost == u16::MAX { u32::MAX } else { (cost as u32) << 16 | d as u32 }
-}
-
-/// One row: the paths of row `y` (costs and horizontal path already in `st`), their sums stored or
-/// finished, and — pipelined in the same loop — the costs and horizontal path of row `next`.
-#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
-unsafe fn row<const N: usize>(c: &Ctx<'_, N>, st: &mut State, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>) {
-    let f = c.f;
-    let (w, h, dp) = (f.w, f.h, f.dp);
-    let forward = c.forward;
-    let State { cost, hor, paths, mins, scratch, vc, vd } = st;
-    let costp = cost.as_mut_slice().as_mut_ptr();
-    let horp = hor.as_mut_slice().as_mut_ptr();
-    let pp: [*mut u16; 3] = {
-        let [a, b, d] = paths;
-        [a, b, d].map(|p| p.as_mut_slice().as_mut_ptr().wrapping_add(LANES))
-    };
-    let [m0, m1, m2] = mins;
-    let img = &f.img[y * w..(y + 1) * w];
-    let py = if forward { y.checked_sub(1) } else { (y + 1 < h).then_some(y + 1) }.unwrap_or(y);
-    let pimg = &f.img[py * w..(py + 1) * w];
-    let valid = valid_masks::<N>(f.d.min(h - y));
-
-    // The diagonal whose source column (the horizontal predecessor xq) is overwritten before it is
-    // read ("carried": its old values go to two alternating scratch slots), and the other one
-    // ("ahead", source = the next column; at the last column, the seam column saved here).
-    let (carry, ahead) = if forward { (1, 2) } else { (2, 1) };
-    let (mc, ma): (&mut [u16], &mut [u16]) = if forward { (m1, m2) } else { (m2, m1) };
-    let sl = slot(dp);
-    let scr = scratch.as_mut_slice().as_mut_ptr().wrapping_add(LANES);
-    let (first, _) = col(forward, w, 0);
-    let mut carry_min = 0u16;
-    let ahead_min_seam;
-    // SAFETY: pixel `first`'s lanes and scratch slot 2.
-    unsafe {
-        let v: [V; N] = load(pp[ahead].add(first * dp));
-        store(scr.add(2 * sl), &v);
-        ahead_min_seam = ma[first];
-    }
-
-    // The next row's horizontal chain, pipelined.
-    let (nvalid, nimg) = match next {
-        Some(yn) => (valid_masks::<N>(f.d.min(h - yn)), &f.img[yn * w..(yn + 1) * w]),
-        None => ([0; N], img),
-    };
-    let (mut hl, mut hm) = match next {
-        // SAFETY: yn < H.
-        Some(yn) => unsafe { chain_start(c, yn, &nvalid) },
-        None => ([_mm512_setzero_si512(); N], _mm512_setzero_si512()),
-    };
-    let (vcp, vdp) = (vc.as_mut_slice().as_mut_ptr(), vd.as_mut_slice().as_mut_ptr());
-    let mut fscratch = FinishScratch::new();
-    // Non-temporal stores for the volume where it is aligned (always, in `Sgm::compute`).
-    let nt = matches!(phase, Phase::Store { vol } if (vol.as_ptr() as usize).is_multiple_of(64));
-    for i in 0..w {
-        let (x, xq) = col(forward, w, i);
-        let xa = if forward { if x + 1 == w { 0 } else { x + 1 } } else if x == 0 { w - 1 } else { x - 1 };
-        let o = x * dp;
-        // This row's costs and horizontal path of column x, before the next row's replace them.
-        // SAFETY: pixel x's lanes.
-        let (cx, lh): ([V; N], [V; N]) = unsafe { (load_costs(costp.add(o)), load(horp.add(o))) };
-        if let Some(yn) = next {
-            // The census columns are a page apart: no hardware prefetcher follows them.
-            let ip = i + PREFETCH;
-            let (xp, _) = col(forward, w, if ip >= w { ip - w } else { ip });
-            let pf = f.tcen_t.as_ptr().wrapping_add(xp * c.hs + yn);
-            for l in 0..=dp / 8 {
-                _mm_prefetch::<_MM_HINT_T0>(pf.wrapping_add(8 * l).cast());
-            }
-            // SAFETY: x < W, yn < H, pixel x's lanes in bounds.
-            unsafe {
-                let cn = costs(c, x, yn, &nvalid);
-                store_costs(costp.add(o), &cn);
-                (hl, hm) = step_reg(&c.k, &cn, &hl, hm, f.lut[nimg[x].abs_diff(nimg[xq]) as usize]);
-                store(horp.add(o), &hl);
-            }
-        }
-        // SAFETY: pixel x's lanes; path rows and scratch slots have LANES margins on both sides.
-        let s = unsafe {
-            let pv = f.lut[img[x].abs_diff(pimg[x]) as usize];
-            let (l0, mv) = step_mem(&c.k, &cx, pp[0].add(o), m0[x], pv, pp[0].add(o));
-            m0[x] = mv;
-            let mut s = [_mm512_setzero_si512(); N];
-            if f.diag {
-                // Carried diagonal: save column x's old values, then read the previous column's.
-                let cur = i & 1;
-                let old: [V; N] = load(pp[carry].add(o));
-                store(scr.add(cur * sl), &old);
-                let old_min = mc[x];
-                let (src, smin) = if i == 0 { (pp[carry].add(xq * dp) as *const u16, mc[xq]) } else { (scr.add((cur ^ 1) * sl) as *const u16, carry_min) };
-                carry_min = old_min;
-                let pc = f.lut[img[x].abs_diff(pimg[xq]) as usize];
-                let (lc, mv) = step_mem(&c.k, &cx, src, smin, pc, pp[carry].add(o));
-                mc[x] = mv;
-                // Ahead diagonal.
-                let (src, amin) = if i + 1 == w { (scr.add(2 * sl) as *const u16, ahead_min_seam) } else { (pp[ahead].add(xa * dp) as *const u16, ma[xa]) };
-                let pa = f.lut[img[x].abs_diff(pimg[xa]) as usize];
-                let (la, mv) = step_mem(&c.k, &cx, src, amin, pa, pp[ahead].add(o));
-                ma[x] = mv;
-                for j in 0..N {
-                    s[j] = _mm512_adds_epu16(_mm512_adds_epu16(lh[j], l0[j]), _mm512_adds_epu16(lc[j], la[j]));
-                }
-            } else {
-                for j in 0..N {
-                    s[j] = _mm512_adds_epu16(lh[j], l0[j]);
-                }
-            }
-            s
-        };
-        let px = (y - r0) * w + x;
-        match phase {
-            Phase::Store { vol } => {
-                let dst = &mut vol[px * dp..(px + 1) * dp];
-                // SAFETY: `dp` lanes; `stream` only where 64-byte aligned (`dp` is a multiple of 32).
-                unsafe {
-                    if nt {
-                        stream(dst.as_mut_ptr(), &s);
-                    } else {
-                        store(dst.as_mut_ptr(), &s);
-                    }
-                }
-            }
-            Phase::Finish { vol, disp_int, raw, support, top, .. } => {
-                prefetch_vol(vol, px, dp, forward);
-                let src = &vol[px * dp..(px + 1) * dp];
-                // SAFETY: `dp` lanes.
-                let other: [V; N] = unsafe { load(src.as_ptr()) };
-                let t = std::array::from_fn(|j| _mm512_adds_epu16(s[j], other[j]));
-                let out = FinishOut { disp_int: &mut disp_int[..], raw: &mut raw[..], support: &mut support[..], top: &mut top[..] };
-                // SAFETY: column x's lanes of the top winners (sized in `sweep_n`).
-                unsafe { finish_pixel(c, &t, &cx, &valid, x, y, px, (vcp, vdp), &mut fscratch, out) };
-            }
-        }
-    }
-    if let Some(yn) = next {
-        // SAFETY: yn < H; buffers sized by `start`.
-        unsafe { second_lap(c, yn, cost.as_slice(), hor.as_mut_slice(), hl, hm) };
-    }
 }
 
 /// Where [`finish_pixel`] writes (the slices of [`Phase::Finish`]).

@@ -1,9 +1,10 @@
 //! The AVX-512 sweeps of [`super::avx512`] with **`u8` path lanes**: one pixel's path costs are
 //! `dp / 64` `zmm` of `u8` instead of `dp / 32` of `u16`, which halves the arithmetic of every
-//! path step and the bytes of every per-row path buffer. Same schedule as `avx512` (pipelined
-//! horizontal chain, early-stopping second lap, in-place row buffers, top winners in registers),
-//! same results bit for bit; the 4-path sums, the volume and winner-take-all stay `u16` (the
-//! finish of a pixel is `avx512`'s own [`finish_pixel`]).
+//! path step and the bytes of every per-row path buffer. The row schedule is the one both kernels
+//! share ([`super::avx512_schedule`]: pipelined horizontal chain, early-stopping second lap,
+//! in-place row buffers, top winners in registers); this module supplies its `u8` arithmetic
+//! ([`avx512_schedule::Lanes`]), with the same results bit for bit. The 4-path sums, the volume and
+//! winner-take-all stay `u16` (the finish of a pixel is `avx512`'s own `finish_pixel`).
 //!
 //! # Why `u8` is exact
 //! The reference step is `L(p, d) = C(p, d) + v(d) − m` with `m = min L(q)` over the real lanes and
@@ -34,8 +35,8 @@ use std::arch::x86_64::*;
 use std::ops::Range;
 
 use super::aggregate::{Frame, Phase};
-use super::avx512::{Ctx, FinishOut, FinishScratch, LANES, PREFETCH, col, column_stride, finish_pixel, key, load, prefetch_vol, store, stream, valid_masks};
-use super::workspace::Aligned;
+use super::avx512::{Ctx, LANES, column_stride};
+use super::avx512_schedule;
 
 type V = __m512i;
 
@@ -55,41 +56,8 @@ pub(crate) fn detected() -> bool {
     is_x86_feature_detected!("avx512vbmi")
 }
 
-/// Reusable buffers of one sweep: [`super::avx512::State`] with `u8` paths.
-#[derive(Default)]
-pub(crate) struct State {
-    /// Costs, `dp` `u8` per pixel, natural order.
-    cost: Aligned<u8>,
-    /// Horizontal path, `dp` per pixel.
-    hor: Aligned<u8>,
-    /// Vertical path and the two diagonals: `dp` per pixel after a margin of `BLANES`.
-    paths: [Aligned<u8>; 3],
-    mins: [Vec<u8>; 3],
-    /// Three slots of `dp + 2·BLANES` (see `avx512::State::scratch`).
-    scratch: Aligned<u8>,
-    /// Top winners in progress, laid out as in `avx512::State` (read by [`finish_pixel`]).
-    vc: Aligned<u16>,
-    vd: Aligned<u8>,
-}
-
-fn slot(dp: usize) -> usize {
-    dp + 2 * BLANES
-}
-
-impl State {
-    /// Sizes the buffers and clears the path state so that the first row starts every path.
-    pub fn start(&mut self, w: usize, dp: usize) {
-        self.cost.fit_fill(w * dp, 0);
-        self.hor.fit_fill(w * dp, 0);
-        for b in &mut self.paths {
-            b.fit_fill(w * dp + 2 * BLANES, 0);
-        }
-        for v in &mut self.mins {
-            super::avx512::fit_vec(v, w, 0);
-        }
-        self.scratch.fit_fill(3 * slot(dp), 0);
-    }
-}
+/// Reusable buffers of one sweep with `u8` path lanes (see [`avx512_schedule::State`]).
+pub(crate) type State = avx512_schedule::State<u8>;
 
 /// Runs one sweep (see [`super::aggregate::sweep`]).
 ///
@@ -362,80 +330,102 @@ fn widen<const B: usize, const N: usize>(v: &[V; B]) -> [V; N] {
     out
 }
 
-/// The horizontal chain's state before the first recorded column (see `avx512::chain_start`).
+/// Whether `a` and `b` hold the same lanes.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
-unsafe fn chain_start<const B: usize, const N: usize>(c: &Ctx8<'_, B, N>, y: usize, valid: &[u64; B]) -> ([V; B], V) {
-    let f = c.c.f;
-    let mut l = [_mm512_setzero_si512(); B];
-    let mut m = _mm512_setzero_si512();
-    let k = f.warmup;
-    if k > 0 && k < f.w {
-        let img = &f.img[y * f.w..(y + 1) * f.w];
-        for j in 0..k {
-            let x = if c.c.forward { f.w - k + j } else { k - 1 - j };
-            let xq = if c.c.forward { (x + f.w - 1) % f.w } else { (x + 1) % f.w };
-            // SAFETY: x < W, y < H.
-            let cost = unsafe { costs8(c, x, y, valid) };
-            (l, m) = step_reg8(&c.k, &cost, &l, m, f.lut[img[x].abs_diff(img[xq]) as usize] as u8);
-        }
+fn same8<const B: usize>(a: &[V; B], b: &[V; B]) -> bool {
+    let mut same = true;
+    for j in 0..B {
+        same &= _mm512_cmpneq_epu8_mask(a[j], b[j]) == 0;
     }
-    (l, m)
+    same
 }
 
-/// With a full warm-up lap, runs the recorded lap until it meets the warm-up lap (see
-/// `avx512::second_lap`).
-#[inline]
-#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
-unsafe fn second_lap<const B: usize, const N: usize>(c: &Ctx8<'_, B, N>, y: usize, cost: &[u8], hor: &mut [u8], mut l: [V; B], mut m: V) {
-    let f = c.c.f;
-    if f.warmup != f.w {
-        return;
+/// The `u8` lanes' arithmetic for the shared row schedule.
+impl<const B: usize, const N: usize> avx512_schedule::Lanes<N> for Ctx8<'_, B, N> {
+    type E = u8;
+    type P = [V; B];
+    type M = [u64; B];
+
+    #[inline(always)]
+    fn ctx(&self) -> &Ctx<'_, N> {
+        &self.c
     }
-    let (w, dp) = (f.w, f.dp);
-    let img = &f.img[y * w..(y + 1) * w];
-    for i in 0..w {
-        let (x, xq) = col(c.c.forward, w, i);
-        // SAFETY: pixel x's `dp` lanes are in bounds of both buffers.
-        let cx: [V; B] = unsafe { load8(cost.as_ptr().add(x * dp)) };
-        (l, m) = step_reg8(&c.k, &cx, &l, m, f.lut[img[x].abs_diff(img[xq]) as usize] as u8);
-        let hp = hor[x * dp..(x + 1) * dp].as_mut_ptr();
+    #[inline(always)]
+    fn masks(n: usize) -> [u64; B] {
+        byte_masks(n)
+    }
+    #[inline(always)]
+    fn none() -> [u64; B] {
+        [0; B]
+    }
+    #[inline(always)]
+    unsafe fn zero() -> [V; B] {
+        // SAFETY: the trait's contract (the kernel's features).
+        [unsafe { _mm512_setzero_si512() }; B]
+    }
+    #[inline(always)]
+    unsafe fn costs(&self, x: usize, y: usize, valid: &[u64; B]) -> [V; B] {
+        // SAFETY: the trait's contract and the caller's pixel.
+        unsafe { costs8(self, x, y, valid) }
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const u8) -> [V; B] {
         // SAFETY: as above.
-        let old: [V; B] = unsafe { load8(hp) };
-        let mut same = true;
-        for j in 0..B {
-            same &= _mm512_cmpneq_epu8_mask(old[j], l[j]) == 0;
-        }
-        if same {
-            return;
-        }
+        unsafe { load8(p) }
+    }
+    #[inline(always)]
+    unsafe fn store(p: *mut u8, v: &[V; B]) {
         // SAFETY: as above.
-        unsafe { store8(hp, &l) };
+        unsafe { store8(p, v) }
+    }
+    #[inline(always)]
+    unsafe fn load_costs(p: *const u8) -> [V; B] {
+        // SAFETY: as above (costs are kept as the `u8` lanes themselves).
+        unsafe { load8(p) }
+    }
+    #[inline(always)]
+    unsafe fn store_costs(p: *mut u8, c: &[V; B]) {
+        // SAFETY: as above.
+        unsafe { store8(p, c) }
+    }
+    #[inline(always)]
+    unsafe fn step_reg(&self, c: &[V; B], prev: &[V; B], pm: V, p2: u16) -> ([V; B], V) {
+        // SAFETY: as above. P2 ≤ 255 − max C: the selection rule (`SgmParams::path_costs_fit_u8`).
+        unsafe { step_reg8(&self.k, c, prev, pm, p2 as u8) }
+    }
+    #[inline(always)]
+    unsafe fn step_mem(&self, c: &[V; B], prev: *const u8, pmin: u8, p2: u16, out: *mut u8) -> ([V; B], u8) {
+        // SAFETY: as above.
+        unsafe { step_mem8(&self.k, c, prev, pmin, p2 as u8, out) }
+    }
+    #[inline(always)]
+    unsafe fn same(a: &[V; B], b: &[V; B]) -> bool {
+        // SAFETY: as above.
+        unsafe { same8(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn sum(paths: &[&[V; B]]) -> [V; N] {
+        // SAFETY: as above.
+        unsafe { widen_sum(paths) }
+    }
+    #[inline(always)]
+    unsafe fn widen(c: &[V; B]) -> [V; N] {
+        // SAFETY: as above.
+        unsafe { widen(c) }
+    }
+    #[inline(always)]
+    unsafe fn row(&self, st: &mut State, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>) {
+        // SAFETY: as above.
+        unsafe { row_n(self, st, y, next, r0, phase) }
     }
 }
 
-/// Costs and horizontal path of row `y`, serially (the first row of a sweep).
-#[inline]
+/// One row of the shared schedule with `u8` lanes (see [`avx512_schedule::Lanes::row`]).
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
-unsafe fn row_prologue<const B: usize, const N: usize>(c: &Ctx8<'_, B, N>, y: usize, cost: &mut [u8], hor: &mut [u8]) {
-    let f = c.c.f;
-    let (w, dp) = (f.w, f.dp);
-    let valid = byte_masks::<B>(f.d.min(f.h - y));
-    // SAFETY: y < H.
-    let (mut l, mut m) = unsafe { chain_start(c, y, &valid) };
-    let img = &f.img[y * w..(y + 1) * w];
-    for i in 0..w {
-        let (x, xq) = col(c.c.forward, w, i);
-        // SAFETY: x < W, y < H; pixel x's lanes are in bounds.
-        unsafe {
-            let cx = costs8(c, x, y, &valid);
-            store8(cost.as_mut_ptr().add(x * dp), &cx);
-            (l, m) = step_reg8(&c.k, &cx, &l, m, f.lut[img[x].abs_diff(img[xq]) as usize] as u8);
-            store8(hor.as_mut_ptr().add(x * dp), &l);
-        }
-    }
-    // SAFETY: as above.
-    unsafe { second_lap(c, y, cost, hor, l, m) };
+unsafe fn row_n<const B: usize, const N: usize>(c: &Ctx8<'_, B, N>, st: &mut State, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>) {
+    // SAFETY: this function's features; the caller's row and state.
+    unsafe { avx512_schedule::row(c, st, y, next, r0, phase) }
 }
 
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
@@ -463,169 +453,6 @@ unsafe fn sweep_n<const B: usize, const N: usize>(f: &Frame<'_>, st: &mut State,
     assert!(f.tcen_t.len() >= w * c.c.hs && f.bcen.len() >= w * h && f.img.len() >= w * h);
     assert_eq!(c.c.hs, column_stride(h, dp));
     assert!((f.tcen_t.as_ptr() as usize).is_multiple_of(64) && c.c.hs.is_multiple_of(8), "costs8 loads whole aligned lines");
-    let finish = matches!(phase, Phase::Finish { .. });
-    let vs = dp + LANES;
-    if finish {
-        st.vc.fit_fill(LANES + w * vs, u16::MAX);
-        st.vd.fit_fill(LANES + w * vs, 0);
-    }
-    let nrows = rows.len();
-    let y_at = |i: usize| if forward { rows.start + i } else { rows.end - 1 - i };
-    // SAFETY: y < H; buffers sized by `start`.
-    unsafe { row_prologue(&c, y_at(0), st.cost.as_mut_slice(), st.hor.as_mut_slice()) };
-    for i in 0..nrows {
-        let y = y_at(i);
-        let next = (i + 1 < nrows).then(|| y_at(i + 1));
-        // SAFETY: as above.
-        unsafe { row(&c, st, y, next, rows.start, phase) };
-    }
-    if !finish {
-        // The volume went out with non-temporal stores: make them visible before the other
-        // sweep (another thread, after the join) reads them.
-        _mm_sfence();
-    }
-    // The backward sweep's last row: top rows 0..D−1 got all their candidates only now.
-    if let Phase::Finish { top, .. } = phase
-        && !forward
-        && rows.start == 0
-    {
-        let (vc, vd) = (st.vc.as_slice(), st.vd.as_slice());
-        for j in 0..f.d.min(h) {
-            for x in 0..w {
-                let o = LANES + x * vs + j;
-                top[j * w + x] = key(vc[o], vd[o]);
-            }
-        }
-    }
-}
-
-/// One row: the paths of row `y` (costs and horizontal path already in `st`), their sums stored or
-/// finished, and — pipelined in the same loop — the costs and horizontal path of row `next` (see
-/// `avx512::row`, which this follows line by line with `u8` paths).
-#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
-unsafe fn row<const B: usize, const N: usize>(c: &Ctx8<'_, B, N>, st: &mut State, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>) {
-    let f = c.c.f;
-    let (w, h, dp) = (f.w, f.h, f.dp);
-    let forward = c.c.forward;
-    let State { cost, hor, paths, mins, scratch, vc, vd } = st;
-    let costp = cost.as_mut_slice().as_mut_ptr();
-    let horp = hor.as_mut_slice().as_mut_ptr();
-    let pp: [*mut u8; 3] = {
-        let [a, b, d] = paths;
-        [a, b, d].map(|p| p.as_mut_slice().as_mut_ptr().wrapping_add(BLANES))
-    };
-    let [m0, m1, m2] = mins;
-    let img = &f.img[y * w..(y + 1) * w];
-    let py = if forward { y.checked_sub(1) } else { (y + 1 < h).then_some(y + 1) }.unwrap_or(y);
-    let pimg = &f.img[py * w..(py + 1) * w];
-    let n = f.d.min(h - y);
-    let valid16 = valid_masks::<N>(n);
-    // Penalties as `u8`: the selection rule guarantees every P2 ≤ 255 − max C.
-    let p2 = |a: u8, b: u8| f.lut[a.abs_diff(b) as usize] as u8;
-
-    // The "carried" diagonal (source column overwritten before it is read: two alternating
-    // scratch slots) and the "ahead" one (seam column saved in slot 2), as in `avx512::row`.
-    let (carry, ahead) = if forward { (1, 2) } else { (2, 1) };
-    let (mc, ma): (&mut [u8], &mut [u8]) = if forward { (m1, m2) } else { (m2, m1) };
-    let sl = slot(dp);
-    let scr = scratch.as_mut_slice().as_mut_ptr().wrapping_add(BLANES);
-    let (first, _) = col(forward, w, 0);
-    let mut carry_min = 0u8;
-    let ahead_min_seam;
-    // SAFETY: pixel `first`'s lanes and scratch slot 2.
-    unsafe {
-        let v: [V; B] = load8(pp[ahead].add(first * dp));
-        store8(scr.add(2 * sl), &v);
-        ahead_min_seam = ma[first];
-    }
-
-    // The next row's horizontal chain, pipelined.
-    let (nvalid, nimg) = match next {
-        Some(yn) => (byte_masks::<B>(f.d.min(h - yn)), &f.img[yn * w..(yn + 1) * w]),
-        None => ([0; B], img),
-    };
-    let (mut hl, mut hm) = match next {
-        // SAFETY: yn < H.
-        Some(yn) => unsafe { chain_start(c, yn, &nvalid) },
-        None => ([_mm512_setzero_si512(); B], _mm512_setzero_si512()),
-    };
-    let (vcp, vdp) = (vc.as_mut_slice().as_mut_ptr(), vd.as_mut_slice().as_mut_ptr());
-    let mut fscratch = FinishScratch::new();
-    // Non-temporal stores for the volume where it is aligned (always, in `Sgm::compute`).
-    let nt = matches!(phase, Phase::Store { vol } if (vol.as_ptr() as usize).is_multiple_of(64));
-    for i in 0..w {
-        let (x, xq) = col(forward, w, i);
-        let xa = if forward { if x + 1 == w { 0 } else { x + 1 } } else if x == 0 { w - 1 } else { x - 1 };
-        let o = x * dp;
-        // This row's costs and horizontal path of column x, before the next row's replace them.
-        // SAFETY: pixel x's lanes.
-        let (cx, lh): ([V; B], [V; B]) = unsafe { (load8(costp.add(o)), load8(horp.add(o))) };
-        if let Some(yn) = next {
-            // The census columns are a page apart: no hardware prefetcher follows them.
-            let ip = i + PREFETCH;
-            let (xp, _) = col(forward, w, if ip >= w { ip - w } else { ip });
-            let pf = f.tcen_t.as_ptr().wrapping_add(xp * c.c.hs + yn);
-            for l in 0..=dp / 8 {
-                _mm_prefetch::<_MM_HINT_T0>(pf.wrapping_add(8 * l).cast());
-            }
-            // SAFETY: x < W, yn < H, pixel x's lanes in bounds.
-            unsafe {
-                let cn = costs8(c, x, yn, &nvalid);
-                store8(costp.add(o), &cn);
-                (hl, hm) = step_reg8(&c.k, &cn, &hl, hm, p2(nimg[x], nimg[xq]));
-                store8(horp.add(o), &hl);
-            }
-        }
-        // SAFETY: pixel x's lanes; path rows and scratch slots have BLANES margins on both sides.
-        let s: [V; N] = unsafe {
-            let (l0, mv) = step_mem8(&c.k, &cx, pp[0].add(o), m0[x], p2(img[x], pimg[x]), pp[0].add(o));
-            m0[x] = mv;
-            if f.diag {
-                // Carried diagonal: save column x's old values, then read the previous column's.
-                let cur = i & 1;
-                let old: [V; B] = load8(pp[carry].add(o));
-                store8(scr.add(cur * sl), &old);
-                let old_min = mc[x];
-                let (src, smin) = if i == 0 { (pp[carry].add(xq * dp) as *const u8, mc[xq]) } else { (scr.add((cur ^ 1) * sl) as *const u8, carry_min) };
-                carry_min = old_min;
-                let (lc, mv) = step_mem8(&c.k, &cx, src, smin, p2(img[x], pimg[xq]), pp[carry].add(o));
-                mc[x] = mv;
-                // Ahead diagonal.
-                let (src, amin) = if i + 1 == w { (scr.add(2 * sl) as *const u8, ahead_min_seam) } else { (pp[ahead].add(xa * dp) as *const u8, ma[xa]) };
-                let (la, mv) = step_mem8(&c.k, &cx, src, amin, p2(img[x], pimg[xa]), pp[ahead].add(o));
-                ma[x] = mv;
-                widen_sum(&[&lh, &l0, &lc, &la])
-            } else {
-                widen_sum(&[&lh, &l0])
-            }
-        };
-        let px = (y - r0) * w + x;
-        match phase {
-            Phase::Store { vol } => {
-                let dst = &mut vol[px * dp..(px + 1) * dp];
-                // SAFETY: `dp` lanes; `stream` only where 64-byte aligned (`dp` is a multiple of 32).
-                unsafe {
-                    if nt {
-                        stream(dst.as_mut_ptr(), &s);
-                    } else {
-                        store(dst.as_mut_ptr(), &s);
-                    }
-                }
-            }
-            Phase::Finish { vol, disp_int, raw, support, top, .. } => {
-                prefetch_vol(vol, px, dp, forward);
-                let src = &vol[px * dp..(px + 1) * dp];
-                // SAFETY: `dp` lanes.
-                let other: [V; N] = unsafe { load(src.as_ptr()) };
-                let t = std::array::from_fn(|j| _mm512_adds_epu16(s[j], other[j]));
-                let out = FinishOut { disp_int: &mut disp_int[..], raw: &mut raw[..], support: &mut support[..], top: &mut top[..] };
-                // SAFETY: column x's lanes of the top winners (sized in `sweep_n`).
-                unsafe { finish_pixel(&c.c, &t, &widen::<B, N>(&cx), &valid16, x, y, px, (vcp, vdp), &mut fscratch, out) };
-            }
-        }
-    }
-    if let Some(yn) = next {
-        // SAFETY: yn < H; buffers sized by `start`.
-        unsafe { second_lap(c, yn, cost.as_slice(), hor.as_mut_slice(), hl, hm) };
-    }
+    // SAFETY: this function's features; the caller's frame and state.
+    unsafe { avx512_schedule::sweep(&c, st, rows, forward, phase) };
 }

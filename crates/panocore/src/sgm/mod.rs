@@ -37,6 +37,8 @@ mod aggregate;
 mod avx512;
 #[cfg(target_arch = "x86_64")]
 mod avx512_u8;
+#[cfg(target_arch = "x86_64")]
+mod avx512_schedule;
 pub mod census;
 mod consistency;
 mod cost;
