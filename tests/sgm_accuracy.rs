@@ -109,34 +109,28 @@ fn check(height: usize, index: usize, max_abs_rel: f64, max_bad: f64) {
     assert!(s.bad <= max_bad, "room {index}: bad {}", s.bad);
 }
 
-/// Rooms 0, 2 and 3 meet the 512×256 targets; rooms 1, 4 and 5 are checked below.
+/// All six rooms meet the 512×256 targets. Rooms 1, 4 and 5 did not before the
+/// edge-aware smoothing (0.031 / 0.034 / 0.035, session 5): room 1 is a long room (2–4 rows of
+/// disparity at this size) under a textureless ceiling, rooms 4 and 5 large rooms whose far walls
+/// sit at 2–8 rows, where the sub-pixel noise (≈ 0.15 rows) was 2–8 % of depth.
 /// `cargo test --release --test sgm_accuracy room_survey -- --ignored --nocapture` prints all.
 #[test]
 fn rooms_512x256() {
-    for index in [0, 2, 3] {
+    for index in 0..6 {
         check(256, index, 0.03, 0.05);
     }
 }
 
-/// Room 1 of this stream is the hard case: a far half (a long room, 2–4 rows of disparity at this
-/// size) under a textureless ceiling. Without the local-support and speckle stages it measured
-/// AbsRel 0.066, bad 5.65 %; with them 0.032, valid 70 %, bad 1.2 %; with the equiangular
-/// sub-pixel fit 0.031. The bad-pixel limit is the issue's; AbsRel is held near what it reaches,
-/// the rest being the sub-pixel precision (≈ 0.17 rows) of the far surfaces, so a regression shows.
+/// The smoothing is what brought the far rooms under 0.03: without it room 5 reads 0.035, with
+/// it 0.027 (the same pixels are valid either way: the filter only moves values).
 #[test]
-fn hard_room_512x256() {
-    check(256, 1, 0.032, 0.05);
-}
-
-/// Rooms 4 and 5 miss the 0.03 at this size: large rooms whose far walls sit at 2–8 rows
-/// of disparity, where a sub-pixel error of ≈ 0.15–0.17 rows is 2–8 % of depth. The equiangular
-/// fit took them from 0.037 / 0.038 (parabola) to 0.034 / 0.035; valid 79–82 %, bad ≤ 0.4 %.
-/// Held at what they reach, as regression guards, until sub-pixel precision improves.
-#[test]
-fn far_rooms_512x256() {
-    for index in [4, 5] {
-        check(256, index, 0.036, 0.05);
-    }
+fn smoothing_averages_out_sub_pixel_noise_on_a_far_room() {
+    let room = room(256, 5);
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    let (with, s) = room.matched(&pool, &room.params);
+    let (without, r) = room.matched(&pool, &SgmParams { smooth_radius: 0, ..room.params.clone() });
+    assert_eq!(with.valid.data(), without.valid.data());
+    assert!(s.abs_rel < 0.85 * r.abs_rel, "AbsRel {} smoothed vs {} not", s.abs_rel, r.abs_rel);
 }
 
 #[test]
@@ -226,6 +220,7 @@ fn variants() {
         ("support 0.5", SgmParams { min_support_bits: Some(0.5), ..b.clone() }),
         ("no speckle", SgmParams { speckle_max_px: 0, ..b.clone() }),
         ("neither", SgmParams { min_support_bits: None, speckle_max_px: 0, ..b.clone() }),
+        ("no median", SgmParams { median: false, ..b.clone() }),
     ];
     for (name, p) in variants {
         let out = Sgm::new(p.clone()).compute(&pool, &tl, &bl, rig.baseline_m).unwrap();
@@ -300,6 +295,27 @@ fn detail(out: &SgmOutput, gt: &Plane<f32>, size: Equirect, rig: VerticalRig, po
         n_by_gd[b] += 1;
     });
     let nf = n as f64;
+    // Pixel locking: mean signed row error by the estimate's fractional offset from its integer.
+    let (mut e_by_f, mut n_by_f) = ([0.0f64; 10], [0usize; 10]);
+    for_each_scored(out, gt, polar_limit_deg, |x, y, lat, g, valid| {
+        if !valid {
+            return;
+        }
+        let gd = size.disparity_rows(rig.disparity_from_depth(lat, g));
+        let dd = size.disparity_rows(*out.disparity_rad.get(x, y) as f64);
+        if (dd - gd).abs() > 1.0 {
+            return;
+        }
+        let frac = dd - dd.round();
+        let b = (((frac + 0.5) * 10.0) as usize).min(9);
+        e_by_f[b] += dd - gd;
+        n_by_f[b] += 1;
+    });
+    eprintln!(
+        "  mean (est − true) rows by est. offset −0.5..0.5: {:?} (n {:?})",
+        e_by_f.iter().zip(&n_by_f).map(|(&e, &k)| format!("{:+.3}", e / k.max(1) as f64)).collect::<Vec<_>>(),
+        n_by_f
+    );
     eprintln!(
         "  AbsRel from good {:.4}, from bad {:.4}; mean |e| good {:.3} rows; pixels AbsRel>0.3: {:.2} %",
         ar_good / nf,

@@ -74,8 +74,8 @@ fn quick(args: &[String]) {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
     println!("{}×{height}, D = {d}, {threads} thread(s), {calls} calls per configuration, interleaved (ms)", 2 * height);
     println!(
-        "{:<22} {:>8} {:>8} {:>8} | {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7}",
-        "config", "median", "min", "cpu", "census", "phase1", "phase2", "consist", "filter", "median", "output"
+        "{:<22} {:>8} {:>8} {:>8} | {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7}",
+        "config", "median", "min", "cpu", "census", "phase1", "phase2", "consist", "filter", "median", "smooth", "output"
     );
     // Every configuration: per level and path count, the `u8`-lane AVX-512 kernel where it runs
     // and the `u16` one beside it.

@@ -13,6 +13,7 @@
 //! | local support | `support.rs` | invalid where, over a 7×7 window, the pixels' own census costs prefer another disparity than the winner (textureless / repetitive surfaces filled in by the penalties) |
 //! | speckle | `speckle.rs` | 4-connected regions (wrapping in x) of < 100 pixels whose steps are ≤ 1 row are invalid (OpenCV's `filterSpeckles`) |
 //! | median | `median.rs` | 3×3 of valid pixels (invalid neighbours count as the centre), wrapping in x |
+//! | smoothing | `smooth.rs` | each valid pixel → mean of the valid pixels of its 7×7 window within 1 row of it (its own surface): averages out the sub-pixel noise |
 //! | output | here | rows → radians, exact triangulation, confidence, validity (polar rows out) |
 //!
 //! [`reference`] holds a plain implementation of every stage that the fast one is tested against.
@@ -46,6 +47,7 @@ mod median;
 pub mod params;
 pub mod reference;
 pub mod simd;
+mod smooth;
 mod speckle;
 mod support;
 mod timings;
@@ -301,14 +303,23 @@ impl Sgm {
         speckle::filter(pool, &mut ws.disp[..w * h], w, h, p.speckle_max_px, p.speckle_range_rows, &mut ws.speckle);
         timings.filter_ms = ms(t);
 
+        // The disparity so far lives in `ws.disp`; each filter writes the other buffer.
         let t = Instant::now();
-        let disp: &[f32] = if p.median {
+        let mut in_filtered = false;
+        if p.median {
             median::median(isa, pool, &ws.disp[..w * h], w, h, &mut ws.filtered);
-            &ws.filtered[..w * h]
-        } else {
-            &ws.disp[..w * h]
-        };
+            in_filtered = true;
+        }
         timings.median_ms = ms(t);
+
+        let t = Instant::now();
+        if p.smooth_radius > 0 {
+            let (src, dst) = if in_filtered { (&ws.filtered, &mut ws.disp) } else { (&ws.disp, &mut ws.filtered) };
+            smooth::smooth(isa, pool, &src[..w * h], w, h, p.smooth_radius, p.smooth_range_rows, &mut dst[..w * h]);
+            in_filtered = !in_filtered;
+        }
+        let disp: &[f32] = if in_filtered { &ws.filtered[..w * h] } else { &ws.disp[..w * h] };
+        timings.smooth_ms = ms(t);
 
         let t = Instant::now();
         let out = outputs(isa, pool, size, baseline_m, disp, &ws.margin[..w * h], &ws.diff[..w * h], p.consistency_tolerance_px);

@@ -63,6 +63,13 @@ pub struct SgmParams {
     pub paths: Paths,
     /// 3×3 median filter of the disparity (over valid neighbours; wraps in x). Default true.
     pub median: bool,
+    /// Edge-aware smoothing after the median (see `sgm::smooth`): each valid pixel becomes the
+    /// mean of the valid disparities within this radius that differ from its own by less than
+    /// [`SgmParams::smooth_range_rows`]. `0` disables it. Default 3 (a 7 × 7 window).
+    pub smooth_radius: usize,
+    /// Largest disparity difference (rows) of a neighbour that [`SgmParams::smooth_radius`]
+    /// averages in. Default 1, as [`SgmParams::speckle_range_rows`].
+    pub smooth_range_rows: f32,
     /// Bottom↔top consistency: a pixel whose winner `d` disagrees by more than this many rows with
     /// the top image's winner at `(x, y + d)` is invalid. `None` disables the check. Default `Some(1)`.
     pub consistency_tolerance_px: Option<u16>,
@@ -104,6 +111,8 @@ impl Default for SgmParams {
             uniqueness_pct: 10,
             paths: Paths::Eight,
             median: true,
+            smooth_radius: 3,
+            smooth_range_rows: 1.0,
             consistency_tolerance_px: Some(1),
             polar_limit_deg: 70.0,
             subpixel: true,
@@ -168,6 +177,17 @@ impl SgmParams {
         }
         if !(self.speckle_range_rows.is_finite() && self.speckle_range_rows >= 0.0) {
             return Err(Error::invalid(format!("speckle range {} rows must be a non-negative number", self.speckle_range_rows)));
+        }
+        if self.smooth_radius > super::smooth::MAX_RADIUS || 2 * self.smooth_radius >= size.width() {
+            return Err(Error::invalid(format!(
+                "smoothing radius {} must be at most {} and under half the width {}",
+                self.smooth_radius,
+                super::smooth::MAX_RADIUS,
+                size.width()
+            )));
+        }
+        if !(self.smooth_range_rows.is_finite() && self.smooth_range_rows > 0.0) {
+            return Err(Error::invalid(format!("smoothing range {} rows must be a positive number", self.smooth_range_rows)));
         }
         if let Some(k) = self.seam_warmup_px
             && k > size.width()

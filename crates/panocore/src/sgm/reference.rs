@@ -281,6 +281,38 @@ pub fn consistency(wta: &mut Wta, top: &[u16], w: usize, h: usize, tolerance: u1
     diff
 }
 
+/// Edge-aware mean (see `sgm::smooth`): each valid pixel becomes the mean of the valid pixels in
+/// the `(2r + 1)²` window around it (columns wrap, rows beyond the image left out) whose disparity
+/// differs from its own by less than `range_rows`. NaN pixels stay NaN.
+pub fn smooth(disp: &[f32], w: usize, h: usize, radius: usize, range_rows: f32) -> Vec<f32> {
+    let mut out = vec![f32::NAN; w * h];
+    let r = radius as isize;
+    for y in 0..h {
+        for x in 0..w {
+            let c = disp[y * w + x];
+            if c.is_nan() {
+                continue;
+            }
+            let (mut sum, mut n) = (0.0f32, 0u32);
+            for dy in -r..=r {
+                let yy = y as isize + dy;
+                if !(0..h as isize).contains(&yy) {
+                    continue;
+                }
+                for dx in -r..=r {
+                    let v = disp[yy as usize * w + wrap(x as isize + dx, w)];
+                    if (v - c).abs() < range_rows {
+                        sum += v;
+                        n += 1;
+                    }
+                }
+            }
+            out[y * w + x] = sum / n as f32;
+        }
+    }
+    out
+}
+
 /// 3×3 median of the valid pixels (columns wrap); inside the window an invalid (NaN) neighbour
 /// or one beyond the top/bottom row counts as the centre's value. NaN pixels stay NaN.
 pub fn median(disp: &[f32], w: usize, h: usize) -> Vec<f32> {

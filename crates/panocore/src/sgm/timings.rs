@@ -16,24 +16,36 @@ pub struct SgmTimings {
     /// Local-support test and speckle filter.
     pub filter_ms: f64,
     pub median_ms: f64,
+    /// Edge-aware smoothing of the sub-pixel disparity.
+    pub smooth_ms: f64,
     /// Polar rule, radians, triangulation, confidence.
     pub output_ms: f64,
     pub total_ms: f64,
 }
 
 /// The stages' printed names, in pipeline order (the order of [`SgmTimings::stages`]).
-pub const STAGE_NAMES: [&str; 8] =
-    ["census", "sweep phase 1", "sweep phase 2 + WTA", "consistency", "support + speckle", "median", "output", "total"];
+pub const STAGE_NAMES: [&str; 9] =
+    ["census", "sweep phase 1", "sweep phase 2 + WTA", "consistency", "support + speckle", "median", "smooth", "output", "total"];
 
 impl SgmTimings {
     /// The stages' milliseconds in the order of [`STAGE_NAMES`].
-    pub fn stages(&self) -> [f64; 8] {
-        [self.census_ms, self.sweep_store_ms, self.sweep_finish_ms, self.consistency_ms, self.filter_ms, self.median_ms, self.output_ms, self.total_ms]
+    pub fn stages(&self) -> [f64; 9] {
+        [
+            self.census_ms,
+            self.sweep_store_ms,
+            self.sweep_finish_ms,
+            self.consistency_ms,
+            self.filter_ms,
+            self.median_ms,
+            self.smooth_ms,
+            self.output_ms,
+            self.total_ms,
+        ]
     }
 
-    fn from_stages(s: [f64; 8]) -> Self {
-        let [census_ms, sweep_store_ms, sweep_finish_ms, consistency_ms, filter_ms, median_ms, output_ms, total_ms] = s;
-        Self { census_ms, sweep_store_ms, sweep_finish_ms, consistency_ms, filter_ms, median_ms, output_ms, total_ms }
+    fn from_stages(s: [f64; 9]) -> Self {
+        let [census_ms, sweep_store_ms, sweep_finish_ms, consistency_ms, filter_ms, median_ms, smooth_ms, output_ms, total_ms] = s;
+        Self { census_ms, sweep_store_ms, sweep_finish_ms, consistency_ms, filter_ms, median_ms, smooth_ms, output_ms, total_ms }
     }
 
     /// Each stage's `stat` over many calls, stage by stage (so the stages of a per-stage minimum
@@ -105,6 +117,6 @@ mod tests {
         assert_eq!(SgmTimings::from_stages(x.stages()), x);
         let s = x.to_string();
         assert!(s.starts_with("census 2.60, sweep phase 1 12.10, sweep phase 2 + WTA 0.00, consistency 0.00"), "{s}");
-        assert!(s.ends_with(", output 0.00, total 42.50"), "{s}");
+        assert!(s.ends_with(", median 0.00, smooth 0.00, output 0.00, total 42.50"), "{s}");
     }
 }
