@@ -315,7 +315,8 @@ impl Sgm {
         let t = Instant::now();
         if p.smooth_radius > 0 {
             let (src, dst) = if in_filtered { (&ws.filtered, &mut ws.disp) } else { (&ws.disp, &mut ws.filtered) };
-            smooth::smooth(isa, pool, &src[..w * h], w, h, p.smooth_radius, p.smooth_range_rows, &mut dst[..w * h]);
+            let win = smooth::Window { radius: p.smooth_radius, range_rows: p.smooth_range_rows };
+            smooth::smooth(isa, pool, &src[..w * h], w, h, win, &mut dst[..w * h]);
             in_filtered = !in_filtered;
         }
         let disp: &[f32] = if in_filtered { &ws.filtered[..w * h] } else { &ws.disp[..w * h] };

@@ -21,53 +21,44 @@ use super::simd::{Isa, dispatch};
 /// Largest radius accepted (a 31 × 31 window).
 pub const MAX_RADIUS: usize = 15;
 
-pub(crate) fn smooth(isa: Isa, pool: &rayon::ThreadPool, src: &[f32], w: usize, h: usize, radius: usize, range_rows: f32, out: &mut [f32]) {
+/// The window: radius in pixels and the largest disparity difference (rows) averaged in.
+#[derive(Clone, Copy)]
+pub(crate) struct Window {
+    pub radius: usize,
+    pub range_rows: f32,
+}
+
+/// Per-thread scratch of one output row: the wrap-padded source row and the running sums.
+struct Scratch {
+    pad: Vec<f32>,
+    sum: Vec<f32>,
+    count: Vec<f32>,
+}
+
+pub(crate) fn smooth(isa: Isa, pool: &rayon::ThreadPool, src: &[f32], w: usize, h: usize, win: Window, out: &mut [f32]) {
     let src = &src[..w * h];
+    let r = win.radius;
     pool.install(|| {
         out[..w * h].par_chunks_mut(w).enumerate().for_each_init(
-            || (vec![0.0f32; w + 2 * radius], vec![0.0f32; w], vec![0.0f32; w]),
-            |(pad, sum, count), (y, orow)| {
-                let rows = y.saturating_sub(radius)..(y + radius + 1).min(h);
-                smooth_row(isa, src, w, y, rows, radius, range_rows, pad, sum, count, orow);
-            },
+            || Scratch { pad: vec![0.0; w + 2 * r], sum: vec![0.0; w], count: vec![0.0; w] },
+            |scratch, (y, orow)| smooth_row(isa, src, w, y, h, win, scratch, orow),
         )
     });
 }
 
-dispatch!(fn smooth_row(
-    src: &[f32],
-    w: usize,
-    y: usize,
-    rows: std::ops::Range<usize>,
-    radius: usize,
-    range_rows: f32,
-    pad: &mut [f32],
-    sum: &mut [f32],
-    count: &mut [f32],
-    orow: &mut [f32],
-) => smooth_row_body);
+dispatch!(fn smooth_row(src: &[f32], w: usize, y: usize, h: usize, win: Window, scratch: &mut Scratch, orow: &mut [f32]) => smooth_row_body);
 
-/// One output row. Same order of additions as `reference::smooth` (rows, then columns, left to
+/// Output row `y`. Same order of additions as `reference::smooth` (rows, then columns, left to
 /// right), so the result is the same to the bit; the inner loops run along x and vectorise.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn smooth_row_body(
-    src: &[f32],
-    w: usize,
-    y: usize,
-    rows: std::ops::Range<usize>,
-    radius: usize,
-    range_rows: f32,
-    pad: &mut [f32],
-    sum: &mut [f32],
-    count: &mut [f32],
-    orow: &mut [f32],
-) {
+fn smooth_row_body(src: &[f32], w: usize, y: usize, h: usize, win: Window, scratch: &mut Scratch, orow: &mut [f32]) {
+    let Window { radius, range_rows } = win;
     let centre = &src[y * w..(y + 1) * w];
+    let Scratch { pad, sum, count } = scratch;
     let (sum, count, orow) = (&mut sum[..w], &mut count[..w], &mut orow[..w]);
     sum.fill(0.0);
     count.fill(0.0);
-    for yy in rows {
+    for yy in y.saturating_sub(radius)..(y + radius + 1).min(h) {
         // The row with `radius` columns of wrap-around on both sides: pad[k] = row[k − r mod W].
         let row = &src[yy * w..(yy + 1) * w];
         pad[..radius].copy_from_slice(&row[w - radius..]);
@@ -102,7 +93,7 @@ mod tests {
 
     fn run(isa: Isa, src: &[f32], w: usize, h: usize, r: usize, t: f32) -> Vec<f32> {
         let mut out = vec![0.0; w * h];
-        smooth(isa, &pool(2), src, w, h, r, t, &mut out);
+        smooth(isa, &pool(2), src, w, h, Window { radius: r, range_rows: t }, &mut out);
         out
     }
 
