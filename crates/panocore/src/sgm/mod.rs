@@ -13,7 +13,7 @@
 //! | local support | `support.rs` | invalid where, over a 7×7 window, the pixels' own census costs prefer another disparity than the winner (textureless / repetitive surfaces filled in by the penalties) |
 //! | speckle | `speckle.rs` | 4-connected regions (wrapping in x) of < 100 pixels whose steps are ≤ 1 row are invalid (OpenCV's `filterSpeckles`) |
 //! | median | `median.rs` | 3×3 of valid pixels (invalid neighbours count as the centre), wrapping in x |
-//! | smoothing | `smooth.rs` | each valid pixel → mean of the valid pixels of its 7×7 window within 1 row of it (its own surface): averages out the sub-pixel noise |
+//! | smoothing | `smooth.rs` | each valid pixel → mean of the valid pixels of its 7×7 window within 1 row and 30 % of its disparity (its own surface): averages out the sub-pixel noise |
 //! | output | here | rows → radians, exact triangulation, confidence, validity (polar rows out) |
 //!
 //! [`reference`] holds a plain implementation of every stage that the fast one is tested against.
@@ -315,7 +315,7 @@ impl Sgm {
         let t = Instant::now();
         if p.smooth_radius > 0 {
             let (src, dst) = if in_filtered { (&ws.filtered, &mut ws.disp) } else { (&ws.disp, &mut ws.filtered) };
-            let win = smooth::Window { radius: p.smooth_radius, range_rows: p.smooth_range_rows };
+            let win = smooth::Window { radius: p.smooth_radius, range_rows: p.smooth_range_rows, range_rel: p.smooth_range_rel };
             smooth::smooth(isa, pool, &src[..w * h], w, h, win, &mut dst[..w * h]);
             in_filtered = !in_filtered;
         }

@@ -70,6 +70,9 @@ pub struct SgmParams {
     /// Largest disparity difference (rows) of a neighbour that [`SgmParams::smooth_radius`]
     /// averages in. Default 1, as [`SgmParams::speckle_range_rows`].
     pub smooth_range_rows: f32,
+    /// … and at most this fraction of the pixel's own disparity (far pixels: a neighbour within
+    /// 30 % of the disparity is within about 30 % of the depth). Default 0.3.
+    pub smooth_range_rel: f32,
     /// Bottom↔top consistency: a pixel whose winner `d` disagrees by more than this many rows with
     /// the top image's winner at `(x, y + d)` is invalid. `None` disables the check. Default `Some(1)`.
     pub consistency_tolerance_px: Option<u16>,
@@ -113,6 +116,7 @@ impl Default for SgmParams {
             median: true,
             smooth_radius: 3,
             smooth_range_rows: 1.0,
+            smooth_range_rel: 0.3,
             consistency_tolerance_px: Some(1),
             polar_limit_deg: 70.0,
             subpixel: true,
@@ -188,6 +192,9 @@ impl SgmParams {
         }
         if !(self.smooth_range_rows.is_finite() && self.smooth_range_rows > 0.0) {
             return Err(Error::invalid(format!("smoothing range {} rows must be a positive number", self.smooth_range_rows)));
+        }
+        if !(self.smooth_range_rel.is_finite() && self.smooth_range_rel > 0.0) {
+            return Err(Error::invalid(format!("relative smoothing range {} must be a positive number", self.smooth_range_rel)));
         }
         if let Some(k) = self.seam_warmup_px
             && k > size.width()

@@ -283,8 +283,8 @@ pub fn consistency(wta: &mut Wta, top: &[u16], w: usize, h: usize, tolerance: u1
 
 /// Edge-aware mean (see `sgm::smooth`): each valid pixel becomes the mean of the valid pixels in
 /// the `(2r + 1)²` window around it (columns wrap, rows beyond the image left out) whose disparity
-/// differs from its own by less than `range_rows`. NaN pixels stay NaN.
-pub fn smooth(disp: &[f32], w: usize, h: usize, radius: usize, range_rows: f32) -> Vec<f32> {
+/// differs from its own `d` by at most `min(range_rows, range_rel · d)`. NaN pixels stay NaN.
+pub fn smooth(disp: &[f32], w: usize, h: usize, radius: usize, range_rows: f32, range_rel: f32) -> Vec<f32> {
     let mut out = vec![f32::NAN; w * h];
     let r = radius as isize;
     for y in 0..h {
@@ -301,7 +301,7 @@ pub fn smooth(disp: &[f32], w: usize, h: usize, radius: usize, range_rows: f32) 
                 }
                 for dx in -r..=r {
                     let v = disp[yy as usize * w + wrap(x as isize + dx, w)];
-                    if (v - c).abs() < range_rows {
+                    if (v - c).abs() <= range_rows.min(range_rel * c) {
                         sum += v;
                         n += 1;
                     }

@@ -1,7 +1,13 @@
 //! Edge-aware smoothing of the sub-pixel disparity: every valid pixel becomes the mean of the
 //! valid disparities in the `(2r + 1)²` window around it (wrapping in x; rows beyond the image
-//! are left out) that differ from its own by less than `range_rows` — a box filter restricted to
-//! the pixel's own surface (a bilateral filter with box kernels).
+//! are left out) that differ from its own `d` by at most `min(range_rows, range_rel · d)` — a box
+//! filter restricted to the pixel's own surface (a bilateral filter with box kernels).
+//!
+//! The relative bound matters for far pixels, where a row of disparity is a large part of the
+//! depth: with the absolute 1 row alone, a far wall at d ≈ 1 mixed with the infinite-depth pixels
+//! at d = 0 around it and turned them into finite, hugely wrong depths (held-out rooms: SGM Sq Rel
+//! 0.073 → 0.755). With 30 % a pixel at d = 0 averages only other zeros and stays at infinity
+//! (invalid), and the mean never moves a depth across a step of more than ~30 %.
 //!
 //! Why: after the median, what is left of SGM's error on smooth surfaces is the sub-pixel noise of
 //! the census costs, about 0.15 rows per pixel. Far walls sit at 2–8 rows of disparity, where that
@@ -21,11 +27,13 @@ use super::simd::{Isa, dispatch};
 /// Largest radius accepted (a 31 × 31 window).
 pub const MAX_RADIUS: usize = 15;
 
-/// The window: radius in pixels and the largest disparity difference (rows) averaged in.
+/// The window: its radius in pixels, and which neighbours count as the pixel's own surface:
+/// disparity within `min(range_rows, range_rel · d)` of the pixel's `d`.
 #[derive(Clone, Copy)]
 pub(crate) struct Window {
     pub radius: usize,
     pub range_rows: f32,
+    pub range_rel: f32,
 }
 
 /// Per-thread scratch of one output row: the wrap-padded source row and the running sums.
@@ -52,7 +60,7 @@ dispatch!(fn smooth_row(src: &[f32], w: usize, y: usize, h: usize, win: Window, 
 /// right), so the result is the same to the bit; the inner loops run along x and vectorise.
 #[inline(always)]
 fn smooth_row_body(src: &[f32], w: usize, y: usize, h: usize, win: Window, scratch: &mut Scratch, orow: &mut [f32]) {
-    let Window { radius, range_rows } = win;
+    let Window { radius, range_rows, range_rel } = win;
     let centre = &src[y * w..(y + 1) * w];
     let Scratch { pad, sum, count } = scratch;
     let (sum, count, orow) = (&mut sum[..w], &mut count[..w], &mut orow[..w]);
@@ -68,7 +76,7 @@ fn smooth_row_body(src: &[f32], w: usize, y: usize, h: usize, win: Window, scrat
             // Zipped slices of one length: no bounds checks, so the loop vectorises.
             for ((&v, &c), (s, n)) in pad[dx..dx + w].iter().zip(centre).zip(sum.iter_mut().zip(count.iter_mut())) {
                 // NaN (invalid) neighbours fail the comparison and drop out.
-                let same = (v - c).abs() < range_rows;
+                let same = (v - c).abs() <= range_rows.min(range_rel * c);
                 *s += if same { v } else { 0.0 };
                 *n += if same { 1.0 } else { 0.0 };
             }
@@ -93,7 +101,7 @@ mod tests {
 
     fn run(isa: Isa, src: &[f32], w: usize, h: usize, r: usize, t: f32) -> Vec<f32> {
         let mut out = vec![0.0; w * h];
-        smooth(isa, &pool(2), src, w, h, Window { radius: r, range_rows: t }, &mut out);
+        smooth(isa, &pool(2), src, w, h, Window { radius: r, range_rows: t, range_rel: 0.3 }, &mut out);
         out
     }
 
@@ -109,7 +117,7 @@ mod tests {
             let src: Vec<f32> = (0..w * h)
                 .map(|i| if rng.random_bool(0.25) { f32::NAN } else { ((i % w) / 7) as f32 * 1.5 + rng.random_range(-0.3..0.3) })
                 .collect();
-            let want = reference::smooth(&src, w, h, r, t);
+            let want = reference::smooth(&src, w, h, r, t, 0.3);
             for isa in Isa::available() {
                 assert!(same(&run(isa, &src, w, h, r, t), &want), "{isa:?} {w}×{h} r={r}");
             }
@@ -135,6 +143,19 @@ mod tests {
                 let got = out[y * w + x];
                 assert!((got - truth(x)).abs() < 0.3, "({x}, {y}): {got} for {}", truth(x));
             }
+        }
+    }
+
+    #[test]
+    fn far_pixels_and_infinity_do_not_mix() {
+        // A far wall at 0.8 rows with a patch at d = 0 (beyond the search: infinite depth).
+        let (w, h) = (24, 12);
+        let src: Vec<f32> = (0..w * h).map(|i| if (8..12).contains(&(i % w)) { 0.0 } else { 0.8 }).collect();
+        let out = run(Isa::detect(), &src, w, h, 3, 1.0);
+        for (i, (&s, &o)) in src.iter().zip(&out).enumerate() {
+            // Within 1 row, but not within 30 % of 0.8: neither side pulls the other (the zeros
+            // stay exactly zero, the wall its own mean).
+            assert!(if s == 0.0 { o == 0.0 } else { (o - s).abs() < 1e-6 }, "pixel {i}: {s} → {o}");
         }
     }
 

@@ -307,7 +307,7 @@ fn reference_run(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, baseli
     }
     r::speckle(&mut wta.disp, w, h, params.speckle_max_px, params.speckle_range_rows);
     let disp = if params.median { r::median(&wta.disp, w, h) } else { wta.disp.clone() };
-    let disp = if params.smooth_radius > 0 { r::smooth(&disp, w, h, params.smooth_radius, params.smooth_range_rows) } else { disp };
+    let disp = if params.smooth_radius > 0 { r::smooth(&disp, w, h, params.smooth_radius, params.smooth_range_rows, params.smooth_range_rel) } else { disp };
     let out = outputs(Isa::Portable, &pool(1), Equirect::new(w, h).unwrap(), baseline_m, &disp, &wta.margin, &diff, params.consistency_tolerance_px);
     RefRun { wta: wta_raw, top: topd, support: sup, out }
 }
