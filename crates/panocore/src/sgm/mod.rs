@@ -315,7 +315,9 @@ impl Sgm {
         let t = Instant::now();
         if p.smooth_radius > 0 {
             let (src, dst) = if in_filtered { (&ws.filtered, &mut ws.disp) } else { (&ws.disp, &mut ws.filtered) };
-            let win = smooth::Window { radius: p.smooth_radius, range_rows: p.smooth_range_rows, range_rel: p.smooth_range_rel };
+            // On an image narrower than the window, the window shrinks to the image.
+            let radius = p.smooth_radius.min((w - 1) / 2);
+            let win = smooth::Window { radius, range_rows: p.smooth_range_rows, range_rel: p.smooth_range_rel };
             smooth::smooth(isa, pool, &src[..w * h], w, h, win, &mut dst[..w * h]);
             in_filtered = !in_filtered;
         }

@@ -182,13 +182,8 @@ impl SgmParams {
         if !(self.speckle_range_rows.is_finite() && self.speckle_range_rows >= 0.0) {
             return Err(Error::invalid(format!("speckle range {} rows must be a non-negative number", self.speckle_range_rows)));
         }
-        if self.smooth_radius > super::smooth::MAX_RADIUS || 2 * self.smooth_radius >= size.width() {
-            return Err(Error::invalid(format!(
-                "smoothing radius {} must be at most {} and under half the width {}",
-                self.smooth_radius,
-                super::smooth::MAX_RADIUS,
-                size.width()
-            )));
+        if self.smooth_radius > super::smooth::MAX_RADIUS {
+            return Err(Error::invalid(format!("smoothing radius {} must be at most {}", self.smooth_radius, super::smooth::MAX_RADIUS)));
         }
         if !(self.smooth_range_rows.is_finite() && self.smooth_range_rows > 0.0) {
             return Err(Error::invalid(format!("smoothing range {} rows must be a positive number", self.smooth_range_rows)));

@@ -685,6 +685,17 @@ fn bad_inputs_are_errors() {
     assert!(sgm.compute(&p, &a, &a, f64::NAN).is_err());
     let mut bad = Sgm::new(SgmParams { p2: 5, ..SgmParams::default() });
     assert!(bad.compute(&p, &a, &a, 0.26).is_err());
+    for (params, says) in [
+        (SgmParams { smooth_radius: 16, ..SgmParams::default() }, "smoothing radius 16"),
+        (SgmParams { smooth_range_rows: f32::NAN, ..SgmParams::default() }, "smoothing range"),
+        (SgmParams { smooth_range_rel: 0.0, ..SgmParams::default() }, "relative smoothing range"),
+    ] {
+        let msg = Sgm::new(SgmParams { num_disparities: 8, ..params }).compute(&p, &a, &a, 0.26).unwrap_err().to_string();
+        assert!(msg.contains(says), "{msg}");
+    }
+    // A window wider than the image shrinks to it instead of failing.
+    let tiny = Plane::filled(8, 4, 0u8);
+    assert!(Sgm::new(SgmParams { num_disparities: 2, smooth_radius: 15, ..SgmParams::default() }).compute(&p, &tiny, &tiny, 0.26).is_ok());
 }
 
 #[test]
