@@ -272,6 +272,8 @@ fn detail(out: &SgmOutput, gt: &Plane<f32>, size: Equirect, rig: VerticalRig, po
     let mut ar_by_gd = [0.0f64; 8];
     let mut n_by_gd = [0usize; 8];
     let mut big = 0usize;
+    // Pixel locking: mean signed row error by the estimate's fractional offset from its integer.
+    let (mut e_by_f, mut n_by_f) = ([0.0f64; 10], [0usize; 10]);
     for_each_scored(out, gt, polar_limit_deg, |x, y, lat, g, valid| {
         if !valid {
             return;
@@ -279,13 +281,17 @@ fn detail(out: &SgmOutput, gt: &Plane<f32>, size: Equirect, rig: VerticalRig, po
         n += 1;
         let a = (*out.depth_m.get(x, y) as f64 - g).abs() / g;
         let gd = size.disparity_rows(rig.disparity_from_depth(lat, g));
-        let e = (gd - size.disparity_rows(*out.disparity_rad.get(x, y) as f64)).abs();
+        let dd = size.disparity_rows(*out.disparity_rad.get(x, y) as f64);
+        let e = (gd - dd).abs();
         if e > 1.0 {
             ar_bad += a;
         } else {
             ar_good += a;
             e_good += e;
             ng += 1;
+            let f = (((dd - dd.round() + 0.5) * 10.0) as usize).min(9);
+            e_by_f[f] += dd - gd;
+            n_by_f[f] += 1;
         }
         if a > 0.3 {
             big += 1;
@@ -295,22 +301,6 @@ fn detail(out: &SgmOutput, gt: &Plane<f32>, size: Equirect, rig: VerticalRig, po
         n_by_gd[b] += 1;
     });
     let nf = n as f64;
-    // Pixel locking: mean signed row error by the estimate's fractional offset from its integer.
-    let (mut e_by_f, mut n_by_f) = ([0.0f64; 10], [0usize; 10]);
-    for_each_scored(out, gt, polar_limit_deg, |x, y, lat, g, valid| {
-        if !valid {
-            return;
-        }
-        let gd = size.disparity_rows(rig.disparity_from_depth(lat, g));
-        let dd = size.disparity_rows(*out.disparity_rad.get(x, y) as f64);
-        if (dd - gd).abs() > 1.0 {
-            return;
-        }
-        let frac = dd - dd.round();
-        let b = (((frac + 0.5) * 10.0) as usize).min(9);
-        e_by_f[b] += dd - gd;
-        n_by_f[b] += 1;
-    });
     eprintln!(
         "  mean (est − true) rows by est. offset −0.5..0.5: {:?} (n {:?})",
         e_by_f.iter().zip(&n_by_f).map(|(&e, &k)| format!("{:+.3}", e / k.max(1) as f64)).collect::<Vec<_>>(),
