@@ -124,18 +124,13 @@ pub async fn run(listener: TcpListener, args: ServeArgs, shutdown: impl Future<O
     };
     let router = builder.add_service(health_service).add_service(reflection).add_service(depth_service);
     // Bound before the TCP server starts, so that a bad path fails start-up rather than a task.
-    let unix = args.listen_unix.as_deref().map(unix_socket::bind).transpose()?;
+    // `_socket_file` removes the file when `run` returns, however it returns.
+    let (unix, _socket_file) = args.listen_unix.as_deref().map(unix_socket::bind).transpose()?.unzip();
     let mut servers = Vec::new();
-    if let Some((listener, path)) = unix {
+    if let (Some(listener), Some(path)) = (unix, &args.listen_unix) {
         tracing::info!(path = %path.display(), "listening on a Unix socket");
         let incoming = tokio_stream::wrappers::UnixListenerStream::new(listener);
-        let serve = router.clone().serve_with_incoming_shutdown(incoming, stopped(stop_rx.clone()));
-        servers.push(tokio::spawn(async move {
-            let result = serve.await;
-            // The socket file outlives its listener: remove it, so the next start need not.
-            let _ = std::fs::remove_file(&path);
-            result
-        }));
+        servers.push(tokio::spawn(router.clone().serve_with_incoming_shutdown(incoming, stopped(stop_rx.clone()))));
     }
     servers.push(tokio::spawn(router.serve_with_incoming_shutdown(incoming, stopped(stop_rx))));
     let server = futures::future::join_all(servers);
@@ -185,13 +180,8 @@ pub async fn run(listener: TcpListener, args: ServeArgs, shutdown: impl Future<O
             }
             tracing::info!("drained; bye");
         }
-        Err(_) => {
-            if let Some(path) = &args.listen_unix {
-                let _ = std::fs::remove_file(path);
-            }
-            tracing::warn!(in_flight = state.in_flight(), drain_timeout_s = args.drain_timeout_s,
-                "drain timeout: exiting with calls still in flight");
-        }
+        Err(_) => tracing::warn!(in_flight = state.in_flight(), drain_timeout_s = args.drain_timeout_s,
+            "drain timeout: exiting with calls still in flight"),
     }
     Ok(())
 }

@@ -14,12 +14,23 @@ use tonic::transport::{Channel, Endpoint, Uri};
 /// The URL scheme of a Unix-socket server: `unix:/run/panodepth.sock`.
 pub const SCHEME: &str = "unix:";
 
+/// The socket file of a bound listener: removed when this is dropped, so that whichever way the
+/// server ends (drained, drain timeout, model failing to load) the next start finds no stale file.
+#[derive(Debug)]
+pub struct SocketFile(PathBuf);
+
+impl Drop for SocketFile {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
 /// Binds `path`. A socket file that no server answers on (left by one that died) is replaced; a
 /// live one, or a file that is not a socket, is an error that names the path.
 ///
 /// # Errors
 /// As above, and the path cannot be bound (missing folder, permissions).
-pub fn bind(path: &Path) -> anyhow::Result<(UnixListener, PathBuf)> {
+pub fn bind(path: &Path) -> anyhow::Result<(UnixListener, SocketFile)> {
     if let Ok(meta) = std::fs::symlink_metadata(path) {
         if !meta.file_type().is_socket() {
             bail!("--listen-unix {} exists and is not a socket: refusing to replace it", path.display());
@@ -30,7 +41,7 @@ pub fn bind(path: &Path) -> anyhow::Result<(UnixListener, PathBuf)> {
         std::fs::remove_file(path).with_context(|| format!("removing the stale socket {}", path.display()))?;
     }
     let listener = UnixListener::bind(path).with_context(|| format!("binding the Unix socket {}", path.display()))?;
-    Ok((listener, path.to_owned()))
+    Ok((listener, SocketFile(path.to_owned())))
 }
 
 /// The socket path of a `unix:PATH` server URL, `None` for any other URL.
@@ -70,13 +81,15 @@ mod tests {
     async fn stale_sockets_are_replaced_live_ones_and_other_files_are_not() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("s.sock");
-        let (live, _) = bind(&path).unwrap();
+        let (live, _first) = bind(&path).unwrap();
         let err = bind(&path).unwrap_err().to_string();
         assert!(err.contains("a running server answers there"), "{err}");
         drop(live);
-        // The file is still there, but nobody listens: replaced.
+        // The file is still there (its guard too), but nobody listens: replaced.
         assert!(path.exists());
-        let (_again, _) = bind(&path).unwrap();
+        let (_again, file) = bind(&path).unwrap();
+        drop(file);
+        assert!(!path.exists(), "the guard removes the socket file");
         let plain = dir.path().join("not-a-socket");
         std::fs::write(&plain, b"keep me").unwrap();
         let err = bind(&plain).unwrap_err().to_string();

@@ -64,8 +64,9 @@ pub struct SgmParams {
     /// 3×3 median filter of the disparity (over valid neighbours; wraps in x). Default true.
     pub median: bool,
     /// Edge-aware smoothing after the median (see `sgm::smooth`): each valid pixel becomes the
-    /// mean of the valid disparities within this radius that differ from its own by less than
-    /// [`SgmParams::smooth_range_rows`]. `0` disables it. Default 3 (a 7 × 7 window).
+    /// mean of the valid disparities within this radius that differ from its own `d` by at most
+    /// `min(`[`SgmParams::smooth_range_rows`]`, `[`SgmParams::smooth_range_rel`]` · d)`. `0`
+    /// disables it; a radius wider than the image shrinks to it. Default 3 (a 7 × 7 window).
     pub smooth_radius: usize,
     /// Largest disparity difference (rows) of a neighbour that [`SgmParams::smooth_radius`]
     /// averages in. Default 1, as [`SgmParams::speckle_range_rows`].
