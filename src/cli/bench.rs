@@ -250,7 +250,7 @@ fn bench_sgm(a: SgmBenchArgs) -> anyhow::Result<()> {
 
     let pct = |n: usize, d: usize| 100.0 * n as f64 / d.max(1) as f64;
     println!(
-        "SGM benchmark: {} pairs {}×{}, D = {}, {} thread(s), {} rounds × {} repeats, {:?}; times = mean over pairs of the median; bad = |d − d_gt| > 1 row on valid non-polar pixels (|lat| ≤ {polar}°)",
+        "SGM benchmark: {} pairs {}×{}, D = {}, {} thread(s), {} rounds × {} repeats, {:?} with {} path lanes; times = mean over pairs of the median; bad = |d − d_gt| > 1 row on valid non-polar pixels (|lat| ≤ {polar}°)",
         a.pairs,
         size.width(),
         size.height(),
@@ -258,7 +258,8 @@ fn bench_sgm(a: SgmBenchArgs) -> anyhow::Result<()> {
         a.threads,
         a.rounds,
         a.repeat,
-        ours[0].sgm.isa()
+        ours[0].sgm.isa(),
+        if ours[0].sgm.uses_u8_paths() { "u8" } else { "u16" }
     );
     let (t8, t4) = (rows[0].1, rows[1].1);
     println!("{:<22} {:>10} {:>12} {:>12} {:>9} {:>10} {:>9}", "method", "ms", "8-path/this", "4-path/this", "bad %", "coverage %", "AbsRel");

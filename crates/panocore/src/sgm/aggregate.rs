@@ -27,16 +27,26 @@
 //! records a full lap continuing the same chain (see [`super::reference::aggregate_path`]).
 //!
 //! # Arithmetic
-//! Costs per pixel are `dp` lanes (`D` rounded up to 16) of saturating `u16`. The `d ± 1`
-//! neighbours are unaligned loads at offset ±1 of the previous vector; lane-constant penalty
-//! vectors (`P1`, or `u16::MAX` at `d = 0` from the left and at `d ≥ D − 1` from the right) keep
-//! neighbouring pixels' lanes and padding out of the minimum without any branch.
+//! Path costs per pixel are `dp` lanes (`D` rounded up to 32) of saturating `u16`, or of `u8`
+//! where every path cost fits a byte ([`PathLane`], [`uses_u8_paths`]); sums and the volume are
+//! `u16`. The `d ± 1` neighbours are unaligned loads at offset ±1 of the previous vector;
+//! lane-constant penalty vectors (`P1`, or the lane type's maximum at `d = 0` from the left and at
+//! `d ≥ D − 1` from the right) keep neighbouring pixels' lanes and padding out of the minimum
+//! without any branch.
+//!
+//! What made these sweeps fast on AVX2 (1024×512, D = 64, 2 threads; 8-path 176–182 ms before,
+//! interleaved runs, session 7): `u8` lanes where exact (one `ymm` per 32 candidates); loops over
+//! zipped exact chunks (indexed chunks kept the step's running minimum in memory and bounds-checked
+//! every chunk); winner-take-all and the local support as minima over contiguous slices (the
+//! masked-lane loops stayed scalar); a prefetch of the top census column ahead in
+//! [`cost_row`] (columns are a page apart). Together: 120–125 ms (`u8`), 135–141 ms (`u16`).
 //!
 //! # Kernels
 //! Which one runs: the AVX-512 kernel with `u8` path lanes (`avx512_u8`) where
 //! [`uses_u8_paths`] (AVX-512 + VBMI, `dp` a multiple of 64, every path cost within `u8`, and not
 //! forbidden by `Sgm::with_u8_paths`), else the AVX-512 `u16` kernel (`avx512`) where
-//! [`uses_avx512`], else the auto-vectorised sweeps of this file. All give the same bits.
+//! [`uses_avx512`], else the auto-vectorised sweeps of this file, with `u8` lanes where
+//! [`uses_u8_paths`]. All give the same bits.
 
 use std::ops::Range;
 
@@ -51,7 +61,7 @@ pub(crate) struct Frame<'a> {
     pub h: usize,
     /// `D`, the number of candidates.
     pub d: usize,
-    /// Lanes per pixel (`D` rounded up to 16).
+    /// Lanes per pixel (`D` rounded up to 32).
     pub dp: usize,
     /// Bottom luma (for the adaptive P2).
     pub img: &'a [u8],
@@ -72,20 +82,137 @@ pub(crate) struct Frame<'a> {
     pub warmup: usize,
     pub uniqueness_pct: u8,
     pub subpixel: bool,
-    /// Run the AVX-512 kernel with `u8` path lanes (`avx512_u8`); only where [`uses_u8_paths`].
+    /// Run the sweeps with `u8` path lanes (the `avx512_u8` kernel on AVX-512); only where [`uses_u8_paths`].
     pub narrow: bool,
+}
+
+/// A path-cost lane of the auto-vectorised sweeps: `u16` (any P2) or `u8` where every path cost
+/// fits a byte ([`u8_paths_fit`]): half the bytes, so twice the lanes per instruction. The step
+/// is computed as `C + sat(v − min L(q))`, the order in which no intermediate exceeds
+/// `max C + P2` (see `avx512_u8` for why this is exact in `u8`).
+pub(crate) trait PathLane: Copy + Default + Ord + Send + Sync {
+    const MAX: Self;
+    fn from_cost(c: u8) -> Self;
+    /// A penalty or mask value: one that fits (see [`u8_paths_fit`]), or `u16::MAX` → `MAX`.
+    fn from_u16(v: u16) -> Self;
+    fn sat_add(self, o: Self) -> Self;
+    fn sat_sub(self, o: Self) -> Self;
+    fn wide(self) -> u16;
+    /// [`step`] with the chunk length that fits this lane type's registers: 16 `u16` or 32 `u8`,
+    /// one `ymm` per operand (with two, the step's operands no longer fit the 16 registers and
+    /// spill: 32 `u16` lanes measured about 1.8× slower).
+    #[allow(clippy::too_many_arguments)]
+    fn step(c: &[u8], prev: &[Self], p1l: &[Self], p1r: &[Self], pad: &[Self], prev_min: Self, p2: Self, out: &mut [Self]) -> Self;
+}
+
+impl PathLane for u16 {
+    const MAX: Self = u16::MAX;
+    #[inline(always)]
+    fn from_cost(c: u8) -> Self {
+        c as u16
+    }
+    #[inline(always)]
+    fn from_u16(v: u16) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn sat_add(self, o: Self) -> Self {
+        self.saturating_add(o)
+    }
+    #[inline(always)]
+    fn sat_sub(self, o: Self) -> Self {
+        self.saturating_sub(o)
+    }
+    #[inline(always)]
+    fn wide(self) -> u16 {
+        self
+    }
+    #[inline(always)]
+    fn step(c: &[u8], prev: &[Self], p1l: &[Self], p1r: &[Self], pad: &[Self], prev_min: Self, p2: Self, out: &mut [Self]) -> Self {
+        step::<Self, 16>(c, prev, p1l, p1r, pad, prev_min, p2, out)
+    }
+}
+
+impl PathLane for u8 {
+    const MAX: Self = u8::MAX;
+    #[inline(always)]
+    fn from_cost(c: u8) -> Self {
+        c
+    }
+    #[inline(always)]
+    fn from_u16(v: u16) -> Self {
+        v.min(u8::MAX as u16) as u8
+    }
+    #[inline(always)]
+    fn sat_add(self, o: Self) -> Self {
+        self.saturating_add(o)
+    }
+    #[inline(always)]
+    fn sat_sub(self, o: Self) -> Self {
+        self.saturating_sub(o)
+    }
+    #[inline(always)]
+    fn wide(self) -> u16 {
+        self as u16
+    }
+    #[inline(always)]
+    fn step(c: &[u8], prev: &[Self], p1l: &[Self], p1r: &[Self], pad: &[Self], prev_min: Self, p2: Self, out: &mut [Self]) -> Self {
+        step::<Self, 32>(c, prev, p1l, p1r, pad, prev_min, p2, out)
+    }
+}
+
+/// The path state of the auto-vectorised sweeps in one lane type.
+#[derive(Default)]
+pub(crate) struct PathBufs<E> {
+    /// Previous and current row of the vertical path and the two diagonals, `dp` lanes per pixel
+    /// after one margin lane (the `d − 1` neighbour of lane 0), and their per-pixel minima.
+    prev: [Vec<E>; 3],
+    cur: [Vec<E>; 3],
+    prev_min: [Vec<E>; 3],
+    cur_min: [Vec<E>; 3],
+    /// The horizontal path's previous and current pixel (margin lanes on both sides).
+    hprev: Vec<E>,
+    hcur: Vec<E>,
+    /// [`Frame::p1l`], [`Frame::p1r`] and [`Frame::padmask`] in this lane type.
+    p1l: Vec<E>,
+    p1r: Vec<E>,
+    pad: Vec<E>,
+}
+
+impl<E: PathLane> PathBufs<E> {
+    fn start(&mut self, w: usize, dp: usize) {
+        for v in self.prev.iter_mut().chain(self.cur.iter_mut()) {
+            fit(v, w * dp + 2, E::default());
+        }
+        for v in &mut self.prev {
+            v.fill(E::default());
+        }
+        for v in self.prev_min.iter_mut().chain(self.cur_min.iter_mut()) {
+            fit(v, w, E::default());
+        }
+        for v in &mut self.prev_min {
+            v.fill(E::default());
+        }
+        fit(&mut self.hprev, dp + 2, E::default());
+        fit(&mut self.hcur, dp + 2, E::default());
+    }
+
+    /// The frame's penalty tables in this lane type.
+    fn tables(&mut self, f: &Frame<'_>) {
+        for (out, src) in [(&mut self.p1l, f.p1l), (&mut self.p1r, f.p1r), (&mut self.pad, f.padmask)] {
+            out.clear();
+            out.extend(src.iter().map(|&v| E::from_u16(v)));
+        }
+    }
 }
 
 /// Reusable buffers of one sweep.
 #[derive(Default)]
 pub(crate) struct SweepState {
     cost: Vec<u8>,
-    prev: [Vec<u16>; 3],
-    cur: [Vec<u16>; 3],
-    prev_min: [Vec<u16>; 3],
-    cur_min: [Vec<u16>; 3],
-    hprev: Vec<u16>,
-    hcur: Vec<u16>,
+    /// The auto-vectorised sweeps' path state: `u16` lanes, or `u8` ones (`narrow`).
+    wide: PathBufs<u16>,
+    bytes: PathBufs<u8>,
     sum: Vec<u16>,
     ring: Vec<u32>,
     /// The AVX-512 sweeps' buffers.
@@ -117,22 +244,13 @@ impl SweepState {
             }
             return;
         }
-        let _ = (isa, narrow);
+        let _ = isa;
         fit(&mut self.cost, w * dp, 0);
-        for v in self.prev.iter_mut().chain(self.cur.iter_mut()) {
-            fit(v, w * dp + 2, 0);
+        if narrow {
+            self.bytes.start(w, dp);
+        } else {
+            self.wide.start(w, dp);
         }
-        for v in &mut self.prev {
-            v.fill(0);
-        }
-        for v in self.prev_min.iter_mut().chain(self.cur_min.iter_mut()) {
-            fit(v, w, 0);
-        }
-        for v in &mut self.prev_min {
-            v.fill(0);
-        }
-        fit(&mut self.hprev, dp + 2, 0);
-        fit(&mut self.hcur, dp + 2, 0);
         fit(&mut self.sum, dp, 0);
         fit(&mut self.ring, w * d, u32::MAX);
     }
@@ -160,19 +278,19 @@ pub(crate) fn u8_paths_fit(max_cost: u8, lut: &[u16; 256]) -> bool {
     max_cost as u32 + p2 as u32 <= u8::MAX as u32
 }
 
-/// Whether the AVX-512 kernel may run with `u8` path lanes: AVX-512 is in use for `dp`, `dp` is a
-/// whole number of 64-byte registers, the CPU has AVX512_VBMI, and the costs fit
-/// ([`u8_paths_fit`]). Otherwise the `u16` kernel runs.
+/// Whether the sweeps run with `u8` path lanes: every path cost fits ([`u8_paths_fit`]), and on
+/// the AVX-512 level `dp` is a whole number of 64-byte registers and the CPU has AVX512_VBMI
+/// (else the AVX-512 `u16` kernel runs); the auto-vectorised sweeps take any `dp`.
 pub(crate) fn uses_u8_paths(isa: Isa, dp: usize, max_cost: u8, lut: &[u16; 256]) -> bool {
+    if !u8_paths_fit(max_cost, lut) {
+        return false;
+    }
     #[cfg(target_arch = "x86_64")]
-    {
-        uses_avx512(isa, dp) && super::avx512_u8::supports(dp) && super::avx512_u8::detected() && u8_paths_fit(max_cost, lut)
+    if uses_avx512(isa, dp) {
+        return super::avx512_u8::supports(dp) && super::avx512_u8::detected();
     }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        let _ = (isa, dp, max_cost, lut);
-        false
-    }
+    let _ = (isa, dp);
+    true
 }
 
 /// What a sweep does with each pixel's 4-path sum, for rows `rows` (slices cover exactly those rows).
@@ -218,7 +336,16 @@ pub(crate) fn sweep(isa: Isa, f: &Frame<'_>, st: &mut SweepState, rows: Range<us
     if let Phase::Finish { .. } = phase {
         st.ring.fill(u32::MAX);
     }
-    sweep_dispatch(isa, f, st, rows.clone(), forward, phase);
+    let SweepState { cost, wide, bytes, sum, ring, .. } = st;
+    let common = Common { cost, sum, ring };
+    if f.narrow {
+        assert!(u8_paths_fit(f.max_cost, f.lut), "u8 path lanes requested where they are not exact");
+        bytes.tables(f);
+        sweep_u8(isa, f, common, bytes, rows.clone(), forward, phase);
+    } else {
+        wide.tables(f);
+        sweep_u16(isa, f, common, wide, rows.clone(), forward, phase);
+    }
     // The backward sweep's last rows: top rows 0..D−1 got all their candidates only now.
     if let Phase::Finish { top, .. } = phase
         && !forward
@@ -230,73 +357,77 @@ pub(crate) fn sweep(isa: Isa, f: &Frame<'_>, st: &mut SweepState, rows: Range<us
     }
 }
 
-dispatch!(fn sweep_dispatch(f: &Frame<'_>, st: &mut SweepState, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) => sweep_body);
+/// The buffers of the auto-vectorised sweeps that do not depend on the lane type.
+struct Common<'a> {
+    cost: &'a mut Vec<u8>,
+    sum: &'a mut Vec<u16>,
+    ring: &'a mut Vec<u32>,
+}
+
+dispatch!(fn sweep_u16(f: &Frame<'_>, c: Common<'_>, b: &mut PathBufs<u16>, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) => sweep_body::<u16>);
+dispatch!(fn sweep_u8(f: &Frame<'_>, c: Common<'_>, b: &mut PathBufs<u8>, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) => sweep_body::<u8>);
 
 #[inline(always)]
-fn sweep_body(f: &Frame<'_>, st: &mut SweepState, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
+fn sweep_body<E: PathLane>(f: &Frame<'_>, mut c: Common<'_>, b: &mut PathBufs<E>, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
     let r0 = rows.start;
     for i in 0..rows.len() {
         let y = if forward { rows.start + i } else { rows.end - 1 - i };
-        row(f, st, y, r0, forward, phase);
+        row(f, &mut c, b, y, r0, forward, phase);
     }
 }
 
 /// Lanes of one chunk: the kernels work on fixed-size arrays of this many `u16`, which LLVM turns
 /// into single vector instructions (one `ymm`; `dp` is a multiple of it).
-pub(crate) const LANES: usize = 16;
+const LANES: usize = 16;
 
-#[inline(always)]
-fn chunk<T: Copy>(s: &[T], i: usize) -> &[T; LANES] {
-    s[i..i + LANES].try_into().expect("chunk in range")
-}
-
-#[inline(always)]
-fn chunk_mut<T>(s: &mut [T], i: usize) -> &mut [T; LANES] {
-    (&mut s[i..i + LANES]).try_into().expect("chunk in range")
-}
-
-/// One SGM step: `L(p, d) = C(p, d) + min(L(q, d), L(q, d ± 1) + P1, min L(q) + P2) − min L(q)`.
-/// `prev` is `L(q)` with one extra lane on each side (`prev[1 + d]` is `d`). Returns `min L(p)`.
+/// One SGM step: `L(p, d) = C(p, d) + min(L(q, d), L(q, d ± 1) + P1, min L(q) + P2) − min L(q)`,
+/// computed as `C + sat(v − min L(q))` (see [`PathLane`]), `N` lanes at a time (`dp` is a
+/// multiple of 32). `prev` is `L(q)` with one extra lane on each side (`prev[1 + d]` is `d`).
+/// Returns `min L(p)` over the real lanes.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn step(c: &[u8], prev: &[u16], p1l: &[u16], p1r: &[u16], pad: &[u16], prev_min: u16, p2: u16, out: &mut [u16]) -> u16 {
+fn step<E: PathLane, const N: usize>(c: &[u8], prev: &[E], p1l: &[E], p1r: &[E], pad: &[E], prev_min: E, p2: E, out: &mut [E]) -> E {
     let n = out.len();
-    let cap = prev_min.saturating_add(p2);
-    let mut m = [u16::MAX; LANES];
-    for k in (0..n).step_by(LANES) {
-        let (cc, pl, pc, pr) = (chunk(c, k), chunk(prev, k), chunk(prev, k + 1), chunk(prev, k + 2));
-        let (a, b, pd) = (chunk(p1l, k), chunk(p1r, k), chunk(pad, k));
-        let o = chunk_mut(out, k);
-        for j in 0..LANES {
-            let v = pc[j].min(pl[j].saturating_add(a[j])).min(pr[j].saturating_add(b[j])).min(cap);
-            let l = (cc[j] as u16).saturating_add(v).saturating_sub(prev_min);
+    let cap = prev_min.sat_add(p2);
+    let mut m = [E::MAX; N];
+    // Zipped exact chunks: no per-chunk bounds checks, and `m` stays in a register.
+    let lanes = out
+        .chunks_exact_mut(N)
+        .zip(c[..n].chunks_exact(N))
+        .zip(prev[..n].chunks_exact(N).zip(prev[1..n + 1].chunks_exact(N)).zip(prev[2..n + 2].chunks_exact(N)))
+        .zip(p1l[..n].chunks_exact(N).zip(p1r[..n].chunks_exact(N)).zip(pad[..n].chunks_exact(N)));
+    for (((o, cc), ((pl, pc), pr)), ((a, b), pd)) in lanes {
+        for j in 0..N {
+            let v = pc[j].min(pl[j].sat_add(a[j])).min(pr[j].sat_add(b[j])).min(cap);
+            let l = E::from_cost(cc[j]).sat_add(v.sat_sub(prev_min));
             o[j] = l;
-            m[j] = m[j].min(l | pd[j]);
+            // Padding lanes (pd = MAX) stay out of the minimum.
+            m[j] = m[j].min(l.max(pd[j]));
         }
     }
-    m.iter().fold(u16::MAX, |a, &b| a.min(b))
+    m.iter().fold(E::MAX, |a, &b| a.min(b))
 }
 
-/// `s = a + b + c + d` (saturating), chunk by chunk.
+/// `s = a + b + c + d` (`u16`, saturating), zipped exact chunks (no bounds checks in the loop).
 #[inline(always)]
-fn sum4(s: &mut [u16], a: &[u16], b: &[u16], c: &[u16], d: &[u16]) {
-    for k in (0..s.len()).step_by(LANES) {
-        let (a, b, c, d) = (chunk(a, k), chunk(b, k), chunk(c, k), chunk(d, k));
-        let o = chunk_mut(s, k);
+fn sum4<E: PathLane>(s: &mut [u16], a: &[E], b: &[E], c: &[E], d: &[E]) {
+    let n = s.len();
+    let ab = a[..n].chunks_exact(LANES).zip(b[..n].chunks_exact(LANES));
+    let cd = c[..n].chunks_exact(LANES).zip(d[..n].chunks_exact(LANES));
+    for (o, ((a, b), (c, d))) in s.chunks_exact_mut(LANES).zip(ab.zip(cd)) {
         for j in 0..LANES {
-            o[j] = a[j].saturating_add(b[j]).saturating_add(c[j]).saturating_add(d[j]);
+            o[j] = a[j].wide().saturating_add(b[j].wide()).saturating_add(c[j].wide()).saturating_add(d[j].wide());
         }
     }
 }
 
-/// `s = a + b` (saturating).
+/// `s = a + b` (`u16`, saturating).
 #[inline(always)]
-fn sum2(s: &mut [u16], a: &[u16], b: &[u16]) {
-    for k in (0..s.len()).step_by(LANES) {
-        let (a, b) = (chunk(a, k), chunk(b, k));
-        let o = chunk_mut(s, k);
+fn sum2<E: PathLane>(s: &mut [u16], a: &[E], b: &[E]) {
+    let n = s.len();
+    for (o, (a, b)) in s.chunks_exact_mut(LANES).zip(a[..n].chunks_exact(LANES).zip(b[..n].chunks_exact(LANES))) {
         for j in 0..LANES {
-            o[j] = a[j].saturating_add(b[j]);
+            o[j] = a[j].wide().saturating_add(b[j].wide());
         }
     }
 }
@@ -304,9 +435,8 @@ fn sum2(s: &mut [u16], a: &[u16], b: &[u16]) {
 /// `s += a` (saturating).
 #[inline(always)]
 fn add_into(s: &mut [u16], a: &[u16]) {
-    for k in (0..s.len()).step_by(LANES) {
-        let a = chunk(a, k);
-        let o = chunk_mut(s, k);
+    let n = s.len();
+    for (o, a) in s.chunks_exact_mut(LANES).zip(a[..n].chunks_exact(LANES)) {
         for j in 0..LANES {
             o[j] = o[j].saturating_add(a[j]);
         }
@@ -330,24 +460,27 @@ fn emit(f: &Frame<'_>, ring: &mut [u32], top: &mut [u32], yt: usize) {
 }
 
 #[inline(always)]
-fn row(f: &Frame<'_>, st: &mut SweepState, y: usize, r0: usize, forward: bool, phase: &mut Phase<'_>) {
+#[allow(clippy::too_many_arguments)]
+fn row<E: PathLane>(f: &Frame<'_>, c: &mut Common<'_>, b: &mut PathBufs<E>, y: usize, r0: usize, forward: bool, phase: &mut Phase<'_>) {
     let (w, h, dp) = (f.w, f.h, f.dp);
-    let SweepState { cost, prev, cur, prev_min, cur_min, hprev, hcur, sum, ring, .. } = st;
+    let Common { cost, sum, ring } = c;
+    let PathBufs { prev, cur, prev_min, cur_min, hprev, hcur, p1l, p1r, pad } = b;
+    let (p1l, p1r, pad) = (&p1l[..], &p1r[..], &pad[..]);
     cost_row(&f.bcen[y * w..(y + 1) * w], f.tcen_t, h, y, f.d, dp, f.max_cost, cost);
     let img = &f.img[y * w..(y + 1) * w];
     // The row the vertical paths come from (its intensities only matter where that row exists).
     let py = if forward { y.checked_sub(1) } else { (y + 1 < h).then_some(y + 1) };
     let pimg = &f.img[py.unwrap_or(y) * w..(py.unwrap_or(y) + 1) * w];
-    let (p1l, p1r, pad) = (f.p1l, f.p1r, f.padmask);
+    let p2 = |a: u8, b: u8| E::from_u16(f.lut[absdiff(a, b)]);
 
     // Horizontal warm-up: start the chain K columns before the seam.
-    hprev.fill(0);
-    let mut hmin = 0u16;
+    hprev.fill(E::default());
+    let mut hmin = E::default();
     let k = f.warmup;
     for j in 0..k {
         let x = if forward { w - k + j } else { k - 1 - j };
         let xq = if forward { (x + w - 1) % w } else { (x + 1) % w };
-        hmin = step(&cost[x * dp..(x + 1) * dp], hprev, p1l, p1r, pad, hmin, f.lut[absdiff(img[x], img[xq])], &mut hcur[1..dp + 1]);
+        hmin = E::step(&cost[x * dp..(x + 1) * dp], hprev, p1l, p1r, pad, hmin, p2(img[x], img[xq]), &mut hcur[1..dp + 1]);
         std::mem::swap(hprev, hcur);
     }
 
@@ -360,32 +493,31 @@ fn row(f: &Frame<'_>, st: &mut SweepState, y: usize, r0: usize, forward: bool, p
         let (xl, xr) = ((x + w - 1) % w, (x + 1) % w);
         let c = &cost[x * dp..(x + 1) * dp];
         let xq = if forward { xl } else { xr };
-        hmin = step(c, hprev, p1l, p1r, pad, hmin, f.lut[absdiff(img[x], img[xq])], &mut hcur[1..dp + 1]);
+        hmin = E::step(c, hprev, p1l, p1r, pad, hmin, p2(img[x], img[xq]), &mut hcur[1..dp + 1]);
         std::mem::swap(hprev, hcur);
 
-        let pv = f.lut[absdiff(img[x], pimg[x])];
+        let pv = p2(img[x], pimg[x]);
         let o = 1 + x * dp;
-        cmin0[x] = step(c, &prev0[x * dp..x * dp + dp + 2], p1l, p1r, pad, pmin0[x], pv, &mut cur0[o..o + dp]);
+        cmin0[x] = E::step(c, &prev0[x * dp..x * dp + dp + 2], p1l, p1r, pad, pmin0[x], pv, &mut cur0[o..o + dp]);
         let lh = &hprev[1..dp + 1];
         let l0 = &cur0[o..o + dp];
+        if f.diag {
+            let pa = p2(img[x], pimg[xl]);
+            cmin1[x] = E::step(c, &prev1[xl * dp..xl * dp + dp + 2], p1l, p1r, pad, pmin1[xl], pa, &mut cur1[o..o + dp]);
+            let pb = p2(img[x], pimg[xr]);
+            cmin2[x] = E::step(c, &prev2[xr * dp..xr * dp + dp + 2], p1l, p1r, pad, pmin2[xr], pb, &mut cur2[o..o + dp]);
+        }
         let s = &mut sum[..dp];
         if f.diag {
-            let pa = f.lut[absdiff(img[x], pimg[xl])];
-            cmin1[x] = step(c, &prev1[xl * dp..xl * dp + dp + 2], p1l, p1r, pad, pmin1[xl], pa, &mut cur1[o..o + dp]);
-            let pb = f.lut[absdiff(img[x], pimg[xr])];
-            cmin2[x] = step(c, &prev2[xr * dp..xr * dp + dp + 2], p1l, p1r, pad, pmin2[xr], pb, &mut cur2[o..o + dp]);
             sum4(s, lh, l0, &cur1[o..o + dp], &cur2[o..o + dp]);
         } else {
             sum2(s, lh, l0);
         }
 
+        let base = ((y - r0) * w + x) * dp;
         match phase {
-            Phase::Store { vol } => {
-                let base = ((y - r0) * w + x) * dp;
-                vol[base..base + dp].copy_from_slice(s);
-            }
+            Phase::Store { vol } => vol[base..base + dp].copy_from_slice(s),
             Phase::Finish { vol, disp_int, disp, margin, support, .. } => {
-                let base = ((y - r0) * w + x) * dp;
                 add_into(s, &vol[base..base + dp]);
                 let n = f.d.min(h - y);
                 let win = wta_pixel(s, n, f.uniqueness_pct, f.subpixel);

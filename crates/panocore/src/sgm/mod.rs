@@ -123,17 +123,18 @@ impl Sgm {
         Self { params, isa: Isa::detect(), u8_paths: true, ws: Workspace::default() }
     }
 
-    /// Allows (the default) or forbids the AVX-512 sweeps' `u8` path lanes. They run only where
-    /// exact ([`Sgm::uses_u8_paths`]), so this changes the speed, never the result; benchmarks and
-    /// tests use `false` to run the `u16` kernel.
+    /// Allows (the default) or forbids the sweeps' `u8` path lanes. They run only where exact
+    /// ([`Sgm::uses_u8_paths`]), so this changes the speed, never the result; benchmarks and
+    /// tests use `false` to run the `u16` lanes.
     pub fn with_u8_paths(mut self, allow: bool) -> Self {
         self.u8_paths = allow;
         self
     }
 
-    /// Whether [`Sgm::compute`] runs the sweeps with `u8` path lanes: allowed, the AVX-512 level
-    /// with AVX512_VBMI, `D` rounded up to 32 a multiple of 64, and every path cost within `u8`
-    /// ([`SgmParams::path_costs_fit_u8`]).
+    /// Whether [`Sgm::compute`] runs the sweeps with `u8` path lanes: allowed, every path cost
+    /// within `u8` ([`SgmParams::path_costs_fit_u8`]), and on the AVX-512 level AVX512_VBMI and
+    /// `D` rounded up to 32 a multiple of 64 (the auto-vectorised sweeps of the other levels take
+    /// any `D`).
     pub fn uses_u8_paths(&self) -> bool {
         let p = &self.params;
         self.u8_paths && aggregate::uses_u8_paths(self.isa, lanes(p.num_disparities), p.census.bits() as u8, &p.p2_table())

@@ -23,12 +23,9 @@ use super::params::SUPPORT_WINDOW;
 /// holding the largest cost) and its winner `b`.
 #[inline(always)]
 pub(crate) fn pixel_support(c: &[u8], b: usize) -> i8 {
-    let mut far = u8::MAX;
-    for (d, &v) in c.iter().enumerate() {
-        if d.abs_diff(b) > 1 {
-            far = far.min(v);
-        }
-    }
+    // The lanes more than one row from `b`, as two slices: a plain minimum vectorises.
+    let (left, right) = (&c[..b.saturating_sub(1)], &c[(b + 2).min(c.len())..]);
+    let far = left.iter().chain(right).fold(u8::MAX, |a, &v| a.min(v));
     (far as i16 - c[b] as i16) as i8
 }
 

@@ -199,8 +199,8 @@ fn has_u8_kernel() -> bool {
     Isa::available().contains(&Isa::Avx512) && aggregate::uses_u8_paths(Isa::Avx512, 64, 62, &SgmParams::default().p2_table())
 }
 
-/// The selection rule for `u8` path lanes: census bits + the largest adaptive P2 ≤ 255, and only
-/// for a whole number of 64-lane registers on the AVX-512 level.
+/// The selection rule for `u8` path lanes: census bits + the largest adaptive P2 ≤ 255, and on
+/// the AVX-512 level only for a whole number of 64-lane registers.
 #[test]
 fn u8_path_rule() {
     let p = SgmParams::default();
@@ -220,14 +220,17 @@ fn u8_path_rule() {
         assert!(has_u8_kernel());
     }
     for isa in Isa::available() {
-        // D = 64 and D = 40 (64 lanes) qualify on AVX-512 (with VBMI); D = 16 (32 lanes) and
-        // D = 70 (96 lanes) do not; other levels never.
+        // On AVX-512 (with VBMI), D = 64 and D = 40 (64 lanes) qualify, D = 16 (32 lanes) and
+        // D = 70 (96 lanes) do not; the auto-vectorised sweeps (other levels) take any D. Past
+        // the bound (P2 = 194) no level does.
         let with = |d: usize, p2: u16| Sgm::new(SgmParams { num_disparities: d, p2, ..SgmParams::default() }).with_isa(isa).uses_u8_paths();
-        let on = isa == Isa::Avx512 && has_u8_kernel();
+        let on = isa != Isa::Avx512 || has_u8_kernel();
         assert_eq!(with(64, 120), on, "{isa:?}");
         assert_eq!(with(40, 120), on, "{isa:?}");
         assert_eq!(with(128, 193), on, "{isa:?}");
-        assert!(!with(64, 194) && !with(16, 120) && !with(70, 120), "{isa:?}");
+        assert_eq!(with(16, 120), isa != Isa::Avx512, "{isa:?}");
+        assert_eq!(with(70, 120), isa != Isa::Avx512, "{isa:?}");
+        assert!(!with(64, 194), "{isa:?}");
         assert!(!Sgm::new(SgmParams::default()).with_isa(isa).with_u8_paths(false).uses_u8_paths());
     }
 }

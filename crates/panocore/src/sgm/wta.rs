@@ -4,7 +4,6 @@
 //! Candidates are compared as `u32` keys `cost << 16 | d`, so one vector `min` finds the smallest
 //! cost and, among equal costs, the smallest `d` — the same tie rule as the reference.
 
-use super::aggregate::LANES;
 use super::reference::{subpixel, subpixel_offset};
 
 /// What WTA decides for one bottom pixel.
@@ -16,40 +15,29 @@ pub(crate) struct Winner {
     pub margin: f32,
 }
 
-/// WTA over the first `n ≥ 1` of the `dp` lanes of `s` (`dp` a multiple of [`LANES`]).
+/// WTA over the first `n ≥ 1` of the lanes of `s`.
+///
+/// Written as reductions over contiguous slices (the smallest cost; the smallest cost left and
+/// right of the winner's ±1 neighbourhood), which vectorise; the winner is the first lane holding
+/// the smallest cost, the reference's tie rule.
 #[inline(always)]
 pub(crate) fn wta_pixel(s: &[u16], n: usize, uniqueness_pct: u8, subpix: bool) -> Winner {
-    let n32 = n as u32;
-    let mut best = [u32::MAX; LANES];
-    for k in (0..s.len()).step_by(LANES) {
-        let c: &[u16; LANES] = s[k..k + LANES].try_into().expect("chunk");
-        for j in 0..LANES {
-            let d = (k + j) as u32;
-            let key = ((c[j] as u32) << 16) | d;
-            best[j] = best[j].min(if d < n32 { key } else { u32::MAX });
-        }
-    }
-    let best = best.iter().fold(u32::MAX, |a, &b| a.min(b));
-    let b = best & 0xFFFF;
-    let best_cost = best >> 16;
-    let mut second = [u32::MAX; LANES];
-    for k in (0..s.len()).step_by(LANES) {
-        let c: &[u16; LANES] = s[k..k + LANES].try_into().expect("chunk");
-        for j in 0..LANES {
-            let d = (k + j) as u32;
-            let far = d < n32 && (d > b + 1 || d + 1 < b);
-            second[j] = second[j].min(if far { c[j] as u32 } else { u32::MAX });
-        }
-    }
-    let second = second.iter().fold(u32::MAX, |a, &b| a.min(b));
-    let (unique, margin) = if second == u32::MAX {
+    let real = &s[..n];
+    let best_cost = real.iter().fold(u16::MAX, |a, &v| a.min(v));
+    let b = real.iter().position(|&v| v == best_cost).unwrap_or(0);
+    // Candidates more than one row from the winner: `0 .. b − 1` and `b + 2 .. n`.
+    let (left, right) = (&real[..b.saturating_sub(1)], &real[(b + 2).min(n)..]);
+    let none = left.is_empty() && right.is_empty();
+    let second = left.iter().chain(right).fold(u16::MAX, |a, &v| a.min(v)) as u32;
+    let best_cost = best_cost as u32;
+    let (unique, margin) = if none {
         (true, 0.0)
     } else {
         let unique = second * (100 - uniqueness_pct as u32) >= best_cost * 100;
         let margin = if second > 0 { (second as f32 - best_cost as f32) / second as f32 } else { 0.0 };
         (unique, margin)
     };
-    Winner { d: b as u16, disp: if unique { subpixel(&s[..n], b as usize, subpix) } else { f32::NAN }, margin }
+    Winner { d: b as u16, disp: if unique { subpixel(real, b, subpix) } else { f32::NAN }, margin }
 }
 
 /// Offers bottom pixel `(x, y)`'s candidates `s[..n]` to the top pixels `(x, y + d)`: `ring[(y + d)
