@@ -8,11 +8,11 @@
 //! * the **backward** sweep goes up the rows with the mirror set: `−x`, `−y`, and the diagonals
 //!   from `(x + 1, y + 1)` and `(x − 1, y + 1)`.
 //!
-//! Each sweep keeps only the previous row of its three vertical/diagonal paths (`W·D` `u16` each)
-//! and one vector for its horizontal path, computes the costs of the row it is on ([`cost_row`]),
+//! Each sweep keeps only the previous row of its three vertical/diagonal paths (`W·dp` lanes each)
+//! and one vector for its horizontal path, has the costs of the row it is on ([`cost_row`]),
 //! and adds its four paths into one sum per pixel. The image is cut at the middle row `H/2`:
 //! * phase 1: forward does rows `0..H/2`, backward does rows `H−1..H/2`; each stores its 4-path
-//!   sum for its half in the shared `u16` volume;
+//!   sum for its half in the shared `u16` volume (and, in this file's sweeps, the rows' costs);
 //! * phase 2: forward continues `H/2..H` and backward `H/2−1..0`, each adding the other sweep's
 //!   stored sums, so the 8-path total of every pixel appears in registers exactly once, where
 //!   winner-take-all ([`wta_pixel`]) and the top image's running winner ([`ring_update`]) are
@@ -39,7 +39,10 @@
 //! zipped exact chunks (indexed chunks kept the step's running minimum in memory and bounds-checked
 //! every chunk); winner-take-all and the local support as minima over contiguous slices (the
 //! masked-lane loops stayed scalar); a prefetch of the top census column ahead in
-//! [`cost_row`] (columns are a page apart). Together: 120–125 ms (`u8`), 135–141 ms (`u16`).
+//! [`cost_row`] (columns are a page apart): 120–125 ms (`u8`), 135–141 ms (`u16`). Then each
+//! row's costs computed once, in phase 1, and stored for the other sweep's phase 2
+//! ([`Phase::Store`]`::costs`, `W·H·dp` bytes): AVX2 has no vector popcount, and the 64
+//! popcounts of a pixel cost more than a store and a reload: 111–115 ms against 120–127.
 //!
 //! # Kernels
 //! Which one runs: the AVX-512 kernel with `u8` path lanes (`avx512_u8`) where
@@ -295,8 +298,10 @@ pub(crate) fn uses_u8_paths(isa: Isa, dp: usize, max_cost: u8, lut: &[u16; 256])
 
 /// What a sweep does with each pixel's 4-path sum, for rows `rows` (slices cover exactly those rows).
 pub(crate) enum Phase<'a> {
-    /// Store it in `vol` (`[y − rows.start][x][dp]`).
-    Store { vol: &'a mut [u16] },
+    /// Store it in `vol` (`[y − rows.start][x][dp]`). The auto-vectorised sweeps also store each
+    /// row's matching costs in `costs` (same layout, `u8`), for the other sweep's phase 2; the
+    /// AVX-512 kernels compute costs in registers and take an empty `costs`.
+    Store { vol: &'a mut [u16], costs: &'a mut [u8] },
     /// Add the other sweep's `vol`, then WTA into `disp_int`/`disp`/`margin` (`[y − rows.start][x]`)
     /// and the top image's winners into `top` (whole image, `[yt][x]` keys `cost << 16 | d`).
     /// The AVX-512 kernel leaves `disp` and `margin` alone and writes each pixel's best cost, best
@@ -304,6 +309,8 @@ pub(crate) enum Phase<'a> {
     /// [`super::wta::finish`].
     Finish {
         vol: &'a [u16],
+        /// The other sweep's stored costs of these rows (auto-vectorised sweeps; else empty).
+        costs: &'a [u8],
         disp_int: &'a mut [u16],
         disp: &'a mut [f32],
         margin: &'a mut [f32],
@@ -461,12 +468,25 @@ fn emit(f: &Frame<'_>, ring: &mut [u32], top: &mut [u32], yt: usize) {
 
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn row<E: PathLane>(f: &Frame<'_>, c: &mut Common<'_>, b: &mut PathBufs<E>, y: usize, r0: usize, forward: bool, phase: &mut Phase<'_>) {
+fn row<'p, E: PathLane>(f: &Frame<'_>, c: &mut Common<'_>, b: &mut PathBufs<E>, y: usize, r0: usize, forward: bool, phase: &mut Phase<'p>) {
     let (w, h, dp) = (f.w, f.h, f.dp);
     let Common { cost, sum, ring } = c;
     let PathBufs { prev, cur, prev_min, cur_min, hprev, hcur, p1l, p1r, pad } = b;
     let (p1l, p1r, pad) = (&p1l[..], &p1r[..], &pad[..]);
-    cost_row(&f.bcen[y * w..(y + 1) * w], f.tcen_t, h, y, f.d, dp, f.max_cost, cost);
+    // Each row's costs are computed once, by the sweep that reaches it in phase 1, and reloaded by
+    // the other sweep in phase 2 (see the module docs). `row_costs` is the row's costs.
+    let row_costs: &[u8] = match phase {
+        Phase::Store { costs, .. } => {
+            cost_row(&f.bcen[y * w..(y + 1) * w], f.tcen_t, h, y, f.d, dp, f.max_cost, cost);
+            costs[(y - r0) * w * dp..(y - r0 + 1) * w * dp].copy_from_slice(cost);
+            cost
+        }
+        Phase::Finish { costs, .. } => {
+            // The shared reference itself (lifetime `'p`), not a borrow of `phase`.
+            let shared: &'p [u8] = costs;
+            &shared[(y - r0) * w * dp..(y - r0 + 1) * w * dp]
+        }
+    };
     let img = &f.img[y * w..(y + 1) * w];
     // The row the vertical paths come from (its intensities only matter where that row exists).
     let py = if forward { y.checked_sub(1) } else { (y + 1 < h).then_some(y + 1) };
@@ -480,7 +500,7 @@ fn row<E: PathLane>(f: &Frame<'_>, c: &mut Common<'_>, b: &mut PathBufs<E>, y: u
     for j in 0..k {
         let x = if forward { w - k + j } else { k - 1 - j };
         let xq = if forward { (x + w - 1) % w } else { (x + 1) % w };
-        hmin = E::step(&cost[x * dp..(x + 1) * dp], hprev, p1l, p1r, pad, hmin, p2(img[x], img[xq]), &mut hcur[1..dp + 1]);
+        hmin = E::step(&row_costs[x * dp..(x + 1) * dp], hprev, p1l, p1r, pad, hmin, p2(img[x], img[xq]), &mut hcur[1..dp + 1]);
         std::mem::swap(hprev, hcur);
     }
 
@@ -491,7 +511,7 @@ fn row<E: PathLane>(f: &Frame<'_>, c: &mut Common<'_>, b: &mut PathBufs<E>, y: u
     for i in 0..w {
         let x = if forward { i } else { w - 1 - i };
         let (xl, xr) = ((x + w - 1) % w, (x + 1) % w);
-        let c = &cost[x * dp..(x + 1) * dp];
+        let c = &row_costs[x * dp..(x + 1) * dp];
         let xq = if forward { xl } else { xr };
         hmin = E::step(c, hprev, p1l, p1r, pad, hmin, p2(img[x], img[xq]), &mut hcur[1..dp + 1]);
         std::mem::swap(hprev, hcur);
@@ -516,7 +536,7 @@ fn row<E: PathLane>(f: &Frame<'_>, c: &mut Common<'_>, b: &mut PathBufs<E>, y: u
 
         let base = ((y - r0) * w + x) * dp;
         match phase {
-            Phase::Store { vol } => vol[base..base + dp].copy_from_slice(s),
+            Phase::Store { vol, .. } => vol[base..base + dp].copy_from_slice(s),
             Phase::Finish { vol, disp_int, disp, margin, support, .. } => {
                 add_into(s, &vol[base..base + dp]);
                 let n = f.d.min(h - y);

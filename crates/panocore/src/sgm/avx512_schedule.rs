@@ -288,7 +288,7 @@ pub(super) unsafe fn row<K: Lanes<N>, const N: usize>(k: &K, st: &mut State<K::E
     let (vcp, vdp) = (vc.as_mut_slice().as_mut_ptr(), vd.as_mut_slice().as_mut_ptr());
     let mut fscratch = FinishScratch::new();
     // Non-temporal stores for the volume where it is aligned (always, in `Sgm::compute`).
-    let nt = matches!(phase, Phase::Store { vol } if (vol.as_ptr() as usize).is_multiple_of(64));
+    let nt = matches!(phase, Phase::Store { vol, .. } if (vol.as_ptr() as usize).is_multiple_of(64));
     for i in 0..w {
         let (x, xq) = col(forward, w, i);
         let xa = if forward { if x + 1 == w { 0 } else { x + 1 } } else if x == 0 { w - 1 } else { x - 1 };
@@ -339,7 +339,7 @@ pub(super) unsafe fn row<K: Lanes<N>, const N: usize>(k: &K, st: &mut State<K::E
         };
         let px = (y - r0) * w + x;
         match phase {
-            Phase::Store { vol } => {
+            Phase::Store { vol, .. } => {
                 let dst = &mut vol[px * dp..(px + 1) * dp];
                 // SAFETY: `dp` lanes; `stream` only where 64-byte aligned (`dp` is a multiple of 32).
                 unsafe {

@@ -193,8 +193,8 @@ impl Sgm {
         let narrow = self.uses_u8_paths();
         let mut timings = SgmTimings::default();
         let ws = &mut self.ws;
-        ws.ensure(w, h, dp);
         let isa = self.isa;
+        ws.ensure(w, h, dp, !aggregate::uses_avx512(isa, dp));
 
         let t = Instant::now();
         let fast = aggregate::uses_avx512(isa, dp);
@@ -243,10 +243,11 @@ impl Sgm {
         let t = Instant::now();
         {
             let (vol_top, vol_bottom) = ws.vol.as_mut_slice()[..w * h * dp].split_at_mut(mid * w * dp);
+            let (c_top, c_bottom) = ws.costs.split_at_mut(if fast { 0 } else { mid * w * dp });
             let fr = &frame;
             pool.join(
-                || sweep(isa, fr, sa, 0..mid, true, &mut Phase::Store { vol: vol_top }),
-                || sweep(isa, fr, sb, mid..h, false, &mut Phase::Store { vol: vol_bottom }),
+                || sweep(isa, fr, sa, 0..mid, true, &mut Phase::Store { vol: vol_top, costs: c_top }),
+                || sweep(isa, fr, sb, mid..h, false, &mut Phase::Store { vol: vol_bottom, costs: c_bottom }),
             );
         }
         timings.sweep_store_ms = ms(t);
@@ -254,6 +255,7 @@ impl Sgm {
         let t = Instant::now();
         {
             let (vol_top, vol_bottom) = ws.vol.as_slice()[..w * h * dp].split_at(mid * w * dp);
+            let (c_top, c_bottom) = ws.costs.split_at(if fast { 0 } else { mid * w * dp });
             let (di_top, di_bottom) = ws.disp_int[..w * h].split_at_mut(mid * w);
             let (d_top, d_bottom) = ws.disp[..w * h].split_at_mut(mid * w);
             let (m_top, m_bottom) = ws.margin[..w * h].split_at_mut(mid * w);
@@ -266,11 +268,11 @@ impl Sgm {
             let fr = &frame;
             pool.join(
                 || {
-                    let mut ph = Phase::Finish { vol: vol_bottom, disp_int: di_bottom, disp: d_bottom, margin: m_bottom, raw: r_bottom, support: s_bottom, top: top_a };
+                    let mut ph = Phase::Finish { vol: vol_bottom, costs: c_bottom, disp_int: di_bottom, disp: d_bottom, margin: m_bottom, raw: r_bottom, support: s_bottom, top: top_a };
                     sweep(isa, fr, sa, mid..h, true, &mut ph)
                 },
                 || {
-                    let mut ph = Phase::Finish { vol: vol_top, disp_int: di_top, disp: d_top, margin: m_top, raw: r_top, support: s_top, top: top_b };
+                    let mut ph = Phase::Finish { vol: vol_top, costs: c_top, disp_int: di_top, disp: d_top, margin: m_top, raw: r_top, support: s_top, top: top_b };
                     sweep(isa, fr, sb, 0..mid, false, &mut ph)
                 },
             );

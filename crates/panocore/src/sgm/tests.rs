@@ -151,11 +151,12 @@ fn fast_aggregate(isa: Isa, top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmPar
     };
     let mut fwd = vec![0u16; w * h * dp];
     let mut bwd = vec![0u16; w * h * dp];
+    let mut costs = vec![0u8; if aggregate::uses_avx512(isa, dp) { 0 } else { w * h * dp }];
     let mut st = SweepState::default();
     st.start(isa, w, d, dp, narrow);
-    sweep(isa, &f, &mut st, 0..h, true, &mut Phase::Store { vol: &mut fwd });
+    sweep(isa, &f, &mut st, 0..h, true, &mut Phase::Store { vol: &mut fwd, costs: &mut costs });
     st.start(isa, w, d, dp, narrow);
-    sweep(isa, &f, &mut st, 0..h, false, &mut Phase::Store { vol: &mut bwd });
+    sweep(isa, &f, &mut st, 0..h, false, &mut Phase::Store { vol: &mut bwd, costs: &mut costs });
     let mut out = vec![0u16; w * h * d];
     for px in 0..w * h {
         for k in 0..d {

@@ -64,6 +64,9 @@ pub(crate) struct Workspace {
     pub tcen_t: Aligned<u64>,
     /// 4-path sums of both halves: `[y][x][dp]`.
     pub vol: Aligned<u16>,
+    /// Matching costs `[y][x][dp]`, stored by phase 1 of the auto-vectorised sweeps
+    /// (`aggregate::Phase`); exactly `W·H·dp` long for them, empty for the AVX-512 kernels.
+    pub costs: Vec<u8>,
     pub disp_int: Vec<u16>,
     pub disp: Vec<f32>,
     pub margin: Vec<f32>,
@@ -92,11 +95,18 @@ impl Workspace {
     pub fn bytes_needed(w: usize, h: usize, d: usize, dp: usize) -> usize {
         let px = w * h;
         let q = w * (h + dp + 24) * 8;
-        px * dp * 2 + px * (3 * 8 + 2 + 4 + 4 + 8 + 1 + 4 + 4 + 2 + 4 + 12) + q + 2 * (w * (dp + 64) * 2 * (1 + 12) + w * (d + 64) * 8)
+        px * dp * 3 + px * (3 * 8 + 2 + 4 + 4 + 8 + 1 + 4 + 4 + 2 + 4 + 12) + q + 2 * (w * (dp + 64) * 2 * (1 + 12) + w * (d + 64) * 8)
     }
 
-    pub fn ensure(&mut self, w: usize, h: usize, dp: usize) {
+    /// Sizes the buffers for a `w × h` image with `dp` lanes; `costs`: for the auto-vectorised
+    /// sweeps (else the cost buffer is released: the AVX-512 kernels do not use it).
+    pub fn ensure(&mut self, w: usize, h: usize, dp: usize, costs: bool) {
         let px = w * h;
+        if costs {
+            self.costs.resize(px * dp, 0);
+        } else {
+            self.costs = Vec::new();
+        }
         grow(&mut self.bcen, px);
         grow(&mut self.tcen, px);
         self.vol.grow(px * dp);
