@@ -34,15 +34,19 @@
 //! `d ≥ D − 1` from the right) keep neighbouring pixels' lanes and padding out of the minimum
 //! without any branch.
 //!
-//! What made these sweeps fast on AVX2 (1024×512, D = 64, 2 threads; 8-path 176–182 ms before,
-//! interleaved runs, session 7): `u8` lanes where exact (one `ymm` per 32 candidates); loops over
-//! zipped exact chunks (indexed chunks kept the step's running minimum in memory and bounds-checked
-//! every chunk); winner-take-all and the local support as minima over contiguous slices (the
-//! masked-lane loops stayed scalar); a prefetch of the top census column ahead in
-//! [`cost_row`] (columns are a page apart): 120–125 ms (`u8`), 135–141 ms (`u16`). Then each
-//! row's costs computed once, in phase 1, and stored for the other sweep's phase 2
-//! ([`Phase::Store`]`::costs`, `W·H·dp` bytes): AVX2 has no vector popcount, and the 64
-//! popcounts of a pixel cost more than a store and a reload: 111–115 ms against 120–127.
+//! What made these sweeps fast on AVX2 (1024×512, D = 64, 2 threads, 8-path; interleaved runs
+//! against the previous build, session 7), in order:
+//! * `u8` lanes where exact, loops over zipped exact chunks (indexed chunks bounds-checked every
+//!   chunk), winner-take-all and the local support as minima over contiguous slices (the
+//!   masked-lane loops stayed scalar), a prefetch of the top census column ahead in [`cost_row`]
+//!   (columns are a page apart): 176–182 → 120–125 ms;
+//! * each row's costs computed once, in phase 1, and stored for the other sweep's phase 2
+//!   ([`Phase::Store`]`::costs`, `W·H·dp` bytes): AVX2 has no vector popcount, and 64 popcounts
+//!   per pixel cost more than a store and a reload: → 111–115 ms (recomputing them costs ~10 %);
+//! * [`step`] and the sums computing each chunk into a local array and copying it out once:
+//!   written in place, LLVM could not rule out that the output overlaps the inputs, guarded each
+//!   loop with run-time overlap checks and a scalar fallback, and kept the running minimum in
+//!   memory: → 70–73 ms (`u8`), 82–85 ms (`u16`).
 //!
 //! # Kernels
 //! Which one runs: the AVX-512 kernel with `u8` path lanes (`avx512_u8`) where
@@ -404,13 +408,17 @@ fn step<E: PathLane, const N: usize>(c: &[u8], prev: &[E], p1l: &[E], p1r: &[E],
         .zip(prev[..n].chunks_exact(N).zip(prev[1..n + 1].chunks_exact(N)).zip(prev[2..n + 2].chunks_exact(N)))
         .zip(p1l[..n].chunks_exact(N).zip(p1r[..n].chunks_exact(N)).zip(pad[..n].chunks_exact(N)));
     for (((o, cc), ((pl, pc), pr)), ((a, b), pd)) in lanes {
+        // Into a local array, then one copy out: written in place, LLVM could not rule out that
+        // `o` overlaps the inputs, added run-time overlap checks with a scalar fallback and kept
+        // `m` in memory (1.3× slower sweeps).
+        let mut l = [E::default(); N];
         for j in 0..N {
             let v = pc[j].min(pl[j].sat_add(a[j])).min(pr[j].sat_add(b[j])).min(cap);
-            let l = E::from_cost(cc[j]).sat_add(v.sat_sub(prev_min));
-            o[j] = l;
+            l[j] = E::from_cost(cc[j]).sat_add(v.sat_sub(prev_min));
             // Padding lanes (pd = MAX) stay out of the minimum.
-            m[j] = m[j].min(l.max(pd[j]));
+            m[j] = m[j].min(l[j].max(pd[j]));
         }
+        o.copy_from_slice(&l);
     }
     m.iter().fold(E::MAX, |a, &b| a.min(b))
 }
@@ -422,9 +430,12 @@ fn sum4<E: PathLane>(s: &mut [u16], a: &[E], b: &[E], c: &[E], d: &[E]) {
     let ab = a[..n].chunks_exact(LANES).zip(b[..n].chunks_exact(LANES));
     let cd = c[..n].chunks_exact(LANES).zip(d[..n].chunks_exact(LANES));
     for (o, ((a, b), (c, d))) in s.chunks_exact_mut(LANES).zip(ab.zip(cd)) {
+        // Through a local array, as in `step`.
+        let mut t = [0u16; LANES];
         for j in 0..LANES {
-            o[j] = a[j].wide().saturating_add(b[j].wide()).saturating_add(c[j].wide()).saturating_add(d[j].wide());
+            t[j] = a[j].wide().saturating_add(b[j].wide()).saturating_add(c[j].wide()).saturating_add(d[j].wide());
         }
+        o.copy_from_slice(&t);
     }
 }
 
@@ -433,9 +444,11 @@ fn sum4<E: PathLane>(s: &mut [u16], a: &[E], b: &[E], c: &[E], d: &[E]) {
 fn sum2<E: PathLane>(s: &mut [u16], a: &[E], b: &[E]) {
     let n = s.len();
     for (o, (a, b)) in s.chunks_exact_mut(LANES).zip(a[..n].chunks_exact(LANES).zip(b[..n].chunks_exact(LANES))) {
+        let mut t = [0u16; LANES];
         for j in 0..LANES {
-            o[j] = a[j].wide().saturating_add(b[j].wide());
+            t[j] = a[j].wide().saturating_add(b[j].wide());
         }
+        o.copy_from_slice(&t);
     }
 }
 
@@ -444,9 +457,11 @@ fn sum2<E: PathLane>(s: &mut [u16], a: &[E], b: &[E]) {
 fn add_into(s: &mut [u16], a: &[u16]) {
     let n = s.len();
     for (o, a) in s.chunks_exact_mut(LANES).zip(a[..n].chunks_exact(LANES)) {
+        let mut t = [0u16; LANES];
         for j in 0..LANES {
-            o[j] = o[j].saturating_add(a[j]);
+            t[j] = o[j].saturating_add(a[j]);
         }
+        o.copy_from_slice(&t);
     }
 }
 

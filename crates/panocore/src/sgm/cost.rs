@@ -1,8 +1,8 @@
 //! Matching cost of one bottom row: the Hamming distance between the bottom descriptor at
-//! `(x, y)` and the top descriptor at `(x, y + d)`, for every candidate `d`. Computed on the fly
-//! by each aggregation sweep (twice per row in all), which costs less than storing and re-reading
-//! a `W·H·D` volume: the top descriptors are stored column-major, so the `D` candidates of one
-//! pixel are contiguous and the XOR + popcount vectorise.
+//! `(x, y)` and the top descriptor at `(x, y + d)`, for every candidate `d`. The auto-vectorised
+//! sweeps compute each row once, in phase 1, and keep it for the other sweep's phase 2 (see
+//! `aggregate`): the top descriptors are stored column-major, so the `D` candidates of one pixel
+//! are contiguous and the XOR + popcount vectorise.
 
 /// Costs of row `y` into `out[x·dp + d]`: `d < min(D, H − y)` real, other `d < dp` = `max_cost`
 /// (impossible: `y + d` is below the image, or padding).
