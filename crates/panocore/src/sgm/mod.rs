@@ -341,25 +341,28 @@ impl Sgm {
     }
 }
 
-/// `(sin a, cos a)` for `0 ≤ a < π`: Taylor series of degree 17/16 at `a/4` (error below 1e-16
+/// `(sin a, cos a)` of each lane, `0 ≤ a < π`: Taylor series of degree 17/16 at `a/4` (error below 1e-16
 /// there) and two angle doublings — accurate to a few ulp of `f64`, far below the `f32` of the
 /// outputs, and branch-free, so that the output loop vectorises.
 #[inline(always)]
-fn sin_cos_small(a: f64) -> (f64, f64) {
-    let b = a * 0.25;
-    let b2 = b * b;
-    let mut s = 1.0;
-    let mut c = 1.0;
+fn sin_cos_small<const C: usize>(a: &[f64; C]) -> ([f64; C], [f64; C]) {
     // sin b = b·(1 − b²/(2·3)·(1 − b²/(4·5)·(…))), cos b = 1 − b²/(1·2)·(1 − b²/(3·4)·(…)).
     const INV_S: [f64; 8] = [1.0 / 6.0, 1.0 / 20.0, 1.0 / 42.0, 1.0 / 72.0, 1.0 / 110.0, 1.0 / 156.0, 1.0 / 210.0, 1.0 / 272.0];
     const INV_C: [f64; 8] = [1.0 / 2.0, 1.0 / 12.0, 1.0 / 30.0, 1.0 / 56.0, 1.0 / 90.0, 1.0 / 132.0, 1.0 / 182.0, 1.0 / 240.0];
-    for k in (0..8).rev() {
-        s = 1.0 - b2 * INV_S[k] * s;
-        c = 1.0 - b2 * INV_C[k] * c;
+    let (mut s, mut c) = ([0f64; C], [0f64; C]);
+    for j in 0..C {
+        let b = a[j] * 0.25;
+        let b2 = b * b;
+        let (mut sj, mut cj) = (1.0, 1.0);
+        for k in (0..8).rev() {
+            sj = 1.0 - b2 * INV_S[k] * sj;
+            cj = 1.0 - b2 * INV_C[k] * cj;
+        }
+        let (sj, cj) = (b * sj, cj);
+        let (sj, cj) = (2.0 * sj * cj, (cj - sj) * (cj + sj));
+        (s[j], c[j]) = (2.0 * sj * cj, (cj - sj) * (cj + sj));
     }
-    let (s, c) = (b * s, c);
-    let (s, c) = (2.0 * s * c, (c - s) * (c + s));
-    (2.0 * s * c, (c - s) * (c + s))
+    (s, c)
 }
 
 /// What the output stage needs of one row.
@@ -377,23 +380,48 @@ dispatch!(fn output_row(r: &OutRow<'_>, rad: &mut [f32], depth: &mut [f32], conf
 
 #[inline(always)]
 fn output_row_body(r: &OutRow<'_>, rad: &mut [f32], depth: &mut [f32], conf: &mut [f32], valid: &mut [bool]) {
-    use std::f64::consts::PI;
+    // Chunks of `C` pixels, each step a loop over the chunk's lanes into local arrays (one pixel
+    // at a time, the loop stayed scalar: too many streams for LLVM's run-time overlap checks).
+    const C: usize = 8;
     let (sl, cl) = r.lat.sin_cos();
-    let pixels = r.disp.iter().zip(r.margin).zip(r.diff).zip(rad.iter_mut().zip(depth.iter_mut())).zip(conf.iter_mut().zip(valid.iter_mut()));
-    for ((((&dpx, &m), &df), (ra, de)), (co, va)) in pixels {
-        // NaN, and disparities ≤ 0 (at or beyond infinity: no finite depth), are invalid.
-        let given = dpx > 0.0;
-        let rows = if given { dpx as f64 } else { 1.0 };
-        let a = rows * r.rad_per_px;
-        let (sa, ca) = sin_cos_small(a);
-        let z = r.baseline_m * (cl * ca + sl * sa) / sa;
-        // Beyond θ_top = −π/2 (or a ≥ π) no point in front of both cameras has this disparity.
-        let ok = given & (r.lat - a >= -PI / 2.0) & (a < PI) & (z.abs() < f64::INFINITY) & (z > 0.0);
-        *ra = if ok { a as f32 } else { f32::NAN };
-        *de = if ok { z as f32 } else { f32::NAN };
-        *va = ok;
-        *co = if ok { (2.0 * m).clamp(0.0, 1.0) * (1.0 - df as f32 / (r.tol + 1.0)) } else { 0.0 };
+    let n = r.disp.len();
+    for k in (0..n).step_by(C) {
+        let len = C.min(n - k);
+        let (mut dpx, mut m, mut df) = ([0f32; C], [0f32; C], [0u16; C]);
+        dpx[..len].copy_from_slice(&r.disp[k..k + len]);
+        m[..len].copy_from_slice(&r.margin[k..k + len]);
+        df[..len].copy_from_slice(&r.diff[k..k + len]);
+        let (ra, de, co, va) = out_pixels(r, sl, cl, &dpx, &m, &df);
+        rad[k..k + len].copy_from_slice(&ra[..len]);
+        depth[k..k + len].copy_from_slice(&de[..len]);
+        conf[k..k + len].copy_from_slice(&co[..len]);
+        valid[k..k + len].copy_from_slice(&va[..len]);
     }
+}
+
+/// `C` pixels' (radians, depth, confidence, valid) from their sub-pixel rows, margins and
+/// bottom↔top disagreements; `sl`, `cl`: sine and cosine of the row's latitude.
+#[inline(always)]
+#[allow(clippy::type_complexity)]
+fn out_pixels<const C: usize>(r: &OutRow<'_>, sl: f64, cl: f64, dpx: &[f32; C], m: &[f32; C], df: &[u16; C]) -> ([f32; C], [f32; C], [f32; C], [bool; C]) {
+    use std::f64::consts::PI;
+    let mut a = [0f64; C];
+    for j in 0..C {
+        // NaN, and disparities ≤ 0 (at or beyond infinity: no finite depth), are invalid.
+        a[j] = if dpx[j] > 0.0 { dpx[j] as f64 } else { 1.0 } * r.rad_per_px;
+    }
+    let (sa, ca) = sin_cos_small(&a);
+    let (mut ra, mut de, mut co, mut va) = ([0f32; C], [0f32; C], [0f32; C], [false; C]);
+    for j in 0..C {
+        let z = r.baseline_m * (cl * ca[j] + sl * sa[j]) / sa[j];
+        // Beyond θ_top = −π/2 (or a ≥ π) no point in front of both cameras has this disparity.
+        let ok = (dpx[j] > 0.0) & (r.lat - a[j] >= -PI / 2.0) & (a[j] < PI) & (z.abs() < f64::INFINITY) & (z > 0.0);
+        ra[j] = if ok { a[j] as f32 } else { f32::NAN };
+        de[j] = if ok { z as f32 } else { f32::NAN };
+        co[j] = if ok { (2.0 * m[j]).clamp(0.0, 1.0) * (1.0 - df[j] as f32 / (r.tol + 1.0)) } else { 0.0 };
+        va[j] = ok;
+    }
+    (ra, de, co, va)
 }
 
 /// Rows → radians → depth, confidence and validity of every pixel. Depth is the exact law-of-sines
