@@ -112,61 +112,42 @@ pub(crate) trait PathLane: Copy + Default + Ord + Send + Sync {
     fn step(c: &[u8], prev: &[Self], p1l: &[Self], p1r: &[Self], pad: &[Self], prev_min: Self, p2: Self, out: &mut [Self]) -> Self;
 }
 
-impl PathLane for u16 {
-    const MAX: Self = u16::MAX;
-    #[inline(always)]
-    fn from_cost(c: u8) -> Self {
-        c as u16
-    }
-    #[inline(always)]
-    fn from_u16(v: u16) -> Self {
-        v
-    }
-    #[inline(always)]
-    fn sat_add(self, o: Self) -> Self {
-        self.saturating_add(o)
-    }
-    #[inline(always)]
-    fn sat_sub(self, o: Self) -> Self {
-        self.saturating_sub(o)
-    }
-    #[inline(always)]
-    fn wide(self) -> u16 {
-        self
-    }
-    #[inline(always)]
-    fn step(c: &[u8], prev: &[Self], p1l: &[Self], p1r: &[Self], pad: &[Self], prev_min: Self, p2: Self, out: &mut [Self]) -> Self {
-        step::<Self, 16>(c, prev, p1l, p1r, pad, prev_min, p2, out)
-    }
+/// Both lane types with the same saturating arithmetic and `as` casts (for `u8`, `from_u16`
+/// clamps: the tables' `u16::MAX` becomes `u8::MAX`), and the chunk length of their `step`.
+macro_rules! path_lane {
+    ($t:ty, $chunk:literal) => {
+        #[allow(clippy::unnecessary_cast)]
+        impl PathLane for $t {
+            const MAX: Self = <$t>::MAX;
+            #[inline(always)]
+            fn from_cost(c: u8) -> Self {
+                c as $t
+            }
+            #[inline(always)]
+            fn from_u16(v: u16) -> Self {
+                v.min(<$t>::MAX as u16) as $t
+            }
+            #[inline(always)]
+            fn sat_add(self, o: Self) -> Self {
+                self.saturating_add(o)
+            }
+            #[inline(always)]
+            fn sat_sub(self, o: Self) -> Self {
+                self.saturating_sub(o)
+            }
+            #[inline(always)]
+            fn wide(self) -> u16 {
+                self as u16
+            }
+            #[inline(always)]
+            fn step(c: &[u8], prev: &[Self], p1l: &[Self], p1r: &[Self], pad: &[Self], prev_min: Self, p2: Self, out: &mut [Self]) -> Self {
+                step::<Self, $chunk>(c, prev, p1l, p1r, pad, prev_min, p2, out)
+            }
+        }
+    };
 }
-
-impl PathLane for u8 {
-    const MAX: Self = u8::MAX;
-    #[inline(always)]
-    fn from_cost(c: u8) -> Self {
-        c
-    }
-    #[inline(always)]
-    fn from_u16(v: u16) -> Self {
-        v.min(u8::MAX as u16) as u8
-    }
-    #[inline(always)]
-    fn sat_add(self, o: Self) -> Self {
-        self.saturating_add(o)
-    }
-    #[inline(always)]
-    fn sat_sub(self, o: Self) -> Self {
-        self.saturating_sub(o)
-    }
-    #[inline(always)]
-    fn wide(self) -> u16 {
-        self as u16
-    }
-    #[inline(always)]
-    fn step(c: &[u8], prev: &[Self], p1l: &[Self], p1r: &[Self], pad: &[Self], prev_min: Self, p2: Self, out: &mut [Self]) -> Self {
-        step::<Self, 32>(c, prev, p1l, p1r, pad, prev_min, p2, out)
-    }
-}
+path_lane!(u16, 16);
+path_lane!(u8, 32);
 
 /// The path state of the auto-vectorised sweeps in one lane type.
 #[derive(Default)]
