@@ -368,8 +368,8 @@ fn sweep_body<E: PathLane>(f: &Frame<'_>, mut c: Common<'_>, b: &mut PathBufs<E>
     }
 }
 
-/// Lanes of one chunk: the kernels work on fixed-size arrays of this many `u16`, which LLVM turns
-/// into single vector instructions (one `ymm`; `dp` is a multiple of it).
+/// Lanes of one chunk of the `u16` sums: fixed-size arrays of this many, which LLVM turns into
+/// single vector instructions (one `ymm`; `dp` is a multiple of it).
 const LANES: usize = 16;
 
 /// One SGM step: `L(p, d) = C(p, d) + min(L(q, d), L(q, d ± 1) + P1, min L(q) + P2) − min L(q)`,
@@ -382,7 +382,7 @@ fn step<E: PathLane, const N: usize>(c: &[u8], prev: &[E], p1l: &[E], p1r: &[E],
     let n = out.len();
     let cap = prev_min.sat_add(p2);
     let mut m = [E::MAX; N];
-    // Zipped exact chunks: no per-chunk bounds checks, and `m` stays in a register.
+    // Zipped exact chunks: no per-chunk bounds checks.
     let lanes = out
         .chunks_exact_mut(N)
         .zip(c[..n].chunks_exact(N))
