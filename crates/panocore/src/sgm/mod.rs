@@ -194,10 +194,10 @@ impl Sgm {
         let mut timings = SgmTimings::default();
         let ws = &mut self.ws;
         let isa = self.isa;
-        ws.ensure(w, h, dp, !aggregate::uses_avx512(isa, dp));
+        let fast = aggregate::uses_avx512(isa, dp);
+        ws.ensure(w, h, dp, !fast);
 
         let t = Instant::now();
-        let fast = aggregate::uses_avx512(isa, dp);
         census::census(isa, pool, bottom.data(), w, h, p.census, &mut ws.bcen);
         census::census(isa, pool, top.data(), w, h, p.census, &mut ws.tcen);
         #[cfg(target_arch = "x86_64")]

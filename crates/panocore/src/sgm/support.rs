@@ -23,8 +23,7 @@ use super::params::SUPPORT_WINDOW;
 /// holding the largest cost) and its winner `b`.
 #[inline(always)]
 pub(crate) fn pixel_support(c: &[u8], b: usize) -> i8 {
-    // The lanes more than one row from `b`, as two slices: a plain minimum vectorises.
-    let (left, right) = (&c[..b.saturating_sub(1)], &c[(b + 2).min(c.len())..]);
+    let (left, right) = super::wta::far_from(c, b);
     let far = left.iter().chain(right).fold(u8::MAX, |a, &v| a.min(v));
     (far as i16 - c[b] as i16) as i8
 }

@@ -25,8 +25,7 @@ pub(crate) fn wta_pixel(s: &[u16], n: usize, uniqueness_pct: u8, subpix: bool) -
     let real = &s[..n];
     let best_cost = real.iter().fold(u16::MAX, |a, &v| a.min(v));
     let b = real.iter().position(|&v| v == best_cost).unwrap_or(0);
-    // Candidates more than one row from the winner: `0 .. b − 1` and `b + 2 .. n`.
-    let (left, right) = (&real[..b.saturating_sub(1)], &real[(b + 2).min(n)..]);
+    let (left, right) = far_from(real, b);
     let none = left.is_empty() && right.is_empty();
     let second = left.iter().chain(right).fold(u16::MAX, |a, &v| a.min(v)) as u32;
     let best_cost = best_cost as u32;
@@ -38,6 +37,13 @@ pub(crate) fn wta_pixel(s: &[u16], n: usize, uniqueness_pct: u8, subpix: bool) -
         (unique, margin)
     };
     Winner { d: b as u16, disp: if unique { subpixel(real, b, subpix) } else { f32::NAN }, margin }
+}
+
+/// The lanes of `s` more than one row from `b`, as two slices (`0 .. b − 1` and `b + 2 ..`): a
+/// plain minimum over them vectorises, where a mask per lane stayed scalar.
+#[inline(always)]
+pub(crate) fn far_from<T>(s: &[T], b: usize) -> (&[T], &[T]) {
+    (&s[..b.saturating_sub(1)], &s[(b + 2).min(s.len())..])
 }
 
 /// Offers bottom pixel `(x, y)`'s candidates `s[..n]` to the top pixels `(x, y + d)`: `ring[(y + d)
