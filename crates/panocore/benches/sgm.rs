@@ -5,11 +5,18 @@
 //! * `cargo bench -p panocore --bench sgm -- --quick [--height 512] [--threads 2] [--calls 30]` —
 //!   a quick table instead: per configuration (8/4 paths × every instruction-set level this CPU
 //!   has, or `--isa avx512|avx2|portable`, `--only TEXT` to keep those whose name contains it, `--save-pairs DIR` to write the pair as
-//!   PNG for `scripts/opencv_sgbm.py`, `--stages min` for stage minima instead of medians; on AVX-512 with VBMI both the `u8`-lane kernel and the
+//!   PNG for `scripts/opencv_sgbm.py`, `--stages min` for stage minima instead of medians, `--warmup K` for `K` seam warm-up columns
+//!   instead of a full lap; on AVX-512 with VBMI both the `u8`-lane kernel and the
 //!   `u16` one), the median and minimum wall time of `--calls` calls, the CPU time of all threads
 //!   per call, and the median of each stage. The configurations take turns call by call, so
 //!   that they share the machine's load alike; on a shared machine the minimum and the CPU time
 //!   are the steadier figures.
+
+/// The service's allocator (see `src/main.rs`), so that both SGM benchmarks time what it runs:
+/// where buffers land changes the sweeps' speed (see `sgm::workspace::Placed`).
+#[cfg(all(unix, not(target_env = "musl")))]
+#[global_allocator]
+static ALLOCATOR: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
 
 use std::time::Instant;
 
@@ -62,6 +69,8 @@ fn quick(args: &[String]) {
     let threads = arg(args, "--threads", 2usize);
     let calls = arg(args, "--calls", 30usize).max(1);
     let d = arg(args, "--max-disparity", 64usize);
+    // `--warmup K`: the horizontal paths' warm-up columns before the seam (default: a full lap).
+    let warmup: Option<usize> = args.iter().position(|a| a == "--warmup").and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok());
     let isas: Vec<Isa> = match arg(args, "--isa", String::new()).as_str() {
         "avx512" => vec![Isa::Avx512],
         "avx2" => vec![Isa::Avx2],
@@ -82,10 +91,10 @@ fn quick(args: &[String]) {
     let mut configs = Vec::new();
     for &isa in &isas {
         for paths in [Paths::Eight, Paths::Four] {
-            let sgm = Sgm::new(SgmParams { num_disparities: d, paths, ..SgmParams::default() }).with_isa(isa);
+            let sgm = Sgm::new(SgmParams { num_disparities: d, paths, seam_warmup_px: warmup, ..SgmParams::default() }).with_isa(isa);
             if sgm.uses_u8_paths() {
                 configs.push((format!("{:?}/u8 {:?}", sgm.isa(), paths), sgm));
-                let wide = Sgm::new(SgmParams { num_disparities: d, paths, ..SgmParams::default() }).with_isa(isa).with_u8_paths(false);
+                let wide = Sgm::new(SgmParams { num_disparities: d, paths, seam_warmup_px: warmup, ..SgmParams::default() }).with_isa(isa).with_u8_paths(false);
                 configs.push((format!("{:?}/u16 {:?}", wide.isa(), paths), wide));
             } else {
                 configs.push((format!("{:?} {:?}", sgm.isa(), paths), sgm));

@@ -60,6 +60,7 @@ use std::ops::Range;
 use super::cost::cost_row;
 use super::simd::{Isa, dispatch};
 use super::support::pixel_support;
+use super::workspace::{Placed, Plain};
 use super::wta::{ring_update, wta_pixel};
 
 /// Read-only inputs of both sweeps.
@@ -97,7 +98,7 @@ pub(crate) struct Frame<'a> {
 /// fits a byte ([`u8_paths_fit`]): half the bytes, so twice the lanes per instruction. The step
 /// is computed as `C + sat(v − min L(q))`, the order in which no intermediate exceeds
 /// `max C + P2` (see `avx512_u8` for why this is exact in `u8`).
-pub(crate) trait PathLane: Copy + Default + Ord + Send + Sync {
+pub(crate) trait PathLane: Plain + Default + Ord + Send + Sync {
     const MAX: Self;
     fn from_cost(c: u8) -> Self;
     /// A penalty or mask value: one that fits (see [`u8_paths_fit`]), or `u16::MAX` → `MAX`.
@@ -154,26 +155,24 @@ path_lane!(u8, 32);
 pub(crate) struct PathBufs<E> {
     /// Previous and current row of the vertical path and the two diagonals, `dp` lanes per pixel
     /// after one margin lane (the `d − 1` neighbour of lane 0), and their per-pixel minima.
-    prev: [Vec<E>; 3],
-    cur: [Vec<E>; 3],
+    prev: [Placed<E>; 3],
+    cur: [Placed<E>; 3],
     prev_min: [Vec<E>; 3],
     cur_min: [Vec<E>; 3],
     /// The horizontal path's previous and current pixel (margin lanes on both sides).
-    hprev: Vec<E>,
-    hcur: Vec<E>,
+    hprev: Placed<E>,
+    hcur: Placed<E>,
     /// [`Frame::p1l`], [`Frame::p1r`] and [`Frame::padmask`] in this lane type.
-    p1l: Vec<E>,
-    p1r: Vec<E>,
-    pad: Vec<E>,
+    p1l: Placed<E>,
+    p1r: Placed<E>,
+    pad: Placed<E>,
 }
 
 impl<E: PathLane> PathBufs<E> {
     fn start(&mut self, w: usize, dp: usize) {
-        for v in self.prev.iter_mut().chain(self.cur.iter_mut()) {
-            fit(v, w * dp + 2, E::default());
-        }
-        for v in &mut self.prev {
-            v.fill(E::default());
+        // Six colours apart, see `Placed` (and [`colours`]).
+        for (k, v) in self.prev.iter_mut().chain(self.cur.iter_mut()).enumerate() {
+            v.fit_fill(colours::PATHS + 5 * k, w * dp + 2, E::default());
         }
         for v in self.prev_min.iter_mut().chain(self.cur_min.iter_mut()) {
             fit(v, w, E::default());
@@ -181,15 +180,18 @@ impl<E: PathLane> PathBufs<E> {
         for v in &mut self.prev_min {
             v.fill(E::default());
         }
-        fit(&mut self.hprev, dp + 2, E::default());
-        fit(&mut self.hcur, dp + 2, E::default());
+        self.hprev.fit_fill(colours::HPREV, dp + 2, E::default());
+        self.hcur.fit_fill(colours::HCUR, dp + 2, E::default());
     }
 
     /// The frame's penalty tables in this lane type.
     fn tables(&mut self, f: &Frame<'_>) {
-        for (out, src) in [(&mut self.p1l, f.p1l), (&mut self.p1r, f.p1r), (&mut self.pad, f.padmask)] {
-            out.clear();
-            out.extend(src.iter().map(|&v| E::from_u16(v)));
+        let tables = [(&mut self.p1l, f.p1l, colours::P1L), (&mut self.p1r, f.p1r, colours::P1R), (&mut self.pad, f.padmask, colours::PAD)];
+        for (out, src, colour) in tables {
+            out.fit(colour, src.len());
+            for (o, &v) in out.iter_mut().zip(src) {
+                *o = E::from_u16(v);
+            }
         }
     }
 }
@@ -197,12 +199,12 @@ impl<E: PathLane> PathBufs<E> {
 /// Reusable buffers of one sweep.
 #[derive(Default)]
 pub(crate) struct SweepState {
-    cost: Vec<u8>,
+    cost: Placed<u8>,
     /// The auto-vectorised sweeps' path state: `u16` lanes, or `u8` ones (`narrow`).
     wide: PathBufs<u16>,
     bytes: PathBufs<u8>,
-    sum: Vec<u16>,
-    ring: Vec<u32>,
+    sum: Placed<u16>,
+    ring: Placed<u32>,
     /// The AVX-512 sweeps' buffers.
     #[cfg(target_arch = "x86_64")]
     fast: super::avx512::State,
@@ -233,14 +235,14 @@ impl SweepState {
             return;
         }
         let _ = isa;
-        fit(&mut self.cost, w * dp, 0);
+        self.cost.fit_fill(colours::COST_ROW, w * dp, 0);
         if narrow {
             self.bytes.start(w, dp);
         } else {
             self.wide.start(w, dp);
         }
-        fit(&mut self.sum, dp, 0);
-        fit(&mut self.ring, w * d, u32::MAX);
+        self.sum.fit_fill(colours::SUM, dp, 0);
+        self.ring.fit_fill(colours::RING, w * d, u32::MAX);
     }
 }
 
@@ -279,6 +281,28 @@ pub(crate) fn uses_u8_paths(isa: Isa, dp: usize, max_cost: u8, lut: &[u16; 256])
     }
     let _ = (isa, dp);
     true
+}
+
+/// The [`Placed`] colours (cache lines past a page boundary) of the buffers the sweeps walk at
+/// the same pixel index, 5 lines (320 bytes) apart so that the neighbouring pixels' lanes
+/// (±`dp` lanes, 64 bytes at D = 64) do not meet either.
+pub(crate) mod colours {
+    /// The vertical path and the two diagonals, previous and current row: 6 colours from here.
+    pub const PATHS: usize = 0;
+    /// The row's matching costs.
+    pub const COST_ROW: usize = 30;
+    /// The stored costs of both halves (`Workspace::costs`).
+    pub const COSTS: usize = 35;
+    /// The small per-pixel buffers: the horizontal chain, the sum, the penalty tables (a line or
+    /// two each at D = 64; their own pages).
+    pub const HPREV: usize = 40;
+    pub const HCUR: usize = 42;
+    pub const SUM: usize = 44;
+    pub const P1L: usize = 46;
+    pub const P1R: usize = 48;
+    pub const PAD: usize = 50;
+    /// The top winners in progress.
+    pub const RING: usize = 52;
 }
 
 /// What a sweep does with each pixel's 4-path sum, for rows `rows` (slices cover exactly those rows).
@@ -351,9 +375,9 @@ pub(crate) fn sweep(isa: Isa, f: &Frame<'_>, st: &mut SweepState, rows: Range<us
 
 /// The buffers of the auto-vectorised sweeps that do not depend on the lane type.
 struct Common<'a> {
-    cost: &'a mut Vec<u8>,
-    sum: &'a mut Vec<u16>,
-    ring: &'a mut Vec<u32>,
+    cost: &'a mut Placed<u8>,
+    sum: &'a mut Placed<u16>,
+    ring: &'a mut Placed<u32>,
 }
 
 dispatch!(fn sweep_u16(f: &Frame<'_>, c: Common<'_>, b: &mut PathBufs<u16>, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) => sweep_body::<u16>);

@@ -16,7 +16,84 @@ pub(crate) struct Aligned<T> {
     _t: std::marker::PhantomData<T>,
 }
 
-/// Element types an [`Aligned`] may hold: plain integers, valid for every bit pattern.
+/// One page, page-aligned.
+#[derive(Clone, Copy)]
+#[repr(C, align(4096))]
+struct Page([u8; PAGE]);
+
+const PAGE: usize = 4096;
+
+/// A growable buffer of `T` whose start is `colour` cache lines past a page boundary, whatever
+/// the allocator.
+///
+/// Loops that walk several buffers at the same index (the sweeps' path rows and costs) give each
+/// its own colour. At equal offsets within a page — which a page-aligning allocator such as
+/// jemalloc, the service's, gives every large buffer — a load from one buffer and an older store
+/// to another match in the address bits the CPU compares first for store-to-load forwarding (4K
+/// aliasing), and the load waits for the store: one pixel's path steps then wait for the
+/// previous pixel's stores. Measured with `cargo bench -p panocore --bench sgm -- --quick` on AVX2
+/// (1024×512, D = 64, 8-path): 81–86 ms with jemalloc as the global allocator against 69 ms with
+/// glibc's (whose 64 KB blocks land at scattered offsets), before this type.
+#[derive(Default)]
+pub(crate) struct Placed<T> {
+    pages: Vec<Page>,
+    colour: usize,
+    len: usize,
+    _t: std::marker::PhantomData<T>,
+}
+
+impl<T: Plain> Placed<T> {
+    /// Makes the buffer `n` elements long, starting `colour` (< 64) lines into its first page
+    /// (reusing the allocation), with every element `value`.
+    pub fn fit_fill(&mut self, colour: usize, n: usize, value: T) {
+        self.fit(colour, n);
+        self.as_mut_slice().fill(value);
+    }
+
+    /// As [`Placed::fit_fill`], leaving the contents as they are (zero where newly allocated;
+    /// shifted where the colour changed).
+    pub fn fit(&mut self, colour: usize, n: usize) {
+        assert!(colour < PAGE / 64);
+        let pages = (colour * 64 + n * size_of::<T>()).div_ceil(PAGE);
+        if self.pages.len() < pages {
+            self.pages.resize(pages, Page([0; PAGE]));
+        }
+        self.colour = colour;
+        self.len = n;
+    }
+
+    pub fn as_slice(&self) -> &[T] {
+        if self.len == 0 {
+            return &[];
+        }
+        // SAFETY: `fit_fill` made `pages` hold `colour · 64 + len · size_of::<T>()` initialised
+        // bytes; the start is 64-byte aligned (≥ align_of::<T>()); `T` is valid for any bits.
+        unsafe { std::slice::from_raw_parts(self.pages.as_ptr().cast::<u8>().add(self.colour * 64).cast::<T>(), self.len) }
+    }
+
+    pub fn as_mut_slice(&mut self) -> &mut [T] {
+        if self.len == 0 {
+            return &mut [];
+        }
+        // SAFETY: as in `as_slice`, with unique access through `&mut self`.
+        unsafe { std::slice::from_raw_parts_mut(self.pages.as_mut_ptr().cast::<u8>().add(self.colour * 64).cast::<T>(), self.len) }
+    }
+}
+
+impl<T: Plain> std::ops::Deref for Placed<T> {
+    type Target = [T];
+    fn deref(&self) -> &[T] {
+        self.as_slice()
+    }
+}
+
+impl<T: Plain> std::ops::DerefMut for Placed<T> {
+    fn deref_mut(&mut self) -> &mut [T] {
+        self.as_mut_slice()
+    }
+}
+
+/// Element types an [`Aligned`] or a [`Placed`] may hold: plain integers, valid for every bit pattern.
 pub(crate) trait Plain: Copy {}
 impl Plain for u8 {}
 impl Plain for u16 {}
@@ -66,7 +143,7 @@ pub(crate) struct Workspace {
     pub vol: Aligned<u16>,
     /// Matching costs `[y][x][dp]`, stored by phase 1 of the auto-vectorised sweeps
     /// (`aggregate::Phase`); exactly `W·H·dp` long for them, empty for the AVX-512 kernels.
-    pub costs: Vec<u8>,
+    pub costs: Placed<u8>,
     pub disp_int: Vec<u16>,
     pub disp: Vec<f32>,
     pub margin: Vec<f32>,
@@ -103,9 +180,9 @@ impl Workspace {
     pub fn ensure(&mut self, w: usize, h: usize, dp: usize, costs: bool) {
         let px = w * h;
         if costs {
-            self.costs.resize(px * dp, 0);
+            self.costs.fit(super::aggregate::colours::COSTS, px * dp);
         } else {
-            self.costs = Vec::new();
+            self.costs = Placed::default();
         }
         grow(&mut self.bcen, px);
         grow(&mut self.tcen, px);
