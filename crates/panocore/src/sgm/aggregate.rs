@@ -470,6 +470,17 @@ fn add_into(s: &mut [u16], a: &[u16]) {
     }
 }
 
+/// The columns left and right of `x` across the seam (a compare, not a division per pixel).
+#[inline(always)]
+fn left(x: usize, w: usize) -> usize {
+    if x == 0 { w - 1 } else { x - 1 }
+}
+
+#[inline(always)]
+fn right(x: usize, w: usize) -> usize {
+    if x + 1 == w { 0 } else { x + 1 }
+}
+
 #[inline(always)]
 fn absdiff(a: u8, b: u8) -> usize {
     a.abs_diff(b) as usize
@@ -519,7 +530,7 @@ fn row<'p, E: PathLane>(f: &Frame<'_>, c: &mut Common<'_>, b: &mut PathBufs<E>, 
     let k = f.warmup;
     for j in 0..k {
         let x = if forward { w - k + j } else { k - 1 - j };
-        let xq = if forward { (x + w - 1) % w } else { (x + 1) % w };
+        let xq = if forward { left(x, w) } else { right(x, w) };
         hmin = E::step(&row_costs[x * dp..(x + 1) * dp], hprev, p1l, p1r, pad, hmin, p2(img[x], img[xq]), &mut hcur[1..dp + 1]);
         std::mem::swap(hprev, hcur);
     }
@@ -530,7 +541,7 @@ fn row<'p, E: PathLane>(f: &Frame<'_>, c: &mut Common<'_>, b: &mut PathBufs<E>, 
     let [cmin0, cmin1, cmin2] = cur_min;
     for i in 0..w {
         let x = if forward { i } else { w - 1 - i };
-        let (xl, xr) = ((x + w - 1) % w, (x + 1) % w);
+        let (xl, xr) = (left(x, w), right(x, w));
         let c = &row_costs[x * dp..(x + 1) * dp];
         let xq = if forward { xl } else { xr };
         hmin = E::step(c, hprev, p1l, p1r, pad, hmin, p2(img[x], img[xq]), &mut hcur[1..dp + 1]);
