@@ -57,6 +57,7 @@ mod wta;
 #[cfg(test)]
 mod tests;
 
+use std::mem::MaybeUninit;
 use std::time::Instant;
 
 use rayon::prelude::*;
@@ -376,10 +377,11 @@ struct OutRow<'a> {
     diff: &'a [u16],
 }
 
-dispatch!(fn output_row(r: &OutRow<'_>, rad: &mut [f32], depth: &mut [f32], conf: &mut [f32], valid: &mut [bool]) => output_row_body);
+dispatch!(fn output_row(r: &OutRow<'_>, rad: &mut [MaybeUninit<f32>], depth: &mut [MaybeUninit<f32>], conf: &mut [MaybeUninit<f32>], valid: &mut [MaybeUninit<bool>]) => output_row_body);
 
+/// Writes every element of `rad`, `depth`, `conf` and `valid` (as long as `r.disp`).
 #[inline(always)]
-fn output_row_body(r: &OutRow<'_>, rad: &mut [f32], depth: &mut [f32], conf: &mut [f32], valid: &mut [bool]) {
+fn output_row_body(r: &OutRow<'_>, rad: &mut [MaybeUninit<f32>], depth: &mut [MaybeUninit<f32>], conf: &mut [MaybeUninit<f32>], valid: &mut [MaybeUninit<bool>]) {
     // Chunks of `C` pixels, each step a loop over the chunk's lanes into local arrays (one pixel
     // at a time, the loop stayed scalar: too many streams for LLVM's run-time overlap checks).
     const C: usize = 8;
@@ -392,10 +394,18 @@ fn output_row_body(r: &OutRow<'_>, rad: &mut [f32], depth: &mut [f32], conf: &mu
         m[..len].copy_from_slice(&r.margin[k..k + len]);
         df[..len].copy_from_slice(&r.diff[k..k + len]);
         let (ra, de, co, va) = out_pixels(r, sl, cl, &dpx, &m, &df);
-        rad[k..k + len].copy_from_slice(&ra[..len]);
-        depth[k..k + len].copy_from_slice(&de[..len]);
-        conf[k..k + len].copy_from_slice(&co[..len]);
-        valid[k..k + len].copy_from_slice(&va[..len]);
+        put(&mut rad[k..k + len], &ra[..len]);
+        put(&mut depth[k..k + len], &de[..len]);
+        put(&mut conf[k..k + len], &co[..len]);
+        put(&mut valid[k..k + len], &va[..len]);
+    }
+}
+
+/// Writes `src` into `dst` (of the same length).
+#[inline(always)]
+fn put<T: Copy>(dst: &mut [MaybeUninit<T>], src: &[T]) {
+    for (o, &v) in dst.iter_mut().zip(src) {
+        o.write(v);
     }
 }
 
@@ -439,15 +449,17 @@ pub(crate) fn outputs(
     tolerance: Option<u16>,
 ) -> SgmOutput {
     let (w, h) = (size.width(), size.height());
-    let mut rad = vec![0f32; w * h];
-    let mut depth = vec![0f32; w * h];
-    let mut conf = vec![0f32; w * h];
-    let mut valid = vec![false; w * h];
+    // Fresh planes every call (the caller owns them), written without zeroing them first: a
+    // zeroed allocation (`vec![0.0; n]`) cost 2–4 ms per 1024×512 call under jemalloc, which
+    // must clear reused memory, against ~2.3 ms for the whole stage.
+    let n = w * h;
+    let (mut rad, mut depth, mut conf, mut valid) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
     let tol = tolerance.unwrap_or(0) as f32;
     pool.install(|| {
-        rad.par_chunks_mut(w)
-            .zip(depth.par_chunks_mut(w))
-            .zip(conf.par_chunks_mut(w).zip(valid.par_chunks_mut(w)))
+        rad.spare_capacity_mut()[..n]
+            .par_chunks_mut(w)
+            .zip(depth.spare_capacity_mut()[..n].par_chunks_mut(w))
+            .zip(conf.spare_capacity_mut()[..n].par_chunks_mut(w).zip(valid.spare_capacity_mut()[..n].par_chunks_mut(w)))
             .enumerate()
             .for_each(|(y, ((rr, dr), (cr, vr)))| {
                 let row = OutRow {
@@ -462,6 +474,14 @@ pub(crate) fn outputs(
                 output_row(isa, &row, rr, dr, cr, vr);
             })
     });
+    // SAFETY: `output_row` wrote every element of every row (`output_row_body` covers `0..w`),
+    // and the rows cover `0..n`.
+    unsafe {
+        rad.set_len(n);
+        depth.set_len(n);
+        conf.set_len(n);
+        valid.set_len(n);
+    }
     SgmOutput {
         disparity_rad: Plane::from_vec(w, h, rad),
         depth_m: Plane::from_vec(w, h, depth),
