@@ -198,3 +198,25 @@ impl Workspace {
         grow(&mut self.filtered, px);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::{PAGE, Placed};
+
+    /// The start lands `colour` lines past a page boundary, the contents are what was filled,
+    /// and refitting (larger, other colour, without a fill) keeps both rules.
+    #[test]
+    fn placed_starts_at_its_colour() {
+        let mut b = Placed::<u16>::default();
+        assert!(b.is_empty());
+        for (colour, n) in [(0, 10), (5, 3000), (63, 1), (30, 70_000), (2, 5)] {
+            b.fit_fill(colour, n, 7);
+            assert_eq!(b.len(), n);
+            assert_eq!(b.as_ptr() as usize % PAGE, colour * 64, "colour {colour}");
+            assert!(b.iter().all(|&v| v == 7));
+            b[n - 1] = 9;
+            b.fit(colour, n);
+            assert_eq!(b[n - 1], 9, "fit keeps the contents");
+        }
+    }
+}
