@@ -174,7 +174,7 @@ pub(crate) struct PathBufs<E> {
 
 impl<E: PathLane> PathBufs<E> {
     fn start(&mut self, w: usize, dp: usize) {
-        // Six colours apart, see `Placed` (and [`colours`]).
+        // Six buffers, each at its own colour, five lines apart (see [`colours`]).
         for (k, v) in self.prev.iter_mut().chain(self.cur.iter_mut()).enumerate() {
             v.fit_fill(colours::PATHS + 5 * k, w * dp + 2, E::default());
         }

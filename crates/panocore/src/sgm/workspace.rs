@@ -32,8 +32,9 @@ const PAGE: usize = 4096;
 /// to another match in the address bits the CPU compares first for store-to-load forwarding (4K
 /// aliasing), and the load waits for the store: one pixel's path steps then wait for the
 /// previous pixel's stores. Measured with `cargo bench -p panocore --bench sgm -- --quick` on AVX2
-/// (1024×512, D = 64, 8-path): 81–86 ms with jemalloc as the global allocator against 69 ms with
-/// glibc's (whose 64 KB blocks land at scattered offsets), before this type.
+/// (1024×512, D = 64, 8-path, interleaved): 79–110 ms with jemalloc as the global allocator
+/// against 68–70 ms with glibc's (whose 64 KB blocks land at scattered offsets) before this type,
+/// 70–72 ms with jemalloc after.
 #[derive(Default)]
 pub(crate) struct Placed<T> {
     pages: Vec<Page>,
@@ -66,7 +67,7 @@ impl<T: Plain> Placed<T> {
         if self.len == 0 {
             return &[];
         }
-        // SAFETY: `fit_fill` made `pages` hold `colour · 64 + len · size_of::<T>()` initialised
+        // SAFETY: `fit` made `pages` hold `colour · 64 + len · size_of::<T>()` initialised
         // bytes; the start is 64-byte aligned (≥ align_of::<T>()); `T` is valid for any bits.
         unsafe { std::slice::from_raw_parts(self.pages.as_ptr().cast::<u8>().add(self.colour * 64).cast::<T>(), self.len) }
     }
