@@ -241,13 +241,13 @@ fn extend_le(data: &mut Vec<u8>, values: &[f32]) {
     }
 }
 
-/// Little-endian bytes (any alignment, length a multiple of 4) to floats; see [`extend_le`].
+/// Little-endian bytes (any alignment, length a multiple of 4) to floats. One loop for every
+/// byte order: on little-endian machines LLVM turns it into a plain copy. It fills a vector made
+/// with its exact capacity rather than a zeroed one (as `bytemuck::pod_collect_to_vec` does):
+/// for a 0.5 MB tensor, jemalloc zeroes a reused block by handing its pages back to the kernel,
+/// and faulting them in again was a third of the client's CPU per request.
 fn f32s_from_le(bytes: &[u8]) -> Vec<f32> {
-    if cfg!(target_endian = "little") {
-        bytemuck::pod_collect_to_vec(bytes)
-    } else {
-        bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
-    }
+    bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
 }
 
 /// Raw RGB8 image message (clients and tests).
