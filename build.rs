@@ -13,6 +13,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     tonic_prost_build::configure()
         // Image and tensor payloads as `bytes::Bytes`: decoded from the request buffer without a copy.
         .bytes(".panodepth.v1")
+        // Messages are encoded into a buffer reserved at their size (see `src/server/codec.rs`).
+        .codec_path("crate::server::codec::SizedCodec")
         .compile_fds(descriptors)?;
     Ok(())
 }

@@ -3,6 +3,7 @@
 //! | module | what it holds |
 //! |---|---|
 //! | [`proto`] | the generated `panodepth.v1` messages, client and server, and the descriptor set |
+//! | [`codec`] | the gRPC codec: prost's, with each message's buffer sized once before encoding |
 //! | [`config`] | `ServeArgs`: every flag (and `PANODEPTH_*` environment variable) of `serve` |
 //! | [`error`] | `ServiceError`, mapped to gRPC status codes in its one `From` impl |
 //! | [`convert`] | request validation (sizes before allocation), decoding, tensor encoding |
@@ -18,6 +19,7 @@
 //! `127.0.0.1:0` and drive it; the `serve` subcommand only parses flags and calls it.
 
 pub mod client;
+pub mod codec;
 pub mod config;
 pub mod convert;
 pub mod error;
