@@ -6,6 +6,15 @@
 //! lets at most as many compute at once as the server does (`--sessions` × batch size; the rest
 //! wait, as they queue for a worker in the server), so both sides do the same work and latencies
 //! include the same queueing.
+//!
+//! A request's latency runs from when its caller meant to send it — the moment the caller's
+//! previous answer arrived (or the run's start) — not from when the caller's thread got round to
+//! it. With both cores busy computing the next request, a caller thread that has just been
+//! answered can wait milliseconds for a CPU before it reads the clock again; timing from that
+//! late reading hides the wait (coordinated omission). In-process callers, one OS thread each,
+//! hid 6–9 ms of a ~128 ms latency that way at concurrency 4 (their mean latency was 5–7 % under
+//! concurrency ÷ throughput, which a closed loop cannot be), and the service looked 7–9 % slower
+//! than the in-process pipeline at the same throughput.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -333,8 +342,9 @@ async fn remote(args: &LoadArgs, top: &Arc<RgbImage>, bottom: &Arc<RgbImage>, ri
         let (top, bottom, rig, mode) = (top.clone(), bottom.clone(), *rig, args.mode);
         tasks.push(tokio::spawn(async move {
             let (mut latencies, mut errors, mut server) = (Vec::new(), 0usize, Breakdown::default());
+            // When this caller meant to send its next request (see the module docs).
+            let mut due = start;
             while next.fetch_add(1, Ordering::Relaxed) < total {
-                let t = Instant::now();
                 let answer = match client.estimate(build(&top, &bottom, &rig, mode)).await {
                     Ok(response) => {
                         let response = response.into_inner();
@@ -344,12 +354,16 @@ async fn remote(args: &LoadArgs, top: &Arc<RgbImage>, bottom: &Arc<RgbImage>, ri
                     Err(status) => {
                         errors += 1;
                         tracing::warn!(code = ?status.code(), message = status.message(), "request failed");
+                        due = Instant::now();
                         continue;
                     }
                 };
+                let done = Instant::now();
+                let latency_ms = (done - due).as_secs_f64() * 1e3;
+                due = done;
                 match answer {
                     (Some(Ok(depth)), timings) => {
-                        latencies.push(t.elapsed().as_secs_f64() * 1e3);
+                        latencies.push(latency_ms);
                         std::hint::black_box(depth);
                         server.add(timings.total_ms, timings.network_ms, timings.sgm_ms);
                     }
@@ -412,12 +426,17 @@ fn in_process(
             .map(|_| {
                 scope.spawn(|| {
                     let (mut lat, mut errors, mut compute) = (Vec::new(), 0, Breakdown::default());
+                    // When this caller meant to send its next request (see the module docs).
+                    let mut due = start;
                     while next.fetch_add(1, Ordering::Relaxed) < args.requests {
-                        let t = Instant::now();
                         let _slot = slots.acquire();
-                        match pipeline.estimate(top, bottom, rig, args.mode) {
+                        let result = pipeline.estimate(top, bottom, rig, args.mode);
+                        let done = Instant::now();
+                        let latency_ms = (done - due).as_secs_f64() * 1e3;
+                        due = done;
+                        match result {
                             Ok(est) => {
-                                lat.push(t.elapsed().as_secs_f64() * 1e3);
+                                lat.push(latency_ms);
                                 let t = est.timings;
                                 compute.add(t.total_ms, t.network_ms, t.sgm_ms);
                             }
