@@ -90,7 +90,7 @@ pub async fn run(listener: TcpListener, args: ServeArgs, shutdown: impl Future<O
         .build_v1()
         .context("building the reflection service")?;
 
-    let state = Arc::new(service::State::new(&args));
+    let state = Arc::new(service::State::new(&args).context("starting the compute threads")?);
     let depth_service = message_limit::MessageLimit::new(
         proto::depth_estimation_server::DepthEstimationServer::from_arc(Arc::new(service::DepthService::new(state.clone())))
             .max_decoding_message_size(args.max_message_bytes)

@@ -2,9 +2,16 @@
 //!
 //! Every call follows the same path: check the request (sizes from headers, rig, limits — cheap,
 //! on the executor) → admit it or refuse at once (`RESOURCE_EXHAUSTED`) → wait for a worker slot
-//! (async, no thread held) → decode, run the pipeline and encode on a **blocking** thread (the
-//! pipeline drives ONNX Runtime there and SGM on its own rayon pool) → answer. Work whose caller
-//! left or whose deadline passed is skipped at the next stage boundary.
+//! (async, no thread held) → decode, run the pipeline and encode on one of the **compute
+//! threads**, one per worker slot (the pipeline drives ONNX Runtime there and SGM on its own rayon
+//! pool) → answer. Work whose caller left or whose deadline passed is skipped at the next stage
+//! boundary.
+//!
+//! Why fixed compute threads rather than tokio's `spawn_blocking`: the blocking pool handed
+//! consecutive requests to whichever of its threads was idle, two of them in turn at
+//! concurrency 1, and the scheduler then often woke the SGM thread on the same core as the thread
+//! driving the network: about one request in six ran its SGM ~8 ms (25 %) slower. With one
+//! long-lived thread per slot the two threads keep to their own cores, as in-process.
 
 use std::pin::Pin;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -27,6 +34,9 @@ use crate::pipeline::{Cancel, Mode, Pipeline};
 pub struct State {
     pipeline: OnceLock<Arc<Pipeline>>,
     limits: Limits,
+    /// One thread per worker slot (`--sessions` × `--batch-max`): a request holding a slot never
+    /// waits here.
+    compute_threads: rayon::ThreadPool,
     draining: AtomicBool,
     next_id: AtomicU64,
     max_pixels: usize,
@@ -36,10 +46,22 @@ pub struct State {
 }
 
 impl State {
-    pub fn new(args: &ServeArgs) -> Self {
-        Self {
+    /// # Errors
+    /// The compute threads could not be started.
+    pub fn new(args: &ServeArgs) -> anyhow::Result<Self> {
+        let compute_threads = rayon::ThreadPoolBuilder::new()
+            .num_threads(args.workers())
+            .thread_name(|i| format!("compute-{i}"))
+            // A panic in a request is answered as INTERNAL (the dropped sender), not an abort.
+            .panic_handler(|panic| {
+                let what = panic.downcast_ref::<&str>().copied().or_else(|| panic.downcast_ref::<String>().map(String::as_str));
+                tracing::error!(panic = what.unwrap_or("(not a string)"), "a request's computation panicked");
+            })
+            .build()?;
+        Ok(Self {
             pipeline: OnceLock::new(),
             limits: Limits::new(args.max_in_flight, args.workers()),
+            compute_threads,
             draining: AtomicBool::new(false),
             next_id: AtomicU64::new(1),
             max_pixels: args.max_pixels,
@@ -53,7 +75,7 @@ impl State {
                 batch_wait_ms: args.batch_wait_ms as u32,
                 stream_frame_timeout_ms: args.stream_frame_timeout_ms as u32,
             },
-        }
+        })
     }
 
     pub fn set_pipeline(&self, pipeline: Pipeline) {
@@ -110,15 +132,18 @@ impl State {
 
         let (guard, abandoned) = CancelOnDrop::new();
         let state = self.clone();
-        let job = tokio::task::spawn_blocking(move || {
+        let (answer, answered) = tokio::sync::oneshot::channel();
+        let job_state = state.clone();
+        state.compute_threads.spawn(move || {
             let _slots = (admission, worker);
             let _enter = span.enter();
-            let result = compute(&pipeline, checked, state.max_pixels, deadline, &abandoned, queue_ms);
+            let result = compute(&pipeline, checked, job_state.max_pixels, deadline, &abandoned, queue_ms);
             drop(_slots);
-            metrics::in_flight(state.limits.in_flight());
-            result
+            metrics::in_flight(job_state.limits.in_flight());
+            // The caller may have left; its answer is then dropped here.
+            let _ = answer.send(result);
         });
-        let result = job.await.map_err(|e| ServiceError::Internal(format!("the worker failed: {e}")))?;
+        let result = answered.await.map_err(|_| ServiceError::Internal("the request's computation failed (panicked): see the server's log".into()))?;
         guard.disarm();
         result
     }
@@ -306,5 +331,28 @@ impl proto::depth_estimation_server::DepthEstimation for DepthService {
             training_baseline_m: c.training_baseline_m,
             limits: Some(self.state.info_limits.clone()),
         }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        serve: ServeArgs,
+    }
+
+    /// One compute thread per worker slot, so an admitted request never queues for a thread, and
+    /// a request runs on one of them (not on tokio's blocking pool).
+    #[test]
+    fn one_compute_thread_per_worker_slot() {
+        let cli = Cli::parse_from(["serve", "--sessions", "2", "--batch-max", "3"]);
+        let state = State::new(&cli.serve).unwrap();
+        assert_eq!(state.compute_threads.current_num_threads(), 6);
+        let name = state.compute_threads.install(|| std::thread::current().name().map(str::to_owned));
+        assert!(name.as_deref().is_some_and(|n| n.starts_with("compute-")), "ran on {name:?}");
     }
 }
