@@ -48,9 +48,10 @@
 //!   loop with run-time overlap checks and a scalar fallback, and kept the running minimum in
 //!   memory: → 70–73 ms (`u8`), 82–85 ms (`u16`);
 //! * (session 8) the buffers walked at the same pixel index placed at their own offsets within a
-//!   page ([`colours`], `workspace::Placed`): with jemalloc, the service's allocator, they had all
-//!   been page-aligned, and loads waited on unrelated older stores (4K aliasing): 79–110 ms under
-//!   jemalloc before, 70–72 after (glibc: 68–70 either way).
+//!   page ([`colours`], `workspace::Placed`): jemalloc, the service's allocator, starts each at a
+//!   random line within its page, so in some processes buffers shared an offset and loads waited
+//!   on unrelated older stores (4K aliasing): 79–110 ms under jemalloc before, 70–72 after (glibc:
+//!   68–70 either way).
 //!
 //! # Kernels
 //! Which one runs: the AVX-512 kernel with `u8` path lanes (`avx512_u8`) where

@@ -27,9 +27,10 @@ const PAGE: usize = 4096;
 /// the allocator.
 ///
 /// Loops that walk several buffers at the same index (the sweeps' path rows and costs) give each
-/// its own colour. At equal offsets within a page — which a page-aligning allocator such as
-/// jemalloc, the service's, gives every large buffer — a load from one buffer and an older store
-/// to another match in the address bits the CPU compares first for store-to-load forwarding (4K
+/// its own colour. At equal offsets within a page — which jemalloc, the service's allocator, gives
+/// two large buffers by chance (it starts each at a random multiple of 64 bytes within its page,
+/// drawn anew per allocation, so which buffers collide changes from process to process) — a load
+/// from one buffer and an older store to another match in the address bits the CPU compares first for store-to-load forwarding (4K
 /// aliasing), and the load waits for the store: one pixel's path steps then wait for the
 /// previous pixel's stores. Measured with `cargo bench -p panocore --bench sgm -- --quick` on AVX2
 /// (1024×512, D = 64, 8-path, interleaved): 79–110 ms with jemalloc as the global allocator
