@@ -133,13 +133,12 @@ impl State {
         let (guard, abandoned) = CancelOnDrop::new();
         let state = self.clone();
         let (answer, answered) = tokio::sync::oneshot::channel();
-        let job_state = state.clone();
-        state.compute_threads.spawn(move || {
+        self.compute_threads.spawn(move || {
             let _slots = (admission, worker);
             let _enter = span.enter();
-            let result = compute(&pipeline, checked, job_state.max_pixels, deadline, &abandoned, queue_ms);
+            let result = compute(&pipeline, checked, state.max_pixels, deadline, &abandoned, queue_ms);
             drop(_slots);
-            metrics::in_flight(job_state.limits.in_flight());
+            metrics::in_flight(state.limits.in_flight());
             // The caller may have left; its answer is then dropped here.
             let _ = answer.send(result);
         });
