@@ -24,7 +24,8 @@
 //! # Seam
 //! Columns wrap: the diagonals read column `x ± 1 mod W` of the previous row, and each horizontal
 //! path first runs `K` warm-up columns (a full lap by default) ending just before the seam, then
-//! records a full lap continuing the same chain (see [`super::reference::aggregate_path`]).
+//! records a full lap continuing the same chain (see [`super::reference::aggregate_path`]; with
+//! a full warm-up lap, the recorded lap stops where it meets the warm-up lap: [`horizontal`]).
 //!
 //! # Arithmetic
 //! Path costs per pixel are `dp` lanes (`D` rounded up to 32) of saturating `u16`, or of `u8`
@@ -51,7 +52,10 @@
 //!   page ([`colours`], `workspace::Placed`): jemalloc, the service's allocator, starts each at a
 //!   random line within its page, so in some processes buffers shared an offset and loads waited
 //!   on unrelated older stores (4K aliasing): 79–110 ms under jemalloc before, 70–72 after (glibc:
-//!   68–70 either way).
+//!   68–70 either way);
+//! * (session 11) each row's horizontal path computed before the row's pixel loop, with the
+//!   recorded lap stopping where it meets the warm-up lap ([`horizontal`]): 2–5 % less time and
+//!   CPU per call.
 //!
 //! # Kernels
 //! Which one runs: the AVX-512 kernel with `u8` path lanes (`avx512_u8`) where
@@ -167,6 +171,8 @@ pub(crate) struct PathBufs<E> {
     /// The horizontal path's previous and current pixel (margin lanes on both sides).
     hprev: Placed<E>,
     hcur: Placed<E>,
+    /// The row's horizontal path, `dp` lanes per pixel ([`horizontal`]).
+    hrow: Placed<E>,
     /// [`Frame::p1l`], [`Frame::p1r`] and [`Frame::padmask`] in this lane type.
     p1l: Placed<E>,
     p1r: Placed<E>,
@@ -187,6 +193,7 @@ impl<E: PathLane> PathBufs<E> {
         }
         self.hprev.fit_fill(colours::HPREV, dp + 2, E::default());
         self.hcur.fit_fill(colours::HCUR, dp + 2, E::default());
+        self.hrow.fit_fill(colours::HROW, w * dp, E::default());
     }
 
     /// The frame's penalty tables in this lane type.
@@ -308,6 +315,8 @@ pub(crate) mod colours {
     pub const PAD: usize = 50;
     /// The top winners in progress.
     pub const RING: usize = 52;
+    /// The row's horizontal path.
+    pub const HROW: usize = 57;
 }
 
 /// What a sweep does with each pixel's 4-path sum, for rows `rows` (slices cover exactly those rows).
@@ -502,12 +511,66 @@ fn emit(f: &Frame<'_>, ring: &mut [u32], top: &mut [u32], yt: usize) {
     }
 }
 
+/// The horizontal path of one row into `hrow` (`dp` lanes per pixel) from the row's `costs`, as
+/// the reference chains it (see [`super::reference::aggregate_path`]): `K` warm-up columns ending
+/// just before the seam, then a recorded lap. With a full warm-up lap (`K = W`, the default) the
+/// warm-up lap itself is recorded first, and the recorded lap then runs only until it meets it:
+/// from the first column where both laps hold the same lanes, the chain depends only on that
+/// state and the costs, so the rest of the laps agree too. Returns how many columns that second
+/// lap ran (0 with `K < W`).
+///
+/// On the benchmark room (1024×512, D = 64) about half the rows meet, after ~65 columns on
+/// average; the others run the whole lap (the states of flat stretches can differ for good). The
+/// sweeps took 2–5 % less time and CPU than with the warm-up lap run in full, interleaved call
+/// by call (a full warm-up lap costs ~10 % of the 8-path sweeps, against none).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn horizontal<E: PathLane>(f: &Frame<'_>, costs: &[u8], img: &[u8], forward: bool, hprev: &mut Placed<E>, hcur: &mut Placed<E>, hrow: &mut [E], p1l: &[E], p1r: &[E], pad: &[E]) -> usize {
+    let (w, dp) = (f.w, f.dp);
+    let p2 = |x: usize, xq: usize| E::from_u16(f.lut[absdiff(img[x], img[xq])]);
+    let col = |i: usize| {
+        let x = if forward { i } else { w - 1 - i };
+        (x, if forward { left(x, w) } else { right(x, w) })
+    };
+    hprev.fill(E::default());
+    let mut hmin = E::default();
+    let k = f.warmup;
+    if k < w {
+        for j in 0..k {
+            let x = if forward { w - k + j } else { k - 1 - j };
+            let xq = if forward { left(x, w) } else { right(x, w) };
+            hmin = E::step(&costs[x * dp..(x + 1) * dp], hprev, p1l, p1r, pad, hmin, p2(x, xq), &mut hcur[1..dp + 1]);
+            std::mem::swap(hprev, hcur);
+        }
+    }
+    for i in 0..w {
+        let (x, xq) = col(i);
+        hmin = E::step(&costs[x * dp..(x + 1) * dp], hprev, p1l, p1r, pad, hmin, p2(x, xq), &mut hcur[1..dp + 1]);
+        std::mem::swap(hprev, hcur);
+        hrow[x * dp..(x + 1) * dp].copy_from_slice(&hprev[1..dp + 1]);
+    }
+    if k < w {
+        return 0;
+    }
+    for i in 0..w {
+        let (x, xq) = col(i);
+        hmin = E::step(&costs[x * dp..(x + 1) * dp], hprev, p1l, p1r, pad, hmin, p2(x, xq), &mut hcur[1..dp + 1]);
+        std::mem::swap(hprev, hcur);
+        let (l, recorded) = (&hprev[1..dp + 1], &mut hrow[x * dp..(x + 1) * dp]);
+        if l == &recorded[..] {
+            return i + 1;
+        }
+        recorded.copy_from_slice(l);
+    }
+    w
+}
+
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn row<'p, E: PathLane>(f: &Frame<'_>, c: &mut Common<'_>, b: &mut PathBufs<E>, y: usize, r0: usize, forward: bool, phase: &mut Phase<'p>) {
     let (w, h, dp) = (f.w, f.h, f.dp);
     let Common { cost, sum, ring } = c;
-    let PathBufs { prev, cur, prev_min, cur_min, hprev, hcur, p1l, p1r, pad } = b;
+    let PathBufs { prev, cur, prev_min, cur_min, hprev, hcur, hrow, p1l, p1r, pad } = b;
     let (p1l, p1r, pad) = (&p1l[..], &p1r[..], &pad[..]);
     // Each row's costs are computed once, by the sweep that reaches it in phase 1, and reloaded by
     // the other sweep in phase 2 (see the module docs). `row_costs` is the row's costs.
@@ -529,16 +592,8 @@ fn row<'p, E: PathLane>(f: &Frame<'_>, c: &mut Common<'_>, b: &mut PathBufs<E>, 
     let pimg = &f.img[py.unwrap_or(y) * w..(py.unwrap_or(y) + 1) * w];
     let p2 = |a: u8, b: u8| E::from_u16(f.lut[absdiff(a, b)]);
 
-    // Horizontal warm-up: start the chain K columns before the seam.
-    hprev.fill(E::default());
-    let mut hmin = E::default();
-    let k = f.warmup;
-    for j in 0..k {
-        let x = if forward { w - k + j } else { k - 1 - j };
-        let xq = if forward { left(x, w) } else { right(x, w) };
-        hmin = E::step(&row_costs[x * dp..(x + 1) * dp], hprev, p1l, p1r, pad, hmin, p2(img[x], img[xq]), &mut hcur[1..dp + 1]);
-        std::mem::swap(hprev, hcur);
-    }
+    horizontal(f, row_costs, img, forward, hprev, hcur, hrow, p1l, p1r, pad);
+    let hrow: &[E] = hrow;
 
     let [prev0, prev1, prev2] = &*prev;
     let [cur0, cur1, cur2] = cur;
@@ -548,14 +603,10 @@ fn row<'p, E: PathLane>(f: &Frame<'_>, c: &mut Common<'_>, b: &mut PathBufs<E>, 
         let x = if forward { i } else { w - 1 - i };
         let (xl, xr) = (left(x, w), right(x, w));
         let c = &row_costs[x * dp..(x + 1) * dp];
-        let xq = if forward { xl } else { xr };
-        hmin = E::step(c, hprev, p1l, p1r, pad, hmin, p2(img[x], img[xq]), &mut hcur[1..dp + 1]);
-        std::mem::swap(hprev, hcur);
-
         let pv = p2(img[x], pimg[x]);
         let o = 1 + x * dp;
         cmin0[x] = E::step(c, &prev0[x * dp..x * dp + dp + 2], p1l, p1r, pad, pmin0[x], pv, &mut cur0[o..o + dp]);
-        let lh = &hprev[1..dp + 1];
+        let lh = &hrow[x * dp..(x + 1) * dp];
         let l0 = &cur0[o..o + dp];
         if f.diag {
             let pa = p2(img[x], pimg[xl]);

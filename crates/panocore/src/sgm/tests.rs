@@ -195,6 +195,72 @@ fn aggregation_matches_reference() {
     }
 }
 
+/// One lane type's horizontal paths of every row of a random pair, both directions, against the
+/// reference chain; returns how many second-lap columns they ran in all.
+fn horizontal_rows<E: aggregate::PathLane>(params: &SgmParams, w: usize, h: usize, dp: usize) -> usize {
+    let d = params.num_disparities;
+    let (top, bottom) = random_pair(w, h, 77);
+    let cost = r::cost_volume(&r::census(&bottom, 9, 7), &r::census(&top, 9, 7), w, h, d, 62);
+    let lut = params.p2_table();
+    let p1l: Vec<u16> = (0..dp).map(|i| if i == 0 { u16::MAX } else { params.p1 }).collect();
+    let p1r: Vec<u16> = (0..dp).map(|i| if i + 1 >= d { u16::MAX } else { params.p1 }).collect();
+    let padmask: Vec<u16> = (0..dp).map(|i| if i >= d { u16::MAX } else { 0 }).collect();
+    let lanes = |t: &[u16]| t.iter().map(|&v| E::from_u16(v)).collect::<Vec<E>>();
+    let f = Frame {
+        w,
+        h,
+        d,
+        dp,
+        img: bottom.data(),
+        bcen: &[],
+        tcen_t: &[],
+        max_cost: 62,
+        p1l: &p1l,
+        p1r: &p1r,
+        padmask: &padmask,
+        lut: &lut,
+        diag: true,
+        warmup: params.warmup(w),
+        uniqueness_pct: params.uniqueness_pct,
+        subpixel: params.subpixel,
+        narrow: false,
+    };
+    let (mut hprev, mut hcur) = (workspace::Placed::<E>::default(), workspace::Placed::<E>::default());
+    hprev.fit_fill(0, dp + 2, E::default());
+    hcur.fit_fill(8, dp + 2, E::default());
+    let mut hrow = vec![E::default(); w * dp];
+    let mut second = 0;
+    for (forward, dir) in [(true, (1, 0)), (false, (-1, 0))] {
+        let want = r::aggregate_path(&cost, &bottom, d, dir, params);
+        for y in 0..h {
+            let costs: Vec<u8> = (0..w * dp).map(|i| if i % dp < d { cost[(y * w + i / dp) * d + i % dp] } else { 62 }).collect();
+            let img = &bottom.data()[y * w..(y + 1) * w];
+            second += aggregate::horizontal(&f, &costs, img, forward, &mut hprev, &mut hcur, &mut hrow, &lanes(&p1l), &lanes(&p1r), &lanes(&padmask));
+            for x in 0..w {
+                let got: Vec<u16> = hrow[x * dp..x * dp + d].iter().map(|v| v.wide()).collect();
+                assert_eq!(got, &want[(y * w + x) * d..(y * w + x + 1) * d], "forward {forward}, ({x}, {y})");
+            }
+        }
+    }
+    second
+}
+
+/// With a full warm-up lap, the recorded horizontal lap stops where it meets the warm-up lap, and
+/// the paths are still the reference's: in both lane types, both directions, and with a partial
+/// warm-up (no second lap).
+#[test]
+fn horizontal_lap_stops_where_it_meets_the_warm_up() {
+    let (h, dp) = (24, 32);
+    let w = 2 * h;
+    let full = SgmParams { num_disparities: 16, ..SgmParams::default() };
+    for second in [horizontal_rows::<u8>(&full, w, h, dp), horizontal_rows::<u16>(&full, w, h, dp)] {
+        // 2h rows (both directions): each ran at least one column, and together well under a lap each.
+        assert!(second >= 2 * h && second < 2 * h * w / 2, "second-lap columns {second} of {}", 2 * h * w);
+    }
+    let partial = SgmParams { seam_warmup_px: Some(5), ..full };
+    assert_eq!(horizontal_rows::<u16>(&partial, w, h, dp), 0);
+}
+
 /// Whether this CPU runs the `u8`-lane kernel at all (AVX-512 with VBMI).
 fn has_u8_kernel() -> bool {
     Isa::available().contains(&Isa::Avx512) && aggregate::uses_u8_paths(Isa::Avx512, 64, 62, &SgmParams::default().p2_table())
