@@ -15,7 +15,8 @@
 //!   sum for its half in the shared `u16` volume (and, in this file's sweeps, the rows' costs);
 //! * phase 2: forward continues `H/2..H` and backward `H/2−1..0`, each adding the other sweep's
 //!   stored sums, so the 8-path total of every pixel appears in registers exactly once, where
-//!   winner-take-all ([`wta_pixel`]) and the top image's running winner ([`ring_update`]) are
+//!   winner-take-all ([`wta_pixel`], completed over whole rows by [`super::wta::finish`]) and the
+//!   top image's running winner ([`ring_update`]) are
 //!   done on the spot. The volume is written once and read once, and never as a whole 8-path sum.
 //!
 //! With more than two threads the census stages and the post-processing use them; the sweeps use
@@ -97,8 +98,6 @@ pub(crate) struct Frame<'a> {
     pub lut: &'a [u16; 256],
     pub diag: bool,
     pub warmup: usize,
-    pub uniqueness_pct: u8,
-    pub subpixel: bool,
     /// Run the sweeps with `u8` path lanes (the `avx512_u8` kernel on AVX-512); only where [`uses_u8_paths`].
     pub narrow: bool,
 }
@@ -325,18 +324,15 @@ pub(crate) enum Phase<'a> {
     /// row's matching costs in `costs` (same layout, `u8`), for the other sweep's phase 2; the
     /// AVX-512 kernels compute costs in registers and take an empty `costs`.
     Store { vol: &'a mut [u16], costs: &'a mut [u8] },
-    /// Add the other sweep's `vol`, then WTA into `disp_int`/`disp`/`margin` (`[y − rows.start][x]`)
-    /// and the top image's winners into `top` (whole image, `[yt][x]` keys `cost << 16 | d`).
-    /// The AVX-512 kernel leaves `disp` and `margin` alone and writes each pixel's best cost, best
-    /// cost more than a row away and the costs at `d ± 1` to `raw` instead, for
-    /// [`super::wta::finish`].
+    /// Add the other sweep's `vol`, then WTA: each pixel's winner into `disp_int` and its best
+    /// cost, best cost more than a row away and the costs at `d ± 1` into `raw`
+    /// (`[y − rows.start][x]`), for [`super::wta::finish`]; and the top image's winners into `top`
+    /// (whole image, `[yt][x]` keys `cost << 16 | d`).
     Finish {
         vol: &'a [u16],
         /// The other sweep's stored costs of these rows (auto-vectorised sweeps; else empty).
         costs: &'a [u8],
         disp_int: &'a mut [u16],
-        disp: &'a mut [f32],
-        margin: &'a mut [f32],
         raw: &'a mut [[u16; 4]],
         /// Each pixel's local support `c_far − c_b` from its raw costs ([`super::support`]).
         support: &'a mut [i8],
@@ -624,15 +620,14 @@ fn row<'p, E: PathLane>(f: &Frame<'_>, c: &mut Common<'_>, b: &mut PathBufs<E>, 
         let base = ((y - r0) * w + x) * dp;
         match phase {
             Phase::Store { vol, .. } => vol[base..base + dp].copy_from_slice(s),
-            Phase::Finish { vol, disp_int, disp, margin, support, .. } => {
+            Phase::Finish { vol, disp_int, raw, support, .. } => {
                 add_into(s, &vol[base..base + dp]);
                 let n = f.d.min(h - y);
-                let win = wta_pixel(s, n, f.uniqueness_pct, f.subpixel);
+                let (b, r) = wta_pixel(s, n);
                 let i = (y - r0) * w + x;
-                disp_int[i] = win.d;
-                disp[i] = win.disp;
-                margin[i] = win.margin;
-                support[i] = pixel_support(c, win.d as usize);
+                disp_int[i] = b;
+                raw[i] = r;
+                support[i] = pixel_support(c, b as usize);
                 ring_update(&mut ring[x * f.d..(x + 1) * f.d], &s[..n], y);
             }
         }

@@ -232,8 +232,6 @@ impl Sgm {
             lut: &lut,
             diag: p.paths == Paths::Eight,
             warmup: p.warmup(w),
-            uniqueness_pct: p.uniqueness_pct,
-            subpixel: p.subpixel,
             narrow,
         };
         let mid = h / 2;
@@ -258,8 +256,6 @@ impl Sgm {
             let (vol_top, vol_bottom) = ws.vol.as_slice()[..w * h * dp].split_at(mid * w * dp);
             let (c_top, c_bottom) = ws.costs.split_at(if fast { 0 } else { mid * w * dp });
             let (di_top, di_bottom) = ws.disp_int[..w * h].split_at_mut(mid * w);
-            let (d_top, d_bottom) = ws.disp[..w * h].split_at_mut(mid * w);
-            let (m_top, m_bottom) = ws.margin[..w * h].split_at_mut(mid * w);
             let (r_top, r_bottom) = ws.raw[..w * h].split_at_mut(mid * w);
             let (s_top, s_bottom) = ws.support[..w * h].split_at_mut(mid * w);
             let top_a = &mut ws.top_a[..w * h];
@@ -269,18 +265,16 @@ impl Sgm {
             let fr = &frame;
             pool.join(
                 || {
-                    let mut ph = Phase::Finish { vol: vol_bottom, costs: c_bottom, disp_int: di_bottom, disp: d_bottom, margin: m_bottom, raw: r_bottom, support: s_bottom, top: top_a };
+                    let mut ph = Phase::Finish { vol: vol_bottom, costs: c_bottom, disp_int: di_bottom, raw: r_bottom, support: s_bottom, top: top_a };
                     sweep(isa, fr, sa, mid..h, true, &mut ph)
                 },
                 || {
-                    let mut ph = Phase::Finish { vol: vol_top, costs: c_top, disp_int: di_top, disp: d_top, margin: m_top, raw: r_top, support: s_top, top: top_b };
+                    let mut ph = Phase::Finish { vol: vol_top, costs: c_top, disp_int: di_top, raw: r_top, support: s_top, top: top_b };
                     sweep(isa, fr, sb, 0..mid, false, &mut ph)
                 },
             );
         }
-        if fast {
-            wta::finish(isa, pool, &ws.raw[..w * h], &ws.disp_int[..w * h], w, d, p.uniqueness_pct, p.subpixel, &mut ws.disp[..w * h], &mut ws.margin[..w * h]);
-        }
+        wta::finish(isa, pool, &ws.raw[..w * h], &ws.disp_int[..w * h], w, d, p.uniqueness_pct, p.subpixel, &mut ws.disp[..w * h], &mut ws.margin[..w * h]);
         timings.sweep_finish_ms = ms(t);
 
         let t = Instant::now();

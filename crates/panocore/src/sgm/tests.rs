@@ -145,8 +145,6 @@ fn fast_aggregate(isa: Isa, top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmPar
         lut: &lut,
         diag: params.paths == Paths::Eight,
         warmup: params.warmup(w),
-        uniqueness_pct: params.uniqueness_pct,
-        subpixel: params.subpixel,
         narrow,
     };
     let mut fwd = vec![0u16; w * h * dp];
@@ -221,8 +219,6 @@ fn horizontal_rows<E: aggregate::PathLane>(params: &SgmParams, w: usize, h: usiz
         lut: &lut,
         diag: true,
         warmup: params.warmup(w),
-        uniqueness_pct: params.uniqueness_pct,
-        subpixel: params.subpixel,
         narrow: false,
     };
     let (mut hprev, mut hcur) = (workspace::Placed::<E>::default(), workspace::Placed::<E>::default());

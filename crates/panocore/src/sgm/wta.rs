@@ -4,39 +4,25 @@
 //! Candidates are compared as `u32` keys `cost << 16 | d`, so one vector `min` finds the smallest
 //! cost and, among equal costs, the smallest `d` — the same tie rule as the reference.
 
-use super::reference::{subpixel, subpixel_offset};
+use super::reference::subpixel_offset;
 
-/// What WTA decides for one bottom pixel.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct Winner {
-    pub d: u16,
-    /// Sub-pixel rows, NaN if the uniqueness test fails.
-    pub disp: f32,
-    pub margin: f32,
-}
-
-/// WTA over the first `n ≥ 1` of the lanes of `s`.
+/// WTA over the first `n ≥ 1` of the lanes of `s`: the winner `b` and the pixel's raw record
+/// `[best, second, s[b − 1], s[b + 1]]` for [`finish`] (`second` = `u16::MAX` where no candidate
+/// lies more than one row from `b`; the neighbours are only read where `0 < b < n − 1`).
 ///
 /// Written as reductions over contiguous slices (the smallest cost; the smallest cost left and
 /// right of the winner's ±1 neighbourhood), which vectorise; the winner is the first lane holding
-/// the smallest cost, the reference's tie rule.
+/// the smallest cost, the reference's tie rule. The uniqueness test, the margin and the sub-pixel
+/// fit (divisions) are left to [`finish`], which does them 8 pixels at a time over a row.
 #[inline(always)]
-pub(crate) fn wta_pixel(s: &[u16], n: usize, uniqueness_pct: u8, subpix: bool) -> Winner {
+pub(crate) fn wta_pixel(s: &[u16], n: usize) -> (u16, [u16; 4]) {
     let real = &s[..n];
-    let best_cost = real.iter().fold(u16::MAX, |a, &v| a.min(v));
-    let b = real.iter().position(|&v| v == best_cost).unwrap_or(0);
+    let best = real.iter().fold(u16::MAX, |a, &v| a.min(v));
+    let b = real.iter().position(|&v| v == best).unwrap_or(0);
     let (left, right) = far_from(real, b);
-    let none = left.is_empty() && right.is_empty();
-    let second = left.iter().chain(right).fold(u16::MAX, |a, &v| a.min(v)) as u32;
-    let best_cost = best_cost as u32;
-    let (unique, margin) = if none {
-        (true, 0.0)
-    } else {
-        let unique = second * (100 - uniqueness_pct as u32) >= best_cost * 100;
-        let margin = if second > 0 { (second as f32 - best_cost as f32) / second as f32 } else { 0.0 };
-        (unique, margin)
-    };
-    Winner { d: b as u16, disp: if unique { subpixel(real, b, subpix) } else { f32::NAN }, margin }
+    let second = left.iter().chain(right).fold(u16::MAX, |a, &v| a.min(v));
+    let at = |i: usize| real.get(i).copied().unwrap_or(u16::MAX);
+    (b as u16, [best, second, at(b.wrapping_sub(1)), at(b + 1)])
 }
 
 /// The lanes of `s` more than one row from `b`, as two slices (`0 .. b − 1` and `b + 2 ..`): a
@@ -63,9 +49,10 @@ pub(crate) fn ring_update(ring: &mut [u32], s: &[u16], y: usize) {
     }
 }
 
-/// Completes the AVX-512 kernel's winner-take-all (see `aggregate::Phase::Finish`): from each
-/// pixel's `raw = [best, second, s[b − 1], s[b + 1]]` and winner `b`, the uniqueness test, the margin
-/// and the equiangular sub-pixel fit — the same arithmetic as [`wta_pixel`], vectorised over a row.
+/// Completes every kernel's winner-take-all (see `aggregate::Phase::Finish`): from each pixel's
+/// `raw = [best, second, s[b − 1], s[b + 1]]` and winner `b`, the uniqueness test, the margin and
+/// the equiangular sub-pixel fit (as `reference::wta` and `reference::subpixel`), vectorised over
+/// a row.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn finish(
     isa: super::simd::Isa,
