@@ -32,6 +32,14 @@
 //! test ([`SgmParams::min_support_bits`]) and the speckle filter ([`SgmParams::speckle_max_px`]), lies within the
 //! polar limit (`|latitude| ≤ polar_limit_deg`, 70° by default: closer to the poles the parallax of
 //! a 0.26 m rig falls below a row for most of a room), and triangulates to a finite depth.
+//!
+//! # Polar rows
+//! The rows of the top polar band (above [`reference::first_matched_row`]) are not matched at
+//! all: their output is invalid by the rule above, and a bottom pixel's candidates lie below it
+//! (top rows `y + d`), so no other pixel's candidates are among them. The matcher sees the image
+//! from that row down: the paths start there and those rows drop out of the top image's winners.
+//! This saves their share of the census-to-WTA work (11 % of the rows at the default 70°). The
+//! bottom band cannot be skipped the same way: its top rows are candidates of the rows above it.
 
 mod aggregate;
 #[cfg(target_arch = "x86_64")]
@@ -198,18 +206,24 @@ impl Sgm {
         let fast = aggregate::uses_avx512(isa, dp);
         ws.ensure(w, h, dp, !fast);
 
+        // Matched rows: `y0..h` (see § Polar rows), `hc` of them; the sweeps and WTA see them as
+        // an image of their own (row `y0` is its row 0), which the planes below are cut to.
+        let y0 = reference::first_matched_row(h, p.polar_limit_deg);
+        let hc = h - y0;
         let t = Instant::now();
+        // The census of the whole images: the windows of row `y0` reach the rows above it.
         census::census(isa, pool, bottom.data(), w, h, p.census, &mut ws.bcen);
         census::census(isa, pool, top.data(), w, h, p.census, &mut ws.tcen);
+        let tcen = &ws.tcen[y0 * w..w * h];
         #[cfg(target_arch = "x86_64")]
         if fast {
-            let hs = avx512::column_stride(h, dp);
+            let hs = avx512::column_stride(hc, dp);
             ws.tcen_t.grow(w * hs);
-            avx512::columns(pool, &ws.tcen[..w * h], w, h, dp, ws.tcen_t.as_mut_slice());
+            avx512::columns(pool, tcen, w, hc, dp, ws.tcen_t.as_mut_slice());
         }
         if !fast {
-            ws.tcen_t.grow(w * h);
-            census::transpose(pool, &ws.tcen[..w * h], w, h, ws.tcen_t.as_mut_slice());
+            ws.tcen_t.grow(w * hc);
+            census::transpose(pool, tcen, w, hc, ws.tcen_t.as_mut_slice());
         }
         timings.census_ms = ms(t);
 
@@ -219,11 +233,11 @@ impl Sgm {
         let padmask: Vec<u16> = (0..dp).map(|i| if i >= d { u16::MAX } else { 0 }).collect();
         let frame = Frame {
             w,
-            h,
+            h: hc,
             d,
             dp,
-            img: bottom.data(),
-            bcen: &ws.bcen[..w * h],
+            img: &bottom.data()[y0 * w..],
+            bcen: &ws.bcen[y0 * w..w * h],
             tcen_t: ws.tcen_t.as_slice(),
             max_cost: p.census.bits() as u8,
             p1l: &p1l,
@@ -234,39 +248,44 @@ impl Sgm {
             warmup: p.warmup(w),
             narrow,
         };
-        let mid = h / 2;
+        let mid = hc / 2;
         let [sa, sb] = &mut ws.sweeps;
         sa.start(isa, w, d, dp, narrow);
         sb.start(isa, w, d, dp, narrow);
 
         let t = Instant::now();
         {
-            let (vol_top, vol_bottom) = ws.vol.as_mut_slice()[..w * h * dp].split_at_mut(mid * w * dp);
+            let (vol_top, vol_bottom) = ws.vol.as_mut_slice()[..w * hc * dp].split_at_mut(mid * w * dp);
             let (c_top, c_bottom) = ws.costs.split_at_mut(if fast { 0 } else { mid * w * dp });
             let fr = &frame;
             pool.join(
                 || sweep(isa, fr, sa, 0..mid, true, &mut Phase::Store { vol: vol_top, costs: c_top }),
-                || sweep(isa, fr, sb, mid..h, false, &mut Phase::Store { vol: vol_bottom, costs: c_bottom }),
+                || sweep(isa, fr, sb, mid..hc, false, &mut Phase::Store { vol: vol_bottom, costs: c_bottom }),
             );
         }
         timings.sweep_store_ms = ms(t);
 
         let t = Instant::now();
+        // The rows not matched: no winner, no support, no top candidates.
+        ws.disp_int[..y0 * w].fill(0);
+        ws.support[..y0 * w].fill(0);
+        ws.disp[..y0 * w].fill(f32::NAN);
+        ws.margin[..y0 * w].fill(0.0);
         {
-            let (vol_top, vol_bottom) = ws.vol.as_slice()[..w * h * dp].split_at(mid * w * dp);
+            let (vol_top, vol_bottom) = ws.vol.as_slice()[..w * hc * dp].split_at(mid * w * dp);
             let (c_top, c_bottom) = ws.costs.split_at(if fast { 0 } else { mid * w * dp });
-            let (di_top, di_bottom) = ws.disp_int[..w * h].split_at_mut(mid * w);
-            let (r_top, r_bottom) = ws.raw[..w * h].split_at_mut(mid * w);
-            let (s_top, s_bottom) = ws.support[..w * h].split_at_mut(mid * w);
-            let top_a = &mut ws.top_a[..w * h];
-            let top_b = &mut ws.top_b[..w * h];
-            top_a.fill(u32::MAX);
-            top_b.fill(u32::MAX);
+            let (di_top, di_bottom) = ws.disp_int[y0 * w..w * h].split_at_mut(mid * w);
+            let (r_top, r_bottom) = ws.raw[y0 * w..w * h].split_at_mut(mid * w);
+            let (s_top, s_bottom) = ws.support[y0 * w..w * h].split_at_mut(mid * w);
+            ws.top_a[..w * h].fill(u32::MAX);
+            ws.top_b[..w * h].fill(u32::MAX);
+            let top_a = &mut ws.top_a[y0 * w..w * h];
+            let top_b = &mut ws.top_b[y0 * w..w * h];
             let fr = &frame;
             pool.join(
                 || {
                     let mut ph = Phase::Finish { vol: vol_bottom, costs: c_bottom, disp_int: di_bottom, raw: r_bottom, support: s_bottom, top: top_a };
-                    sweep(isa, fr, sa, mid..h, true, &mut ph)
+                    sweep(isa, fr, sa, mid..hc, true, &mut ph)
                 },
                 || {
                     let mut ph = Phase::Finish { vol: vol_top, costs: c_top, disp_int: di_top, raw: r_top, support: s_top, top: top_b };
@@ -274,7 +293,8 @@ impl Sgm {
                 },
             );
         }
-        wta::finish(isa, pool, &ws.raw[..w * h], &ws.disp_int[..w * h], w, d, p.uniqueness_pct, p.subpixel, &mut ws.disp[..w * h], &mut ws.margin[..w * h]);
+        let m = y0 * w..w * h;
+        wta::finish(isa, pool, &ws.raw[m.clone()], &ws.disp_int[m.clone()], w, d, p.uniqueness_pct, p.subpixel, &mut ws.disp[m.clone()], &mut ws.margin[m]);
         timings.sweep_finish_ms = ms(t);
 
         let t = Instant::now();

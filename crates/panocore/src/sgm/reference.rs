@@ -344,6 +344,12 @@ pub fn row_is_polar(y: usize, h: usize, polar_limit_deg: f64) -> bool {
     lat.abs() > polar_limit_deg.to_radians()
 }
 
+/// The first bottom row that is matched: the rows above it, the top polar band, take no part in
+/// matching (see `sgm` § Polar rows); `h − 1` where every row is polar.
+pub fn first_matched_row(h: usize, polar_limit_deg: f64) -> usize {
+    (0..h).find(|&y| !row_is_polar(y, h, polar_limit_deg)).unwrap_or(h).min(h.saturating_sub(1))
+}
+
 /// Speckle filter (see `sgm::speckle`) by a flood fill in raster order: 4-connected regions of
 /// valid pixels whose neighbours differ by at most `range` (columns wrap) with fewer than `max_px`
 /// pixels become NaN.

@@ -355,11 +355,19 @@ fn reference_run(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, baseli
     let bits = params.census.bits();
     let bc = r::census(bottom, params.census.width, params.census.height);
     let tc = r::census(top, params.census.width, params.census.height);
-    let cost = r::cost_volume(&bc, &tc, w, h, d, bits as u8);
-    let sum = r::aggregate(&cost, bottom, d, params);
-    let mut wta = r::wta(&sum, w, h, d, params);
+    // Rows `y0..` are matched, as an image of their own; the rows above get no winner.
+    let y0 = r::first_matched_row(h, params.polar_limit_deg);
+    let hc = h - y0;
+    let rows = Plane::from_vec(w, hc, bottom.data()[y0 * w..].to_vec());
+    let cost = r::cost_volume(&bc[y0 * w..], &tc[y0 * w..], w, hc, d, bits as u8);
+    let sum = r::aggregate(&cost, &rows, d, params);
+    let matched = r::wta(&sum, w, hc, d, params);
+    fn rows_above<T: Clone>(n: usize, fill: T, v: &[T]) -> Vec<T> {
+        [vec![fill; n], v.to_vec()].concat()
+    }
+    let mut wta = r::Wta { disp_int: rows_above(y0 * w, 0, &matched.disp_int), disp: rows_above(y0 * w, f32::NAN, &matched.disp), margin: rows_above(y0 * w, 0.0, &matched.margin) };
     let wta_raw = wta.clone();
-    let topd = r::top_wta(&sum, w, h, d);
+    let topd = rows_above(y0 * w, u16::MAX, &r::top_wta(&sum, w, hc, d));
     let diff = match params.consistency_tolerance_px {
         Some(t) => r::consistency(&mut wta, &topd, w, h, t),
         None => vec![0; w * h],
@@ -367,7 +375,7 @@ fn reference_run(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, baseli
     for y in (0..h).filter(|&y| r::row_is_polar(y, h, params.polar_limit_deg)) {
         wta.disp[y * w..(y + 1) * w].fill(f32::NAN);
     }
-    let sup = r::support(&cost, &wta.disp_int, w, h, d, bits as u8);
+    let sup = rows_above(y0 * w, 0, &r::support(&cost, &matched.disp_int, w, hc, d, bits as u8));
     if let Some(m) = params.min_support_bits {
         support::apply(&pool(1), &mut wta.disp, &sup, w, h, m);
     }
