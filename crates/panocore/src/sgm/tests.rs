@@ -405,6 +405,8 @@ fn pipeline_matches_reference() {
         // Filters off, and strong enough to remove much.
         (21, 9, SgmParams { min_support_bits: None, speckle_max_px: 0, ..SgmParams::default() }),
         (27, 13, SgmParams { min_support_bits: Some(-1.5), speckle_max_px: 12, speckle_range_rows: 0.5, ..SgmParams::default() }),
+        // A wide polar band: matching starts at row 8 and covers 15 rows, fewer than D.
+        (23, 17, SgmParams { polar_limit_deg: 30.0, speckle_max_px: 0, ..SgmParams::default() }),
     ];
     for (i, (h, d, params)) in cases.into_iter().enumerate() {
         let w = 2 * h;
@@ -770,6 +772,12 @@ fn bad_inputs_are_errors() {
     // A window wider than the image shrinks to it instead of failing.
     let tiny = Plane::filled(8, 4, 0u8);
     assert!(Sgm::new(SgmParams { num_disparities: 2, smooth_radius: 15, ..SgmParams::default() }).compute(&p, &tiny, &tiny, 0.26).is_ok());
+    // Every row polar: one row is matched, nothing is valid, on every level.
+    let (top, bottom) = random_pair(32, 16, 3);
+    for isa in Isa::available() {
+        let out = Sgm::new(SgmParams { num_disparities: 8, polar_limit_deg: 0.0, ..SgmParams::default() }).with_isa(isa).compute(&p, &top, &bottom, 0.26).unwrap();
+        assert!(out.valid.data().iter().all(|&v| !v), "{isa:?}");
+    }
 }
 
 #[test]
