@@ -102,6 +102,16 @@ pub(crate) struct Frame<'a> {
     pub narrow: bool,
 }
 
+/// [`Frame::p1l`], [`Frame::p1r`] and [`Frame::padmask`] for penalty `p1`, `d` candidates and
+/// `dp` lanes.
+pub(crate) fn lane_tables(p1: u16, d: usize, dp: usize) -> [Vec<u16>; 3] {
+    [
+        (0..dp).map(|i| if i == 0 { u16::MAX } else { p1 }).collect(),
+        (0..dp).map(|i| if i + 1 >= d { u16::MAX } else { p1 }).collect(),
+        (0..dp).map(|i| if i >= d { u16::MAX } else { 0 }).collect(),
+    ]
+}
+
 /// A path-cost lane of the auto-vectorised sweeps: `u16` (any P2) or `u8` where every path cost
 /// fits a byte ([`u8_paths_fit`]): half the bytes, so twice the lanes per instruction. The step
 /// is computed as `C + sat(v − min L(q))`, the order in which no intermediate exceeds

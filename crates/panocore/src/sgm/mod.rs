@@ -228,9 +228,7 @@ impl Sgm {
         timings.census_ms = ms(t);
 
         let lut = p.p2_table();
-        let p1l: Vec<u16> = (0..dp).map(|i| if i == 0 { u16::MAX } else { p.p1 }).collect();
-        let p1r: Vec<u16> = (0..dp).map(|i| if i + 1 >= d { u16::MAX } else { p.p1 }).collect();
-        let padmask: Vec<u16> = (0..dp).map(|i| if i >= d { u16::MAX } else { 0 }).collect();
+        let [p1l, p1r, padmask] = aggregate::lane_tables(p.p1, d, dp);
         let frame = Frame {
             w,
             h: hc,

@@ -127,9 +127,7 @@ fn fast_aggregate(isa: Isa, top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmPar
     let tt: &[u64] = if aggregate::uses_avx512(isa, dp) { cols.as_slice() } else { &tt };
     let lut = params.p2_table();
     let narrow = narrow && aggregate::uses_u8_paths(isa, dp, params.census.bits() as u8, &lut);
-    let p1l: Vec<u16> = (0..dp).map(|i| if i == 0 { u16::MAX } else { params.p1 }).collect();
-    let p1r: Vec<u16> = (0..dp).map(|i| if i + 1 >= d { u16::MAX } else { params.p1 }).collect();
-    let padmask: Vec<u16> = (0..dp).map(|i| if i >= d { u16::MAX } else { 0 }).collect();
+    let [p1l, p1r, padmask] = aggregate::lane_tables(params.p1, d, dp);
     let f = Frame {
         w,
         h,
@@ -200,10 +198,9 @@ fn horizontal_rows<E: aggregate::PathLane>(params: &SgmParams, w: usize, h: usiz
     let (top, bottom) = random_pair(w, h, 77);
     let cost = r::cost_volume(&r::census(&bottom, 9, 7), &r::census(&top, 9, 7), w, h, d, 62);
     let lut = params.p2_table();
-    let p1l: Vec<u16> = (0..dp).map(|i| if i == 0 { u16::MAX } else { params.p1 }).collect();
-    let p1r: Vec<u16> = (0..dp).map(|i| if i + 1 >= d { u16::MAX } else { params.p1 }).collect();
-    let padmask: Vec<u16> = (0..dp).map(|i| if i >= d { u16::MAX } else { 0 }).collect();
+    let [p1l, p1r, padmask] = aggregate::lane_tables(params.p1, d, dp);
     let lanes = |t: &[u16]| t.iter().map(|&v| E::from_u16(v)).collect::<Vec<E>>();
+    let (l1l, l1r, lpad) = (lanes(&p1l), lanes(&p1r), lanes(&padmask));
     let f = Frame {
         w,
         h,
@@ -231,7 +228,7 @@ fn horizontal_rows<E: aggregate::PathLane>(params: &SgmParams, w: usize, h: usiz
         for y in 0..h {
             let costs: Vec<u8> = (0..w * dp).map(|i| if i % dp < d { cost[(y * w + i / dp) * d + i % dp] } else { 62 }).collect();
             let img = &bottom.data()[y * w..(y + 1) * w];
-            second += aggregate::horizontal(&f, &costs, img, forward, &mut hprev, &mut hcur, &mut hrow, &lanes(&p1l), &lanes(&p1r), &lanes(&padmask));
+            second += aggregate::horizontal(&f, &costs, img, forward, &mut hprev, &mut hcur, &mut hrow, &l1l, &l1r, &lpad);
             for x in 0..w {
                 let got: Vec<u16> = hrow[x * dp..x * dp + d].iter().map(|v| v.wide()).collect();
                 assert_eq!(got, &want[(y * w + x) * d..(y * w + x + 1) * d], "forward {forward}, ({x}, {y})");
