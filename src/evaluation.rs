@@ -7,14 +7,16 @@
 //!   the bottom view from the top one through a depth map with the exact vertical-stereo
 //!   geometry and measure the photometric error, against the same for a constant depth.
 
+use anyhow::Context;
 use image::RgbImage;
-use panocore::dataset::Dataset;
+use panocore::dataset::{Dataset, StereoSample};
+use panocore::fusion;
 use panocore::geometry::{Equirect, VerticalRig};
 use panocore::metrics::{self, DepthMetrics, MetricOptions, MetricsAggregate};
 use panocore::raster::Plane;
 use serde_json::{Value, json};
 
-use crate::pipeline::{Mode, Pipeline, Rig};
+use crate::pipeline::{Estimate, Mode, Pipeline, Rig};
 
 /// Which results `eval` scores.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -23,9 +25,11 @@ pub enum EvalMode {
     Network,
     /// SGM alone, over its valid pixels.
     Sgm,
-    /// Network rescaled by SGM (the product's default).
+    /// The anchored fusion (the product's default).
     Fused,
-    /// All three.
+    /// The paper's median scaling.
+    Median,
+    /// All four.
     All,
 }
 
@@ -36,15 +40,17 @@ impl EvalMode {
             EvalMode::Network => m == Mode::Network,
             EvalMode::Sgm => m == Mode::Sgm,
             EvalMode::Fused => m == Mode::Fused,
+            EvalMode::Median => m == Mode::Median,
         }
     }
 
-    /// The pipeline mode that produces everything this evaluation needs.
+    /// The pipeline mode that produces everything this evaluation needs (the median rule is
+    /// applied to the fused run's network and SGM maps).
     fn pipeline_mode(self) -> Mode {
         match self {
             EvalMode::Network => Mode::Network,
             EvalMode::Sgm => Mode::Sgm,
-            EvalMode::Fused | EvalMode::All => Mode::Fused,
+            EvalMode::Fused | EvalMode::Median | EvalMode::All => Mode::Fused,
         }
     }
 }
@@ -61,26 +67,58 @@ pub struct EvalOptions {
     pub min_depth_m: f64,
 }
 
+/// The seven metrics over all scored pixels, and split into the pixels SGM left valid and the
+/// holes (every pixel SGM left invalid, polar caps included).
+#[derive(Clone, Debug)]
+pub struct SplitMetrics {
+    pub all: DepthMetrics,
+    pub on_sgm: Option<DepthMetrics>,
+    pub on_holes: Option<DepthMetrics>,
+}
+
+#[derive(Default)]
+struct SplitAggregate {
+    all: MetricsAggregate,
+    on_sgm: MetricsAggregate,
+    on_holes: MetricsAggregate,
+}
+
+impl SplitAggregate {
+    fn add(&mut self, pred: &Plane<f32>, s: &StereoSample, sgm_valid: Option<(&Plane<bool>, &Plane<bool>)>, opts: &MetricOptions) -> anyhow::Result<()> {
+        self.all.add(&metrics::compute(pred, &s.depth_m, Some(&s.valid), opts)?);
+        if let Some((on_sgm, on_holes)) = sgm_valid {
+            self.on_sgm.add(&metrics::compute(pred, &s.depth_m, Some(on_sgm), opts)?);
+            self.on_holes.add(&metrics::compute(pred, &s.depth_m, Some(on_holes), opts)?);
+        }
+        Ok(())
+    }
+
+    fn mean(&self) -> Option<SplitMetrics> {
+        Some(SplitMetrics { all: self.all.mean()?, on_sgm: self.on_sgm.mean(), on_holes: self.on_holes.mean() })
+    }
+}
+
 /// Mean metrics per result over the data set.
 #[derive(Clone, Debug, Default)]
 pub struct EvalReport {
-    pub network: Option<DepthMetrics>,
+    pub network: Option<SplitMetrics>,
     pub sgm: Option<DepthMetrics>,
-    pub fused: Option<DepthMetrics>,
+    pub fused: Option<SplitMetrics>,
+    pub median: Option<SplitMetrics>,
     /// Mean fraction of pixels SGM marked valid.
     pub sgm_valid_fraction: Option<f64>,
     /// Samples evaluated.
     pub samples: usize,
-    /// Samples whose fused estimate failed (too few confident SGM pixels) and were scored with
-    /// the network's own scale instead.
-    pub fusion_fallbacks: usize,
+    /// Samples SGM could not anchor: the fused answer was the network at its own scale, and the
+    /// median rule was scored with the network's scale too.
+    pub unanchored: usize,
 }
 
 /// Runs the pipeline on every sample (bottom = `Left_Down`, top = `Up`, the data set's baseline)
 /// and scores it against the ground truth.
 ///
 /// # Errors
-/// Unreadable samples; pipeline errors other than a fused estimate that could not be anchored.
+/// Unreadable samples; pipeline errors.
 pub fn evaluate_dataset(
     pipeline: &Pipeline,
     data: &Dataset,
@@ -89,37 +127,36 @@ pub fn evaluate_dataset(
 ) -> anyhow::Result<EvalReport> {
     let n = opts.max_samples.map_or(data.len(), |m| m.min(data.len()));
     let rig = Rig { baseline_m: data.baseline_m(), min_depth_m: opts.min_depth_m };
-    let (mut net, mut sgm, mut fused) = (MetricsAggregate::new(), MetricsAggregate::new(), MetricsAggregate::new());
-    let (mut valid_sum, mut fallbacks) = (0.0, 0);
+    let (mut net, mut fused, mut median) = (SplitAggregate::default(), SplitAggregate::default(), SplitAggregate::default());
+    let mut sgm = MetricsAggregate::new();
+    let (mut valid_sum, mut unanchored) = (0.0, 0);
     for i in 0..n {
         let s = data.load(i)?;
-        let mode = opts.mode.pipeline_mode();
-        let est = match pipeline.estimate(&s.top, &s.bottom, &rig, mode) {
-            Ok(e) => e,
-            // A scene SGM cannot anchor still counts, at the network's scale (what the service
-            // would have to fall back to); the report says how often.
-            Err(e) if mode == Mode::Fused && no_metric_anchor(&e) => {
-                fallbacks += 1;
-                let mut e = pipeline.estimate(&s.top, &s.bottom, &rig, Mode::Network)?;
-                e.sgm_depth_m = None;
-                e
-            }
-            Err(e) => return Err(e.context(format!("sample {} ({})", i, s.name))),
-        };
-        let score = |pred: &Plane<f32>| metrics::compute(pred, &s.depth_m, Some(&s.valid), &opts.metrics);
+        let est = pipeline.estimate(&s.top, &s.bottom, &rig, opts.mode.pipeline_mode()).with_context(|| format!("sample {} ({})", i, s.name))?;
+        let masks = est.sgm_depth_m.as_ref().map(|d| {
+            let split = |valid: bool| Plane::from_vec(d.width(), d.height(), d.data().iter().zip(s.valid.data()).map(|(v, ok)| *ok && v.is_finite() == valid).collect());
+            (split(true), split(false))
+        });
+        let masks = masks.as_ref().map(|(a, b)| (a, b));
+        if !est.anchored && opts.mode.pipeline_mode() == Mode::Fused {
+            unanchored += 1;
+        }
         if opts.mode.includes(Mode::Network) {
             if let Some(d) = &est.network_depth_m {
-                net.add(&score(d)?);
+                net.add(d, &s, masks, &opts.metrics)?;
             }
         }
         if opts.mode.includes(Mode::Sgm) {
             if let Some(d) = &est.sgm_depth_m {
-                sgm.add(&score(d)?);
+                sgm.add(&metrics::compute(d, &s.depth_m, Some(&s.valid), &opts.metrics)?);
             }
             valid_sum += f64::from(est.sgm_valid_fraction);
         }
         if opts.mode.includes(Mode::Fused) {
-            fused.add(&score(&est.depth_m)?);
+            fused.add(&est.depth_m, &s, masks, &opts.metrics)?;
+        }
+        if opts.mode.includes(Mode::Median) {
+            median.add(&median_rule(pipeline, &est)?, &s, masks, &opts.metrics)?;
         }
         progress(i + 1, n);
     }
@@ -127,15 +164,25 @@ pub fn evaluate_dataset(
         network: net.mean(),
         sgm: sgm.mean(),
         fused: fused.mean(),
+        median: median.mean(),
         sgm_valid_fraction: opts.mode.includes(Mode::Sgm).then(|| valid_sum / n.max(1) as f64),
         samples: n,
-        fusion_fallbacks: fallbacks,
+        unanchored,
     })
 }
 
-/// Whether `err` is fusion finding too few confident SGM pixels (see [`panocore::Error::NoMetricAnchor`]).
-fn no_metric_anchor(err: &anyhow::Error) -> bool {
-    err.chain().any(|c| matches!(c.downcast_ref::<panocore::Error>(), Some(panocore::Error::NoMetricAnchor { .. })))
+/// The paper's median rule on an estimate's network and SGM maps (what `Mode::Median` returns);
+/// the network at its own scale where SGM cannot anchor it.
+fn median_rule(pipeline: &Pipeline, est: &Estimate) -> anyhow::Result<Plane<f32>> {
+    let net = est.network_depth_m.as_ref().context("the network ran")?;
+    let (sgm, conf) = (est.sgm_depth_m.as_ref().context("SGM ran")?, est.confidence.as_ref().context("SGM ran")?);
+    let inv: Vec<f32> = net.data().iter().map(|d| 1.0 / d).collect();
+    let scale = match fusion::median_scale(&inv, sgm.data(), conf.data(), pipeline.fusion_params()) {
+        Ok(s) => s.scale,
+        Err(panocore::Error::NoMetricAnchor { .. }) => 1.0,
+        Err(e) => return Err(e.into()),
+    };
+    Ok(Plane::from_vec(net.width(), net.height(), fusion::fused_depth(&inv, scale)))
 }
 
 fn metrics_json(m: &DepthMetrics) -> Value {
@@ -145,39 +192,66 @@ fn metrics_json(m: &DepthMetrics) -> Value {
     })
 }
 
+fn split_json(m: &SplitMetrics) -> Value {
+    let mut v = metrics_json(&m.all);
+    if let Some(on) = &m.on_sgm {
+        v["on_sgm"] = metrics_json(on);
+    }
+    if let Some(holes) = &m.on_holes {
+        v["on_holes"] = metrics_json(holes);
+    }
+    v
+}
+
 impl EvalReport {
-    /// `{"network": {...}, "sgm": {..., "valid_fraction"}, "fused": {...}, "samples": n}`.
+    /// `{"network": {..., "on_sgm", "on_holes"}, "sgm": {..., "valid_fraction"}, "fused": {...},
+    /// "median": {...}, "samples": n, "unanchored": k}`.
     pub fn to_json(&self) -> Value {
-        let mut v = json!({ "samples": self.samples, "fusion_fallbacks": self.fusion_fallbacks });
-        if let Some(m) = &self.network {
-            v["network"] = metrics_json(m);
+        let mut v = json!({ "samples": self.samples, "unanchored": self.unanchored });
+        for (key, m) in [("network", &self.network), ("fused", &self.fused), ("median", &self.median)] {
+            if let Some(m) = m {
+                v[key] = split_json(m);
+            }
         }
         if let Some(m) = &self.sgm {
             v["sgm"] = metrics_json(m);
             v["sgm"]["valid_fraction"] = json!(self.sgm_valid_fraction.unwrap_or(f64::NAN));
             v["sgm"]["coverage"] = json!(m.coverage());
         }
-        if let Some(m) = &self.fused {
-            v["fused"] = metrics_json(m);
-        }
         v
     }
 
-    /// A table like the paper's (errors lower-better, δ accuracies higher-better, in %).
+    /// A table like the paper's (errors lower-better, δ accuracies higher-better, in %), with the
+    /// SGM-valid / hole split of each fused result.
     pub fn to_table(&self) -> String {
         let mut s = String::from("| result | AbsRel | SqRel | RMSE | RMSElog | δ<1.25 | δ<1.25² | δ<1.25³ |\n|---|---|---|---|---|---|---|---|\n");
-        for (name, m) in [("network", &self.network), ("sgm (valid px)", &self.sgm), ("fused", &self.fused)] {
+        let mut row = |name: &str, m: &DepthMetrics| {
+            s.push_str(&format!(
+                "| {name} | {:.3} | {:.3} | {:.3} | {:.3} | {:.1}% | {:.1}% | {:.1}% |\n",
+                m.abs_rel,
+                m.sq_rel,
+                m.rmse,
+                m.rmse_log,
+                100.0 * m.delta1,
+                100.0 * m.delta2,
+                100.0 * m.delta3
+            ));
+        };
+        if let Some(m) = &self.network {
+            row("network", &m.all);
+        }
+        if let Some(m) = &self.sgm {
+            row("sgm (valid px)", m);
+        }
+        for (name, m) in [("fused", &self.fused), ("median", &self.median)] {
             if let Some(m) = m {
-                s.push_str(&format!(
-                    "| {name} | {:.3} | {:.3} | {:.3} | {:.3} | {:.1}% | {:.1}% | {:.1}% |\n",
-                    m.abs_rel,
-                    m.sq_rel,
-                    m.rmse,
-                    m.rmse_log,
-                    100.0 * m.delta1,
-                    100.0 * m.delta2,
-                    100.0 * m.delta3
-                ));
+                row(name, &m.all);
+                if let Some(on) = &m.on_sgm {
+                    row(&format!("{name}, SGM-valid px"), on);
+                }
+                if let Some(holes) = &m.on_holes {
+                    row(&format!("{name}, holes"), holes);
+                }
             }
         }
         if let Some(f) = self.sgm_valid_fraction {
@@ -185,8 +259,8 @@ impl EvalReport {
         } else {
             s.push_str(&format!("\n{} samples", self.samples));
         }
-        if self.fusion_fallbacks > 0 {
-            s.push_str(&format!(" · {} fused estimates fell back to the network's scale", self.fusion_fallbacks));
+        if self.unanchored > 0 {
+            s.push_str(&format!(" · {} samples SGM could not anchor (scored at the network's scale)", self.unanchored));
         }
         s
     }
@@ -282,15 +356,6 @@ fn sample_column(img: &RgbImage, x: usize, row: f64) -> Option<[f64; 3]> {
 mod tests {
     use super::*;
     use panocore::synth::{Preset, Scene, render_view};
-
-    /// The fallback is chosen by the error's type, through any context the pipeline adds.
-    #[test]
-    fn only_a_missing_metric_anchor_falls_back() {
-        let anchor = anyhow::Error::new(panocore::Error::NoMetricAnchor { support: 3, needed: 100, pixels: 1000 });
-        assert!(no_metric_anchor(&anchor.context("sample 4")));
-        let other = anyhow::Error::new(panocore::Error::invalid("too few confident pixels, said in words"));
-        assert!(!no_metric_anchor(&other));
-    }
 
     /// On a synthetic pair, the exact depth explains the stereo pair far better than a constant
     /// depth, and a wrong baseline makes it worse.

@@ -1,6 +1,7 @@
 //! The fused pipeline: the network (ONNX Runtime) and SGM (rayon pool) run **concurrently** on one
-//! stereo pair, then the network's inverse depth is rescaled so that its median matches SGM's over
-//! the pixels where SGM is confident (`panocore::fusion`).
+//! stereo pair, then `panocore::fusion` combines them: by default the anchored solve (SGM kept
+//! where it is a confident inlier, the network's shape aligned locally to it elsewhere), or the
+//! paper's median scaling.
 //!
 //! With `batch_max > 1` the network stage goes through a [`Batcher`]: concurrent callers' frames
 //! are run as one ONNX Runtime batch (every input is resized to the model's native size first, so
@@ -25,9 +26,11 @@ use crate::inference::{BatchConfig, Batcher, Engine, preprocess};
 /// What to compute.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum Mode {
-    /// Network depth rescaled to SGM's metric median (the paper's fusion).
+    /// SGM where it is a confident inlier, the network's shape aligned to SGM locally elsewhere.
     #[default]
     Fused,
+    /// Network depth rescaled to SGM's metric median (the paper's fusion).
+    Median,
     /// Network depth alone, at the scale of its training rig.
     Network,
     /// SGM depth alone (NaN where SGM is not valid).
@@ -63,7 +66,14 @@ pub struct Estimate {
     pub depth_m: Plane<f32>,
     pub network_depth_m: Option<Plane<f32>>,
     pub sgm_depth_m: Option<Plane<f32>>,
+    /// SGM's confidence.
     pub confidence: Option<Plane<f32>>,
+    /// Fused mode: the confidence of `depth_m` (see `panocore::fusion::anchored`); zeros when
+    /// not anchored.
+    pub fused_confidence: Option<Plane<f32>>,
+    /// Fused mode: whether SGM anchored the answer (false: the network at its training scale).
+    pub anchored: bool,
+    /// Fused and median modes: the global median alignment.
     pub scale: Option<Scale>,
     /// Fraction of the pixels SGM marked valid (0 when SGM did not run).
     pub sgm_valid_fraction: f32,
@@ -92,6 +102,9 @@ impl Default for PipelineConfig {
         }
     }
 }
+
+/// Counter of fused estimates SGM could not anchor (answered with the network's own scale).
+pub const UNANCHORED_METRIC: &str = "panodepth_fusion_unanchored_total";
 
 type NetworkBatcher = Batcher<Vec<f32>, Plane<f32>>;
 
@@ -129,6 +142,10 @@ impl Pipeline {
         &self.engine
     }
 
+    pub fn fusion_params(&self) -> &FusionParams {
+        &self.fusion
+    }
+
     /// Batching counts since start; `None` when batching is off.
     pub fn batch_stats(&self) -> Option<BatchStatsSnapshot> {
         self.batcher.as_ref().map(Batcher::stats)
@@ -143,8 +160,9 @@ impl Pipeline {
     ///
     /// # Errors
     /// Sizes that differ or are not 2:1, a non-positive baseline or minimum depth, an SGM search
-    /// range that does not fit the image, a network failure, or (fused mode) too few confident
-    /// SGM pixels to anchor the scale.
+    /// range that does not fit the image, a network failure, or (median mode) too few confident
+    /// SGM pixels to anchor the scale. Fused mode answers that case with the network at its
+    /// training scale and `anchored = false`.
     pub fn estimate(&self, top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode) -> anyhow::Result<Estimate> {
         self.estimate_cancellable(top, bottom, rig, mode, &Cancel::never())
     }
@@ -200,15 +218,40 @@ impl Pipeline {
         let network_depth_m = net
             .as_ref()
             .map(|(inv, _)| Plane::from_vec(size.width(), size.height(), fusion::fused_depth(inv.data(), 1.0)));
+        let plane = |data: Vec<f32>| Plane::from_vec(size.width(), size.height(), data);
+        let (mut fused_confidence, mut anchored) = (None, false);
         let (depth_m, scale) = match mode {
             Mode::Network => (network_depth_m.clone().expect("network ran"), None),
             Mode::Sgm => (sgm.as_ref().expect("SGM ran").depth_m.clone(), None),
-            Mode::Fused => {
+            Mode::Median => {
                 let (inv, _) = net.as_ref().expect("network ran");
                 let s = sgm.as_ref().expect("SGM ran");
                 let scale = fusion::median_scale(inv.data(), s.depth_m.data(), s.confidence.data(), &self.fusion)?;
-                let fused = fusion::fused_depth(inv.data(), scale.scale);
-                (Plane::from_vec(size.width(), size.height(), fused), Some(scale))
+                (plane(fusion::fused_depth(inv.data(), scale.scale)), Some(scale))
+            }
+            Mode::Fused => {
+                let (inv, _) = net.as_ref().expect("network ran");
+                let s = sgm.as_ref().expect("SGM ran");
+                let guide = sgm::luma(bottom);
+                // The solve's row loops run on the SGM pool, idle by now.
+                let fused = self.sgm_pool.install(|| {
+                    fusion::anchored_fusion(size, inv.data(), s.depth_m.data(), s.confidence.data(), guide.data(), &self.fusion)
+                });
+                match fused {
+                    Ok(f) => {
+                        anchored = true;
+                        fused_confidence = Some(plane(f.confidence));
+                        (plane(f.depth_m), Some(f.scale))
+                    }
+                    // SGM found too little to anchor anything (a blank wall, a dark room, a wrong
+                    // baseline): the network at its training rig's scale, said so in the answer.
+                    Err(panocore::Error::NoMetricAnchor { .. }) => {
+                        metrics::counter!(UNANCHORED_METRIC).increment(1);
+                        fused_confidence = Some(plane(vec![0.0; size.pixels()]));
+                        (network_depth_m.clone().expect("network ran"), None)
+                    }
+                    Err(e) => return Err(e.into()),
+                }
             }
         };
         timings.fusion_ms = t_fuse.elapsed().as_secs_f64() * 1e3;
@@ -217,7 +260,7 @@ impl Pipeline {
             Some(s) => (Some(s.depth_m), Some(s.confidence)),
             None => (None, None),
         };
-        Ok(Estimate { depth_m, network_depth_m, sgm_depth_m, confidence, scale, sgm_valid_fraction, timings })
+        Ok(Estimate { depth_m, network_depth_m, sgm_depth_m, confidence, fused_confidence, anchored, scale, sgm_valid_fraction, timings })
     }
 
     /// Network inverse depth resized to the input size, and its wall time.

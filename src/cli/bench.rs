@@ -22,6 +22,8 @@ pub enum BenchCommand {
     Sgm(SgmBenchArgs),
     /// Network, SGM and fused pipeline side by side: do network and SGM overlap?
     Pipeline(super::bench_pipeline::PipelineBenchArgs),
+    /// Every fusion method on the same network and SGM outputs: accuracy (all, SGM-valid, holes) and time.
+    Fusion(Box<super::bench_fusion::FusionBenchArgs>),
     /// Closed-loop load on a running server: throughput and latency percentiles.
     Load(super::bench_load::LoadArgs),
 }
@@ -68,6 +70,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
         BenchCommand::Sgm(args) => bench_sgm(args),
         BenchCommand::Pipeline(args) => super::bench_pipeline::run(args),
         BenchCommand::Load(args) => super::bench_load::run(args),
+        BenchCommand::Fusion(args) => super::bench_fusion::run(*args),
     }
 }
 

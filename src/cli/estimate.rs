@@ -96,8 +96,12 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
     output::write_npy(&out("depth.npy"), &est.depth_m)?;
     output::write_depth_png(&out("depth.png"), &est.depth_m)?;
     output::write_ply(&out("points.ply"), &est.depth_m, &bottom)?;
-    let optional: [(&str, &Option<Plane<f32>>); 3] =
-        [("network_depth.npy", &est.network_depth_m), ("sgm_depth.npy", &est.sgm_depth_m), ("confidence.npy", &est.confidence)];
+    let optional: [(&str, &Option<Plane<f32>>); 4] = [
+        ("network_depth.npy", &est.network_depth_m),
+        ("sgm_depth.npy", &est.sgm_depth_m),
+        ("confidence.npy", &est.confidence),
+        ("fused_confidence.npy", &est.fused_confidence),
+    ];
     for (name, plane) in optional {
         if let Some(plane) = plane {
             output::write_npy(&out(name), plane)?;
@@ -106,6 +110,9 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
     let t = est.timings;
     if let Some(s) = est.scale {
         println!("scale={:.4} median_network_inv={:.4} median_sgm_inv={:.4} support={}", s.scale, s.median_network_inv, s.median_sgm_inv, s.support);
+    }
+    if args.mode == Mode::Fused {
+        println!("anchored={}", est.anchored);
     }
     println!("sgm_valid_fraction={:.3}", est.sgm_valid_fraction);
     println!("network_ms={:.1} sgm_ms={:.1} fusion_ms={:.1} total_ms={:.1}", t.network_ms, t.sgm_ms, t.fusion_ms, t.total_ms);

@@ -1,6 +1,7 @@
 //! Subcommands of the `panodepth` binary, one module each.
 
 mod bench;
+mod bench_fusion;
 mod bench_pipeline;
 mod bench_load;
 mod estimate;

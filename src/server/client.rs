@@ -164,6 +164,7 @@ pub fn proto_mode(mode: Mode) -> proto::Mode {
         Mode::Fused => proto::Mode::Fused,
         Mode::Network => proto::Mode::Network,
         Mode::Sgm => proto::Mode::Sgm,
+        Mode::Median => proto::Mode::Median,
     }
 }
 
@@ -256,7 +257,9 @@ pub fn estimate_from_response(r: &proto::EstimateResponse, mode: Mode) -> anyhow
         network_depth_m: optional(&r.network_depth)?,
         sgm_depth_m: optional(&r.sgm_depth)?,
         confidence: optional(&r.confidence)?,
-        scale: (mode == Mode::Fused).then_some(panocore::fusion::Scale {
+        fused_confidence: optional(&r.fused_confidence)?,
+        anchored: r.anchored,
+        scale: (matches!(mode, Mode::Fused | Mode::Median) && r.scale_support > 0).then_some(panocore::fusion::Scale {
             scale: r.scale,
             median_network_inv: r.median_network,
             median_sgm_inv: r.median_sgm,

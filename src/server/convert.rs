@@ -85,7 +85,13 @@ pub fn check_request(req: proto::EstimateRequest, max_pixels: usize) -> Result<C
         Ok(proto::Mode::Unspecified | proto::Mode::Fused) => Mode::Fused,
         Ok(proto::Mode::Network) => Mode::Network,
         Ok(proto::Mode::Sgm) => Mode::Sgm,
-        Err(_) => return Err(ServiceError::invalid(format!("mode = {} is not a Mode (use MODE_FUSED, MODE_NETWORK or MODE_SGM)", req.mode))),
+        Ok(proto::Mode::Median) => Mode::Median,
+        Err(_) => {
+            return Err(ServiceError::invalid(format!(
+                "mode = {} is not a Mode (use MODE_FUSED, MODE_NETWORK, MODE_SGM or MODE_MEDIAN)",
+                req.mode
+            )));
+        }
     };
     let size = match (req.output_width, req.output_height) {
         (0, 0) => None,

@@ -187,6 +187,8 @@ fn compute(
         network_depth: want(req.outputs.network_depth, &est.network_depth_m, "m"),
         sgm_depth: want(req.outputs.sgm_depth, &est.sgm_depth_m, "m"),
         confidence: want(req.outputs.confidence, &est.confidence, "1"),
+        fused_confidence: want(req.outputs.confidence, &est.fused_confidence, "1"),
+        anchored: est.anchored,
         scale: scale.scale,
         median_network: scale.median_network_inv,
         median_sgm: scale.median_sgm_inv,

@@ -1,5 +1,5 @@
-//! Fusion of the network's relative depth with SGM's metric depth by median scaling (the paper's
-//! rule, in consistent units).
+//! Median scaling (the paper's rule, in consistent units), and the global alignment the anchored
+//! fusion starts from.
 //!
 //! The paper rescales the network output so that its median matches the median of SGM's output.
 //! Raw vertical angular disparity scales like `cos(lat)/ρ`, while the network predicts inverse depth
@@ -13,6 +13,7 @@
 //!
 //! Medians are robust to SGM's outliers and holes, which is why the paper chose them.
 
+use crate::fusion::AnchoredParams;
 use crate::{Error, Result};
 
 /// What fusion needs to know besides the maps.
@@ -23,11 +24,13 @@ pub struct FusionParams {
     /// Fewer voting pixels than this fraction of the image → no trustworthy anchor: an error rather
     /// than a scale drawn from a handful of pixels.
     pub min_support_fraction: f32,
+    /// The anchored solve (the default fused answer).
+    pub anchored: AnchoredParams,
 }
 
 impl Default for FusionParams {
     fn default() -> Self {
-        Self { min_confidence: 0.5, min_support_fraction: 0.01 }
+        Self { min_confidence: 0.5, min_support_fraction: 0.01, anchored: AnchoredParams::default() }
     }
 }
 

@@ -1,0 +1,398 @@
+//! SGM-anchored dense fusion: SGM's pixels keep their depth where they agree with their
+//! surroundings, and every other pixel gets the network's shape, aligned to the anchors around it.
+//!
+//! Everything is solved in **log-depth**, where the network's unknown scale is an offset. With
+//! `g` the network's log-depth (after the global median alignment) and `a` SGM's log-depth on its
+//! valid pixels, the unknown is the smooth offset field `δ = u − g` (the network's *local* scale):
+//!
+//! ```text
+//! minimise  Σ_p cos φ_p · w_p · (δ_p − (a_p − g_p))²  +  λ Σ_(p,q) s_pq · k(ΔI_pq) · (δ_p − δ_q)²
+//! ```
+//!
+//! - `w_p`: SGM's confidence on a kept anchor (below), zero elsewhere.
+//! - `s_pq`: the sphere's metric — `cos φ` on edges along a column, `1 / cos φ` on edges along a
+//!   row — so that the energy is the Dirichlet energy of the sphere, not of the image: a polar
+//!   row is a tiny ring and is pulled to one value, and the longitude seam is an ordinary edge.
+//! - `k(ΔI) = 1 / (1 + (ΔI/σ)²)`: edges of the bottom image cut the smoothing, so one surface's
+//!   scale does not leak onto another.
+//!
+//! Minimising over `δ` rather than `u` makes "∇u follows the network's gradients" and "the local
+//! scale is smooth" the same statement. The offset field is smooth except at image edges, so it
+//! is solved on a grid about `solve_width` blocks wide (the aggregated problem,
+//! [`super::membrane`]) and interpolated back; the depth keeps the network's full-resolution
+//! shape. On a kept anchor the answer is the mean, in log-depth, of SGM's value and the aligned
+//! network's (`network_share`): the aligned network is smooth there, SGM has sub-pixel noise.
+//!
+//! **Robust anchors.** SGM's confident errors (a periodic wall matched one period off) must not
+//! pull the answer. A first alignment on a coarser grid (`robust_width`) is reweighted three
+//! times with a Cauchy weight `1 / (1 + (r/τ)²)` of each anchor's residual `r = a − g − δ`, `τ`
+//! shrinking from `4τ₀` to `τ₀`: a patch that disagrees with the locally aligned network by far
+//! more than SGM's noise loses its vote. Anchors whose residual against that alignment stays
+//! beyond `outlier_log` are dropped and filled like holes.
+//!
+//! **Confidence of the answer.** On a kept anchor: SGM's confidence. Off the anchors: the
+//! anchors' *reach* `z` (a screened membrane `(A + μ) z = w` on the coarse grid: 1 beside dense
+//! anchors, falling with distance over about `reach_px` pixels, sooner across image edges) times
+//! the agreement of the nearby anchors with the aligned network, `exp(−m / (2 (2τ₀)²))`, `m`
+//! their weighted mean squared residual.
+
+use rayon::prelude::*;
+
+use crate::fusion::median::{FusionParams, Scale, median_scale};
+use crate::fusion::membrane::{Membrane, Multigrid, SolveOptions};
+use crate::geometry::Equirect;
+use crate::{Error, Result};
+
+/// The fused answer.
+#[derive(Clone, Debug)]
+pub struct Anchored {
+    /// Metres, finite and positive everywhere.
+    pub depth_m: Vec<f32>,
+    /// In `[0, 1]`, see the module docs.
+    pub confidence: Vec<f32>,
+    /// The global median alignment the solve starts from.
+    pub scale: Scale,
+    /// SGM's valid pixels (the candidate anchors).
+    pub anchors: usize,
+    /// Candidate anchors the robust test dropped (filled like holes).
+    pub rejected: usize,
+}
+
+/// The parameters of the anchored solve (part of [`FusionParams`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AnchoredParams {
+    /// The offset field is solved on a grid of about this many blocks around the sphere (the
+    /// image width divided by a power of two, never above it).
+    pub solve_width: usize,
+    /// The robust alignment and the confidence's reach run on a grid about this wide.
+    pub robust_width: usize,
+    /// λ: weight of the smoothness of the offset field against the anchors.
+    pub smoothness: f64,
+    /// σ of the image-edge weight, in grey levels of 0–255.
+    pub edge_contrast: f64,
+    /// τ₀: the Cauchy scale of the anchors' residuals, in log-depth.
+    pub robust_scale: f64,
+    /// Anchors whose residual against the robust alignment exceeds this (log-depth) are dropped.
+    pub outlier_log: f64,
+    /// On a kept anchor, the answer is this share of the locally aligned network and the rest
+    /// SGM's value (in log-depth): the aligned network is smooth where SGM has pixel noise.
+    pub network_share: f64,
+    /// Use the network's shape; `false` fills holes from SGM alone (a membrane of log-depth).
+    pub use_network: bool,
+    /// Distance over which the confidence falls off away from anchors, in pixels at 512 wide.
+    pub reach_px: f64,
+}
+
+impl Default for AnchoredParams {
+    fn default() -> Self {
+        Self {
+            solve_width: 64,
+            robust_width: 64,
+            smoothness: 0.3,
+            edge_contrast: 8.0,
+            robust_scale: 0.05,
+            outlier_log: 0.5,
+            network_share: 0.5,
+            use_network: true,
+            reach_px: 24.0,
+        }
+    }
+}
+
+/// Iterations of the robust alignment and their Cauchy scales, in units of `robust_scale`.
+const ROBUST_SCHEDULE: [f32; 3] = [4.0, 2.0, 1.0];
+
+/// Fuses the network's inverse depth with SGM's depth into a dense metric answer.
+///
+/// All maps are `size.pixels()` long, in the bottom camera's grid: `network_inv_depth` (1/m, any
+/// scale), `sgm_depth_m` (NaN where invalid), `sgm_confidence` (0 where invalid), and `guide`,
+/// the bottom image's grey levels.
+///
+/// # Errors
+/// [`Error::InvalidInput`] on maps of the wrong size or an image narrower than 8 pixels;
+/// [`Error::NoMetricAnchor`] when too few SGM pixels are confident to fix the global scale (the
+/// caller decides the fallback).
+pub fn anchored_fusion(
+    size: Equirect,
+    network_inv_depth: &[f32],
+    sgm_depth_m: &[f32],
+    sgm_confidence: &[f32],
+    guide: &[u8],
+    params: &FusionParams,
+) -> Result<Anchored> {
+    let (w, h) = (size.width(), size.height());
+    let n = size.pixels();
+    if [network_inv_depth.len(), sgm_depth_m.len(), sgm_confidence.len(), guide.len()].iter().any(|&l| l != n) {
+        return Err(Error::invalid(format!(
+            "fusion maps must all have {w}×{h} = {n} pixels: network {}, SGM depth {}, confidence {}, guide {}",
+            network_inv_depth.len(),
+            sgm_depth_m.len(),
+            sgm_confidence.len(),
+            guide.len()
+        )));
+    }
+    if w < MIN_RING {
+        return Err(Error::invalid(format!("fusion needs an image at least {MIN_RING} pixels wide, got {w}×{h}")));
+    }
+    let scale = median_scale(network_inv_depth, sgm_depth_m, sgm_confidence, params)?;
+    let p = &params.anchored;
+
+    // The network's log-depth at the global scale; where it has no value (or is not used), the
+    // global median depth, so that the solve fills from the anchors alone.
+    let fallback_log = -scale.median_sgm_inv.ln();
+    let log_scale = scale.scale.ln();
+    let g: Vec<f32> = network_inv_depth
+        .par_iter()
+        .map(|&q| if p.use_network && q.is_finite() && q > 0.0 { -(q.ln() + log_scale) } else { fallback_log })
+        .collect();
+    // Anchor targets t = a − g and confidences (0 off SGM's valid pixels).
+    let (target, weight): (Vec<f32>, Vec<f32>) = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let (d, c) = (sgm_depth_m[i], sgm_confidence[i]);
+            if d.is_finite() && d > 0.0 && c > 0.0 { (d.ln() - g[i], c.min(1.0)) } else { (0.0, 0.0) }
+        })
+        .unzip();
+    let anchors = weight.iter().filter(|w| **w > 0.0).count();
+
+    let grid = Grid::new(size, guide, p);
+    let robust = grid.level(p.robust_width);
+    let fine = grid.level(p.solve_width);
+
+    // Robust alignment on the coarse grid, reweighted from the global alignment (δ = 0).
+    let mut reference: Option<Vec<f32>> = None;
+    for factor in ROBUST_SCHEDULE {
+        let inv_tau = 1.0 / (factor * p.robust_scale as f32);
+        let acc = grid.accumulate(&robust, reference.as_deref(), |i, delta| {
+            (weight[i] > 0.0).then(|| {
+                let r = (target[i] - delta) * inv_tau;
+                (weight[i] / (1.0 + r * r), [target[i]])
+            })
+        });
+        reference = Some(grid.solve(&robust, acc, 0.0).swap_remove(0));
+    }
+    let reference = reference.expect("the schedule is not empty");
+
+    // Residuals against that alignment; anchors within `outlier_log` are kept.
+    let residual = grid.interpolate(&robust, &reference, |i, delta| if weight[i] > 0.0 { target[i] - delta } else { 0.0 });
+    let outlier = p.outlier_log as f32;
+    let kept = |i: usize| weight[i] > 0.0 && residual[i].abs() <= outlier;
+    let rejected = (0..n).filter(|&i| weight[i] > 0.0 && !kept(i)).count();
+
+    // The confidence's reach and the nearby anchors' squared residuals (every anchor), and the
+    // final offset field from the kept anchors.
+    let reach = p.reach_px * w as f64 / 512.0;
+    let screening = p.smoothness / (reach * reach);
+    let acc = grid.accumulate(&robust, None, |i, _| (weight[i] > 0.0).then(|| (weight[i], [1.0, residual[i] * residual[i]])));
+    let reach_fields = grid.solve(&robust, acc, screening);
+    let acc = grid.accumulate(&fine, None, |i, _| kept(i).then(|| (weight[i], [target[i]])));
+    let delta = grid.solve(&fine, acc, 0.0).swap_remove(0);
+
+    // The answer: SGM on kept anchors, the locally aligned network elsewhere.
+    let share = p.network_share as f32;
+    let depth_m = grid.interpolate(&fine, &delta, |i, delta| {
+        let aligned = g[i] + delta;
+        if kept(i) { (aligned + (1.0 - share) * (target[i] - delta)).exp() } else { aligned.exp() }
+    });
+    let agreement = (1.0 / (2.0 * (2.0 * p.robust_scale).powi(2))) as f32;
+    let reach_z = grid.interpolate(&robust, &reach_fields[0], |i, z| if kept(i) { weight[i] } else { z.clamp(0.0, 1.0) });
+    let confidence = grid.interpolate(&robust, &reach_fields[1], |i, m| {
+        let z = reach_z[i];
+        if kept(i) || z <= 1e-6 { z } else { z * (-(m.max(0.0) / z) * agreement).exp() }
+    });
+    Ok(Anchored { depth_m, confidence, scale, anchors, rejected })
+}
+
+/// The shortest ring of blocks a coarse grid may have.
+const MIN_RING: usize = 8;
+
+/// A coarse grid: blocks of `2^shift × 2^shift` pixels, and each pixel's bilinear taps between
+/// block centres (wrapping in longitude, clamped at the poles).
+struct Level {
+    shift: u32,
+    width: usize,
+    height: usize,
+    /// Per column: left block, right block, weight of the right one.
+    cols: Vec<(usize, usize, f32)>,
+    /// Per row: upper block row, lower block row, weight of the lower one.
+    rows: Vec<(usize, usize, f32)>,
+}
+
+impl Level {
+    /// The two block rows that pixel row `y` interpolates between.
+    fn row_sampler<'f>(&self, field: &'f [f32], y: usize) -> RowSampler<'f> {
+        let (y0, y1, s) = self.rows[y];
+        RowSampler { upper: &field[y0 * self.width..(y0 + 1) * self.width], lower: &field[y1 * self.width..(y1 + 1) * self.width], s }
+    }
+}
+
+struct RowSampler<'f> {
+    upper: &'f [f32],
+    lower: &'f [f32],
+    s: f32,
+}
+
+impl RowSampler<'_> {
+    #[inline]
+    fn at(&self, level: &Level, x: usize) -> f32 {
+        let (x0, x1, t) = level.cols[x];
+        let top = self.upper[x0] + t * (self.upper[x1] - self.upper[x0]);
+        let bottom = self.lower[x0] + t * (self.lower[x1] - self.lower[x0]);
+        top + self.s * (bottom - top)
+    }
+}
+
+/// Sums of one level's data weights (`data[cell]`) and weighted targets (`rhs[k][cell]`).
+struct Accumulator {
+    data: Vec<f64>,
+    rhs: Vec<Vec<f64>>,
+}
+
+/// The sphere's weights of one image, and the solves on its coarser grids.
+struct Grid<'a> {
+    size: Equirect,
+    guide: &'a [u8],
+    params: AnchoredParams,
+    /// cos φ of each row, and of the edge below each row.
+    cos_row: Vec<f64>,
+    cos_below: Vec<f64>,
+}
+
+impl<'a> Grid<'a> {
+    fn new(size: Equirect, guide: &'a [u8], params: &AnchoredParams) -> Self {
+        let h = size.height();
+        let cos_row = (0..h).map(|y| size.latitude(y as f64).cos()).collect();
+        let cos_below = (0..h).map(|y| size.latitude(y as f64 + 0.5).cos()).collect();
+        Self { size, guide, params: *params, cos_row, cos_below }
+    }
+
+    /// The level whose width is the largest `W / 2^k` not above `target_width` (at least
+    /// [`MIN_RING`], at most the image).
+    fn level(&self, target_width: usize) -> Level {
+        let (w, h) = (self.size.width(), self.size.height());
+        let mut shift = 0;
+        while w.div_ceil(1 << (shift + 1)) >= target_width.max(MIN_RING) {
+            shift += 1;
+        }
+        let (cw, ch) = (w.div_ceil(1 << shift), h.div_ceil(1 << shift));
+        let step = (1u64 << shift) as f32;
+        let cols = (0..w)
+            .map(|x| {
+                let f = (x as f32 + 0.5) / step - 0.5;
+                let x0 = f.floor();
+                let x0i = (x0 as isize).rem_euclid(cw as isize) as usize;
+                (x0i, (x0i + 1) % cw, f - x0)
+            })
+            .collect();
+        let rows = (0..h)
+            .map(|y| {
+                let f = ((y as f32 + 0.5) / step - 0.5).clamp(0.0, (ch - 1) as f32);
+                let y0 = (f.floor() as usize).min(ch.saturating_sub(2));
+                if ch > 1 { (y0, y0 + 1, f - y0 as f32) } else { (0, 0, 0.0) }
+            })
+            .collect();
+        Level { shift, width: cw, height: ch, cols, rows }
+    }
+
+    /// Sums, per block of `level`, `cos φ · weight` and `cos φ · weight · target_k` over the
+    /// pixels for which `f(pixel, field at the pixel)` gives `Some((weight, targets))` (the field
+    /// is 0 without one). Block rows are summed in parallel on the current rayon pool.
+    fn accumulate<const K: usize>(
+        &self,
+        level: &Level,
+        field: Option<&[f32]>,
+        f: impl Fn(usize, f32) -> Option<(f32, [f32; K])> + Sync,
+    ) -> Accumulator {
+        let (w, h) = (self.size.width(), self.size.height());
+        let (cw, step) = (level.width, 1usize << level.shift);
+        let mut data = vec![0.0; cw * level.height];
+        let mut rhs = vec![0.0; cw * level.height * K];
+        data.par_chunks_mut(cw).zip(rhs.par_chunks_mut(cw * K)).enumerate().for_each(|(cy, (data, rhs))| {
+            for y in cy * step..((cy + 1) * step).min(h) {
+                let cos = self.cos_row[y];
+                let sample = field.map(|field| level.row_sampler(field, y));
+                for x in 0..w {
+                    let v = sample.as_ref().map_or(0.0, |s| s.at(level, x));
+                    if let Some((wt, targets)) = f(y * w + x, v) {
+                        let (cx, wc) = (x >> level.shift, cos * f64::from(wt));
+                        data[cx] += wc;
+                        for (k, t) in targets.into_iter().enumerate() {
+                            rhs[cx * K + k] += wc * f64::from(t);
+                        }
+                    }
+                }
+            }
+        });
+        let rhs = (0..K).map(|k| rhs.iter().skip(k).step_by(K).copied().collect()).collect();
+        Accumulator { data, rhs }
+    }
+
+    /// `f(pixel, field interpolated at the pixel)` for every pixel, rows in parallel.
+    fn interpolate(&self, level: &Level, field: &[f32], f: impl Fn(usize, f32) -> f32 + Sync) -> Vec<f32> {
+        let w = self.size.width();
+        let mut out = vec![0f32; self.size.pixels()];
+        out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            let sample = level.row_sampler(field, y);
+            for (x, o) in row.iter_mut().enumerate() {
+                *o = f(y * w + x, sample.at(level, x));
+            }
+        });
+        out
+    }
+
+    fn edge(&self, i: usize, j: usize) -> f64 {
+        let diff = (f64::from(self.guide[i]) - f64::from(self.guide[j])) / self.params.edge_contrast;
+        self.params.smoothness / (1.0 + diff * diff)
+    }
+
+    /// Solves the membrane of `level` with the accumulated data (plus `screening · cos φ` on
+    /// every pixel) for each accumulated target.
+    fn solve(&self, level: &Level, acc: Accumulator, screening: f64) -> Vec<Vec<f32>> {
+        let (w, h) = (self.size.width(), self.size.height());
+        let (cw, ch, shift) = (level.width, level.height, level.shift);
+        let step = 1usize << shift;
+        let mut data = acc.data;
+        if screening > 0.0 {
+            for (y, cos) in self.cos_row.iter().enumerate() {
+                let row = &mut data[(y >> shift) * cw..((y >> shift) + 1) * cw];
+                for (cx, d) in row.iter_mut().enumerate() {
+                    let pixels = (((cx + 1) * step).min(w) - cx * step) as f64;
+                    *d += screening * cos * pixels;
+                }
+            }
+        }
+        // Only the fine edges that cross between blocks survive aggregation.
+        let mut m = Membrane::zeros(cw, ch);
+        let mut east = vec![0.0; cw * ch];
+        let mut south = vec![0.0; cw * ch];
+        for y in 0..h {
+            let cy = y >> shift;
+            for cx in 0..cw {
+                let x = ((cx + 1) * step).min(w) - 1;
+                east[cy * cw + cx] += self.edge(y * w + x, y * w + (x + 1) % w) / self.cos_row[y];
+            }
+        }
+        for cy in 0..ch.saturating_sub(1) {
+            let y = (cy + 1) * step - 1;
+            for x in 0..w {
+                south[cy * cw + (x >> shift)] += self.edge(y * w + x, (y + 1) * w + x) * self.cos_below[y];
+            }
+        }
+        for i in 0..cw * ch {
+            m.set(i, data[i], east[i], south[i]);
+        }
+        let total: f64 = data.iter().sum();
+        let mg = Multigrid::new(m);
+        acc.rhs
+            .into_iter()
+            .map(|b| {
+                // Start from the weighted mean: the membrane's answer far from every anchor.
+                let mean = if total > 0.0 { b.iter().sum::<f64>() / total } else { 0.0 };
+                let mut x = vec![mean; cw * ch];
+                mg.solve(&b, &mut x, &SolveOptions { tolerance: 1e-4, max_iterations: 40 });
+                x.into_iter().map(|v| v as f32).collect()
+            })
+            .collect()
+    }
+}
+

@@ -1,0 +1,16 @@
+//! Fusion of the network's relative depth with SGM's metric depth.
+//!
+//! | module | holds |
+//! |---|---|
+//! | [`median`] | the paper's rule: one scale, `median(1/ρ_sgm) / median(1/ρ_net)` over confident pixels |
+//! | [`anchored`] | the default answer: SGM kept where it is a confident inlier, the network's shape aligned to the anchors *locally* everywhere else (a robust screened-Poisson solve in log-depth on the sphere) |
+//! | [`membrane`] | the weighted membrane on the equirectangular grid and its multigrid-preconditioned solver |
+//! | [`local_grid`] | a baseline kept for the design comparison: the network scaled by a smooth grid of per-tile median scales |
+
+pub mod anchored;
+pub mod local_grid;
+pub mod median;
+pub mod membrane;
+
+pub use anchored::{Anchored, AnchoredParams, anchored_fusion};
+pub use median::{FusionParams, Scale, fused_depth, median, median_scale};

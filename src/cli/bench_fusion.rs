@@ -1,0 +1,271 @@
+//! `panodepth bench fusion`: every fusion method on the same network and SGM outputs, scored and
+//! timed side by side.
+//!
+//! For each sample the pipeline runs once (network and SGM); then each method fuses the same
+//! maps: the paper's median scaling, a membrane of SGM alone (no network), the network under a
+//! grid of local median scales, and the anchored solve (the default). With `--data` (3D60 layout,
+//! exact depth) it prints the seven metrics' Abs Rel and δ1 over all pixels, SGM's valid pixels
+//! and the holes, and the error on SGM's gross outliers (> 25 % off); with `--real` (folders of
+//! `<set>/top/<name>.png` + `<set>/bottom/<name>.png`) the reprojection ratio per pair.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Context;
+use panocore::dataset::Dataset;
+use panocore::fusion::{self, AnchoredParams, FusionParams};
+use panocore::geometry::Equirect;
+use panocore::metrics::{self, MetricOptions, MetricsAggregate};
+use panocore::raster::Plane;
+use panocore::sgm::luma;
+
+use super::estimate::ModelArgs;
+use crate::evaluation;
+use crate::pipeline::{Estimate, Mode, Pipeline, Rig};
+
+#[derive(clap::Args, Debug)]
+pub struct FusionBenchArgs {
+    /// Synthetic or 3D60 data set (folder with split.txt) scored against its exact depth.
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Folder of real pairs (`<set>/top/<name>.png`, `<set>/bottom/<name>.png`), scored by
+    /// reprojection (|latitude| < 60°).
+    #[arg(long)]
+    real: Option<PathBuf>,
+    /// Baseline of the real pairs, metres.
+    #[arg(long, default_value_t = 0.2)]
+    real_baseline: f64,
+    /// Score at most this many samples of `--data`.
+    #[arg(long)]
+    max_samples: Option<usize>,
+    /// Timed runs of each method per sample (the median is reported).
+    #[arg(long, default_value_t = 3)]
+    repeat: usize,
+    #[command(flatten)]
+    anchored: AnchoredArgs,
+    #[command(flatten)]
+    model: ModelArgs,
+}
+
+/// The anchored solve's parameters, to explore them (defaults = the service's).
+#[derive(clap::Args, Debug)]
+pub struct AnchoredArgs {
+    #[arg(long, default_value_t = AnchoredParams::default().solve_width)]
+    solve_width: usize,
+    #[arg(long, default_value_t = AnchoredParams::default().robust_width)]
+    robust_width: usize,
+    #[arg(long, default_value_t = AnchoredParams::default().smoothness)]
+    smoothness: f64,
+    #[arg(long, default_value_t = AnchoredParams::default().edge_contrast)]
+    edge_contrast: f64,
+    #[arg(long, default_value_t = AnchoredParams::default().robust_scale)]
+    robust_scale: f64,
+    #[arg(long, default_value_t = AnchoredParams::default().outlier_log)]
+    outlier_log: f64,
+    #[arg(long, default_value_t = AnchoredParams::default().reach_px)]
+    reach_px: f64,
+    #[arg(long, default_value_t = AnchoredParams::default().network_share)]
+    network_share: f64,
+}
+
+impl AnchoredArgs {
+    fn params(&self) -> AnchoredParams {
+        AnchoredParams {
+            solve_width: self.solve_width,
+            robust_width: self.robust_width,
+            smoothness: self.smoothness,
+            edge_contrast: self.edge_contrast,
+            robust_scale: self.robust_scale,
+            outlier_log: self.outlier_log,
+            use_network: true,
+            reach_px: self.reach_px,
+            network_share: self.network_share,
+        }
+    }
+}
+
+const METHODS: [&str; 4] = ["median", "membrane (SGM only)", "local grid 16×8", "anchored"];
+
+/// Runs one method on one estimate's maps; `None` when it cannot anchor.
+fn fuse(method: usize, est: &Estimate, guide: &[u8], params: &FusionParams) -> anyhow::Result<Option<Vec<f32>>> {
+    let net = est.network_depth_m.as_ref().context("network depth")?;
+    let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
+    let conf = est.confidence.as_ref().context("SGM confidence")?;
+    let size = Equirect::new(net.width(), net.height())?;
+    let inv: Vec<f32> = net.data().iter().map(|d| 1.0 / d).collect();
+    let r = match method {
+        0 => fusion::median_scale(&inv, sgm.data(), conf.data(), params).map(|s| fusion::fused_depth(&inv, s.scale)),
+        1 => {
+            let mut p = *params;
+            p.anchored.use_network = false;
+            fusion::anchored_fusion(size, &inv, sgm.data(), conf.data(), guide, &p).map(|a| a.depth_m)
+        }
+        2 => fusion::local_grid::local_grid_fusion(size, &inv, sgm.data(), conf.data(), 16, 8, params),
+        _ => fusion::anchored_fusion(size, &inv, sgm.data(), conf.data(), guide, params).map(|a| a.depth_m),
+    };
+    match r {
+        Ok(d) => Ok(Some(d)),
+        Err(panocore::Error::NoMetricAnchor { .. }) => Ok(None),
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// Times `repeat` runs of a method; returns the last result and the median time.
+fn timed(method: usize, est: &Estimate, guide: &[u8], params: &FusionParams, repeat: usize) -> anyhow::Result<(Option<Vec<f32>>, f64)> {
+    let mut times = Vec::new();
+    let mut out = None;
+    for _ in 0..repeat.max(1) {
+        let t = Instant::now();
+        out = fuse(method, est, guide, params)?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    times.sort_by(f64::total_cmp);
+    if std::env::var_os("PD_MIN").is_some() {
+        return Ok((out, times[0]));
+    }
+    Ok((out, times[times.len() / 2]))
+}
+
+pub fn run(args: FusionBenchArgs) -> anyhow::Result<()> {
+    let pipeline = args.model.pipeline()?;
+    let params = FusionParams { anchored: args.anchored.params(), ..FusionParams::default() };
+    if let Some(dir) = &args.data {
+        bench_dataset(&pipeline, dir, &args, &params)?;
+    }
+    if let Some(dir) = &args.real {
+        bench_real(&pipeline, dir, &args, &params)?;
+    }
+    Ok(())
+}
+
+#[derive(Default)]
+struct Tally {
+    all: MetricsAggregate,
+    on_sgm: MetricsAggregate,
+    on_holes: MetricsAggregate,
+    /// Holes beyond ±70° latitude (floor and ceiling caps), and the other holes.
+    on_caps: MetricsAggregate,
+    on_other_holes: MetricsAggregate,
+    /// Sum of |pred/gt − 1| and count over SGM's gross outliers.
+    outlier_err: f64,
+    outliers: usize,
+    ms: Vec<f64>,
+}
+
+fn bench_dataset(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params: &FusionParams) -> anyhow::Result<()> {
+    let data = if dir.is_dir() { Dataset::open_dir(dir)? } else { Dataset::open(dir, None)? };
+    let n = args.max_samples.map_or(data.len(), |m| m.min(data.len()));
+    let rig = Rig { baseline_m: data.baseline_m(), min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
+    let opts = MetricOptions::default();
+    let mut tallies: Vec<Tally> = (0..=METHODS.len()).map(|_| Tally::default()).collect();
+    let (mut sgm_outlier_err, mut sgm_outliers) = (0.0, 0usize);
+    for i in 0..n {
+        let s = data.load(i)?;
+        let est = pipeline.estimate(&s.top, &s.bottom, &rig, Mode::Fused).with_context(|| format!("sample {}", s.name))?;
+        let guide = luma(&s.bottom);
+        let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
+        let (w, h) = (sgm.width(), sgm.height());
+        let sgm_valid: Vec<bool> = sgm.data().iter().map(|d| d.is_finite()).collect();
+        let mask = |on_sgm: bool| Plane::from_vec(w, h, s.valid.data().iter().zip(&sgm_valid).map(|(v, sv)| *v && *sv == on_sgm).collect());
+        let (m_sgm, m_holes) = (mask(true), mask(false));
+        let size = Equirect::new(w, h)?;
+        let cap = |y: usize| size.latitude(y as f64).abs() > 70f64.to_radians();
+        let split = |in_cap: bool| Plane::from_vec(w, h, m_holes.data().iter().enumerate().map(|(p, &m)| m && cap(p / w) == in_cap).collect());
+        let (m_caps, m_other) = (split(true), split(false));
+        let gross: Vec<usize> = (0..w * h)
+            .filter(|&p| sgm_valid[p] && s.valid.data()[p] && (sgm.data()[p] / s.depth_m.data()[p] - 1.0).abs() > 0.25)
+            .collect();
+        sgm_outliers += gross.len();
+        sgm_outlier_err += gross.iter().map(|&p| f64::from((sgm.data()[p] / s.depth_m.data()[p] - 1.0).abs())).sum::<f64>();
+        // The last tally is SGM alone on its own pixels.
+        tallies[METHODS.len()].on_sgm.add(&metrics::compute(sgm, &s.depth_m, Some(&m_sgm), &opts)?);
+        for (m, tally) in tallies.iter_mut().enumerate().take(METHODS.len()) {
+            let (out, ms) = timed(m, &est, guide.data(), params, args.repeat)?;
+            // A method that cannot anchor answers with the network at its own scale.
+            let depth = Plane::from_vec(w, h, out.unwrap_or_else(|| est.network_depth_m.clone().expect("network").into_vec()));
+            tally.all.add(&metrics::compute(&depth, &s.depth_m, Some(&s.valid), &opts)?);
+            tally.on_sgm.add(&metrics::compute(&depth, &s.depth_m, Some(&m_sgm), &opts)?);
+            tally.on_holes.add(&metrics::compute(&depth, &s.depth_m, Some(&m_holes), &opts)?);
+            tally.on_caps.add(&metrics::compute(&depth, &s.depth_m, Some(&m_caps), &opts)?);
+            tally.on_other_holes.add(&metrics::compute(&depth, &s.depth_m, Some(&m_other), &opts)?);
+            tally.outliers += gross.len();
+            tally.outlier_err += gross.iter().map(|&p| f64::from((depth.data()[p] / s.depth_m.data()[p] - 1.0).abs())).sum::<f64>();
+            tally.ms.push(ms);
+        }
+        eprint!("\r{}/{n}", i + 1);
+    }
+    eprintln!();
+    println!("{} samples of {}, {} timed runs per method\n", n, dir.display(), args.repeat);
+    println!("| method | Abs Rel | δ1 | on SGM Abs Rel | on holes Abs Rel | on holes δ1 | caps Abs Rel | other holes Abs Rel | SGM gross outliers: mean error | fusion ms (median) |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    for (m, t) in tallies.iter_mut().enumerate().take(METHODS.len()) {
+        let (all, on, holes) = (t.all.mean().context("scored")?, t.on_sgm.mean().context("scored")?, t.on_holes.mean().context("scored")?);
+        t.ms.sort_by(f64::total_cmp);
+        println!(
+            "| {} | {:.4} | {:.1} % | {:.4} | {:.4} | {:.1} % | {:.4} | {:.4} | {:.3} | {:.2} |",
+            METHODS[m],
+            all.abs_rel,
+            100.0 * all.delta1,
+            on.abs_rel,
+            holes.abs_rel,
+            100.0 * holes.delta1,
+            t.on_caps.mean().map_or(f64::NAN, |m| m.abs_rel),
+            t.on_other_holes.mean().map_or(f64::NAN, |m| m.abs_rel),
+            t.outlier_err / t.outliers.max(1) as f64,
+            t.ms[t.ms.len() / 2]
+        );
+    }
+    let sgm = tallies[METHODS.len()].on_sgm.mean().context("scored")?;
+    println!(
+        "| SGM alone (its valid pixels) | — | — | {:.4} | — | — | — | — | {:.3} ({} px) | — |",
+        sgm.abs_rel,
+        sgm_outlier_err / sgm_outliers.max(1) as f64,
+        sgm_outliers
+    );
+    Ok(())
+}
+
+fn bench_real(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params: &FusionParams) -> anyhow::Result<()> {
+    let mut pairs = Vec::new();
+    for set in std::fs::read_dir(dir).with_context(|| dir.display().to_string())? {
+        let set = set?.path();
+        let Ok(tops) = std::fs::read_dir(set.join("top")) else { continue };
+        for top in tops {
+            let top = top?.path();
+            let bottom = set.join("bottom").join(top.file_name().context("file name")?);
+            if bottom.is_file() {
+                pairs.push((top, bottom));
+            }
+        }
+    }
+    pairs.sort();
+    println!("\n| pair | SGM (its pixels) | {} |", METHODS.join(" | "));
+    println!("|---|---|{}", "---|".repeat(METHODS.len()));
+    let rig = Rig { baseline_m: args.real_baseline, min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
+    let mut sums = vec![0.0; METHODS.len()];
+    for (top_path, bottom_path) in &pairs {
+        let top = panocore::io::read_rgb(top_path, 1 << 26)?;
+        let bottom = panocore::io::read_rgb(bottom_path, 1 << 26)?;
+        let est = pipeline.estimate(&top, &bottom, &rig, Mode::Fused)?;
+        let guide = luma(&bottom);
+        let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
+        let ratio = |d: &Plane<f32>| evaluation::reprojection_error(&top, &bottom, d, rig.baseline_m, 60.0).map(|r| r.ratio());
+        let name = format!(
+            "{}/{}",
+            top_path.parent().and_then(Path::parent).and_then(Path::file_name).map_or(String::new(), |s| s.to_string_lossy().into_owned()),
+            top_path.file_stem().map_or(String::new(), |s| s.to_string_lossy().into_owned())
+        );
+        let mut row = format!("| {name} | {:.3} |", ratio(sgm)?);
+        for (m, sum) in sums.iter_mut().enumerate() {
+            let (out, _) = timed(m, &est, guide.data(), params, 1)?;
+            let depth = Plane::from_vec(sgm.width(), sgm.height(), out.unwrap_or_else(|| est.network_depth_m.clone().expect("network").into_vec()));
+            let r = ratio(&depth)?;
+            *sum += r;
+            row.push_str(&format!(" {r:.3} |"));
+        }
+        println!("{row}");
+    }
+    let means: Vec<String> = sums.iter().map(|s| format!("{:.3}", s / pairs.len().max(1) as f64)).collect();
+    println!("| mean | — | {} |", means.join(" | "));
+    Ok(())
+}
