@@ -56,6 +56,8 @@ pub struct AnchoredArgs {
     robust_width: usize,
     #[arg(long, default_value_t = AnchoredParams::default().smoothness)]
     smoothness: f64,
+    #[arg(long, default_value_t = AnchoredParams::default().robust_smoothness)]
+    robust_smoothness: f64,
     #[arg(long, default_value_t = AnchoredParams::default().edge_contrast)]
     edge_contrast: f64,
     #[arg(long, default_value_t = AnchoredParams::default().robust_scale)]
@@ -74,6 +76,7 @@ impl AnchoredArgs {
             solve_width: self.solve_width,
             robust_width: self.robust_width,
             smoothness: self.smoothness,
+            robust_smoothness: self.robust_smoothness,
             edge_contrast: self.edge_contrast,
             robust_scale: self.robust_scale,
             outlier_log: self.outlier_log,

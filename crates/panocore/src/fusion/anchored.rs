@@ -66,8 +66,12 @@ pub struct AnchoredParams {
     pub solve_width: usize,
     /// The robust alignment and the confidence's reach run on a grid about this wide.
     pub robust_width: usize,
-    /// λ: weight of the smoothness of the offset field against the anchors.
+    /// λ: weight of the smoothness of the offset field against the anchors, per pixel edge at
+    /// 512 pixels wide (scaled with the pixel count, so that the answer does not depend on the
+    /// resolution).
     pub smoothness: f64,
+    /// λ of the robust alignment: stiff, so that it cannot follow a wrong patch of SGM.
+    pub robust_smoothness: f64,
     /// σ of the image-edge weight, in grey levels of 0–255.
     pub edge_contrast: f64,
     /// τ₀: the Cauchy scale of the anchors' residuals, in log-depth.
@@ -88,7 +92,8 @@ impl Default for AnchoredParams {
         Self {
             solve_width: 64,
             robust_width: 64,
-            smoothness: 0.3,
+            smoothness: 2.4,
+            robust_smoothness: 2.4,
             edge_contrast: 8.0,
             robust_scale: 0.05,
             outlier_log: 0.5,
@@ -169,7 +174,7 @@ pub fn anchored_fusion(
                 (weight[i] / (1.0 + r * r), [target[i]])
             })
         });
-        reference = Some(grid.solve(&robust, acc, 0.0).swap_remove(0));
+        reference = Some(grid.solve(&robust, p.robust_smoothness, acc, 0.0).swap_remove(0));
     }
     let reference = reference.expect("the schedule is not empty");
 
@@ -181,12 +186,11 @@ pub fn anchored_fusion(
 
     // The confidence's reach and the nearby anchors' squared residuals (every anchor), and the
     // final offset field from the kept anchors.
-    let reach = p.reach_px * w as f64 / 512.0;
-    let screening = p.smoothness / (reach * reach);
+    let screening = p.smoothness / (p.reach_px * p.reach_px);
     let acc = grid.accumulate(&robust, None, |i, _| (weight[i] > 0.0).then(|| (weight[i], [1.0, residual[i] * residual[i]])));
-    let reach_fields = grid.solve(&robust, acc, screening);
+    let reach_fields = grid.solve(&robust, p.smoothness, acc, screening);
     let acc = grid.accumulate(&fine, None, |i, _| kept(i).then(|| (weight[i], [target[i]])));
-    let delta = grid.solve(&fine, acc, 0.0).swap_remove(0);
+    let delta = grid.solve(&fine, p.smoothness, acc, 0.0).swap_remove(0);
 
     // The answer: SGM on kept anchors, the locally aligned network elsewhere.
     let share = p.network_share as f32;
@@ -206,12 +210,16 @@ pub fn anchored_fusion(
 /// The shortest ring of blocks a coarse grid may have.
 const MIN_RING: usize = 8;
 
-/// A coarse grid: blocks of `2^shift × 2^shift` pixels, and each pixel's bilinear taps between
-/// block centres (wrapping in longitude, clamped at the poles).
+/// A coarse grid: blocks of `2^shift × 2^shift` pixels, the first starting at column `origin`,
+/// and each pixel's bilinear taps between block centres (wrapping in longitude, clamped at the
+/// poles).
 struct Level {
     shift: u32,
+    origin: usize,
     width: usize,
     height: usize,
+    /// Per column: its block.
+    col_block: Vec<usize>,
     /// Per column: left block, right block, weight of the right one.
     cols: Vec<(usize, usize, f32)>,
     /// Per row: upper block row, lower block row, weight of the lower one.
@@ -219,6 +227,11 @@ struct Level {
 }
 
 impl Level {
+    /// The image column of the `k`-th column counted from the origin.
+    fn column(&self, k: usize) -> usize {
+        (k + self.origin) % self.col_block.len()
+    }
+
     /// The two block rows that pixel row `y` interpolates between.
     fn row_sampler<'f>(&self, field: &'f [f32], y: usize) -> RowSampler<'f> {
         let (y0, y1, s) = self.rows[y];
@@ -256,6 +269,9 @@ struct Grid<'a> {
     /// cos φ of each row, and of the edge below each row.
     cos_row: Vec<f64>,
     cos_below: Vec<f64>,
+    /// The brightest column of the guide: blocks are laid out from it, not from column 0, so
+    /// that rotating the image in longitude rotates the blocks with it and the answer exactly.
+    origin: usize,
 }
 
 impl<'a> Grid<'a> {
@@ -263,7 +279,15 @@ impl<'a> Grid<'a> {
         let h = size.height();
         let cos_row = (0..h).map(|y| size.latitude(y as f64).cos()).collect();
         let cos_below = (0..h).map(|y| size.latitude(y as f64 + 0.5).cos()).collect();
-        Self { size, guide, params: *params, cos_row, cos_below }
+        let w = size.width();
+        let mut sums = vec![0u64; w];
+        for row in guide.chunks_exact(w) {
+            for (s, &v) in sums.iter_mut().zip(row) {
+                *s += u64::from(v);
+            }
+        }
+        let origin = (0..w).max_by_key(|&x| (sums[x], std::cmp::Reverse(x))).unwrap_or(0);
+        Self { size, guide, params: *params, cos_row, cos_below, origin }
     }
 
     /// The level whose width is the largest `W / 2^k` not above `target_width` (at least
@@ -276,9 +300,12 @@ impl<'a> Grid<'a> {
         }
         let (cw, ch) = (w.div_ceil(1 << shift), h.div_ceil(1 << shift));
         let step = (1u64 << shift) as f32;
+        let origin = self.origin;
+        let shifted = |x: usize| (x + w - origin) % w;
+        let col_block = (0..w).map(|x| shifted(x) >> shift).collect();
         let cols = (0..w)
             .map(|x| {
-                let f = (x as f32 + 0.5) / step - 0.5;
+                let f = (shifted(x) as f32 + 0.5) / step - 0.5;
                 let x0 = f.floor();
                 let x0i = (x0 as isize).rem_euclid(cw as isize) as usize;
                 (x0i, (x0i + 1) % cw, f - x0)
@@ -291,7 +318,7 @@ impl<'a> Grid<'a> {
                 if ch > 1 { (y0, y0 + 1, f - y0 as f32) } else { (0, 0, 0.0) }
             })
             .collect();
-        Level { shift, width: cw, height: ch, cols, rows }
+        Level { shift, origin, width: cw, height: ch, col_block, cols, rows }
     }
 
     /// Sums, per block of `level`, `cos φ · weight` and `cos φ · weight · target_k` over the
@@ -314,7 +341,7 @@ impl<'a> Grid<'a> {
                 for x in 0..w {
                     let v = sample.as_ref().map_or(0.0, |s| s.at(level, x));
                     if let Some((wt, targets)) = f(y * w + x, v) {
-                        let (cx, wc) = (x >> level.shift, cos * f64::from(wt));
+                        let (cx, wc) = (level.col_block[x], cos * f64::from(wt));
                         data[cx] += wc;
                         for (k, t) in targets.into_iter().enumerate() {
                             rhs[cx * K + k] += wc * f64::from(t);
@@ -340,17 +367,22 @@ impl<'a> Grid<'a> {
         out
     }
 
+    /// The image-edge factor `k(ΔI)` of the edge between pixels `i` and `j`.
     fn edge(&self, i: usize, j: usize) -> f64 {
         let diff = (f64::from(self.guide[i]) - f64::from(self.guide[j])) / self.params.edge_contrast;
-        self.params.smoothness / (1.0 + diff * diff)
+        1.0 / (1.0 + diff * diff)
     }
 
-    /// Solves the membrane of `level` with the accumulated data (plus `screening · cos φ` on
-    /// every pixel) for each accumulated target.
-    fn solve(&self, level: &Level, acc: Accumulator, screening: f64) -> Vec<Vec<f32>> {
+    /// Solves the membrane of `level` with smoothness `lambda`, the accumulated data (plus
+    /// `screening · cos φ` on every pixel) for each accumulated target.
+    fn solve(&self, level: &Level, lambda: f64, acc: Accumulator, screening: f64) -> Vec<Vec<f32>> {
         let (w, h) = (self.size.width(), self.size.height());
         let (cw, ch, shift) = (level.width, level.height, level.shift);
         let step = 1usize << shift;
+        // A block face sums `step` fine edges, but the values it couples lie `step` pixels apart:
+        // dividing by `step` keeps the coarse energy that of a smooth field, not of one stepped
+        // at every face. The pixel-count factor makes λ mean the same at every resolution.
+        let lambda = lambda * (w as f64 / 512.0).powi(2) / step as f64;
         let mut data = acc.data;
         if screening > 0.0 {
             for (y, cos) in self.cos_row.iter().enumerate() {
@@ -368,14 +400,14 @@ impl<'a> Grid<'a> {
         for y in 0..h {
             let cy = y >> shift;
             for cx in 0..cw {
-                let x = ((cx + 1) * step).min(w) - 1;
-                east[cy * cw + cx] += self.edge(y * w + x, y * w + (x + 1) % w) / self.cos_row[y];
+                let x = level.column(((cx + 1) * step).min(w) - 1);
+                east[cy * cw + cx] += lambda * self.edge(y * w + x, y * w + (x + 1) % w) / self.cos_row[y];
             }
         }
         for cy in 0..ch.saturating_sub(1) {
             let y = (cy + 1) * step - 1;
             for x in 0..w {
-                south[cy * cw + (x >> shift)] += self.edge(y * w + x, (y + 1) * w + x) * self.cos_below[y];
+                south[cy * cw + level.col_block[x]] += lambda * self.edge(y * w + x, (y + 1) * w + x) * self.cos_below[y];
             }
         }
         for i in 0..cw * ch {

@@ -14,3 +14,6 @@ pub mod membrane;
 
 pub use anchored::{Anchored, AnchoredParams, anchored_fusion};
 pub use median::{FusionParams, Scale, fused_depth, median, median_scale};
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,226 @@
+//! The anchored fusion against exact depth: synthetic rooms whose "SGM" is the true depth with
+//! holes (and planted outliers) and whose "network" is the true depth under a known smooth scale
+//! field, so every expected answer is known independently of the solver.
+
+use std::f32::consts::PI;
+
+use super::*;
+use crate::geometry::Equirect;
+use crate::sgm;
+use crate::synth::{Preset, Scene, render_view};
+
+struct Case {
+    size: Equirect,
+    truth: Vec<f32>,
+    guide: Vec<u8>,
+    /// The network's inverse depth: 1 / (truth · scale field).
+    network_inv: Vec<f32>,
+    sgm: Vec<f32>,
+    confidence: Vec<f32>,
+}
+
+/// A rendered room; SGM = the truth except the polar caps beyond ±70° and `hole(x, y)`, the
+/// network = the truth times `2.5 · exp(0.25 sin(lon) cos(lat))` (a smooth scale field).
+fn room(width: usize, seed: u64, hole: impl Fn(usize, usize) -> bool) -> Case {
+    let size = Equirect::new(width, width / 2).unwrap();
+    let view = render_view(&Scene::generate(Preset::Standard, seed, 0), size, [0.0; 3]);
+    let (w, h) = (size.width(), size.height());
+    let truth = view.depth.data().to_vec();
+    let guide = sgm::luma(&view.color).into_vec();
+    let mut network_inv = vec![0f32; w * h];
+    let mut sgm_depth = vec![f32::NAN; w * h];
+    let mut confidence = vec![0f32; w * h];
+    for y in 0..h {
+        let lat = size.latitude(y as f64) as f32;
+        for x in 0..w {
+            let i = y * w + x;
+            let lon = size.longitude(x as f64) as f32;
+            network_inv[i] = 1.0 / (truth[i] * 2.5 * (0.25 * lon.sin() * lat.cos()).exp());
+            if lat.abs() < 70f32.to_radians() && !hole(x, y) {
+                sgm_depth[i] = truth[i];
+                confidence[i] = 0.9;
+            }
+        }
+    }
+    Case { size, truth, guide, network_inv, sgm: sgm_depth, confidence }
+}
+
+fn fuse(c: &Case, params: &FusionParams) -> Anchored {
+    anchored_fusion(c.size, &c.network_inv, &c.sgm, &c.confidence, &c.guide, params).unwrap()
+}
+
+/// Mean |pred/truth − 1| over the pixels `keep` selects.
+fn abs_rel(pred: &[f32], truth: &[f32], keep: impl Fn(usize) -> bool) -> f64 {
+    let (sum, n) = (0..truth.len()).filter(|&i| keep(i)).fold((0.0, 0usize), |(s, n), i| (s + f64::from((pred[i] / truth[i] - 1.0).abs()), n + 1));
+    assert!(n > 0, "no pixel selected");
+    sum / n as f64
+}
+
+/// A block hole left of centre, well inside the non-polar band.
+fn block(width: usize) -> impl Fn(usize, usize) -> bool {
+    move |x, y| (width / 8..width / 8 + width / 6).contains(&x) && (width / 8..width / 8 + width / 8).contains(&y)
+}
+
+#[test]
+fn recovers_the_true_depth_in_holes_from_the_networks_shape() {
+    for width in [256, 512] {
+        let c = room(width, 11, block(width));
+        let fused = fuse(&c, &FusionParams::default());
+        let w = c.size.width();
+        let in_hole = |i: usize| block(width)(i % w, i / w);
+        let cap = |i: usize| c.size.latitude((i / w) as f64).abs() > 70f64.to_radians();
+        let hole_err = abs_rel(&fused.depth_m, &c.truth, in_hole);
+        let cap_err = abs_rel(&fused.depth_m, &c.truth, cap);
+        let kept_err = abs_rel(&fused.depth_m, &c.truth, |i| c.sgm[i].is_finite());
+        // The network alone, at the global median scale, is off by the scale field's ±25 %.
+        let median = median_scale(&c.network_inv, &c.sgm, &c.confidence, &FusionParams::default()).unwrap();
+        let median_err = abs_rel(&fused_depth(&c.network_inv, median.scale), &c.truth, in_hole);
+        assert!(hole_err < 0.02 && cap_err < 0.01, "{width}: hole {hole_err:.4}, caps {cap_err:.4} (median rule {median_err:.4})");
+        assert!(kept_err < 0.002, "{width}: SGM's pixels {kept_err:.4}");
+        assert!(median_err > 5.0 * hole_err, "{width}: the median rule {median_err:.4} should be far worse than {hole_err:.4}");
+        assert_eq!(fused.rejected, 0, "{width}: exact anchors rejected");
+        assert!(fused.depth_m.iter().all(|d| d.is_finite() && *d > 0.0));
+    }
+}
+
+#[test]
+fn the_networks_shape_beats_a_membrane_of_sgm_alone_in_a_hole() {
+    let width = 256;
+    let c = room(width, 5, block(width));
+    let w = c.size.width();
+    let in_hole = |i: usize| block(width)(i % w, i / w);
+    let with = abs_rel(&fuse(&c, &FusionParams::default()).depth_m, &c.truth, in_hole);
+    let mut p = FusionParams::default();
+    p.anchored.use_network = false;
+    let without = abs_rel(&fuse(&c, &p).depth_m, &c.truth, in_hole);
+    assert!(with < 0.5 * without, "with the network {with:.4}, without {without:.4}");
+}
+
+#[test]
+fn confident_outliers_do_not_become_anchors() {
+    // A 3,136-pixel patch SGM matched one period off reads 9.5× too far (18 m for 1.9 m), at
+    // full confidence.
+    let width = 512;
+    let c0 = room(width, 21, |_, _| false);
+    let w = c0.size.width();
+    let patch = |i: usize| (300..356).contains(&(i % w)) && (100..156).contains(&(i / w));
+    let mut c = c0;
+    for i in (0..c.truth.len()).filter(|&i| patch(i)) {
+        c.sgm[i] = 9.5 * c.truth[i];
+        c.confidence[i] = 1.0;
+    }
+    let fused = fuse(&c, &FusionParams::default());
+    let sgm_err = abs_rel(&c.sgm, &c.truth, patch);
+    let fused_err = abs_rel(&fused.depth_m, &c.truth, patch);
+    assert!(fused_err < 0.1 * sgm_err, "on the outlier patch: fused {fused_err:.4}, SGM {sgm_err:.4}");
+    assert!(fused.rejected >= 56 * 56 * 9 / 10, "rejected only {}", fused.rejected);
+}
+
+#[test]
+fn rotating_the_inputs_rotates_the_answer() {
+    let c = room(512, 3, block(512));
+    let fused = fuse(&c, &FusionParams::default());
+    let (w, h) = (c.size.width(), c.size.height());
+    let roll = |v: &[f32], k: usize| -> Vec<f32> { (0..w * h).map(|i| v[(i / w) * w + (i % w + w - k) % w]).collect() };
+    let roll_u8 = |v: &[u8], k: usize| -> Vec<u8> { (0..w * h).map(|i| v[(i / w) * w + (i % w + w - k) % w]).collect() };
+    for k in [1, 8, 37, 256, 511] {
+        let r = Case {
+            size: c.size,
+            truth: roll(&c.truth, k),
+            guide: roll_u8(&c.guide, k),
+            network_inv: roll(&c.network_inv, k),
+            sgm: roll(&c.sgm, k),
+            confidence: roll(&c.confidence, k),
+        };
+        let rotated = fuse(&r, &FusionParams::default());
+        let expected = roll(&fused.depth_m, k);
+        let worst = rotated.depth_m.iter().zip(&expected).map(|(a, b)| (a.ln() - b.ln()).abs()).fold(0.0, f32::max);
+        assert!(worst < 1e-3, "rotated by {k} columns: worst log-depth difference {worst}");
+        let worst = rotated.confidence.iter().zip(&roll(&fused.confidence, k)).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        assert!(worst < 1e-3, "rotated by {k} columns: worst confidence difference {worst}");
+    }
+}
+
+#[test]
+fn the_seam_is_continuous() {
+    // A hole across the longitude seam: the answer on both sides of it meets.
+    let width = 512;
+    let seam = |x: usize, y: usize| !(40..width - 40).contains(&x) && (60..140).contains(&y);
+    let c = room(width, 8, seam);
+    let fused = fuse(&c, &FusionParams::default());
+    let w = c.size.width();
+    let in_hole = |i: usize| seam(i % w, i / w);
+    assert!(abs_rel(&fused.depth_m, &c.truth, in_hole) < 0.01);
+    let jump: f32 = (60..140).map(|y| (fused.depth_m[y * w].ln() - fused.depth_m[y * w + w - 1].ln()).abs()).sum::<f32>() / 80.0;
+    let truth_jump: f32 = (60..140).map(|y| (c.truth[y * w].ln() - c.truth[y * w + w - 1].ln()).abs()).sum::<f32>() / 80.0;
+    assert!(jump < truth_jump + 0.005, "mean step across the seam {jump}, truth {truth_jump}");
+}
+
+#[test]
+fn hard_cases_give_finite_answers_or_a_typed_error() {
+    let width = 256;
+    let params = FusionParams::default();
+    // Everything valid: SGM's answer, to its noise (here: none).
+    let mut c = room(width, 2, |_, _| false);
+    for i in 0..c.truth.len() {
+        c.sgm[i] = c.truth[i];
+        c.confidence[i] = 0.8;
+    }
+    let f = fuse(&c, &params);
+    assert!(abs_rel(&f.depth_m, &c.truth, |_| true) < 0.002);
+    // Half the image textureless (SGM found nothing on the right half).
+    let c = room(width, 2, |x, _| x >= width / 2);
+    let f = fuse(&c, &params);
+    assert!(f.depth_m.iter().all(|d| d.is_finite() && *d > 0.0));
+    assert!(f.confidence.iter().all(|c| (0.0..=1.0).contains(c)));
+    let median = median_scale(&c.network_inv, &c.sgm, &c.confidence, &params).unwrap();
+    let half = |i: usize| i % width >= width / 2;
+    let (fused_err, median_err) = (abs_rel(&f.depth_m, &c.truth, half), abs_rel(&fused_depth(&c.network_inv, median.scale), &c.truth, half));
+    assert!(fused_err < 0.7 * median_err, "textureless half: fused {fused_err:.4}, median rule {median_err:.4}");
+    // Nothing confident: the typed error the pipeline turns into its fallback.
+    let mut c = room(width, 2, |_, _| true);
+    c.sgm[1000] = 2.0;
+    c.confidence[1000] = 1.0;
+    let err = anchored_fusion(c.size, &c.network_inv, &c.sgm, &c.confidence, &c.guide, &params).unwrap_err();
+    assert!(matches!(err, crate::Error::NoMetricAnchor { .. }), "{err}");
+    // Maps of the wrong size name the sizes.
+    let err = anchored_fusion(c.size, &c.network_inv[1..], &c.sgm, &c.confidence, &c.guide, &params).unwrap_err();
+    assert!(err.to_string().contains("network"), "{err}");
+    // A network with holes of its own (NaN, 0): filled from the anchors, never NaN.
+    let mut c = room(width, 2, block(width));
+    for v in c.network_inv.iter_mut().step_by(7) {
+        *v = f32::NAN;
+    }
+    c.network_inv[5] = 0.0;
+    let f = fuse(&c, &params);
+    assert!(f.depth_m.iter().all(|d| d.is_finite() && *d > 0.0));
+}
+
+#[test]
+fn confidence_falls_with_distance_from_the_anchors_and_with_disagreement() {
+    let width = 512;
+    let c = room(width, 11, block(width));
+    let f = fuse(&c, &FusionParams::default());
+    let w = c.size.width();
+    let at = |x: usize, y: usize| f.confidence[y * w + x];
+    let (x0, y0) = (width / 8, width / 8);
+    // Inside the hole: high next to its rim, lower at its centre.
+    let rim = at(x0 + 1, y0 + width / 16);
+    let centre = at(x0 + width / 12, y0 + width / 16);
+    assert!(rim > centre + 0.1, "rim {rim}, centre {centre}");
+    // Kept anchors carry SGM's confidence.
+    assert!((at(10, 128) - 0.9).abs() < 1e-6);
+    // The caps are anchored all around their rim: less confident than the rim, not nothing.
+    let rim_row = (0..c.size.height()).find(|&y| c.size.latitude(y as f64).abs() < 70f64.to_radians()).unwrap();
+    assert!(at(100, 0) < at(100, rim_row) - 0.05 && at(100, 0) > 0.2, "pole {}, cap rim {}", at(100, 0), at(100, rim_row));
+    // The same hole where the network disagrees with the surrounding anchors (a shape error the
+    // scale field cannot explain): lower confidence.
+    let mut bad = room(width, 11, block(width));
+    for y in y0 - 10..y0 + width / 8 + 10 {
+        for x in x0 - 10..x0 + width / 6 + 10 {
+            bad.network_inv[y * w + x] *= 1.0 + 0.3 * ((x as f32) * PI / 7.0).sin();
+        }
+    }
+    let fb = fuse(&bad, &FusionParams::default());
+    assert!(fb.confidence[(y0 + width / 16) * w + x0 + 1] < rim - 0.05, "disagreeing rim {}", fb.confidence[(y0 + width / 16) * w + x0 + 1]);
+}
