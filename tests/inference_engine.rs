@@ -123,11 +123,11 @@ fn room(height: usize, seed: u64) -> (RgbImage, RgbImage, Vec<f32>) {
 }
 
 #[test]
-fn fused_mode_takes_sgm_scale_and_the_network_shape() {
+fn median_mode_takes_sgm_scale_and_the_network_shape() {
     let pipeline = Pipeline::new(engine(1), PipelineConfig { sgm_threads: 2, ..PipelineConfig::default() }).unwrap();
     let (top, bottom, truth) = room(256, 11);
     let rig = Rig { baseline_m: Preset::Standard.default_baseline_m(), min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
-    let fused = pipeline.estimate(&top, &bottom, &rig, Mode::Fused).unwrap();
+    let fused = pipeline.estimate(&top, &bottom, &rig, Mode::Median).unwrap();
     let net = fused.network_depth_m.as_ref().unwrap();
     let sgm = fused.sgm_depth_m.as_ref().unwrap();
     let s = fused.scale.unwrap();
@@ -151,7 +151,57 @@ fn fused_mode_takes_sgm_scale_and_the_network_shape() {
     let sgm_only = pipeline.estimate(&top, &bottom, &rig, Mode::Sgm).unwrap();
     assert!(sgm_only.network_depth_m.is_none());
     let same = sgm_only.depth_m.data().iter().zip(sgm.data()).all(|(a, b)| a == b || (a.is_nan() && b.is_nan()));
-    assert!(same, "SGM mode and fused mode's SGM differ");
+    assert!(same, "SGM mode and median mode's SGM differ");
+}
+
+/// Mean |pred/truth − 1| over the pixels where `keep` holds and the truth is finite.
+fn abs_rel(pred: &[f32], truth: &[f32], keep: impl Fn(usize) -> bool) -> f64 {
+    let picked: Vec<f64> = (0..truth.len()).filter(|&i| keep(i) && truth[i].is_finite()).map(|i| f64::from((pred[i] / truth[i] - 1.0).abs())).collect();
+    picked.iter().sum::<f64>() / picked.len().max(1) as f64
+}
+
+#[test]
+fn fused_mode_beats_both_of_its_inputs() {
+    let pipeline = Pipeline::new(engine(1), PipelineConfig { sgm_threads: 2, ..PipelineConfig::default() }).unwrap();
+    let rig = Rig { baseline_m: Preset::Standard.default_baseline_m(), min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
+    for (height, seed) in [(128, 3), (256, 11), (512, 4)] {
+        let (top, bottom, truth) = room(height, seed);
+        let fused = pipeline.estimate(&top, &bottom, &rig, Mode::Fused).unwrap();
+        let median = pipeline.estimate(&top, &bottom, &rig, Mode::Median).unwrap();
+        let sgm = fused.sgm_depth_m.as_ref().unwrap().data();
+        assert!(fused.anchored);
+        assert!(fused.depth_m.data().iter().all(|d| d.is_finite() && *d > 0.0), "{height}: fused depth has holes");
+        let conf = fused.fused_confidence.as_ref().unwrap().data();
+        assert!(conf.iter().all(|c| (0.0..=1.0).contains(c)));
+        let on_sgm = |i: usize| sgm[i].is_finite();
+        let (f_all, m_all) = (abs_rel(fused.depth_m.data(), &truth, |_| true), abs_rel(median.depth_m.data(), &truth, |_| true));
+        let (f_sgm, s_sgm) = (abs_rel(fused.depth_m.data(), &truth, on_sgm), abs_rel(sgm, &truth, on_sgm));
+        let (f_holes, m_holes) = (abs_rel(fused.depth_m.data(), &truth, |i| !on_sgm(i)), abs_rel(median.depth_m.data(), &truth, |i| !on_sgm(i)));
+        assert!(f_all < 0.6 * m_all, "{height}: fused {f_all:.4}, median rule {m_all:.4}");
+        assert!(f_sgm <= 1.05 * s_sgm, "{height}: on SGM's pixels fused {f_sgm:.4}, SGM {s_sgm:.4}");
+        assert!(f_holes <= 0.75 * m_holes, "{height}: in the holes fused {f_holes:.4}, median rule {m_holes:.4}");
+        // Confidence means something: the confident half of the pixels is the more accurate.
+        let mut order: Vec<usize> = (0..truth.len()).filter(|&i| truth[i].is_finite()).collect();
+        order.sort_by(|&a, &b| conf[b].total_cmp(&conf[a]));
+        let (hi, lo) = order.split_at(order.len() / 2);
+        let err = |set: &[usize]| set.iter().map(|&i| f64::from((fused.depth_m.data()[i] / truth[i] - 1.0).abs())).sum::<f64>() / set.len() as f64;
+        assert!(err(hi) < err(lo), "{height}: confident half {:.4}, other half {:.4}", err(hi), err(lo));
+    }
+}
+
+#[test]
+fn a_pair_sgm_cannot_anchor_falls_back_to_the_network_in_fused_mode_only() {
+    let pipeline = Pipeline::new(engine(1), PipelineConfig::default()).unwrap();
+    let rig = Rig { baseline_m: 0.26, min_depth_m: 0.5 };
+    // A blank wall: nothing for SGM to match.
+    let blank = RgbImage::from_pixel(256, 128, image::Rgb([90, 90, 90]));
+    let fused = pipeline.estimate(&blank, &blank, &rig, Mode::Fused).unwrap();
+    assert!(!fused.anchored && fused.scale.is_none());
+    assert_eq!(fused.depth_m.data(), fused.network_depth_m.as_ref().unwrap().data(), "not the network's own depth");
+    assert!(fused.depth_m.data().iter().all(|d| d.is_finite() && *d > 0.0));
+    assert!(fused.fused_confidence.as_ref().unwrap().data().iter().all(|c| *c == 0.0));
+    let err = pipeline.estimate(&blank, &blank, &rig, Mode::Median).unwrap_err();
+    assert!(format!("{err:#}").contains("confident pixels"), "{err:#}");
 }
 
 #[test]
@@ -184,7 +234,7 @@ fn estimate_cli_writes_every_file() {
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    for f in ["depth.npy", "network_depth.npy", "sgm_depth.npy", "confidence.npy", "depth.png", "points.ply"] {
+    for f in ["depth.npy", "network_depth.npy", "sgm_depth.npy", "confidence.npy", "fused_confidence.npy", "depth.png", "points.ply"] {
         let len = std::fs::metadata(dir.path().join("o").join(f)).map(|m| m.len()).unwrap_or(0);
         assert!(len > 100, "{f} missing or empty");
     }

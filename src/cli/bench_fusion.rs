@@ -14,6 +14,7 @@ use std::time::Instant;
 use anyhow::Context;
 use panocore::dataset::Dataset;
 use panocore::fusion::{self, AnchoredParams, FusionParams};
+use panocore::cpu_time::process_cpu_ns;
 use panocore::geometry::Equirect;
 use panocore::metrics::{self, MetricOptions, MetricsAggregate};
 use panocore::raster::Plane;
@@ -38,6 +39,9 @@ pub struct FusionBenchArgs {
     /// Score at most this many samples of `--data`.
     #[arg(long)]
     max_samples: Option<usize>,
+    /// Only the methods whose names start with one of these (comma-separated), e.g. `anchored`.
+    #[arg(long)]
+    only: Option<String>,
     /// Timed runs of each method per sample (the median is reported).
     #[arg(long, default_value_t = 3)]
     repeat: usize,
@@ -113,20 +117,31 @@ fn fuse(method: usize, est: &Estimate, guide: &[u8], params: &FusionParams) -> a
     }
 }
 
-/// Times `repeat` runs of a method; returns the last result and the median time.
-fn timed(method: usize, est: &Estimate, guide: &[u8], params: &FusionParams, repeat: usize) -> anyhow::Result<(Option<Vec<f32>>, f64)> {
-    let mut times = Vec::new();
+/// Wall and CPU milliseconds of one call.
+#[derive(Clone, Copy)]
+struct Cost {
+    wall_ms: f64,
+    cpu_ms: f64,
+}
+
+/// Times `repeat` runs of a method; returns the last result and the run of median wall time.
+fn timed(method: usize, est: &Estimate, guide: &[u8], params: &FusionParams, repeat: usize) -> anyhow::Result<(Option<Vec<f32>>, Cost)> {
+    let mut costs = Vec::new();
     let mut out = None;
     for _ in 0..repeat.max(1) {
-        let t = Instant::now();
+        let (t, cpu) = (Instant::now(), process_cpu_ns());
         out = fuse(method, est, guide, params)?;
-        times.push(t.elapsed().as_secs_f64() * 1e3);
+        costs.push(Cost { wall_ms: t.elapsed().as_secs_f64() * 1e3, cpu_ms: (process_cpu_ns() - cpu) as f64 / 1e6 });
     }
-    times.sort_by(f64::total_cmp);
-    if std::env::var_os("PD_MIN").is_some() {
-        return Ok((out, times[0]));
-    }
-    Ok((out, times[times.len() / 2]))
+    Ok((out, median_cost(&mut costs)))
+}
+
+/// Medians of wall and of CPU time, each on its own.
+fn median_cost(costs: &mut [Cost]) -> Cost {
+    costs.sort_by(|a, b| a.wall_ms.total_cmp(&b.wall_ms));
+    let wall_ms = costs[costs.len() / 2].wall_ms;
+    costs.sort_by(|a, b| a.cpu_ms.total_cmp(&b.cpu_ms));
+    Cost { wall_ms, cpu_ms: costs[costs.len() / 2].cpu_ms }
 }
 
 pub fn run(args: FusionBenchArgs) -> anyhow::Result<()> {
@@ -152,7 +167,11 @@ struct Tally {
     /// Sum of |pred/gt − 1| and count over SGM's gross outliers.
     outlier_err: f64,
     outliers: usize,
-    ms: Vec<f64>,
+    costs: Vec<Cost>,
+}
+
+fn selected(args: &FusionBenchArgs, method: usize) -> bool {
+    args.only.as_ref().is_none_or(|only| only.split(',').any(|o| METHODS[method].starts_with(o.trim())))
 }
 
 fn bench_dataset(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params: &FusionParams) -> anyhow::Result<()> {
@@ -183,7 +202,10 @@ fn bench_dataset(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params
         // The last tally is SGM alone on its own pixels.
         tallies[METHODS.len()].on_sgm.add(&metrics::compute(sgm, &s.depth_m, Some(&m_sgm), &opts)?);
         for (m, tally) in tallies.iter_mut().enumerate().take(METHODS.len()) {
-            let (out, ms) = timed(m, &est, guide.data(), params, args.repeat)?;
+            if !selected(args, m) {
+                continue;
+            }
+            let (out, cost) = timed(m, &est, guide.data(), params, args.repeat)?;
             // A method that cannot anchor answers with the network at its own scale.
             let depth = Plane::from_vec(w, h, out.unwrap_or_else(|| est.network_depth_m.clone().expect("network").into_vec()));
             tally.all.add(&metrics::compute(&depth, &s.depth_m, Some(&s.valid), &opts)?);
@@ -193,19 +215,22 @@ fn bench_dataset(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params
             tally.on_other_holes.add(&metrics::compute(&depth, &s.depth_m, Some(&m_other), &opts)?);
             tally.outliers += gross.len();
             tally.outlier_err += gross.iter().map(|&p| f64::from((depth.data()[p] / s.depth_m.data()[p] - 1.0).abs())).sum::<f64>();
-            tally.ms.push(ms);
+            tally.costs.push(cost);
         }
         eprint!("\r{}/{n}", i + 1);
     }
     eprintln!();
     println!("{} samples of {}, {} timed runs per method\n", n, dir.display(), args.repeat);
-    println!("| method | Abs Rel | δ1 | on SGM Abs Rel | on holes Abs Rel | on holes δ1 | caps Abs Rel | other holes Abs Rel | SGM gross outliers: mean error | fusion ms (median) |");
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!("| method | Abs Rel | δ1 | on SGM Abs Rel | on holes Abs Rel | on holes δ1 | caps Abs Rel | other holes Abs Rel | SGM gross outliers: mean error | fusion ms | fusion CPU ms |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for (m, t) in tallies.iter_mut().enumerate().take(METHODS.len()) {
+        if !selected(args, m) {
+            continue;
+        }
         let (all, on, holes) = (t.all.mean().context("scored")?, t.on_sgm.mean().context("scored")?, t.on_holes.mean().context("scored")?);
-        t.ms.sort_by(f64::total_cmp);
+        let cost = median_cost(&mut t.costs);
         println!(
-            "| {} | {:.4} | {:.1} % | {:.4} | {:.4} | {:.1} % | {:.4} | {:.4} | {:.3} | {:.2} |",
+            "| {} | {:.4} | {:.1} % | {:.4} | {:.4} | {:.1} % | {:.4} | {:.4} | {:.3} | {:.2} | {:.2} |",
             METHODS[m],
             all.abs_rel,
             100.0 * all.delta1,
@@ -215,12 +240,13 @@ fn bench_dataset(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params
             t.on_caps.mean().map_or(f64::NAN, |m| m.abs_rel),
             t.on_other_holes.mean().map_or(f64::NAN, |m| m.abs_rel),
             t.outlier_err / t.outliers.max(1) as f64,
-            t.ms[t.ms.len() / 2]
+            cost.wall_ms,
+            cost.cpu_ms
         );
     }
     let sgm = tallies[METHODS.len()].on_sgm.mean().context("scored")?;
     println!(
-        "| SGM alone (its valid pixels) | — | — | {:.4} | — | — | — | — | {:.3} ({} px) | — |",
+        "| SGM alone (its valid pixels) | — | — | {:.4} | — | — | — | — | {:.3} ({} px) | — | — |",
         sgm.abs_rel,
         sgm_outlier_err / sgm_outliers.max(1) as f64,
         sgm_outliers

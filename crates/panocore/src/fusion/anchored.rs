@@ -97,12 +97,15 @@ impl Default for AnchoredParams {
             edge_contrast: 8.0,
             robust_scale: 0.05,
             outlier_log: 0.5,
-            network_share: 0.5,
+            network_share: 0.25,
             use_network: true,
             reach_px: 24.0,
         }
     }
 }
+
+/// The robust alignment and the confidence's reach visit every second pixel of every second row.
+const COARSE_STRIDE: usize = 2;
 
 /// Iterations of the robust alignment and their Cauchy scales, in units of `robust_scale`.
 const ROBUST_SCHEDULE: [f32; 3] = [4.0, 2.0, 1.0];
@@ -168,7 +171,7 @@ pub fn anchored_fusion(
     let mut reference: Option<Vec<f32>> = None;
     for factor in ROBUST_SCHEDULE {
         let inv_tau = 1.0 / (factor * p.robust_scale as f32);
-        let acc = grid.accumulate(&robust, reference.as_deref(), |i, delta| {
+        let acc = grid.accumulate(&robust, reference.as_deref(), COARSE_STRIDE, |i, delta| {
             (weight[i] > 0.0).then(|| {
                 let r = (target[i] - delta) * inv_tau;
                 (weight[i] / (1.0 + r * r), [target[i]])
@@ -187,9 +190,9 @@ pub fn anchored_fusion(
     // The confidence's reach and the nearby anchors' squared residuals (every anchor), and the
     // final offset field from the kept anchors.
     let screening = p.smoothness / (p.reach_px * p.reach_px);
-    let acc = grid.accumulate(&robust, None, |i, _| (weight[i] > 0.0).then(|| (weight[i], [1.0, residual[i] * residual[i]])));
+    let acc = grid.accumulate(&robust, None, COARSE_STRIDE, |i, _| (weight[i] > 0.0).then(|| (weight[i], [1.0, residual[i] * residual[i]])));
     let reach_fields = grid.solve(&robust, p.smoothness, acc, screening);
-    let acc = grid.accumulate(&fine, None, |i, _| kept(i).then(|| (weight[i], [target[i]])));
+    let acc = grid.accumulate(&fine, None, 1, |i, _| kept(i).then(|| (weight[i], [target[i]])));
     let delta = grid.solve(&fine, p.smoothness, acc, 0.0).swap_remove(0);
 
     // The answer: SGM on kept anchors, the locally aligned network elsewhere.
@@ -199,10 +202,15 @@ pub fn anchored_fusion(
         if kept(i) { (aligned + (1.0 - share) * (target[i] - delta)).exp() } else { aligned.exp() }
     });
     let agreement = (1.0 / (2.0 * (2.0 * p.robust_scale).powi(2))) as f32;
-    let reach_z = grid.interpolate(&robust, &reach_fields[0], |i, z| if kept(i) { weight[i] } else { z.clamp(0.0, 1.0) });
-    let confidence = grid.interpolate(&robust, &reach_fields[1], |i, m| {
-        let z = reach_z[i];
-        if kept(i) || z <= 1e-6 { z } else { z * (-(m.max(0.0) / z) * agreement).exp() }
+    let confidence = grid.interpolate2(&robust, &reach_fields[0], &reach_fields[1], |i, z, m| {
+        let z = z.clamp(0.0, 1.0);
+        if kept(i) {
+            weight[i]
+        } else if z <= 1e-6 {
+            0.0
+        } else {
+            z * (-(m.max(0.0) / z) * agreement).exp()
+        }
     });
     Ok(Anchored { depth_m, confidence, scale, anchors, rejected })
 }
@@ -323,22 +331,27 @@ impl<'a> Grid<'a> {
 
     /// Sums, per block of `level`, `cos φ · weight` and `cos φ · weight · target_k` over the
     /// pixels for which `f(pixel, field at the pixel)` gives `Some((weight, targets))` (the field
-    /// is 0 without one). Block rows are summed in parallel on the current rayon pool.
+    /// is 0 without one). With `stride` > 1 only every `stride`-th pixel of every `stride`-th row
+    /// is visited (counted `stride²` times): the coarse alignments need no more. Block rows are
+    /// summed in parallel on the current rayon pool.
     fn accumulate<const K: usize>(
         &self,
         level: &Level,
         field: Option<&[f32]>,
+        stride: usize,
         f: impl Fn(usize, f32) -> Option<(f32, [f32; K])> + Sync,
     ) -> Accumulator {
         let (w, h) = (self.size.width(), self.size.height());
         let (cw, step) = (level.width, 1usize << level.shift);
         let mut data = vec![0.0; cw * level.height];
         let mut rhs = vec![0.0; cw * level.height * K];
+        let count = (stride * stride) as f64;
         data.par_chunks_mut(cw).zip(rhs.par_chunks_mut(cw * K)).enumerate().for_each(|(cy, (data, rhs))| {
-            for y in cy * step..((cy + 1) * step).min(h) {
-                let cos = self.cos_row[y];
+            for y in (cy * step..((cy + 1) * step).min(h)).step_by(stride) {
+                let cos = self.cos_row[y] * count;
                 let sample = field.map(|field| level.row_sampler(field, y));
-                for x in 0..w {
+                // Columns counted from the origin, so that a rotation visits the same pixels.
+                for x in (0..w).step_by(stride).map(|k| level.column(k)) {
                     let v = sample.as_ref().map_or(0.0, |s| s.at(level, x));
                     if let Some((wt, targets)) = f(y * w + x, v) {
                         let (cx, wc) = (level.col_block[x], cos * f64::from(wt));
@@ -352,6 +365,20 @@ impl<'a> Grid<'a> {
         });
         let rhs = (0..K).map(|k| rhs.iter().skip(k).step_by(K).copied().collect()).collect();
         Accumulator { data, rhs }
+    }
+
+    /// `f(pixel, a, b)` with fields `a` and `b` of `level` interpolated at the pixel, for every
+    /// pixel, rows in parallel.
+    fn interpolate2(&self, level: &Level, a: &[f32], b: &[f32], f: impl Fn(usize, f32, f32) -> f32 + Sync) -> Vec<f32> {
+        let w = self.size.width();
+        let mut out = vec![0f32; self.size.pixels()];
+        out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            let (sa, sb) = (level.row_sampler(a, y), level.row_sampler(b, y));
+            for (x, o) in row.iter_mut().enumerate() {
+                *o = f(y * w + x, sa.at(level, x), sb.at(level, x));
+            }
+        });
+        out
     }
 
     /// `f(pixel, field interpolated at the pixel)` for every pixel, rows in parallel.
