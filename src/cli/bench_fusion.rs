@@ -70,8 +70,8 @@ pub struct AnchoredArgs {
     outlier_log: f64,
     #[arg(long, default_value_t = AnchoredParams::default().reach_px)]
     reach_px: f64,
-    #[arg(long, default_value_t = AnchoredParams::default().network_share)]
-    network_share: f64,
+    #[arg(long, default_value_t = AnchoredParams::default().sgm_noise_log)]
+    sgm_noise_log: f64,
 }
 
 impl AnchoredArgs {
@@ -86,7 +86,7 @@ impl AnchoredArgs {
             outlier_log: self.outlier_log,
             use_network: true,
             reach_px: self.reach_px,
-            network_share: self.network_share,
+            sgm_noise_log: self.sgm_noise_log,
         }
     }
 }

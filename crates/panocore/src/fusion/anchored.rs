@@ -20,8 +20,9 @@
 //! scale is smooth" the same statement. The offset field is smooth except at image edges, so it
 //! is solved on a grid about `solve_width` blocks wide (the aggregated problem,
 //! [`super::membrane`]) and interpolated back; the depth keeps the network's full-resolution
-//! shape. On a kept anchor the answer is the mean, in log-depth, of SGM's value and the aligned
-//! network's (`network_share`): the aligned network is smooth there, SGM has sub-pixel noise.
+//! shape. On a kept anchor the answer averages, in log-depth, SGM's value and the aligned
+//! network's by inverse variance (`sgm_noise_log`, and the anchors' local disagreement with the
+//! network): where they agree to SGM's noise, the smooth network averages that noise out.
 //!
 //! **Robust anchors.** SGM's confident errors (a periodic wall matched one period off) must not
 //! pull the answer. A first alignment on a coarser grid (`robust_width`) is reweighted three
@@ -78,9 +79,11 @@ pub struct AnchoredParams {
     pub robust_scale: f64,
     /// Anchors whose residual against the robust alignment exceeds this (log-depth) are dropped.
     pub outlier_log: f64,
-    /// On a kept anchor, the answer is this share of the locally aligned network and the rest
-    /// SGM's value (in log-depth): the aligned network is smooth where SGM has pixel noise.
-    pub network_share: f64,
+    /// SGM's noise in log-depth. On a kept anchor the answer averages SGM's value and the aligned
+    /// network's by inverse variance, the network's variance being this plus the anchors' mean
+    /// squared residual around the pixel: where the network agrees with SGM to its noise they
+    /// count alike, where it does not SGM stays.
+    pub sgm_noise_log: f64,
     /// Use the network's shape; `false` fills holes from SGM alone (a membrane of log-depth).
     pub use_network: bool,
     /// Distance over which the confidence falls off away from anchors, in pixels at 512 wide.
@@ -97,7 +100,7 @@ impl Default for AnchoredParams {
             edge_contrast: 8.0,
             robust_scale: 0.05,
             outlier_log: 0.5,
-            network_share: 0.25,
+            sgm_noise_log: 0.05,
             use_network: true,
             reach_px: 24.0,
         }
@@ -195,21 +198,30 @@ pub fn anchored_fusion(
     let acc = grid.accumulate(&fine, None, 1, |i, _| kept(i).then(|| (weight[i], [target[i]])));
     let delta = grid.solve(&fine, p.smoothness, acc, 0.0).swap_remove(0);
 
-    // The answer: SGM on kept anchors, the locally aligned network elsewhere.
-    let share = p.network_share as f32;
-    let depth_m = grid.interpolate(&fine, &delta, |i, delta| {
-        let aligned = g[i] + delta;
-        if kept(i) { (aligned + (1.0 - share) * (target[i] - delta)).exp() } else { aligned.exp() }
-    });
+    // The answer: on kept anchors SGM averaged with the aligned network by their noise (the
+    // network's from its local disagreement with the anchors), the aligned network elsewhere.
     let agreement = (1.0 / (2.0 * (2.0 * p.robust_scale).powi(2))) as f32;
-    let confidence = grid.interpolate2(&robust, &reach_fields[0], &reach_fields[1], |i, z, m| {
-        let z = z.clamp(0.0, 1.0);
-        if kept(i) {
-            weight[i]
-        } else if z <= 1e-6 {
-            0.0
-        } else {
-            z * (-(m.max(0.0) / z) * agreement).exp()
+    let sgm_var = (p.sgm_noise_log * p.sgm_noise_log) as f32;
+    let mut depth_m = vec![0f32; n];
+    let mut confidence = vec![0f32; n];
+    depth_m.par_chunks_mut(w).zip(confidence.par_chunks_mut(w)).enumerate().for_each(|(y, (depth, conf))| {
+        let d = fine.row_sampler(&delta, y);
+        let (z, m) = (robust.row_sampler(&reach_fields[0], y), robust.row_sampler(&reach_fields[1], y));
+        for x in 0..w {
+            let i = y * w + x;
+            let delta = d.at(&fine, x);
+            let aligned = g[i] + delta;
+            let z = z.at(&robust, x).clamp(0.0, 1.0);
+            // The anchors' mean squared residual around the pixel.
+            let m = if z > 1e-6 { m.at(&robust, x).max(0.0) / z } else { f32::INFINITY };
+            if kept(i) {
+                let share = sgm_var / (sgm_var + m + sgm_var);
+                depth[x] = (aligned + (1.0 - share) * (target[i] - delta)).exp();
+                conf[x] = weight[i];
+            } else {
+                depth[x] = aligned.exp();
+                conf[x] = if m.is_finite() { z * (-m * agreement).exp() } else { 0.0 };
+            }
         }
     });
     Ok(Anchored { depth_m, confidence, scale, anchors, rejected })
@@ -365,20 +377,6 @@ impl<'a> Grid<'a> {
         });
         let rhs = (0..K).map(|k| rhs.iter().skip(k).step_by(K).copied().collect()).collect();
         Accumulator { data, rhs }
-    }
-
-    /// `f(pixel, a, b)` with fields `a` and `b` of `level` interpolated at the pixel, for every
-    /// pixel, rows in parallel.
-    fn interpolate2(&self, level: &Level, a: &[f32], b: &[f32], f: impl Fn(usize, f32, f32) -> f32 + Sync) -> Vec<f32> {
-        let w = self.size.width();
-        let mut out = vec![0f32; self.size.pixels()];
-        out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-            let (sa, sb) = (level.row_sampler(a, y), level.row_sampler(b, y));
-            for (x, o) in row.iter_mut().enumerate() {
-                *o = f(y * w + x, sa.at(level, x), sb.at(level, x));
-            }
-        });
-        out
     }
 
     /// `f(pixel, field interpolated at the pixel)` for every pixel, rows in parallel.
