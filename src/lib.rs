@@ -9,6 +9,7 @@
 //! | [`evaluation`] | `eval`'s data-set metrics and the no-ground-truth reprojection check |
 //! | [`inference`] | ONNX Runtime loading, the model contract, the session pool, pre/post-processing |
 //! | [`pipeline`] | network ∥ SGM on one pair, then median-scaling fusion |
+//! | [`matchers`] | SGM matchers kept between requests within `--sgm-workspace-budget` |
 //! | [`server`] | the gRPC service (`serve`): API, validation, limits, metrics, health, shutdown |
 //! | [`output`] | `.npy`, colourised depth PNG and PLY writers |
 //!
@@ -17,6 +18,7 @@
 pub mod cli;
 pub mod evaluation;
 pub mod inference;
+pub mod matchers;
 pub mod output;
 pub mod pipeline;
 pub mod server;

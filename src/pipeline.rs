@@ -8,7 +8,7 @@
 //!
 //! Everything here blocks: the service calls it from blocking threads, never on the async executor.
 
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
@@ -16,7 +16,9 @@ use image::RgbImage;
 use panocore::fusion::{self, FusionParams, Scale};
 use panocore::geometry::Equirect;
 use panocore::raster::Plane;
-use panocore::sgm::{self, Sgm, SgmOutput, SgmParams};
+use panocore::sgm::{self, SgmOutput, SgmParams};
+
+use crate::matchers::MatcherPool;
 
 pub use crate::inference::Cancel;
 use crate::inference::batcher::{BATCH_SIZE_METRIC, BatchError, BatchStatsSnapshot};
@@ -79,7 +81,12 @@ pub struct PipelineConfig {
     pub batch_max: usize,
     /// Longest wait for a batch to fill, from its first request.
     pub batch_wait: Duration,
+    /// Bytes of SGM workspace kept between calls ([`crate::matchers`]).
+    pub sgm_workspace_budget: usize,
 }
+
+/// The default `sgm_workspace_budget` (the service's `--sgm-workspace-budget`).
+pub const DEFAULT_SGM_WORKSPACE_BUDGET: usize = 128 << 20;
 
 impl Default for PipelineConfig {
     fn default() -> Self {
@@ -89,6 +96,7 @@ impl Default for PipelineConfig {
             fusion: FusionParams::default(),
             batch_max: 1,
             batch_wait: Duration::from_millis(2),
+            sgm_workspace_budget: DEFAULT_SGM_WORKSPACE_BUDGET,
         }
     }
 }
@@ -102,8 +110,8 @@ pub struct Pipeline {
     sgm_params: SgmParams,
     fusion: FusionParams,
     sgm_pool: rayon::ThreadPool,
-    /// Matchers with their workspaces, reused across calls (one per concurrent request).
-    matchers: Mutex<Vec<Sgm>>,
+    /// Matchers with their workspaces, reused across calls within a byte budget.
+    matchers: MatcherPool,
 }
 
 impl Pipeline {
@@ -122,7 +130,12 @@ impl Pipeline {
         } else {
             None
         };
-        Ok(Self { engine, batcher, sgm_params: config.sgm, fusion: config.fusion, sgm_pool, matchers: Mutex::new(Vec::new()) })
+        Ok(Self { engine, batcher, sgm_params: config.sgm, fusion: config.fusion, sgm_pool, matchers: MatcherPool::new(config.sgm_workspace_budget) })
+    }
+
+    /// Bytes of SGM workspace kept between calls (within the budget).
+    pub fn idle_sgm_workspace_bytes(&self) -> usize {
+        self.matchers.idle_bytes()
     }
 
     pub fn engine(&self) -> &Engine {
@@ -244,15 +257,9 @@ impl Pipeline {
         params.num_disparities = SgmParams::disparities_for_min_depth(size, rig.baseline_m, rig.min_depth_m);
         // Reuse a matcher (and its buffers) made for the same parameters; the search range only
         // changes with the image size or rig, so a steady stream of frames always finds one.
-        let mut matcher = {
-            let mut pool = self.matchers.lock().expect("matcher pool poisoned");
-            match pool.iter().position(|m| m.params() == &params) {
-                Some(i) => pool.swap_remove(i),
-                None => Sgm::new(params),
-            }
-        };
+        let mut matcher = self.matchers.take(&params);
         let result = matcher.compute(&self.sgm_pool, &sgm::luma(top), &sgm::luma(bottom), rig.baseline_m);
-        self.matchers.lock().expect("matcher pool poisoned").push(matcher);
+        self.matchers.give_back(matcher);
         Ok(result?)
     }
 }

@@ -148,6 +148,8 @@ async fn mutual_tls_needs_a_client_certificate_signed_by_the_client_ca() {
     assert!(std::fs::metadata(dir.path().join("o/depth.npy")).unwrap().len() > 100);
     let refused = cli(&["--out", "o2", "--tls-ca", path_str(&ca.cert_pem)]);
     assert!(!refused.status.success(), "the CLI without a client certificate was served");
+    // …and says what the server wants, not only that the connection closed.
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("client certificate"), "{}", String::from_utf8_lossy(&refused.stderr));
     let missing_key = cli(&["--out", "o3", "--tls-ca", path_str(&ca.cert_pem), "--tls-cert", path_str(&client_id.0)]);
     assert!(!missing_key.status.success() && String::from_utf8_lossy(&missing_key.stderr).contains("--tls-key"));
 
@@ -159,5 +161,7 @@ async fn mutual_tls_needs_a_client_certificate_signed_by_the_client_ca() {
     let serving = health(&["--tls-ca", ca_pem, "--tls-cert", path_str(&client_id.0), "--tls-key", path_str(&client_id.1)]);
     assert!(serving.status.success(), "{}", String::from_utf8_lossy(&serving.stderr));
     assert_eq!(String::from_utf8_lossy(&serving.stdout).trim(), "SERVING");
-    assert!(!health(&["--tls-ca", ca_pem]).status.success(), "health without a client certificate must fail");
+    let anonymous_health = health(&["--tls-ca", ca_pem]);
+    assert!(!anonymous_health.status.success(), "health without a client certificate must fail");
+    assert!(String::from_utf8_lossy(&anonymous_health.stderr).contains("client certificate"), "{}", String::from_utf8_lossy(&anonymous_health.stderr));
 }

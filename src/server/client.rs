@@ -150,12 +150,32 @@ pub async fn health(url: &str, service: &str) -> anyhow::Result<ServingStatus> {
 /// # Errors
 /// As [`health`], and as [`connect_with`].
 pub async fn health_with(url: &str, service: &str, tls: &ClientTls) -> anyhow::Result<ServingStatus> {
-    let mut client = HealthClient::new(channel_with(url, tls).await?);
+    let mut client = HealthClient::new(channel_with(url, tls).await.map_err(|e| explain_tls(e, url, tls))?);
     let response = client
         .check(HealthCheckRequest { service: service.to_owned() })
         .await
+        .map_err(|s| explain_tls(anyhow::Error::new(s), url, tls))
         .with_context(|| format!("health check of {url}"))?;
     Ok(ServingStatus::try_from(response.into_inner().status).unwrap_or(ServingStatus::Unknown))
+}
+
+/// Adds what the client cannot see to a failed TLS connection: under TLS 1.3 a server that
+/// wants a client certificate refuses an anonymous client only after the client's side of the
+/// handshake is done, so tonic reports a closed or cancelled connection (or rustls a
+/// `CertificateRequired` alert) rather than a certificate problem.
+fn explain_tls(err: anyhow::Error, url: &str, tls: &ClientTls) -> anyhow::Error {
+    if !url.starts_with("https://") || tls.cert.is_some() {
+        return err;
+    }
+    let text = format!("{err:?}").to_ascii_lowercase();
+    let closed = ["certificaterequired", "certificate required", "connection closed", "cancel", "broken pipe", "reset", "unexpected eof", "alert"];
+    if closed.iter().any(|needle| text.contains(needle)) {
+        return err.context(format!(
+            "{url} closed the TLS connection: it most likely wants a client certificate (mutual TLS): \
+             give --tls-cert and --tls-key (a certificate signed by the CA of the server's --tls-client-ca)"
+        ));
+    }
+    err
 }
 
 /// Proto enum for a pipeline mode.
@@ -233,9 +253,11 @@ pub fn estimate_blocking_with(
 ) -> anyhow::Result<crate::pipeline::Estimate> {
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let response = runtime.block_on(async {
-        let mut client = connect_with(url, tls).await?;
+        let mut client = connect_with(url, tls).await.map_err(|e| explain_tls(e, url, tls))?;
         let response = client.estimate(request("", top, bottom, rig, mode)).await.map_err(|s| {
-            anyhow::anyhow!("the server refused the request ({:?}): {}", s.code(), s.message())
+            let transport = matches!(s.code(), tonic::Code::Unavailable | tonic::Code::Cancelled | tonic::Code::Unknown);
+            let refused = anyhow::anyhow!("the server refused the request ({:?}): {}", s.code(), s.message());
+            if transport { explain_tls(refused.context(format!("{s:?}")), url, tls) } else { refused }
         })?;
         anyhow::Ok(response.into_inner())
     })?;

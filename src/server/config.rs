@@ -64,6 +64,37 @@ pub struct ServeArgs {
     /// read and handled on its own; with 1 MiB it arrives in one.
     #[arg(long, env = "PANODEPTH_HTTP2_MAX_FRAME_BYTES", default_value_t = super::HTTP2_MAX_FRAME_BYTES)]
     pub http2_max_frame_bytes: u32,
+    /// Bytes of SGM workspace kept between requests (idle matchers, reused by later requests of the
+    /// same size and rig), e.g. `128MiB`, `1GB`, `0`. Beyond it the least recently used are freed;
+    /// a workspace larger than the budget is freed after its request. See README § Memory.
+    #[arg(long, env = "PANODEPTH_SGM_WORKSPACE_BUDGET", default_value = "128MiB", value_parser = parse_bytes)]
+    pub sgm_workspace_budget: u64,
+    /// Largest peak memory one request may need, in bytes (e.g. `2GiB`): its SGM workspace
+    /// (pixels × disparities) plus its per-pixel buffers, estimated before decoding. A request over
+    /// it is INVALID_ARGUMENT naming what to change. See README § Memory.
+    #[arg(long, env = "PANODEPTH_MAX_REQUEST_MEMORY", default_value = "2GiB", value_parser = parse_bytes)]
+    pub max_request_memory: u64,
+    /// Most client connections open at once (TCP and Unix socket each); further clients wait in the
+    /// listen backlog until one closes.
+    #[arg(long, env = "PANODEPTH_MAX_CONNECTIONS", default_value_t = 256)]
+    pub max_connections: usize,
+    /// Most concurrent HTTP/2 streams (calls) per connection (SETTINGS_MAX_CONCURRENT_STREAMS).
+    #[arg(long, env = "PANODEPTH_HTTP2_MAX_CONCURRENT_STREAMS", default_value_t = 64)]
+    pub http2_max_concurrent_streams: u32,
+    /// Seconds a new connection has to complete its TLS handshake (with TLS) or to send the HTTP/2
+    /// connection preface (without); slower ones are closed.
+    #[arg(long, env = "PANODEPTH_HANDSHAKE_TIMEOUT_S", default_value_t = 10.0)]
+    pub handshake_timeout_s: f64,
+    /// Seconds between HTTP/2 keepalive pings the server sends on every connection (0 = none).
+    #[arg(long, env = "PANODEPTH_HTTP2_KEEPALIVE_INTERVAL_S", default_value_t = 60.0)]
+    pub http2_keepalive_interval_s: f64,
+    /// Seconds a keepalive ping may go unanswered before its connection is closed.
+    #[arg(long, env = "PANODEPTH_HTTP2_KEEPALIVE_TIMEOUT_S", default_value_t = 20.0)]
+    pub http2_keepalive_timeout_s: f64,
+    /// File holding a bearer token: every DepthEstimation call must then carry
+    /// `authorization: Bearer <token>` (else UNAUTHENTICATED). Health and reflection stay open.
+    #[arg(long, env = "PANODEPTH_AUTH_TOKEN_FILE")]
+    pub auth_token_file: Option<PathBuf>,
     /// On SIGTERM/SIGINT, longest wait for in-flight calls to finish, seconds.
     #[arg(long, env = "PANODEPTH_DRAIN_TIMEOUT_S", default_value_t = 30.0)]
     pub drain_timeout_s: f64,
@@ -84,6 +115,17 @@ pub struct ServeArgs {
     pub log_json: bool,
 }
 
+/// A byte count: a plain number, or one with a unit (`512MiB`, `2 GiB`, `1.5GB`, `64k`).
+///
+/// # Errors
+/// Text that `bytesize` cannot read, naming the accepted forms.
+pub fn parse_bytes(text: &str) -> Result<u64, String> {
+    text.trim()
+        .parse::<bytesize::ByteSize>()
+        .map(|b| b.as_u64())
+        .map_err(|e| format!("`{text}` is not a byte count ({e}): write e.g. 268435456, 256MiB or 2GB"))
+}
+
 /// Largest `--batch-max` accepted.
 pub const MAX_BATCH: usize = 64;
 /// HTTP/2's bounds on SETTINGS_MAX_FRAME_SIZE (RFC 9113 §6.5.2).
@@ -91,6 +133,8 @@ pub const HTTP2_MIN_FRAME_BYTES: u32 = 1 << 14;
 pub const HTTP2_MAX_FRAME_LIMIT: u32 = (1 << 24) - 1;
 /// Largest `--batch-wait-ms` accepted.
 pub const MAX_BATCH_WAIT_MS: u64 = 1000;
+/// Longest duration any seconds flag accepts (a day): beyond it a value is a typo.
+pub const MAX_SECONDS: f64 = 86_400.0;
 
 impl ServeArgs {
     /// Requests computed at once: one per session, times the batch size so batches can fill.
@@ -112,6 +156,8 @@ impl ServeArgs {
             ("--max-in-flight", self.max_in_flight),
             ("--stream-window", self.stream_window),
             ("--batch-max", self.batch_max),
+            ("--max-connections", self.max_connections),
+            ("--http2-max-concurrent-streams", self.http2_max_concurrent_streams as usize),
         ] {
             if value == 0 {
                 bail!("{flag} must be at least 1");
@@ -123,8 +169,17 @@ impl ServeArgs {
                 self.http2_max_frame_bytes
             );
         }
-        if !(self.drain_timeout_s.is_finite() && self.drain_timeout_s >= 0.0) {
-            bail!("--drain-timeout-s {} must be a non-negative number of seconds", self.drain_timeout_s);
+        for (flag, value) in [
+            ("--drain-timeout-s", self.drain_timeout_s),
+            ("--http2-keepalive-interval-s", self.http2_keepalive_interval_s),
+            ("--http2-keepalive-timeout-s", self.http2_keepalive_timeout_s),
+        ] {
+            if !(value.is_finite() && (0.0..=MAX_SECONDS).contains(&value)) {
+                bail!("{flag} {value} must be a number of seconds from 0 to {MAX_SECONDS}");
+            }
+        }
+        if !(self.handshake_timeout_s.is_finite() && self.handshake_timeout_s > 0.0 && self.handshake_timeout_s <= MAX_SECONDS) {
+            bail!("--handshake-timeout-s {} must be a number of seconds above 0 and at most {MAX_SECONDS}", self.handshake_timeout_s);
         }
         if self.listen_unix.is_some() && (self.tls_cert.is_some() || self.tls_key.is_some()) {
             bail!("--listen-unix with TLS: a Unix socket is guarded by its file permissions and is served without TLS; drop --listen-unix or the TLS flags");

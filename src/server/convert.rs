@@ -12,6 +12,8 @@ use panocore::raster::Plane;
 use super::error::ServiceError;
 use super::proto;
 use crate::pipeline::{Mode, Rig};
+use panocore::geometry::Equirect;
+use panocore::sgm::SgmParams;
 
 /// Where one image's pixels are, once its size has been checked.
 #[derive(Debug, Clone)]
@@ -50,11 +52,57 @@ pub struct CheckedRequest {
     pub outputs: Outputs,
 }
 
+/// Longest `request_id` accepted, in bytes.
+pub const MAX_REQUEST_ID_BYTES: usize = 128;
+
+/// The smallest panorama height accepted (its width is twice that): SGM's 9×7 census window
+/// needs a few columns and rows to itself, and smaller panoramas hold no depth worth computing.
+pub const MIN_HEIGHT: u32 = 8;
+
+/// Checks `request_id`: at most [`MAX_REQUEST_ID_BYTES`] bytes of printable ASCII (space to `~`),
+/// so that it can name the request in log lines and answers without forging either.
+///
+/// # Errors
+/// [`ServiceError::InvalidArgument`] saying what is wrong (the id itself is not repeated).
+pub fn check_request_id(id: &str) -> Result<(), ServiceError> {
+    if id.len() > MAX_REQUEST_ID_BYTES {
+        return Err(ServiceError::invalid(format!(
+            "request_id is {} bytes long: it must be at most {MAX_REQUEST_ID_BYTES} bytes of printable ASCII",
+            id.len()
+        )));
+    }
+    if let Some(i) = id.bytes().position(|b| !(b' '..=b'~').contains(&b)) {
+        return Err(ServiceError::invalid(format!(
+            "request_id has byte 0x{:02x} at offset {i}: it must be printable ASCII (space to '~'), at most \
+             {MAX_REQUEST_ID_BYTES} bytes",
+            id.as_bytes()[i]
+        )));
+    }
+    Ok(())
+}
+
+/// Text from or about a client made safe for a log line: control characters (newlines, terminal
+/// escape sequences) and any non-ASCII character other than the few the service's own messages
+/// use are written as Rust escapes (`\n`, `\u{1b}`), so a line can be neither split nor
+/// recoloured, nor reordered by bidirectional controls.
+pub fn escape_for_log(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    for c in text.chars() {
+        if c == ' ' || c.is_ascii_graphic() || matches!(c, '×' | '·' | '≤' | '…') {
+            out.push(c);
+        } else {
+            out.extend(c.escape_default());
+        }
+    }
+    out
+}
+
 /// Checks a request against the limits.
 ///
 /// # Errors
 /// [`ServiceError::InvalidArgument`] naming the field to fix.
 pub fn check_request(req: proto::EstimateRequest, max_pixels: usize) -> Result<CheckedRequest, ServiceError> {
+    check_request_id(&req.request_id)?;
     let top = check_image(req.top, "top", max_pixels)?;
     let bottom = check_image(req.bottom, "bottom", max_pixels)?;
     if (top.width, top.height) != (bottom.width, bottom.height) {
@@ -67,6 +115,14 @@ pub fn check_request(req: proto::EstimateRequest, max_pixels: usize) -> Result<C
         return Err(ServiceError::invalid(format!(
             "images are {}×{}: equirectangular panoramas must be exactly twice as wide as high (width = 2·height)",
             bottom.width, bottom.height
+        )));
+    }
+    if bottom.height < MIN_HEIGHT {
+        return Err(ServiceError::invalid(format!(
+            "images are {}×{}: the smallest panorama accepted is {}×{MIN_HEIGHT}",
+            bottom.width,
+            bottom.height,
+            2 * MIN_HEIGHT
         )));
     }
     let rig = req.rig.ok_or_else(|| ServiceError::invalid("rig is missing: set rig.baseline_m (metres between the camera centres)"))?;
@@ -87,6 +143,10 @@ pub fn check_request(req: proto::EstimateRequest, max_pixels: usize) -> Result<C
         Ok(proto::Mode::Sgm) => Mode::Sgm,
         Err(_) => return Err(ServiceError::invalid(format!("mode = {} is not a Mode (use MODE_FUSED, MODE_NETWORK or MODE_SGM)", req.mode))),
     };
+    let rig_checked = Rig { baseline_m: f64::from(rig.baseline_m), min_depth_m };
+    if mode != Mode::Network {
+        check_disparities(bottom.width, bottom.height, &rig_checked)?;
+    }
     let size = match (req.output_width, req.output_height) {
         (0, 0) => None,
         (0, _) | (_, 0) => {
@@ -114,10 +174,102 @@ pub fn check_request(req: proto::EstimateRequest, max_pixels: usize) -> Result<C
         request_id: req.request_id,
         top,
         bottom,
-        rig: Rig { baseline_m: f64::from(rig.baseline_m), min_depth_m },
+        rig: rig_checked,
         mode,
         outputs,
     })
+}
+
+/// Bytes a request holds per pixel of its panorama, besides SGM's workspace: the request message
+/// and the two decoded RGB8 images (12), SGM's grey images and output planes (disparity,
+/// confidence, depth, validity: ~24), the network's input-size inverse depth and the outputs
+/// (depth, network depth, SGM depth, confidence: 16 as planes, 16 more as encoded tensors), and
+/// fusion's per-pixel planes (about a dozen f32 planes and a multigrid pyramid of ~1.4× that:
+/// ~115), rounded up.
+pub const PER_PIXEL_BYTES: u64 = 192;
+
+/// A request's estimated peak memory in bytes (see README § Memory): its SGM workspace (from
+/// `W·H·D`, zero in network-only mode) plus [`PER_PIXEL_BYTES`] per pixel.
+pub fn request_peak_bytes(req: &CheckedRequest) -> (u64, u64, usize) {
+    let (w, h) = (req.bottom.width as usize, req.bottom.height as usize);
+    let per_pixel = PER_PIXEL_BYTES * (w * h) as u64;
+    if req.mode == Mode::Network {
+        return (per_pixel, 0, 0);
+    }
+    let Ok(size) = Equirect::new(w, h) else { return (per_pixel, 0, 0) };
+    let d = SgmParams::disparities_for_min_depth(size, req.rig.baseline_m, req.rig.min_depth_m);
+    (per_pixel, panocore::sgm::workspace_bytes(w, h, d) as u64, d)
+}
+
+/// Refuses a request whose estimated peak memory exceeds `--max-request-memory`.
+///
+/// # Errors
+/// [`ServiceError::InvalidArgument`] naming the flag, the estimate's parts and what to change.
+pub fn check_request_memory(req: &CheckedRequest, max_bytes: u64) -> Result<(), ServiceError> {
+    let (per_pixel, sgm, d) = request_peak_bytes(req);
+    if per_pixel + sgm <= max_bytes {
+        return Ok(());
+    }
+    let mib = |b: u64| b.div_ceil(1 << 20);
+    let what = if sgm > 0 {
+        format!("{} MiB of SGM workspace for a search of D = {d} disparity rows + {} MiB of per-pixel buffers", mib(sgm), mib(per_pixel))
+    } else {
+        format!("{} MiB of per-pixel buffers", mib(per_pixel))
+    };
+    Err(ServiceError::invalid(format!(
+        "a {}×{} request in this mode needs about {} MiB at its peak ({what}), more than the server's \
+         --max-request-memory of {} MiB: send a smaller panorama{}",
+        req.bottom.width,
+        req.bottom.height,
+        mib(per_pixel + sgm),
+        max_bytes >> 20,
+        if sgm > 0 { ", or a larger rig.min_depth_m (fewer disparities), or ask for MODE_NETWORK" } else { "" }
+    )))
+}
+
+/// SGM's disparity search for this rig and size must stay below the image height: a nearer
+/// `min_depth_m` or a wider baseline needs more rows of search than the panorama has.
+fn check_disparities(width: u32, height: u32, rig: &Rig) -> Result<(), ServiceError> {
+    let Ok(size) = Equirect::new(width as usize, height as usize) else { return Ok(()) };
+    let d = |min_depth_m: f64| SgmParams::disparities_for_min_depth(size, rig.baseline_m, min_depth_m);
+    let limit = size.height() - 1;
+    let needed = d(rig.min_depth_m);
+    if needed <= limit {
+        return Ok(());
+    }
+    // D falls as min_depth_m grows (the search depends on min_depth_m / baseline_m only), so the
+    // smallest accepted min_depth_m is found by bisection, and the largest baseline by scaling.
+    let (mut lo, mut hi) = (rig.min_depth_m, rig.min_depth_m.max(rig.baseline_m));
+    while d(hi) > limit {
+        hi *= 2.0;
+    }
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if d(mid) > limit { lo = mid } else { hi = mid }
+    }
+    let max_baseline = rig.baseline_m * rig.min_depth_m / hi;
+    Err(ServiceError::invalid(format!(
+        "rig.min_depth_m = {} m with rig.baseline_m = {} m needs SGM to search {needed} rows of disparity, but a \
+         {width}×{height} panorama allows at most {limit}: raise rig.min_depth_m to at least {} m, or (if the rig \
+         is really narrower) lower rig.baseline_m to at most {} m, or send a larger panorama",
+        metres(rig.min_depth_m),
+        metres(rig.baseline_m),
+        metres(round_sig(hi, true)),
+        metres(round_sig(max_baseline, false)),
+    )))
+}
+
+/// `x` rounded to 3 significant digits, up or down (so the advice given is on the right side).
+fn round_sig(x: f64, up: bool) -> f64 {
+    if !(x.is_finite() && x > 0.0) {
+        return x;
+    }
+    let scale = 10f64.powi(2 - x.log10().floor() as i32);
+    if up { (x * scale).ceil() / scale } else { (x * scale).floor() / scale }
+}
+
+fn metres(x: f64) -> String {
+    if (1e-3..1e6).contains(&x.abs()) { format!("{}", (x * 1e6).round() / 1e6) } else { format!("{x:e}") }
 }
 
 fn check_image(image: Option<proto::Image>, which: &'static str, max_pixels: usize) -> Result<CheckedImage, ServiceError> {

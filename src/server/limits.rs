@@ -107,7 +107,11 @@ impl Drop for CancelOnDrop {
 
 /// The call's deadline from its `grpc-timeout` header (`<digits><unit>`, unit one of H M S m u n).
 pub fn deadline(metadata: &tonic::metadata::MetadataMap, now: Instant) -> Option<Instant> {
-    let value = metadata.get("grpc-timeout")?.to_str().ok()?;
+    now.checked_add(parse_timeout(metadata.get("grpc-timeout")?.to_str().ok()?)?)
+}
+
+/// A `grpc-timeout` value (`<digits><unit>`) as a duration.
+pub fn parse_timeout(value: &str) -> Option<Duration> {
     let (digits, unit) = value.split_at(value.len().checked_sub(1)?);
     let n: u64 = digits.parse().ok()?;
     let timeout = match unit {
@@ -119,7 +123,7 @@ pub fn deadline(metadata: &tonic::metadata::MetadataMap, now: Instant) -> Option
         "n" => Duration::from_nanos(n),
         _ => return None,
     };
-    now.checked_add(timeout)
+    Some(timeout)
 }
 
 #[cfg(test)]

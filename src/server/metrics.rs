@@ -12,6 +12,9 @@
 //! | `panodepth_sgm_valid_fraction` | histogram | |
 //! | `panodepth_execution_provider_info` | gauge (1) | `provider` |
 //! | `panodepth_model_info` | gauge (1) | `name`, `version`, `native_width`, `native_height` |
+//! | `panodepth_connections_open` | gauge | |
+//! | `panodepth_accept_failures_total` | counter | |
+//! | `panodepth_sgm_workspace_bytes` | gauge | SGM workspace kept between requests |
 
 use std::net::SocketAddr;
 
@@ -33,6 +36,9 @@ pub const BATCH_SIZE: &str = crate::inference::batcher::BATCH_SIZE_METRIC;
 pub const SGM_VALID_FRACTION: &str = "panodepth_sgm_valid_fraction";
 pub const PROVIDER_INFO: &str = "panodepth_execution_provider_info";
 pub const MODEL_INFO: &str = "panodepth_model_info";
+pub const CONNECTIONS_OPEN: &str = "panodepth_connections_open";
+pub const ACCEPT_FAILURES_TOTAL: &str = "panodepth_accept_failures_total";
+pub const SGM_WORKSPACE_BYTES: &str = "panodepth_sgm_workspace_bytes";
 
 /// Installs the global recorder and serves `/metrics` on `addr` (on the current runtime).
 ///
@@ -61,6 +67,9 @@ pub fn describe() {
     describe_histogram!(SGM_VALID_FRACTION, "Fraction of pixels SGM marked valid, per request.");
     describe_gauge!(PROVIDER_INFO, "Execution provider the network runs on (value 1).");
     describe_gauge!(MODEL_INFO, "The model being served (value 1).");
+    describe_gauge!(CONNECTIONS_OPEN, "Client connections open (TCP and Unix socket).");
+    describe_counter!(ACCEPT_FAILURES_TOTAL, "Failed accept calls (each followed by a back-off).");
+    describe_gauge!(SGM_WORKSPACE_BYTES, "Bytes of SGM workspace kept between requests (within --sgm-workspace-budget).");
 }
 
 pub fn model_loaded(engine: &Engine) {
@@ -78,6 +87,22 @@ pub fn call_finished(method: &'static str, code: tonic::Code, seconds: f64) {
 
 pub fn frame_finished(code: tonic::Code) {
     counter!(STREAM_FRAMES_TOTAL, "code" => code_name(code)).increment(1);
+}
+
+pub fn connection_opened() {
+    gauge!(CONNECTIONS_OPEN).increment(1.0);
+}
+
+pub fn connection_closed() {
+    gauge!(CONNECTIONS_OPEN).decrement(1.0);
+}
+
+pub fn sgm_workspace(bytes: usize) {
+    gauge!(SGM_WORKSPACE_BYTES).set(bytes as f64);
+}
+
+pub fn accept_failed() {
+    counter!(ACCEPT_FAILURES_TOTAL).increment(1);
 }
 
 pub fn in_flight(n: usize) {

@@ -7,8 +7,10 @@
 //! | [`config`] | `ServeArgs`: every flag (and `PANODEPTH_*` environment variable) of `serve` |
 //! | [`error`] | `ServiceError`, mapped to gRPC status codes in its one `From` impl |
 //! | [`convert`] | request validation (sizes before allocation), decoding, tensor encoding |
+//! | [`health`] | `grpc.health.v1` whose Watch streams end when the drain starts |
 //! | [`limits`] | admission (`--max-in-flight`), the worker queue, cancellation of abandoned work |
-//! | [`message_limit`] | `--max-message-bytes` violations answered as INVALID_ARGUMENT |
+//! | [`edge`] | around each call: bearer token, DEADLINE_EXCEEDED at the deadline, `--max-message-bytes` as INVALID_ARGUMENT, counting calls refused before their handler |
+//! | [`connections`] | accepting: `--max-connections`, back-off on failed accepts, the preface timeout |
 //! | [`metrics`] | Prometheus series names and the exporter on `--metrics-listen` |
 //! | [`service`] | the `DepthEstimation` implementation (unary, stream, model info) |
 //! | [`shutdown`] | SIGTERM / SIGINT as a future |
@@ -21,10 +23,12 @@
 pub mod client;
 pub mod codec;
 pub mod config;
+pub mod connections;
 pub mod convert;
 pub mod error;
+pub mod health;
 pub mod limits;
-pub mod message_limit;
+pub mod edge;
 pub mod metrics;
 pub mod service;
 pub mod shutdown;
@@ -80,22 +84,28 @@ pub async fn run(listener: TcpListener, args: ServeArgs, shutdown: impl Future<O
     }
     metrics::describe();
 
-    let (health, health_service) = tonic_health::server::health_reporter();
+    let (health, health_service, health_drain) = health::health_reporter();
     health.set_service_status("", ServingStatus::NotServing).await;
     health.set_service_status(SERVICE_NAME, ServingStatus::NotServing).await;
 
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()
-        .context("building the reflection service")?;
+    // Both reflection protocols: grpcurl speaks v1, older tools (grpcio-reflection's Python
+    // client among them) only v1alpha.
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let reflection_v1 = reflection().build_v1().context("building the reflection service")?;
+    let reflection_v1alpha = reflection().build_v1alpha().context("building the reflection service (v1alpha)")?;
+    let token = read_token(&args)?;
 
     let state = Arc::new(service::State::new(&args).context("starting the compute threads")?);
-    let depth_service = message_limit::MessageLimit::new(
+    let depth_service = edge::Edge::new(
         proto::depth_estimation_server::DepthEstimationServer::from_arc(Arc::new(service::DepthService::new(state.clone())))
             .max_decoding_message_size(args.max_message_bytes)
             .max_encoding_message_size(usize::MAX),
         args.max_message_bytes,
+        token,
     );
 
     // A request carries two raw panoramas (~0.8 MB at 512×256) and the answer up to four float
@@ -104,34 +114,40 @@ pub async fn run(listener: TcpListener, args: ServeArgs, shutdown: impl Future<O
     // --max-message-bytes. Frames of up to --http2-max-frame-bytes (1 MiB) let such a message
     // travel as one or a few DATA frames instead of ~50 of 16 KiB, each costing a read, a
     // dispatch and a copy on its own.
+    // Keepalive pings find peers that vanished without closing (half-open connections); the
+    // stream cap bounds what one connection can ask for at once.
+    let seconds = |s: f64| (s > 0.0).then(|| Duration::from_secs_f64(s));
+    let handshake_timeout = Duration::from_secs_f64(args.handshake_timeout_s);
     let mut builder = Server::builder()
         .initial_stream_window_size(HTTP2_STREAM_WINDOW)
         .initial_connection_window_size(HTTP2_CONNECTION_WINDOW)
-        .max_frame_size(args.http2_max_frame_bytes);
+        .max_frame_size(args.http2_max_frame_bytes)
+        .max_concurrent_streams(args.http2_max_concurrent_streams)
+        .http2_keepalive_interval(seconds(args.http2_keepalive_interval_s))
+        .http2_keepalive_timeout(seconds(args.http2_keepalive_timeout_s));
     if let Some(tls) = tls_config(&args)? {
-        builder = builder.tls_config(tls).context("configuring TLS")?;
+        builder = builder.tls_config(tls.timeout(handshake_timeout)).context("configuring TLS")?;
     }
     let local = listener.local_addr().context("reading the listen address")?;
-    // Replies go out at once: without TCP_NODELAY, Nagle's algorithm holds a reply's last small
-    // frame until the client's delayed ACK.
-    let incoming = tokio_stream::StreamExt::map(tokio_stream::wrappers::TcpListenerStream::new(listener), |conn| {
-        conn.inspect(|stream| {
-            let _ = stream.set_nodelay(true);
-        })
-    });
+    let connection_limits = connections::ConnectionLimits { max_connections: args.max_connections, preface_timeout: handshake_timeout };
+    let incoming = connections::incoming(listener, connection_limits.clone(), Arc::new(tokio::sync::Semaphore::new(args.max_connections)));
     // One stop signal for every listener: a watch channel whose receivers resolve on the send.
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(());
     let stopped = |mut rx: tokio::sync::watch::Receiver<()>| async move {
         let _ = rx.changed().await;
     };
-    let router = builder.add_service(health_service).add_service(reflection).add_service(depth_service);
+    let router = builder
+        .add_service(health_service)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
+        .add_service(depth_service);
     // Bound before the TCP server starts, so that a bad path fails start-up rather than a task.
     // `_socket_file` removes the file when `run` returns, however it returns.
     let (unix, _socket_file) = args.listen_unix.as_deref().map(unix_socket::bind).transpose()?.unzip();
     let mut servers = Vec::new();
     if let (Some(listener), Some(path)) = (unix, &args.listen_unix) {
         tracing::info!(path = %path.display(), "listening on a Unix socket");
-        let incoming = tokio_stream::wrappers::UnixListenerStream::new(listener);
+        let incoming = connections::incoming(listener, connection_limits.clone(), Arc::new(tokio::sync::Semaphore::new(args.max_connections)));
         servers.push(tokio::spawn(router.clone().serve_with_incoming_shutdown(incoming, stopped(stop_rx.clone()))));
     }
     servers.push(tokio::spawn(router.serve_with_incoming_shutdown(incoming, stopped(stop_rx))));
@@ -158,6 +174,7 @@ pub async fn run(listener: TcpListener, args: ServeArgs, shutdown: impl Future<O
                 shutdown.await;
             }
             Err(err) => {
+                let _ = health_drain.send(true);
                 let _ = stop_tx.send(());
                 let _ = server.await;
                 return Err(err);
@@ -169,6 +186,8 @@ pub async fn run(listener: TcpListener, args: ServeArgs, shutdown: impl Future<O
     health.set_service_status("", ServingStatus::NotServing).await;
     health.set_service_status(SERVICE_NAME, ServingStatus::NotServing).await;
     state.start_draining();
+    // Watch streams end now (after delivering NOT_SERVING), so they do not hold the drain.
+    let _ = health_drain.send(true);
     let _ = stop_tx.send(());
     let drain = Duration::from_secs_f64(args.drain_timeout_s);
     match tokio::time::timeout(drain, server).await {
@@ -200,6 +219,7 @@ fn load_pipeline(args: &ServeArgs) -> anyhow::Result<Pipeline> {
             sgm_threads: args.sgm_threads,
             batch_max: args.batch_max,
             batch_wait: Duration::from_millis(args.batch_wait_ms),
+            sgm_workspace_budget: usize::try_from(args.sgm_workspace_budget).unwrap_or(usize::MAX),
             ..PipelineConfig::default()
         },
     )?;
@@ -207,6 +227,20 @@ fn load_pipeline(args: &ServeArgs) -> anyhow::Result<Pipeline> {
         tracing::info!(batch_max = args.batch_max, batch_wait_ms = args.batch_wait_ms, workers = args.workers(), "dynamic batching on");
     }
     Ok(pipeline)
+}
+
+/// The bearer token of `--auth-token-file` (surrounding whitespace and the final newline dropped).
+fn read_token(args: &ServeArgs) -> anyhow::Result<Option<Arc<[u8]>>> {
+    let Some(path) = &args.auth_token_file else { return Ok(None) };
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading --auth-token-file {}", path.display()))?;
+    let token = text.trim();
+    if token.is_empty() {
+        anyhow::bail!("--auth-token-file {} is empty: put the token on its first line", path.display());
+    }
+    if !token.bytes().all(|b| b.is_ascii_graphic()) {
+        anyhow::bail!("--auth-token-file {}: the token must be printable ASCII without spaces (it travels in an HTTP header)", path.display());
+    }
+    Ok(Some(Arc::from(token.as_bytes())))
 }
 
 fn tls_config(args: &ServeArgs) -> anyhow::Result<Option<ServerTlsConfig>> {

@@ -24,6 +24,7 @@ use tracing::Instrument;
 
 use super::config::ServeArgs;
 use super::convert::{self, CheckedRequest};
+use super::edge::CallEdge;
 use super::error::ServiceError;
 use super::limits::{self, Abandoned, CancelOnDrop, Limits};
 use super::metrics;
@@ -40,6 +41,8 @@ pub struct State {
     draining: AtomicBool,
     next_id: AtomicU64,
     max_pixels: usize,
+    max_message_bytes: usize,
+    max_request_memory: u64,
     stream_window: usize,
     stream_frame_timeout: Option<Duration>,
     info_limits: proto::Limits,
@@ -65,6 +68,8 @@ impl State {
             draining: AtomicBool::new(false),
             next_id: AtomicU64::new(1),
             max_pixels: args.max_pixels,
+            max_message_bytes: args.max_message_bytes,
+            max_request_memory: args.max_request_memory,
             stream_window: args.stream_window,
             stream_frame_timeout: (args.stream_frame_timeout_ms > 0).then(|| Duration::from_millis(args.stream_frame_timeout_ms)),
             info_limits: proto::Limits {
@@ -110,13 +115,18 @@ impl State {
     ) -> Result<proto::EstimateResponse, ServiceError> {
         let pipeline = self.pipeline()?;
         let mut req = req;
+        // Checked before it names the request's log span: the id is the one client text the log
+        // carries verbatim.
+        convert::check_request_id(&req.request_id).inspect_err(|e| tracing::info!(error = %e, "rejected"))?;
         if req.request_id.is_empty() {
             req.request_id = format!("srv-{}", self.next_id.fetch_add(1, Ordering::Relaxed));
         }
         let span = tracing::info_span!("request", request_id = %req.request_id);
-        let checked = convert::check_request(req, self.max_pixels).inspect_err(|e| {
-            tracing::info!(parent: &span, error = %e, "rejected");
-        })?;
+        let checked = convert::check_request(req, self.max_pixels)
+            .and_then(|checked| convert::check_request_memory(&checked, self.max_request_memory).map(|()| checked))
+            .inspect_err(|e| {
+                tracing::info!(parent: &span, error = %convert::escape_for_log(&e.to_string()), "rejected");
+            })?;
         let admission = self.limits.admit()?;
         metrics::in_flight(self.limits.in_flight());
 
@@ -139,6 +149,7 @@ impl State {
             let result = compute(&pipeline, checked, state.max_pixels, deadline, &abandoned, queue_ms);
             drop(_slots);
             metrics::in_flight(state.limits.in_flight());
+            metrics::sgm_workspace(pipeline.idle_sgm_workspace_bytes());
             // The caller may have left; its answer is then dropped here.
             let _ = answer.send(result);
         });
@@ -218,23 +229,63 @@ fn compute(
     Ok(response)
 }
 
-/// Records a call's outcome when it ends — also when tonic drops the handler (client gone,
-/// deadline passed), which is counted as CANCELLED.
+/// Records a call's outcome when it ends — also when the handler is dropped before it answers:
+/// DEADLINE_EXCEEDED when the call's deadline passed (the edge answered it so), else CANCELLED
+/// (the client left).
 struct CallRecord {
     method: &'static str,
     start: Instant,
-    code: tonic::Code,
+    code: Option<tonic::Code>,
+    deadline: Option<Instant>,
+    edge: Option<CallEdge>,
 }
 
 impl CallRecord {
-    fn new(method: &'static str) -> Self {
-        Self { method, start: Instant::now(), code: tonic::Code::Cancelled }
+    fn new<T>(method: &'static str, request: &Request<T>) -> Self {
+        let start = Instant::now();
+        let edge = request.extensions().get::<CallEdge>().cloned();
+        if let Some(edge) = &edge {
+            edge.mark_recorded();
+        }
+        Self { method, start, code: None, deadline: limits::deadline(request.metadata(), start), edge }
     }
 }
 
 impl Drop for CallRecord {
     fn drop(&mut self) {
-        metrics::call_finished(self.method, self.code, self.start.elapsed().as_secs_f64());
+        let code = self.code.unwrap_or_else(|| {
+            let timed_out = self.edge.as_ref().is_some_and(CallEdge::timed_out) || self.deadline.is_some_and(|d| Instant::now() >= d);
+            if timed_out { tonic::Code::DeadlineExceeded } else { tonic::Code::Cancelled }
+        });
+        metrics::call_finished(self.method, code, self.start.elapsed().as_secs_f64());
+    }
+}
+
+/// The answers of one `EstimateStream` call, recording the call when they end: OK when the client
+/// closed its side and every answer went out, the status that ended the stream when one did (a
+/// frame that could not be decoded), CANCELLED/DEADLINE_EXCEEDED when the stream was dropped
+/// (client gone).
+struct RecordedStream<S> {
+    inner: S,
+    record: Option<CallRecord>,
+}
+
+impl<S: Stream<Item = Result<proto::EstimateResponse, Status>> + Unpin> Stream for RecordedStream<S> {
+    type Item = S::Item;
+
+    fn poll_next(mut self: Pin<&mut Self>, cx: &mut std::task::Context<'_>) -> std::task::Poll<Option<Self::Item>> {
+        let next = std::task::ready!(self.inner.poll_next_unpin(cx));
+        let ended = match &next {
+            None => Some(tonic::Code::Ok),
+            Some(Err(status)) => Some(status.code()),
+            Some(Ok(_)) => None,
+        };
+        if let Some(code) = ended
+            && let Some(mut record) = self.record.take()
+        {
+            record.code = Some(code);
+        }
+        std::task::Poll::Ready(next)
     }
 }
 
@@ -254,10 +305,10 @@ type ResponseStream = Pin<Box<dyn Stream<Item = Result<proto::EstimateResponse, 
 #[tonic::async_trait]
 impl proto::depth_estimation_server::DepthEstimation for DepthService {
     async fn estimate(&self, request: Request<proto::EstimateRequest>) -> Result<Response<proto::EstimateResponse>, Status> {
-        let mut record = CallRecord::new("Estimate");
-        let deadline = limits::deadline(request.metadata(), record.start);
+        let mut record = CallRecord::new("Estimate", &request);
+        let deadline = record.deadline;
         let result = self.state.estimate_one(request.into_inner(), deadline).await;
-        record.code = result.as_ref().map_or_else(ServiceError::code, |_| tonic::Code::Ok);
+        record.code = Some(result.as_ref().map_or_else(ServiceError::code, |_| tonic::Code::Ok));
         result.map(Response::new).map_err(Status::from)
     }
 
@@ -267,16 +318,28 @@ impl proto::depth_estimation_server::DepthEstimation for DepthService {
         &self,
         request: Request<Streaming<proto::EstimateRequest>>,
     ) -> Result<Response<Self::EstimateStreamStream>, Status> {
-        let record = CallRecord::new("EstimateStream");
+        let mut record = CallRecord::new("EstimateStream", &request);
         let state = self.state.clone();
-        state.pipeline()?;
+        if let Err(err) = state.pipeline() {
+            record.code = Some(err.code());
+            return Err(err.into());
+        }
         let window = state.stream_window;
         let frame_timeout = state.stream_frame_timeout;
+        let limit = state.max_message_bytes;
         let frames = request.into_inner().map(move |message| {
             let state = state.clone();
             async move {
-                let req = message?;
-                let request_id = req.request_id.clone();
+                // A frame that cannot be decoded (over --max-message-bytes, not a valid message)
+                // ends the stream with its status: tonic's decoder stops at the first such frame,
+                // since the frames after an unread one cannot be found in the byte stream.
+                let req = message.map_err(|status| {
+                    let status = super::edge::rewrite_status(status, limit);
+                    metrics::frame_finished(status.code());
+                    status
+                })?;
+                // An invalid id is not echoed back (it may be up to --max-message-bytes long).
+                let request_id = if convert::check_request_id(&req.request_id).is_ok() { req.request_id.clone() } else { String::new() };
                 let work = state.estimate_one(req, frame_timeout.map(|t| Instant::now() + t));
                 let result = match frame_timeout {
                     Some(limit) => tokio::time::timeout(limit, work).await.unwrap_or_else(|_| {
@@ -306,21 +369,15 @@ impl proto::depth_estimation_server::DepthEstimation for DepthService {
         // `buffered` computes up to `window` frames ahead and yields answers in arrival order.
         let ordered = frames.buffered(window);
         // The call is recorded when the response stream ends (or is dropped with the connection).
-        let ordered = ordered.chain(futures::stream::once(async move {
-            let mut record = record;
-            record.code = tonic::Code::Ok;
-            drop(record);
-            None
-        }).filter_map(futures::future::ready));
-        Ok(Response::new(Box::pin(ordered)))
+        Ok(Response::new(Box::pin(RecordedStream { inner: Box::pin(ordered), record: Some(record) })))
     }
 
-    async fn get_model_info(&self, _request: Request<proto::GetModelInfoRequest>) -> Result<Response<proto::ModelInfo>, Status> {
-        let mut record = CallRecord::new("GetModelInfo");
-        let pipeline = self.state.pipeline().map_err(Status::from)?;
+    async fn get_model_info(&self, request: Request<proto::GetModelInfoRequest>) -> Result<Response<proto::ModelInfo>, Status> {
+        let mut record = CallRecord::new("GetModelInfo", &request);
+        let pipeline = self.state.pipeline().inspect_err(|e| record.code = Some(e.code())).map_err(Status::from)?;
         let engine = pipeline.engine();
         let c = engine.contract();
-        record.code = tonic::Code::Ok;
+        record.code = Some(tonic::Code::Ok);
         Ok(Response::new(proto::ModelInfo {
             model_name: c.model_name.clone(),
             model_version: c.model_version.clone(),

@@ -42,8 +42,22 @@ pub struct Server {
 impl Server {
     /// Starts `panodepth serve` with `extra` flags and waits until it logs its address.
     pub fn start(extra: &[&str]) -> Server {
+        Self::start_wrapped(&[], extra)
+    }
+
+    /// As [`Server::start`], run through `wrapper` (a command that execs the rest, such as
+    /// `prlimit --nofile=128 --`), so that the child's pid is the server's.
+    pub fn start_wrapped(wrapper: &[&str], extra: &[&str]) -> Server {
         let metrics_addr = format!("127.0.0.1:{}", free_port());
-        let mut child = Command::new(env!("CARGO_BIN_EXE_panodepth"))
+        let mut command = match wrapper {
+            [] => Command::new(env!("CARGO_BIN_EXE_panodepth")),
+            [program, args @ ..] => {
+                let mut c = Command::new(program);
+                c.args(args).arg(env!("CARGO_BIN_EXE_panodepth"));
+                c
+            }
+        };
+        let mut child = command
             .args(["serve", "--listen", "127.0.0.1:0", "--metrics-listen", &metrics_addr, "--model"])
             .arg(model_path())
             .args(extra)
@@ -106,6 +120,22 @@ impl Server {
     /// The value of an unlabelled series (`name value`) in a scrape, if present.
     pub fn metric(scrape: &str, name: &str) -> Option<f64> {
         scrape.lines().find_map(|line| line.strip_prefix(name)?.strip_prefix(' ')?.trim().parse().ok())
+    }
+
+    /// The server's resident memory (VmRSS), in bytes.
+    pub fn rss_bytes(&self) -> u64 {
+        let status = std::fs::read_to_string(format!("/proc/{}/status", self.child.id())).expect("reading the server's /proc status");
+        let kb: u64 = status.lines().find_map(|l| l.strip_prefix("VmRSS:")).and_then(|v| v.split_whitespace().next()?.parse().ok()).expect("VmRSS");
+        kb * 1024
+    }
+
+    /// CPU time the server has used (user + system, all threads), in seconds.
+    pub fn cpu_seconds(&self) -> f64 {
+        let stat = std::fs::read_to_string(format!("/proc/{}/stat", self.child.id())).expect("reading the server's /proc stat");
+        // Fields after the command name (which is in parentheses and may hold spaces).
+        let fields: Vec<&str> = stat.rsplit_once(')').unwrap().1.split_whitespace().collect();
+        let ticks: f64 = fields[11].parse::<f64>().unwrap() + fields[12].parse::<f64>().unwrap();
+        ticks / 100.0
     }
 
     pub fn log_text(&self) -> String {

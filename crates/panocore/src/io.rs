@@ -39,7 +39,8 @@ const PNG_IEND: [u8; 12] = [0, 0, 0, 0, b'I', b'E', b'N', b'D', 0xAE, 0x42, 0x60
 ///
 /// # Errors
 /// [`Error::Io`] if the file cannot be read; [`Error::Decode`] (naming the file) if it is not a
-/// decodable PNG/JPEG, is truncated, or its header claims more than `max_pixels` pixels.
+/// decodable PNG/JPEG, is truncated (a JPEG whose scan data ends before the image its header
+/// declares counts as truncated), or its header claims more than `max_pixels` pixels.
 pub fn read_rgb(path: &Path, max_pixels: usize) -> Result<RgbImage> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     read_rgb_bytes(&bytes, max_pixels, path)
@@ -78,6 +79,11 @@ pub fn read_rgb_bytes(bytes: &[u8], max_pixels: usize, origin: &Path) -> Result<
             origin,
             format!("header claims {width}×{height} = {pixels} pixels, more than the limit of {max_pixels}"),
         ));
+    }
+    // The JPEG decoder fills scan data that is missing (a cut file, a header claiming a larger
+    // image than the scan encodes) with grey and succeeds; refuse such files before decoding.
+    if reader()?.format() == Some(ImageFormat::Jpeg) {
+        crate::jpeg::check_complete(bytes).map_err(|e| Error::decode(origin, e))?;
     }
     let decoded = reader()?.decode().map_err(|e| Error::decode(origin, e))?;
     Ok(decoded.into_rgb8())

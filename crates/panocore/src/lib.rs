@@ -8,6 +8,7 @@
 //! | [`geometry`] | equirectangular pixel ↔ ray, vertical-stereo triangulation (law of sines), back-projection |
 //! | [`raster`] | the image/plane types every module passes around |
 //! | [`io`] | PNG and EXR reading/writing with errors that name the file |
+//! | [`jpeg`] | whether a JPEG's scan data holds every block its header declares (truncated or lying files) |
 //! | [`synth`] | deterministic ray-cast stereo rooms with exact depth (3D60-style trinocular rig) |
 //! | [`dataset`] | the 3D60 layout: file names, split files, a reader of (top, bottom, depth, mask) samples |
 //! | [`metrics`] | the paper's seven depth metrics, per image and aggregated |
@@ -20,6 +21,7 @@ pub mod error;
 pub mod fusion;
 pub mod geometry;
 pub mod io;
+pub mod jpeg;
 pub mod metrics;
 pub mod raster;
 pub mod sgm;

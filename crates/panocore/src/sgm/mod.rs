@@ -121,6 +121,14 @@ pub struct Sgm {
     /// Whether the AVX-512 sweeps may use `u8` path lanes where they are exact.
     u8_paths: bool,
     ws: Workspace,
+    /// The largest workspace a call has sized ([`Workspace::bytes_needed`]): buffers only grow.
+    ws_bytes: usize,
+}
+
+/// Bytes of workspace a matcher needs for a `width × height` pair with `num_disparities`
+/// candidates (an upper bound of what either kernel allocates), before it allocates them.
+pub fn workspace_bytes(width: usize, height: usize, num_disparities: usize) -> usize {
+    Workspace::bytes_needed(width, height, num_disparities, lanes(num_disparities))
 }
 
 fn ms(t: Instant) -> f64 {
@@ -129,7 +137,7 @@ fn ms(t: Instant) -> f64 {
 
 impl Sgm {
     pub fn new(params: SgmParams) -> Self {
-        Self { params, isa: Isa::detect(), u8_paths: true, ws: Workspace::default() }
+        Self { params, isa: Isa::detect(), u8_paths: true, ws: Workspace::default(), ws_bytes: 0 }
     }
 
     /// Allows (the default) or forbids the sweeps' `u8` path lanes. They run only where exact
@@ -166,6 +174,11 @@ impl Sgm {
         &self.params
     }
 
+    /// Bytes this matcher's workspace holds (an upper bound; see [`workspace_bytes`]).
+    pub fn workspace_bytes(&self) -> usize {
+        self.ws_bytes
+    }
+
     /// Matches one pair. `top` and `bottom` are grey images of the same equirectangular size.
     ///
     /// # Errors
@@ -199,6 +212,7 @@ impl Sgm {
                 MAX_WORKSPACE_BYTES >> 20
             )));
         }
+        self.ws_bytes = self.ws_bytes.max(need);
         let narrow = self.uses_u8_paths();
         let mut timings = SgmTimings::default();
         let ws = &mut self.ws;
