@@ -228,13 +228,14 @@ async fn malformed_messages_oversized_frames_and_deadlines_get_their_real_codes(
     // Expired deadlines: DEADLINE_EXCEEDED, never CANCELLED "Timeout expired". Sent over bare
     // HTTP/2: tonic's client arms its own timer from `grpc-timeout` and may answer its caller
     // (CANCELLED) before the server's answer arrives; this tests the server's answer.
+    // A 512×256 pair: tens of milliseconds of SGM, so no call can finish inside its 1–3 ms.
+    let big = client::synthetic_pair(512, 3).unwrap();
     for i in 0..30 {
-        let body = request(&format!("d{i}"), &room, Mode::Fused).encode_to_vec();
+        let body = request(&format!("d{i}"), &big, Mode::Sgm).encode_to_vec();
         let (code, message) = h2_call(server.addr(), ESTIMATE, &body, &format!("{}m", 1 + i % 3)).await;
-        assert_eq!(code, Code::DeadlineExceeded as i32, "call {i}: {message}");
+        assert_eq!(code, Code::DeadlineExceeded as i32, "call {i}: code {code}: {message}");
     }
     // …also when the deadline passes while the call waits behind others.
-    let big = client::synthetic_pair(512, 3).unwrap();
     let hogs: Vec<_> = (0..3)
         .map(|i| {
             let (mut c, req) = (c.clone(), request(&format!("hog{i}"), &big, Mode::Sgm));
