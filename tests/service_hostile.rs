@@ -333,6 +333,49 @@ async fn twenty_rigs_at_512x256_keep_sgm_workspaces_within_the_budget() {
     assert!(last < after_first + (200 << 20), "RSS grew from {} MB to {} MB over 20 rigs", after_first >> 20, last >> 20);
 }
 
+/// RSS sampled every 20 ms from another thread until `stop`; returns the peak.
+fn sample_peak_rss(pid: u32, stop: std::sync::Arc<std::sync::atomic::AtomicBool>) -> std::thread::JoinHandle<u64> {
+    std::thread::spawn(move || {
+        let mut peak = 0;
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+            let kb: u64 = status.lines().find_map(|l| l.strip_prefix("VmRSS:")).and_then(|v| v.split_whitespace().next()?.parse().ok()).unwrap_or(0);
+            peak = peak.max(kb * 1024);
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        peak
+    })
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_largest_default_request_peaks_inside_the_model_and_leaves_no_residue() {
+    let server = Server::start_serving(&[]).await;
+    let mut c = client::connect(&server.url).await.unwrap();
+    // 2048×1024 at the default minimum depth: the largest SGM request the default
+    // --max-request-memory (2 GiB) admits for a 0.26 m rig (4096×2048 needs far more). Noise is
+    // as costly to match as a room and needs no rendering.
+    let noise = RgbImage::from_fn(2048, 1024, |x, y| {
+        let v = (x.wrapping_mul(2_654_435_761) ^ y.wrapping_mul(40_503)).wrapping_mul(2_246_822_519) >> 24;
+        image::Rgb([v as u8, (v >> 1) as u8, (v >> 3) as u8])
+    });
+    let room = (noise.clone(), noise, 0.26);
+    let req = request("largest", &room, Mode::Sgm);
+    let checked = panodepth::server::convert::check_request(req.clone(), 4096 * 2048).unwrap();
+    let (per_pixel, sgm, _) = panodepth::server::convert::request_peak_bytes(&checked);
+    assert!(per_pixel + sgm <= 2 << 30 && sgm > 0, "the model says {} MiB", (per_pixel + sgm) >> 20);
+    let before = server.rss_bytes();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let sampler = sample_peak_rss(server.child.id(), stop.clone());
+    c.estimate(req).await.expect("the largest request the defaults admit");
+    tokio::time::sleep(Duration::from_secs(10)).await;
+    let after = server.rss_bytes();
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let peak = sampler.join().unwrap();
+    eprintln!("RSS before {} MB, peak {} MB, 10 s after {} MB; model {} MiB", before >> 20, peak >> 20, after >> 20, (per_pixel + sgm) >> 20);
+    assert!(peak <= before + per_pixel + sgm, "peak RSS {} MB is outside the model ({} MB + {} MiB)", peak >> 20, before >> 20, (per_pixel + sgm) >> 20);
+    assert!(after < before + (200 << 20), "RSS {} MB 10 s after the answer, {} MB before it", after >> 20, before >> 20);
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn idle_sockets_are_capped_and_closed_and_clients_are_served_after() {
     let server = Server::start_serving(&["--max-connections", "4", "--handshake-timeout-s", "1"]).await;
