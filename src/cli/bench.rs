@@ -24,6 +24,8 @@ pub enum BenchCommand {
     Pipeline(super::bench_pipeline::PipelineBenchArgs),
     /// Closed-loop load on a running server: throughput and latency percentiles.
     Load(super::bench_load::LoadArgs),
+    /// Long mixed load (sizes, rigs, modes, streams) on a running server: RSS drift and peak.
+    Soak(super::bench_soak::SoakArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -68,6 +70,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
         BenchCommand::Sgm(args) => bench_sgm(args),
         BenchCommand::Pipeline(args) => super::bench_pipeline::run(args),
         BenchCommand::Load(args) => super::bench_load::run(args),
+        BenchCommand::Soak(args) => super::bench_soak::run(args),
     }
 }
 

@@ -3,6 +3,7 @@
 mod bench;
 mod bench_pipeline;
 mod bench_load;
+mod bench_soak;
 mod estimate;
 mod eval;
 mod health;
