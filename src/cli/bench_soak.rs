@@ -3,7 +3,8 @@
 //! from several panorama sizes, rigs (distinct `min_depth_m` included, so the server sees many SGM
 //! workspaces) and modes, plus a few requests meant to be refused (a disparity search that does not
 //! fit) — while the server's RSS and open file descriptors are sampled from `/proc/PID`. Prints
-//! the calls by outcome, the RSS drift from the end of the warm-up to the end, and the peak; exits
+//! the calls by outcome, the RSS drift (median of a window after the warm-up against the same
+//! window at the end), the peak and the descriptor range; exits
 //! non-zero when a call failed other than as intended.
 
 use std::collections::BTreeMap;
@@ -198,19 +199,29 @@ pub fn run(args: SoakArgs) -> anyhow::Result<()> {
     }
     let samples = samples.lock().expect("samples");
     if let (Some(first), Some(last)) = (samples.first(), samples.last()) {
-        let warm = samples.iter().find(|s| s.at_s >= args.warmup_s).unwrap_or(first);
+        // One sample lands inside a large request or between two: the drift compares the medians
+        // of a window just after the warm-up and of the same window at the end.
+        let window_s = 60f64.min((last.at_s - args.warmup_s) / 3.0).max(args.sample_s);
+        let median = |from: f64, to: f64| {
+            let mut v: Vec<u64> = samples.iter().filter(|s| s.at_s >= from && s.at_s < to).map(|s| s.rss).collect();
+            v.sort_unstable();
+            v.get(v.len() / 2).copied()
+        };
+        let early = median(args.warmup_s, args.warmup_s + window_s).unwrap_or(first.rss);
+        let late = median(last.at_s - window_s, f64::INFINITY).unwrap_or(last.rss);
         let peak = samples.iter().max_by_key(|s| s.rss).expect("a sample");
         let (fd_min, fd_max) = samples.iter().fold((usize::MAX, 0), |(lo, hi), s| (lo.min(s.fds), hi.max(s.fds)));
         let mb = |b: u64| b as f64 / 1e6;
         println!(
-            "  RSS: start {:.0} MB, after warm-up ({:.0} s) {:.0} MB, end {:.0} MB, peak {:.0} MB at {:.0} s; drift after warm-up {:+.1} %",
+            "  RSS: start {:.0} MB, median of {window_s:.0} s after the {:.0} s warm-up {:.0} MB, median of the last {window_s:.0} s {:.0} MB \
+             (drift {:+.1} %), peak {:.0} MB at {:.0} s",
             mb(first.rss),
-            warm.at_s,
-            mb(warm.rss),
-            mb(last.rss),
+            args.warmup_s,
+            mb(early),
+            mb(late),
+            (late as f64 / early as f64 - 1.0) * 100.0,
             mb(peak.rss),
             peak.at_s,
-            (last.rss as f64 / warm.rss as f64 - 1.0) * 100.0
         );
         println!("  file descriptors: {fd_min} … {fd_max}");
     }
