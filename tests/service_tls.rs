@@ -2,7 +2,9 @@
 //! needed): a client trusting the CA is served over TLS, a plaintext client and one trusting
 //! another CA are not; with `--tls-client-ca`, a client without a certificate (or with one from
 //! another CA) is refused and one whose certificate the CA signed is served; and
-//! `panodepth estimate --server https://…` and `panodepth health` work with their `--tls-*` flags.
+//! `panodepth estimate --server https://…` and `panodepth health` work with their `--tls-*` flags
+//! (and, without a client certificate, say that the server wants one); a stalled handshake is
+//! closed after `--handshake-timeout-s`.
 
 mod service_support;
 
@@ -164,4 +166,39 @@ async fn mutual_tls_needs_a_client_certificate_signed_by_the_client_ca() {
     let anonymous_health = health(&["--tls-ca", ca_pem]);
     assert!(!anonymous_health.status.success(), "health without a client certificate must fail");
     assert!(String::from_utf8_lossy(&anonymous_health.stderr).contains("client certificate"), "{}", String::from_utf8_lossy(&anonymous_health.stderr));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stalled_tls_handshakes_are_closed_after_the_handshake_timeout() {
+    use std::io::{Read, Write};
+    let dir = tempfile::tempdir().unwrap();
+    let ca = Ca::new(dir.path(), "good");
+    let server_id = ca.sign(dir.path(), "server", &["localhost", "127.0.0.1"], ExtendedKeyUsagePurpose::ServerAuth);
+    let server = Server::start(&["--tls-cert", path_str(&server_id.0), "--tls-key", path_str(&server_id.1), "--handshake-timeout-s", "1"]);
+    let https = format!("https://{}", server.addr());
+    server.wait_serving_at(&https, &tls(&ca.cert_pem, None)).await;
+    // The start of a ClientHello record that announces 512 bytes and never sends the rest: more
+    // than the 24 bytes of an HTTP/2 preface, so only the TLS handshake timeout can end it.
+    let mut hello = vec![0x16, 0x03, 0x01, 0x02, 0x00, 0x01, 0x00, 0x01, 0xfc, 0x03, 0x03];
+    hello.extend_from_slice(&[7u8; 32]);
+    let mut stalled: Vec<std::net::TcpStream> = (0..5).map(|_| std::net::TcpStream::connect(server.addr()).unwrap()).collect();
+    let t = std::time::Instant::now();
+    for socket in &mut stalled {
+        socket.write_all(&hello).unwrap();
+        socket.set_read_timeout(Some(std::time::Duration::from_secs(6))).unwrap();
+    }
+    for socket in &mut stalled {
+        let mut buf = [0u8; 256];
+        let closed = loop {
+            match socket.read(&mut buf) {
+                Ok(0) => break true,
+                Ok(_) => continue,
+                Err(e) => break !matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut),
+            }
+        };
+        assert!(closed, "a stalled TLS handshake stayed open for {:?}", t.elapsed());
+    }
+    assert!(t.elapsed() < std::time::Duration::from_secs(5), "closing took {:?}", t.elapsed());
+    // The server still serves TLS clients.
+    estimate(&https, &tls(&ca.cert_pem, None)).await.expect("served after the stalled handshakes");
 }
