@@ -26,6 +26,8 @@ pub enum BenchCommand {
     Fusion(Box<super::bench_fusion::FusionBenchArgs>),
     /// Closed-loop load on a running server: throughput and latency percentiles.
     Load(super::bench_load::LoadArgs),
+    /// Long mixed load (sizes, rigs, modes, streams) on a running server: RSS drift and peak.
+    Soak(super::bench_soak::SoakArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -71,6 +73,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
         BenchCommand::Pipeline(args) => super::bench_pipeline::run(args),
         BenchCommand::Load(args) => super::bench_load::run(args),
         BenchCommand::Fusion(args) => super::bench_fusion::run(*args),
+        BenchCommand::Soak(args) => super::bench_soak::run(args),
     }
 }
 
