@@ -207,15 +207,20 @@ impl Pipeline {
         // keeps this thread out of the pool and hands the job to a pool worker that is already
         // running: no thread is created per request (a scoped OS thread cost a clone, a stack
         // mapping and a wake-up on every call).
+        // The bottom image's grey levels are SGM's reference and fusion's edge guide: made once,
+        // on the SGM job.
         let mut sgm = None;
         let net = self.sgm_pool.in_place_scope(|scope| {
             if need_sgm {
-                scope.spawn(|_| sgm = Some(self.run_sgm(top, bottom, size, rig)));
+                scope.spawn(|_| {
+                    let guide = sgm::luma(bottom);
+                    sgm = Some(self.run_sgm(top, &guide, size, rig).map(|out| (out, guide)));
+                });
             }
             need_net.then(|| self.run_network(bottom, size, cancel))
         });
         let net = net.transpose()?;
-        let sgm = sgm.transpose()?;
+        let (sgm, guide) = sgm.transpose()?.unzip();
         if let Some((_, ms)) = &net {
             timings.network_ms = *ms;
         }
@@ -245,7 +250,7 @@ impl Pipeline {
             Mode::Fused => {
                 let (inv, _) = net.as_ref().expect("network ran");
                 let s = sgm.as_ref().expect("SGM ran");
-                let guide = sgm::luma(bottom);
+                let guide = guide.as_ref().expect("SGM ran");
                 // The solve's row loops run on the SGM pool, idle by now.
                 let fused = self.sgm_pool.install(|| {
                     fusion::anchored_fusion(size, inv.data(), s.depth_m.data(), s.confidence.data(), guide.data(), &self.fusion)
@@ -295,13 +300,13 @@ impl Pipeline {
         Ok((Plane::from_vec(size.width(), size.height(), resized), t.elapsed().as_secs_f64() * 1e3))
     }
 
-    fn run_sgm(&self, top: &RgbImage, bottom: &RgbImage, size: Equirect, rig: &Rig) -> anyhow::Result<SgmOutput> {
+    fn run_sgm(&self, top: &RgbImage, bottom: &Plane<u8>, size: Equirect, rig: &Rig) -> anyhow::Result<SgmOutput> {
         let mut params = self.sgm_params.clone();
         params.num_disparities = SgmParams::disparities_for_min_depth(size, rig.baseline_m, rig.min_depth_m);
         // Reuse a matcher (and its buffers) made for the same parameters; the search range only
         // changes with the image size or rig, so a steady stream of frames always finds one.
         let mut matcher = self.matchers.take(&params);
-        let result = matcher.compute(&self.sgm_pool, &sgm::luma(top), &sgm::luma(bottom), rig.baseline_m);
+        let result = matcher.compute(&self.sgm_pool, &sgm::luma(top), bottom, rig.baseline_m);
         self.matchers.give_back(matcher);
         Ok(result?)
     }
