@@ -21,14 +21,15 @@
 //!
 //! # Baseline
 //! 3D60's vertical baseline is [`VerticalRig::BASELINE_3D60_M`] (0.26 m). `panodepth synth` writes
-//! `rig.json` next to `split.txt`; if that file exists in the split file's folder (or the root), its
-//! `"baseline_m"` is used, otherwise 0.26 m.
+//! `rig.json` ([`RigFile`]) next to `split.txt`; if that file exists in the split file's folder (or
+//! the root), its `"baseline_m"` and `"top_rotation_deg"` are used, otherwise 0.26 m and an aligned rig.
 
 use std::path::{Path, PathBuf};
 
 use crate::geometry::{Equirect, VerticalRig};
 use crate::io;
 use crate::raster::{DepthMap, NormalMap, Plane, RgbImage};
+use crate::rig::{RigFile, Rotation};
 use crate::{Error, Result};
 
 /// The three views of a 3D60 sample.
@@ -99,7 +100,7 @@ pub const INVALID_GRAY: [u8; 3] = [64, 64, 64];
 pub const SPLIT_FILE_NAME: &str = "split.txt";
 
 /// The rig description `panodepth synth` writes next to the split file.
-pub const RIG_FILE_NAME: &str = "rig.json";
+pub const RIG_FILE_NAME: &str = RigFile::FILE_NAME;
 
 /// The `_{kind}_0_{view}_0.0.{ext}` ending of a 3D60 file name.
 fn name_suffix(kind: Kind, view: View) -> String {
@@ -167,6 +168,7 @@ pub struct Dataset {
     root: PathBuf,
     samples: Vec<SampleFiles>,
     baseline_m: f64,
+    top_rotation: Rotation,
     max_pixels: usize,
 }
 
@@ -186,15 +188,15 @@ impl Dataset {
         if samples.is_empty() {
             return Err(Error::decode(split_file, "the split file lists no samples"));
         }
-        let mut baseline_m = VerticalRig::BASELINE_3D60_M;
+        let (mut baseline_m, mut top_rotation) = (VerticalRig::BASELINE_3D60_M, Rotation::IDENTITY);
         for dir in [&split_dir, &root] {
             let rig = dir.join(RIG_FILE_NAME);
             if rig.is_file() {
-                baseline_m = read_baseline(&rig)?;
+                (baseline_m, top_rotation) = read_rig(&rig)?;
                 break;
             }
         }
-        Ok(Self { split_file: split_file.to_path_buf(), root, samples, baseline_m, max_pixels: io::DEFAULT_MAX_PIXELS })
+        Ok(Self { split_file: split_file.to_path_buf(), root, samples, baseline_m, top_rotation, max_pixels: io::DEFAULT_MAX_PIXELS })
     }
 
     /// Opens a `panodepth synth` output folder: `{dir}/split.txt`, paths relative to `dir`.
@@ -229,6 +231,10 @@ impl Dataset {
     }
     pub fn rig(&self) -> VerticalRig {
         VerticalRig::new(self.baseline_m)
+    }
+    /// The top camera's rotation: `rig.json`'s `top_rotation_deg`, else the identity.
+    pub fn top_rotation(&self) -> Rotation {
+        self.top_rotation
     }
 
     /// Splits into the first `mid` samples and the rest (e.g. a held-out validation tail).
@@ -392,27 +398,15 @@ fn check_column(written: &str, kind: Kind, view: View) -> std::result::Result<()
 
 /// Reads `"baseline_m": <number>` from a flat JSON object such as `rig.json`. Other keys are
 /// ignored, so any tool can write the file.
-fn read_baseline(path: &Path) -> Result<f64> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    let baseline = parse_baseline(&text).map_err(|m| Error::decode(path, m))?;
-    if !(baseline.is_finite() && baseline > 0.0) {
-        return Err(Error::decode(path, format!("baseline_m must be a positive distance in metres, not {baseline}")));
+/// The rig of a `rig.json` ([`RigFile`]): a positive baseline and a rotation within bounds.
+fn read_rig(path: &Path) -> Result<(f64, Rotation)> {
+    let file = RigFile::read(path)?;
+    if !(file.baseline_m.is_finite() && file.baseline_m > 0.0) {
+        return Err(Error::decode(path, format!("baseline_m must be a positive distance in metres, not {}", file.baseline_m)));
     }
-    Ok(baseline)
-}
-
-fn parse_baseline(text: &str) -> std::result::Result<f64, String> {
-    let body = text.trim();
-    if !(body.starts_with('{') && body.ends_with('}')) {
-        return Err("not a JSON object".into());
-    }
-    let key = "\"baseline_m\"";
-    let at = body.find(key).ok_or("no \"baseline_m\" key")?;
-    let rest = body[at + key.len()..].trim_start();
-    let rest = rest.strip_prefix(':').ok_or("\"baseline_m\" is not followed by ':'")?.trim_start();
-    let end = rest.find([',', '}']).unwrap_or(rest.len());
-    let value = rest[..end].trim();
-    value.parse::<f64>().map_err(|_| format!("\"baseline_m\" has the value {value:?}, not a number"))
+    let [y, p, r] = file.top_rotation_deg;
+    let rotation = Rotation::new(y, p, r).map_err(|e| Error::decode(path, e))?;
+    Ok((file.baseline_m, rotation))
 }
 
 #[cfg(test)]
@@ -467,12 +461,20 @@ mod tests {
     }
 
     #[test]
-    fn baseline_is_read_from_any_flat_object() {
-        assert_eq!(parse_baseline("{\"baseline_m\": 0.3}"), Ok(0.3));
-        assert_eq!(parse_baseline("{\"format\":1,\"baseline_m\":0.30000000000000004,\"seed\":2}\n"), Ok(0.1 + 0.2));
-        assert!(parse_baseline("{\"base\": 1}").unwrap_err().contains("baseline_m"));
-        assert!(parse_baseline("{\"baseline_m\": \"x\"}").unwrap_err().contains("not a number"));
-        assert!(parse_baseline("0.26").is_err());
+    fn rig_is_read_from_any_object_with_its_keys() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(RIG_FILE_NAME);
+        let read = |text: &str| {
+            std::fs::write(&path, text).unwrap();
+            read_rig(&path).map_err(|e| e.to_string())
+        };
+        assert_eq!(read("{\"baseline_m\": 0.3}"), Ok((0.3, Rotation::IDENTITY)));
+        let (b, r) = read("{\"format\":1,\"baseline_m\":0.30000000000000004,\"top_rotation_deg\":[1.5,0,-2],\"seed\":2}\n").unwrap();
+        assert_eq!((b, r.degrees()), (0.1 + 0.2, [1.5, 0.0, -2.0]));
+        assert!(read("{\"base\": 1}").unwrap_err().contains("baseline_m"));
+        assert!(read("{\"baseline_m\": \"x\"}").unwrap_err().contains("baseline_m"));
+        assert!(read("{\"baseline_m\": 0.2, \"top_rotation_deg\": [0, 90, 0]}").unwrap_err().contains("pitch"));
+        assert!(read("0.26").is_err());
     }
 
     #[test]

@@ -13,8 +13,12 @@
 //! | [`dataset`] | the 3D60 layout: file names, split files, a reader of (top, bottom, depth, mask) samples |
 //! | [`metrics`] | the paper's seven depth metrics, per image and aggregated |
 //! | [`sgm`] | semi-global matching for vertical 360° stereo, with confidence |
-//! | [`fusion`] | median scaling of the network's inverse depth to SGM's metric inverse depth |
+//! | [`fusion`] | SGM and the network combined: the anchored solve (default) and the paper's median scaling |
+//! | [`rig`] | the checked rig (baseline, nearest depth, top camera's rotation) and `rig.json` |
+//! | [`rectify`] | the top panorama resampled into the bottom camera's orientation |
+//! | [`calibrate`] | the top camera's rotation estimated from image pairs |
 
+pub mod calibrate;
 pub mod cpu_time;
 pub mod dataset;
 pub mod error;
@@ -24,6 +28,8 @@ pub mod io;
 pub mod jpeg;
 pub mod metrics;
 pub mod raster;
+pub mod rectify;
+pub mod rig;
 pub mod sgm;
 pub mod synth;
 

@@ -58,8 +58,7 @@ impl MetricOptions {
 }
 
 /// The seven scores of one image (or their mean over images), with the pixels behind them.
-#[derive(Clone, Copy, Debug, PartialEq)]
-#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DepthMetrics {
     pub abs_rel: f64,
     pub sq_rel: f64,
@@ -70,18 +69,17 @@ pub struct DepthMetrics {
     pub delta2: f64,
     pub delta3: f64,
     /// Pixels scored (eligible and predicted).
-    #[cfg_attr(feature = "serde", serde(default))]
+    #[serde(default)]
     pub pixels: u64,
     /// Pixels eligible (mask, ground truth in range), predicted or not.
-    #[cfg_attr(feature = "serde", serde(default))]
+    #[serde(default)]
     pub eligible_pixels: u64,
     /// The factor the prediction was multiplied by (1 without median scaling; for an aggregate, the
     /// mean over images).
-    #[cfg_attr(feature = "serde", serde(default = "unit_scale"))]
+    #[serde(default = "unit_scale")]
     pub scale: f64,
 }
 
-#[cfg(feature = "serde")]
 fn unit_scale() -> f64 {
     1.0
 }

@@ -23,12 +23,13 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 
 pub use preset::Preset;
-pub use render::{ViewRender, apply_sensor_model, render_sample, render_view, view_centre};
+pub use render::{ViewRender, apply_sensor_model, render_sample, render_sample_rotated, render_view, render_view_rotated, view_centre};
 pub use scene::{Aabb, CAMERA_MARGIN_M, Cylinder, Hit, Light, Ray, Recess, Scene, Shape, Solid};
 pub use texture::{Material, Pattern};
 
 use crate::dataset::{self, Kind, View};
 use crate::geometry::Equirect;
+use crate::rig::Rotation;
 use crate::{Error, Result, io};
 
 /// The scene name used in every synthetic file name (`{idx}_synth_color_0_Up_0.0.png`). 3D60
@@ -53,6 +54,8 @@ pub struct SynthOptions {
     /// Apply [`apply_sensor_model`] per view (gain 1 ± 3 %, noise σ = 1 grey level). Off by
     /// default: the views then agree photometrically exactly up to anti-aliasing.
     pub sensor_noise: bool,
+    /// The `Up` camera's rotation (its frame → the rig frame). Default: the identity (aligned).
+    pub top_rotation: Rotation,
 }
 
 impl SynthOptions {
@@ -73,12 +76,14 @@ impl SynthOptions {
             return Err(Error::invalid(format!("--baseline {baseline_m}: must be a distance in metres in (0, {MAX_BASELINE_M}]")));
         }
         let size = Equirect::new(width, width / 2)?;
-        Ok(Self { out: out.into(), count, seed, size, baseline_m, preset, sensor_noise: false })
+        Ok(Self { out: out.into(), count, seed, size, baseline_m, preset, sensor_noise: false, top_rotation: Rotation::IDENTITY })
     }
 
     pub fn rig_info(&self) -> RigInfo {
         RigInfo {
+            format: 1,
             baseline_m: self.baseline_m,
+            top_rotation_deg: self.top_rotation.degrees(),
             preset: self.preset,
             seed: self.seed,
             count: self.count,
@@ -90,13 +95,18 @@ impl SynthOptions {
     }
 }
 
-/// What a reader needs to know about a synthetic data set; written as `{out}/rig.json`, one flat
-/// JSON object, e.g.
-/// `{"format":1,"baseline_m":0.26,"preset":"standard","seed":1,"count":8,"width":512,"height":256,"scene":"synth","sensor_noise":false}`.
-/// `baseline_m` is the `Left_Down`–`Up` (and `Left_Down`–`Right`) distance in metres.
-#[derive(Clone, Debug, PartialEq)]
+/// What a reader needs to know about a synthetic data set; written as `{out}/rig.json`, one JSON
+/// object whose `baseline_m` and `top_rotation_deg` are the rig's ([`crate::rig::RigFile`], the
+/// schema every command reads), followed by the render settings, e.g.
+/// `{"format":1,"baseline_m":0.26,"top_rotation_deg":[0.0,0.0,0.0],"preset":"standard","seed":1,"count":8,"width":512,"height":256,"scene":"synth","sensor_noise":false}`.
+/// `baseline_m` is the `Left_Down`–`Up` (and `Left_Down`–`Right`) distance in metres;
+/// `top_rotation_deg` the `Up` camera's yaw, pitch and roll (see [`crate::rig`]).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RigInfo {
+    pub format: u32,
     pub baseline_m: f64,
+    pub top_rotation_deg: [f64; 3],
+    #[serde(with = "preset_name")]
     pub preset: Preset,
     pub seed: u64,
     pub count: usize,
@@ -106,15 +116,24 @@ pub struct RigInfo {
     pub sensor_noise: bool,
 }
 
+/// A preset as its name in JSON.
+mod preset_name {
+    use super::Preset;
+    pub fn serialize<S: serde::Serializer>(p: &Preset, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(p)
+    }
+    pub fn deserialize<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Preset, D::Error> {
+        let name = <String as serde::Deserialize>::deserialize(d)?;
+        name.parse().map_err(serde::de::Error::custom)
+    }
+}
+
 impl RigInfo {
-    pub const FILE_NAME: &'static str = "rig.json";
+    pub const FILE_NAME: &'static str = crate::rig::RigFile::FILE_NAME;
 
     pub fn to_json(&self) -> String {
-        // `{:?}` of an f64 prints the shortest string that reads back to the same value.
-        format!(
-            "{{\"format\":1,\"baseline_m\":{:?},\"preset\":\"{}\",\"seed\":{},\"count\":{},\"width\":{},\"height\":{},\"scene\":\"{}\",\"sensor_noise\":{}}}\n",
-            self.baseline_m, self.preset, self.seed, self.count, self.width, self.height, self.scene, self.sensor_noise
-        )
+        // serde_json writes an f64 as the shortest string that reads back to the same value.
+        serde_json::to_string(self).expect("plain data serialises") + "\n"
     }
 
     /// Reads `dir/rig.json`.
@@ -127,29 +146,8 @@ impl RigInfo {
         Self::parse(&text).map_err(|m| Error::decode(&path, m))
     }
 
-    /// Parses the flat object [`RigInfo::to_json`] writes (keys in any order, whitespace allowed).
     fn parse(text: &str) -> std::result::Result<RigInfo, String> {
-        let body = text.trim().strip_prefix('{').and_then(|t| t.strip_suffix('}')).ok_or("not a JSON object")?;
-        let mut fields = std::collections::HashMap::new();
-        for pair in body.split(',').filter(|p| !p.trim().is_empty()) {
-            let (k, v) = pair.split_once(':').ok_or_else(|| format!("malformed entry {pair:?}"))?;
-            fields.insert(k.trim().trim_matches('"').to_string(), v.trim().trim_matches('"').to_string());
-        }
-        fn get<T: std::str::FromStr>(f: &std::collections::HashMap<String, String>, key: &str) -> std::result::Result<T, String> {
-            let v = f.get(key).ok_or_else(|| format!("missing key \"{key}\""))?;
-            v.parse().map_err(|_| format!("key \"{key}\" has a bad value {v:?}"))
-        }
-        let preset: String = get(&fields, "preset")?;
-        Ok(RigInfo {
-            baseline_m: get(&fields, "baseline_m")?,
-            preset: preset.parse().map_err(|e: Error| e.to_string())?,
-            seed: get(&fields, "seed")?,
-            count: get(&fields, "count")?,
-            width: get(&fields, "width")?,
-            height: get(&fields, "height")?,
-            scene: get(&fields, "scene")?,
-            sensor_noise: get(&fields, "sensor_noise")?,
-        })
+        serde_json::from_str(text).map_err(|e| e.to_string())
     }
 }
 
@@ -169,7 +167,7 @@ pub fn write_dataset(opts: &SynthOptions, on_progress: impl Fn(usize)) -> Result
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
     for idx in 0..opts.count {
         let scene = Scene::generate_for_baseline(opts.preset, opts.seed, idx, opts.baseline_m);
-        let mut views = render_sample(&scene, opts.size, opts.baseline_m);
+        let mut views = render_sample_rotated(&scene, opts.size, opts.baseline_m, &opts.top_rotation);
         // The three views' files are independent: write them in parallel (each file is
         // compressed on one thread, see `crate::io`); errors are reported in view order.
         let written: Vec<Result<()>> = View::ALL
@@ -222,11 +220,11 @@ mod tests {
         let mut info = SynthOptions::new("o", 3, 99, 128, Some(0.3), Preset::Shifted).unwrap().rig_info();
         info.baseline_m = 0.1 + 0.2; // not exactly representable in short decimal
         assert_eq!(RigInfo::parse(&info.to_json()).unwrap(), info);
-        assert!(info.to_json().starts_with("{\"format\":1,\"baseline_m\":0.30000000000000004,"));
-        let err = RigInfo::parse("{\"baseline_m\":0.26}").unwrap_err();
+        assert!(info.to_json().starts_with("{\"format\":1,\"baseline_m\":0.30000000000000004,\"top_rotation_deg\":[0.0,0.0,0.0],"));
+        let err = RigInfo::parse("{\"format\":1,\"baseline_m\":0.26,\"top_rotation_deg\":[0,0,0]}").unwrap_err();
         assert!(err.contains("preset"), "{err}");
-        let err = RigInfo::parse(&info.to_json().replace("\"seed\":99", "\"seed\":x")).unwrap_err();
-        assert!(err.contains("seed"), "{err}");
+        let err = RigInfo::parse(&info.to_json().replace("\"preset\":\"shifted\"", "\"preset\":\"x\"")).unwrap_err();
+        assert!(err.contains("preset"), "{err}");
     }
 
     #[test]

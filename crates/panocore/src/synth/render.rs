@@ -30,6 +30,7 @@ use super::scene::{Aabb, Hit, Ray, Scene};
 use crate::dataset::View;
 use crate::geometry::{Equirect, Vec3, add, scale, sub};
 use crate::raster::{DepthMap, NormalMap, Plane, RgbImage};
+use crate::rig::{Mat3, Rotation, apply};
 
 /// The three images of one view.
 #[derive(Clone, Debug, PartialEq)]
@@ -63,13 +64,34 @@ const CENTRE: usize = 1;
 
 /// Renders one equirectangular view from `camera_centre` (rig frame).
 pub fn render_view(scene: &Scene, size: Equirect, camera_centre: Vec3) -> ViewRender {
-    Tracer::new(scene).render(size, camera_centre)
+    Tracer::new(scene).render(size, camera_centre, None)
+}
+
+/// Renders one view from `camera_centre` with the camera turned by `rotation` (its own frame →
+/// the rig frame, see [`crate::rig`]): the pixel at direction `u` shows the scene along `R·u`.
+/// Depth stays the radial distance from the centre; normals stay in the rig frame. `None` or the
+/// identity renders exactly what [`render_view`] does.
+pub fn render_view_rotated(scene: &Scene, size: Equirect, camera_centre: Vec3, rotation: Option<&Rotation>) -> ViewRender {
+    Tracer::new(scene).render(size, camera_centre, orientation(rotation))
 }
 
 /// Renders the three views of the rig in [`View::ALL`] order (`Left_Down`, `Right`, `Up`).
 pub fn render_sample(scene: &Scene, size: Equirect, baseline_m: f64) -> [ViewRender; 3] {
+    render_sample_rotated(scene, size, baseline_m, &Rotation::IDENTITY)
+}
+
+/// As [`render_sample`] with the `Up` camera turned by `top_rotation`.
+pub fn render_sample_rotated(scene: &Scene, size: Equirect, baseline_m: f64, top_rotation: &Rotation) -> [ViewRender; 3] {
     let tracer = Tracer::new(scene);
-    View::ALL.map(|view| tracer.render(size, view_centre(view, baseline_m)))
+    View::ALL.map(|view| {
+        let turn = if view == View::Up { orientation(Some(top_rotation)) } else { None };
+        tracer.render(size, view_centre(view, baseline_m), turn)
+    })
+}
+
+/// The matrix of a rotation other than the identity.
+fn orientation(rotation: Option<&Rotation>) -> Option<Mat3> {
+    rotation.filter(|r| !r.is_identity()).map(Rotation::matrix)
 }
 
 /// A scene prepared for ray casting: one culling index per light for its shadow rays (shared by
@@ -103,13 +125,14 @@ impl<'a> Tracer<'a> {
         })
     }
 
-    fn render(&self, size: Equirect, camera_centre: Vec3) -> ViewRender {
+    fn render(&self, size: Equirect, camera_centre: Vec3, orientation: Option<Mat3>) -> ViewRender {
         let view = ViewCaster {
             tracer: self,
             size,
             centre: camera_centre,
             index: DirectionIndex::new(camera_centre, &self.bounds),
             rays: RayTable::new(size),
+            orientation,
         };
         let (w, h) = (size.width(), size.height());
         // Pass 1: the pixel-centre rays (depth, normals, and what pass 2 compares neighbours by).
@@ -145,12 +168,20 @@ struct ViewCaster<'t, 's> {
     centre: Vec3,
     index: DirectionIndex,
     rays: RayTable,
+    /// The camera's rotation into the rig frame; `None`: aligned with it.
+    orientation: Option<Mat3>,
 }
 
 impl ViewCaster<'_, '_> {
+    /// Rig-frame direction of the ray through `(x + OFFSETS[dx], y + OFFSETS[dy])`.
+    fn direction(&self, x: usize, dx: usize, y: usize, dy: usize) -> Vec3 {
+        let d = self.rays.direction(x, dx, y, dy);
+        self.orientation.as_ref().map_or(d, |m| apply(m, d))
+    }
+
     /// Casts the ray through `(x + OFFSETS[dx], y + OFFSETS[dy])` against the whole scene.
     fn cast(&self, x: usize, dx: usize, y: usize, dy: usize) -> (Ray, Option<Hit>) {
-        let ray = Ray::new(self.centre, self.rays.direction(x, dx, y, dy));
+        let ray = Ray::new(self.centre, self.direction(x, dx, y, dy));
         (ray, self.tracer.scene.intersect_among(&ray, self.index.candidates(ray.dir)))
     }
 
@@ -180,12 +211,12 @@ impl ViewCaster<'_, '_> {
     fn color(&self, centre: Option<Hit>, inside_face: bool, x: usize, y: usize) -> Rgb {
         let scene = self.tracer.scene;
         let lit = centre.map(|hit| {
-            let p = add(self.centre, scale(self.rays.direction(x, CENTRE, y, CENTRE), hit.t));
+            let p = add(self.centre, scale(self.direction(x, CENTRE, y, CENTRE), hit.t));
             (hit, self.tracer.irradiance(p, &hit), p)
         });
         let mut sum = [0.0f64; 3];
         for (dx, dy) in SUBPIXELS {
-            let dir = self.rays.direction(x, dx, y, dy);
+            let dir = self.direction(x, dx, y, dy);
             // Inside a face the ray meets the face's plane, through the centre's point.
             let on_face = lit.as_ref().filter(|_| inside_face).and_then(|(hit, light, p)| {
                 let t = scene.distance_on_face(self.centre, dir, hit, p[hit.plane_axis()?])?;

@@ -1,0 +1,458 @@
+//! Self-calibration: the top camera's rotation relative to the bottom one, from ordinary image
+//! pairs (no target).
+//!
+//! For an aligned vertical rig the epipolar plane of a point contains the vertical axis, so the
+//! point has the same longitude in both panoramas (only its latitude changes, by the disparity).
+//! With the top camera turned by `R`, a raw top direction `u` matched to the bottom direction `v`
+//! satisfies `n(v) · R·u = 0`, `n(v)` the unit normal of `v`'s vertical plane. Each match gives
+//! one such equation whatever its depth; `R` is the robust least-squares solution.
+//!
+//! Coarse to fine, on a pyramid of grey images (about 256, 512, … columns):
+//! 1. at the coarsest level, sample directions in the bottom image that have texture, and find
+//!    each one's best zero-mean normalised cross-correlation in the raw top image over a window
+//!    wide enough for ±[`SEARCH_DEG`] of rotation and tall enough for every disparity; keep
+//!    distinct peaks only, refined to sub-pixel by a parabola;
+//! 2. fit `R` by Gauss–Newton on the rotation, reweighted with a Cauchy weight (outliers from
+//!    repeated textures or occlusions fall away);
+//! 3. on each finer level, rectify the top image with the current `R`, follow every kept match
+//!    (its disparity ×2 ± a few rows, the column ± 2) and refit; the finest level twice.
+//!
+//! The answer carries the residual (RMS angle of the kept matches off their epipolar planes) and
+//! each axis's standard error from the fit's covariance: the measure of how far to trust it.
+
+use rayon::prelude::*;
+
+use crate::geometry::{Equirect, Vec3, cross, dot, normalize};
+use crate::raster::Plane;
+use crate::rectify::Rectifier;
+use crate::rig::{Mat3, Rig, Rotation, apply, apply_transpose, axis_angle, mat_mul};
+use crate::{Error, Result};
+
+/// Largest rotation per axis the coarse search covers, degrees.
+pub const SEARCH_DEG: f64 = 4.0;
+
+/// Matches are sampled within this latitude: nearer the poles columns crowd and the panorama
+/// distorts the patches too much to correlate.
+const MAX_LATITUDE_DEG: f64 = 65.0;
+
+/// A correlation peak below this is no match.
+const MIN_ZNCC: f32 = 0.8;
+
+/// The best peak must beat every position outside its 3×3 neighbourhood by this much (repeated
+/// textures have several peaks of the same height).
+const PEAK_MARGIN: f32 = 0.04;
+
+/// Least grey-level standard deviation of a bottom patch worth matching.
+const MIN_TEXTURE: f32 = 4.0;
+
+/// Coarsest pyramid level's width (or the image's own width when smaller).
+const COARSE_WIDTH: usize = 256;
+
+/// The rotation found and how far to trust it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Calibration {
+    pub rotation: Rotation,
+    /// RMS angle of the kept matches off their epipolar planes, degrees.
+    pub residual_deg: f64,
+    /// One standard error per axis (about the bottom frame's Z, Y, X: yaw, pitch, roll), degrees.
+    pub std_deg: [f64; 3],
+    /// Matches found at the finest level, and how many the robust fit kept.
+    pub matches: usize,
+    pub inliers: usize,
+}
+
+impl Calibration {
+    /// Kept matches / matches.
+    pub fn inlier_fraction(&self) -> f64 {
+        self.inliers as f64 / self.matches.max(1) as f64
+    }
+}
+
+/// One stereo pair's grey images at every pyramid level, finest first.
+struct Pyramid {
+    top: Vec<Plane<u8>>,
+    bottom: Vec<Plane<u8>>,
+}
+
+impl Pyramid {
+    fn new(top: &Plane<u8>, bottom: &Plane<u8>) -> Self {
+        let (mut t, mut b) = (vec![top.clone()], vec![bottom.clone()]);
+        while t.last().expect("one level").width() / 2 >= COARSE_WIDTH && t.last().expect("one level").height() % 2 == 0 {
+            t.push(halve(t.last().expect("one level")));
+            b.push(halve(b.last().expect("one level")));
+        }
+        Self { top: t, bottom: b }
+    }
+}
+
+/// 2×2 box average.
+fn halve(p: &Plane<u8>) -> Plane<u8> {
+    let (w, h) = (p.width() / 2, p.height() / 2);
+    let mut out = Vec::with_capacity(w * h);
+    for y in 0..h {
+        for x in 0..w {
+            let s: u32 = [(0, 0), (1, 0), (0, 1), (1, 1)].iter().map(|(dx, dy)| u32::from(*p.get(2 * x + dx, 2 * y + dy))).sum();
+            out.push(((s + 2) / 4) as u8);
+        }
+    }
+    Plane::from_vec(w, h, out)
+}
+
+/// One correspondence at some pyramid level: the bottom pixel, and where it was found in the
+/// rectified top image (column offset, row offset = disparity; sub-pixel).
+#[derive(Clone, Copy, Debug)]
+struct Match {
+    pair: usize,
+    x: usize,
+    y: usize,
+    dx: f64,
+    dy: f64,
+}
+
+/// Estimates the top camera's rotation from one or more pairs (grey, same size each, 2:1).
+/// `rig` gives the baseline and nearest depth, which size the disparity search; its own rotation
+/// is ignored.
+///
+/// # Errors
+/// [`Error::InvalidInput`] when a pair's images differ in size or are not 2:1, or when the pairs
+/// hold too little texture to find enough matches.
+pub fn calibrate(pairs: &[(Plane<u8>, Plane<u8>)], rig: &Rig) -> Result<Calibration> {
+    if pairs.is_empty() {
+        return Err(Error::invalid("calibration needs at least one --top/--bottom pair"));
+    }
+    for (i, (t, b)) in pairs.iter().enumerate() {
+        if (t.width(), t.height()) != (b.width(), b.height()) {
+            return Err(Error::invalid(format!(
+                "pair {}: top is {}×{} but bottom is {}×{}: a pair must have one size",
+                i + 1,
+                t.width(),
+                t.height(),
+                b.width(),
+                b.height()
+            )));
+        }
+        Equirect::new(b.width(), b.height())?;
+    }
+    let pyramids: Vec<Pyramid> = pairs.iter().map(|(t, b)| Pyramid::new(t, b)).collect();
+    let levels = pyramids.iter().map(|p| p.top.len()).min().expect("one pair");
+    let coarse = levels - 1;
+
+    // Coarsest level: a wide search in the raw top image.
+    let mut matches: Vec<Match> = Vec::new();
+    for (i, p) in pyramids.iter().enumerate() {
+        let (top, bottom) = (&p.top[coarse], &p.bottom[coarse]);
+        let size = Equirect::new(bottom.width(), bottom.height())?;
+        let d_max = disparity_rows(size, rig) as i64;
+        let dx_max = (SEARCH_DEG * (1.0 + MAX_LATITUDE_DEG.to_radians().tan()) / size.rad_per_px().to_degrees()).ceil() as i64 + 1;
+        let step = 3;
+        let lat_rows = latitude_rows(size);
+        let points: Vec<(usize, usize)> =
+            lat_rows.step_by(step).flat_map(|y| (0..size.width()).step_by(step).map(move |x| (x, y))).collect();
+        let found: Vec<Match> = points
+            .par_iter()
+            .filter_map(|&(x, y)| {
+                let (dx, dy) = best_match(bottom, top, x, y, 3, (-dx_max, dx_max), (-4, d_max + 4))?;
+                Some(Match { pair: i, x, y, dx, dy })
+            })
+            .collect();
+        matches.extend(found);
+    }
+    let mut rotation = identity();
+    let mut fit = fit_rotation(&pyramids, coarse, &matches, &rotation)?;
+    rotation = fit.matrix;
+    matches = fit.kept(&matches);
+
+    // Finer levels: follow the kept matches in the top image rectified so far.
+    for level in (0..coarse).rev() {
+        let rounds = if level == 0 { 2 } else { 1 };
+        for round in 0..rounds {
+            let scale = if round == 0 { 2.0 } else { 1.0 };
+            let radius = if level == 0 { 5 } else { 4 };
+            let rectified: Vec<Plane<u8>> = pyramids
+                .iter()
+                .map(|p| {
+                    let size = Equirect::new(p.top[level].width(), p.top[level].height()).expect("2:1 pyramid");
+                    Rectifier::new(size, Rotation::from_matrix(&rotation)).grey(&p.top[level])
+                })
+                .collect();
+            matches = matches
+                .par_iter()
+                .filter_map(|m| {
+                    let bottom = &pyramids[m.pair].bottom[level];
+                    let (x, y) = if round == 0 { (2 * m.x, 2 * m.y) } else { (m.x, m.y) };
+                    let prior = (m.dy * scale).round() as i64;
+                    let (dx, dy) = best_match(bottom, &rectified[m.pair], x, y, radius, (-2, 2), (prior - 3, prior + 3))?;
+                    // Rectified coordinates: the match's raw direction is Rᵀ of its rectified one.
+                    Some(Match { pair: m.pair, x, y, dx, dy })
+                })
+                .collect();
+            fit = fit_rotation_rectified(&pyramids, level, &matches, &rotation)?;
+            rotation = fit.matrix;
+            matches = fit.kept(&matches);
+        }
+    }
+    Ok(Calibration {
+        rotation: Rotation::from_matrix(&rotation),
+        residual_deg: fit.rms_rad.to_degrees(),
+        std_deg: fit.std_rad.map(f64::to_degrees),
+        matches: fit.weights.len(),
+        inliers: fit.weights.iter().filter(|w| **w > 0.5).count(),
+    })
+}
+
+fn identity() -> Mat3 {
+    [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+}
+
+/// The disparity search a rig needs at `size`, in rows.
+fn disparity_rows(size: Equirect, rig: &Rig) -> usize {
+    rig.vertical().max_disparity_rows(size, rig.min_depth_m()).min(size.height() / 2)
+}
+
+/// Rows within ±[`MAX_LATITUDE_DEG`].
+fn latitude_rows(size: Equirect) -> std::ops::Range<usize> {
+    let first = size.row(MAX_LATITUDE_DEG.to_radians()).ceil().max(0.0) as usize;
+    first..size.height() - first
+}
+
+/// The best ZNCC position of the bottom patch around `(x, y)` in `top`, searched over column
+/// offsets `dxs` and row offsets `dys` (inclusive), with a sub-pixel parabola on each axis. `None`
+/// for a textureless patch, a weak peak, an ambiguous one or one on the search window's edge.
+fn best_match(bottom: &Plane<u8>, top: &Plane<u8>, x: usize, y: usize, r: i64, dxs: (i64, i64), dys: (i64, i64)) -> Option<(f64, f64)> {
+    let (w, h) = (bottom.width() as i64, bottom.height() as i64);
+    let (y, x) = (y as i64, x as i64);
+    if y - r < 0 || y + r >= h {
+        return None;
+    }
+    let n = ((2 * r + 1) * (2 * r + 1)) as f32;
+    let at = |p: &Plane<u8>, xx: i64, yy: i64| f32::from(*p.get(xx.rem_euclid(w) as usize, yy as usize));
+    let mut patch = Vec::with_capacity(n as usize);
+    for j in -r..=r {
+        for i in -r..=r {
+            patch.push(at(bottom, x + i, y + j));
+        }
+    }
+    let mean = patch.iter().sum::<f32>() / n;
+    patch.iter_mut().for_each(|v| *v -= mean);
+    let norm = patch.iter().map(|v| v * v).sum::<f32>().sqrt();
+    if norm / n.sqrt() < MIN_TEXTURE {
+        return None;
+    }
+    let (nx, ny) = ((dxs.1 - dxs.0 + 1) as usize, (dys.1 - dys.0 + 1) as usize);
+    let mut scores = vec![f32::NEG_INFINITY; nx * ny];
+    for (iy, dy) in (dys.0..=dys.1).enumerate() {
+        let ty = y + dy;
+        if ty - r < 0 || ty + r >= h {
+            continue;
+        }
+        for (ix, dx) in (dxs.0..=dxs.1).enumerate() {
+            let (mut s, mut s2, mut sp) = (0.0f32, 0.0f32, 0.0f32);
+            let mut k = 0;
+            for j in -r..=r {
+                for i in -r..=r {
+                    let q = at(top, x + dx + i, ty + j);
+                    s += q;
+                    s2 += q * q;
+                    sp += q * patch[k];
+                    k += 1;
+                }
+            }
+            let var = (s2 - s * s / n).max(0.0);
+            if var > 0.0 {
+                scores[iy * nx + ix] = sp / (norm * var.sqrt());
+            }
+        }
+    }
+    let (best, &score) = scores.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
+    let (bx, by) = (best % nx, best / nx);
+    if score < MIN_ZNCC || bx == 0 || by == 0 || bx + 1 == nx || by + 1 == ny {
+        return None;
+    }
+    let rival = scores
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| (k % nx).abs_diff(bx) > 1 || (k / nx).abs_diff(by) > 1)
+        .map(|(_, s)| *s)
+        .fold(f32::NEG_INFINITY, f32::max);
+    if rival > score - PEAK_MARGIN {
+        return None;
+    }
+    let parabola = |a: f32, b: f32, c: f32| {
+        let den = a - 2.0 * b + c;
+        if den < 0.0 { f64::from(0.5 * (a - c) / den).clamp(-0.5, 0.5) } else { 0.0 }
+    };
+    let sx = parabola(scores[by * nx + bx - 1], score, scores[by * nx + bx + 1]);
+    let sy = parabola(scores[(by - 1) * nx + bx], score, scores[(by + 1) * nx + bx]);
+    Some(((dxs.0 + bx as i64) as f64 + sx, (dys.0 + by as i64) as f64 + sy))
+}
+
+/// A robust rotation fit and the weight each match ended with.
+struct Fit {
+    matrix: Mat3,
+    weights: Vec<f64>,
+    rms_rad: f64,
+    std_rad: [f64; 3],
+}
+
+impl Fit {
+    fn kept(&self, matches: &[Match]) -> Vec<Match> {
+        matches.iter().zip(&self.weights).filter(|(_, w)| **w > 0.5).map(|(m, _)| *m).collect()
+    }
+}
+
+/// Fits `R` to matches found in the raw top image at `level`.
+fn fit_rotation(pyramids: &[Pyramid], level: usize, matches: &[Match], start: &Mat3) -> Result<Fit> {
+    let rays = rays_of(pyramids, level, matches, &identity());
+    solve(&rays, start)
+}
+
+/// Fits `R` to matches found in the top image rectified by `current`.
+fn fit_rotation_rectified(pyramids: &[Pyramid], level: usize, matches: &[Match], current: &Mat3) -> Result<Fit> {
+    let rays = rays_of(pyramids, level, matches, current);
+    solve(&rays, current)
+}
+
+/// (epipolar-plane normal of the bottom ray, raw top ray) of each match; `rectified_by` is the
+/// rotation the top image was rectified with (identity: raw).
+fn rays_of(pyramids: &[Pyramid], level: usize, matches: &[Match], rectified_by: &Mat3) -> Vec<(Vec3, Vec3)> {
+    matches
+        .iter()
+        .map(|m| {
+            let b = &pyramids[m.pair].bottom[level];
+            let size = Equirect::new(b.width(), b.height()).expect("2:1 pyramid");
+            let v = size.ray(m.x as f64, m.y as f64);
+            let n = normalize(cross([0.0, 0.0, 1.0], v));
+            let u_rectified = size.ray(m.x as f64 + m.dx, m.y as f64 + m.dy);
+            (n, apply_transpose(rectified_by, u_rectified))
+        })
+        .collect()
+}
+
+/// Gauss–Newton on `R = exp([ω]×)·R₀` minimising Σ ρ(n·R·u) with a Cauchy ρ whose scale follows
+/// the residuals' median absolute deviation; weights below ½ mark outliers.
+fn solve(rays: &[(Vec3, Vec3)], start: &Mat3) -> Result<Fit> {
+    const MIN_MATCHES: usize = 30;
+    if rays.len() < MIN_MATCHES {
+        return Err(Error::invalid(format!(
+            "only {} matches between the top and bottom images (need {MIN_MATCHES}): give pairs with more texture, \
+             or more pairs, or check that top and bottom are not swapped",
+            rays.len()
+        )));
+    }
+    let mut r = *start;
+    let mut weights = vec![1.0; rays.len()];
+    let mut scale = f64::INFINITY;
+    for iteration in 0..12 {
+        let residuals: Vec<f64> = rays.iter().map(|(n, u)| dot(*n, apply(&r, *u))).collect();
+        let mut abs: Vec<f64> = residuals.iter().map(|e| e.abs()).collect();
+        abs.sort_by(f64::total_cmp);
+        // σ from the median absolute residual, never below the sampling floor (0.01 px at 1024).
+        let sigma = (1.4826 * abs[abs.len() / 2]).max(1e-5);
+        scale = if iteration == 0 { 4.0 * sigma } else { (2.5 * sigma).min(scale) };
+        let mut jtj = [[0.0f64; 3]; 3];
+        let mut jtr = [0.0f64; 3];
+        for (k, ((n, u), e)) in rays.iter().zip(&residuals).enumerate() {
+            let ru = apply(&r, *u);
+            let j = cross(ru, *n);
+            let wgt = 1.0 / (1.0 + (e / scale).powi(2));
+            weights[k] = wgt;
+            for a in 0..3 {
+                jtr[a] += wgt * j[a] * e;
+                for b in 0..3 {
+                    jtj[a][b] += wgt * j[a] * j[b];
+                }
+            }
+        }
+        let step = solve3(&jtj, &jtr).ok_or_else(|| Error::invalid("the matches do not constrain the rotation: give pairs with texture away from the horizon"))?;
+        r = mat_mul(&axis_angle(step.map(|s| -s)), &r);
+        if step.iter().map(|s| s.abs()).fold(0.0, f64::max) < 1e-9 && iteration > 2 {
+            break;
+        }
+    }
+    // Final residuals, weights and covariance at the solution.
+    let residuals: Vec<f64> = rays.iter().map(|(n, u)| dot(*n, apply(&r, *u))).collect();
+    let mut jtj = [[0.0f64; 3]; 3];
+    let (mut sum_w, mut sum_we2) = (0.0f64, 0.0f64);
+    for (k, ((n, u), e)) in rays.iter().zip(&residuals).enumerate() {
+        let wgt = 1.0 / (1.0 + (e / scale).powi(2));
+        weights[k] = wgt;
+        if wgt > 0.5 {
+            let j = cross(apply(&r, *u), *n);
+            for a in 0..3 {
+                for b in 0..3 {
+                    jtj[a][b] += j[a] * j[b];
+                }
+            }
+            sum_w += 1.0;
+            sum_we2 += e * e;
+        }
+    }
+    let rms = (sum_we2 / sum_w.max(1.0)).sqrt();
+    let inv = invert3(&jtj).unwrap_or([[f64::INFINITY; 3]; 3]);
+    // ω's components are about X, Y, Z; report them as yaw (Z), pitch (Y), roll (X).
+    let std_rad = [2, 1, 0].map(|a| (rms * rms * inv[a][a]).max(0.0).sqrt());
+    Ok(Fit { matrix: r, weights, rms_rad: rms, std_rad })
+}
+
+fn det3(m: &Mat3) -> f64 {
+    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+}
+
+fn invert3(m: &Mat3) -> Option<Mat3> {
+    let det = det3(m);
+    if !(det.abs() > 1e-300) || !det.is_finite() {
+        return None;
+    }
+    let c = |i: usize, j: usize| {
+        let (r0, r1) = ((i + 1) % 3, (i + 2) % 3);
+        let (c0, c1) = ((j + 1) % 3, (j + 2) % 3);
+        m[r0][c0] * m[r1][c1] - m[r0][c1] * m[r1][c0]
+    };
+    Some([0, 1, 2].map(|i| [0, 1, 2].map(|j| c(j, i) / det)))
+}
+
+fn solve3(m: &Mat3, b: &Vec3) -> Option<Vec3> {
+    let inv = invert3(m)?;
+    Some(apply(&inv, *b))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sgm::luma;
+    use crate::synth::{Preset, Scene, render_view, render_view_rotated};
+    use crate::geometry::VerticalRig;
+
+    #[test]
+    fn recovers_a_rotation_rendered_into_a_synthetic_room() {
+        let size = Equirect::new(512, 256).unwrap();
+        let b = 0.26;
+        let truth = Rotation::new(1.7, -1.1, 2.3).unwrap();
+        let scene = Scene::generate_for_baseline(Preset::Standard, 11, 0, b);
+        let bottom = render_view(&scene, size, [0.0; 3]).color;
+        let top = render_view_rotated(&scene, size, VerticalRig::new(b).top_centre(), Some(&truth)).color;
+        let rig = Rig::new(b, 0.5).unwrap();
+        let c = calibrate(&[(luma(&top), luma(&bottom))], &rig).unwrap();
+        for (found, want) in c.rotation.degrees().iter().zip(truth.degrees()) {
+            assert!((found - want).abs() < 0.1, "found {:?}, rendered {:?} ({c:?})", c.rotation, truth);
+        }
+        assert!(c.inliers > 100 && c.residual_deg < 0.1, "{c:?}");
+    }
+
+    #[test]
+    fn an_aligned_rig_calibrates_to_the_identity_and_bad_pairs_are_named() {
+        let size = Equirect::new(256, 128).unwrap();
+        let b = 0.26;
+        let scene = Scene::generate_for_baseline(Preset::Standard, 12, 0, b);
+        let bottom = luma(&render_view(&scene, size, [0.0; 3]).color);
+        let top = luma(&render_view(&scene, size, VerticalRig::new(b).top_centre()).color);
+        let rig = Rig::new(b, 0.5).unwrap();
+        let c = calibrate(&[(top.clone(), bottom.clone())], &rig).unwrap();
+        assert!(c.rotation.degrees().iter().all(|a| a.abs() < 0.15), "{c:?}");
+        let small = Plane::filled(64, 32, 0u8);
+        assert!(calibrate(&[(small, bottom)], &rig).unwrap_err().to_string().contains("pair 1"));
+        let blank = Plane::filled(256, 128, 128u8);
+        assert!(calibrate(&[(blank.clone(), blank)], &rig).unwrap_err().to_string().contains("matches"));
+    }
+}

@@ -1,0 +1,251 @@
+//! Rectification: resampling the top panorama into the frame the matcher expects, where the top
+//! camera has the bottom camera's orientation and the epipolar lines are image columns again.
+//!
+//! The rectified top image at the direction `v` (bottom camera's frame) is the raw top image at
+//! `Rᵀ·v`, `R` the rig's [`Rotation`] (top frame → bottom frame). The mapping is the exact
+//! spherical rotation; the sampling is bilinear, wrapping in longitude at the seam and clamped at
+//! the poles. Only the top image moves, so every output stays in the bottom camera's own grid.
+//!
+//! A rotation about the vertical axis alone (yaw) keeps rows: it is a shift of every row by the
+//! same fraction of a column, done without trigonometry. The identity changes nothing (the input
+//! is copied bit for bit).
+
+use std::f32::consts::PI;
+
+use rayon::prelude::*;
+
+use crate::geometry::Equirect;
+use crate::raster::{Plane, RgbImage};
+use crate::rig::{Rotation, apply_transpose};
+
+/// Where each pixel of the rectified image samples the raw one, for one size and rotation.
+pub struct Rectifier {
+    size: Equirect,
+    map: Map,
+}
+
+enum Map {
+    Identity,
+    /// Every row shifted by `shift` columns (source column = x + shift).
+    Yaw { shift: f32 },
+    /// Continuous source (column, row) of every rectified pixel, row-major.
+    General(Vec<(f32, f32)>),
+}
+
+impl Rectifier {
+    pub fn new(size: Equirect, rotation: Rotation) -> Self {
+        let map = if rotation.is_identity() {
+            Map::Identity
+        } else if rotation.pitch_deg == 0.0 && rotation.roll_deg == 0.0 {
+            // Rᵀ turns longitudes by −yaw: the source column is yaw·W/360 to the left.
+            Map::Yaw { shift: (-rotation.yaw_deg * size.width() as f64 / 360.0) as f32 }
+        } else {
+            Map::General(general_map(size, rotation))
+        };
+        Self { size, map }
+    }
+
+    pub fn is_identity(&self) -> bool {
+        matches!(self.map, Map::Identity)
+    }
+
+    /// The rectified grey image.
+    ///
+    /// # Panics
+    /// If `image` is not this rectifier's size (a programming error: callers check pairs first).
+    pub fn grey(&self, image: &Plane<u8>) -> Plane<u8> {
+        assert_eq!((image.width(), image.height()), (self.size.width(), self.size.height()), "rectifier size");
+        Plane::from_vec(self.size.width(), self.size.height(), self.resample::<1>(image.data()))
+    }
+
+    /// The rectified colour image.
+    ///
+    /// # Panics
+    /// If `image` is not this rectifier's size.
+    pub fn rgb(&self, image: &RgbImage) -> RgbImage {
+        assert_eq!((image.width() as usize, image.height() as usize), (self.size.width(), self.size.height()), "rectifier size");
+        let data = self.resample::<3>(image.as_raw());
+        RgbImage::from_raw(image.width(), image.height(), data).expect("buffer matches the size")
+    }
+
+    fn resample<const C: usize>(&self, src: &[u8]) -> Vec<u8> {
+        let (w, h) = (self.size.width(), self.size.height());
+        let mut out = vec![0u8; w * h * C];
+        match &self.map {
+            Map::Identity => out.copy_from_slice(src),
+            Map::Yaw { shift } => out.par_chunks_mut(w * C).enumerate().for_each(|(y, row)| {
+                for (x, px) in row.chunks_exact_mut(C).enumerate() {
+                    sample::<C>(src, w, h, x as f32 + shift, y as f32, px);
+                }
+            }),
+            Map::General(map) => out.par_chunks_mut(w * C).zip(map.par_chunks(w)).for_each(|(row, sources)| {
+                for (px, &(sx, sy)) in row.chunks_exact_mut(C).zip(sources) {
+                    sample::<C>(src, w, h, sx, sy, px);
+                }
+            }),
+        }
+        out
+    }
+}
+
+/// The source pixel of every rectified pixel under a general rotation.
+fn general_map(size: Equirect, rotation: Rotation) -> Vec<(f32, f32)> {
+    let (w, h) = (size.width(), size.height());
+    let m = rotation.matrix();
+    let columns: Vec<(f64, f64)> = (0..w).map(|x| size.longitude(x as f64).sin_cos()).collect();
+    let mut map = vec![(0.0f32, 0.0f32); w * h];
+    let (col_per_rad, row_per_rad) = (w as f32 / (2.0 * PI), h as f32 / PI);
+    map.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let (sl, cl) = size.latitude(y as f64).sin_cos();
+        // Rᵀ·v is linear in (cos φ, sin φ) along a row: two vectors per row, then one multiply-add
+        // per pixel and component.
+        let a = apply_transpose(&m, [cl, 0.0, 0.0]);
+        let b = apply_transpose(&m, [0.0, cl, 0.0]);
+        let c = apply_transpose(&m, [0.0, 0.0, sl]);
+        for (out, &(so, co)) in row.iter_mut().zip(&columns) {
+            let s = [0, 1, 2].map(|i| (a[i] * co + b[i] * so + c[i]) as f32);
+            let lon = atan2(s[1], s[0]);
+            let lat = atan2(s[2], (s[0] * s[0] + s[1] * s[1]).sqrt());
+            *out = ((lon + PI) * col_per_rad - 0.5, (PI / 2.0 - lat) * row_per_rad - 0.5);
+        }
+    });
+    map
+}
+
+/// Bilinear sample of a `C`-channel image at continuous pixel `(x, y)`: columns wrap around the
+/// seam, rows clamp at the poles.
+#[inline]
+fn sample<const C: usize>(src: &[u8], w: usize, h: usize, x: f32, y: f32, out: &mut [u8]) {
+    let (xf, yf) = (x.floor(), y.floor());
+    let (fx, fy) = (x - xf, y - yf);
+    let x0 = (xf as i64).rem_euclid(w as i64) as usize;
+    let x1 = if x0 + 1 == w { 0 } else { x0 + 1 };
+    let clamp_row = |r: f32| (r.max(0.0) as usize).min(h - 1);
+    let (y0, y1) = (clamp_row(yf), clamp_row(yf + 1.0));
+    for c in 0..C {
+        let at = |xx: usize, yy: usize| f32::from(src[(yy * w + xx) * C + c]);
+        let top = at(x0, y0) + (at(x1, y0) - at(x0, y0)) * fx;
+        let bottom = at(x0, y1) + (at(x1, y1) - at(x0, y1)) * fx;
+        out[c] = (top + (bottom - top) * fy + 0.5).clamp(0.0, 255.0) as u8;
+    }
+}
+
+/// `atan2` to about 1e-6 rad (2e-4 of a pixel at 1024 wide), without the libm call: an odd
+/// least-squares polynomial of `atan` on [0, 1] and the octant folds.
+#[inline]
+fn atan2(y: f32, x: f32) -> f32 {
+    let (ax, ay) = (x.abs(), y.abs());
+    let (num, den) = if ay > ax { (ax, ay) } else { (ay, ax) };
+    if den == 0.0 {
+        return 0.0;
+    }
+    let t = num / den;
+    let t2 = t * t;
+    let mut r = t
+        * (0.999_996_85
+            + t2 * (-0.333_179_52
+                + t2 * (0.198_057_38 + t2 * (-0.132_105_28 + t2 * (0.079_049_32 + t2 * (-0.033_022_91 + t2 * 0.006_602_4))))));
+    if ay > ax {
+        r = PI / 2.0 - r;
+    }
+    if x < 0.0 {
+        r = PI - r;
+    }
+    if y < 0.0 { -r } else { r }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::{Vec3, dot};
+    use crate::rig::apply;
+
+    /// A smooth function of direction, so bilinear sampling is accurate and any error in the
+    /// mapping itself shows.
+    fn pattern(v: Vec3) -> f64 {
+        let a = [0.6, -0.3, 0.74];
+        127.5 + 90.0 * dot(v, a) + 30.0 * (3.0 * v[0]).sin() * v[1]
+    }
+
+    fn render(size: Equirect, f: impl Fn(Vec3) -> f64) -> Plane<u8> {
+        let (w, h) = (size.width(), size.height());
+        let data = (0..h).flat_map(|y| (0..w).map(move |x| (x, y))).map(|(x, y)| f(size.ray(x as f64, y as f64)).round().clamp(0.0, 255.0) as u8).collect();
+        Plane::from_vec(w, h, data)
+    }
+
+    fn mean_abs(a: &Plane<u8>, b: &Plane<u8>, rows: std::ops::Range<usize>) -> f64 {
+        let w = a.width();
+        let n = rows.len() * w;
+        rows.flat_map(|y| (0..w).map(move |x| (x, y))).map(|(x, y)| (f64::from(*a.get(x, y)) - f64::from(*b.get(x, y))).abs()).sum::<f64>() / n as f64
+    }
+
+    #[test]
+    fn atan2_matches_the_library_everywhere() {
+        let mut worst = 0.0f32;
+        for i in 0..2000 {
+            let a = i as f32 * 0.0031 - 3.1;
+            for r in [1e-3f32, 0.7, 5.0] {
+                let (y, x) = (r * a.sin(), r * a.cos());
+                worst = worst.max((atan2(y, x) - y.atan2(x)).abs());
+            }
+        }
+        assert!(worst < 2e-6, "{worst}");
+    }
+
+    #[test]
+    fn the_identity_changes_nothing() {
+        let size = Equirect::new(64, 32).unwrap();
+        let img = render(size, pattern);
+        assert_eq!(Rectifier::new(size, Rotation::IDENTITY).grey(&img), img);
+    }
+
+    #[test]
+    fn rectified_image_is_the_raw_image_seen_through_the_rotation() {
+        // The raw top image of a camera turned by R shows, at its own direction u, the scene at R·u.
+        // Rectified, it must show the scene at v itself, as the bottom camera's frame does.
+        let size = Equirect::new(256, 128).unwrap();
+        for rot in [Rotation::new(2.5, -1.5, 3.0).unwrap(), Rotation::new(-3.0, 0.0, 0.0).unwrap(), Rotation::new(0.0, 3.0, 0.0).unwrap()] {
+            let m = rot.matrix();
+            let raw = render(size, |u| pattern(apply(&m, u)));
+            let truth = render(size, pattern);
+            let rectified = Rectifier::new(size, rot).grey(&raw);
+            let err = mean_abs(&rectified, &truth, 4..124);
+            assert!(err < 0.6, "{rot:?}: mean error {err} grey levels");
+        }
+    }
+
+    #[test]
+    fn rotating_and_rotating_back_is_the_identity_up_to_sampling() {
+        let size = Equirect::new(256, 128).unwrap();
+        let img = render(size, pattern);
+        let rot = Rotation::new(2.0, 1.0, -2.5).unwrap();
+        let turned = Rectifier::new(size, rot).grey(&img);
+        // The inverse of Rz·Ry·Rx as angles: read back from the transposed matrix.
+        let m = rot.matrix();
+        let inverse = Rotation::from_matrix(&[0, 1, 2].map(|i| [0, 1, 2].map(|j| m[j][i])));
+        let back = Rectifier::new(size, inverse).grey(&turned);
+        let err = mean_abs(&back, &img, 4..124);
+        assert!(err < 0.7, "mean error {err} grey levels");
+        // A wrong inverse (the same rotation again) is far off: the test can fail.
+        let wrong = Rectifier::new(size, rot).grey(&turned);
+        assert!(mean_abs(&wrong, &img, 4..124) > 3.0 * err.max(0.3));
+    }
+
+    #[test]
+    fn yaw_shift_agrees_with_the_general_map_and_wraps_at_the_seam() {
+        let size = Equirect::new(128, 64).unwrap();
+        let img = render(size, pattern);
+        let yaw = Rotation::new(7.3, 0.0, 0.0).unwrap();
+        let fast = Rectifier::new(size, yaw).grey(&img);
+        let general = Rectifier { size, map: Map::General(general_map(size, yaw)) }.grey(&img);
+        let differing = fast.data().iter().zip(general.data()).filter(|(a, b)| a.abs_diff(**b) > 1).count();
+        assert_eq!(differing, 0);
+        // Whole columns: an exact copy shifted, including across the seam.
+        let one = Rectifier::new(size, Rotation::new(360.0 / 128.0 * 3.0, 0.0, 0.0).unwrap()).grey(&img);
+        for y in 0..64 {
+            for x in 0..128 {
+                assert_eq!(*one.get(x, y), *img.get((x + 128 - 3) % 128, y));
+            }
+        }
+    }
+}
