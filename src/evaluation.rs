@@ -126,7 +126,7 @@ pub fn evaluate_dataset(
     mut progress: impl FnMut(usize, usize),
 ) -> anyhow::Result<EvalReport> {
     let n = opts.max_samples.map_or(data.len(), |m| m.min(data.len()));
-    let rig = Rig { baseline_m: data.baseline_m(), min_depth_m: opts.min_depth_m };
+    let rig = Rig::new(data.baseline_m(), opts.min_depth_m)?.with_top_rotation(data.top_rotation());
     let (mut net, mut fused, mut median) = (SplitAggregate::default(), SplitAggregate::default(), SplitAggregate::default());
     let mut sgm = MetricsAggregate::new();
     let (mut valid_sum, mut unanchored) = (0.0, 0);

@@ -16,6 +16,7 @@
 //! Pure computation (geometry, synthetic rooms, 3D60 I/O, metrics, SGM, fusion) lives in `panocore`.
 
 pub mod cli;
+pub mod coverage;
 pub mod evaluation;
 pub mod inference;
 pub mod matchers;

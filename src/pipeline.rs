@@ -9,7 +9,7 @@
 //!
 //! Everything here blocks: the service calls it from blocking threads, never on the async executor.
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
@@ -17,8 +17,11 @@ use image::RgbImage;
 use panocore::fusion::{self, FusionParams, Scale};
 use panocore::geometry::Equirect;
 use panocore::raster::Plane;
+use panocore::rectify::{Rectifier, rectified_pair};
+use panocore::rig::Rotation;
 use panocore::sgm::{self, SgmOutput, SgmParams};
 
+use crate::coverage::{CoverageCheck, CoverageWatch};
 use crate::matchers::MatcherPool;
 
 pub use crate::inference::Cancel;
@@ -39,17 +42,7 @@ pub enum Mode {
     Sgm,
 }
 
-/// The rig that took the pair.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Rig {
-    pub baseline_m: f64,
-    /// Nearest depth SGM must resolve; sizes the disparity search.
-    pub min_depth_m: f64,
-}
-
-impl Rig {
-    pub const DEFAULT_MIN_DEPTH_M: f64 = 0.5;
-}
+pub use panocore::rig::Rig;
 
 /// Wall-clock time of each stage, in milliseconds. Network and SGM overlap, so `total_ms` is
 /// close to `max(network, sgm)` plus decode and fusion, not their sum.
@@ -79,6 +72,9 @@ pub struct Estimate {
     pub scale: Option<Scale>,
     /// Fraction of the pixels SGM marked valid (0 when SGM did not run).
     pub sgm_valid_fraction: f32,
+    /// SGM's valid fraction against its recent usual level ([`CoverageWatch`]); default when SGM
+    /// did not run.
+    pub coverage: CoverageCheck,
     pub timings: StageTimings,
 }
 
@@ -125,7 +121,13 @@ pub struct Pipeline {
     sgm_pool: rayon::ThreadPool,
     /// Matchers with their workspaces, reused across calls within a byte budget.
     matchers: MatcherPool,
+    coverage: CoverageWatch,
+    /// The last rectifier made (a turned top camera), see [`Pipeline::rectifier`].
+    last_rectifier: Mutex<Option<Arc<Rectifier>>>,
 }
+
+/// Largest sampling map kept between requests: a 2048×1024 rig's (8 bytes per pixel).
+pub const RECTIFIER_CACHE_BYTES: usize = 16 << 20;
 
 impl Pipeline {
     pub fn new(engine: Engine, config: PipelineConfig) -> anyhow::Result<Self> {
@@ -143,7 +145,7 @@ impl Pipeline {
         } else {
             None
         };
-        Ok(Self { engine, batcher, sgm_params: config.sgm, fusion: config.fusion, sgm_pool, matchers: MatcherPool::new(config.sgm_workspace_budget) })
+        Ok(Self { engine, batcher, sgm_params: config.sgm, fusion: config.fusion, sgm_pool, matchers: MatcherPool::new(config.sgm_workspace_budget), coverage: CoverageWatch::default(), last_rectifier: Mutex::new(None) })
     }
 
     /// Bytes of SGM workspace kept between calls (within the budget).
@@ -172,8 +174,7 @@ impl Pipeline {
     /// Estimates depth for one pair (top = `Up`, bottom = `Left_Down`, same 2:1 size).
     ///
     /// # Errors
-    /// Sizes that differ or are not 2:1, a non-positive baseline or minimum depth, an SGM search
-    /// range that does not fit the image, a network failure, or (median mode) too few confident
+    /// Sizes that differ or are not 2:1, an SGM search range that does not fit the image, a network failure, or (median mode) too few confident
     /// SGM pixels to anchor the scale. Fused mode answers that case with the network at its
     /// training scale and `anchored = false`.
     pub fn estimate(&self, top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode) -> anyhow::Result<Estimate> {
@@ -193,12 +194,6 @@ impl Pipeline {
                 top.width(), top.height(), bottom.width(), bottom.height());
         }
         let size = Equirect::new(bottom.width() as usize, bottom.height() as usize)?;
-        if !(rig.baseline_m.is_finite() && rig.baseline_m > 0.0) {
-            bail!("baseline {} m must be a positive number of metres", rig.baseline_m);
-        }
-        if !(rig.min_depth_m.is_finite() && rig.min_depth_m > 0.0) {
-            bail!("minimum depth {} m must be a positive number of metres", rig.min_depth_m);
-        }
         let need_net = mode != Mode::Sgm;
         let need_sgm = mode != Mode::Network;
 
@@ -214,7 +209,7 @@ impl Pipeline {
             if need_sgm {
                 scope.spawn(|_| {
                     let guide = sgm::luma(bottom);
-                    sgm = Some(self.run_sgm(top, &guide, size, rig).map(|out| (out, guide)));
+                    sgm = Some(self.run_sgm(top, guide.clone(), size, rig).map(|out| (out, guide)));
                 });
             }
             need_net.then(|| self.run_network(bottom, size, cancel))
@@ -232,6 +227,7 @@ impl Pipeline {
         let sgm_valid_fraction = sgm.as_ref().map_or(0.0, |s| {
             s.valid.data().iter().filter(|v| **v).count() as f32 / size.pixels() as f32
         });
+        let coverage = if sgm.is_some() { self.coverage.observe(sgm_valid_fraction) } else { CoverageCheck::default() };
         // The network's own depth is the fused formula at scale 1 (one inversion rule for both).
         let network_depth_m = net
             .as_ref()
@@ -278,7 +274,7 @@ impl Pipeline {
             Some(s) => (Some(s.depth_m), Some(s.confidence)),
             None => (None, None),
         };
-        Ok(Estimate { depth_m, network_depth_m, sgm_depth_m, confidence, fused_confidence, anchored, scale, sgm_valid_fraction, timings })
+        Ok(Estimate { depth_m, network_depth_m, sgm_depth_m, confidence, fused_confidence, anchored, scale, sgm_valid_fraction, coverage, timings })
     }
 
     /// Network inverse depth resized to the input size, and its wall time.
@@ -300,13 +296,30 @@ impl Pipeline {
         Ok((Plane::from_vec(size.width(), size.height(), resized), t.elapsed().as_secs_f64() * 1e3))
     }
 
-    fn run_sgm(&self, top: &RgbImage, bottom: &Plane<u8>, size: Equirect, rig: &Rig) -> anyhow::Result<SgmOutput> {
+    /// The rectifier for `size` and `rotation`: the last one made, when it fits (a rig sends the
+    /// same rotation with every frame, so its sampling map is computed once). Only maps up to
+    /// [`RECTIFIER_CACHE_BYTES`] are kept.
+    fn rectifier(&self, size: Equirect, rotation: Rotation) -> Arc<Rectifier> {
+        let mut last = self.last_rectifier.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        if let Some(r) = last.as_ref().filter(|r| r.is_for(size, rotation)) {
+            return r.clone();
+        }
+        let made = Arc::new(Rectifier::new(size, rotation));
+        *last = (made.bytes() <= RECTIFIER_CACHE_BYTES).then(|| made.clone());
+        made
+    }
+
+    /// SGM on the pair, the top image first rectified into the bottom camera's orientation (a
+    /// turned top camera; nothing is resampled for an aligned rig). Runs on the SGM pool.
+    fn run_sgm(&self, top: &RgbImage, bottom: Plane<u8>, size: Equirect, rig: &Rig) -> anyhow::Result<SgmOutput> {
         let mut params = self.sgm_params.clone();
-        params.num_disparities = SgmParams::disparities_for_min_depth(size, rig.baseline_m, rig.min_depth_m);
+        params.num_disparities = SgmParams::disparities_for_min_depth(size, rig.baseline_m(), rig.min_depth_m());
+        let rectifier = self.rectifier(size, rig.top_rotation());
+        let (top, bottom) = rectified_pair(&rectifier, sgm::luma(top), bottom);
         // Reuse a matcher (and its buffers) made for the same parameters; the search range only
         // changes with the image size or rig, so a steady stream of frames always finds one.
         let mut matcher = self.matchers.take(&params);
-        let result = matcher.compute(&self.sgm_pool, &sgm::luma(top), bottom, rig.baseline_m);
+        let result = matcher.compute(&self.sgm_pool, &top, &bottom, rig.baseline_m());
         self.matchers.give_back(matcher);
         Ok(result?)
     }

@@ -22,7 +22,7 @@ const MAX_PIXELS: usize = 1 << 16;
 
 /// Every check the service makes before computing, then decoding both images.
 fn validate_and_decode(req: proto::EstimateRequest) -> Result<(), ServiceError> {
-    let checked: CheckedRequest = convert::check_request(req, MAX_PIXELS)?;
+    let checked: CheckedRequest = convert::check_request(req, MAX_PIXELS, panocore::rig::Rotation::IDENTITY)?;
     convert::check_request_memory(&checked, 1 << 30)?;
     for image in [&checked.top, &checked.bottom] {
         let decoded = convert::decode(image, MAX_PIXELS)?;
@@ -104,7 +104,7 @@ fn request() -> impl Strategy<Value = proto::EstimateRequest> {
             request_id,
             bottom: other.unwrap_or_else(|| top.clone()),
             top,
-            rig: rig.map(|(baseline_m, min_depth_m)| proto::Rig { baseline_m, min_depth_m }),
+            rig: rig.map(|(baseline_m, min_depth_m)| proto::Rig { baseline_m, min_depth_m, top_rotation: None }),
             mode,
             return_network_depth: ow % 2 == 0,
             return_sgm_depth: oh % 2 == 0,

@@ -126,7 +126,7 @@ fn room(height: usize, seed: u64) -> (RgbImage, RgbImage, Vec<f32>) {
 fn median_mode_takes_sgm_scale_and_the_network_shape() {
     let pipeline = Pipeline::new(engine(1), PipelineConfig { sgm_threads: 2, ..PipelineConfig::default() }).unwrap();
     let (top, bottom, truth) = room(256, 11);
-    let rig = Rig { baseline_m: Preset::Standard.default_baseline_m(), min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
+    let rig = Rig::new(Preset::Standard.default_baseline_m(), Rig::DEFAULT_MIN_DEPTH_M).unwrap();
     let fused = pipeline.estimate(&top, &bottom, &rig, Mode::Median).unwrap();
     let net = fused.network_depth_m.as_ref().unwrap();
     let sgm = fused.sgm_depth_m.as_ref().unwrap();
@@ -163,7 +163,7 @@ fn abs_rel(pred: &[f32], truth: &[f32], keep: impl Fn(usize) -> bool) -> f64 {
 #[test]
 fn fused_mode_beats_both_of_its_inputs() {
     let pipeline = Pipeline::new(engine(1), PipelineConfig { sgm_threads: 2, ..PipelineConfig::default() }).unwrap();
-    let rig = Rig { baseline_m: Preset::Standard.default_baseline_m(), min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
+    let rig = Rig::new(Preset::Standard.default_baseline_m(), Rig::DEFAULT_MIN_DEPTH_M).unwrap();
     for (height, seed) in [(128, 3), (256, 11), (512, 4)] {
         let (top, bottom, truth) = room(height, seed);
         let fused = pipeline.estimate(&top, &bottom, &rig, Mode::Fused).unwrap();
@@ -192,7 +192,7 @@ fn fused_mode_beats_both_of_its_inputs() {
 #[test]
 fn a_pair_sgm_cannot_anchor_falls_back_to_the_network_in_fused_mode_only() {
     let pipeline = Pipeline::new(engine(1), PipelineConfig::default()).unwrap();
-    let rig = Rig { baseline_m: 0.26, min_depth_m: 0.5 };
+    let rig = Rig::new(0.26, 0.5).unwrap();
     // A blank wall: nothing for SGM to match.
     let blank = RgbImage::from_pixel(256, 128, image::Rgb([90, 90, 90]));
     let fused = pipeline.estimate(&blank, &blank, &rig, Mode::Fused).unwrap();
@@ -207,16 +207,15 @@ fn a_pair_sgm_cannot_anchor_falls_back_to_the_network_in_fused_mode_only() {
 #[test]
 fn bad_pairs_are_errors() {
     let pipeline = Pipeline::new(engine(1), PipelineConfig::default()).unwrap();
-    let rig = Rig { baseline_m: 0.26, min_depth_m: 0.5 };
+    let rig = Rig::new(0.26, 0.5).unwrap();
     let a = noise_image(128, 64, 1);
     let err = pipeline.estimate(&a, &noise_image(256, 128, 1), &rig, Mode::Fused).unwrap_err().to_string();
     assert!(err.contains("same size"), "{err}");
     let err = pipeline.estimate(&noise_image(100, 64, 1), &noise_image(100, 64, 1), &rig, Mode::Fused).unwrap_err().to_string();
     assert!(err.contains("width = 2 × height"), "{err}");
-    let err = pipeline.estimate(&a, &a, &Rig { baseline_m: -1.0, ..rig }, Mode::Fused).unwrap_err().to_string();
-    assert!(err.contains("baseline"), "{err}");
-    let err = pipeline.estimate(&a, &a, &Rig { min_depth_m: f64::NAN, ..rig }, Mode::Sgm).unwrap_err().to_string();
-    assert!(err.contains("minimum depth"), "{err}");
+    // A rig that breaks its rules cannot be built, so it never reaches the pipeline.
+    assert!(Rig::new(-1.0, 0.5).unwrap_err().to_string().contains("baseline"));
+    assert!(Rig::new(0.26, f64::NAN).unwrap_err().to_string().contains("min_depth"));
 }
 
 #[test]
@@ -277,7 +276,7 @@ fn dynamic_batching_groups_concurrent_requests_and_answers_each_with_its_own_ima
             (noise_image(w, h, 10 + i), noise_image(w, h, 20 + i))
         })
         .collect();
-    let rig = Rig { baseline_m: 0.26, min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
+    let rig = Rig::new(0.26, Rig::DEFAULT_MIN_DEPTH_M).unwrap();
     let alone = Pipeline::new(engine(1), PipelineConfig::default()).unwrap();
     assert_eq!((alone.batch_max(), alone.batch_stats()), (1, None), "batch_max 1 is the unbatched pipeline");
     let want: Vec<_> = pairs.iter().map(|(t, b)| alone.estimate(t, b, &rig, Mode::Network).unwrap()).collect();
@@ -325,7 +324,7 @@ fn a_cancelled_caller_is_not_computed() {
     let config = PipelineConfig { batch_max: 2, batch_wait: std::time::Duration::from_millis(1), ..PipelineConfig::default() };
     let pipeline = Pipeline::new(engine(1), config).unwrap();
     let img = noise_image(128, 64, 3);
-    let rig = Rig { baseline_m: 0.26, min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
+    let rig = Rig::new(0.26, Rig::DEFAULT_MIN_DEPTH_M).unwrap();
     let cancel = panodepth::pipeline::Cancel::new(None, Some(std::time::Instant::now()));
     let err = pipeline.estimate_cancellable(&img, &img, &rig, Mode::Network, &cancel).unwrap_err();
     assert!(panodepth::pipeline::is_cancelled(&err), "{err:#}");

@@ -34,7 +34,7 @@ async fn service_end_to_end() {
     let room1 = pair(1);
     let room2 = pair(2);
     let pipeline = in_process();
-    let rig = |p: &(image::RgbImage, image::RgbImage, f64)| Rig { baseline_m: p.2, min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
+    let rig = |p: &(image::RgbImage, image::RgbImage, f64)| Rig::new(p.2, Rig::DEFAULT_MIN_DEPTH_M).unwrap();
 
     // --- unary, every mode: the service answers exactly what the in-process pipeline computes.
     for mode in [Mode::Fused, Mode::Network, Mode::Sgm] {
@@ -93,7 +93,7 @@ async fn service_end_to_end() {
 
     // --- a bad frame in a stream is answered in place; the stream goes on.
     let mut bad = request("bad", &room1, Mode::Sgm);
-    bad.rig = Some(proto::Rig { baseline_m: -1.0, min_depth_m: 0.0 });
+    bad.rig = Some(proto::Rig { baseline_m: -1.0, min_depth_m: 0.0, top_rotation: None });
     let frames = vec![request("a", &room1, Mode::Sgm), bad, request("c", &room2, Mode::Sgm)];
     let mut answers = c.estimate_stream(futures::stream::iter(frames)).await.unwrap().into_inner();
     let mut got = Vec::new();
@@ -111,8 +111,8 @@ async fn service_end_to_end() {
         ("sizes differ", Box::new(move |r| r.top = Some(raw(64, 32, 64 * 32 * 3))), "same size"),
         ("not 2:1", Box::new(move |r| { r.top = Some(raw(90, 60, 90 * 60 * 3)); r.bottom = Some(raw(90, 60, 90 * 60 * 3)); }), "twice as wide"),
         ("raw length", Box::new(move |r| r.top = Some(raw(128, 64, 100))), "width·height·3"),
-        ("baseline nan", Box::new(|r| r.rig = Some(proto::Rig { baseline_m: f32::NAN, min_depth_m: 0.0 })), "baseline_m"),
-        ("baseline zero", Box::new(|r| r.rig = Some(proto::Rig { baseline_m: 0.0, min_depth_m: 0.0 })), "baseline_m"),
+        ("baseline nan", Box::new(|r| r.rig = Some(proto::Rig { baseline_m: f32::NAN, min_depth_m: 0.0, top_rotation: None })), "baseline_m"),
+        ("baseline zero", Box::new(|r| r.rig = Some(proto::Rig { baseline_m: 0.0, min_depth_m: 0.0, top_rotation: None })), "baseline_m"),
         ("no rig", Box::new(|r| r.rig = None), "rig"),
         ("no top", Box::new(|r| r.top = None), "top image is missing"),
         ("garbage", Box::new(|r| r.top = Some(proto::Image { data: Some(proto::image::Data::Encoded(Bytes::from_static(b"not an image"))) })), "PNG or JPEG"),

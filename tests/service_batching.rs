@@ -59,7 +59,7 @@ async fn concurrent_requests_share_network_batches_and_each_gets_its_own_answer(
 
     let engine = Engine::load(&service_support::model_path(), &EngineConfig { device: Device::Cpu, sessions: 1, intra_threads: 1 }).unwrap();
     let alone = Pipeline::new(engine, PipelineConfig::default()).unwrap();
-    let rig = |p: &Room| Rig { baseline_m: p.2, min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
+    let rig = |p: &Room| Rig::new(p.2, Rig::DEFAULT_MIN_DEPTH_M).unwrap();
     let rooms: Vec<Room> = (0..8).map(|i| pair(20 + i)).collect();
     let want: Vec<_> = rooms.iter().map(|r| alone.estimate(&r.0, &r.1, &rig(r), Mode::Network).unwrap().depth_m).collect();
 

@@ -177,7 +177,7 @@ fn selected(args: &FusionBenchArgs, method: usize) -> bool {
 fn bench_dataset(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params: &FusionParams) -> anyhow::Result<()> {
     let data = if dir.is_dir() { Dataset::open_dir(dir)? } else { Dataset::open(dir, None)? };
     let n = args.max_samples.map_or(data.len(), |m| m.min(data.len()));
-    let rig = Rig { baseline_m: data.baseline_m(), min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
+    let rig = Rig::new(data.baseline_m(), Rig::DEFAULT_MIN_DEPTH_M)?.with_top_rotation(data.top_rotation());
     let opts = MetricOptions::default();
     let mut tallies: Vec<Tally> = (0..=METHODS.len()).map(|_| Tally::default()).collect();
     let (mut sgm_outlier_err, mut sgm_outliers) = (0.0, 0usize);
@@ -270,7 +270,7 @@ fn bench_real(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params: &
     pairs.sort();
     println!("\n| pair | SGM (its pixels) | {} |", METHODS.join(" | "));
     println!("|---|---|{}", "---|".repeat(METHODS.len()));
-    let rig = Rig { baseline_m: args.real_baseline, min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
+    let rig = Rig::new(args.real_baseline, Rig::DEFAULT_MIN_DEPTH_M)?;
     let mut sums = vec![0.0; METHODS.len()];
     for (top_path, bottom_path) in &pairs {
         let top = panocore::io::read_rgb(top_path, 1 << 26)?;
@@ -278,7 +278,7 @@ fn bench_real(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params: &
         let est = pipeline.estimate(&top, &bottom, &rig, Mode::Fused)?;
         let guide = luma(&bottom);
         let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
-        let ratio = |d: &Plane<f32>| evaluation::reprojection_error(&top, &bottom, d, rig.baseline_m, 60.0).map(|r| r.ratio());
+        let ratio = |d: &Plane<f32>| evaluation::reprojection_error(&top, &bottom, d, rig.baseline_m(), 60.0).map(|r| r.ratio());
         let name = format!(
             "{}/{}",
             top_path.parent().and_then(Path::parent).and_then(Path::file_name).map_or(String::new(), |s| s.to_string_lossy().into_owned()),

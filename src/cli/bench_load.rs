@@ -189,7 +189,7 @@ pub fn run(args: LoadArgs) -> anyhow::Result<()> {
         ),
         _ => client::synthetic_pair(args.width, 1)?,
     };
-    let rig = Rig { baseline_m, min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
+    let rig = Rig::new(baseline_m, Rig::DEFAULT_MIN_DEPTH_M)?;
     println!("pair {}×{}, mode {:?}, {} requests", bottom.width(), bottom.height(), args.mode, args.requests);
 
     // The load generator shares the cores with the server: one thread (no cross-thread wake-ups

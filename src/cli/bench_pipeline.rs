@@ -48,7 +48,7 @@ pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
     let b = Preset::Standard.default_baseline_m();
     let bottom = render_view(&scene, size, [0.0; 3]).color;
     let top = render_view(&scene, size, VerticalRig::new(b).top_centre()).color;
-    let rig = Rig { baseline_m: b, min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
+    let rig = Rig::new(b, Rig::DEFAULT_MIN_DEPTH_M)?;
 
     let (mut net, mut sgm, mut fused, mut overlapped, mut fusion) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     pipeline.estimate(&top, &bottom, &rig, Mode::Fused)?; // warm the SGM workspace

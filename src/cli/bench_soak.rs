@@ -72,7 +72,7 @@ impl Mix {
         let min_depth_m = if intended_refusal { 0.001 } else { MIN_DEPTHS_M[((k / 7) % MIN_DEPTHS_M.len() as u64) as usize] };
         let mode = [Mode::Fused, Mode::Sgm, Mode::Network][((k / 11) % 3) as usize];
         let mode = if intended_refusal { Mode::Sgm } else { mode };
-        let rig = Rig { baseline_m: pair.2, min_depth_m };
+        let rig = Rig::new(pair.2, min_depth_m).expect("the mix's rigs are valid");
         (client::request(&format!("soak-{caller}-{n}"), &pair.0, &pair.1, &rig, mode), intended_refusal)
     }
 }

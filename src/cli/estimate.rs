@@ -22,9 +22,8 @@ pub struct PairArgs {
     /// Bottom (`Left_Down`, reference) panorama.
     #[arg(long)]
     bottom: PathBuf,
-    /// Vertical baseline of the rig in metres.
-    #[arg(long)]
-    baseline: f64,
+    #[command(flatten)]
+    rig: super::rig_args::RigArgs,
     /// Nearest depth SGM must resolve, in metres (sizes the disparity search).
     #[arg(long, default_value_t = Rig::DEFAULT_MIN_DEPTH_M)]
     min_depth: f64,
@@ -35,7 +34,7 @@ impl PairArgs {
     pub fn load(&self) -> anyhow::Result<(image::RgbImage, image::RgbImage, Rig)> {
         let top = io::read_rgb(&self.top, MAX_PIXELS)?;
         let bottom = io::read_rgb(&self.bottom, MAX_PIXELS)?;
-        Ok((top, bottom, Rig { baseline_m: self.baseline, min_depth_m: self.min_depth }))
+        Ok((top, bottom, self.rig.rig(self.min_depth)?))
     }
 }
 

@@ -80,7 +80,10 @@ pub fn run_reprojection(args: ReprojectionArgs) -> anyhow::Result<()> {
     let (top, bottom, rig) = args.pair.load()?;
     let pipeline = args.model.pipeline()?;
     let est = pipeline.estimate(&top, &bottom, &rig, args.mode)?;
-    let r = evaluation::reprojection_error(&top, &bottom, &est.depth_m, rig.baseline_m, args.max_latitude)?;
+    // The depth is in the bottom camera's grid and orientation; the top image is turned into it.
+    let size = panocore::geometry::Equirect::new(bottom.width() as usize, bottom.height() as usize)?;
+    let top = panocore::rectify::Rectifier::new(size, rig.top_rotation()).rgb(&top);
+    let r = evaluation::reprojection_error(&top, &bottom, &est.depth_m, rig.baseline_m(), args.max_latitude)?;
     println!(
         "depth_error={:.4} constant_error={:.4} (constant {:.2} m) pixels={}",
         r.depth_error, r.constant_error, r.constant_depth_m, r.pixels

@@ -5,9 +5,11 @@ mod bench_fusion;
 mod bench_pipeline;
 mod bench_load;
 mod bench_soak;
+mod calibrate;
 mod estimate;
 mod eval;
 mod health;
+mod rig_args;
 mod serve;
 mod sgm;
 mod synth;
@@ -27,6 +29,8 @@ enum Command {
     Synth(synth::SynthArgs),
     /// Semi-global matching on one vertical stereo pair.
     Sgm(sgm::SgmArgs),
+    /// Estimates the top camera's rotation from image pairs and writes rig.json.
+    Calibrate(calibrate::CalibrateArgs),
     /// Depth for one stereo pair, in-process: network + SGM + fusion.
     Estimate(estimate::EstimateArgs),
     /// The paper's seven metrics of network, SGM and fused depth over a data set (3D60 layout).
@@ -47,6 +51,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Synth(args) => synth::run(args),
         Command::Sgm(args) => sgm::run(args),
+        Command::Calibrate(args) => calibrate::run(args),
         Command::Bench(cmd) => bench::run(cmd),
         Command::Estimate(args) => estimate::run(args),
         Command::Eval(args) => eval::run(*args),

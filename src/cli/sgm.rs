@@ -9,6 +9,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use clap::builder::TypedValueParser;
 use panocore::geometry::Equirect;
+use panocore::rectify::{Rectifier, rectified_pair};
 use panocore::sgm::{Paths, Sgm, SgmParams, luma};
 
 use crate::output::{write_depth_png, write_npy};
@@ -24,9 +25,10 @@ pub struct SgmArgs {
     /// Bottom (reference) camera image, same size as the top one.
     #[arg(long)]
     pub bottom: PathBuf,
-    /// Vertical baseline in metres (3D60: 0.26).
-    #[arg(long)]
-    pub baseline: f64,
+    /// The rig: --baseline metres (3D60: 0.26) or --rig rig.json (a turned top camera is
+    /// rectified first).
+    #[command(flatten)]
+    pub rig: super::rig_args::RigArgs,
     /// Number of disparity candidates D (rows 0..D); default: from --min-depth.
     #[arg(long, conflicts_with = "min_depth")]
     pub max_disparity: Option<usize>,
@@ -66,18 +68,10 @@ pub fn run(args: SgmArgs) -> anyhow::Result<()> {
     }
     let size = Equirect::new(bottom.width() as usize, bottom.height() as usize)
         .with_context(|| format!("{}", args.bottom.display()))?;
-    if !(args.baseline.is_finite() && args.baseline > 0.0) {
-        bail!("--baseline {} must be a positive number of metres", args.baseline);
-    }
-    let num_disparities = match (args.max_disparity, args.min_depth) {
-        (Some(d), _) => d,
-        (None, m) => {
-            let m = m.unwrap_or(0.5);
-            if !(m.is_finite() && m > 0.0) {
-                bail!("--min-depth {m} must be a positive number of metres");
-            }
-            SgmParams::disparities_for_min_depth(size, args.baseline, m)
-        }
+    let rig = args.rig.rig(args.min_depth.unwrap_or(panocore::rig::Rig::DEFAULT_MIN_DEPTH_M))?;
+    let num_disparities = match args.max_disparity {
+        Some(d) => d,
+        None => SgmParams::disparities_for_min_depth(size, rig.baseline_m(), rig.min_depth_m()),
     };
     let params = SgmParams {
         num_disparities,
@@ -89,14 +83,16 @@ pub fn run(args: SgmArgs) -> anyhow::Result<()> {
         bail!("--threads must be at least 1");
     }
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().context("starting the thread pool")?;
-    let (top, bottom) = (luma(&top), luma(&bottom));
+    let t_rectify = Instant::now();
+    let (top, bottom) = pool.install(|| rectified_pair(&Rectifier::new(size, rig.top_rotation()), luma(&top), luma(&bottom)));
+    let rectify_ms = t_rectify.elapsed().as_secs_f64() * 1e3;
 
     let mut sgm = Sgm::new(params);
     let mut times = Vec::with_capacity(args.repeat);
     let mut out = None;
     for _ in 0..args.repeat {
         let t = Instant::now();
-        let o = sgm.compute(&pool, &top, &bottom, args.baseline)?;
+        let o = sgm.compute(&pool, &top, &bottom, rig.baseline_m())?;
         times.push(t.elapsed().as_secs_f64() * 1e3);
         out = Some(o);
     }
@@ -125,6 +121,9 @@ pub fn run(args: SgmArgs) -> anyhow::Result<()> {
         t.median_ms,
         t.output_ms
     );
+    if !rig.top_rotation().is_identity() {
+        println!("rectify_ms={rectify_ms:.2}");
+    }
     println!("sgm_ms_median={median:.3}");
     Ok(())
 }

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
+use panocore::rig::Rotation;
 use panocore::synth::{self, Preset, SynthOptions};
 
 #[derive(clap::Args, Debug)]
@@ -30,6 +31,14 @@ pub struct SynthArgs {
     /// Apply a small per-camera gain and noise (off: views agree photometrically).
     #[arg(long)]
     sensor_noise: bool,
+    /// Render the top (`Up`) camera turned by YAW,PITCH,ROLL degrees (its frame → the rig's; see
+    /// `panodepth calibrate`). Depth is unchanged; rig.json records the rotation.
+    #[arg(long, value_parser = parse_rotation, allow_negative_numbers = true)]
+    top_rotation: Option<Rotation>,
+}
+
+fn parse_rotation(s: &str) -> Result<Rotation, String> {
+    Rotation::parse(s).map_err(|e| e.to_string())
 }
 
 fn parse_preset(s: &str) -> Result<Preset, String> {
@@ -39,6 +48,7 @@ fn parse_preset(s: &str) -> Result<Preset, String> {
 pub fn run(args: SynthArgs) -> anyhow::Result<()> {
     let mut opts = SynthOptions::new(&args.out, args.count, args.seed, args.width, args.baseline, args.preset)?;
     opts.sensor_noise = args.sensor_noise;
+    opts.top_rotation = args.top_rotation.unwrap_or(Rotation::IDENTITY);
     let bar = ProgressBar::new(opts.count as u64);
     bar.set_style(
         ProgressStyle::with_template("{spinner} rendering {pos}/{len} rooms [{bar:30}] {elapsed_precise} (eta {eta})")

@@ -194,7 +194,16 @@ pub fn request(request_id: &str, top: &RgbImage, bottom: &RgbImage, rig: &Rig, m
         request_id: request_id.to_owned(),
         top: Some(super::convert::raw_image(top)),
         bottom: Some(super::convert::raw_image(bottom)),
-        rig: Some(proto::Rig { baseline_m: rig.baseline_m as f32, min_depth_m: rig.min_depth_m as f32 }),
+        rig: Some(proto::Rig {
+            baseline_m: rig.baseline_m() as f32,
+            min_depth_m: rig.min_depth_m() as f32,
+            // An aligned rig sends none, so the server's own --rig rotation applies.
+            top_rotation: Some(rig.top_rotation()).filter(|r| !r.is_identity()).map(|r| proto::Rotation {
+                yaw_deg: r.yaw_deg,
+                pitch_deg: r.pitch_deg,
+                roll_deg: r.roll_deg,
+            }),
+        }),
         mode: proto_mode(mode) as i32,
         return_network_depth: mode != Mode::Sgm,
         return_sgm_depth: mode != Mode::Network,
@@ -288,6 +297,7 @@ pub fn estimate_from_response(r: &proto::EstimateResponse, mode: Mode) -> anyhow
             support: r.scale_support as usize,
         }),
         sgm_valid_fraction: r.sgm_valid_fraction,
+        coverage: crate::coverage::CoverageCheck { usual: r.sgm_usual_valid_fraction, low: r.sgm_coverage_low },
         timings: crate::pipeline::StageTimings { network_ms: t.network_ms, sgm_ms: t.sgm_ms, fusion_ms: t.fusion_ms, total_ms: t.total_ms },
     })
 }

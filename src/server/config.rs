@@ -36,6 +36,10 @@ pub struct ServeArgs {
     /// Threads of the SGM pool (shared by all requests).
     #[arg(long, env = "PANODEPTH_SGM_THREADS", default_value_t = 1)]
     pub sgm_threads: usize,
+    /// rig.json (from `panodepth calibrate`): its top-camera rotation is used for requests whose
+    /// rig has no `top_rotation` (requests always carry their own baseline).
+    #[arg(long, env = "PANODEPTH_RIG")]
+    pub rig: Option<PathBuf>,
     /// Largest image accepted, in pixels per image; checked from the header before decoding.
     #[arg(long, env = "PANODEPTH_MAX_PIXELS", default_value_t = 4096 * 2048)]
     pub max_pixels: usize,

@@ -12,6 +12,7 @@ use panocore::raster::Plane;
 use super::error::ServiceError;
 use super::proto;
 use crate::pipeline::{Mode, Rig};
+use panocore::rig::{MAX_ROTATION_DEG, Rotation};
 use panocore::geometry::Equirect;
 use panocore::sgm::SgmParams;
 
@@ -97,11 +98,12 @@ pub fn escape_for_log(text: &str) -> String {
     out
 }
 
-/// Checks a request against the limits.
+/// Checks a request against the limits. A request without `rig.top_rotation` gets
+/// `default_rotation` (the server's `--rig`).
 ///
 /// # Errors
 /// [`ServiceError::InvalidArgument`] naming the field to fix.
-pub fn check_request(req: proto::EstimateRequest, max_pixels: usize) -> Result<CheckedRequest, ServiceError> {
+pub fn check_request(req: proto::EstimateRequest, max_pixels: usize, default_rotation: Rotation) -> Result<CheckedRequest, ServiceError> {
     check_request_id(&req.request_id)?;
     let top = check_image(req.top, "top", max_pixels)?;
     let bottom = check_image(req.bottom, "bottom", max_pixels)?;
@@ -125,18 +127,7 @@ pub fn check_request(req: proto::EstimateRequest, max_pixels: usize) -> Result<C
             2 * MIN_HEIGHT
         )));
     }
-    let rig = req.rig.ok_or_else(|| ServiceError::invalid("rig is missing: set rig.baseline_m (metres between the camera centres)"))?;
-    if !(rig.baseline_m.is_finite() && rig.baseline_m > 0.0) {
-        return Err(ServiceError::invalid(format!("rig.baseline_m = {} must be a finite number of metres > 0", rig.baseline_m)));
-    }
-    let min_depth_m = if rig.min_depth_m == 0.0 { Rig::DEFAULT_MIN_DEPTH_M } else { f64::from(rig.min_depth_m) };
-    if !(min_depth_m.is_finite() && min_depth_m > 0.0) {
-        return Err(ServiceError::invalid(format!(
-            "rig.min_depth_m = {} must be a finite number of metres > 0 (or 0 for the default {} m)",
-            rig.min_depth_m,
-            Rig::DEFAULT_MIN_DEPTH_M
-        )));
-    }
+    let rig = check_rig(req.rig, default_rotation)?;
     let mode = match proto::Mode::try_from(req.mode) {
         Ok(proto::Mode::Unspecified | proto::Mode::Fused) => Mode::Fused,
         Ok(proto::Mode::Network) => Mode::Network,
@@ -149,9 +140,8 @@ pub fn check_request(req: proto::EstimateRequest, max_pixels: usize) -> Result<C
             )));
         }
     };
-    let rig_checked = Rig { baseline_m: f64::from(rig.baseline_m), min_depth_m };
     if mode != Mode::Network {
-        check_disparities(bottom.width, bottom.height, &rig_checked)?;
+        check_disparities(bottom.width, bottom.height, &rig)?;
     }
     let size = match (req.output_width, req.output_height) {
         (0, 0) => None,
@@ -180,10 +170,30 @@ pub fn check_request(req: proto::EstimateRequest, max_pixels: usize) -> Result<C
         request_id: req.request_id,
         top,
         bottom,
-        rig: rig_checked,
+        rig,
         mode,
         outputs,
     })
+}
+
+/// The request's rig as a checked [`Rig`]; `rig.min_depth_m = 0` takes the default.
+fn check_rig(rig: Option<proto::Rig>, default_rotation: Rotation) -> Result<Rig, ServiceError> {
+    let rig = rig.ok_or_else(|| ServiceError::invalid("rig is missing: set rig.baseline_m (metres between the camera centres)"))?;
+    let min_depth_m = if rig.min_depth_m == 0.0 { Rig::DEFAULT_MIN_DEPTH_M } else { f64::from(rig.min_depth_m) };
+    let checked = Rig::new(f64::from(rig.baseline_m), min_depth_m).map_err(|e| {
+        let hint = if rig.min_depth_m == 0.0 { String::new() } else { format!(" (or 0 for the default {} m)", Rig::DEFAULT_MIN_DEPTH_M) };
+        ServiceError::invalid(format!("rig.{}{hint}", e.to_string().trim_start_matches("invalid input: ")))
+    })?;
+    let rotation = match rig.top_rotation {
+        Some(r) => Rotation::new(r.yaw_deg, r.pitch_deg, r.roll_deg).map_err(|_| {
+            ServiceError::invalid(format!(
+                "rig.top_rotation = (yaw_deg {}, pitch_deg {}, roll_deg {}): each must be a finite angle within ±{MAX_ROTATION_DEG}°",
+                r.yaw_deg, r.pitch_deg, r.roll_deg
+            ))
+        })?,
+        None => default_rotation,
+    };
+    Ok(checked.with_top_rotation(rotation))
 }
 
 /// Bytes a request holds per pixel of its panorama, besides SGM's workspace: the request message
@@ -203,7 +213,7 @@ pub fn request_peak_bytes(req: &CheckedRequest) -> (u64, u64, usize) {
         return (per_pixel, 0, 0);
     }
     let Ok(size) = Equirect::new(w, h) else { return (per_pixel, 0, 0) };
-    let d = SgmParams::disparities_for_min_depth(size, req.rig.baseline_m, req.rig.min_depth_m);
+    let d = SgmParams::disparities_for_min_depth(size, req.rig.baseline_m(), req.rig.min_depth_m());
     (per_pixel, panocore::sgm::workspace_bytes(w, h, d) as u64, d)
 }
 
@@ -237,15 +247,16 @@ pub fn check_request_memory(req: &CheckedRequest, max_bytes: u64) -> Result<(), 
 /// `min_depth_m` or a wider baseline needs more rows of search than the panorama has.
 fn check_disparities(width: u32, height: u32, rig: &Rig) -> Result<(), ServiceError> {
     let Ok(size) = Equirect::new(width as usize, height as usize) else { return Ok(()) };
-    let d = |min_depth_m: f64| SgmParams::disparities_for_min_depth(size, rig.baseline_m, min_depth_m);
+    let (baseline_m, min_depth_m) = (rig.baseline_m(), rig.min_depth_m());
+    let d = |min_depth_m: f64| SgmParams::disparities_for_min_depth(size, baseline_m, min_depth_m);
     let limit = size.height() - 1;
-    let needed = d(rig.min_depth_m);
+    let needed = d(min_depth_m);
     if needed <= limit {
         return Ok(());
     }
     // D falls as min_depth_m grows (the search depends on min_depth_m / baseline_m only), so the
     // smallest accepted min_depth_m is found by bisection, and the largest baseline by scaling.
-    let (mut lo, mut hi) = (rig.min_depth_m, rig.min_depth_m.max(rig.baseline_m));
+    let (mut lo, mut hi) = (min_depth_m, min_depth_m.max(baseline_m));
     while d(hi) > limit {
         hi *= 2.0;
     }
@@ -253,13 +264,13 @@ fn check_disparities(width: u32, height: u32, rig: &Rig) -> Result<(), ServiceEr
         let mid = 0.5 * (lo + hi);
         if d(mid) > limit { lo = mid } else { hi = mid }
     }
-    let max_baseline = rig.baseline_m * rig.min_depth_m / hi;
+    let max_baseline = baseline_m * min_depth_m / hi;
     Err(ServiceError::invalid(format!(
         "rig.min_depth_m = {} m with rig.baseline_m = {} m needs SGM to search {needed} rows of disparity, but a \
          {width}×{height} panorama allows at most {limit}: raise rig.min_depth_m to at least {} m, or (if the rig \
          is really narrower) lower rig.baseline_m to at most {} m, or send a larger panorama",
-        metres(rig.min_depth_m),
-        metres(rig.baseline_m),
+        metres(min_depth_m),
+        metres(baseline_m),
         metres(round_sig(hi, true)),
         metres(round_sig(max_baseline, false)),
     )))

@@ -15,6 +15,8 @@
 //! | `panodepth_connections_open` | gauge | |
 //! | `panodepth_accept_failures_total` | counter | |
 //! | `panodepth_sgm_workspace_bytes` | gauge | SGM workspace kept between requests |
+//! | `panodepth_sgm_coverage_low_total` | counter | requests whose SGM valid fraction fell below half the usual |
+//! | `panodepth_fusion_unanchored_total` | counter | fused requests SGM could not anchor |
 
 use std::net::SocketAddr;
 
@@ -70,6 +72,11 @@ pub fn describe() {
     describe_gauge!(CONNECTIONS_OPEN, "Client connections open (TCP and Unix socket).");
     describe_counter!(ACCEPT_FAILURES_TOTAL, "Failed accept calls (each followed by a back-off).");
     describe_gauge!(SGM_WORKSPACE_BYTES, "Bytes of SGM workspace kept between requests (within --sgm-workspace-budget).");
+    describe_counter!(
+        crate::coverage::COVERAGE_LOW_METRIC,
+        "Requests whose SGM valid fraction fell below half its recent usual level (the rig may have moved)."
+    );
+    describe_counter!(crate::pipeline::UNANCHORED_METRIC, "Fused requests SGM could not anchor (answered at the network's training scale).");
 }
 
 pub fn model_loaded(engine: &Engine) {

@@ -29,6 +29,9 @@ use super::error::ServiceError;
 use super::limits::{self, Abandoned, CancelOnDrop, Limits};
 use super::metrics;
 use super::proto;
+use anyhow::Context;
+use panocore::rig::{RigFile, Rotation};
+
 use crate::pipeline::{Cancel, Mode, Pipeline};
 
 /// What all calls share.
@@ -41,6 +44,8 @@ pub struct State {
     draining: AtomicBool,
     next_id: AtomicU64,
     max_pixels: usize,
+    /// The top camera's rotation for requests that give none (`--rig`).
+    default_rotation: Rotation,
     max_message_bytes: usize,
     max_request_memory: u64,
     stream_window: usize,
@@ -61,7 +66,16 @@ impl State {
                 tracing::error!(panic = what.unwrap_or("(not a string)"), "a request's computation panicked");
             })
             .build()?;
+        let default_rotation = match &args.rig {
+            Some(path) => {
+                let file = RigFile::read(path)?;
+                let [y, p, r] = file.top_rotation_deg;
+                Rotation::new(y, p, r).with_context(|| format!("--rig {}", path.display()))?
+            }
+            None => Rotation::IDENTITY,
+        };
         Ok(Self {
+            default_rotation,
             pipeline: OnceLock::new(),
             limits: Limits::new(args.max_in_flight, args.workers()),
             compute_threads,
@@ -122,7 +136,7 @@ impl State {
             req.request_id = format!("srv-{}", self.next_id.fetch_add(1, Ordering::Relaxed));
         }
         let span = tracing::info_span!("request", request_id = %req.request_id);
-        let checked = convert::check_request(req, self.max_pixels)
+        let checked = convert::check_request(req, self.max_pixels, self.default_rotation)
             .and_then(|checked| convert::check_request_memory(&checked, self.max_request_memory).map(|()| checked))
             .inspect_err(|e| {
                 tracing::info!(parent: &span, error = %convert::escape_for_log(&e.to_string()), "rejected");
@@ -205,6 +219,8 @@ fn compute(
         median_sgm: scale.median_sgm_inv,
         scale_support: scale.support as u32,
         sgm_valid_fraction: est.sgm_valid_fraction,
+        sgm_coverage_low: est.coverage.low,
+        sgm_usual_valid_fraction: est.coverage.usual,
         timings: None,
         model_version: pipeline.engine().contract().model_version.clone(),
         error: None,
@@ -228,6 +244,10 @@ fn compute(
     }
     tracing::info!(decode_ms, network_ms = t.network_ms, sgm_ms = t.sgm_ms, fusion_ms = t.fusion_ms, encode_ms, total_ms, queue_ms,
         sgm_valid_fraction = est.sgm_valid_fraction, "estimated");
+    if est.coverage.low {
+        tracing::warn!(sgm_valid_fraction = est.sgm_valid_fraction, usual = est.coverage.usual,
+            "SGM found far fewer pixels than usual: the rig may have moved (recalibrate with panodepth calibrate)");
+    }
     Ok(response)
 }
 

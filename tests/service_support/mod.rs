@@ -186,7 +186,7 @@ pub fn pair(seed: u64) -> (RgbImage, RgbImage, f64) {
 }
 
 pub fn request(id: &str, pair: &(RgbImage, RgbImage, f64), mode: Mode) -> proto::EstimateRequest {
-    let rig = Rig { baseline_m: pair.2, min_depth_m: Rig::DEFAULT_MIN_DEPTH_M };
+    let rig = Rig::new(pair.2, Rig::DEFAULT_MIN_DEPTH_M).unwrap();
     client::request(id, &pair.0, &pair.1, &rig, mode)
 }
 

@@ -3,8 +3,8 @@
 //!
 //! The rectified top image at the direction `v` (bottom camera's frame) is the raw top image at
 //! `Rᵀ·v`, `R` the rig's [`Rotation`] (top frame → bottom frame). The mapping is the exact
-//! spherical rotation; the sampling is bilinear, wrapping in longitude at the seam and clamped at
-//! the poles. Only the top image moves, so every output stays in the bottom camera's own grid.
+//! spherical rotation; the sampling is cubic (Keys, a = −½), wrapping in longitude at the seam and
+//! clamped at the poles. Only the top image moves, so every output stays in the bottom camera's own grid.
 //!
 //! A rotation about the vertical axis alone (yaw) keeps rows: it is a shift of every row by the
 //! same fraction of a column, done without trigonometry. The identity changes nothing (the input
@@ -21,6 +21,7 @@ use crate::rig::{Rotation, apply_transpose};
 /// Where each pixel of the rectified image samples the raw one, for one size and rotation.
 pub struct Rectifier {
     size: Equirect,
+    rotation: Rotation,
     map: Map,
 }
 
@@ -42,11 +43,24 @@ impl Rectifier {
         } else {
             Map::General(general_map(size, rotation))
         };
-        Self { size, map }
+        Self { size, rotation, map }
     }
 
     pub fn is_identity(&self) -> bool {
         matches!(self.map, Map::Identity)
+    }
+
+    /// Whether this rectifier is the one for `size` and `rotation` (a cached one can be reused).
+    pub fn is_for(&self, size: Equirect, rotation: Rotation) -> bool {
+        self.size == size && self.rotation == rotation
+    }
+
+    /// Bytes held by the sampling map (0 unless the rotation has pitch or roll).
+    pub fn bytes(&self) -> usize {
+        match &self.map {
+            Map::General(map) => std::mem::size_of_val(map.as_slice()),
+            Map::Identity | Map::Yaw { .. } => 0,
+        }
     }
 
     /// The rectified grey image.
@@ -112,21 +126,57 @@ fn general_map(size: Equirect, rotation: Rotation) -> Vec<(f32, f32)> {
     map
 }
 
-/// Bilinear sample of a `C`-channel image at continuous pixel `(x, y)`: columns wrap around the
-/// seam, rows clamp at the poles.
+/// Keys' cubic convolution weights (a = −½, Catmull–Rom) of the four taps around a sample at
+/// fraction `t` ∈ [0, 1) past the second tap. Bilinear weights low-pass the image where the
+/// sample falls between pixels — at half a pixel they average two — and the census of the blurred
+/// top image no longer matches the sharp bottom one; the cubic keeps the passband flat.
+#[inline]
+fn cubic_weights(t: f32) -> [f32; 4] {
+    let (t2, t3) = (t * t, t * t * t);
+    [-0.5 * t3 + t2 - 0.5 * t, 1.5 * t3 - 2.5 * t2 + 1.0, -1.5 * t3 + 2.0 * t2 + 0.5 * t, 0.5 * t3 - 0.5 * t2]
+}
+
+/// Cubic sample of a `C`-channel image at continuous pixel `(x, y)`: columns wrap around the
+/// seam, rows clamp at the poles. A sample on a row (`y` whole, as every yaw-only sample is)
+/// reads that row alone.
 #[inline]
 fn sample<const C: usize>(src: &[u8], w: usize, h: usize, x: f32, y: f32, out: &mut [u8]) {
     let (xf, yf) = (x.floor(), y.floor());
+    let (xi, yi) = (xf as i64, yf as i64);
     let (fx, fy) = (x - xf, y - yf);
-    let x0 = (xf as i64).rem_euclid(w as i64) as usize;
-    let x1 = if x0 + 1 == w { 0 } else { x0 + 1 };
-    let clamp_row = |r: f32| (r.max(0.0) as usize).min(h - 1);
-    let (y0, y1) = (clamp_row(yf), clamp_row(yf + 1.0));
+    let wx = cubic_weights(fx);
+    let interior_x = xi >= 1 && xi + 2 < w as i64;
+    let cols: [usize; 4] = if interior_x {
+        std::array::from_fn(|i| (xi - 1) as usize + i)
+    } else {
+        std::array::from_fn(|i| (xi - 1 + i as i64).rem_euclid(w as i64) as usize)
+    };
+    let line = |row: usize| -> [f32; C] {
+        let base = row * w;
+        let mut acc = [0.0f32; C];
+        for (col, wx) in cols.iter().zip(wx) {
+            let at = (base + col) * C;
+            for c in 0..C {
+                acc[c] += wx * f32::from(src[at + c]);
+            }
+        }
+        acc
+    };
+    let acc = if fy == 0.0 {
+        line(yi.clamp(0, h as i64 - 1) as usize)
+    } else {
+        let wy = cubic_weights(fy);
+        let mut acc = [0.0f32; C];
+        for (j, wy) in wy.iter().enumerate() {
+            let l = line((yi - 1 + j as i64).clamp(0, h as i64 - 1) as usize);
+            for c in 0..C {
+                acc[c] += wy * l[c];
+            }
+        }
+        acc
+    };
     for c in 0..C {
-        let at = |xx: usize, yy: usize| f32::from(src[(yy * w + xx) * C + c]);
-        let top = at(x0, y0) + (at(x1, y0) - at(x0, y0)) * fx;
-        let bottom = at(x0, y1) + (at(x1, y1) - at(x0, y1)) * fx;
-        out[c] = (top + (bottom - top) * fy + 0.5).clamp(0.0, 255.0) as u8;
+        out[c] = (acc[c] + 0.5).clamp(0.0, 255.0) as u8;
     }
 }
 
@@ -154,13 +204,50 @@ fn atan2(y: f32, x: f32) -> f32 {
     if y < 0.0 { -r } else { r }
 }
 
+/// The grey pair SGM matches for a turned top camera: the top image rectified, then both images
+/// filtered by the same 3×3 binomial (`[1 2 1]/4` along each axis; wraps in longitude).
+///
+/// Resampling at a fraction of a pixel removes the finest detail (at half a pixel, the Nyquist
+/// frequency entirely) from the top image only, so its census no longer agrees with the bottom
+/// image's where texture is fine; removing that detail from both restores their agreement. An
+/// aligned rig (identity) returns the images unchanged, bit for bit.
+pub fn rectified_pair(rectifier: &Rectifier, top: Plane<u8>, bottom: Plane<u8>) -> (Plane<u8>, Plane<u8>) {
+    if rectifier.is_identity() {
+        return (top, bottom);
+    }
+    let top = rectifier.grey(&top);
+    rayon::join(|| binomial(&top), || binomial(&bottom))
+}
+
+/// `[1 2 1]/4` along rows (wrapping at the seam) and columns (clamped at the poles).
+fn binomial(p: &Plane<u8>) -> Plane<u8> {
+    let (w, h) = (p.width(), p.height());
+    let src = p.data();
+    let mut rows = vec![0u16; w * h];
+    rows.par_chunks_mut(w).zip(src.par_chunks(w)).for_each(|(out, line)| {
+        for x in 0..w {
+            let (l, r) = (if x == 0 { w - 1 } else { x - 1 }, if x + 1 == w { 0 } else { x + 1 });
+            out[x] = u16::from(line[l]) + 2 * u16::from(line[x]) + u16::from(line[r]);
+        }
+    });
+    let mut out = vec![0u8; w * h];
+    out.par_chunks_mut(w).enumerate().for_each(|(y, line)| {
+        let (u, d) = (y.saturating_sub(1) * w, (y + 1).min(h - 1) * w);
+        let c = y * w;
+        for x in 0..w {
+            line[x] = ((rows[u + x] + 2 * rows[c + x] + rows[d + x] + 8) / 16) as u8;
+        }
+    });
+    Plane::from_vec(w, h, out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::geometry::{Vec3, dot};
     use crate::rig::apply;
 
-    /// A smooth function of direction, so bilinear sampling is accurate and any error in the
+    /// A smooth function of direction, so cubic sampling is accurate and any error in the
     /// mapping itself shows.
     fn pattern(v: Vec3) -> f64 {
         let a = [0.6, -0.3, 0.74];
@@ -237,7 +324,7 @@ mod tests {
         let img = render(size, pattern);
         let yaw = Rotation::new(7.3, 0.0, 0.0).unwrap();
         let fast = Rectifier::new(size, yaw).grey(&img);
-        let general = Rectifier { size, map: Map::General(general_map(size, yaw)) }.grey(&img);
+        let general = Rectifier { size, rotation: yaw, map: Map::General(general_map(size, yaw)) }.grey(&img);
         let differing = fast.data().iter().zip(general.data()).filter(|(a, b)| a.abs_diff(**b) > 1).count();
         assert_eq!(differing, 0);
         // Whole columns: an exact copy shifted, including across the seam.
