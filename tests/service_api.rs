@@ -114,6 +114,14 @@ async fn service_end_to_end() {
         ("baseline nan", Box::new(|r| r.rig = Some(proto::Rig { baseline_m: f32::NAN, min_depth_m: 0.0, top_rotation: None })), "baseline_m"),
         ("baseline zero", Box::new(|r| r.rig = Some(proto::Rig { baseline_m: 0.0, min_depth_m: 0.0, top_rotation: None })), "baseline_m"),
         ("no rig", Box::new(|r| r.rig = None), "rig"),
+        ("rotation out of range", Box::new(|r| {
+            let rot = proto::Rotation { yaw_deg: 0.0, pitch_deg: 95.0, roll_deg: 0.0 };
+            r.rig.as_mut().unwrap().top_rotation = Some(rot);
+        }), "rig.top_rotation"),
+        ("rotation nan", Box::new(|r| {
+            let rot = proto::Rotation { yaw_deg: f64::NAN, pitch_deg: 0.0, roll_deg: 0.0 };
+            r.rig.as_mut().unwrap().top_rotation = Some(rot);
+        }), "yaw_deg"),
         ("no top", Box::new(|r| r.top = None), "top image is missing"),
         ("garbage", Box::new(|r| r.top = Some(proto::Image { data: Some(proto::image::Data::Encoded(Bytes::from_static(b"not an image"))) })), "PNG or JPEG"),
         ("truncated png", Box::new(move |r| {

@@ -3,12 +3,14 @@
 //! alone, SGM alone, and the fused pipeline (both concurrently + fusion), and prints the medians
 //! with `fused / max(network, sgm)` and `fused / (network + sgm)`, and the same ratios for the
 //! concurrent section alone (the fused run up to its fusion stage: ≈ 1 × max when they overlap).
+//! With `--top-rotation`, SGM on a pair with a turned top camera too: the cost of rectification.
 
 use std::path::PathBuf;
 
 use anyhow::bail;
 use panocore::geometry::{Equirect, VerticalRig};
-use panocore::synth::{Preset, Scene, render_view};
+use panocore::rig::Rotation;
+use panocore::synth::{Preset, Scene, render_view, render_view_rotated};
 
 use crate::inference::{Device, Engine, EngineConfig};
 use crate::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
@@ -32,6 +34,14 @@ pub struct PipelineBenchArgs {
     /// Timed runs of each kind (interleaved).
     #[arg(long, default_value_t = 15)]
     pub repeat: usize,
+    /// Also time SGM on the pair rendered with the top camera turned by YAW,PITCH,ROLL degrees,
+    /// through a rig with that rotation (rectification included), interleaved with the others.
+    #[arg(long, value_parser = parse_rotation, allow_negative_numbers = true)]
+    pub top_rotation: Option<Rotation>,
+}
+
+fn parse_rotation(s: &str) -> Result<Rotation, String> {
+    Rotation::parse(s).map_err(|e| e.to_string())
 }
 
 pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
@@ -49,10 +59,21 @@ pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
     let bottom = render_view(&scene, size, [0.0; 3]).color;
     let top = render_view(&scene, size, VerticalRig::new(b).top_centre()).color;
     let rig = Rig::new(b, Rig::DEFAULT_MIN_DEPTH_M)?;
+    let turned = args.top_rotation.map(|r| {
+        let top = render_view_rotated(&scene, size, VerticalRig::new(b).top_centre(), Some(&r)).color;
+        (top, rig.with_top_rotation(r))
+    });
 
     let (mut net, mut sgm, mut fused, mut overlapped, mut fusion) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut sgm_turned = Vec::new();
     pipeline.estimate(&top, &bottom, &rig, Mode::Fused)?; // warm the SGM workspace
+    if let Some((top, rig)) = &turned {
+        pipeline.estimate(top, &bottom, rig, Mode::Sgm)?; // and the rectification map
+    }
     for _ in 0..args.repeat {
+        if let Some((top, rig)) = &turned {
+            sgm_turned.push(pipeline.estimate(top, &bottom, rig, Mode::Sgm)?.timings.total_ms);
+        }
         net.push(pipeline.estimate(&top, &bottom, &rig, Mode::Network)?.timings.total_ms);
         sgm.push(pipeline.estimate(&top, &bottom, &rig, Mode::Sgm)?.timings.total_ms);
         let t = pipeline.estimate(&top, &bottom, &rig, Mode::Fused)?.timings;
@@ -74,6 +95,11 @@ pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
     println!("fused_concurrent_ms_median={o:.1} (network ∥ SGM) fusion_stage_ms_median={fu:.1}");
     println!("concurrent_over_max={:.2} concurrent_over_sum={:.2}", o / n.max(s), o / (n + s));
     println!("fused_over_max={:.2} fused_over_sum={:.2}", f / n.max(s), f / (n + s));
+    if let Some((_, rig)) = &turned {
+        let t = median(&mut sgm_turned);
+        let [y, p, r] = rig.top_rotation().degrees();
+        println!("sgm_turned_ms_median={t:.1} (top camera turned by {y}, {p}, {r}°) rectify_extra_ms={:.1}", t - s);
+    }
     Ok(())
 }
 

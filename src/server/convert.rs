@@ -199,10 +199,11 @@ fn check_rig(rig: Option<proto::Rig>, default_rotation: Rotation) -> Result<Rig,
 /// Bytes a request holds per pixel of its panorama, besides SGM's workspace: the request message
 /// and the two decoded RGB8 images (12), SGM's grey images and output planes (disparity,
 /// confidence, depth, validity: ~24), the network's input-size inverse depth and the outputs
-/// (depth, network depth, SGM depth, confidence: 16 as planes, 16 more as encoded tensors), and
+/// (depth, network depth, SGM depth, confidence: 16 as planes, 16 more as encoded tensors),
 /// fusion's per-pixel planes (about a dozen f32 planes and a multigrid pyramid of ~1.4× that:
-/// ~115), rounded up.
-pub const PER_PIXEL_BYTES: u64 = 192;
+/// ~115), and for a turned top camera the rectified grey pair, its filter's u16 rows and the
+/// sampling map (~13), rounded up.
+pub const PER_PIXEL_BYTES: u64 = 208;
 
 /// A request's estimated peak memory in bytes (see README § Memory): its SGM workspace (from
 /// `W·H·D`, zero in network-only mode) plus [`PER_PIXEL_BYTES`] per pixel.
@@ -448,5 +449,20 @@ mod tests {
         let same = plane_from_tensor(&same_tensor).unwrap();
         assert!(same.data()[3].is_nan());
         assert_eq!(&same.data()[..3], &[1.0, 2.0, 3.0]);
+    }
+
+    #[test]
+    fn a_request_rotation_wins_over_the_server_default_and_none_means_the_default() {
+        let default = Rotation::new(1.5, -0.5, 0.25).unwrap();
+        let rig = |top_rotation| Some(proto::Rig { baseline_m: 0.2, min_depth_m: 0.0, top_rotation });
+        let checked = check_rig(rig(None), default).unwrap();
+        assert_eq!(checked.top_rotation(), default);
+        assert_eq!(checked.min_depth_m(), Rig::DEFAULT_MIN_DEPTH_M);
+        let own = proto::Rotation { yaw_deg: 0.0, pitch_deg: 0.0, roll_deg: 0.0 };
+        assert!(check_rig(rig(Some(own)), default).unwrap().top_rotation().is_identity());
+        let err = check_rig(rig(Some(proto::Rotation { yaw_deg: 0.0, pitch_deg: 0.0, roll_deg: -31.0 })), default).unwrap_err();
+        assert!(err.to_string().contains("rig.top_rotation"), "{err}");
+        let err = check_rig(Some(proto::Rig { baseline_m: 0.2, min_depth_m: -1.0, top_rotation: None }), default).unwrap_err();
+        assert!(err.to_string().contains("rig.min_depth_m"), "{err}");
     }
 }

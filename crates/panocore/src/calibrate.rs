@@ -277,6 +277,11 @@ fn best_match(bottom: &Plane<u8>, top: &Plane<u8>, x: usize, y: usize, r: i64, d
     if rival > score - PEAK_MARGIN {
         return None;
     }
+    let neighbours = [scores[by * nx + bx - 1], scores[by * nx + bx + 1], scores[(by - 1) * nx + bx], scores[(by + 1) * nx + bx]];
+    if !neighbours.iter().all(|s| s.is_finite()) {
+        // A neighbour off the image or without variance: no sub-pixel fit to trust.
+        return None;
+    }
     let parabola = |a: f32, b: f32, c: f32| {
         let den = a - 2.0 * b + c;
         if den < 0.0 { f64::from(0.5 * (a - c) / den).clamp(-0.5, 0.5) } else { 0.0 }
