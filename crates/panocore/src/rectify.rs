@@ -87,11 +87,29 @@ impl Rectifier {
         let mut out = vec![0u8; w * h * C];
         match &self.map {
             Map::Identity => out.copy_from_slice(src),
-            Map::Yaw { shift } => out.par_chunks_mut(w * C).enumerate().for_each(|(y, row)| {
-                for (x, px) in row.chunks_exact_mut(C).enumerate() {
-                    sample::<C>(src, w, h, x as f32 + shift, y as f32, px);
-                }
-            }),
+            Map::Yaw { shift } => {
+                // One shift and one set of weights for every pixel: each row is copied once with
+                // its wrap-around (from one column before the first tap), then filtered in place
+                // of a gather.
+                let k = shift.floor() as i64 - 1;
+                let wts = cubic_weights(shift - shift.floor());
+                let start = k.rem_euclid(w as i64) as usize;
+                out.par_chunks_mut(w * C).zip(src.par_chunks(w * C)).for_each(|(row, line)| {
+                    let mut ext = Vec::with_capacity((w + 3) * C);
+                    for j in 0..w + 3 {
+                        let at = (start + j) % w * C;
+                        ext.extend_from_slice(&line[at..at + C]);
+                    }
+                    for (x, px) in row.chunks_exact_mut(C).enumerate() {
+                        for c in 0..C {
+                            let at = x * C + c;
+                            let v = wts[0] * f32::from(ext[at]) + wts[1] * f32::from(ext[at + C]) + wts[2] * f32::from(ext[at + 2 * C])
+                                + wts[3] * f32::from(ext[at + 3 * C]);
+                            px[c] = (v + 0.5).clamp(0.0, 255.0) as u8;
+                        }
+                    }
+                });
+            }
             Map::General(map) => out.par_chunks_mut(w * C).zip(map.par_chunks(w)).for_each(|(row, sources)| {
                 for (px, &(sx, sy)) in row.chunks_exact_mut(C).zip(sources) {
                     sample::<C>(src, w, h, sx, sy, px);
@@ -205,37 +223,57 @@ fn atan2(y: f32, x: f32) -> f32 {
 }
 
 /// The grey pair SGM matches for a turned top camera: the top image rectified, then both images
-/// filtered by the same 3×3 binomial (`[1 2 1]/4` along each axis; wraps in longitude).
+/// filtered alike by the 3-tap kernel `[a, 1 − 2a, a]` along each axis ([`Rectifier::blur`]).
 ///
-/// Resampling at a fraction of a pixel removes the finest detail (at half a pixel, the Nyquist
-/// frequency entirely) from the top image only, so its census no longer agrees with the bottom
-/// image's where texture is fine; removing that detail from both restores their agreement. An
-/// aligned rig (identity) returns the images unchanged, bit for bit.
+/// Resampling between pixels removes the finest detail (half-way, the Nyquist frequency entirely)
+/// from the top image only, so its census no longer agrees with the bottom image's where texture
+/// is fine; removing the same detail from both restores their agreement. An aligned rig
+/// (identity) returns the images unchanged, bit for bit.
 pub fn rectified_pair(rectifier: &Rectifier, top: Plane<u8>, bottom: Plane<u8>) -> (Plane<u8>, Plane<u8>) {
     if rectifier.is_identity() {
         return (top, bottom);
     }
     let top = rectifier.grey(&top);
-    rayon::join(|| binomial(&top), || binomial(&bottom))
+    let a = rectifier.blur();
+    rayon::join(|| three_tap(&top, a), || three_tap(&bottom, a))
 }
 
-/// `[1 2 1]/4` along rows (wrapping at the seam) and columns (clamped at the poles).
-fn binomial(p: &Plane<u8>) -> Plane<u8> {
+impl Rectifier {
+    /// The weight `a` of [`rectified_pair`]'s filter. A yaw alone shifts every row by the same
+    /// fraction `t` of a column: `a = t·(1 − t)`, from 0 for whole columns (nothing lost, nothing
+    /// filtered) to ¼ half-way (the binomial `[1 2 1]/4`). With pitch or roll the fractions vary
+    /// over the image and the top image is also turned within itself (by up to the roll angle near
+    /// its axis), so a census window no longer covers the same pixels in both images: the full
+    /// binomial makes both censuses tolerant of that.
+    pub fn blur(&self) -> f32 {
+        match &self.map {
+            Map::Identity => 0.0,
+            Map::Yaw { shift } => {
+                let t = shift - shift.floor();
+                t * (1.0 - t)
+            }
+            Map::General(_) => 0.25,
+        }
+    }
+}
+
+/// `[a, 1 − 2a, a]` along rows (wrapping at the seam) and then columns (clamped at the poles).
+fn three_tap(p: &Plane<u8>, a: f32) -> Plane<u8> {
     let (w, h) = (p.width(), p.height());
     let src = p.data();
-    let mut rows = vec![0u16; w * h];
+    let centre = 1.0 - 2.0 * a;
+    let mut rows = vec![0.0f32; w * h];
     rows.par_chunks_mut(w).zip(src.par_chunks(w)).for_each(|(out, line)| {
         for x in 0..w {
             let (l, r) = (if x == 0 { w - 1 } else { x - 1 }, if x + 1 == w { 0 } else { x + 1 });
-            out[x] = u16::from(line[l]) + 2 * u16::from(line[x]) + u16::from(line[r]);
+            out[x] = a * (f32::from(line[l]) + f32::from(line[r])) + centre * f32::from(line[x]);
         }
     });
     let mut out = vec![0u8; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(y, line)| {
-        let (u, d) = (y.saturating_sub(1) * w, (y + 1).min(h - 1) * w);
-        let c = y * w;
+        let (u, d, c) = (y.saturating_sub(1) * w, (y + 1).min(h - 1) * w, y * w);
         for x in 0..w {
-            line[x] = ((rows[u + x] + 2 * rows[c + x] + rows[d + x] + 8) / 16) as u8;
+            line[x] = (a * (rows[u + x] + rows[d + x]) + centre * rows[c + x] + 0.5).clamp(0.0, 255.0) as u8;
         }
     });
     Plane::from_vec(w, h, out)
@@ -333,6 +371,34 @@ mod tests {
             for x in 0..128 {
                 assert_eq!(*one.get(x, y), *img.get((x + 128 - 3) % 128, y));
             }
+        }
+    }
+
+    #[test]
+    fn the_pair_is_filtered_only_as_far_as_the_top_image_was_resampled() {
+        let size = Equirect::new(128, 64).unwrap();
+        let (top, bottom) = (render(size, pattern), render(size, |v| pattern([v[1], v[2], v[0]])));
+        // Identity: both unchanged, bit for bit.
+        let same = rectified_pair(&Rectifier::new(size, Rotation::IDENTITY), top.clone(), bottom.clone());
+        assert_eq!(same, (top.clone(), bottom.clone()));
+        // Whole columns: an exact shift, and neither image is filtered.
+        let whole = Rectifier::new(size, Rotation::new(360.0 / 128.0 * 5.0, 0.0, 0.0).unwrap());
+        assert_eq!(whole.blur(), 0.0);
+        let (t, b) = rectified_pair(&whole, top.clone(), bottom.clone());
+        assert_eq!(b, bottom);
+        assert_eq!(t, whole.grey(&top));
+        // Half a column: the binomial on both; pitch or roll: the binomial on both.
+        let half = Rectifier::new(size, Rotation::new(360.0 / 128.0 * 2.5, 0.0, 0.0).unwrap());
+        assert!((half.blur() - 0.25).abs() < 1e-6);
+        assert_eq!(Rectifier::new(size, Rotation::new(0.0, 0.5, 0.0).unwrap()).blur(), 0.25);
+        let (_, b) = rectified_pair(&half, top, bottom.clone());
+        let expected = |x: usize, y: usize| {
+            let at = |dx: i64, dy: i64| f64::from(*bottom.get((x as i64 + dx).rem_euclid(128) as usize, (y as i64 + dy).clamp(0, 63) as usize));
+            let row = |dy| (at(-1, dy) + 2.0 * at(0, dy) + at(1, dy)) / 4.0;
+            (row(-1) + 2.0 * row(0) + row(1)) / 4.0
+        };
+        for (x, y) in [(0, 0), (5, 17), (127, 40), (64, 63)] {
+            assert!((f64::from(*b.get(x, y)) - expected(x, y)).abs() <= 0.5 + 1e-9, "({x}, {y})");
         }
     }
 }
