@@ -3,12 +3,15 @@
 //!
 //! The rectified top image at the direction `v` (bottom camera's frame) is the raw top image at
 //! `Rᵀ·v`, `R` the rig's [`Rotation`] (top frame → bottom frame). The mapping is the exact
-//! spherical rotation; the sampling is cubic (Keys, a = −½), wrapping in longitude at the seam and
-//! clamped at the poles. Only the top image moves, so every output stays in the bottom camera's own grid.
+//! spherical rotation; the sampling wraps in longitude at the seam and clamps at the poles. Only the top image moves, so every output stays in the bottom camera's own grid.
 //!
 //! A rotation about the vertical axis alone (yaw) keeps rows: it is a shift of every row by the
-//! same fraction of a column, done without trigonometry. The identity changes nothing (the input
-//! is copied bit for bit).
+//! same fraction of a column, done without trigonometry and sampled by a cubic (Keys, a = −½), so
+//! whole columns are copied exactly and fractions lose little. With pitch or roll every pixel has
+//! its own source, sampled bilinearly: [`rectified_pair`] filters both images with the binomial
+//! then, whose passband is narrower than either interpolator's, so the cubic's extra sharpness
+//! would not survive it and its four times as many taps are not spent. The identity changes
+//! nothing (the input is copied bit for bit).
 
 use std::f32::consts::PI;
 
@@ -112,7 +115,7 @@ impl Rectifier {
             }
             Map::General(map) => out.par_chunks_mut(w * C).zip(map.par_chunks(w)).for_each(|(row, sources)| {
                 for (px, &(sx, sy)) in row.chunks_exact_mut(C).zip(sources) {
-                    sample::<C>(src, w, h, sx, sy, px);
+                    bilinear::<C>(src, w, h, sx, sy, px);
                 }
             }),
         }
@@ -147,54 +150,31 @@ fn general_map(size: Equirect, rotation: Rotation) -> Vec<(f32, f32)> {
 /// Keys' cubic convolution weights (a = −½, Catmull–Rom) of the four taps around a sample at
 /// fraction `t` ∈ [0, 1) past the second tap. Bilinear weights low-pass the image where the
 /// sample falls between pixels — at half a pixel they average two — and the census of the blurred
-/// top image no longer matches the sharp bottom one; the cubic keeps the passband flat.
+/// top image no longer matches the sharp bottom one; the cubic keeps more of the passband.
 #[inline]
 fn cubic_weights(t: f32) -> [f32; 4] {
     let (t2, t3) = (t * t, t * t * t);
     [-0.5 * t3 + t2 - 0.5 * t, 1.5 * t3 - 2.5 * t2 + 1.0, -1.5 * t3 + 2.0 * t2 + 0.5 * t, 0.5 * t3 - 0.5 * t2]
 }
 
-/// Cubic sample of a `C`-channel image at continuous pixel `(x, y)`: columns wrap around the
-/// seam, rows clamp at the poles. A sample on a row (`y` whole, as every yaw-only sample is)
-/// reads that row alone.
+/// Bilinear sample of a `C`-channel image at continuous pixel `(x, y)`: columns wrap around the
+/// seam, rows clamp at the poles.
 #[inline]
-fn sample<const C: usize>(src: &[u8], w: usize, h: usize, x: f32, y: f32, out: &mut [u8]) {
+fn bilinear<const C: usize>(src: &[u8], w: usize, h: usize, x: f32, y: f32, out: &mut [u8]) {
     let (xf, yf) = (x.floor(), y.floor());
-    let (xi, yi) = (xf as i64, yf as i64);
     let (fx, fy) = (x - xf, y - yf);
-    let wx = cubic_weights(fx);
-    let interior_x = xi >= 1 && xi + 2 < w as i64;
-    let cols: [usize; 4] = if interior_x {
-        std::array::from_fn(|i| (xi - 1) as usize + i)
-    } else {
-        std::array::from_fn(|i| (xi - 1 + i as i64).rem_euclid(w as i64) as usize)
-    };
-    let line = |row: usize| -> [f32; C] {
-        let base = row * w;
-        let mut acc = [0.0f32; C];
-        for (col, wx) in cols.iter().zip(wx) {
-            let at = (base + col) * C;
-            for c in 0..C {
-                acc[c] += wx * f32::from(src[at + c]);
-            }
-        }
-        acc
-    };
-    let acc = if fy == 0.0 {
-        line(yi.clamp(0, h as i64 - 1) as usize)
-    } else {
-        let wy = cubic_weights(fy);
-        let mut acc = [0.0f32; C];
-        for (j, wy) in wy.iter().enumerate() {
-            let l = line((yi - 1 + j as i64).clamp(0, h as i64 - 1) as usize);
-            for c in 0..C {
-                acc[c] += wy * l[c];
-            }
-        }
-        acc
-    };
+    let (xi, yi) = (xf as i64, yf as i64);
+    let x0 = if xi >= 0 && xi < w as i64 { xi as usize } else { xi.rem_euclid(w as i64) as usize };
+    let x1 = if x0 + 1 == w { 0 } else { x0 + 1 };
+    let (y0, y1) = (yi.clamp(0, h as i64 - 1) as usize, (yi + 1).clamp(0, h as i64 - 1) as usize);
+    let (r0, r1) = (y0 * w, y1 * w);
     for c in 0..C {
-        out[c] = (acc[c] + 0.5).clamp(0.0, 255.0) as u8;
+        let at = |i: usize| f32::from(src[i * C + c]);
+        let (a, b) = (at(r0 + x0), at(r0 + x1));
+        let (d, e) = (at(r1 + x0), at(r1 + x1));
+        let upper = a + (b - a) * fx;
+        let lower = d + (e - d) * fx;
+        out[c] = (upper + (lower - upper) * fy + 0.5) as u8;
     }
 }
 
