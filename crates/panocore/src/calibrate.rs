@@ -144,7 +144,7 @@ pub fn calibrate(pairs: &[(Plane<u8>, Plane<u8>)], rig: &Rig) -> Result<Calibrat
         let size = Equirect::new(bottom.width(), bottom.height())?;
         let d_max = disparity_rows(size, rig) as i64;
         let dx_max = (SEARCH_DEG * (1.0 + MAX_LATITUDE_DEG.to_radians().tan()) / size.rad_per_px().to_degrees()).ceil() as i64 + 1;
-        let step = 3;
+        let step = 2;
         let lat_rows = latitude_rows(size);
         let points: Vec<(usize, usize)> =
             lat_rows.step_by(step).flat_map(|y| (0..size.width()).step_by(step).map(move |x| (x, y))).collect();
@@ -175,15 +175,21 @@ pub fn calibrate(pairs: &[(Plane<u8>, Plane<u8>)], rig: &Rig) -> Result<Calibrat
                     Rectifier::new(size, Rotation::from_matrix(&rotation)).grey(&p.top[level])
                 })
                 .collect();
+            // On the finest level's first round every match also seeds its four neighbours a few
+            // pixels away (same disparity prior): more equations where the fit is most precise.
+            let seeds: &[(i64, i64)] = if level == 0 && round == 0 { &[(0, 0), (-3, 0), (3, 0), (0, -3), (0, 3)] } else { &[(0, 0)] };
             matches = matches
                 .par_iter()
-                .filter_map(|m| {
+                .flat_map_iter(|m| {
                     let bottom = &pyramids[m.pair].bottom[level];
-                    let (x, y) = if round == 0 { (2 * m.x, 2 * m.y) } else { (m.x, m.y) };
+                    let (x, y) = if round == 0 { (2 * m.x as i64, 2 * m.y as i64) } else { (m.x as i64, m.y as i64) };
                     let prior = (m.dy * scale).round() as i64;
-                    let (dx, dy) = best_match(bottom, &rectified[m.pair], x, y, radius, (-2, 2), (prior - 3, prior + 3))?;
-                    // Rectified coordinates: the match's raw direction is Rᵀ of its rectified one.
-                    Some(Match { pair: m.pair, x, y, dx, dy })
+                    let (w, top) = (bottom.width() as i64, &rectified[m.pair]);
+                    seeds.iter().filter_map(move |(ox, oy)| {
+                        let (x, y) = ((x + ox).rem_euclid(w) as usize, usize::try_from(y + oy).ok()?);
+                        let (dx, dy) = best_match(bottom, top, x, y, radius, (-2, 2), (prior - 3, prior + 3))?;
+                        Some(Match { pair: m.pair, x, y, dx, dy })
+                    })
                 })
                 .collect();
             fit = fit_rotation_rectified(&pyramids, level, &matches, &rotation)?;
