@@ -469,6 +469,10 @@ async fn reflection_v1alpha_and_bearer_tokens() {
     let mut req = tonic::Request::new(request("ok", &room, Mode::Sgm));
     req.metadata_mut().insert("authorization", "Bearer s3cret-token".parse().unwrap());
     anonymous.estimate(req).await.expect("the right token");
+    // The project's own client sends the token from the same kind of file (`--auth-token-file`).
+    let with_file = client::ClientTls { auth_token_file: Some(token_file.clone()), ..client::ClientTls::default() };
+    let mut own = client::connect_with(&server.url, &with_file).await.unwrap();
+    own.estimate(request("own", &room, Mode::Sgm)).await.expect("the token from --auth-token-file");
     assert!(client::health(&server.url, panodepth::server::SERVICE_NAME).await.is_ok());
     let scrape = server.scrape();
     assert_eq!(calls(&scrape, "Estimate", "UNAUTHENTICATED"), 4.0, "{scrape}");

@@ -55,6 +55,7 @@ fn tls(ca: &Path, identity: Option<&(PathBuf, PathBuf)>) -> client::ClientTls {
         cert: identity.map(|i| i.0.clone()),
         key: identity.map(|i| i.1.clone()),
         domain: None,
+        auth_token_file: None,
     }
 }
 

@@ -319,7 +319,8 @@ pub fn overhead_line(service: &Summary, local: &Summary) -> String {
 }
 
 async fn remote(args: &LoadArgs, top: &Arc<RgbImage>, bottom: &Arc<RgbImage>, rig: &Rig) -> anyhow::Result<(Summary, Breakdown)> {
-    let client = client::client_on(client::channel_framed(&args.server, &args.tls, args.http2_max_frame_bytes).await?);
+    let token = args.tls.auth_token_file.as_deref().map(client::BearerToken::read).transpose()?.unwrap_or_default();
+    let client = client::client_with_token(client::channel_framed(&args.server, &args.tls, args.http2_max_frame_bytes).await?, token);
     // What a caller does per frame on each side of the call, so that the comparison with the
     // in-process pipeline (images in, `Plane<f32>` depth out) is like for like: copy the images
     // into a request, and turn the answer's depth tensor back into a plane.

@@ -85,7 +85,10 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
     let est = match &args.server {
         Some(url) => crate::server::client::estimate_blocking_with(url, &args.tls, &top, &bottom, &rig, args.mode)?,
         None => {
-            anyhow::ensure!(args.tls.is_empty(), "--tls-* options are for --server https://…; without --server the estimate runs in-process");
+            anyhow::ensure!(
+                args.tls.is_default(),
+                "--tls-* and --auth-token-file are for --server; without --server the estimate runs in-process"
+            );
             args.model.pipeline()?.estimate(&top, &bottom, &rig, args.mode)?
         }
     };

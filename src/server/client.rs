@@ -6,6 +6,8 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use image::RgbImage;
+use tonic::metadata::{Ascii, MetadataValue};
+use tonic::service::{Interceptor, interceptor::InterceptedService};
 use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity};
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
@@ -13,8 +15,38 @@ use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
 use super::proto::{self, depth_estimation_client::DepthEstimationClient};
 use crate::pipeline::{Mode, Rig};
 
-/// The generated client on a tonic channel.
-pub type DepthClient = DepthEstimationClient<Channel>;
+/// The generated client on a tonic channel, sending the bearer token when it has one.
+pub type DepthClient = DepthEstimationClient<InterceptedService<Channel, BearerToken>>;
+
+/// Adds `authorization: Bearer <token>` to every call (a server with `--auth-token-file`).
+#[derive(Clone, Debug, Default)]
+pub struct BearerToken(Option<MetadataValue<Ascii>>);
+
+impl BearerToken {
+    /// The token in `path` (surrounding whitespace and a final newline are not part of it).
+    ///
+    /// # Errors
+    /// The file cannot be read, or the token is empty or not printable ASCII.
+    pub fn read(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading --auth-token-file {}", path.display()))?;
+        let token = text.trim();
+        anyhow::ensure!(
+            !token.is_empty() && token.bytes().all(|b| b.is_ascii_graphic()),
+            "--auth-token-file {}: the token must be one word of printable ASCII",
+            path.display()
+        );
+        Ok(Self(Some(format!("Bearer {token}").parse().context("the token is not a valid header value")?)))
+    }
+}
+
+impl Interceptor for BearerToken {
+    fn call(&mut self, mut request: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
+        if let Some(value) = &self.0 {
+            request.metadata_mut().insert("authorization", value.clone());
+        }
+        Ok(request)
+    }
+}
 
 /// Largest response accepted: a 4096×2048 float32 map is 32 MiB, four of them 128 MiB.
 const MAX_RESPONSE_BYTES: usize = 256 << 20;
@@ -35,12 +67,21 @@ pub struct ClientTls {
     /// Name to verify the server's certificate against (default: the host of the URL).
     #[arg(long = "tls-domain")]
     pub domain: Option<String>,
+    /// File holding the bearer token of a server started with --auth-token-file; sent with every
+    /// depth call (over TLS, or a trusted network: the token travels as plain metadata).
+    #[arg(long = "auth-token-file", env = "PANODEPTH_CLIENT_AUTH_TOKEN_FILE")]
+    pub auth_token_file: Option<PathBuf>,
 }
 
 impl ClientTls {
     /// No TLS option given.
     pub fn is_empty(&self) -> bool {
         self.ca.is_none() && self.cert.is_none() && self.key.is_none() && self.domain.is_none()
+    }
+
+    /// No connection option given at all (TLS or token).
+    pub fn is_default(&self) -> bool {
+        self.is_empty() && self.auth_token_file.is_none()
     }
 
     /// The tonic TLS configuration, or `None` for a plaintext `http://` URL.
@@ -77,7 +118,7 @@ impl ClientTls {
 ///
 /// # Errors
 /// An unparsable URL or a server that cannot be reached within 5 s.
-pub async fn connect(url: &str) -> anyhow::Result<DepthEstimationClient<Channel>> {
+pub async fn connect(url: &str) -> anyhow::Result<DepthClient> {
     connect_with(url, &ClientTls::default()).await
 }
 
@@ -85,13 +126,22 @@ pub async fn connect(url: &str) -> anyhow::Result<DepthEstimationClient<Channel>
 ///
 /// # Errors
 /// As [`connect`], and bad TLS options or a failed handshake (untrusted or missing certificate).
-pub async fn connect_with(url: &str, tls: &ClientTls) -> anyhow::Result<DepthEstimationClient<Channel>> {
-    Ok(client_on(channel_with(url, tls).await?))
+pub async fn connect_with(url: &str, tls: &ClientTls) -> anyhow::Result<DepthClient> {
+    let token = tls.auth_token_file.as_deref().map(BearerToken::read).transpose()?.unwrap_or_default();
+    Ok(client_with_token(channel_with(url, tls).await?, token))
 }
 
-/// The depth client on `channel`, with the response size limit every caller here uses.
-pub fn client_on(channel: Channel) -> DepthEstimationClient<Channel> {
-    DepthEstimationClient::new(channel).max_decoding_message_size(MAX_RESPONSE_BYTES).max_encoding_message_size(MAX_RESPONSE_BYTES)
+/// The depth client on `channel` without a token, with the response size limit every caller
+/// here uses.
+pub fn client_on(channel: Channel) -> DepthClient {
+    client_with_token(channel, BearerToken::default())
+}
+
+/// The depth client on `channel`, sending `token` with every call.
+pub fn client_with_token(channel: Channel, token: BearerToken) -> DepthClient {
+    DepthEstimationClient::with_interceptor(channel, token)
+        .max_decoding_message_size(MAX_RESPONSE_BYTES)
+        .max_encoding_message_size(MAX_RESPONSE_BYTES)
 }
 
 /// An HTTP/2 channel to `url`.
