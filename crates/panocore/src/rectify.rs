@@ -11,7 +11,8 @@
 //! its own source, sampled bilinearly: [`rectified_pair`] filters both images with the binomial
 //! then, whose passband is narrower than either interpolator's, so the cubic's extra sharpness
 //! would not survive it and its four times as many taps are not spent. The identity changes
-//! nothing (the input is copied bit for bit).
+//! nothing (the input is copied bit for bit), and so does a rotation that moves no pixel by
+//! [`NEGLIGIBLE_PX`].
 
 use std::f32::consts::PI;
 
@@ -20,6 +21,19 @@ use rayon::prelude::*;
 use crate::geometry::Equirect;
 use crate::raster::{Plane, RgbImage};
 use crate::rig::{Rotation, apply_transpose};
+
+/// A rotation that moves no pixel by more than this (pixels) is not resampled: the resampling and
+/// the filter of [`rectified_pair`] would cost SGM more than a tenth of a pixel of misalignment
+/// does (a disparity bias of 0.1 row, under 0.5 % of depth at the disparities SGM keeps).
+pub const NEGLIGIBLE_PX: f64 = 0.1;
+
+/// The largest displacement, in pixels, that `rotation` causes anywhere in an image of `size`: its
+/// angle (about its own axis) in pixels of the equator.
+pub fn moves_pixels_by(size: Equirect, rotation: Rotation) -> f64 {
+    let m = rotation.matrix();
+    let cos = ((m[0][0] + m[1][1] + m[2][2] - 1.0) / 2.0).clamp(-1.0, 1.0);
+    cos.acos() / size.rad_per_px()
+}
 
 /// Where each pixel of the rectified image samples the raw one, for one size and rotation.
 pub struct Rectifier {
@@ -38,7 +52,7 @@ enum Map {
 
 impl Rectifier {
     pub fn new(size: Equirect, rotation: Rotation) -> Self {
-        let map = if rotation.is_identity() {
+        let map = if moves_pixels_by(size, rotation) < NEGLIGIBLE_PX {
             Map::Identity
         } else if rotation.pitch_deg == 0.0 && rotation.roll_deg == 0.0 {
             // Rᵀ turns longitudes by −yaw: the source column is yaw·W/360 to the left.
@@ -380,5 +394,17 @@ mod tests {
         for (x, y) in [(0, 0), (5, 17), (127, 40), (64, 63)] {
             assert!((f64::from(*b.get(x, y)) - expected(x, y)).abs() <= 0.5 + 1e-9, "({x}, {y})");
         }
+    }
+
+    #[test]
+    fn a_rotation_under_a_tenth_of_a_pixel_is_left_alone() {
+        let size = Equirect::new(1024, 512).unwrap();
+        // 0.03° about any axis is 0.085 px at 1024 wide; 0.04° is 0.114 px.
+        assert!(Rectifier::new(size, Rotation::new(0.0, 0.03, 0.0).unwrap()).is_identity());
+        assert!(Rectifier::new(size, Rotation::new(0.02, -0.015, 0.01).unwrap()).is_identity());
+        assert!(!Rectifier::new(size, Rotation::new(0.0, 0.0, 0.04).unwrap()).is_identity());
+        assert!((moves_pixels_by(size, Rotation::new(1.0, 0.0, 0.0).unwrap()) - 1024.0 / 360.0).abs() < 1e-9);
+        // At half the width the same angle is half as many pixels.
+        assert!(Rectifier::new(Equirect::new(512, 256).unwrap(), Rotation::new(0.0, 0.0, 0.04).unwrap()).is_identity());
     }
 }
