@@ -22,9 +22,11 @@ use crate::geometry::Equirect;
 use crate::raster::{Plane, RgbImage};
 use crate::rig::{Rotation, apply_transpose};
 
-/// A rotation that moves no pixel by more than this (pixels) is not resampled: the resampling and
-/// the filter of [`rectified_pair`] would cost SGM more than a tenth of a pixel of misalignment
-/// does (a disparity bias of 0.1 row, under 0.5 % of depth at the disparities SGM keeps).
+/// A rotation that moves no pixel by more than this (pixels) is not resampled, and pitch and roll
+/// that together move none by more are treated as zero (the yaw alone is a shift of rows): the
+/// resampling and the filter of [`rectified_pair`] would cost SGM more than a tenth of a pixel of
+/// misalignment does (a disparity bias of 0.1 row, under 0.5 % of depth at the disparities SGM
+/// keeps).
 pub const NEGLIGIBLE_PX: f64 = 0.1;
 
 /// The largest displacement, in pixels, that `rotation` causes anywhere in an image of `size`: its
@@ -54,7 +56,8 @@ impl Rectifier {
     pub fn new(size: Equirect, rotation: Rotation) -> Self {
         let map = if moves_pixels_by(size, rotation) < NEGLIGIBLE_PX {
             Map::Identity
-        } else if rotation.pitch_deg == 0.0 && rotation.roll_deg == 0.0 {
+        } else if moves_pixels_by(size, Rotation { yaw_deg: 0.0, ..rotation }) < NEGLIGIBLE_PX {
+            // Pitch and roll too small to matter: the exact shift of a yaw alone, sharp and cheap.
             // Rᵀ turns longitudes by −yaw: the source column is yaw·W/360 to the left.
             Map::Yaw { shift: (-rotation.yaw_deg * size.width() as f64 / 360.0) as f32 }
         } else {
@@ -404,6 +407,9 @@ mod tests {
         assert!(Rectifier::new(size, Rotation::new(0.02, -0.015, 0.01).unwrap()).is_identity());
         assert!(!Rectifier::new(size, Rotation::new(0.0, 0.0, 0.04).unwrap()).is_identity());
         assert!((moves_pixels_by(size, Rotation::new(1.0, 0.0, 0.0).unwrap()) - 1024.0 / 360.0).abs() < 1e-9);
+        // Pitch and roll that small with a real yaw: the yaw's exact row shift.
+        let yaw = Rectifier::new(size, Rotation::new(1.0, 0.02, -0.01).unwrap());
+        assert!(matches!(yaw.map, Map::Yaw { .. }));
         // At half the width the same angle is half as many pixels.
         assert!(Rectifier::new(Equirect::new(512, 256).unwrap(), Rotation::new(0.0, 0.0, 0.04).unwrap()).is_identity());
     }
