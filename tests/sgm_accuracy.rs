@@ -250,6 +250,9 @@ fn room_survey() {
         if let Some(v) = std::env::var("SGM_SPECKLE").ok().and_then(|v| v.parse().ok()) {
             params.speckle_max_px = v;
         }
+        if let Ok(v) = std::env::var("SGM_SEARCH") {
+            params.search = v.parse().unwrap();
+        }
         let (out, s) = room.matched(&pool, &params);
         eprintln!(
             "room {index} {}×{} D={}: AbsRel {:.4} valid {:.1} % bad {:.2} %",

@@ -173,23 +173,23 @@ path_lane!(u8, 32);
 pub(crate) struct PathBufs<E> {
     /// Previous and current row of the vertical path and the two diagonals, `dp` lanes per pixel
     /// after one margin lane (the `d − 1` neighbour of lane 0), and their per-pixel minima.
-    prev: [Placed<E>; 3],
-    cur: [Placed<E>; 3],
-    prev_min: [Vec<E>; 3],
-    cur_min: [Vec<E>; 3],
+    pub(super) prev: [Placed<E>; 3],
+    pub(super) cur: [Placed<E>; 3],
+    pub(super) prev_min: [Vec<E>; 3],
+    pub(super) cur_min: [Vec<E>; 3],
     /// The horizontal path's previous and current pixel (margin lanes on both sides).
-    hprev: Placed<E>,
-    hcur: Placed<E>,
+    pub(super) hprev: Placed<E>,
+    pub(super) hcur: Placed<E>,
     /// The row's horizontal path, `dp` lanes per pixel ([`horizontal`]).
-    hrow: Placed<E>,
+    pub(super) hrow: Placed<E>,
     /// [`Frame::p1l`], [`Frame::p1r`] and [`Frame::padmask`] in this lane type.
-    p1l: Placed<E>,
-    p1r: Placed<E>,
-    pad: Placed<E>,
+    pub(super) p1l: Placed<E>,
+    pub(super) p1r: Placed<E>,
+    pub(super) pad: Placed<E>,
 }
 
 impl<E: PathLane> PathBufs<E> {
-    fn start(&mut self, w: usize, dp: usize) {
+    pub(super) fn start(&mut self, w: usize, dp: usize) {
         // Six buffers, each at its own colour, five lines apart (see [`colours`]).
         for (k, v) in self.prev.iter_mut().chain(self.cur.iter_mut()).enumerate() {
             v.fit_fill(colours::PATHS + 5 * k, w * dp + 2, E::default());
@@ -206,7 +206,7 @@ impl<E: PathLane> PathBufs<E> {
     }
 
     /// The frame's penalty tables in this lane type.
-    fn tables(&mut self, f: &Frame<'_>) {
+    pub(super) fn tables(&mut self, f: &Frame<'_>) {
         let tables = [(&mut self.p1l, f.p1l, colours::P1L), (&mut self.p1r, f.p1r, colours::P1R), (&mut self.pad, f.padmask, colours::PAD)];
         for (out, src, colour) in tables {
             out.fit(colour, src.len());
@@ -450,7 +450,7 @@ fn step<E: PathLane, const N: usize>(c: &[u8], prev: &[E], p1l: &[E], p1r: &[E],
 
 /// `s = a + b + c + d` (`u16`, saturating), zipped exact chunks (no bounds checks in the loop).
 #[inline(always)]
-fn sum4<E: PathLane>(s: &mut [u16], a: &[E], b: &[E], c: &[E], d: &[E]) {
+pub(super) fn sum4<E: PathLane>(s: &mut [u16], a: &[E], b: &[E], c: &[E], d: &[E]) {
     let n = s.len();
     let ab = a[..n].chunks_exact(LANES).zip(b[..n].chunks_exact(LANES));
     let cd = c[..n].chunks_exact(LANES).zip(d[..n].chunks_exact(LANES));
@@ -466,7 +466,7 @@ fn sum4<E: PathLane>(s: &mut [u16], a: &[E], b: &[E], c: &[E], d: &[E]) {
 
 /// `s = a + b` (`u16`, saturating).
 #[inline(always)]
-fn sum2<E: PathLane>(s: &mut [u16], a: &[E], b: &[E]) {
+pub(super) fn sum2<E: PathLane>(s: &mut [u16], a: &[E], b: &[E]) {
     let n = s.len();
     for (o, (a, b)) in s.chunks_exact_mut(LANES).zip(a[..n].chunks_exact(LANES).zip(b[..n].chunks_exact(LANES))) {
         let mut t = [0u16; LANES];
@@ -479,7 +479,7 @@ fn sum2<E: PathLane>(s: &mut [u16], a: &[E], b: &[E]) {
 
 /// `s += a` (saturating).
 #[inline(always)]
-fn add_into(s: &mut [u16], a: &[u16]) {
+pub(super) fn add_into(s: &mut [u16], a: &[u16]) {
     let n = s.len();
     for (o, a) in s.chunks_exact_mut(LANES).zip(a[..n].chunks_exact(LANES)) {
         let mut t = [0u16; LANES];
@@ -492,23 +492,23 @@ fn add_into(s: &mut [u16], a: &[u16]) {
 
 /// The columns left and right of `x` across the seam (a compare, not a division per pixel).
 #[inline(always)]
-fn left(x: usize, w: usize) -> usize {
+pub(super) fn left(x: usize, w: usize) -> usize {
     if x == 0 { w - 1 } else { x - 1 }
 }
 
 #[inline(always)]
-fn right(x: usize, w: usize) -> usize {
+pub(super) fn right(x: usize, w: usize) -> usize {
     if x + 1 == w { 0 } else { x + 1 }
 }
 
 #[inline(always)]
-fn absdiff(a: u8, b: u8) -> usize {
+pub(super) fn absdiff(a: u8, b: u8) -> usize {
     a.abs_diff(b) as usize
 }
 
 /// Writes the finished top row `yt` from the ring and clears its slot.
 #[inline(always)]
-fn emit(f: &Frame<'_>, ring: &mut [u32], top: &mut [u32], yt: usize) {
+pub(super) fn emit(f: &Frame<'_>, ring: &mut [u32], top: &mut [u32], yt: usize) {
     let slot = yt % f.d;
     let row = &mut top[yt * f.w..(yt + 1) * f.w];
     for (x, t) in row.iter_mut().enumerate() {

@@ -42,6 +42,7 @@
 //! bottom band cannot be skipped the same way: its top rows are candidates of the rows above it.
 
 mod aggregate;
+mod banded;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
 #[cfg(target_arch = "x86_64")]
@@ -53,6 +54,8 @@ mod consistency;
 mod cost;
 mod median;
 pub mod params;
+mod polar;
+mod pyramid;
 pub mod reference;
 pub mod simd;
 mod smooth;
@@ -70,7 +73,7 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-pub use params::{CensusWindow, Paths, SgmParams};
+pub use params::{CensusWindow, Paths, Search, SgmParams};
 pub use simd::Isa;
 pub use timings::{STAGE_NAMES, SgmTimings, Stat};
 
@@ -79,7 +82,8 @@ use crate::geometry::Equirect;
 use crate::geometry::VerticalRig;
 use crate::raster::{Plane, RgbImage};
 use crate::{Error, Result};
-use aggregate::{Frame, Phase, sweep};
+use aggregate::{Frame, Phase, SweepState, sweep};
+use banded::{BandState, Bands};
 use simd::dispatch;
 use workspace::Workspace;
 
@@ -121,6 +125,8 @@ pub struct Sgm {
     /// Whether the AVX-512 sweeps may use `u8` path lanes where they are exact.
     u8_paths: bool,
     ws: Workspace,
+    /// The pyramid search's coarse level.
+    pyramid: Pyramid,
     /// The largest workspace a call has sized ([`Workspace::bytes_needed`]): buffers only grow.
     ws_bytes: usize,
 }
@@ -128,7 +134,11 @@ pub struct Sgm {
 /// Bytes of workspace a matcher needs for a `width × height` pair with `num_disparities`
 /// candidates (an upper bound of what either kernel allocates), before it allocates them.
 pub fn workspace_bytes(width: usize, height: usize, num_disparities: usize) -> usize {
-    Workspace::bytes_needed(width, height, num_disparities, lanes(num_disparities))
+    let full = Workspace::bytes_needed(width, height, num_disparities, lanes(num_disparities));
+    // The pyramid's coarse level (its workspace and images) and the bands.
+    let (wc, hc) = pyramid::coarse_size(width, height);
+    let dc = pyramid::coarse_disparities(num_disparities, hc);
+    full + Workspace::bytes_needed(wc, hc, dc, lanes(dc)) + 2 * wc * hc + 4 * width * height
 }
 
 fn ms(t: Instant) -> f64 {
@@ -137,7 +147,7 @@ fn ms(t: Instant) -> f64 {
 
 impl Sgm {
     pub fn new(params: SgmParams) -> Self {
-        Self { params, isa: Isa::detect(), u8_paths: true, ws: Workspace::default(), ws_bytes: 0 }
+        Self { params, isa: Isa::detect(), u8_paths: true, ws: Workspace::default(), pyramid: Pyramid::default(), ws_bytes: 0 }
     }
 
     /// Allows (the default) or forbids the sweeps' `u8` path lanes. They run only where exact
@@ -187,6 +197,39 @@ impl Sgm {
     /// [`MAX_WORKSPACE_BYTES`]; [`Error::Geometry`] when the size is not equirectangular.
     pub fn compute(&mut self, pool: &rayon::ThreadPool, top: &Plane<u8>, bottom: &Plane<u8>, baseline_m: f64) -> Result<SgmOutput> {
         let t_all = Instant::now();
+        let size = self.check(top, bottom, baseline_m)?;
+        let (w, h) = (size.width(), size.height());
+        let mut t = SgmTimings::default();
+        let kernel = Kernel { isa: self.isa, narrow: self.uses_u8_paths() };
+        let p = &self.params;
+        let banded = match self.plan(size) {
+            Plan::Full => false,
+            Plan::Pyramid => {
+                timed(&mut t.coarse_ms, || coarse_level(pool, kernel, p, &mut self.pyramid, &mut self.ws, top.data(), bottom.data(), w, h));
+                true
+            }
+        };
+        let ws = &mut self.ws;
+        match_level(pool, kernel, p, ws, top.data(), bottom.data(), w, h, banded, &mut t);
+        timed(&mut t.filter_ms, || filters(pool, p, ws, w, h));
+        let in_filtered = post_filters(pool, kernel.isa, p, ws, w, h, &mut t);
+        let disp = if in_filtered { &ws.filtered[..w * h] } else { &ws.disp[..w * h] };
+        let out = timed(&mut t.output_ms, || outputs(kernel.isa, pool, size, baseline_m, disp, &ws.margin[..w * h], &ws.diff[..w * h], p.consistency_tolerance_px));
+        t.total_ms = ms(t_all);
+        Ok(SgmOutput { timings: t, ..out })
+    }
+
+    /// The search [`Sgm::compute`] runs for `size`: the pyramid needs a coarse level of at least
+    /// [`pyramid::MIN_COARSE_HEIGHT`] rows.
+    fn plan(&self, size: Equirect) -> Plan {
+        match self.params.search {
+            Search::Pyramid if size.height() / 2 >= pyramid::MIN_COARSE_HEIGHT => Plan::Pyramid,
+            _ => Plan::Full,
+        }
+    }
+
+    /// Checks the pair, the parameters and the workspace size, and notes the workspace's size.
+    fn check(&mut self, top: &Plane<u8>, bottom: &Plane<u8>, baseline_m: f64) -> Result<Equirect> {
         if (top.width(), top.height()) != (bottom.width(), bottom.height()) {
             return Err(Error::invalid(format!(
                 "top image is {}×{} but bottom image is {}×{}: the pair must have the same size",
@@ -203,8 +246,7 @@ impl Sgm {
             return Err(Error::invalid(format!("baseline {baseline_m} m must be a positive number of metres")));
         }
         let (w, h, d) = (size.width(), size.height(), p.num_disparities);
-        let dp = lanes(d);
-        let need = Workspace::bytes_needed(w, h, d, dp);
+        let need = workspace_bytes(w, h, d);
         if need > MAX_WORKSPACE_BYTES {
             return Err(Error::invalid(format!(
                 "{w}×{h} with D = {d} needs {} MiB of workspace, above the {} MiB limit: use a smaller image or D",
@@ -213,21 +255,108 @@ impl Sgm {
             )));
         }
         self.ws_bytes = self.ws_bytes.max(need);
-        let narrow = self.uses_u8_paths();
-        let mut timings = SgmTimings::default();
-        let ws = &mut self.ws;
-        let isa = self.isa;
-        let fast = aggregate::uses_avx512(isa, dp);
-        ws.ensure(w, h, dp, !fast);
+        Ok(size)
+    }
 
-        // Matched rows: `y0..h` (see § Polar rows), `hc` of them; the sweeps and WTA see them as
-        // an image of their own (row `y0` is its row 0), which the planes below are cut to.
-        let y0 = reference::first_matched_row(h, p.polar_limit_deg);
-        let hc = h - y0;
-        let t = Instant::now();
+    /// Intermediate results of the last [`Sgm::compute`], for the stage tests.
+    #[cfg(test)]
+    pub(crate) fn workspace(&self) -> &Workspace {
+        &self.ws
+    }
+}
+
+/// Which kernels a call runs: the instruction-set level, and `u8` path lanes where exact.
+#[derive(Clone, Copy)]
+struct Kernel {
+    isa: Isa,
+    narrow: bool,
+}
+
+enum Plan {
+    Full,
+    Pyramid,
+}
+
+/// Runs `f`, adding its wall time to `ms_acc`.
+fn timed<R>(ms_acc: &mut f64, f: impl FnOnce() -> R) -> R {
+    let t = Instant::now();
+    let r = f();
+    *ms_acc += ms(t);
+    r
+}
+
+/// The pyramid's coarse level: its images, workspace and parameters.
+#[derive(Default)]
+struct Pyramid {
+    top: Vec<u8>,
+    bottom: Vec<u8>,
+    ws: Workspace,
+}
+
+/// The coarse level's parameters for the full-resolution `p` on a coarse image `hc` rows high:
+/// the whole range at half resolution, the tests that drop pixels, no median or smoothing (the
+/// bands need the coarse disparity only to within a row).
+fn coarse_params(p: &SgmParams, hc: usize) -> SgmParams {
+    SgmParams {
+        num_disparities: pyramid::coarse_disparities(p.num_disparities, hc),
+        median: false,
+        smooth_radius: 0,
+        speckle_max_px: p.speckle_max_px / 4,
+        search: Search::Full,
+        ..p.clone()
+    }
+}
+
+/// Matches the half-resolution pair and writes the bands of the full-resolution rows into
+/// `fine.band_lo` / `fine.band_n`.
+#[allow(clippy::too_many_arguments)]
+fn coarse_level(pool: &rayon::ThreadPool, kernel: Kernel, p: &SgmParams, pyr: &mut Pyramid, fine: &mut Workspace, top: &[u8], bottom: &[u8], w: usize, h: usize) {
+    let (wc, hc) = pyramid::coarse_size(w, h);
+    workspace::grow(&mut pyr.top, wc * hc);
+    workspace::grow(&mut pyr.bottom, wc * hc);
+    pyramid::downsample(pool, top, w, &mut pyr.top[..wc * hc]);
+    pyramid::downsample(pool, bottom, w, &mut pyr.bottom[..wc * hc]);
+    let cp = coarse_params(p, hc);
+    let lut = cp.p2_table();
+    let narrow = kernel.narrow && aggregate::uses_u8_paths(kernel.isa, lanes(cp.num_disparities), cp.census.bits() as u8, &lut);
+    let mut t = SgmTimings::default();
+    let ck = Kernel { isa: kernel.isa, narrow };
+    match_level(pool, ck, &cp, &mut pyr.ws, &pyr.top[..wc * hc], &pyr.bottom[..wc * hc], wc, hc, false, &mut t);
+    filters(pool, &cp, &mut pyr.ws, wc, hc);
+    let y0 = polar::first_matched_row(h, p.polar_limit_deg);
+    let coarse = pyramid::Coarse {
+        w: wc,
+        h: hc,
+        disp: &pyr.ws.disp[..wc * hc],
+        disp_int: &pyr.ws.disp_int[..wc * hc],
+        y0: polar::first_matched_row(hc, cp.polar_limit_deg),
+    };
+    let d = p.num_disparities;
+    workspace::grow(&mut fine.band_lo, w * h);
+    workspace::grow(&mut fine.band_n, w * h);
+    pyramid::bands(pool, &coarse, w, h, y0, d, lanes(d), &mut fine.band_lo, &mut fine.band_n);
+}
+
+/// One level's matching: census, the two sweeps with winner-take-all, the consistency check and
+/// the polar rule, into `ws.disp` (sub-pixel rows, NaN where invalid), `ws.margin`, `ws.diff`,
+/// `ws.disp_int` and `ws.support`. `banded`: over the bands in `ws.band_lo` / `ws.band_n`.
+#[allow(clippy::too_many_arguments)]
+fn match_level(pool: &rayon::ThreadPool, kernel: Kernel, p: &SgmParams, ws: &mut Workspace, top: &[u8], bottom: &[u8], w: usize, h: usize, banded: bool, timings: &mut SgmTimings) {
+    let (d, isa) = (p.num_disparities, kernel.isa);
+    let dp = lanes(d);
+    // The banded sweeps are the auto-vectorised ones, with `u16` lanes.
+    let narrow = kernel.narrow && !banded;
+    let fast = !banded && aggregate::uses_avx512(isa, dp);
+    ws.ensure(w, h, dp, !fast);
+
+    // Matched rows: `y0..h` (see § Polar rows), `hc` of them; the sweeps and WTA see them as
+    // an image of their own (row `y0` is its row 0), which the planes below are cut to.
+    let y0 = polar::first_matched_row(h, p.polar_limit_deg);
+    let hc = h - y0;
+    timed(&mut timings.census_ms, || {
         // The census of the whole images: the windows of row `y0` reach the rows above it.
-        census::census(isa, pool, bottom.data(), w, h, p.census, &mut ws.bcen);
-        census::census(isa, pool, top.data(), w, h, p.census, &mut ws.tcen);
+        census::census(isa, pool, bottom, w, h, p.census, &mut ws.bcen);
+        census::census(isa, pool, top, w, h, p.census, &mut ws.tcen);
         let tcen = &ws.tcen[y0 * w..w * h];
         #[cfg(target_arch = "x86_64")]
         if fast {
@@ -239,45 +368,57 @@ impl Sgm {
             ws.tcen_t.grow(w * hc);
             census::transpose(pool, tcen, w, hc, ws.tcen_t.as_mut_slice());
         }
-        timings.census_ms = ms(t);
+    });
 
-        let lut = p.p2_table();
-        let [p1l, p1r, padmask] = aggregate::lane_tables(p.p1, d, dp);
-        let frame = Frame {
-            w,
-            h: hc,
-            d,
-            dp,
-            img: &bottom.data()[y0 * w..],
-            bcen: &ws.bcen[y0 * w..w * h],
-            tcen_t: ws.tcen_t.as_slice(),
-            max_cost: p.census.bits() as u8,
-            p1l: &p1l,
-            p1r: &p1r,
-            padmask: &padmask,
-            lut: &lut,
-            diag: p.paths == Paths::Eight,
-            warmup: p.warmup(w),
-            narrow,
-        };
-        let mid = hc / 2;
-        let [sa, sb] = &mut ws.sweeps;
+    let lut = p.p2_table();
+    let [p1l, p1r, padmask] = aggregate::lane_tables(p.p1, d, dp);
+    let frame = Frame {
+        w,
+        h: hc,
+        d,
+        dp,
+        img: &bottom[y0 * w..],
+        bcen: &ws.bcen[y0 * w..w * h],
+        tcen_t: ws.tcen_t.as_slice(),
+        max_cost: p.census.bits() as u8,
+        p1l: &p1l,
+        p1r: &p1r,
+        padmask: &padmask,
+        lut: &lut,
+        diag: p.paths == Paths::Eight,
+        warmup: p.warmup(w),
+        narrow,
+    };
+    let bands = Bands { lo: &ws.band_lo[..if banded { hc * w } else { 0 }], n: &ws.band_n[..if banded { hc * w } else { 0 }] };
+    let mid = hc / 2;
+    let [sa, sb] = &mut ws.sweeps;
+    let [ba, bb] = &mut ws.band_sweeps;
+    if banded {
+        ba.start(w, d, dp);
+        bb.start(w, d, dp);
+    } else {
         sa.start(isa, w, d, dp, narrow);
         sb.start(isa, w, d, dp, narrow);
-
-        let t = Instant::now();
-        {
-            let (vol_top, vol_bottom) = ws.vol.as_mut_slice()[..w * hc * dp].split_at_mut(mid * w * dp);
-            let (c_top, c_bottom) = ws.costs.split_at_mut(if fast { 0 } else { mid * w * dp });
-            let fr = &frame;
-            pool.join(
-                || sweep(isa, fr, sa, 0..mid, true, &mut Phase::Store { vol: vol_top, costs: c_top }),
-                || sweep(isa, fr, sb, mid..hc, false, &mut Phase::Store { vol: vol_bottom, costs: c_bottom }),
-            );
+    }
+    // One sweep of either search.
+    let run = |st: &mut SweepState, bst: &mut BandState, rows: std::ops::Range<usize>, forward: bool, phase: &mut Phase<'_>| {
+        if banded {
+            banded::sweep(isa, &frame, bands, bst, rows, forward, phase)
+        } else {
+            sweep(isa, &frame, st, rows, forward, phase)
         }
-        timings.sweep_store_ms = ms(t);
+    };
 
-        let t = Instant::now();
+    timed(&mut timings.sweep_store_ms, || {
+        let (vol_top, vol_bottom) = ws.vol.as_mut_slice()[..w * hc * dp].split_at_mut(mid * w * dp);
+        let (c_top, c_bottom) = ws.costs.split_at_mut(if fast { 0 } else { mid * w * dp });
+        pool.join(
+            || run(sa, ba, 0..mid, true, &mut Phase::Store { vol: vol_top, costs: c_top }),
+            || run(sb, bb, mid..hc, false, &mut Phase::Store { vol: vol_bottom, costs: c_bottom }),
+        );
+    });
+
+    timed(&mut timings.sweep_finish_ms, || {
         // The rows not matched: no winner, no support, no top candidates.
         ws.disp_int[..y0 * w].fill(0);
         ws.support[..y0 * w].fill(0);
@@ -293,56 +434,52 @@ impl Sgm {
             ws.top_b[..w * h].fill(u32::MAX);
             let top_a = &mut ws.top_a[y0 * w..w * h];
             let top_b = &mut ws.top_b[y0 * w..w * h];
-            let fr = &frame;
             pool.join(
                 || {
                     let mut ph = Phase::Finish { vol: vol_bottom, costs: c_bottom, disp_int: di_bottom, raw: r_bottom, support: s_bottom, top: top_a };
-                    sweep(isa, fr, sa, mid..hc, true, &mut ph)
+                    run(sa, ba, mid..hc, true, &mut ph)
                 },
                 || {
                     let mut ph = Phase::Finish { vol: vol_top, costs: c_top, disp_int: di_top, raw: r_top, support: s_top, top: top_b };
-                    sweep(isa, fr, sb, 0..mid, false, &mut ph)
+                    run(sb, bb, 0..mid, false, &mut ph)
                 },
             );
         }
         let m = y0 * w..w * h;
-        wta::finish(isa, pool, &ws.raw[m.clone()], &ws.disp_int[m.clone()], w, d, p.uniqueness_pct, p.subpixel, &mut ws.disp[m.clone()], &mut ws.margin[m]);
-        timings.sweep_finish_ms = ms(t);
+        wta::finish(isa, pool, &ws.raw[m.clone()], &ws.disp_int[m.clone()], w, d, p.uniqueness_pct, p.subpixel, &mut ws.disp[m.clone()], &mut ws.margin[m.clone()]);
+        if banded {
+            banded::band_edge_rule(&mut ws.disp[m.clone()], &ws.disp_int[m], bands, w, d);
+        }
+    });
 
-        let t = Instant::now();
-        consistency::consistency(
-            pool,
-            &mut ws.disp[..w * h],
-            &ws.disp_int[..w * h],
-            &ws.top_a[..w * h],
-            &ws.top_b[..w * h],
-            w,
-            p.consistency_tolerance_px,
-            &mut ws.diff[..w * h],
-        );
+    timed(&mut timings.consistency_ms, || {
+        consistency::consistency(pool, &mut ws.disp[..w * h], &ws.disp_int[..w * h], &ws.top_a[..w * h], &ws.top_b[..w * h], w, p.consistency_tolerance_px, &mut ws.diff[..w * h]);
         // Polar rows take no part in the median either.
-        for y in (0..h).filter(|&y| reference::row_is_polar(y, h, p.polar_limit_deg)) {
+        for y in (0..h).filter(|&y| polar::row_is_polar(y, h, p.polar_limit_deg)) {
             ws.disp[y * w..(y + 1) * w].fill(f32::NAN);
         }
-        timings.consistency_ms = ms(t);
+    });
+}
 
-        let t = Instant::now();
-        if let Some(min_bits) = p.min_support_bits {
-            support::apply(pool, &mut ws.disp[..w * h], &ws.support[..w * h], w, h, min_bits);
-        }
-        speckle::filter(pool, &mut ws.disp[..w * h], w, h, p.speckle_max_px, p.speckle_range_rows, &mut ws.speckle);
-        timings.filter_ms = ms(t);
+/// The tests that only drop pixels: local support and speckles, on `ws.disp`.
+fn filters(pool: &rayon::ThreadPool, p: &SgmParams, ws: &mut Workspace, w: usize, h: usize) {
+    if let Some(min_bits) = p.min_support_bits {
+        support::apply(pool, &mut ws.disp[..w * h], &ws.support[..w * h], w, h, min_bits);
+    }
+    speckle::filter(pool, &mut ws.disp[..w * h], w, h, p.speckle_max_px, p.speckle_range_rows, &mut ws.speckle);
+}
 
-        // The disparity so far lives in `ws.disp`; each filter writes the other buffer.
-        let t = Instant::now();
-        let mut in_filtered = false;
+/// The median and the edge-aware smoothing; returns whether the result is in `ws.filtered`
+/// (else `ws.disp`: each filter writes the other buffer).
+fn post_filters(pool: &rayon::ThreadPool, isa: Isa, p: &SgmParams, ws: &mut Workspace, w: usize, h: usize, t: &mut SgmTimings) -> bool {
+    let mut in_filtered = false;
+    timed(&mut t.median_ms, || {
         if p.median {
             median::median(isa, pool, &ws.disp[..w * h], w, h, &mut ws.filtered);
             in_filtered = true;
         }
-        timings.median_ms = ms(t);
-
-        let t = Instant::now();
+    });
+    timed(&mut t.smooth_ms, || {
         if p.smooth_radius > 0 {
             let (src, dst) = if in_filtered { (&ws.filtered, &mut ws.disp) } else { (&ws.disp, &mut ws.filtered) };
             // On an image narrower than the window, the window shrinks to the image.
@@ -351,21 +488,8 @@ impl Sgm {
             smooth::smooth(isa, pool, &src[..w * h], w, h, win, &mut dst[..w * h]);
             in_filtered = !in_filtered;
         }
-        let disp: &[f32] = if in_filtered { &ws.filtered[..w * h] } else { &ws.disp[..w * h] };
-        timings.smooth_ms = ms(t);
-
-        let t = Instant::now();
-        let out = outputs(isa, pool, size, baseline_m, disp, &ws.margin[..w * h], &ws.diff[..w * h], p.consistency_tolerance_px);
-        timings.output_ms = ms(t);
-        timings.total_ms = ms(t_all);
-        Ok(SgmOutput { timings, ..out })
-    }
-
-    /// Intermediate results of the last [`Sgm::compute`], for the stage tests.
-    #[cfg(test)]
-    pub(crate) fn workspace(&self) -> &Workspace {
-        &self.ws
-    }
+    });
+    in_filtered
 }
 
 /// `(sin a, cos a)` of each lane, `0 ≤ a < π`: Taylor series of degree 17/16 at `a/4` (error below 1e-16

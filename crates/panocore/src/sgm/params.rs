@@ -36,6 +36,46 @@ pub enum Paths {
     Eight,
 }
 
+/// How the matcher searches the disparity range.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Search {
+    /// Coarse to fine: a half-resolution level over the whole range, then the full resolution
+    /// over a per-pixel band around the coarse result (see `sgm::pyramid`). Images whose half
+    /// resolution is under 8 rows run [`Search::Full`].
+    #[default]
+    Pyramid,
+    /// Every pixel over the whole range `0..D`.
+    Full,
+}
+
+impl Search {
+    /// The name the CLI and the service take (`pyramid`, `full`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Search::Pyramid => "pyramid",
+            Search::Full => "full",
+        }
+    }
+}
+
+impl std::str::FromStr for Search {
+    type Err = Error;
+
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "pyramid" => Ok(Search::Pyramid),
+            "full" => Ok(Search::Full),
+            _ => Err(Error::invalid(format!("search {s:?} must be `pyramid` or `full`"))),
+        }
+    }
+}
+
+impl std::fmt::Display for Search {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// Parameters of [`super::Sgm`]. `SgmParams::default()` is what the tests and the benchmark use,
 /// except for `num_disparities`, which depends on the image size and rig (see
 /// [`SgmParams::disparities_for_min_depth`]).
@@ -99,6 +139,8 @@ pub struct SgmParams {
     pub speckle_max_px: usize,
     /// Largest disparity step (rows) inside one speckle region. Default 1.
     pub speckle_range_rows: f32,
+    /// Coarse-to-fine or exhaustive search. Default [`Search::Pyramid`].
+    pub search: Search,
 }
 
 /// Side of the square window of the local-support average ([`SgmParams::min_support_bits`]).
@@ -125,6 +167,7 @@ impl Default for SgmParams {
             min_support_bits: Some(0.0),
             speckle_max_px: 100,
             speckle_range_rows: 1.0,
+            search: Search::Pyramid,
         }
     }
 }

@@ -4,10 +4,11 @@
 //!
 //! Volumes are row-major `[y][x][d]` with exactly `D` entries per pixel.
 
-use std::f64::consts::PI;
-
 use super::params::{Paths, SgmParams};
 use crate::raster::Plane;
+
+pub use super::polar::{first_matched_row, row_is_polar};
+use super::wta::subpixel_offset;
 
 /// `(dx, dy)` of the eight paths: a path in direction `(dx, dy)` reaches pixel `p` from `p − (dx, dy)`.
 /// The first four are the [`Paths::Four`] set.
@@ -209,20 +210,6 @@ pub(crate) fn subpixel(s: &[u16], b: usize, enabled: bool) -> f32 {
     b as f32 + subpixel_offset(s[b - 1] as i32, s[b] as i32, s[b + 1] as i32)
 }
 
-/// Offset in (−½, ½] of the cost minimum from the winner `c` between its neighbours `l` and `r`:
-/// the equiangular (V) fit, two lines of opposite slope through the three costs.
-///
-/// Why not a parabola: aggregated Hamming costs are V-shaped near their minimum, and a parabola
-/// through a V pulls the estimate toward the integer (for a true offset δ it returns
-/// δ / (2 (1 − δ)): 0.2 → 0.125). On synthetic rooms at 512×256 the parabola's estimates of
-/// 0.125 / 0.225 / 0.325 lay at true offsets of 0.215 / 0.331 / 0.401, as the V predicts (0.2 /
-/// 0.31 / 0.39), and the V fit cut the mean row error 5–9 % and Abs Rel 4–10 %.
-#[inline(always)]
-pub(crate) fn subpixel_offset(l: i32, c: i32, r: i32) -> f32 {
-    let denom = (l.max(r) - c).max(1);
-    (l - r) as f32 / (2 * denom) as f32
-}
-
 /// Local support of every pixel (see `sgm::support`): the smallest raw cost more than one row from
 /// the winner (the largest cost `max_cost` where there is none) minus the raw cost at the winner.
 pub fn support(cost: &[u8], disp_int: &[u16], w: usize, h: usize, d_count: usize, max_cost: u8) -> Vec<i8> {
@@ -338,18 +325,6 @@ pub fn median(disp: &[f32], w: usize, h: usize) -> Vec<f32> {
     out
 }
 
-/// Rows inside the polar limit (`|latitude| ≤ limit`).
-pub fn row_is_polar(y: usize, h: usize, polar_limit_deg: f64) -> bool {
-    let lat = PI / 2.0 - (y as f64 + 0.5) * PI / h as f64;
-    lat.abs() > polar_limit_deg.to_radians()
-}
-
-/// The first bottom row that is matched: the rows above it, the top polar band, take no part in
-/// matching (see `sgm` § Polar rows); `h − 1` where every row is polar.
-pub fn first_matched_row(h: usize, polar_limit_deg: f64) -> usize {
-    (0..h).find(|&y| !row_is_polar(y, h, polar_limit_deg)).unwrap_or(h).min(h.saturating_sub(1))
-}
-
 /// Speckle filter (see `sgm::speckle`) by a flood fill in raster order: 4-connected regions of
 /// valid pixels whose neighbours differ by at most `range` (columns wrap) with fewer than `max_px`
 /// pixels become NaN.
@@ -396,4 +371,192 @@ pub fn speckle(disp: &mut [f32], w: usize, h: usize, max_px: usize, range: f32) 
             }
         }
     }
+}
+
+/// Per-pixel disparity bands (the pyramid search's full-resolution level): pixel `i` searches
+/// `lo[i] .. lo[i] + n[i]`, clipped to `0..D`.
+#[derive(Clone, Copy)]
+pub struct BandsRef<'a> {
+    pub lo: &'a [u16],
+    pub n: &'a [u16],
+}
+
+impl BandsRef<'_> {
+    /// The disparities pixel `i` searches among `0..limit`.
+    pub fn range(&self, i: usize, limit: usize) -> std::ops::Range<usize> {
+        let lo = self.lo[i] as usize;
+        lo.min(limit)..(lo + self.n[i] as usize).min(limit)
+    }
+}
+
+/// Path costs outside a band.
+pub const OUT_OF_BAND: u16 = u16::MAX;
+
+/// One banded SGM step into `out` (`D` entries, [`OUT_OF_BAND`] outside `band`): for `d` in the
+/// band, `L(p, d) = C(p, d) + min(L(q, d), L(q, d ± 1) + P1, min L(q) + P2) − min L(q)` with
+/// `L(q, ·) = +∞` outside `q`'s band and `min L(q)` over it; `prev = None` starts the path.
+fn step_banded(cost: &[u8], band: std::ops::Range<usize>, prev: Option<&[u16]>, p1: u16, p2: u16) -> Vec<u16> {
+    let n = cost.len();
+    let mut out = vec![OUT_OF_BAND; n];
+    let inf = u32::MAX / 2;
+    let val = |q: &[u16], d: usize| if q[d] == OUT_OF_BAND { inf } else { q[d] as u32 };
+    for d in band {
+        out[d] = match prev {
+            None => cost[d] as u16,
+            Some(q) => {
+                let m = (0..n).map(|k| val(q, k)).min().expect("D ≥ 1");
+                let mut v = val(q, d);
+                if d > 0 {
+                    v = v.min(val(q, d - 1) + p1 as u32);
+                }
+                if d + 1 < n {
+                    v = v.min(val(q, d + 1) + p1 as u32);
+                }
+                v = v.min(m + p2 as u32);
+                (cost[d] as u32 + v - m) as u16
+            }
+        };
+    }
+    out
+}
+
+/// [`aggregate_path`] over `bands`: the same chains (warm-up, seam, first rows), each step over
+/// the pixel's band ([`step_banded`]); [`OUT_OF_BAND`] outside the bands.
+pub fn aggregate_path_banded(cost: &[u8], img: &Plane<u8>, d_count: usize, dir: (isize, isize), params: &SgmParams, bands: BandsRef<'_>) -> Vec<u16> {
+    let (w, h) = (img.width(), img.height());
+    let lut = params.p2_table();
+    let p1 = params.p1;
+    let c = |x: usize, y: usize| &cost[(y * w + x) * d_count..(y * w + x + 1) * d_count];
+    let band = |x: usize, y: usize| bands.range(y * w + x, d_count);
+    let di = |a: (usize, usize), b: (usize, usize)| (*img.get(a.0, a.1) as i32 - *img.get(b.0, b.1) as i32).unsigned_abs() as usize;
+    let mut out = vec![OUT_OF_BAND; w * h * d_count];
+    let (dx, dy) = dir;
+    if dy == 0 {
+        let k = params.warmup(w);
+        for y in 0..h {
+            let order: Vec<usize> = if dx > 0 { ((w - k)..w).chain(0..w).collect() } else { (0..k).rev().chain((0..w).rev()).collect() };
+            let mut prev: Option<(Vec<u16>, usize)> = None;
+            for (i, &x) in order.iter().enumerate() {
+                let l = match &prev {
+                    None => step_banded(c(x, y), band(x, y), None, p1, 0),
+                    Some((pl, px)) => step_banded(c(x, y), band(x, y), Some(pl), p1, lut[di((x, y), (*px, y))]),
+                };
+                if i >= k {
+                    out[(y * w + x) * d_count..(y * w + x + 1) * d_count].copy_from_slice(&l);
+                }
+                prev = Some((l, x));
+            }
+        }
+    } else {
+        let rows: Vec<usize> = if dy > 0 { (0..h).collect() } else { (0..h).rev().collect() };
+        for (i, &y) in rows.iter().enumerate() {
+            for x in 0..w {
+                let l = if i == 0 {
+                    step_banded(c(x, y), band(x, y), None, p1, 0)
+                } else {
+                    let (qx, qy) = (wrap(x as isize - dx, w), (y as isize - dy) as usize);
+                    let q = out[(qy * w + qx) * d_count..(qy * w + qx + 1) * d_count].to_vec();
+                    step_banded(c(x, y), band(x, y), Some(&q), p1, lut[di((x, y), (qx, qy))])
+                };
+                out[(y * w + x) * d_count..(y * w + x + 1) * d_count].copy_from_slice(&l);
+            }
+        }
+    }
+    out
+}
+
+/// Sum over the paths of [`aggregate_path_banded`]; [`OUT_OF_BAND`] outside the bands.
+pub fn aggregate_banded(cost: &[u8], img: &Plane<u8>, d_count: usize, params: &SgmParams, bands: BandsRef<'_>) -> Vec<u16> {
+    let n = match params.paths {
+        Paths::Four => 4,
+        Paths::Eight => 8,
+    };
+    let paths: Vec<Vec<u16>> = DIRECTIONS[..n].iter().map(|&dir| aggregate_path_banded(cost, img, d_count, dir, params, bands)).collect();
+    (0..cost.len())
+        .map(|i| {
+            if paths[0][i] == OUT_OF_BAND {
+                OUT_OF_BAND
+            } else {
+                paths.iter().map(|p| p[i]).try_fold(0u16, |a, v| a.checked_add(v)).expect("path sums fit u16 by the P2 bound")
+            }
+        })
+        .collect()
+}
+
+/// [`wta`] over each pixel's band (of the candidates `d < min(D, H − y)`); a winner on an inner
+/// edge of its band (the band's first candidate above 0, or its last below the last candidate)
+/// is invalid: the cost minimum may lie outside the band.
+pub fn wta_banded(sum: &[u16], w: usize, h: usize, d_count: usize, params: &SgmParams, bands: BandsRef<'_>) -> Wta {
+    let mut r = Wta { disp_int: vec![0; w * h], disp: vec![f32::NAN; w * h], margin: vec![0.0; w * h] };
+    for y in 0..h {
+        let n = d_count.min(h - y);
+        for x in 0..w {
+            let i = y * w + x;
+            let band = bands.range(i, n);
+            let s = &sum[i * d_count..i * d_count + n];
+            let mut b = band.start;
+            for d in band.clone() {
+                if s[d] < s[b] {
+                    b = d;
+                }
+            }
+            let second = band.clone().filter(|d| d.abs_diff(b) > 1).map(|d| s[d]).min();
+            r.disp_int[i] = b as u16;
+            let best = s[b] as u32;
+            let unique = match second {
+                None => true,
+                Some(sc) => sc as u32 * (100 - params.uniqueness_pct as u32) >= best * 100,
+            };
+            r.margin[i] = match second {
+                Some(sc) if sc > 0 => (sc as f32 - best as f32) / sc as f32,
+                _ => 0.0,
+            };
+            let inner_edge = (b == band.start && band.start > 0) || (b + 1 == band.end && band.end < n);
+            if unique && !inner_edge {
+                r.disp[i] = subpixel(s, b, params.subpixel);
+            }
+        }
+    }
+    r
+}
+
+/// [`top_wta`] over the bands: top pixel `(x, yt)` sees candidate `d` of bottom pixel
+/// `(x, yt − d)` only where `d` is in that pixel's band; `u16::MAX` where no band reaches it.
+pub fn top_wta_banded(sum: &[u16], w: usize, h: usize, d_count: usize, bands: BandsRef<'_>) -> Vec<u16> {
+    let mut out = vec![u16::MAX; w * h];
+    for yt in 0..h {
+        for x in 0..w {
+            let mut best: Option<(u16, usize)> = None;
+            for d in 0..d_count.min(yt + 1) {
+                let y = yt - d;
+                if !bands.range(y * w + x, d_count.min(h - y)).contains(&d) {
+                    continue;
+                }
+                let c = sum[(y * w + x) * d_count + d];
+                if best.is_none_or(|(bc, _)| c < bc) {
+                    best = Some((c, d));
+                }
+            }
+            if let Some((_, d)) = best {
+                out[yt * w + x] = d as u16;
+            }
+        }
+    }
+    out
+}
+
+/// [`support`] over each pixel's band.
+pub fn support_banded(cost: &[u8], disp_int: &[u16], w: usize, h: usize, d_count: usize, max_cost: u8, bands: BandsRef<'_>) -> Vec<i8> {
+    let mut out = vec![0i8; w * h];
+    for y in 0..h {
+        let n = d_count.min(h - y);
+        for x in 0..w {
+            let i = y * w + x;
+            let c = &cost[i * d_count..i * d_count + n];
+            let b = disp_int[i] as usize;
+            let far = bands.range(i, n).filter(|d| d.abs_diff(b) > 1).map(|d| c[d]).min().unwrap_or(max_cost).min(max_cost);
+            out[i] = (far as i16 - c[b] as i16) as i8;
+        }
+    }
+    out
 }

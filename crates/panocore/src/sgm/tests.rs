@@ -11,6 +11,11 @@ use super::reference as r;
 use super::*;
 use crate::geometry::Equirect;
 
+/// The default parameters with the exhaustive search, which the reference implements.
+fn full_search() -> SgmParams {
+    SgmParams { search: Search::Full, ..SgmParams::default() }
+}
+
 fn pool(n: usize) -> rayon::ThreadPool {
     rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap()
 }
@@ -177,7 +182,7 @@ fn aggregation_matches_reference() {
     for (i, &(h, d, paths, warm, k)) in cases.iter().enumerate() {
         let w = 2 * h;
         let (top, bottom) = random_pair(w, h, 10 + i as u64);
-        let params = SgmParams { num_disparities: d, paths, seam_warmup_px: warm, p2_intensity_scale: k, ..SgmParams::default() };
+        let params = SgmParams { num_disparities: d, paths, seam_warmup_px: warm, p2_intensity_scale: k, ..full_search() };
         let bc = r::census(&bottom, 9, 7);
         let tc = r::census(&top, 9, 7);
         let cost = r::cost_volume(&bc, &tc, w, h, d, 62);
@@ -245,7 +250,7 @@ fn horizontal_rows<E: aggregate::PathLane>(params: &SgmParams, w: usize, h: usiz
 fn horizontal_lap_stops_where_it_meets_the_warm_up() {
     let (h, dp) = (24, 32);
     let w = 2 * h;
-    let full = SgmParams { num_disparities: 16, ..SgmParams::default() };
+    let full = SgmParams { num_disparities: 16, ..full_search() };
     for second in [horizontal_rows::<u8>(&full, w, h, dp), horizontal_rows::<u16>(&full, w, h, dp)] {
         // 2h rows (both directions): each ran at least one column, and together well under a lap each.
         assert!(second >= 2 * h && second < 2 * h * w / 2, "second-lap columns {second} of {}", 2 * h * w);
@@ -256,14 +261,14 @@ fn horizontal_lap_stops_where_it_meets_the_warm_up() {
 
 /// Whether this CPU runs the `u8`-lane kernel at all (AVX-512 with VBMI).
 fn has_u8_kernel() -> bool {
-    Isa::available().contains(&Isa::Avx512) && aggregate::uses_u8_paths(Isa::Avx512, 64, 62, &SgmParams::default().p2_table())
+    Isa::available().contains(&Isa::Avx512) && aggregate::uses_u8_paths(Isa::Avx512, 64, 62, &full_search().p2_table())
 }
 
 /// The selection rule for `u8` path lanes: census bits + the largest adaptive P2 ≤ 255, and on
 /// the AVX-512 level only for a whole number of 64-lane registers.
 #[test]
 fn u8_path_rule() {
-    let p = SgmParams::default();
+    let p = full_search();
     assert!(p.path_costs_fit_u8(), "the defaults (62 + 120) fit");
     assert!(SgmParams { p2: 193, ..p.clone() }.path_costs_fit_u8(), "62 + 193 = 255 fits");
     assert!(!SgmParams { p2: 194, ..p.clone() }.path_costs_fit_u8(), "62 + 194 does not");
@@ -283,7 +288,7 @@ fn u8_path_rule() {
         // On AVX-512 (with VBMI), D = 64 and D = 40 (64 lanes) qualify, D = 16 (32 lanes) and
         // D = 70 (96 lanes) do not; the auto-vectorised sweeps (other levels) take any D. Past
         // the bound (P2 = 194) no level does.
-        let with = |d: usize, p2: u16| Sgm::new(SgmParams { num_disparities: d, p2, ..SgmParams::default() }).with_isa(isa).uses_u8_paths();
+        let with = |d: usize, p2: u16| Sgm::new(SgmParams { num_disparities: d, p2, ..full_search() }).with_isa(isa).uses_u8_paths();
         let on = isa != Isa::Avx512 || has_u8_kernel();
         assert_eq!(with(64, 120), on, "{isa:?}");
         assert_eq!(with(40, 120), on, "{isa:?}");
@@ -291,7 +296,7 @@ fn u8_path_rule() {
         assert_eq!(with(16, 120), isa != Isa::Avx512, "{isa:?}");
         assert_eq!(with(70, 120), isa != Isa::Avx512, "{isa:?}");
         assert!(!with(64, 194), "{isa:?}");
-        assert!(!Sgm::new(SgmParams::default()).with_isa(isa).with_u8_paths(false).uses_u8_paths());
+        assert!(!Sgm::new(full_search()).with_isa(isa).with_u8_paths(false).uses_u8_paths());
     }
 }
 
@@ -300,7 +305,7 @@ fn u8_path_rule() {
 /// and P2 just past the bound (the `u16` kernel runs instead).
 #[test]
 fn u8_path_lanes_match_reference() {
-    let default = SgmParams::default();
+    let default = full_search();
     let cases = [
         // (h, w, D, correlated, params)
         (37, 20, 33, true, SgmParams { ..default.clone() }),
@@ -348,6 +353,11 @@ struct RefRun {
 }
 
 fn reference_run(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, baseline_m: f64) -> RefRun {
+    reference_run_in(top, bottom, params, baseline_m, None)
+}
+
+/// [`reference_run`], over per-pixel bands of the matched rows where `bands` are given.
+fn reference_run_in(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, baseline_m: f64, bands: Option<r::BandsRef<'_>>) -> RefRun {
     let (w, h, d) = (bottom.width(), bottom.height(), params.num_disparities);
     let bits = params.census.bits();
     let bc = r::census(bottom, params.census.width, params.census.height);
@@ -357,14 +367,23 @@ fn reference_run(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, baseli
     let hc = h - y0;
     let rows = Plane::from_vec(w, hc, bottom.data()[y0 * w..].to_vec());
     let cost = r::cost_volume(&bc[y0 * w..], &tc[y0 * w..], w, hc, d, bits as u8);
-    let sum = r::aggregate(&cost, &rows, d, params);
-    let matched = r::wta(&sum, w, hc, d, params);
+    let sum = match bands {
+        None => r::aggregate(&cost, &rows, d, params),
+        Some(b) => r::aggregate_banded(&cost, &rows, d, params, b),
+    };
+    let matched = match bands {
+        None => r::wta(&sum, w, hc, d, params),
+        Some(b) => r::wta_banded(&sum, w, hc, d, params, b),
+    };
     fn rows_above<T: Clone>(n: usize, fill: T, v: &[T]) -> Vec<T> {
         [vec![fill; n], v.to_vec()].concat()
     }
     let mut wta = r::Wta { disp_int: rows_above(y0 * w, 0, &matched.disp_int), disp: rows_above(y0 * w, f32::NAN, &matched.disp), margin: rows_above(y0 * w, 0.0, &matched.margin) };
     let wta_raw = wta.clone();
-    let topd = rows_above(y0 * w, u16::MAX, &r::top_wta(&sum, w, hc, d));
+    let topd = rows_above(y0 * w, u16::MAX, &match bands {
+        None => r::top_wta(&sum, w, hc, d),
+        Some(b) => r::top_wta_banded(&sum, w, hc, d, b),
+    });
     let diff = match params.consistency_tolerance_px {
         Some(t) => r::consistency(&mut wta, &topd, w, h, t),
         None => vec![0; w * h],
@@ -372,7 +391,11 @@ fn reference_run(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, baseli
     for y in (0..h).filter(|&y| r::row_is_polar(y, h, params.polar_limit_deg)) {
         wta.disp[y * w..(y + 1) * w].fill(f32::NAN);
     }
-    let sup = rows_above(y0 * w, 0, &r::support(&cost, &matched.disp_int, w, hc, d, bits as u8));
+    let sup = match bands {
+        None => r::support(&cost, &matched.disp_int, w, hc, d, bits as u8),
+        Some(b) => r::support_banded(&cost, &matched.disp_int, w, hc, d, bits as u8, b),
+    };
+    let sup = rows_above(y0 * w, 0, &sup);
     if let Some(m) = params.min_support_bits {
         support::apply(&pool(1), &mut wta.disp, &sup, w, h, m);
     }
@@ -390,20 +413,20 @@ fn same_f32(a: &[f32], b: &[f32]) -> bool {
 #[test]
 fn pipeline_matches_reference() {
     let cases = [
-        (23, 9, SgmParams::default()),
-        (19, 16, SgmParams { paths: Paths::Four, median: false, uniqueness_pct: 0, ..SgmParams::default() }),
-        (25, 11, SgmParams { census: CensusWindow::W5H5, consistency_tolerance_px: None, polar_limit_deg: 90.0, ..SgmParams::default() }),
-        (17, 5, SgmParams { seam_warmup_px: Some(7), subpixel: false, consistency_tolerance_px: Some(0), ..SgmParams::default() }),
+        (23, 9, full_search()),
+        (19, 16, SgmParams { paths: Paths::Four, median: false, uniqueness_pct: 0, ..full_search() }),
+        (25, 11, SgmParams { census: CensusWindow::W5H5, consistency_tolerance_px: None, polar_limit_deg: 90.0, ..full_search() }),
+        (17, 5, SgmParams { seam_warmup_px: Some(7), subpixel: false, consistency_tolerance_px: Some(0), ..full_search() }),
         // Two chunks per pixel, D above H/2 (the backward sweep's top rows reach past the middle);
         // one `u8` register with padding lanes.
-        (45, 40, SgmParams::default()),
+        (45, 40, full_search()),
         // D = 64: one `u8` register, no padding.
-        (70, 64, SgmParams::default()),
+        (70, 64, full_search()),
         // Filters off, and strong enough to remove much.
-        (21, 9, SgmParams { min_support_bits: None, speckle_max_px: 0, ..SgmParams::default() }),
-        (27, 13, SgmParams { min_support_bits: Some(-1.5), speckle_max_px: 12, speckle_range_rows: 0.5, ..SgmParams::default() }),
+        (21, 9, SgmParams { min_support_bits: None, speckle_max_px: 0, ..full_search() }),
+        (27, 13, SgmParams { min_support_bits: Some(-1.5), speckle_max_px: 12, speckle_range_rows: 0.5, ..full_search() }),
         // A wide polar band: matching starts at row 8 and covers 15 rows, fewer than D.
-        (23, 17, SgmParams { polar_limit_deg: 30.0, speckle_max_px: 0, ..SgmParams::default() }),
+        (23, 17, SgmParams { polar_limit_deg: 30.0, speckle_max_px: 0, ..full_search() }),
     ];
     for (i, (h, d, params)) in cases.into_iter().enumerate() {
         let w = 2 * h;
@@ -433,13 +456,81 @@ fn pipeline_matches_reference() {
     }
 }
 
+/// The pyramid search's full-resolution level over the bands its coarse level chose, against
+/// the banded reference over the same bands, on every level and thread count; the coarse level
+/// is the full search (tested above), so the bands agree across levels too.
+#[test]
+fn pyramid_matches_banded_reference() {
+    let pyr = SgmParams { search: Search::Pyramid, ..SgmParams::default() };
+    let cases = [
+        (23, 9, pyr.clone()),
+        (33, 20, SgmParams { paths: Paths::Four, seam_warmup_px: Some(7), subpixel: false, ..pyr.clone() }),
+        // Two chunks of 32 lanes, bands from 16 lanes to all 64.
+        (45, 40, pyr.clone()),
+        (70, 64, SgmParams { consistency_tolerance_px: Some(0), ..pyr.clone() }),
+        (27, 13, SgmParams { polar_limit_deg: 30.0, speckle_max_px: 0, ..pyr.clone() }),
+    ];
+    for (i, (h, d, params)) in cases.into_iter().enumerate() {
+        let w = 2 * h;
+        let params = SgmParams { num_disparities: d, ..params };
+        let (top, bottom) = random_pair(w, h, 140 + i as u64);
+        let y0 = r::first_matched_row(h, params.polar_limit_deg);
+        let mut first: Option<(Vec<u16>, Vec<u16>, RefRun)> = None;
+        for isa in Isa::available() {
+            for threads in [1, 2] {
+                let mut sgm = Sgm::new(params.clone()).with_isa(isa);
+                let got = sgm.compute(&pool(threads), &top, &bottom, 0.26).unwrap();
+                let ws = sgm.workspace();
+                let (lo, n) = (ws.band_lo[..(h - y0) * w].to_vec(), ws.band_n[..(h - y0) * w].to_vec());
+                let (blo, bn, want) = first.get_or_insert_with(|| {
+                    let b = r::BandsRef { lo: &lo, n: &n };
+                    let want = reference_run_in(&top, &bottom, &params, 0.26, Some(b));
+                    (lo.clone(), n.clone(), want)
+                });
+                assert!(*blo == lo && *bn == n, "{isa:?} case {i}: bands");
+                assert!(n.iter().any(|&k| (k as usize) < lanes(d)), "case {i}: some band narrower than the range");
+                assert_eq!(&ws.disp_int[..w * h], &want.wta.disp_int[..], "{isa:?} case {i}: integer WTA");
+                assert!(same_f32(&ws.margin[..w * h], &want.wta.margin), "{isa:?} case {i}: margin");
+                assert_eq!(&ws.support[..w * h], &want.support[..], "{isa:?} case {i}: support");
+                let topd = consistency::top_disparities(&ws.top_a[..w * h], &ws.top_b[..w * h]);
+                assert_eq!(topd, want.top, "{isa:?} case {i}: top WTA");
+                assert!(same_f32(got.disparity_rad.data(), want.out.disparity_rad.data()), "{isa:?} case {i} disparity");
+                assert!(same_f32(got.confidence.data(), want.out.confidence.data()), "{isa:?} case {i} confidence");
+                assert_eq!(got.valid, want.out.valid, "{isa:?} case {i} valid");
+                assert!(got.valid.data().iter().any(|&v| v), "case {i}: something must match");
+            }
+        }
+    }
+}
+
+/// With every band the whole range, the banded sweeps are the full search.
+#[test]
+fn whole_range_bands_are_the_full_search() {
+    let (h, d) = (29, 21);
+    let w = 2 * h;
+    let params = SgmParams { num_disparities: d, ..full_search() };
+    let (top, bottom) = random_pair(w, h, 7);
+    let y0 = r::first_matched_row(h, params.polar_limit_deg);
+    let lo = vec![0u16; (h - y0) * w];
+    let n = vec![lanes(d) as u16; (h - y0) * w];
+    let banded = reference_run_in(&top, &bottom, &params, 0.26, Some(r::BandsRef { lo: &lo, n: &n }));
+    let full = reference_run(&top, &bottom, &params, 0.26);
+    let first = |a: &[u16], b: &[u16]| a.iter().zip(b).position(|(x, y)| x != y);
+    assert!(banded.wta.disp_int == full.wta.disp_int, "integer WTA differs at {:?}", first(&banded.wta.disp_int, &full.wta.disp_int));
+    assert!(same_f32(&banded.wta.disp, &full.wta.disp), "WTA differs");
+    assert!(same_f32(&banded.wta.margin, &full.wta.margin), "margin differs");
+    assert!(banded.top == full.top, "top WTA differs at {:?}", first(&banded.top, &full.top));
+    assert!(banded.support == full.support, "support differs");
+    assert!(same_f32(banded.out.depth_m.data(), full.out.depth_m.data()));
+}
+
 /// D = 256 (the largest the AVX-512 kernels take; the winner's right neighbour can be lane 256),
 /// on the best level only, `u8` lanes on and off.
 #[test]
 fn pipeline_d256_matches_reference() {
     let (h, d) = (257, 256);
     let w = 2 * h;
-    let params = SgmParams { num_disparities: d, ..SgmParams::default() };
+    let params = SgmParams { num_disparities: d, ..full_search() };
     let (top, bottom) = random_pair(w, h, 90);
     let want = reference_run(&top, &bottom, &params, 0.26);
     for u8_paths in [true, false] {
@@ -564,7 +655,7 @@ fn analytic_room_is_accurate() {
     let (bottom, gt) = room.render(size, 0.0);
     let (top, _) = room.render(size, baseline);
     let d = SgmParams::disparities_for_min_depth(size, baseline, 1.0);
-    let params = SgmParams { num_disparities: d, ..SgmParams::default() };
+    let params = SgmParams { num_disparities: d, ..full_search() };
     let out = Sgm::new(params.clone()).compute(&pool(2), &top, &bottom, baseline).unwrap();
     let (absrel, valid, bad) = score(&out, &gt, baseline, params.polar_limit_deg);
     eprintln!("analytic room 512×256 D={d}: AbsRel {absrel:.4}, valid {:.1} %, bad>1 {:.2} %", valid * 100.0, bad * 100.0);
@@ -615,11 +706,11 @@ fn rotation_equivariance_across_the_seam() {
     let (top, _) = room.render(size, 0.26);
     let shifts = [1, 37, 96, 191];
     // Full warm-up lap (default): the horizontal chains forget their start within the lap.
-    let full = equivariance(&SgmParams { num_disparities: 24, ..SgmParams::default() }, &top, &bottom, &shifts);
+    let full = equivariance(&SgmParams { num_disparities: 24, ..full_search() }, &top, &bottom, &shifts);
     eprintln!("rotation equivariance, full warm-up lap: {:.5}", full);
     assert_eq!(full, 1.0, "a full warm-up lap should make rotation exact");
     // No warm-up: an artificial border at column 0 — visibly not equivariant (the test can fail).
-    let none = equivariance(&SgmParams { num_disparities: 24, seam_warmup_px: Some(0), ..SgmParams::default() }, &top, &bottom, &shifts);
+    let none = equivariance(&SgmParams { num_disparities: 24, seam_warmup_px: Some(0), ..full_search() }, &top, &bottom, &shifts);
     eprintln!("rotation equivariance, no warm-up: {:.5}", none);
     assert!(none < 1.0);
 }
@@ -742,7 +833,7 @@ fn speckle_filter_matches_reference() {
 #[test]
 fn bad_inputs_are_errors() {
     let p = pool(1);
-    let mut sgm = Sgm::new(SgmParams { num_disparities: 8, ..SgmParams::default() });
+    let mut sgm = Sgm::new(SgmParams { num_disparities: 8, ..full_search() });
     let a = Plane::filled(32, 16, 0u8);
     let b = Plane::filled(30, 15, 0u8);
     let msg = sgm.compute(&p, &a, &b, 0.26).unwrap_err().to_string();
@@ -751,28 +842,28 @@ fn bad_inputs_are_errors() {
     assert!(matches!(sgm.compute(&p, &c, &c, 0.26), Err(Error::Geometry(_))));
     let z = Plane::filled(0, 0, 0u8);
     assert!(sgm.compute(&p, &z, &z, 0.26).is_err());
-    let mut big_d = Sgm::new(SgmParams { num_disparities: 16, ..SgmParams::default() });
+    let mut big_d = Sgm::new(SgmParams { num_disparities: 16, ..full_search() });
     let msg = big_d.compute(&p, &a, &a, 0.26).unwrap_err().to_string();
     assert!(msg.contains("D = 16"), "{msg}");
     assert!(sgm.compute(&p, &a, &a, 0.0).is_err());
     assert!(sgm.compute(&p, &a, &a, f64::NAN).is_err());
-    let mut bad = Sgm::new(SgmParams { p2: 5, ..SgmParams::default() });
+    let mut bad = Sgm::new(SgmParams { p2: 5, ..full_search() });
     assert!(bad.compute(&p, &a, &a, 0.26).is_err());
     for (params, says) in [
-        (SgmParams { smooth_radius: 16, ..SgmParams::default() }, "smoothing radius 16"),
-        (SgmParams { smooth_range_rows: f32::NAN, ..SgmParams::default() }, "smoothing range"),
-        (SgmParams { smooth_range_rel: 0.0, ..SgmParams::default() }, "relative smoothing range"),
+        (SgmParams { smooth_radius: 16, ..full_search() }, "smoothing radius 16"),
+        (SgmParams { smooth_range_rows: f32::NAN, ..full_search() }, "smoothing range"),
+        (SgmParams { smooth_range_rel: 0.0, ..full_search() }, "relative smoothing range"),
     ] {
         let msg = Sgm::new(SgmParams { num_disparities: 8, ..params }).compute(&p, &a, &a, 0.26).unwrap_err().to_string();
         assert!(msg.contains(says), "{msg}");
     }
     // A window wider than the image shrinks to it instead of failing.
     let tiny = Plane::filled(8, 4, 0u8);
-    assert!(Sgm::new(SgmParams { num_disparities: 2, smooth_radius: 15, ..SgmParams::default() }).compute(&p, &tiny, &tiny, 0.26).is_ok());
+    assert!(Sgm::new(SgmParams { num_disparities: 2, smooth_radius: 15, ..full_search() }).compute(&p, &tiny, &tiny, 0.26).is_ok());
     // Every row polar: one row is matched, nothing is valid, on every level.
     let (top, bottom) = random_pair(32, 16, 3);
     for isa in Isa::available() {
-        let out = Sgm::new(SgmParams { num_disparities: 8, polar_limit_deg: 0.0, ..SgmParams::default() }).with_isa(isa).compute(&p, &top, &bottom, 0.26).unwrap();
+        let out = Sgm::new(SgmParams { num_disparities: 8, polar_limit_deg: 0.0, ..full_search() }).with_isa(isa).compute(&p, &top, &bottom, 0.26).unwrap();
         assert!(out.valid.data().iter().all(|&v| !v), "{isa:?}");
     }
 }
@@ -798,7 +889,7 @@ fn timing_1024x512_d64() {
     let threads: usize = std::env::var("SGM_THREADS").ok().and_then(|s| s.parse().ok()).unwrap_or(2);
     let p = pool(threads);
     for paths in [Paths::Eight, Paths::Four] {
-        let params = SgmParams { num_disparities: 64, paths, ..SgmParams::default() };
+        let params = SgmParams { num_disparities: 64, paths, ..full_search() };
         // `SGM_U8=0`: the `u16` AVX-512 kernel even where `u8` path lanes would run.
         let mut sgm = Sgm::new(params.clone()).with_u8_paths(std::env::var("SGM_U8").as_deref() != Ok("0"));
         if let Ok(isa) = std::env::var("SGM_ISA") {
@@ -942,7 +1033,7 @@ fn timing_filters() {
     let (w, h) = (size.width(), size.height());
     let threads: usize = std::env::var("SGM_THREADS").ok().and_then(|s| s.parse().ok()).unwrap_or(2);
     let p = pool(threads);
-    let params = SgmParams { num_disparities: 64, min_support_bits: None, speckle_max_px: 0, ..SgmParams::default() };
+    let params = SgmParams { num_disparities: 64, min_support_bits: None, speckle_max_px: 0, ..full_search() };
     let mut sgm = Sgm::new(params);
     sgm.compute(&p, &top, &bottom, 0.26).unwrap();
     let ws = sgm.workspace();

@@ -6,6 +6,8 @@ use std::fmt;
 /// Wall-clock milliseconds of each stage of one [`super::Sgm::compute`].
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct SgmTimings {
+    /// The pyramid search's coarse level (half-resolution matching and the bands); 0 in a full search.
+    pub coarse_ms: f64,
     /// Census of both images (and the top one's transpose).
     pub census_ms: f64,
     /// Phase 1 of the two sweeps: costs + 4 paths each on half the image, stored.
@@ -24,13 +26,14 @@ pub struct SgmTimings {
 }
 
 /// The stages' printed names, in pipeline order (the order of [`SgmTimings::stages`]).
-pub const STAGE_NAMES: [&str; 9] =
-    ["census", "sweep phase 1", "sweep phase 2 + WTA", "consistency", "support + speckle", "median", "smooth", "output", "total"];
+pub const STAGE_NAMES: [&str; 10] =
+    ["coarse level", "census", "sweep phase 1", "sweep phase 2 + WTA", "consistency", "support + speckle", "median", "smooth", "output", "total"];
 
 impl SgmTimings {
     /// The stages' milliseconds in the order of [`STAGE_NAMES`].
-    pub fn stages(&self) -> [f64; 9] {
+    pub fn stages(&self) -> [f64; 10] {
         [
+            self.coarse_ms,
             self.census_ms,
             self.sweep_store_ms,
             self.sweep_finish_ms,
@@ -43,9 +46,9 @@ impl SgmTimings {
         ]
     }
 
-    fn from_stages(s: [f64; 9]) -> Self {
-        let [census_ms, sweep_store_ms, sweep_finish_ms, consistency_ms, filter_ms, median_ms, smooth_ms, output_ms, total_ms] = s;
-        Self { census_ms, sweep_store_ms, sweep_finish_ms, consistency_ms, filter_ms, median_ms, smooth_ms, output_ms, total_ms }
+    fn from_stages(s: [f64; 10]) -> Self {
+        let [coarse_ms, census_ms, sweep_store_ms, sweep_finish_ms, consistency_ms, filter_ms, median_ms, smooth_ms, output_ms, total_ms] = s;
+        Self { coarse_ms, census_ms, sweep_store_ms, sweep_finish_ms, consistency_ms, filter_ms, median_ms, smooth_ms, output_ms, total_ms }
     }
 
     /// Each stage's `stat` over many calls, stage by stage (so the stages of a per-stage minimum
@@ -116,7 +119,7 @@ mod tests {
         let x = SgmTimings { census_ms: 2.6, sweep_store_ms: 12.1, total_ms: 42.5, ..Default::default() };
         assert_eq!(SgmTimings::from_stages(x.stages()), x);
         let s = x.to_string();
-        assert!(s.starts_with("census 2.60, sweep phase 1 12.10, sweep phase 2 + WTA 0.00, consistency 0.00"), "{s}");
+        assert!(s.starts_with("coarse level 0.00, census 2.60, sweep phase 1 12.10, sweep phase 2 + WTA 0.00, consistency 0.00"), "{s}");
         assert!(s.ends_with(", median 0.00, smooth 0.00, output 0.00, total 42.50"), "{s}");
     }
 }

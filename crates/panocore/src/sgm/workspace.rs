@@ -1,6 +1,7 @@
 //! Buffers reused from one call to the next; grown only when an image needs more.
 
 use super::aggregate::SweepState;
+use super::banded::BandState;
 
 /// 64 bytes aligned to 64 (one cache line, one `zmm`).
 #[derive(Clone, Copy, Default)]
@@ -159,6 +160,10 @@ pub(crate) struct Workspace {
     pub diff: Vec<u16>,
     pub filtered: Vec<f32>,
     pub sweeps: [SweepState; 2],
+    /// The pyramid search's bands of the full-resolution rows (`banded::Bands`).
+    pub band_lo: Vec<u16>,
+    pub band_n: Vec<u16>,
+    pub band_sweeps: [BandState; 2],
 }
 
 /// Grows `v` to at least `n` elements (never shrinks: the allocation is reused).
