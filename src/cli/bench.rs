@@ -13,7 +13,8 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use panocore::geometry::{Equirect, VerticalRig};
 use panocore::raster::Plane;
-use panocore::sgm::{Paths, Sgm, SgmParams, SgmTimings, Stat, luma};
+use clap::builder::TypedValueParser;
+use panocore::sgm::{Paths, Search, Sgm, SgmParams, SgmTimings, Stat, luma};
 use panocore::synth::{Preset, Scene, render_view};
 
 #[derive(clap::Subcommand, Debug)]
@@ -41,9 +42,16 @@ pub struct SgmBenchArgs {
     /// Image width (height = width / 2).
     #[arg(long, default_value_t = 1024)]
     pub width: usize,
-    /// Number of disparities D (a multiple of 16, for OpenCV).
-    #[arg(long, default_value_t = 64)]
-    pub max_disparity: usize,
+    /// Numbers of disparities D (multiples of 16, for OpenCV), comma-separated: each gets its
+    /// own table, and the last line compares their times.
+    #[arg(long, value_delimiter = ',', default_value = "64")]
+    pub max_disparity: Vec<usize>,
+    /// Our searches to run (comma-separated: pyramid, full).
+    #[arg(long, value_delimiter = ',', default_value = "pyramid,full", value_parser = clap::builder::PossibleValuesParser::new(["pyramid", "full"]).map(|s| s.parse::<Search>().unwrap()))]
+    pub search: Vec<Search>,
+    /// Our aggregation paths to run (comma-separated: 8, 4).
+    #[arg(long, value_delimiter = ',', default_value = "8", value_parser = clap::builder::PossibleValuesParser::new(["8", "4"]).map(|s| s.parse::<u8>().unwrap()))]
+    pub paths: Vec<u8>,
     /// Rooms to render.
     #[arg(long, default_value_t = 3)]
     pub pairs: usize,
@@ -65,6 +73,10 @@ pub struct SgmBenchArgs {
     /// Keep the PNGs and disparities in this folder instead of a temporary one.
     #[arg(long)]
     pub keep: Option<PathBuf>,
+    /// Append one dated Markdown row per configuration (date, commit, CPU, command, figures) to
+    /// this file (e.g. docs/performance.md).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
 }
 
 pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
@@ -140,11 +152,11 @@ fn bench_sgm(a: SgmBenchArgs) -> anyhow::Result<()> {
     if a.width == 0 || a.width % 2 != 0 {
         bail!("--width {} must be even and positive (height = width / 2)", a.width);
     }
-    if a.max_disparity == 0 || a.max_disparity % 16 != 0 {
-        bail!("--max-disparity {} must be a positive multiple of 16 (OpenCV's numDisparities)", a.max_disparity);
+    if a.max_disparity.is_empty() || a.max_disparity.iter().any(|&d| d == 0 || d % 16 != 0) {
+        bail!("--max-disparity {:?} must be positive multiples of 16 (OpenCV's numDisparities)", a.max_disparity);
     }
-    if a.pairs == 0 || a.repeat == 0 || a.rounds == 0 || a.threads == 0 {
-        bail!("--pairs, --repeat, --rounds and --threads must be at least 1");
+    if a.pairs == 0 || a.repeat == 0 || a.rounds == 0 || a.threads == 0 || a.search.is_empty() || a.paths.is_empty() {
+        bail!("--pairs, --repeat, --rounds, --threads, --search and --paths must not be zero or empty");
     }
     if !a.python.exists() {
         bail!("{} not found: run scripts/setup-bench-venv.sh or pass --python", a.python.display());
@@ -172,27 +184,75 @@ fn bench_sgm(a: SgmBenchArgs) -> anyhow::Result<()> {
         panocore::io::write_png(&dir.join(format!("pair_{i}_bottom.png")), &bottom.color)?;
         pairs.push(Pair { top: luma(&top.color), bottom: luma(&bottom.color), gt: bottom.depth });
     }
-
     let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads).build()?;
-    let params = SgmParams { num_disparities: a.max_disparity, ..SgmParams::default() };
+    let mut recorded = Vec::new();
+    // Per configuration name, its time at each D.
+    let mut by_d: Vec<(String, Vec<(usize, f64)>)> = Vec::new();
+    for &d in &a.max_disparity {
+        let rows = bench_one_d(&a, d, size, rig, baseline, &pairs, &pool, &dir)?;
+        for r in rows.iter().filter(|r| r.ours) {
+            match by_d.iter_mut().find(|(n, _)| *n == r.name) {
+                Some((_, v)) => v.push((d, r.ms)),
+                None => by_d.push((r.name.clone(), vec![(d, r.ms)])),
+            }
+        }
+        recorded.push((d, rows));
+    }
+    if a.max_disparity.len() > 1 {
+        for (name, v) in &by_d {
+            let (d0, t0) = v[0];
+            let ratios: Vec<String> = v[1..].iter().map(|(d, t)| format!("D = {d}: {:.2}× D = {d0}", t / t0)).collect();
+            println!("{name}: {}", ratios.join(", "));
+        }
+    }
+    if let Some(path) = &a.record {
+        record_rows(path, &a, size, &recorded)?;
+        eprintln!("appended {} rows to {}", recorded.iter().map(|(_, r)| r.iter().filter(|r| r.ours).count()).sum::<usize>(), path.display());
+    }
+    if a.keep.is_none() {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    Ok(())
+}
+
+/// One row of a table: a matcher, its time (mean over pairs of the median) and its accuracy.
+struct Row {
+    name: String,
+    ours: bool,
+    ms: f64,
+    score: Score,
+    /// Our rows: `ms` over OpenCV HH's and SGBM_3WAY's in the same run.
+    vs_hh: Option<f64>,
+    vs_3way: Option<f64>,
+}
+
+/// Our configurations and OpenCV's modes at one D, interleaved round by round; prints the table.
+#[allow(clippy::too_many_arguments)]
+fn bench_one_d(a: &SgmBenchArgs, d: usize, size: Equirect, rig: VerticalRig, baseline: f64, pairs: &[Pair], pool: &rayon::ThreadPool, dir: &std::path::Path) -> anyhow::Result<Vec<Row>> {
+    let params = SgmParams { num_disparities: d, ..SgmParams::default() };
     let polar = params.polar_limit_deg;
-    // Ours with 8 and with 4 paths, each with its own reusable workspace.
-    let mut ours = [Paths::Eight, Paths::Four].map(|paths| Ours {
-        sgm: Sgm::new(SgmParams { paths, ..params.clone() }),
-        ms: vec![Vec::new(); a.pairs],
-        stages: Vec::new(),
-        disp: vec![Vec::new(); a.pairs],
-    });
+    // Each configuration with its own reusable workspace.
+    let mut ours: Vec<Ours> = a
+        .search
+        .iter()
+        .flat_map(|&search| a.paths.iter().map(move |&p| (search, if p == 4 { Paths::Four } else { Paths::Eight })))
+        .map(|(search, paths)| Ours {
+            sgm: Sgm::new(SgmParams { paths, search, ..params.clone() }),
+            ms: vec![Vec::new(); a.pairs],
+            stages: Vec::new(),
+            disp: vec![Vec::new(); a.pairs],
+        })
+        .collect();
     let modes: Vec<String> = a.modes.split(',').map(str::to_owned).collect();
     let mut cv_ms: Vec<Vec<Vec<f64>>> = vec![vec![Vec::new(); a.pairs]; modes.len()];
     for round in 0..a.rounds {
         for o in ours.iter_mut() {
-            eprintln!("round {}/{}: ours ({:?} paths) …", round + 1, a.rounds, o.sgm.params().paths);
+            eprintln!("D = {d}, round {}/{}: ours ({}) …", round + 1, a.rounds, o.name());
             for (i, p) in pairs.iter().enumerate() {
-                o.sgm.compute(&pool, &p.top, &p.bottom, baseline)?; // warm-up (workspace, caches)
+                o.sgm.compute(pool, &p.top, &p.bottom, baseline)?; // warm-up (workspace, caches)
                 for _ in 0..a.repeat {
                     let t = Instant::now();
-                    let out = o.sgm.compute(&pool, &p.top, &p.bottom, baseline)?;
+                    let out = o.sgm.compute(pool, &p.top, &p.bottom, baseline)?;
                     o.ms[i].push(t.elapsed().as_secs_f64() * 1e3);
                     o.stages.push(out.timings);
                     if o.disp[i].is_empty() {
@@ -201,11 +261,11 @@ fn bench_sgm(a: SgmBenchArgs) -> anyhow::Result<()> {
                 }
             }
         }
-        eprintln!("round {}/{}: OpenCV …", round + 1, a.rounds);
+        eprintln!("D = {d}, round {}/{}: OpenCV …", round + 1, a.rounds);
         let output = Command::new(&a.python)
             .arg(&a.script)
             .args(["--pairs-dir", &dir.to_string_lossy(), "--out-dir", &dir.to_string_lossy()])
-            .args(["--pairs", &a.pairs.to_string(), "--num-disparities", &a.max_disparity.to_string()])
+            .args(["--pairs", &a.pairs.to_string(), "--num-disparities", &d.to_string()])
             .args(["--block-size", "5", "--repeat", &a.repeat.to_string(), "--threads", &a.threads.to_string()])
             .args(["--modes", &a.modes])
             .output()
@@ -228,83 +288,124 @@ fn bench_sgm(a: SgmBenchArgs) -> anyhow::Result<()> {
 
     // Times: per pair the median over rounds × repeats, then the mean over pairs.
     let mean_of_medians = |v: &mut [Vec<f64>]| v.iter_mut().map(|v| median(v)).sum::<f64>() / a.pairs as f64;
-    let mut rows: Vec<(String, f64, Score)> = Vec::new();
+    let mut rows: Vec<Row> = Vec::new();
     for o in ours.iter_mut() {
         let mut s = Score::default();
         for (i, p) in pairs.iter().enumerate() {
             s.add(score(size, rig, &p.gt, &o.disp[i], polar));
         }
-        let name = match o.sgm.params().paths {
-            Paths::Eight => "panodepth SGM 8-path",
-            Paths::Four => "panodepth SGM 4-path",
-        };
-        rows.push((name.to_owned(), mean_of_medians(&mut o.ms), s));
+        rows.push(Row { name: o.name(), ours: true, ms: mean_of_medians(&mut o.ms), score: s, vs_hh: None, vs_3way: None });
     }
     for (m, mode) in modes.iter().enumerate() {
         let mut s = Score::default();
         for (i, p) in pairs.iter().enumerate() {
             let path = dir.join(format!("{mode}_{i}.npy"));
-            let d: ndarray::Array2<f32> = ndarray_npy::read_npy(&path).with_context(|| format!("reading {}", path.display()))?;
-            if d.dim() != (size.height(), size.width()) {
-                bail!("{} is {:?}, expected {}×{}", path.display(), d.dim(), size.height(), size.width());
+            let dm: ndarray::Array2<f32> = ndarray_npy::read_npy(&path).with_context(|| format!("reading {}", path.display()))?;
+            if dm.dim() != (size.height(), size.width()) {
+                bail!("{} is {:?}, expected {}×{}", path.display(), dm.dim(), size.height(), size.width());
             }
-            let v: Vec<f32> = d.iter().copied().collect();
+            let v: Vec<f32> = dm.iter().copied().collect();
             s.add(score(size, rig, &p.gt, &v, polar));
         }
-        rows.push((format!("OpenCV {mode}"), mean_of_medians(&mut cv_ms[m]), s));
+        rows.push(Row { name: format!("OpenCV {mode}"), ours: false, ms: mean_of_medians(&mut cv_ms[m]), score: s, vs_hh: None, vs_3way: None });
+    }
+    let cv = |m: &str| rows.iter().find(|r| r.name == format!("OpenCV {m}")).map(|r| r.ms);
+    let (hh, three) = (cv("HH"), cv("SGBM_3WAY"));
+    for r in rows.iter_mut().filter(|r| r.ours) {
+        r.vs_hh = hh.map(|t| r.ms / t);
+        r.vs_3way = three.map(|t| r.ms / t);
     }
 
     let pct = |n: usize, d: usize| 100.0 * n as f64 / d.max(1) as f64;
     println!(
-        "SGM benchmark: {} pairs {}×{}, D = {}, {} thread(s), {} rounds × {} repeats, {:?} with {} path lanes; times = mean over pairs of the median; bad = |d − d_gt| > 1 row on valid non-polar pixels (|lat| ≤ {polar}°)",
+        "SGM benchmark: {} pairs {}×{}, D = {d}, {} thread(s), {} rounds × {} repeats, {:?}; times = mean over pairs of the median; bad = |d − d_gt| > 1 row on valid non-polar pixels (|lat| ≤ {polar}°)",
         a.pairs,
         size.width(),
         size.height(),
-        a.max_disparity,
         a.threads,
         a.rounds,
         a.repeat,
         ours[0].sgm.isa(),
-        if ours[0].sgm.uses_u8_paths() { "u8" } else { "u16" }
     );
-    let (t8, t4) = (rows[0].1, rows[1].1);
-    println!("{:<22} {:>10} {:>12} {:>12} {:>9} {:>10} {:>9}", "method", "ms", "8-path/this", "4-path/this", "bad %", "coverage %", "AbsRel");
-    for (name, ms, s) in &rows {
+    let ratio = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.3}"));
+    println!("{:<30} {:>10} {:>8} {:>10} {:>9} {:>10} {:>9}", "method", "ms", "×HH", "×3WAY", "bad %", "coverage %", "AbsRel");
+    for r in &rows {
         println!(
-            "{:<22} {:>10.2} {:>12.3} {:>12.3} {:>9.2} {:>10.1} {:>9.4}",
-            name,
-            ms,
-            t8 / ms,
-            t4 / ms,
-            pct(s.bad, s.valid),
-            pct(s.valid, s.evaluated),
-            s.abs_rel / s.valid.max(1) as f64
+            "{:<30} {:>10.2} {:>8} {:>10} {:>9.2} {:>10.1} {:>9.4}",
+            r.name,
+            r.ms,
+            ratio(r.vs_hh),
+            ratio(r.vs_3way),
+            pct(r.score.bad, r.score.valid),
+            pct(r.score.valid, r.score.evaluated),
+            r.score.abs_rel / r.score.valid.max(1) as f64
         );
     }
     for o in &ours {
         if let Some(mean) = SgmTimings::per_stage(&o.stages, Stat::Mean) {
-            println!("{:?}-path stages (mean ms): {mean}", o.sgm.params().paths);
+            println!("{} stages (mean ms): {mean}", o.name());
         }
     }
-    // The targets (#3), where the modes were run.
-    let bad = |s: &Score| pct(s.bad, s.valid);
-    let find = |m: &str| rows.iter().find(|r| r.0 == format!("OpenCV {m}"));
-    for (m, limit) in [("HH", 0.15), ("SGBM_3WAY", 0.6)] {
-        if let Some((_, ms, s)) = find(m) {
-            let (r, lower) = (t8 / ms, bad(&rows[0].2) < bad(s));
-            println!(
-                "target 8-path ≤ {limit} × {m}: {r:.3} {}; bad {:.2} % vs {:.2} % {}",
-                if r <= limit { "met" } else { "NOT met" },
-                bad(&rows[0].2),
-                bad(s),
-                if lower { "(lower: met)" } else { "(NOT lower)" }
-            );
+    Ok(rows)
+}
+
+/// Appends one Markdown row per configuration of every D to `path`: date, commit, CPU, the
+/// command line, and the figures.
+fn record_rows(path: &std::path::Path, a: &SgmBenchArgs, size: Equirect, recorded: &[(usize, Vec<Row>)]) -> anyhow::Result<()> {
+    use std::io::Write;
+    let commit = Command::new("git")
+        .args(["rev-parse", "--short", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map_or("unknown".to_owned(), |o| String::from_utf8_lossy(&o.stdout).trim().to_owned());
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split(':').nth(1)).map(|m| m.trim().to_owned()))
+        .unwrap_or_else(|| "unknown CPU".to_owned());
+    let cpu = format!("{cpu} ({:?}), {} thread(s)", panocore::sgm::Isa::detect(), a.threads);
+    let command = std::env::args().map(|s| s.rsplit('/').next().unwrap_or(&s).to_owned()).collect::<Vec<_>>().join(" ");
+    let date = utc_date();
+    let mut f = std::fs::OpenOptions::new().append(true).create(true).open(path).with_context(|| format!("opening {}", path.display()))?;
+    let pct = |n: usize, d: usize| 100.0 * n as f64 / d.max(1) as f64;
+    let find = |rows: &[Row], name: &str| rows.iter().find(|r| r.name == name).map_or(f64::NAN, |r| r.ms);
+    for (d, rows) in recorded {
+        let (hh, three) = (find(rows, "OpenCV HH"), find(rows, "OpenCV SGBM_3WAY"));
+        let cv_bad = |name: &str| rows.iter().find(|r| r.name == name).map_or(f64::NAN, |r| pct(r.score.bad, r.score.valid));
+        for r in rows.iter().filter(|r| r.ours) {
+            writeln!(
+                f,
+                "| {date} | {commit} | {cpu} | {}×{} | {d} | {} | {:.1} ms | {:.3} ({hh:.1} ms) | {:.3} ({three:.1} ms) | {:.2} % (HH {:.2} %, 3WAY {:.2} %) | {:.1} % | `{command}` |",
+                size.width(),
+                size.height(),
+                r.name,
+                r.ms,
+                r.ms / hh,
+                r.ms / three,
+                pct(r.score.bad, r.score.valid),
+                cv_bad("OpenCV HH"),
+                cv_bad("OpenCV SGBM_3WAY"),
+                pct(r.score.valid, r.score.evaluated),
+            )?;
         }
-    }
-    if a.keep.is_none() {
-        let _ = std::fs::remove_dir_all(&dir);
     }
     Ok(())
+}
+
+/// Today's date (UTC) as `YYYY-MM-DD`.
+fn utc_date() -> String {
+    let days = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs() / 86_400) as i64;
+    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!("{year:04}-{month:02}-{day:02}")
 }
 
 /// One of our configurations: its matcher and what it measured.
@@ -315,6 +416,17 @@ struct Ours {
     stages: Vec<SgmTimings>,
     /// Per pair, the disparity in rows of the first call (NaN invalid).
     disp: Vec<Vec<f32>>,
+}
+
+impl Ours {
+    fn name(&self) -> String {
+        let p = self.sgm.params();
+        let paths = match p.paths {
+            Paths::Eight => 8,
+            Paths::Four => 4,
+        };
+        format!("panodepth {paths}-path {}{}", p.search, if self.sgm.uses_u8_paths() && p.search == Search::Full { " (u8)" } else { "" })
+    }
 }
 
 /// The numbers of `"key": [a, b, …]` in a one-line JSON object (the script's output).

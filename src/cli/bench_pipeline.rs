@@ -12,6 +12,8 @@ use panocore::synth::{Preset, Scene, render_view};
 
 use crate::inference::{Device, Engine, EngineConfig};
 use crate::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
+use clap::builder::TypedValueParser;
+use panocore::sgm::{Search, SgmParams};
 
 #[derive(clap::Args, Debug)]
 pub struct PipelineBenchArgs {
@@ -29,6 +31,9 @@ pub struct PipelineBenchArgs {
     /// SGM pool threads.
     #[arg(long, default_value_t = 1)]
     pub sgm_threads: usize,
+    /// SGM disparity search: `pyramid` (coarse to fine, per-pixel bands) or `full` (every pixel over the whole range).
+    #[arg(long, default_value_t = Search::Pyramid, value_parser = clap::builder::PossibleValuesParser::new(["pyramid", "full"]).map(|s| s.parse::<Search>().unwrap()))]
+    pub search: Search,
     /// Timed runs of each kind (interleaved).
     #[arg(long, default_value_t = 15)]
     pub repeat: usize,
@@ -42,7 +47,7 @@ pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
     engine.warm_up()?;
     let contract = engine.contract().clone();
     let provider = engine.provider().name();
-    let pipeline = Pipeline::new(engine, PipelineConfig { sgm_threads: args.sgm_threads, ..PipelineConfig::default() })?;
+    let pipeline = Pipeline::new(engine, PipelineConfig { sgm_threads: args.sgm_threads, sgm: SgmParams { search: args.search, ..SgmParams::default() }, ..PipelineConfig::default() })?;
     let size = Equirect::with_height(args.width / 2);
     let scene = Scene::generate(Preset::Standard, 7, 0);
     let b = Preset::Standard.default_baseline_m();

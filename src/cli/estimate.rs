@@ -9,6 +9,8 @@ use panocore::raster::Plane;
 use crate::inference::{Device, Engine, EngineConfig};
 use crate::output;
 use crate::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
+use clap::builder::TypedValueParser;
+use panocore::sgm::{Search, SgmParams};
 
 /// Largest input accepted from disk (pixels per image), checked from the header before decoding.
 const MAX_PIXELS: usize = 4096 * 2048;
@@ -50,13 +52,16 @@ pub struct ModelArgs {
     /// Threads for ONNX Runtime and for SGM (each).
     #[arg(long, default_value_t = 2)]
     threads: usize,
+    /// SGM disparity search: `pyramid` (coarse to fine, per-pixel bands) or `full` (every pixel over the whole range).
+    #[arg(long, default_value_t = Search::Pyramid, value_parser = clap::builder::PossibleValuesParser::new(["pyramid", "full"]).map(|s| s.parse::<Search>().unwrap()))]
+    search: Search,
 }
 
 impl ModelArgs {
     pub fn pipeline(&self) -> anyhow::Result<Pipeline> {
         let config = EngineConfig { device: self.device, sessions: 1, intra_threads: self.threads };
         let engine = Engine::load(&self.model, &config)?;
-        Pipeline::new(engine, PipelineConfig { sgm_threads: self.threads, ..PipelineConfig::default() })
+        Pipeline::new(engine, PipelineConfig { sgm_threads: self.threads, sgm: SgmParams { search: self.search, ..SgmParams::default() }, ..PipelineConfig::default() })
     }
 }
 

@@ -9,7 +9,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use clap::builder::TypedValueParser;
 use panocore::geometry::Equirect;
-use panocore::sgm::{Paths, Sgm, SgmParams, luma};
+use panocore::sgm::{Paths, Search, Sgm, SgmParams, luma};
 
 use crate::output::{write_depth_png, write_npy};
 
@@ -36,6 +36,9 @@ pub struct SgmArgs {
     /// Aggregation paths: 8 or 4.
     #[arg(long, default_value_t = 8, value_parser = clap::builder::PossibleValuesParser::new(["8", "4"]).map(|s| s.parse::<u8>().unwrap()))]
     pub paths: u8,
+    /// SGM disparity search: `pyramid` (coarse to fine, per-pixel bands) or `full` (every pixel over the whole range).
+    #[arg(long, default_value_t = Search::Pyramid, value_parser = clap::builder::PossibleValuesParser::new(["pyramid", "full"]).map(|s| s.parse::<Search>().unwrap()))]
+    pub search: Search,
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -82,6 +85,7 @@ pub fn run(args: SgmArgs) -> anyhow::Result<()> {
     let params = SgmParams {
         num_disparities,
         paths: if args.paths == 4 { Paths::Four } else { Paths::Eight },
+        search: args.search,
         ..SgmParams::default()
     };
     let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
@@ -112,12 +116,14 @@ pub fn run(args: SgmArgs) -> anyhow::Result<()> {
     let valid = out.valid.data().iter().filter(|&&v| v).count() as f64 / out.valid.data().len() as f64;
     let t = out.timings;
     println!(
-        "{}×{} D={} paths={} threads={threads} valid={:.1}% stages(ms): census={:.2} sweep_store={:.2} sweep_finish={:.2} consistency={:.2} median={:.2} output={:.2}",
+        "{}×{} D={} paths={} search={} threads={threads} valid={:.1}% stages(ms): coarse={:.2} census={:.2} sweep_store={:.2} sweep_finish={:.2} consistency={:.2} median={:.2} output={:.2}",
         size.width(),
         size.height(),
         sgm.params().num_disparities,
         args.paths,
+        args.search,
         valid * 100.0,
+        t.coarse_ms,
         t.census_ms,
         t.sweep_store_ms,
         t.sweep_finish_ms,

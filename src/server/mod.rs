@@ -217,6 +217,7 @@ fn load_pipeline(args: &ServeArgs) -> anyhow::Result<Pipeline> {
         engine,
         PipelineConfig {
             sgm_threads: args.sgm_threads,
+            sgm: panocore::sgm::SgmParams { search: args.sgm_search, ..Default::default() },
             batch_max: args.batch_max,
             batch_wait: Duration::from_millis(args.batch_wait_ms),
             sgm_workspace_budget: usize::try_from(args.sgm_workspace_budget).unwrap_or(usize::MAX),

@@ -7,7 +7,8 @@
 //! `L_p(d) = C_p(d) + min(L_q(d), L_q(d ± 1) + P1, min L_q + P2) − min L_q` for `d` in `p`'s band,
 //! with `min L_q` over `q`'s band: where the bands do not overlap the step is `C_p + P2`.
 //!
-//! Layout: the path buffers keep the sweeps' absolute layout (`dp` lanes per pixel, lane `d` is
+//! Layout: each row's costs and 4-path sums hold the bands packed one after the other (the
+//! volume is written once and read once, so its bytes are its time); the path buffers keep the sweeps' absolute layout (`dp` lanes per pixel, lane `d` is
 //! disparity `d`), and every lane outside the band a buffer slot holds is `u16::MAX`, which the
 //! saturating step never picks over `min L_q + P2`. So the step is the full search's [`step`]
 //! on the band's slice of lanes, and no lane is shifted or gathered; a slot's previous band
@@ -21,6 +22,7 @@
 
 use std::ops::Range;
 
+use super::cost::{PREFETCH, prefetch};
 use super::aggregate::{Frame, PathBufs, PathLane, Phase, absdiff, add_into, colours, emit, left, right, sum2, sum4};
 use super::simd::{Isa, dispatch};
 use super::support::pixel_support;
@@ -50,6 +52,8 @@ pub(crate) struct BandState {
     paths: PathBufs<u16>,
     sum: Placed<u16>,
     ring: Placed<u32>,
+    /// Where each pixel's band starts in the row's packed costs and sums (`W + 1` offsets).
+    off: Vec<usize>,
     /// Rows this sweep has done since [`BandState::start`]: which band each path buffer holds.
     done: usize,
 }
@@ -102,26 +106,64 @@ fn sweep_body(f: &Frame<'_>, bands: Bands<'_>, st: &mut BandState, rows: Range<u
 /// Costs of the band's lanes of row `y` into `out[x·dp + d]` (`d < min(D, H − y)` real, other
 /// band lanes `max_cost`, as `cost::cost_row`); lanes outside the bands are left as they are.
 #[inline(always)]
-fn band_costs(f: &Frame<'_>, bands: Bands<'_>, y: usize, out: &mut [u8]) {
-    let (w, h, dp) = (f.w, f.h, f.dp);
+fn band_costs(f: &Frame<'_>, bands: Bands<'_>, y: usize, off: &[usize], out: &mut [u8]) {
+    let (w, h) = (f.w, f.h);
     let real = f.d.min(h - y);
     let bottom = &f.bcen[y * w..(y + 1) * w];
     for (x, &cb) in bottom.iter().enumerate() {
         let (lo, n) = bands.at(y * w + x);
-        let o = &mut out[x * dp + lo..x * dp + lo + n];
+        let o = &mut out[off[x]..off[x] + n];
+        // Columns are `h` descriptors apart: no hardware prefetcher follows them.
+        if x + PREFETCH < w {
+            let (pl, pn) = bands.at(y * w + x + PREFETCH);
+            let a = (x + PREFETCH) * h + y + pl;
+            prefetch(&f.tcen_t[a..(a + pn).min(f.tcen_t.len())]);
+        }
         let k = real.saturating_sub(lo).min(n);
         let col = &f.tcen_t[x * h + y + lo..x * h + y + lo + k];
         for (c, &t) in o[..k].iter_mut().zip(col) {
             *c = (cb ^ t).count_ones() as u8;
         }
-        o[k..].fill(f.max_cost);
+        if k < n {
+            o[k..].fill(f.max_cost);
+        }
     }
+}
+
+/// `buf` (a whole number of [`CHUNK`]s) set to `v`, one fixed-size chunk at a time: band-long
+/// fills and copies are a register or two, which the general `fill` / `copy_from_slice` turned
+/// into calls to `memset` / `memmove`.
+#[inline(always)]
+fn fill_chunks<T: Copy>(buf: &mut [T], v: T) {
+    for c in buf.chunks_exact_mut(CHUNK) {
+        let c: &mut [T; CHUNK] = c.try_into().expect("chunk");
+        *c = [v; CHUNK];
+    }
+}
+
+/// `dst = src` (a whole number of [`CHUNK`]s), as [`fill_chunks`].
+#[inline(always)]
+fn copy_chunks<T: Copy>(dst: &mut [T], src: &[T]) {
+    for (d, s) in dst.chunks_exact_mut(CHUNK).zip(src.chunks_exact(CHUNK)) {
+        let d: &mut [T; CHUNK] = d.try_into().expect("chunk");
+        *d = s.try_into().expect("chunk");
+    }
+}
+
+/// Whether `a == b` (a whole number of [`CHUNK`]s each), as [`fill_chunks`].
+#[inline(always)]
+fn same_chunks(a: &[u16], b: &[u16]) -> bool {
+    a.len() == b.len()
+        && a.chunks_exact(CHUNK).zip(b.chunks_exact(CHUNK)).all(|(x, y)| {
+            let (x, y): (&[u16; CHUNK], &[u16; CHUNK]) = (x.try_into().expect("chunk"), y.try_into().expect("chunk"));
+            x.iter().zip(y).fold(true, |acc, (p, q)| acc & (p == q))
+        })
 }
 
 /// Sets lanes `[lo, lo + n)` of pixel slot `x` (margin lane first) to `MAX`.
 #[inline(always)]
 fn clear(buf: &mut [u16], x: usize, dp: usize, lo: usize, n: usize) {
-    buf[1 + x * dp + lo..1 + x * dp + lo + n].fill(u16::MAX);
+    fill_chunks(&mut buf[1 + x * dp + lo..1 + x * dp + lo + n], u16::MAX);
 }
 
 /// Which band a horizontal-chain buffer holds.
@@ -134,11 +176,34 @@ enum Held {
     Band(usize, usize),
 }
 
+#[inline(always)]
 fn release(buf: &mut [u16], held: Held) {
     match held {
         Held::None => {}
         Held::Zero => buf.fill(u16::MAX),
-        Held::Band(lo, n) => buf[1 + lo..1 + lo + n].fill(u16::MAX),
+        Held::Band(lo, n) => fill_chunks(&mut buf[1 + lo..1 + lo + n], u16::MAX),
+    }
+}
+
+/// The horizontal chain's state: which bands its two buffers hold, and the last pixel's minimum.
+struct Chain {
+    held_prev: Held,
+    held_cur: Held,
+    hmin: u16,
+}
+
+impl Chain {
+    /// One pixel of the chain (costs `c` of the band starting at `lo`): into `hcur`, then the
+    /// buffers swap.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn step(&mut self, c: &[u8], lo: usize, p2: u16, hprev: &mut Placed<u16>, hcur: &mut Placed<u16>, p1l: &[u16], p1r: &[u16], pad: &[u16]) {
+        let n = c.len();
+        release(hcur, self.held_cur);
+        self.hmin = u16::step(c, &hprev[lo..lo + n + 2], &p1l[lo..], &p1r[lo..], &pad[lo..], self.hmin, p2, &mut hcur[1 + lo..1 + lo + n]);
+        std::mem::swap(hprev, hcur);
+        self.held_cur = self.held_prev;
+        self.held_prev = Held::Band(lo, n);
     }
 }
 
@@ -146,7 +211,7 @@ fn release(buf: &mut [u16], held: Held) {
 /// (warm-up, recorded lap that stops where it meets the warm-up lap).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn horizontal(f: &Frame<'_>, bands: Bands<'_>, y: usize, costs: &[u8], img: &[u8], forward: bool, hprev: &mut Placed<u16>, hcur: &mut Placed<u16>, hrow: &mut [u16], p1l: &[u16], p1r: &[u16], pad: &[u16]) {
+fn horizontal(f: &Frame<'_>, bands: Bands<'_>, y: usize, off: &[usize], costs: &[u8], img: &[u8], forward: bool, hprev: &mut Placed<u16>, hcur: &mut Placed<u16>, hrow: &mut [u16], p1l: &[u16], p1r: &[u16], pad: &[u16]) {
     let (w, dp) = (f.w, f.dp);
     let p2 = |x: usize, xq: usize| f.lut[absdiff(img[x], img[xq])];
     let col = |i: usize| {
@@ -155,15 +220,14 @@ fn horizontal(f: &Frame<'_>, bands: Bands<'_>, y: usize, costs: &[u8], img: &[u8
     };
     hprev.fill(0);
     hcur.fill(u16::MAX);
-    let (mut held_prev, mut held_cur) = (Held::Zero, Held::None);
-    let mut hmin = 0u16;
+    let mut chain = Chain { held_prev: Held::Zero, held_cur: Held::None, hmin: 0 };
     let mut step = |x: usize, xq: usize, hprev: &mut Placed<u16>, hcur: &mut Placed<u16>| {
         let (lo, n) = bands.at(y * w + x);
-        release(hcur, held_cur);
-        hmin = u16::step(&costs[x * dp + lo..x * dp + lo + n], &hprev[lo..lo + n + 2], &p1l[lo..], &p1r[lo..], &pad[lo..], hmin, p2(x, xq), &mut hcur[1 + lo..1 + lo + n]);
-        std::mem::swap(hprev, hcur);
-        held_cur = held_prev;
-        held_prev = Held::Band(lo, n);
+        if n == CHUNK {
+            chain.step(&costs[off[x]..off[x] + CHUNK], lo, p2(x, xq), hprev, hcur, p1l, p1r, pad);
+        } else {
+            chain.step(&costs[off[x]..off[x] + n], lo, p2(x, xq), hprev, hcur, p1l, p1r, pad);
+        }
         (lo, n)
     };
     let k = f.warmup;
@@ -177,7 +241,7 @@ fn horizontal(f: &Frame<'_>, bands: Bands<'_>, y: usize, costs: &[u8], img: &[u8
     for i in 0..w {
         let (x, xq) = col(i);
         let (lo, n) = step(x, xq, hprev, hcur);
-        hrow[x * dp + lo..x * dp + lo + n].copy_from_slice(&hprev[1 + lo..1 + lo + n]);
+        copy_chunks(&mut hrow[x * dp + lo..x * dp + lo + n], &hprev[1 + lo..1 + lo + n]);
     }
     if k < w {
         return;
@@ -186,10 +250,10 @@ fn horizontal(f: &Frame<'_>, bands: Bands<'_>, y: usize, costs: &[u8], img: &[u8
         let (x, xq) = col(i);
         let (lo, n) = step(x, xq, hprev, hcur);
         let (l, recorded) = (&hprev[1 + lo..1 + lo + n], &mut hrow[x * dp + lo..x * dp + lo + n]);
-        if l == &recorded[..] {
+        if same_chunks(l, recorded) {
             return;
         }
-        recorded.copy_from_slice(l);
+        copy_chunks(recorded, l);
     }
 }
 
@@ -198,10 +262,14 @@ fn horizontal(f: &Frame<'_>, bands: Bands<'_>, y: usize, costs: &[u8], img: &[u8
 #[inline(always)]
 fn ring_update(ring: &mut [u32], s: &[u16], y: usize, lo: usize) {
     let dn = ring.len();
-    for (j, &c) in s.iter().enumerate() {
-        let d = lo + j;
-        let r = &mut ring[(y + d) % dn];
-        *r = (*r).min(((c as u32) << 16) | d as u32);
+    let start = (y + lo) % dn;
+    let first = (dn - start).min(s.len());
+    let (head, tail) = s.split_at(first);
+    for (j, (r, &c)) in ring[start..start + first].iter_mut().zip(head).enumerate() {
+        *r = (*r).min(((c as u32) << 16) | (lo + j) as u32);
+    }
+    for (j, (r, &c)) in ring[..tail.len()].iter_mut().zip(tail).enumerate() {
+        *r = (*r).min(((c as u32) << 16) | (lo + first + j) as u32);
     }
 }
 
@@ -214,7 +282,13 @@ enum Out<'a> {
 #[inline(always)]
 fn row(f: &Frame<'_>, bands: Bands<'_>, st: &mut BandState, y: usize, r0: usize, forward: bool, phase: &mut Phase<'_>) {
     let (w, h, dp) = (f.w, f.h, f.dp);
-    let BandState { paths, sum, ring, done } = st;
+    let BandState { paths, sum, ring, off, done } = st;
+    // The row's bands packed one after the other in its costs and sums.
+    off.resize(w + 1, 0);
+    for x in 0..w {
+        off[x + 1] = off[x] + bands.at(y * w + x).1;
+    }
+    let off = &off[..];
     let PathBufs { prev, cur, prev_min, cur_min, hprev, hcur, hrow, p1l, p1r, pad } = paths;
     let (p1l, p1r, pad) = (&p1l[..], &p1r[..], &pad[..]);
     // What the buffers about to be written hold: row y ∓ 2's bands, the starting zeros (second
@@ -240,7 +314,7 @@ fn row(f: &Frame<'_>, bands: Bands<'_>, st: &mut BandState, y: usize, r0: usize,
     let (row_costs, mut out, top): (&[u8], Out<'_>, Option<&mut [u32]>) = match phase {
         Phase::Store { vol, costs } => {
             let c = &mut costs[rr];
-            band_costs(f, bands, y, c);
+            band_costs(f, bands, y, off, c);
             (&*c, Out::Store(vol), None)
         }
         Phase::Finish { vol, costs, disp_int, raw, support, top } => (&costs[rr], Out::Finish { vol, disp_int, raw, support }, Some(top)),
@@ -248,49 +322,26 @@ fn row(f: &Frame<'_>, bands: Bands<'_>, st: &mut BandState, y: usize, r0: usize,
     let img = &f.img[y * w..(y + 1) * w];
     let py = if forward { y.checked_sub(1) } else { (y + 1 < h).then_some(y + 1) };
     let pimg = &f.img[py.unwrap_or(y) * w..(py.unwrap_or(y) + 1) * w];
-    let p2 = |a: u8, b: u8| f.lut[absdiff(a, b)];
-
-    horizontal(f, bands, y, row_costs, img, forward, hprev, hcur, hrow, p1l, p1r, pad);
+    horizontal(f, bands, y, off, row_costs, img, forward, hprev, hcur, hrow, p1l, p1r, pad);
     let hrow: &[u16] = hrow;
 
+    let ctx = RowCtx { f, off, row_costs, img, pimg, hrow, p1l, p1r, pad, y, r0, real: f.d.min(h - y) };
     let [prev0, prev1, prev2] = &*prev;
+    let pv = [&prev0[..], &prev1[..], &prev2[..]];
     let [cur0, cur1, cur2] = cur;
+    let mut cu = [&mut cur0[..], &mut cur1[..], &mut cur2[..]];
     let [pmin0, pmin1, pmin2] = &*prev_min;
+    let pm = [&pmin0[..], &pmin1[..], &pmin2[..]];
     let [cmin0, cmin1, cmin2] = cur_min;
-    let real = f.d.min(h - y);
+    let mut cm = [&mut cmin0[..], &mut cmin1[..], &mut cmin2[..]];
     for i in 0..w {
         let x = if forward { i } else { w - 1 - i };
-        let (xl, xr) = (left(x, w), right(x, w));
         let (lo, n) = bands.at(y * w + x);
-        let c = &row_costs[x * dp + lo..x * dp + lo + n];
-        let (tl, tr, tp) = (&p1l[lo..], &p1r[lo..], &pad[lo..]);
-        let o = 1 + x * dp + lo;
-        cmin0[x] = u16::step(c, &prev0[x * dp + lo..x * dp + lo + n + 2], tl, tr, tp, pmin0[x], p2(img[x], pimg[x]), &mut cur0[o..o + n]);
-        let lh = &hrow[x * dp + lo..x * dp + lo + n];
-        if f.diag {
-            cmin1[x] = u16::step(c, &prev1[xl * dp + lo..xl * dp + lo + n + 2], tl, tr, tp, pmin1[xl], p2(img[x], pimg[xl]), &mut cur1[o..o + n]);
-            cmin2[x] = u16::step(c, &prev2[xr * dp + lo..xr * dp + lo + n + 2], tl, tr, tp, pmin2[xr], p2(img[x], pimg[xr]), &mut cur2[o..o + n]);
-        }
-        let s = &mut sum[..n];
-        if f.diag {
-            sum4(s, lh, &cur0[o..o + n], &cur1[o..o + n], &cur2[o..o + n]);
+        // Nearly every band is one chunk: with `n` a constant the pixel's loops unroll.
+        if n == CHUNK {
+            pixel(&ctx, x, lo, CHUNK, pv, &mut cu, pm, &mut cm, &mut sum[..], &mut out, ring);
         } else {
-            sum2(s, lh, &cur0[o..o + n]);
-        }
-        let base = ((y - r0) * w + x) * dp + lo;
-        match &mut out {
-            Out::Store(vol) => vol[base..base + n].copy_from_slice(s),
-            Out::Finish { vol, disp_int, raw, support } => {
-                add_into(s, &vol[base..base + n]);
-                // `lo < real` (see `pyramid::bands`): at least one real candidate.
-                let k = (real - lo).min(n);
-                let (b, r) = wta_pixel(&s[..k], k);
-                let i = (y - r0) * w + x;
-                disp_int[i] = lo as u16 + b;
-                raw[i] = r;
-                support[i] = pixel_support(c, b as usize);
-                ring_update(&mut ring[x * f.d..(x + 1) * f.d], &s[..k], y, lo);
-            }
+            pixel(&ctx, x, lo, n, pv, &mut cu, pm, &mut cm, &mut sum[..], &mut out, ring);
         }
     }
     std::mem::swap(prev, cur);
@@ -300,6 +351,62 @@ fn row(f: &Frame<'_>, bands: Bands<'_>, st: &mut BandState, y: usize, r0: usize,
         let yt = if forward { Some(y) } else { Some(y + f.d - 1).filter(|&t| t < h) };
         if let Some(yt) = yt {
             emit(f, ring, top, yt);
+        }
+    }
+}
+
+/// What every pixel of a row shares.
+struct RowCtx<'a> {
+    f: &'a Frame<'a>,
+    off: &'a [usize],
+    row_costs: &'a [u8],
+    img: &'a [u8],
+    pimg: &'a [u8],
+    hrow: &'a [u16],
+    p1l: &'a [u16],
+    p1r: &'a [u16],
+    pad: &'a [u16],
+    y: usize,
+    r0: usize,
+    real: usize,
+}
+
+/// One pixel `x` of a row, band `[lo, lo + n)`: its three vertical/diagonal paths, the 4-path
+/// sum, and the phase's store or winner-take-all.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn pixel(r: &RowCtx<'_>, x: usize, lo: usize, n: usize, prev: [&[u16]; 3], cur: &mut [&mut [u16]; 3], pmin: [&[u16]; 3], cmin: &mut [&mut [u16]; 3], sum: &mut [u16], out: &mut Out<'_>, ring: &mut [u32]) {
+    let f = r.f;
+    let (w, dp) = (f.w, f.dp);
+    let (xl, xr) = (left(x, w), right(x, w));
+    let p2 = |a: u8, b: u8| f.lut[absdiff(a, b)];
+    let c = &r.row_costs[r.off[x]..r.off[x] + n];
+    let (tl, tr, tp) = (&r.p1l[lo..lo + n], &r.p1r[lo..lo + n], &r.pad[lo..lo + n]);
+    let o = 1 + x * dp + lo;
+    let img = r.img;
+    cmin[0][x] = u16::step(c, &prev[0][x * dp + lo..x * dp + lo + n + 2], tl, tr, tp, pmin[0][x], p2(img[x], r.pimg[x]), &mut cur[0][o..o + n]);
+    let lh = &r.hrow[x * dp + lo..x * dp + lo + n];
+    let s = &mut sum[..n];
+    if f.diag {
+        cmin[1][x] = u16::step(c, &prev[1][xl * dp + lo..xl * dp + lo + n + 2], tl, tr, tp, pmin[1][xl], p2(img[x], r.pimg[xl]), &mut cur[1][o..o + n]);
+        cmin[2][x] = u16::step(c, &prev[2][xr * dp + lo..xr * dp + lo + n + 2], tl, tr, tp, pmin[2][xr], p2(img[x], r.pimg[xr]), &mut cur[2][o..o + n]);
+        sum4(s, lh, &cur[0][o..o + n], &cur[1][o..o + n], &cur[2][o..o + n]);
+    } else {
+        sum2(s, lh, &cur[0][o..o + n]);
+    }
+    let base = (r.y - r.r0) * w * dp + r.off[x];
+    match out {
+        Out::Store(vol) => copy_chunks(&mut vol[base..base + n], s),
+        Out::Finish { vol, disp_int, raw, support } => {
+            add_into(s, &vol[base..base + n]);
+            // `lo < real` (see `pyramid::bands`): at least one real candidate.
+            let k = (r.real - lo).min(n);
+            let (b, rr) = if k == n { wta_pixel(s, n) } else { wta_pixel(&s[..k], k) };
+            let i = (r.y - r.r0) * w + x;
+            disp_int[i] = lo as u16 + b;
+            raw[i] = rr;
+            support[i] = pixel_support(c, b as usize);
+            ring_update(&mut ring[x * f.d..(x + 1) * f.d], &s[..k], r.y, lo);
         }
     }
 }

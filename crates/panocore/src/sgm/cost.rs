@@ -26,11 +26,11 @@ pub(crate) fn cost_row(bottom_row: &[u64], top_t: &[u64], h: usize, y: usize, d_
 }
 
 /// How many columns ahead [`cost_row`] prefetches.
-const PREFETCH: usize = 4;
+pub(crate) const PREFETCH: usize = 4;
 
 /// Asks for the cache lines of `s` (a hint: it never faults, whatever the address).
 #[inline(always)]
-fn prefetch(s: &[u64]) {
+pub(crate) fn prefetch(s: &[u64]) {
     #[cfg(target_arch = "x86_64")]
     for line in s.chunks(8) {
         // SAFETY: a prefetch is a hint that cannot fault; SSE is part of the x86_64 baseline.

@@ -1,7 +1,7 @@
 //! The pyramid search's coarse level and the per-pixel bands it hands to the full resolution.
 //!
 //! The coarse level matches both images at half resolution (2×2 means) over the whole range
-//! (`⌈D/2⌉ + 1` candidates) with the full-search kernels, then drops the pixels that fail its
+//! (`⌈D/2⌉` candidates) with the full-search kernels, then drops the pixels that fail its
 //! uniqueness, consistency, local-support and speckle tests. Each full-resolution pixel's band
 //! covers, at twice the coarse disparity, the valid coarse disparities of the 3×3 coarse
 //! neighbourhood of its coarse pixel and that pixel's own integer winner (kept even where the
@@ -26,9 +26,10 @@ pub(crate) fn coarse_size(w: usize, h: usize) -> (usize, usize) {
     (w / 2, h / 2)
 }
 
-/// Candidates of the coarse level for `d` at full resolution, for a coarse image `hc` rows high.
+/// Candidates of the coarse level for `d` at full resolution, for a coarse image `hc` rows high:
+/// `⌈D/2⌉` (coarse `d` is full-resolution `2d`; the band's margin reaches `D − 1`).
 pub(crate) fn coarse_disparities(d: usize, hc: usize) -> usize {
-    (d.div_ceil(2) + 1).min(hc.saturating_sub(1)).max(1)
+    d.div_ceil(2).min(hc.saturating_sub(1)).max(1)
 }
 
 /// 2×2 means (rounded) of `src` (`w × h`) into `out` (`w/2 × h/2`).
