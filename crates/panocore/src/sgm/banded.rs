@@ -401,14 +401,52 @@ fn pixel(r: &RowCtx<'_>, x: usize, lo: usize, n: usize, prev: [&[u16]; 3], cur: 
             add_into(s, &vol[base..base + n]);
             // `lo < real` (see `pyramid::bands`): at least one real candidate.
             let k = (r.real - lo).min(n);
-            let (b, rr) = if k == n { wta_pixel(s, n) } else { wta_pixel(&s[..k], k) };
+            let (b, rr, sup) = if n == CHUNK && k == CHUNK {
+                let (b, rr) = wta_chunk((&*s).try_into().expect("chunk"));
+                (b, rr, support_chunk(c.try_into().expect("chunk"), b as usize))
+            } else {
+                let (b, rr) = wta_pixel(&s[..k], k);
+                (b, rr, pixel_support(c, b as usize))
+            };
             let i = (r.y - r.r0) * w + x;
             disp_int[i] = lo as u16 + b;
             raw[i] = rr;
-            support[i] = pixel_support(c, b as usize);
+            support[i] = sup;
             ring_update(&mut ring[x * f.d..(x + 1) * f.d], &s[..k], r.y, lo);
         }
     }
+}
+
+/// `wta::wta_pixel` of one whole chunk, as lane-wise operations on fixed-size arrays (which
+/// vectorise): the winner is the smallest key `cost << 8 | d`, the smallest cost and among equal
+/// costs the smallest `d`, as there.
+#[inline(always)]
+fn wta_chunk(s: &[u16; CHUNK]) -> (u16, [u16; 4]) {
+    let mut key = [0u32; CHUNK];
+    for j in 0..CHUNK {
+        key[j] = (s[j] as u32) << 8 | j as u32;
+    }
+    let k = key.iter().fold(u32::MAX, |a, &v| a.min(v));
+    let (best, b) = ((k >> 8) as u16, (k & 0xFF) as usize);
+    let mut far = [u16::MAX; CHUNK];
+    for j in 0..CHUNK {
+        far[j] = if j.abs_diff(b) > 1 { s[j] } else { u16::MAX };
+    }
+    let second = far.iter().fold(u16::MAX, |a, &v| a.min(v));
+    let l = if b > 0 { s[b - 1] } else { u16::MAX };
+    let r = if b + 1 < CHUNK { s[b + 1] } else { u16::MAX };
+    (b as u16, [best, second, l, r])
+}
+
+/// `support::pixel_support` of one whole chunk, as [`wta_chunk`].
+#[inline(always)]
+fn support_chunk(c: &[u8; CHUNK], b: usize) -> i8 {
+    let mut far = [u8::MAX; CHUNK];
+    for j in 0..CHUNK {
+        far[j] = if j.abs_diff(b) > 1 { c[j] } else { u8::MAX };
+    }
+    let f = far.iter().fold(u8::MAX, |a, &v| a.min(v));
+    (f as i16 - c[b] as i16) as i8
 }
 
 /// Pixels whose winner lies on an inner edge of their band (`b = lo > 0`, or `b = lo + n − 1`

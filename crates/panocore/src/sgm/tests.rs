@@ -1065,3 +1065,76 @@ fn timing_filters() {
         "{threads} threads: support old {t_sup_old:.2} new {t_sup_new:.2}; speckle old (flood fill) {t_sp_old:.2} new {t_sp_new:.2} ms; speckle removed {removed} px"
     );
 }
+
+/// A textured room 16 m across with a thin pole (3 px wide at 512×256) 1.2 m away and a box
+/// 0.8 m away, both at least 15 rows of disparity nearer than the walls behind them (more
+/// than a band's 16 lanes).
+fn thin_and_near_scene() -> crate::synth::Scene {
+    use crate::synth::{Aabb, Cylinder, Material, Pattern, Scene, Shape, Solid};
+    let wall = Material { pattern: Pattern::Noise, colors: [[0.7, 0.6, 0.5], [0.2, 0.25, 0.3], [0.9, 0.9, 0.8]], scale_m: 0.15, transposed: false, seed: 11 };
+    let near = Material { pattern: Pattern::Stripes, colors: [[0.95, 0.9, 0.8], [0.05, 0.05, 0.1], [0.9, 0.2, 0.1]], scale_m: 0.04, transposed: true, seed: 5 };
+    let mut scene = Scene::bare_box([-8.0, -8.0, -1.3], [8.0, 8.0, 1.8], wall);
+    scene.materials.push(near);
+    scene.solids.push(Solid { shape: Shape::Cylinder(Cylinder { centre: [POLE_M, 0.0], radius: POLE_RADIUS_M, z_lo: -1.3, z_hi: 1.8 }), material: 1 });
+    scene.solids.push(Solid { shape: Shape::Box(Aabb::new([-1.1, -0.3, -0.5], [-0.8, 0.3, 0.3])), material: 1 });
+    scene
+}
+
+/// The pole's axis distance and radius: 3 px of 2π/512 rad at that distance.
+const POLE_M: f64 = 1.2;
+const POLE_RADIUS_M: f64 = POLE_M * 3.0 * std::f64::consts::PI / 512.0;
+
+/// Of the non-polar pixels where `select(longitude, latitude, true depth)`, the fraction valid
+/// and within one row of the exact disparity, and their number.
+fn recovered(out: &SgmOutput, gt: &Plane<f32>, size: Equirect, baseline_m: f64, select: impl Fn(f64, f64, f64) -> bool) -> (f64, usize) {
+    let rig = crate::geometry::VerticalRig::new(baseline_m);
+    let (mut n, mut good) = (0usize, 0usize);
+    for y in 0..size.height() {
+        let lat = size.latitude(y as f64);
+        if lat.abs() > 70f64.to_radians() {
+            continue;
+        }
+        for x in 0..size.width() {
+            let g = *gt.get(x, y) as f64;
+            if !(g.is_finite() && select(size.longitude(x as f64), lat, g)) {
+                continue;
+            }
+            n += 1;
+            let want = size.disparity_rows(rig.disparity_from_depth(lat, g));
+            let got = size.disparity_rows(*out.disparity_rad.get(x, y) as f64);
+            if *out.valid.get(x, y) && (got - want).abs() <= 1.0 {
+                good += 1;
+            }
+        }
+    }
+    (good as f64 / n.max(1) as f64, n)
+}
+
+/// Thin and near structures are not lost by the pyramid's coarse level: on the pole and on the
+/// box, against exact depth, the pyramid recovers as many pixels as the full search (which
+/// recovers some of the pole and most of the box, so the comparison has something to lose).
+#[test]
+fn pyramid_keeps_thin_and_near_structures() {
+    let scene = thin_and_near_scene();
+    let size = Equirect::with_height(128 * 2);
+    let baseline = 0.26;
+    let bottom = crate::synth::render_view(&scene, size, [0.0; 3]);
+    let top = crate::synth::render_view(&scene, size, [0.0, 0.0, baseline]);
+    let d = SgmParams::disparities_for_min_depth(size, baseline, 0.7);
+    let (tl, bl) = (luma(&top.color), luma(&bottom.color));
+    let run = |search| Sgm::new(SgmParams { num_disparities: d, search, ..SgmParams::default() }).compute(&pool(2), &tl, &bl, baseline).unwrap();
+    let (full, pyr) = (run(Search::Full), run(Search::Pyramid));
+    // Points by their horizontal distance and height: the pole's surface, the box's near face.
+    let pole = |lon: f64, lat: f64, g: f64| lon.abs() < 0.05 && (g * lat.cos() - POLE_M).abs() < POLE_RADIUS_M + 0.01 && (-1.2..1.7).contains(&(g * lat.sin()));
+    let block = |lon: f64, lat: f64, g: f64| lon.abs() > 2.5 && g * lat.cos() < 1.2 && (-0.5..0.3).contains(&(g * lat.sin()));
+    // What the full search itself recovers: a 3 px pole 15 rows in front of its background is
+    // at the edge of a 9×7 census with path penalties; the box's face is easy.
+    for (name, select, full_least) in [("pole", &pole as &dyn Fn(f64, f64, f64) -> bool, 0.04), ("box", &block, 0.5)] {
+        let (f, n) = recovered(&full, &bottom.depth, size, baseline, select);
+        let (p, _) = recovered(&pyr, &bottom.depth, size, baseline, select);
+        eprintln!("{name}: {n} px, recovered full {:.1} %, pyramid {:.1} %", 100.0 * f, 100.0 * p);
+        assert!(n > 100, "{name}: {n} pixels");
+        assert!(f > full_least, "{name}: the full search recovers {f}");
+        assert!(p >= f - 0.03, "{name}: pyramid {p} against full {f}");
+    }
+}
