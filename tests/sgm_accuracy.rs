@@ -323,3 +323,69 @@ fn detail(out: &SgmOutput, gt: &Plane<f32>, size: Equirect, rig: VerticalRig, po
         ar_by_gd.iter().zip(&n_by_gd).map(|(&c, &k)| format!("{:.3}", c / k.max(1) as f64)).collect::<Vec<_>>()
     );
 }
+
+/// Confidence against error on the 24 rooms of `panodepth synth --seed 4242 --count 24 --width
+/// 512` (rendered here, the same pixels; 0.26 m rig, D for a 0.5 m minimum depth): per
+/// confidence bin its share of the valid pixels and how many of them are more than 25 % off the
+/// true depth; then coverage and the error rate at confidence ≥ 0.9 (a survey, not a check).
+/// `SGM_SEARCH=full|pyramid cargo test --release --test sgm_accuracy reliability -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn reliability() {
+    let mut params = SgmParams::default();
+    if let Ok(v) = std::env::var("SGM_SEARCH") {
+        params.search = v.parse().unwrap();
+    }
+    let size = Equirect::with_height(256);
+    let rig = VerticalRig::new(0.26);
+    params.num_disparities = SgmParams::disparities_for_min_depth(size, rig.baseline_m, 0.5);
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    let mut sgm = Sgm::new(params.clone());
+    const BINS: usize = 10;
+    let (mut n, mut off) = ([0usize; BINS], [0usize; BINS]);
+    let (mut scored, mut valid, mut worst) = (0usize, 0usize, 0.0f64);
+    let (mut dbg_e, mut dbg_g) = ([0usize; 16], [0usize; 8]);
+    for index in 0..24 {
+        let scene = Scene::generate_for_baseline(Preset::Standard, 4242, index, rig.baseline_m);
+        let bottom = render_view(&scene, size, [0.0; 3]);
+        let top = render_view(&scene, size, rig.top_centre());
+        let out = sgm.compute(&pool, &luma(&top.color), &luma(&bottom.color), rig.baseline_m).unwrap();
+        let (mut room_hi, mut room_hi_off) = (0usize, 0usize);
+        for_each_scored(&out, &bottom.depth, params.polar_limit_deg, |x, y, _, g, ok| {
+            scored += 1;
+            if !ok {
+                return;
+            }
+            valid += 1;
+            let c = *out.confidence.get(x, y) as f64;
+            let bin = ((c * BINS as f64) as usize).min(BINS - 1);
+            let bad = (*out.depth_m.get(x, y) as f64 - g).abs() / g > 0.25;
+            n[bin] += 1;
+            off[bin] += bad as usize;
+            if c >= 0.9 {
+                room_hi += 1;
+                room_hi_off += bad as usize;
+                if bad && std::env::var("SGM_DBG").is_ok() {
+                    let lat = size.latitude(y as f64);
+                    let gd = size.disparity_rows(rig.disparity_from_depth(lat, g));
+                    let dd = size.disparity_rows(*out.disparity_rad.get(x, y) as f64);
+                    let e = ((dd - gd).abs().min(15.0)) as usize;
+                    let k = (gd.min(31.0) / 4.0) as usize;
+                    dbg_e[e] += 1;
+                    dbg_g[k] += 1;
+                }
+            }
+        });
+        worst = worst.max(room_hi_off as f64 / room_hi.max(1) as f64);
+    }
+    eprintln!("search {}, D = {}: coverage {:.1} % of {scored} scored pixels", params.search, params.num_disparities, 100.0 * valid as f64 / scored as f64);
+    eprintln!("{:>12} {:>10} {:>10} {:>12}", "confidence", "pixels", "share %", ">25 % off %");
+    for b in 0..BINS {
+        eprintln!("{:>5.1}..{:<5.1} {:>10} {:>10.2} {:>12.3}", b as f64 / BINS as f64, (b + 1) as f64 / BINS as f64, n[b], 100.0 * n[b] as f64 / valid as f64, 100.0 * off[b] as f64 / n[b].max(1) as f64);
+    }
+    let all_off: usize = off.iter().sum();
+    if std::env::var("SGM_DBG").is_ok() {
+        eprintln!("bad ≥0.9 by |rows off| {dbg_e:?}, by true rows/4 {dbg_g:?}");
+    }
+    eprintln!("all valid: {:.3} % off; confidence ≥ 0.9: {:.3} % off ({} px), worst room {:.3} %", 100.0 * all_off as f64 / valid as f64, 100.0 * off[BINS - 1] as f64 / n[BINS - 1].max(1) as f64, n[BINS - 1], 100.0 * worst);
+}

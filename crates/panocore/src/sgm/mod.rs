@@ -214,7 +214,15 @@ impl Sgm {
         timed(&mut t.filter_ms, || filters(pool, p, ws, w, h));
         let in_filtered = post_filters(pool, kernel.isa, p, ws, w, h, &mut t);
         let disp = if in_filtered { &ws.filtered[..w * h] } else { &ws.disp[..w * h] };
-        let out = timed(&mut t.output_ms, || outputs(kernel.isa, pool, size, baseline_m, disp, &ws.margin[..w * h], &ws.diff[..w * h], p.consistency_tolerance_px));
+        let margin = if banded {
+            let c = &self.pyramid.ws;
+            let (wc, hc) = pyramid::coarse_size(w, h);
+            timed(&mut t.output_ms, || pyramid::whole_range_margin(pool, &ws.margin[..w * h], &c.margin[..wc * hc], w, wc, hc, &mut ws.margin_all));
+            &ws.margin_all[..w * h]
+        } else {
+            &ws.margin[..w * h]
+        };
+        let out = timed(&mut t.output_ms, || outputs(kernel.isa, pool, size, baseline_m, disp, margin, &ws.diff[..w * h], p.consistency_tolerance_px));
         t.total_ms = ms(t_all);
         Ok(SgmOutput { timings: t, ..out })
     }

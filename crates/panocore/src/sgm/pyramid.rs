@@ -110,3 +110,19 @@ pub(crate) fn bands(pool: &rayon::ThreadPool, c: &Coarse<'_>, w: usize, h: usize
         })
     });
 }
+
+/// Each pixel's uniqueness margin over the whole range: the smaller of its band's margin
+/// (`margin`, `w` wide) and its coarse pixel's (`coarse`, `wc × hc`), into `out`. A band holds
+/// the candidates near the coarse winner only, so a repeated texture matched one period off
+/// shows a sharp minimum within the band; the coarse level compared every disparity, and its
+/// margin is small wherever another period matched almost as well.
+pub(crate) fn whole_range_margin(pool: &rayon::ThreadPool, margin: &[f32], coarse: &[f32], w: usize, wc: usize, hc: usize, out: &mut [f32]) {
+    pool.install(|| {
+        out[..margin.len()].par_chunks_mut(w).zip(margin.par_chunks(w)).enumerate().for_each(|(y, (o, m))| {
+            let c = &coarse[(y / 2).min(hc - 1) * wc..][..wc];
+            for (x, (o, &m)) in o.iter_mut().zip(m).enumerate() {
+                *o = m.min(c[(x / 2).min(wc - 1)]);
+            }
+        })
+    });
+}

@@ -353,11 +353,18 @@ struct RefRun {
 }
 
 fn reference_run(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, baseline_m: f64) -> RefRun {
-    reference_run_in(top, bottom, params, baseline_m, None)
+    reference_run_in(top, bottom, params, baseline_m, None, None)
+}
+
+/// The pyramid's coarse margins (`wc × hc`), which bound each pixel's margin in its confidence.
+struct CoarseMargins<'a> {
+    margin: &'a [f32],
+    wc: usize,
+    hc: usize,
 }
 
 /// [`reference_run`], over per-pixel bands of the matched rows where `bands` are given.
-fn reference_run_in(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, baseline_m: f64, bands: Option<r::BandsRef<'_>>) -> RefRun {
+fn reference_run_in(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, baseline_m: f64, bands: Option<r::BandsRef<'_>>, coarse: Option<CoarseMargins<'_>>) -> RefRun {
     let (w, h, d) = (bottom.width(), bottom.height(), params.num_disparities);
     let bits = params.census.bits();
     let bc = r::census(bottom, params.census.width, params.census.height);
@@ -402,7 +409,16 @@ fn reference_run_in(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, bas
     r::speckle(&mut wta.disp, w, h, params.speckle_max_px, params.speckle_range_rows);
     let disp = if params.median { r::median(&wta.disp, w, h) } else { wta.disp.clone() };
     let disp = if params.smooth_radius > 0 { r::smooth(&disp, w, h, params.smooth_radius, params.smooth_range_rows, params.smooth_range_rel) } else { disp };
-    let out = outputs(Isa::Portable, &pool(1), Equirect::new(w, h).unwrap(), baseline_m, &disp, &wta.margin, &diff, params.consistency_tolerance_px);
+    let mut margin = wta.margin.clone();
+    if let Some(c) = coarse {
+        for y in 0..h {
+            for x in 0..w {
+                let m = c.margin[(y / 2).min(c.hc - 1) * c.wc + (x / 2).min(c.wc - 1)];
+                margin[y * w + x] = margin[y * w + x].min(m);
+            }
+        }
+    }
+    let out = outputs(Isa::Portable, &pool(1), Equirect::new(w, h).unwrap(), baseline_m, &disp, &margin, &diff, params.consistency_tolerance_px);
     RefRun { wta: wta_raw, top: topd, support: sup, out }
 }
 
@@ -482,9 +498,11 @@ fn pyramid_matches_banded_reference() {
                 let got = sgm.compute(&pool(threads), &top, &bottom, 0.26).unwrap();
                 let ws = sgm.workspace();
                 let (lo, n) = (ws.band_lo[..(h - y0) * w].to_vec(), ws.band_n[..(h - y0) * w].to_vec());
+                let (wc, hc) = pyramid::coarse_size(w, h);
+                let coarse = CoarseMargins { margin: &sgm.pyramid.ws.margin[..wc * hc], wc, hc };
                 let (blo, bn, want) = first.get_or_insert_with(|| {
                     let b = r::BandsRef { lo: &lo, n: &n };
-                    let want = reference_run_in(&top, &bottom, &params, 0.26, Some(b));
+                    let want = reference_run_in(&top, &bottom, &params, 0.26, Some(b), Some(coarse));
                     (lo.clone(), n.clone(), want)
                 });
                 assert!(*blo == lo && *bn == n, "{isa:?} case {i}: bands");
@@ -513,7 +531,7 @@ fn whole_range_bands_are_the_full_search() {
     let y0 = r::first_matched_row(h, params.polar_limit_deg);
     let lo = vec![0u16; (h - y0) * w];
     let n = vec![lanes(d) as u16; (h - y0) * w];
-    let banded = reference_run_in(&top, &bottom, &params, 0.26, Some(r::BandsRef { lo: &lo, n: &n }));
+    let banded = reference_run_in(&top, &bottom, &params, 0.26, Some(r::BandsRef { lo: &lo, n: &n }), None);
     let full = reference_run(&top, &bottom, &params, 0.26);
     let first = |a: &[u16], b: &[u16]| a.iter().zip(b).position(|(x, y)| x != y);
     assert!(banded.wta.disp_int == full.wta.disp_int, "integer WTA differs at {:?}", first(&banded.wta.disp_int, &full.wta.disp_int));

@@ -164,6 +164,8 @@ pub(crate) struct Workspace {
     pub band_lo: Vec<u16>,
     pub band_n: Vec<u16>,
     pub band_sweeps: [BandState; 2],
+    /// The pyramid's margins over the whole range (`pyramid::whole_range_margin`).
+    pub margin_all: Vec<f32>,
 }
 
 /// Grows `v` to at least `n` elements (never shrinks: the allocation is reused).
@@ -197,6 +199,7 @@ impl Workspace {
         grow(&mut self.disp_int, px);
         grow(&mut self.disp, px);
         grow(&mut self.margin, px);
+        grow(&mut self.margin_all, px);
         grow(&mut self.raw, px);
         grow(&mut self.support, px);
         grow(&mut self.top_a, px);
