@@ -39,6 +39,7 @@ pub const MODEL_INFO: &str = "panodepth_model_info";
 pub const CONNECTIONS_OPEN: &str = "panodepth_connections_open";
 pub const ACCEPT_FAILURES_TOTAL: &str = "panodepth_accept_failures_total";
 pub const SGM_WORKSPACE_BYTES: &str = "panodepth_sgm_workspace_bytes";
+pub const SGM_KERNEL_MISMATCH_TOTAL: &str = "panodepth_sgm_kernel_mismatch_total";
 
 /// Installs the global recorder and serves `/metrics` on `addr` (on the current runtime).
 ///
@@ -70,6 +71,15 @@ pub fn describe() {
     describe_gauge!(CONNECTIONS_OPEN, "Client connections open (TCP and Unix socket).");
     describe_counter!(ACCEPT_FAILURES_TOTAL, "Failed accept calls (each followed by a back-off).");
     describe_gauge!(SGM_WORKSPACE_BYTES, "Bytes of SGM workspace kept between requests (within --sgm-workspace-budget).");
+    describe_counter!(SGM_KERNEL_MISMATCH_TOTAL, "Start-up checks where this CPU's SGM kernels disagreed with the portable ones (SGM then runs the portable kernels).");
+}
+
+/// Runs the SGM kernels' start-up check (`panocore::sgm::kernel_check`, which logs a mismatch)
+/// and counts a mismatch.
+pub fn sgm_kernel_check() {
+    let check = panocore::sgm::kernel_check();
+    counter!(SGM_KERNEL_MISMATCH_TOTAL).increment(u64::from(check.mismatch.is_some()));
+    tracing::info!(detected = ?check.detected, running = ?check.isa, "SGM kernel check");
 }
 
 pub fn model_loaded(engine: &Engine) {

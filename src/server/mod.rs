@@ -213,6 +213,7 @@ fn load_pipeline(args: &ServeArgs) -> anyhow::Result<Pipeline> {
     let engine = Engine::load(&args.model, &EngineConfig { device: args.device, sessions: args.sessions, intra_threads: args.intra_threads })?;
     engine.warm_up_batch(args.batch_max).context("warming up the model")?;
     metrics::model_loaded(&engine);
+    metrics::sgm_kernel_check();
     let pipeline = Pipeline::new(
         engine,
         PipelineConfig {

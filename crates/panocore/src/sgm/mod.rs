@@ -56,6 +56,7 @@ mod median;
 pub mod params;
 mod polar;
 mod pyramid;
+mod selfcheck;
 pub mod reference;
 pub mod simd;
 mod smooth;
@@ -74,6 +75,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 pub use params::{CensusWindow, Paths, Search, SgmParams};
+pub use selfcheck::{KernelCheck, kernel_check};
 pub use simd::Isa;
 pub use timings::{STAGE_NAMES, SgmTimings, Stat};
 
@@ -146,8 +148,15 @@ fn ms(t: Instant) -> f64 {
 }
 
 impl Sgm {
+    /// A matcher on the best instruction-set level that passed the start-up check
+    /// ([`kernel_check`], run on the first call in the process).
     pub fn new(params: SgmParams) -> Self {
-        Self { params, isa: Isa::detect(), u8_paths: true, ws: Workspace::default(), pyramid: Pyramid::default(), ws_bytes: 0 }
+        Self::at_level(params, kernel_check().isa)
+    }
+
+    /// A matcher on `isa` (which the CPU must support), without the start-up check.
+    fn at_level(params: SgmParams, isa: Isa) -> Self {
+        Self { params, isa, u8_paths: true, ws: Workspace::default(), pyramid: Pyramid::default(), ws_bytes: 0 }
     }
 
     /// Allows (the default) or forbids the sweeps' `u8` path lanes. They run only where exact

@@ -1156,3 +1156,13 @@ fn pyramid_keeps_thin_and_near_structures() {
         assert!(p >= f - 0.03, "{name}: pyramid {p} against full {f}");
     }
 }
+
+/// The start-up check passes on this CPU (its kernels equal the portable ones on the check
+/// pair) and matchers run on the level it detected.
+#[test]
+fn kernel_check_passes_here() {
+    let c = kernel_check();
+    assert_eq!(c.mismatch, None);
+    assert_eq!(c.isa, Isa::detect());
+    assert_eq!(Sgm::new(SgmParams::default()).isa(), c.isa);
+}
