@@ -30,7 +30,7 @@
 use std::arch::x86_64::*;
 use std::ops::Range;
 
-use super::aggregate::{Frame, Phase};
+use super::kernel::{Frame, Phase};
 use super::avx512_schedule;
 
 type V = __m512i;

@@ -18,9 +18,9 @@
 use std::arch::x86_64::*;
 use std::ops::Range;
 
-use super::aggregate::Phase;
+use super::kernel::Phase;
 use super::avx512::{Ctx, FinishOut, FinishScratch, LANES, PREFETCH, adds, col, finish_pixel, key, load, prefetch_vol, store, stream, valid_masks};
-use super::workspace::{Aligned, Plain};
+use super::buffers::{Aligned, Plain};
 
 type V = __m512i;
 

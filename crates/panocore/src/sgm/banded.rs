@@ -22,11 +22,12 @@
 
 use std::ops::Range;
 
-use super::cost::{PREFETCH, prefetch};
-use super::aggregate::{Frame, PathBufs, PathLane, Phase, absdiff, add_into, colours, emit, left, right, sum2, sum4};
+use super::aggregate::{PathBufs, PathLane, absdiff, add_into, colours, emit, left, right, sum2, sum4};
 use super::simd::{Isa, dispatch};
 use super::support::pixel_support;
-use super::workspace::Placed;
+use super::buffers::Placed;
+use super::cost::{PREFETCH, prefetch};
+use super::kernel::{Frame, Phase};
 use super::wta::wta_pixel;
 
 /// Band widths are multiples of this many lanes (one chunk of the `u16` step).

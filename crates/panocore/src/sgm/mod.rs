@@ -42,6 +42,7 @@
 //! bottom band cannot be skipped the same way: its top rows are candidates of the rows above it.
 
 mod aggregate;
+mod buffers;
 mod banded;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
@@ -52,6 +53,7 @@ mod avx512_schedule;
 pub mod census;
 mod consistency;
 mod cost;
+mod kernel;
 mod median;
 pub mod params;
 mod polar;
@@ -84,7 +86,8 @@ use crate::geometry::Equirect;
 use crate::geometry::VerticalRig;
 use crate::raster::{Plane, RgbImage};
 use crate::{Error, Result};
-use aggregate::{Frame, Phase, SweepState, sweep};
+use aggregate::{SweepState, sweep};
+use kernel::{Frame, Phase};
 use banded::{BandState, Bands};
 use simd::dispatch;
 use workspace::Workspace;

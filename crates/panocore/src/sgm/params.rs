@@ -252,7 +252,7 @@ impl SgmParams {
     /// that the AVX-512 sweeps can use `u8` path lanes (the default 9×7 census with P2 = 120:
     /// 62 + 120). Above that the `u16` kernel runs; P2 may go up to [`MAX_P2`].
     pub fn path_costs_fit_u8(&self) -> bool {
-        super::aggregate::u8_paths_fit(self.census.bits() as u8, &self.p2_table())
+        super::kernel::u8_paths_fit(self.census.bits() as u8, &self.p2_table())
     }
 
     /// The adaptive P2 for every intensity difference `0..=255` (see [`SgmParams::p2`]).

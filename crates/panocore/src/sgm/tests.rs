@@ -123,7 +123,7 @@ fn fast_aggregate(isa: Isa, top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmPar
     census::census(isa, &p, top.data(), w, h, params.census, &mut tc);
     census::transpose(&p, &tc, w, h, &mut tt);
     // The AVX-512 layout, 64-byte aligned as in the workspace.
-    let mut cols = workspace::Aligned::<u64>::default();
+    let mut cols = buffers::Aligned::<u64>::default();
     #[cfg(target_arch = "x86_64")]
     if aggregate::uses_avx512(isa, dp) {
         cols.fit_fill(w * avx512::column_stride(h, dp), 0);
@@ -223,7 +223,7 @@ fn horizontal_rows<E: aggregate::PathLane>(params: &SgmParams, w: usize, h: usiz
         warmup: params.warmup(w),
         narrow: false,
     };
-    let (mut hprev, mut hcur) = (workspace::Placed::<E>::default(), workspace::Placed::<E>::default());
+    let (mut hprev, mut hcur) = (buffers::Placed::<E>::default(), buffers::Placed::<E>::default());
     hprev.fit_fill(0, dp + 2, E::default());
     hcur.fit_fill(8, dp + 2, E::default());
     let mut hrow = vec![E::default(); w * dp];
@@ -278,7 +278,7 @@ fn u8_path_rule() {
     // The adaptive table never exceeds P2 itself, and P1 + 1 stays below it.
     assert!(SgmParams { p2: 193, p1: 192, p2_intensity_scale: 1, ..p.clone() }.path_costs_fit_u8());
     let lut = p.p2_table();
-    assert!(aggregate::u8_paths_fit(62, &lut) && !aggregate::u8_paths_fit(136, &lut));
+    assert!(kernel::u8_paths_fit(62, &lut) && !kernel::u8_paths_fit(136, &lut));
     // The kernel is exercised wherever the CPU has it (these tests would otherwise pass vacuously).
     #[cfg(target_arch = "x86_64")]
     if Isa::detect() == Isa::Avx512 && is_x86_feature_detected!("avx512vbmi") {

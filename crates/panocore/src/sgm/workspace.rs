@@ -1,140 +1,8 @@
 //! Buffers reused from one call to the next; grown only when an image needs more.
 
 use super::aggregate::SweepState;
+use super::buffers::{Aligned, Placed};
 use super::banded::BandState;
-
-/// 64 bytes aligned to 64 (one cache line, one `zmm`).
-#[derive(Clone, Copy, Default)]
-#[repr(C, align(64))]
-pub(crate) struct Line(pub [u64; 8]);
-
-/// A growable buffer of `T` (`u8`, `u16`, `u32` or `u64`) whose start is 64-byte aligned, so that
-/// vector loads of whole chunks never split a cache line.
-#[derive(Default)]
-pub(crate) struct Aligned<T> {
-    lines: Vec<Line>,
-    len: usize,
-    _t: std::marker::PhantomData<T>,
-}
-
-/// One page, page-aligned.
-#[derive(Clone, Copy)]
-#[repr(C, align(4096))]
-struct Page([u8; PAGE]);
-
-const PAGE: usize = 4096;
-
-/// A growable buffer of `T` whose start is `colour` cache lines past a page boundary, whatever
-/// the allocator.
-///
-/// Loops that walk several buffers at the same index (the sweeps' path rows and costs) give each
-/// its own colour. At equal offsets within a page — which jemalloc, the service's allocator, gives
-/// two large buffers by chance (it starts each at a random multiple of 64 bytes within its page,
-/// drawn anew per allocation, so which buffers collide changes from process to process) — a load
-/// from one buffer and an older store to another match in the address bits the CPU compares first for store-to-load forwarding (4K
-/// aliasing), and the load waits for the store: one pixel's path steps then wait for the
-/// previous pixel's stores. Measured with `cargo bench -p panocore --bench sgm -- --quick` on AVX2
-/// (1024×512, D = 64, 8-path, interleaved): 79–110 ms with jemalloc as the global allocator
-/// against 68–70 ms with glibc's (whose 64 KB blocks land at scattered offsets) before this type,
-/// 70–72 ms with jemalloc after.
-#[derive(Default)]
-pub(crate) struct Placed<T> {
-    pages: Vec<Page>,
-    colour: usize,
-    len: usize,
-    _t: std::marker::PhantomData<T>,
-}
-
-impl<T: Plain> Placed<T> {
-    /// Makes the buffer `n` elements long, starting `colour` (< 64) lines into its first page
-    /// (reusing the allocation), with every element `value`.
-    pub fn fit_fill(&mut self, colour: usize, n: usize, value: T) {
-        self.fit(colour, n);
-        self.as_mut_slice().fill(value);
-    }
-
-    /// As [`Placed::fit_fill`], leaving the contents as they are (zero where newly allocated;
-    /// shifted where the colour changed).
-    pub fn fit(&mut self, colour: usize, n: usize) {
-        assert!(colour < PAGE / 64);
-        let pages = (colour * 64 + n * size_of::<T>()).div_ceil(PAGE);
-        if self.pages.len() < pages {
-            self.pages.resize(pages, Page([0; PAGE]));
-        }
-        self.colour = colour;
-        self.len = n;
-    }
-
-    pub fn as_slice(&self) -> &[T] {
-        if self.len == 0 {
-            return &[];
-        }
-        // SAFETY: `fit` made `pages` hold `colour · 64 + len · size_of::<T>()` initialised
-        // bytes; the start is 64-byte aligned (≥ align_of::<T>()); `T` is valid for any bits.
-        unsafe { std::slice::from_raw_parts(self.pages.as_ptr().cast::<u8>().add(self.colour * 64).cast::<T>(), self.len) }
-    }
-
-    pub fn as_mut_slice(&mut self) -> &mut [T] {
-        if self.len == 0 {
-            return &mut [];
-        }
-        // SAFETY: as in `as_slice`, with unique access through `&mut self`.
-        unsafe { std::slice::from_raw_parts_mut(self.pages.as_mut_ptr().cast::<u8>().add(self.colour * 64).cast::<T>(), self.len) }
-    }
-}
-
-impl<T: Plain> std::ops::Deref for Placed<T> {
-    type Target = [T];
-    fn deref(&self) -> &[T] {
-        self.as_slice()
-    }
-}
-
-impl<T: Plain> std::ops::DerefMut for Placed<T> {
-    fn deref_mut(&mut self) -> &mut [T] {
-        self.as_mut_slice()
-    }
-}
-
-/// Element types an [`Aligned`] or a [`Placed`] may hold: plain integers, valid for every bit pattern.
-pub(crate) trait Plain: Copy {}
-impl Plain for u8 {}
-impl Plain for u16 {}
-impl Plain for u32 {}
-impl Plain for u64 {}
-
-impl<T: Plain> Aligned<T> {
-    /// Makes the buffer `n` elements long (reusing the allocation) with every element `value`.
-    pub fn fit_fill(&mut self, n: usize, value: T) {
-        let bytes = n * size_of::<T>();
-        let lines = bytes.div_ceil(64);
-        if self.lines.len() < lines {
-            self.lines.resize(lines, Line::default());
-        }
-        self.len = n;
-        self.as_mut_slice().fill(value);
-    }
-
-    /// Makes the buffer at least `n` elements long, keeping the contents of what existed.
-    pub fn grow(&mut self, n: usize) {
-        let lines = (n * size_of::<T>()).div_ceil(64);
-        if self.lines.len() < lines {
-            self.lines.resize(lines, Line::default());
-        }
-        self.len = self.len.max(n);
-    }
-
-    pub fn as_slice(&self) -> &[T] {
-        // SAFETY: `lines` holds at least `len · size_of::<T>()` initialised bytes, aligned to 64
-        // (≥ align_of::<T>()), and `T` is a plain integer valid for any bit pattern.
-        unsafe { std::slice::from_raw_parts(self.lines.as_ptr().cast::<T>(), self.len) }
-    }
-
-    pub fn as_mut_slice(&mut self) -> &mut [T] {
-        // SAFETY: as in `as_slice`, with unique access through `&mut self`.
-        unsafe { std::slice::from_raw_parts_mut(self.lines.as_mut_ptr().cast::<T>(), self.len) }
-    }
-}
 
 #[derive(Default)]
 pub(crate) struct Workspace {
@@ -145,12 +13,12 @@ pub(crate) struct Workspace {
     /// 4-path sums of both halves: `[y][x][dp]`.
     pub vol: Aligned<u16>,
     /// Matching costs `[y][x][dp]`, stored by phase 1 of the auto-vectorised sweeps
-    /// (`aggregate::Phase`); exactly `W·H·dp` long for them, empty for the AVX-512 kernels.
+    /// (`kernel::Phase`); exactly `W·H·dp` long for them, empty for the AVX-512 kernels.
     pub costs: Placed<u8>,
     pub disp_int: Vec<u16>,
     pub disp: Vec<f32>,
     pub margin: Vec<f32>,
-    /// The AVX-512 kernel's WTA intermediates (`aggregate::Phase::Finish`).
+    /// The AVX-512 kernel's WTA intermediates (`kernel::Phase::Finish`).
     pub raw: Vec<[u16; 4]>,
     /// Local support of each pixel (`sgm::support`).
     pub support: Vec<i8>,
@@ -206,27 +74,5 @@ impl Workspace {
         grow(&mut self.top_b, px);
         grow(&mut self.diff, px);
         grow(&mut self.filtered, px);
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::{PAGE, Placed};
-
-    /// The start lands `colour` lines past a page boundary, the contents are what was filled,
-    /// and refitting (larger, other colour, without a fill) keeps both rules.
-    #[test]
-    fn placed_starts_at_its_colour() {
-        let mut b = Placed::<u16>::default();
-        assert!(b.is_empty());
-        for (colour, n) in [(0, 10), (5, 3000), (63, 1), (30, 70_000), (2, 5)] {
-            b.fit_fill(colour, n, 7);
-            assert_eq!(b.len(), n);
-            assert_eq!(b.as_ptr() as usize % PAGE, colour * 64, "colour {colour}");
-            assert!(b.iter().all(|&v| v == 7));
-            b[n - 1] = 9;
-            b.fit(colour, n);
-            assert_eq!(b[n - 1], 9, "fit keeps the contents");
-        }
     }
 }

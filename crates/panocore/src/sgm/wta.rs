@@ -48,7 +48,7 @@ pub(crate) fn ring_update(ring: &mut [u32], s: &[u16], y: usize) {
     }
 }
 
-/// Completes every kernel's winner-take-all (see `aggregate::Phase::Finish`): from each pixel's
+/// Completes every kernel's winner-take-all (see `kernel::Phase::Finish`): from each pixel's
 /// `raw = [best, second, s[b − 1], s[b + 1]]` and winner `b`, the uniqueness test, the margin and
 /// the equiangular sub-pixel fit (as `reference::wta` and `reference::subpixel`), vectorised over
 /// a row.
