@@ -5,9 +5,10 @@
 //!
 //! | stage | file | what |
 //! |---|---|---|
+//! | coarse level | `pyramid.rs` | (pyramid search) the stages below at half resolution over the whole range, then each pixel's band |
 //! | census | [`census`] | 9×7 census (configurable), columns wrap across the seam, rows clamp |
 //! | cost | `cost.rs` | Hamming distance, computed per row inside the sweeps; `y + d ≥ H` costs the maximum |
-//! | aggregation | `aggregate.rs` | 8 (or 4) paths, P1 and intensity-adaptive P2, horizontal paths wrap the seam after a warm-up lap |
+//! | aggregation | `aggregate.rs`, `banded.rs` | 8 (or 4) paths, P1 and intensity-adaptive P2, horizontal paths wrap the seam after a warm-up lap; over the whole range, or over each pixel's band |
 //! | winner-take-all | `wta.rs` | smallest cost, uniqueness ratio, equiangular sub-pixel; top winners for the consistency check; each pixel's raw-cost support `c_far − c_b` |
 //! | consistency | `consistency.rs` | bottom↔top check from the same volume |
 //! | local support | `support.rs` | invalid where, over a 7×7 window, the pixels' own census costs prefer another disparity than the winner (textureless / repetitive surfaces filled in by the penalties) |
@@ -16,7 +17,9 @@
 //! | smoothing | `smooth.rs` | each valid pixel → mean of the valid pixels of its 7×7 window within 1 row and 30 % of its disparity (its own surface): averages out the sub-pixel noise |
 //! | output | here | rows → radians, exact triangulation, confidence, validity (polar rows out) |
 //!
-//! [`reference`] holds a plain implementation of every stage that the fast one is tested against.
+//! [`reference`] holds a plain implementation of every stage that the fast one is tested against
+//! (only the tests use it). `kernel` and `buffers` hold what the kernels share; `selfcheck`
+//! compares the CPU's kernels with the portable ones once per process ([`kernel_check`]).
 //!
 //! # Confidence
 //! For a valid pixel, `confidence = min(1, 2·m) · (1 − Δ / (t + 1))` where `m = (c₂ − c₁)/c₂` is
@@ -33,8 +36,11 @@
 //! polar limit (`|latitude| ≤ polar_limit_deg`, 70° by default: closer to the poles the parallax of
 //! a 0.26 m rig falls below a row for most of a room), and triangulates to a finite depth.
 //!
+//! In the pyramid search the margin `m` is the smaller of the band's and the coarse level's (see
+//! `pyramid::whole_range_margin`).
+//!
 //! # Polar rows
-//! The rows of the top polar band (above [`reference::first_matched_row`]) are not matched at
+//! The rows of the top polar band (above `polar::first_matched_row`) are not matched at
 //! all: their output is invalid by the rule above, and a bottom pixel's candidates lie below it
 //! (top rows `y + d`), so no other pixel's candidates are among them. The matcher sees the image
 //! from that row down: the paths start there and those rows drop out of the top image's winners.
@@ -59,6 +65,8 @@ pub mod params;
 mod polar;
 mod pyramid;
 mod selfcheck;
+// The tests' oracle (and the documentation's): no production module uses it.
+#[cfg(any(test, doc))]
 pub mod reference;
 pub mod simd;
 mod smooth;
