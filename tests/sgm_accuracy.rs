@@ -328,7 +328,9 @@ fn detail(out: &SgmOutput, gt: &Plane<f32>, size: Equirect, rig: VerticalRig, po
 /// 512` (rendered here, the same pixels; 0.26 m rig, D for a 0.5 m minimum depth): per
 /// confidence bin its share of the valid pixels and how many of them are more than 25 % off the
 /// true depth; then coverage and the error rate at confidence ≥ 0.9 (a survey, not a check).
-/// `SGM_SEARCH=full|pyramid cargo test --release --test sgm_accuracy reliability -- --ignored --nocapture`
+/// `SGM_SEARCH=full|pyramid cargo test --release --test sgm_accuracy reliability -- --ignored --nocapture`;
+/// `SGM_DETAIL=1` adds where the wrong pixels at confidence ≥ 0.9 are: by rows off, and by true
+/// disparity (4 rows per bin).
 #[test]
 #[ignore]
 fn reliability() {
@@ -365,7 +367,7 @@ fn reliability() {
             if c >= 0.9 {
                 room_hi += 1;
                 room_hi_off += bad as usize;
-                if bad && std::env::var("SGM_DBG").is_ok() {
+                if bad && std::env::var("SGM_DETAIL").is_ok_and(|v| v == "1") {
                     let lat = size.latitude(y as f64);
                     let gd = size.disparity_rows(rig.disparity_from_depth(lat, g));
                     let dd = size.disparity_rows(*out.disparity_rad.get(x, y) as f64);
@@ -384,8 +386,8 @@ fn reliability() {
         eprintln!("{:>5.1}..{:<5.1} {:>10} {:>10.2} {:>12.3}", b as f64 / BINS as f64, (b + 1) as f64 / BINS as f64, n[b], 100.0 * n[b] as f64 / valid as f64, 100.0 * off[b] as f64 / n[b].max(1) as f64);
     }
     let all_off: usize = off.iter().sum();
-    if std::env::var("SGM_DBG").is_ok() {
-        eprintln!("bad ≥0.9 by |rows off| {dbg_e:?}, by true rows/4 {dbg_g:?}");
+    if std::env::var("SGM_DETAIL").is_ok_and(|v| v == "1") {
+        eprintln!("> 25 % off at confidence ≥ 0.9, by rows off (0, 1, …, ≥ 15): {dbg_e:?}; by true disparity (rows / 4): {dbg_g:?}");
     }
     eprintln!("all valid: {:.3} % off; confidence ≥ 0.9: {:.3} % off ({} px), worst room {:.3} %", 100.0 * all_off as f64 / valid as f64, 100.0 * off[BINS - 1] as f64 / n[BINS - 1].max(1) as f64, n[BINS - 1], 100.0 * worst);
 }
