@@ -319,6 +319,8 @@ struct Pyramid {
     top: Vec<u8>,
     bottom: Vec<u8>,
     ws: Workspace,
+    /// Each coarse pixel's band (`pyramid::bands`).
+    bands: Vec<(u16, u16)>,
 }
 
 /// The coarse level's parameters for the full-resolution `p` on a coarse image `hc` rows high:
@@ -362,7 +364,7 @@ fn coarse_level(pool: &rayon::ThreadPool, kernel: Kernel, p: &SgmParams, pyr: &m
     let d = p.num_disparities;
     workspace::grow(&mut fine.band_lo, w * h);
     workspace::grow(&mut fine.band_n, w * h);
-    pyramid::bands(pool, &coarse, w, h, y0, d, lanes(d), &mut fine.band_lo, &mut fine.band_n);
+    pyramid::bands(pool, &coarse, w, h, y0, d, lanes(d), &mut pyr.bands, &mut fine.band_lo, &mut fine.band_n);
 }
 
 /// One level's matching: census, the two sweeps with winner-take-all, the consistency check and

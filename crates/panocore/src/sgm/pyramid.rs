@@ -60,52 +60,50 @@ pub(crate) struct Coarse<'a> {
 
 /// The bands of the full-resolution rows `y0..h` (`w` wide, `d` candidates, `dp` lanes) into
 /// `lo` and `n` (row-major from row `y0`). Every band lies within `[0, dp)`, is a whole number
-/// of [`CHUNK`]s and starts at a real candidate (`lo < min(D, H − y)`).
+/// of [`CHUNK`]s and starts at a real candidate (`lo < min(D, H − y)`). `scratch` holds each
+/// coarse pixel's band (the four full-resolution pixels it covers share it, up to that last
+/// rule).
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn bands(pool: &rayon::ThreadPool, c: &Coarse<'_>, w: usize, h: usize, y0: usize, d: usize, dp: usize, lo: &mut [u16], n: &mut [u16]) {
+pub(crate) fn bands(pool: &rayon::ThreadPool, c: &Coarse<'_>, w: usize, h: usize, y0: usize, d: usize, dp: usize, scratch: &mut Vec<(u16, u16)>, lo: &mut [u16], n: &mut [u16]) {
     let (wc, hc) = (c.w, c.h);
-    // Per coarse pixel, the range of its neighbourhood (coarse rows), or none: search everything.
-    let mut range = vec![(f32::NAN, f32::NAN); wc * hc];
+    scratch.resize(wc * hc, (0, dp as u16));
     pool.install(|| {
-        range.par_chunks_mut(wc).enumerate().for_each(|(y, row)| {
-            if y < c.y0 {
-                return;
-            }
+        scratch.par_chunks_mut(wc).enumerate().for_each(|(y, row)| {
             for (x, r) in row.iter_mut().enumerate() {
-                let own = c.disp_int[y * wc + x] as f32;
-                let (mut mn, mut mx) = (own, own);
-                for yy in y.saturating_sub(1).max(c.y0)..(y + 2).min(hc) {
-                    for xx in [if x == 0 { wc - 1 } else { x - 1 }, x, if x + 1 == wc { 0 } else { x + 1 }] {
-                        let v = c.disp[yy * wc + xx];
-                        if v.is_finite() {
-                            mn = mn.min(v);
-                            mx = mx.max(v);
+                *r = if y < c.y0 {
+                    // Not matched at the coarse level: the whole range.
+                    (0, dp as u16)
+                } else {
+                    let own = c.disp_int[y * wc + x] as f32;
+                    let (mut mn, mut mx) = (own, own);
+                    for yy in y.saturating_sub(1).max(c.y0)..(y + 2).min(hc) {
+                        for xx in [if x == 0 { wc - 1 } else { x - 1 }, x, if x + 1 == wc { 0 } else { x + 1 }] {
+                            let v = c.disp[yy * wc + xx];
+                            if v.is_finite() {
+                                mn = mn.min(v);
+                                mx = mx.max(v);
+                            }
                         }
                     }
-                }
-                *r = (mn, mx);
+                    let b = ((2.0 * mx).ceil() as usize + MARGIN_ROWS).min(d - 1);
+                    let a = ((2.0 * mn).floor() as isize - MARGIN_ROWS as isize).max(0) as usize;
+                    let a = a.min(b);
+                    let width = ((b - a + 1).div_ceil(CHUNK) * CHUNK).min(dp);
+                    (a.min(dp - width) as u16, width as u16)
+                };
             }
         })
     });
     let hm = h - y0;
+    let scratch = &scratch[..];
     pool.install(|| {
         lo[..w * hm].par_chunks_mut(w).zip(n[..w * hm].par_chunks_mut(w)).enumerate().for_each(|(ym, (lrow, nrow))| {
-            let y = y0 + ym;
-            let real = d.min(hm - ym);
-            let cy = (y / 2).min(hc - 1);
+            let last = (d.min(hm - ym) - 1) as u16;
+            let crow = &scratch[((y0 + ym) / 2).min(hc - 1) * wc..][..wc];
             for (x, (l, k)) in lrow.iter_mut().zip(nrow.iter_mut()).enumerate() {
-                let (mn, mx) = range[cy * wc + (x / 2).min(wc - 1)];
-                let (a, b) = if mn.is_finite() {
-                    let a = ((2.0 * mn).floor() as isize - MARGIN_ROWS as isize).max(0) as usize;
-                    let b = ((2.0 * mx).ceil() as usize + MARGIN_ROWS).min(d - 1);
-                    (a.min(b), b)
-                } else {
-                    (0, dp - 1)
-                };
-                let width = ((b - a + 1).div_ceil(CHUNK) * CHUNK).min(dp);
-                let start = a.min(dp - width).min(real - 1);
-                *l = start as u16;
-                *k = width as u16;
+                let (a, width) = crow[(x / 2).min(wc - 1)];
+                *l = a.min(last);
+                *k = width;
             }
         })
     });
