@@ -222,26 +222,30 @@ fn horizontal(f: &Frame<'_>, bands: Bands<'_>, y: usize, off: &[usize], costs: &
     hprev.fill(0);
     hcur.fill(u16::MAX);
     let mut chain = Chain { held_prev: Held::Zero, held_cur: Held::None, hmin: 0 };
-    let mut step = |x: usize, xq: usize, hprev: &mut Placed<u16>, hcur: &mut Placed<u16>| {
-        let (lo, n) = bands.at(y * w + x);
-        if n == CHUNK {
-            chain.step(&costs[off[x]..off[x] + CHUNK], lo, p2(x, xq), hprev, hcur, p1l, p1r, pad);
-        } else {
-            chain.step(&costs[off[x]..off[x] + n], lo, p2(x, xq), hprev, hcur, p1l, p1r, pad);
-        }
-        (lo, n)
-    };
+    // A macro rather than a closure: called from three loops, the closure was not inlined.
+    macro_rules! step {
+        ($x:expr, $xq:expr, $hprev:expr, $hcur:expr) => {{
+            let (x, xq) = ($x, $xq);
+            let (lo, n) = bands.at(y * w + x);
+            if n == CHUNK {
+                chain.step(&costs[off[x]..off[x] + CHUNK], lo, p2(x, xq), $hprev, $hcur, p1l, p1r, pad);
+            } else {
+                chain.step(&costs[off[x]..off[x] + n], lo, p2(x, xq), $hprev, $hcur, p1l, p1r, pad);
+            }
+            (lo, n)
+        }};
+    }
     let k = f.warmup;
     if k < w {
         for j in 0..k {
             let x = if forward { w - k + j } else { k - 1 - j };
             let xq = if forward { left(x, w) } else { right(x, w) };
-            step(x, xq, hprev, hcur);
+            step!(x, xq, hprev, hcur);
         }
     }
     for i in 0..w {
         let (x, xq) = col(i);
-        let (lo, n) = step(x, xq, hprev, hcur);
+        let (lo, n) = step!(x, xq, hprev, hcur);
         copy_chunks(&mut hrow[x * dp + lo..x * dp + lo + n], &hprev[1 + lo..1 + lo + n]);
     }
     if k < w {
@@ -249,7 +253,7 @@ fn horizontal(f: &Frame<'_>, bands: Bands<'_>, y: usize, off: &[usize], costs: &
     }
     for i in 0..w {
         let (x, xq) = col(i);
-        let (lo, n) = step(x, xq, hprev, hcur);
+        let (lo, n) = step!(x, xq, hprev, hcur);
         let (l, recorded) = (&hprev[1 + lo..1 + lo + n], &mut hrow[x * dp + lo..x * dp + lo + n]);
         if same_chunks(l, recorded) {
             return;
