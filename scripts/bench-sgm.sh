@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# One command: set up the OpenCV venv, build release, run `panodepth bench sgm` (our SGM, 8 and 4
-# paths, vs OpenCV StereoSGBM HH / 3WAY / SGBM on synthetic rooms, in one process run, interleaved).
-# Extra arguments go to `panodepth bench sgm` (e.g. --width 1024 --max-disparity 64 --threads 2).
+# One command: set up the OpenCV venv, build release, run `panodepth bench sgm` (our SGM, pyramid and
+# full search, vs OpenCV StereoSGBM HH / 3WAY / SGBM on synthetic rooms, in one process run, interleaved).
+# Extra arguments go to `panodepth bench sgm` (e.g. --max-disparity 64,128 --record docs/performance.md).
 # Honours CARGO_TARGET_DIR.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"

@@ -1,10 +1,13 @@
 //! `panodepth bench …`: benchmarks that print figures.
 //!
 //! `bench sgm` renders synthetic rooms (standard preset), writes the pairs as PNGs to a temporary
-//! folder, then interleaves rounds of this crate's SGM (on a pool of `--threads` threads) and of
+//! folder, then, for each `--max-disparity`, interleaves rounds of this crate's SGM (each
+//! `--search` and `--paths`, on a pool of `--threads` threads) and of
 //! `scripts/opencv_sgbm.py` (OpenCV `StereoSGBM` in modes HH, SGBM_3WAY and SGBM, timed inside the
 //! Python process with `time.perf_counter`, same D, block size 5), and prints a table of times,
-//! ratios, bad-pixel rates (> 1 row off the exact disparity) and coverage on the non-polar pixels.
+//! ratios to OpenCV HH and SGBM_3WAY, bad-pixel rates (> 1 row off the exact disparity) and
+//! coverage on the non-polar pixels; with several D, how each configuration's time grows; with
+//! `--record FILE`, one dated Markdown row per configuration appended to FILE.
 
 use std::path::PathBuf;
 use std::process::Command;

@@ -32,7 +32,7 @@ pub struct PipelineBenchArgs {
     #[arg(long, default_value_t = 1)]
     pub sgm_threads: usize,
     /// SGM disparity search: `pyramid` (coarse to fine, per-pixel bands) or `full` (every pixel over the whole range).
-    #[arg(long, default_value_t = Search::Pyramid, value_parser = clap::builder::PossibleValuesParser::new(["pyramid", "full"]).map(|s| s.parse::<Search>().unwrap()))]
+    #[arg(long, default_value_t = SgmParams::default().search, value_parser = clap::builder::PossibleValuesParser::new(["pyramid", "full"]).map(|s| s.parse::<Search>().unwrap()))]
     pub search: Search,
     /// Timed runs of each kind (interleaved).
     #[arg(long, default_value_t = 15)]

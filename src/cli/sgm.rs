@@ -37,7 +37,7 @@ pub struct SgmArgs {
     #[arg(long, default_value_t = 8, value_parser = clap::builder::PossibleValuesParser::new(["8", "4"]).map(|s| s.parse::<u8>().unwrap()))]
     pub paths: u8,
     /// SGM disparity search: `pyramid` (coarse to fine, per-pixel bands) or `full` (every pixel over the whole range).
-    #[arg(long, default_value_t = Search::Pyramid, value_parser = clap::builder::PossibleValuesParser::new(["pyramid", "full"]).map(|s| s.parse::<Search>().unwrap()))]
+    #[arg(long, default_value_t = SgmParams::default().search, value_parser = clap::builder::PossibleValuesParser::new(["pyramid", "full"]).map(|s| s.parse::<Search>().unwrap()))]
     pub search: Search,
     /// Worker threads (default: all cores).
     #[arg(long)]

@@ -37,7 +37,7 @@ pub struct ServeArgs {
     #[arg(long, env = "PANODEPTH_SGM_THREADS", default_value_t = 1)]
     pub sgm_threads: usize,
     /// SGM disparity search: `pyramid` (coarse to fine, per-pixel bands) or `full` (every pixel over the whole range).
-    #[arg(long = "search", env = "PANODEPTH_SGM_SEARCH", default_value_t = panocore::sgm::Search::Pyramid, value_parser = clap::builder::TypedValueParser::map(clap::builder::PossibleValuesParser::new(["pyramid", "full"]), |s| s.parse::<panocore::sgm::Search>().unwrap()))]
+    #[arg(long = "search", env = "PANODEPTH_SGM_SEARCH", default_value_t = panocore::sgm::SgmParams::default().search, value_parser = clap::builder::TypedValueParser::map(clap::builder::PossibleValuesParser::new(["pyramid", "full"]), |s| s.parse::<panocore::sgm::Search>().unwrap()))]
     pub sgm_search: panocore::sgm::Search,
     /// Largest image accepted, in pixels per image; checked from the header before decoding.
     #[arg(long, env = "PANODEPTH_MAX_PIXELS", default_value_t = 4096 * 2048)]
