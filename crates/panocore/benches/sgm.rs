@@ -13,7 +13,7 @@
 //!   are the steadier figures.
 
 /// The service's allocator (see `src/main.rs`), so that both SGM benchmarks time what it runs:
-/// where buffers land changes the sweeps' speed (see `sgm::workspace::Placed`).
+/// where buffers land changes the sweeps' speed (see `sgm::buffers::Placed`).
 #[cfg(all(unix, not(target_env = "musl")))]
 #[global_allocator]
 static ALLOCATOR: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
