@@ -213,10 +213,12 @@ fn load_pipeline(args: &ServeArgs) -> anyhow::Result<Pipeline> {
     let engine = Engine::load(&args.model, &EngineConfig { device: args.device, sessions: args.sessions, intra_threads: args.intra_threads })?;
     engine.warm_up_batch(args.batch_max).context("warming up the model")?;
     metrics::model_loaded(&engine);
+    metrics::sgm_kernel_check();
     let pipeline = Pipeline::new(
         engine,
         PipelineConfig {
             sgm_threads: args.sgm_threads,
+            sgm: panocore::sgm::SgmParams { search: args.sgm_search, ..Default::default() },
             batch_max: args.batch_max,
             batch_wait: Duration::from_millis(args.batch_wait_ms),
             sgm_workspace_budget: usize::try_from(args.sgm_workspace_budget).unwrap_or(usize::MAX),

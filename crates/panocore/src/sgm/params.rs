@@ -36,6 +36,48 @@ pub enum Paths {
     Eight,
 }
 
+/// How the matcher searches the disparity range.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Search {
+    /// Coarse to fine: a half-resolution level over the whole range, then the full resolution
+    /// over a per-pixel band around the coarse result (see `sgm::pyramid`). Images whose half
+    /// resolution is under 8 rows run [`Search::Full`]. Its sweeps have no hand-written AVX-512
+    /// kernel yet, so at D = 64 it is slower than the full search; from D ≈ 128 on it costs the
+    /// same, and it keeps more pixels (see docs/performance.md).
+    Pyramid,
+    /// Every pixel over the whole range `0..D` (the default: the fastest at the usual ranges).
+    #[default]
+    Full,
+}
+
+impl Search {
+    /// The name the CLI and the service take (`pyramid`, `full`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Search::Pyramid => "pyramid",
+            Search::Full => "full",
+        }
+    }
+}
+
+impl std::str::FromStr for Search {
+    type Err = Error;
+
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "pyramid" => Ok(Search::Pyramid),
+            "full" => Ok(Search::Full),
+            _ => Err(Error::invalid(format!("search {s:?} must be `pyramid` or `full`"))),
+        }
+    }
+}
+
+impl std::fmt::Display for Search {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// Parameters of [`super::Sgm`]. `SgmParams::default()` is what the tests and the benchmark use,
 /// except for `num_disparities`, which depends on the image size and rig (see
 /// [`SgmParams::disparities_for_min_depth`]).
@@ -99,6 +141,8 @@ pub struct SgmParams {
     pub speckle_max_px: usize,
     /// Largest disparity step (rows) inside one speckle region. Default 1.
     pub speckle_range_rows: f32,
+    /// Coarse-to-fine or exhaustive search. Default [`Search::Full`].
+    pub search: Search,
 }
 
 /// Side of the square window of the local-support average ([`SgmParams::min_support_bits`]).
@@ -125,6 +169,7 @@ impl Default for SgmParams {
             min_support_bits: Some(0.0),
             speckle_max_px: 100,
             speckle_range_rows: 1.0,
+            search: Search::Full,
         }
     }
 }
@@ -209,7 +254,7 @@ impl SgmParams {
     /// that the AVX-512 sweeps can use `u8` path lanes (the default 9×7 census with P2 = 120:
     /// 62 + 120). Above that the `u16` kernel runs; P2 may go up to [`MAX_P2`].
     pub fn path_costs_fit_u8(&self) -> bool {
-        super::aggregate::u8_paths_fit(self.census.bits() as u8, &self.p2_table())
+        super::kernel::u8_paths_fit(self.census.bits() as u8, &self.p2_table())
     }
 
     /// The adaptive P2 for every intensity difference `0..=255` (see [`SgmParams::p2`]).
