@@ -49,7 +49,10 @@ pub use panocore::rig::Rig;
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct StageTimings {
     pub network_ms: f64,
+    /// SGM, rectification included.
     pub sgm_ms: f64,
+    /// Rectifying a turned top camera's pair for SGM (0 for an aligned rig).
+    pub rectify_ms: f64,
     pub fusion_ms: f64,
     pub total_ms: f64,
 }
@@ -209,18 +212,22 @@ impl Pipeline {
             if need_sgm {
                 scope.spawn(|_| {
                     let guide = sgm::luma(bottom);
-                    sgm = Some(self.run_sgm(top, guide.clone(), size, rig).map(|out| (out, guide)));
+                    sgm = Some(self.run_sgm(top, guide.clone(), size, rig).map(|(out, ms)| (out, ms, guide)));
                 });
             }
             need_net.then(|| self.run_network(bottom, size, cancel))
         });
         let net = net.transpose()?;
-        let (sgm, guide) = sgm.transpose()?.unzip();
+        let (sgm, guide) = match sgm.transpose()? {
+            Some((out, rectify_ms, guide)) => {
+                timings.rectify_ms = rectify_ms;
+                timings.sgm_ms = rectify_ms + out.timings.total_ms;
+                (Some(out), Some(guide))
+            }
+            None => (None, None),
+        };
         if let Some((_, ms)) = &net {
             timings.network_ms = *ms;
-        }
-        if let Some(out) = &sgm {
-            timings.sgm_ms = out.timings.total_ms;
         }
 
         let t_fuse = Instant::now();
@@ -296,32 +303,40 @@ impl Pipeline {
         Ok((Plane::from_vec(size.width(), size.height(), resized), t.elapsed().as_secs_f64() * 1e3))
     }
 
-    /// The rectifier for `size` and `rotation`: the last one made, when it fits (a rig sends the
-    /// same rotation with every frame, so its sampling map is computed once). Only maps up to
-    /// [`RECTIFIER_CACHE_BYTES`] are kept.
+    /// The rectifier for `size` and `rotation`: the last sampling map made is kept (a rig sends
+    /// the same rotation with every frame, so its map is computed once), up to
+    /// [`RECTIFIER_CACHE_BYTES`].
     fn rectifier(&self, size: Equirect, rotation: Rotation) -> Arc<Rectifier> {
         let mut last = self.last_rectifier.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         if let Some(r) = last.as_ref().filter(|r| r.is_for(size, rotation)) {
             return r.clone();
         }
         let made = Arc::new(Rectifier::new(size, rotation));
-        *last = (made.bytes() <= RECTIFIER_CACHE_BYTES).then(|| made.clone());
+        // Only a sampling map is worth keeping: an aligned or yaw-only rig's rectifier costs
+        // nothing to make, and must not push out another rig's map.
+        if (1..=RECTIFIER_CACHE_BYTES).contains(&made.bytes()) {
+            *last = Some(made.clone());
+        }
         made
     }
 
     /// SGM on the pair, the top image first rectified into the bottom camera's orientation (a
-    /// turned top camera; nothing is resampled for an aligned rig). Runs on the SGM pool.
-    fn run_sgm(&self, top: &RgbImage, bottom: Plane<u8>, size: Equirect, rig: &Rig) -> anyhow::Result<SgmOutput> {
+    /// turned top camera; nothing is resampled for an aligned rig), with the rectification's
+    /// wall time. Runs on the SGM pool.
+    fn run_sgm(&self, top: &RgbImage, bottom: Plane<u8>, size: Equirect, rig: &Rig) -> anyhow::Result<(SgmOutput, f64)> {
         let mut params = self.sgm_params.clone();
         params.num_disparities = SgmParams::disparities_for_min_depth(size, rig.baseline_m(), rig.min_depth_m());
+        let top = sgm::luma(top);
+        let t = Instant::now();
         let rectifier = self.rectifier(size, rig.top_rotation());
-        let (top, bottom) = rectified_pair(&rectifier, sgm::luma(top), bottom);
+        let (top, bottom) = rectified_pair(&rectifier, top, bottom);
+        let rectify_ms = if rectifier.is_identity() { 0.0 } else { t.elapsed().as_secs_f64() * 1e3 };
         // Reuse a matcher (and its buffers) made for the same parameters; the search range only
         // changes with the image size or rig, so a steady stream of frames always finds one.
         let mut matcher = self.matchers.take(&params);
         let result = matcher.compute(&self.sgm_pool, &top, &bottom, rig.baseline_m());
         self.matchers.give_back(matcher);
-        Ok(result?)
+        Ok((result?, rectify_ms))
     }
 }
 

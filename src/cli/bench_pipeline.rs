@@ -70,14 +70,16 @@ pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
     });
 
     let (mut net, mut sgm, mut fused, mut overlapped, mut fusion) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let mut sgm_turned = Vec::new();
+    let (mut sgm_turned, mut rectify) = (Vec::new(), Vec::new());
     pipeline.estimate(&top, &bottom, &rig, Mode::Fused)?; // warm the SGM workspace
     if let Some((top, rig)) = &turned {
         pipeline.estimate(top, &bottom, rig, Mode::Sgm)?; // and the rectification map
     }
     for _ in 0..args.repeat {
         if let Some((top, rig)) = &turned {
-            sgm_turned.push(pipeline.estimate(top, &bottom, rig, Mode::Sgm)?.timings.total_ms);
+            let t = pipeline.estimate(top, &bottom, rig, Mode::Sgm)?.timings;
+            sgm_turned.push(t.total_ms);
+            rectify.push(t.rectify_ms);
         }
         net.push(pipeline.estimate(&top, &bottom, &rig, Mode::Network)?.timings.total_ms);
         sgm.push(pipeline.estimate(&top, &bottom, &rig, Mode::Sgm)?.timings.total_ms);
@@ -103,7 +105,10 @@ pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
     if let Some((_, rig)) = &turned {
         let t = median(&mut sgm_turned);
         let [y, p, r] = rig.top_rotation().degrees();
-        println!("sgm_turned_ms_median={t:.1} (top camera turned by {y}, {p}, {r}°) rectify_extra_ms={:.1}", t - s);
+        println!(
+            "sgm_turned_ms_median={t:.1} (top camera turned by {y}, {p}, {r}°) rectify_ms_median={:.2} (the rectification inside it)",
+            median(&mut rectify)
+        );
     }
     Ok(())
 }

@@ -348,6 +348,6 @@ pub fn estimate_from_response(r: &proto::EstimateResponse, mode: Mode) -> anyhow
         }),
         sgm_valid_fraction: r.sgm_valid_fraction,
         coverage: crate::coverage::CoverageCheck { usual: r.sgm_usual_valid_fraction, low: r.sgm_coverage_low },
-        timings: crate::pipeline::StageTimings { network_ms: t.network_ms, sgm_ms: t.sgm_ms, fusion_ms: t.fusion_ms, total_ms: t.total_ms },
+        timings: crate::pipeline::StageTimings { network_ms: t.network_ms, sgm_ms: t.sgm_ms, rectify_ms: t.rectify_ms, fusion_ms: t.fusion_ms, total_ms: t.total_ms },
     })
 }

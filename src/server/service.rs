@@ -236,6 +236,7 @@ fn compute(
         total_ms,
         queue_ms,
         encode_ms,
+        rectify_ms: t.rectify_ms,
     });
     let (ran_network, ran_sgm) = (req.mode != Mode::Sgm, req.mode != Mode::Network);
     metrics::stages(decode_ms, &t, ran_network, ran_sgm, encode_ms, total_ms);

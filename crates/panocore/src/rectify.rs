@@ -48,8 +48,8 @@ enum Map {
     Identity,
     /// Every row shifted by `shift` columns (source column = x + shift).
     Yaw { shift: f32 },
-    /// Continuous source (column, row) of every rectified pixel, row-major.
-    General(Vec<(f32, f32)>),
+    /// The bilinear source of every rectified pixel, row-major.
+    General(Vec<Tap>),
 }
 
 impl Rectifier {
@@ -130,9 +130,9 @@ impl Rectifier {
                     }
                 });
             }
-            Map::General(map) => out.par_chunks_mut(w * C).zip(map.par_chunks(w)).for_each(|(row, sources)| {
-                for (px, &(sx, sy)) in row.chunks_exact_mut(C).zip(sources) {
-                    bilinear::<C>(src, w, h, sx, sy, px);
+            Map::General(map) => out.par_chunks_mut(w * C).zip(map.par_chunks(w)).for_each(|(row, taps)| {
+                for (px, tap) in row.chunks_exact_mut(C).zip(taps) {
+                    tap.sample::<C>(src, w, px);
                 }
             }),
         }
@@ -141,11 +141,11 @@ impl Rectifier {
 }
 
 /// The source pixel of every rectified pixel under a general rotation.
-fn general_map(size: Equirect, rotation: Rotation) -> Vec<(f32, f32)> {
+fn general_map(size: Equirect, rotation: Rotation) -> Vec<Tap> {
     let (w, h) = (size.width(), size.height());
     let m = rotation.matrix();
     let columns: Vec<(f64, f64)> = (0..w).map(|x| size.longitude(x as f64).sin_cos()).collect();
-    let mut map = vec![(0.0f32, 0.0f32); w * h];
+    let mut map = vec![Tap { at: 0, fx: 0, fy: 0, wrap: false, clamp: false }; w * h];
     let (col_per_rad, row_per_rad) = (w as f32 / (2.0 * PI), h as f32 / PI);
     map.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         let (sl, cl) = size.latitude(y as f64).sin_cos();
@@ -158,7 +158,7 @@ fn general_map(size: Equirect, rotation: Rotation) -> Vec<(f32, f32)> {
             let s = [0, 1, 2].map(|i| (a[i] * co + b[i] * so + c[i]) as f32);
             let lon = atan2(s[1], s[0]);
             let lat = atan2(s[2], (s[0] * s[0] + s[1] * s[1]).sqrt());
-            *out = ((lon + PI) * col_per_rad - 0.5, (PI / 2.0 - lat) * row_per_rad - 0.5);
+            *out = Tap::new(w, h, (lon + PI) * col_per_rad - 0.5, (PI / 2.0 - lat) * row_per_rad - 0.5);
         }
     });
     map
@@ -174,24 +174,52 @@ fn cubic_weights(t: f32) -> [f32; 4] {
     [-0.5 * t3 + t2 - 0.5 * t, 1.5 * t3 - 2.5 * t2 + 1.0, -1.5 * t3 + 2.0 * t2 + 0.5 * t, 0.5 * t3 - 0.5 * t2]
 }
 
-/// Bilinear sample of a `C`-channel image at continuous pixel `(x, y)`: columns wrap around the
-/// seam, rows clamp at the poles.
-#[inline]
-fn bilinear<const C: usize>(src: &[u8], w: usize, h: usize, x: f32, y: f32, out: &mut [u8]) {
-    let (xf, yf) = (x.floor(), y.floor());
-    let (fx, fy) = (x - xf, y - yf);
-    let (xi, yi) = (xf as i64, yf as i64);
-    let x0 = if xi >= 0 && xi < w as i64 { xi as usize } else { xi.rem_euclid(w as i64) as usize };
-    let x1 = if x0 + 1 == w { 0 } else { x0 + 1 };
-    let (y0, y1) = (yi.clamp(0, h as i64 - 1) as usize, (yi + 1).clamp(0, h as i64 - 1) as usize);
-    let (r0, r1) = (y0 * w, y1 * w);
-    for c in 0..C {
-        let at = |i: usize| f32::from(src[i * C + c]);
-        let (a, b) = (at(r0 + x0), at(r0 + x1));
-        let (d, e) = (at(r1 + x0), at(r1 + x1));
-        let upper = a + (b - a) * fx;
-        let lower = d + (e - d) * fx;
-        out[c] = (upper + (lower - upper) * fy + 0.5) as u8;
+/// One rectified pixel's bilinear source, found once per rotation: the index of the upper-left
+/// source pixel, the fractions towards the right and lower ones in 1/256, and whether the right
+/// one wraps to column 0 (the seam) or the lower one is the same row (clamped at a pole).
+#[derive(Clone, Copy, Debug)]
+struct Tap {
+    at: u32,
+    fx: u8,
+    fy: u8,
+    wrap: bool,
+    clamp: bool,
+}
+
+impl Tap {
+    fn new(w: usize, h: usize, x: f32, y: f32) -> Self {
+        // Fractions in 1/256, a fraction that rounds to 256 moving to the next pixel.
+        let split = |v: f32| {
+            let f = v.floor();
+            let q = ((v - f) * 256.0).round() as i64;
+            if q == 256 { (f as i64 + 1, 0u8) } else { (f as i64, q as u8) }
+        };
+        let (xi, fx) = split(x);
+        let (yi, fy) = split(y);
+        let x0 = xi.rem_euclid(w as i64) as usize;
+        let (y0, fy, clamp) = if yi < 0 {
+            (0, 0, false)
+        } else if yi >= h as i64 - 1 {
+            (h - 1, 0, true)
+        } else {
+            (yi as usize, fy, false)
+        };
+        Self { at: (y0 * w + x0) as u32, fx, fy, wrap: x0 + 1 == w, clamp }
+    }
+
+    /// The sample, in integer arithmetic (weights out of 256 per axis, rounded once).
+    #[inline]
+    fn sample<const C: usize>(&self, src: &[u8], w: usize, out: &mut [u8]) {
+        let at = self.at as usize;
+        let right = if self.wrap { at + 1 - w } else { at + 1 };
+        let down = if self.clamp { 0 } else { w };
+        let (fx, fy) = (u32::from(self.fx), u32::from(self.fy));
+        for c in 0..C {
+            let v = |i: usize| u32::from(src[i * C + c]);
+            let upper = v(at) * (256 - fx) + v(right) * fx;
+            let lower = v(at + down) * (256 - fx) + v(right + down) * fx;
+            out[c] = ((upper * (256 - fy) + lower * fy + (1 << 15)) >> 16) as u8;
+        }
     }
 }
 
@@ -257,20 +285,31 @@ impl Rectifier {
 /// `[a, 1 − 2a, a]` along rows (wrapping at the seam) and then columns (clamped at the poles).
 fn three_tap(p: &Plane<u8>, a: f32) -> Plane<u8> {
     let (w, h) = (p.width(), p.height());
+    if w < 3 {
+        return p.clone();
+    }
     let src = p.data();
-    let centre = 1.0 - 2.0 * a;
-    let mut rows = vec![0.0f32; w * h];
+    // Fixed point, weights out of 256: rows hold 256 × the row-filtered value (≤ 65 280, a u16);
+    // a column sum is ≤ 256 × that (a u32), rounded back by a shift of 16.
+    let side = (a * 256.0).round() as u16;
+    let centre = 256 - 2 * side;
+    let mut rows = vec![0u16; w * h];
     rows.par_chunks_mut(w).zip(src.par_chunks(w)).for_each(|(out, line)| {
-        for x in 0..w {
-            let (l, r) = (if x == 0 { w - 1 } else { x - 1 }, if x + 1 == w { 0 } else { x + 1 });
-            out[x] = a * (f32::from(line[l]) + f32::from(line[r])) + centre * f32::from(line[x]);
+        let at = |i: usize| u16::from(line[i]);
+        out[0] = side * (at(w - 1) + at(1)) + centre * at(0);
+        for x in 1..w - 1 {
+            out[x] = side * (at(x - 1) + at(x + 1)) + centre * at(x);
         }
+        out[w - 1] = side * (at(w - 2) + at(0)) + centre * at(w - 1);
     });
+    let (side, centre) = (u32::from(side), u32::from(centre));
     let mut out = vec![0u8; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(y, line)| {
-        let (u, d, c) = (y.saturating_sub(1) * w, (y + 1).min(h - 1) * w, y * w);
-        for x in 0..w {
-            line[x] = (a * (rows[u + x] + rows[d + x]) + centre * rows[c + x] + 0.5).clamp(0.0, 255.0) as u8;
+        let up = &rows[y.saturating_sub(1) * w..][..w];
+        let down = &rows[(y + 1).min(h - 1) * w..][..w];
+        let here = &rows[y * w..][..w];
+        for (((o, u), d), c) in line.iter_mut().zip(up).zip(down).zip(here) {
+            *o = ((side * (u32::from(*u) + u32::from(*d)) + centre * u32::from(*c) + (1 << 15)) >> 16) as u8;
         }
     });
     Plane::from_vec(w, h, out)
