@@ -400,9 +400,63 @@ fn solve(rays: &[(Vec3, Vec3)], start: &Mat3) -> Result<Fit> {
     }
     let rms = (sum_we2 / sum_w.max(1.0)).sqrt();
     let inv = invert3(&jtj).unwrap_or([[f64::INFINITY; 3]; 3]);
-    // ω's components are about X, Y, Z; report them as yaw (Z), pitch (Y), roll (X).
-    let std_rad = [2, 1, 0].map(|a| (rms * rms * inv[a][a]).max(0.0).sqrt());
+    // ω's components are about X, Y, Z; report them as yaw (Z), pitch (Y), roll (X). The
+    // covariance assumes independent residuals, but neighbouring matches share texture and
+    // sampling errors; the spread of the fits that each leave out one sector of longitude counts
+    // those. The larger of the two is reported.
+    let independent = [2, 1, 0].map(|a| (rms * rms * inv[a][a]).max(0.0).sqrt());
+    let sectors = jackknife(rays, &weights, &r);
+    let std_rad = [0, 1, 2].map(|i| independent[i].max(sectors.map_or(0.0, |s| s[i])));
     Ok(Fit { matrix: r, weights, rms_rad: rms, std_rad })
+}
+
+/// Longitude sectors of the jackknife.
+const SECTORS: usize = 8;
+
+/// The jackknife standard error (yaw, pitch, roll; radians) over [`SECTORS`] sectors of the bottom
+/// rays' longitude: the inliers' fit repeated without each sector, from the solution `r`. `None`
+/// when a sector-less fit is not determined (too few inliers).
+fn jackknife(rays: &[(Vec3, Vec3)], weights: &[f64], r: &Mat3) -> Option<[f64; 3]> {
+    let sector = |n: &Vec3| {
+        // n is horizontal and perpendicular to the ray's vertical plane: its longitude is the ray's + 90°.
+        let lon = n[1].atan2(n[0]) + std::f64::consts::PI;
+        ((lon / (2.0 * std::f64::consts::PI) * SECTORS as f64) as usize).min(SECTORS - 1)
+    };
+    let mut deltas = Vec::with_capacity(SECTORS);
+    for left_out in 0..SECTORS {
+        let kept: Vec<(Vec3, Vec3)> =
+            rays.iter().zip(weights).filter(|((n, _), w)| **w > 0.5 && sector(n) != left_out).map(|(ray, _)| *ray).collect();
+        if kept.len() < 30 {
+            return None;
+        }
+        // Three Gauss–Newton steps from the full solution (plain least squares on the inliers).
+        let mut rk = *r;
+        for _ in 0..3 {
+            let (mut jtj, mut jtr) = ([[0.0f64; 3]; 3], [0.0f64; 3]);
+            for (n, u) in &kept {
+                let ru = apply(&rk, *u);
+                let (e, j) = (dot(*n, ru), cross(ru, *n));
+                for a in 0..3 {
+                    jtr[a] += j[a] * e;
+                    for b in 0..3 {
+                        jtj[a][b] += j[a] * j[b];
+                    }
+                }
+            }
+            let step = solve3(&jtj, &jtr)?;
+            rk = mat_mul(&axis_angle(step.map(|v| -v)), &rk);
+        }
+        // The small rotation from r to r_k, as a vector (the skew part of r_k·rᵀ).
+        let d = mat_mul(&rk, &[0, 1, 2].map(|i| [0, 1, 2].map(|j| r[j][i])));
+        deltas.push([(d[2][1] - d[1][2]) / 2.0, (d[0][2] - d[2][0]) / 2.0, (d[1][0] - d[0][1]) / 2.0]);
+    }
+    let k = deltas.len() as f64;
+    let std = |axis: usize| {
+        let mean = deltas.iter().map(|d| d[axis]).sum::<f64>() / k;
+        ((k - 1.0) / k * deltas.iter().map(|d| (d[axis] - mean).powi(2)).sum::<f64>()).sqrt()
+    };
+    // ω about X, Y, Z → yaw (Z), pitch (Y), roll (X).
+    Some([std(2), std(1), std(0)])
 }
 
 fn det3(m: &Mat3) -> f64 {
