@@ -164,7 +164,9 @@ async fn h2_call(addr: &str, path: &str, message: &[u8], timeout: &str) -> (i32,
     framed.put_u8(0);
     framed.put_u32(message.len() as u32);
     framed.put_slice(message);
-    send.send_data(framed.freeze(), true).unwrap();
+    // The server may answer (a passed deadline) and close the stream before the body is sent:
+    // then sending fails, and its answer is still there to read.
+    let _ = send.send_data(framed.freeze(), true);
     let (parts, mut body) = response.await.unwrap().into_parts();
     let status_of = |headers: &http::HeaderMap| {
         let code = headers.get("grpc-status")?.to_str().ok()?.parse().ok()?;
