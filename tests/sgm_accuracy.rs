@@ -110,7 +110,7 @@ fn check(height: usize, index: usize, max_abs_rel: f64, max_bad: f64) {
 }
 
 /// All six rooms meet the 512×256 targets. Rooms 1, 4 and 5 did not before the
-/// edge-aware smoothing (0.031 / 0.034 / 0.035, session 5): room 1 is a long room (2–4 rows of
+/// edge-aware smoothing (0.031 / 0.034 / 0.035): room 1 is a long room (2–4 rows of
 /// disparity at this size) under a textureless ceiling, rooms 4 and 5 large rooms whose far walls
 /// sit at 2–8 rows, where the sub-pixel noise (≈ 0.15 rows) was 2–8 % of depth.
 /// `cargo test --release --test sgm_accuracy room_survey -- --ignored --nocapture` prints all.

@@ -36,27 +36,24 @@
 //! `d ≥ D − 1` from the right) keep neighbouring pixels' lanes and padding out of the minimum
 //! without any branch.
 //!
-//! What made these sweeps fast on AVX2 (1024×512, D = 64, 2 threads, 8-path; interleaved runs
-//! against the previous build, session 7), in order:
-//! * `u8` lanes where exact, loops over zipped exact chunks (indexed chunks bounds-checked every
-//!   chunk), winner-take-all and the local support as minima over contiguous slices (the
-//!   masked-lane loops stayed scalar), a prefetch of the top census column ahead in [`cost_row`]
-//!   (columns are a page apart): 176–182 → 120–125 ms;
+//! What keeps these sweeps fast on AVX2:
+//! * `u8` lanes where exact, loops over zipped exact chunks (indexed chunks are bounds-checked
+//!   every chunk), winner-take-all and the local support as minima over contiguous slices (the
+//!   masked-lane loops stay scalar), and a prefetch of the top census column ahead in
+//!   [`cost_row`] (columns are a page apart);
 //! * each row's costs computed once, in phase 1, and stored for the other sweep's phase 2
 //!   ([`Phase::Store`]`::costs`, `W·H·dp` bytes): AVX2 has no vector popcount, and 64 popcounts
-//!   per pixel cost more than a store and a reload: → 111–115 ms (recomputing them costs ~10 %);
+//!   per pixel cost more than a store and a reload;
 //! * [`step`] and the sums computing each chunk into a local array and copying it out once:
-//!   written in place, LLVM could not rule out that the output overlaps the inputs, guarded each
-//!   loop with run-time overlap checks and a scalar fallback, and kept the running minimum in
-//!   memory: → 70–73 ms (`u8`), 82–85 ms (`u16`);
-//! * (session 8) the buffers walked at the same pixel index placed at their own offsets within a
-//!   page ([`colours`], `buffers::Placed`): jemalloc, the service's allocator, starts each at a
-//!   random line within its page, so in some processes buffers shared an offset and loads waited
-//!   on unrelated older stores (4K aliasing): 79–110 ms under jemalloc before, 70–72 after (glibc:
-//!   68–70 either way);
-//! * (session 11) each row's horizontal path computed before the row's pixel loop, with the
-//!   recorded lap stopping where it meets the warm-up lap ([`horizontal`]): 2–5 % less time and
-//!   CPU per call.
+//!   written in place, LLVM cannot rule out that the output overlaps the inputs, guards each
+//!   loop with run-time overlap checks and a scalar fallback, and keeps the running minimum in
+//!   memory;
+//! * the buffers walked at the same pixel index placed at their own offsets within a page
+//!   ([`colours`], `buffers::Placed`): jemalloc, the service's allocator, starts each at a random
+//!   line within its page, so buffers could share an offset and loads wait on unrelated older
+//!   stores (4K aliasing);
+//! * each row's horizontal path computed before the row's pixel loop, with the recorded lap
+//!   stopping where it meets the warm-up lap ([`horizontal`]).
 //!
 //! # Kernels
 //! Which one runs: the AVX-512 kernel with `u8` path lanes (`avx512_u8`) where
