@@ -212,7 +212,7 @@ impl Pipeline {
             if need_sgm {
                 scope.spawn(|_| {
                     let guide = sgm::luma(bottom);
-                    sgm = Some(self.run_sgm(top, guide.clone(), size, rig).map(|(out, ms)| (out, ms, guide)));
+                    sgm = Some(self.run_sgm(top, &guide, size, rig).map(|(out, ms)| (out, ms, guide)));
                 });
             }
             need_net.then(|| self.run_network(bottom, size, cancel))
@@ -323,18 +323,26 @@ impl Pipeline {
     /// SGM on the pair, the top image first rectified into the bottom camera's orientation (a
     /// turned top camera; nothing is resampled for an aligned rig), with the rectification's
     /// wall time. Runs on the SGM pool.
-    fn run_sgm(&self, top: &RgbImage, bottom: Plane<u8>, size: Equirect, rig: &Rig) -> anyhow::Result<(SgmOutput, f64)> {
+    fn run_sgm(&self, top: &RgbImage, bottom: &Plane<u8>, size: Equirect, rig: &Rig) -> anyhow::Result<(SgmOutput, f64)> {
         let mut params = self.sgm_params.clone();
         params.num_disparities = SgmParams::disparities_for_min_depth(size, rig.baseline_m(), rig.min_depth_m());
         let top = sgm::luma(top);
         let t = Instant::now();
         let rectifier = self.rectifier(size, rig.top_rotation());
-        let (top, bottom) = rectified_pair(&rectifier, top, bottom);
-        let rectify_ms = if rectifier.is_identity() { 0.0 } else { t.elapsed().as_secs_f64() * 1e3 };
+        // An aligned rig matches the grey images as they are (the bottom one is also fusion's
+        // guide, so it is only copied when it is to be filtered).
+        let (top, filtered_bottom) = if rectifier.is_identity() {
+            (top, None)
+        } else {
+            let (top, bottom) = rectified_pair(&rectifier, top, bottom.clone());
+            (top, Some(bottom))
+        };
+        let bottom = filtered_bottom.as_ref().unwrap_or(bottom);
+        let rectify_ms = if filtered_bottom.is_some() { t.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
         // Reuse a matcher (and its buffers) made for the same parameters; the search range only
         // changes with the image size or rig, so a steady stream of frames always finds one.
         let mut matcher = self.matchers.take(&params);
-        let result = matcher.compute(&self.sgm_pool, &top, &bottom, rig.baseline_m());
+        let result = matcher.compute(&self.sgm_pool, &top, bottom, rig.baseline_m());
         self.matchers.give_back(matcher);
         Ok((result?, rectify_ms))
     }

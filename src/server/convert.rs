@@ -182,7 +182,12 @@ fn check_rig(rig: Option<proto::Rig>, default_rotation: Rotation) -> Result<Rig,
     let min_depth_m = if rig.min_depth_m == 0.0 { Rig::DEFAULT_MIN_DEPTH_M } else { f64::from(rig.min_depth_m) };
     let checked = Rig::new(f64::from(rig.baseline_m), min_depth_m).map_err(|e| {
         let hint = if rig.min_depth_m == 0.0 { String::new() } else { format!(" (or 0 for the default {} m)", Rig::DEFAULT_MIN_DEPTH_M) };
-        ServiceError::invalid(format!("rig.{}{hint}", e.to_string().trim_start_matches("invalid input: ")))
+        // `Rig::new`'s message names the field (`baseline_m = …`); the request's is under `rig.`.
+        let what = match e {
+            panocore::Error::InvalidInput(message) => message,
+            other => other.to_string(),
+        };
+        ServiceError::invalid(format!("rig.{what}{hint}"))
     })?;
     let rotation = match rig.top_rotation {
         Some(r) => Rotation::new(r.yaw_deg, r.pitch_deg, r.roll_deg).map_err(|_| {

@@ -192,7 +192,7 @@ pub fn calibrate(pairs: &[(Plane<u8>, Plane<u8>)], rig: &Rig) -> Result<Calibrat
                     })
                 })
                 .collect();
-            fit = fit_rotation_rectified(&pyramids, level, &matches, &rotation)?;
+            fit = fit_rotation(&pyramids, level, &matches, &rotation)?;
             rotation = fit.matrix;
             matches = fit.kept(&matches);
         }
@@ -311,14 +311,9 @@ impl Fit {
     }
 }
 
-/// Fits `R` to matches found in the raw top image at `level`.
-fn fit_rotation(pyramids: &[Pyramid], level: usize, matches: &[Match], start: &Mat3) -> Result<Fit> {
-    let rays = rays_of(pyramids, level, matches, &identity());
-    solve(&rays, start)
-}
-
-/// Fits `R` to matches found in the top image rectified by `current`.
-fn fit_rotation_rectified(pyramids: &[Pyramid], level: usize, matches: &[Match], current: &Mat3) -> Result<Fit> {
+/// Fits `R` to matches found at `level` in the top image rectified by `current` (the identity:
+/// the raw image), starting from `current`.
+fn fit_rotation(pyramids: &[Pyramid], level: usize, matches: &[Match], current: &Mat3) -> Result<Fit> {
     let rays = rays_of(pyramids, level, matches, current);
     solve(&rays, current)
 }
