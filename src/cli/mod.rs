@@ -2,8 +2,8 @@
 
 mod bench;
 mod bench_fusion;
-mod bench_pipeline;
 mod bench_load;
+mod bench_pipeline;
 mod bench_soak;
 mod calibrate;
 mod estimate;
@@ -17,7 +17,11 @@ mod synth;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser, Debug)]
-#[command(name = "panodepth", version, about = "Dense metric depth from a vertical pair of 360° cameras")]
+#[command(
+    name = "panodepth",
+    version,
+    about = "Dense metric depth from a vertical pair of 360° cameras"
+)]
 pub struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -21,7 +21,7 @@
 //! is solved on a grid about `solve_width` blocks wide (the aggregated problem,
 //! [`super::membrane`]) and interpolated back; the depth keeps the network's full-resolution
 //! shape. On a kept anchor the answer averages, in log-depth, SGM's value and the aligned
-//! network's by inverse variance (`sgm_noise_log`, and the anchors' local disagreement with the
+//! network's by inverse variance (the anchor's noise, and the anchors' local disagreement with the
 //! network): where they agree to SGM's noise, the smooth network averages that noise out.
 //!
 //! **Robust anchors.** SGM's confident errors (a periodic wall matched one period off) must not
@@ -31,6 +31,13 @@
 //! more than SGM's noise loses its vote. Anchors whose residual against that alignment stays
 //! beyond `outlier_log` are dropped and filled like holes.
 //!
+//! **Anchor noise.** A match is off by about the same fraction of a pixel whatever its
+//! disparity, so its error in log-depth is that fraction over the disparity: an anchor's variance
+//! is `σ₀² (1 + (disparity_noise_px / (σ₀ · disparity in rows))²)`. Its data weight is its
+//! confidence over that variance (relative to σ₀²), and it sets the anchor's share against the
+//! network on kept anchors: a wall 10 m away, matched at a pixel and a half, is mostly the
+//! network's shape aligned to its surroundings; a table 1.5 m away is SGM's.
+//!
 //! **Confidence of the answer.** On a kept anchor: SGM's confidence. Off the anchors: the
 //! anchors' *reach* `z` (a screened membrane `(A + μ) z = w` on the coarse grid: 1 beside dense
 //! anchors, falling with distance over about `reach_px` pixels, sooner across image edges) times
@@ -39,10 +46,24 @@
 
 use rayon::prelude::*;
 
+use crate::fusion::approx::{exp, ln};
 use crate::fusion::median::{FusionParams, Scale, median_scale};
 use crate::fusion::membrane::{Membrane, Multigrid, SolveOptions};
 use crate::geometry::Equirect;
 use crate::{Error, Result};
+
+/// SGM's answer as fusion reads it: maps in the bottom camera's grid, `size.pixels()` long.
+#[derive(Clone, Copy, Debug)]
+pub struct SgmMaps<'a> {
+    /// Metres; NaN where SGM is invalid.
+    pub depth_m: &'a [f32],
+    /// Angular disparity in radians (`rows · π/H`); NaN where invalid. A match's error is about
+    /// the same number of pixels whatever its disparity, so its error in log-depth is that
+    /// number over the disparity: this map sets each anchor's noise.
+    pub disparity_rad: &'a [f32],
+    /// In `[0, 1]`, 0 where invalid.
+    pub confidence: &'a [f32],
+}
 
 /// The fused answer.
 #[derive(Clone, Debug)]
@@ -78,12 +99,19 @@ pub struct AnchoredParams {
     /// τ₀: the Cauchy scale of the anchors' residuals, in log-depth.
     pub robust_scale: f64,
     /// Anchors whose residual against the robust alignment exceeds this (log-depth) are dropped.
+    /// The test does not widen with an anchor's noise: a far wall matched one period off is both
+    /// noisy and wrong, and must still be caught.
     pub outlier_log: f64,
-    /// SGM's noise in log-depth. On a kept anchor the answer averages SGM's value and the aligned
-    /// network's by inverse variance, the network's variance being this plus the anchors' mean
-    /// squared residual around the pixel: where the network agrees with SGM to its noise they
-    /// count alike, where it does not SGM stays.
+    /// σ₀: the noise floor of an anchor in log-depth, and the network's own noise after the local
+    /// alignment. On a kept anchor the answer averages SGM's value and the aligned network's by
+    /// inverse variance, the network's variance being σ₀² plus the anchors' mean squared residual
+    /// around the pixel: where the network agrees with SGM to its noise they count alike, where
+    /// it does not SGM stays.
     pub sgm_noise_log: f64,
+    /// SGM's matching error in pixels of the image's own rows. An anchor's variance in log-depth
+    /// is `σ₀² + (disparity_noise_px / disparity in rows)²`: far and polar points, whose
+    /// disparity is a pixel or two, weigh little; near ones weigh fully.
+    pub disparity_noise_px: f64,
     /// Use the network's shape; `false` fills holes from SGM alone (a membrane of log-depth).
     pub use_network: bool,
     /// Distance over which the confidence falls off away from anchors, in pixels at 512 wide.
@@ -95,12 +123,13 @@ impl Default for AnchoredParams {
         Self {
             solve_width: 64,
             robust_width: 64,
-            smoothness: 2.4,
+            smoothness: 4.8,
             robust_smoothness: 2.4,
             edge_contrast: 8.0,
             robust_scale: 0.05,
             outlier_log: 0.5,
-            sgm_noise_log: 0.05,
+            sgm_noise_log: 0.035,
+            disparity_noise_px: 0.2,
             use_network: true,
             reach_px: 24.0,
         }
@@ -113,11 +142,21 @@ const COARSE_STRIDE: usize = 2;
 /// Iterations of the robust alignment and their Cauchy scales, in units of `robust_scale`.
 const ROBUST_SCHEDULE: [f32; 3] = [4.0, 2.0, 1.0];
 
+/// One pixel's anchor: its target offset, weight, and its variance relative to σ₀².
+#[derive(Clone, Copy, Default)]
+struct Anchor {
+    /// `t = a − g`: SGM's log-depth minus the network's (0 off the anchors).
+    target: f32,
+    /// `confidence / noise`; 0 off SGM's valid pixels.
+    weight: f32,
+    /// The anchor's variance over σ₀² (≥ 1).
+    noise: f32,
+}
+
 /// Fuses the network's inverse depth with SGM's depth into a dense metric answer.
 ///
-/// All maps are `size.pixels()` long, in the bottom camera's grid: `network_inv_depth` (1/m, any
-/// scale), `sgm_depth_m` (NaN where invalid), `sgm_confidence` (0 where invalid), and `guide`,
-/// the bottom image's grey levels.
+/// `network_inv_depth` (1/m, any scale) and `guide` (the bottom image's grey levels) are
+/// `size.pixels()` long, in the bottom camera's grid, like SGM's maps.
 ///
 /// # Errors
 /// [`Error::InvalidInput`] on maps of the wrong size or an image narrower than 8 pixels;
@@ -126,45 +165,74 @@ const ROBUST_SCHEDULE: [f32; 3] = [4.0, 2.0, 1.0];
 pub fn anchored_fusion(
     size: Equirect,
     network_inv_depth: &[f32],
-    sgm_depth_m: &[f32],
-    sgm_confidence: &[f32],
+    sgm: &SgmMaps<'_>,
     guide: &[u8],
     params: &FusionParams,
 ) -> Result<Anchored> {
     let (w, h) = (size.width(), size.height());
     let n = size.pixels();
-    if [network_inv_depth.len(), sgm_depth_m.len(), sgm_confidence.len(), guide.len()].iter().any(|&l| l != n) {
+    let lengths = [
+        network_inv_depth.len(),
+        sgm.depth_m.len(),
+        sgm.disparity_rad.len(),
+        sgm.confidence.len(),
+        guide.len(),
+    ];
+    if lengths.iter().any(|&l| l != n) {
         return Err(Error::invalid(format!(
-            "fusion maps must all have {w}×{h} = {n} pixels: network {}, SGM depth {}, confidence {}, guide {}",
-            network_inv_depth.len(),
-            sgm_depth_m.len(),
-            sgm_confidence.len(),
-            guide.len()
+            "fusion maps must all have {w}×{h} = {n} pixels: network {}, SGM depth {}, disparity {}, confidence {}, guide {}",
+            lengths[0], lengths[1], lengths[2], lengths[3], lengths[4]
         )));
     }
     if w < MIN_RING {
-        return Err(Error::invalid(format!("fusion needs an image at least {MIN_RING} pixels wide, got {w}×{h}")));
+        return Err(Error::invalid(format!(
+            "fusion needs an image at least {MIN_RING} pixels wide, got {w}×{h}"
+        )));
     }
-    let scale = median_scale(network_inv_depth, sgm_depth_m, sgm_confidence, params)?;
+    let scale = median_scale(network_inv_depth, sgm.depth_m, sgm.confidence, params)?;
     let p = &params.anchored;
 
-    // The network's log-depth at the global scale; where it has no value (or is not used), the
-    // global median depth, so that the solve fills from the anchors alone.
-    let fallback_log = -scale.median_sgm_inv.ln();
-    let log_scale = scale.scale.ln();
-    let g: Vec<f32> = network_inv_depth
-        .par_iter()
-        .map(|&q| if p.use_network && q.is_finite() && q > 0.0 { -(q.ln() + log_scale) } else { fallback_log })
-        .collect();
-    // Anchor targets t = a − g and confidences (0 off SGM's valid pixels).
-    let (target, weight): (Vec<f32>, Vec<f32>) = (0..n)
-        .into_par_iter()
-        .map(|i| {
-            let (d, c) = (sgm_depth_m[i], sgm_confidence[i]);
-            if d.is_finite() && d > 0.0 && c > 0.0 { (d.ln() - g[i], c.min(1.0)) } else { (0.0, 0.0) }
-        })
-        .unzip();
-    let anchors = weight.iter().filter(|w| **w > 0.0).count();
+    // The network's inverse depth at the global scale, `e^(−g)`; where it has no value (or is not
+    // used), the global median, so that the solve fills from the anchors alone. The answer off
+    // the anchors is `e^(g + δ) = e^δ / aligned`: no logarithm of the network is ever taken.
+    let median_inv = scale.median_sgm_inv;
+    let rows_per_rad = (h as f64 / std::f64::consts::PI) as f32;
+    let (floor, matching) = (p.sgm_noise_log as f32, p.disparity_noise_px as f32);
+    let mut aligned = vec![0f32; n];
+    let mut anchor = vec![Anchor::default(); n];
+    aligned
+        .par_chunks_mut(w)
+        .zip(anchor.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, (aligned, anchor))| {
+            let row = y * w..(y + 1) * w;
+            let (net, depth) = (&network_inv_depth[row.clone()], &sgm.depth_m[row.clone()]);
+            let (disparity, confidence) = (&sgm.disparity_rad[row.clone()], &sgm.confidence[row]);
+            for x in 0..w {
+                let q = net[x];
+                aligned[x] = if p.use_network && q.is_finite() && q > 0.0 {
+                    q * scale.scale
+                } else {
+                    median_inv
+                };
+                let (d, c) = (depth[x], confidence[x]);
+                if d.is_finite() && d > 0.0 && c > 0.0 {
+                    let rows = disparity[x] * rows_per_rad;
+                    let spread = if rows.is_finite() && rows > 0.0 {
+                        matching / (rows * floor)
+                    } else {
+                        0.0
+                    };
+                    let noise = 1.0 + spread * spread;
+                    anchor[x] = Anchor {
+                        target: ln(d * aligned[x]),
+                        weight: c.min(1.0) / noise,
+                        noise,
+                    };
+                }
+            }
+        });
+    let anchors = anchor.iter().filter(|a| a.weight > 0.0).count();
 
     let grid = Grid::new(size, guide, p);
     let robust = grid.level(p.robust_width);
@@ -173,59 +241,117 @@ pub fn anchored_fusion(
     // Robust alignment on the coarse grid, reweighted from the global alignment (δ = 0).
     let mut reference: Option<Vec<f32>> = None;
     for factor in ROBUST_SCHEDULE {
-        let inv_tau = 1.0 / (factor * p.robust_scale as f32);
+        let inv_tau2 = 1.0 / (factor * p.robust_scale as f32).powi(2);
         let acc = grid.accumulate(&robust, reference.as_deref(), COARSE_STRIDE, |i, delta| {
-            (weight[i] > 0.0).then(|| {
-                let r = (target[i] - delta) * inv_tau;
-                (weight[i] / (1.0 + r * r), [target[i]])
+            let a = anchor[i];
+            (a.weight > 0.0).then(|| {
+                let r = a.target - delta;
+                (a.weight / (1.0 + r * r * inv_tau2), [a.target])
             })
         });
-        reference = Some(grid.solve(&robust, p.robust_smoothness, acc, 0.0).swap_remove(0));
+        reference = Some(
+            grid.solve(&robust, p.robust_smoothness, acc, 0.0, reference.as_deref())
+                .swap_remove(0),
+        );
     }
     let reference = reference.expect("the schedule is not empty");
 
-    // Residuals against that alignment; anchors within `outlier_log` are kept.
-    let residual = grid.interpolate(&robust, &reference, |i, delta| if weight[i] > 0.0 { target[i] - delta } else { 0.0 });
-    let outlier = p.outlier_log as f32;
-    let kept = |i: usize| weight[i] > 0.0 && residual[i].abs() <= outlier;
-    let rejected = (0..n).filter(|&i| weight[i] > 0.0 && !kept(i)).count();
+    // Anchors whose residual against that alignment is within `outlier_log` are kept.
+    let outlier2 = (p.outlier_log * p.outlier_log) as f32;
+    let kept: Vec<bool> = grid.interpolate(&robust, &reference, |i, delta| {
+        let a = anchor[i];
+        let r = a.target - delta;
+        a.weight > 0.0 && r * r <= outlier2
+    });
+    let rejected = anchors - kept.iter().filter(|k| **k).count();
 
-    // The confidence's reach and the nearby anchors' squared residuals (every anchor), and the
-    // final offset field from the kept anchors.
+    // The confidence's reach and the nearby anchors' squared residuals (every anchor, each
+    // residual in units of its own noise), and the final offset field from the kept anchors.
     let screening = p.smoothness / (p.reach_px * p.reach_px);
-    let acc = grid.accumulate(&robust, None, COARSE_STRIDE, |i, _| (weight[i] > 0.0).then(|| (weight[i], [1.0, residual[i] * residual[i]])));
-    let reach_fields = grid.solve(&robust, p.smoothness, acc, screening);
-    let acc = grid.accumulate(&fine, None, 1, |i, _| kept(i).then(|| (weight[i], [target[i]])));
-    let delta = grid.solve(&fine, p.smoothness, acc, 0.0).swap_remove(0);
+    let acc = grid.accumulate(&robust, Some(&reference), COARSE_STRIDE, |i, delta| {
+        let a = anchor[i];
+        (a.weight > 0.0).then(|| {
+            let r = a.target - delta;
+            (a.weight, [1.0, r * r / a.noise])
+        })
+    });
+    let mut reach = grid.solve(&robust, p.smoothness, acc, screening, None);
+    let acc = grid.accumulate(&fine, None, 1, |i, _| {
+        kept[i].then(|| (anchor[i].weight, [anchor[i].target]))
+    });
+    let delta = grid
+        .solve(&fine, p.smoothness, acc, 0.0, Some(&reference))
+        .swap_remove(0);
+
+    // Per node of the reach grid: the anchors' mean squared residual `m`, and the confidence of
+    // the answer away from the anchors, `z · exp(−m / (2 (2τ₀)²))`.
+    let agreement = (1.0 / (2.0 * (2.0 * p.robust_scale).powi(2))) as f32;
+    let residual2 = std::mem::take(&mut reach[1]);
+    let (nearby, off_anchor): (Vec<f32>, Vec<f32>) = reach[0]
+        .iter()
+        .zip(&residual2)
+        .map(|(&z, &m)| {
+            let z = z.clamp(0.0, 1.0);
+            if z > 1e-6 {
+                let m = m.max(0.0) / z;
+                (m, z * exp(-m * agreement))
+            } else {
+                (NO_ANCHOR_NEARBY, 0.0)
+            }
+        })
+        .unzip();
 
     // The answer: on kept anchors SGM averaged with the aligned network by their noise (the
     // network's from its local disagreement with the anchors), the aligned network elsewhere.
-    let agreement = (1.0 / (2.0 * (2.0 * p.robust_scale).powi(2))) as f32;
-    let sgm_var = (p.sgm_noise_log * p.sgm_noise_log) as f32;
+    let floor2 = floor * floor;
     let mut depth_m = vec![0f32; n];
     let mut confidence = vec![0f32; n];
-    depth_m.par_chunks_mut(w).zip(confidence.par_chunks_mut(w)).enumerate().for_each(|(y, (depth, conf))| {
-        let d = fine.row_sampler(&delta, y);
-        let (z, m) = (robust.row_sampler(&reach_fields[0], y), robust.row_sampler(&reach_fields[1], y));
-        for x in 0..w {
-            let i = y * w + x;
-            let delta = d.at(&fine, x);
-            let aligned = g[i] + delta;
-            let z = z.at(&robust, x).clamp(0.0, 1.0);
-            // The anchors' mean squared residual around the pixel.
-            let m = if z > 1e-6 { m.at(&robust, x).max(0.0) / z } else { f32::INFINITY };
-            if kept(i) {
-                let share = sgm_var / (sgm_var + m + sgm_var);
-                depth[x] = (aligned + (1.0 - share) * (target[i] - delta)).exp();
-                conf[x] = weight[i];
-            } else {
-                depth[x] = aligned.exp();
-                conf[x] = if m.is_finite() { z * (-m * agreement).exp() } else { 0.0 };
+    depth_m
+        .par_chunks_mut(w)
+        .zip(confidence.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, (depth, conf))| {
+            let d = fine.row_sampler(&delta, y);
+            let (m, c) = (
+                robust.row_sampler(&nearby, y),
+                robust.row_sampler(&off_anchor, y),
+            );
+            let row = y * w..(y + 1) * w;
+            let (kept, anchor, aligned, sgm_confidence) = (
+                &kept[row.clone()],
+                &anchor[row.clone()],
+                &aligned[row.clone()],
+                &sgm.confidence[row],
+            );
+            for x in 0..w {
+                let delta = d.at(&fine, x);
+                let a = anchor[x];
+                let log = if kept[x] {
+                    let sgm_var = floor2 * a.noise;
+                    let share = sgm_var / (sgm_var + m.at(&robust, x) + floor2);
+                    delta + (1.0 - share) * (a.target - delta)
+                } else {
+                    delta
+                };
+                depth[x] = exp(log) / aligned[x];
+                conf[x] = if kept[x] {
+                    sgm_confidence[x].min(1.0)
+                } else {
+                    c.at(&robust, x).clamp(0.0, 1.0)
+                };
             }
-        }
-    });
-    Ok(Anchored { depth_m, confidence, scale, anchors, rejected })
+        });
+    Ok(Anchored {
+        depth_m,
+        confidence,
+        scale,
+        anchors,
+        rejected,
+    })
 }
+
+/// The anchors' mean squared residual where none is near: large enough that SGM keeps its value.
+const NO_ANCHOR_NEARBY: f32 = 1e6;
 
 /// The shortest ring of blocks a coarse grid may have.
 const MIN_RING: usize = 8;
@@ -241,37 +367,54 @@ struct Level {
     /// Per column: its block.
     col_block: Vec<usize>,
     /// Per column: left block, right block, weight of the right one.
-    cols: Vec<(usize, usize, f32)>,
+    cols: Vec<(u32, u32, f32)>,
     /// Per row: upper block row, lower block row, weight of the lower one.
     rows: Vec<(usize, usize, f32)>,
+    /// Per block: the summed image-edge weights of the fine edges to its east and south
+    /// neighbours, times the sphere's metric (before λ).
+    east: Vec<f64>,
+    south: Vec<f64>,
 }
 
 impl Level {
     /// The image column of the `k`-th column counted from the origin.
     fn column(&self, k: usize) -> usize {
-        (k + self.origin) % self.col_block.len()
+        let x = k + self.origin;
+        if x >= self.col_block.len() {
+            x - self.col_block.len()
+        } else {
+            x
+        }
     }
 
-    /// The two block rows that pixel row `y` interpolates between.
-    fn row_sampler<'f>(&self, field: &'f [f32], y: usize) -> RowSampler<'f> {
+    /// `field` interpolated between the two block rows around pixel row `y`: what remains is
+    /// one interpolation along the row per pixel.
+    fn row_sampler(&self, field: &[f32], y: usize) -> RowSampler {
         let (y0, y1, s) = self.rows[y];
-        RowSampler { upper: &field[y0 * self.width..(y0 + 1) * self.width], lower: &field[y1 * self.width..(y1 + 1) * self.width], s }
+        let (upper, lower) = (
+            &field[y0 * self.width..(y0 + 1) * self.width],
+            &field[y1 * self.width..(y1 + 1) * self.width],
+        );
+        RowSampler {
+            row: upper
+                .iter()
+                .zip(lower)
+                .map(|(&a, &b)| a + s * (b - a))
+                .collect(),
+        }
     }
 }
 
-struct RowSampler<'f> {
-    upper: &'f [f32],
-    lower: &'f [f32],
-    s: f32,
+struct RowSampler {
+    row: Vec<f32>,
 }
 
-impl RowSampler<'_> {
+impl RowSampler {
     #[inline]
     fn at(&self, level: &Level, x: usize) -> f32 {
         let (x0, x1, t) = level.cols[x];
-        let top = self.upper[x0] + t * (self.upper[x1] - self.upper[x0]);
-        let bottom = self.lower[x0] + t * (self.lower[x1] - self.lower[x0]);
-        top + self.s * (bottom - top)
+        let (a, b) = (self.row[x0 as usize], self.row[x1 as usize]);
+        a + t * (b - a)
     }
 }
 
@@ -298,7 +441,9 @@ impl<'a> Grid<'a> {
     fn new(size: Equirect, guide: &'a [u8], params: &AnchoredParams) -> Self {
         let h = size.height();
         let cos_row = (0..h).map(|y| size.latitude(y as f64).cos()).collect();
-        let cos_below = (0..h).map(|y| size.latitude(y as f64 + 0.5).cos()).collect();
+        let cos_below = (0..h)
+            .map(|y| size.latitude(y as f64 + 0.5).cos())
+            .collect();
         let w = size.width();
         let mut sums = vec![0u64; w];
         for row in guide.chunks_exact(w) {
@@ -306,8 +451,17 @@ impl<'a> Grid<'a> {
                 *s += u64::from(v);
             }
         }
-        let origin = (0..w).max_by_key(|&x| (sums[x], std::cmp::Reverse(x))).unwrap_or(0);
-        Self { size, guide, params: *params, cos_row, cos_below, origin }
+        let origin = (0..w)
+            .max_by_key(|&x| (sums[x], std::cmp::Reverse(x)))
+            .unwrap_or(0);
+        Self {
+            size,
+            guide,
+            params: *params,
+            cos_row,
+            cos_below,
+            origin,
+        }
     }
 
     /// The level whose width is the largest `W / 2^k` not above `target_width` (at least
@@ -328,17 +482,53 @@ impl<'a> Grid<'a> {
                 let f = (shifted(x) as f32 + 0.5) / step - 0.5;
                 let x0 = f.floor();
                 let x0i = (x0 as isize).rem_euclid(cw as isize) as usize;
-                (x0i, (x0i + 1) % cw, f - x0)
+                (x0i as u32, ((x0i + 1) % cw) as u32, f - x0)
             })
             .collect();
         let rows = (0..h)
             .map(|y| {
                 let f = ((y as f32 + 0.5) / step - 0.5).clamp(0.0, (ch - 1) as f32);
                 let y0 = (f.floor() as usize).min(ch.saturating_sub(2));
-                if ch > 1 { (y0, y0 + 1, f - y0 as f32) } else { (0, 0, 0.0) }
+                if ch > 1 {
+                    (y0, y0 + 1, f - y0 as f32)
+                } else {
+                    (0, 0, 0.0)
+                }
             })
             .collect();
-        Level { shift, origin, width: cw, height: ch, col_block, cols, rows }
+        let mut level = Level {
+            shift,
+            origin,
+            width: cw,
+            height: ch,
+            col_block,
+            cols,
+            rows,
+            east: Vec::new(),
+            south: Vec::new(),
+        };
+        // Only the fine edges that cross between blocks survive aggregation.
+        let mut east = vec![0.0; cw * ch];
+        let mut south = vec![0.0; cw * ch];
+        for y in 0..h {
+            let cy = y >> shift;
+            for cx in 0..cw {
+                let x = level.column(((cx + 1) << shift).min(w) - 1);
+                let next = if x + 1 == w { 0 } else { x + 1 };
+                east[cy * cw + cx] += self.edge(y * w + x, y * w + next) / self.cos_row[y];
+            }
+        }
+        for cy in 0..ch.saturating_sub(1) {
+            let y = ((cy + 1) << shift) - 1;
+            let row = &mut south[cy * cw..(cy + 1) * cw];
+            for x in 0..w {
+                row[level.col_block[x]] +=
+                    self.edge(y * w + x, (y + 1) * w + x) * self.cos_below[y];
+            }
+        }
+        level.east = east;
+        level.south = south;
+        level
     }
 
     /// Sums, per block of `level`, `cos φ · weight` and `cos φ · weight · target_k` over the
@@ -358,31 +548,41 @@ impl<'a> Grid<'a> {
         let mut data = vec![0.0; cw * level.height];
         let mut rhs = vec![0.0; cw * level.height * K];
         let count = (stride * stride) as f64;
-        data.par_chunks_mut(cw).zip(rhs.par_chunks_mut(cw * K)).enumerate().for_each(|(cy, (data, rhs))| {
-            for y in (cy * step..((cy + 1) * step).min(h)).step_by(stride) {
-                let cos = self.cos_row[y] * count;
-                let sample = field.map(|field| level.row_sampler(field, y));
-                // Columns counted from the origin, so that a rotation visits the same pixels.
-                for x in (0..w).step_by(stride).map(|k| level.column(k)) {
-                    let v = sample.as_ref().map_or(0.0, |s| s.at(level, x));
-                    if let Some((wt, targets)) = f(y * w + x, v) {
-                        let (cx, wc) = (level.col_block[x], cos * f64::from(wt));
-                        data[cx] += wc;
-                        for (k, t) in targets.into_iter().enumerate() {
-                            rhs[cx * K + k] += wc * f64::from(t);
+        data.par_chunks_mut(cw)
+            .zip(rhs.par_chunks_mut(cw * K))
+            .enumerate()
+            .for_each(|(cy, (data, rhs))| {
+                for y in (cy * step..((cy + 1) * step).min(h)).step_by(stride) {
+                    let cos = self.cos_row[y] * count;
+                    let sample = field.map(|field| level.row_sampler(field, y));
+                    // Columns counted from the origin, so that a rotation visits the same pixels.
+                    for x in (0..w).step_by(stride).map(|k| level.column(k)) {
+                        let v = sample.as_ref().map_or(0.0, |s| s.at(level, x));
+                        if let Some((wt, targets)) = f(y * w + x, v) {
+                            let (cx, wc) = (level.col_block[x], cos * f64::from(wt));
+                            data[cx] += wc;
+                            for (k, t) in targets.into_iter().enumerate() {
+                                rhs[cx * K + k] += wc * f64::from(t);
+                            }
                         }
                     }
                 }
-            }
-        });
-        let rhs = (0..K).map(|k| rhs.iter().skip(k).step_by(K).copied().collect()).collect();
+            });
+        let rhs = (0..K)
+            .map(|k| rhs.iter().skip(k).step_by(K).copied().collect())
+            .collect();
         Accumulator { data, rhs }
     }
 
     /// `f(pixel, field interpolated at the pixel)` for every pixel, rows in parallel.
-    fn interpolate(&self, level: &Level, field: &[f32], f: impl Fn(usize, f32) -> f32 + Sync) -> Vec<f32> {
+    fn interpolate<T: Copy + Default + Send>(
+        &self,
+        level: &Level,
+        field: &[f32],
+        f: impl Fn(usize, f32) -> T + Sync,
+    ) -> Vec<T> {
         let w = self.size.width();
-        let mut out = vec![0f32; self.size.pixels()];
+        let mut out = vec![T::default(); self.size.pixels()];
         out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
             let sample = level.row_sampler(field, y);
             for (x, o) in row.iter_mut().enumerate() {
@@ -394,14 +594,22 @@ impl<'a> Grid<'a> {
 
     /// The image-edge factor `k(ΔI)` of the edge between pixels `i` and `j`.
     fn edge(&self, i: usize, j: usize) -> f64 {
-        let diff = (f64::from(self.guide[i]) - f64::from(self.guide[j])) / self.params.edge_contrast;
+        let diff =
+            (f64::from(self.guide[i]) - f64::from(self.guide[j])) / self.params.edge_contrast;
         1.0 / (1.0 + diff * diff)
     }
 
     /// Solves the membrane of `level` with smoothness `lambda`, the accumulated data (plus
     /// `screening · cos φ` on every pixel) for each accumulated target.
-    fn solve(&self, level: &Level, lambda: f64, acc: Accumulator, screening: f64) -> Vec<Vec<f32>> {
-        let (w, h) = (self.size.width(), self.size.height());
+    fn solve(
+        &self,
+        level: &Level,
+        lambda: f64,
+        acc: Accumulator,
+        screening: f64,
+        start: Option<&[f32]>,
+    ) -> Vec<Vec<f32>> {
+        let w = self.size.width();
         let (cw, ch, shift) = (level.width, level.height, level.shift);
         let step = 1usize << shift;
         // A block face sums `step` fine edges, but the values it couples lie `step` pixels apart:
@@ -418,38 +626,40 @@ impl<'a> Grid<'a> {
                 }
             }
         }
-        // Only the fine edges that cross between blocks survive aggregation.
         let mut m = Membrane::zeros(cw, ch);
-        let mut east = vec![0.0; cw * ch];
-        let mut south = vec![0.0; cw * ch];
-        for y in 0..h {
-            let cy = y >> shift;
-            for cx in 0..cw {
-                let x = level.column(((cx + 1) * step).min(w) - 1);
-                east[cy * cw + cx] += lambda * self.edge(y * w + x, y * w + (x + 1) % w) / self.cos_row[y];
-            }
-        }
-        for cy in 0..ch.saturating_sub(1) {
-            let y = (cy + 1) * step - 1;
-            for x in 0..w {
-                south[cy * cw + level.col_block[x]] += lambda * self.edge(y * w + x, (y + 1) * w + x) * self.cos_below[y];
-            }
-        }
         for i in 0..cw * ch {
-            m.set(i, data[i], east[i], south[i]);
+            m.set(i, data[i], lambda * level.east[i], lambda * level.south[i]);
         }
         let total: f64 = data.iter().sum();
         let mg = Multigrid::new(m);
         acc.rhs
             .into_iter()
             .map(|b| {
-                // Start from the weighted mean: the membrane's answer far from every anchor.
-                let mean = if total > 0.0 { b.iter().sum::<f64>() / total } else { 0.0 };
-                let mut x = vec![mean; cw * ch];
-                mg.solve(&b, &mut x, &SolveOptions { tolerance: 1e-4, max_iterations: 40 });
+                // Start from the given field (a previous solve of a nearby problem) or from the
+                // weighted mean, the membrane's answer far from every anchor.
+                let mut x = match start {
+                    Some(start) if start.len() == cw * ch => {
+                        start.iter().map(|&v| f64::from(v)).collect()
+                    }
+                    _ => vec![
+                        if total > 0.0 {
+                            b.iter().sum::<f64>() / total
+                        } else {
+                            0.0
+                        };
+                        cw * ch
+                    ],
+                };
+                mg.solve(
+                    &b,
+                    &mut x,
+                    &SolveOptions {
+                        tolerance: 1e-3,
+                        max_iterations: 40,
+                    },
+                );
                 x.into_iter().map(|v| v as f32).collect()
             })
             .collect()
     }
 }
-

@@ -4,15 +4,17 @@
 //! |---|---|
 //! | [`median`] | the paper's rule: one scale, `median(1/ρ_sgm) / median(1/ρ_net)` over confident pixels |
 //! | [`anchored`] | the default answer: SGM kept where it is a confident inlier, the network's shape aligned to the anchors *locally* everywhere else (a robust screened-Poisson solve in log-depth on the sphere) |
+//! | `approx` | `ln` and `exp` for `f32` as vectorisable polynomials (one of each per pixel) |
 //! | [`membrane`] | the weighted membrane on the equirectangular grid and its multigrid-preconditioned solver |
 //! | [`local_grid`] | a baseline kept for the design comparison: the network scaled by a smooth grid of per-tile median scales |
 
 pub mod anchored;
+mod approx;
 pub mod local_grid;
 pub mod median;
 pub mod membrane;
 
-pub use anchored::{Anchored, AnchoredParams, anchored_fusion};
+pub use anchored::{Anchored, AnchoredParams, SgmMaps, anchored_fusion};
 pub use median::{FusionParams, Scale, fused_depth, median, median_scale};
 
 #[cfg(test)]
