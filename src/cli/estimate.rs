@@ -82,7 +82,7 @@ impl ModelArgs {
 pub struct EstimateArgs {
     #[command(flatten)]
     pair: PairArgs,
-    #[arg(long, value_enum, default_value_t = Mode::Fused)]
+    #[arg(long, default_value_t = Mode::Fused, value_parser = super::mode_parser())]
     mode: Mode,
     #[command(flatten)]
     model: ModelArgs,

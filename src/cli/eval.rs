@@ -82,7 +82,7 @@ pub struct ReprojectionArgs {
     #[command(flatten)]
     pair: super::estimate::PairArgs,
     /// Which depth to test.
-    #[arg(long, value_enum, default_value_t = Mode::Fused)]
+    #[arg(long, default_value_t = Mode::Fused, value_parser = super::mode_parser())]
     mode: Mode,
     /// Only rows with |latitude| below this many degrees are compared.
     #[arg(long, default_value_t = 60.0)]

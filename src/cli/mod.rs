@@ -16,6 +16,8 @@ mod synth;
 
 use clap::{Parser, Subcommand};
 
+use crate::pipeline::Mode;
+
 #[derive(Parser, Debug)]
 #[command(
     name = "panodepth",
@@ -63,4 +65,17 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Serve(args) => serve::run(*args),
         Command::Health(args) => health::run(args),
     }
+}
+
+/// The `--mode` values, with what each computes (the library's `Mode` knows nothing of clap).
+fn mode_parser() -> impl clap::builder::TypedValueParser<Value = Mode> {
+    use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
+    let help = |mode: Mode| match mode {
+        Mode::Fused => "SGM where it is a confident inlier, the network's shape aligned to SGM locally elsewhere",
+        Mode::Median => "network depth rescaled to SGM's metric median (the paper's fusion)",
+        Mode::Network => "network depth alone, at the scale of its training rig",
+        Mode::Sgm => "SGM depth alone (NaN where SGM is not valid)",
+    };
+    PossibleValuesParser::new(Mode::ALL.map(|m| PossibleValue::new(m.name()).help(help(m))))
+        .map(|name| name.parse::<Mode>().expect("a listed mode name"))
 }
