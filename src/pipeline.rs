@@ -49,7 +49,10 @@ impl Mode {
     pub const NAMES: [&'static str; 4] = ["fused", "median", "network", "sgm"];
 
     pub fn name(self) -> &'static str {
-        Self::NAMES[Self::ALL.iter().position(|m| *m == self).expect("every mode is listed")]
+        Self::NAMES[Self::ALL
+            .iter()
+            .position(|m| *m == self)
+            .expect("every mode is listed")]
     }
 }
 
@@ -484,6 +487,9 @@ mod tests {
         }
         assert_eq!(Mode::default().name(), "fused");
         let err = "fusd".parse::<Mode>().unwrap_err();
-        assert!(err.contains("fusd") && Mode::NAMES.iter().all(|n| err.contains(n)), "{err}");
+        assert!(
+            err.contains("fusd") && Mode::NAMES.iter().all(|n| err.contains(n)),
+            "{err}"
+        );
     }
 }

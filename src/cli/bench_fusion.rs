@@ -423,8 +423,11 @@ fn bench_real(
         }
     }
     pairs.sort();
-    println!("\n| pair | SGM (its pixels) | {} |", METHODS.join(" | "));
-    println!("|---|---|{}", "---|".repeat(METHODS.len()));
+    println!(
+        "\n| pair | SGM (its pixels) | {} | anchored, SGM's pixels | anchored, holes |",
+        METHODS.join(" | ")
+    );
+    println!("|---|---|{}---|---|", "---|".repeat(METHODS.len()));
     let rig = Rig::new(args.real_baseline, Rig::DEFAULT_MIN_DEPTH_M)?;
     let mut sums = vec![0.0; METHODS.len()];
     for (top_path, bottom_path) in &pairs {
@@ -450,6 +453,7 @@ fn bench_real(
                 .map_or(String::new(), |s| s.to_string_lossy().into_owned())
         );
         let mut row = format!("| {name} | {:.3} |", ratio(sgm)?);
+        let mut split = String::new();
         for (m, sum) in sums.iter_mut().enumerate() {
             let (out, _) = timed(m, &est, &disparity, guide.data(), params, 1)?;
             let depth = Plane::from_vec(
@@ -460,8 +464,22 @@ fn bench_real(
             let r = ratio(&depth)?;
             *sum += r;
             row.push_str(&format!(" {r:.3} |"));
+            if m + 1 == METHODS.len() {
+                // Where the default's error sits: on SGM's pixels and on the holes, each scored
+                // on its own.
+                let part = |on_sgm: bool| {
+                    let masked = depth
+                        .data()
+                        .iter()
+                        .zip(sgm.data())
+                        .map(|(&d, &s)| if s.is_finite() == on_sgm { d } else { f32::NAN })
+                        .collect();
+                    ratio(&Plane::from_vec(sgm.width(), sgm.height(), masked))
+                };
+                split.push_str(&format!(" {:.3} | {:.3} |", part(true)?, part(false)?));
+            }
         }
-        println!("{row}");
+        println!("{row}{split}");
     }
     let means: Vec<String> = sums
         .iter()

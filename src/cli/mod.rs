@@ -71,7 +71,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
 fn mode_parser() -> impl clap::builder::TypedValueParser<Value = Mode> {
     use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
     let help = |mode: Mode| match mode {
-        Mode::Fused => "SGM where it is a confident inlier, the network's shape aligned to SGM locally elsewhere",
+        Mode::Fused => {
+            "SGM where it is a confident inlier, the network's shape aligned to SGM locally elsewhere"
+        }
         Mode::Median => "network depth rescaled to SGM's metric median (the paper's fusion)",
         Mode::Network => "network depth alone, at the scale of its training rig",
         Mode::Sgm => "SGM depth alone (NaN where SGM is not valid)",

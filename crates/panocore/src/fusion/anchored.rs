@@ -29,7 +29,10 @@
 //! times with a Cauchy weight `1 / (1 + (r/τ)²)` of each anchor's residual `r = a − g − δ`, `τ`
 //! shrinking from `4τ₀` to `τ₀`: a patch that disagrees with the locally aligned network by far
 //! more than SGM's noise loses its vote. Anchors whose residual against that alignment stays
-//! beyond `outlier_log` are dropped and filled like holes.
+//! beyond `outlier_log` *and* beyond four times their neighbours' typical residual (the
+//! Cauchy-weighted mean around them) are dropped and filled like holes: a wrong patch disagrees
+//! alone, while where the network's shape is what is wrong, every anchor around disagrees alike
+//! and SGM stays.
 //!
 //! **Anchor noise.** A match is off by about the same fraction of a pixel whatever its
 //! disparity, so its error in log-depth is that fraction over the disparity: an anchor's variance
@@ -136,6 +139,10 @@ impl Default for AnchoredParams {
     }
 }
 
+/// An anchor whose squared residual exceeds this many times its neighbours' typical one (and
+/// `outlier_log`) is an outlier.
+const LOCAL_OUTLIER_RATIO: f32 = 16.0;
+
 /// The robust alignment and the confidence's reach visit every second pixel of every second row.
 const COARSE_STRIDE: usize = 2;
 
@@ -236,7 +243,11 @@ pub fn anchored_fusion(
 
     let grid = Grid::new(size, guide, p);
     let robust = grid.level(p.robust_width);
-    let fine = grid.level(p.solve_width);
+    let fine = if grid.shift(p.solve_width) == robust.shift {
+        robust.clone()
+    } else {
+        grid.level(p.solve_width)
+    };
 
     // Robust alignment on the coarse grid, reweighted from the global alignment (δ = 0).
     let mut reference: Option<Vec<f32>> = None;
@@ -257,25 +268,40 @@ pub fn anchored_fusion(
     let reference = reference.expect("the schedule is not empty");
 
     // Anchors whose residual against that alignment is within `outlier_log` are kept.
-    let outlier2 = (p.outlier_log * p.outlier_log) as f32;
-    let kept: Vec<bool> = grid.interpolate(&robust, &reference, |i, delta| {
-        let a = anchor[i];
-        let r = a.target - delta;
-        a.weight > 0.0 && r * r <= outlier2
-    });
-    let rejected = anchors - kept.iter().filter(|k| **k).count();
-
-    // The confidence's reach and the nearby anchors' squared residuals (every anchor, each
-    // residual in units of its own noise), and the final offset field from the kept anchors.
+    // The confidence's reach, the nearby anchors' squared residuals (every anchor, each in units
+    // of its own noise), and the same residuals weighted by the final Cauchy weight: the typical
+    // disagreement of the anchors that agree best, around each node.
     let screening = p.smoothness / (p.reach_px * p.reach_px);
+    let inv_tau2 =
+        1.0 / (ROBUST_SCHEDULE[ROBUST_SCHEDULE.len() - 1] * p.robust_scale as f32).powi(2);
     let acc = grid.accumulate(&robust, Some(&reference), COARSE_STRIDE, |i, delta| {
         let a = anchor[i];
         (a.weight > 0.0).then(|| {
             let r = a.target - delta;
-            (a.weight, [1.0, r * r / a.noise])
+            let e = r * r / a.noise;
+            let c = 1.0 / (1.0 + r * r * inv_tau2);
+            (a.weight, [1.0, e, c, c * e])
         })
     });
     let mut reach = grid.solve(&robust, p.smoothness, acc, screening, None);
+    let typical: Vec<f32> = reach[2]
+        .iter()
+        .zip(&reach[3])
+        .map(|(&c, &ce)| if c > 1e-6 { ce.max(0.0) / c } else { 0.0 })
+        .collect();
+
+    // An anchor is dropped when it is beyond `outlier_log` from the robust alignment *and* far
+    // beyond its neighbours' typical disagreement: a patch matched one period off disagrees
+    // alone, while where the network itself is wrong (real photographs far from its training
+    // rooms) every anchor around disagrees alike and SGM is kept.
+    let outlier2 = (p.outlier_log * p.outlier_log) as f32;
+    let kept: Vec<bool> = grid.interpolate(&robust, &reference, &typical, |i, delta, typical| {
+        let a = anchor[i];
+        let r = a.target - delta;
+        a.weight > 0.0 && (r * r <= outlier2 || r * r / a.noise <= LOCAL_OUTLIER_RATIO * typical)
+    });
+    let rejected = anchors - kept.iter().filter(|k| **k).count();
+
     let acc = grid.accumulate(&fine, None, 1, |i, _| {
         kept[i].then(|| (anchor[i].weight, [anchor[i].target]))
     });
@@ -359,6 +385,7 @@ const MIN_RING: usize = 8;
 /// A coarse grid: blocks of `2^shift × 2^shift` pixels, the first starting at column `origin`,
 /// and each pixel's bilinear taps between block centres (wrapping in longitude, clamped at the
 /// poles).
+#[derive(Clone)]
 struct Level {
     shift: u32,
     origin: usize,
@@ -464,14 +491,21 @@ impl<'a> Grid<'a> {
         }
     }
 
-    /// The level whose width is the largest `W / 2^k` not above `target_width` (at least
-    /// [`MIN_RING`], at most the image).
-    fn level(&self, target_width: usize) -> Level {
-        let (w, h) = (self.size.width(), self.size.height());
+    /// log₂ of the block size of [`Grid::level`]`(target_width)`.
+    fn shift(&self, target_width: usize) -> u32 {
+        let w = self.size.width();
         let mut shift = 0;
         while w.div_ceil(1 << (shift + 1)) >= target_width.max(MIN_RING) {
             shift += 1;
         }
+        shift
+    }
+
+    /// The level whose width is the largest `W / 2^k` not above `target_width` (at least
+    /// [`MIN_RING`], at most the image).
+    fn level(&self, target_width: usize) -> Level {
+        let (w, h) = (self.size.width(), self.size.height());
+        let shift = self.shift(target_width);
         let (cw, ch) = (w.div_ceil(1 << shift), h.div_ceil(1 << shift));
         let step = (1u64 << shift) as f32;
         let origin = self.origin;
@@ -574,19 +608,20 @@ impl<'a> Grid<'a> {
         Accumulator { data, rhs }
     }
 
-    /// `f(pixel, field interpolated at the pixel)` for every pixel, rows in parallel.
+    /// `f(pixel, field a at the pixel, field b at the pixel)` for every pixel, rows in parallel.
     fn interpolate<T: Copy + Default + Send>(
         &self,
         level: &Level,
-        field: &[f32],
-        f: impl Fn(usize, f32) -> T + Sync,
+        a: &[f32],
+        b: &[f32],
+        f: impl Fn(usize, f32, f32) -> T + Sync,
     ) -> Vec<T> {
         let w = self.size.width();
         let mut out = vec![T::default(); self.size.pixels()];
         out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-            let sample = level.row_sampler(field, y);
+            let (sa, sb) = (level.row_sampler(a, y), level.row_sampler(b, y));
             for (x, o) in row.iter_mut().enumerate() {
-                *o = f(y * w + x, sample.at(level, x));
+                *o = f(y * w + x, sa.at(level, x), sb.at(level, x));
             }
         });
         out

@@ -13,6 +13,8 @@
 //!
 //! Medians are robust to SGM's outliers and holes, which is why the paper chose them.
 
+use rayon::prelude::*;
+
 use crate::fusion::AnchoredParams;
 use crate::{Error, Result};
 
@@ -74,9 +76,10 @@ pub fn median_scale(
         )));
     }
     let (mut net, mut sgm): (Vec<f32>, Vec<f32>) = network_inv_depth
-        .iter()
+        .par_iter()
         .zip(sgm_depth_m)
         .zip(sgm_confidence)
+        .with_min_len(4096)
         .filter(|&((&q, &d), &c)| {
             c >= params.min_confidence && d.is_finite() && d > 0.0 && q.is_finite() && q > 0.0
         })
