@@ -19,7 +19,7 @@ use serde_json::{Value, json};
 use crate::pipeline::{Estimate, Mode, Pipeline, Rig};
 
 /// Which results `eval` scores.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum EvalMode {
     /// The network alone (its training-rig scale).
     Network,
@@ -32,6 +32,14 @@ pub enum EvalMode {
     /// All four.
     All,
 }
+
+crate::choice::choice!(EvalMode {
+    Network => "network": "the network alone (its training-rig scale)",
+    Sgm => "sgm": "SGM alone, over its valid pixels",
+    Fused => "fused": "the anchored fusion (the product's default)",
+    Median => "median": "the paper's median scaling",
+    All => "all": "all four",
+});
 
 impl EvalMode {
     fn includes(self, m: Mode) -> bool {

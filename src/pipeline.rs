@@ -42,37 +42,12 @@ pub enum Mode {
     Sgm,
 }
 
-impl Mode {
-    /// Every mode, in the order of [`Mode::NAMES`].
-    pub const ALL: [Mode; 4] = [Mode::Fused, Mode::Median, Mode::Network, Mode::Sgm];
-    /// The names the CLI and the configuration accept.
-    pub const NAMES: [&'static str; 4] = ["fused", "median", "network", "sgm"];
-
-    pub fn name(self) -> &'static str {
-        Self::NAMES[Self::ALL
-            .iter()
-            .position(|m| *m == self)
-            .expect("every mode is listed")]
-    }
-}
-
-impl std::fmt::Display for Mode {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for Mode {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Self::NAMES
-            .iter()
-            .position(|n| *n == s)
-            .map(|i| Self::ALL[i])
-            .ok_or_else(|| format!("unknown mode {s:?}: use one of {}", Self::NAMES.join(", ")))
-    }
-}
+crate::choice::choice!(Mode {
+    Fused => "fused": "SGM where it is a confident inlier, the network's shape aligned to SGM locally elsewhere",
+    Median => "median": "network depth rescaled to SGM's metric median (the paper's fusion)",
+    Network => "network": "network depth alone, at the scale of its training rig",
+    Sgm => "sgm": "SGM depth alone (NaN where SGM is not valid)",
+});
 
 pub use panocore::rig::Rig;
 
@@ -474,22 +449,4 @@ impl Pipeline {
 pub fn is_cancelled(err: &anyhow::Error) -> bool {
     err.chain()
         .any(|cause| cause.downcast_ref::<BatchError>() == Some(&BatchError::Cancelled))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::Mode;
-
-    #[test]
-    fn every_mode_round_trips_through_its_name_and_unknown_names_list_the_choices() {
-        for mode in Mode::ALL {
-            assert_eq!(mode.to_string().parse::<Mode>(), Ok(mode));
-        }
-        assert_eq!(Mode::default().name(), "fused");
-        let err = "fusd".parse::<Mode>().unwrap_err();
-        assert!(
-            err.contains("fusd") && Mode::NAMES.iter().all(|n| err.contains(n)),
-            "{err}"
-        );
-    }
 }

@@ -57,7 +57,7 @@ pub struct LoadArgs {
     /// Width of the synthetic pair (height = width / 2).
     #[arg(long, default_value_t = 512)]
     width: usize,
-    #[arg(long, default_value_t = Mode::Fused, value_parser = super::mode_parser())]
+    #[arg(long, default_value_t = Mode::Fused, value_parser = super::choice_parser::<Mode>())]
     mode: Mode,
     /// Also run the requests in-process with this model (same --sessions/--intra-threads/--sgm-threads
     /// as the server should use) and print the service overhead.

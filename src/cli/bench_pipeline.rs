@@ -25,7 +25,7 @@ pub struct PipelineBenchArgs {
     /// Input width (height = width / 2); the network runs at the model's native size.
     #[arg(long, default_value_t = 512)]
     pub width: usize,
-    #[arg(long, value_enum, default_value_t = Device::Auto)]
+    #[arg(long, default_value_t = Device::Auto, value_parser = super::choice_parser::<Device>())]
     pub device: Device,
     /// ONNX Runtime intra-op threads.
     #[arg(long, default_value_t = 1)]

@@ -46,7 +46,7 @@ pub struct ModelArgs {
     /// ONNX model exported by `panodepth-train export`.
     #[arg(long, env = "PANODEPTH_MODEL", default_value = crate::DEFAULT_MODEL)]
     model: PathBuf,
-    #[arg(long, value_enum, default_value_t = Device::Auto)]
+    #[arg(long, default_value_t = Device::Auto, value_parser = super::choice_parser::<Device>())]
     device: Device,
     /// Threads for ONNX Runtime and for SGM (each).
     #[arg(long, default_value_t = 2)]
@@ -82,7 +82,7 @@ impl ModelArgs {
 pub struct EstimateArgs {
     #[command(flatten)]
     pair: PairArgs,
-    #[arg(long, default_value_t = Mode::Fused, value_parser = super::mode_parser())]
+    #[arg(long, default_value_t = Mode::Fused, value_parser = super::choice_parser::<Mode>())]
     mode: Mode,
     #[command(flatten)]
     model: ModelArgs,

@@ -17,7 +17,7 @@ pub struct EvalArgs {
     #[arg(long)]
     data: PathBuf,
     /// Which results to score.
-    #[arg(long, value_enum, default_value_t = EvalMode::All)]
+    #[arg(long, default_value_t = EvalMode::All, value_parser = super::choice_parser::<EvalMode>())]
     mode: EvalMode,
     /// Print one JSON object instead of a table.
     #[arg(long)]
@@ -82,7 +82,7 @@ pub struct ReprojectionArgs {
     #[command(flatten)]
     pair: super::estimate::PairArgs,
     /// Which depth to test.
-    #[arg(long, default_value_t = Mode::Fused, value_parser = super::mode_parser())]
+    #[arg(long, default_value_t = Mode::Fused, value_parser = super::choice_parser::<Mode>())]
     mode: Mode,
     /// Only rows with |latitude| below this many degrees are compared.
     #[arg(long, default_value_t = 60.0)]

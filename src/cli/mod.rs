@@ -16,7 +16,7 @@ mod synth;
 
 use clap::{Parser, Subcommand};
 
-use crate::pipeline::Mode;
+use crate::choice::Choice;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -67,17 +67,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
-/// The `--mode` values, with what each computes (the library's `Mode` knows nothing of clap).
-fn mode_parser() -> impl clap::builder::TypedValueParser<Value = Mode> {
+/// The values of a [`Choice`] as clap's possible values, each with its help (the library's types
+/// know nothing of clap).
+pub fn choice_parser<T: Choice>() -> impl clap::builder::TypedValueParser<Value = T> {
     use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
-    let help = |mode: Mode| match mode {
-        Mode::Fused => {
-            "SGM where it is a confident inlier, the network's shape aligned to SGM locally elsewhere"
-        }
-        Mode::Median => "network depth rescaled to SGM's metric median (the paper's fusion)",
-        Mode::Network => "network depth alone, at the scale of its training rig",
-        Mode::Sgm => "SGM depth alone (NaN where SGM is not valid)",
-    };
-    PossibleValuesParser::new(Mode::ALL.map(|m| PossibleValue::new(m.name()).help(help(m))))
-        .map(|name| name.parse::<Mode>().expect("a listed mode name"))
+    PossibleValuesParser::new(
+        T::ALL
+            .iter()
+            .map(|v| PossibleValue::new(v.name()).help(v.help())),
+    )
+    .map(|name| crate::choice::parse::<T>(&name).expect("a listed name"))
 }

@@ -18,13 +18,19 @@ use super::contract::ModelContract;
 use super::{preprocess, runtime};
 
 /// Which execution provider the caller asks for.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Device {
     /// CUDA when it can be registered (GPU, driver and the CUDA build of ONNX Runtime present), else CPU.
     Auto,
     Cpu,
     Cuda,
 }
+
+crate::choice::choice!(Device {
+    Auto => "auto": "CUDA when it can be registered (GPU, driver and the CUDA build of ONNX Runtime present), else CPU",
+    Cpu => "cpu": "ONNX Runtime's CPU provider",
+    Cuda => "cuda": "CUDA; an error when it cannot be registered",
+});
 
 /// The execution provider that actually runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

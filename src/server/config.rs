@@ -29,7 +29,7 @@ pub struct ServeArgs {
     #[arg(long, env = "PANODEPTH_MODEL", default_value = crate::DEFAULT_MODEL)]
     pub model: PathBuf,
     /// Execution provider for the network.
-    #[arg(long, env = "PANODEPTH_DEVICE", value_enum, default_value_t = Device::Auto)]
+    #[arg(long, env = "PANODEPTH_DEVICE", default_value_t = Device::Auto, value_parser = crate::cli::choice_parser::<Device>())]
     pub device: Device,
     /// ONNX Runtime sessions = requests computed at once (each also runs SGM concurrently).
     #[arg(long, env = "PANODEPTH_SESSIONS", default_value_t = 1)]
