@@ -9,10 +9,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("cargo:rerun-if-changed=proto/panodepth/v1/depth.proto");
     let descriptors = protox::compile(["panodepth/v1/depth.proto"], ["proto"])?;
     let out_dir = std::path::PathBuf::from(std::env::var("OUT_DIR")?);
-    std::fs::write(
-        out_dir.join("panodepth_descriptor.bin"),
-        descriptors.encode_to_vec(),
-    )?;
+    std::fs::write(out_dir.join("panodepth_descriptor.bin"), descriptors.encode_to_vec())?;
     tonic_prost_build::configure()
         // Image and tensor payloads as `bytes::Bytes`: decoded from the request buffer without a copy.
         .bytes(".panodepth.v1")

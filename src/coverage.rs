@@ -37,18 +37,12 @@ pub struct CoverageWatch {
 impl CoverageWatch {
     /// Checks `fraction` against the recent ones, then remembers it.
     pub fn observe(&self, fraction: f32) -> CoverageCheck {
-        let mut recent = self
-            .recent
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let mut recent = self.recent.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         let check = if recent.len() >= MIN_HISTORY {
             let mut sorted: Vec<f32> = recent.iter().copied().collect();
             sorted.sort_by(f32::total_cmp);
             let usual = sorted[sorted.len() / 2];
-            CoverageCheck {
-                usual,
-                low: fraction < LOW_RATIO * usual,
-            }
+            CoverageCheck { usual, low: fraction < LOW_RATIO * usual }
         } else {
             CoverageCheck::default()
         };

@@ -92,30 +92,17 @@ struct SplitAggregate {
 }
 
 impl SplitAggregate {
-    fn add(
-        &mut self,
-        pred: &Plane<f32>,
-        s: &StereoSample,
-        sgm_valid: Option<(&Plane<bool>, &Plane<bool>)>,
-        opts: &MetricOptions,
-    ) -> anyhow::Result<()> {
-        self.all
-            .add(&metrics::compute(pred, &s.depth_m, Some(&s.valid), opts)?);
+    fn add(&mut self, pred: &Plane<f32>, s: &StereoSample, sgm_valid: Option<(&Plane<bool>, &Plane<bool>)>, opts: &MetricOptions) -> anyhow::Result<()> {
+        self.all.add(&metrics::compute(pred, &s.depth_m, Some(&s.valid), opts)?);
         if let Some((on_sgm, on_holes)) = sgm_valid {
-            self.on_sgm
-                .add(&metrics::compute(pred, &s.depth_m, Some(on_sgm), opts)?);
-            self.on_holes
-                .add(&metrics::compute(pred, &s.depth_m, Some(on_holes), opts)?);
+            self.on_sgm.add(&metrics::compute(pred, &s.depth_m, Some(on_sgm), opts)?);
+            self.on_holes.add(&metrics::compute(pred, &s.depth_m, Some(on_holes), opts)?);
         }
         Ok(())
     }
 
     fn mean(&self) -> Option<SplitMetrics> {
-        Some(SplitMetrics {
-            all: self.all.mean()?,
-            on_sgm: self.on_sgm.mean(),
-            on_holes: self.on_holes.mean(),
-        })
+        Some(SplitMetrics { all: self.all.mean()?, on_sgm: self.on_sgm.mean(), on_holes: self.on_holes.mean() })
     }
 }
 
@@ -148,30 +135,14 @@ pub fn evaluate_dataset(
 ) -> anyhow::Result<EvalReport> {
     let n = opts.max_samples.map_or(data.len(), |m| m.min(data.len()));
     let rig = Rig::new(data.baseline_m(), opts.min_depth_m)?.with_top_rotation(data.top_rotation());
-    let (mut net, mut fused, mut median) = (
-        SplitAggregate::default(),
-        SplitAggregate::default(),
-        SplitAggregate::default(),
-    );
+    let (mut net, mut fused, mut median) = (SplitAggregate::default(), SplitAggregate::default(), SplitAggregate::default());
     let mut sgm = MetricsAggregate::new();
     let (mut valid_sum, mut unanchored) = (0.0, 0);
     for i in 0..n {
         let s = data.load(i)?;
-        let est = pipeline
-            .estimate(&s.top, &s.bottom, &rig, opts.mode.pipeline_mode())
-            .with_context(|| format!("sample {} ({})", i, s.name))?;
+        let est = pipeline.estimate(&s.top, &s.bottom, &rig, opts.mode.pipeline_mode()).with_context(|| format!("sample {} ({})", i, s.name))?;
         let masks = est.sgm_depth_m.as_ref().map(|d| {
-            let split = |valid: bool| {
-                Plane::from_vec(
-                    d.width(),
-                    d.height(),
-                    d.data()
-                        .iter()
-                        .zip(s.valid.data())
-                        .map(|(v, ok)| *ok && v.is_finite() == valid)
-                        .collect(),
-                )
-            };
+            let split = |valid: bool| Plane::from_vec(d.width(), d.height(), d.data().iter().zip(s.valid.data()).map(|(v, ok)| *ok && v.is_finite() == valid).collect());
             (split(true), split(false))
         });
         let masks = masks.as_ref().map(|(a, b)| (a, b));
@@ -185,12 +156,7 @@ pub fn evaluate_dataset(
         }
         if opts.mode.includes(Mode::Sgm) {
             if let Some(d) = &est.sgm_depth_m {
-                sgm.add(&metrics::compute(
-                    d,
-                    &s.depth_m,
-                    Some(&s.valid),
-                    &opts.metrics,
-                )?);
+                sgm.add(&metrics::compute(d, &s.depth_m, Some(&s.valid), &opts.metrics)?);
             }
             valid_sum += f64::from(est.sgm_valid_fraction);
         }
@@ -207,10 +173,7 @@ pub fn evaluate_dataset(
         sgm: sgm.mean(),
         fused: fused.mean(),
         median: median.mean(),
-        sgm_valid_fraction: opts
-            .mode
-            .includes(Mode::Sgm)
-            .then(|| valid_sum / n.max(1) as f64),
+        sgm_valid_fraction: opts.mode.includes(Mode::Sgm).then(|| valid_sum / n.max(1) as f64),
         samples: n,
         unanchored,
     })
@@ -220,22 +183,14 @@ pub fn evaluate_dataset(
 /// the network at its own scale where SGM cannot anchor it.
 fn median_rule(pipeline: &Pipeline, est: &Estimate) -> anyhow::Result<Plane<f32>> {
     let net = est.network_depth_m.as_ref().context("the network ran")?;
-    let (sgm, conf) = (
-        est.sgm_depth_m.as_ref().context("SGM ran")?,
-        est.confidence.as_ref().context("SGM ran")?,
-    );
+    let (sgm, conf) = (est.sgm_depth_m.as_ref().context("SGM ran")?, est.confidence.as_ref().context("SGM ran")?);
     let inv: Vec<f32> = net.data().iter().map(|d| 1.0 / d).collect();
-    let scale = match fusion::median_scale(&inv, sgm.data(), conf.data(), pipeline.fusion_params())
-    {
+    let scale = match fusion::median_scale(&inv, sgm.data(), conf.data(), pipeline.fusion_params()) {
         Ok(s) => s.scale,
         Err(panocore::Error::NoMetricAnchor { .. }) => 1.0,
         Err(e) => return Err(e.into()),
     };
-    Ok(Plane::from_vec(
-        net.width(),
-        net.height(),
-        fusion::fused_depth(&inv, scale),
-    ))
+    Ok(Plane::from_vec(net.width(), net.height(), fusion::fused_depth(&inv, scale)))
 }
 
 fn metrics_json(m: &DepthMetrics) -> Value {
@@ -261,11 +216,7 @@ impl EvalReport {
     /// "median": {...}, "samples": n, "unanchored": k}`.
     pub fn to_json(&self) -> Value {
         let mut v = json!({ "samples": self.samples, "unanchored": self.unanchored });
-        for (key, m) in [
-            ("network", &self.network),
-            ("fused", &self.fused),
-            ("median", &self.median),
-        ] {
+        for (key, m) in [("network", &self.network), ("fused", &self.fused), ("median", &self.median)] {
             if let Some(m) = m {
                 v[key] = split_json(m);
             }
@@ -281,9 +232,7 @@ impl EvalReport {
     /// A table like the paper's (errors lower-better, δ accuracies higher-better, in %), with the
     /// SGM-valid / hole split of each fused result.
     pub fn to_table(&self) -> String {
-        let mut s = String::from(
-            "| result | AbsRel | SqRel | RMSE | RMSElog | δ<1.25 | δ<1.25² | δ<1.25³ |\n|---|---|---|---|---|---|---|---|\n",
-        );
+        let mut s = String::from("| result | AbsRel | SqRel | RMSE | RMSElog | δ<1.25 | δ<1.25² | δ<1.25³ |\n|---|---|---|---|---|---|---|---|\n");
         let mut row = |name: &str, m: &DepthMetrics| {
             s.push_str(&format!(
                 "| {name} | {:.3} | {:.3} | {:.3} | {:.3} | {:.1}% | {:.1}% | {:.1}% |\n",
@@ -314,19 +263,12 @@ impl EvalReport {
             }
         }
         if let Some(f) = self.sgm_valid_fraction {
-            s.push_str(&format!(
-                "\nSGM valid fraction {:.1}% · {} samples",
-                100.0 * f,
-                self.samples
-            ));
+            s.push_str(&format!("\nSGM valid fraction {:.1}% · {} samples", 100.0 * f, self.samples));
         } else {
             s.push_str(&format!("\n{} samples", self.samples));
         }
         if self.unanchored > 0 {
-            s.push_str(&format!(
-                " · {} samples SGM could not anchor (scored at the network's scale)",
-                self.unanchored
-            ));
+            s.push_str(&format!(" · {} samples SGM could not anchor (scored at the network's scale)", self.unanchored));
         }
         s
     }
@@ -367,9 +309,7 @@ pub fn reprojection_error(
     max_lat_deg: f64,
 ) -> anyhow::Result<ReprojectionError> {
     let size = Equirect::new(bottom.width() as usize, bottom.height() as usize)?;
-    if top.dimensions() != bottom.dimensions()
-        || (depth_m.width(), depth_m.height()) != (size.width(), size.height())
-    {
+    if top.dimensions() != bottom.dimensions() || (depth_m.width(), depth_m.height()) != (size.width(), size.height()) {
         anyhow::bail!("top, bottom and depth must have the same size");
     }
     let rig = VerticalRig::new(baseline_m);
@@ -378,11 +318,7 @@ pub fn reprojection_error(
         let d = *depth_m.get(x, y);
         size.latitude(y as f64).abs() < max_lat_deg.to_radians() && d.is_finite() && d > 0.0
     };
-    let mut depths: Vec<f32> = (0..h)
-        .flat_map(|y| (0..w).map(move |x| (x, y)))
-        .filter(|&(x, y)| eligible(x, y))
-        .map(|(x, y)| *depth_m.get(x, y))
-        .collect();
+    let mut depths: Vec<f32> = (0..h).flat_map(|y| (0..w).map(move |x| (x, y))).filter(|&(x, y)| eligible(x, y)).map(|(x, y)| *depth_m.get(x, y)).collect();
     if depths.is_empty() {
         anyhow::bail!("no pixel with a finite depth within ±{max_lat_deg}° latitude");
     }
@@ -396,14 +332,11 @@ pub fn reprojection_error(
                 continue;
             }
             let row = size.row(rig.top_latitude(lat_b, f64::from(*depth_m.get(x, y))));
-            let (Some(a), Some(b)) = (sample_column(top, x, row), sample_column(top, x, row_const))
-            else {
+            let (Some(a), Some(b)) = (sample_column(top, x, row), sample_column(top, x, row_const)) else {
                 continue;
             };
             let p = bottom.get_pixel(x as u32, y as u32).0;
-            let err = |s: [f64; 3]| {
-                (0..3).map(|c| (f64::from(p[c]) - s[c]).abs()).sum::<f64>() / (3.0 * 255.0)
-            };
+            let err = |s: [f64; 3]| (0..3).map(|c| (f64::from(p[c]) - s[c]).abs()).sum::<f64>() / (3.0 * 255.0);
             e_depth += err(a);
             e_const += err(b);
             n += 1;
@@ -412,12 +345,7 @@ pub fn reprojection_error(
     if n == 0 {
         anyhow::bail!("no pixel's sample falls inside the top image");
     }
-    Ok(ReprojectionError {
-        depth_error: e_depth / n as f64,
-        constant_error: e_const / n as f64,
-        constant_depth_m: constant,
-        pixels: n,
-    })
+    Ok(ReprojectionError { depth_error: e_depth / n as f64, constant_error: e_const / n as f64, constant_depth_m: constant, pixels: n })
 }
 
 /// Linear interpolation of `img` between rows at fractional row `row` of column `x`.
@@ -428,10 +356,7 @@ fn sample_column(img: &RgbImage, x: usize, row: f64) -> Option<[f64; 3]> {
     }
     let r0 = (row.floor() as u32).min(img.height() - 2);
     let t = row - f64::from(r0);
-    let (a, b) = (
-        img.get_pixel(x as u32, r0).0,
-        img.get_pixel(x as u32, r0 + 1).0,
-    );
+    let (a, b) = (img.get_pixel(x as u32, r0).0, img.get_pixel(x as u32, r0 + 1).0);
     Some([0, 1, 2].map(|c| f64::from(a[c]) * (1.0 - t) + f64::from(b[c]) * t))
 }
 
@@ -450,11 +375,7 @@ mod tests {
         let top = render_view(&scene, size, VerticalRig::new(0.26).top_centre());
         let r = reprojection_error(&top.color, &bottom.color, &bottom.depth, 0.26, 60.0).unwrap();
         assert!(r.ratio() < 0.5, "{r:?}");
-        let wrong =
-            reprojection_error(&top.color, &bottom.color, &bottom.depth, 0.13, 60.0).unwrap();
-        assert!(
-            wrong.depth_error > 1.3 * r.depth_error,
-            "{wrong:?} vs {r:?}"
-        );
+        let wrong = reprojection_error(&top.color, &bottom.color, &bottom.depth, 0.13, 60.0).unwrap();
+        assert!(wrong.depth_error > 1.3 * r.depth_error, "{wrong:?} vs {r:?}");
     }
 }

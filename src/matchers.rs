@@ -21,10 +21,7 @@ pub struct MatcherPool {
 
 impl MatcherPool {
     pub fn new(budget_bytes: usize) -> Self {
-        Self {
-            idle: Mutex::new(VecDeque::new()),
-            budget_bytes,
-        }
+        Self { idle: Mutex::new(VecDeque::new()), budget_bytes }
     }
 
     /// An idle matcher made for `params`, or a new one (its workspace grows on first use).
@@ -43,21 +40,14 @@ impl MatcherPool {
         idle.push_back(matcher);
         let mut total: usize = idle.iter().map(Sgm::workspace_bytes).sum();
         while total > self.budget_bytes {
-            let Some(evicted) = idle.pop_front() else {
-                break;
-            };
+            let Some(evicted) = idle.pop_front() else { break };
             total -= evicted.workspace_bytes();
         }
     }
 
     /// Bytes of workspace the idle matchers hold.
     pub fn idle_bytes(&self) -> usize {
-        self.idle
-            .lock()
-            .expect("matcher pool poisoned")
-            .iter()
-            .map(Sgm::workspace_bytes)
-            .sum()
+        self.idle.lock().expect("matcher pool poisoned").iter().map(Sgm::workspace_bytes).sum()
     }
 
     /// Idle matchers kept.
@@ -72,10 +62,7 @@ mod tests {
     use panocore::raster::Plane;
 
     fn matched(pool: &MatcherPool, threads: &rayon::ThreadPool, d: usize) {
-        let params = SgmParams {
-            num_disparities: d,
-            ..SgmParams::default()
-        };
+        let params = SgmParams { num_disparities: d, ..SgmParams::default() };
         let mut m = pool.take(&params);
         let img = Plane::from_vec(64, 32, (0..64 * 32).map(|i| (i * 37 % 251) as u8).collect());
         m.compute(threads, &img, &img, 0.2).unwrap();
@@ -84,10 +71,7 @@ mod tests {
 
     #[test]
     fn idle_workspaces_stay_within_the_budget() {
-        let threads = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .unwrap();
+        let threads = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
         let one = panocore::sgm::workspace_bytes(64, 32, 8);
         // Room for two matchers of D = 8 (at most), not three.
         let pool = MatcherPool::new(2 * one + one / 2);
@@ -97,10 +81,7 @@ mod tests {
         assert_eq!(pool.idle_count(), 2);
         assert!(pool.idle_bytes() <= 2 * one + one / 2);
         // The most recent (D = 6) is reused, not rebuilt.
-        let params = SgmParams {
-            num_disparities: 6,
-            ..SgmParams::default()
-        };
+        let params = SgmParams { num_disparities: 6, ..SgmParams::default() };
         assert!(pool.take(&params).workspace_bytes() > 0);
         // A budget of 0 keeps nothing.
         let none = MatcherPool::new(0);

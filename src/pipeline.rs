@@ -151,22 +151,11 @@ impl Pipeline {
         let batcher = if config.batch_max > 1 {
             let runner = engine.clone();
             let batch = BatchConfig::new(config.batch_max, config.batch_wait, engine.sessions());
-            Some(Batcher::start(batch, move |frames: Vec<Vec<f32>>| {
-                runner.infer_frames(&frames)
-            })?)
+            Some(Batcher::start(batch, move |frames: Vec<Vec<f32>>| runner.infer_frames(&frames))?)
         } else {
             None
         };
-        Ok(Self {
-            engine,
-            batcher,
-            sgm_params: config.sgm,
-            fusion: config.fusion,
-            sgm_pool,
-            matchers: MatcherPool::new(config.sgm_workspace_budget),
-            coverage: CoverageWatch::default(),
-            last_rectifier: Mutex::new(None),
-        })
+        Ok(Self { engine, batcher, sgm_params: config.sgm, fusion: config.fusion, sgm_pool, matchers: MatcherPool::new(config.sgm_workspace_budget), coverage: CoverageWatch::default(), last_rectifier: Mutex::new(None) })
     }
 
     /// Bytes of SGM workspace kept between calls (within the budget).
@@ -198,13 +187,7 @@ impl Pipeline {
     /// Sizes that differ or are not 2:1, an SGM search range that does not fit the image, a network failure, or (median mode) too few confident
     /// SGM pixels to anchor the scale. Fused mode answers that case with the network at its
     /// training scale and `anchored = false`.
-    pub fn estimate(
-        &self,
-        top: &RgbImage,
-        bottom: &RgbImage,
-        rig: &Rig,
-        mode: Mode,
-    ) -> anyhow::Result<Estimate> {
+    pub fn estimate(&self, top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode) -> anyhow::Result<Estimate> {
         self.estimate_cancellable(top, bottom, rig, mode, &Cancel::never())
     }
 
@@ -214,23 +197,11 @@ impl Pipeline {
     ///
     /// # Errors
     /// As [`Pipeline::estimate`], and `cancel` firing before the network ran.
-    pub fn estimate_cancellable(
-        &self,
-        top: &RgbImage,
-        bottom: &RgbImage,
-        rig: &Rig,
-        mode: Mode,
-        cancel: &Cancel,
-    ) -> anyhow::Result<Estimate> {
+    pub fn estimate_cancellable(&self, top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode, cancel: &Cancel) -> anyhow::Result<Estimate> {
         let t_all = Instant::now();
         if top.dimensions() != bottom.dimensions() {
-            bail!(
-                "top image is {}×{} but bottom image is {}×{}: the pair must have the same size",
-                top.width(),
-                top.height(),
-                bottom.width(),
-                bottom.height()
-            );
+            bail!("top image is {}×{} but bottom image is {}×{}: the pair must have the same size",
+                top.width(), top.height(), bottom.width(), bottom.height());
         }
         let size = Equirect::new(bottom.width() as usize, bottom.height() as usize)?;
         let need_net = mode != Mode::Sgm;
@@ -248,10 +219,7 @@ impl Pipeline {
             if need_sgm {
                 scope.spawn(|_| {
                     let guide = sgm::luma(bottom);
-                    sgm = Some(
-                        self.run_sgm(top, &guide, size, rig)
-                            .map(|(out, ms)| (out, ms, guide)),
-                    );
+                    sgm = Some(self.run_sgm(top, &guide, size, rig).map(|(out, ms)| (out, ms, guide)));
                 });
             }
             need_net.then(|| self.run_network(bottom, size, cancel))
@@ -273,19 +241,11 @@ impl Pipeline {
         let sgm_valid_fraction = sgm.as_ref().map_or(0.0, |s| {
             s.valid.data().iter().filter(|v| **v).count() as f32 / size.pixels() as f32
         });
-        let coverage = if sgm.is_some() {
-            self.coverage.observe(sgm_valid_fraction)
-        } else {
-            CoverageCheck::default()
-        };
+        let coverage = if sgm.is_some() { self.coverage.observe(sgm_valid_fraction) } else { CoverageCheck::default() };
         // The network's own depth is the fused formula at scale 1 (one inversion rule for both).
-        let network_depth_m = net.as_ref().map(|(inv, _)| {
-            Plane::from_vec(
-                size.width(),
-                size.height(),
-                fusion::fused_depth(inv.data(), 1.0),
-            )
-        });
+        let network_depth_m = net
+            .as_ref()
+            .map(|(inv, _)| Plane::from_vec(size.width(), size.height(), fusion::fused_depth(inv.data(), 1.0)));
         let plane = |data: Vec<f32>| Plane::from_vec(size.width(), size.height(), data);
         let (mut fused_confidence, mut anchored) = (None, false);
         let (depth_m, scale) = match mode {
@@ -294,16 +254,8 @@ impl Pipeline {
             Mode::Median => {
                 let (inv, _) = net.as_ref().expect("network ran");
                 let s = sgm.as_ref().expect("SGM ran");
-                let scale = fusion::median_scale(
-                    inv.data(),
-                    s.depth_m.data(),
-                    s.confidence.data(),
-                    &self.fusion,
-                )?;
-                (
-                    plane(fusion::fused_depth(inv.data(), scale.scale)),
-                    Some(scale),
-                )
+                let scale = fusion::median_scale(inv.data(), s.depth_m.data(), s.confidence.data(), &self.fusion)?;
+                (plane(fusion::fused_depth(inv.data(), scale.scale)), Some(scale))
             }
             Mode::Fused => {
                 let (inv, _) = net.as_ref().expect("network ran");
@@ -336,27 +288,11 @@ impl Pipeline {
             Some(s) => (Some(s.depth_m), Some(s.confidence)),
             None => (None, None),
         };
-        Ok(Estimate {
-            depth_m,
-            network_depth_m,
-            sgm_depth_m,
-            confidence,
-            fused_confidence,
-            anchored,
-            scale,
-            sgm_valid_fraction,
-            coverage,
-            timings,
-        })
+        Ok(Estimate { depth_m, network_depth_m, sgm_depth_m, confidence, fused_confidence, anchored, scale, sgm_valid_fraction, coverage, timings })
     }
 
     /// Network inverse depth resized to the input size, and its wall time.
-    fn run_network(
-        &self,
-        bottom: &RgbImage,
-        size: Equirect,
-        cancel: &Cancel,
-    ) -> anyhow::Result<(Plane<f32>, f64)> {
+    fn run_network(&self, bottom: &RgbImage, size: Equirect, cancel: &Cancel) -> anyhow::Result<(Plane<f32>, f64)> {
         let t = Instant::now();
         let c = self.engine.contract();
         let inv = match &self.batcher {
@@ -367,33 +303,18 @@ impl Pipeline {
             }
             None => {
                 metrics::histogram!(BATCH_SIZE_METRIC).record(1.0);
-                self.engine
-                    .infer(&[bottom])?
-                    .pop()
-                    .context("the network returned no output")?
+                self.engine.infer(&[bottom])?.pop().context("the network returned no output")?
             }
         };
-        let resized = preprocess::resize_map(
-            inv.data(),
-            c.native_width,
-            c.native_height,
-            size.width(),
-            size.height(),
-        );
-        Ok((
-            Plane::from_vec(size.width(), size.height(), resized),
-            t.elapsed().as_secs_f64() * 1e3,
-        ))
+        let resized = preprocess::resize_map(inv.data(), c.native_width, c.native_height, size.width(), size.height());
+        Ok((Plane::from_vec(size.width(), size.height(), resized), t.elapsed().as_secs_f64() * 1e3))
     }
 
     /// The rectifier for `size` and `rotation`: the last sampling map made is kept (a rig sends
     /// the same rotation with every frame, so its map is computed once), up to
     /// [`RECTIFIER_CACHE_BYTES`].
     fn rectifier(&self, size: Equirect, rotation: Rotation) -> Arc<Rectifier> {
-        let mut last = self
-            .last_rectifier
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let mut last = self.last_rectifier.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         if let Some(r) = last.as_ref().filter(|r| r.is_for(size, rotation)) {
             return r.clone();
         }
@@ -409,16 +330,9 @@ impl Pipeline {
     /// SGM on the pair, the top image first rectified into the bottom camera's orientation (a
     /// turned top camera; nothing is resampled for an aligned rig), with the rectification's
     /// wall time. Runs on the SGM pool.
-    fn run_sgm(
-        &self,
-        top: &RgbImage,
-        bottom: &Plane<u8>,
-        size: Equirect,
-        rig: &Rig,
-    ) -> anyhow::Result<(SgmOutput, f64)> {
+    fn run_sgm(&self, top: &RgbImage, bottom: &Plane<u8>, size: Equirect, rig: &Rig) -> anyhow::Result<(SgmOutput, f64)> {
         let mut params = self.sgm_params.clone();
-        params.num_disparities =
-            SgmParams::disparities_for_min_depth(size, rig.baseline_m(), rig.min_depth_m());
+        params.num_disparities = SgmParams::disparities_for_min_depth(size, rig.baseline_m(), rig.min_depth_m());
         let top = sgm::luma(top);
         let t = Instant::now();
         let rectifier = self.rectifier(size, rig.top_rotation());
@@ -431,11 +345,7 @@ impl Pipeline {
             (top, Some(bottom))
         };
         let bottom = filtered_bottom.as_ref().unwrap_or(bottom);
-        let rectify_ms = if filtered_bottom.is_some() {
-            t.elapsed().as_secs_f64() * 1e3
-        } else {
-            0.0
-        };
+        let rectify_ms = if filtered_bottom.is_some() { t.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
         // Reuse a matcher (and its buffers) made for the same parameters; the search range only
         // changes with the image size or rig, so a steady stream of frames always finds one.
         let mut matcher = self.matchers.take(&params);
@@ -447,6 +357,5 @@ impl Pipeline {
 
 /// Whether `err` says the caller's [`Cancel`] fired before its network batch ran.
 pub fn is_cancelled(err: &anyhow::Error) -> bool {
-    err.chain()
-        .any(|cause| cause.downcast_ref::<BatchError>() == Some(&BatchError::Cancelled))
+    err.chain().any(|cause| cause.downcast_ref::<BatchError>() == Some(&BatchError::Cancelled))
 }

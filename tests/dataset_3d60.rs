@@ -40,9 +40,7 @@ fn color(sample: usize, view: View, w: usize, h: usize) -> RgbImage {
 }
 
 fn depth(sample: usize, view: View) -> DepthMap {
-    let mut d = plane(|x, y| {
-        1.0 + 0.25 * x as f32 + 0.5 * y as f32 + sample as f32 + 10.0 * view as usize as f32
-    });
+    let mut d = plane(|x, y| 1.0 + 0.25 * x as f32 + 0.5 * y as f32 + sample as f32 + 10.0 * view as usize as f32);
     if view == View::LeftDown {
         for (x, y) in INF_PIXELS {
             d.set(x, y, f32::INFINITY);
@@ -68,9 +66,7 @@ struct Fixture {
 
 impl Fixture {
     fn path(&self, sample: usize, kind: Kind, view: View) -> PathBuf {
-        self.root
-            .join("Matterport3D")
-            .join(dataset::file_name(sample, SCENES[sample], kind, view))
+        self.root.join("Matterport3D").join(dataset::file_name(sample, SCENES[sample], kind, view))
     }
 }
 
@@ -81,19 +77,11 @@ fn fixture() -> Fixture {
     let root = tmp.path().join("3D60");
     std::fs::create_dir_all(root.join("Matterport3D")).unwrap();
     std::fs::create_dir_all(root.join("splits")).unwrap();
-    let fx = Fixture {
-        split: root.join("splits/m3d_test.txt"),
-        root,
-        _tmp: tmp,
-    };
+    let fx = Fixture { split: root.join("splits/m3d_test.txt"), root, _tmp: tmp };
     let mut split = String::from("\r\n");
     for (sample, scene) in SCENES.iter().enumerate() {
         for view in View::ALL {
-            io::write_png(
-                &fx.path(sample, Kind::Color, view),
-                &color(sample, view, W, H),
-            )
-            .unwrap();
+            io::write_png(&fx.path(sample, Kind::Color, view), &color(sample, view, W, H)).unwrap();
             io::write_depth_exr(&fx.path(sample, Kind::Depth, view), &depth(sample, view)).unwrap();
             io::write_normal_exr(&fx.path(sample, Kind::Normal, view), &normals(view)).unwrap();
         }
@@ -127,43 +115,22 @@ fn reads_the_real_layout_with_windows_paths() {
     let ds = Dataset::open(&fx.split, Some(&fx.root)).unwrap();
     assert_eq!(ds.len(), 2);
     assert_eq!(ds.baseline_m(), VerticalRig::BASELINE_3D60_M);
-    assert_eq!(
-        ds.sample_files(1).path(Kind::Normal, View::Right),
-        fx.path(1, Kind::Normal, View::Right)
-    );
-    assert_eq!(
-        ds.sample_files(1).line(),
-        3,
-        "the leading blank line counts"
-    );
+    assert_eq!(ds.sample_files(1).path(Kind::Normal, View::Right), fx.path(1, Kind::Normal, View::Right));
+    assert_eq!(ds.sample_files(1).line(), 3, "the leading blank line counts");
     for (i, s) in ds.iter().enumerate() {
         let s = s.unwrap();
         assert_eq!(s.index, i);
         assert_eq!(s.name, format!("{i}_{}", SCENES[i]));
         assert_eq!(s.top, color(i, View::Up, W, H), "top must be the Up image");
-        assert_eq!(
-            s.bottom,
-            color(i, View::LeftDown, W, H),
-            "bottom must be the Left_Down image"
-        );
-        assert_eq!(
-            bits(&s.depth_m),
-            bits(&depth(i, View::LeftDown)),
-            "depth must be Left_Down's"
-        );
+        assert_eq!(s.bottom, color(i, View::LeftDown, W, H), "bottom must be the Left_Down image");
+        assert_eq!(bits(&s.depth_m), bits(&depth(i, View::LeftDown)), "depth must be Left_Down's");
         assert_eq!(s.valid.data(), expected_mask().as_slice());
         assert_eq!(s.valid.data().iter().filter(|v| **v).count(), W * H - 6);
         assert_eq!(s.size().height(), H);
     }
     // The other views and the normals.
-    assert_eq!(
-        ds.load_color(0, View::Right).unwrap(),
-        color(0, View::Right, W, H)
-    );
-    assert_eq!(
-        bits(&ds.load_depth(1, View::Up).unwrap()),
-        bits(&depth(1, View::Up))
-    );
+    assert_eq!(ds.load_color(0, View::Right).unwrap(), color(0, View::Right, W, H));
+    assert_eq!(bits(&ds.load_depth(1, View::Up).unwrap()), bits(&depth(1, View::Up)));
     assert_eq!(ds.load_normal(0, View::Up).unwrap(), normals(View::Up));
 }
 
@@ -171,36 +138,22 @@ fn reads_the_real_layout_with_windows_paths() {
 fn unix_paths_default_root_and_rig_json() {
     let fx = fixture();
     // A `./`-prefixed LF split at the root itself: the default root is the split file's folder.
-    let text = std::fs::read_to_string(&fx.split)
-        .unwrap()
-        .replace('\\', "/")
-        .replace("\r\n", "\n");
+    let text = std::fs::read_to_string(&fx.split).unwrap().replace('\\', "/").replace("\r\n", "\n");
     let split = fx.root.join("test.txt");
     std::fs::write(&split, text).unwrap();
-    std::fs::write(
-        fx.root.join("rig.json"),
-        "{ \"scene\": \"x\", \"baseline_m\" : 0.31 }\n",
-    )
-    .unwrap();
+    std::fs::write(fx.root.join("rig.json"), "{ \"scene\": \"x\", \"baseline_m\" : 0.31 }\n").unwrap();
     let ds = Dataset::open(&split, None).unwrap();
     assert_eq!(ds.baseline_m(), 0.31);
     assert_eq!(ds.load(1).unwrap().top, color(1, View::Up, W, H));
 
     std::fs::write(fx.root.join("rig.json"), "{\"baseline_m\": -2}").unwrap();
     let err = Dataset::open(&split, None).unwrap_err().to_string();
-    assert!(
-        err.contains("rig.json") && err.contains("positive"),
-        "{err}"
-    );
+    assert!(err.contains("rig.json") && err.contains("positive"), "{err}");
 }
 
 fn assert_names(err: &Error, file: &Path) {
     let msg = err.to_string();
-    assert!(
-        msg.contains(&file.display().to_string()),
-        "error should name {}: {msg}",
-        file.display()
-    );
+    assert!(msg.contains(&file.display().to_string()), "error should name {}: {msg}", file.display());
 }
 
 #[test]
@@ -217,24 +170,13 @@ fn a_missing_file_is_an_io_error_naming_it() {
     // Forgetting the root for the real layout: the error names where it looked.
     let ds = Dataset::open(&fx.split, None).unwrap();
     let err = ds.load(0).unwrap_err();
-    assert_names(
-        &err,
-        &fx.root.join("splits/Matterport3D").join(dataset::file_name(
-            0,
-            SCENES[0],
-            Kind::Color,
-            View::LeftDown,
-        )),
-    );
+    assert_names(&err, &fx.root.join("splits/Matterport3D").join(dataset::file_name(0, SCENES[0], Kind::Color, View::LeftDown)));
 
     let err = Dataset::open(&fx.root.join("nope.txt"), None).unwrap_err();
     assert!(matches!(err, Error::Io { .. }));
     assert_names(&err, &fx.root.join("nope.txt"));
     let err = ds.load(2).unwrap_err().to_string();
-    assert!(
-        err.contains("sample 2") && err.contains("2 samples"),
-        "{err}"
-    );
+    assert!(err.contains("sample 2") && err.contains("2 samples"), "{err}");
 }
 
 #[test]
@@ -260,17 +202,11 @@ fn wrong_sizes_are_errors_naming_the_file_and_size() {
 
     let err = ds.load(0).unwrap_err();
     assert_names(&err, &up);
-    assert!(
-        err.to_string().contains("18×9") && err.to_string().contains("16×8"),
-        "{err}"
-    );
+    assert!(err.to_string().contains("18×9") && err.to_string().contains("16×8"), "{err}");
 
     let err = ds.load(1).unwrap_err();
     assert_names(&err, &ld);
-    assert!(
-        err.to_string().contains("16×16") && err.to_string().contains("width = 2 × height"),
-        "{err}"
-    );
+    assert!(err.to_string().contains("16×16") && err.to_string().contains("width = 2 × height"), "{err}");
 
     // A depth map of another size.
     let d = fx.path(1, Kind::Depth, View::LeftDown);
@@ -281,11 +217,7 @@ fn wrong_sizes_are_errors_naming_the_file_and_size() {
     assert!(err.to_string().contains("8×4"), "{err}");
 
     // The pixel limit applies to every image.
-    let err = Dataset::open(&fx.split, Some(&fx.root))
-        .unwrap()
-        .with_max_pixels(100)
-        .load(1)
-        .unwrap_err();
+    let err = Dataset::open(&fx.split, Some(&fx.root)).unwrap().with_max_pixels(100).load(1).unwrap_err();
     assert!(err.to_string().contains("limit of 100"), "{err}");
 }
 
@@ -300,14 +232,9 @@ fn a_short_split_line_is_a_format_error_naming_file_and_line() {
     let err = Dataset::open(&fx.split, Some(&fx.root)).unwrap_err();
     assert!(matches!(err, Error::Format { line: 4, .. }), "{err:?}");
     let msg = err.to_string();
-    assert!(
-        msg.starts_with(&format!("{}:4:", fx.split.display())) && msg.contains("found 8"),
-        "{msg}"
-    );
+    assert!(msg.starts_with(&format!("{}:4:", fx.split.display())) && msg.contains("found 8"), "{msg}");
 
     std::fs::write(&fx.split, "\r\n  \r\n").unwrap();
-    let err = Dataset::open(&fx.split, Some(&fx.root))
-        .unwrap_err()
-        .to_string();
+    let err = Dataset::open(&fx.split, Some(&fx.root)).unwrap_err().to_string();
     assert!(err.contains("no samples"), "{err}");
 }

@@ -29,25 +29,15 @@ fn synth_output_reads_back_exactly() {
 
         for kind in Kind::ALL {
             for view in View::ALL {
-                assert_eq!(
-                    ds.sample_files(i).path(kind, view),
-                    out.join(dataset::file_name(i, SCENE_NAME, kind, view))
-                );
+                assert_eq!(ds.sample_files(i).path(kind, view), out.join(dataset::file_name(i, SCENE_NAME, kind, view)));
             }
         }
         let s = ds.load(i).unwrap();
         assert_eq!(s.name, format!("{i}_{SCENE_NAME}"));
         assert_eq!(s.size(), opts.size);
         assert!(s.top == up.color, "sample {i}: top must be the Up render");
-        assert!(
-            s.bottom == ld.color,
-            "sample {i}: bottom must be the Left_Down render"
-        );
-        assert_eq!(
-            bits(s.depth_m.data()),
-            bits(ld.depth.data()),
-            "sample {i}: Left_Down depth"
-        );
+        assert!(s.bottom == ld.color, "sample {i}: bottom must be the Left_Down render");
+        assert_eq!(bits(s.depth_m.data()), bits(ld.depth.data()), "sample {i}: Left_Down depth");
 
         // The mask, computed here from the renders rather than by the reader's own function.
         let expected: Vec<bool> = ld
@@ -59,33 +49,14 @@ fn synth_output_reads_back_exactly() {
         assert_eq!(s.valid.data(), expected.as_slice());
         // Closed rooms: nearly every pixel has a finite depth, so a mask that drops them is wrong.
         let valid = expected.iter().filter(|v| **v).count();
-        assert!(
-            valid * 10 > expected.len() * 9,
-            "sample {i}: only {valid} of {} valid",
-            expected.len()
-        );
+        assert!(valid * 10 > expected.len() * 9, "sample {i}: only {valid} of {} valid", expected.len());
 
         for (view, render) in View::ALL.into_iter().zip([ld, right, up]) {
-            assert!(
-                ds.load_color(i, view).unwrap() == render.color,
-                "sample {i} {view:?} colour"
-            );
-            assert_eq!(
-                bits(ds.load_depth(i, view).unwrap().data()),
-                bits(render.depth.data()),
-                "sample {i} {view:?} depth"
-            );
+            assert!(ds.load_color(i, view).unwrap() == render.color, "sample {i} {view:?} colour");
+            assert_eq!(bits(ds.load_depth(i, view).unwrap().data()), bits(render.depth.data()), "sample {i} {view:?} depth");
             let normals = ds.load_normal(i, view).unwrap();
-            let flat = |n: &[[f32; 3]]| {
-                n.iter()
-                    .flat_map(|v| v.map(f32::to_bits))
-                    .collect::<Vec<_>>()
-            };
-            assert_eq!(
-                flat(normals.data()),
-                flat(render.normal.data()),
-                "sample {i} {view:?} normals"
-            );
+            let flat = |n: &[[f32; 3]]| n.iter().flat_map(|v| v.map(f32::to_bits)).collect::<Vec<_>>();
+            assert_eq!(flat(normals.data()), flat(render.normal.data()), "sample {i} {view:?} normals");
         }
     }
 }

@@ -23,9 +23,7 @@ use panodepth::server::client;
 use service_support::{Server, free_port, pair, request};
 
 fn deploy_file(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("deploy")
-        .join(rel)
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy").join(rel)
 }
 
 fn read(rel: &str) -> String {
@@ -75,10 +73,7 @@ struct Parser<'a> {
 }
 
 fn parse_json(text: &str) -> Result<Json, String> {
-    let mut p = Parser {
-        s: text.as_bytes(),
-        i: 0,
-    };
+    let mut p = Parser { s: text.as_bytes(), i: 0 };
     let v = p.value()?;
     p.ws();
     if p.i != p.s.len() {
@@ -89,11 +84,7 @@ fn parse_json(text: &str) -> Result<Json, String> {
 
 impl Parser<'_> {
     fn err(&self, what: &str) -> String {
-        let line = self.s[..self.i.min(self.s.len())]
-            .iter()
-            .filter(|&&b| b == b'\n')
-            .count()
-            + 1;
+        let line = self.s[..self.i.min(self.s.len())].iter().filter(|&&b| b == b'\n').count() + 1;
         format!("{what} at byte {} (line {line})", self.i)
     }
 
@@ -168,33 +159,20 @@ impl Parser<'_> {
             Some(b'n') => self.eat("null").map(|()| Json::Null),
             Some(b'-' | b'0'..=b'9') => {
                 let start = self.i;
-                while self.i < self.s.len()
-                    && matches!(
-                        self.s[self.i],
-                        b'-' | b'+' | b'.' | b'e' | b'E' | b'0'..=b'9'
-                    )
-                {
+                while self.i < self.s.len() && matches!(self.s[self.i], b'-' | b'+' | b'.' | b'e' | b'E' | b'0'..=b'9') {
                     self.i += 1;
                 }
                 let text = std::str::from_utf8(&self.s[start..self.i]).unwrap();
-                text.parse()
-                    .map(Json::Num)
-                    .map_err(|_| self.err(&format!("bad number `{text}`")))
+                text.parse().map(Json::Num).map_err(|_| self.err(&format!("bad number `{text}`")))
             }
             _ => Err(self.err("expected a value")),
         }
     }
 
     fn hex4(&mut self) -> Result<u32, String> {
-        let hex = self
-            .s
-            .get(self.i..self.i + 4)
-            .ok_or_else(|| self.err("short \\u escape"))?;
-        let v = u32::from_str_radix(
-            std::str::from_utf8(hex).map_err(|_| self.err("bad \\u escape"))?,
-            16,
-        )
-        .map_err(|_| self.err("bad \\u escape"))?;
+        let hex = self.s.get(self.i..self.i + 4).ok_or_else(|| self.err("short \\u escape"))?;
+        let v = u32::from_str_radix(std::str::from_utf8(hex).map_err(|_| self.err("bad \\u escape"))?, 16)
+            .map_err(|_| self.err("bad \\u escape"))?;
         self.i += 4;
         Ok(v)
     }
@@ -210,10 +188,7 @@ impl Parser<'_> {
                 }
                 self.i += 1;
             }
-            out.push_str(
-                std::str::from_utf8(&self.s[start..self.i])
-                    .map_err(|_| self.err("invalid UTF-8"))?,
-            );
+            out.push_str(std::str::from_utf8(&self.s[start..self.i]).map_err(|_| self.err("invalid UTF-8"))?);
             match self.s.get(self.i) {
                 Some(b'"') => {
                     self.i += 1;
@@ -221,10 +196,7 @@ impl Parser<'_> {
                 }
                 Some(b'\\') => {
                     self.i += 1;
-                    let c = *self
-                        .s
-                        .get(self.i)
-                        .ok_or_else(|| self.err("unterminated escape"))?;
+                    let c = *self.s.get(self.i).ok_or_else(|| self.err("unterminated escape"))?;
                     self.i += 1;
                     match c {
                         b'"' => out.push('"'),
@@ -258,33 +230,12 @@ impl Parser<'_> {
 
 /// Aggregation operators (they may be followed by `by (...)` before their parenthesis).
 const AGGREGATIONS: &[&str] = &[
-    "sum",
-    "min",
-    "max",
-    "avg",
-    "group",
-    "stddev",
-    "stdvar",
-    "count",
-    "count_values",
-    "bottomk",
-    "topk",
-    "quantile",
-    "limitk",
-    "limit_ratio",
+    "sum", "min", "max", "avg", "group", "stddev", "stdvar", "count", "count_values", "bottomk", "topk", "quantile",
+    "limitk", "limit_ratio",
 ];
 /// Keywords that are not metric names; those marked take a parenthesised label list.
-const LABEL_LIST_KEYWORDS: &[&str] = &[
-    "by",
-    "without",
-    "on",
-    "ignoring",
-    "group_left",
-    "group_right",
-];
-const OTHER_KEYWORDS: &[&str] = &[
-    "bool", "and", "or", "unless", "offset", "atan2", "inf", "nan",
-];
+const LABEL_LIST_KEYWORDS: &[&str] = &["by", "without", "on", "ignoring", "group_left", "group_right"];
+const OTHER_KEYWORDS: &[&str] = &["bool", "and", "or", "unless", "offset", "atan2", "inf", "nan"];
 
 /// Every metric name selected by `expr`: identifiers that are not functions, aggregations,
 /// keywords, label names (in `{...}` or `by (...)`), durations, numbers, strings or `$variables`.
@@ -357,11 +308,7 @@ fn metric_names(expr: &str) -> BTreeSet<String> {
             }
         } else if ch.is_ascii_digit() || (ch == '.' && i + 1 < n && c[i + 1].is_ascii_digit()) {
             // Numbers and durations (0.99, 1e3, 0x1f, 5m, 1h30m).
-            while i < n
-                && (c[i].is_ascii_alphanumeric()
-                    || c[i] == '.'
-                    || (matches!(c[i], '+' | '-') && matches!(c[i - 1], 'e' | 'E')))
-            {
+            while i < n && (c[i].is_ascii_alphanumeric() || c[i] == '.' || (matches!(c[i], '+' | '-') && matches!(c[i - 1], 'e' | 'E'))) {
                 i += 1;
             }
         } else if ch.is_ascii_alphabetic() || ch == '_' || ch == ':' {
@@ -376,9 +323,7 @@ fn metric_names(expr: &str) -> BTreeSet<String> {
                 if next < n && c[next] == '(' {
                     i = skip_group(next, '(', ')');
                 }
-            } else if AGGREGATIONS.contains(&lower.as_str())
-                || OTHER_KEYWORDS.contains(&lower.as_str())
-            {
+            } else if AGGREGATIONS.contains(&lower.as_str()) || OTHER_KEYWORDS.contains(&lower.as_str()) {
                 // operator or keyword
             } else if next < n && c[next] == '(' {
                 // function call
@@ -396,10 +341,7 @@ fn metric_names(expr: &str) -> BTreeSet<String> {
 /// `label_values(label)` → nothing; anything else is taken as PromQL.
 fn variable_promql(query: &str) -> Option<String> {
     let q = query.trim();
-    if let Some(inner) = q
-        .strip_prefix("label_values(")
-        .and_then(|r| r.strip_suffix(')'))
-    {
+    if let Some(inner) = q.strip_prefix("label_values(").and_then(|r| r.strip_suffix(')')) {
         return inner.rfind(',').map(|k| inner[..k].to_owned());
     }
     Some(q.to_owned())
@@ -410,11 +352,7 @@ fn dashboard_exprs(dashboard: &Json) -> Vec<(String, String)> {
     fn walk(v: &Json, title: &str, out: &mut Vec<(String, String)>) {
         match v {
             Json::Obj(fields) => {
-                let title = v
-                    .get("title")
-                    .and_then(Json::as_str)
-                    .unwrap_or(title)
-                    .to_owned();
+                let title = v.get("title").and_then(Json::as_str).unwrap_or(title).to_owned();
                 for (k, x) in fields {
                     if k == "expr" {
                         if let Some(e) = x.as_str() {
@@ -430,11 +368,7 @@ fn dashboard_exprs(dashboard: &Json) -> Vec<(String, String)> {
         }
     }
     let mut out = Vec::new();
-    walk(
-        dashboard.get("panels").expect("dashboard has no panels"),
-        "",
-        &mut out,
-    );
+    walk(dashboard.get("panels").expect("dashboard has no panels"), "", &mut out);
     if let Some(vars) = dashboard.get("templating").and_then(|t| t.get("list")) {
         for v in vars.as_arr() {
             if v.get("type").and_then(Json::as_str) != Some("query") {
@@ -443,11 +377,7 @@ fn dashboard_exprs(dashboard: &Json) -> Vec<(String, String)> {
             let name = v.get("name").and_then(Json::as_str).unwrap_or("?");
             let query = match v.get("query") {
                 Some(Json::Str(s)) => s.clone(),
-                Some(q @ Json::Obj(_)) => q
-                    .get("query")
-                    .and_then(Json::as_str)
-                    .unwrap_or_default()
-                    .to_owned(),
+                Some(q @ Json::Obj(_)) => q.get("query").and_then(Json::as_str).unwrap_or_default().to_owned(),
                 _ => String::new(),
             };
             if let Some(e) = variable_promql(&query) {
@@ -468,9 +398,7 @@ struct Rules {
 
 fn unquote(v: &str) -> String {
     let v = v.trim();
-    if v.len() >= 2
-        && ((v.starts_with('"') && v.ends_with('"')) || (v.starts_with('\'') && v.ends_with('\'')))
-    {
+    if v.len() >= 2 && ((v.starts_with('"') && v.ends_with('"')) || (v.starts_with('\'') && v.ends_with('\''))) {
         v[1..v.len() - 1].to_owned()
     } else {
         v.to_owned()
@@ -520,9 +448,7 @@ fn parse_rules(text: &str) -> Rules {
 
 /// Sample names (`foo_bucket`, `foo_sum`, ...) and `# TYPE` names of a Prometheus text exposition.
 fn exported_names(exposition: &str) -> BTreeSet<String> {
-    let body = exposition
-        .split_once("\r\n\r\n")
-        .map_or(exposition, |(_, b)| b);
+    let body = exposition.split_once("\r\n\r\n").map_or(exposition, |(_, b)| b);
     let mut names = BTreeSet::new();
     for line in body.lines() {
         if let Some(rest) = line.strip_prefix("# TYPE ") {
@@ -544,19 +470,10 @@ async fn served_metric_names() -> BTreeSet<String> {
     let mut c = client::connect(&server.url).await.unwrap();
     let room = pair(3);
     for mode in [Mode::Fused, Mode::Network, Mode::Sgm] {
-        c.estimate(request("deploy-assets", &room, mode))
-            .await
-            .unwrap();
+        c.estimate(request("deploy-assets", &room, mode)).await.unwrap();
     }
-    let frames = vec![
-        request("f0", &room, Mode::Fused),
-        request("f1", &room, Mode::Sgm),
-    ];
-    let mut answers = c
-        .estimate_stream(futures::stream::iter(frames))
-        .await
-        .unwrap()
-        .into_inner();
+    let frames = vec![request("f0", &room, Mode::Fused), request("f1", &room, Mode::Sgm)];
+    let mut answers = c.estimate_stream(futures::stream::iter(frames)).await.unwrap().into_inner();
     while answers.message().await.unwrap().is_some() {}
     let names = exported_names(&server.scrape());
     assert!(
@@ -571,41 +488,22 @@ const PROMETHEUS_SYNTHETIC: &[&str] = &["up"];
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dashboard_and_rules_name_only_exported_metrics() {
-    let dashboard = parse_json(&read("grafana/dashboards/panodepth.json"))
-        .expect("the Grafana dashboard is not valid JSON");
-    assert!(
-        dashboard.get("uid").and_then(Json::as_str).is_some(),
-        "the dashboard needs a uid (provisioning keys on it)"
-    );
+    let dashboard = parse_json(&read("grafana/dashboards/panodepth.json")).expect("the Grafana dashboard is not valid JSON");
+    assert!(dashboard.get("uid").and_then(Json::as_str).is_some(), "the dashboard needs a uid (provisioning keys on it)");
     let rules = parse_rules(&read("prometheus/rules/panodepth.yml"));
     let dash = dashboard_exprs(&dashboard);
-    assert!(
-        dash.len() >= 15,
-        "only {} dashboard queries found: {dash:?}",
-        dash.len()
-    );
-    assert!(
-        rules.exprs.len() >= 10 && rules.recorded.len() >= 5,
-        "rules file read wrongly: {} exprs",
-        rules.exprs.len()
-    );
+    assert!(dash.len() >= 15, "only {} dashboard queries found: {dash:?}", dash.len());
+    assert!(rules.exprs.len() >= 10 && rules.recorded.len() >= 5, "rules file read wrongly: {} exprs", rules.exprs.len());
 
     let exported = served_metric_names().await;
-    let known = |name: &str| {
-        exported.contains(name)
-            || rules.recorded.contains(name)
-            || PROMETHEUS_SYNTHETIC.contains(&name)
-    };
+    let known = |name: &str| exported.contains(name) || rules.recorded.contains(name) || PROMETHEUS_SYNTHETIC.contains(&name);
 
     let mut unknown = Vec::new();
     let mut dash_names = BTreeSet::new();
     for (source, list) in [("dashboard", &dash), ("rules", &rules.exprs)] {
         for (place, expr) in list {
             let names = metric_names(expr);
-            assert!(
-                !names.is_empty(),
-                "{source} {place}: no metric found in {expr:?}"
-            );
+            assert!(!names.is_empty(), "{source} {place}: no metric found in {expr:?}");
             for name in names {
                 if !known(&name) {
                     unknown.push(format!("{source} {place}: `{name}` in {expr:?}"));
@@ -620,10 +518,7 @@ async fn dashboard_and_rules_name_only_exported_metrics() {
         unknown.is_empty(),
         "metrics the service does not export:\n  {}\nexported: {:?}",
         unknown.join("\n  "),
-        exported
-            .iter()
-            .filter(|n| n.starts_with("panodepth_"))
-            .collect::<Vec<_>>()
+        exported.iter().filter(|n| n.starts_with("panodepth_")).collect::<Vec<_>>()
     );
     // What the dashboard must show (issue 7): request rate, errors (same counter), latency per stage,
     // queue / in flight, batch size, the execution provider.
@@ -635,10 +530,7 @@ async fn dashboard_and_rules_name_only_exported_metrics() {
         "panodepth_batch_size_bucket",
         "panodepth_execution_provider_info",
     ] {
-        assert!(
-            dash_names.contains(needed),
-            "the dashboard shows no panel over {needed}"
-        );
+        assert!(dash_names.contains(needed), "the dashboard shows no panel over {needed}");
     }
 }
 
@@ -649,17 +541,13 @@ fn metric_name_scanner_skips_functions_labels_and_variables() {
         + count without (x) (baz) * 1e-3 > bool 0.5 and sum(rate(qux[1h30m])) unless absent(up{job="p"}) # trailing comment foo_comment"#;
     let names: Vec<String> = metric_names(e).into_iter().collect();
     assert_eq!(names, ["bar:recorded", "baz", "foo_bucket", "qux", "up"]);
-    assert_eq!(
-        variable_promql(r#"label_values(panodepth_model_info{job=~"$job"}, instance)"#).as_deref(),
-        Some(r#"panodepth_model_info{job=~"$job"}"#)
-    );
+    assert_eq!(variable_promql(r#"label_values(panodepth_model_info{job=~"$job"}, instance)"#).as_deref(), Some(r#"panodepth_model_info{job=~"$job"}"#));
     assert_eq!(variable_promql("label_values(job)"), None);
 }
 
 #[test]
 fn json_parser_and_rules_reader_handle_what_the_assets_use() {
-    let v =
-        parse_json(r#"{"a": [1, -2.5e3, true, null, "x\"\u00e9\ud83d\ude00"], "b": {}}"#).unwrap();
+    let v = parse_json(r#"{"a": [1, -2.5e3, true, null, "x\"\u00e9\ud83d\ude00"], "b": {}}"#).unwrap();
     assert_eq!(v.get("a").unwrap().as_arr()[4], Json::Str("x\"é😀".into()));
     assert_eq!(v.get("a").unwrap().as_arr()[1], Json::Num(-2500.0));
     assert!(parse_json(r#"{"a": 1,}"#).is_err() && parse_json("[1] 2").is_err());
@@ -667,11 +555,7 @@ fn json_parser_and_rules_reader_handle_what_the_assets_use() {
         "groups:\n  - name: g\n    rules:\n      - record: a:b\n        expr: sum(x)\n      - alert: A\n        expr: |\n          y\n            > 1\n        for: 1m\n      - alert: B\n        expr: \"z == 0\"\n",
     );
     assert_eq!(rules.recorded.iter().collect::<Vec<_>>(), ["a:b"]);
-    let exprs: Vec<_> = rules
-        .exprs
-        .iter()
-        .map(|(w, e)| format!("{w}={e}"))
-        .collect();
+    let exprs: Vec<_> = rules.exprs.iter().map(|(w, e)| format!("{w}={e}")).collect();
     assert_eq!(exprs, ["a:b=sum(x)", "A=y\n> 1", "B=z == 0"]);
 }
 
@@ -700,31 +584,14 @@ async fn health_command_exits_zero_only_when_serving() {
     // Nothing listens: non-zero, and says it could not connect.
     let nowhere = format!("http://127.0.0.1:{}", free_port());
     let out = health(&nowhere);
-    assert!(
-        !out.status.success(),
-        "unreachable server: {}",
-        describe(&out)
-    );
-    assert!(
-        String::from_utf8_lossy(&out.stderr).contains("connecting to"),
-        "unreachable server: {}",
-        describe(&out)
-    );
+    assert!(!out.status.success(), "unreachable server: {}", describe(&out));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("connecting to"), "unreachable server: {}", describe(&out));
 
     // Loading (held for a while by the test-only delay): NOT_SERVING, non-zero.
     let server = Server::start(&["--debug-load-delay-ms", "4000"]);
     let out = health(&server.url);
-    assert!(
-        !out.status.success(),
-        "server still loading: {}",
-        describe(&out)
-    );
-    assert_eq!(
-        String::from_utf8_lossy(&out.stdout).trim(),
-        "NOT_SERVING",
-        "{}",
-        describe(&out)
-    );
+    assert!(!out.status.success(), "server still loading: {}", describe(&out));
+    assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "NOT_SERVING", "{}", describe(&out));
 
     // Loaded and warmed: SERVING, exit 0.
     server.wait_serving().await;

@@ -15,34 +15,25 @@ use bytes::Bytes;
 use image::RgbImage;
 use panodepth::server::convert::{self, CheckedRequest};
 use panodepth::server::{ServiceError, proto};
-use proptest::prelude::*;
 use prost::Message;
+use proptest::prelude::*;
 
 const MAX_PIXELS: usize = 1 << 16;
 
 /// Every check the service makes before computing, then decoding both images.
 fn validate_and_decode(req: proto::EstimateRequest) -> Result<(), ServiceError> {
-    let checked: CheckedRequest =
-        convert::check_request(req, MAX_PIXELS, panocore::rig::Rotation::IDENTITY)?;
+    let checked: CheckedRequest = convert::check_request(req, MAX_PIXELS, panocore::rig::Rotation::IDENTITY)?;
     convert::check_request_memory(&checked, 1 << 30)?;
     for image in [&checked.top, &checked.bottom] {
         let decoded = convert::decode(image, MAX_PIXELS)?;
-        assert_eq!(
-            decoded.dimensions(),
-            (image.width, image.height),
-            "decoded size differs from the checked one"
-        );
+        assert_eq!(decoded.dimensions(), (image.width, image.height), "decoded size differs from the checked one");
     }
     Ok(())
 }
 
 fn assert_refused_as_invalid(result: Result<(), ServiceError>) {
     if let Err(err) = result {
-        assert!(
-            matches!(err, ServiceError::InvalidArgument(_)),
-            "refused as {:?}: {err}",
-            err.code()
-        );
+        assert!(matches!(err, ServiceError::InvalidArgument(_)), "refused as {:?}: {err}", err.code());
         assert!(!err.to_string().is_empty());
     }
 }
@@ -50,31 +41,19 @@ fn assert_refused_as_invalid(result: Result<(), ServiceError>) {
 fn seed_images() -> &'static (Vec<u8>, Vec<u8>) {
     static SEEDS: OnceLock<(Vec<u8>, Vec<u8>)> = OnceLock::new();
     SEEDS.get_or_init(|| {
-        let image = RgbImage::from_fn(32, 16, |x, y| {
-            image::Rgb([(x * 8) as u8, (y * 16) as u8, ((x ^ y) * 5) as u8])
-        });
+        let image = RgbImage::from_fn(32, 16, |x, y| image::Rgb([(x * 8) as u8, (y * 16) as u8, ((x ^ y) * 5) as u8]));
         let encode = |format| {
             let mut out = Vec::new();
-            image
-                .write_to(&mut std::io::Cursor::new(&mut out), format)
-                .unwrap();
+            image.write_to(&mut std::io::Cursor::new(&mut out), format).unwrap();
             out
         };
-        (
-            encode(image::ImageFormat::Jpeg),
-            encode(image::ImageFormat::Png),
-        )
+        (encode(image::ImageFormat::Jpeg), encode(image::ImageFormat::Png))
     })
 }
 
 /// A seed image (JPEG or PNG) cut, with bytes overwritten, and (JPEG) its frame size replaced.
 fn mutated_image() -> impl Strategy<Value = Vec<u8>> {
-    (
-        any::<bool>(),
-        any::<prop::sample::Index>(),
-        prop::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 0..6),
-        prop::option::of((1u16..300, 1u16..300)),
-    )
+    (any::<bool>(), any::<prop::sample::Index>(), prop::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 0..6), prop::option::of((1u16..300, 1u16..300)))
         .prop_map(|(jpeg, cut, flips, size)| {
             let (j, p) = seed_images();
             let mut bytes = if jpeg { j.clone() } else { p.clone() };
@@ -95,11 +74,7 @@ fn mutated_image() -> impl Strategy<Value = Vec<u8>> {
 }
 
 fn image_field() -> impl Strategy<Value = Option<proto::Image>> {
-    let encoded = |b: Vec<u8>| {
-        Some(proto::Image {
-            data: Some(proto::image::Data::Encoded(Bytes::from(b))),
-        })
-    };
+    let encoded = |b: Vec<u8>| Some(proto::Image { data: Some(proto::image::Data::Encoded(Bytes::from(b))) });
     prop_oneof![
         1 => Just(None),
         2 => prop_oneof![Just(seed_images().0.clone()), Just(seed_images().1.clone())].prop_map(encoded),
@@ -124,32 +99,19 @@ fn request() -> impl Strategy<Value = proto::EstimateRequest> {
         4 => (0.01f32..2.0, 0.0f32..5.0).prop_map(Some),
         1 => (any::<f32>(), any::<f32>()).prop_map(Some),
     ];
-    (
-        id,
-        image_field(),
-        prop::option::of(image_field()),
-        rig,
-        -2i32..6,
-        (0u32..400, 0u32..400),
-    )
-        .prop_map(
-            |(request_id, top, other, rig, mode, (ow, oh))| proto::EstimateRequest {
-                request_id,
-                bottom: other.unwrap_or_else(|| top.clone()),
-                top,
-                rig: rig.map(|(baseline_m, min_depth_m)| proto::Rig {
-                    baseline_m,
-                    min_depth_m,
-                    top_rotation: None,
-                }),
-                mode,
-                return_network_depth: ow % 2 == 0,
-                return_sgm_depth: oh % 2 == 0,
-                return_confidence: true,
-                output_width: ow,
-                output_height: oh,
-            },
-        )
+    (id, image_field(), prop::option::of(image_field()), rig, -2i32..6, (0u32..400, 0u32..400))
+        .prop_map(|(request_id, top, other, rig, mode, (ow, oh))| proto::EstimateRequest {
+            request_id,
+            bottom: other.unwrap_or_else(|| top.clone()),
+            top,
+            rig: rig.map(|(baseline_m, min_depth_m)| proto::Rig { baseline_m, min_depth_m, top_rotation: None }),
+            mode,
+            return_network_depth: ow % 2 == 0,
+            return_sgm_depth: oh % 2 == 0,
+            return_confidence: true,
+            output_width: ow,
+            output_height: oh,
+        })
 }
 
 proptest! {

@@ -17,21 +17,12 @@ fn model() -> PathBuf {
 }
 
 fn engine(sessions: usize) -> Engine {
-    Engine::load(
-        &model(),
-        &EngineConfig {
-            device: Device::Auto,
-            sessions,
-            intra_threads: 1,
-        },
-    )
-    .expect("tiny model loads")
+    Engine::load(&model(), &EngineConfig { device: Device::Auto, sessions, intra_threads: 1 }).expect("tiny model loads")
 }
 
 fn noise_image(w: u32, h: u32, seed: u32) -> RgbImage {
     RgbImage::from_fn(w, h, |x, y| {
-        let v = (x.wrapping_mul(73856093) ^ y.wrapping_mul(19349663) ^ seed.wrapping_mul(83492791))
-            % 251;
+        let v = (x.wrapping_mul(73856093) ^ y.wrapping_mul(19349663) ^ seed.wrapping_mul(83492791)) % 251;
         image::Rgb([v as u8, (v * 3 % 251) as u8, (v * 7 % 251) as u8])
     })
 }
@@ -59,18 +50,10 @@ fn a_batch_equals_its_frames_run_alone() {
     assert_eq!(batch.len(), 2);
     for (x, y) in [(&batch[0], &alone_a), (&batch[1], &alone_b)] {
         assert_eq!((x.width(), x.height()), (128, 64), "output at native size");
-        let worst = x
-            .data()
-            .iter()
-            .zip(y.data())
-            .map(|(p, q)| (p - q).abs())
-            .fold(0.0f32, f32::max);
+        let worst = x.data().iter().zip(y.data()).map(|(p, q)| (p - q).abs()).fold(0.0f32, f32::max);
         assert!(worst < 1e-5, "batched vs alone differ by {worst}");
         let max_inv = e.contract().max_inverse_depth_per_m;
-        assert!(
-            x.data().iter().all(|q| *q > 0.0 && *q < max_inv),
-            "inverse depth out of (0, max)"
-        );
+        assert!(x.data().iter().all(|q| *q > 0.0 && *q < max_inv), "inverse depth out of (0, max)");
     }
     // Different inputs give different outputs (the network is really run).
     assert!(batch[0].data() != batch[1].data());
@@ -92,34 +75,19 @@ fn bad_models_are_refused_with_a_reason() {
     // Same graph, contract key renamed (same length, so the protobuf stays valid).
     let mut bytes = std::fs::read(model()).unwrap();
     let key = b"panodepth.contract_version";
-    let at = bytes
-        .windows(key.len())
-        .position(|w| w == key)
-        .expect("contract key present");
+    let at = bytes.windows(key.len()).position(|w| w == key).expect("contract key present");
     bytes[at + key.len() - 1] = b'X';
     let renamed = dir.path().join("no-contract.onnx");
     std::fs::write(&renamed, &bytes).unwrap();
     let err = format!("{:#}", Engine::load(&renamed, &cfg).err().unwrap());
-    assert!(
-        err.contains("panodepth.contract_version") && err.contains("not a panodepth model"),
-        "{err}"
-    );
+    assert!(err.contains("panodepth.contract_version") && err.contains("not a panodepth model"), "{err}");
 }
 
 #[test]
 fn a_missing_runtime_names_the_fetch_script() {
     let dir = tempfile::tempdir().unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_panodepth"))
-        .args([
-            "estimate",
-            "--top",
-            "t.png",
-            "--bottom",
-            "b.png",
-            "--baseline",
-            "0.26",
-            "--out",
-        ])
+        .args(["estimate", "--top", "t.png", "--bottom", "b.png", "--baseline", "0.26", "--out"])
         .arg(dir.path())
         .arg("--model")
         .arg(model())
@@ -133,18 +101,7 @@ fn a_missing_runtime_names_the_fetch_script() {
     png.save(dir.path().join("t.png")).unwrap();
     png.save(dir.path().join("b.png")).unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_panodepth"))
-        .args([
-            "estimate",
-            "--top",
-            "t.png",
-            "--bottom",
-            "b.png",
-            "--baseline",
-            "0.26",
-            "--out",
-            "o",
-            "--model",
-        ])
+        .args(["estimate", "--top", "t.png", "--bottom", "b.png", "--baseline", "0.26", "--out", "o", "--model"])
         .arg(model())
         .current_dir(dir.path())
         .env("ORT_DYLIB_PATH", dir.path().join("libonnxruntime.so"))
@@ -167,165 +124,68 @@ fn room(height: usize, seed: u64) -> (RgbImage, RgbImage, Vec<f32>) {
 
 #[test]
 fn median_mode_takes_sgm_scale_and_the_network_shape() {
-    let pipeline = Pipeline::new(
-        engine(1),
-        PipelineConfig {
-            sgm_threads: 2,
-            ..PipelineConfig::default()
-        },
-    )
-    .unwrap();
+    let pipeline = Pipeline::new(engine(1), PipelineConfig { sgm_threads: 2, ..PipelineConfig::default() }).unwrap();
     let (top, bottom, truth) = room(256, 11);
-    let rig = Rig::new(
-        Preset::Standard.default_baseline_m(),
-        Rig::DEFAULT_MIN_DEPTH_M,
-    )
-    .unwrap();
-    let fused = pipeline
-        .estimate(&top, &bottom, &rig, Mode::Median)
-        .unwrap();
+    let rig = Rig::new(Preset::Standard.default_baseline_m(), Rig::DEFAULT_MIN_DEPTH_M).unwrap();
+    let fused = pipeline.estimate(&top, &bottom, &rig, Mode::Median).unwrap();
     let net = fused.network_depth_m.as_ref().unwrap();
     let sgm = fused.sgm_depth_m.as_ref().unwrap();
     let s = fused.scale.unwrap();
     assert_eq!((fused.depth_m.width(), fused.depth_m.height()), (512, 256));
-    assert!(
-        fused.sgm_valid_fraction > 0.3,
-        "SGM valid on {}",
-        fused.sgm_valid_fraction
-    );
+    assert!(fused.sgm_valid_fraction > 0.3, "SGM valid on {}", fused.sgm_valid_fraction);
     // Fused = network / scale, pixel by pixel.
     for (f, n) in fused.depth_m.data().iter().zip(net.data()) {
-        assert!(
-            (f * s.scale - n).abs() <= 1e-4 * n.abs().max(1.0),
-            "{f} * {} != {n}",
-            s.scale
-        );
+        assert!((f * s.scale - n).abs() <= 1e-4 * n.abs().max(1.0), "{f} * {} != {n}", s.scale);
     }
     // After fusion the median inverse depth over SGM's voting pixels equals SGM's (the rule),
     // and SGM itself is metric: its median inverse depth is close to the truth's.
-    let mut sgm_inv: Vec<f32> = sgm
-        .data()
-        .iter()
-        .zip(&truth)
-        .filter(|(d, _)| d.is_finite())
-        .map(|(d, _)| 1.0 / d)
-        .collect();
-    let mut true_inv: Vec<f32> = sgm
-        .data()
-        .iter()
-        .zip(&truth)
-        .filter(|(d, _)| d.is_finite())
-        .map(|(_, t)| 1.0 / t)
-        .collect();
-    let (m_sgm, m_true) = (
-        panocore::fusion::median(&mut sgm_inv),
-        panocore::fusion::median(&mut true_inv),
-    );
-    assert!(
-        (m_sgm / m_true - 1.0).abs() < 0.05,
-        "SGM median {m_sgm} vs truth {m_true}"
-    );
+    let mut sgm_inv: Vec<f32> = sgm.data().iter().zip(&truth).filter(|(d, _)| d.is_finite()).map(|(d, _)| 1.0 / d).collect();
+    let mut true_inv: Vec<f32> = sgm.data().iter().zip(&truth).filter(|(d, _)| d.is_finite()).map(|(_, t)| 1.0 / t).collect();
+    let (m_sgm, m_true) = (panocore::fusion::median(&mut sgm_inv), panocore::fusion::median(&mut true_inv));
+    assert!((m_sgm / m_true - 1.0).abs() < 0.05, "SGM median {m_sgm} vs truth {m_true}");
     assert!((s.median_network_inv * s.scale / s.median_sgm_inv - 1.0).abs() < 1e-5);
 
-    let network_only = pipeline
-        .estimate(&top, &bottom, &rig, Mode::Network)
-        .unwrap();
+    let network_only = pipeline.estimate(&top, &bottom, &rig, Mode::Network).unwrap();
     assert!(network_only.sgm_depth_m.is_none() && network_only.scale.is_none());
     assert_eq!(network_only.depth_m.data(), net.data());
     let sgm_only = pipeline.estimate(&top, &bottom, &rig, Mode::Sgm).unwrap();
     assert!(sgm_only.network_depth_m.is_none());
-    let same = sgm_only
-        .depth_m
-        .data()
-        .iter()
-        .zip(sgm.data())
-        .all(|(a, b)| a == b || (a.is_nan() && b.is_nan()));
+    let same = sgm_only.depth_m.data().iter().zip(sgm.data()).all(|(a, b)| a == b || (a.is_nan() && b.is_nan()));
     assert!(same, "SGM mode and median mode's SGM differ");
 }
 
 /// Mean |pred/truth − 1| over the pixels where `keep` holds and the truth is finite.
 fn abs_rel(pred: &[f32], truth: &[f32], keep: impl Fn(usize) -> bool) -> f64 {
-    let picked: Vec<f64> = (0..truth.len())
-        .filter(|&i| keep(i) && truth[i].is_finite())
-        .map(|i| f64::from((pred[i] / truth[i] - 1.0).abs()))
-        .collect();
+    let picked: Vec<f64> = (0..truth.len()).filter(|&i| keep(i) && truth[i].is_finite()).map(|i| f64::from((pred[i] / truth[i] - 1.0).abs())).collect();
     picked.iter().sum::<f64>() / picked.len().max(1) as f64
 }
 
 #[test]
 fn fused_mode_beats_both_of_its_inputs() {
-    let pipeline = Pipeline::new(
-        engine(1),
-        PipelineConfig {
-            sgm_threads: 2,
-            ..PipelineConfig::default()
-        },
-    )
-    .unwrap();
-    let rig = Rig::new(
-        Preset::Standard.default_baseline_m(),
-        Rig::DEFAULT_MIN_DEPTH_M,
-    )
-    .unwrap();
+    let pipeline = Pipeline::new(engine(1), PipelineConfig { sgm_threads: 2, ..PipelineConfig::default() }).unwrap();
+    let rig = Rig::new(Preset::Standard.default_baseline_m(), Rig::DEFAULT_MIN_DEPTH_M).unwrap();
     for (height, seed) in [(128, 3), (256, 11), (512, 4)] {
         let (top, bottom, truth) = room(height, seed);
         let fused = pipeline.estimate(&top, &bottom, &rig, Mode::Fused).unwrap();
-        let median = pipeline
-            .estimate(&top, &bottom, &rig, Mode::Median)
-            .unwrap();
+        let median = pipeline.estimate(&top, &bottom, &rig, Mode::Median).unwrap();
         let sgm = fused.sgm_depth_m.as_ref().unwrap().data();
         assert!(fused.anchored);
-        assert!(
-            fused
-                .depth_m
-                .data()
-                .iter()
-                .all(|d| d.is_finite() && *d > 0.0),
-            "{height}: fused depth has holes"
-        );
+        assert!(fused.depth_m.data().iter().all(|d| d.is_finite() && *d > 0.0), "{height}: fused depth has holes");
         let conf = fused.fused_confidence.as_ref().unwrap().data();
         assert!(conf.iter().all(|c| (0.0..=1.0).contains(c)));
         let on_sgm = |i: usize| sgm[i].is_finite();
-        let (f_all, m_all) = (
-            abs_rel(fused.depth_m.data(), &truth, |_| true),
-            abs_rel(median.depth_m.data(), &truth, |_| true),
-        );
-        let (f_sgm, s_sgm) = (
-            abs_rel(fused.depth_m.data(), &truth, on_sgm),
-            abs_rel(sgm, &truth, on_sgm),
-        );
-        let (f_holes, m_holes) = (
-            abs_rel(fused.depth_m.data(), &truth, |i| !on_sgm(i)),
-            abs_rel(median.depth_m.data(), &truth, |i| !on_sgm(i)),
-        );
-        assert!(
-            f_all < 0.6 * m_all,
-            "{height}: fused {f_all:.4}, median rule {m_all:.4}"
-        );
-        assert!(
-            f_sgm <= 1.05 * s_sgm,
-            "{height}: on SGM's pixels fused {f_sgm:.4}, SGM {s_sgm:.4}"
-        );
-        assert!(
-            f_holes <= 0.75 * m_holes,
-            "{height}: in the holes fused {f_holes:.4}, median rule {m_holes:.4}"
-        );
+        let (f_all, m_all) = (abs_rel(fused.depth_m.data(), &truth, |_| true), abs_rel(median.depth_m.data(), &truth, |_| true));
+        let (f_sgm, s_sgm) = (abs_rel(fused.depth_m.data(), &truth, on_sgm), abs_rel(sgm, &truth, on_sgm));
+        let (f_holes, m_holes) = (abs_rel(fused.depth_m.data(), &truth, |i| !on_sgm(i)), abs_rel(median.depth_m.data(), &truth, |i| !on_sgm(i)));
+        assert!(f_all < 0.6 * m_all, "{height}: fused {f_all:.4}, median rule {m_all:.4}");
+        assert!(f_sgm <= 1.05 * s_sgm, "{height}: on SGM's pixels fused {f_sgm:.4}, SGM {s_sgm:.4}");
+        assert!(f_holes <= 0.75 * m_holes, "{height}: in the holes fused {f_holes:.4}, median rule {m_holes:.4}");
         // Confidence means something: the confident half of the pixels is the more accurate.
         let mut order: Vec<usize> = (0..truth.len()).filter(|&i| truth[i].is_finite()).collect();
         order.sort_by(|&a, &b| conf[b].total_cmp(&conf[a]));
         let (hi, lo) = order.split_at(order.len() / 2);
-        let err = |set: &[usize]| {
-            set.iter()
-                .map(|&i| f64::from((fused.depth_m.data()[i] / truth[i] - 1.0).abs()))
-                .sum::<f64>()
-                / set.len() as f64
-        };
-        assert!(
-            err(hi) < err(lo),
-            "{height}: confident half {:.4}, other half {:.4}",
-            err(hi),
-            err(lo)
-        );
+        let err = |set: &[usize]| set.iter().map(|&i| f64::from((fused.depth_m.data()[i] / truth[i] - 1.0).abs())).sum::<f64>() / set.len() as f64;
+        assert!(err(hi) < err(lo), "{height}: confident half {:.4}, other half {:.4}", err(hi), err(lo));
     }
 }
 
@@ -335,34 +195,12 @@ fn a_pair_sgm_cannot_anchor_falls_back_to_the_network_in_fused_mode_only() {
     let rig = Rig::new(0.26, 0.5).unwrap();
     // A blank wall: nothing for SGM to match.
     let blank = RgbImage::from_pixel(256, 128, image::Rgb([90, 90, 90]));
-    let fused = pipeline
-        .estimate(&blank, &blank, &rig, Mode::Fused)
-        .unwrap();
+    let fused = pipeline.estimate(&blank, &blank, &rig, Mode::Fused).unwrap();
     assert!(!fused.anchored && fused.scale.is_none());
-    assert_eq!(
-        fused.depth_m.data(),
-        fused.network_depth_m.as_ref().unwrap().data(),
-        "not the network's own depth"
-    );
-    assert!(
-        fused
-            .depth_m
-            .data()
-            .iter()
-            .all(|d| d.is_finite() && *d > 0.0)
-    );
-    assert!(
-        fused
-            .fused_confidence
-            .as_ref()
-            .unwrap()
-            .data()
-            .iter()
-            .all(|c| *c == 0.0)
-    );
-    let err = pipeline
-        .estimate(&blank, &blank, &rig, Mode::Median)
-        .unwrap_err();
+    assert_eq!(fused.depth_m.data(), fused.network_depth_m.as_ref().unwrap().data(), "not the network's own depth");
+    assert!(fused.depth_m.data().iter().all(|d| d.is_finite() && *d > 0.0));
+    assert!(fused.fused_confidence.as_ref().unwrap().data().iter().all(|c| *c == 0.0));
+    let err = pipeline.estimate(&blank, &blank, &rig, Mode::Median).unwrap_err();
     assert!(format!("{err:#}").contains("confident pixels"), "{err:#}");
 }
 
@@ -371,34 +209,13 @@ fn bad_pairs_are_errors() {
     let pipeline = Pipeline::new(engine(1), PipelineConfig::default()).unwrap();
     let rig = Rig::new(0.26, 0.5).unwrap();
     let a = noise_image(128, 64, 1);
-    let err = pipeline
-        .estimate(&a, &noise_image(256, 128, 1), &rig, Mode::Fused)
-        .unwrap_err()
-        .to_string();
+    let err = pipeline.estimate(&a, &noise_image(256, 128, 1), &rig, Mode::Fused).unwrap_err().to_string();
     assert!(err.contains("same size"), "{err}");
-    let err = pipeline
-        .estimate(
-            &noise_image(100, 64, 1),
-            &noise_image(100, 64, 1),
-            &rig,
-            Mode::Fused,
-        )
-        .unwrap_err()
-        .to_string();
+    let err = pipeline.estimate(&noise_image(100, 64, 1), &noise_image(100, 64, 1), &rig, Mode::Fused).unwrap_err().to_string();
     assert!(err.contains("width = 2 × height"), "{err}");
     // A rig that breaks its rules cannot be built, so it never reaches the pipeline.
-    assert!(
-        Rig::new(-1.0, 0.5)
-            .unwrap_err()
-            .to_string()
-            .contains("baseline")
-    );
-    assert!(
-        Rig::new(0.26, f64::NAN)
-            .unwrap_err()
-            .to_string()
-            .contains("min_depth")
-    );
+    assert!(Rig::new(-1.0, 0.5).unwrap_err().to_string().contains("baseline"));
+    assert!(Rig::new(0.26, f64::NAN).unwrap_err().to_string().contains("min_depth"));
 }
 
 #[test]
@@ -408,65 +225,27 @@ fn estimate_cli_writes_every_file() {
     top.save(dir.path().join("top.png")).unwrap();
     bottom.save(dir.path().join("bottom.png")).unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_panodepth"))
-        .args([
-            "estimate",
-            "--top",
-            "top.png",
-            "--bottom",
-            "bottom.png",
-            "--baseline",
-            "0.26",
-            "--out",
-            "o",
-            "--mode",
-            "fused",
-        ])
+        .args(["estimate", "--top", "top.png", "--bottom", "bottom.png", "--baseline", "0.26", "--out", "o", "--mode", "fused"])
         .arg("--model")
         .arg(model())
         .current_dir(dir.path())
-        .env(
-            "ORT_DYLIB_PATH",
-            Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("third_party/onnxruntime/lib/libonnxruntime.so"),
-        )
+        .env("ORT_DYLIB_PATH", Path::new(env!("CARGO_MANIFEST_DIR")).join("third_party/onnxruntime/lib/libonnxruntime.so"))
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    for f in [
-        "depth.npy",
-        "network_depth.npy",
-        "sgm_depth.npy",
-        "confidence.npy",
-        "fused_confidence.npy",
-        "depth.png",
-        "points.ply",
-    ] {
-        let len = std::fs::metadata(dir.path().join("o").join(f))
-            .map(|m| m.len())
-            .unwrap_or(0);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    for f in ["depth.npy", "network_depth.npy", "sgm_depth.npy", "confidence.npy", "fused_confidence.npy", "depth.png", "points.ply"] {
+        let len = std::fs::metadata(dir.path().join("o").join(f)).map(|m| m.len()).unwrap_or(0);
         assert!(len > 100, "{f} missing or empty");
     }
     let npy = std::fs::read(dir.path().join("o/depth.npy")).unwrap();
     let header = String::from_utf8_lossy(&npy[..128]);
-    assert!(
-        header.contains("'shape': (64, 128)") && header.contains("<f4"),
-        "{header}"
-    );
+    assert!(header.contains("'shape': (64, 128)") && header.contains("<f4"), "{header}");
     let ply = std::fs::read(dir.path().join("o/points.ply")).unwrap();
     assert!(ply.starts_with(b"ply\nformat binary_little_endian 1.0\nelement vertex "));
 }
 
 /// Runs `pairs` through `pipeline` from one thread each, all released at once.
-fn concurrent_estimates(
-    pipeline: &Pipeline,
-    pairs: &[(RgbImage, RgbImage)],
-    rig: &Rig,
-    mode: Mode,
-) -> Vec<panodepth::pipeline::Estimate> {
+fn concurrent_estimates(pipeline: &Pipeline, pairs: &[(RgbImage, RgbImage)], rig: &Rig, mode: Mode) -> Vec<panodepth::pipeline::Estimate> {
     let barrier = std::sync::Barrier::new(pairs.len());
     std::thread::scope(|s| {
         let handles: Vec<_> = pairs
@@ -485,17 +264,7 @@ fn concurrent_estimates(
 
 fn worst_difference(a: &panocore::raster::Plane<f32>, b: &panocore::raster::Plane<f32>) -> f32 {
     assert_eq!((a.width(), a.height()), (b.width(), b.height()));
-    a.data()
-        .iter()
-        .zip(b.data())
-        .map(|(p, q)| {
-            if p.is_nan() && q.is_nan() {
-                0.0
-            } else {
-                (p - q).abs()
-            }
-        })
-        .fold(0.0f32, f32::max)
+    a.data().iter().zip(b.data()).map(|(p, q)| if p.is_nan() && q.is_nan() { 0.0 } else { (p - q).abs() }).fold(0.0f32, f32::max)
 }
 
 #[test]
@@ -509,110 +278,55 @@ fn dynamic_batching_groups_concurrent_requests_and_answers_each_with_its_own_ima
         .collect();
     let rig = Rig::new(0.26, Rig::DEFAULT_MIN_DEPTH_M).unwrap();
     let alone = Pipeline::new(engine(1), PipelineConfig::default()).unwrap();
-    assert_eq!(
-        (alone.batch_max(), alone.batch_stats()),
-        (1, None),
-        "batch_max 1 is the unbatched pipeline"
-    );
-    let want: Vec<_> = pairs
-        .iter()
-        .map(|(t, b)| alone.estimate(t, b, &rig, Mode::Network).unwrap())
-        .collect();
+    assert_eq!((alone.batch_max(), alone.batch_stats()), (1, None), "batch_max 1 is the unbatched pipeline");
+    let want: Vec<_> = pairs.iter().map(|(t, b)| alone.estimate(t, b, &rig, Mode::Network).unwrap()).collect();
     // batch_max = 1 with concurrent callers answers exactly as before.
-    for (got, want) in concurrent_estimates(&alone, &pairs, &rig, Mode::Network)
-        .iter()
-        .zip(&want)
-    {
+    for (got, want) in concurrent_estimates(&alone, &pairs, &rig, Mode::Network).iter().zip(&want) {
         assert_eq!(got.depth_m.data(), want.depth_m.data());
     }
 
     // A long wait: a batch closes as soon as it holds 4, so this is not slowed by it.
-    let config = PipelineConfig {
-        batch_max: 4,
-        batch_wait: std::time::Duration::from_secs(5),
-        ..PipelineConfig::default()
-    };
+    let config = PipelineConfig { batch_max: 4, batch_wait: std::time::Duration::from_secs(5), ..PipelineConfig::default() };
     let batched = Pipeline::new(engine(1), config).unwrap();
     assert_eq!(batched.batch_max(), 4);
     let got = concurrent_estimates(&batched, &pairs, &rig, Mode::Network);
     let stats = batched.batch_stats().unwrap();
     assert_eq!(stats.inputs, 4, "{stats:?}");
-    assert!(
-        stats.largest > 1 && stats.batches < 4,
-        "concurrent requests were not batched: {stats:?}"
-    );
+    assert!(stats.largest > 1 && stats.batches < 4, "concurrent requests were not batched: {stats:?}");
     for (i, (got, expected)) in got.iter().zip(&want).enumerate() {
         let worst = worst_difference(&got.depth_m, &expected.depth_m);
-        assert!(
-            worst < 1e-4,
-            "request {i}: batched vs alone differ by {worst} m"
-        );
+        assert!(worst < 1e-4, "request {i}: batched vs alone differ by {worst} m");
         // …and it is not some other request's answer.
-        for (j, other) in want
-            .iter()
-            .enumerate()
-            .filter(|(j, o)| *j != i && o.depth_m.width() == got.depth_m.width())
-        {
-            assert!(
-                worst_difference(&got.depth_m, &other.depth_m) > 1e-3,
-                "request {i} got request {j}'s depth"
-            );
+        for (j, other) in want.iter().enumerate().filter(|(j, o)| *j != i && o.depth_m.width() == got.depth_m.width()) {
+            assert!(worst_difference(&got.depth_m, &other.depth_m) > 1e-3, "request {i} got request {j}'s depth");
         }
     }
     // Fused mode through the batcher: SGM runs per request beside the batched network.
-    let fused_alone: Vec<_> = pairs
-        .iter()
-        .map(|(t, b)| alone.estimate(t, b, &rig, Mode::Fused))
-        .collect();
+    let fused_alone: Vec<_> = pairs.iter().map(|(t, b)| alone.estimate(t, b, &rig, Mode::Fused)).collect();
     let fused = std::thread::scope(|s| {
-        let hs: Vec<_> = pairs
-            .iter()
-            .map(|(t, b)| s.spawn(|| batched.estimate(t, b, &rig, Mode::Fused)))
-            .collect();
-        hs.into_iter()
-            .map(|h| h.join().unwrap())
-            .collect::<Vec<_>>()
+        let hs: Vec<_> = pairs.iter().map(|(t, b)| s.spawn(|| batched.estimate(t, b, &rig, Mode::Fused))).collect();
+        hs.into_iter().map(|h| h.join().unwrap()).collect::<Vec<_>>()
     });
     for (got, want) in fused.iter().zip(&fused_alone) {
         match (got, want) {
             (Ok(g), Ok(w)) => {
-                assert!(
-                    worst_difference(
-                        g.sgm_depth_m.as_ref().unwrap(),
-                        w.sgm_depth_m.as_ref().unwrap()
-                    ) == 0.0
-                );
-                assert!(
-                    worst_difference(
-                        g.network_depth_m.as_ref().unwrap(),
-                        w.network_depth_m.as_ref().unwrap()
-                    ) < 1e-4
-                );
+                assert!(worst_difference(g.sgm_depth_m.as_ref().unwrap(), w.sgm_depth_m.as_ref().unwrap()) == 0.0);
+                assert!(worst_difference(g.network_depth_m.as_ref().unwrap(), w.network_depth_m.as_ref().unwrap()) < 1e-4);
             }
             (Err(g), Err(w)) => assert_eq!(g.to_string(), w.to_string()),
-            (g, w) => panic!(
-                "batched {:?} vs alone {:?}",
-                g.as_ref().err(),
-                w.as_ref().err()
-            ),
+            (g, w) => panic!("batched {:?} vs alone {:?}", g.as_ref().err(), w.as_ref().err()),
         }
     }
 }
 
 #[test]
 fn a_cancelled_caller_is_not_computed() {
-    let config = PipelineConfig {
-        batch_max: 2,
-        batch_wait: std::time::Duration::from_millis(1),
-        ..PipelineConfig::default()
-    };
+    let config = PipelineConfig { batch_max: 2, batch_wait: std::time::Duration::from_millis(1), ..PipelineConfig::default() };
     let pipeline = Pipeline::new(engine(1), config).unwrap();
     let img = noise_image(128, 64, 3);
     let rig = Rig::new(0.26, Rig::DEFAULT_MIN_DEPTH_M).unwrap();
     let cancel = panodepth::pipeline::Cancel::new(None, Some(std::time::Instant::now()));
-    let err = pipeline
-        .estimate_cancellable(&img, &img, &rig, Mode::Network, &cancel)
-        .unwrap_err();
+    let err = pipeline.estimate_cancellable(&img, &img, &rig, Mode::Network, &cancel).unwrap_err();
     assert!(panodepth::pipeline::is_cancelled(&err), "{err:#}");
     assert_eq!(pipeline.batch_stats().unwrap().inputs, 0);
     // The pipeline still serves.

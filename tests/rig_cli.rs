@@ -5,36 +5,21 @@ use std::path::Path;
 use std::process::{Command, Output};
 
 fn run(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_panodepth"))
-        .args(args)
-        .output()
-        .unwrap()
+    Command::new(env!("CARGO_BIN_EXE_panodepth")).args(args).output().unwrap()
 }
 
 fn ok(args: &[&str]) -> String {
     let o = run(args);
-    assert!(
-        o.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    assert!(o.status.success(), "{args:?}: {}", String::from_utf8_lossy(&o.stderr));
     String::from_utf8(o.stdout).unwrap()
 }
 
 fn valid_percent(stdout: &str) -> f64 {
-    stdout
-        .split("valid=")
-        .nth(1)
-        .and_then(|s| s.split('%').next())
-        .and_then(|s| s.parse().ok())
-        .expect(stdout)
+    stdout.split("valid=").nth(1).and_then(|s| s.split('%').next()).and_then(|s| s.parse().ok()).expect(stdout)
 }
 
 fn view(dir: &Path, name: &str) -> String {
-    dir.join(format!("0_synth_color_0_{name}_0.0.png"))
-        .to_str()
-        .unwrap()
-        .to_owned()
+    dir.join(format!("0_synth_color_0_{name}_0.0.png")).to_str().unwrap().to_owned()
 }
 
 #[test]
@@ -44,119 +29,41 @@ fn a_turned_top_camera_is_calibrated_and_rectified() {
     let truth = [2.1, -1.4, 1.8];
     let rotation = format!("--top-rotation={},{},{}", truth[0], truth[1], truth[2]);
     for (dir, extra) in [(&turned, Some(rotation.as_str())), (&aligned, None)] {
-        let mut args = vec![
-            "synth",
-            "--count",
-            "1",
-            "--seed",
-            "31",
-            "--width",
-            "512",
-            "--out",
-            dir.to_str().unwrap(),
-        ];
+        let mut args = vec!["synth", "--count", "1", "--seed", "31", "--width", "512", "--out", dir.to_str().unwrap()];
         args.extend(extra);
         ok(&args);
     }
     // synth records the rotation it rendered, in the one rig.json schema.
-    let rig: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(turned.join("rig.json")).unwrap()).unwrap();
+    let rig: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(turned.join("rig.json")).unwrap()).unwrap();
     assert_eq!(rig["top_rotation_deg"], serde_json::json!(truth));
     // Only the top camera turned: the bottom images are identical.
-    assert_eq!(
-        std::fs::read(view(&turned, "Left_Down")).unwrap(),
-        std::fs::read(view(&aligned, "Left_Down")).unwrap()
-    );
+    assert_eq!(std::fs::read(view(&turned, "Left_Down")).unwrap(), std::fs::read(view(&aligned, "Left_Down")).unwrap());
 
     let cal = tmp.path().join("cal.json");
-    let printed = ok(&[
-        "calibrate",
-        "--top",
-        &view(&turned, "Up"),
-        "--bottom",
-        &view(&turned, "Left_Down"),
-        "--baseline",
-        "0.26",
-        "--out",
-        cal.to_str().unwrap(),
-    ]);
-    assert!(
-        printed.contains("residual") && printed.contains("confidence"),
-        "{printed}"
-    );
-    let found: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
+    let printed = ok(&["calibrate", "--top", &view(&turned, "Up"), "--bottom", &view(&turned, "Left_Down"), "--baseline", "0.26", "--out", cal.to_str().unwrap()]);
+    assert!(printed.contains("residual") && printed.contains("confidence"), "{printed}");
+    let found: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
     for (axis, want) in truth.iter().enumerate() {
         let got = found["top_rotation_deg"][axis].as_f64().unwrap();
-        assert!(
-            (got - want).abs() < 0.1,
-            "axis {axis}: found {got}, rendered {want}\n{printed}"
-        );
+        assert!((got - want).abs() < 0.1, "axis {axis}: found {got}, rendered {want}\n{printed}");
     }
     assert_eq!(found["baseline_m"], 0.26);
 
     let sgm = |top: &str, bottom: &str, rig: &[&str]| {
         let out = tmp.path().join("sgm");
-        let mut args = vec![
-            "sgm",
-            "--top",
-            top,
-            "--bottom",
-            bottom,
-            "--out",
-            out.to_str().unwrap(),
-        ];
+        let mut args = vec!["sgm", "--top", top, "--bottom", bottom, "--out", out.to_str().unwrap()];
         args.extend_from_slice(rig);
         valid_percent(&ok(&args))
     };
-    let reference = sgm(
-        &view(&aligned, "Up"),
-        &view(&aligned, "Left_Down"),
-        &["--baseline", "0.26"],
-    );
-    let as_aligned = sgm(
-        &view(&turned, "Up"),
-        &view(&turned, "Left_Down"),
-        &["--baseline", "0.26"],
-    );
-    let rectified = sgm(
-        &view(&turned, "Up"),
-        &view(&turned, "Left_Down"),
-        &["--rig", cal.to_str().unwrap()],
-    );
-    assert!(
-        as_aligned < 0.3 * reference,
-        "a turned camera taken as aligned: {as_aligned} % vs {reference} %"
-    );
-    assert!(
-        rectified > 0.8 * reference,
-        "rectified: {rectified} % vs aligned rig {reference} %"
-    );
+    let reference = sgm(&view(&aligned, "Up"), &view(&aligned, "Left_Down"), &["--baseline", "0.26"]);
+    let as_aligned = sgm(&view(&turned, "Up"), &view(&turned, "Left_Down"), &["--baseline", "0.26"]);
+    let rectified = sgm(&view(&turned, "Up"), &view(&turned, "Left_Down"), &["--rig", cal.to_str().unwrap()]);
+    assert!(as_aligned < 0.3 * reference, "a turned camera taken as aligned: {as_aligned} % vs {reference} %");
+    assert!(rectified > 0.8 * reference, "rectified: {rectified} % vs aligned rig {reference} %");
 
     // One way to give the rig: --baseline and --rig together are refused.
-    let o = run(&[
-        "sgm",
-        "--top",
-        "a",
-        "--bottom",
-        "b",
-        "--baseline",
-        "0.2",
-        "--rig",
-        cal.to_str().unwrap(),
-        "--out",
-        "x",
-    ]);
+    let o = run(&["sgm", "--top", "a", "--bottom", "b", "--baseline", "0.2", "--rig", cal.to_str().unwrap(), "--out", "x"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--rig"));
-    let o = run(&[
-        "synth",
-        "--count",
-        "1",
-        "--seed",
-        "1",
-        "--out",
-        "x",
-        "--top-rotation=1,2",
-    ]);
+    let o = run(&["synth", "--count", "1", "--seed", "1", "--out", "x", "--top-rotation=1,2"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("YAW,PITCH,ROLL"));
 }

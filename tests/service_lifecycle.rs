@@ -19,36 +19,18 @@ const SERVICE: &str = panodepth::server::SERVICE_NAME;
 async fn health_transitions_and_sigterm_under_load_loses_no_accepted_call() {
     let mut server = Server::start(&["--debug-load-delay-ms", "1500", "--max-in-flight", "64"]);
     // Loading: the health service answers, but NOT_SERVING; Estimate is UNAVAILABLE.
-    assert_eq!(
-        client::health(&server.url, SERVICE).await.unwrap(),
-        ServingStatus::NotServing
-    );
-    assert_eq!(
-        client::health(&server.url, "").await.unwrap(),
-        ServingStatus::NotServing
-    );
+    assert_eq!(client::health(&server.url, SERVICE).await.unwrap(), ServingStatus::NotServing);
+    assert_eq!(client::health(&server.url, "").await.unwrap(), ServingStatus::NotServing);
     let room = pair(1);
     let mut c = client::connect(&server.url).await.unwrap();
-    let status = c
-        .estimate(request("early", &room, Mode::Sgm))
-        .await
-        .unwrap_err();
+    let status = c.estimate(request("early", &room, Mode::Sgm)).await.unwrap_err();
     assert_eq!(status.code(), Code::Unavailable, "{status:?}");
     server.wait_serving().await;
 
     // A watcher sees the drain.
     let mut health = HealthClient::new(client::channel(&server.url).await.unwrap());
-    let mut watch = health
-        .watch(HealthCheckRequest {
-            service: SERVICE.into(),
-        })
-        .await
-        .unwrap()
-        .into_inner();
-    assert_eq!(
-        watch.message().await.unwrap().unwrap().status,
-        ServingStatus::Serving as i32
-    );
+    let mut watch = health.watch(HealthCheckRequest { service: SERVICE.into() }).await.unwrap().into_inner();
+    assert_eq!(watch.message().await.unwrap().unwrap().status, ServingStatus::Serving as i32);
 
     // Eight fused calls, admitted (they queue behind one worker), then SIGTERM.
     let calls: Vec<_> = (0..8)
@@ -60,25 +42,13 @@ async fn health_transitions_and_sigterm_under_load_loses_no_accepted_call() {
     tokio::time::sleep(Duration::from_millis(300)).await;
     server.sigterm();
     let drained = watch.message().await.unwrap().unwrap().status;
-    assert_eq!(
-        drained,
-        ServingStatus::NotServing as i32,
-        "health while draining"
-    );
+    assert_eq!(drained, ServingStatus::NotServing as i32, "health while draining");
     drop(watch);
     for (i, call) in calls.into_iter().enumerate() {
-        let response = call
-            .await
-            .unwrap()
-            .unwrap_or_else(|s| panic!("accepted call {i} lost: {s:?}\n{}", server.log_text()));
+        let response = call.await.unwrap().unwrap_or_else(|s| panic!("accepted call {i} lost: {s:?}\n{}", server.log_text()));
         assert_eq!(response.into_inner().request_id, format!("load-{i}"));
     }
-    assert_eq!(
-        server.wait_exit(Duration::from_secs(20)),
-        Some(0),
-        "exit code; log:\n{}",
-        server.log_text()
-    );
+    assert_eq!(server.wait_exit(Duration::from_secs(20)), Some(0), "exit code; log:\n{}", server.log_text());
     // After exit, nothing listens.
     assert!(client::health(&server.url, SERVICE).await.is_err());
 }
@@ -115,15 +85,9 @@ async fn full_queue_is_resource_exhausted_at_once_and_deadlines_are_honoured() {
         }
     }
     assert!(ok >= 2, "the two admitted calls succeed (ok = {ok})");
-    assert!(
-        !exhausted.is_empty(),
-        "six calls against two slots: some must be refused"
-    );
+    assert!(!exhausted.is_empty(), "six calls against two slots: some must be refused");
     for t in &exhausted {
-        assert!(
-            *t < slowest_ok,
-            "refusal took {t:?}, as long as computing ({slowest_ok:?}): not at once"
-        );
+        assert!(*t < slowest_ok, "refusal took {t:?}, as long as computing ({slowest_ok:?}): not at once");
     }
 
     // Deadlines: with the worker busy, a call allowed 1 ms is not computed.
@@ -136,20 +100,10 @@ async fn full_queue_is_resource_exhausted_at_once_and_deadlines_are_honoured() {
     let mut hurried = tonic::Request::new(request("hurried", &room, Mode::Fused));
     hurried.set_timeout(Duration::from_millis(1));
     let status = c.clone().estimate(hurried).await.unwrap_err();
-    assert!(
-        matches!(status.code(), Code::DeadlineExceeded | Code::Cancelled),
-        "{status:?}"
-    );
+    assert!(matches!(status.code(), Code::DeadlineExceeded | Code::Cancelled), "{status:?}");
     hog.await.unwrap().unwrap();
     // The server still serves and counted the refusals.
-    c.clone()
-        .estimate(request("after", &room, Mode::Sgm))
-        .await
-        .unwrap();
+    c.clone().estimate(request("after", &room, Mode::Sgm)).await.unwrap();
     let metrics = server.scrape();
-    assert!(
-        metrics
-            .contains("panodepth_requests_total{method=\"Estimate\",code=\"RESOURCE_EXHAUSTED\"}"),
-        "{metrics}"
-    );
+    assert!(metrics.contains("panodepth_requests_total{method=\"Estimate\",code=\"RESOURCE_EXHAUSTED\"}"), "{metrics}");
 }

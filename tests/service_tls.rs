@@ -13,9 +13,7 @@ use std::process::Command;
 
 use panodepth::pipeline::Mode;
 use panodepth::server::{client, proto};
-use rcgen::{
-    BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair,
-};
+use rcgen::{BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair};
 use service_support::{Server, pair, request};
 use tonic_health::pb::health_check_response::ServingStatus;
 
@@ -29,38 +27,22 @@ impl Ca {
     fn new(dir: &Path, name: &str) -> Ca {
         let mut params = CertificateParams::new(Vec::<String>::new()).unwrap();
         params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
-        params
-            .distinguished_name
-            .push(DnType::CommonName, format!("panodepth test CA {name}"));
+        params.distinguished_name.push(DnType::CommonName, format!("panodepth test CA {name}"));
         let key = KeyPair::generate().unwrap();
         let cert = params.self_signed(&key).unwrap();
         let cert_pem = dir.join(format!("{name}-ca.pem"));
         std::fs::write(&cert_pem, cert.pem()).unwrap();
-        Ca {
-            issuer: Issuer::new(params, key),
-            cert_pem,
-        }
+        Ca { issuer: Issuer::new(params, key), cert_pem }
     }
 
     /// A leaf certificate for `names` (DNS names or IP addresses): `(cert.pem, key.pem)`.
-    fn sign(
-        &self,
-        dir: &Path,
-        file: &str,
-        names: &[&str],
-        usage: ExtendedKeyUsagePurpose,
-    ) -> (PathBuf, PathBuf) {
-        let mut params =
-            CertificateParams::new(names.iter().map(|n| n.to_string()).collect::<Vec<_>>())
-                .unwrap();
+    fn sign(&self, dir: &Path, file: &str, names: &[&str], usage: ExtendedKeyUsagePurpose) -> (PathBuf, PathBuf) {
+        let mut params = CertificateParams::new(names.iter().map(|n| n.to_string()).collect::<Vec<_>>()).unwrap();
         params.distinguished_name.push(DnType::CommonName, file);
         params.extended_key_usages = vec![usage];
         let key = KeyPair::generate().unwrap();
         let cert = params.signed_by(&key, &self.issuer).unwrap();
-        let (cert_path, key_path) = (
-            dir.join(format!("{file}.pem")),
-            dir.join(format!("{file}-key.pem")),
-        );
+        let (cert_path, key_path) = (dir.join(format!("{file}.pem")), dir.join(format!("{file}-key.pem")));
         std::fs::write(&cert_path, cert.pem()).unwrap();
         std::fs::write(&key_path, key.serialize_pem()).unwrap();
         (cert_path, key_path)
@@ -79,13 +61,8 @@ fn tls(ca: &Path, identity: Option<&(PathBuf, PathBuf)>) -> client::ClientTls {
 
 /// One Estimate over `url` with `tls`; the error (connect or call) as text.
 async fn estimate(url: &str, tls: &client::ClientTls) -> Result<proto::EstimateResponse, String> {
-    let mut c = client::connect_with(url, tls)
-        .await
-        .map_err(|e| format!("{e:#}"))?;
-    c.estimate(request("tls", &pair(1), Mode::Network))
-        .await
-        .map(tonic::Response::into_inner)
-        .map_err(|s| format!("{s:?}"))
+    let mut c = client::connect_with(url, tls).await.map_err(|e| format!("{e:#}"))?;
+    c.estimate(request("tls", &pair(1), Mode::Network)).await.map(tonic::Response::into_inner).map_err(|s| format!("{s:?}"))
 }
 
 fn path_str(p: &Path) -> &str {
@@ -97,51 +74,27 @@ async fn tls_serves_trusting_clients_and_refuses_plaintext_and_strangers() {
     let dir = tempfile::tempdir().unwrap();
     let ca = Ca::new(dir.path(), "good");
     let other = Ca::new(dir.path(), "other");
-    let server_id = ca.sign(
-        dir.path(),
-        "server",
-        &["localhost", "127.0.0.1"],
-        ExtendedKeyUsagePurpose::ServerAuth,
-    );
-    let server = Server::start(&[
-        "--tls-cert",
-        path_str(&server_id.0),
-        "--tls-key",
-        path_str(&server_id.1),
-    ]);
+    let server_id = ca.sign(dir.path(), "server", &["localhost", "127.0.0.1"], ExtendedKeyUsagePurpose::ServerAuth);
+    let server = Server::start(&["--tls-cert", path_str(&server_id.0), "--tls-key", path_str(&server_id.1)]);
     let https = format!("https://{}", server.addr());
     let trusting = tls(&ca.cert_pem, None);
     server.wait_serving_at(&https, &trusting).await;
 
-    let r = estimate(&https, &trusting)
-        .await
-        .unwrap_or_else(|e| panic!("TLS call failed: {e}\n{}", server.log_text()));
+    let r = estimate(&https, &trusting).await.unwrap_or_else(|e| panic!("TLS call failed: {e}\n{}", server.log_text()));
     assert_eq!(r.request_id, "tls");
     assert!(r.depth.is_some());
     // The name in the certificate also verifies.
-    let by_name = format!(
-        "https://localhost:{}",
-        server.addr().rsplit(':').next().unwrap()
-    );
-    assert_eq!(
-        client::health_with(&by_name, "", &trusting).await.unwrap(),
-        ServingStatus::Serving
-    );
+    let by_name = format!("https://localhost:{}", server.addr().rsplit(':').next().unwrap());
+    assert_eq!(client::health_with(&by_name, "", &trusting).await.unwrap(), ServingStatus::Serving);
 
     // Plaintext to a TLS port: no answer.
-    let plain = estimate(&server.url, &client::ClientTls::default())
-        .await
-        .expect_err("a plaintext client was served by a TLS server");
+    let plain = estimate(&server.url, &client::ClientTls::default()).await.expect_err("a plaintext client was served by a TLS server");
     // A client that trusts another CA refuses the server's certificate.
-    let stranger = estimate(&https, &tls(&other.cert_pem, None))
-        .await
-        .expect_err("a client trusting another CA was served");
+    let stranger = estimate(&https, &tls(&other.cert_pem, None)).await.expect_err("a client trusting another CA was served");
     assert!(!plain.contains("--tls"), "{plain}");
     assert!(stranger.contains("certificate"), "{stranger}");
     // https:// without a CA says what is missing.
-    let err = estimate(&https, &client::ClientTls::default())
-        .await
-        .unwrap_err();
+    let err = estimate(&https, &client::ClientTls::default()).await.unwrap_err();
     assert!(err.contains("--tls-ca"), "{err}");
     // And the server is still serving the good client.
     estimate(&https, &trusting).await.unwrap();
@@ -152,24 +105,9 @@ async fn mutual_tls_needs_a_client_certificate_signed_by_the_client_ca() {
     let dir = tempfile::tempdir().unwrap();
     let ca = Ca::new(dir.path(), "good");
     let other = Ca::new(dir.path(), "other");
-    let server_id = ca.sign(
-        dir.path(),
-        "server",
-        &["localhost", "127.0.0.1"],
-        ExtendedKeyUsagePurpose::ServerAuth,
-    );
-    let client_id = ca.sign(
-        dir.path(),
-        "client",
-        &["client.panodepth.test"],
-        ExtendedKeyUsagePurpose::ClientAuth,
-    );
-    let rogue_id = other.sign(
-        dir.path(),
-        "rogue",
-        &["rogue.panodepth.test"],
-        ExtendedKeyUsagePurpose::ClientAuth,
-    );
+    let server_id = ca.sign(dir.path(), "server", &["localhost", "127.0.0.1"], ExtendedKeyUsagePurpose::ServerAuth);
+    let client_id = ca.sign(dir.path(), "client", &["client.panodepth.test"], ExtendedKeyUsagePurpose::ClientAuth);
+    let rogue_id = other.sign(dir.path(), "rogue", &["rogue.panodepth.test"], ExtendedKeyUsagePurpose::ClientAuth);
     let server = Server::start(&[
         "--tls-cert",
         path_str(&server_id.0),
@@ -182,22 +120,14 @@ async fn mutual_tls_needs_a_client_certificate_signed_by_the_client_ca() {
     let with_cert = tls(&ca.cert_pem, Some(&client_id));
     server.wait_serving_at(&https, &with_cert).await;
 
-    let r = estimate(&https, &with_cert)
-        .await
-        .unwrap_or_else(|e| panic!("mTLS call failed: {e}\n{}", server.log_text()));
+    let r = estimate(&https, &with_cert).await.unwrap_or_else(|e| panic!("mTLS call failed: {e}\n{}", server.log_text()));
     assert_eq!(r.request_id, "tls");
     // No client certificate: refused (at the handshake or at the first call, depending on TLS 1.3 timing).
-    let anonymous = estimate(&https, &tls(&ca.cert_pem, None))
-        .await
-        .expect_err("a client without a certificate was served");
+    let anonymous = estimate(&https, &tls(&ca.cert_pem, None)).await.expect_err("a client without a certificate was served");
     // A certificate from another CA: refused.
-    let rogue = estimate(&https, &tls(&ca.cert_pem, Some(&rogue_id)))
-        .await
-        .expect_err("a client certificate from another CA was served");
+    let rogue = estimate(&https, &tls(&ca.cert_pem, Some(&rogue_id))).await.expect_err("a client certificate from another CA was served");
     // Plaintext: refused.
-    let plain = estimate(&server.url, &client::ClientTls::default())
-        .await
-        .expect_err("a plaintext client was served");
+    let plain = estimate(&server.url, &client::ClientTls::default()).await.expect_err("a plaintext client was served");
     for err in [&anonymous, &rogue, &plain] {
         // Refused by the server, not by a mistake in the client's own options.
         assert!(!err.contains("--tls"), "{err}");
@@ -209,101 +139,34 @@ async fn mutual_tls_needs_a_client_certificate_signed_by_the_client_ca() {
     room.1.save(dir.path().join("bottom.png")).unwrap();
     let cli = |extra: &[&str]| {
         Command::new(env!("CARGO_BIN_EXE_panodepth"))
-            .args([
-                "estimate",
-                "--top",
-                "top.png",
-                "--bottom",
-                "bottom.png",
-                "--baseline",
-                &room.2.to_string(),
-                "--mode",
-                "sgm",
-            ])
+            .args(["estimate", "--top", "top.png", "--bottom", "bottom.png", "--baseline", &room.2.to_string(), "--mode", "sgm"])
             .args(["--server", &https])
             .args(extra)
             .current_dir(dir.path())
             .output()
             .unwrap()
     };
-    let ok = cli(&[
-        "--out",
-        "o",
-        "--tls-ca",
-        path_str(&ca.cert_pem),
-        "--tls-cert",
-        path_str(&client_id.0),
-        "--tls-key",
-        path_str(&client_id.1),
-    ]);
-    assert!(
-        ok.status.success(),
-        "{}",
-        String::from_utf8_lossy(&ok.stderr)
-    );
-    assert!(
-        std::fs::metadata(dir.path().join("o/depth.npy"))
-            .unwrap()
-            .len()
-            > 100
-    );
+    let ok = cli(&["--out", "o", "--tls-ca", path_str(&ca.cert_pem), "--tls-cert", path_str(&client_id.0), "--tls-key", path_str(&client_id.1)]);
+    assert!(ok.status.success(), "{}", String::from_utf8_lossy(&ok.stderr));
+    assert!(std::fs::metadata(dir.path().join("o/depth.npy")).unwrap().len() > 100);
     let refused = cli(&["--out", "o2", "--tls-ca", path_str(&ca.cert_pem)]);
-    assert!(
-        !refused.status.success(),
-        "the CLI without a client certificate was served"
-    );
+    assert!(!refused.status.success(), "the CLI without a client certificate was served");
     // …and says what the server wants, not only that the connection closed.
-    assert!(
-        String::from_utf8_lossy(&refused.stderr).contains("client certificate"),
-        "{}",
-        String::from_utf8_lossy(&refused.stderr)
-    );
-    let missing_key = cli(&[
-        "--out",
-        "o3",
-        "--tls-ca",
-        path_str(&ca.cert_pem),
-        "--tls-cert",
-        path_str(&client_id.0),
-    ]);
-    assert!(
-        !missing_key.status.success()
-            && String::from_utf8_lossy(&missing_key.stderr).contains("--tls-key")
-    );
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("client certificate"), "{}", String::from_utf8_lossy(&refused.stderr));
+    let missing_key = cli(&["--out", "o3", "--tls-ca", path_str(&ca.cert_pem), "--tls-cert", path_str(&client_id.0)]);
+    assert!(!missing_key.status.success() && String::from_utf8_lossy(&missing_key.stderr).contains("--tls-key"));
 
     // `panodepth health` (the container health check) takes the same flags.
     let health = |extra: &[&str]| {
-        Command::new(env!("CARGO_BIN_EXE_panodepth"))
-            .args(["health", "--server", &https])
-            .args(extra)
-            .output()
-            .unwrap()
+        Command::new(env!("CARGO_BIN_EXE_panodepth")).args(["health", "--server", &https]).args(extra).output().unwrap()
     };
     let ca_pem = path_str(&ca.cert_pem);
-    let serving = health(&[
-        "--tls-ca",
-        ca_pem,
-        "--tls-cert",
-        path_str(&client_id.0),
-        "--tls-key",
-        path_str(&client_id.1),
-    ]);
-    assert!(
-        serving.status.success(),
-        "{}",
-        String::from_utf8_lossy(&serving.stderr)
-    );
+    let serving = health(&["--tls-ca", ca_pem, "--tls-cert", path_str(&client_id.0), "--tls-key", path_str(&client_id.1)]);
+    assert!(serving.status.success(), "{}", String::from_utf8_lossy(&serving.stderr));
     assert_eq!(String::from_utf8_lossy(&serving.stdout).trim(), "SERVING");
     let anonymous_health = health(&["--tls-ca", ca_pem]);
-    assert!(
-        !anonymous_health.status.success(),
-        "health without a client certificate must fail"
-    );
-    assert!(
-        String::from_utf8_lossy(&anonymous_health.stderr).contains("client certificate"),
-        "{}",
-        String::from_utf8_lossy(&anonymous_health.stderr)
-    );
+    assert!(!anonymous_health.status.success(), "health without a client certificate must fail");
+    assert!(String::from_utf8_lossy(&anonymous_health.stderr).contains("client certificate"), "{}", String::from_utf8_lossy(&anonymous_health.stderr));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -311,39 +174,19 @@ async fn stalled_tls_handshakes_are_closed_after_the_handshake_timeout() {
     use std::io::{Read, Write};
     let dir = tempfile::tempdir().unwrap();
     let ca = Ca::new(dir.path(), "good");
-    let server_id = ca.sign(
-        dir.path(),
-        "server",
-        &["localhost", "127.0.0.1"],
-        ExtendedKeyUsagePurpose::ServerAuth,
-    );
-    let server = Server::start(&[
-        "--tls-cert",
-        path_str(&server_id.0),
-        "--tls-key",
-        path_str(&server_id.1),
-        "--handshake-timeout-s",
-        "1",
-    ]);
+    let server_id = ca.sign(dir.path(), "server", &["localhost", "127.0.0.1"], ExtendedKeyUsagePurpose::ServerAuth);
+    let server = Server::start(&["--tls-cert", path_str(&server_id.0), "--tls-key", path_str(&server_id.1), "--handshake-timeout-s", "1"]);
     let https = format!("https://{}", server.addr());
-    server
-        .wait_serving_at(&https, &tls(&ca.cert_pem, None))
-        .await;
+    server.wait_serving_at(&https, &tls(&ca.cert_pem, None)).await;
     // The start of a ClientHello record that announces 512 bytes and never sends the rest: more
     // than the 24 bytes of an HTTP/2 preface, so only the TLS handshake timeout can end it.
-    let mut hello = vec![
-        0x16, 0x03, 0x01, 0x02, 0x00, 0x01, 0x00, 0x01, 0xfc, 0x03, 0x03,
-    ];
+    let mut hello = vec![0x16, 0x03, 0x01, 0x02, 0x00, 0x01, 0x00, 0x01, 0xfc, 0x03, 0x03];
     hello.extend_from_slice(&[7u8; 32]);
-    let mut stalled: Vec<std::net::TcpStream> = (0..5)
-        .map(|_| std::net::TcpStream::connect(server.addr()).unwrap())
-        .collect();
+    let mut stalled: Vec<std::net::TcpStream> = (0..5).map(|_| std::net::TcpStream::connect(server.addr()).unwrap()).collect();
     let t = std::time::Instant::now();
     for socket in &mut stalled {
         socket.write_all(&hello).unwrap();
-        socket
-            .set_read_timeout(Some(std::time::Duration::from_secs(6)))
-            .unwrap();
+        socket.set_read_timeout(Some(std::time::Duration::from_secs(6))).unwrap();
     }
     for socket in &mut stalled {
         let mut buf = [0u8; 256];
@@ -351,27 +194,12 @@ async fn stalled_tls_handshakes_are_closed_after_the_handshake_timeout() {
             match socket.read(&mut buf) {
                 Ok(0) => break true,
                 Ok(_) => continue,
-                Err(e) => {
-                    break !matches!(
-                        e.kind(),
-                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                    );
-                }
+                Err(e) => break !matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut),
             }
         };
-        assert!(
-            closed,
-            "a stalled TLS handshake stayed open for {:?}",
-            t.elapsed()
-        );
+        assert!(closed, "a stalled TLS handshake stayed open for {:?}", t.elapsed());
     }
-    assert!(
-        t.elapsed() < std::time::Duration::from_secs(5),
-        "closing took {:?}",
-        t.elapsed()
-    );
+    assert!(t.elapsed() < std::time::Duration::from_secs(5), "closing took {:?}", t.elapsed());
     // The server still serves TLS clients.
-    estimate(&https, &tls(&ca.cert_pem, None))
-        .await
-        .expect("served after the stalled handshakes");
+    estimate(&https, &tls(&ca.cert_pem, None)).await.expect("served after the stalled handshakes");
 }

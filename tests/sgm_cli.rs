@@ -17,28 +17,9 @@ fn npy_header(path: &Path) -> (String, Vec<usize>) {
     assert_eq!(&bytes[..6], b"\x93NUMPY", "{}", path.display());
     let len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
     let header = std::str::from_utf8(&bytes[10..10 + len]).unwrap();
-    let descr = header
-        .split("'descr':")
-        .nth(1)
-        .unwrap()
-        .split('\'')
-        .nth(1)
-        .unwrap()
-        .to_owned();
-    let shape = header
-        .split("'shape': (")
-        .nth(1)
-        .unwrap()
-        .split(')')
-        .next()
-        .unwrap();
-    (
-        descr,
-        shape
-            .split(',')
-            .filter_map(|s| s.trim().parse().ok())
-            .collect(),
-    )
+    let descr = header.split("'descr':").nth(1).unwrap().split('\'').nth(1).unwrap().to_owned();
+    let shape = header.split("'shape': (").nth(1).unwrap().split(')').next().unwrap();
+    (descr, shape.split(',').filter_map(|s| s.trim().parse().ok()).collect())
 }
 
 fn write_pair(dir: &Path, height: usize) -> (std::path::PathBuf, std::path::PathBuf) {
@@ -57,17 +38,7 @@ fn writes_the_four_files_and_the_timing_line() {
     let (top, bottom) = write_pair(dir.path(), 64);
     let out = dir.path().join("out");
     let o = bin()
-        .args([
-            "sgm",
-            "--baseline",
-            "0.26",
-            "--max-disparity",
-            "16",
-            "--repeat",
-            "3",
-            "--threads",
-            "2",
-        ])
+        .args(["sgm", "--baseline", "0.26", "--max-disparity", "16", "--repeat", "3", "--threads", "2"])
         .arg("--top")
         .arg(&top)
         .arg("--bottom")
@@ -77,17 +48,9 @@ fn writes_the_four_files_and_the_timing_line() {
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        o.status.success(),
-        "{stdout}{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    assert!(o.status.success(), "{stdout}{}", String::from_utf8_lossy(&o.stderr));
     let last = stdout.lines().last().unwrap();
-    let ms: f64 = last
-        .strip_prefix("sgm_ms_median=")
-        .expect(last)
-        .parse()
-        .unwrap();
+    let ms: f64 = last.strip_prefix("sgm_ms_median=").expect(last).parse().unwrap();
     assert!(ms > 0.0);
     for name in ["disparity.npy", "depth.npy", "confidence.npy"] {
         let (descr, shape) = npy_header(&out.join(name));
@@ -99,18 +62,10 @@ fn writes_the_four_files_and_the_timing_line() {
 }
 
 fn fails_with(args: &[&str], dir: &Path, needle: &str) {
-    let o = bin()
-        .args(args)
-        .arg("--out")
-        .arg(dir.join("bad"))
-        .output()
-        .unwrap();
+    let o = bin().args(args).arg("--out").arg(dir.join("bad")).output().unwrap();
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{args:?} should fail");
-    assert!(
-        stderr.contains(needle),
-        "{args:?}: expected {needle:?} in {stderr}"
-    );
+    assert!(stderr.contains(needle), "{args:?}: expected {needle:?} in {stderr}");
 }
 
 #[test]
@@ -121,57 +76,15 @@ fn bad_inputs_exit_non_zero_with_a_clear_message() {
     // Different sizes.
     let small = dir.path().join("small.png");
     image::RgbImage::new(32, 16).save(&small).unwrap();
-    fails_with(
-        &[
-            "sgm",
-            "--baseline",
-            "0.26",
-            "--top",
-            top,
-            "--bottom",
-            small.to_str().unwrap(),
-        ],
-        dir.path(),
-        "same size",
-    );
+    fails_with(&["sgm", "--baseline", "0.26", "--top", top, "--bottom", small.to_str().unwrap()], dir.path(), "same size");
     // W ≠ 2H.
     let square = dir.path().join("square.png");
     image::RgbImage::new(32, 32).save(&square).unwrap();
     let sq = square.to_str().unwrap();
-    fails_with(
-        &["sgm", "--baseline", "0.26", "--top", sq, "--bottom", sq],
-        dir.path(),
-        "width = 2 × height",
-    );
+    fails_with(&["sgm", "--baseline", "0.26", "--top", sq, "--bottom", sq], dir.path(), "width = 2 × height");
     // D ≥ H.
-    fails_with(
-        &[
-            "sgm",
-            "--baseline",
-            "0.26",
-            "--max-disparity",
-            "32",
-            "--top",
-            top,
-            "--bottom",
-            bottom,
-        ],
-        dir.path(),
-        "D = 32",
-    );
+    fails_with(&["sgm", "--baseline", "0.26", "--max-disparity", "32", "--top", top, "--bottom", bottom], dir.path(), "D = 32");
     // Missing file.
     let missing = dir.path().join("missing.png");
-    fails_with(
-        &[
-            "sgm",
-            "--baseline",
-            "0.26",
-            "--top",
-            missing.to_str().unwrap(),
-            "--bottom",
-            bottom,
-        ],
-        dir.path(),
-        "missing.png",
-    );
+    fails_with(&["sgm", "--baseline", "0.26", "--top", missing.to_str().unwrap(), "--bottom", bottom], dir.path(), "missing.png");
 }

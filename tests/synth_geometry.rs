@@ -40,28 +40,14 @@ fn sample(img: &RgbImage, x: f64, y: f64) -> [f64; 3] {
     let y = y.clamp(0.0, (h - 1) as f64);
     let (x0, y0) = (x.floor(), y.floor());
     let (fx, fy) = (x - x0, y - y0);
-    let px = |xi: i64, yi: i64| {
-        img.get_pixel(xi.rem_euclid(w) as u32, yi.clamp(0, h - 1) as u32)
-            .0
-            .map(f64::from)
-    };
+    let px = |xi: i64, yi: i64| img.get_pixel(xi.rem_euclid(w) as u32, yi.clamp(0, h - 1) as u32).0.map(f64::from);
     let (a, b) = (px(x0 as i64, y0 as i64), px(x0 as i64 + 1, y0 as i64));
-    let (c, d) = (
-        px(x0 as i64, y0 as i64 + 1),
-        px(x0 as i64 + 1, y0 as i64 + 1),
-    );
-    std::array::from_fn(|k| {
-        (a[k] * (1.0 - fx) + b[k] * fx) * (1.0 - fy) + (c[k] * (1.0 - fx) + d[k] * fx) * fy
-    })
+    let (c, d) = (px(x0 as i64, y0 as i64 + 1), px(x0 as i64 + 1, y0 as i64 + 1));
+    std::array::from_fn(|k| (a[k] * (1.0 - fx) + b[k] * fx) * (1.0 - fy) + (c[k] * (1.0 - fx) + d[k] * fx) * fy)
 }
 
 /// Projects the reference view into a partner whose centre is `partner_centre` (rig frame).
-fn compare(
-    size: Equirect,
-    reference: &ViewRender,
-    partner: &ViewRender,
-    partner_centre: Vec3,
-) -> Stats {
+fn compare(size: Equirect, reference: &ViewRender, partner: &ViewRender, partner_centre: Vec3) -> Stats {
     let mut s = Stats::default();
     let (w, h) = (size.width(), size.height());
     for y in 0..h {
@@ -78,10 +64,7 @@ fn compare(
             let seen_from_partner = sub(point, partner_centre);
             let expected = norm(seen_from_partner);
             let (px, py) = size.pixel(seen_from_partner);
-            let (xi, yi) = (
-                (px.round() as i64).rem_euclid(w as i64) as usize,
-                (py.round().max(0.0) as usize).min(h - 1),
-            );
+            let (xi, yi) = ((px.round() as i64).rem_euclid(w as i64) as usize, (py.round().max(0.0) as usize).min(h - 1));
             let got = f64::from(*partner.depth.get(xi, yi));
             // Up to half a pixel off the projected point: allow the depth change across half a
             // pixel on a surface seen at up to ~75° incidence, plus 1 cm.
@@ -89,11 +72,7 @@ fn compare(
                 continue;
             }
             s.agreeing += 1;
-            let a = reference
-                .color
-                .get_pixel(x as u32, y as u32)
-                .0
-                .map(f64::from);
+            let a = reference.color.get_pixel(x as u32, y as u32).0.map(f64::from);
             let b = sample(&partner.color, px, py);
             let diffs: Vec<f64> = (0..3).map(|k| (a[k] - b[k]).abs()).collect();
             s.abs_diff_sum += diffs.iter().sum::<f64>() / 3.0;
@@ -115,11 +94,7 @@ const CLOSE: f64 = 0.65;
 fn left_down_pixels_reproject_into_up_and_right_with_matching_colour() {
     let size = Equirect::with_height(128);
     let mut failures = Vec::new();
-    for (preset, seed) in [
-        (Preset::Standard, 1),
-        (Preset::Standard, 2),
-        (Preset::Shifted, 3),
-    ] {
+    for (preset, seed) in [(Preset::Standard, 1), (Preset::Standard, 2), (Preset::Shifted, 3)] {
         for index in 0..3 {
             let scene = Scene::generate(preset, seed, index);
             let b = scene.baseline_m;
@@ -133,10 +108,7 @@ fn left_down_pixels_reproject_into_up_and_right_with_matching_colour() {
                     s.close_fraction()
                 );
                 assert!(s.candidates > size.pixels() / 2);
-                if s.agree_fraction() < AGREE
-                    || s.mean_abs_diff() > MEAN_ABS
-                    || s.close_fraction() < CLOSE
-                {
+                if s.agree_fraction() < AGREE || s.mean_abs_diff() > MEAN_ABS || s.close_fraction() < CLOSE {
                     failures.push(format!("{preset} {seed} #{index} {view:?}: {s:?}"));
                 }
             }
@@ -157,13 +129,8 @@ fn the_reprojection_check_rejects_a_wrong_rig() {
     let flipped = compare(size, &views[0], &views[2], [0.0, 0.0, -b]).agree_fraction();
     let doubled = compare(size, &views[0], &views[2], [0.0, 0.0, 2.0 * b]).agree_fraction();
     let swapped = compare(size, &views[0], &views[1], [0.0, 0.0, b]).agree_fraction();
-    eprintln!(
-        "agree: true rig {right:.3}, flipped {flipped:.3}, doubled {doubled:.3}, Right as Up {swapped:.3}"
-    );
+    eprintln!("agree: true rig {right:.3}, flipped {flipped:.3}, doubled {doubled:.3}, Right as Up {swapped:.3}");
     for wrong in [flipped, doubled, swapped] {
-        assert!(
-            wrong < right - 0.2,
-            "a wrong rig must not agree: {wrong} vs {right}"
-        );
+        assert!(wrong < right - 0.2, "a wrong rig must not agree: {wrong} vs {right}");
     }
 }

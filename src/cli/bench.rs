@@ -14,9 +14,9 @@ use std::process::Command;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
-use clap::builder::TypedValueParser;
 use panocore::geometry::{Equirect, VerticalRig};
 use panocore::raster::Plane;
+use clap::builder::TypedValueParser;
 use panocore::sgm::{Paths, Search, Sgm, SgmParams, SgmTimings, Stat, luma};
 use panocore::synth::{Preset, Scene, render_view};
 
@@ -110,13 +110,7 @@ impl Score {
     }
 }
 
-fn score(
-    size: Equirect,
-    rig: VerticalRig,
-    gt_depth: &Plane<f32>,
-    disp_rows: &[f32],
-    polar_limit_deg: f64,
-) -> Score {
+fn score(size: Equirect, rig: VerticalRig, gt_depth: &Plane<f32>, disp_rows: &[f32], polar_limit_deg: f64) -> Score {
     let mut s = Score::default();
     let (w, h) = (size.width(), size.height());
     for y in 0..h {
@@ -140,11 +134,7 @@ fn score(
                 s.bad += 1;
             }
             let z = rig.depth_from_disparity(lat, size.disparity_rad(d));
-            s.abs_rel += if z.is_finite() {
-                ((z - g).abs() / g).min(1.0)
-            } else {
-                1.0
-            };
+            s.abs_rel += if z.is_finite() { ((z - g).abs() / g).min(1.0) } else { 1.0 };
         }
     }
     s
@@ -152,11 +142,7 @@ fn score(
 
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
-    if v.is_empty() {
-        f64::NAN
-    } else {
-        v[v.len() / 2]
-    }
+    if v.is_empty() { f64::NAN } else { v[v.len() / 2] }
 }
 
 struct Pair {
@@ -167,33 +153,16 @@ struct Pair {
 
 fn bench_sgm(a: SgmBenchArgs) -> anyhow::Result<()> {
     if a.width == 0 || a.width % 2 != 0 {
-        bail!(
-            "--width {} must be even and positive (height = width / 2)",
-            a.width
-        );
+        bail!("--width {} must be even and positive (height = width / 2)", a.width);
     }
     if a.max_disparity.is_empty() || a.max_disparity.iter().any(|&d| d == 0 || d % 16 != 0) {
-        bail!(
-            "--max-disparity {:?} must be positive multiples of 16 (OpenCV's numDisparities)",
-            a.max_disparity
-        );
+        bail!("--max-disparity {:?} must be positive multiples of 16 (OpenCV's numDisparities)", a.max_disparity);
     }
-    if a.pairs == 0
-        || a.repeat == 0
-        || a.rounds == 0
-        || a.threads == 0
-        || a.search.is_empty()
-        || a.paths.is_empty()
-    {
-        bail!(
-            "--pairs, --repeat, --rounds, --threads, --search and --paths must not be zero or empty"
-        );
+    if a.pairs == 0 || a.repeat == 0 || a.rounds == 0 || a.threads == 0 || a.search.is_empty() || a.paths.is_empty() {
+        bail!("--pairs, --repeat, --rounds, --threads, --search and --paths must not be zero or empty");
     }
     if !a.python.exists() {
-        bail!(
-            "{} not found: run scripts/setup-bench-venv.sh or pass --python",
-            a.python.display()
-        );
+        bail!("{} not found: run scripts/setup-bench-venv.sh or pass --python", a.python.display());
     }
     if !a.script.exists() {
         bail!("{} not found: pass --script", a.script.display());
@@ -208,12 +177,7 @@ fn bench_sgm(a: SgmBenchArgs) -> anyhow::Result<()> {
     };
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
 
-    eprintln!(
-        "rendering {} rooms at {}×{} …",
-        a.pairs,
-        size.width(),
-        size.height()
-    );
+    eprintln!("rendering {} rooms at {}×{} …", a.pairs, size.width(), size.height());
     let mut pairs = Vec::new();
     for i in 0..a.pairs {
         let scene = Scene::generate_for_baseline(preset, a.seed, i, baseline);
@@ -221,15 +185,9 @@ fn bench_sgm(a: SgmBenchArgs) -> anyhow::Result<()> {
         let top = render_view(&scene, size, rig.top_centre());
         panocore::io::write_png(&dir.join(format!("pair_{i}_top.png")), &top.color)?;
         panocore::io::write_png(&dir.join(format!("pair_{i}_bottom.png")), &bottom.color)?;
-        pairs.push(Pair {
-            top: luma(&top.color),
-            bottom: luma(&bottom.color),
-            gt: bottom.depth,
-        });
+        pairs.push(Pair { top: luma(&top.color), bottom: luma(&bottom.color), gt: bottom.depth });
     }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(a.threads)
-        .build()?;
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads).build()?;
     let mut recorded = Vec::new();
     // Per configuration name, its time at each D.
     let mut by_d: Vec<(String, Vec<(usize, f64)>)> = Vec::new();
@@ -246,23 +204,13 @@ fn bench_sgm(a: SgmBenchArgs) -> anyhow::Result<()> {
     if a.max_disparity.len() > 1 {
         for (name, v) in &by_d {
             let (d0, t0) = v[0];
-            let ratios: Vec<String> = v[1..]
-                .iter()
-                .map(|(d, t)| format!("D = {d}: {:.2}× D = {d0}", t / t0))
-                .collect();
+            let ratios: Vec<String> = v[1..].iter().map(|(d, t)| format!("D = {d}: {:.2}× D = {d0}", t / t0)).collect();
             println!("{name}: {}", ratios.join(", "));
         }
     }
     if let Some(path) = &a.record {
         record_rows(path, &a, size, &recorded)?;
-        eprintln!(
-            "appended {} rows to {}",
-            recorded
-                .iter()
-                .map(|(_, r)| r.iter().filter(|r| r.ours).count())
-                .sum::<usize>(),
-            path.display()
-        );
+        eprintln!("appended {} rows to {}", recorded.iter().map(|(_, r)| r.iter().filter(|r| r.ours).count()).sum::<usize>(), path.display());
     }
     if a.keep.is_none() {
         let _ = std::fs::remove_dir_all(&dir);
@@ -283,36 +231,16 @@ struct Row {
 
 /// Our configurations and OpenCV's modes at one D, interleaved round by round; prints the table.
 #[allow(clippy::too_many_arguments)]
-fn bench_one_d(
-    a: &SgmBenchArgs,
-    d: usize,
-    size: Equirect,
-    rig: VerticalRig,
-    baseline: f64,
-    pairs: &[Pair],
-    pool: &rayon::ThreadPool,
-    dir: &std::path::Path,
-) -> anyhow::Result<Vec<Row>> {
-    let params = SgmParams {
-        num_disparities: d,
-        ..SgmParams::default()
-    };
+fn bench_one_d(a: &SgmBenchArgs, d: usize, size: Equirect, rig: VerticalRig, baseline: f64, pairs: &[Pair], pool: &rayon::ThreadPool, dir: &std::path::Path) -> anyhow::Result<Vec<Row>> {
+    let params = SgmParams { num_disparities: d, ..SgmParams::default() };
     let polar = params.polar_limit_deg;
     // Each configuration with its own reusable workspace.
     let mut ours: Vec<Ours> = a
         .search
         .iter()
-        .flat_map(|&search| {
-            a.paths
-                .iter()
-                .map(move |&p| (search, if p == 4 { Paths::Four } else { Paths::Eight }))
-        })
+        .flat_map(|&search| a.paths.iter().map(move |&p| (search, if p == 4 { Paths::Four } else { Paths::Eight })))
         .map(|(search, paths)| Ours {
-            sgm: Sgm::new(SgmParams {
-                paths,
-                search,
-                ..params.clone()
-            }),
+            sgm: Sgm::new(SgmParams { paths, search, ..params.clone() }),
             ms: vec![Vec::new(); a.pairs],
             stages: Vec::new(),
             disp: vec![Vec::new(); a.pairs],
@@ -322,12 +250,7 @@ fn bench_one_d(
     let mut cv_ms: Vec<Vec<Vec<f64>>> = vec![vec![Vec::new(); a.pairs]; modes.len()];
     for round in 0..a.rounds {
         for o in ours.iter_mut() {
-            eprintln!(
-                "D = {d}, round {}/{}: ours ({}) …",
-                round + 1,
-                a.rounds,
-                o.name()
-            );
+            eprintln!("D = {d}, round {}/{}: ours ({}) …", round + 1, a.rounds, o.name());
             for (i, p) in pairs.iter().enumerate() {
                 o.sgm.compute(pool, &p.top, &p.bottom, baseline)?; // warm-up (workspace, caches)
                 for _ in 0..a.repeat {
@@ -336,12 +259,7 @@ fn bench_one_d(
                     o.ms[i].push(t.elapsed().as_secs_f64() * 1e3);
                     o.stages.push(out.timings);
                     if o.disp[i].is_empty() {
-                        o.disp[i] = out
-                            .disparity_rad
-                            .data()
-                            .iter()
-                            .map(|&r| size.disparity_rows(r as f64) as f32)
-                            .collect();
+                        o.disp[i] = out.disparity_rad.data().iter().map(|&r| size.disparity_rows(r as f64) as f32).collect();
                     }
                 }
             }
@@ -349,50 +267,21 @@ fn bench_one_d(
         eprintln!("D = {d}, round {}/{}: OpenCV …", round + 1, a.rounds);
         let output = Command::new(&a.python)
             .arg(&a.script)
-            .args([
-                "--pairs-dir",
-                &dir.to_string_lossy(),
-                "--out-dir",
-                &dir.to_string_lossy(),
-            ])
-            .args([
-                "--pairs",
-                &a.pairs.to_string(),
-                "--num-disparities",
-                &d.to_string(),
-            ])
-            .args([
-                "--block-size",
-                "5",
-                "--repeat",
-                &a.repeat.to_string(),
-                "--threads",
-                &a.threads.to_string(),
-            ])
+            .args(["--pairs-dir", &dir.to_string_lossy(), "--out-dir", &dir.to_string_lossy()])
+            .args(["--pairs", &a.pairs.to_string(), "--num-disparities", &d.to_string()])
+            .args(["--block-size", "5", "--repeat", &a.repeat.to_string(), "--threads", &a.threads.to_string()])
             .args(["--modes", &a.modes])
             .output()
             .with_context(|| format!("running {}", a.python.display()))?;
         if !output.status.success() {
-            bail!(
-                "{} failed:\n{}",
-                a.script.display(),
-                String::from_utf8_lossy(&output.stderr)
-            );
+            bail!("{} failed:\n{}", a.script.display(), String::from_utf8_lossy(&output.stderr));
         }
         let stdout = String::from_utf8_lossy(&output.stdout);
-        let line = stdout
-            .lines()
-            .last()
-            .context("OpenCV script printed nothing")?;
+        let line = stdout.lines().last().context("OpenCV script printed nothing")?;
         for (m, mode) in modes.iter().enumerate() {
-            let per_pair = json_list(line, mode)
-                .with_context(|| format!("no timings for {mode} in {line}"))?;
+            let per_pair = json_list(line, mode).with_context(|| format!("no timings for {mode} in {line}"))?;
             if per_pair.len() != a.pairs {
-                bail!(
-                    "{mode}: {} timings for {} pairs in {line}",
-                    per_pair.len(),
-                    a.pairs
-                );
+                bail!("{mode}: {} timings for {} pairs in {line}", per_pair.len(), a.pairs);
             }
             for (i, v) in per_pair.into_iter().enumerate() {
                 cv_ms[m][i].push(v);
@@ -401,55 +290,29 @@ fn bench_one_d(
     }
 
     // Times: per pair the median over rounds × repeats, then the mean over pairs.
-    let mean_of_medians =
-        |v: &mut [Vec<f64>]| v.iter_mut().map(|v| median(v)).sum::<f64>() / a.pairs as f64;
+    let mean_of_medians = |v: &mut [Vec<f64>]| v.iter_mut().map(|v| median(v)).sum::<f64>() / a.pairs as f64;
     let mut rows: Vec<Row> = Vec::new();
     for o in ours.iter_mut() {
         let mut s = Score::default();
         for (i, p) in pairs.iter().enumerate() {
             s.add(score(size, rig, &p.gt, &o.disp[i], polar));
         }
-        rows.push(Row {
-            name: o.name(),
-            ours: true,
-            ms: mean_of_medians(&mut o.ms),
-            score: s,
-            vs_hh: None,
-            vs_3way: None,
-        });
+        rows.push(Row { name: o.name(), ours: true, ms: mean_of_medians(&mut o.ms), score: s, vs_hh: None, vs_3way: None });
     }
     for (m, mode) in modes.iter().enumerate() {
         let mut s = Score::default();
         for (i, p) in pairs.iter().enumerate() {
             let path = dir.join(format!("{mode}_{i}.npy"));
-            let dm: ndarray::Array2<f32> = ndarray_npy::read_npy(&path)
-                .with_context(|| format!("reading {}", path.display()))?;
+            let dm: ndarray::Array2<f32> = ndarray_npy::read_npy(&path).with_context(|| format!("reading {}", path.display()))?;
             if dm.dim() != (size.height(), size.width()) {
-                bail!(
-                    "{} is {:?}, expected {}×{}",
-                    path.display(),
-                    dm.dim(),
-                    size.height(),
-                    size.width()
-                );
+                bail!("{} is {:?}, expected {}×{}", path.display(), dm.dim(), size.height(), size.width());
             }
             let v: Vec<f32> = dm.iter().copied().collect();
             s.add(score(size, rig, &p.gt, &v, polar));
         }
-        rows.push(Row {
-            name: format!("OpenCV {mode}"),
-            ours: false,
-            ms: mean_of_medians(&mut cv_ms[m]),
-            score: s,
-            vs_hh: None,
-            vs_3way: None,
-        });
+        rows.push(Row { name: format!("OpenCV {mode}"), ours: false, ms: mean_of_medians(&mut cv_ms[m]), score: s, vs_hh: None, vs_3way: None });
     }
-    let cv = |m: &str| {
-        rows.iter()
-            .find(|r| r.name == format!("OpenCV {m}"))
-            .map(|r| r.ms)
-    };
+    let cv = |m: &str| rows.iter().find(|r| r.name == format!("OpenCV {m}")).map(|r| r.ms);
     let (hh, three) = (cv("HH"), cv("SGBM_3WAY"));
     for r in rows.iter_mut().filter(|r| r.ours) {
         r.vs_hh = hh.map(|t| r.ms / t);
@@ -468,10 +331,7 @@ fn bench_one_d(
         ours[0].sgm.isa(),
     );
     let ratio = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.3}"));
-    println!(
-        "{:<30} {:>10} {:>8} {:>10} {:>9} {:>10} {:>9}",
-        "method", "ms", "×HH", "×3WAY", "bad %", "coverage %", "AbsRel"
-    );
+    println!("{:<30} {:>10} {:>8} {:>10} {:>9} {:>10} {:>9}", "method", "ms", "×HH", "×3WAY", "bad %", "coverage %", "AbsRel");
     for r in &rows {
         println!(
             "{:<30} {:>10.2} {:>8} {:>10} {:>9.2} {:>10.1} {:>9.4}",
@@ -494,58 +354,27 @@ fn bench_one_d(
 
 /// Appends one Markdown row per configuration of every D to `path`: date, commit, CPU, the
 /// command line, and the figures.
-fn record_rows(
-    path: &std::path::Path,
-    a: &SgmBenchArgs,
-    size: Equirect,
-    recorded: &[(usize, Vec<Row>)],
-) -> anyhow::Result<()> {
+fn record_rows(path: &std::path::Path, a: &SgmBenchArgs, size: Equirect, recorded: &[(usize, Vec<Row>)]) -> anyhow::Result<()> {
     use std::io::Write;
     let commit = Command::new("git")
         .args(["rev-parse", "--short", "HEAD"])
         .output()
         .ok()
         .filter(|o| o.status.success())
-        .map_or("unknown".to_owned(), |o| {
-            String::from_utf8_lossy(&o.stdout).trim().to_owned()
-        });
+        .map_or("unknown".to_owned(), |o| String::from_utf8_lossy(&o.stdout).trim().to_owned());
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|m| m.trim().to_owned())
-        })
+        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split(':').nth(1)).map(|m| m.trim().to_owned()))
         .unwrap_or_else(|| "unknown CPU".to_owned());
-    let cpu = format!(
-        "{cpu} ({:?}), {} thread(s)",
-        panocore::sgm::Isa::detect(),
-        a.threads
-    );
-    let command = std::env::args()
-        .map(|s| s.rsplit('/').next().unwrap_or(&s).to_owned())
-        .collect::<Vec<_>>()
-        .join(" ");
+    let cpu = format!("{cpu} ({:?}), {} thread(s)", panocore::sgm::Isa::detect(), a.threads);
+    let command = std::env::args().map(|s| s.rsplit('/').next().unwrap_or(&s).to_owned()).collect::<Vec<_>>().join(" ");
     let date = utc_date();
-    let mut f = std::fs::OpenOptions::new()
-        .append(true)
-        .create(true)
-        .open(path)
-        .with_context(|| format!("opening {}", path.display()))?;
+    let mut f = std::fs::OpenOptions::new().append(true).create(true).open(path).with_context(|| format!("opening {}", path.display()))?;
     let pct = |n: usize, d: usize| 100.0 * n as f64 / d.max(1) as f64;
-    let find = |rows: &[Row], name: &str| {
-        rows.iter()
-            .find(|r| r.name == name)
-            .map_or(f64::NAN, |r| r.ms)
-    };
+    let find = |rows: &[Row], name: &str| rows.iter().find(|r| r.name == name).map_or(f64::NAN, |r| r.ms);
     for (d, rows) in recorded {
         let (hh, three) = (find(rows, "OpenCV HH"), find(rows, "OpenCV SGBM_3WAY"));
-        let cv_bad = |name: &str| {
-            rows.iter()
-                .find(|r| r.name == name)
-                .map_or(f64::NAN, |r| pct(r.score.bad, r.score.valid))
-        };
+        let cv_bad = |name: &str| rows.iter().find(|r| r.name == name).map_or(f64::NAN, |r| pct(r.score.bad, r.score.valid));
         for r in rows.iter().filter(|r| r.ours) {
             writeln!(
                 f,
@@ -568,9 +397,7 @@ fn record_rows(
 
 /// Today's date (UTC) as `YYYY-MM-DD`.
 fn utc_date() -> String {
-    let days = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs() / 86_400) as i64;
+    let days = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs() / 86_400) as i64;
     // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
     let z = days + 719_468;
     let era = z.div_euclid(146_097);
@@ -601,15 +428,7 @@ impl Ours {
             Paths::Eight => 8,
             Paths::Four => 4,
         };
-        format!(
-            "panodepth {paths}-path {}{}",
-            p.search,
-            if self.sgm.uses_u8_paths() && p.search == Search::Full {
-                " (u8)"
-            } else {
-                ""
-            }
-        )
+        format!("panodepth {paths}-path {}{}", p.search, if self.sgm.uses_u8_paths() && p.search == Search::Full { " (u8)" } else { "" })
     }
 }
 
@@ -619,8 +438,6 @@ fn json_list(line: &str, key: &str) -> Option<Vec<f64>> {
     let rest = &line[start..];
     let open = rest.find('[')?;
     let close = rest.find(']')?;
-    rest[open + 1..close]
-        .split(',')
-        .map(|s| s.trim().parse().ok())
-        .collect()
+    rest[open + 1..close].split(',').map(|s| s.trim().parse().ok()).collect()
 }
+

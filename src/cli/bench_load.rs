@@ -123,11 +123,7 @@ impl Breakdown {
         self
     }
     fn merge(mut self, other: &Self) -> Self {
-        self.add(
-            other.compute_mean_ms,
-            other.network_mean_ms,
-            other.sgm_mean_ms,
-        );
+        self.add(other.compute_mean_ms, other.network_mean_ms, other.sgm_mean_ms);
         self
     }
 }
@@ -135,20 +131,11 @@ impl Breakdown {
 /// CPU time of this process so far (user + system, every thread that ever ran, exited ones
 /// included), in milliseconds; from `/proc/self/stat` (clock ticks), 0 where unavailable.
 fn process_cpu_ms() -> f64 {
-    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
-        return 0.0;
-    };
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else { return 0.0 };
     // Fields after the command name (which may hold spaces) start at state (field 3).
-    let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else {
-        return 0.0;
-    };
+    let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else { return 0.0 };
     let fields: Vec<&str> = rest.split_whitespace().collect();
-    let ticks = |i: usize| {
-        fields
-            .get(i)
-            .and_then(|v| v.parse::<f64>().ok())
-            .unwrap_or(0.0)
-    };
+    let ticks = |i: usize| fields.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
     // utime is field 14 and stime field 15, i.e. indices 11 and 12 after the state field; 100 ticks/s.
     (ticks(11) + ticks(12)) * 10.0
 }
@@ -203,24 +190,13 @@ pub fn run(args: LoadArgs) -> anyhow::Result<()> {
         _ => client::synthetic_pair(args.width, 1)?,
     };
     let rig = Rig::new(baseline_m, Rig::DEFAULT_MIN_DEPTH_M)?;
-    println!(
-        "pair {}×{}, mode {:?}, {} requests",
-        bottom.width(),
-        bottom.height(),
-        args.mode,
-        args.requests
-    );
+    println!("pair {}×{}, mode {:?}, {} requests", bottom.width(), bottom.height(), args.mode, args.requests);
 
     // The load generator shares the cores with the server: one thread (no cross-thread wake-ups
     // between the caller tasks, the channel's buffer task and the connection) unless asked.
     let runtime = match args.client_threads {
-        0 | 1 => tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()?,
-        n => tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(n)
-            .enable_all()
-            .build()?,
+        0 | 1 => tokio::runtime::Builder::new_current_thread().enable_all().build()?,
+        n => tokio::runtime::Builder::new_multi_thread().worker_threads(n).enable_all().build()?,
     };
     let batching = runtime.block_on(async {
         let limits = client::connect_with(&args.server, &args.tls)
@@ -231,21 +207,11 @@ pub fn run(args: LoadArgs) -> anyhow::Result<()> {
             .into_inner()
             .limits
             .unwrap_or_default();
-        anyhow::Ok(Batching {
-            max: (limits.batch_max as usize).max(1),
-            wait_ms: u64::from(limits.batch_wait_ms),
-        })
+        anyhow::Ok(Batching { max: (limits.batch_max as usize).max(1), wait_ms: u64::from(limits.batch_wait_ms) })
     })?;
-    println!(
-        "server batching: batch_max={} batch_wait_ms={}",
-        batching.max, batching.wait_ms
-    );
+    println!("server batching: batch_max={} batch_wait_ms={}", batching.max, batching.wait_ms);
     let shared = (Arc::new(top.clone()), Arc::new(bottom.clone()));
-    let local = args
-        .in_process_model
-        .as_deref()
-        .map(|model| local_pipeline(&args, model, batching))
-        .transpose()?;
+    let local = args.in_process_model.as_deref().map(|model| local_pipeline(&args, model, batching)).transpose()?;
 
     // Rounds alternate which side goes first (S I, I S, …), so a host whose speed drifts during
     // the run weighs on both sides alike.
@@ -260,8 +226,7 @@ pub fn run(args: LoadArgs) -> anyhow::Result<()> {
         let local_first = round % 2 == 1;
         let mut run_local = || -> anyhow::Result<()> {
             if let Some(pipeline) = &local {
-                let (summary, breakdown) =
-                    in_process(&args, pipeline, batching, &top, &bottom, &rig)?;
+                let (summary, breakdown) = in_process(&args, pipeline, batching, &top, &bottom, &rig)?;
                 print("in-process", args.concurrency, &summary, &breakdown, LOCAL);
                 locals.push(summary);
             }
@@ -278,9 +243,7 @@ pub fn run(args: LoadArgs) -> anyhow::Result<()> {
         // Only a lone caller never queues, so only then is the difference all service cost.
         if args.concurrency == 1 {
             let added = summary.mean_ms - breakdown.compute_mean_ms;
-            println!(
-                "  service: added to the server's compute: {added:.2}ms per request (mean latency − mean Timings.total_ms)"
-            );
+            println!("  service: added to the server's compute: {added:.2}ms per request (mean latency − mean Timings.total_ms)");
             added_ms.push(added);
             compute_ms.push(breakdown.compute_mean_ms);
         }
@@ -324,8 +287,7 @@ fn median(v: &mut [f64]) -> f64 {
 
 /// Each figure's median over rounds (errors summed).
 fn median_summary(rounds: &[Summary]) -> Summary {
-    let over_rounds =
-        |f: fn(&Summary) -> f64| median(&mut rounds.iter().map(f).collect::<Vec<f64>>());
+    let over_rounds = |f: fn(&Summary) -> f64| median(&mut rounds.iter().map(f).collect::<Vec<f64>>());
     Summary {
         throughput_per_s: over_rounds(|s| s.throughput_per_s),
         mean_ms: over_rounds(|s| s.mean_ms),
@@ -356,23 +318,9 @@ pub fn overhead_line(service: &Summary, local: &Summary) -> String {
     )
 }
 
-async fn remote(
-    args: &LoadArgs,
-    top: &Arc<RgbImage>,
-    bottom: &Arc<RgbImage>,
-    rig: &Rig,
-) -> anyhow::Result<(Summary, Breakdown)> {
-    let token = args
-        .tls
-        .auth_token_file
-        .as_deref()
-        .map(client::BearerToken::read)
-        .transpose()?
-        .unwrap_or_default();
-    let client = client::client_with_token(
-        client::channel_framed(&args.server, &args.tls, args.http2_max_frame_bytes).await?,
-        token,
-    );
+async fn remote(args: &LoadArgs, top: &Arc<RgbImage>, bottom: &Arc<RgbImage>, rig: &Rig) -> anyhow::Result<(Summary, Breakdown)> {
+    let token = args.tls.auth_token_file.as_deref().map(client::BearerToken::read).transpose()?.unwrap_or_default();
+    let client = client::client_with_token(client::channel_framed(&args.server, &args.tls, args.http2_max_frame_bytes).await?, token);
     // What a caller does per frame on each side of the call, so that the comparison with the
     // in-process pipeline (images in, `Plane<f32>` depth out) is like for like: copy the images
     // into a request, and turn the answer's depth tensor back into a plane.
@@ -380,20 +328,12 @@ async fn remote(
     let build = move |top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode| {
         let mut request = client::request("bench", top, bottom, rig, mode);
         if !all_outputs {
-            (
-                request.return_network_depth,
-                request.return_sgm_depth,
-                request.return_confidence,
-            ) = (false, false, false);
+            (request.return_network_depth, request.return_sgm_depth, request.return_confidence) = (false, false, false);
         }
         request
     };
     for _ in 0..args.warmup {
-        client
-            .clone()
-            .estimate(build(top, bottom, rig, args.mode))
-            .await
-            .context("warm-up request")?;
+        client.clone().estimate(build(top, bottom, rig, args.mode)).await.context("warm-up request")?;
     }
     let next = Arc::new(AtomicUsize::new(0));
     let (start, cpu0) = (Instant::now(), process_cpu_ms());
@@ -450,19 +390,8 @@ async fn remote(
 }
 
 /// The in-process side: the server's engine and pipeline settings, loaded and warmed once.
-fn local_pipeline(
-    args: &LoadArgs,
-    model: &std::path::Path,
-    batching: Batching,
-) -> anyhow::Result<Pipeline> {
-    let engine = Engine::load(
-        model,
-        &EngineConfig {
-            device: Device::Auto,
-            sessions: args.sessions,
-            intra_threads: args.intra_threads,
-        },
-    )?;
+fn local_pipeline(args: &LoadArgs, model: &std::path::Path, batching: Batching) -> anyhow::Result<Pipeline> {
+    let engine = Engine::load(model, &EngineConfig { device: Device::Auto, sessions: args.sessions, intra_threads: args.intra_threads })?;
     engine.warm_up_batch(batching.max)?;
     let pipeline = Pipeline::new(
         engine,
@@ -519,16 +448,11 @@ fn in_process(
                 })
             })
             .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().expect("in-process caller panicked"))
-            .collect()
+        handles.into_iter().map(|h| h.join().expect("in-process caller panicked")).collect()
     });
     let (wall, cpu) = (start.elapsed().as_secs_f64(), process_cpu_ms() - cpu0);
     let errors = results.iter().map(|r| r.1).sum();
-    let compute = results
-        .iter()
-        .fold(Breakdown::default(), |acc, r| acc.merge(&r.2));
+    let compute = results.iter().fold(Breakdown::default(), |acc, r| acc.merge(&r.2));
     let latencies: Vec<f64> = results.into_iter().flat_map(|r| r.0).collect();
     let n = latencies.len();
     Ok((summarise(latencies, wall, errors), compute.finish(n, cpu)))
@@ -552,27 +476,14 @@ struct Slot<'a>(&'a Slots);
 
 impl Slots {
     fn new(n: usize) -> Self {
-        Self {
-            state: std::sync::Mutex::new(Tickets {
-                free: n.max(1),
-                next: 0,
-                serving: 0,
-            }),
-            changed: std::sync::Condvar::new(),
-        }
+        Self { state: std::sync::Mutex::new(Tickets { free: n.max(1), next: 0, serving: 0 }), changed: std::sync::Condvar::new() }
     }
     fn acquire(&self) -> Slot<'_> {
-        let mut state = self
-            .state
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let mut state = self.state.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         let ticket = state.next;
         state.next += 1;
         while state.serving != ticket || state.free == 0 {
-            state = self
-                .changed
-                .wait(state)
-                .unwrap_or_else(std::sync::PoisonError::into_inner);
+            state = self.changed.wait(state).unwrap_or_else(std::sync::PoisonError::into_inner);
         }
         state.free -= 1;
         state.serving += 1;
@@ -585,11 +496,7 @@ impl Slots {
 
 impl Drop for Slot<'_> {
     fn drop(&mut self) {
-        self.0
-            .state
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-            .free += 1;
+        self.0.state.lock().unwrap_or_else(std::sync::PoisonError::into_inner).free += 1;
         self.0.changed.notify_all();
     }
 }
@@ -632,11 +539,6 @@ mod tests {
         let local = summarise(vec![100.0; 10], 1.0, 0);
         let service = summarise(vec![105.0; 10], 1.0 / 0.95, 0);
         let line = overhead_line(&service, &local);
-        assert!(
-            line.contains("mean +5.0 %")
-                && line.contains("p99 +5.0 %")
-                && line.contains("throughput -5.0 %"),
-            "{line}"
-        );
+        assert!(line.contains("mean +5.0 %") && line.contains("p99 +5.0 %") && line.contains("throughput -5.0 %"), "{line}");
     }
 }

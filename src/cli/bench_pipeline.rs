@@ -53,28 +53,11 @@ pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
     if args.width < 64 || args.width % 2 != 0 || args.repeat == 0 {
         bail!("--width must be even and ≥ 64, --repeat ≥ 1");
     }
-    let engine = Engine::load(
-        &args.model,
-        &EngineConfig {
-            device: args.device,
-            sessions: 1,
-            intra_threads: args.ort_threads,
-        },
-    )?;
+    let engine = Engine::load(&args.model, &EngineConfig { device: args.device, sessions: 1, intra_threads: args.ort_threads })?;
     engine.warm_up()?;
     let contract = engine.contract().clone();
     let provider = engine.provider().name();
-    let pipeline = Pipeline::new(
-        engine,
-        PipelineConfig {
-            sgm_threads: args.sgm_threads,
-            sgm: SgmParams {
-                search: args.search,
-                ..SgmParams::default()
-            },
-            ..PipelineConfig::default()
-        },
-    )?;
+    let pipeline = Pipeline::new(engine, PipelineConfig { sgm_threads: args.sgm_threads, sgm: SgmParams { search: args.search, ..SgmParams::default() }, ..PipelineConfig::default() })?;
     let size = Equirect::with_height(args.width / 2);
     let scene = Scene::generate(Preset::Standard, 7, 0);
     let b = Preset::Standard.default_baseline_m();
@@ -82,13 +65,11 @@ pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
     let top = render_view(&scene, size, VerticalRig::new(b).top_centre()).color;
     let rig = Rig::new(b, Rig::DEFAULT_MIN_DEPTH_M)?;
     let turned = args.top_rotation.map(|r| {
-        let top =
-            render_view_rotated(&scene, size, VerticalRig::new(b).top_centre(), Some(&r)).color;
+        let top = render_view_rotated(&scene, size, VerticalRig::new(b).top_centre(), Some(&r)).color;
         (top, rig.with_top_rotation(r))
     });
 
-    let (mut net, mut sgm, mut fused, mut overlapped, mut fusion) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut net, mut sgm, mut fused, mut overlapped, mut fusion) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut sgm_turned, mut rectify) = (Vec::new(), Vec::new());
     pipeline.estimate(&top, &bottom, &rig, Mode::Fused)?; // warm the SGM workspace
     if let Some((top, rig)) = &turned {
@@ -100,18 +81,8 @@ pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
             sgm_turned.push(t.total_ms);
             rectify.push(t.rectify_ms);
         }
-        net.push(
-            pipeline
-                .estimate(&top, &bottom, &rig, Mode::Network)?
-                .timings
-                .total_ms,
-        );
-        sgm.push(
-            pipeline
-                .estimate(&top, &bottom, &rig, Mode::Sgm)?
-                .timings
-                .total_ms,
-        );
+        net.push(pipeline.estimate(&top, &bottom, &rig, Mode::Network)?.timings.total_ms);
+        sgm.push(pipeline.estimate(&top, &bottom, &rig, Mode::Sgm)?.timings.total_ms);
         let t = pipeline.estimate(&top, &bottom, &rig, Mode::Fused)?.timings;
         fused.push(t.total_ms);
         // The concurrent section alone: everything before the fusion stage starts.
@@ -122,29 +93,15 @@ pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
     let (o, fu) = (median(&mut overlapped), median(&mut fusion));
     println!(
         "model {} {}×{} on {provider} ({} ORT threads), SGM on {} threads, input {}×{}, {} runs each",
-        contract.model_name,
-        contract.native_width,
-        contract.native_height,
-        args.ort_threads,
-        args.sgm_threads,
-        size.width(),
-        size.height(),
-        args.repeat
+        contract.model_name, contract.native_width, contract.native_height, args.ort_threads, args.sgm_threads,
+        size.width(), size.height(), args.repeat
     );
     println!("network_ms_median={n:.1}");
     println!("sgm_ms_median={s:.1}");
     println!("fused_ms_median={f:.1}");
     println!("fused_concurrent_ms_median={o:.1} (network ∥ SGM) fusion_stage_ms_median={fu:.1}");
-    println!(
-        "concurrent_over_max={:.2} concurrent_over_sum={:.2}",
-        o / n.max(s),
-        o / (n + s)
-    );
-    println!(
-        "fused_over_max={:.2} fused_over_sum={:.2}",
-        f / n.max(s),
-        f / (n + s)
-    );
+    println!("concurrent_over_max={:.2} concurrent_over_sum={:.2}", o / n.max(s), o / (n + s));
+    println!("fused_over_max={:.2} fused_over_sum={:.2}", f / n.max(s), f / (n + s));
     if let Some((_, rig)) = &turned {
         let t = median(&mut sgm_turned);
         let [y, p, r] = rig.top_rotation().degrees();

@@ -66,23 +66,14 @@ impl Mix {
     /// The `n`-th request of caller `caller`: a size, rig and mode drawn by a fixed rule, so that
     /// every caller walks the whole mix in a different order.
     fn request(&self, caller: usize, n: u64) -> (proto::EstimateRequest, bool) {
-        let k = n
-            .wrapping_mul(2_654_435_761)
-            .wrapping_add(caller as u64 * 40_503);
+        let k = n.wrapping_mul(2_654_435_761).wrapping_add(caller as u64 * 40_503);
         let pair = &self.pairs[(k % self.pairs.len() as u64) as usize];
         let intended_refusal = n % REFUSED_EVERY == REFUSED_EVERY - 1;
-        let min_depth_m = if intended_refusal {
-            0.001
-        } else {
-            MIN_DEPTHS_M[((k / 7) % MIN_DEPTHS_M.len() as u64) as usize]
-        };
+        let min_depth_m = if intended_refusal { 0.001 } else { MIN_DEPTHS_M[((k / 7) % MIN_DEPTHS_M.len() as u64) as usize] };
         let mode = [Mode::Fused, Mode::Sgm, Mode::Network][((k / 11) % 3) as usize];
         let mode = if intended_refusal { Mode::Sgm } else { mode };
         let rig = Rig::new(pair.2, min_depth_m).expect("the mix's rigs are valid");
-        (
-            client::request(&format!("soak-{caller}-{n}"), &pair.0, &pair.1, &rig, mode),
-            intended_refusal,
-        )
+        (client::request(&format!("soak-{caller}-{n}"), &pair.0, &pair.1, &rig, mode), intended_refusal)
     }
 }
 
@@ -94,16 +85,8 @@ struct Tally {
 
 impl Tally {
     fn record(&mut self, code: tonic::Code, intended_refusal: bool) {
-        let expected = if intended_refusal {
-            code == tonic::Code::InvalidArgument
-        } else {
-            code == tonic::Code::Ok
-        };
-        let label = format!(
-            "{}{}",
-            crate::server::metrics::code_name(code),
-            if intended_refusal { " (intended)" } else { "" }
-        );
+        let expected = if intended_refusal { code == tonic::Code::InvalidArgument } else { code == tonic::Code::Ok };
+        let label = format!("{}{}", crate::server::metrics::code_name(code), if intended_refusal { " (intended)" } else { "" });
         *self.by_outcome.entry(label).or_default() += 1;
         if !expected {
             self.unexpected += 1;
@@ -120,43 +103,19 @@ struct Sample {
 
 fn sample(pid: u32, start: Instant) -> Option<Sample> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let kb: u64 = status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))?
-        .split_whitespace()
-        .next()?
-        .parse()
-        .ok()?;
-    let fds = std::fs::read_dir(format!("/proc/{pid}/fd"))
-        .map(|d| d.count())
-        .unwrap_or(0);
-    Some(Sample {
-        at_s: start.elapsed().as_secs_f64(),
-        rss: kb * 1024,
-        fds,
-    })
+    let kb: u64 = status.lines().find_map(|l| l.strip_prefix("VmRSS:"))?.split_whitespace().next()?.parse().ok()?;
+    let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).map(|d| d.count()).unwrap_or(0);
+    Some(Sample { at_s: start.elapsed().as_secs_f64(), rss: kb * 1024, fds })
 }
 
 pub fn run(args: SoakArgs) -> anyhow::Result<()> {
-    anyhow::ensure!(
-        args.callers + args.streams >= 1,
-        "--callers and --streams cannot both be 0"
-    );
-    anyhow::ensure!(
-        args.minutes.is_finite() && args.minutes > 0.0,
-        "--minutes must be a positive number"
-    );
-    anyhow::ensure!(
-        args.sample_s.is_finite() && args.sample_s > 0.0,
-        "--sample-s must be a positive number of seconds"
-    );
+    anyhow::ensure!(args.callers + args.streams >= 1, "--callers and --streams cannot both be 0");
+    anyhow::ensure!(args.minutes.is_finite() && args.minutes > 0.0, "--minutes must be a positive number");
+    anyhow::ensure!(args.sample_s.is_finite() && args.sample_s > 0.0, "--sample-s must be a positive number of seconds");
     let mut pairs = Vec::new();
     let mut width = 256;
     while width <= args.max_width.max(256) {
-        pairs.push(
-            client::synthetic_pair(width, width as u64)
-                .with_context(|| format!("rendering a {width}-wide pair"))?,
-        );
+        pairs.push(client::synthetic_pair(width, width as u64).with_context(|| format!("rendering a {width}-wide pair"))?);
         width *= 2;
     }
     let mix = Arc::new(Mix { pairs });
@@ -169,10 +128,7 @@ pub fn run(args: SoakArgs) -> anyhow::Result<()> {
         mix.pairs.iter().map(|p| p.0.width()).collect::<Vec<_>>(),
         MIN_DEPTHS_M
     );
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(args.client_threads.max(1))
-        .enable_all()
-        .build()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(args.client_threads.max(1)).enable_all().build()?;
     let tally = Arc::new(Mutex::new(Tally::default()));
     let samples = Arc::new(Mutex::new(Vec::new()));
     runtime.block_on(async {
@@ -186,10 +142,7 @@ pub fn run(args: SoakArgs) -> anyhow::Result<()> {
                 let mut n = 0;
                 while Instant::now() < end {
                     let (req, intended) = mix.request(caller, n);
-                    let code = c
-                        .estimate(req)
-                        .await
-                        .map_or_else(|s| s.code(), |_| tonic::Code::Ok);
+                    let code = c.estimate(req).await.map_or_else(|s| s.code(), |_| tonic::Code::Ok);
                     tally.lock().expect("tally").record(code, intended);
                     n += 1;
                 }
@@ -211,15 +164,10 @@ pub fn run(args: SoakArgs) -> anyhow::Result<()> {
                             let mut answers = answers.into_inner().enumerate();
                             while let Some((i, answer)) = answers.next().await {
                                 let code = match answer {
-                                    Ok(r) => r
-                                        .error
-                                        .map_or(tonic::Code::Ok, |e| tonic::Code::from_i32(e.code)),
+                                    Ok(r) => r.error.map_or(tonic::Code::Ok, |e| tonic::Code::from_i32(e.code)),
                                     Err(s) => s.code(),
                                 };
-                                tally
-                                    .lock()
-                                    .expect("tally")
-                                    .record(code, intended.get(i).copied().unwrap_or(false));
+                                tally.lock().expect("tally").record(code, intended.get(i).copied().unwrap_or(false));
                             }
                         }
                         Err(s) => tally.lock().expect("tally").record(s.code(), false),
@@ -253,24 +201,16 @@ pub fn run(args: SoakArgs) -> anyhow::Result<()> {
     if let (Some(first), Some(last)) = (samples.first(), samples.last()) {
         // One sample lands inside a large request or between two: the drift compares the medians
         // of a window just after the warm-up and of the same window at the end.
-        let window_s = 60f64
-            .min((last.at_s - args.warmup_s) / 3.0)
-            .max(args.sample_s);
+        let window_s = 60f64.min((last.at_s - args.warmup_s) / 3.0).max(args.sample_s);
         let median = |from: f64, to: f64| {
-            let mut v: Vec<u64> = samples
-                .iter()
-                .filter(|s| s.at_s >= from && s.at_s < to)
-                .map(|s| s.rss)
-                .collect();
+            let mut v: Vec<u64> = samples.iter().filter(|s| s.at_s >= from && s.at_s < to).map(|s| s.rss).collect();
             v.sort_unstable();
             v.get(v.len() / 2).copied()
         };
         let early = median(args.warmup_s, args.warmup_s + window_s).unwrap_or(first.rss);
         let late = median(last.at_s - window_s, f64::INFINITY).unwrap_or(last.rss);
         let peak = samples.iter().max_by_key(|s| s.rss).expect("a sample");
-        let (fd_min, fd_max) = samples.iter().fold((usize::MAX, 0), |(lo, hi), s| {
-            (lo.min(s.fds), hi.max(s.fds))
-        });
+        let (fd_min, fd_max) = samples.iter().fold((usize::MAX, 0), |(lo, hi), s| (lo.min(s.fds), hi.max(s.fds)));
         let mb = |b: u64| b as f64 / 1e6;
         println!(
             "  RSS: start {:.0} MB, median of {window_s:.0} s after the {:.0} s warm-up {:.0} MB, median of the last {window_s:.0} s {:.0} MB \
@@ -285,10 +225,6 @@ pub fn run(args: SoakArgs) -> anyhow::Result<()> {
         );
         println!("  file descriptors: {fd_min} … {fd_max}");
     }
-    anyhow::ensure!(
-        tally.unexpected == 0,
-        "{} calls failed other than as intended",
-        tally.unexpected
-    );
+    anyhow::ensure!(tally.unexpected == 0, "{} calls failed other than as intended", tally.unexpected);
     Ok(())
 }

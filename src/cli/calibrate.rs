@@ -75,17 +75,10 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
     );
     for (i, (top, bottom)) in pairs.iter().enumerate() {
         let (before, after) = valid_fractions(top, bottom, &rig)?;
-        println!(
-            "pair {}: SGM valid {:.1} % as aligned, {:.1} % rectified",
-            i + 1,
-            100.0 * before,
-            100.0 * after
-        );
+        println!("pair {}: SGM valid {:.1} % as aligned, {:.1} % rectified", i + 1, 100.0 * before, 100.0 * after);
     }
     if c.std_deg.iter().any(|s| *s > WEAK_STD_DEG) || c.inlier_fraction() < 0.5 {
-        println!(
-            "confidence: low (an axis is uncertain by more than {WEAK_STD_DEG}°, or most matches disagreed): add pairs with texture above and below the horizon"
-        );
+        println!("confidence: low (an axis is uncertain by more than {WEAK_STD_DEG}°, or most matches disagreed): add pairs with texture above and below the horizon");
     } else {
         println!("confidence: high");
     }
@@ -110,25 +103,12 @@ fn write(path: &std::path::Path, c: &Calibration, rig: &Rig, pairs: usize) -> an
 /// SGM's valid fraction on a pair as given and after rectification with the found rotation.
 fn valid_fractions(top: &Plane<u8>, bottom: &Plane<u8>, rig: &Rig) -> anyhow::Result<(f64, f64)> {
     let size = Equirect::new(bottom.width(), bottom.height())?;
-    let params = SgmParams {
-        num_disparities: SgmParams::disparities_for_min_depth(
-            size,
-            rig.baseline_m(),
-            rig.min_depth_m(),
-        ),
-        ..SgmParams::default()
-    };
+    let params = SgmParams { num_disparities: SgmParams::disparities_for_min_depth(size, rig.baseline_m(), rig.min_depth_m()), ..SgmParams::default() };
     let pool = rayon::ThreadPoolBuilder::new().build()?;
     let mut sgm = Sgm::new(params);
     let out = sgm.compute(&pool, top, bottom, rig.baseline_m())?;
     let before = out.valid.data().iter().filter(|v| **v).count() as f64 / size.pixels() as f64;
-    let (top, bottom) = pool.install(|| {
-        rectified_pair(
-            &Rectifier::new(size, rig.top_rotation()),
-            top.clone(),
-            bottom.clone(),
-        )
-    });
+    let (top, bottom) = pool.install(|| rectified_pair(&Rectifier::new(size, rig.top_rotation()), top.clone(), bottom.clone()));
     let out = sgm.compute(&pool, &top, &bottom, rig.baseline_m())?;
     let after = out.valid.data().iter().filter(|v| **v).count() as f64 / size.pixels() as f64;
     Ok((before, after))

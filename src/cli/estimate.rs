@@ -58,23 +58,9 @@ pub struct ModelArgs {
 
 impl ModelArgs {
     pub fn pipeline(&self) -> anyhow::Result<Pipeline> {
-        let config = EngineConfig {
-            device: self.device,
-            sessions: 1,
-            intra_threads: self.threads,
-        };
+        let config = EngineConfig { device: self.device, sessions: 1, intra_threads: self.threads };
         let engine = Engine::load(&self.model, &config)?;
-        Pipeline::new(
-            engine,
-            PipelineConfig {
-                sgm_threads: self.threads,
-                sgm: SgmParams {
-                    search: self.search,
-                    ..SgmParams::default()
-                },
-                ..PipelineConfig::default()
-            },
-        )
+        Pipeline::new(engine, PipelineConfig { sgm_threads: self.threads, sgm: SgmParams { search: self.search, ..SgmParams::default() }, ..PipelineConfig::default() })
     }
 }
 
@@ -102,22 +88,17 @@ pub struct EstimateArgs {
 pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
     let (top, bottom, rig) = args.pair.load()?;
     let est = match &args.server {
-        Some(url) => crate::server::client::estimate_blocking_with(
-            url, &args.tls, &top, &bottom, &rig, args.mode,
-        )?,
+        Some(url) => crate::server::client::estimate_blocking_with(url, &args.tls, &top, &bottom, &rig, args.mode)?,
         None => {
             anyhow::ensure!(
                 args.tls.is_default(),
                 "--tls-* and --auth-token-file are for --server; without --server the estimate runs in-process"
             );
-            args.model
-                .pipeline()?
-                .estimate(&top, &bottom, &rig, args.mode)?
+            args.model.pipeline()?.estimate(&top, &bottom, &rig, args.mode)?
         }
     };
 
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let out = |name: &str| args.out.join(name);
     output::write_npy(&out("depth.npy"), &est.depth_m)?;
     output::write_depth_png(&out("depth.png"), &est.depth_m)?;
@@ -135,18 +116,12 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
     }
     let t = est.timings;
     if let Some(s) = est.scale {
-        println!(
-            "scale={:.4} median_network_inv={:.4} median_sgm_inv={:.4} support={}",
-            s.scale, s.median_network_inv, s.median_sgm_inv, s.support
-        );
+        println!("scale={:.4} median_network_inv={:.4} median_sgm_inv={:.4} support={}", s.scale, s.median_network_inv, s.median_sgm_inv, s.support);
     }
     if args.mode == Mode::Fused {
         println!("anchored={}", est.anchored);
     }
     println!("sgm_valid_fraction={:.3}", est.sgm_valid_fraction);
-    println!(
-        "network_ms={:.1} sgm_ms={:.1} fusion_ms={:.1} total_ms={:.1}",
-        t.network_ms, t.sgm_ms, t.fusion_ms, t.total_ms
-    );
+    println!("network_ms={:.1} sgm_ms={:.1} fusion_ms={:.1} total_ms={:.1}", t.network_ms, t.sgm_ms, t.fusion_ms, t.total_ms);
     Ok(())
 }

@@ -7,8 +7,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use panocore::dataset::Dataset;
 use panocore::metrics::MetricOptions;
 
-use super::estimate::ModelArgs;
 use crate::evaluation::{self, EvalMode, EvalOptions};
+use super::estimate::ModelArgs;
 use crate::pipeline::{Mode, Rig};
 
 #[derive(clap::Args, Debug)]
@@ -39,31 +39,16 @@ pub struct EvalArgs {
 }
 
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
-    let data = if args.data.is_dir() {
-        Dataset::open_dir(&args.data)?
-    } else {
-        Dataset::open(&args.data, None)?
-    };
+    let data = if args.data.is_dir() { Dataset::open_dir(&args.data)? } else { Dataset::open(&args.data, None)? };
     let pipeline = args.model.pipeline()?;
     let opts = EvalOptions {
         mode: args.mode,
-        metrics: MetricOptions {
-            max_depth_m: args.max_depth,
-            median_scaling: args.median_scaling,
-            ..MetricOptions::default()
-        },
+        metrics: MetricOptions { max_depth_m: args.max_depth, median_scaling: args.median_scaling, ..MetricOptions::default() },
         max_samples: args.max_samples,
         min_depth_m: args.min_depth,
     };
-    let bar = if args.json {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(0)
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len} samples · ETA {eta}")
-            .expect("valid template"),
-    );
+    let bar = if args.json { ProgressBar::hidden() } else { ProgressBar::new(0) };
+    bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} samples · ETA {eta}").expect("valid template"));
     let report = evaluation::evaluate_dataset(&pipeline, &data, &opts, |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
@@ -96,16 +81,9 @@ pub fn run_reprojection(args: ReprojectionArgs) -> anyhow::Result<()> {
     let pipeline = args.model.pipeline()?;
     let est = pipeline.estimate(&top, &bottom, &rig, args.mode)?;
     // The depth is in the bottom camera's grid and orientation; the top image is turned into it.
-    let size =
-        panocore::geometry::Equirect::new(bottom.width() as usize, bottom.height() as usize)?;
+    let size = panocore::geometry::Equirect::new(bottom.width() as usize, bottom.height() as usize)?;
     let top = panocore::rectify::Rectifier::new(size, rig.top_rotation()).rgb(&top);
-    let r = evaluation::reprojection_error(
-        &top,
-        &bottom,
-        &est.depth_m,
-        rig.baseline_m(),
-        args.max_latitude,
-    )?;
+    let r = evaluation::reprojection_error(&top, &bottom, &est.depth_m, rig.baseline_m(), args.max_latitude)?;
     println!(
         "depth_error={:.4} constant_error={:.4} (constant {:.2} m) pixels={}",
         r.depth_error, r.constant_error, r.constant_depth_m, r.pixels

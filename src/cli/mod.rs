@@ -2,8 +2,8 @@
 
 mod bench;
 mod bench_fusion;
-mod bench_load;
 mod bench_pipeline;
+mod bench_load;
 mod bench_soak;
 mod calibrate;
 mod estimate;
@@ -19,11 +19,7 @@ use clap::{Parser, Subcommand};
 use crate::choice::Choice;
 
 #[derive(Parser, Debug)]
-#[command(
-    name = "panodepth",
-    version,
-    about = "Dense metric depth from a vertical pair of 360° cameras"
-)]
+#[command(name = "panodepth", version, about = "Dense metric depth from a vertical pair of 360° cameras")]
 pub struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -71,10 +67,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
 /// know nothing of clap).
 pub fn choice_parser<T: Choice>() -> impl clap::builder::TypedValueParser<Value = T> {
     use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
-    PossibleValuesParser::new(
-        T::ALL
-            .iter()
-            .map(|v| PossibleValue::new(v.name()).help(v.help())),
-    )
-    .map(|name| crate::choice::parse::<T>(&name).expect("a listed name"))
+    PossibleValuesParser::new(T::ALL.iter().map(|v| PossibleValue::new(v.name()).help(v.help())))
+        .map(|name| crate::choice::parse::<T>(&name).expect("a listed name"))
 }

@@ -8,12 +8,7 @@ use panocore::rig::{Rig, RigFile};
 #[derive(clap::Args, Debug, Clone)]
 pub struct RigArgs {
     /// Vertical baseline of an aligned rig, metres.
-    #[arg(
-        long,
-        required_unless_present = "rig",
-        conflicts_with = "rig",
-        allow_negative_numbers = true
-    )]
+    #[arg(long, required_unless_present = "rig", conflicts_with = "rig", allow_negative_numbers = true)]
     pub baseline: Option<f64>,
     /// rig.json with the baseline and the top camera's rotation (written by `panodepth calibrate`
     /// or `panodepth synth`), instead of --baseline.
@@ -29,9 +24,7 @@ impl RigArgs {
     /// number of metres (the message names the flag or file).
     pub fn rig(&self, min_depth_m: f64) -> anyhow::Result<Rig> {
         match (&self.rig, self.baseline) {
-            (Some(path), _) => RigFile::read(path)?
-                .rig(min_depth_m)
-                .with_context(|| format!("--rig {}", path.display())),
+            (Some(path), _) => RigFile::read(path)?.rig(min_depth_m).with_context(|| format!("--rig {}", path.display())),
             (None, Some(b)) => Rig::new(b, min_depth_m).context("--baseline / --min-depth"),
             (None, None) => anyhow::bail!("give --baseline (metres) or --rig rig.json"),
         }

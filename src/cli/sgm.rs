@@ -71,42 +71,24 @@ pub fn run(args: SgmArgs) -> anyhow::Result<()> {
     }
     let size = Equirect::new(bottom.width() as usize, bottom.height() as usize)
         .with_context(|| format!("{}", args.bottom.display()))?;
-    let rig = args.rig.rig(
-        args.min_depth
-            .unwrap_or(panocore::rig::Rig::DEFAULT_MIN_DEPTH_M),
-    )?;
+    let rig = args.rig.rig(args.min_depth.unwrap_or(panocore::rig::Rig::DEFAULT_MIN_DEPTH_M))?;
     let num_disparities = match args.max_disparity {
         Some(d) => d,
         None => SgmParams::disparities_for_min_depth(size, rig.baseline_m(), rig.min_depth_m()),
     };
     let params = SgmParams {
         num_disparities,
-        paths: if args.paths == 4 {
-            Paths::Four
-        } else {
-            Paths::Eight
-        },
+        paths: if args.paths == 4 { Paths::Four } else { Paths::Eight },
         search: args.search,
         ..SgmParams::default()
     };
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     if threads == 0 {
         bail!("--threads must be at least 1");
     }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .context("starting the thread pool")?;
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().context("starting the thread pool")?;
     let t_rectify = Instant::now();
-    let (top, bottom) = pool.install(|| {
-        rectified_pair(
-            &Rectifier::new(size, rig.top_rotation()),
-            luma(&top),
-            luma(&bottom),
-        )
-    });
+    let (top, bottom) = pool.install(|| rectified_pair(&Rectifier::new(size, rig.top_rotation()), luma(&top), luma(&bottom)));
     let rectify_ms = t_rectify.elapsed().as_secs_f64() * 1e3;
 
     let mut sgm = Sgm::new(params);
@@ -122,14 +104,12 @@ pub fn run(args: SgmArgs) -> anyhow::Result<()> {
     times.sort_by(f64::total_cmp);
     let median = times[times.len() / 2];
 
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     write_npy(&args.out.join("disparity.npy"), &out.disparity_rad)?;
     write_npy(&args.out.join("depth.npy"), &out.depth_m)?;
     write_npy(&args.out.join("confidence.npy"), &out.confidence)?;
     write_depth_png(&args.out.join("depth.png"), &out.depth_m)?;
-    let valid =
-        out.valid.data().iter().filter(|&&v| v).count() as f64 / out.valid.data().len() as f64;
+    let valid = out.valid.data().iter().filter(|&&v| v).count() as f64 / out.valid.data().len() as f64;
     let t = out.timings;
     println!(
         "{}×{} D={} paths={} search={} threads={threads} valid={:.1}% stages(ms): coarse={:.2} census={:.2} sweep_store={:.2} sweep_finish={:.2} consistency={:.2} median={:.2} output={:.2}",

@@ -46,23 +46,14 @@ fn parse_preset(s: &str) -> Result<Preset, String> {
 }
 
 pub fn run(args: SynthArgs) -> anyhow::Result<()> {
-    let mut opts = SynthOptions::new(
-        &args.out,
-        args.count,
-        args.seed,
-        args.width,
-        args.baseline,
-        args.preset,
-    )?;
+    let mut opts = SynthOptions::new(&args.out, args.count, args.seed, args.width, args.baseline, args.preset)?;
     opts.sensor_noise = args.sensor_noise;
     opts.top_rotation = args.top_rotation.unwrap_or(Rotation::IDENTITY);
     let bar = ProgressBar::new(opts.count as u64);
     bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} rendering {pos}/{len} rooms [{bar:30}] {elapsed_precise} (eta {eta})",
-        )
-        .expect("valid template")
-        .progress_chars("=> "),
+        ProgressStyle::with_template("{spinner} rendering {pos}/{len} rooms [{bar:30}] {elapsed_precise} (eta {eta})")
+            .expect("valid template")
+            .progress_chars("=> "),
     );
     synth::write_dataset(&opts, |done| bar.set_position(done as u64))
         .with_context(|| format!("writing synthetic rooms to {}", opts.out.display()))?;

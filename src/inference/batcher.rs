@@ -51,10 +51,7 @@ impl Cancel {
     }
 
     pub fn is_cancelled(&self) -> bool {
-        self.flag
-            .as_ref()
-            .is_some_and(|f| f.load(Ordering::Relaxed))
-            || self.deadline.is_some_and(|d| Instant::now() >= d)
+        self.flag.as_ref().is_some_and(|f| f.load(Ordering::Relaxed)) || self.deadline.is_some_and(|d| Instant::now() >= d)
     }
 }
 
@@ -87,12 +84,7 @@ pub struct BatchConfig {
 
 impl BatchConfig {
     pub fn new(max: usize, wait: Duration, workers: usize) -> Self {
-        Self {
-            max,
-            wait,
-            workers,
-            queue: 0,
-        }
+        Self { max, wait, workers, queue: 0 }
     }
 }
 
@@ -151,19 +143,9 @@ impl<I: Send + 'static, O: Send + 'static> Batcher<I, O> {
     ///
     /// # Errors
     /// A zero `max` or `workers`, or a thread that cannot be spawned.
-    pub fn start(
-        config: BatchConfig,
-        run: impl Fn(Vec<I>) -> anyhow::Result<Vec<O>> + Send + Sync + 'static,
-    ) -> anyhow::Result<Self> {
-        anyhow::ensure!(
-            config.max >= 1 && config.workers >= 1,
-            "batch size and batch workers must be at least 1"
-        );
-        let capacity = if config.queue == 0 {
-            4 * config.max * config.workers
-        } else {
-            config.queue
-        };
+    pub fn start(config: BatchConfig, run: impl Fn(Vec<I>) -> anyhow::Result<Vec<O>> + Send + Sync + 'static) -> anyhow::Result<Self> {
+        anyhow::ensure!(config.max >= 1 && config.workers >= 1, "batch size and batch workers must be at least 1");
+        let capacity = if config.queue == 0 { 4 * config.max * config.workers } else { config.queue };
         let (tx, rx) = sync_channel::<Job<I, O>>(capacity);
         let rx = Arc::new(Mutex::new(rx));
         let run: Arc<Runner<I, O>> = Arc::new(run);
@@ -177,12 +159,7 @@ impl<I: Send + 'static, O: Send + 'static> Batcher<I, O> {
                 .map_err(|e| anyhow::anyhow!("spawning batch worker {i}: {e}"))?;
             workers.push(handle);
         }
-        Ok(Self {
-            queue: Some(tx),
-            workers,
-            stats,
-            config,
-        })
+        Ok(Self { queue: Some(tx), workers, stats, config })
     }
 
     /// Computes `input` in the next batch with room and returns its own output; blocks.
@@ -197,11 +174,7 @@ impl<I: Send + 'static, O: Send + 'static> Batcher<I, O> {
         }
         let queue = self.queue.as_ref().ok_or(BatchError::Stopped)?;
         let (reply, answer) = sync_channel(1);
-        let mut job = Job {
-            input,
-            cancel: cancel.clone(),
-            reply,
-        };
+        let mut job = Job { input, cancel: cancel.clone(), reply };
         // A full queue is waited out in short steps so that a caller who leaves stops waiting.
         loop {
             match queue.try_send(job) {
@@ -250,18 +223,10 @@ impl<I, O> Drop for Batcher<I, O> {
     }
 }
 
-fn worker<I, O>(
-    queue: &Mutex<Receiver<Job<I, O>>>,
-    run: &Runner<I, O>,
-    stats: &BatchStats,
-    max: usize,
-    wait: Duration,
-) {
+fn worker<I, O>(queue: &Mutex<Receiver<Job<I, O>>>, run: &Runner<I, O>, stats: &BatchStats, max: usize, wait: Duration) {
     while let Some(batch) = collect(queue, stats, max, wait) {
         // A caller may have left while the batch filled.
-        let (live, gone): (Vec<_>, Vec<_>) = batch
-            .into_iter()
-            .partition(|job| !job.cancel.is_cancelled());
+        let (live, gone): (Vec<_>, Vec<_>) = batch.into_iter().partition(|job| !job.cancel.is_cancelled());
         for job in gone {
             stats.cancelled.fetch_add(1, Ordering::Relaxed);
             let _ = job.reply.send(Err(BatchError::Cancelled));
@@ -275,14 +240,10 @@ fn worker<I, O>(
         stats.largest.fetch_max(n, Ordering::Relaxed);
         metrics::histogram!(BATCH_SIZE_METRIC).record(n as f64);
 
-        let (inputs, replies): (Vec<I>, Vec<_>) =
-            live.into_iter().map(|job| (job.input, job.reply)).unzip();
+        let (inputs, replies): (Vec<I>, Vec<_>) = live.into_iter().map(|job| (job.input, job.reply)).unzip();
         let outcome = match catch_unwind(AssertUnwindSafe(|| run(inputs))) {
             Ok(Ok(outputs)) if outputs.len() == n => Ok(outputs),
-            Ok(Ok(outputs)) => Err(format!(
-                "the network returned {} outputs for a batch of {n}",
-                outputs.len()
-            )),
+            Ok(Ok(outputs)) => Err(format!("the network returned {} outputs for a batch of {n}", outputs.len())),
             Ok(Err(err)) => Err(format!("{err:#}")),
             Err(_) => Err("the network call panicked".to_owned()),
         };
@@ -306,12 +267,7 @@ fn worker<I, O>(
 /// Blocks for the first job, then gathers more until `max` or `wait` after the first; `None` when
 /// the queue is closed and empty. A job whose caller has left is answered and gives up its seat
 /// (checked on arrival and whenever another job arrives), so it cannot hold up a batch.
-fn collect<I, O>(
-    queue: &Mutex<Receiver<Job<I, O>>>,
-    stats: &BatchStats,
-    max: usize,
-    wait: Duration,
-) -> Option<Vec<Job<I, O>>> {
+fn collect<I, O>(queue: &Mutex<Receiver<Job<I, O>>>, stats: &BatchStats, max: usize, wait: Duration) -> Option<Vec<Job<I, O>>> {
     // One worker collects at a time; the others wait here (or compute their batch).
     let queue = queue.lock().unwrap_or_else(PoisonError::into_inner);
     let mut batch: Vec<Job<I, O>> = Vec::with_capacity(max);
@@ -368,9 +324,7 @@ mod tests {
     use std::sync::Barrier;
 
     /// A runner that doubles its inputs and logs each batch's size.
-    fn doubling(
-        log: Arc<Mutex<Vec<usize>>>,
-    ) -> impl Fn(Vec<u32>) -> anyhow::Result<Vec<u32>> + Send + Sync + 'static {
+    fn doubling(log: Arc<Mutex<Vec<usize>>>) -> impl Fn(Vec<u32>) -> anyhow::Result<Vec<u32>> + Send + Sync + 'static {
         move |inputs: Vec<u32>| {
             log.lock().unwrap().push(inputs.len());
             Ok(inputs.into_iter().map(|x| 2 * x).collect())
@@ -398,21 +352,14 @@ mod tests {
     fn concurrent_callers_share_batches_and_each_gets_its_own_answer() {
         let log = Arc::new(Mutex::new(Vec::new()));
         // A long wait: a batch closes as soon as it is full, so the test is not slowed by it.
-        let batcher = Batcher::start(
-            BatchConfig::new(4, Duration::from_secs(10), 1),
-            doubling(log.clone()),
-        )
-        .unwrap();
+        let batcher = Batcher::start(BatchConfig::new(4, Duration::from_secs(10), 1), doubling(log.clone())).unwrap();
         let results = concurrent(&batcher, 8);
         for (i, r) in results {
             assert_eq!(r, Ok(2 * i), "caller {i} got another caller's answer");
         }
         let sizes = log.lock().unwrap().clone();
         assert_eq!(sizes.iter().sum::<usize>(), 8, "{sizes:?}");
-        assert!(
-            sizes.iter().all(|&n| (1..=4).contains(&n)),
-            "batch over the maximum: {sizes:?}"
-        );
+        assert!(sizes.iter().all(|&n| (1..=4).contains(&n)), "batch over the maximum: {sizes:?}");
         let stats = batcher.stats();
         assert_eq!((stats.inputs, stats.batches as usize), (8, sizes.len()));
         assert!(stats.largest > 1, "no batching happened: {sizes:?}");
@@ -421,11 +368,7 @@ mod tests {
     #[test]
     fn batch_max_one_runs_every_input_alone() {
         let log = Arc::new(Mutex::new(Vec::new()));
-        let batcher = Batcher::start(
-            BatchConfig::new(1, Duration::from_secs(10), 2),
-            doubling(log.clone()),
-        )
-        .unwrap();
+        let batcher = Batcher::start(BatchConfig::new(1, Duration::from_secs(10), 2), doubling(log.clone())).unwrap();
         for (i, r) in concurrent(&batcher, 6) {
             assert_eq!(r, Ok(2 * i));
         }
@@ -436,11 +379,7 @@ mod tests {
     #[test]
     fn a_lone_caller_is_answered_after_the_wait_not_held_for_a_full_batch() {
         let log = Arc::new(Mutex::new(Vec::new()));
-        let batcher = Batcher::start(
-            BatchConfig::new(8, Duration::from_millis(20), 1),
-            doubling(log.clone()),
-        )
-        .unwrap();
+        let batcher = Batcher::start(BatchConfig::new(8, Duration::from_millis(20), 1), doubling(log.clone())).unwrap();
         assert_eq!(batcher.submit(21, &Cancel::never()), Ok(42));
         assert_eq!(*log.lock().unwrap(), vec![1]);
     }
@@ -453,16 +392,13 @@ mod tests {
         let gate = Mutex::new(gate);
         let log = Arc::new(Mutex::new(Vec::new()));
         let seen = log.clone();
-        let batcher = Batcher::start(
-            BatchConfig::new(4, Duration::from_millis(1), 1),
-            move |inputs: Vec<u32>| {
-                if inputs.contains(&0) {
-                    let _ = gate.lock().unwrap().recv();
-                }
-                seen.lock().unwrap().extend(inputs.iter().copied());
-                Ok(inputs.into_iter().map(|x| 2 * x).collect())
-            },
-        )
+        let batcher = Batcher::start(BatchConfig::new(4, Duration::from_millis(1), 1), move |inputs: Vec<u32>| {
+            if inputs.contains(&0) {
+                let _ = gate.lock().unwrap().recv();
+            }
+            seen.lock().unwrap().extend(inputs.iter().copied());
+            Ok(inputs.into_iter().map(|x| 2 * x).collect())
+        })
         .unwrap();
         // Already cancelled: refused before queueing.
         let gone = Cancel::new(Some(Arc::new(AtomicBool::new(true))), None);
@@ -486,11 +422,7 @@ mod tests {
             (blocker.join().unwrap(), quit, stayer.join().unwrap())
         });
         assert_eq!(results, (Ok(0), Err(BatchError::Cancelled), Ok(14)));
-        assert!(
-            !log.lock().unwrap().contains(&100),
-            "the cancelled input was computed: {:?}",
-            log.lock().unwrap()
-        );
+        assert!(!log.lock().unwrap().contains(&100), "the cancelled input was computed: {:?}", log.lock().unwrap());
     }
 
     #[test]
@@ -498,13 +430,10 @@ mod tests {
         let log = Arc::new(Mutex::new(Vec::new()));
         let seen = log.clone();
         // A batch of 2 that would wait 10 s for its second seat.
-        let batcher = Batcher::start(
-            BatchConfig::new(2, Duration::from_secs(10), 1),
-            move |inputs: Vec<u32>| {
-                seen.lock().unwrap().push(inputs.clone());
-                Ok(inputs)
-            },
-        )
+        let batcher = Batcher::start(BatchConfig::new(2, Duration::from_secs(10), 1), move |inputs: Vec<u32>| {
+            seen.lock().unwrap().push(inputs.clone());
+            Ok(inputs)
+        })
         .unwrap();
         let flag = Arc::new(AtomicBool::new(false));
         let leaving = Cancel::new(Some(flag.clone()), None);
@@ -530,38 +459,25 @@ mod tests {
     fn a_failing_or_panicking_runner_answers_every_caller_and_the_batcher_goes_on() {
         let calls = Arc::new(AtomicUsize::new(0));
         let counter = calls.clone();
-        let batcher = Batcher::start(
-            BatchConfig::new(4, Duration::from_millis(1), 1),
-            move |inputs: Vec<u32>| match counter.fetch_add(1, Ordering::Relaxed) {
+        let batcher = Batcher::start(BatchConfig::new(4, Duration::from_millis(1), 1), move |inputs: Vec<u32>| {
+            match counter.fetch_add(1, Ordering::Relaxed) {
                 0 => anyhow::bail!("out of memory"),
                 1 => panic!("boom"),
                 2 => Ok(vec![0; inputs.len() + 1]),
                 _ => Ok(inputs),
-            },
-        )
+            }
+        })
         .unwrap();
-        assert!(
-            matches!(batcher.submit(1, &Cancel::never()), Err(BatchError::Failed(m)) if m.contains("out of memory"))
-        );
-        assert!(
-            matches!(batcher.submit(1, &Cancel::never()), Err(BatchError::Failed(m)) if m.contains("panicked"))
-        );
-        assert!(
-            matches!(batcher.submit(1, &Cancel::never()), Err(BatchError::Failed(m)) if m.contains("2 outputs for a batch of 1"))
-        );
+        assert!(matches!(batcher.submit(1, &Cancel::never()), Err(BatchError::Failed(m)) if m.contains("out of memory")));
+        assert!(matches!(batcher.submit(1, &Cancel::never()), Err(BatchError::Failed(m)) if m.contains("panicked")));
+        assert!(matches!(batcher.submit(1, &Cancel::never()), Err(BatchError::Failed(m)) if m.contains("2 outputs for a batch of 1")));
         assert_eq!(batcher.submit(5, &Cancel::never()), Ok(5));
     }
 
     #[test]
     fn dropping_the_batcher_finishes_queued_work_and_joins() {
         let log = Arc::new(Mutex::new(Vec::new()));
-        let batcher = Arc::new(
-            Batcher::start(
-                BatchConfig::new(2, Duration::from_millis(1), 1),
-                doubling(log.clone()),
-            )
-            .unwrap(),
-        );
+        let batcher = Arc::new(Batcher::start(BatchConfig::new(2, Duration::from_millis(1), 1), doubling(log.clone())).unwrap());
         let handles: Vec<_> = (0..4)
             .map(|i| {
                 let b = batcher.clone();
@@ -576,11 +492,7 @@ mod tests {
 
     #[test]
     fn zero_sizes_are_refused() {
-        assert!(
-            Batcher::<u32, u32>::start(BatchConfig::new(0, Duration::ZERO, 1), |v| Ok(v)).is_err()
-        );
-        assert!(
-            Batcher::<u32, u32>::start(BatchConfig::new(1, Duration::ZERO, 0), |v| Ok(v)).is_err()
-        );
+        assert!(Batcher::<u32, u32>::start(BatchConfig::new(0, Duration::ZERO, 1), |v| Ok(v)).is_err());
+        assert!(Batcher::<u32, u32>::start(BatchConfig::new(1, Duration::ZERO, 0), |v| Ok(v)).is_err());
     }
 }

@@ -40,33 +40,21 @@ impl ModelContract {
         };
         let version = get("panodepth.contract_version")?;
         if version != CONTRACT_VERSION {
-            bail!(
-                "model contract version {version} is not supported (this service reads version {CONTRACT_VERSION})"
-            );
+            bail!("model contract version {version} is not supported (this service reads version {CONTRACT_VERSION})");
         }
-        for (key, want) in [
-            ("input_layout", "NCHW"),
-            ("input_dtype", "float32"),
-            ("input_channels", "RGB"),
-            ("output_unit", OUTPUT_UNIT),
-        ] {
+        for (key, want) in [("input_layout", "NCHW"), ("input_dtype", "float32"), ("input_channels", "RGB"), ("output_unit", OUTPUT_UNIT)] {
             let got = get(key)?;
             if got != want {
                 bail!("model metadata `{key}` is `{got}`, this service needs `{want}`");
             }
         }
         let number = |key: &str| -> anyhow::Result<f64> {
-            get(key)?
-                .trim()
-                .parse::<f64>()
-                .with_context(|| format!("model metadata `{key}` is not a number"))
+            get(key)?.trim().parse::<f64>().with_context(|| format!("model metadata `{key}` is not a number"))
         };
         let native_width = number("native_width")? as usize;
         let native_height = number("native_height")? as usize;
         if native_height == 0 || native_width != 2 * native_height || native_height % 16 != 0 {
-            bail!(
-                "model native size {native_width}×{native_height} must be 2:1 with multiples of 16"
-            );
+            bail!("model native size {native_width}×{native_height} must be 2:1 with multiples of 16");
         }
         Ok(Self {
             model_name: get("model_name")?.to_owned(),
@@ -118,35 +106,15 @@ mod tests {
     fn names_what_is_wrong() {
         let mut m = good();
         m.remove("output_unit");
-        assert!(
-            ModelContract::from_metadata(&m)
-                .unwrap_err()
-                .to_string()
-                .contains("output_unit")
-        );
+        assert!(ModelContract::from_metadata(&m).unwrap_err().to_string().contains("output_unit"));
         let mut m = good();
         m.insert("output_unit".into(), "metres".into());
-        assert!(
-            ModelContract::from_metadata(&m)
-                .unwrap_err()
-                .to_string()
-                .contains("inverse_depth_per_m")
-        );
+        assert!(ModelContract::from_metadata(&m).unwrap_err().to_string().contains("inverse_depth_per_m"));
         let mut m = good();
         m.insert("native_width".into(), "500".into());
-        assert!(
-            ModelContract::from_metadata(&m)
-                .unwrap_err()
-                .to_string()
-                .contains("2:1")
-        );
+        assert!(ModelContract::from_metadata(&m).unwrap_err().to_string().contains("2:1"));
         let mut m = good();
         m.insert("panodepth.contract_version".into(), "7".into());
-        assert!(
-            ModelContract::from_metadata(&m)
-                .unwrap_err()
-                .to_string()
-                .contains("version 7")
-        );
+        assert!(ModelContract::from_metadata(&m).unwrap_err().to_string().contains("version 7"));
     }
 }

@@ -59,11 +59,7 @@ pub struct EngineConfig {
 
 impl Default for EngineConfig {
     fn default() -> Self {
-        Self {
-            device: Device::Auto,
-            sessions: 1,
-            intra_threads: 1,
-        }
+        Self { device: Device::Auto, sessions: 1, intra_threads: 1 }
     }
 }
 
@@ -91,8 +87,7 @@ impl Engine {
         if config.sessions == 0 || config.intra_threads == 0 {
             bail!("sessions and intra-op threads must be at least 1");
         }
-        let bytes =
-            std::fs::read(path).with_context(|| format!("reading model {}", path.display()))?;
+        let bytes = std::fs::read(path).with_context(|| format!("reading model {}", path.display()))?;
         let env = runtime::environment()?;
         let mut provider = None;
         let mut sessions = Vec::with_capacity(config.sessions);
@@ -103,8 +98,7 @@ impl Engine {
             sessions.push(session);
         }
         let provider = provider.expect("at least one session");
-        let contract =
-            contract_of(&sessions[0]).with_context(|| format!("model {}", path.display()))?;
+        let contract = contract_of(&sessions[0]).with_context(|| format!("model {}", path.display()))?;
         tracing::info!(model = %contract.model_name, version = %contract.model_version, ep = provider.name(),
             sessions = config.sessions, "model loaded");
         Ok(Self {
@@ -162,11 +156,7 @@ impl Engine {
     /// # Errors
     /// A frame of the wrong length, or the network failing.
     pub fn infer_frames(&self, frames: &[Vec<f32>]) -> anyhow::Result<Vec<Plane<f32>>> {
-        let input = preprocess::stack_frames(
-            frames,
-            self.contract.native_width,
-            self.contract.native_height,
-        )?;
+        let input = preprocess::stack_frames(frames, self.contract.native_width, self.contract.native_height)?;
         self.infer_tensor(&input)
     }
 
@@ -189,10 +179,7 @@ impl Engine {
     }
 
     fn checkin(&self, session: Session) {
-        self.pool
-            .lock()
-            .expect("session pool poisoned")
-            .push(session);
+        self.pool.lock().expect("session pool poisoned").push(session);
         self.returned.notify_one();
     }
 }
@@ -205,25 +192,19 @@ fn run(
     w: usize,
     h: usize,
 ) -> anyhow::Result<Vec<Plane<f32>>> {
-    let tensor =
-        TensorRef::from_array_view(input.view()).map_err(ort_err("building the input tensor"))?;
+    let tensor = TensorRef::from_array_view(input.view()).map_err(ort_err("building the input tensor"))?;
     let outputs = session
         .run(ort::inputs![contract.input_name.as_str() => tensor])
         .map_err(ort_err("running the network"))?;
     let value = outputs
         .get(contract.output_name.as_str())
         .with_context(|| format!("the network produced no `{}` output", contract.output_name))?;
-    let (shape, data) = value
-        .try_extract_tensor::<f32>()
-        .map_err(ort_err("reading the network output"))?;
+    let (shape, data) = value.try_extract_tensor::<f32>().map_err(ort_err("reading the network output"))?;
     let dims: Vec<i64> = shape.iter().copied().collect();
     if dims != [n as i64, 1, h as i64, w as i64] {
         bail!("the network output has shape {dims:?}, expected [{n}, 1, {h}, {w}]");
     }
-    Ok(data
-        .chunks_exact(w * h)
-        .map(|c| Plane::from_vec(w, h, c.to_vec()))
-        .collect())
+    Ok(data.chunks_exact(w * h).map(|c| Plane::from_vec(w, h, c.to_vec())).collect())
 }
 
 /// Builds one session. `provider` is `None` for the first session (try what `config.device` asks)
@@ -250,9 +231,7 @@ fn build_session(
         let cuda = ort::ep::CUDA::default().build().error_on_failure();
         match base()?.with_execution_providers([cuda]) {
             Ok(mut builder) => {
-                let session = builder
-                    .commit_from_memory(bytes)
-                    .map_err(|e| anyhow!("{e}"))?;
+                let session = builder.commit_from_memory(bytes).map_err(|e| anyhow!("{e}"))?;
                 return Ok((session, ExecutionProvider::Cuda));
             }
             Err(e) if config.device == Device::Auto && provider.is_none() => {
@@ -264,43 +243,20 @@ fn build_session(
             ),
         }
     }
-    let session = base()?
-        .commit_from_memory(bytes)
-        .map_err(|e| anyhow!("{e}"))?;
+    let session = base()?.commit_from_memory(bytes).map_err(|e| anyhow!("{e}"))?;
     Ok((session, ExecutionProvider::Cpu))
 }
 
 fn contract_of(session: &Session) -> anyhow::Result<ModelContract> {
-    let meta = session
-        .metadata()
-        .map_err(|e| anyhow!("reading model metadata: {e}"))?;
-    let keys = meta
-        .custom_keys()
-        .map_err(|e| anyhow!("reading model metadata: {e}"))?;
-    let props: HashMap<String, String> = keys
-        .into_iter()
-        .filter_map(|k| meta.custom(&k).map(|v| (k, v)))
-        .collect();
+    let meta = session.metadata().map_err(|e| anyhow!("reading model metadata: {e}"))?;
+    let keys = meta.custom_keys().map_err(|e| anyhow!("reading model metadata: {e}"))?;
+    let props: HashMap<String, String> = keys.into_iter().filter_map(|k| meta.custom(&k).map(|v| (k, v))).collect();
     let contract = ModelContract::from_metadata(&props)?;
-    if !session
-        .inputs()
-        .iter()
-        .any(|i| i.name() == contract.input_name)
-    {
-        bail!(
-            "the graph has no input `{}` named by its metadata",
-            contract.input_name
-        );
+    if !session.inputs().iter().any(|i| i.name() == contract.input_name) {
+        bail!("the graph has no input `{}` named by its metadata", contract.input_name);
     }
-    if !session
-        .outputs()
-        .iter()
-        .any(|o| o.name() == contract.output_name)
-    {
-        bail!(
-            "the graph has no output `{}` named by its metadata",
-            contract.output_name
-        );
+    if !session.outputs().iter().any(|o| o.name() == contract.output_name) {
+        bail!("the graph has no output `{}` named by its metadata", contract.output_name);
     }
     Ok(contract)
 }

@@ -62,10 +62,7 @@ fn load() -> anyhow::Result<ort::environment::Environment> {
     let builder = ort::init_from(&path).map_err(|e| {
         anyhow!("cannot load ONNX Runtime from {}: {e}; run `{FETCH_SCRIPT}` to fetch the pinned version", path.display())
     })?;
-    let env = builder
-        .with_name("panodepth")
-        .build()
-        .context("creating the ONNX Runtime environment")?;
+    let env = builder.with_name("panodepth").build().context("creating the ONNX Runtime environment")?;
     tracing::info!(library = %path.display(), "ONNX Runtime loaded");
     Ok(env)
 }

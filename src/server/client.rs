@@ -28,31 +28,21 @@ impl BearerToken {
     /// # Errors
     /// The file cannot be read, or the token is empty or not printable ASCII.
     pub fn read(path: &Path) -> anyhow::Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("reading --auth-token-file {}", path.display()))?;
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading --auth-token-file {}", path.display()))?;
         let token = text.trim();
         anyhow::ensure!(
             !token.is_empty() && token.bytes().all(|b| b.is_ascii_graphic()),
             "--auth-token-file {}: the token must be one word of printable ASCII",
             path.display()
         );
-        Ok(Self(Some(
-            format!("Bearer {token}")
-                .parse()
-                .context("the token is not a valid header value")?,
-        )))
+        Ok(Self(Some(format!("Bearer {token}").parse().context("the token is not a valid header value")?)))
     }
 }
 
 impl Interceptor for BearerToken {
-    fn call(
-        &mut self,
-        mut request: tonic::Request<()>,
-    ) -> Result<tonic::Request<()>, tonic::Status> {
+    fn call(&mut self, mut request: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
         if let Some(value) = &self.0 {
-            request
-                .metadata_mut()
-                .insert("authorization", value.clone());
+            request.metadata_mut().insert("authorization", value.clone());
         }
         Ok(request)
     }
@@ -113,9 +103,7 @@ impl ClientTls {
         })?;
         let mut tls = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(read(ca)?));
         match (&self.cert, &self.key) {
-            (Some(cert), Some(key)) => {
-                tls = tls.identity(Identity::from_pem(read(cert)?, read(key)?))
-            }
+            (Some(cert), Some(key)) => tls = tls.identity(Identity::from_pem(read(cert)?, read(key)?)),
             (None, None) => {}
             _ => bail!("--tls-cert and --tls-key go together: give both or neither"),
         }
@@ -139,12 +127,7 @@ pub async fn connect(url: &str) -> anyhow::Result<DepthClient> {
 /// # Errors
 /// As [`connect`], and bad TLS options or a failed handshake (untrusted or missing certificate).
 pub async fn connect_with(url: &str, tls: &ClientTls) -> anyhow::Result<DepthClient> {
-    let token = tls
-        .auth_token_file
-        .as_deref()
-        .map(BearerToken::read)
-        .transpose()?
-        .unwrap_or_default();
+    let token = tls.auth_token_file.as_deref().map(BearerToken::read).transpose()?.unwrap_or_default();
     Ok(client_with_token(channel_with(url, tls).await?, token))
 }
 
@@ -182,23 +165,11 @@ pub async fn channel_with(url: &str, tls: &ClientTls) -> anyhow::Result<Channel>
 ///
 /// # Errors
 /// As [`connect_with`].
-pub async fn channel_framed(
-    url: &str,
-    tls: &ClientTls,
-    max_frame_bytes: u32,
-) -> anyhow::Result<Channel> {
+pub async fn channel_framed(url: &str, tls: &ClientTls, max_frame_bytes: u32) -> anyhow::Result<Channel> {
     let unix = super::unix_socket::path_of(url);
-    let target = if unix.is_some() {
-        "http://localhost"
-    } else {
-        url
-    };
+    let target = if unix.is_some() { "http://localhost" } else { url };
     let mut endpoint = Endpoint::from_shared(target.to_owned())
-        .with_context(|| {
-            format!(
-                "`{url}` is not a server URL (use http://HOST:PORT, https://HOST:PORT or unix:PATH)"
-            )
-        })?
+        .with_context(|| format!("`{url}` is not a server URL (use http://HOST:PORT, https://HOST:PORT or unix:PATH)"))?
         .connect_timeout(Duration::from_secs(5))
         .tcp_nodelay(true)
         .initial_stream_window_size(super::HTTP2_STREAM_WINDOW)
@@ -206,19 +177,14 @@ pub async fn channel_framed(
         .max_frame_size(max_frame_bytes);
     if let Some(path) = unix {
         if !tls.is_empty() {
-            bail!(
-                "TLS options were given but `{url}` is a Unix socket (its file permissions guard it; no TLS there)"
-            );
+            bail!("TLS options were given but `{url}` is a Unix socket (its file permissions guard it; no TLS there)");
         }
         return super::unix_socket::channel(endpoint, path).await;
     }
     if let Some(config) = tls.config(url)? {
         endpoint = endpoint.tls_config(config).context("configuring TLS")?;
     }
-    endpoint
-        .connect()
-        .await
-        .with_context(|| format!("connecting to {url}"))
+    endpoint.connect().await.with_context(|| format!("connecting to {url}"))
 }
 
 /// The health of `service` (`""` = the whole server) as the server reports it.
@@ -233,20 +199,10 @@ pub async fn health(url: &str, service: &str) -> anyhow::Result<ServingStatus> {
 ///
 /// # Errors
 /// As [`health`], and as [`connect_with`].
-pub async fn health_with(
-    url: &str,
-    service: &str,
-    tls: &ClientTls,
-) -> anyhow::Result<ServingStatus> {
-    let mut client = HealthClient::new(
-        channel_with(url, tls)
-            .await
-            .map_err(|e| explain_tls(e, url, tls))?,
-    );
+pub async fn health_with(url: &str, service: &str, tls: &ClientTls) -> anyhow::Result<ServingStatus> {
+    let mut client = HealthClient::new(channel_with(url, tls).await.map_err(|e| explain_tls(e, url, tls))?);
     let response = client
-        .check(HealthCheckRequest {
-            service: service.to_owned(),
-        })
+        .check(HealthCheckRequest { service: service.to_owned() })
         .await
         .map_err(|s| explain_tls(anyhow::Error::new(s), url, tls))
         .with_context(|| format!("health check of {url}"))?;
@@ -262,16 +218,7 @@ fn explain_tls(err: anyhow::Error, url: &str, tls: &ClientTls) -> anyhow::Error 
         return err;
     }
     let text = format!("{err:?}").to_ascii_lowercase();
-    let closed = [
-        "certificaterequired",
-        "certificate required",
-        "connection closed",
-        "cancel",
-        "broken pipe",
-        "reset",
-        "unexpected eof",
-        "alert",
-    ];
+    let closed = ["certificaterequired", "certificate required", "connection closed", "cancel", "broken pipe", "reset", "unexpected eof", "alert"];
     if closed.iter().any(|needle| text.contains(needle)) {
         return err.context(format!(
             "{url} closed the TLS connection: it most likely wants a client certificate (mutual TLS): \
@@ -292,13 +239,7 @@ pub fn proto_mode(mode: Mode) -> proto::Mode {
 }
 
 /// A request with raw RGB8 images and every optional output asked for.
-pub fn request(
-    request_id: &str,
-    top: &RgbImage,
-    bottom: &RgbImage,
-    rig: &Rig,
-    mode: Mode,
-) -> proto::EstimateRequest {
+pub fn request(request_id: &str, top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode) -> proto::EstimateRequest {
     proto::EstimateRequest {
         request_id: request_id.to_owned(),
         top: Some(super::convert::raw_image(top)),
@@ -307,13 +248,11 @@ pub fn request(
             baseline_m: rig.baseline_m() as f32,
             min_depth_m: rig.min_depth_m() as f32,
             // An aligned rig sends none, so the server's own --rig rotation applies.
-            top_rotation: Some(rig.top_rotation())
-                .filter(|r| !r.is_identity())
-                .map(|r| proto::Rotation {
-                    yaw_deg: r.yaw_deg,
-                    pitch_deg: r.pitch_deg,
-                    roll_deg: r.roll_deg,
-                }),
+            top_rotation: Some(rig.top_rotation()).filter(|r| !r.is_identity()).map(|r| proto::Rotation {
+                yaw_deg: r.yaw_deg,
+                pitch_deg: r.pitch_deg,
+                roll_deg: r.roll_deg,
+            }),
         }),
         mode: proto_mode(mode) as i32,
         return_network_depth: mode != Mode::Sgm,
@@ -334,26 +273,16 @@ pub fn synthetic_pair(width: usize, seed: u64) -> anyhow::Result<(RgbImage, RgbI
     // A scratch folder per call: two threads rendering the same pair must not share (and delete) one.
     static CALLS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let dir = std::env::temp_dir().join(format!(
-        "panodepth-pair-{}-{call}-{width}-{seed}",
-        std::process::id()
-    ));
+    let dir = std::env::temp_dir().join(format!("panodepth-pair-{}-{call}-{width}-{seed}", std::process::id()));
     let opts = SynthOptions::new(&dir, 1, seed, width, None, Preset::Standard)?;
     write_dataset(&opts, |_| {})?;
     let find = |view: &str| -> anyhow::Result<RgbImage> {
         let entry = std::fs::read_dir(&dir)?
             .filter_map(Result::ok)
             .map(|e| e.path())
-            .find(|p| {
-                p.file_name()
-                    .and_then(|n| n.to_str())
-                    .is_some_and(|n| n.contains("_color_") && n.contains(view))
-            })
+            .find(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.contains("_color_") && n.contains(view)))
             .with_context(|| format!("no {view} colour image rendered in {}", dir.display()))?;
-        Ok(panocore::io::read_rgb(
-            &entry,
-            panocore::io::DEFAULT_MAX_PIXELS,
-        )?)
+        Ok(panocore::io::read_rgb(&entry, panocore::io::DEFAULT_MAX_PIXELS)?)
     };
     let pair = (find("_Up_")?, find("_Left_Down_")?, opts.baseline_m);
     let _ = std::fs::remove_dir_all(&dir);
@@ -366,13 +295,7 @@ pub fn synthetic_pair(width: usize, seed: u64) -> anyhow::Result<(RgbImage, RgbI
 /// # Errors
 /// The server cannot be reached, refuses the request (its status message says why), or answers
 /// with tensors that do not match their shapes.
-pub fn estimate_blocking(
-    url: &str,
-    top: &RgbImage,
-    bottom: &RgbImage,
-    rig: &Rig,
-    mode: Mode,
-) -> anyhow::Result<crate::pipeline::Estimate> {
+pub fn estimate_blocking(url: &str, top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode) -> anyhow::Result<crate::pipeline::Estimate> {
     estimate_blocking_with(url, &ClientTls::default(), top, bottom, rig, mode)
 }
 
@@ -388,32 +311,14 @@ pub fn estimate_blocking_with(
     rig: &Rig,
     mode: Mode,
 ) -> anyhow::Result<crate::pipeline::Estimate> {
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?;
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let response = runtime.block_on(async {
-        let mut client = connect_with(url, tls)
-            .await
-            .map_err(|e| explain_tls(e, url, tls))?;
-        let response = client
-            .estimate(request("", top, bottom, rig, mode))
-            .await
-            .map_err(|s| {
-                let transport = matches!(
-                    s.code(),
-                    tonic::Code::Unavailable | tonic::Code::Cancelled | tonic::Code::Unknown
-                );
-                let refused = anyhow::anyhow!(
-                    "the server refused the request ({:?}): {}",
-                    s.code(),
-                    s.message()
-                );
-                if transport {
-                    explain_tls(refused.context(format!("{s:?}")), url, tls)
-                } else {
-                    refused
-                }
-            })?;
+        let mut client = connect_with(url, tls).await.map_err(|e| explain_tls(e, url, tls))?;
+        let response = client.estimate(request("", top, bottom, rig, mode)).await.map_err(|s| {
+            let transport = matches!(s.code(), tonic::Code::Unavailable | tonic::Code::Cancelled | tonic::Code::Unknown);
+            let refused = anyhow::anyhow!("the server refused the request ({:?}): {}", s.code(), s.message());
+            if transport { explain_tls(refused.context(format!("{s:?}")), url, tls) } else { refused }
+        })?;
         anyhow::Ok(response.into_inner())
     })?;
     estimate_from_response(&response, mode)
@@ -423,15 +328,9 @@ pub fn estimate_blocking_with(
 ///
 /// # Errors
 /// A missing depth tensor or a tensor whose bytes do not match its shape.
-pub fn estimate_from_response(
-    r: &proto::EstimateResponse,
-    mode: Mode,
-) -> anyhow::Result<crate::pipeline::Estimate> {
+pub fn estimate_from_response(r: &proto::EstimateResponse, mode: Mode) -> anyhow::Result<crate::pipeline::Estimate> {
     use super::convert::plane_from_tensor;
-    let depth = r
-        .depth
-        .as_ref()
-        .context("the response has no depth tensor")?;
+    let depth = r.depth.as_ref().context("the response has no depth tensor")?;
     let optional = |t: &Option<proto::Tensor>| t.as_ref().map(plane_from_tensor).transpose();
     let t = r.timings.clone().unwrap_or_default();
     Ok(crate::pipeline::Estimate {
@@ -441,25 +340,14 @@ pub fn estimate_from_response(
         confidence: optional(&r.confidence)?,
         fused_confidence: optional(&r.fused_confidence)?,
         anchored: r.anchored,
-        scale: (matches!(mode, Mode::Fused | Mode::Median) && r.scale_support > 0).then_some(
-            panocore::fusion::Scale {
-                scale: r.scale,
-                median_network_inv: r.median_network,
-                median_sgm_inv: r.median_sgm,
-                support: r.scale_support as usize,
-            },
-        ),
+        scale: (matches!(mode, Mode::Fused | Mode::Median) && r.scale_support > 0).then_some(panocore::fusion::Scale {
+            scale: r.scale,
+            median_network_inv: r.median_network,
+            median_sgm_inv: r.median_sgm,
+            support: r.scale_support as usize,
+        }),
         sgm_valid_fraction: r.sgm_valid_fraction,
-        coverage: crate::coverage::CoverageCheck {
-            usual: r.sgm_usual_valid_fraction,
-            low: r.sgm_coverage_low,
-        },
-        timings: crate::pipeline::StageTimings {
-            network_ms: t.network_ms,
-            sgm_ms: t.sgm_ms,
-            rectify_ms: t.rectify_ms,
-            fusion_ms: t.fusion_ms,
-            total_ms: t.total_ms,
-        },
+        coverage: crate::coverage::CoverageCheck { usual: r.sgm_usual_valid_fraction, low: r.sgm_coverage_low },
+        timings: crate::pipeline::StageTimings { network_ms: t.network_ms, sgm_ms: t.sgm_ms, rectify_ms: t.rectify_ms, fusion_ms: t.fusion_ms, total_ms: t.total_ms },
     })
 }

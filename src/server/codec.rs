@@ -57,8 +57,7 @@ impl<T: Message> Encoder for SizedEncoder<T> {
     fn encode(&mut self, item: T, buf: &mut EncodeBuf<'_>) -> Result<(), Status> {
         buf.reserve(item.encoded_len());
         // prost fails only when the buffer cannot take the message; a `BytesMut` grows instead.
-        item.encode(buf)
-            .map_err(|e| Status::internal(format!("encoding a message failed: {e}")))
+        item.encode(buf).map_err(|e| Status::internal(format!("encoding a message failed: {e}")))
     }
 }
 

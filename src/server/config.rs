@@ -19,11 +19,7 @@ pub struct ServeArgs {
     #[arg(long, env = "PANODEPTH_LISTEN_UNIX")]
     pub listen_unix: Option<PathBuf>,
     /// Prometheus scrape endpoint (`/metrics`).
-    #[arg(
-        long,
-        env = "PANODEPTH_METRICS_LISTEN",
-        default_value = "127.0.0.1:9090"
-    )]
+    #[arg(long, env = "PANODEPTH_METRICS_LISTEN", default_value = "127.0.0.1:9090")]
     pub metrics_listen: Option<SocketAddr>,
     /// ONNX model exported by `panodepth-train export`.
     #[arg(long, env = "PANODEPTH_MODEL", default_value = crate::DEFAULT_MODEL)]
@@ -61,11 +57,7 @@ pub struct ServeArgs {
     pub stream_window: usize,
     /// Per-frame deadline in streams, milliseconds: a frame not done by then is answered with a
     /// DEADLINE_EXCEEDED frame error so one slow frame cannot stall the stream. 0 = none.
-    #[arg(
-        long,
-        env = "PANODEPTH_STREAM_FRAME_TIMEOUT_MS",
-        default_value_t = 10_000
-    )]
+    #[arg(long, env = "PANODEPTH_STREAM_FRAME_TIMEOUT_MS", default_value_t = 10_000)]
     pub stream_frame_timeout_ms: u64,
     /// Dynamic batching: most requests per network call (1 = off). With B > 1, B × --sessions
     /// requests compute at once so that batches can fill. See README (measured on CPU).
@@ -94,29 +86,17 @@ pub struct ServeArgs {
     #[arg(long, env = "PANODEPTH_MAX_CONNECTIONS", default_value_t = 256)]
     pub max_connections: usize,
     /// Most concurrent HTTP/2 streams (calls) per connection (SETTINGS_MAX_CONCURRENT_STREAMS).
-    #[arg(
-        long,
-        env = "PANODEPTH_HTTP2_MAX_CONCURRENT_STREAMS",
-        default_value_t = 64
-    )]
+    #[arg(long, env = "PANODEPTH_HTTP2_MAX_CONCURRENT_STREAMS", default_value_t = 64)]
     pub http2_max_concurrent_streams: u32,
     /// Seconds a new connection has to complete its TLS handshake (with TLS) or to send the HTTP/2
     /// connection preface (without); slower ones are closed.
     #[arg(long, env = "PANODEPTH_HANDSHAKE_TIMEOUT_S", default_value_t = 10.0)]
     pub handshake_timeout_s: f64,
     /// Seconds between HTTP/2 keepalive pings the server sends on every connection (0 = none).
-    #[arg(
-        long,
-        env = "PANODEPTH_HTTP2_KEEPALIVE_INTERVAL_S",
-        default_value_t = 60.0
-    )]
+    #[arg(long, env = "PANODEPTH_HTTP2_KEEPALIVE_INTERVAL_S", default_value_t = 60.0)]
     pub http2_keepalive_interval_s: f64,
     /// Seconds a keepalive ping may go unanswered before its connection is closed.
-    #[arg(
-        long,
-        env = "PANODEPTH_HTTP2_KEEPALIVE_TIMEOUT_S",
-        default_value_t = 20.0
-    )]
+    #[arg(long, env = "PANODEPTH_HTTP2_KEEPALIVE_TIMEOUT_S", default_value_t = 20.0)]
     pub http2_keepalive_timeout_s: f64,
     /// File holding a bearer token: every DepthEstimation call must then carry
     /// `authorization: Bearer <token>` (else UNAUTHENTICATED). Health and reflection stay open.
@@ -150,9 +130,7 @@ pub fn parse_bytes(text: &str) -> Result<u64, String> {
     text.trim()
         .parse::<bytesize::ByteSize>()
         .map(|b| b.as_u64())
-        .map_err(|e| {
-            format!("`{text}` is not a byte count ({e}): write e.g. 268435456, 256MiB or 2GB")
-        })
+        .map_err(|e| format!("`{text}` is not a byte count ({e}): write e.g. 268435456, 256MiB or 2GB"))
 }
 
 /// Largest `--batch-max` accepted.
@@ -186,10 +164,7 @@ impl ServeArgs {
             ("--stream-window", self.stream_window),
             ("--batch-max", self.batch_max),
             ("--max-connections", self.max_connections),
-            (
-                "--http2-max-concurrent-streams",
-                self.http2_max_concurrent_streams as usize,
-            ),
+            ("--http2-max-concurrent-streams", self.http2_max_concurrent_streams as usize),
         ] {
             if value == 0 {
                 bail!("{flag} must be at least 1");
@@ -203,44 +178,24 @@ impl ServeArgs {
         }
         for (flag, value) in [
             ("--drain-timeout-s", self.drain_timeout_s),
-            (
-                "--http2-keepalive-interval-s",
-                self.http2_keepalive_interval_s,
-            ),
-            (
-                "--http2-keepalive-timeout-s",
-                self.http2_keepalive_timeout_s,
-            ),
+            ("--http2-keepalive-interval-s", self.http2_keepalive_interval_s),
+            ("--http2-keepalive-timeout-s", self.http2_keepalive_timeout_s),
         ] {
             if !(value.is_finite() && (0.0..=MAX_SECONDS).contains(&value)) {
                 bail!("{flag} {value} must be a number of seconds from 0 to {MAX_SECONDS}");
             }
         }
-        if !(self.handshake_timeout_s.is_finite()
-            && self.handshake_timeout_s > 0.0
-            && self.handshake_timeout_s <= MAX_SECONDS)
-        {
-            bail!(
-                "--handshake-timeout-s {} must be a number of seconds above 0 and at most {MAX_SECONDS}",
-                self.handshake_timeout_s
-            );
+        if !(self.handshake_timeout_s.is_finite() && self.handshake_timeout_s > 0.0 && self.handshake_timeout_s <= MAX_SECONDS) {
+            bail!("--handshake-timeout-s {} must be a number of seconds above 0 and at most {MAX_SECONDS}", self.handshake_timeout_s);
         }
         if self.listen_unix.is_some() && (self.tls_cert.is_some() || self.tls_key.is_some()) {
-            bail!(
-                "--listen-unix with TLS: a Unix socket is guarded by its file permissions and is served without TLS; drop --listen-unix or the TLS flags"
-            );
+            bail!("--listen-unix with TLS: a Unix socket is guarded by its file permissions and is served without TLS; drop --listen-unix or the TLS flags");
         }
         if self.batch_max > MAX_BATCH {
-            bail!(
-                "--batch-max {} is over {MAX_BATCH}: a batch that large only adds memory and latency",
-                self.batch_max
-            );
+            bail!("--batch-max {} is over {MAX_BATCH}: a batch that large only adds memory and latency", self.batch_max);
         }
         if self.batch_wait_ms > MAX_BATCH_WAIT_MS {
-            bail!(
-                "--batch-wait-ms {} is over {MAX_BATCH_WAIT_MS}: batching should cost milliseconds, not seconds",
-                self.batch_wait_ms
-            );
+            bail!("--batch-wait-ms {} is over {MAX_BATCH_WAIT_MS}: batching should cost milliseconds, not seconds", self.batch_wait_ms);
         }
         Ok(())
     }

@@ -63,11 +63,7 @@ pub struct ConnectionLimits {
 
 /// The accepted connections of `listener`, within `limits` (never yields an error: failures are
 /// retried after a back-off, see the module docs).
-pub fn incoming<L: Listener>(
-    listener: L,
-    limits: ConnectionLimits,
-    permits: Arc<Semaphore>,
-) -> impl Stream<Item = io::Result<Limited<L::Io>>> {
+pub fn incoming<L: Listener>(listener: L, limits: ConnectionLimits, permits: Arc<Semaphore>) -> impl Stream<Item = io::Result<Limited<L::Io>>> {
     struct State<L> {
         listener: L,
         permits: Arc<Semaphore>,
@@ -76,14 +72,7 @@ pub fn incoming<L: Listener>(
         failures: u64,
         last_log: Option<Instant>,
     }
-    let state = State {
-        listener,
-        permits,
-        limits,
-        backoff: FIRST_BACKOFF,
-        failures: 0,
-        last_log: None,
-    };
+    let state = State { listener, permits, limits, backoff: FIRST_BACKOFF, failures: 0, last_log: None };
     futures::stream::unfold(state, |mut st| async move {
         let permit = st.permits.clone().acquire_owned().await.ok()?;
         loop {
@@ -121,12 +110,7 @@ pub struct Limited<T> {
 
 impl<T> Limited<T> {
     fn new(inner: T, permit: OwnedSemaphorePermit, preface_timeout: Duration) -> Self {
-        Self {
-            inner,
-            _permit: permit,
-            read: 0,
-            preface_deadline: Some(Box::pin(tokio::time::sleep(preface_timeout))),
-        }
+        Self { inner, _permit: permit, read: 0, preface_deadline: Some(Box::pin(tokio::time::sleep(preface_timeout))) }
     }
 }
 
@@ -144,11 +128,7 @@ impl<T: Connected> Connected for Limited<T> {
 }
 
 impl<T: AsyncRead + Unpin> AsyncRead for Limited<T> {
-    fn poll_read(
-        mut self: Pin<&mut Self>,
-        cx: &mut Context<'_>,
-        buf: &mut ReadBuf<'_>,
-    ) -> Poll<io::Result<()>> {
+    fn poll_read(mut self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &mut ReadBuf<'_>) -> Poll<io::Result<()>> {
         let before = buf.filled().len();
         let polled = Pin::new(&mut self.inner).poll_read(cx, buf);
         if let Poll::Ready(Ok(())) = polled {
@@ -159,21 +139,14 @@ impl<T: AsyncRead + Unpin> AsyncRead for Limited<T> {
         } else if let Some(deadline) = self.preface_deadline.as_mut()
             && deadline.as_mut().poll(cx).is_ready()
         {
-            return Poll::Ready(Err(io::Error::new(
-                io::ErrorKind::TimedOut,
-                "no HTTP/2 preface within --handshake-timeout-s",
-            )));
+            return Poll::Ready(Err(io::Error::new(io::ErrorKind::TimedOut, "no HTTP/2 preface within --handshake-timeout-s")));
         }
         polled
     }
 }
 
 impl<T: AsyncWrite + Unpin> AsyncWrite for Limited<T> {
-    fn poll_write(
-        mut self: Pin<&mut Self>,
-        cx: &mut Context<'_>,
-        buf: &[u8],
-    ) -> Poll<io::Result<usize>> {
+    fn poll_write(mut self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &[u8]) -> Poll<io::Result<usize>> {
         Pin::new(&mut self.inner).poll_write(cx, buf)
     }
     fn poll_flush(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
@@ -182,11 +155,7 @@ impl<T: AsyncWrite + Unpin> AsyncWrite for Limited<T> {
     fn poll_shutdown(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
         Pin::new(&mut self.inner).poll_shutdown(cx)
     }
-    fn poll_write_vectored(
-        mut self: Pin<&mut Self>,
-        cx: &mut Context<'_>,
-        bufs: &[io::IoSlice<'_>],
-    ) -> Poll<io::Result<usize>> {
+    fn poll_write_vectored(mut self: Pin<&mut Self>, cx: &mut Context<'_>, bufs: &[io::IoSlice<'_>]) -> Poll<io::Result<usize>> {
         Pin::new(&mut self.inner).poll_write_vectored(cx, bufs)
     }
     fn is_write_vectored(&self) -> bool {

@@ -12,8 +12,8 @@ use panocore::raster::Plane;
 use super::error::ServiceError;
 use super::proto;
 use crate::pipeline::{Mode, Rig};
-use panocore::geometry::Equirect;
 use panocore::rig::{MAX_ROTATION_DEG, Rotation};
+use panocore::geometry::Equirect;
 use panocore::sgm::SgmParams;
 
 /// Where one image's pixels are, once its size has been checked.
@@ -103,11 +103,7 @@ pub fn escape_for_log(text: &str) -> String {
 ///
 /// # Errors
 /// [`ServiceError::InvalidArgument`] naming the field to fix.
-pub fn check_request(
-    req: proto::EstimateRequest,
-    max_pixels: usize,
-    default_rotation: Rotation,
-) -> Result<CheckedRequest, ServiceError> {
+pub fn check_request(req: proto::EstimateRequest, max_pixels: usize, default_rotation: Rotation) -> Result<CheckedRequest, ServiceError> {
     check_request_id(&req.request_id)?;
     let top = check_image(req.top, "top", max_pixels)?;
     let bottom = check_image(req.bottom, "bottom", max_pixels)?;
@@ -182,22 +178,10 @@ pub fn check_request(
 
 /// The request's rig as a checked [`Rig`]; `rig.min_depth_m = 0` takes the default.
 fn check_rig(rig: Option<proto::Rig>, default_rotation: Rotation) -> Result<Rig, ServiceError> {
-    let rig = rig.ok_or_else(|| {
-        ServiceError::invalid(
-            "rig is missing: set rig.baseline_m (metres between the camera centres)",
-        )
-    })?;
-    let min_depth_m = if rig.min_depth_m == 0.0 {
-        Rig::DEFAULT_MIN_DEPTH_M
-    } else {
-        f64::from(rig.min_depth_m)
-    };
+    let rig = rig.ok_or_else(|| ServiceError::invalid("rig is missing: set rig.baseline_m (metres between the camera centres)"))?;
+    let min_depth_m = if rig.min_depth_m == 0.0 { Rig::DEFAULT_MIN_DEPTH_M } else { f64::from(rig.min_depth_m) };
     let checked = Rig::new(f64::from(rig.baseline_m), min_depth_m).map_err(|e| {
-        let hint = if rig.min_depth_m == 0.0 {
-            String::new()
-        } else {
-            format!(" (or 0 for the default {} m)", Rig::DEFAULT_MIN_DEPTH_M)
-        };
+        let hint = if rig.min_depth_m == 0.0 { String::new() } else { format!(" (or 0 for the default {} m)", Rig::DEFAULT_MIN_DEPTH_M) };
         // `Rig::new`'s message names the field (`baseline_m = …`); the request's is under `rig.`.
         let what = match e {
             panocore::Error::InvalidInput(message) => message,
@@ -234,9 +218,7 @@ pub fn request_peak_bytes(req: &CheckedRequest) -> (u64, u64, usize) {
     if req.mode == Mode::Network {
         return (per_pixel, 0, 0);
     }
-    let Ok(size) = Equirect::new(w, h) else {
-        return (per_pixel, 0, 0);
-    };
+    let Ok(size) = Equirect::new(w, h) else { return (per_pixel, 0, 0) };
     let d = SgmParams::disparities_for_min_depth(size, req.rig.baseline_m(), req.rig.min_depth_m());
     (per_pixel, panocore::sgm::workspace_bytes(w, h, d) as u64, d)
 }
@@ -252,11 +234,7 @@ pub fn check_request_memory(req: &CheckedRequest, max_bytes: u64) -> Result<(), 
     }
     let mib = |b: u64| b.div_ceil(1 << 20);
     let what = if sgm > 0 {
-        format!(
-            "{} MiB of SGM workspace for a search of D = {d} disparity rows + {} MiB of per-pixel buffers",
-            mib(sgm),
-            mib(per_pixel)
-        )
+        format!("{} MiB of SGM workspace for a search of D = {d} disparity rows + {} MiB of per-pixel buffers", mib(sgm), mib(per_pixel))
     } else {
         format!("{} MiB of per-pixel buffers", mib(per_pixel))
     };
@@ -267,20 +245,14 @@ pub fn check_request_memory(req: &CheckedRequest, max_bytes: u64) -> Result<(), 
         req.bottom.height,
         mib(per_pixel + sgm),
         max_bytes >> 20,
-        if sgm > 0 {
-            ", or a larger rig.min_depth_m (fewer disparities), or ask for MODE_NETWORK"
-        } else {
-            ""
-        }
+        if sgm > 0 { ", or a larger rig.min_depth_m (fewer disparities), or ask for MODE_NETWORK" } else { "" }
     )))
 }
 
 /// SGM's disparity search for this rig and size must stay below the image height: a nearer
 /// `min_depth_m` or a wider baseline needs more rows of search than the panorama has.
 fn check_disparities(width: u32, height: u32, rig: &Rig) -> Result<(), ServiceError> {
-    let Ok(size) = Equirect::new(width as usize, height as usize) else {
-        return Ok(());
-    };
+    let Ok(size) = Equirect::new(width as usize, height as usize) else { return Ok(()) };
     let (baseline_m, min_depth_m) = (rig.baseline_m(), rig.min_depth_m());
     let d = |min_depth_m: f64| SgmParams::disparities_for_min_depth(size, baseline_m, min_depth_m);
     let limit = size.height() - 1;
@@ -316,31 +288,15 @@ fn round_sig(x: f64, up: bool) -> f64 {
         return x;
     }
     let scale = 10f64.powi(2 - x.log10().floor() as i32);
-    if up {
-        (x * scale).ceil() / scale
-    } else {
-        (x * scale).floor() / scale
-    }
+    if up { (x * scale).ceil() / scale } else { (x * scale).floor() / scale }
 }
 
 fn metres(x: f64) -> String {
-    if (1e-3..1e6).contains(&x.abs()) {
-        format!("{}", (x * 1e6).round() / 1e6)
-    } else {
-        format!("{x:e}")
-    }
+    if (1e-3..1e6).contains(&x.abs()) { format!("{}", (x * 1e6).round() / 1e6) } else { format!("{x:e}") }
 }
 
-fn check_image(
-    image: Option<proto::Image>,
-    which: &'static str,
-    max_pixels: usize,
-) -> Result<CheckedImage, ServiceError> {
-    let missing = || {
-        ServiceError::invalid(format!(
-            "{which} image is missing: set {which}.encoded (PNG/JPEG bytes) or {which}.raw"
-        ))
-    };
+fn check_image(image: Option<proto::Image>, which: &'static str, max_pixels: usize) -> Result<CheckedImage, ServiceError> {
+    let missing = || ServiceError::invalid(format!("{which} image is missing: set {which}.encoded (PNG/JPEG bytes) or {which}.raw"));
     let data = image.and_then(|i| i.data).ok_or_else(missing)?;
     let (width, height, pixels) = match data {
         proto::image::Data::Raw(raw) => {
@@ -365,35 +321,19 @@ fn check_image(
                 .with_guessed_format()
                 .ok()
                 .filter(|r| r.format().is_some())
-                .ok_or_else(|| {
-                    ServiceError::invalid(format!("{which}.encoded is not a PNG or JPEG image"))
-                })?
+                .ok_or_else(|| ServiceError::invalid(format!("{which}.encoded is not a PNG or JPEG image")))?
                 .into_dimensions()
-                .map_err(|e| {
-                    ServiceError::invalid(format!("{which}.encoded has an unreadable header: {e}"))
-                })?;
+                .map_err(|e| ServiceError::invalid(format!("{which}.encoded has an unreadable header: {e}")))?;
             check_pixels(which, w, h, max_pixels)?;
             (w, h, Pixels::Encoded(bytes))
         }
     };
-    Ok(CheckedImage {
-        which,
-        width,
-        height,
-        pixels,
-    })
+    Ok(CheckedImage { which, width, height, pixels })
 }
 
-fn check_pixels(
-    which: &str,
-    width: u32,
-    height: u32,
-    max_pixels: usize,
-) -> Result<(), ServiceError> {
+fn check_pixels(which: &str, width: u32, height: u32, max_pixels: usize) -> Result<(), ServiceError> {
     if width == 0 || height == 0 {
-        return Err(ServiceError::invalid(format!(
-            "{which} image is {width}×{height}: it has no pixels"
-        )));
+        return Err(ServiceError::invalid(format!("{which} image is {width}×{height}: it has no pixels")));
     }
     let pixels = u64::from(width) * u64::from(height);
     if pixels > max_pixels as u64 {
@@ -412,12 +352,7 @@ fn check_pixels(
 pub fn decode(image: &CheckedImage, max_pixels: usize) -> Result<RgbImage, ServiceError> {
     match &image.pixels {
         Pixels::Raw(bytes) => RgbImage::from_raw(image.width, image.height, bytes.to_vec())
-            .ok_or_else(|| {
-                ServiceError::Internal(format!(
-                    "{} raw image: size checked but buffer refused",
-                    image.which
-                ))
-            }),
+            .ok_or_else(|| ServiceError::Internal(format!("{} raw image: size checked but buffer refused", image.which))),
         Pixels::Encoded(bytes) => {
             let origin = format!("{}.encoded", image.which);
             let decoded = panocore::io::read_rgb_bytes(bytes, max_pixels, Path::new(&origin))
@@ -455,11 +390,7 @@ pub fn tensor(plane: &Plane<f32>, unit: &str, size: Option<(usize, usize)>) -> p
             }
         }
     }
-    proto::Tensor {
-        shape: vec![h as u32, w as u32],
-        data: data.into(),
-        unit: unit.to_owned(),
-    }
+    proto::Tensor { shape: vec![h as u32, w as u32], data: data.into(), unit: unit.to_owned() }
 }
 
 /// Reads a tensor back into a plane (clients and tests).
@@ -467,17 +398,10 @@ pub fn tensor(plane: &Plane<f32>, unit: &str, size: Option<(usize, usize)>) -> p
 /// # Errors
 /// A shape that is not `[height, width]` or a byte length that does not match it.
 pub fn plane_from_tensor(t: &proto::Tensor) -> anyhow::Result<Plane<f32>> {
-    let [h, w] = t.shape[..] else {
-        anyhow::bail!("tensor shape {:?} is not [height, width]", t.shape)
-    };
+    let [h, w] = t.shape[..] else { anyhow::bail!("tensor shape {:?} is not [height, width]", t.shape) };
     let (w, h) = (w as usize, h as usize);
     if t.data.len() != w * h * 4 {
-        anyhow::bail!(
-            "tensor data holds {} bytes, shape {:?} needs {}",
-            t.data.len(),
-            t.shape,
-            w * h * 4
-        );
+        anyhow::bail!("tensor data holds {} bytes, shape {:?} needs {}", t.data.len(), t.shape, w * h * 4);
     }
     Ok(Plane::from_vec(w, h, f32s_from_le(&t.data)))
 }
@@ -488,9 +412,7 @@ fn extend_le(data: &mut Vec<u8>, values: &[f32]) {
     if cfg!(target_endian = "little") {
         data.extend_from_slice(bytemuck::cast_slice(values));
     } else {
-        values
-            .iter()
-            .for_each(|v| data.extend_from_slice(&v.to_le_bytes()));
+        values.iter().for_each(|v| data.extend_from_slice(&v.to_le_bytes()));
     }
 }
 
@@ -500,10 +422,7 @@ fn extend_le(data: &mut Vec<u8>, values: &[f32]) {
 /// for a 0.5 MB tensor, jemalloc zeroes a reused block by handing its pages back to the kernel,
 /// and faulting them in again was a third of the client's CPU per request.
 fn f32s_from_le(bytes: &[u8]) -> Vec<f32> {
-    bytes
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect()
+    bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
 }
 
 /// Raw RGB8 image message (clients and tests).
@@ -540,46 +459,15 @@ mod tests {
     #[test]
     fn a_request_rotation_wins_over_the_server_default_and_none_means_the_default() {
         let default = Rotation::new(1.5, -0.5, 0.25).unwrap();
-        let rig = |top_rotation| {
-            Some(proto::Rig {
-                baseline_m: 0.2,
-                min_depth_m: 0.0,
-                top_rotation,
-            })
-        };
+        let rig = |top_rotation| Some(proto::Rig { baseline_m: 0.2, min_depth_m: 0.0, top_rotation });
         let checked = check_rig(rig(None), default).unwrap();
         assert_eq!(checked.top_rotation(), default);
         assert_eq!(checked.min_depth_m(), Rig::DEFAULT_MIN_DEPTH_M);
-        let own = proto::Rotation {
-            yaw_deg: 0.0,
-            pitch_deg: 0.0,
-            roll_deg: 0.0,
-        };
-        assert!(
-            check_rig(rig(Some(own)), default)
-                .unwrap()
-                .top_rotation()
-                .is_identity()
-        );
-        let err = check_rig(
-            rig(Some(proto::Rotation {
-                yaw_deg: 0.0,
-                pitch_deg: 0.0,
-                roll_deg: -31.0,
-            })),
-            default,
-        )
-        .unwrap_err();
+        let own = proto::Rotation { yaw_deg: 0.0, pitch_deg: 0.0, roll_deg: 0.0 };
+        assert!(check_rig(rig(Some(own)), default).unwrap().top_rotation().is_identity());
+        let err = check_rig(rig(Some(proto::Rotation { yaw_deg: 0.0, pitch_deg: 0.0, roll_deg: -31.0 })), default).unwrap_err();
         assert!(err.to_string().contains("rig.top_rotation"), "{err}");
-        let err = check_rig(
-            Some(proto::Rig {
-                baseline_m: 0.2,
-                min_depth_m: -1.0,
-                top_rotation: None,
-            }),
-            default,
-        )
-        .unwrap_err();
+        let err = check_rig(Some(proto::Rig { baseline_m: 0.2, min_depth_m: -1.0, top_rotation: None }), default).unwrap_err();
         assert!(err.to_string().contains("rig.min_depth_m"), "{err}");
     }
 }

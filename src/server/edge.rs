@@ -64,11 +64,7 @@ pub struct Edge<S> {
 impl<S> Edge<S> {
     /// `token`: the bearer token every call must carry (`authorization: Bearer <token>`), if any.
     pub fn new(inner: S, limit_bytes: usize, token: Option<Arc<[u8]>>) -> Self {
-        Self {
-            inner,
-            limit_bytes,
-            token,
-        }
+        Self { inner, limit_bytes, token }
     }
 }
 
@@ -89,10 +85,7 @@ fn method_label(path: &str) -> &'static str {
 /// Whether `authorization` carries exactly `Bearer <token>`; the comparison takes the same time
 /// wherever the first wrong byte is (only the length can be learnt from timing).
 fn authorised(headers: &http::HeaderMap, token: &[u8]) -> bool {
-    let given = headers
-        .get(http::header::AUTHORIZATION)
-        .map(HeaderValue::as_bytes)
-        .unwrap_or_default();
+    let given = headers.get(http::header::AUTHORIZATION).map(HeaderValue::as_bytes).unwrap_or_default();
     let presented = given.strip_prefix(b"Bearer ").unwrap_or_default();
     bool::from(presented.ct_eq(token))
 }
@@ -116,11 +109,7 @@ where
         if let Some(token) = &self.token
             && !authorised(request.headers(), token)
         {
-            metrics::call_finished(
-                method,
-                tonic::Code::Unauthenticated,
-                start.elapsed().as_secs_f64(),
-            );
+            metrics::call_finished(method, tonic::Code::Unauthenticated, start.elapsed().as_secs_f64());
             let status = tonic::Status::unauthenticated(
                 "this server wants a bearer token: send the metadata `authorization: Bearer <token>` with the token \
                  in the server's --auth-token-file",
@@ -128,10 +117,7 @@ where
             return Box::pin(async move { Ok(status.into_http()) });
         }
         let limit = self.limit_bytes;
-        let timeout = request
-            .headers()
-            .get("grpc-timeout")
-            .and_then(|v| limits::parse_timeout(v.to_str().ok()?));
+        let timeout = request.headers().get("grpc-timeout").and_then(|v| limits::parse_timeout(v.to_str().ok()?));
         let deadline = timeout
             .and_then(|t| start.checked_add(t.saturating_sub(DEADLINE_MARGIN)))
             .map(tokio::time::Instant::from_std);
@@ -159,16 +145,9 @@ where
             let mut answered = answered?;
             rewrite(answered.headers_mut(), limit);
             if !edge.0.recorded.load(Ordering::Relaxed)
-                && let Some(code) = answered
-                    .headers()
-                    .get("grpc-status")
-                    .and_then(|v| v.to_str().ok()?.parse::<i32>().ok())
+                && let Some(code) = answered.headers().get("grpc-status").and_then(|v| v.to_str().ok()?.parse::<i32>().ok())
             {
-                metrics::call_finished(
-                    method,
-                    tonic::Code::from_i32(code),
-                    start.elapsed().as_secs_f64(),
-                );
+                metrics::call_finished(method, tonic::Code::from_i32(code), start.elapsed().as_secs_f64());
             }
             Ok(answered)
         })
@@ -186,17 +165,8 @@ pub fn too_large_message(found: &str, limit: usize) -> String {
 /// tonic's over-limit status as INVALID_ARGUMENT naming the flag (streams see it as a message
 /// error, unary calls as trailers-only headers, rewritten by [`Edge`]); other statuses unchanged.
 pub fn rewrite_status(status: tonic::Status, limit: usize) -> tonic::Status {
-    if status.code() == tonic::Code::OutOfRange
-        && status
-            .message()
-            .contains("decoded message length too large")
-    {
-        let found = status
-            .message()
-            .split("found ")
-            .nth(1)
-            .and_then(|s| s.split(' ').next())
-            .unwrap_or("?");
+    if status.code() == tonic::Code::OutOfRange && status.message().contains("decoded message length too large") {
+        let found = status.message().split("found ").nth(1).and_then(|s| s.split(' ').next()).unwrap_or("?");
         return tonic::Status::invalid_argument(too_large_message(found, limit));
     }
     status
@@ -204,15 +174,8 @@ pub fn rewrite_status(status: tonic::Status, limit: usize) -> tonic::Status {
 
 fn rewrite(headers: &mut http::HeaderMap, limit: usize) {
     let is_out_of_range = headers.get("grpc-status").is_some_and(|v| v == "11");
-    let message = headers
-        .get("grpc-message")
-        .and_then(|v| v.to_str().ok())
-        .map(|m| m.replace("%20", " "));
-    let Some(message) =
-        message.filter(|m| is_out_of_range && m.contains("decoded message length too large"))
-    else {
-        return;
-    };
+    let message = headers.get("grpc-message").and_then(|v| v.to_str().ok()).map(|m| m.replace("%20", " "));
+    let Some(message) = message.filter(|m| is_out_of_range && m.contains("decoded message length too large")) else { return };
     let rewritten = rewrite_status(tonic::Status::out_of_range(message), limit);
     // grpc-message is percent-encoded; this text is printable ASCII apart from its spaces.
     if let Ok(value) = HeaderValue::from_str(&rewritten.message().replace(' ', "%20")) {
@@ -229,13 +192,7 @@ mod tests {
     fn the_token_must_match_exactly() {
         let mut headers = http::HeaderMap::new();
         assert!(!authorised(&headers, b"s3cret"));
-        for (value, ok) in [
-            ("Bearer s3cret", true),
-            ("Bearer s3cre", false),
-            ("Bearer s3cret2", false),
-            ("s3cret", false),
-            ("Basic s3cret", false),
-        ] {
+        for (value, ok) in [("Bearer s3cret", true), ("Bearer s3cre", false), ("Bearer s3cret2", false), ("s3cret", false), ("Basic s3cret", false)] {
             headers.insert(http::header::AUTHORIZATION, HeaderValue::from_static(value));
             assert_eq!(authorised(&headers, b"s3cret"), ok, "{value}");
         }
@@ -243,21 +200,9 @@ mod tests {
 
     #[test]
     fn over_limit_statuses_become_invalid_argument() {
-        let s = rewrite_status(
-            tonic::Status::out_of_range(
-                "Error, decoded message length too large: found 123 bytes, the limit is: 10 bytes",
-            ),
-            10,
-        );
+        let s = rewrite_status(tonic::Status::out_of_range("Error, decoded message length too large: found 123 bytes, the limit is: 10 bytes"), 10);
         assert_eq!(s.code(), tonic::Code::InvalidArgument);
-        assert!(
-            s.message().contains("123 bytes") && s.message().contains("--max-message-bytes"),
-            "{}",
-            s.message()
-        );
-        assert_eq!(
-            rewrite_status(tonic::Status::out_of_range("other"), 10).code(),
-            tonic::Code::OutOfRange
-        );
+        assert!(s.message().contains("123 bytes") && s.message().contains("--max-message-bytes"), "{}", s.message());
+        assert_eq!(rewrite_status(tonic::Status::out_of_range("other"), 10).code(), tonic::Code::OutOfRange);
     }
 }

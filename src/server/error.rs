@@ -42,15 +42,9 @@ impl ServiceError {
                         | panocore::Error::Geometry(_)
                         | panocore::Error::Decode { .. }
                 )
-            ) || cause
-                .downcast_ref::<panocore::geometry::GeometryError>()
-                .is_some()
+            ) || cause.downcast_ref::<panocore::geometry::GeometryError>().is_some()
         });
-        if callers {
-            Self::InvalidArgument(message)
-        } else {
-            Self::Internal(message)
-        }
+        if callers { Self::InvalidArgument(message) } else { Self::Internal(message) }
     }
 
     /// The status code's name as Prometheus labels and logs show it.

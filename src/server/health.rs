@@ -18,17 +18,10 @@ use tonic_health::server::{HealthReporter, HealthService};
 
 /// The reporter (to set statuses), the service to serve, and the sender that starts the drain
 /// for every Watch (`send(true)`).
-pub fn health_reporter() -> (
-    HealthReporter,
-    HealthServer<Draining>,
-    tokio::sync::watch::Sender<bool>,
-) {
+pub fn health_reporter() -> (HealthReporter, HealthServer<Draining>, tokio::sync::watch::Sender<bool>) {
     let reporter = HealthReporter::new();
     let (drain_tx, drain_rx) = tokio::sync::watch::channel(false);
-    let service = Draining {
-        inner: HealthService::from_health_reporter(reporter.clone()),
-        drain: drain_rx,
-    };
+    let service = Draining { inner: HealthService::from_health_reporter(reporter.clone()), drain: drain_rx };
     (reporter, HealthServer::new(service), drain_tx)
 }
 
@@ -62,19 +55,13 @@ impl Stream for WatchUntilDrain {
 
 #[tonic::async_trait]
 impl Health for Draining {
-    async fn check(
-        &self,
-        request: Request<HealthCheckRequest>,
-    ) -> Result<Response<HealthCheckResponse>, Status> {
+    async fn check(&self, request: Request<HealthCheckRequest>) -> Result<Response<HealthCheckResponse>, Status> {
         self.inner.check(request).await
     }
 
     type WatchStream = WatchUntilDrain;
 
-    async fn watch(
-        &self,
-        request: Request<HealthCheckRequest>,
-    ) -> Result<Response<Self::WatchStream>, Status> {
+    async fn watch(&self, request: Request<HealthCheckRequest>) -> Result<Response<Self::WatchStream>, Status> {
         let mut drain = self.drain.clone();
         let inner = self.inner.watch(request).await?.into_inner();
         let drained = async move {

@@ -39,11 +39,7 @@ pub struct Worker {
 
 impl Limits {
     pub fn new(max_in_flight: usize, workers: usize) -> Self {
-        Self {
-            admitted: Arc::new(Semaphore::new(max_in_flight)),
-            workers: Arc::new(Semaphore::new(workers)),
-            max_in_flight,
-        }
+        Self { admitted: Arc::new(Semaphore::new(max_in_flight)), workers: Arc::new(Semaphore::new(workers)), max_in_flight }
     }
 
     /// Admits one request, or refuses it at once.
@@ -51,29 +47,18 @@ impl Limits {
     /// # Errors
     /// [`ServiceError::ResourceExhausted`] when `--max-in-flight` requests are already admitted.
     pub fn admit(&self) -> Result<Admission, ServiceError> {
-        self.admitted
-            .clone()
-            .try_acquire_owned()
-            .map(|p| Admission { _permit: p })
-            .map_err(|_| {
-                ServiceError::ResourceExhausted(format!(
-                    "the server already holds {} requests (--max-in-flight): retry with backoff",
-                    self.max_in_flight
-                ))
-            })
+        self.admitted.clone().try_acquire_owned().map(|p| Admission { _permit: p }).map_err(|_| {
+            ServiceError::ResourceExhausted(format!(
+                "the server already holds {} requests (--max-in-flight): retry with backoff",
+                self.max_in_flight
+            ))
+        })
     }
 
     /// Waits for a worker slot (the request's queue time).
     pub async fn worker(&self) -> Worker {
         // The semaphore is never closed, so acquiring cannot fail.
-        Worker {
-            _permit: self
-                .workers
-                .clone()
-                .acquire_owned()
-                .await
-                .expect("worker semaphore is never closed"),
-        }
+        Worker { _permit: self.workers.clone().acquire_owned().await.expect("worker semaphore is never closed") }
     }
 
     pub fn in_flight(&self) -> usize {
@@ -105,13 +90,7 @@ pub struct CancelOnDrop {
 impl CancelOnDrop {
     pub fn new() -> (Self, Abandoned) {
         let flag = Abandoned::default();
-        (
-            Self {
-                flag: flag.clone(),
-                armed: true,
-            },
-            flag,
-        )
+        (Self { flag: flag.clone(), armed: true }, flag)
     }
     pub fn disarm(mut self) {
         self.armed = false;
@@ -156,10 +135,7 @@ mod tests {
         let limits = Limits::new(2, 1);
         let a = limits.admit().unwrap();
         let _b = limits.admit().unwrap();
-        assert!(matches!(
-            limits.admit(),
-            Err(ServiceError::ResourceExhausted(_))
-        ));
+        assert!(matches!(limits.admit(), Err(ServiceError::ResourceExhausted(_))));
         assert_eq!(limits.in_flight(), 2);
         drop(a);
         assert!(limits.admit().is_ok());

@@ -48,87 +48,37 @@ pub const SGM_KERNEL_MISMATCH_TOTAL: &str = "panodepth_sgm_kernel_mismatch_total
 /// # Errors
 /// The address cannot be bound, or a recorder is already installed in this process.
 pub fn install(addr: SocketAddr) -> anyhow::Result<()> {
-    const SECONDS: &[f64] = &[
-        0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0,
-    ];
+    const SECONDS: &[f64] = &[0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0];
     PrometheusBuilder::new()
         .with_http_listener(addr)
         .set_buckets_for_metric(Matcher::Suffix("_seconds".into()), SECONDS)?
-        .set_buckets_for_metric(
-            Matcher::Full(BATCH_SIZE.into()),
-            &[1.0, 2.0, 4.0, 8.0, 16.0, 32.0],
-        )?
-        .set_buckets_for_metric(
-            Matcher::Full(SGM_VALID_FRACTION.into()),
-            &[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0],
-        )?
+        .set_buckets_for_metric(Matcher::Full(BATCH_SIZE.into()), &[1.0, 2.0, 4.0, 8.0, 16.0, 32.0])?
+        .set_buckets_for_metric(Matcher::Full(SGM_VALID_FRACTION.into()), &[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0])?
         .install()
         .with_context(|| format!("starting the metrics endpoint on {addr}"))
 }
 
 /// Help texts (shown by the exporter as `# HELP`).
 pub fn describe() {
-    describe_counter!(
-        REQUESTS_TOTAL,
-        "Finished gRPC calls by method and status code."
-    );
-    describe_counter!(
-        STREAM_FRAMES_TOTAL,
-        "Frames answered on EstimateStream by status code."
-    );
-    describe_gauge!(
-        IN_FLIGHT,
-        "Requests admitted and not yet finished (computing or queued)."
-    );
-    describe_histogram!(
-        QUEUE_WAIT_SECONDS,
-        metrics::Unit::Seconds,
-        "Time an admitted request waited for a worker."
-    );
-    describe_histogram!(
-        STAGE_SECONDS,
-        metrics::Unit::Seconds,
-        "Wall time per pipeline stage."
-    );
-    describe_histogram!(
-        REQUEST_SECONDS,
-        metrics::Unit::Seconds,
-        "Handler wall time per call."
-    );
+    describe_counter!(REQUESTS_TOTAL, "Finished gRPC calls by method and status code.");
+    describe_counter!(STREAM_FRAMES_TOTAL, "Frames answered on EstimateStream by status code.");
+    describe_gauge!(IN_FLIGHT, "Requests admitted and not yet finished (computing or queued).");
+    describe_histogram!(QUEUE_WAIT_SECONDS, metrics::Unit::Seconds, "Time an admitted request waited for a worker.");
+    describe_histogram!(STAGE_SECONDS, metrics::Unit::Seconds, "Wall time per pipeline stage.");
+    describe_histogram!(REQUEST_SECONDS, metrics::Unit::Seconds, "Handler wall time per call.");
     describe_histogram!(BATCH_SIZE, "Requests per network (ONNX Runtime) call.");
-    describe_histogram!(
-        SGM_VALID_FRACTION,
-        "Fraction of pixels SGM marked valid, per request."
-    );
-    describe_gauge!(
-        PROVIDER_INFO,
-        "Execution provider the network runs on (value 1)."
-    );
+    describe_histogram!(SGM_VALID_FRACTION, "Fraction of pixels SGM marked valid, per request.");
+    describe_gauge!(PROVIDER_INFO, "Execution provider the network runs on (value 1).");
     describe_gauge!(MODEL_INFO, "The model being served (value 1).");
-    describe_gauge!(
-        CONNECTIONS_OPEN,
-        "Client connections open (TCP and Unix socket)."
-    );
-    describe_counter!(
-        ACCEPT_FAILURES_TOTAL,
-        "Failed accept calls (each followed by a back-off)."
-    );
-    describe_gauge!(
-        SGM_WORKSPACE_BYTES,
-        "Bytes of SGM workspace kept between requests (within --sgm-workspace-budget)."
-    );
+    describe_gauge!(CONNECTIONS_OPEN, "Client connections open (TCP and Unix socket).");
+    describe_counter!(ACCEPT_FAILURES_TOTAL, "Failed accept calls (each followed by a back-off).");
+    describe_gauge!(SGM_WORKSPACE_BYTES, "Bytes of SGM workspace kept between requests (within --sgm-workspace-budget).");
     describe_counter!(
         crate::coverage::COVERAGE_LOW_METRIC,
         "Requests whose SGM valid fraction fell below half its recent usual level (the rig may have moved)."
     );
-    describe_counter!(
-        crate::pipeline::UNANCHORED_METRIC,
-        "Fused requests SGM could not anchor (answered at the network's training scale)."
-    );
-    describe_counter!(
-        SGM_KERNEL_MISMATCH_TOTAL,
-        "Start-up checks where this CPU's SGM kernels disagreed with the portable ones (SGM then runs the portable kernels)."
-    );
+    describe_counter!(crate::pipeline::UNANCHORED_METRIC, "Fused requests SGM could not anchor (answered at the network's training scale).");
+    describe_counter!(SGM_KERNEL_MISMATCH_TOTAL, "Start-up checks where this CPU's SGM kernels disagreed with the portable ones (SGM then runs the portable kernels).");
 }
 
 /// Runs the SGM kernels' start-up check (`panocore::sgm::kernel_check`, which logs a mismatch)
@@ -180,16 +130,8 @@ pub fn queue_wait(seconds: f64) {
     histogram!(QUEUE_WAIT_SECONDS).record(seconds);
 }
 
-pub fn stages(
-    decode_ms: f64,
-    t: &StageTimings,
-    ran_network: bool,
-    ran_sgm: bool,
-    encode_ms: f64,
-    total_ms: f64,
-) {
-    let stage =
-        |name: &'static str, ms: f64| histogram!(STAGE_SECONDS, "stage" => name).record(ms / 1e3);
+pub fn stages(decode_ms: f64, t: &StageTimings, ran_network: bool, ran_sgm: bool, encode_ms: f64, total_ms: f64) {
+    let stage = |name: &'static str, ms: f64| histogram!(STAGE_SECONDS, "stage" => name).record(ms / 1e3);
     stage("decode", decode_ms);
     if ran_network {
         stage("network", t.network_ms);

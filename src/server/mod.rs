@@ -25,10 +25,10 @@ pub mod codec;
 pub mod config;
 pub mod connections;
 pub mod convert;
-pub mod edge;
 pub mod error;
 pub mod health;
 pub mod limits;
+pub mod edge;
 pub mod metrics;
 pub mod service;
 pub mod shutdown;
@@ -61,8 +61,7 @@ pub mod proto {
     tonic::include_proto!("panodepth.v1");
 
     /// The encoded `FileDescriptorSet` of `depth.proto`, served by reflection.
-    pub const FILE_DESCRIPTOR_SET: &[u8] =
-        tonic::include_file_descriptor_set!("panodepth_descriptor");
+    pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("panodepth_descriptor");
 }
 
 /// The fully qualified service name, as health checks and reflection list it.
@@ -77,11 +76,7 @@ pub const SERVICE_NAME: &str = "panodepth.v1.DepthEstimation";
 /// # Errors
 /// The model cannot be loaded (missing file, wrong contract, no ONNX Runtime), the TLS files cannot
 /// be read, or the metrics listener cannot bind. A drain that times out is logged, not an error.
-pub async fn run(
-    listener: TcpListener,
-    args: ServeArgs,
-    shutdown: impl Future<Output = ()> + Send + 'static,
-) -> anyhow::Result<()> {
+pub async fn run(listener: TcpListener, args: ServeArgs, shutdown: impl Future<Output = ()> + Send + 'static) -> anyhow::Result<()> {
     args.validate()?;
     if let Some(addr) = args.metrics_listen {
         metrics::install(addr)?;
@@ -90,12 +85,8 @@ pub async fn run(
     metrics::describe();
 
     let (health, health_service, health_drain) = health::health_reporter();
-    health
-        .set_service_status("", ServingStatus::NotServing)
-        .await;
-    health
-        .set_service_status(SERVICE_NAME, ServingStatus::NotServing)
-        .await;
+    health.set_service_status("", ServingStatus::NotServing).await;
+    health.set_service_status(SERVICE_NAME, ServingStatus::NotServing).await;
 
     // Both reflection protocols: grpcurl speaks v1, older tools (grpcio-reflection's Python
     // client among them) only v1alpha.
@@ -104,21 +95,15 @@ pub async fn run(
             .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
             .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
     };
-    let reflection_v1 = reflection()
-        .build_v1()
-        .context("building the reflection service")?;
-    let reflection_v1alpha = reflection()
-        .build_v1alpha()
-        .context("building the reflection service (v1alpha)")?;
+    let reflection_v1 = reflection().build_v1().context("building the reflection service")?;
+    let reflection_v1alpha = reflection().build_v1alpha().context("building the reflection service (v1alpha)")?;
     let token = read_token(&args)?;
 
     let state = Arc::new(service::State::new(&args).context("starting the compute threads")?);
     let depth_service = edge::Edge::new(
-        proto::depth_estimation_server::DepthEstimationServer::from_arc(Arc::new(
-            service::DepthService::new(state.clone()),
-        ))
-        .max_decoding_message_size(args.max_message_bytes)
-        .max_encoding_message_size(usize::MAX),
+        proto::depth_estimation_server::DepthEstimationServer::from_arc(Arc::new(service::DepthService::new(state.clone())))
+            .max_decoding_message_size(args.max_message_bytes)
+            .max_encoding_message_size(usize::MAX),
         args.max_message_bytes,
         token,
     );
@@ -141,22 +126,11 @@ pub async fn run(
         .http2_keepalive_interval(seconds(args.http2_keepalive_interval_s))
         .http2_keepalive_timeout(seconds(args.http2_keepalive_timeout_s));
     if let Some(tls) = tls_config(&args)? {
-        builder = builder
-            .tls_config(tls.timeout(handshake_timeout))
-            .context("configuring TLS")?;
+        builder = builder.tls_config(tls.timeout(handshake_timeout)).context("configuring TLS")?;
     }
-    let local = listener
-        .local_addr()
-        .context("reading the listen address")?;
-    let connection_limits = connections::ConnectionLimits {
-        max_connections: args.max_connections,
-        preface_timeout: handshake_timeout,
-    };
-    let incoming = connections::incoming(
-        listener,
-        connection_limits.clone(),
-        Arc::new(tokio::sync::Semaphore::new(args.max_connections)),
-    );
+    let local = listener.local_addr().context("reading the listen address")?;
+    let connection_limits = connections::ConnectionLimits { max_connections: args.max_connections, preface_timeout: handshake_timeout };
+    let incoming = connections::incoming(listener, connection_limits.clone(), Arc::new(tokio::sync::Semaphore::new(args.max_connections)));
     // One stop signal for every listener: a watch channel whose receivers resolve on the send.
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(());
     let stopped = |mut rx: tokio::sync::watch::Receiver<()>| async move {
@@ -169,29 +143,14 @@ pub async fn run(
         .add_service(depth_service);
     // Bound before the TCP server starts, so that a bad path fails start-up rather than a task.
     // `_socket_file` removes the file when `run` returns, however it returns.
-    let (unix, _socket_file) = args
-        .listen_unix
-        .as_deref()
-        .map(unix_socket::bind)
-        .transpose()?
-        .unzip();
+    let (unix, _socket_file) = args.listen_unix.as_deref().map(unix_socket::bind).transpose()?.unzip();
     let mut servers = Vec::new();
     if let (Some(listener), Some(path)) = (unix, &args.listen_unix) {
         tracing::info!(path = %path.display(), "listening on a Unix socket");
-        let incoming = connections::incoming(
-            listener,
-            connection_limits.clone(),
-            Arc::new(tokio::sync::Semaphore::new(args.max_connections)),
-        );
-        servers.push(tokio::spawn(
-            router
-                .clone()
-                .serve_with_incoming_shutdown(incoming, stopped(stop_rx.clone())),
-        ));
+        let incoming = connections::incoming(listener, connection_limits.clone(), Arc::new(tokio::sync::Semaphore::new(args.max_connections)));
+        servers.push(tokio::spawn(router.clone().serve_with_incoming_shutdown(incoming, stopped(stop_rx.clone()))));
     }
-    servers.push(tokio::spawn(
-        router.serve_with_incoming_shutdown(incoming, stopped(stop_rx)),
-    ));
+    servers.push(tokio::spawn(router.serve_with_incoming_shutdown(incoming, stopped(stop_rx))));
     let server = futures::future::join_all(servers);
     tracing::info!(addr = %local, "listening");
 
@@ -210,9 +169,7 @@ pub async fn run(
             Ok(pipeline) => {
                 state.set_pipeline(pipeline);
                 health.set_service_status("", ServingStatus::Serving).await;
-                health
-                    .set_service_status(SERVICE_NAME, ServingStatus::Serving)
-                    .await;
+                health.set_service_status(SERVICE_NAME, ServingStatus::Serving).await;
                 tracing::info!("serving");
                 shutdown.await;
             }
@@ -226,12 +183,8 @@ pub async fn run(
     }
 
     tracing::info!(in_flight = state.in_flight(), "shutting down: draining");
-    health
-        .set_service_status("", ServingStatus::NotServing)
-        .await;
-    health
-        .set_service_status(SERVICE_NAME, ServingStatus::NotServing)
-        .await;
+    health.set_service_status("", ServingStatus::NotServing).await;
+    health.set_service_status(SERVICE_NAME, ServingStatus::NotServing).await;
     state.start_draining();
     // Watch streams end now (after delivering NOT_SERVING), so they do not hold the drain.
     let _ = health_drain.send(true);
@@ -248,11 +201,8 @@ pub async fn run(
             }
             tracing::info!("drained; bye");
         }
-        Err(_) => tracing::warn!(
-            in_flight = state.in_flight(),
-            drain_timeout_s = args.drain_timeout_s,
-            "drain timeout: exiting with calls still in flight"
-        ),
+        Err(_) => tracing::warn!(in_flight = state.in_flight(), drain_timeout_s = args.drain_timeout_s,
+            "drain timeout: exiting with calls still in flight"),
     }
     Ok(())
 }
@@ -260,27 +210,15 @@ pub async fn run(
 /// Loads the engine, builds the pipeline and warms every session (blocking).
 fn load_pipeline(args: &ServeArgs) -> anyhow::Result<Pipeline> {
     std::thread::sleep(Duration::from_millis(args.debug_load_delay_ms));
-    let engine = Engine::load(
-        &args.model,
-        &EngineConfig {
-            device: args.device,
-            sessions: args.sessions,
-            intra_threads: args.intra_threads,
-        },
-    )?;
-    engine
-        .warm_up_batch(args.batch_max)
-        .context("warming up the model")?;
+    let engine = Engine::load(&args.model, &EngineConfig { device: args.device, sessions: args.sessions, intra_threads: args.intra_threads })?;
+    engine.warm_up_batch(args.batch_max).context("warming up the model")?;
     metrics::model_loaded(&engine);
     metrics::sgm_kernel_check();
     let pipeline = Pipeline::new(
         engine,
         PipelineConfig {
             sgm_threads: args.sgm_threads,
-            sgm: panocore::sgm::SgmParams {
-                search: args.sgm_search,
-                ..Default::default()
-            },
+            sgm: panocore::sgm::SgmParams { search: args.sgm_search, ..Default::default() },
             batch_max: args.batch_max,
             batch_wait: Duration::from_millis(args.batch_wait_ms),
             sgm_workspace_budget: usize::try_from(args.sgm_workspace_budget).unwrap_or(usize::MAX),
@@ -288,35 +226,21 @@ fn load_pipeline(args: &ServeArgs) -> anyhow::Result<Pipeline> {
         },
     )?;
     if args.batch_max > 1 {
-        tracing::info!(
-            batch_max = args.batch_max,
-            batch_wait_ms = args.batch_wait_ms,
-            workers = args.workers(),
-            "dynamic batching on"
-        );
+        tracing::info!(batch_max = args.batch_max, batch_wait_ms = args.batch_wait_ms, workers = args.workers(), "dynamic batching on");
     }
     Ok(pipeline)
 }
 
 /// The bearer token of `--auth-token-file` (surrounding whitespace and the final newline dropped).
 fn read_token(args: &ServeArgs) -> anyhow::Result<Option<Arc<[u8]>>> {
-    let Some(path) = &args.auth_token_file else {
-        return Ok(None);
-    };
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("reading --auth-token-file {}", path.display()))?;
+    let Some(path) = &args.auth_token_file else { return Ok(None) };
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading --auth-token-file {}", path.display()))?;
     let token = text.trim();
     if token.is_empty() {
-        anyhow::bail!(
-            "--auth-token-file {} is empty: put the token on its first line",
-            path.display()
-        );
+        anyhow::bail!("--auth-token-file {} is empty: put the token on its first line", path.display());
     }
     if !token.bytes().all(|b| b.is_ascii_graphic()) {
-        anyhow::bail!(
-            "--auth-token-file {}: the token must be printable ASCII without spaces (it travels in an HTTP header)",
-            path.display()
-        );
+        anyhow::bail!("--auth-token-file {}: the token must be printable ASCII without spaces (it travels in an HTTP header)", path.display());
     }
     Ok(Some(Arc::from(token.as_bytes())))
 }
@@ -325,17 +249,14 @@ fn tls_config(args: &ServeArgs) -> anyhow::Result<Option<ServerTlsConfig>> {
     let (cert, key) = match (&args.tls_cert, &args.tls_key) {
         (None, None) => {
             if args.tls_client_ca.is_some() {
-                anyhow::bail!(
-                    "--tls-client-ca needs --tls-cert and --tls-key (mTLS is TLS plus client certificates)"
-                );
+                anyhow::bail!("--tls-client-ca needs --tls-cert and --tls-key (mTLS is TLS plus client certificates)");
             }
             return Ok(None);
         }
         (Some(c), Some(k)) => (c, k),
         _ => anyhow::bail!("--tls-cert and --tls-key go together: give both or neither"),
     };
-    let read =
-        |p: &std::path::Path| std::fs::read(p).with_context(|| format!("reading {}", p.display()));
+    let read = |p: &std::path::Path| std::fs::read(p).with_context(|| format!("reading {}", p.display()));
     let mut tls = ServerTlsConfig::new().identity(Identity::from_pem(read(cert)?, read(key)?));
     if let Some(ca) = &args.tls_client_ca {
         tls = tls.client_ca_root(Certificate::from_pem(read(ca)?));

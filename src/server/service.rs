@@ -62,14 +62,8 @@ impl State {
             .thread_name(|i| format!("compute-{i}"))
             // A panic in a request is answered as INTERNAL (the dropped sender), not an abort.
             .panic_handler(|panic| {
-                let what = panic
-                    .downcast_ref::<&str>()
-                    .copied()
-                    .or_else(|| panic.downcast_ref::<String>().map(String::as_str));
-                tracing::error!(
-                    panic = what.unwrap_or("(not a string)"),
-                    "a request's computation panicked"
-                );
+                let what = panic.downcast_ref::<&str>().copied().or_else(|| panic.downcast_ref::<String>().map(String::as_str));
+                tracing::error!(panic = what.unwrap_or("(not a string)"), "a request's computation panicked");
             })
             .build()?;
         let default_rotation = match &args.rig {
@@ -91,8 +85,7 @@ impl State {
             max_message_bytes: args.max_message_bytes,
             max_request_memory: args.max_request_memory,
             stream_window: args.stream_window,
-            stream_frame_timeout: (args.stream_frame_timeout_ms > 0)
-                .then(|| Duration::from_millis(args.stream_frame_timeout_ms)),
+            stream_frame_timeout: (args.stream_frame_timeout_ms > 0).then(|| Duration::from_millis(args.stream_frame_timeout_ms)),
             info_limits: proto::Limits {
                 max_pixels: args.max_pixels as u64,
                 max_message_bytes: args.max_message_bytes as u64,
@@ -120,15 +113,12 @@ impl State {
 
     fn pipeline(&self) -> Result<Arc<Pipeline>, ServiceError> {
         if self.draining.load(Ordering::Relaxed) {
-            return Err(ServiceError::Unavailable(
-                "the server is shutting down: retry on another instance".into(),
-            ));
+            return Err(ServiceError::Unavailable("the server is shutting down: retry on another instance".into()));
         }
-        self.pipeline.get().cloned().ok_or_else(|| {
-            ServiceError::Unavailable(
-                "the model is still loading (health is NOT_SERVING): retry shortly".into(),
-            )
-        })
+        self.pipeline
+            .get()
+            .cloned()
+            .ok_or_else(|| ServiceError::Unavailable("the model is still loading (health is NOT_SERVING): retry shortly".into()))
     }
 
     /// One request, from proto to proto.
@@ -141,8 +131,7 @@ impl State {
         let mut req = req;
         // Checked before it names the request's log span: the id is the one client text the log
         // carries verbatim.
-        convert::check_request_id(&req.request_id)
-            .inspect_err(|e| tracing::info!(error = %e, "rejected"))?;
+        convert::check_request_id(&req.request_id).inspect_err(|e| tracing::info!(error = %e, "rejected"))?;
         if req.request_id.is_empty() {
             req.request_id = format!("srv-{}", self.next_id.fetch_add(1, Ordering::Relaxed));
         }
@@ -171,25 +160,14 @@ impl State {
         self.compute_threads.spawn(move || {
             let _slots = (admission, worker);
             let _enter = span.enter();
-            let result = compute(
-                &pipeline,
-                checked,
-                state.max_pixels,
-                deadline,
-                &abandoned,
-                queue_ms,
-            );
+            let result = compute(&pipeline, checked, state.max_pixels, deadline, &abandoned, queue_ms);
             drop(_slots);
             metrics::in_flight(state.limits.in_flight());
             metrics::sgm_workspace(pipeline.idle_sgm_workspace_bytes());
             // The caller may have left; its answer is then dropped here.
             let _ = answer.send(result);
         });
-        let result = answered.await.map_err(|_| {
-            ServiceError::Internal(
-                "the request's computation failed (panicked): see the server's log".into(),
-            )
-        })?;
+        let result = answered.await.map_err(|_| ServiceError::Internal("the request's computation failed (panicked): see the server's log".into()))?;
         guard.disarm();
         result
     }
@@ -206,14 +184,10 @@ fn compute(
 ) -> Result<proto::EstimateResponse, ServiceError> {
     let still_wanted = |stage: &str| -> Result<(), ServiceError> {
         if abandoned.is_set() {
-            return Err(ServiceError::DeadlineExceeded(format!(
-                "the caller left (cancelled or past its deadline) before {stage}"
-            )));
+            return Err(ServiceError::DeadlineExceeded(format!("the caller left (cancelled or past its deadline) before {stage}")));
         }
         if deadline.is_some_and(|d| Instant::now() >= d) {
-            return Err(ServiceError::DeadlineExceeded(format!(
-                "the deadline passed before {stage}"
-            )));
+            return Err(ServiceError::DeadlineExceeded(format!("the deadline passed before {stage}")));
         }
         Ok(())
     };
@@ -224,25 +198,14 @@ fn compute(
     let decode_ms = t_all.elapsed().as_secs_f64() * 1e3;
     still_wanted("the pipeline")?;
     let cancel = Cancel::new(Some(abandoned.flag()), deadline);
-    let est = pipeline
-        .estimate_cancellable(&top, &bottom, &req.rig, req.mode, &cancel)
-        .map_err(ServiceError::from_pipeline)?;
+    let est = pipeline.estimate_cancellable(&top, &bottom, &req.rig, req.mode, &cancel).map_err(ServiceError::from_pipeline)?;
 
     let t_encode = Instant::now();
     let size = req.outputs.size;
     let want = |on: bool, plane: &Option<panocore::raster::Plane<f32>>, unit: &str| {
-        if on {
-            plane.as_ref().map(|p| convert::tensor(p, unit, size))
-        } else {
-            None
-        }
+        if on { plane.as_ref().map(|p| convert::tensor(p, unit, size)) } else { None }
     };
-    let scale = est.scale.unwrap_or(panocore::fusion::Scale {
-        scale: 0.0,
-        median_network_inv: 0.0,
-        median_sgm_inv: 0.0,
-        support: 0,
-    });
+    let scale = est.scale.unwrap_or(panocore::fusion::Scale { scale: 0.0, median_network_inv: 0.0, median_sgm_inv: 0.0, support: 0 });
     let mut response = proto::EstimateResponse {
         request_id: req.request_id,
         depth: Some(convert::tensor(&est.depth_m, "m", size)),
@@ -280,23 +243,11 @@ fn compute(
     if ran_sgm {
         metrics::sgm_valid_fraction(est.sgm_valid_fraction);
     }
-    tracing::info!(
-        decode_ms,
-        network_ms = t.network_ms,
-        sgm_ms = t.sgm_ms,
-        fusion_ms = t.fusion_ms,
-        encode_ms,
-        total_ms,
-        queue_ms,
-        sgm_valid_fraction = est.sgm_valid_fraction,
-        "estimated"
-    );
+    tracing::info!(decode_ms, network_ms = t.network_ms, sgm_ms = t.sgm_ms, fusion_ms = t.fusion_ms, encode_ms, total_ms, queue_ms,
+        sgm_valid_fraction = est.sgm_valid_fraction, "estimated");
     if est.coverage.low {
-        tracing::warn!(
-            sgm_valid_fraction = est.sgm_valid_fraction,
-            usual = est.coverage.usual,
-            "SGM found far fewer pixels than usual: the rig may have moved (recalibrate with panodepth calibrate)"
-        );
+        tracing::warn!(sgm_valid_fraction = est.sgm_valid_fraction, usual = est.coverage.usual,
+            "SGM found far fewer pixels than usual: the rig may have moved (recalibrate with panodepth calibrate)");
     }
     Ok(response)
 }
@@ -319,26 +270,15 @@ impl CallRecord {
         if let Some(edge) = &edge {
             edge.mark_recorded();
         }
-        Self {
-            method,
-            start,
-            code: None,
-            deadline: limits::deadline(request.metadata(), start),
-            edge,
-        }
+        Self { method, start, code: None, deadline: limits::deadline(request.metadata(), start), edge }
     }
 }
 
 impl Drop for CallRecord {
     fn drop(&mut self) {
         let code = self.code.unwrap_or_else(|| {
-            let timed_out = self.edge.as_ref().is_some_and(CallEdge::timed_out)
-                || self.deadline.is_some_and(|d| Instant::now() >= d);
-            if timed_out {
-                tonic::Code::DeadlineExceeded
-            } else {
-                tonic::Code::Cancelled
-            }
+            let timed_out = self.edge.as_ref().is_some_and(CallEdge::timed_out) || self.deadline.is_some_and(|d| Instant::now() >= d);
+            if timed_out { tonic::Code::DeadlineExceeded } else { tonic::Code::Cancelled }
         });
         metrics::call_finished(self.method, code, self.start.elapsed().as_secs_f64());
     }
@@ -353,15 +293,10 @@ struct RecordedStream<S> {
     record: Option<CallRecord>,
 }
 
-impl<S: Stream<Item = Result<proto::EstimateResponse, Status>> + Unpin> Stream
-    for RecordedStream<S>
-{
+impl<S: Stream<Item = Result<proto::EstimateResponse, Status>> + Unpin> Stream for RecordedStream<S> {
     type Item = S::Item;
 
-    fn poll_next(
-        mut self: Pin<&mut Self>,
-        cx: &mut std::task::Context<'_>,
-    ) -> std::task::Poll<Option<Self::Item>> {
+    fn poll_next(mut self: Pin<&mut Self>, cx: &mut std::task::Context<'_>) -> std::task::Poll<Option<Self::Item>> {
         let next = std::task::ready!(self.inner.poll_next_unpin(cx));
         let ended = match &next {
             None => Some(tonic::Code::Ok),
@@ -392,21 +327,11 @@ type ResponseStream = Pin<Box<dyn Stream<Item = Result<proto::EstimateResponse, 
 
 #[tonic::async_trait]
 impl proto::depth_estimation_server::DepthEstimation for DepthService {
-    async fn estimate(
-        &self,
-        request: Request<proto::EstimateRequest>,
-    ) -> Result<Response<proto::EstimateResponse>, Status> {
+    async fn estimate(&self, request: Request<proto::EstimateRequest>) -> Result<Response<proto::EstimateResponse>, Status> {
         let mut record = CallRecord::new("Estimate", &request);
         let deadline = record.deadline;
-        let result = self
-            .state
-            .estimate_one(request.into_inner(), deadline)
-            .await;
-        record.code = Some(
-            result
-                .as_ref()
-                .map_or_else(ServiceError::code, |_| tonic::Code::Ok),
-        );
+        let result = self.state.estimate_one(request.into_inner(), deadline).await;
+        record.code = Some(result.as_ref().map_or_else(ServiceError::code, |_| tonic::Code::Ok));
         result.map(Response::new).map_err(Status::from)
     }
 
@@ -467,22 +392,12 @@ impl proto::depth_estimation_server::DepthEstimation for DepthService {
         // `buffered` computes up to `window` frames ahead and yields answers in arrival order.
         let ordered = frames.buffered(window);
         // The call is recorded when the response stream ends (or is dropped with the connection).
-        Ok(Response::new(Box::pin(RecordedStream {
-            inner: Box::pin(ordered),
-            record: Some(record),
-        })))
+        Ok(Response::new(Box::pin(RecordedStream { inner: Box::pin(ordered), record: Some(record) })))
     }
 
-    async fn get_model_info(
-        &self,
-        request: Request<proto::GetModelInfoRequest>,
-    ) -> Result<Response<proto::ModelInfo>, Status> {
+    async fn get_model_info(&self, request: Request<proto::GetModelInfoRequest>) -> Result<Response<proto::ModelInfo>, Status> {
         let mut record = CallRecord::new("GetModelInfo", &request);
-        let pipeline = self
-            .state
-            .pipeline()
-            .inspect_err(|e| record.code = Some(e.code()))
-            .map_err(Status::from)?;
+        let pipeline = self.state.pipeline().inspect_err(|e| record.code = Some(e.code())).map_err(Status::from)?;
         let engine = pipeline.engine();
         let c = engine.contract();
         record.code = Some(tonic::Code::Ok);
@@ -516,12 +431,7 @@ mod tests {
         let cli = Cli::parse_from(["serve", "--sessions", "2", "--batch-max", "3"]);
         let state = State::new(&cli.serve).unwrap();
         assert_eq!(state.compute_threads.current_num_threads(), 6);
-        let name = state
-            .compute_threads
-            .install(|| std::thread::current().name().map(str::to_owned));
-        assert!(
-            name.as_deref().is_some_and(|n| n.starts_with("compute-")),
-            "ran on {name:?}"
-        );
+        let name = state.compute_threads.install(|| std::thread::current().name().map(str::to_owned));
+        assert!(name.as_deref().is_some_and(|n| n.starts_with("compute-")), "ran on {name:?}");
     }
 }

@@ -33,22 +33,14 @@ impl Drop for SocketFile {
 pub fn bind(path: &Path) -> anyhow::Result<(UnixListener, SocketFile)> {
     if let Ok(meta) = std::fs::symlink_metadata(path) {
         if !meta.file_type().is_socket() {
-            bail!(
-                "--listen-unix {} exists and is not a socket: refusing to replace it",
-                path.display()
-            );
+            bail!("--listen-unix {} exists and is not a socket: refusing to replace it", path.display());
         }
         if std::os::unix::net::UnixStream::connect(path).is_ok() {
-            bail!(
-                "--listen-unix {}: a running server answers there; stop it or pick another path",
-                path.display()
-            );
+            bail!("--listen-unix {}: a running server answers there; stop it or pick another path", path.display());
         }
-        std::fs::remove_file(path)
-            .with_context(|| format!("removing the stale socket {}", path.display()))?;
+        std::fs::remove_file(path).with_context(|| format!("removing the stale socket {}", path.display()))?;
     }
-    let listener = UnixListener::bind(path)
-        .with_context(|| format!("binding the Unix socket {}", path.display()))?;
+    let listener = UnixListener::bind(path).with_context(|| format!("binding the Unix socket {}", path.display()))?;
     Ok((listener, SocketFile(path.to_owned())))
 }
 

@@ -18,9 +18,7 @@ use panodepth::server::proto;
 pub fn model_path() -> PathBuf {
     let path = std::env::var_os("PANODEPTH_TEST_MODEL")
         .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny-padenet.onnx")
-        });
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny-padenet.onnx"));
     assert!(
         path.exists(),
         "test model {} missing: export one with `cargo run -p panodepth-train -- export --random-init --seed 0 --variant lite --out X.onnx` and set PANODEPTH_TEST_MODEL=X.onnx",
@@ -31,11 +29,7 @@ pub fn model_path() -> PathBuf {
 
 /// A free loopback port (bound then released: the metrics exporter takes an address, not a socket).
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
 pub struct Server {
@@ -64,14 +58,7 @@ impl Server {
             }
         };
         let mut child = command
-            .args([
-                "serve",
-                "--listen",
-                "127.0.0.1:0",
-                "--metrics-listen",
-                &metrics_addr,
-                "--model",
-            ])
+            .args(["serve", "--listen", "127.0.0.1:0", "--metrics-listen", &metrics_addr, "--model"])
             .arg(model_path())
             .args(extra)
             .env("RUST_LOG", "info")
@@ -86,38 +73,18 @@ impl Server {
             let log = log.clone();
             std::thread::spawn(move || {
                 for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-                    if line.contains("listening")
-                        && line.contains("addr=")
-                        && !line.contains("metrics")
-                    {
-                        let addr = line
-                            .split("addr=")
-                            .nth(1)
-                            .unwrap()
-                            .split_whitespace()
-                            .next()
-                            .unwrap()
-                            .to_owned();
+                    if line.contains("listening") && line.contains("addr=") && !line.contains("metrics") {
+                        let addr = line.split("addr=").nth(1).unwrap().split_whitespace().next().unwrap().to_owned();
                         let _ = tx.send(addr);
                     }
                     log.lock().unwrap().push(line);
                 }
             });
         }
-        let addr = rx
-            .recv_timeout(Duration::from_secs(30))
-            .unwrap_or_else(|_| {
-                panic!(
-                    "server did not report its address; log:\n{}",
-                    log.lock().unwrap().join("\n")
-                )
-            });
-        Server {
-            child,
-            url: format!("http://{addr}"),
-            metrics_addr,
-            log,
-        }
+        let addr = rx.recv_timeout(Duration::from_secs(30)).unwrap_or_else(|_| {
+            panic!("server did not report its address; log:\n{}", log.lock().unwrap().join("\n"))
+        });
+        Server { child, url: format!("http://{addr}"), metrics_addr, log }
     }
 
     /// Starts a server and waits for SERVING.
@@ -128,8 +95,7 @@ impl Server {
     }
 
     pub async fn wait_serving(&self) {
-        self.wait_serving_at(&self.url, &client::ClientTls::default())
-            .await;
+        self.wait_serving_at(&self.url, &client::ClientTls::default()).await;
     }
 
     /// Waits for SERVING as seen at `url` with `tls` (a TLS server does not answer plaintext).
@@ -141,11 +107,7 @@ impl Server {
             {
                 return;
             }
-            assert!(
-                Instant::now() < deadline,
-                "server never became SERVING; log:\n{}",
-                self.log_text()
-            );
+            assert!(Instant::now() < deadline, "server never became SERVING; log:\n{}", self.log_text());
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
     }
@@ -157,38 +119,21 @@ impl Server {
 
     /// The value of an unlabelled series (`name value`) in a scrape, if present.
     pub fn metric(scrape: &str, name: &str) -> Option<f64> {
-        scrape.lines().find_map(|line| {
-            line.strip_prefix(name)?
-                .strip_prefix(' ')?
-                .trim()
-                .parse()
-                .ok()
-        })
+        scrape.lines().find_map(|line| line.strip_prefix(name)?.strip_prefix(' ')?.trim().parse().ok())
     }
 
     /// The server's resident memory (VmRSS), in bytes.
     pub fn rss_bytes(&self) -> u64 {
-        let status = std::fs::read_to_string(format!("/proc/{}/status", self.child.id()))
-            .expect("reading the server's /proc status");
-        let kb: u64 = status
-            .lines()
-            .find_map(|l| l.strip_prefix("VmRSS:"))
-            .and_then(|v| v.split_whitespace().next()?.parse().ok())
-            .expect("VmRSS");
+        let status = std::fs::read_to_string(format!("/proc/{}/status", self.child.id())).expect("reading the server's /proc status");
+        let kb: u64 = status.lines().find_map(|l| l.strip_prefix("VmRSS:")).and_then(|v| v.split_whitespace().next()?.parse().ok()).expect("VmRSS");
         kb * 1024
     }
 
     /// CPU time the server has used (user + system, all threads), in seconds.
     pub fn cpu_seconds(&self) -> f64 {
-        let stat = std::fs::read_to_string(format!("/proc/{}/stat", self.child.id()))
-            .expect("reading the server's /proc stat");
+        let stat = std::fs::read_to_string(format!("/proc/{}/stat", self.child.id())).expect("reading the server's /proc stat");
         // Fields after the command name (which is in parentheses and may hold spaces).
-        let fields: Vec<&str> = stat
-            .rsplit_once(')')
-            .unwrap()
-            .1
-            .split_whitespace()
-            .collect();
+        let fields: Vec<&str> = stat.rsplit_once(')').unwrap().1.split_whitespace().collect();
         let ticks: f64 = fields[11].parse::<f64>().unwrap() + fields[12].parse::<f64>().unwrap();
         ticks / 100.0
     }
@@ -198,10 +143,7 @@ impl Server {
     }
 
     pub fn sigterm(&self) {
-        let status = Command::new("kill")
-            .args(["-TERM", &self.child.id().to_string()])
-            .status()
-            .unwrap();
+        let status = Command::new("kill").args(["-TERM", &self.child.id().to_string()]).status().unwrap();
         assert!(status.success());
     }
 
@@ -214,10 +156,7 @@ impl Server {
             }
             if Instant::now() > deadline {
                 let _ = self.child.kill();
-                panic!(
-                    "server did not exit within {limit:?}; log:\n{}",
-                    self.log_text()
-                );
+                panic!("server did not exit within {limit:?}; log:\n{}", self.log_text());
             }
             std::thread::sleep(Duration::from_millis(20));
         }
@@ -225,16 +164,11 @@ impl Server {
 
     /// `GET /metrics` over plain HTTP/1.0.
     pub fn scrape(&self) -> String {
-        let mut stream =
-            TcpStream::connect(&self.metrics_addr).expect("connecting to the metrics endpoint");
+        let mut stream = TcpStream::connect(&self.metrics_addr).expect("connecting to the metrics endpoint");
         write!(stream, "GET /metrics HTTP/1.0\r\nHost: localhost\r\n\r\n").unwrap();
         let mut body = String::new();
         stream.read_to_string(&mut body).unwrap();
-        assert!(
-            body.starts_with("HTTP/1.") && body.contains(" 200 "),
-            "metrics answered: {}",
-            &body[..body.len().min(200)]
-        );
+        assert!(body.starts_with("HTTP/1.") && body.contains(" 200 "), "metrics answered: {}", &body[..body.len().min(200)]);
         body
     }
 }
@@ -258,9 +192,7 @@ pub fn request(id: &str, pair: &(RgbImage, RgbImage, f64), mode: Mode) -> proto:
 
 pub fn png_bytes(image: &RgbImage) -> Vec<u8> {
     let mut out = Vec::new();
-    image
-        .write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
-        .unwrap();
+    image.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png).unwrap();
     out
 }
 
@@ -290,11 +222,7 @@ fn crc32(bytes: &[u8]) -> u32 {
     for &b in bytes {
         crc ^= u32::from(b);
         for _ in 0..8 {
-            crc = if crc & 1 != 0 {
-                (crc >> 1) ^ 0xEDB8_8320
-            } else {
-                crc >> 1
-            };
+            crc = if crc & 1 != 0 { (crc >> 1) ^ 0xEDB8_8320 } else { crc >> 1 };
         }
     }
     !crc

@@ -36,20 +36,12 @@ pub struct Augment {
 impl Augment {
     /// Training default: roll, flip and ±20 % colour jitter.
     pub fn training() -> Self {
-        Self {
-            roll: true,
-            flip: true,
-            jitter: 0.2,
-        }
+        Self { roll: true, flip: true, jitter: 0.2 }
     }
 
     /// No augmentation (validation, evaluation).
     pub fn none() -> Self {
-        Self {
-            roll: false,
-            flip: false,
-            jitter: 0.0,
-        }
+        Self { roll: false, flip: false, jitter: 0.0 }
     }
 }
 
@@ -136,23 +128,12 @@ pub fn open(dir: &Path) -> Result<Dataset, DataError> {
 ///
 /// # Errors
 /// [`DataError::Size`] when the stored width is not a multiple of `width`.
-pub fn prepare(
-    sample: &StereoSample,
-    width: usize,
-    augment: &Augment,
-    rng: &mut impl Rng,
-) -> Result<Prepared, DataError> {
+pub fn prepare(sample: &StereoSample, width: usize, augment: &Augment, rng: &mut impl Rng) -> Result<Prepared, DataError> {
     let (sw, sh) = (sample.depth_m.width(), sample.depth_m.height());
-    if width == 0
-        || sw % width != 0
-        || sw / width != sh / (width / 2)
-        || (width / 2) * (sw / width) != sh
-    {
+    if width == 0 || sw % width != 0 || sw / width != sh / (width / 2) || (width / 2) * (sw / width) != sh {
         return Err(DataError::Size {
             name: sample.name.clone(),
-            message: format!(
-                "is {sw}×{sh}; the training width {width} must divide it (an integer downscale)"
-            ),
+            message: format!("is {sw}×{sh}; the training width {width} must divide it (an integer downscale)"),
         });
     }
     let f = sw / width;
@@ -161,11 +142,7 @@ pub fn prepare(
     let mut top = downscale_rgb(&sample.top, f);
     let (mut inv_depth, mut valid) = downscale_inverse_depth(&sample.depth_m, &sample.valid, f);
 
-    let shift = if augment.roll {
-        rng.random_range(0..w)
-    } else {
-        0
-    };
+    let shift = if augment.roll { rng.random_range(0..w) } else { 0 };
     let flip = augment.flip && rng.random_bool(0.5);
     if shift != 0 || flip {
         for plane in bottom.chunks_mut(w * h).chain(top.chunks_mut(w * h)) {
@@ -185,13 +162,7 @@ pub fn prepare(
             jitter(img, w * h, brightness, contrast, saturation, mean);
         }
     }
-    Ok(Prepared {
-        size: [w, h],
-        bottom,
-        top,
-        inv_depth,
-        valid,
-    })
+    Ok(Prepared { size: [w, h], bottom, top, inv_depth, valid })
 }
 
 /// Box-filter downscale by `f` into planar RGB/255.
@@ -223,11 +194,7 @@ fn downscale_rgb(img: &image::RgbImage, f: usize) -> Vec<f32> {
 /// Downscale depth by `f`, as inverse depth: the mean of the valid pixels' inverse depths in each
 /// block (averaging in inverse depth keeps the target the network predicts); a block with no
 /// valid pixel is invalid.
-fn downscale_inverse_depth(
-    depth_m: &Plane<f32>,
-    valid: &Plane<bool>,
-    f: usize,
-) -> (Vec<f32>, Vec<f32>) {
+fn downscale_inverse_depth(depth_m: &Plane<f32>, valid: &Plane<bool>, f: usize) -> (Vec<f32>, Vec<f32>) {
     let (sw, sh) = (depth_m.width(), depth_m.height());
     let (w, h) = (sw / f, sh / f);
     let mut inv = vec![0.0; w * h];
@@ -264,14 +231,7 @@ fn roll_flip(plane: &mut [f32], w: usize, shift: usize, flip: bool) {
 }
 
 /// Saturation about the per-pixel grey, contrast about `mean`, then brightness; clamped to [0,1].
-fn jitter(
-    img: &mut [f32],
-    plane: usize,
-    brightness: f32,
-    contrast: f32,
-    saturation: f32,
-    mean: f32,
-) {
+fn jitter(img: &mut [f32], plane: usize, brightness: f32, contrast: f32, saturation: f32, mean: f32) {
     let (r, rest) = img.split_at_mut(plane);
     let (g, b) = rest.split_at_mut(plane);
     for i in 0..plane {
@@ -289,8 +249,7 @@ fn jitter(
 pub fn epoch_order(len: usize, seed: u64, epoch: usize, shuffle: bool) -> Vec<usize> {
     let mut order: Vec<usize> = (0..len).collect();
     if shuffle {
-        let mut rng =
-            ChaCha8Rng::seed_from_u64(seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
         order.shuffle(&mut rng);
     }
     order
@@ -322,15 +281,9 @@ impl Loader {
                 let mut items = Vec::with_capacity(chunk.len());
                 let mut failed = None;
                 for &i in chunk {
-                    let sample_seed = seed
-                        ^ ((epoch as u64) << 32)
-                        ^ (i as u64).wrapping_mul(0xD1B5_4A32_D192_ED03);
+                    let sample_seed = seed ^ ((epoch as u64) << 32) ^ (i as u64).wrapping_mul(0xD1B5_4A32_D192_ED03);
                     let mut rng = ChaCha8Rng::seed_from_u64(sample_seed);
-                    match dataset
-                        .load(i)
-                        .map_err(DataError::from)
-                        .and_then(|s| prepare(&s, width, &augment, &mut rng))
-                    {
+                    match dataset.load(i).map_err(DataError::from).and_then(|s| prepare(&s, width, &augment, &mut rng)) {
                         Ok(p) => items.push(p),
                         Err(e) => {
                             failed = Some(e);
@@ -348,10 +301,7 @@ impl Loader {
                 }
             }
         });
-        Self {
-            rx,
-            handle: Some(handle),
-        }
+        Self { rx, handle: Some(handle) }
     }
 }
 

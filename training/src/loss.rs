@@ -44,12 +44,7 @@ pub struct LossConfig {
 impl LossConfig {
     /// The paper's settings for a rig of `baseline_m`.
     pub fn new(baseline_m: f32) -> Self {
-        Self {
-            smooth_l1_beta: 0.1,
-            lambda_smooth: 1.0,
-            polar_limit_deg: 70.0,
-            baseline_m,
-        }
+        Self { smooth_l1_beta: 0.1, lambda_smooth: 1.0, polar_limit_deg: 70.0, baseline_m }
     }
 }
 
@@ -58,12 +53,7 @@ pub fn resize(x: Tensor<4>, hw: [usize; 2]) -> Tensor<4> {
     if x.dims()[2..] == hw {
         return x;
     }
-    interpolate(
-        x,
-        InterpolateOptions::new(InterpolateMode::Bilinear)
-            .with_align_corners(false)
-            .with_output_size(hw),
-    )
+    interpolate(x, InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(false).with_output_size(hw))
 }
 
 /// Masked mean: `sum(x · mask) / max(sum(mask) · channels, 1)`.
@@ -77,32 +67,17 @@ fn masked_mean(x: Tensor<4>, mask: Tensor<4>) -> Tensor<1> {
 pub fn smooth_l1(pred: Tensor<4>, target: Tensor<4>, mask: Tensor<4>, beta: f32) -> Tensor<1> {
     let diff = (pred - target).abs();
     let quadratic = diff.clone().lower_elem(beta);
-    let l = diff
-        .clone()
-        .powi_scalar(2)
-        .mul_scalar(0.5 / beta)
-        .mask_where(quadratic.bool_not(), diff.sub_scalar(0.5 * beta));
+    let l = diff.clone().powi_scalar(2).mul_scalar(0.5 / beta).mask_where(quadratic.bool_not(), diff.sub_scalar(0.5 * beta));
     masked_mean(l, mask)
 }
 
 /// Supervised loss: Σ_i w_i · smooth-L1(upsampled inverse depth_i, ground truth) over valid pixels.
 /// `gt_inv` and `valid` are `[batch, 1, h, w]` at the input resolution.
-pub fn supervised(
-    out: &PadeNetOutput,
-    gt_inv: Tensor<4>,
-    valid: Tensor<4>,
-    cfg: &LossConfig,
-) -> Tensor<1> {
+pub fn supervised(out: &PadeNetOutput, gt_inv: Tensor<4>, valid: Tensor<4>, cfg: &LossConfig) -> Tensor<1> {
     let hw = [gt_inv.dims()[2], gt_inv.dims()[3]];
     let mut total: Option<Tensor<1>> = None;
     for (i, inv) in out.inverse_depth.iter().enumerate() {
-        let l = smooth_l1(
-            resize(inv.clone(), hw),
-            gt_inv.clone(),
-            valid.clone(),
-            cfg.smooth_l1_beta,
-        )
-        .mul_scalar(scale_weight(i));
+        let l = smooth_l1(resize(inv.clone(), hw), gt_inv.clone(), valid.clone(), cfg.smooth_l1_beta).mul_scalar(scale_weight(i));
         total = Some(match total {
             Some(t) => t + l,
             None => l,
@@ -113,9 +88,7 @@ pub fn supervised(
 
 /// Per-row constants of the bottom camera's latitude grid, `[1, 1, h, 1]`.
 fn latitude_rows(h: usize, device: &Device) -> (Tensor<4>, Tensor<4>, Vec<f32>) {
-    let lat: Vec<f32> = (0..h)
-        .map(|y| FRAC_PI_2 - (y as f32 + 0.5) * PI / h as f32)
-        .collect();
+    let lat: Vec<f32> = (0..h).map(|y| FRAC_PI_2 - (y as f32 + 0.5) * PI / h as f32).collect();
     let sin = lat.iter().map(|l| l.sin()).collect::<Vec<_>>();
     let cos = lat.iter().map(|l| l.cos()).collect::<Vec<_>>();
     let t = |v: Vec<f32>| Tensor::from_data(TensorData::new(v, [1, 1, h, 1]), device);
@@ -131,25 +104,14 @@ fn latitude_rows(h: usize, device: &Device) -> (Tensor<4>, Tensor<4>, Vec<f32>) 
 ///
 /// Shapes: `top` `[b, c, h, w]`, `inv_depth` `[b, 1, h, w]`. Returns the rebuilt view and a mask
 /// (`[b, 1, h, w]`, 1/0) of the pixels whose sample lies inside the top image.
-pub fn warp_top_to_bottom(
-    top: Tensor<4>,
-    inv_depth: Tensor<4>,
-    baseline_m: f32,
-) -> (Tensor<4>, Tensor<4>) {
+pub fn warp_top_to_bottom(top: Tensor<4>, inv_depth: Tensor<4>, baseline_m: f32) -> (Tensor<4>, Tensor<4>) {
     let [b, c, h, w] = top.dims();
     let device = top.device();
     let (sin, cos, _) = latitude_rows(h, &device);
     let lat_top = (sin - inv_depth.mul_scalar(baseline_m)).atan2(cos.expand([b, 1, h, w]));
     // Continuous row in the top image: y = (π/2 − θ)·h/π − 0.5.
-    let row = lat_top
-        .neg()
-        .add_scalar(FRAC_PI_2)
-        .mul_scalar(h as f32 / PI)
-        .sub_scalar(0.5);
-    let inside = row
-        .clone()
-        .greater_equal_elem(0.0)
-        .bool_and(row.clone().lower_equal_elem((h - 1) as f32));
+    let row = lat_top.neg().add_scalar(FRAC_PI_2).mul_scalar(h as f32 / PI).sub_scalar(0.5);
+    let inside = row.clone().greater_equal_elem(0.0).bool_and(row.clone().lower_equal_elem((h - 1) as f32));
     let row0 = row.clone().detach().floor().clamp(0.0, (h - 2) as f32);
     let frac = (row - row0.clone()).clamp(0.0, 1.0);
     let idx0: Tensor<4, Int> = row0.int().expand([b, c, h, w]);
@@ -164,10 +126,7 @@ pub fn warp_top_to_bottom(
 /// Mask of the rows within the polar limit, `[1, 1, h, 1]`.
 fn non_polar_rows(h: usize, limit_deg: f32, device: &Device) -> Tensor<4> {
     let (_, _, lat) = latitude_rows(h, device);
-    let v: Vec<f32> = lat
-        .iter()
-        .map(|l| f32::from(l.abs() <= limit_deg.to_radians()))
-        .collect();
+    let v: Vec<f32> = lat.iter().map(|l| f32::from(l.abs() <= limit_deg.to_radians())).collect();
     Tensor::from_data(TensorData::new(v, [1, 1, h, 1]), device)
 }
 
@@ -179,9 +138,7 @@ pub fn edge_aware_smoothness(disparity: Tensor<4>, image: Tensor<4>) -> Tensor<1
     let d = disparity;
     let grey = image.mean_dim(1);
     let dx = |t: Tensor<4>| t.clone().roll_dim(-1, 3) - t;
-    let dy = |t: Tensor<4>| {
-        t.clone().slice([0..b, 0..1, 1..h, 0..w]) - t.slice([0..b, 0..1, 0..h - 1, 0..w])
-    };
+    let dy = |t: Tensor<4>| t.clone().slice([0..b, 0..1, 1..h, 0..w]) - t.slice([0..b, 0..1, 0..h - 1, 0..w]);
     let sx = dx(d.clone()).abs() * dx(grey.clone()).abs().neg().exp();
     let sy = dy(d).abs() * dy(grey).abs().neg().exp();
     sx.mean() + sy.mean()
@@ -189,30 +146,17 @@ pub fn edge_aware_smoothness(disparity: Tensor<4>, image: Tensor<4>) -> Tensor<1
 
 /// Unsupervised loss: Σ_i w_i · (L1 photometric(bottom, top warped by scale i) + λ · smoothness_i).
 /// `top` and `bottom` are `[batch, 3, h, w]` RGB/255 at the input resolution.
-pub fn unsupervised(
-    out: &PadeNetOutput,
-    top: Tensor<4>,
-    bottom: Tensor<4>,
-    cfg: &LossConfig,
-) -> Tensor<1> {
+pub fn unsupervised(out: &PadeNetOutput, top: Tensor<4>, bottom: Tensor<4>, cfg: &LossConfig) -> Tensor<1> {
     let [_, _, h, w] = bottom.dims();
     let polar = non_polar_rows(h, cfg.polar_limit_deg, &bottom.device());
     let mut total: Option<Tensor<1>> = None;
     for (i, inv) in out.inverse_depth.iter().enumerate() {
-        let (warped, inside) =
-            warp_top_to_bottom(top.clone(), resize(inv.clone(), [h, w]), cfg.baseline_m);
+        let (warped, inside) = warp_top_to_bottom(top.clone(), resize(inv.clone(), [h, w]), cfg.baseline_m);
         let mask = inside * polar.clone();
         let photo = masked_mean((warped - bottom.clone()).abs(), mask);
         let [_, _, hi, wi] = inv.dims();
         let f = w / wi;
-        let image_i = if f == 1 {
-            bottom.clone()
-        } else {
-            avg_pool2d(
-                bottom.clone(),
-                AvgPoolOptions::new([f, f]).with_stride([f, f]),
-            )
-        };
+        let image_i = if f == 1 { bottom.clone() } else { avg_pool2d(bottom.clone(), AvgPoolOptions::new([f, f]).with_stride([f, f])) };
         debug_assert_eq!(image_i.dims()[2..], [hi, wi]);
         // Disparity as a fraction of the image height: angular disparity ≈ B·q (radians, small
         // angle, equator) over the π radians the rows span.
@@ -256,11 +200,8 @@ mod tests {
         let top: Vec<f32> = (0..h * w).map(|i| (i / w) as f32).collect();
         let depths = [0.6f32, 1.5, 4.0];
         let inv: Vec<f32> = (0..h * w).map(|i| 1.0 / depths[i % 3]).collect();
-        let (warped, inside) = warp_top_to_bottom(
-            t4(top, [1, 1, h, w], &device),
-            t4(inv, [1, 1, h, w], &device),
-            baseline,
-        );
+        let (warped, inside) =
+            warp_top_to_bottom(t4(top, [1, 1, h, w], &device), t4(inv, [1, 1, h, w], &device), baseline);
         let (warped, inside) = (vals(warped), vals(inside));
         let size = Equirect::new(w, h).unwrap();
         let rig = VerticalRig::new(f64::from(baseline));
@@ -273,11 +214,7 @@ mod tests {
                 let expect_inside = (0.0..=(h - 1) as f64).contains(&row);
                 assert_eq!(inside[i] == 1.0, expect_inside, "pixel {x},{y}: row {row}");
                 if expect_inside {
-                    assert!(
-                        (f64::from(warped[i]) - row).abs() < 2e-3,
-                        "pixel {x},{y}: {} vs {row}",
-                        warped[i]
-                    );
+                    assert!((f64::from(warped[i]) - row).abs() < 2e-3, "pixel {x},{y}: {} vs {row}", warped[i]);
                     checked += 1;
                 }
             }
@@ -298,12 +235,8 @@ mod tests {
         // Top image: a smooth function of the top latitude; bottom: the same function of the
         // latitude its pixels' points have in the top camera (a fronto-spherical scene at 2 m).
         let f = |lat: f64| (0.5 + 0.4 * (3.0 * lat).sin()) as f32;
-        let top: Vec<f32> = (0..h * w)
-            .map(|i| f(size.latitude((i / w) as f64)))
-            .collect();
-        let bottom: Vec<f32> = (0..h * w)
-            .map(|i| f(rig.top_latitude(size.latitude((i / w) as f64), depth)))
-            .collect();
+        let top: Vec<f32> = (0..h * w).map(|i| f(size.latitude((i / w) as f64))).collect();
+        let bottom: Vec<f32> = (0..h * w).map(|i| f(rig.top_latitude(size.latitude((i / w) as f64), depth))).collect();
         let top = t4(top, [1, 1, h, w], &device);
         let bottom = t4(bottom, [1, 1, h, w], &device);
         let loss_at = |q: f32| {
@@ -319,18 +252,9 @@ mod tests {
         let (l_near, g_near) = loss_at(0.8);
         let (l_far, g_far) = loss_at(0.25);
         assert!(l_true < 0.01, "{l_true}");
-        assert!(
-            l_near > 5.0 * l_true && l_far > 5.0 * l_true,
-            "{l_true} {l_near} {l_far}"
-        );
-        assert!(
-            g_near > 0.0,
-            "too near: the loss must fall as q decreases, got {g_near}"
-        );
-        assert!(
-            g_far < 0.0,
-            "too far: the loss must fall as q increases, got {g_far}"
-        );
+        assert!(l_near > 5.0 * l_true && l_far > 5.0 * l_true, "{l_true} {l_near} {l_far}");
+        assert!(g_near > 0.0, "too near: the loss must fall as q decreases, got {g_near}");
+        assert!(g_far < 0.0, "too far: the loss must fall as q increases, got {g_far}");
     }
 
     #[test]
@@ -355,15 +279,7 @@ mod tests {
         assert!(s.abs() < 1e-7);
         // A depth step where the image has its edge costs less than the same step elsewhere.
         let step_at = |x0: usize| {
-            let v: Vec<f32> = (0..h * w)
-                .map(|i| {
-                    if (i % w + w - x0) % w < w / 2 {
-                        1.0
-                    } else {
-                        0.5
-                    }
-                })
-                .collect();
+            let v: Vec<f32> = (0..h * w).map(|i| if (i % w + w - x0) % w < w / 2 { 1.0 } else { 0.5 }).collect();
             t4(v, [1, 1, h, w], &device)
         };
         let on_edge: f32 = edge_aware_smoothness(step_at(0), image.clone()).into_scalar();

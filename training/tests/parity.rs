@@ -49,19 +49,13 @@ fn debug_options() -> ExportOptions {
 }
 
 fn onnx_bytes(net: &PadeNet, config: &PadeNetConfig, options: &ExportOptions) -> Vec<u8> {
-    export::to_onnx(net, config, options)
-        .unwrap()
-        .encode_to_vec()
+    export::to_onnx(net, config, options).unwrap().encode_to_vec()
 }
 
 /// ONNX Runtime allows one environment per process: the tests share it.
 fn environment() -> &'static ort::environment::Environment {
     static ENV: OnceLock<ort::environment::Environment> = OnceLock::new();
-    ENV.get_or_init(|| {
-        ort::init()
-            .build()
-            .expect("ONNX Runtime (run scripts/fetch-onnxruntime.sh)")
-    })
+    ENV.get_or_init(|| ort::init().build().expect("ONNX Runtime (run scripts/fetch-onnxruntime.sh)"))
 }
 
 fn session(bytes: &[u8], threads: usize) -> Session {
@@ -74,11 +68,7 @@ fn session(bytes: &[u8], threads: usize) -> Session {
 }
 
 /// Runs the session and returns every output as (shape, values).
-fn run_ort(
-    session: &mut Session,
-    dims: [usize; 4],
-    data: &[f32],
-) -> HashMap<String, (Vec<usize>, Vec<f32>)> {
+fn run_ort(session: &mut Session, dims: [usize; 4], data: &[f32]) -> HashMap<String, (Vec<usize>, Vec<f32>)> {
     let input = TensorRef::from_array_view((dims, data)).unwrap();
     let outputs = session.run(ort::inputs!["rgb" => input]).unwrap();
     outputs
@@ -97,27 +87,16 @@ fn burn_forward(net: &PadeNet, dims: [usize; 4], data: &[f32]) -> PadeNetOutput 
 }
 
 fn flat(t: &Tensor<4>) -> (Vec<usize>, Vec<f32>) {
-    (
-        t.dims().to_vec(),
-        t.to_data().try_into_vec_as::<f32>().unwrap(),
-    )
+    (t.dims().to_vec(), t.to_data().try_into_vec_as::<f32>().unwrap())
 }
 
 fn max_abs_diff(a: &(Vec<usize>, Vec<f32>), b: &(Vec<usize>, Vec<f32>), what: &str) -> f32 {
     assert_eq!(a.0, b.0, "{what}: shapes differ");
-    a.1.iter()
-        .zip(&b.1)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
+    a.1.iter().zip(&b.1).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
 
 /// Max abs diff per compared tensor (burn vs ORT), for every debug output.
-fn parity(
-    net: &PadeNet,
-    config: &PadeNetConfig,
-    dims: [usize; 4],
-    seed: u64,
-) -> Vec<(String, f32)> {
+fn parity(net: &PadeNet, config: &PadeNetConfig, dims: [usize; 4], seed: u64) -> Vec<(String, f32)> {
     let data = pseudo_random(dims.iter().product(), seed);
     let mut s = session(&onnx_bytes(net, config, &debug_options()), 2);
     let ort = run_ort(&mut s, dims, &data);
@@ -125,17 +104,10 @@ fn parity(
     let suffix = ["_1_8", "_1_4", "_1_2", ""];
     let mut diffs = vec![(
         "scene_features".to_string(),
-        max_abs_diff(
-            &flat(&burn.scene_features),
-            &ort["scene_features"],
-            "scene_features",
-        ),
+        max_abs_diff(&flat(&burn.scene_features), &ort["scene_features"], "scene_features"),
     )];
     for (l, sfx) in suffix.iter().enumerate() {
-        for (name, t) in [
-            ("pre_activation", &burn.pre_activation[l]),
-            ("inverse_depth", &burn.inverse_depth[l]),
-        ] {
+        for (name, t) in [("pre_activation", &burn.pre_activation[l]), ("inverse_depth", &burn.inverse_depth[l])] {
             let key = format!("{name}{sfx}");
             diffs.push((key.clone(), max_abs_diff(&flat(t), &ort[&key], &key)));
         }
@@ -146,10 +118,7 @@ fn parity(
 fn assert_parity(diffs: &[(String, f32)], label: &str) {
     eprintln!("{label}: {diffs:?}");
     for (name, d) in diffs {
-        assert!(
-            *d <= TOLERANCE,
-            "{label}: {name} differs by {d} > {TOLERANCE}"
-        );
+        assert!(*d <= TOLERANCE, "{label}: {name} differs by {d} > {TOLERANCE}");
     }
 }
 
@@ -157,20 +126,14 @@ fn assert_parity(diffs: &[(String, f32)], label: &str) {
 fn tiny_network_matches_burn_at_batch_2() {
     let config = PadeNetConfig::tiny();
     let net = build(&config, 21);
-    assert_parity(
-        &parity(&net, &config, [2, 3, 32, 64], 5),
-        "tiny 64x32 batch 2",
-    );
+    assert_parity(&parity(&net, &config, [2, 3, 32, 64], 5), "tiny 64x32 batch 2");
 }
 
 #[test]
 fn lite_network_matches_burn() {
     let config = PadeNetConfig::lite();
     let net = build(&config, 22);
-    assert_parity(
-        &parity(&net, &config, [1, 3, 64, 128], 6),
-        "lite 128x64 batch 1",
-    );
+    assert_parity(&parity(&net, &config, [1, 3, 64, 128], 6), "lite 128x64 batch 1");
 }
 
 #[test]
@@ -199,10 +162,7 @@ fn symbolic_batch_and_size_axes() {
     assert!(max_abs_diff(&first, &second, "items") > 1e-3);
     // Another size from the same file (height/width are symbolic too), batch 3.
     let big = pseudo_random(3 * 3 * 64 * 128, 3);
-    assert_eq!(
-        run_ort(&mut s, [3, 3, 64, 128], &big)["inverse_depth"].0,
-        [3, 1, 64, 128]
-    );
+    assert_eq!(run_ort(&mut s, [3, 3, 64, 128], &big)["inverse_depth"].0, [3, 1, 64, 128]);
 }
 
 #[test]
@@ -213,10 +173,7 @@ fn metadata_contract_is_present() {
     options.model_version = "7.1".into();
     let s = session(&onnx_bytes(&net, &config, &options), 1);
     let meta = s.metadata().unwrap();
-    let get = |k: &str| {
-        meta.custom(k)
-            .unwrap_or_else(|| panic!("metadata key {k} missing"))
-    };
+    let get = |k: &str| meta.custom(k).unwrap_or_else(|| panic!("metadata key {k} missing"));
     assert_eq!(get("panodepth.contract_version"), export::CONTRACT_VERSION);
     assert_eq!(get("model_name"), "padenet-lite");
     assert_eq!(get("model_version"), "7.1");
@@ -252,17 +209,11 @@ fn parity_detects_swapped_dilation_axes() {
     let node = graph
         .node
         .iter_mut()
-        .find(|n| {
-            n.input
-                .get(1)
-                .is_some_and(|w| w == "scene.dilated.2.weight")
-        })
+        .find(|n| n.input.get(1).is_some_and(|w| w == "scene.dilated.2.weight"))
         .unwrap();
     let mut swapped = 0;
     for a in &mut node.attribute {
-        if a.r#type == Some(AttributeType::Ints as i32)
-            && matches!(a.name.as_deref(), Some("dilations" | "pads"))
-        {
+        if a.r#type == Some(AttributeType::Ints as i32) && matches!(a.name.as_deref(), Some("dilations" | "pads")) {
             a.ints.swap(0, 1);
             if a.ints.len() == 4 {
                 a.ints.swap(2, 3);
@@ -271,26 +222,16 @@ fn parity_detects_swapped_dilation_axes() {
         }
     }
     assert_eq!(swapped, 2);
-    assert_eq!(
-        config.dilations_vh[2],
-        [2, 6],
-        "test assumes an asymmetric last branch"
-    );
+    assert_eq!(config.dilations_vh[2], [2, 6], "test assumes an asymmetric last branch");
     let dims = [1, 3, 32, 64];
     let data = pseudo_random(3 * 32 * 64, 8);
     let mut s = session(&model.encode_to_vec(), 2);
     let ort = run_ort(&mut s, dims, &data);
     let burn = burn_forward(&net, dims, &data);
-    let d = max_abs_diff(
-        &flat(&burn.scene_features),
-        &ort["scene_features"],
-        "scene_features",
-    );
-    assert!(
-        d > 10.0 * TOLERANCE,
-        "swapped dilations moved scene features by only {d}"
-    );
+    let d = max_abs_diff(&flat(&burn.scene_features), &ort["scene_features"], "scene_features");
+    assert!(d > 10.0 * TOLERANCE, "swapped dilations moved scene features by only {d}");
 }
+
 
 /// ONNX Runtime CPU latency at the native 512×256, batch 1, 2 intra-op threads. Prints the wall
 /// time and, because a shared machine inflates wall time, the CPU time per run / 2 with
@@ -300,11 +241,7 @@ fn parity_detects_swapped_dilation_axes() {
 #[test]
 #[ignore = "benchmark: run with -- --ignored --nocapture"]
 fn ort_latency() {
-    let cases = [
-        ("lite", PadeNetConfig::lite(), false),
-        ("lite", PadeNetConfig::lite(), true),
-        ("full", PadeNetConfig::full(), false),
-    ];
+    let cases = [("lite", PadeNetConfig::lite(), false), ("lite", PadeNetConfig::lite(), true), ("full", PadeNetConfig::full(), false)];
     for (name, config, spinning) in cases {
         let net = build(&config, 26);
         let bytes = onnx_bytes(&net, &config, &ExportOptions::new(name));

@@ -32,10 +32,7 @@ fn pair(height: usize) -> (Plane<u8>, Plane<u8>, VerticalRig) {
 
 /// The benchmark's pair; with `save`, also written as `pair_0_{top,bottom}.png` there (the
 /// layout `scripts/opencv_sgbm.py --pairs-dir` reads).
-fn pair_saved(
-    height: usize,
-    save: Option<&std::path::Path>,
-) -> (Plane<u8>, Plane<u8>, VerticalRig) {
+fn pair_saved(height: usize, save: Option<&std::path::Path>) -> (Plane<u8>, Plane<u8>, VerticalRig) {
     let size = Equirect::with_height(height);
     let rig = VerticalRig::new(0.26);
     let scene = Scene::generate_for_baseline(Preset::Standard, 2024, 0, rig.baseline_m);
@@ -50,33 +47,21 @@ fn pair_saved(
 
 fn bench(c: &mut Criterion) {
     let (top, bottom, rig) = pair(512);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(2)
-        .build()
-        .unwrap();
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
     let mut group = c.benchmark_group("sgm_1024x512_d64_2threads");
     group.sample_size(20);
     for (name, paths) in [("8paths", Paths::Eight), ("4paths", Paths::Four)] {
-        let mut sgm = Sgm::new(SgmParams {
-            num_disparities: 64,
-            paths,
-            ..SgmParams::default()
-        });
-        group.bench_function(name, |b| {
-            b.iter(|| sgm.compute(&pool, &top, &bottom, rig.baseline_m).unwrap())
-        });
+        let mut sgm = Sgm::new(SgmParams { num_disparities: 64, paths, ..SgmParams::default() });
+        group.bench_function(name, |b| b.iter(|| sgm.compute(&pool, &top, &bottom, rig.baseline_m).unwrap()));
     }
     group.finish();
 }
 
 criterion_group!(benches, bench);
 
+
 fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
+    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(default)
 }
 
 fn quick(args: &[String]) {
@@ -85,11 +70,7 @@ fn quick(args: &[String]) {
     let calls = arg(args, "--calls", 30usize).max(1);
     let d = arg(args, "--max-disparity", 64usize);
     // `--warmup K`: the horizontal paths' warm-up columns before the seam (default: a full lap).
-    let warmup: Option<usize> = args
-        .iter()
-        .position(|a| a == "--warmup")
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok());
+    let warmup: Option<usize> = args.iter().position(|a| a == "--warmup").and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok());
     let isas: Vec<Isa> = match arg(args, "--isa", String::new()).as_str() {
         "avx512" => vec![Isa::Avx512],
         "avx2" => vec![Isa::Avx2],
@@ -98,55 +79,22 @@ fn quick(args: &[String]) {
     };
     // `--save-pairs DIR`: also write the pair as PNG for OpenCV.
     let save = arg(args, "--save-pairs", String::new());
-    let (top, bottom, rig) = pair_saved(
-        height,
-        (!save.is_empty()).then(|| std::path::Path::new(&save)),
-    );
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .unwrap();
-    println!(
-        "{}×{height}, D = {d}, {threads} thread(s), {calls} calls per configuration, interleaved (ms)",
-        2 * height
-    );
+    let (top, bottom, rig) = pair_saved(height, (!save.is_empty()).then(|| std::path::Path::new(&save)));
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    println!("{}×{height}, D = {d}, {threads} thread(s), {calls} calls per configuration, interleaved (ms)", 2 * height);
     println!(
         "{:<22} {:>8} {:>8} {:>8} | {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7}",
-        "config",
-        "median",
-        "min",
-        "cpu",
-        "census",
-        "phase1",
-        "phase2",
-        "consist",
-        "filter",
-        "median",
-        "smooth",
-        "output"
+        "config", "median", "min", "cpu", "census", "phase1", "phase2", "consist", "filter", "median", "smooth", "output"
     );
     // Every configuration: per level and path count, the `u8`-lane AVX-512 kernel where it runs
     // and the `u16` one beside it.
     let mut configs = Vec::new();
     for &isa in &isas {
         for paths in [Paths::Eight, Paths::Four] {
-            let sgm = Sgm::new(SgmParams {
-                num_disparities: d,
-                paths,
-                seam_warmup_px: warmup,
-                ..SgmParams::default()
-            })
-            .with_isa(isa);
+            let sgm = Sgm::new(SgmParams { num_disparities: d, paths, seam_warmup_px: warmup, ..SgmParams::default() }).with_isa(isa);
             if sgm.uses_u8_paths() {
                 configs.push((format!("{:?}/u8 {:?}", sgm.isa(), paths), sgm));
-                let wide = Sgm::new(SgmParams {
-                    num_disparities: d,
-                    paths,
-                    seam_warmup_px: warmup,
-                    ..SgmParams::default()
-                })
-                .with_isa(isa)
-                .with_u8_paths(false);
+                let wide = Sgm::new(SgmParams { num_disparities: d, paths, seam_warmup_px: warmup, ..SgmParams::default() }).with_isa(isa).with_u8_paths(false);
                 configs.push((format!("{:?}/u16 {:?}", wide.isa(), paths), wide));
             } else {
                 configs.push((format!("{:?} {:?}", sgm.isa(), paths), sgm));
@@ -179,20 +127,10 @@ fn quick(args: &[String]) {
     };
     // `--stages min`: each stage's minimum over the calls instead of its median (on a shared
     // machine the least disturbed figure).
-    let stat = if arg(args, "--stages", String::new()) == "min" {
-        Stat::Min
-    } else {
-        Stat::Median
-    };
+    let stat = if arg(args, "--stages", String::new()) == "min" { Stat::Min } else { Stat::Median };
     for (k, (name, _)) in configs.iter().enumerate() {
         let min = wall[k].iter().copied().fold(f64::INFINITY, f64::min);
-        print!(
-            "{:<22} {:>8.2} {:>8.2} {:>8.2} |",
-            name,
-            med(wall[k].clone()),
-            min,
-            cpu[k] as f64 / calls as f64 / 1e6
-        );
+        print!("{:<22} {:>8.2} {:>8.2} {:>8.2} |", name, med(wall[k].clone()), min, cpu[k] as f64 / calls as f64 / 1e6);
         // Every stage but the total, in the header's order.
         let st = SgmTimings::per_stage(&stages[k], stat).unwrap().stages();
         for ms in &st[..st.len() - 1] {

@@ -20,20 +20,13 @@ fn bench(c: &mut Criterion) {
     for preset in Preset::ALL {
         let scene = Scene::generate(preset, 1, 0);
         let b = scene.baseline_m;
-        let one = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .expect("pool");
+        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
         group.bench_function(format!("render_sample_512x256_{preset}_1thread"), |bch| {
             bch.iter(|| one.install(|| render_sample(&scene, size, b)))
         });
-        group.bench_function(
-            format!(
-                "render_sample_512x256_{preset}_pool{}",
-                rayon::current_num_threads()
-            ),
-            |bch| bch.iter(|| render_sample(&scene, size, b)),
-        );
+        group.bench_function(format!("render_sample_512x256_{preset}_pool{}", rayon::current_num_threads()), |bch| {
+            bch.iter(|| render_sample(&scene, size, b))
+        });
     }
     group.bench_function("generate_standard", |bch| {
         let mut i = 0;
@@ -48,13 +41,9 @@ fn bench(c: &mut Criterion) {
 /// The one-shot mode (see the module docs): `count` full samples written to a temporary folder,
 /// or to `SYNTH_OUT` if set (to compare the files of two builds).
 fn once(count: usize) {
-    let seed = std::env::var("SYNTH_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(1);
+    let seed = std::env::var("SYNTH_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(1);
     let dir = tempfile::tempdir().expect("temporary folder");
-    let out = std::env::var_os("SYNTH_OUT")
-        .map_or_else(|| dir.path().to_path_buf(), std::path::PathBuf::from);
+    let out = std::env::var_os("SYNTH_OUT").map_or_else(|| dir.path().to_path_buf(), std::path::PathBuf::from);
     let opts = SynthOptions::new(out, count, seed, 512, None, Preset::Standard).expect("options");
     let start = std::time::Instant::now();
     write_dataset(&opts, |_| {}).expect("write");
@@ -65,10 +54,7 @@ fn once(count: usize) {
 criterion_group!(benches, bench);
 
 fn main() {
-    if let Some(count) = std::env::var("SYNTH_ONCE")
-        .ok()
-        .and_then(|s| s.parse().ok())
-    {
+    if let Some(count) = std::env::var("SYNTH_ONCE").ok().and_then(|s| s.parse().ok()) {
         once(count);
         return;
     }

@@ -77,9 +77,7 @@ struct Pyramid {
 impl Pyramid {
     fn new(top: &Plane<u8>, bottom: &Plane<u8>) -> Self {
         let (mut t, mut b) = (vec![top.clone()], vec![bottom.clone()]);
-        while t.last().expect("one level").width() / 2 >= COARSE_WIDTH
-            && t.last().expect("one level").height() % 2 == 0
-        {
+        while t.last().expect("one level").width() / 2 >= COARSE_WIDTH && t.last().expect("one level").height() % 2 == 0 {
             t.push(halve(t.last().expect("one level")));
             b.push(halve(b.last().expect("one level")));
         }
@@ -93,10 +91,7 @@ fn halve(p: &Plane<u8>) -> Plane<u8> {
     let mut out = Vec::with_capacity(w * h);
     for y in 0..h {
         for x in 0..w {
-            let s: u32 = [(0, 0), (1, 0), (0, 1), (1, 1)]
-                .iter()
-                .map(|(dx, dy)| u32::from(*p.get(2 * x + dx, 2 * y + dy)))
-                .sum();
+            let s: u32 = [(0, 0), (1, 0), (0, 1), (1, 1)].iter().map(|(dx, dy)| u32::from(*p.get(2 * x + dx, 2 * y + dy))).sum();
             out.push(((s + 2) / 4) as u8);
         }
     }
@@ -123,9 +118,7 @@ struct Match {
 /// hold too little texture to find enough matches.
 pub fn calibrate(pairs: &[(Plane<u8>, Plane<u8>)], rig: &Rig) -> Result<Calibration> {
     if pairs.is_empty() {
-        return Err(Error::invalid(
-            "calibration needs at least one --top/--bottom pair",
-        ));
+        return Err(Error::invalid("calibration needs at least one --top/--bottom pair"));
     }
     for (i, (t, b)) in pairs.iter().enumerate() {
         if (t.width(), t.height()) != (b.width(), b.height()) {
@@ -141,11 +134,7 @@ pub fn calibrate(pairs: &[(Plane<u8>, Plane<u8>)], rig: &Rig) -> Result<Calibrat
         Equirect::new(b.width(), b.height())?;
     }
     let pyramids: Vec<Pyramid> = pairs.iter().map(|(t, b)| Pyramid::new(t, b)).collect();
-    let levels = pyramids
-        .iter()
-        .map(|p| p.top.len())
-        .min()
-        .expect("one pair");
+    let levels = pyramids.iter().map(|p| p.top.len()).min().expect("one pair");
     let coarse = levels - 1;
 
     // Coarsest level: a wide search in the raw top image.
@@ -154,28 +143,16 @@ pub fn calibrate(pairs: &[(Plane<u8>, Plane<u8>)], rig: &Rig) -> Result<Calibrat
         let (top, bottom) = (&p.top[coarse], &p.bottom[coarse]);
         let size = Equirect::new(bottom.width(), bottom.height())?;
         let d_max = disparity_rows(size, rig) as i64;
-        let dx_max = (SEARCH_DEG * (1.0 + MAX_LATITUDE_DEG.to_radians().tan())
-            / size.rad_per_px().to_degrees())
-        .ceil() as i64
-            + 1;
+        let dx_max = (SEARCH_DEG * (1.0 + MAX_LATITUDE_DEG.to_radians().tan()) / size.rad_per_px().to_degrees()).ceil() as i64 + 1;
         let step = 2;
         let lat_rows = latitude_rows(size);
-        let points: Vec<(usize, usize)> = lat_rows
-            .step_by(step)
-            .flat_map(|y| (0..size.width()).step_by(step).map(move |x| (x, y)))
-            .collect();
+        let points: Vec<(usize, usize)> =
+            lat_rows.step_by(step).flat_map(|y| (0..size.width()).step_by(step).map(move |x| (x, y))).collect();
         let found: Vec<Match> = points
             .par_iter()
             .filter_map(|&(x, y)| {
-                let (dx, dy) =
-                    best_match(bottom, top, x, y, 3, (-dx_max, dx_max), (-4, d_max + 4))?;
-                Some(Match {
-                    pair: i,
-                    x,
-                    y,
-                    dx,
-                    dy,
-                })
+                let (dx, dy) = best_match(bottom, top, x, y, 3, (-dx_max, dx_max), (-4, d_max + 4))?;
+                Some(Match { pair: i, x, y, dx, dy })
             })
             .collect();
         matches.extend(found);
@@ -194,43 +171,24 @@ pub fn calibrate(pairs: &[(Plane<u8>, Plane<u8>)], rig: &Rig) -> Result<Calibrat
             let rectified: Vec<Plane<u8>> = pyramids
                 .iter()
                 .map(|p| {
-                    let size = Equirect::new(p.top[level].width(), p.top[level].height())
-                        .expect("2:1 pyramid");
+                    let size = Equirect::new(p.top[level].width(), p.top[level].height()).expect("2:1 pyramid");
                     Rectifier::new(size, Rotation::from_matrix(&rotation)).grey(&p.top[level])
                 })
                 .collect();
             // On the finest level's first round every match also seeds its four neighbours a few
             // pixels away (same disparity prior): more equations where the fit is most precise.
-            let seeds: &[(i64, i64)] = if level == 0 && round == 0 {
-                &[(0, 0), (-3, 0), (3, 0), (0, -3), (0, 3)]
-            } else {
-                &[(0, 0)]
-            };
+            let seeds: &[(i64, i64)] = if level == 0 && round == 0 { &[(0, 0), (-3, 0), (3, 0), (0, -3), (0, 3)] } else { &[(0, 0)] };
             matches = matches
                 .par_iter()
                 .flat_map_iter(|m| {
                     let bottom = &pyramids[m.pair].bottom[level];
-                    let (x, y) = if round == 0 {
-                        (2 * m.x as i64, 2 * m.y as i64)
-                    } else {
-                        (m.x as i64, m.y as i64)
-                    };
+                    let (x, y) = if round == 0 { (2 * m.x as i64, 2 * m.y as i64) } else { (m.x as i64, m.y as i64) };
                     let prior = (m.dy * scale).round() as i64;
                     let (w, top) = (bottom.width() as i64, &rectified[m.pair]);
                     seeds.iter().filter_map(move |(ox, oy)| {
-                        let (x, y) = (
-                            (x + ox).rem_euclid(w) as usize,
-                            usize::try_from(y + oy).ok()?,
-                        );
-                        let (dx, dy) =
-                            best_match(bottom, top, x, y, radius, (-2, 2), (prior - 3, prior + 3))?;
-                        Some(Match {
-                            pair: m.pair,
-                            x,
-                            y,
-                            dx,
-                            dy,
-                        })
+                        let (x, y) = ((x + ox).rem_euclid(w) as usize, usize::try_from(y + oy).ok()?);
+                        let (dx, dy) = best_match(bottom, top, x, y, radius, (-2, 2), (prior - 3, prior + 3))?;
+                        Some(Match { pair: m.pair, x, y, dx, dy })
                     })
                 })
                 .collect();
@@ -254,9 +212,7 @@ fn identity() -> Mat3 {
 
 /// The disparity search a rig needs at `size`, in rows.
 fn disparity_rows(size: Equirect, rig: &Rig) -> usize {
-    rig.vertical()
-        .max_disparity_rows(size, rig.min_depth_m())
-        .min(size.height() / 2)
+    rig.vertical().max_disparity_rows(size, rig.min_depth_m()).min(size.height() / 2)
 }
 
 /// Rows within ±[`MAX_LATITUDE_DEG`].
@@ -268,23 +224,14 @@ fn latitude_rows(size: Equirect) -> std::ops::Range<usize> {
 /// The best ZNCC position of the bottom patch around `(x, y)` in `top`, searched over column
 /// offsets `dxs` and row offsets `dys` (inclusive), with a sub-pixel parabola on each axis. `None`
 /// for a textureless patch, a weak peak, an ambiguous one or one on the search window's edge.
-fn best_match(
-    bottom: &Plane<u8>,
-    top: &Plane<u8>,
-    x: usize,
-    y: usize,
-    r: i64,
-    dxs: (i64, i64),
-    dys: (i64, i64),
-) -> Option<(f64, f64)> {
+fn best_match(bottom: &Plane<u8>, top: &Plane<u8>, x: usize, y: usize, r: i64, dxs: (i64, i64), dys: (i64, i64)) -> Option<(f64, f64)> {
     let (w, h) = (bottom.width() as i64, bottom.height() as i64);
     let (y, x) = (y as i64, x as i64);
     if y - r < 0 || y + r >= h {
         return None;
     }
     let n = ((2 * r + 1) * (2 * r + 1)) as f32;
-    let at =
-        |p: &Plane<u8>, xx: i64, yy: i64| f32::from(*p.get(xx.rem_euclid(w) as usize, yy as usize));
+    let at = |p: &Plane<u8>, xx: i64, yy: i64| f32::from(*p.get(xx.rem_euclid(w) as usize, yy as usize));
     let mut patch = Vec::with_capacity(n as usize);
     for j in -r..=r {
         for i in -r..=r {
@@ -322,10 +269,7 @@ fn best_match(
             }
         }
     }
-    let (best, &score) = scores
-        .iter()
-        .enumerate()
-        .max_by(|a, b| a.1.total_cmp(b.1))?;
+    let (best, &score) = scores.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
     let (bx, by) = (best % nx, best / nx);
     if score < MIN_ZNCC || bx == 0 || by == 0 || bx + 1 == nx || by + 1 == ny {
         return None;
@@ -339,34 +283,18 @@ fn best_match(
     if rival > score - PEAK_MARGIN {
         return None;
     }
-    let neighbours = [
-        scores[by * nx + bx - 1],
-        scores[by * nx + bx + 1],
-        scores[(by - 1) * nx + bx],
-        scores[(by + 1) * nx + bx],
-    ];
+    let neighbours = [scores[by * nx + bx - 1], scores[by * nx + bx + 1], scores[(by - 1) * nx + bx], scores[(by + 1) * nx + bx]];
     if !neighbours.iter().all(|s| s.is_finite()) {
         // A neighbour off the image or without variance: no sub-pixel fit to trust.
         return None;
     }
     let parabola = |a: f32, b: f32, c: f32| {
         let den = a - 2.0 * b + c;
-        if den < 0.0 {
-            f64::from(0.5 * (a - c) / den).clamp(-0.5, 0.5)
-        } else {
-            0.0
-        }
+        if den < 0.0 { f64::from(0.5 * (a - c) / den).clamp(-0.5, 0.5) } else { 0.0 }
     };
     let sx = parabola(scores[by * nx + bx - 1], score, scores[by * nx + bx + 1]);
-    let sy = parabola(
-        scores[(by - 1) * nx + bx],
-        score,
-        scores[(by + 1) * nx + bx],
-    );
-    Some((
-        (dxs.0 + bx as i64) as f64 + sx,
-        (dys.0 + by as i64) as f64 + sy,
-    ))
+    let sy = parabola(scores[(by - 1) * nx + bx], score, scores[(by + 1) * nx + bx]);
+    Some(((dxs.0 + bx as i64) as f64 + sx, (dys.0 + by as i64) as f64 + sy))
 }
 
 /// A robust rotation fit and the weight each match ended with.
@@ -379,35 +307,20 @@ struct Fit {
 
 impl Fit {
     fn kept(&self, matches: &[Match]) -> Vec<Match> {
-        matches
-            .iter()
-            .zip(&self.weights)
-            .filter(|(_, w)| **w > 0.5)
-            .map(|(m, _)| *m)
-            .collect()
+        matches.iter().zip(&self.weights).filter(|(_, w)| **w > 0.5).map(|(m, _)| *m).collect()
     }
 }
 
 /// Fits `R` to matches found at `level` in the top image rectified by `current` (the identity:
 /// the raw image), starting from `current`.
-fn fit_rotation(
-    pyramids: &[Pyramid],
-    level: usize,
-    matches: &[Match],
-    current: &Mat3,
-) -> Result<Fit> {
+fn fit_rotation(pyramids: &[Pyramid], level: usize, matches: &[Match], current: &Mat3) -> Result<Fit> {
     let rays = rays_of(pyramids, level, matches, current);
     solve(&rays, current)
 }
 
 /// (epipolar-plane normal of the bottom ray, raw top ray) of each match; `rectified_by` is the
 /// rotation the top image was rectified with (identity: raw).
-fn rays_of(
-    pyramids: &[Pyramid],
-    level: usize,
-    matches: &[Match],
-    rectified_by: &Mat3,
-) -> Vec<(Vec3, Vec3)> {
+fn rays_of(pyramids: &[Pyramid], level: usize, matches: &[Match], rectified_by: &Mat3) -> Vec<(Vec3, Vec3)> {
     matches
         .iter()
         .map(|m| {
@@ -441,11 +354,7 @@ fn solve(rays: &[(Vec3, Vec3)], start: &Mat3) -> Result<Fit> {
         abs.sort_by(f64::total_cmp);
         // σ from the median absolute residual, never below the sampling floor (0.01 px at 1024).
         let sigma = (1.4826 * abs[abs.len() / 2]).max(1e-5);
-        scale = if iteration == 0 {
-            4.0 * sigma
-        } else {
-            (2.5 * sigma).min(scale)
-        };
+        scale = if iteration == 0 { 4.0 * sigma } else { (2.5 * sigma).min(scale) };
         let mut jtj = [[0.0f64; 3]; 3];
         let mut jtr = [0.0f64; 3];
         for (k, ((n, u), e)) in rays.iter().zip(&residuals).enumerate() {
@@ -493,12 +402,7 @@ fn solve(rays: &[(Vec3, Vec3)], start: &Mat3) -> Result<Fit> {
     let independent = [2, 1, 0].map(|a| (rms * rms * inv[a][a]).max(0.0).sqrt());
     let sectors = jackknife(rays, &weights, &r);
     let std_rad = [0, 1, 2].map(|i| independent[i].max(sectors.map_or(0.0, |s| s[i])));
-    Ok(Fit {
-        matrix: r,
-        weights,
-        rms_rad: rms,
-        std_rad,
-    })
+    Ok(Fit { matrix: r, weights, rms_rad: rms, std_rad })
 }
 
 /// Longitude sectors of the jackknife.
@@ -515,12 +419,8 @@ fn jackknife(rays: &[(Vec3, Vec3)], weights: &[f64], r: &Mat3) -> Option<[f64; 3
     };
     let mut deltas = Vec::with_capacity(SECTORS);
     for left_out in 0..SECTORS {
-        let kept: Vec<(Vec3, Vec3)> = rays
-            .iter()
-            .zip(weights)
-            .filter(|((n, _), w)| **w > 0.5 && sector(n) != left_out)
-            .map(|(ray, _)| *ray)
-            .collect();
+        let kept: Vec<(Vec3, Vec3)> =
+            rays.iter().zip(weights).filter(|((n, _), w)| **w > 0.5 && sector(n) != left_out).map(|(ray, _)| *ray).collect();
         if kept.len() < 30 {
             return None;
         }
@@ -543,11 +443,7 @@ fn jackknife(rays: &[(Vec3, Vec3)], weights: &[f64], r: &Mat3) -> Option<[f64; 3
         }
         // The small rotation from r to r_k, as a vector (the skew part of r_k·rᵀ).
         let d = mat_mul(&rk, &[0, 1, 2].map(|i| [0, 1, 2].map(|j| r[j][i])));
-        deltas.push([
-            (d[2][1] - d[1][2]) / 2.0,
-            (d[0][2] - d[2][0]) / 2.0,
-            (d[1][0] - d[0][1]) / 2.0,
-        ]);
+        deltas.push([(d[2][1] - d[1][2]) / 2.0, (d[0][2] - d[2][0]) / 2.0, (d[1][0] - d[0][1]) / 2.0]);
     }
     let k = deltas.len() as f64;
     let std = |axis: usize| {
@@ -559,8 +455,7 @@ fn jackknife(rays: &[(Vec3, Vec3)], weights: &[f64], r: &Mat3) -> Option<[f64; 3
 }
 
 fn det3(m: &Mat3) -> f64 {
-    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
         + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
 }
 
@@ -585,9 +480,9 @@ fn solve3(m: &Mat3, b: &Vec3) -> Option<Vec3> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::VerticalRig;
     use crate::sgm::luma;
     use crate::synth::{Preset, Scene, render_view, render_view_rotated};
+    use crate::geometry::VerticalRig;
 
     #[test]
     fn recovers_a_rotation_rendered_into_a_synthetic_room() {
@@ -596,17 +491,11 @@ mod tests {
         let truth = Rotation::new(1.7, -1.1, 2.3).unwrap();
         let scene = Scene::generate_for_baseline(Preset::Standard, 11, 0, b);
         let bottom = render_view(&scene, size, [0.0; 3]).color;
-        let top =
-            render_view_rotated(&scene, size, VerticalRig::new(b).top_centre(), Some(&truth)).color;
+        let top = render_view_rotated(&scene, size, VerticalRig::new(b).top_centre(), Some(&truth)).color;
         let rig = Rig::new(b, 0.5).unwrap();
         let c = calibrate(&[(luma(&top), luma(&bottom))], &rig).unwrap();
         for (found, want) in c.rotation.degrees().iter().zip(truth.degrees()) {
-            assert!(
-                (found - want).abs() < 0.1,
-                "found {:?}, rendered {:?} ({c:?})",
-                c.rotation,
-                truth
-            );
+            assert!((found - want).abs() < 0.1, "found {:?}, rendered {:?} ({c:?})", c.rotation, truth);
         }
         assert!(c.inliers > 100 && c.residual_deg < 0.1, "{c:?}");
     }
@@ -622,18 +511,8 @@ mod tests {
         let c = calibrate(&[(top.clone(), bottom.clone())], &rig).unwrap();
         assert!(c.rotation.degrees().iter().all(|a| a.abs() < 0.15), "{c:?}");
         let small = Plane::filled(64, 32, 0u8);
-        assert!(
-            calibrate(&[(small, bottom)], &rig)
-                .unwrap_err()
-                .to_string()
-                .contains("pair 1")
-        );
+        assert!(calibrate(&[(small, bottom)], &rig).unwrap_err().to_string().contains("pair 1"));
         let blank = Plane::filled(256, 128, 128u8);
-        assert!(
-            calibrate(&[(blank.clone(), blank)], &rig)
-                .unwrap_err()
-                .to_string()
-                .contains("matches")
-        );
+        assert!(calibrate(&[(blank.clone(), blank)], &rig).unwrap_err().to_string().contains("matches"));
     }
 }

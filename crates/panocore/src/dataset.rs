@@ -81,12 +81,7 @@ impl Kind {
 
 /// 3D60's file name: `{idx}_{scene}_{color|depth|normal}_0_{Left_Down|Right|Up}_0.0.{png|exr}`.
 pub fn file_name(idx: usize, scene: &str, kind: Kind, view: View) -> String {
-    format!(
-        "{idx}_{scene}_{}_0_{}_0.0.{}",
-        kind.name(),
-        view.name(),
-        kind.extension()
-    )
+    format!("{idx}_{scene}_{}_0_{}_0.0.{}", kind.name(), view.name(), kind.extension())
 }
 
 /// One split-file line: 9 space-separated paths, colour LD R Up, depth LD R Up, normal LD R Up.
@@ -109,12 +104,7 @@ pub const RIG_FILE_NAME: &str = RigFile::FILE_NAME;
 
 /// The `_{kind}_0_{view}_0.0.{ext}` ending of a 3D60 file name.
 fn name_suffix(kind: Kind, view: View) -> String {
-    format!(
-        "_{}_0_{}_0.0.{}",
-        kind.name(),
-        view.name(),
-        kind.extension()
-    )
+    format!("_{}_0_{}_0.0.{}", kind.name(), view.name(), kind.extension())
 }
 
 /// The nine files of one sample, resolved against the data set root.
@@ -140,16 +130,10 @@ impl SampleFiles {
     /// (`0_synth`, `12_9f9b3b0f1b0b4fd7a3fa8d6e3c1b4a1e`), else the file stem.
     pub fn name(&self) -> String {
         let path = self.path(Kind::Color, View::LeftDown);
-        let file = path
-            .file_name()
-            .map(|f| f.to_string_lossy().into_owned())
-            .unwrap_or_default();
+        let file = path.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default();
         match file.strip_suffix(&name_suffix(Kind::Color, View::LeftDown)) {
             Some(stem) => stem.to_owned(),
-            None => path
-                .file_stem()
-                .map(|f| f.to_string_lossy().into_owned())
-                .unwrap_or(file),
+            None => path.file_stem().map(|f| f.to_string_lossy().into_owned()).unwrap_or(file),
         }
     }
 }
@@ -198,13 +182,8 @@ impl Dataset {
     /// a `rig.json` without a usable `baseline_m`.
     pub fn open(split_file: &Path, root: Option<&Path>) -> Result<Self> {
         let text = std::fs::read_to_string(split_file).map_err(|e| Error::io(split_file, e))?;
-        let split_dir = split_file
-            .parent()
-            .map(Path::to_path_buf)
-            .unwrap_or_default();
-        let root = root
-            .map(Path::to_path_buf)
-            .unwrap_or_else(|| split_dir.clone());
+        let split_dir = split_file.parent().map(Path::to_path_buf).unwrap_or_default();
+        let root = root.map(Path::to_path_buf).unwrap_or_else(|| split_dir.clone());
         let samples = parse_split(&text, split_file, &root)?;
         if samples.is_empty() {
             return Err(Error::decode(split_file, "the split file lists no samples"));
@@ -217,14 +196,7 @@ impl Dataset {
                 break;
             }
         }
-        Ok(Self {
-            split_file: split_file.to_path_buf(),
-            root,
-            samples,
-            baseline_m,
-            top_rotation,
-            max_pixels: io::DEFAULT_MAX_PIXELS,
-        })
+        Ok(Self { split_file: split_file.to_path_buf(), root, samples, baseline_m, top_rotation, max_pixels: io::DEFAULT_MAX_PIXELS })
     }
 
     /// Opens a `panodepth synth` output folder: `{dir}/split.txt`, paths relative to `dir`.
@@ -271,10 +243,7 @@ impl Dataset {
         let mid = mid.min(self.samples.len());
         let mut head = self.clone();
         let tail_samples = head.samples.split_off(mid);
-        let tail = Dataset {
-            samples: tail_samples,
-            ..self.clone()
-        };
+        let tail = Dataset { samples: tail_samples, ..self.clone() };
         (head, tail)
     }
 
@@ -288,11 +257,7 @@ impl Dataset {
 
     fn files(&self, i: usize) -> Result<&SampleFiles> {
         self.samples.get(i).ok_or_else(|| {
-            Error::invalid(format!(
-                "sample {i} does not exist: {} lists {} samples",
-                self.split_file.display(),
-                self.len()
-            ))
+            Error::invalid(format!("sample {i} does not exist: {} lists {} samples", self.split_file.display(), self.len()))
         })
     }
 
@@ -338,33 +303,15 @@ impl Dataset {
             }
             Err(Error::decode(
                 path,
-                format!(
-                    "is {}×{}, but the Left_Down colour image {} is {w}×{h}",
-                    size.0,
-                    size.1,
-                    bottom_path.display()
-                ),
+                format!("is {}×{}, but the Left_Down colour image {} is {w}×{h}", size.0, size.1, bottom_path.display()),
             ))
         };
         let top = self.load_color(i, View::Up)?;
-        same_size(
-            files.path(Kind::Color, View::Up),
-            (top.width() as usize, top.height() as usize),
-        )?;
+        same_size(files.path(Kind::Color, View::Up), (top.width() as usize, top.height() as usize))?;
         let depth_m = self.load_depth(i, View::LeftDown)?;
-        same_size(
-            files.path(Kind::Depth, View::LeftDown),
-            (depth_m.width(), depth_m.height()),
-        )?;
+        same_size(files.path(Kind::Depth, View::LeftDown), (depth_m.width(), depth_m.height()))?;
         let valid = validity_mask(&bottom, &depth_m);
-        Ok(StereoSample {
-            index: i,
-            name: files.name(),
-            top,
-            bottom,
-            depth_m,
-            valid,
-        })
+        Ok(StereoSample { index: i, name: files.name(), top, bottom, depth_m, valid })
     }
 
     /// All samples in split order, each loaded on demand.
@@ -377,16 +324,8 @@ impl Dataset {
 /// `color` and `depth_m` must have the same size.
 pub fn validity_mask(color: &RgbImage, depth_m: &DepthMap) -> Plane<bool> {
     let (w, h) = (depth_m.width(), depth_m.height());
-    assert_eq!(
-        (color.width() as usize, color.height() as usize),
-        (w, h),
-        "colour and depth sizes differ"
-    );
-    let data = color
-        .pixels()
-        .zip(depth_m.data())
-        .map(|(c, &d)| d.is_finite() && d > 0.0 && c.0 != INVALID_GRAY)
-        .collect();
+    assert_eq!((color.width() as usize, color.height() as usize), (w, h), "colour and depth sizes differ");
+    let data = color.pixels().zip(depth_m.data()).map(|(c, &d)| d.is_finite() && d > 0.0 && c.0 != INVALID_GRAY).collect();
     Plane::from_vec(w, h, data)
 }
 
@@ -463,13 +402,7 @@ fn check_column(written: &str, kind: Kind, view: View) -> std::result::Result<()
 fn read_rig(path: &Path) -> Result<(f64, Rotation)> {
     let file = RigFile::read(path)?;
     if !(file.baseline_m.is_finite() && file.baseline_m > 0.0) {
-        return Err(Error::decode(
-            path,
-            format!(
-                "baseline_m must be a positive distance in metres, not {}",
-                file.baseline_m
-            ),
-        ));
+        return Err(Error::decode(path, format!("baseline_m must be a positive distance in metres, not {}", file.baseline_m)));
     }
     let [y, p, r] = file.top_rotation_deg;
     let rotation = Rotation::new(y, p, r).map_err(|e| Error::decode(path, e))?;
@@ -493,10 +426,7 @@ mod tests {
     #[test]
     fn windows_and_dot_paths_resolve_under_the_root() {
         let root = Path::new("/data/3d60");
-        assert_eq!(
-            resolve(root, r".\Matterport3D\0_x_color_0_Up_0.0.png"),
-            root.join("Matterport3D/0_x_color_0_Up_0.0.png")
-        );
+        assert_eq!(resolve(root, r".\Matterport3D\0_x_color_0_Up_0.0.png"), root.join("Matterport3D/0_x_color_0_Up_0.0.png"));
         assert_eq!(resolve(root, "./a/b.png"), root.join("a/b.png"));
         assert_eq!(resolve(root, "a/b.png"), root.join("a/b.png"));
         assert_eq!(resolve(root, "/abs/b.png"), PathBuf::from("/abs/b.png"));
@@ -506,51 +436,27 @@ mod tests {
     fn split_parsing_counts_lines_and_checks_columns() {
         let split = Path::new("/s/split.txt");
         let good = split_line(0, "a");
-        let text = format!(
-            "\r\n# comment\r\n{good}  \r\n\r\n{}\r\n",
-            split_line(1, "a")
-        );
+        let text = format!("\r\n# comment\r\n{good}  \r\n\r\n{}\r\n", split_line(1, "a"));
         let samples = parse_split(&text, split, Path::new("/r")).unwrap();
         assert_eq!(samples.len(), 2);
         assert_eq!(samples[0].line(), 3);
         assert_eq!(samples[1].line(), 5);
-        assert_eq!(
-            samples[1].path(Kind::Depth, View::Up),
-            Path::new("/r/1_a_depth_0_Up_0.0.exr")
-        );
+        assert_eq!(samples[1].path(Kind::Depth, View::Up), Path::new("/r/1_a_depth_0_Up_0.0.exr"));
         assert_eq!(samples[1].name(), "1_a");
 
-        let short = format!(
-            "{good}\n{}\n",
-            split_line(1, "a").rsplit_once(' ').unwrap().0
-        );
+        let short = format!("{good}\n{}\n", split_line(1, "a").rsplit_once(' ').unwrap().0);
         let err = parse_split(&short, split, Path::new("/r")).unwrap_err();
         assert!(matches!(err, Error::Format { line: 2, .. }), "{err:?}");
-        assert!(
-            err.to_string()
-                .starts_with("/s/split.txt:2: expected 9 paths"),
-            "{err}"
-        );
+        assert!(err.to_string().starts_with("/s/split.txt:2: expected 9 paths"), "{err}");
 
         let swapped = good.replacen("0_a_color_0_Up_0.0.png", "0_a_depth_0_Up_0.0.exr", 1);
-        let err = parse_split(&swapped, split, Path::new("/r"))
-            .unwrap_err()
-            .to_string();
-        assert!(
-            err.contains(":1: column 3:") && err.contains("Up depth"),
-            "{err}"
-        );
+        let err = parse_split(&swapped, split, Path::new("/r")).unwrap_err().to_string();
+        assert!(err.contains(":1: column 3:") && err.contains("Up depth"), "{err}");
 
         // Names outside the 3D60 pattern are taken by position.
-        let plain = (1..=9)
-            .map(|i| format!("f{i}.bin"))
-            .collect::<Vec<_>>()
-            .join("\t");
+        let plain = (1..=9).map(|i| format!("f{i}.bin")).collect::<Vec<_>>().join("\t");
         let samples = parse_split(&plain, split, Path::new("/r")).unwrap();
-        assert_eq!(
-            samples[0].path(Kind::Color, View::Up),
-            Path::new("/r/f3.bin")
-        );
+        assert_eq!(samples[0].path(Kind::Color, View::Up), Path::new("/r/f3.bin"));
         assert_eq!(samples[0].name(), "f1");
     }
 
@@ -566,16 +472,8 @@ mod tests {
         let (b, r) = read("{\"format\":1,\"baseline_m\":0.30000000000000004,\"top_rotation_deg\":[1.5,0,-2],\"seed\":2}\n").unwrap();
         assert_eq!((b, r.degrees()), (0.1 + 0.2, [1.5, 0.0, -2.0]));
         assert!(read("{\"base\": 1}").unwrap_err().contains("baseline_m"));
-        assert!(
-            read("{\"baseline_m\": \"x\"}")
-                .unwrap_err()
-                .contains("baseline_m")
-        );
-        assert!(
-            read("{\"baseline_m\": 0.2, \"top_rotation_deg\": [0, 90, 0]}")
-                .unwrap_err()
-                .contains("pitch")
-        );
+        assert!(read("{\"baseline_m\": \"x\"}").unwrap_err().contains("baseline_m"));
+        assert!(read("{\"baseline_m\": 0.2, \"top_rotation_deg\": [0, 90, 0]}").unwrap_err().contains("pitch"));
         assert!(read("0.26").is_err());
     }
 
@@ -584,15 +482,8 @@ mod tests {
         let mut color = RgbImage::from_pixel(4, 2, image::Rgb([10, 20, 30]));
         color.put_pixel(1, 0, image::Rgb(INVALID_GRAY));
         color.put_pixel(2, 0, image::Rgb([64, 64, 65]));
-        let depth = Plane::from_vec(
-            4,
-            2,
-            vec![1.0, 1.0, 1.0, f32::INFINITY, f32::NAN, 0.0, -1.0, 2.5],
-        );
+        let depth = Plane::from_vec(4, 2, vec![1.0, 1.0, 1.0, f32::INFINITY, f32::NAN, 0.0, -1.0, 2.5]);
         let mask = validity_mask(&color, &depth);
-        assert_eq!(
-            mask.data(),
-            &[true, false, true, false, false, false, false, true]
-        );
+        assert_eq!(mask.data(), &[true, false, true, false, false, false, false, true]);
     }
 }

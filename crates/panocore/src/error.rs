@@ -11,20 +11,13 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 pub enum Error {
     /// A file could not be opened, read or written.
     #[error("{}: {source}", path.display())]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    Io { path: PathBuf, source: std::io::Error },
     /// A file exists but its contents are not what was expected (truncated EXR, bad PNG, …).
     #[error("{}: {message}", path.display())]
     Decode { path: PathBuf, message: String },
     /// A line of a text file (a split file) is malformed.
     #[error("{}:{line}: {message}", path.display())]
-    Format {
-        path: PathBuf,
-        line: usize,
-        message: String,
-    },
+    Format { path: PathBuf, line: usize, message: String },
     /// Image sizes that do not fit together or are not equirectangular.
     #[error(transparent)]
     Geometry(#[from] GeometryError),
@@ -38,25 +31,15 @@ pub enum Error {
         100.0 * *support as f64 / (*pixels).max(1) as f64,
         100.0 * *needed as f64 / (*pixels).max(1) as f64
     )]
-    NoMetricAnchor {
-        support: usize,
-        needed: usize,
-        pixels: usize,
-    },
+    NoMetricAnchor { support: usize, needed: usize, pixels: usize },
 }
 
 impl Error {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Self::Io {
-            path: path.into(),
-            source,
-        }
+        Self::Io { path: path.into(), source }
     }
     pub fn decode(path: impl Into<PathBuf>, message: impl std::fmt::Display) -> Self {
-        Self::Decode {
-            path: path.into(),
-            message: message.to_string(),
-        }
+        Self::Decode { path: path.into(), message: message.to_string() }
     }
     pub fn invalid(message: impl std::fmt::Display) -> Self {
         Self::InvalidInput(message.to_string())

@@ -45,9 +45,7 @@ pub struct Equirect {
 /// Why a size is not a valid equirectangular size.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum GeometryError {
-    #[error(
-        "image is {width}×{height}: an equirectangular panorama must have width = 2 × height and a non-zero size"
-    )]
+    #[error("image is {width}×{height}: an equirectangular panorama must have width = 2 × height and a non-zero size")]
     NotEquirect { width: usize, height: usize },
 }
 
@@ -235,11 +233,7 @@ pub fn depth_from_inverse(inverse_depth_per_m: f64) -> f64 {
 /// the bottom camera's frame. Pixels whose depth is not finite and positive are skipped; the result
 /// pairs each point with its pixel index.
 pub fn back_project(size: Equirect, depth_m: &[f32]) -> Vec<(usize, Vec3)> {
-    assert_eq!(
-        depth_m.len(),
-        size.pixels(),
-        "depth map does not match the image size"
-    );
+    assert_eq!(depth_m.len(), size.pixels(), "depth map does not match the image size");
     depth_m
         .iter()
         .enumerate()
@@ -265,11 +259,7 @@ pub fn dot(a: Vec3, b: Vec3) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 pub fn cross(a: Vec3, b: Vec3) -> Vec3 {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 pub fn norm(a: Vec3) -> f64 {
     dot(a, a).sqrt()
@@ -300,13 +290,7 @@ mod tests {
     #[test]
     fn rejects_non_equirect_sizes() {
         assert!(Equirect::new(512, 256).is_ok());
-        assert_eq!(
-            Equirect::new(500, 256),
-            Err(GeometryError::NotEquirect {
-                width: 500,
-                height: 256
-            })
-        );
+        assert_eq!(Equirect::new(500, 256), Err(GeometryError::NotEquirect { width: 500, height: 256 }));
         assert!(Equirect::new(0, 0).is_err());
     }
 
@@ -330,10 +314,7 @@ mod tests {
         let exact = rig.depth_from_disparity(lat, d);
         let approx = small_angle_depth(0.26, lat, d);
         assert!((exact - 1.0).abs() < 1e-12);
-        assert!(
-            (approx - 0.782).abs() < 1e-3,
-            "small-angle form should be 22 % short at 60°: {approx}"
-        );
+        assert!((approx - 0.782).abs() < 1e-3, "small-angle form should be 22 % short at 60°: {approx}");
     }
 
     #[test]

@@ -19,8 +19,8 @@ use std::io::{BufWriter, Cursor, Write};
 use std::path::Path;
 
 use exr::prelude::{
-    AnyChannel, AnyChannels, Blocks, Compression, Encoding, FlatSamples, Image, Layer,
-    LayerAttributes, LineOrder, MetaData, ReadChannels, ReadLayers, SmallVec, WritableImage,
+    AnyChannel, AnyChannels, Blocks, Compression, Encoding, FlatSamples, Image, Layer, LayerAttributes, LineOrder,
+    MetaData, ReadChannels, ReadLayers, SmallVec, WritableImage,
 };
 use image::{ImageFormat, ImageReader, Limits};
 
@@ -57,19 +57,11 @@ pub fn read_rgb_bytes(bytes: &[u8], max_pixels: usize, origin: &Path) -> Result<
             .with_guessed_format()
             .map_err(|e| Error::decode(origin, e))?;
         match reader.format() {
-            None => {
-                return Err(Error::decode(
-                    origin,
-                    "not a PNG or JPEG image (unrecognised signature)",
-                ));
-            }
+            None => return Err(Error::decode(origin, "not a PNG or JPEG image (unrecognised signature)")),
             // The png decoder stops once it has the pixels and does not look at what follows, so a
             // file cut inside the trailing chunks would decode; a complete PNG always ends with IEND.
             Some(ImageFormat::Png) if !bytes.ends_with(&PNG_IEND) => {
-                return Err(Error::decode(
-                    origin,
-                    "truncated PNG (the file does not end with an IEND chunk)",
-                ));
+                return Err(Error::decode(origin, "truncated PNG (the file does not end with an IEND chunk)"));
             }
             Some(_) => {}
         }
@@ -80,16 +72,12 @@ pub fn read_rgb_bytes(bytes: &[u8], max_pixels: usize, origin: &Path) -> Result<
         reader.limits(limits);
         Ok(reader)
     };
-    let (width, height) = reader()?
-        .into_dimensions()
-        .map_err(|e| Error::decode(origin, e))?;
+    let (width, height) = reader()?.into_dimensions().map_err(|e| Error::decode(origin, e))?;
     let pixels = u64::from(width) * u64::from(height);
     if pixels > max_pixels as u64 {
         return Err(Error::decode(
             origin,
-            format!(
-                "header claims {width}×{height} = {pixels} pixels, more than the limit of {max_pixels}"
-            ),
+            format!("header claims {width}×{height} = {pixels} pixels, more than the limit of {max_pixels}"),
         ));
     }
     // The JPEG decoder fills scan data that is missing (a cut file, a header claiming a larger
@@ -108,12 +96,10 @@ pub fn read_rgb_bytes(bytes: &[u8], max_pixels: usize, origin: &Path) -> Result<
 pub fn write_png(path: &Path, image: &RgbImage) -> Result<()> {
     let file = File::create(path).map_err(|e| Error::io(path, e))?;
     let mut out = BufWriter::new(file);
-    image
-        .write_to(&mut out, ImageFormat::Png)
-        .map_err(|e| match e {
-            image::ImageError::IoError(io) => Error::io(path, io),
-            other => Error::io(path, std::io::Error::other(other)),
-        })?;
+    image.write_to(&mut out, ImageFormat::Png).map_err(|e| match e {
+        image::ImageError::IoError(io) => Error::io(path, io),
+        other => Error::io(path, std::io::Error::other(other)),
+    })?;
     out.flush().map_err(|e| Error::io(path, e))
 }
 
@@ -159,13 +145,7 @@ const NORMAL_COMPRESSION: Compression = Compression::RLE;
 /// [`Error::Io`] naming the file if it cannot be created or written.
 pub fn write_depth_exr(path: &Path, depth: &DepthMap) -> Result<()> {
     let channel = AnyChannel::new("Y", FlatSamples::F32(depth.data().to_vec()));
-    write_channels(
-        path,
-        depth.width(),
-        depth.height(),
-        DEPTH_COMPRESSION,
-        vec![channel],
-    )
+    write_channels(path, depth.width(), depth.height(), DEPTH_COMPRESSION, vec![channel])
 }
 
 /// Reads a three-channel float EXR normal map: channels `R`, `G`, `B` (or `X`, `Y`, `Z`) of the
@@ -176,10 +156,7 @@ pub fn write_depth_exr(path: &Path, depth: &DepthMap) -> Result<()> {
 pub fn read_normal_exr(path: &Path) -> Result<NormalMap> {
     let layer = read_first_layer(path, DEFAULT_MAX_PIXELS)?;
     let channels = &layer.channel_data.list;
-    let names: Vec<String> = channels
-        .iter()
-        .map(|c| base_name(&c.name.to_string()).to_owned())
-        .collect();
+    let names: Vec<String> = channels.iter().map(|c| base_name(&c.name.to_string()).to_owned()).collect();
     let find = |wanted: [&str; 2]| names.iter().position(|n| wanted.contains(&n.as_str()));
     let (Some(x), Some(y), Some(z)) = (find(["R", "X"]), find(["G", "Y"]), find(["B", "Z"])) else {
         return Err(Error::decode(
@@ -189,17 +166,9 @@ pub fn read_normal_exr(path: &Path) -> Result<NormalMap> {
     };
     let (width, height) = (layer.size.0, layer.size.1);
     let n = width * height;
-    let (xs, ys, zs) = (
-        samples_f32(path, &channels[x], n)?,
-        samples_f32(path, &channels[y], n)?,
-        samples_f32(path, &channels[z], n)?,
-    );
-    let data = xs
-        .into_iter()
-        .zip(ys)
-        .zip(zs)
-        .map(|((x, y), z)| [x, y, z])
-        .collect();
+    let (xs, ys, zs) =
+        (samples_f32(path, &channels[x], n)?, samples_f32(path, &channels[y], n)?, samples_f32(path, &channels[z], n)?);
+    let data = xs.into_iter().zip(ys).zip(zs).map(|((x, y), z)| [x, y, z]).collect();
     Ok(Plane::from_vec(width, height, data))
 }
 
@@ -214,13 +183,7 @@ pub fn write_normal_exr(path: &Path, normals: &NormalMap) -> Result<()> {
         AnyChannel::new("G", component(1)),
         AnyChannel::new("B", component(2)),
     ];
-    write_channels(
-        path,
-        normals.width(),
-        normals.height(),
-        NORMAL_COMPRESSION,
-        channels,
-    )
+    write_channels(path, normals.width(), normals.height(), NORMAL_COMPRESSION, channels)
 }
 
 type FlatLayer = Layer<AnyChannels<FlatSamples>>;
@@ -237,9 +200,7 @@ fn read_first_layer(path: &Path, max_pixels: usize) -> Result<FlatLayer> {
         if pixels > max_pixels as u64 {
             return Err(Error::decode(
                 path,
-                format!(
-                    "EXR layer claims {w}×{h} = {pixels} pixels, more than the limit of {max_pixels}"
-                ),
+                format!("EXR layer claims {w}×{h} = {pixels} pixels, more than the limit of {max_pixels}"),
             ));
         }
     }
@@ -301,33 +262,18 @@ fn write_channels(
     channels: Vec<AnyChannel<FlatSamples>>,
 ) -> Result<()> {
     if width == 0 || height == 0 {
-        return Err(Error::invalid(format!(
-            "{}: cannot write an empty {width}×{height} EXR",
-            path.display()
-        )));
+        return Err(Error::invalid(format!("{}: cannot write an empty {width}×{height} EXR", path.display())));
     }
     // Both compressions are lossless on the raw bytes, so +∞ and NaN survive exactly.
-    let encoding = Encoding {
-        compression,
-        blocks: Blocks::ScanLines,
-        line_order: LineOrder::Increasing,
-    };
-    let layer = Layer::new(
-        (width, height),
-        LayerAttributes::default(),
-        encoding,
-        AnyChannels::sort(SmallVec::from_vec(channels)),
-    );
+    let encoding = Encoding { compression, blocks: Blocks::ScanLines, line_order: LineOrder::Increasing };
+    let layer =
+        Layer::new((width, height), LayerAttributes::default(), encoding, AnyChannels::sort(SmallVec::from_vec(channels)));
     let file = File::create(path).map_err(|e| Error::io(path, e))?;
     let mut out = BufWriter::new(file);
-    Image::from_layer(layer)
-        .write()
-        .non_parallel()
-        .to_buffered(&mut out)
-        .map_err(|e| match e {
-            exr::error::Error::Io(io) => Error::io(path, io),
-            other => Error::io(path, std::io::Error::other(other)),
-        })?;
+    Image::from_layer(layer).write().non_parallel().to_buffered(&mut out).map_err(|e| match e {
+        exr::error::Error::Io(io) => Error::io(path, io),
+        other => Error::io(path, std::io::Error::other(other)),
+    })?;
     out.flush().map_err(|e| Error::io(path, e))
 }
 
@@ -360,8 +306,7 @@ mod tests {
         assert_eq!((back.width(), back.height()), (16, 8));
         assert_eq!(bits(&back), bits(&depth));
         assert!(back.data()[3].is_infinite() && back.data()[7].is_nan());
-        let err =
-            write_depth_exr(&dir.path().join("no-such-dir").join("d.exr"), &depth).unwrap_err();
+        let err = write_depth_exr(&dir.path().join("no-such-dir").join("d.exr"), &depth).unwrap_err();
         assert!(err.to_string().contains("no-such-dir"), "{err}");
     }
 
@@ -369,25 +314,13 @@ mod tests {
     fn normal_round_trip_is_bit_exact() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("n.exr");
-        let data: Vec<[f32; 3]> = (0..32 * 16)
-            .map(|i| {
-                [
-                    i as f32 * 0.5,
-                    -(i as f32) / 7.0,
-                    if i == 5 { f32::NAN } else { 1.0 },
-                ]
-            })
-            .collect();
+        let data: Vec<[f32; 3]> =
+            (0..32 * 16).map(|i| [i as f32 * 0.5, -(i as f32) / 7.0, if i == 5 { f32::NAN } else { 1.0 }]).collect();
         let normals = Plane::from_vec(32, 16, data);
         write_normal_exr(&path, &normals).unwrap();
         let back = read_normal_exr(&path).unwrap();
         assert_eq!((back.width(), back.height()), (32, 16));
-        let flat = |p: &NormalMap| {
-            p.data()
-                .iter()
-                .flat_map(|n| n.map(f32::to_bits))
-                .collect::<Vec<_>>()
-        };
+        let flat = |p: &NormalMap| p.data().iter().flat_map(|n| n.map(f32::to_bits)).collect::<Vec<_>>();
         assert_eq!(flat(&back), flat(&normals));
     }
 
@@ -395,9 +328,7 @@ mod tests {
     fn png_round_trip_is_exact() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("c.png");
-        let img = RgbImage::from_fn(16, 8, |x, y| {
-            image::Rgb([x as u8 * 16, y as u8 * 30, (x ^ y) as u8])
-        });
+        let img = RgbImage::from_fn(16, 8, |x, y| image::Rgb([x as u8 * 16, y as u8 * 30, (x ^ y) as u8]));
         write_png(&path, &img).unwrap();
         assert_eq!(read_rgb(&path, 1000).unwrap(), img);
         let bytes = std::fs::read(&path).unwrap();
@@ -410,16 +341,12 @@ mod tests {
     fn other_colour_layouts_become_rgb() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("gray16.png");
-        let gray = image::ImageBuffer::<image::Luma<u16>, _>::from_fn(4, 2, |x, _| {
-            image::Luma([x as u16 * 0x4040])
-        });
+        let gray = image::ImageBuffer::<image::Luma<u16>, _>::from_fn(4, 2, |x, _| image::Luma([x as u16 * 0x4040]));
         gray.save(&path).unwrap();
         let rgb = read_rgb(&path, 100).unwrap();
         assert_eq!(rgb.get_pixel(1, 0).0, [0x40, 0x40, 0x40]);
         let path = dir.path().join("rgba.png");
-        image::RgbaImage::from_pixel(2, 1, image::Rgba([1, 2, 3, 4]))
-            .save(&path)
-            .unwrap();
+        image::RgbaImage::from_pixel(2, 1, image::Rgba([1, 2, 3, 4])).save(&path).unwrap();
         assert_eq!(read_rgb(&path, 100).unwrap().get_pixel(1, 0).0, [1, 2, 3]);
     }
 
@@ -429,11 +356,7 @@ mod tests {
         for &b in bytes {
             crc ^= u32::from(b);
             for _ in 0..8 {
-                crc = if crc & 1 != 0 {
-                    (crc >> 1) ^ 0xEDB8_8320
-                } else {
-                    crc >> 1
-                };
+                crc = if crc & 1 != 0 { (crc >> 1) ^ 0xEDB8_8320 } else { crc >> 1 };
             }
         }
         !crc
@@ -457,11 +380,7 @@ mod tests {
         push_chunk(&mut out, b"IHDR", &ihdr);
         push_chunk(&mut out, b"IDAT", &[]);
         push_chunk(&mut out, b"IEND", &[]);
-        assert_eq!(
-            out[out.len() - 12..],
-            PNG_IEND,
-            "IEND CRC computed independently"
-        );
+        assert_eq!(out[out.len() - 12..], PNG_IEND, "IEND CRC computed independently");
         out
     }
 
@@ -479,26 +398,18 @@ mod tests {
         let err = read_rgb(&path, DEFAULT_MAX_PIXELS).unwrap_err();
         let msg = err.to_string();
         assert!(matches!(err, Error::Decode { .. }), "{err:?}");
-        assert!(
-            msg.contains("bomb.png") && msg.contains("100000×50000"),
-            "{msg}"
-        );
+        assert!(msg.contains("bomb.png") && msg.contains("100000×50000"), "{msg}");
         // The same header at a size under the limit gets past the gate and fails as truncated.
         std::fs::write(&path, png_header(16, 8)).unwrap();
         let err = read_rgb(&path, DEFAULT_MAX_PIXELS).unwrap_err();
-        assert!(
-            matches!(err, Error::Decode { .. }) && !err.to_string().contains("limit"),
-            "{err}"
-        );
+        assert!(matches!(err, Error::Decode { .. }) && !err.to_string().contains("limit"), "{err}");
     }
 
     #[test]
     fn truncated_png_is_a_decode_error_naming_the_file() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("c.png");
-        let img = RgbImage::from_fn(64, 32, |x, y| {
-            image::Rgb([(x * 7 + y) as u8, (x * y) as u8, y as u8])
-        });
+        let img = RgbImage::from_fn(64, 32, |x, y| image::Rgb([(x * 7 + y) as u8, (x * y) as u8, y as u8]));
         write_png(&path, &img).unwrap();
         let full = std::fs::read(&path).unwrap();
         // Every cut in the signature, header and trailing chunks; every 17th inside the pixel data.
@@ -506,8 +417,7 @@ mod tests {
         let cuts = (0..64).chain((64..n - 64).step_by(17)).chain(n - 64..n);
         for len in cuts {
             std::fs::write(&path, &full[..len]).unwrap();
-            let err =
-                read_rgb(&path, DEFAULT_MAX_PIXELS).expect_err(&format!("{len} bytes decoded"));
+            let err = read_rgb(&path, DEFAULT_MAX_PIXELS).expect_err(&format!("{len} bytes decoded"));
             assert!(matches!(err, Error::Decode { .. }), "{len}: {err:?}");
             assert!(err.to_string().contains("c.png"), "{err}");
         }
@@ -523,13 +433,8 @@ mod tests {
         for len in 0..full.len() {
             std::fs::write(&path, &full[..len]).unwrap();
             match read_depth_exr(&path) {
-                Err(err @ Error::Decode { .. }) => {
-                    assert!(err.to_string().contains("d.exr"), "{err}")
-                }
-                other => panic!(
-                    "{len} of {} bytes: expected a decode error, got {other:?}",
-                    full.len()
-                ),
+                Err(err @ Error::Decode { .. }) => assert!(err.to_string().contains("d.exr"), "{err}"),
+                other => panic!("{len} of {} bytes: expected a decode error, got {other:?}", full.len()),
             }
         }
     }
@@ -547,10 +452,7 @@ mod tests {
             assert!(err.to_string().contains("nothing-here.exr"), "{err}");
         }
         let err = write_png(&dir.path().join("no/such/dir.png"), &RgbImage::new(2, 1)).unwrap_err();
-        assert!(
-            matches!(err, Error::Io { .. }) && err.to_string().contains("dir.png"),
-            "{err}"
-        );
+        assert!(matches!(err, Error::Io { .. }) && err.to_string().contains("dir.png"), "{err}");
     }
 
     #[test]
@@ -563,10 +465,7 @@ mod tests {
             AnyChannel::new("A", FlatSamples::F32(vec![9.0; 8])),
             AnyChannel::new("B", FlatSamples::F32(vec![8.0; 8])),
             AnyChannel::new("G", FlatSamples::F32(vec![7.0; 8])),
-            AnyChannel::new(
-                "R",
-                FlatSamples::F16((0..8).map(|i| f16(i as f32 * 0.5)).collect()),
-            ),
+            AnyChannel::new("R", FlatSamples::F16((0..8).map(|i| f16(i as f32 * 0.5)).collect())),
         ];
         write_channels(&path, 4, 2, Compression::ZIP16, channels).unwrap();
         let d = read_depth_exr(&path).unwrap();
@@ -581,10 +480,7 @@ mod tests {
         // A normal reader on a one-channel file says which channels are missing.
         write_depth_exr(&path, &Plane::filled(4, 2, 1.0)).unwrap();
         let err = read_normal_exr(&path).unwrap_err();
-        assert!(
-            err.to_string().contains("multi.exr") && err.to_string().contains("R, G, B"),
-            "{err}"
-        );
+        assert!(err.to_string().contains("multi.exr") && err.to_string().contains("R, G, B"), "{err}");
     }
 
     #[test]
@@ -593,10 +489,7 @@ mod tests {
         let path = dir.path().join("big.exr");
         write_depth_exr(&path, &depth_fixture()).unwrap();
         let err = read_depth_exr_limited(&path, 127).unwrap_err();
-        assert!(
-            err.to_string().contains("16×8") && err.to_string().contains("big.exr"),
-            "{err}"
-        );
+        assert!(err.to_string().contains("16×8") && err.to_string().contains("big.exr"), "{err}");
         assert!(read_depth_exr_limited(&path, 128).is_ok());
     }
 }

@@ -76,12 +76,7 @@ impl Huffman {
             }
             code <<= 1;
         }
-        Self {
-            mincode,
-            maxcode,
-            valptr,
-            values,
-        }
+        Self { mincode, maxcode, valptr, values }
     }
 }
 
@@ -99,12 +94,7 @@ struct OutOfData;
 
 impl<'a> Bits<'a> {
     fn new(data: &'a [u8], pos: usize) -> Self {
-        Self {
-            data,
-            pos,
-            byte: 0,
-            left: 0,
-        }
+        Self { data, pos, byte: 0, left: 0 }
     }
 
     fn bit(&mut self) -> Result<u32, OutOfData> {
@@ -191,18 +181,8 @@ pub fn check_complete(data: &[u8]) -> Result<(), Incomplete> {
         }
         let marker = match data.get(pos..pos + 2) {
             Some(&[0xFF, m]) => m,
-            Some(_) => {
-                return fail(format!(
-                    "expected a marker at byte {pos} of {}: the file is corrupt",
-                    data.len()
-                ));
-            }
-            None => {
-                return fail(format!(
-                    "truncated JPEG: the {} bytes end before the end-of-image marker",
-                    data.len()
-                ));
-            }
+            Some(_) => return fail(format!("expected a marker at byte {pos} of {}: the file is corrupt", data.len())),
+            None => return fail(format!("truncated JPEG: the {} bytes end before the end-of-image marker", data.len())),
         };
         pos += 2;
         match marker {
@@ -212,10 +192,7 @@ pub fn check_complete(data: &[u8]) -> Result<(), Incomplete> {
         }
         let len = u16_at(data, pos)?;
         if len < 2 || pos + len > data.len() {
-            return fail(format!(
-                "truncated JPEG: a segment at byte {pos} runs past the end of the {} bytes",
-                data.len()
-            ));
+            return fail(format!("truncated JPEG: a segment at byte {pos} runs past the end of the {} bytes", data.len()));
         }
         let seg = &data[pos + 2..pos + len];
         pos += len;
@@ -226,9 +203,7 @@ pub fn check_complete(data: &[u8]) -> Result<(), Incomplete> {
             0xC4 => parse_tables(seg, &mut dc, &mut ac)?,
             0xDD => restart_interval = u16_at(seg, 0)?,
             0xDA => {
-                let Some(f) = &frame else {
-                    return fail("a scan comes before the frame header (SOF)");
-                };
+                let Some(f) = &frame else { return fail("a scan comes before the frame header (SOF)") };
                 pos = scan(data, pos, seg, f, &dc, &ac, restart_interval)?;
             }
             _ => {}
@@ -239,62 +214,34 @@ pub fn check_complete(data: &[u8]) -> Result<(), Incomplete> {
 fn parse_frame(seg: &[u8], progressive: bool) -> Result<Frame, Incomplete> {
     let height = u16_at(seg, 1)?;
     let width = u16_at(seg, 3)?;
-    let n = usize::from(
-        *seg.get(5)
-            .ok_or(Incomplete("the frame header is cut short".into()))?,
-    );
+    let n = usize::from(*seg.get(5).ok_or(Incomplete("the frame header is cut short".into()))?);
     let mut components = Vec::with_capacity(n);
     for i in 0..n {
-        let Some(&[id, hv, _]) = seg.get(6 + 3 * i..9 + 3 * i) else {
-            return fail("the frame header is cut short");
-        };
+        let Some(&[id, hv, _]) = seg.get(6 + 3 * i..9 + 3 * i) else { return fail("the frame header is cut short") };
         let (h, v) = (usize::from(hv >> 4), usize::from(hv & 15));
         if !(1..=4).contains(&h) || !(1..=4).contains(&v) {
-            return fail(format!(
-                "component {id} has sampling factors {h}×{v}, outside 1…4"
-            ));
+            return fail(format!("component {id} has sampling factors {h}×{v}, outside 1…4"));
         }
         components.push(Component { id, h, v });
     }
     if width == 0 || height == 0 || components.is_empty() {
-        return fail(format!(
-            "the frame header declares {width}×{height} with {n} components"
-        ));
+        return fail(format!("the frame header declares {width}×{height} with {n} components"));
     }
-    Ok(Frame {
-        width,
-        height,
-        components,
-        progressive,
-    })
+    Ok(Frame { width, height, components, progressive })
 }
 
-fn parse_tables(
-    mut seg: &[u8],
-    dc: &mut [Option<Huffman>; 4],
-    ac: &mut [Option<Huffman>; 4],
-) -> Result<(), Incomplete> {
+fn parse_tables(mut seg: &[u8], dc: &mut [Option<Huffman>; 4], ac: &mut [Option<Huffman>; 4]) -> Result<(), Incomplete> {
     while let Some((&tc_th, rest)) = seg.split_first() {
-        let Some(counts) = rest.get(..16) else {
-            return fail("a Huffman table is cut short");
-        };
+        let Some(counts) = rest.get(..16) else { return fail("a Huffman table is cut short") };
         let counts: [u8; 16] = counts.try_into().expect("16 bytes");
         let total: usize = counts.iter().map(|&c| usize::from(c)).sum();
-        let Some(values) = rest.get(16..16 + total) else {
-            return fail("a Huffman table is cut short");
-        };
+        let Some(values) = rest.get(16..16 + total) else { return fail("a Huffman table is cut short") };
         let (class, id) = (tc_th >> 4, usize::from(tc_th & 15));
         if id > 3 || class > 1 {
-            return fail(format!(
-                "Huffman table class {class} id {id} is outside the JPEG range"
-            ));
+            return fail(format!("Huffman table class {class} id {id} is outside the JPEG range"));
         }
         let table = Some(Huffman::new(&counts, values.to_vec()));
-        if class == 0 {
-            dc[id] = table
-        } else {
-            ac[id] = table
-        }
+        if class == 0 { dc[id] = table } else { ac[id] = table }
         seg = &rest[16 + total..];
     }
     Ok(())
@@ -310,14 +257,8 @@ fn scan(
     ac: &[Option<Huffman>; 4],
     restart_interval: usize,
 ) -> Result<usize, Incomplete> {
-    let ns = usize::from(
-        *header
-            .first()
-            .ok_or(Incomplete("a scan header is cut short".into()))?,
-    );
-    let Some(spectral) = header.get(1 + 2 * ns..4 + 2 * ns) else {
-        return fail("a scan header is cut short");
-    };
+    let ns = usize::from(*header.first().ok_or(Incomplete("a scan header is cut short".into()))?);
+    let Some(spectral) = header.get(1 + 2 * ns..4 + 2 * ns) else { return fail("a scan header is cut short") };
     let (ss, se, ah) = (spectral[0], spectral[1], spectral[2] >> 4);
     // Scans that do not code every block's first coefficient (progressive AC and refinement
     // scans, with their end-of-band runs) are stepped over to the next marker.
@@ -326,9 +267,7 @@ fn scan(
     for i in 0..ns {
         let (id, tables) = (header[1 + 2 * i], header[2 + 2 * i]);
         let Some(c) = frame.components.iter().find(|c| c.id == id) else {
-            return fail(format!(
-                "a scan names component {id}, which the frame does not declare"
-            ));
+            return fail(format!("a scan names component {id}, which the frame does not declare"));
         };
         let (td, ta) = (usize::from(tables >> 4), usize::from(tables & 15));
         let (Some(Some(d)), a) = (dc.get(td), ac.get(ta).and_then(Option::as_ref)) else {
@@ -399,20 +338,13 @@ impl From<OutOfData> for BlockError {
 }
 
 /// One block: the DC difference, then (for `se` > 0) run/size AC codes up to `se` or end-of-block.
-fn block(
-    bits: &mut Bits<'_>,
-    dc: &Huffman,
-    ac: Option<&Huffman>,
-    se: u8,
-) -> Result<(), BlockError> {
+fn block(bits: &mut Bits<'_>, dc: &Huffman, ac: Option<&Huffman>, se: u8) -> Result<(), BlockError> {
     let s = bits.symbol(dc)?.ok_or(BlockError::BadCode)?;
     if s > 16 {
         return Err(BlockError::BadCode);
     }
     bits.skip(s)?;
-    let Some(ac) = ac.filter(|_| se > 0) else {
-        return Ok(());
-    };
+    let Some(ac) = ac.filter(|_| se > 0) else { return Ok(()) };
     let mut k = 1u32;
     while k <= u32::from(se) {
         let rs = bits.symbol(ac)?.ok_or(BlockError::BadCode)?;
@@ -450,20 +382,14 @@ mod tests {
     fn jpeg(image: &RgbImage) -> Vec<u8> {
         let mut out = Vec::new();
         JpegEncoder::new_with_quality(&mut out, 90)
-            .write_image(
-                image.as_raw(),
-                image.width(),
-                image.height(),
-                image::ExtendedColorType::Rgb8,
-            )
+            .write_image(image.as_raw(), image.width(), image.height(), image::ExtendedColorType::Rgb8)
             .unwrap();
         out
     }
 
     fn textured(w: u32, h: u32) -> RgbImage {
         RgbImage::from_fn(w, h, |x, y| {
-            let v =
-                (x.wrapping_mul(2_654_435_761) ^ y.wrapping_mul(40_503)).rotate_left(x % 13) as u8;
+            let v = (x.wrapping_mul(2_654_435_761) ^ y.wrapping_mul(40_503)).rotate_left(x % 13) as u8;
             image::Rgb([v, v.wrapping_mul(3), v ^ 0x5a])
         })
     }
@@ -472,17 +398,9 @@ mod tests {
     fn complete_files_pass_and_cut_ones_fail() {
         let file = jpeg(&textured(64, 32));
         check_complete(&file).unwrap();
-        for cut in [
-            file.len() / 10,
-            file.len() / 2,
-            file.len() - 3,
-            file.len() - 1,
-        ] {
+        for cut in [file.len() / 10, file.len() / 2, file.len() - 3, file.len() - 1] {
             let err = check_complete(&file[..cut]).unwrap_err();
-            assert!(
-                err.to_string().contains("truncated JPEG"),
-                "cut at {cut}: {err}"
-            );
+            assert!(err.to_string().contains("truncated JPEG"), "cut at {cut}: {err}");
         }
     }
 

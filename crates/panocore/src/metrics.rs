@@ -41,12 +41,7 @@ pub struct MetricOptions {
 
 impl Default for MetricOptions {
     fn default() -> Self {
-        Self {
-            min_depth_m: 0.0,
-            max_depth_m: 20.0,
-            median_scaling: false,
-            clamp_prediction: false,
-        }
+        Self { min_depth_m: 0.0, max_depth_m: 20.0, median_scaling: false, clamp_prediction: false }
     }
 }
 
@@ -101,20 +96,11 @@ impl DepthMetrics {
     }
 
     fn scores(&self) -> [f64; 7] {
-        [
-            self.abs_rel,
-            self.sq_rel,
-            self.rmse,
-            self.rmse_log,
-            self.delta1,
-            self.delta2,
-            self.delta3,
-        ]
+        [self.abs_rel, self.sq_rel, self.rmse, self.rmse_log, self.delta1, self.delta2, self.delta3]
     }
 
     /// Column names in the order of [`fmt::Display`].
-    pub const NAMES: [&'static str; 7] =
-        ["abs_rel", "sq_rel", "rmse", "rmse_log", "d1", "d2", "d3"];
+    pub const NAMES: [&'static str; 7] = ["abs_rel", "sq_rel", "rmse", "rmse_log", "d1", "d2", "d3"];
 }
 
 impl fmt::Display for DepthMetrics {
@@ -131,12 +117,7 @@ impl fmt::Display for DepthMetrics {
 ///
 /// # Errors
 /// [`Error::InvalidInput`] if the sizes differ or the options' depth range is empty or negative.
-pub fn compute(
-    pred: &DepthMap,
-    gt: &DepthMap,
-    mask: Option<&Plane<bool>>,
-    opts: &MetricOptions,
-) -> Result<DepthMetrics> {
+pub fn compute(pred: &DepthMap, gt: &DepthMap, mask: Option<&Plane<bool>>, opts: &MetricOptions) -> Result<DepthMetrics> {
     opts.validate()?;
     let size = (gt.width(), gt.height());
     if (pred.width(), pred.height()) != size {
@@ -151,13 +132,7 @@ pub fn compute(
     if let Some(m) = mask
         && (m.width(), m.height()) != size
     {
-        return Err(Error::invalid(format!(
-            "mask is {}×{} but the ground truth is {}×{}",
-            m.width(),
-            m.height(),
-            size.0,
-            size.1
-        )));
+        return Err(Error::invalid(format!("mask is {}×{} but the ground truth is {}×{}", m.width(), m.height(), size.0, size.1)));
     }
 
     let mut eligible = 0u64;
@@ -223,10 +198,7 @@ fn median(values: &mut [f64]) -> f64 {
         return upper;
     }
     // After the selection every value left of n/2 is ≤ upper: the lower middle is their maximum.
-    let lower = values[..n / 2]
-        .iter()
-        .copied()
-        .fold(f64::NEG_INFINITY, f64::max);
+    let lower = values[..n / 2].iter().copied().fold(f64::NEG_INFINITY, f64::max);
     0.5 * (lower + upper)
 }
 
@@ -345,13 +317,7 @@ mod tests {
         let mut gt = GT.to_vec();
         let mut mask = vec![true; 5];
         // Not eligible: masked out, beyond 20 m, infinite, zero or NaN ground truth.
-        for (p, g, m) in [
-            (100.0, 1.0, false),
-            (1.0, 20.5, true),
-            (1.0, f32::INFINITY, true),
-            (1.0, 0.0, true),
-            (1.0, f32::NAN, true),
-        ] {
+        for (p, g, m) in [(100.0, 1.0, false), (1.0, 20.5, true), (1.0, f32::INFINITY, true), (1.0, 0.0, true), (1.0, f32::NAN, true)] {
             pred.push(p);
             gt.push(g);
             mask.push(m);
@@ -363,22 +329,13 @@ mod tests {
             mask.push(true);
         }
         let mask = Plane::from_vec(mask.len(), 1, mask);
-        let m = compute(
-            &plane(&pred),
-            &plane(&gt),
-            Some(&mask),
-            &MetricOptions::default(),
-        )
-        .unwrap();
+        let m = compute(&plane(&pred), &plane(&gt), Some(&mask), &MetricOptions::default()).unwrap();
         assert_hand_values(&m);
         assert_eq!(m.eligible_pixels, 9);
         assert!(close(m.coverage(), 5.0 / 9.0, 1e-12));
 
         // Raising the cap to 25 m lets the 20.5 m pixel in (pred 1 vs 20.5: |d|/g = 0.95122).
-        let opts = MetricOptions {
-            max_depth_m: 25.0,
-            ..Default::default()
-        };
+        let opts = MetricOptions { max_depth_m: 25.0, ..Default::default() };
         let m = compute(&plane(&pred), &plane(&gt), Some(&mask), &opts).unwrap();
         assert_eq!(m.pixels, 6);
         assert!(close(m.abs_rel, (2.5 + 19.5 / 20.5) / 6.0, 1e-7), "{m:?}");
@@ -386,11 +343,7 @@ mod tests {
 
     #[test]
     fn the_depth_range_is_open_below_and_closed_above() {
-        let opts = MetricOptions {
-            min_depth_m: 0.5,
-            max_depth_m: 20.0,
-            ..Default::default()
-        };
+        let opts = MetricOptions { min_depth_m: 0.5, max_depth_m: 20.0, ..Default::default() };
         let gt = plane(&[0.5, 0.500_001, 20.0, 20.000_002]);
         let m = compute(&plane(&[1.0; 4]), &gt, None, &opts).unwrap();
         assert_eq!(m.eligible_pixels, 2);
@@ -399,77 +352,38 @@ mod tests {
     #[test]
     fn median_scaling_ignores_the_prediction_scale() {
         // A deterministic scatter of depths 0.5–15 m and predictions off by up to ±30 %.
-        let gt: Vec<f32> = (0..997)
-            .map(|i| 0.5 + ((i * 7919) % 1000) as f32 * 0.0145)
-            .collect();
-        let pred: Vec<f32> = gt
-            .iter()
-            .enumerate()
-            .map(|(i, g)| g * (0.7 + ((i * 104_729) % 601) as f32 * 0.001))
-            .collect();
-        let opts = MetricOptions {
-            median_scaling: true,
-            ..Default::default()
-        };
+        let gt: Vec<f32> = (0..997).map(|i| 0.5 + ((i * 7919) % 1000) as f32 * 0.0145).collect();
+        let pred: Vec<f32> = gt.iter().enumerate().map(|(i, g)| g * (0.7 + ((i * 104_729) % 601) as f32 * 0.001)).collect();
+        let opts = MetricOptions { median_scaling: true, ..Default::default() };
         let base = compute(&plane(&pred), &plane(&gt), None, &opts).unwrap();
         for k in [0.01f32, 0.37, 3.0, 1000.0] {
             let scaled: Vec<f32> = pred.iter().map(|p| p * k).collect();
             let m = compute(&plane(&scaled), &plane(&gt), None, &opts).unwrap();
             for (a, b) in m.scores().iter().zip(base.scores()) {
-                assert!(
-                    close(*a, b, 1e-5 * b.abs().max(1e-3)),
-                    "k = {k}: {m:?} vs {base:?}"
-                );
+                assert!(close(*a, b, 1e-5 * b.abs().max(1e-3)), "k = {k}: {m:?} vs {base:?}");
             }
             assert!(close(m.scale * f64::from(k), base.scale, 1e-5 * base.scale));
         }
         // Without median scaling the scale matters.
-        let unscaled = compute(
-            &plane(&pred.iter().map(|p| p * 3.0).collect::<Vec<_>>()),
-            &plane(&gt),
-            None,
-            &MetricOptions::default(),
-        )
-        .unwrap();
+        let unscaled = compute(&plane(&pred.iter().map(|p| p * 3.0).collect::<Vec<_>>()), &plane(&gt), None, &MetricOptions::default()).unwrap();
         assert!(unscaled.abs_rel > 1.5, "{unscaled:?}");
         // A prediction right up to scale scores perfectly.
-        let m = compute(
-            &plane(&gt.iter().map(|g| g * 0.25).collect::<Vec<_>>()),
-            &plane(&gt),
-            None,
-            &opts,
-        )
-        .unwrap();
-        assert!(
-            m.abs_rel < 1e-6 && m.delta1 == 1.0 && close(m.scale, 4.0, 1e-6),
-            "{m:?}"
-        );
+        let m = compute(&plane(&gt.iter().map(|g| g * 0.25).collect::<Vec<_>>()), &plane(&gt), None, &opts).unwrap();
+        assert!(m.abs_rel < 1e-6 && m.delta1 == 1.0 && close(m.scale, 4.0, 1e-6), "{m:?}");
     }
 
     #[test]
     fn median_of_an_even_count_is_the_mean_of_the_middle_pair() {
         assert_eq!(median(&mut [4.0, 1.0, 3.0, 2.0]), 2.5);
         assert_eq!(median(&mut [5.0, 1.0, 3.0]), 3.0);
-        let opts = MetricOptions {
-            median_scaling: true,
-            ..Default::default()
-        };
-        let m = compute(
-            &plane(&[1.0; 4]),
-            &plane(&[1.0, 4.0, 2.0, 3.0]),
-            None,
-            &opts,
-        )
-        .unwrap();
+        let opts = MetricOptions { median_scaling: true, ..Default::default() };
+        let m = compute(&plane(&[1.0; 4]), &plane(&[1.0, 4.0, 2.0, 3.0]), None, &opts).unwrap();
         assert_eq!(m.scale, 2.5);
     }
 
     #[test]
     fn clamping_limits_the_prediction() {
-        let opts = MetricOptions {
-            clamp_prediction: true,
-            ..Default::default()
-        };
+        let opts = MetricOptions { clamp_prediction: true, ..Default::default() };
         // 80 m clamps to 20 m against 10 m truth: Abs Rel 1 instead of 7.
         let m = compute(&plane(&[80.0]), &plane(&[10.0]), None, &opts).unwrap();
         assert_eq!(m.abs_rel, 1.0);
@@ -477,48 +391,14 @@ mod tests {
 
     #[test]
     fn bad_sizes_and_ranges_are_errors() {
-        let err = compute(
-            &plane(&[1.0; 3]),
-            &plane(&[1.0; 4]),
-            None,
-            &MetricOptions::default(),
-        )
-        .unwrap_err();
-        assert!(
-            err.to_string().contains("3×1") && err.to_string().contains("4×1"),
-            "{err}"
-        );
+        let err = compute(&plane(&[1.0; 3]), &plane(&[1.0; 4]), None, &MetricOptions::default()).unwrap_err();
+        assert!(err.to_string().contains("3×1") && err.to_string().contains("4×1"), "{err}");
         let mask = Plane::filled(2, 2, true);
-        assert!(
-            compute(
-                &plane(&[1.0; 4]),
-                &plane(&[1.0; 4]),
-                Some(&mask),
-                &MetricOptions::default()
-            )
-            .is_err()
-        );
-        let opts = MetricOptions {
-            min_depth_m: 5.0,
-            max_depth_m: 5.0,
-            ..Default::default()
-        };
-        assert!(
-            compute(&plane(&[1.0]), &plane(&[1.0]), None, &opts)
-                .unwrap_err()
-                .to_string()
-                .contains("(5, 5]")
-        );
-        let opts = MetricOptions {
-            max_depth_m: f32::INFINITY,
-            ..Default::default()
-        };
-        assert_eq!(
-            compute(&plane(&[1.0]), &plane(&[1000.0]), None, &opts)
-                .unwrap()
-                .pixels,
-            1
-        );
+        assert!(compute(&plane(&[1.0; 4]), &plane(&[1.0; 4]), Some(&mask), &MetricOptions::default()).is_err());
+        let opts = MetricOptions { min_depth_m: 5.0, max_depth_m: 5.0, ..Default::default() };
+        assert!(compute(&plane(&[1.0]), &plane(&[1.0]), None, &opts).unwrap_err().to_string().contains("(5, 5]"));
+        let opts = MetricOptions { max_depth_m: f32::INFINITY, ..Default::default() };
+        assert_eq!(compute(&plane(&[1.0]), &plane(&[1000.0]), None, &opts).unwrap().pixels, 1);
     }
 
     #[test]
@@ -526,13 +406,7 @@ mod tests {
         let opts = MetricOptions::default();
         let a = compute(&plane(&PRED), &plane(&GT), None, &opts).unwrap();
         let b = compute(&plane(&[2.0, 2.0]), &plane(&[2.0, 2.0]), None, &opts).unwrap(); // perfect
-        let empty = compute(
-            &plane(&[f32::NAN, 1.0]),
-            &plane(&[1.0, f32::INFINITY]),
-            None,
-            &opts,
-        )
-        .unwrap();
+        let empty = compute(&plane(&[f32::NAN, 1.0]), &plane(&[1.0, f32::INFINITY]), None, &opts).unwrap();
         assert!(empty.is_empty() && empty.abs_rel.is_nan() && empty.eligible_pixels == 1);
         let mut agg = MetricsAggregate::new();
         assert_eq!(agg.mean(), None);
@@ -542,10 +416,6 @@ mod tests {
         assert!(close(mean.abs_rel, 0.25, 1e-7) && close(mean.rmse, 0.853_229 / 2.0, 1e-6));
         assert_eq!((mean.delta1, mean.delta3), (0.6, 0.9));
         assert_eq!((mean.pixels, mean.eligible_pixels), (7, 8));
-        assert!(
-            mean.to_string()
-                .starts_with("abs_rel 0.2500  sq_rel 0.2340"),
-            "{mean}"
-        );
+        assert!(mean.to_string().starts_with("abs_rel 0.2500  sq_rel 0.2340"), "{mean}");
     }
 }

@@ -15,11 +15,7 @@ pub struct Plane<T> {
 
 impl<T: Clone> Plane<T> {
     pub fn filled(width: usize, height: usize, value: T) -> Self {
-        Self {
-            width,
-            height,
-            data: vec![value; width * height],
-        }
+        Self { width, height, data: vec![value; width * height] }
     }
 }
 
@@ -27,16 +23,8 @@ impl<T> Plane<T> {
     /// # Panics
     /// If `data.len() != width·height` (a programming error, not an input error).
     pub fn from_vec(width: usize, height: usize, data: Vec<T>) -> Self {
-        assert_eq!(
-            data.len(),
-            width * height,
-            "plane data does not match {width}×{height}"
-        );
-        Self {
-            width,
-            height,
-            data,
-        }
+        assert_eq!(data.len(), width * height, "plane data does not match {width}×{height}");
+        Self { width, height, data }
     }
     pub fn width(&self) -> usize {
         self.width

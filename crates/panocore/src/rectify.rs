@@ -47,9 +47,7 @@ pub struct Rectifier {
 enum Map {
     Identity,
     /// Every row shifted by `shift` columns (source column = x + shift).
-    Yaw {
-        shift: f32,
-    },
+    Yaw { shift: f32 },
     /// The bilinear source of every rectified pixel, row-major.
     General(Vec<Tap>),
 }
@@ -58,27 +56,14 @@ impl Rectifier {
     pub fn new(size: Equirect, rotation: Rotation) -> Self {
         let map = if moves_pixels_by(size, rotation) < NEGLIGIBLE_PX {
             Map::Identity
-        } else if moves_pixels_by(
-            size,
-            Rotation {
-                yaw_deg: 0.0,
-                ..rotation
-            },
-        ) < NEGLIGIBLE_PX
-        {
+        } else if moves_pixels_by(size, Rotation { yaw_deg: 0.0, ..rotation }) < NEGLIGIBLE_PX {
             // Pitch and roll too small to matter: the exact shift of a yaw alone, sharp and cheap.
             // Rᵀ turns longitudes by −yaw: the source column is yaw·W/360 to the left.
-            Map::Yaw {
-                shift: (-rotation.yaw_deg * size.width() as f64 / 360.0) as f32,
-            }
+            Map::Yaw { shift: (-rotation.yaw_deg * size.width() as f64 / 360.0) as f32 }
         } else {
             Map::General(general_map(size, rotation))
         };
-        Self {
-            size,
-            rotation,
-            map,
-        }
+        Self { size, rotation, map }
     }
 
     pub fn is_identity(&self) -> bool {
@@ -103,16 +88,8 @@ impl Rectifier {
     /// # Panics
     /// If `image` is not this rectifier's size (a programming error: callers check pairs first).
     pub fn grey(&self, image: &Plane<u8>) -> Plane<u8> {
-        assert_eq!(
-            (image.width(), image.height()),
-            (self.size.width(), self.size.height()),
-            "rectifier size"
-        );
-        Plane::from_vec(
-            self.size.width(),
-            self.size.height(),
-            self.resample::<1>(image.data()),
-        )
+        assert_eq!((image.width(), image.height()), (self.size.width(), self.size.height()), "rectifier size");
+        Plane::from_vec(self.size.width(), self.size.height(), self.resample::<1>(image.data()))
     }
 
     /// The rectified colour image.
@@ -120,11 +97,7 @@ impl Rectifier {
     /// # Panics
     /// If `image` is not this rectifier's size.
     pub fn rgb(&self, image: &RgbImage) -> RgbImage {
-        assert_eq!(
-            (image.width() as usize, image.height() as usize),
-            (self.size.width(), self.size.height()),
-            "rectifier size"
-        );
+        assert_eq!((image.width() as usize, image.height() as usize), (self.size.width(), self.size.height()), "rectifier size");
         let data = self.resample::<3>(image.as_raw());
         RgbImage::from_raw(image.width(), image.height(), data).expect("buffer matches the size")
     }
@@ -141,35 +114,27 @@ impl Rectifier {
                 let k = shift.floor() as i64 - 1;
                 let wts = cubic_weights(shift - shift.floor());
                 let start = k.rem_euclid(w as i64) as usize;
-                out.par_chunks_mut(w * C)
-                    .zip(src.par_chunks(w * C))
-                    .for_each(|(row, line)| {
-                        let mut ext = Vec::with_capacity((w + 3) * C);
-                        for j in 0..w + 3 {
-                            let at = (start + j) % w * C;
-                            ext.extend_from_slice(&line[at..at + C]);
+                out.par_chunks_mut(w * C).zip(src.par_chunks(w * C)).for_each(|(row, line)| {
+                    let mut ext = Vec::with_capacity((w + 3) * C);
+                    for j in 0..w + 3 {
+                        let at = (start + j) % w * C;
+                        ext.extend_from_slice(&line[at..at + C]);
+                    }
+                    for (x, px) in row.chunks_exact_mut(C).enumerate() {
+                        for c in 0..C {
+                            let at = x * C + c;
+                            let v = wts[0] * f32::from(ext[at]) + wts[1] * f32::from(ext[at + C]) + wts[2] * f32::from(ext[at + 2 * C])
+                                + wts[3] * f32::from(ext[at + 3 * C]);
+                            px[c] = (v + 0.5).clamp(0.0, 255.0) as u8;
                         }
-                        for (x, px) in row.chunks_exact_mut(C).enumerate() {
-                            for c in 0..C {
-                                let at = x * C + c;
-                                let v = wts[0] * f32::from(ext[at])
-                                    + wts[1] * f32::from(ext[at + C])
-                                    + wts[2] * f32::from(ext[at + 2 * C])
-                                    + wts[3] * f32::from(ext[at + 3 * C]);
-                                px[c] = (v + 0.5).clamp(0.0, 255.0) as u8;
-                            }
-                        }
-                    });
+                    }
+                });
             }
-            Map::General(map) => {
-                out.par_chunks_mut(w * C)
-                    .zip(map.par_chunks(w))
-                    .for_each(|(row, taps)| {
-                        for (px, tap) in row.chunks_exact_mut(C).zip(taps) {
-                            tap.sample::<C>(src, w, px);
-                        }
-                    })
-            }
+            Map::General(map) => out.par_chunks_mut(w * C).zip(map.par_chunks(w)).for_each(|(row, taps)| {
+                for (px, tap) in row.chunks_exact_mut(C).zip(taps) {
+                    tap.sample::<C>(src, w, px);
+                }
+            }),
         }
         out
     }
@@ -180,16 +145,7 @@ fn general_map(size: Equirect, rotation: Rotation) -> Vec<Tap> {
     let (w, h) = (size.width(), size.height());
     let m = rotation.matrix();
     let columns: Vec<(f64, f64)> = (0..w).map(|x| size.longitude(x as f64).sin_cos()).collect();
-    let mut map = vec![
-        Tap {
-            at: 0,
-            fx: 0,
-            fy: 0,
-            wrap: false,
-            clamp: false
-        };
-        w * h
-    ];
+    let mut map = vec![Tap { at: 0, fx: 0, fy: 0, wrap: false, clamp: false }; w * h];
     let (col_per_rad, row_per_rad) = (w as f32 / (2.0 * PI), h as f32 / PI);
     map.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         let (sl, cl) = size.latitude(y as f64).sin_cos();
@@ -202,12 +158,7 @@ fn general_map(size: Equirect, rotation: Rotation) -> Vec<Tap> {
             let s = [0, 1, 2].map(|i| (a[i] * co + b[i] * so + c[i]) as f32);
             let lon = atan2(s[1], s[0]);
             let lat = atan2(s[2], (s[0] * s[0] + s[1] * s[1]).sqrt());
-            *out = Tap::new(
-                w,
-                h,
-                (lon + PI) * col_per_rad - 0.5,
-                (PI / 2.0 - lat) * row_per_rad - 0.5,
-            );
+            *out = Tap::new(w, h, (lon + PI) * col_per_rad - 0.5, (PI / 2.0 - lat) * row_per_rad - 0.5);
         }
     });
     map
@@ -220,12 +171,7 @@ fn general_map(size: Equirect, rotation: Rotation) -> Vec<Tap> {
 #[inline]
 fn cubic_weights(t: f32) -> [f32; 4] {
     let (t2, t3) = (t * t, t * t * t);
-    [
-        -0.5 * t3 + t2 - 0.5 * t,
-        1.5 * t3 - 2.5 * t2 + 1.0,
-        -1.5 * t3 + 2.0 * t2 + 0.5 * t,
-        0.5 * t3 - 0.5 * t2,
-    ]
+    [-0.5 * t3 + t2 - 0.5 * t, 1.5 * t3 - 2.5 * t2 + 1.0, -1.5 * t3 + 2.0 * t2 + 0.5 * t, 0.5 * t3 - 0.5 * t2]
 }
 
 /// One rectified pixel's bilinear source, found once per rotation: the index of the upper-left
@@ -246,11 +192,7 @@ impl Tap {
         let split = |v: f32| {
             let f = v.floor();
             let q = ((v - f) * 256.0).round() as i64;
-            if q == 256 {
-                (f as i64 + 1, 0u8)
-            } else {
-                (f as i64, q as u8)
-            }
+            if q == 256 { (f as i64 + 1, 0u8) } else { (f as i64, q as u8) }
         };
         let (xi, fx) = split(x);
         let (yi, fy) = split(y);
@@ -262,13 +204,7 @@ impl Tap {
         } else {
             (yi as usize, fy, false)
         };
-        Self {
-            at: (y0 * w + x0) as u32,
-            fx,
-            fy,
-            wrap: x0 + 1 == w,
-            clamp,
-        }
+        Self { at: (y0 * w + x0) as u32, fx, fy, wrap: x0 + 1 == w, clamp }
     }
 
     /// The sample, in integer arithmetic (weights out of 256 per axis, rounded once).
@@ -301,9 +237,7 @@ fn atan2(y: f32, x: f32) -> f32 {
     let mut r = t
         * (0.999_996_85
             + t2 * (-0.333_179_52
-                + t2 * (0.198_057_38
-                    + t2 * (-0.132_105_28
-                        + t2 * (0.079_049_32 + t2 * (-0.033_022_91 + t2 * 0.006_602_4))))));
+                + t2 * (0.198_057_38 + t2 * (-0.132_105_28 + t2 * (0.079_049_32 + t2 * (-0.033_022_91 + t2 * 0.006_602_4))))));
     if ay > ax {
         r = PI / 2.0 - r;
     }
@@ -320,11 +254,7 @@ fn atan2(y: f32, x: f32) -> f32 {
 /// from the top image only, so its census no longer agrees with the bottom image's where texture
 /// is fine; removing the same detail from both restores their agreement. An aligned rig
 /// (identity) returns the images unchanged, bit for bit.
-pub fn rectified_pair(
-    rectifier: &Rectifier,
-    top: Plane<u8>,
-    bottom: Plane<u8>,
-) -> (Plane<u8>, Plane<u8>) {
+pub fn rectified_pair(rectifier: &Rectifier, top: Plane<u8>, bottom: Plane<u8>) -> (Plane<u8>, Plane<u8>) {
     if rectifier.is_identity() {
         return (top, bottom);
     }
@@ -364,16 +294,14 @@ fn three_tap(p: &Plane<u8>, a: f32) -> Plane<u8> {
     let side = (a * 256.0).round() as u16;
     let centre = 256 - 2 * side;
     let mut rows = vec![0u16; w * h];
-    rows.par_chunks_mut(w)
-        .zip(src.par_chunks(w))
-        .for_each(|(out, line)| {
-            let at = |i: usize| u16::from(line[i]);
-            out[0] = side * (at(w - 1) + at(1)) + centre * at(0);
-            for x in 1..w - 1 {
-                out[x] = side * (at(x - 1) + at(x + 1)) + centre * at(x);
-            }
-            out[w - 1] = side * (at(w - 2) + at(0)) + centre * at(w - 1);
-        });
+    rows.par_chunks_mut(w).zip(src.par_chunks(w)).for_each(|(out, line)| {
+        let at = |i: usize| u16::from(line[i]);
+        out[0] = side * (at(w - 1) + at(1)) + centre * at(0);
+        for x in 1..w - 1 {
+            out[x] = side * (at(x - 1) + at(x + 1)) + centre * at(x);
+        }
+        out[w - 1] = side * (at(w - 2) + at(0)) + centre * at(w - 1);
+    });
     let (side, centre) = (u32::from(side), u32::from(centre));
     let mut out = vec![0u8; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(y, line)| {
@@ -381,8 +309,7 @@ fn three_tap(p: &Plane<u8>, a: f32) -> Plane<u8> {
         let down = &rows[(y + 1).min(h - 1) * w..][..w];
         let here = &rows[y * w..][..w];
         for (((o, u), d), c) in line.iter_mut().zip(up).zip(down).zip(here) {
-            *o = ((side * (u32::from(*u) + u32::from(*d)) + centre * u32::from(*c) + (1 << 15))
-                >> 16) as u8;
+            *o = ((side * (u32::from(*u) + u32::from(*d)) + centre * u32::from(*c) + (1 << 15)) >> 16) as u8;
         }
     });
     Plane::from_vec(w, h, out)
@@ -403,20 +330,14 @@ mod tests {
 
     fn render(size: Equirect, f: impl Fn(Vec3) -> f64) -> Plane<u8> {
         let (w, h) = (size.width(), size.height());
-        let data = (0..h)
-            .flat_map(|y| (0..w).map(move |x| (x, y)))
-            .map(|(x, y)| f(size.ray(x as f64, y as f64)).round().clamp(0.0, 255.0) as u8)
-            .collect();
+        let data = (0..h).flat_map(|y| (0..w).map(move |x| (x, y))).map(|(x, y)| f(size.ray(x as f64, y as f64)).round().clamp(0.0, 255.0) as u8).collect();
         Plane::from_vec(w, h, data)
     }
 
     fn mean_abs(a: &Plane<u8>, b: &Plane<u8>, rows: std::ops::Range<usize>) -> f64 {
         let w = a.width();
         let n = rows.len() * w;
-        rows.flat_map(|y| (0..w).map(move |x| (x, y)))
-            .map(|(x, y)| (f64::from(*a.get(x, y)) - f64::from(*b.get(x, y))).abs())
-            .sum::<f64>()
-            / n as f64
+        rows.flat_map(|y| (0..w).map(move |x| (x, y))).map(|(x, y)| (f64::from(*a.get(x, y)) - f64::from(*b.get(x, y))).abs()).sum::<f64>() / n as f64
     }
 
     #[test]
@@ -444,11 +365,7 @@ mod tests {
         // The raw top image of a camera turned by R shows, at its own direction u, the scene at R·u.
         // Rectified, it must show the scene at v itself, as the bottom camera's frame does.
         let size = Equirect::new(256, 128).unwrap();
-        for rot in [
-            Rotation::new(2.5, -1.5, 3.0).unwrap(),
-            Rotation::new(-3.0, 0.0, 0.0).unwrap(),
-            Rotation::new(0.0, 3.0, 0.0).unwrap(),
-        ] {
+        for rot in [Rotation::new(2.5, -1.5, 3.0).unwrap(), Rotation::new(-3.0, 0.0, 0.0).unwrap(), Rotation::new(0.0, 3.0, 0.0).unwrap()] {
             let m = rot.matrix();
             let raw = render(size, |u| pattern(apply(&m, u)));
             let truth = render(size, pattern);
@@ -481,22 +398,11 @@ mod tests {
         let img = render(size, pattern);
         let yaw = Rotation::new(7.3, 0.0, 0.0).unwrap();
         let fast = Rectifier::new(size, yaw).grey(&img);
-        let general = Rectifier {
-            size,
-            rotation: yaw,
-            map: Map::General(general_map(size, yaw)),
-        }
-        .grey(&img);
-        let differing = fast
-            .data()
-            .iter()
-            .zip(general.data())
-            .filter(|(a, b)| a.abs_diff(**b) > 1)
-            .count();
+        let general = Rectifier { size, rotation: yaw, map: Map::General(general_map(size, yaw)) }.grey(&img);
+        let differing = fast.data().iter().zip(general.data()).filter(|(a, b)| a.abs_diff(**b) > 1).count();
         assert_eq!(differing, 0);
         // Whole columns: an exact copy shifted, including across the seam.
-        let one =
-            Rectifier::new(size, Rotation::new(360.0 / 128.0 * 3.0, 0.0, 0.0).unwrap()).grey(&img);
+        let one = Rectifier::new(size, Rotation::new(360.0 / 128.0 * 3.0, 0.0, 0.0).unwrap()).grey(&img);
         for y in 0..64 {
             for x in 0..128 {
                 assert_eq!(*one.get(x, y), *img.get((x + 128 - 3) % 128, y));
@@ -507,16 +413,9 @@ mod tests {
     #[test]
     fn the_pair_is_filtered_only_as_far_as_the_top_image_was_resampled() {
         let size = Equirect::new(128, 64).unwrap();
-        let (top, bottom) = (
-            render(size, pattern),
-            render(size, |v| pattern([v[1], v[2], v[0]])),
-        );
+        let (top, bottom) = (render(size, pattern), render(size, |v| pattern([v[1], v[2], v[0]])));
         // Identity: both unchanged, bit for bit.
-        let same = rectified_pair(
-            &Rectifier::new(size, Rotation::IDENTITY),
-            top.clone(),
-            bottom.clone(),
-        );
+        let same = rectified_pair(&Rectifier::new(size, Rotation::IDENTITY), top.clone(), bottom.clone());
         assert_eq!(same, (top.clone(), bottom.clone()));
         // Whole columns: an exact shift, and neither image is filtered.
         let whole = Rectifier::new(size, Rotation::new(360.0 / 128.0 * 5.0, 0.0, 0.0).unwrap());
@@ -527,26 +426,15 @@ mod tests {
         // Half a column: the binomial on both; pitch or roll: the binomial on both.
         let half = Rectifier::new(size, Rotation::new(360.0 / 128.0 * 2.5, 0.0, 0.0).unwrap());
         assert!((half.blur() - 0.25).abs() < 1e-6);
-        assert_eq!(
-            Rectifier::new(size, Rotation::new(0.0, 0.5, 0.0).unwrap()).blur(),
-            0.25
-        );
+        assert_eq!(Rectifier::new(size, Rotation::new(0.0, 0.5, 0.0).unwrap()).blur(), 0.25);
         let (_, b) = rectified_pair(&half, top, bottom.clone());
         let expected = |x: usize, y: usize| {
-            let at = |dx: i64, dy: i64| {
-                f64::from(*bottom.get(
-                    (x as i64 + dx).rem_euclid(128) as usize,
-                    (y as i64 + dy).clamp(0, 63) as usize,
-                ))
-            };
+            let at = |dx: i64, dy: i64| f64::from(*bottom.get((x as i64 + dx).rem_euclid(128) as usize, (y as i64 + dy).clamp(0, 63) as usize));
             let row = |dy| (at(-1, dy) + 2.0 * at(0, dy) + at(1, dy)) / 4.0;
             (row(-1) + 2.0 * row(0) + row(1)) / 4.0
         };
         for (x, y) in [(0, 0), (5, 17), (127, 40), (64, 63)] {
-            assert!(
-                (f64::from(*b.get(x, y)) - expected(x, y)).abs() <= 0.5 + 1e-9,
-                "({x}, {y})"
-            );
+            assert!((f64::from(*b.get(x, y)) - expected(x, y)).abs() <= 0.5 + 1e-9, "({x}, {y})");
         }
     }
 
@@ -557,20 +445,11 @@ mod tests {
         assert!(Rectifier::new(size, Rotation::new(0.0, 0.03, 0.0).unwrap()).is_identity());
         assert!(Rectifier::new(size, Rotation::new(0.02, -0.015, 0.01).unwrap()).is_identity());
         assert!(!Rectifier::new(size, Rotation::new(0.0, 0.0, 0.04).unwrap()).is_identity());
-        assert!(
-            (moves_pixels_by(size, Rotation::new(1.0, 0.0, 0.0).unwrap()) - 1024.0 / 360.0).abs()
-                < 1e-9
-        );
+        assert!((moves_pixels_by(size, Rotation::new(1.0, 0.0, 0.0).unwrap()) - 1024.0 / 360.0).abs() < 1e-9);
         // Pitch and roll that small with a real yaw: the yaw's exact row shift.
         let yaw = Rectifier::new(size, Rotation::new(1.0, 0.02, -0.01).unwrap());
         assert!(matches!(yaw.map, Map::Yaw { .. }));
         // At half the width the same angle is half as many pixels.
-        assert!(
-            Rectifier::new(
-                Equirect::new(512, 256).unwrap(),
-                Rotation::new(0.0, 0.0, 0.04).unwrap()
-            )
-            .is_identity()
-        );
+        assert!(Rectifier::new(Equirect::new(512, 256).unwrap(), Rotation::new(0.0, 0.0, 0.04).unwrap()).is_identity());
     }
 }

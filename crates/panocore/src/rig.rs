@@ -29,11 +29,7 @@ pub struct Rotation {
 }
 
 impl Rotation {
-    pub const IDENTITY: Self = Self {
-        yaw_deg: 0.0,
-        pitch_deg: 0.0,
-        roll_deg: 0.0,
-    };
+    pub const IDENTITY: Self = Self { yaw_deg: 0.0, pitch_deg: 0.0, roll_deg: 0.0 };
 
     /// # Errors
     /// [`Error::InvalidInput`] naming the axis when an angle is not finite or beyond
@@ -46,11 +42,7 @@ impl Rotation {
                 )));
             }
         }
-        Ok(Self {
-            yaw_deg,
-            pitch_deg,
-            roll_deg,
-        })
+        Ok(Self { yaw_deg, pitch_deg, roll_deg })
     }
 
     /// Parses `YAW,PITCH,ROLL` in degrees (the CLI's `--top-rotation`).
@@ -59,18 +51,11 @@ impl Rotation {
     /// As [`Rotation::new`], and text that is not three comma-separated numbers.
     pub fn parse(text: &str) -> Result<Self> {
         let parts: Vec<&str> = text.split(',').map(str::trim).collect();
-        let bad = || {
-            Error::invalid(format!(
-                "top rotation {text:?}: give YAW,PITCH,ROLL in degrees, e.g. 1.0,-0.5,0.2"
-            ))
-        };
+        let bad = || Error::invalid(format!("top rotation {text:?}: give YAW,PITCH,ROLL in degrees, e.g. 1.0,-0.5,0.2"));
         if parts.len() != 3 {
             return Err(bad());
         }
-        let v: Vec<f64> = parts
-            .iter()
-            .map(|p| p.parse::<f64>().map_err(|_| bad()))
-            .collect::<Result<_>>()?;
+        let v: Vec<f64> = parts.iter().map(|p| p.parse::<f64>().map_err(|_| bad())).collect::<Result<_>>()?;
         Self::new(v[0], v[1], v[2])
     }
 
@@ -100,11 +85,7 @@ impl Rotation {
         let pitch = (-m[2][0]).clamp(-1.0, 1.0).asin();
         let yaw = m[1][0].atan2(m[0][0]);
         let roll = m[2][1].atan2(m[2][2]);
-        Self {
-            yaw_deg: yaw.to_degrees(),
-            pitch_deg: pitch.to_degrees(),
-            roll_deg: roll.to_degrees(),
-        }
+        Self { yaw_deg: yaw.to_degrees(), pitch_deg: pitch.to_degrees(), roll_deg: roll.to_degrees() }
     }
 }
 
@@ -139,21 +120,9 @@ pub fn axis_angle(w: Vec3) -> Mat3 {
     let (s, c) = theta.sin_cos();
     let t = 1.0 - c;
     [
-        [
-            c + k[0] * k[0] * t,
-            k[0] * k[1] * t - k[2] * s,
-            k[0] * k[2] * t + k[1] * s,
-        ],
-        [
-            k[1] * k[0] * t + k[2] * s,
-            c + k[1] * k[1] * t,
-            k[1] * k[2] * t - k[0] * s,
-        ],
-        [
-            k[2] * k[0] * t - k[1] * s,
-            k[2] * k[1] * t + k[0] * s,
-            c + k[2] * k[2] * t,
-        ],
+        [c + k[0] * k[0] * t, k[0] * k[1] * t - k[2] * s, k[0] * k[2] * t + k[1] * s],
+        [k[1] * k[0] * t + k[2] * s, c + k[1] * k[1] * t, k[1] * k[2] * t - k[0] * s],
+        [k[2] * k[0] * t - k[1] * s, k[2] * k[1] * t + k[0] * s, c + k[2] * k[2] * t],
     ]
 }
 
@@ -177,28 +146,17 @@ impl Rig {
     /// number of metres > 0.
     pub fn new(baseline_m: f64, min_depth_m: f64) -> Result<Self> {
         if !(baseline_m.is_finite() && baseline_m > 0.0) {
-            return Err(Error::invalid(format!(
-                "baseline_m = {baseline_m}: must be a finite number of metres > 0"
-            )));
+            return Err(Error::invalid(format!("baseline_m = {baseline_m}: must be a finite number of metres > 0")));
         }
         if !(min_depth_m.is_finite() && min_depth_m > 0.0) {
-            return Err(Error::invalid(format!(
-                "min_depth_m = {min_depth_m}: must be a finite number of metres > 0"
-            )));
+            return Err(Error::invalid(format!("min_depth_m = {min_depth_m}: must be a finite number of metres > 0")));
         }
-        Ok(Self {
-            baseline_m,
-            min_depth_m,
-            top_rotation: Rotation::IDENTITY,
-        })
+        Ok(Self { baseline_m, min_depth_m, top_rotation: Rotation::IDENTITY })
     }
 
     /// The same rig with the top camera turned by `rotation` (checked by [`Rotation::new`]).
     pub fn with_top_rotation(self, rotation: Rotation) -> Self {
-        Self {
-            top_rotation: rotation,
-            ..self
-        }
+        Self { top_rotation: rotation, ..self }
     }
 
     pub fn baseline_m(&self) -> f64 {
@@ -231,10 +189,7 @@ impl RigFile {
     pub const FILE_NAME: &'static str = "rig.json";
 
     pub fn of(rig: &Rig) -> Self {
-        Self {
-            baseline_m: rig.baseline_m,
-            top_rotation_deg: rig.top_rotation.degrees(),
-        }
+        Self { baseline_m: rig.baseline_m, top_rotation_deg: rig.top_rotation.degrees() }
     }
 
     /// The checked rig this file describes, with `min_depth_m` from the command line.
@@ -251,11 +206,7 @@ impl RigFile {
     /// # Errors
     /// [`Error::Io`] if it cannot be read, [`Error::Decode`] naming the missing or malformed key.
     pub fn read(path: &Path) -> Result<Self> {
-        let path = if path.is_dir() {
-            path.join(Self::FILE_NAME)
-        } else {
-            path.to_path_buf()
-        };
+        let path = if path.is_dir() { path.join(Self::FILE_NAME) } else { path.to_path_buf() };
         let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
         serde_json::from_str(&text).map_err(|e| {
             Error::decode(&path, format!("{e} (a rig file is {{\"baseline_m\": metres, \"top_rotation_deg\": [yaw, pitch, roll]}})"))
@@ -276,10 +227,7 @@ mod tests {
     fn matrix_is_intrinsic_zyx_and_round_trips() {
         let r = Rotation::new(12.0, -7.0, 3.5).unwrap();
         let zyx = mat_mul(
-            &mat_mul(
-                &axis_angle([0.0, 0.0, 12f64.to_radians()]),
-                &axis_angle([0.0, (-7f64).to_radians(), 0.0]),
-            ),
+            &mat_mul(&axis_angle([0.0, 0.0, 12f64.to_radians()]), &axis_angle([0.0, (-7f64).to_radians(), 0.0])),
             &axis_angle([3.5f64.to_radians(), 0.0, 0.0]),
         );
         assert!(close(&r.matrix(), &zyx));
@@ -303,41 +251,17 @@ mod tests {
 
     #[test]
     fn rig_and_rotation_name_the_bad_field() {
-        assert!(
-            Rig::new(0.0, 0.5)
-                .unwrap_err()
-                .to_string()
-                .contains("baseline_m")
-        );
-        assert!(
-            Rig::new(0.2, f64::NAN)
-                .unwrap_err()
-                .to_string()
-                .contains("min_depth_m")
-        );
-        assert!(
-            Rotation::new(0.0, 45.0, 0.0)
-                .unwrap_err()
-                .to_string()
-                .contains("pitch")
-        );
+        assert!(Rig::new(0.0, 0.5).unwrap_err().to_string().contains("baseline_m"));
+        assert!(Rig::new(0.2, f64::NAN).unwrap_err().to_string().contains("min_depth_m"));
+        assert!(Rotation::new(0.0, 45.0, 0.0).unwrap_err().to_string().contains("pitch"));
         assert!(Rotation::parse("1,2").is_err());
-        assert_eq!(
-            Rotation::parse(" 1, -2.5,0").unwrap().degrees(),
-            [1.0, -2.5, 0.0]
-        );
+        assert_eq!(Rotation::parse(" 1, -2.5,0").unwrap().degrees(), [1.0, -2.5, 0.0]);
     }
 
     #[test]
     fn rig_file_reads_the_two_keys_and_ignores_the_rest() {
-        let f: RigFile = serde_json::from_str(
-            r#"{"format":1,"baseline_m":0.2,"top_rotation_deg":[1,0,-2],"seed":3}"#,
-        )
-        .unwrap();
-        assert_eq!(
-            f.rig(0.5).unwrap().top_rotation().degrees(),
-            [1.0, 0.0, -2.0]
-        );
+        let f: RigFile = serde_json::from_str(r#"{"format":1,"baseline_m":0.2,"top_rotation_deg":[1,0,-2],"seed":3}"#).unwrap();
+        assert_eq!(f.rig(0.5).unwrap().top_rotation().degrees(), [1.0, 0.0, -2.0]);
         let aligned: RigFile = serde_json::from_str(r#"{"baseline_m":0.26}"#).unwrap();
         assert!(aligned.rig(0.5).unwrap().top_rotation().is_identity());
         assert!(serde_json::from_str::<RigFile>(r#"{"top_rotation_deg":[0,0,0]}"#).is_err());

@@ -77,11 +77,7 @@ struct ExportArgs {
     #[command(flatten)]
     model: ModelArgs,
     /// Weight record to export (from `init` or training).
-    #[arg(
-        long,
-        required_unless_present = "random_init",
-        conflicts_with = "random_init"
-    )]
+    #[arg(long, required_unless_present = "random_init", conflicts_with = "random_init")]
     weights: Option<PathBuf>,
     /// Export freshly initialised weights instead (tests, benchmarks).
     #[arg(long)]
@@ -227,18 +223,13 @@ fn fit_cmd(args: FitArgs) -> anyhow::Result<()> {
             tolerance: args.steady_tolerance,
             max_fraction: args.switch_max_fraction,
         },
-        augment: AugmentConfig {
-            roll: !args.no_roll,
-            flip: !args.no_flip,
-            jitter: args.jitter,
-        },
+        augment: AugmentConfig { roll: !args.no_roll, flip: !args.no_flip, jitter: args.jitter },
         model,
         backend: args.backend,
         init_weights: args.init_weights,
     };
     if args.restart && args.out.exists() {
-        std::fs::remove_dir_all(&args.out)
-            .with_context(|| format!("removing {}", args.out.display()))?;
+        std::fs::remove_dir_all(&args.out).with_context(|| format!("removing {}", args.out.display()))?;
     }
     let summary = fit::fit(&cfg, &args.out, !args.quiet)?;
     if let Some(step) = summary.switched_at_step {
@@ -275,14 +266,11 @@ fn init(args: InitArgs) -> anyhow::Result<()> {
     let (config, variant) = args.model.resolve()?;
     let net = build(&config, args.seed)?;
     if let Some(parent) = args.out.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent)
-            .with_context(|| format!("creating {}", parent.display()))?;
+        std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
     }
     net.save_weights(&args.out)?;
     let cfg = config_path(&args.out);
-    config
-        .save(&cfg)
-        .with_context(|| format!("writing {}", cfg.display()))?;
+    config.save(&cfg).with_context(|| format!("writing {}", cfg.display()))?;
     eprintln!(
         "wrote {} ({variant}, seed {}, {} parameters) and {}",
         args.out.display(),
@@ -309,10 +297,7 @@ fn export_cmd(args: ExportArgs) -> anyhow::Result<()> {
         None => net,
     };
     if args.native_width == 0 || args.native_width % 32 != 0 {
-        bail!(
-            "--native-width {} must be a non-zero multiple of 32",
-            args.native_width
-        );
+        bail!("--native-width {} must be a non-zero multiple of 32", args.native_width);
     }
     let mut options = ExportOptions::new(&variant);
     if let Some(name) = args.name {
@@ -327,11 +312,7 @@ fn export_cmd(args: ExportArgs) -> anyhow::Result<()> {
     options.debug_outputs = args.debug_outputs;
     let model = export::to_onnx(&net, &config, &options)?;
     export::write_onnx(&model, &args.out)?;
-    eprintln!(
-        "wrote {} ({}, {variant})",
-        args.out.display(),
-        options.model_name
-    );
+    eprintln!("wrote {} ({}, {variant})", args.out.display(), options.model_name);
     Ok(())
 }
 

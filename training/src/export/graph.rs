@@ -124,9 +124,7 @@ pub fn float_value_info(name: &str, dims: &[Dim]) -> ValueInfoProto {
         .map(|d| tensor_shape_proto::Dimension {
             value: match d {
                 Dim::Value(v) => Some(tensor_shape_proto::dimension::Value::DimValue(*v)),
-                Dim::Param(p) => Some(tensor_shape_proto::dimension::Value::DimParam(
-                    p.to_string(),
-                )),
+                Dim::Param(p) => Some(tensor_shape_proto::dimension::Value::DimParam(p.to_string())),
                 Dim::Unknown => None,
             },
             ..Default::default()

@@ -122,18 +122,8 @@ pub fn to_onnx(
         wanted(name).then(|| name.to_string())
     })?;
 
-    let image_dims = [
-        Dim::Param("batch"),
-        Dim::Value(1),
-        Dim::Param("height"),
-        Dim::Param("width"),
-    ];
-    let unknown_map = [
-        Dim::Param("batch"),
-        Dim::Value(1),
-        Dim::Unknown,
-        Dim::Unknown,
-    ];
+    let image_dims = [Dim::Param("batch"), Dim::Value(1), Dim::Param("height"), Dim::Param("width")];
+    let unknown_map = [Dim::Param("batch"), Dim::Value(1), Dim::Unknown, Dim::Unknown];
     let mut outputs = vec![float_value_info(OUTPUT_NAME, &image_dims)];
     if options.all_scales {
         for name in &tensors.inverse_depth[..NUM_SCALES - 1] {
@@ -141,27 +131,14 @@ pub fn to_onnx(
         }
     }
     if options.debug_outputs {
-        outputs.push(float_value_info(
-            &tensors.pre_activation[NUM_SCALES - 1],
-            &image_dims,
-        ));
+        outputs.push(float_value_info(&tensors.pre_activation[NUM_SCALES - 1], &image_dims));
         for name in &tensors.pre_activation[..NUM_SCALES - 1] {
             outputs.push(float_value_info(name, &unknown_map));
         }
-        let scene_dims = [
-            Dim::Param("batch"),
-            Dim::Unknown,
-            Dim::Unknown,
-            Dim::Unknown,
-        ];
+        let scene_dims = [Dim::Param("batch"), Dim::Unknown, Dim::Unknown, Dim::Unknown];
         outputs.push(float_value_info(&tensors.scene_features, &scene_dims));
     }
-    let input_dims = [
-        Dim::Param("batch"),
-        Dim::Value(3),
-        Dim::Param("height"),
-        Dim::Param("width"),
-    ];
+    let input_dims = [Dim::Param("batch"), Dim::Value(3), Dim::Param("height"), Dim::Param("width")];
 
     let graph = proto::GraphProto {
         name: Some(options.model_name.clone()),
@@ -203,12 +180,7 @@ pub fn metadata(
     options: &ExportOptions,
 ) -> Vec<(&'static str, String)> {
     let [native_h, native_w] = options.native_size_hw;
-    let list = |v: &[f32]| {
-        v.iter()
-            .map(|x| x.to_string())
-            .collect::<Vec<_>>()
-            .join(",")
-    };
+    let list = |v: &[f32]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",");
     vec![
         ("panodepth.contract_version", CONTRACT_VERSION.into()),
         ("model_name", options.model_name.clone()),
@@ -219,10 +191,7 @@ pub fn metadata(
         ("input_layout", "NCHW".into()),
         ("input_dtype", "float32".into()),
         ("input_channels", "RGB".into()),
-        (
-            "input_normalisation",
-            "rgb_u8/255 (range [0,1]); mean/std applied inside the graph".into(),
-        ),
+        ("input_normalisation", "rgb_u8/255 (range [0,1]); mean/std applied inside the graph".into()),
         ("input_internal_mean", list(&RGB_MEAN)),
         ("input_internal_std", list(&RGB_STD)),
         ("input_size_multiple", SIZE_MULTIPLE.to_string()),
@@ -231,14 +200,8 @@ pub fn metadata(
         ("output_name", OUTPUT_NAME.into()),
         ("output_shape", "[batch,1,height,width]".into()),
         ("output_unit", OUTPUT_UNIT.into()),
-        (
-            "max_inverse_depth_per_m",
-            net.max_inverse_depth_per_m.to_string(),
-        ),
-        (
-            "training_baseline_m",
-            options.training_baseline_m.to_string(),
-        ),
+        ("max_inverse_depth_per_m", net.max_inverse_depth_per_m.to_string()),
+        ("training_baseline_m", options.training_baseline_m.to_string()),
         ("config_json", config.to_string()),
     ]
 }

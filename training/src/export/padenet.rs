@@ -49,9 +49,7 @@ fn conv(g: &mut GraphBuilder, x: &str, layer: &Conv2d, name: &str) -> Result<Str
         }
     };
     if layer.groups != 1 {
-        return Err(ExportError::Unsupported(format!(
-            "{name}: grouped convolution"
-        )));
+        return Err(ExportError::Unsupported(format!("{name}: grouped convolution")));
     }
     let ints = |v: &[usize]| Attr::Ints(v.iter().map(|&x| x as i64).collect());
     let inputs: Vec<&str> = inputs.iter().map(String::as_str).collect();
@@ -107,10 +105,7 @@ pub fn emit(
                 "MaxPool",
                 &[&x],
                 None,
-                vec![
-                    ("kernel_shape", ints(&pool.kernel_size)),
-                    ("strides", ints(&pool.stride)),
-                ],
+                vec![("kernel_shape", ints(&pool.kernel_size)), ("strides", ints(&pool.stride))],
             );
         }
         for (c, layer) in stage.convs.iter().enumerate() {
@@ -151,21 +146,13 @@ pub fn emit(
     }
     let branch_refs: Vec<&str> = branches.iter().map(String::as_str).collect();
     let scene_name = output_name("scene_features");
-    let scene_features = g.node(
-        "Concat",
-        &branch_refs,
-        scene_name.as_deref(),
-        vec![("axis", Attr::Int(1))],
-    );
+    let scene_features =
+        g.node("Concat", &branch_refs, scene_name.as_deref(), vec![("axis", Attr::Int(1))]);
     let mut x = conv_relu(g, &scene_features, &scene.fuse, "scene.fuse")?;
 
     // Upsampling Module.
     let scales = g.init_f32("resize_scales_2x", &[4], &[1.0, 1.0, 2.0, 2.0]);
-    let max_inv = g.init_f32(
-        "max_inverse_depth_per_m",
-        &[],
-        &[net.max_inverse_depth_per_m],
-    );
+    let max_inv = g.init_f32("max_inverse_depth_per_m", &[], &[net.max_inverse_depth_per_m]);
     let mut inverse_depth = Vec::new();
     let mut pre_activation = Vec::new();
     for (l, level) in net.decoder.levels.iter().enumerate() {
@@ -178,12 +165,7 @@ pub fn emit(
                 ("coordinate_transformation_mode", Attr::Str("half_pixel")),
             ],
         );
-        let cat = g.node(
-            "Concat",
-            &[&up, &skips[3 - l]],
-            None,
-            vec![("axis", Attr::Int(1))],
-        );
+        let cat = g.node("Concat", &[&up, &skips[3 - l]], None, vec![("axis", Attr::Int(1))]);
         x = conv_relu(g, &cat, &level.conv, &format!("decoder.levels.{l}.conv"))?;
         let suffix = scale_suffix(l);
         let pre = conv(g, &x, &level.head, &format!("decoder.levels.{l}.head"))?;

@@ -78,8 +78,7 @@ impl RunState {
         self.batch_in_epoch += 1;
         self.recent_losses.push(f64::from(loss));
         if self.recent_losses.len() > RECENT_LOSSES {
-            self.recent_losses
-                .drain(..self.recent_losses.len() - RECENT_LOSSES);
+            self.recent_losses.drain(..self.recent_losses.len() - RECENT_LOSSES);
         }
         self.epoch_loss.0 += f64::from(loss);
         self.epoch_loss.1 += 1;
@@ -106,9 +105,7 @@ pub struct RunFiles {
 impl RunFiles {
     /// The run folder `dir` (need not exist yet).
     pub fn new(dir: &Path) -> Self {
-        Self {
-            dir: dir.to_owned(),
-        }
+        Self { dir: dir.to_owned() }
     }
 
     /// `run.json`.
@@ -150,16 +147,13 @@ impl RunFiles {
     /// Writes `run.json`.
     pub fn save_config(&self, cfg: &FitConfig) -> anyhow::Result<()> {
         let json = serde_json::to_string_pretty(cfg)?;
-        std::fs::write(self.run_json(), json)
-            .with_context(|| format!("writing {}", self.run_json().display()))
+        std::fs::write(self.run_json(), json).with_context(|| format!("writing {}", self.run_json().display()))
     }
 
     /// Reads `run.json`.
     pub fn load_config(&self) -> anyhow::Result<FitConfig> {
-        let text = std::fs::read_to_string(self.run_json())
-            .with_context(|| format!("reading {}", self.run_json().display()))?;
-        serde_json::from_str(&text)
-            .with_context(|| format!("parsing {}", self.run_json().display()))
+        let text = std::fs::read_to_string(self.run_json()).with_context(|| format!("reading {}", self.run_json().display()))?;
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", self.run_json().display()))
     }
 
     /// The last checkpoint's state, `None` for a fresh run folder. Completes a checkpoint swap
@@ -172,21 +166,14 @@ impl RunFiles {
         if !path.exists() {
             return Ok(None);
         }
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("reading {}", path.display()))?;
-        let state: RunState =
-            serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+        let state: RunState = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
         self.truncate_logs(&state)?;
         Ok(Some(state))
     }
 
     /// Saves weights, optimizer and state as one checkpoint (see the module docs).
-    pub fn save_checkpoint(
-        &self,
-        model: &PadeNet,
-        optim: &burn::optim::ModuleOptimizer,
-        state: &RunState,
-    ) -> anyhow::Result<()> {
+    pub fn save_checkpoint(&self, model: &PadeNet, optim: &burn::optim::ModuleOptimizer, state: &RunState) -> anyhow::Result<()> {
         let new = self.checkpoint_new();
         if new.exists() {
             std::fs::remove_dir_all(&new)?;
@@ -224,9 +211,7 @@ impl RunFiles {
     /// Drops log lines written after the checkpoint a run resumes from.
     fn truncate_logs(&self, state: &RunState) -> anyhow::Result<()> {
         let keep = |path: PathBuf, keep_line: &dyn Fn(usize) -> bool| -> anyhow::Result<()> {
-            let Ok(text) = std::fs::read_to_string(&path) else {
-                return Ok(());
-            };
+            let Ok(text) = std::fs::read_to_string(&path) else { return Ok(()) };
             let mut lines = text.lines();
             let mut out = String::new();
             if let Some(h) = lines.next() {
@@ -248,18 +233,8 @@ impl RunFiles {
     }
 
     /// Appends a step line.
-    pub fn append_step(
-        &self,
-        step: usize,
-        epoch: usize,
-        phase: &str,
-        loss: f32,
-    ) -> anyhow::Result<()> {
-        append_line(
-            &self.steps_csv(),
-            "step,epoch,phase,loss",
-            &format!("{step},{},{phase},{loss}", epoch + 1),
-        )
+    pub fn append_step(&self, step: usize, epoch: usize, phase: &str, loss: f32) -> anyhow::Result<()> {
+        append_line(&self.steps_csv(), "step,epoch,phase,loss", &format!("{step},{},{phase},{loss}", epoch + 1))
     }
 
     /// Appends an epoch line (epochs are 1-based in the log).

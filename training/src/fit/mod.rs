@@ -131,11 +131,7 @@ pub struct AugmentConfig {
 
 impl From<AugmentConfig> for Augment {
     fn from(a: AugmentConfig) -> Self {
-        Augment {
-            roll: a.roll,
-            flip: a.flip,
-            jitter: a.jitter,
-        }
+        Augment { roll: a.roll, flip: a.flip, jitter: a.jitter }
     }
 }
 
@@ -169,6 +165,7 @@ fn tensor4(v: Vec<f32>, dims: [usize; 4], device: &Device) -> Tensor<4> {
     Tensor::from_data(TensorData::new(v, dims), device)
 }
 
+
 /// The network a fresh run starts from: `cfg.init_weights` when given, else a random
 /// initialisation from `cfg.seed`.
 pub(crate) fn initial_model(cfg: &FitConfig, device: &Device) -> anyhow::Result<PadeNet> {
@@ -178,10 +175,7 @@ pub(crate) fn initial_model(cfg: &FitConfig, device: &Device) -> anyhow::Result<
     if path.extension().is_some_and(|e| e == "onnx") {
         let (config, net) = crate::export::import::read_onnx(path, device)?;
         if config != cfg.model {
-            bail!(
-                "{} holds a network of another configuration ({config}); pick the matching --variant/--config",
-                path.display()
-            );
+            bail!("{} holds a network of another configuration ({config}); pick the matching --variant/--config", path.display());
         }
         return Ok(net);
     }
@@ -202,20 +196,11 @@ pub fn fit(cfg: &FitConfig, out: &Path, progress: bool) -> anyhow::Result<FitSum
 ///
 /// # Errors
 /// As [`fit`].
-pub fn fit_until(
-    cfg: &FitConfig,
-    out: &Path,
-    stop_after_step: usize,
-) -> anyhow::Result<FitSummary> {
+pub fn fit_until(cfg: &FitConfig, out: &Path, stop_after_step: usize) -> anyhow::Result<FitSummary> {
     run(cfg, out, false, Some(stop_after_step))
 }
 
-fn run(
-    cfg: &FitConfig,
-    out: &Path,
-    progress: bool,
-    stop_after_step: Option<usize>,
-) -> anyhow::Result<FitSummary> {
+fn run(cfg: &FitConfig, out: &Path, progress: bool, stop_after_step: Option<usize>) -> anyhow::Result<FitSummary> {
     if cfg.batch_size == 0 || cfg.epochs == 0 || cfg.width == 0 || cfg.width % 32 != 0 {
         bail!("--batch-size and --epochs must be ≥ 1 and --width a non-zero multiple of 32");
     }
@@ -225,10 +210,7 @@ fn run(
     let files = RunFiles::new(out);
     let (train_set, val_set) = open_splits(cfg)?;
     if train_set.is_empty() || val_set.is_empty() {
-        bail!(
-            "{}: need at least one training and one validation sample",
-            cfg.data.display()
-        );
+        bail!("{}: need at least one training and one validation sample", cfg.data.display());
     }
     let baseline_m = train_set.baseline_m() as f32;
     let loss_cfg = LossConfig::new(baseline_m);
@@ -239,11 +221,7 @@ fn run(
             // Only the epoch count may change on a resume: more epochs extend a finished or
             // interrupted run; anything else would silently mix two configurations.
             let saved = files.load_config()?;
-            if (FitConfig {
-                epochs: cfg.epochs,
-                ..saved.clone()
-            }) != *cfg
-            {
+            if (FitConfig { epochs: cfg.epochs, ..saved.clone() }) != *cfg {
                 bail!(
                     "{} holds a run with a different configuration (see {}); use another --out or --restart",
                     out.display(),
@@ -253,14 +231,10 @@ fn run(
             if saved.epochs != cfg.epochs {
                 files.save_config(cfg)?;
             }
-            let model = cfg
-                .model
-                .init(&train_device, cfg.seed)?
-                .load_weights(&files.last_weights())?;
-            let optim = AdamConfig::new()
-                .init()
-                .load(files.last_optim())
-                .map_err(|e| anyhow::anyhow!("{}: {e}", files.last_optim().display()))?;
+            let model = cfg.model.init(&train_device, cfg.seed)?.load_weights(&files.last_weights())?;
+            let optim = AdamConfig::new().init().load(files.last_optim()).map_err(|e| {
+                anyhow::anyhow!("{}: {e}", files.last_optim().display())
+            })?;
             eprintln!(
                 "resuming {} at epoch {} batch {} (step {})",
                 out.display(),
@@ -284,9 +258,7 @@ fn run(
     };
 
     let batches_per_epoch = train_set.len().div_ceil(cfg.batch_size);
-    let batches_per_epoch = cfg
-        .max_batches_per_epoch
-        .map_or(batches_per_epoch, |m| m.min(batches_per_epoch));
+    let batches_per_epoch = cfg.max_batches_per_epoch.map_or(batches_per_epoch, |m| m.min(batches_per_epoch));
     let total_steps = batches_per_epoch * cfg.epochs;
     let bar = progress_bar(progress, total_steps as u64, state.global_step as u64);
     let session_start = Instant::now();
@@ -295,10 +267,7 @@ fn run(
     while state.epoch < cfg.epochs {
         let epoch = state.epoch;
         let order = data::epoch_order(train_set.len(), cfg.seed, epoch, true);
-        let order: Vec<usize> = order
-            .into_iter()
-            .take(batches_per_epoch * cfg.batch_size)
-            .collect();
+        let order: Vec<usize> = order.into_iter().take(batches_per_epoch * cfg.batch_size).collect();
         let loader = Loader::spawn(
             train_set.clone(),
             order,
@@ -312,43 +281,23 @@ fn run(
         for batch in loader {
             let batch = batch?;
             let step_start = Instant::now();
-            let (next, value) = step(
-                model,
-                &mut optim,
-                &batch,
-                state.phase,
-                &loss_cfg,
-                cfg.learning_rate,
-                &train_device,
-            );
+            let (next, value) = step(model, &mut optim, &batch, state.phase, &loss_cfg, cfg.learning_rate, &train_device);
             model = next;
             if !value.is_finite() {
-                bail!(
-                    "loss became {value} at step {} ({} phase)",
-                    state.global_step,
-                    state.phase.name()
-                );
+                bail!("loss became {value} at step {} ({} phase)", state.global_step, state.phase.name());
             }
             state.record_step(value);
             files.append_step(state.global_step, epoch, state.phase.name(), value)?;
             if cfg.regimen == Regimen::Fused
                 && state.phase == Phase::Unsupervised
-                && cfg
-                    .steady
-                    .should_switch(&state.recent_losses, state.global_step, total_steps)
+                && cfg.steady.should_switch(&state.recent_losses, state.global_step, total_steps)
             {
                 state.phase = Phase::Supervised;
                 state.switched_at_step = Some(state.global_step);
-                bar.println(format!(
-                    "step {}: unsupervised loss steady, switching to supervised",
-                    state.global_step
-                ));
+                bar.println(format!("step {}: unsupervised loss steady, switching to supervised", state.global_step));
             }
             let imgs_per_s = batch.len as f64 / step_start.elapsed().as_secs_f64();
-            bar.set_message(format!(
-                "{} loss {value:.4} · {imgs_per_s:.1} img/s",
-                state.phase.name()
-            ));
+            bar.set_message(format!("{} loss {value:.4} · {imgs_per_s:.1} img/s", state.phase.name()));
             bar.inc(1);
             if state.global_step % cfg.checkpoint_every.max(1) == 0 {
                 state.elapsed_s = elapsed_before + session_start.elapsed().as_secs_f64();
@@ -360,31 +309,15 @@ fn run(
         }
         // Epoch end: validate, keep the best, checkpoint at the start of the next epoch.
         let metrics = validate::run(&model.valid(), &val_set, cfg, &inner)?;
-        let improved = state
-            .best
-            .as_ref()
-            .is_none_or(|b| metrics.selection_score() < b.score);
+        let improved = state.best.as_ref().is_none_or(|b| metrics.selection_score() < b.score);
         if improved {
             model.save_weights(&files.best_weights())?;
-            cfg.model
-                .save(files.best_config())
-                .with_context(|| format!("writing {}", files.best_config().display()))?;
-            state.best = Some(checkpoint::Best {
-                epoch,
-                score: metrics.selection_score(),
-                metrics: metrics.clone(),
-            });
+            cfg.model.save(files.best_config()).with_context(|| format!("writing {}", files.best_config().display()))?;
+            state.best = Some(checkpoint::Best { epoch, score: metrics.selection_score(), metrics: metrics.clone() });
         }
         let train_loss = state.epoch_loss_mean();
         state.elapsed_s = elapsed_before + session_start.elapsed().as_secs_f64();
-        files.append_epoch(
-            epoch,
-            state.phase.name(),
-            train_loss,
-            &metrics,
-            state.elapsed_s,
-            improved,
-        )?;
+        files.append_epoch(epoch, state.phase.name(), train_loss, &metrics, state.elapsed_s, improved)?;
         bar.println(format!(
             "epoch {}/{}: train loss {train_loss:.4} · val abs_rel {:.3} (median-scaled {:.3}) · δ1 {:.1}% ({:.1}%){}",
             epoch + 1,
@@ -442,9 +375,7 @@ fn step(
     (optim.step(lr, model, grads), value)
 }
 
-fn open_splits(
-    cfg: &FitConfig,
-) -> anyhow::Result<(panocore::dataset::Dataset, panocore::dataset::Dataset)> {
+fn open_splits(cfg: &FitConfig) -> anyhow::Result<(panocore::dataset::Dataset, panocore::dataset::Dataset)> {
     let train = data::open(&cfg.data)?;
     match &cfg.val {
         Some(dir) => Ok((train, data::open(dir)?)),
@@ -452,9 +383,7 @@ fn open_splits(
             if !(0.0..1.0).contains(&cfg.val_fraction) {
                 bail!("--val-fraction must be in [0, 1)");
             }
-            let held = ((train.len() as f64 * cfg.val_fraction).ceil() as usize)
-                .max(1)
-                .min(train.len().saturating_sub(1));
+            let held = ((train.len() as f64 * cfg.val_fraction).ceil() as usize).max(1).min(train.len().saturating_sub(1));
             let (t, v) = train.split_at(train.len() - held);
             Ok((t, v))
         }

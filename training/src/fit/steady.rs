@@ -18,11 +18,7 @@ pub struct SteadyRule {
 
 impl Default for SteadyRule {
     fn default() -> Self {
-        Self {
-            window: 100,
-            tolerance: 0.02,
-            max_fraction: 0.5,
-        }
+        Self { window: 100, tolerance: 0.02, max_fraction: 0.5 }
     }
 }
 
@@ -56,28 +52,17 @@ mod tests {
 
     #[test]
     fn falling_loss_is_not_steady_flat_loss_is() {
-        let rule = SteadyRule {
-            window: 10,
-            tolerance: 0.02,
-            max_fraction: 0.9,
-        };
+        let rule = SteadyRule { window: 10, tolerance: 0.02, max_fraction: 0.9 };
         let falling: Vec<f64> = (0..20).map(|i| 1.0 - 0.02 * i as f64).collect();
         assert!(!rule.should_switch(&falling, 20, 1000));
         let flat: Vec<f64> = (0..20).map(|i| 0.5 + 0.001 * (i % 2) as f64).collect();
         assert!(rule.should_switch(&flat, 20, 1000));
-        assert!(
-            !rule.should_switch(&flat[..15], 15, 1000),
-            "needs two full windows"
-        );
+        assert!(!rule.should_switch(&flat[..15], 15, 1000), "needs two full windows");
     }
 
     #[test]
     fn cap_forces_the_switch() {
-        let rule = SteadyRule {
-            window: 10,
-            tolerance: 0.0,
-            max_fraction: 0.5,
-        };
+        let rule = SteadyRule { window: 10, tolerance: 0.0, max_fraction: 0.5 };
         assert!(!rule.should_switch(&[1.0, 0.9], 499, 1000));
         assert!(rule.should_switch(&[1.0, 0.9], 500, 1000));
     }

@@ -35,12 +35,7 @@ impl ValidationMetrics {
 }
 
 /// Runs the network over (up to `max_val_samples` of) `val` and scores it.
-pub fn run(
-    model: &PadeNet,
-    val: &Dataset,
-    cfg: &FitConfig,
-    device: &Device,
-) -> anyhow::Result<ValidationMetrics> {
+pub fn run(model: &PadeNet, val: &Dataset, cfg: &FitConfig, device: &Device) -> anyhow::Result<ValidationMetrics> {
     let n = cfg.max_val_samples.map_or(val.len(), |m| m.min(val.len()));
     let (mut raw, mut scaled) = (MetricsAggregate::new(), MetricsAggregate::new());
     let mut rng = ChaCha8Rng::seed_from_u64(0);
@@ -49,41 +44,20 @@ pub fn run(
         let p = data::prepare(&sample, cfg.width, &Augment::none(), &mut rng)?;
         let [w, h] = p.size;
         let input = Tensor::<4>::from_data(TensorData::new(p.bottom.clone(), [1, 3, h, w]), device);
-        let inv: Vec<f32> = model
-            .forward(input)
-            .finest()
-            .to_data()
-            .try_into_vec_as::<f32>()
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let inv: Vec<f32> = model.forward(input).finest().to_data().try_into_vec_as::<f32>().map_err(|e| anyhow::anyhow!("{e:?}"))?;
         let pred = Plane::from_vec(w, h, inv.iter().map(|q| 1.0 / q).collect());
         let gt = Plane::from_vec(
             w,
             h,
-            p.inv_depth
-                .iter()
-                .zip(&p.valid)
-                .map(|(q, v)| if *v > 0.0 { 1.0 / q } else { f32::INFINITY })
-                .collect(),
+            p.inv_depth.iter().zip(&p.valid).map(|(q, v)| if *v > 0.0 { 1.0 / q } else { f32::INFINITY }).collect(),
         );
         let mask = Plane::from_vec(w, h, p.valid.iter().map(|v| *v > 0.0).collect());
         let opts = MetricOptions::default();
         raw.add(&metrics::compute(&pred, &gt, Some(&mask), &opts)?);
-        scaled.add(&metrics::compute(
-            &pred,
-            &gt,
-            Some(&mask),
-            &MetricOptions {
-                median_scaling: true,
-                ..opts
-            },
-        )?);
+        scaled.add(&metrics::compute(&pred, &gt, Some(&mask), &MetricOptions { median_scaling: true, ..opts })?);
     }
     let (Some(r), Some(s)) = (raw.mean(), scaled.mean()) else {
         anyhow::bail!("validation: no sample had scorable pixels");
     };
-    Ok(ValidationMetrics {
-        raw: r,
-        median_scaled: s,
-        samples: raw.images(),
-    })
+    Ok(ValidationMetrics { raw: r, median_scaled: s, samples: raw.images() })
 }

@@ -102,28 +102,12 @@ pub struct PadeNetConfig {
 impl PadeNetConfig {
     /// CPU-serving widths: 1.1 GMAC (2.2 GFLOPs), 0.52 M parameters at 512×256 (see [`cost`]).
     pub fn lite() -> Self {
-        Self::new(
-            [8, 16, 32, 64, 128],
-            [1, 1, 2, 2, 2],
-            32,
-            32,
-            32,
-            96,
-            [48, 24, 12, 8],
-        )
+        Self::new([8, 16, 32, 64, 128], [1, 1, 2, 2, 2], 32, 32, 32, 96, [48, 24, 12, 8])
     }
 
     /// VGG16 encoder widths and conv counts, with a proportionally wide decoder.
     pub fn full() -> Self {
-        Self::new(
-            [64, 128, 256, 512, 512],
-            [2, 2, 3, 3, 3],
-            128,
-            128,
-            128,
-            512,
-            [256, 128, 64, 32],
-        )
+        Self::new([64, 128, 256, 512, 512], [2, 2, 3, 3, 3], 128, 128, 128, 512, [256, 128, 64, 32])
     }
 
     /// Tiny widths for fast tests (not a useful network).
@@ -170,9 +154,7 @@ impl PadeNetConfig {
     pub fn init(&self, device: &Device, seed: u64) -> Result<PadeNet, ModelError> {
         static INIT_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
         self.validate()?;
-        let _guard = INIT_LOCK
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let _guard = INIT_LOCK.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         device.seed(seed);
         let encoder = EncoderConfig {
             channels: self.encoder_channels,
@@ -202,8 +184,7 @@ impl PadeNetConfig {
         // Start every head at a typical indoor inverse depth instead of sigmoid(0) = half the
         // bound (0.2 m for the default bound): the early steps then refine a plausible room
         // rather than spend themselves pulling the whole map out of the sigmoid's flat top.
-        let p =
-            (INITIAL_INVERSE_DEPTH_PER_M / self.max_inverse_depth_per_m).clamp(1e-4, 1.0 - 1e-4);
+        let p = (INITIAL_INVERSE_DEPTH_PER_M / self.max_inverse_depth_per_m).clamp(1e-4, 1.0 - 1e-4);
         let bias = (p / (1.0 - p)).ln();
         for level in &mut decoder.levels {
             level.head.bias = Some(Param::from_tensor(Tensor::full([1], bias, device)));
@@ -293,9 +274,7 @@ impl PadeNet {
             return Err(ModelError::Input("batch size is 0".into()));
         }
         if channels != 3 {
-            return Err(ModelError::Input(format!(
-                "expected 3 (RGB) channels, got {channels}"
-            )));
+            return Err(ModelError::Input(format!("expected 3 (RGB) channels, got {channels}")));
         }
         if height == 0 || width == 0 || height % SIZE_MULTIPLE != 0 || width % SIZE_MULTIPLE != 0 {
             return Err(ModelError::Input(format!(
@@ -338,12 +317,10 @@ impl PadeNet {
     /// # Errors
     /// [`ModelError::Weights`] when the file cannot be written.
     pub fn save_weights(&self, path: &std::path::Path) -> Result<(), ModelError> {
-        self.clone()
-            .save_file(path)
-            .map_err(|e| ModelError::Weights {
-                path: path.to_owned(),
-                message: e.to_string(),
-            })
+        self.clone().save_file(path).map_err(|e| ModelError::Weights {
+            path: path.to_owned(),
+            message: e.to_string(),
+        })
     }
 
     /// Loads weights saved by [`save_weights`](Self::save_weights) into this network, which must

@@ -79,18 +79,11 @@ impl SceneUnderstanding {
         let global = relu(self.global_fc.forward(pooled));
         let global_channels = global.dims()[1];
         // Tiling = broadcasting the [batch, g, 1, 1] vector over the map.
-        let global = global.reshape([batch, global_channels, 1, 1]).expand([
-            batch,
-            global_channels,
-            height,
-            width,
-        ]);
+        let global = global
+            .reshape([batch, global_channels, 1, 1])
+            .expand([batch, global_channels, height, width]);
         let mut branches = vec![global, relu(self.pixel.forward(x.clone()))];
-        branches.extend(
-            self.dilated
-                .iter()
-                .map(|conv| relu(conv.forward(x.clone()))),
-        );
+        branches.extend(self.dilated.iter().map(|conv| relu(conv.forward(x.clone()))));
         let features = Tensor::cat(branches, 1);
         let fused = relu(self.fuse.forward(features.clone()));
         SceneOutput { features, fused }

@@ -7,6 +7,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use super::decoder::upsample2;
 use super::{ModelError, NUM_SCALES, PadeNet, PadeNetConfig};
 
+
 /// Deterministic pseudo-random values in [0, 1) (xorshift), independent of burn's RNG.
 pub(crate) fn pseudo_random(n: usize, seed: u64) -> Vec<f32> {
     let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
@@ -36,12 +37,7 @@ fn forward_shapes_are_four_scales_and_scene_features() {
     let net = config.init(&dev, 1).unwrap();
     let out = net.forward(input([2, 3, 32, 64], 7, &dev));
     assert_eq!(out.inverse_depth.len(), NUM_SCALES);
-    for (i, (inv, pre)) in out
-        .inverse_depth
-        .iter()
-        .zip(&out.pre_activation)
-        .enumerate()
-    {
+    for (i, (inv, pre)) in out.inverse_depth.iter().zip(&out.pre_activation).enumerate() {
         let f = 1 << (3 - i);
         assert_eq!(inv.dims(), [2, 1, 32 / f, 64 / f], "scale {i}");
         assert_eq!(pre.dims(), inv.dims());
@@ -71,17 +67,9 @@ fn inverse_depth_is_bounded_sigmoid_of_pre_activation() {
 #[test]
 fn analytic_parameter_count_matches_burn() {
     let dev = Device::flex();
-    for config in [
-        PadeNetConfig::tiny(),
-        PadeNetConfig::lite(),
-        PadeNetConfig::full(),
-    ] {
+    for config in [PadeNetConfig::tiny(), PadeNetConfig::lite(), PadeNetConfig::full()] {
         let net = config.init(&dev, 3).unwrap();
-        assert_eq!(
-            net.num_params() as u64,
-            config.cost(256, 512).params,
-            "{config}"
-        );
+        assert_eq!(net.num_params() as u64, config.cost(256, 512).params, "{config}");
     }
 }
 
@@ -102,29 +90,14 @@ fn weights_round_trip_exactly_and_mismatches_are_reported() {
     let config = PadeNetConfig::tiny();
     let a = config.init(&Device::flex(), 4).unwrap();
     a.save_weights(&path).unwrap();
-    let b = config
-        .init(&Device::flex(), 5)
-        .unwrap()
-        .load_weights(&path)
-        .unwrap();
+    let b = config.init(&Device::flex(), 5).unwrap().load_weights(&path).unwrap();
     let x = input([1, 3, 32, 64], 9, &Device::flex());
-    assert_eq!(
-        values(&a.forward(x.clone()).pre_activation[3]),
-        values(&b.forward(x).pre_activation[3])
-    );
+    assert_eq!(values(&a.forward(x.clone()).pre_activation[3]), values(&b.forward(x).pre_activation[3]));
 
-    let other = PadeNetConfig {
-        scene_channels: 9,
-        ..PadeNetConfig::tiny()
-    }
-    .init(&Device::flex(), 6)
-    .unwrap();
+    let other = PadeNetConfig { scene_channels: 9, ..PadeNetConfig::tiny() }.init(&Device::flex(), 6).unwrap();
     let err = other.load_weights(&path).unwrap_err();
     assert!(matches!(err, ModelError::Weights { .. }), "{err}");
-    let missing = config
-        .init(&Device::flex(), 6)
-        .unwrap()
-        .load_weights(&dir.path().join("none.bpk"));
+    let missing = config.init(&Device::flex(), 6).unwrap().load_weights(&dir.path().join("none.bpk"));
     assert!(missing.unwrap_err().to_string().contains("no such file"));
 }
 
@@ -134,77 +107,36 @@ fn weights_round_trip_exactly_and_mismatches_are_reported() {
 fn a_seed_gives_the_same_weights_while_other_threads_initialise() {
     let config = PadeNetConfig::tiny();
     let x = input([1, 3, 32, 64], 9, &Device::flex());
-    let alone = values(
-        &config
-            .init(&Device::flex(), 11)
-            .unwrap()
-            .forward(x.clone())
-            .pre_activation[3],
-    );
+    let alone = values(&config.init(&Device::flex(), 11).unwrap().forward(x.clone()).pre_activation[3]);
     let concurrent: Vec<Vec<f32>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..4)
             .map(|i| {
                 let (config, x) = (config.clone(), x.clone());
                 scope.spawn(move || {
                     let seed = if i % 2 == 0 { 11 } else { 12 + i };
-                    (
-                        seed,
-                        values(
-                            &config
-                                .init(&Device::flex(), seed)
-                                .unwrap()
-                                .forward(x)
-                                .pre_activation[3],
-                        ),
-                    )
+                    (seed, values(&config.init(&Device::flex(), seed).unwrap().forward(x).pre_activation[3]))
                 })
             })
             .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().unwrap())
-            .filter(|(seed, _)| *seed == 11)
-            .map(|(_, v)| v)
-            .collect()
+        handles.into_iter().map(|h| h.join().unwrap()).filter(|(seed, _)| *seed == 11).map(|(_, v)| v).collect()
     });
     assert_eq!(concurrent.len(), 2);
     for v in concurrent {
         assert_eq!(v, alone);
     }
-    let other = values(
-        &config
-            .init(&Device::flex(), 12)
-            .unwrap()
-            .forward(x)
-            .pre_activation[3],
-    );
+    let other = values(&config.init(&Device::flex(), 12).unwrap().forward(x).pre_activation[3]);
     assert_ne!(other, alone, "another seed must give other weights");
 }
 
 #[test]
 fn input_checks_name_the_bad_dimension() {
     assert!(PadeNet::check_input_dims([1, 3, 256, 512]).is_ok());
-    let msg = PadeNet::check_input_dims([1, 3, 250, 512])
-        .unwrap_err()
-        .to_string();
+    let msg = PadeNet::check_input_dims([1, 3, 250, 512]).unwrap_err().to_string();
     assert!(msg.contains("512×250") && msg.contains("16"), "{msg}");
-    assert!(
-        PadeNet::check_input_dims([1, 4, 256, 512])
-            .unwrap_err()
-            .to_string()
-            .contains("4")
-    );
+    assert!(PadeNet::check_input_dims([1, 4, 256, 512]).unwrap_err().to_string().contains("4"));
     assert!(PadeNet::check_input_dims([0, 3, 256, 512]).is_err());
-    let bad = PadeNetConfig {
-        encoder_convs: [1, 0, 1, 1, 1],
-        ..PadeNetConfig::tiny()
-    };
-    assert!(
-        bad.init(&Device::flex(), 0)
-            .unwrap_err()
-            .to_string()
-            .contains("encoder_convs")
-    );
+    let bad = PadeNetConfig { encoder_convs: [1, 0, 1, 1, 1], ..PadeNetConfig::tiny() };
+    assert!(bad.init(&Device::flex(), 0).unwrap_err().to_string().contains("encoder_convs"));
 }
 
 /// Reference half-pixel bilinear ×2 (ONNX `Resize` linear/half_pixel, PyTorch

@@ -3,9 +3,9 @@
 //! measured alternative to [`super::anchored`]: it aligns the network locally but knows nothing of
 //! image edges, and a tile's median is only as robust as its count of anchors.
 
-use crate::Result;
 use crate::fusion::median::{FusionParams, median, median_scale};
 use crate::geometry::Equirect;
+use crate::Result;
 
 /// Fused depth (metres) by a `cols × rows` grid of median log-offsets; SGM's confident pixels keep
 /// SGM's depth. Tiles without anchors take the mean of their neighbours (repeated until filled).
@@ -23,16 +23,8 @@ pub fn local_grid_fusion(
 ) -> Result<Vec<f32>> {
     let scale = median_scale(network_inv_depth, sgm_depth_m, sgm_confidence, params)?;
     let (w, h) = (size.width(), size.height());
-    let g: Vec<f32> = network_inv_depth
-        .iter()
-        .map(|&q| -(q * scale.scale).ln())
-        .collect();
-    let anchor = |i: usize| {
-        sgm_depth_m[i].is_finite()
-            && sgm_depth_m[i] > 0.0
-            && sgm_confidence[i] >= params.min_confidence
-            && g[i].is_finite()
-    };
+    let g: Vec<f32> = network_inv_depth.iter().map(|&q| -(q * scale.scale).ln()).collect();
+    let anchor = |i: usize| sgm_depth_m[i].is_finite() && sgm_depth_m[i] > 0.0 && sgm_confidence[i] >= params.min_confidence && g[i].is_finite();
     let mut tiles: Vec<Vec<f32>> = vec![Vec::new(); cols * rows];
     for y in 0..h {
         for x in 0..w {
@@ -42,10 +34,7 @@ pub fn local_grid_fusion(
             }
         }
     }
-    let mut offset: Vec<Option<f32>> = tiles
-        .iter_mut()
-        .map(|t| (!t.is_empty()).then(|| median(t)))
-        .collect();
+    let mut offset: Vec<Option<f32>> = tiles.iter_mut().map(|t| (!t.is_empty()).then(|| median(t))).collect();
     while offset.iter().any(Option::is_none) {
         let before = offset.clone();
         for ty in 0..rows {
@@ -53,10 +42,7 @@ pub fn local_grid_fusion(
                 if before[ty * cols + tx].is_some() {
                     continue;
                 }
-                let mut near = vec![
-                    before[ty * cols + (tx + 1) % cols],
-                    before[ty * cols + (tx + cols - 1) % cols],
-                ];
+                let mut near = vec![before[ty * cols + (tx + 1) % cols], before[ty * cols + (tx + cols - 1) % cols]];
                 if ty > 0 {
                     near.push(before[(ty - 1) * cols + tx]);
                 }
@@ -75,11 +61,7 @@ pub fn local_grid_fusion(
     for y in 0..h {
         let fy = ((y as f32 + 0.5) * rows as f32 / h as f32 - 0.5).clamp(0.0, (rows - 1) as f32);
         let y0 = (fy.floor() as usize).min(rows.saturating_sub(2));
-        let (y1, s) = if rows > 1 {
-            (y0 + 1, fy - y0 as f32)
-        } else {
-            (y0, 0.0)
-        };
+        let (y1, s) = if rows > 1 { (y0 + 1, fy - y0 as f32) } else { (y0, 0.0) };
         for x in 0..w {
             let i = y * w + x;
             if anchor(i) {

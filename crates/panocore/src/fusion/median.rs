@@ -13,8 +13,6 @@
 //!
 //! Medians are robust to SGM's outliers and holes, which is why the paper chose them.
 
-use rayon::prelude::*;
-
 use crate::fusion::AnchoredParams;
 use crate::{Error, Result};
 
@@ -32,11 +30,7 @@ pub struct FusionParams {
 
 impl Default for FusionParams {
     fn default() -> Self {
-        Self {
-            min_confidence: 0.5,
-            min_support_fraction: 0.01,
-            anchored: AnchoredParams::default(),
-        }
+        Self { min_confidence: 0.5, min_support_fraction: 0.01, anchored: AnchoredParams::default() }
     }
 }
 
@@ -76,47 +70,25 @@ pub fn median_scale(
         )));
     }
     let (mut net, mut sgm): (Vec<f32>, Vec<f32>) = network_inv_depth
-        .par_iter()
+        .iter()
         .zip(sgm_depth_m)
         .zip(sgm_confidence)
-        .with_min_len(4096)
-        .filter(|&((&q, &d), &c)| {
-            c >= params.min_confidence && d.is_finite() && d > 0.0 && q.is_finite() && q > 0.0
-        })
+        .filter(|&((&q, &d), &c)| c >= params.min_confidence && d.is_finite() && d > 0.0 && q.is_finite() && q > 0.0)
         .map(|((&q, &d), _)| (q, 1.0 / d))
         .unzip();
     let support = net.len();
     let needed = ((params.min_support_fraction * n as f32).ceil() as usize).max(1);
     if support < needed {
-        return Err(Error::NoMetricAnchor {
-            support,
-            needed,
-            pixels: n,
-        });
+        return Err(Error::NoMetricAnchor { support, needed, pixels: n });
     }
-    let (median_network_inv, median_sgm_inv) =
-        rayon::join(|| median(&mut net), || median(&mut sgm));
-    Ok(Scale {
-        scale: median_sgm_inv / median_network_inv,
-        median_network_inv,
-        median_sgm_inv,
-        support,
-    })
+    let (median_network_inv, median_sgm_inv) = rayon::join(|| median(&mut net), || median(&mut sgm));
+    Ok(Scale { scale: median_sgm_inv / median_network_inv, median_network_inv, median_sgm_inv, support })
 }
 
 /// Fused depth in metres: the network's inverse depth times the scale, inverted. Non-positive or
 /// non-finite network values become NaN (unknown).
 pub fn fused_depth(network_inv_depth: &[f32], scale: f32) -> Vec<f32> {
-    network_inv_depth
-        .iter()
-        .map(|&q| {
-            if q.is_finite() && q > 0.0 {
-                1.0 / (q * scale)
-            } else {
-                f32::NAN
-            }
-        })
-        .collect()
+    network_inv_depth.iter().map(|&q| if q.is_finite() && q > 0.0 { 1.0 / (q * scale) } else { f32::NAN }).collect()
 }
 
 /// Median by selection (O(n)); the mean of the two middle values for an even count.
@@ -131,10 +103,7 @@ pub fn median(values: &mut [f32]) -> f32 {
     if values.len() % 2 == 1 {
         upper
     } else {
-        let lower = values[..mid]
-            .iter()
-            .copied()
-            .fold(f32::NEG_INFINITY, f32::max);
+        let lower = values[..mid].iter().copied().fold(f32::NEG_INFINITY, f32::max);
         0.5 * (lower + upper)
     }
 }
@@ -171,11 +140,7 @@ mod tests {
         let s = median_scale(&net, &sgm, &conf, &FusionParams::default()).unwrap();
         assert!((s.scale - 0.4).abs() < 0.01, "{s:?}");
         let fused = fused_depth(&net, s.scale);
-        let worst = fused
-            .iter()
-            .zip(&truth_m)
-            .map(|(f, t)| (f / t - 1.0).abs())
-            .fold(0.0, f32::max);
+        let worst = fused.iter().zip(&truth_m).map(|(f, t)| (f / t - 1.0).abs()).fold(0.0, f32::max);
         assert!(worst < 0.03, "worst relative error {worst}");
     }
 
@@ -186,17 +151,7 @@ mod tests {
         sgm[0] = 2.0;
         let conf = vec![1.0f32; 1000];
         let err = median_scale(&net, &sgm, &conf, &FusionParams::default()).unwrap_err();
-        assert!(
-            matches!(
-                err,
-                Error::NoMetricAnchor {
-                    support: 1,
-                    pixels: 1000,
-                    ..
-                }
-            ),
-            "{err}"
-        );
+        assert!(matches!(err, Error::NoMetricAnchor { support: 1, pixels: 1000, .. }), "{err}");
         assert!(err.to_string().contains("confident pixels"), "{err}");
         assert!(median_scale(&net, &sgm[..10], &conf, &FusionParams::default()).is_err());
     }

@@ -48,18 +48,9 @@ impl Membrane {
     /// # Panics
     /// If `width < 3` or `height < 1`: the ring of a row needs three cells to be a cycle.
     pub fn zeros(width: usize, height: usize) -> Self {
-        assert!(
-            width >= 3 && height >= 1,
-            "membrane grid {width}×{height} is too small"
-        );
+        assert!(width >= 3 && height >= 1, "membrane grid {width}×{height} is too small");
         let n = width * height;
-        Self {
-            width,
-            height,
-            data: vec![0.0; n],
-            east: vec![0.0; n],
-            south: vec![0.0; n],
-        }
+        Self { width, height, data: vec![0.0; n], east: vec![0.0; n], south: vec![0.0; n] }
     }
 
     pub fn width(&self) -> usize {
@@ -75,11 +66,7 @@ impl Membrane {
     pub fn set(&mut self, i: usize, data: f64, east: f64, south: f64) {
         self.data[i] = data;
         self.east[i] = east;
-        self.south[i] = if i / self.width + 1 < self.height {
-            south
-        } else {
-            0.0
-        };
+        self.south[i] = if i / self.width + 1 < self.height { south } else { 0.0 };
     }
 
     /// The data weights.
@@ -91,13 +78,7 @@ impl Membrane {
     pub fn coarsen(&self) -> Membrane {
         let (w, h) = (self.width, self.height);
         let (cw, ch) = (w.div_ceil(2), h.div_ceil(2));
-        let mut c = Membrane {
-            width: cw,
-            height: ch,
-            data: vec![0.0; cw * ch],
-            east: vec![0.0; cw * ch],
-            south: vec![0.0; cw * ch],
-        };
+        let mut c = Membrane { width: cw, height: ch, data: vec![0.0; cw * ch], east: vec![0.0; cw * ch], south: vec![0.0; cw * ch] };
         for y in 0..h {
             let cy = y / 2;
             // The south edges of a block's last row cross into the next block row.
@@ -124,13 +105,8 @@ impl Membrane {
             let (xr, east, data) = (&x[r.clone()], &self.east[r.clone()], &self.data[r.clone()]);
             let o = &mut out[r];
             for cx in 0..w {
-                let (west, next) = (
-                    if cx == 0 { w - 1 } else { cx - 1 },
-                    if cx + 1 == w { 0 } else { cx + 1 },
-                );
-                o[cx] = data[cx] * xr[cx]
-                    + east[cx] * (xr[cx] - xr[next])
-                    + east[west] * (xr[cx] - xr[west]);
+                let (west, next) = (if cx == 0 { w - 1 } else { cx - 1 }, if cx + 1 == w { 0 } else { cx + 1 });
+                o[cx] = data[cx] * xr[cx] + east[cx] * (xr[cx] - xr[next]) + east[west] * (xr[cx] - xr[west]);
             }
             if y > 0 {
                 let (above, south) = (&x[(y - 1) * w..y * w], &self.south[(y - 1) * w..y * w]);
@@ -139,10 +115,7 @@ impl Membrane {
                 }
             }
             if y + 1 < h {
-                let (below, south) = (
-                    &x[(y + 1) * w..(y + 2) * w],
-                    &self.south[y * w..(y + 1) * w],
-                );
+                let (below, south) = (&x[(y + 1) * w..(y + 2) * w], &self.south[y * w..(y + 1) * w]);
                 for cx in 0..w {
                     o[cx] += south[cx] * (xr[cx] - below[cx]);
                 }
@@ -174,9 +147,7 @@ struct Level {
 
 impl Level {
     fn new(membrane: Membrane) -> Self {
-        let rows = (0..membrane.height)
-            .map(|y| factor_row(&membrane, y))
-            .collect();
+        let rows = (0..membrane.height).map(|y| factor_row(&membrane, y)).collect();
         Self { membrane, rows }
     }
 
@@ -201,11 +172,7 @@ impl Level {
         let row = &mut x[y * w..(y + 1) * w];
         let mut prev = 0.0;
         for cx in 0..w {
-            let sub = if cx == 0 {
-                0.0
-            } else {
-                -m.east[y * w + cx - 1]
-            };
+            let sub = if cx == 0 { 0.0 } else { -m.east[y * w + cx - 1] };
             prev = (scratch[cx] - sub * prev) * f.inv_pivot[cx];
             row[cx] = prev;
         }
@@ -260,13 +227,7 @@ fn factor_row(m: &Membrane, y: usize) -> RowFactor {
     let mut prev = 0.0;
     for cx in 0..w {
         let sub = if cx == 0 { 0.0 } else { off(cx - 1) };
-        let u = if cx == 0 {
-            gamma
-        } else if cx == w - 1 {
-            alpha
-        } else {
-            0.0
-        };
+        let u = if cx == 0 { gamma } else if cx == w - 1 { alpha } else { 0.0 };
         prev = (u - sub * prev) * inv_pivot[cx];
         if prev.abs() < 1e-200 {
             prev = 0.0;
@@ -285,13 +246,7 @@ fn factor_row(m: &Membrane, y: usize) -> RowFactor {
     }
     let beta_over_gamma = beta / gamma;
     let inv_denominator = 1.0 / (1.0 + z[0] + beta_over_gamma * z[w - 1]);
-    RowFactor {
-        upper,
-        inv_pivot,
-        z,
-        beta_over_gamma,
-        inv_denominator,
-    }
+    RowFactor { upper, inv_pivot, z, beta_over_gamma, inv_denominator }
 }
 
 /// How far to solve.
@@ -304,10 +259,7 @@ pub struct SolveOptions {
 
 impl Default for SolveOptions {
     fn default() -> Self {
-        Self {
-            tolerance: 1e-4,
-            max_iterations: 30,
-        }
+        Self { tolerance: 1e-4, max_iterations: 30 }
     }
 }
 
@@ -353,17 +305,11 @@ impl Multigrid {
     pub fn solve(&self, b: &[f64], x: &mut [f64], opts: &SolveOptions) -> SolveReport {
         let a = &self.levels[0].membrane;
         let n = a.width * a.height;
-        assert!(
-            b.len() == n && x.len() == n,
-            "right-hand side and solution must have {n} cells"
-        );
+        assert!(b.len() == n && x.len() == n, "right-hand side and solution must have {n} cells");
         let norm_b = dot(b, b).sqrt();
         if norm_b == 0.0 {
             x.fill(0.0);
-            return SolveReport {
-                iterations: 0,
-                relative_residual: 0.0,
-            };
+            return SolveReport { iterations: 0, relative_residual: 0.0 };
         }
         let mut r = vec![0.0; n];
         a.apply(x, &mut r);
@@ -397,10 +343,7 @@ impl Multigrid {
                 p[i] = z[i] + beta * p[i];
             }
         }
-        SolveReport {
-            iterations: it,
-            relative_residual: rel,
-        }
+        SolveReport { iterations: it, relative_residual: rel }
     }
 
     /// One symmetric V-cycle from zero: `z ≈ A⁻¹ r`.
@@ -460,17 +403,8 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut m = Membrane::zeros(w, h);
         for i in 0..w * h {
-            let d = if rng.random::<f64>() < 0.3 {
-                rng.random_range(0.1..2.0)
-            } else {
-                0.0
-            };
-            m.set(
-                i,
-                d,
-                rng.random_range(0.01..5.0),
-                rng.random_range(0.01..5.0),
-            );
+            let d = if rng.random::<f64>() < 0.3 { rng.random_range(0.1..2.0) } else { 0.0 };
+            m.set(i, d, rng.random_range(0.01..5.0), rng.random_range(0.01..5.0));
         }
         m
     }
@@ -499,9 +433,7 @@ mod tests {
             }
         }
         for c in 0..n {
-            let p = (c..n)
-                .max_by(|&i, &j| a[i][c].abs().total_cmp(&a[j][c].abs()))
-                .unwrap();
+            let p = (c..n).max_by(|&i, &j| a[i][c].abs().total_cmp(&a[j][c].abs())).unwrap();
             a.swap(c, p);
             for r in c + 1..n {
                 let f = a[r][c] / a[c][c];
@@ -522,26 +454,13 @@ mod tests {
         for (w, h, seed) in [(16, 8, 1), (24, 12, 2), (13, 7, 3), (32, 16, 4)] {
             let m = random_membrane(w, h, seed);
             let mut rng = ChaCha8Rng::seed_from_u64(seed + 100);
-            let b: Vec<f64> = (0..w * h)
-                .map(|i| m.data[i] * rng.random_range(-3.0..3.0))
-                .collect();
+            let b: Vec<f64> = (0..w * h).map(|i| m.data[i] * rng.random_range(-3.0..3.0)).collect();
             let exact = dense_solve(&m, &b);
             let mg = Multigrid::new(m);
             let mut x = vec![0.0; w * h];
-            let report = mg.solve(
-                &b,
-                &mut x,
-                &SolveOptions {
-                    tolerance: 1e-10,
-                    max_iterations: 200,
-                },
-            );
+            let report = mg.solve(&b, &mut x, &SolveOptions { tolerance: 1e-10, max_iterations: 200 });
             assert!(report.relative_residual <= 1e-10, "{w}×{h}: {report:?}");
-            let worst = x
-                .iter()
-                .zip(&exact)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0.0, f64::max);
+            let worst = x.iter().zip(&exact).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
             assert!(worst < 1e-6, "{w}×{h}: worst difference {worst}");
         }
     }
@@ -553,29 +472,17 @@ mod tests {
         let mut m = Membrane::zeros(w, h);
         let mut b = vec![0.0; w * h];
         for y in 0..h {
-            let lat =
-                std::f64::consts::FRAC_PI_2 - (y as f64 + 0.5) * std::f64::consts::PI / h as f64;
+            let lat = std::f64::consts::FRAC_PI_2 - (y as f64 + 0.5) * std::f64::consts::PI / h as f64;
             for x in 0..w {
                 let i = y * w + x;
-                let d = if (h / 2 - 2..h / 2 + 2).contains(&y) && x < w / 3 {
-                    lat.cos()
-                } else {
-                    0.0
-                };
+                let d = if (h / 2 - 2..h / 2 + 2).contains(&y) && x < w / 3 { lat.cos() } else { 0.0 };
                 m.set(i, d, 1.0 / lat.cos(), lat.cos());
                 b[i] = d * (x as f64 / w as f64);
             }
         }
         let mg = Multigrid::new(m);
         let mut x = vec![0.0; w * h];
-        let r = mg.solve(
-            &b,
-            &mut x,
-            &SolveOptions {
-                tolerance: 1e-6,
-                max_iterations: 100,
-            },
-        );
+        let r = mg.solve(&b, &mut x, &SolveOptions { tolerance: 1e-6, max_iterations: 100 });
         assert!(r.relative_residual <= 1e-6 && r.iterations <= 25, "{r:?}");
     }
 
@@ -586,14 +493,7 @@ mod tests {
         let b: Vec<f64> = m.data.iter().map(|d| d * 2.5).collect();
         let mg = Multigrid::new(m);
         let mut x = vec![0.0; 800];
-        mg.solve(
-            &b,
-            &mut x,
-            &SolveOptions {
-                tolerance: 1e-10,
-                max_iterations: 200,
-            },
-        );
+        mg.solve(&b, &mut x, &SolveOptions { tolerance: 1e-10, max_iterations: 200 });
         assert!(x.iter().all(|v| (v - 2.5).abs() < 1e-7));
     }
 }

@@ -87,16 +87,7 @@ pub(crate) trait PathLane: Plain + Default + Ord + Send + Sync {
     /// one `ymm` per operand (with two, the step's operands no longer fit the 16 registers and
     /// spill: 32 `u16` lanes measured about 1.8× slower).
     #[allow(clippy::too_many_arguments)]
-    fn step(
-        c: &[u8],
-        prev: &[Self],
-        p1l: &[Self],
-        p1r: &[Self],
-        pad: &[Self],
-        prev_min: Self,
-        p2: Self,
-        out: &mut [Self],
-    ) -> Self;
+    fn step(c: &[u8], prev: &[Self], p1l: &[Self], p1r: &[Self], pad: &[Self], prev_min: Self, p2: Self, out: &mut [Self]) -> Self;
 }
 
 /// Both lane types with the same saturating arithmetic and `as` casts (for `u8`, `from_u16`
@@ -127,16 +118,7 @@ macro_rules! path_lane {
                 self as u16
             }
             #[inline(always)]
-            fn step(
-                c: &[u8],
-                prev: &[Self],
-                p1l: &[Self],
-                p1r: &[Self],
-                pad: &[Self],
-                prev_min: Self,
-                p2: Self,
-                out: &mut [Self],
-            ) -> Self {
+            fn step(c: &[u8], prev: &[Self], p1l: &[Self], p1r: &[Self], pad: &[Self], prev_min: Self, p2: Self, out: &mut [Self]) -> Self {
                 step::<Self, $chunk>(c, prev, p1l, p1r, pad, prev_min, p2, out)
             }
         }
@@ -184,11 +166,7 @@ impl<E: PathLane> PathBufs<E> {
 
     /// The frame's penalty tables in this lane type.
     pub(super) fn tables(&mut self, f: &Frame<'_>) {
-        let tables = [
-            (&mut self.p1l, f.p1l, colours::P1L),
-            (&mut self.p1r, f.p1r, colours::P1R),
-            (&mut self.pad, f.padmask, colours::PAD),
-        ];
+        let tables = [(&mut self.p1l, f.p1l, colours::P1L), (&mut self.p1r, f.p1r, colours::P1R), (&mut self.pad, f.padmask, colours::PAD)];
         for (out, src, colour) in tables {
             out.fit(colour, src.len());
             for (o, &v) in out.iter_mut().zip(src) {
@@ -302,21 +280,11 @@ pub(crate) mod colours {
 }
 
 /// Runs one sweep over `rows` (`forward`: ascending, else descending).
-pub(crate) fn sweep(
-    isa: Isa,
-    f: &Frame<'_>,
-    st: &mut SweepState,
-    rows: Range<usize>,
-    forward: bool,
-    phase: &mut Phase<'_>,
-) {
+pub(crate) fn sweep(isa: Isa, f: &Frame<'_>, st: &mut SweepState, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
     #[cfg(target_arch = "x86_64")]
     if f.narrow && uses_avx512(isa, f.dp) {
         // Checked here (once per sweep) so that the kernel's preconditions never rest on the caller.
-        assert!(
-            uses_u8_paths(isa, f.dp, f.max_cost, f.lut),
-            "u8 path lanes requested where they are not exact"
-        );
+        assert!(uses_u8_paths(isa, f.dp, f.max_cost, f.lut), "u8 path lanes requested where they are not exact");
         // SAFETY: as below, plus AVX512_VBMI detected, `avx512_u8::supports(dp)` and every path
         // cost within `u8` (all asserted just above); `start` was called with `narrow`.
         unsafe { super::avx512_u8::sweep(f, &mut st.narrow, rows, forward, phase) };
@@ -333,20 +301,10 @@ pub(crate) fn sweep(
     if let Phase::Finish { .. } = phase {
         st.ring.fill(u32::MAX);
     }
-    let SweepState {
-        cost,
-        wide,
-        bytes,
-        sum,
-        ring,
-        ..
-    } = st;
+    let SweepState { cost, wide, bytes, sum, ring, .. } = st;
     let common = Common { cost, sum, ring };
     if f.narrow {
-        assert!(
-            u8_paths_fit(f.max_cost, f.lut),
-            "u8 path lanes requested where they are not exact"
-        );
+        assert!(u8_paths_fit(f.max_cost, f.lut), "u8 path lanes requested where they are not exact");
         bytes.tables(f);
         sweep_u8(isa, f, common, bytes, rows.clone(), forward, phase);
     } else {
@@ -375,21 +333,10 @@ dispatch!(fn sweep_u16(f: &Frame<'_>, c: Common<'_>, b: &mut PathBufs<u16>, rows
 dispatch!(fn sweep_u8(f: &Frame<'_>, c: Common<'_>, b: &mut PathBufs<u8>, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) => sweep_body::<u8>);
 
 #[inline(always)]
-fn sweep_body<E: PathLane>(
-    f: &Frame<'_>,
-    mut c: Common<'_>,
-    b: &mut PathBufs<E>,
-    rows: Range<usize>,
-    forward: bool,
-    phase: &mut Phase<'_>,
-) {
+fn sweep_body<E: PathLane>(f: &Frame<'_>, mut c: Common<'_>, b: &mut PathBufs<E>, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
     let r0 = rows.start;
     for i in 0..rows.len() {
-        let y = if forward {
-            rows.start + i
-        } else {
-            rows.end - 1 - i
-        };
+        let y = if forward { rows.start + i } else { rows.end - 1 - i };
         row(f, &mut c, b, y, r0, forward, phase);
     }
 }
@@ -404,16 +351,7 @@ const LANES: usize = 16;
 /// Returns `min L(p)` over the real lanes.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn step<E: PathLane, const N: usize>(
-    c: &[u8],
-    prev: &[E],
-    p1l: &[E],
-    p1r: &[E],
-    pad: &[E],
-    prev_min: E,
-    p2: E,
-    out: &mut [E],
-) -> E {
+fn step<E: PathLane, const N: usize>(c: &[u8], prev: &[E], p1l: &[E], p1r: &[E], pad: &[E], prev_min: E, p2: E, out: &mut [E]) -> E {
     let n = out.len();
     let cap = prev_min.sat_add(p2);
     let mut m = [E::MAX; N];
@@ -421,28 +359,15 @@ fn step<E: PathLane, const N: usize>(
     let lanes = out
         .chunks_exact_mut(N)
         .zip(c[..n].chunks_exact(N))
-        .zip(
-            prev[..n]
-                .chunks_exact(N)
-                .zip(prev[1..n + 1].chunks_exact(N))
-                .zip(prev[2..n + 2].chunks_exact(N)),
-        )
-        .zip(
-            p1l[..n]
-                .chunks_exact(N)
-                .zip(p1r[..n].chunks_exact(N))
-                .zip(pad[..n].chunks_exact(N)),
-        );
+        .zip(prev[..n].chunks_exact(N).zip(prev[1..n + 1].chunks_exact(N)).zip(prev[2..n + 2].chunks_exact(N)))
+        .zip(p1l[..n].chunks_exact(N).zip(p1r[..n].chunks_exact(N)).zip(pad[..n].chunks_exact(N)));
     for (((o, cc), ((pl, pc), pr)), ((a, b), pd)) in lanes {
         // Into a local array, then one copy out: written in place, LLVM could not rule out that
         // `o` overlaps the inputs, added run-time overlap checks with a scalar fallback and kept
         // `m` in memory (1.3× slower sweeps).
         let mut l = [E::default(); N];
         for j in 0..N {
-            let v = pc[j]
-                .min(pl[j].sat_add(a[j]))
-                .min(pr[j].sat_add(b[j]))
-                .min(cap);
+            let v = pc[j].min(pl[j].sat_add(a[j])).min(pr[j].sat_add(b[j])).min(cap);
             l[j] = E::from_cost(cc[j]).sat_add(v.sat_sub(prev_min));
             // Padding lanes (pd = MAX) stay out of the minimum.
             m[j] = m[j].min(l[j].max(pd[j]));
@@ -462,11 +387,7 @@ pub(super) fn sum4<E: PathLane>(s: &mut [u16], a: &[E], b: &[E], c: &[E], d: &[E
         // Through a local array, as in `step`.
         let mut t = [0u16; LANES];
         for j in 0..LANES {
-            t[j] = a[j]
-                .wide()
-                .saturating_add(b[j].wide())
-                .saturating_add(c[j].wide())
-                .saturating_add(d[j].wide());
+            t[j] = a[j].wide().saturating_add(b[j].wide()).saturating_add(c[j].wide()).saturating_add(d[j].wide());
         }
         o.copy_from_slice(&t);
     }
@@ -476,10 +397,7 @@ pub(super) fn sum4<E: PathLane>(s: &mut [u16], a: &[E], b: &[E], c: &[E], d: &[E
 #[inline(always)]
 pub(super) fn sum2<E: PathLane>(s: &mut [u16], a: &[E], b: &[E]) {
     let n = s.len();
-    for (o, (a, b)) in s
-        .chunks_exact_mut(LANES)
-        .zip(a[..n].chunks_exact(LANES).zip(b[..n].chunks_exact(LANES)))
-    {
+    for (o, (a, b)) in s.chunks_exact_mut(LANES).zip(a[..n].chunks_exact(LANES).zip(b[..n].chunks_exact(LANES))) {
         let mut t = [0u16; LANES];
         for j in 0..LANES {
             t[j] = a[j].wide().saturating_add(b[j].wide());
@@ -542,18 +460,7 @@ pub(super) fn emit(f: &Frame<'_>, ring: &mut [u32], top: &mut [u32], yt: usize) 
 /// by call (a full warm-up lap costs ~10 % of the 8-path sweeps, against none).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn horizontal<E: PathLane>(
-    f: &Frame<'_>,
-    costs: &[u8],
-    img: &[u8],
-    forward: bool,
-    hprev: &mut Placed<E>,
-    hcur: &mut Placed<E>,
-    hrow: &mut [E],
-    p1l: &[E],
-    p1r: &[E],
-    pad: &[E],
-) -> usize {
+pub(crate) fn horizontal<E: PathLane>(f: &Frame<'_>, costs: &[u8], img: &[u8], forward: bool, hprev: &mut Placed<E>, hcur: &mut Placed<E>, hrow: &mut [E], p1l: &[E], p1r: &[E], pad: &[E]) -> usize {
     let (w, dp) = (f.w, f.dp);
     let p2 = |x: usize, xq: usize| E::from_u16(f.lut[absdiff(img[x], img[xq])]);
     let col = |i: usize| {
@@ -567,31 +474,13 @@ pub(crate) fn horizontal<E: PathLane>(
         for j in 0..k {
             let x = if forward { w - k + j } else { k - 1 - j };
             let xq = if forward { left(x, w) } else { right(x, w) };
-            hmin = E::step(
-                &costs[x * dp..(x + 1) * dp],
-                hprev,
-                p1l,
-                p1r,
-                pad,
-                hmin,
-                p2(x, xq),
-                &mut hcur[1..dp + 1],
-            );
+            hmin = E::step(&costs[x * dp..(x + 1) * dp], hprev, p1l, p1r, pad, hmin, p2(x, xq), &mut hcur[1..dp + 1]);
             std::mem::swap(hprev, hcur);
         }
     }
     for i in 0..w {
         let (x, xq) = col(i);
-        hmin = E::step(
-            &costs[x * dp..(x + 1) * dp],
-            hprev,
-            p1l,
-            p1r,
-            pad,
-            hmin,
-            p2(x, xq),
-            &mut hcur[1..dp + 1],
-        );
+        hmin = E::step(&costs[x * dp..(x + 1) * dp], hprev, p1l, p1r, pad, hmin, p2(x, xq), &mut hcur[1..dp + 1]);
         std::mem::swap(hprev, hcur);
         hrow[x * dp..(x + 1) * dp].copy_from_slice(&hprev[1..dp + 1]);
     }
@@ -600,16 +489,7 @@ pub(crate) fn horizontal<E: PathLane>(
     }
     for i in 0..w {
         let (x, xq) = col(i);
-        hmin = E::step(
-            &costs[x * dp..(x + 1) * dp],
-            hprev,
-            p1l,
-            p1r,
-            pad,
-            hmin,
-            p2(x, xq),
-            &mut hcur[1..dp + 1],
-        );
+        hmin = E::step(&costs[x * dp..(x + 1) * dp], hprev, p1l, p1r, pad, hmin, p2(x, xq), &mut hcur[1..dp + 1]);
         std::mem::swap(hprev, hcur);
         let (l, recorded) = (&hprev[1..dp + 1], &mut hrow[x * dp..(x + 1) * dp]);
         if l == &recorded[..] {
@@ -622,44 +502,16 @@ pub(crate) fn horizontal<E: PathLane>(
 
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn row<'p, E: PathLane>(
-    f: &Frame<'_>,
-    c: &mut Common<'_>,
-    b: &mut PathBufs<E>,
-    y: usize,
-    r0: usize,
-    forward: bool,
-    phase: &mut Phase<'p>,
-) {
+fn row<'p, E: PathLane>(f: &Frame<'_>, c: &mut Common<'_>, b: &mut PathBufs<E>, y: usize, r0: usize, forward: bool, phase: &mut Phase<'p>) {
     let (w, h, dp) = (f.w, f.h, f.dp);
     let Common { cost, sum, ring } = c;
-    let PathBufs {
-        prev,
-        cur,
-        prev_min,
-        cur_min,
-        hprev,
-        hcur,
-        hrow,
-        p1l,
-        p1r,
-        pad,
-    } = b;
+    let PathBufs { prev, cur, prev_min, cur_min, hprev, hcur, hrow, p1l, p1r, pad } = b;
     let (p1l, p1r, pad) = (&p1l[..], &p1r[..], &pad[..]);
     // Each row's costs are computed once, by the sweep that reaches it in phase 1, and reloaded by
     // the other sweep in phase 2 (see the module docs). `row_costs` is the row's costs.
     let row_costs: &[u8] = match phase {
         Phase::Store { costs, .. } => {
-            cost_row(
-                &f.bcen[y * w..(y + 1) * w],
-                f.tcen_t,
-                h,
-                y,
-                f.d,
-                dp,
-                f.max_cost,
-                cost,
-            );
+            cost_row(&f.bcen[y * w..(y + 1) * w], f.tcen_t, h, y, f.d, dp, f.max_cost, cost);
             costs[(y - r0) * w * dp..(y - r0 + 1) * w * dp].copy_from_slice(cost);
             cost
         }
@@ -671,11 +523,7 @@ fn row<'p, E: PathLane>(
     };
     let img = &f.img[y * w..(y + 1) * w];
     // The row the vertical paths come from (its intensities only matter where that row exists).
-    let py = if forward {
-        y.checked_sub(1)
-    } else {
-        (y + 1 < h).then_some(y + 1)
-    };
+    let py = if forward { y.checked_sub(1) } else { (y + 1 < h).then_some(y + 1) };
     let pimg = &f.img[py.unwrap_or(y) * w..(py.unwrap_or(y) + 1) * w];
     let p2 = |a: u8, b: u8| E::from_u16(f.lut[absdiff(a, b)]);
 
@@ -692,41 +540,14 @@ fn row<'p, E: PathLane>(
         let c = &row_costs[x * dp..(x + 1) * dp];
         let pv = p2(img[x], pimg[x]);
         let o = 1 + x * dp;
-        cmin0[x] = E::step(
-            c,
-            &prev0[x * dp..x * dp + dp + 2],
-            p1l,
-            p1r,
-            pad,
-            pmin0[x],
-            pv,
-            &mut cur0[o..o + dp],
-        );
+        cmin0[x] = E::step(c, &prev0[x * dp..x * dp + dp + 2], p1l, p1r, pad, pmin0[x], pv, &mut cur0[o..o + dp]);
         let lh = &hrow[x * dp..(x + 1) * dp];
         let l0 = &cur0[o..o + dp];
         if f.diag {
             let pa = p2(img[x], pimg[xl]);
-            cmin1[x] = E::step(
-                c,
-                &prev1[xl * dp..xl * dp + dp + 2],
-                p1l,
-                p1r,
-                pad,
-                pmin1[xl],
-                pa,
-                &mut cur1[o..o + dp],
-            );
+            cmin1[x] = E::step(c, &prev1[xl * dp..xl * dp + dp + 2], p1l, p1r, pad, pmin1[xl], pa, &mut cur1[o..o + dp]);
             let pb = p2(img[x], pimg[xr]);
-            cmin2[x] = E::step(
-                c,
-                &prev2[xr * dp..xr * dp + dp + 2],
-                p1l,
-                p1r,
-                pad,
-                pmin2[xr],
-                pb,
-                &mut cur2[o..o + dp],
-            );
+            cmin2[x] = E::step(c, &prev2[xr * dp..xr * dp + dp + 2], p1l, p1r, pad, pmin2[xr], pb, &mut cur2[o..o + dp]);
         }
         let s = &mut sum[..dp];
         if f.diag {
@@ -738,13 +559,7 @@ fn row<'p, E: PathLane>(
         let base = ((y - r0) * w + x) * dp;
         match phase {
             Phase::Store { vol, .. } => vol[base..base + dp].copy_from_slice(s),
-            Phase::Finish {
-                vol,
-                disp_int,
-                raw,
-                support,
-                ..
-            } => {
+            Phase::Finish { vol, disp_int, raw, support, .. } => {
                 add_into(s, &vol[base..base + dp]);
                 let n = f.d.min(h - y);
                 let (b, r) = wta_pixel(s, n);
@@ -762,11 +577,7 @@ fn row<'p, E: PathLane>(
     if let Phase::Finish { top, .. } = phase {
         // Forward: top row y has all its candidates (bottom rows y − D + 1 ..= y). Backward: top
         // row y + D − 1 has (no later bottom row reaches it).
-        let yt = if forward {
-            Some(y)
-        } else {
-            Some(y + f.d - 1).filter(|&t| t < h)
-        };
+        let yt = if forward { Some(y) } else { Some(y + f.d - 1).filter(|&t| t < h) };
         if let Some(yt) = yt {
             emit(f, ring, top, yt);
         }

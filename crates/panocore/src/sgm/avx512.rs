@@ -30,8 +30,8 @@
 use std::arch::x86_64::*;
 use std::ops::Range;
 
-use super::avx512_schedule;
 use super::kernel::{Frame, Phase};
+use super::avx512_schedule;
 
 type V = __m512i;
 
@@ -55,53 +55,36 @@ pub(crate) fn column_stride(h: usize, dp: usize) -> usize {
 ///
 /// Each task owns 8 columns; with AVX-512 F (detected here) it moves 8 × 8 blocks through
 /// registers (8 row loads, an in-register transpose, 8 column stores), else one `u64` at a time.
-pub(crate) fn columns(
-    pool: &rayon::ThreadPool,
-    src: &[u64],
-    w: usize,
-    h: usize,
-    dp: usize,
-    out: &mut [u64],
-) {
+pub(crate) fn columns(pool: &rayon::ThreadPool, src: &[u64], w: usize, h: usize, dp: usize, out: &mut [u64]) {
     use rayon::prelude::*;
     const COLS: usize = 8;
     let hs = column_stride(h, dp);
     let simd = is_x86_feature_detected!("avx512f");
     assert!(src.len() >= w * h && out.len() >= w * hs);
     pool.install(|| {
-        out[..w * hs]
-            .par_chunks_mut(hs * COLS)
-            .enumerate()
-            .for_each(|(chunk, cols)| {
-                let x0 = chunk * COLS;
-                let n = cols.len() / hs;
-                let mut y0 = 0;
-                if simd && n == COLS {
-                    while y0 + 8 <= h {
-                        // SAFETY: AVX-512 F detected; rows y0 .. y0 + 8 of columns x0 .. x0 + 8 are
-                        // within `src` (x0 + 8 ≤ w, y0 + 8 ≤ h) and rows y0 .. y0 + 8 of the 8
-                        // columns within `cols` (y0 + 8 ≤ h < hs).
-                        unsafe {
-                            transpose_block(
-                                src.as_ptr().add(y0 * w + x0),
-                                w,
-                                cols.as_mut_ptr().add(y0),
-                                hs,
-                            )
-                        };
-                        y0 += 8;
-                    }
+        out[..w * hs].par_chunks_mut(hs * COLS).enumerate().for_each(|(chunk, cols)| {
+            let x0 = chunk * COLS;
+            let n = cols.len() / hs;
+            let mut y0 = 0;
+            if simd && n == COLS {
+                while y0 + 8 <= h {
+                    // SAFETY: AVX-512 F detected; rows y0 .. y0 + 8 of columns x0 .. x0 + 8 are
+                    // within `src` (x0 + 8 ≤ w, y0 + 8 ≤ h) and rows y0 .. y0 + 8 of the 8
+                    // columns within `cols` (y0 + 8 ≤ h < hs).
+                    unsafe { transpose_block(src.as_ptr().add(y0 * w + x0), w, cols.as_mut_ptr().add(y0), hs) };
+                    y0 += 8;
                 }
-                for y in y0..h {
-                    let row = &src[y * w + x0..y * w + x0 + n];
-                    for (i, &v) in row.iter().enumerate() {
-                        cols[i * hs + y] = v;
-                    }
+            }
+            for y in y0..h {
+                let row = &src[y * w + x0..y * w + x0 + n];
+                for (i, &v) in row.iter().enumerate() {
+                    cols[i * hs + y] = v;
                 }
-                for i in 0..n {
-                    cols[i * hs + h..(i + 1) * hs].fill(0);
-                }
-            })
+            }
+            for i in 0..n {
+                cols[i * hs + h..(i + 1) * hs].fill(0);
+            }
+        })
     });
 }
 
@@ -116,11 +99,7 @@ unsafe fn transpose_block(src: *const u64, w: usize, out: *mut u64, stride: usiz
     let r: [V; 8] = std::array::from_fn(|i| unsafe { _mm512_loadu_si512(src.add(i * w).cast()) });
     let t: [V; 8] = std::array::from_fn(|i| {
         let (a, b) = (r[2 * (i / 2)], r[2 * (i / 2) + 1]);
-        if i % 2 == 0 {
-            _mm512_unpacklo_epi64(a, b)
-        } else {
-            _mm512_unpackhi_epi64(a, b)
-        }
+        if i % 2 == 0 { _mm512_unpacklo_epi64(a, b) } else { _mm512_unpackhi_epi64(a, b) }
     });
     // t[2p + e], lane l: rows 2p, 2p + 1 of column 2l + e.
     for e in 0..2 {
@@ -141,11 +120,7 @@ const VOL_PREFETCH: usize = 24;
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
 pub(super) fn prefetch_vol(vol: &[u16], px: usize, dp: usize, forward: bool) {
-    let ahead = if forward {
-        px.wrapping_add(VOL_PREFETCH)
-    } else {
-        px.wrapping_sub(VOL_PREFETCH)
-    };
+    let ahead = if forward { px.wrapping_add(VOL_PREFETCH) } else { px.wrapping_sub(VOL_PREFETCH) };
     // Prefetches never fault: past either end of the volume they are merely wasted.
     let p = vol.as_ptr().wrapping_add(ahead.wrapping_mul(dp));
     for l in 0..dp / LANES {
@@ -183,13 +158,7 @@ pub(crate) fn supports(dp: usize) -> bool {
 /// The CPU must support AVX-512 F/BW/VL/VPOPCNTDQ, BMI1/2 and POPCNT ([`super::simd::Isa::Avx512`]);
 /// `supports(f.dp)`; `f.tcen_t` is the top census laid out by [`columns`]; `st` was `start`ed for
 /// this frame.
-pub(crate) unsafe fn sweep(
-    f: &Frame<'_>,
-    st: &mut State,
-    rows: Range<usize>,
-    forward: bool,
-    phase: &mut Phase<'_>,
-) {
+pub(crate) unsafe fn sweep(f: &Frame<'_>, st: &mut State, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
     // SAFETY (all arms): the caller guarantees the features and the frame.
     unsafe {
         match f.dp / LANES {
@@ -254,12 +223,7 @@ impl<'a, const N: usize> Ctx<'a, N> {
             iota,
             padded: f.d < dp,
         };
-        Ctx {
-            f,
-            k,
-            forward,
-            hs: column_stride(f.h, dp),
-        }
+        Ctx { f, k, forward, hs: column_stride(f.h, dp) }
     }
 }
 
@@ -290,11 +254,7 @@ fn splat(v: u16) -> V {
 #[inline(always)]
 fn lanes_below(n: usize, i: usize) -> u32 {
     let k = n.saturating_sub(i * LANES).min(LANES);
-    if k == LANES {
-        u32::MAX
-    } else {
-        (1u32 << k) - 1
-    }
+    if k == LANES { u32::MAX } else { (1u32 << k) - 1 }
 }
 
 /// The candidates' costs of bottom pixel `(x, y)`: Hamming distances to top `(x, y + d)`;
@@ -311,10 +271,7 @@ unsafe fn costs<const N: usize>(c: &Ctx<'_, N>, x: usize, y: usize, valid: &[u32
     let f = c.f;
     let b = _mm512_set1_epi64(f.bcen[y * f.w + x] as i64);
     let col = f.tcen_t.as_ptr().wrapping_add(x * c.hs + y);
-    let idx = _mm512_set_epi16(
-        60, 56, 52, 48, 44, 40, 36, 32, 28, 24, 20, 16, 12, 8, 4, 0, 60, 56, 52, 48, 44, 40, 36,
-        32, 28, 24, 20, 16, 12, 8, 4, 0,
-    );
+    let idx = _mm512_set_epi16(60, 56, 52, 48, 44, 40, 36, 32, 28, 24, 20, 16, 12, 8, 4, 0, 60, 56, 52, 48, 44, 40, 36, 32, 28, 24, 20, 16, 12, 8, 4, 0);
     let mut out = [_mm512_setzero_si512(); N];
     for (i, o) in out.iter_mut().enumerate() {
         // SAFETY: y + 32N ≤ hs: the window stays within column x.
@@ -348,14 +305,7 @@ unsafe fn hamming(p: *const u64, b: V) -> V {
 /// `prev − 1 .. prev + 32N + 1` readable, `out .. out + 32N` writable and 64-byte aligned.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
-unsafe fn step_mem<const N: usize>(
-    k: &Consts<N>,
-    c: &[V; N],
-    prev: *const u16,
-    pmin: u16,
-    p2: u16,
-    out: *mut u16,
-) -> ([V; N], u16) {
+unsafe fn step_mem<const N: usize>(k: &Consts<N>, c: &[V; N], prev: *const u16, pmin: u16, p2: u16, out: *mut u16) -> ([V; N], u16) {
     let pm = splat(pmin);
     let cap = splat(pmin.saturating_add(p2));
     let mut acc = k.ones;
@@ -364,25 +314,14 @@ unsafe fn step_mem<const N: usize>(
         // SAFETY: within the ranges the caller guarantees.
         let (pc, pl, pr) = unsafe {
             let p = prev.add(LANES * i);
-            (
-                _mm512_loadu_si512(p.cast()),
-                _mm512_loadu_si512(p.sub(1).cast()),
-                _mm512_loadu_si512(p.add(1).cast()),
-            )
+            (_mm512_loadu_si512(p.cast()), _mm512_loadu_si512(p.sub(1).cast()), _mm512_loadu_si512(p.add(1).cast()))
         };
         let v = _mm512_min_epu16(
             _mm512_min_epu16(pc, _mm512_adds_epu16(pl, k.p1l[i])),
             _mm512_min_epu16(_mm512_adds_epu16(pr, k.p1r[i]), cap),
         );
         l[i] = _mm512_subs_epu16(_mm512_adds_epu16(c[i], v), pm);
-        acc = _mm512_min_epu16(
-            acc,
-            if k.padded {
-                _mm512_or_si512(l[i], k.pad[i])
-            } else {
-                l[i]
-            },
-        );
+        acc = _mm512_min_epu16(acc, if k.padded { _mm512_or_si512(l[i], k.pad[i]) } else { l[i] });
     }
     // Stores after every load: `out` may be `prev` (the vertical path is updated in place).
     for (i, &v) in l.iter().enumerate() {
@@ -396,42 +335,24 @@ unsafe fn step_mem<const N: usize>(
 /// and its minimum broadcast.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
-fn step_reg<const N: usize>(
-    k: &Consts<N>,
-    c: &[V; N],
-    prev: &[V; N],
-    pm: V,
-    p2: u16,
-) -> ([V; N], V) {
+fn step_reg<const N: usize>(k: &Consts<N>, c: &[V; N], prev: &[V; N], pm: V, p2: u16) -> ([V; N], V) {
     // Lane j of `down` is lane j − 1 (across chunks); of `up`, lane j + 1.
     let idx_down = _mm512_set_epi16(
-        62, 61, 60, 59, 58, 57, 56, 55, 54, 53, 52, 51, 50, 49, 48, 47, 46, 45, 44, 43, 42, 41, 40,
-        39, 38, 37, 36, 35, 34, 33, 32, 31,
+        62, 61, 60, 59, 58, 57, 56, 55, 54, 53, 52, 51, 50, 49, 48, 47, 46, 45, 44, 43, 42, 41, 40, 39, 38, 37, 36, 35, 34, 33, 32, 31,
     );
-    let idx_up = _mm512_set_epi16(
-        32, 31, 30, 29, 28, 27, 26, 25, 24, 23, 22, 21, 20, 19, 18, 17, 16, 15, 14, 13, 12, 11, 10,
-        9, 8, 7, 6, 5, 4, 3, 2, 1,
-    );
+    let idx_up = _mm512_set_epi16(32, 31, 30, 29, 28, 27, 26, 25, 24, 23, 22, 21, 20, 19, 18, 17, 16, 15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1);
     let cap = _mm512_adds_epu16(pm, splat(p2));
     let mut acc = k.ones;
     let mut l = [_mm512_setzero_si512(); N];
     for i in 0..N {
         let pl = _mm512_permutex2var_epi16(prev[if i == 0 { 0 } else { i - 1 }], idx_down, prev[i]);
-        let pr =
-            _mm512_permutex2var_epi16(prev[i], idx_up, prev[if i + 1 < N { i + 1 } else { i }]);
+        let pr = _mm512_permutex2var_epi16(prev[i], idx_up, prev[if i + 1 < N { i + 1 } else { i }]);
         let v = _mm512_min_epu16(
             _mm512_min_epu16(prev[i], _mm512_adds_epu16(pl, k.p1l[i])),
             _mm512_min_epu16(_mm512_adds_epu16(pr, k.p1r[i]), cap),
         );
         l[i] = _mm512_subs_epu16(_mm512_adds_epu16(c[i], v), pm);
-        acc = _mm512_min_epu16(
-            acc,
-            if k.padded {
-                _mm512_or_si512(l[i], k.pad[i])
-            } else {
-                l[i]
-            },
-        );
+        acc = _mm512_min_epu16(acc, if k.padded { _mm512_or_si512(l[i], k.pad[i]) } else { l[i] });
     }
     (l, hmin_v(acc))
 }
@@ -486,9 +407,7 @@ unsafe fn store_costs<const N: usize>(p: *mut u8, c: &[V; N]) {
     let mut i = 0;
     while i + 1 < N {
         // SAFETY: the caller's range.
-        unsafe {
-            _mm512_storeu_si512(p.add(LANES * i).cast(), _mm512_packus_epi16(c[i], c[i + 1]))
-        };
+        unsafe { _mm512_storeu_si512(p.add(LANES * i).cast(), _mm512_packus_epi16(c[i], c[i + 1])) };
         i += 2;
     }
     if i < N {
@@ -606,14 +525,7 @@ impl<const N: usize> avx512_schedule::Lanes<N> for Ctx<'_, N> {
         unsafe { step_reg(&self.k, c, prev, pm, p2) }
     }
     #[inline(always)]
-    unsafe fn step_mem(
-        &self,
-        c: &[V; N],
-        prev: *const u16,
-        pmin: u16,
-        p2: u16,
-        out: *mut u16,
-    ) -> ([V; N], u16) {
+    unsafe fn step_mem(&self, c: &[V; N], prev: *const u16, pmin: u16, p2: u16, out: *mut u16) -> ([V; N], u16) {
         // SAFETY: as above.
         unsafe { step_mem(&self.k, c, prev, pmin, p2, out) }
     }
@@ -638,14 +550,7 @@ impl<const N: usize> avx512_schedule::Lanes<N> for Ctx<'_, N> {
         *c
     }
     #[inline(always)]
-    unsafe fn row(
-        &self,
-        st: &mut State,
-        y: usize,
-        next: Option<usize>,
-        r0: usize,
-        phase: &mut Phase<'_>,
-    ) {
+    unsafe fn row(&self, st: &mut State, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>) {
         // SAFETY: as above.
         unsafe { row_n(self, st, y, next, r0, phase) }
     }
@@ -653,14 +558,7 @@ impl<const N: usize> avx512_schedule::Lanes<N> for Ctx<'_, N> {
 
 /// One row of the shared schedule with `u16` lanes (see [`avx512_schedule::Lanes::row`]).
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
-unsafe fn row_n<const N: usize>(
-    c: &Ctx<'_, N>,
-    st: &mut State,
-    y: usize,
-    next: Option<usize>,
-    r0: usize,
-    phase: &mut Phase<'_>,
-) {
+unsafe fn row_n<const N: usize>(c: &Ctx<'_, N>, st: &mut State, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>) {
     // SAFETY: this function's features; the caller's row and state.
     unsafe { avx512_schedule::row(c, st, y, next, r0, phase) }
 }
@@ -672,13 +570,7 @@ pub(super) fn valid_masks<const N: usize>(n: usize) -> [u32; N] {
 
 /// One sweep of `N` chunks: the constants, then the shared schedule with `u16` lanes.
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
-unsafe fn sweep_n<const N: usize>(
-    f: &Frame<'_>,
-    st: &mut State,
-    rows: Range<usize>,
-    forward: bool,
-    phase: &mut Phase<'_>,
-) {
+unsafe fn sweep_n<const N: usize>(f: &Frame<'_>, st: &mut State, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
     if rows.is_empty() {
         return;
     }
@@ -690,11 +582,7 @@ unsafe fn sweep_n<const N: usize>(
 /// The top winner key `cost << 16 | d` (`u32::MAX` when no candidate reached the top pixel).
 #[inline(always)]
 pub(super) fn key(cost: u16, d: u8) -> u32 {
-    if cost == u16::MAX {
-        u32::MAX
-    } else {
-        (cost as u32) << 16 | d as u32
-    }
+    if cost == u16::MAX { u32::MAX } else { (cost as u32) << 16 | d as u32 }
 }
 
 /// Where [`finish_pixel`] writes (the slices of [`Phase::Finish`]).
@@ -714,10 +602,7 @@ pub(super) struct FinishScratch {
 
 impl FinishScratch {
     pub(super) fn new() -> Self {
-        Self {
-            sums: [0; LANES * (MAX_CHUNKS + 1)],
-            costs: [0; LANES * (MAX_CHUNKS + 1)],
-        }
+        Self { sums: [0; LANES * (MAX_CHUNKS + 1)], costs: [0; LANES * (MAX_CHUNKS + 1)] }
     }
 }
 
@@ -746,16 +631,8 @@ pub(super) unsafe fn finish_pixel<const N: usize>(
     let f = c.f;
     let (w, h, forward) = (f.w, f.h, c.forward);
     let vs = f.dp + LANES;
-    let FinishOut {
-        disp_int,
-        raw,
-        support,
-        top,
-    } = out;
-    let FinishScratch {
-        sums: sbuf,
-        costs: cbuf,
-    } = scratch;
+    let FinishOut { disp_int, raw, support, top } = out;
+    let FinishScratch { sums: sbuf, costs: cbuf } = scratch;
     let mut sm = [_mm512_setzero_si512(); N];
     let mut mn = c.k.ones;
     for j in 0..N {
@@ -771,11 +648,7 @@ pub(super) unsafe fn finish_pixel<const N: usize>(
     let mut b = usize::MAX;
     for (j, &v) in sm.iter().enumerate().rev() {
         let e = _mm512_cmpeq_epi16_mask(v, bv);
-        b = if e != 0 {
-            LANES * j + e.trailing_zeros() as usize
-        } else {
-            b
-        };
+        b = if e != 0 { LANES * j + e.trailing_zeros() as usize } else { b };
     }
     // The best more than one row away (u16::MAX: none), of the sums and of the raw
     // costs (lanes past the candidates hold the largest cost).
@@ -783,11 +656,7 @@ pub(super) unsafe fn finish_pixel<const N: usize>(
     let mut mn3 = c.k.ones;
     for (j, &v) in sm.iter().enumerate() {
         let rel = b as isize - (LANES * j) as isize;
-        let excl = if (-1..=LANES as isize).contains(&rel) {
-            ((7u64 << (rel + 1)) >> 2) as u32
-        } else {
-            0
-        };
+        let excl = if (-1..=LANES as isize).contains(&rel) { ((7u64 << (rel + 1)) >> 2) as u32 } else { 0 };
         mn2 = _mm512_min_epu16(mn2, _mm512_mask_mov_epi16(c.k.ones, !excl, v));
         mn3 = _mm512_min_epu16(mn3, _mm512_mask_mov_epi16(c.k.ones, !excl, cx[j]));
         // SAFETY: cbuf holds MAX_CHUNKS (≥ N) chunks.
@@ -810,10 +679,7 @@ pub(super) unsafe fn finish_pixel<const N: usize>(
                 // Going down, the new candidate has the smaller d: it wins ties.
                 let take = _mm512_cmple_epu16_mask(v, oc);
                 _mm512_storeu_si512(vcx.add(LANES * j).cast(), _mm512_min_epu16(v, oc));
-                _mm256_storeu_si256(
-                    vdx.add(LANES * j).cast(),
-                    _mm256_mask_blend_epi8(take, od, c.k.iota[j]),
-                );
+                _mm256_storeu_si256(vdx.add(LANES * j).cast(), _mm256_mask_blend_epi8(take, od, c.k.iota[j]));
             }
             // Top row y has all its candidates now (bottom rows y − D + 1 ..= y).
             top[y * w + x] = key(*vcx, *vdx);
@@ -828,10 +694,7 @@ pub(super) unsafe fn finish_pixel<const N: usize>(
                 // Going up, the new candidate has the larger d: it wins only if cheaper.
                 let take = _mm512_cmplt_epu16_mask(sm[j], oc);
                 _mm512_storeu_si512(vcx.add(LANES * j).cast(), _mm512_min_epu16(sm[j], oc));
-                _mm256_storeu_si256(
-                    vdx.add(LANES * j).cast(),
-                    _mm256_mask_blend_epi8(take, od, c.k.iota[j]),
-                );
+                _mm256_storeu_si256(vdx.add(LANES * j).cast(), _mm256_mask_blend_epi8(take, od, c.k.iota[j]));
             }
         }
     }

@@ -18,12 +18,9 @@
 use std::arch::x86_64::*;
 use std::ops::Range;
 
-use super::avx512::{
-    Ctx, FinishOut, FinishScratch, LANES, PREFETCH, adds, col, finish_pixel, key, load,
-    prefetch_vol, store, stream, valid_masks,
-};
-use super::buffers::{Aligned, Plain};
 use super::kernel::Phase;
+use super::avx512::{Ctx, FinishOut, FinishScratch, LANES, PREFETCH, adds, col, finish_pixel, key, load, prefetch_vol, store, stream, valid_masks};
+use super::buffers::{Aligned, Plain};
 
 type V = __m512i;
 
@@ -56,14 +53,7 @@ pub(super) trait Lanes<const N: usize> {
     /// One step with the previous `L` in registers, its minimum broadcast in `pm`.
     unsafe fn step_reg(&self, c: &Self::P, prev: &Self::P, pm: V, p2: u16) -> (Self::P, V);
     /// One step with the previous `L` in memory at `prev`, written to `out` (see `avx512::step_mem`).
-    unsafe fn step_mem(
-        &self,
-        c: &Self::P,
-        prev: *const Self::E,
-        pmin: Self::E,
-        p2: u16,
-        out: *mut Self::E,
-    ) -> (Self::P, Self::E);
+    unsafe fn step_mem(&self, c: &Self::P, prev: *const Self::E, pmin: Self::E, p2: u16, out: *mut Self::E) -> (Self::P, Self::E);
     unsafe fn same(a: &Self::P, b: &Self::P) -> bool;
     /// The sum of a sweep's paths (2 or 4) as `u16` chunks.
     unsafe fn sum(paths: &[&Self::P]) -> [V; N];
@@ -72,14 +62,7 @@ pub(super) trait Lanes<const N: usize> {
     /// [`row`] for this kernel, as a function of its own compiled with the kernel's features.
     /// (Inlined into the whole sweep instead, the per-pixel `finish_pixel` was no longer inlined
     /// into it, and the sweep measured 4–6 % slower.)
-    unsafe fn row(
-        &self,
-        st: &mut State<Self::E>,
-        y: usize,
-        next: Option<usize>,
-        r0: usize,
-        phase: &mut Phase<'_>,
-    );
+    unsafe fn row(&self, st: &mut State<Self::E>, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>);
 }
 
 /// Elements of one register: the margin before and after each path row and scratch slot (the
@@ -133,13 +116,7 @@ impl<E: Plain + Default> State<E> {
 /// # Safety
 /// As the kernel's `sweep`: its CPU features, a frame it supports, `st` `start`ed for the frame.
 #[inline(always)]
-pub(super) unsafe fn sweep<K: Lanes<N>, const N: usize>(
-    k: &K,
-    st: &mut State<K::E>,
-    rows: Range<usize>,
-    forward: bool,
-    phase: &mut Phase<'_>,
-) {
+pub(super) unsafe fn sweep<K: Lanes<N>, const N: usize>(k: &K, st: &mut State<K::E>, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
     let c = k.ctx();
     let f = c.f;
     let (w, h, dp) = (f.w, f.h, f.dp);
@@ -151,13 +128,7 @@ pub(super) unsafe fn sweep<K: Lanes<N>, const N: usize>(
         st.vd.fit_fill(LANES + w * vs, 0);
     }
     let nrows = rows.len();
-    let y_at = |i: usize| {
-        if forward {
-            rows.start + i
-        } else {
-            rows.end - 1 - i
-        }
-    };
+    let y_at = |i: usize| if forward { rows.start + i } else { rows.end - 1 - i };
     // SAFETY: y < H; buffers sized by `start`.
     unsafe { row_prologue(k, y_at(0), st.cost.as_mut_slice(), st.hor.as_mut_slice()) };
     for i in 0..nrows {
@@ -201,11 +172,7 @@ unsafe fn chain_start<K: Lanes<N>, const N: usize>(k: &K, y: usize, valid: &K::M
             let img = &f.img[y * f.w..(y + 1) * f.w];
             for j in 0..n {
                 let x = if c.forward { f.w - n + j } else { n - 1 - j };
-                let xq = if c.forward {
-                    (x + f.w - 1) % f.w
-                } else {
-                    (x + 1) % f.w
-                };
+                let xq = if c.forward { (x + f.w - 1) % f.w } else { (x + 1) % f.w };
                 let cost = k.costs(x, y, valid);
                 (l, m) = k.step_reg(&cost, &l, m, f.lut[img[x].abs_diff(img[xq]) as usize]);
             }
@@ -217,14 +184,7 @@ unsafe fn chain_start<K: Lanes<N>, const N: usize>(k: &K, y: usize, valid: &K::M
 /// With a full warm-up lap (K = W), `hor` holds the warm-up lap and `(l, m)` the state after it:
 /// runs the recorded lap until it meets the warm-up lap, overwriting `hor` up to there.
 #[inline(always)]
-unsafe fn second_lap<K: Lanes<N>, const N: usize>(
-    k: &K,
-    y: usize,
-    cost: &[u8],
-    hor: &mut [K::E],
-    mut l: K::P,
-    mut m: V,
-) {
+unsafe fn second_lap<K: Lanes<N>, const N: usize>(k: &K, y: usize, cost: &[u8], hor: &mut [K::E], mut l: K::P, mut m: V) {
     let c = k.ctx();
     let f = c.f;
     if f.warmup != f.w {
@@ -249,12 +209,7 @@ unsafe fn second_lap<K: Lanes<N>, const N: usize>(
 
 /// Costs and horizontal path of row `y`, serially (the first row of a sweep).
 #[inline(always)]
-unsafe fn row_prologue<K: Lanes<N>, const N: usize>(
-    k: &K,
-    y: usize,
-    cost: &mut [u8],
-    hor: &mut [K::E],
-) {
+unsafe fn row_prologue<K: Lanes<N>, const N: usize>(k: &K, y: usize, cost: &mut [u8], hor: &mut [K::E]) {
     let f = k.ctx().f;
     let (w, dp) = (f.w, f.dp);
     let valid = K::masks(f.d.min(f.h - y));
@@ -281,28 +236,13 @@ unsafe fn row_prologue<K: Lanes<N>, const N: usize>(
 /// # Safety
 /// As [`sweep`], from the kernel's [`Lanes::row`].
 #[inline(always)]
-pub(super) unsafe fn row<K: Lanes<N>, const N: usize>(
-    k: &K,
-    st: &mut State<K::E>,
-    y: usize,
-    next: Option<usize>,
-    r0: usize,
-    phase: &mut Phase<'_>,
-) {
+pub(super) unsafe fn row<K: Lanes<N>, const N: usize>(k: &K, st: &mut State<K::E>, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>) {
     let c = k.ctx();
     let f = c.f;
     let (w, h, dp) = (f.w, f.h, f.dp);
     let forward = c.forward;
     let mg = margin::<K::E>();
-    let State {
-        cost,
-        hor,
-        paths,
-        mins,
-        scratch,
-        vc,
-        vd,
-    } = st;
+    let State { cost, hor, paths, mins, scratch, vc, vd } = st;
     let costp = cost.as_mut_slice().as_mut_ptr();
     let horp = hor.as_mut_slice().as_mut_ptr();
     let pp: [*mut K::E; 3] = {
@@ -311,12 +251,7 @@ pub(super) unsafe fn row<K: Lanes<N>, const N: usize>(
     };
     let [m0, m1, m2] = mins;
     let img = &f.img[y * w..(y + 1) * w];
-    let py = if forward {
-        y.checked_sub(1)
-    } else {
-        (y + 1 < h).then_some(y + 1)
-    }
-    .unwrap_or(y);
+    let py = if forward { y.checked_sub(1) } else { (y + 1 < h).then_some(y + 1) }.unwrap_or(y);
     let pimg = &f.img[py * w..(py + 1) * w];
     let valid16 = valid_masks::<N>(f.d.min(h - y));
     let p2 = |a: u8, b: u8| f.lut[a.abs_diff(b) as usize];
@@ -350,23 +285,13 @@ pub(super) unsafe fn row<K: Lanes<N>, const N: usize>(
             None => (K::zero(), _mm512_setzero_si512()),
         }
     };
-    let (vcp, vdp) = (
-        vc.as_mut_slice().as_mut_ptr(),
-        vd.as_mut_slice().as_mut_ptr(),
-    );
+    let (vcp, vdp) = (vc.as_mut_slice().as_mut_ptr(), vd.as_mut_slice().as_mut_ptr());
     let mut fscratch = FinishScratch::new();
     // Non-temporal stores for the volume where it is aligned (always, in `Sgm::compute`).
-    let nt =
-        matches!(phase, Phase::Store { vol, .. } if (vol.as_ptr() as usize).is_multiple_of(64));
+    let nt = matches!(phase, Phase::Store { vol, .. } if (vol.as_ptr() as usize).is_multiple_of(64));
     for i in 0..w {
         let (x, xq) = col(forward, w, i);
-        let xa = if forward {
-            if x + 1 == w { 0 } else { x + 1 }
-        } else if x == 0 {
-            w - 1
-        } else {
-            x - 1
-        };
+        let xa = if forward { if x + 1 == w { 0 } else { x + 1 } } else if x == 0 { w - 1 } else { x - 1 };
         let o = x * dp;
         // This row's costs and horizontal path of column x, before the next row's replace them.
         // SAFETY: the kernel's features; pixel x's lanes.
@@ -399,20 +324,12 @@ pub(super) unsafe fn row<K: Lanes<N>, const N: usize>(
                 let old = K::load(pp[carry].add(o));
                 K::store(scr.add(cur * sl), &old);
                 let old_min = mc[x];
-                let (src, smin) = if i == 0 {
-                    (pp[carry].add(xq * dp) as *const K::E, mc[xq])
-                } else {
-                    (scr.add((cur ^ 1) * sl) as *const K::E, carry_min)
-                };
+                let (src, smin) = if i == 0 { (pp[carry].add(xq * dp) as *const K::E, mc[xq]) } else { (scr.add((cur ^ 1) * sl) as *const K::E, carry_min) };
                 carry_min = old_min;
                 let (lc, mv) = k.step_mem(&cx, src, smin, p2(img[x], pimg[xq]), pp[carry].add(o));
                 mc[x] = mv;
                 // Ahead diagonal.
-                let (src, amin) = if i + 1 == w {
-                    (scr.add(2 * sl) as *const K::E, ahead_min_seam)
-                } else {
-                    (pp[ahead].add(xa * dp) as *const K::E, ma[xa])
-                };
+                let (src, amin) = if i + 1 == w { (scr.add(2 * sl) as *const K::E, ahead_min_seam) } else { (pp[ahead].add(xa * dp) as *const K::E, ma[xa]) };
                 let (la, mv) = k.step_mem(&cx, src, amin, p2(img[x], pimg[xa]), pp[ahead].add(o));
                 ma[x] = mv;
                 K::sum(&[&lh, &l0, &lc, &la])
@@ -433,38 +350,15 @@ pub(super) unsafe fn row<K: Lanes<N>, const N: usize>(
                     }
                 }
             }
-            Phase::Finish {
-                vol,
-                disp_int,
-                raw,
-                support,
-                top,
-                ..
-            } => {
+            Phase::Finish { vol, disp_int, raw, support, top, .. } => {
                 // SAFETY: the kernel's features; `dp` lanes of the volume; column x's lanes of the
                 // top winners (sized in `sweep`).
                 unsafe {
                     prefetch_vol(vol, px, dp, forward);
                     let other: [V; N] = load(vol[px * dp..(px + 1) * dp].as_ptr());
                     let t = adds(&s, &other);
-                    let out = FinishOut {
-                        disp_int: &mut disp_int[..],
-                        raw: &mut raw[..],
-                        support: &mut support[..],
-                        top: &mut top[..],
-                    };
-                    finish_pixel(
-                        c,
-                        &t,
-                        &K::widen(&cx),
-                        &valid16,
-                        x,
-                        y,
-                        px,
-                        (vcp, vdp),
-                        &mut fscratch,
-                        out,
-                    );
+                    let out = FinishOut { disp_int: &mut disp_int[..], raw: &mut raw[..], support: &mut support[..], top: &mut top[..] };
+                    finish_pixel(c, &t, &K::widen(&cx), &valid16, x, y, px, (vcp, vdp), &mut fscratch, out);
                 }
             }
         }

@@ -34,9 +34,9 @@
 use std::arch::x86_64::*;
 use std::ops::Range;
 
+use super::kernel::{Frame, Phase};
 use super::avx512::{Ctx, LANES, column_stride};
 use super::avx512_schedule;
-use super::kernel::{Frame, Phase};
 
 type V = __m512i;
 
@@ -65,13 +65,7 @@ pub(crate) type State = avx512_schedule::State<u8>;
 /// The CPU must support [`super::simd::Isa::Avx512`] and AVX512_VBMI ([`detected`]);
 /// `supports(f.dp)`; every path cost fits `u8` (`f.max_cost + max(f.lut) ≤ 255`); `f.tcen_t` is
 /// laid out by `avx512::columns`; `st` was `start`ed for this frame.
-pub(crate) unsafe fn sweep(
-    f: &Frame<'_>,
-    st: &mut State,
-    rows: Range<usize>,
-    forward: bool,
-    phase: &mut Phase<'_>,
-) {
+pub(crate) unsafe fn sweep(f: &Frame<'_>, st: &mut State, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
     // SAFETY (all arms): the caller guarantees the features and the frame.
     unsafe {
         match f.dp / BLANES {
@@ -105,18 +99,14 @@ struct Ctx8<'a, const B: usize, const N: usize> {
 }
 
 #[inline]
-#[target_feature(
-    enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2"
-)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
 fn splat8(v: u8) -> V {
     _mm512_set1_epi8(v as i8)
 }
 
 /// `min` of the 64 lanes, broadcast to every lane.
 #[inline]
-#[target_feature(
-    enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2"
-)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
 fn hmin8_v(a: V) -> V {
     let y = _mm256_min_epu8(_mm512_castsi512_si256(a), _mm512_extracti64x4_epi64::<1>(a));
     let x = _mm_min_epu8(_mm256_castsi256_si128(y), _mm256_extracti128_si256::<1>(y));
@@ -127,9 +117,7 @@ fn hmin8_v(a: V) -> V {
 }
 
 #[inline]
-#[target_feature(
-    enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2"
-)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
 fn hmin8(a: V) -> u8 {
     _mm_cvtsi128_si32(_mm512_castsi512_si128(hmin8_v(a))) as u8
 }
@@ -138,11 +126,7 @@ fn hmin8(a: V) -> u8 {
 #[inline(always)]
 fn bytes_below(n: usize, i: usize) -> u64 {
     let k = n.saturating_sub(i * BLANES).min(BLANES);
-    if k == BLANES {
-        u64::MAX
-    } else {
-        (1u64 << k) - 1
-    }
+    if k == BLANES { u64::MAX } else { (1u64 << k) - 1 }
 }
 
 #[inline(always)]
@@ -155,23 +139,13 @@ fn byte_masks<const B: usize>(n: usize) -> [u64; B] {
 /// # Safety
 /// `t.len() ≥ 64B`.
 #[inline]
-#[target_feature(
-    enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2"
-)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
 unsafe fn narrow_table<const B: usize>(t: &[u16]) -> [V; B] {
     std::array::from_fn(|i| {
         // SAFETY: 64 lanes from 64i, within the table.
-        let (lo, hi) = unsafe {
-            (
-                _mm512_loadu_si512(t.as_ptr().add(BLANES * i).cast()),
-                _mm512_loadu_si512(t.as_ptr().add(BLANES * i + LANES).cast()),
-            )
-        };
+        let (lo, hi) = unsafe { (_mm512_loadu_si512(t.as_ptr().add(BLANES * i).cast()), _mm512_loadu_si512(t.as_ptr().add(BLANES * i + LANES).cast())) };
         // `vpackuswb` saturates to 255 and interleaves 128-bit lanes; `vpermq` restores the order.
-        let packed = _mm512_packus_epi16(
-            _mm512_min_epu16(lo, _mm512_set1_epi16(255)),
-            _mm512_min_epu16(hi, _mm512_set1_epi16(255)),
-        );
+        let packed = _mm512_packus_epi16(_mm512_min_epu16(lo, _mm512_set1_epi16(255)), _mm512_min_epu16(hi, _mm512_set1_epi16(255)));
         _mm512_permutexvar_epi64(_mm512_set_epi64(7, 5, 3, 1, 6, 4, 2, 0), packed)
     })
 }
@@ -206,15 +180,8 @@ fn gather_index(s: usize) -> [u8; BLANES] {
 /// # Safety
 /// `x < W`, `y < H`, and `f.tcen_t` holds `avx512::columns` for this frame, 64-byte aligned.
 #[inline]
-#[target_feature(
-    enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2"
-)]
-unsafe fn costs8<const B: usize, const N: usize>(
-    c: &Ctx8<'_, B, N>,
-    x: usize,
-    y: usize,
-    valid: &[u64; B],
-) -> [V; B] {
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
+unsafe fn costs8<const B: usize, const N: usize>(c: &Ctx8<'_, B, N>, x: usize, y: usize, valid: &[u64; B]) -> [V; B] {
     let f = c.c.f;
     let b = _mm512_set1_epi64(f.bcen[y * f.w + x] as i64);
     let s = y % 8;
@@ -227,9 +194,7 @@ unsafe fn costs8<const B: usize, const N: usize>(
         // H), so the nine lines stay within column x; they are 64-byte aligned.
         let v = unsafe {
             let p = line.add(BLANES * i);
-            let count = |l: usize| {
-                _mm512_popcnt_epi64(_mm512_xor_si512(_mm512_load_si512(p.add(8 * l).cast()), b))
-            };
+            let count = |l: usize| _mm512_popcnt_epi64(_mm512_xor_si512(_mm512_load_si512(p.add(8 * l).cast()), b));
             let pair = |l: usize| _mm512_or_si512(count(l), _mm512_slli_epi64::<8>(count(l + 1)));
             let (p0, p1, p2, p3, p4) = (pair(0), pair(2), pair(4), pair(6), count(8));
             let q0 = _mm512_permutex2var_epi8(p0, idx, p1);
@@ -252,17 +217,8 @@ unsafe fn costs8<const B: usize, const N: usize>(
 /// # Safety
 /// `prev − 1 .. prev + 64B + 1` readable, `out .. out + 64B` writable and 64-byte aligned.
 #[inline]
-#[target_feature(
-    enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2"
-)]
-unsafe fn step_mem8<const B: usize>(
-    k: &Consts<B>,
-    c: &[V; B],
-    prev: *const u8,
-    pmin: u8,
-    p2: u8,
-    out: *mut u8,
-) -> ([V; B], u8) {
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
+unsafe fn step_mem8<const B: usize>(k: &Consts<B>, c: &[V; B], prev: *const u8, pmin: u8, p2: u8, out: *mut u8) -> ([V; B], u8) {
     let pm = splat8(pmin);
     let cap = splat8(pmin.saturating_add(p2));
     let mut acc = k.ones;
@@ -271,25 +227,14 @@ unsafe fn step_mem8<const B: usize>(
         // SAFETY: within the ranges the caller guarantees.
         let (pc, pl, pr) = unsafe {
             let p = prev.add(BLANES * i);
-            (
-                _mm512_loadu_si512(p.cast()),
-                _mm512_loadu_si512(p.sub(1).cast()),
-                _mm512_loadu_si512(p.add(1).cast()),
-            )
+            (_mm512_loadu_si512(p.cast()), _mm512_loadu_si512(p.sub(1).cast()), _mm512_loadu_si512(p.add(1).cast()))
         };
         let v = _mm512_min_epu8(
             _mm512_min_epu8(pc, _mm512_adds_epu8(pl, k.p1l[i])),
             _mm512_min_epu8(_mm512_adds_epu8(pr, k.p1r[i]), cap),
         );
         l[i] = _mm512_adds_epu8(c[i], _mm512_subs_epu8(v, pm));
-        acc = _mm512_min_epu8(
-            acc,
-            if k.padded {
-                _mm512_or_si512(l[i], k.pad[i])
-            } else {
-                l[i]
-            },
-        );
+        acc = _mm512_min_epu8(acc, if k.padded { _mm512_or_si512(l[i], k.pad[i]) } else { l[i] });
     }
     // Stores after every load: `out` may be `prev` (the vertical path is updated in place).
     for (i, &v) in l.iter().enumerate() {
@@ -302,27 +247,14 @@ unsafe fn step_mem8<const B: usize>(
 /// One SGM step with the previous `L` in registers and its minimum broadcast in `pm`; returns `L`
 /// and its minimum broadcast.
 #[inline]
-#[target_feature(
-    enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2"
-)]
-fn step_reg8<const B: usize>(
-    k: &Consts<B>,
-    c: &[V; B],
-    prev: &[V; B],
-    pm: V,
-    p2: u8,
-) -> ([V; B], V) {
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
+fn step_reg8<const B: usize>(k: &Consts<B>, c: &[V; B], prev: &[V; B], pm: V, p2: u8) -> ([V; B], V) {
     // Lane j of `down` is lane j − 1 (across chunks: 63 of the first table is the previous
     // chunk's last lane); of `up`, lane j + 1 (64 = the next chunk's first lane).
     let down: [u8; BLANES] = std::array::from_fn(|j| (63 + j) as u8);
     let up: [u8; BLANES] = std::array::from_fn(|j| (j + 1) as u8);
     // SAFETY: 64 bytes each.
-    let (idx_down, idx_up) = unsafe {
-        (
-            _mm512_loadu_si512(down.as_ptr().cast()),
-            _mm512_loadu_si512(up.as_ptr().cast()),
-        )
-    };
+    let (idx_down, idx_up) = unsafe { (_mm512_loadu_si512(down.as_ptr().cast()), _mm512_loadu_si512(up.as_ptr().cast())) };
     let cap = _mm512_adds_epu8(pm, splat8(p2));
     let mut acc = k.ones;
     let mut l = [_mm512_setzero_si512(); B];
@@ -334,14 +266,7 @@ fn step_reg8<const B: usize>(
             _mm512_min_epu8(_mm512_adds_epu8(pr, k.p1r[i]), cap),
         );
         l[i] = _mm512_adds_epu8(c[i], _mm512_subs_epu8(v, pm));
-        acc = _mm512_min_epu8(
-            acc,
-            if k.padded {
-                _mm512_or_si512(l[i], k.pad[i])
-            } else {
-                l[i]
-            },
-        );
+        acc = _mm512_min_epu8(acc, if k.padded { _mm512_or_si512(l[i], k.pad[i]) } else { l[i] });
     }
     (l, hmin8_v(acc))
 }
@@ -349,9 +274,7 @@ fn step_reg8<const B: usize>(
 /// # Safety
 /// `p .. p + 64B` readable.
 #[inline]
-#[target_feature(
-    enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2"
-)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
 unsafe fn load8<const B: usize>(p: *const u8) -> [V; B] {
     // SAFETY: the caller's range.
     std::array::from_fn(|i| unsafe { _mm512_loadu_si512(p.add(BLANES * i).cast()) })
@@ -360,9 +283,7 @@ unsafe fn load8<const B: usize>(p: *const u8) -> [V; B] {
 /// # Safety
 /// `p .. p + 64B` writable.
 #[inline]
-#[target_feature(
-    enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2"
-)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
 unsafe fn store8<const B: usize>(p: *mut u8, v: &[V; B]) {
     for (i, &o) in v.iter().enumerate() {
         // SAFETY: the caller's range.
@@ -374,9 +295,7 @@ unsafe fn store8<const B: usize>(p: *mut u8, v: &[V; B]) {
 /// byte lanes are widened by a mask and a shift and summed apart, then interleaved (`vpermt2w`).
 /// Each path is at most 255, so four of them fit `u16` with room to spare.
 #[inline]
-#[target_feature(
-    enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2"
-)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
 fn widen_sum<const B: usize, const N: usize>(paths: &[&[V; B]]) -> [V; N] {
     let low = _mm512_set1_epi16(0xFF);
     // Natural lane k of the first half of a chunk is byte 2j + parity, j = k/2: u16 lane j of the
@@ -384,12 +303,7 @@ fn widen_sum<const B: usize, const N: usize>(paths: &[&[V; B]]) -> [V; N] {
     let first: [u16; LANES] = std::array::from_fn(|k| (k % 2 * 32 + k / 2) as u16);
     let second: [u16; LANES] = std::array::from_fn(|k| (k % 2 * 32 + 16 + k / 2) as u16);
     // SAFETY: 64 bytes each.
-    let (i0, i1) = unsafe {
-        (
-            _mm512_loadu_si512(first.as_ptr().cast()),
-            _mm512_loadu_si512(second.as_ptr().cast()),
-        )
-    };
+    let (i0, i1) = unsafe { (_mm512_loadu_si512(first.as_ptr().cast()), _mm512_loadu_si512(second.as_ptr().cast())) };
     let mut out = [_mm512_setzero_si512(); N];
     for i in 0..B {
         let mut even = _mm512_setzero_si512();
@@ -406,9 +320,7 @@ fn widen_sum<const B: usize, const N: usize>(paths: &[&[V; B]]) -> [V; N] {
 
 /// `u8` lanes as `u16`, natural order.
 #[inline]
-#[target_feature(
-    enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2"
-)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
 fn widen<const B: usize, const N: usize>(v: &[V; B]) -> [V; N] {
     let mut out = [_mm512_setzero_si512(); N];
     for i in 0..B {
@@ -420,9 +332,7 @@ fn widen<const B: usize, const N: usize>(v: &[V; B]) -> [V; N] {
 
 /// Whether `a` and `b` hold the same lanes.
 #[inline]
-#[target_feature(
-    enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2"
-)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
 fn same8<const B: usize>(a: &[V; B], b: &[V; B]) -> bool {
     let mut same = true;
     for j in 0..B {
@@ -485,14 +395,7 @@ impl<const B: usize, const N: usize> avx512_schedule::Lanes<N> for Ctx8<'_, B, N
         unsafe { step_reg8(&self.k, c, prev, pm, p2 as u8) }
     }
     #[inline(always)]
-    unsafe fn step_mem(
-        &self,
-        c: &[V; B],
-        prev: *const u8,
-        pmin: u8,
-        p2: u16,
-        out: *mut u8,
-    ) -> ([V; B], u8) {
+    unsafe fn step_mem(&self, c: &[V; B], prev: *const u8, pmin: u8, p2: u16, out: *mut u8) -> ([V; B], u8) {
         // SAFETY: as above.
         unsafe { step_mem8(&self.k, c, prev, pmin, p2 as u8, out) }
     }
@@ -512,45 +415,21 @@ impl<const B: usize, const N: usize> avx512_schedule::Lanes<N> for Ctx8<'_, B, N
         unsafe { widen(c) }
     }
     #[inline(always)]
-    unsafe fn row(
-        &self,
-        st: &mut State,
-        y: usize,
-        next: Option<usize>,
-        r0: usize,
-        phase: &mut Phase<'_>,
-    ) {
+    unsafe fn row(&self, st: &mut State, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>) {
         // SAFETY: as above.
         unsafe { row_n(self, st, y, next, r0, phase) }
     }
 }
 
 /// One row of the shared schedule with `u8` lanes (see [`avx512_schedule::Lanes::row`]).
-#[target_feature(
-    enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2"
-)]
-unsafe fn row_n<const B: usize, const N: usize>(
-    c: &Ctx8<'_, B, N>,
-    st: &mut State,
-    y: usize,
-    next: Option<usize>,
-    r0: usize,
-    phase: &mut Phase<'_>,
-) {
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
+unsafe fn row_n<const B: usize, const N: usize>(c: &Ctx8<'_, B, N>, st: &mut State, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>) {
     // SAFETY: this function's features; the caller's row and state.
     unsafe { avx512_schedule::row(c, st, y, next, r0, phase) }
 }
 
-#[target_feature(
-    enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2"
-)]
-unsafe fn sweep_n<const B: usize, const N: usize>(
-    f: &Frame<'_>,
-    st: &mut State,
-    rows: Range<usize>,
-    forward: bool,
-    phase: &mut Phase<'_>,
-) {
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
+unsafe fn sweep_n<const B: usize, const N: usize>(f: &Frame<'_>, st: &mut State, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
     if rows.is_empty() {
         return;
     }
@@ -570,16 +449,10 @@ unsafe fn sweep_n<const B: usize, const N: usize>(
             gather: std::array::from_fn(|s| _mm512_loadu_si512(gather_index(s).as_ptr().cast())),
         }
     };
-    let c = Ctx8 {
-        c: Ctx::<N>::new(f, forward),
-        k,
-    };
+    let c = Ctx8 { c: Ctx::<N>::new(f, forward), k };
     assert!(f.tcen_t.len() >= w * c.c.hs && f.bcen.len() >= w * h && f.img.len() >= w * h);
     assert_eq!(c.c.hs, column_stride(h, dp));
-    assert!(
-        (f.tcen_t.as_ptr() as usize).is_multiple_of(64) && c.c.hs.is_multiple_of(8),
-        "costs8 loads whole aligned lines"
-    );
+    assert!((f.tcen_t.as_ptr() as usize).is_multiple_of(64) && c.c.hs.is_multiple_of(8), "costs8 loads whole aligned lines");
     // SAFETY: this function's features; the caller's frame and state.
     unsafe { avx512_schedule::sweep(&c, st, rows, forward, phase) };
 }

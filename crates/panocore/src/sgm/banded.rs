@@ -22,14 +22,12 @@
 
 use std::ops::Range;
 
-use super::aggregate::{
-    PathBufs, PathLane, absdiff, add_into, colours, emit, left, right, sum2, sum4,
-};
+use super::aggregate::{PathBufs, PathLane, absdiff, add_into, colours, emit, left, right, sum2, sum4};
+use super::simd::{Isa, dispatch};
+use super::support::pixel_support;
 use super::buffers::Placed;
 use super::cost::{PREFETCH, prefetch};
 use super::kernel::{Frame, Phase};
-use super::simd::{Isa, dispatch};
-use super::support::pixel_support;
 use super::wta::wta_pixel;
 
 /// Band widths are multiples of this many lanes (one chunk of the `u16` step).
@@ -78,15 +76,7 @@ impl BandState {
 /// Runs one banded sweep over `rows` (`forward`: ascending, else descending); as
 /// `aggregate::sweep`, with `tcen_t` column-major of stride `H` (`census::transpose`) and
 /// `Phase::Store::costs` / `Phase::Finish::costs` `W·H·dp` long.
-pub(crate) fn sweep(
-    isa: Isa,
-    f: &Frame<'_>,
-    bands: Bands<'_>,
-    st: &mut BandState,
-    rows: Range<usize>,
-    forward: bool,
-    phase: &mut Phase<'_>,
-) {
+pub(crate) fn sweep(isa: Isa, f: &Frame<'_>, bands: Bands<'_>, st: &mut BandState, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
     if let Phase::Finish { .. } = phase {
         st.ring.fill(u32::MAX);
     }
@@ -105,21 +95,10 @@ pub(crate) fn sweep(
 dispatch!(fn sweep_rows(f: &Frame<'_>, bands: Bands<'_>, st: &mut BandState, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) => sweep_body);
 
 #[inline(always)]
-fn sweep_body(
-    f: &Frame<'_>,
-    bands: Bands<'_>,
-    st: &mut BandState,
-    rows: Range<usize>,
-    forward: bool,
-    phase: &mut Phase<'_>,
-) {
+fn sweep_body(f: &Frame<'_>, bands: Bands<'_>, st: &mut BandState, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
     let r0 = rows.start;
     for i in 0..rows.len() {
-        let y = if forward {
-            rows.start + i
-        } else {
-            rows.end - 1 - i
-        };
+        let y = if forward { rows.start + i } else { rows.end - 1 - i };
         row(f, bands, st, y, r0, forward, phase);
         st.done += 1;
     }
@@ -176,13 +155,10 @@ fn copy_chunks<T: Copy>(dst: &mut [T], src: &[T]) {
 #[inline(always)]
 fn same_chunks(a: &[u16], b: &[u16]) -> bool {
     a.len() == b.len()
-        && a.chunks_exact(CHUNK)
-            .zip(b.chunks_exact(CHUNK))
-            .all(|(x, y)| {
-                let (x, y): (&[u16; CHUNK], &[u16; CHUNK]) =
-                    (x.try_into().expect("chunk"), y.try_into().expect("chunk"));
-                x.iter().zip(y).fold(true, |acc, (p, q)| acc & (p == q))
-            })
+        && a.chunks_exact(CHUNK).zip(b.chunks_exact(CHUNK)).all(|(x, y)| {
+            let (x, y): (&[u16; CHUNK], &[u16; CHUNK]) = (x.try_into().expect("chunk"), y.try_into().expect("chunk"));
+            x.iter().zip(y).fold(true, |acc, (p, q)| acc & (p == q))
+        })
 }
 
 /// Sets lanes `[lo, lo + n)` of pixel slot `x` (margin lane first) to `MAX`.
@@ -222,29 +198,10 @@ impl Chain {
     /// buffers swap.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn step(
-        &mut self,
-        c: &[u8],
-        lo: usize,
-        p2: u16,
-        hprev: &mut Placed<u16>,
-        hcur: &mut Placed<u16>,
-        p1l: &[u16],
-        p1r: &[u16],
-        pad: &[u16],
-    ) {
+    fn step(&mut self, c: &[u8], lo: usize, p2: u16, hprev: &mut Placed<u16>, hcur: &mut Placed<u16>, p1l: &[u16], p1r: &[u16], pad: &[u16]) {
         let n = c.len();
         release(hcur, self.held_cur);
-        self.hmin = u16::step(
-            c,
-            &hprev[lo..lo + n + 2],
-            &p1l[lo..],
-            &p1r[lo..],
-            &pad[lo..],
-            self.hmin,
-            p2,
-            &mut hcur[1 + lo..1 + lo + n],
-        );
+        self.hmin = u16::step(c, &hprev[lo..lo + n + 2], &p1l[lo..], &p1r[lo..], &pad[lo..], self.hmin, p2, &mut hcur[1 + lo..1 + lo + n]);
         std::mem::swap(hprev, hcur);
         self.held_cur = self.held_prev;
         self.held_prev = Held::Band(lo, n);
@@ -255,21 +212,7 @@ impl Chain {
 /// (warm-up, recorded lap that stops where it meets the warm-up lap).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn horizontal(
-    f: &Frame<'_>,
-    bands: Bands<'_>,
-    y: usize,
-    off: &[usize],
-    costs: &[u8],
-    img: &[u8],
-    forward: bool,
-    hprev: &mut Placed<u16>,
-    hcur: &mut Placed<u16>,
-    hrow: &mut [u16],
-    p1l: &[u16],
-    p1r: &[u16],
-    pad: &[u16],
-) {
+fn horizontal(f: &Frame<'_>, bands: Bands<'_>, y: usize, off: &[usize], costs: &[u8], img: &[u8], forward: bool, hprev: &mut Placed<u16>, hcur: &mut Placed<u16>, hrow: &mut [u16], p1l: &[u16], p1r: &[u16], pad: &[u16]) {
     let (w, dp) = (f.w, f.dp);
     let p2 = |x: usize, xq: usize| f.lut[absdiff(img[x], img[xq])];
     let col = |i: usize| {
@@ -278,38 +221,16 @@ fn horizontal(
     };
     hprev.fill(0);
     hcur.fill(u16::MAX);
-    let mut chain = Chain {
-        held_prev: Held::Zero,
-        held_cur: Held::None,
-        hmin: 0,
-    };
+    let mut chain = Chain { held_prev: Held::Zero, held_cur: Held::None, hmin: 0 };
     // A macro rather than a closure: called from three loops, the closure was not inlined.
     macro_rules! step {
         ($x:expr, $xq:expr, $hprev:expr, $hcur:expr) => {{
             let (x, xq) = ($x, $xq);
             let (lo, n) = bands.at(y * w + x);
             if n == CHUNK {
-                chain.step(
-                    &costs[off[x]..off[x] + CHUNK],
-                    lo,
-                    p2(x, xq),
-                    $hprev,
-                    $hcur,
-                    p1l,
-                    p1r,
-                    pad,
-                );
+                chain.step(&costs[off[x]..off[x] + CHUNK], lo, p2(x, xq), $hprev, $hcur, p1l, p1r, pad);
             } else {
-                chain.step(
-                    &costs[off[x]..off[x] + n],
-                    lo,
-                    p2(x, xq),
-                    $hprev,
-                    $hcur,
-                    p1l,
-                    p1r,
-                    pad,
-                );
+                chain.step(&costs[off[x]..off[x] + n], lo, p2(x, xq), $hprev, $hcur, p1l, p1r, pad);
             }
             (lo, n)
         }};
@@ -325,10 +246,7 @@ fn horizontal(
     for i in 0..w {
         let (x, xq) = col(i);
         let (lo, n) = step!(x, xq, hprev, hcur);
-        copy_chunks(
-            &mut hrow[x * dp + lo..x * dp + lo + n],
-            &hprev[1 + lo..1 + lo + n],
-        );
+        copy_chunks(&mut hrow[x * dp + lo..x * dp + lo + n], &hprev[1 + lo..1 + lo + n]);
     }
     if k < w {
         return;
@@ -336,10 +254,7 @@ fn horizontal(
     for i in 0..w {
         let (x, xq) = col(i);
         let (lo, n) = step!(x, xq, hprev, hcur);
-        let (l, recorded) = (
-            &hprev[1 + lo..1 + lo + n],
-            &mut hrow[x * dp + lo..x * dp + lo + n],
-        );
+        let (l, recorded) = (&hprev[1 + lo..1 + lo + n], &mut hrow[x * dp + lo..x * dp + lo + n]);
         if same_chunks(l, recorded) {
             return;
         }
@@ -366,50 +281,20 @@ fn ring_update(ring: &mut [u32], s: &[u16], y: usize, lo: usize) {
 /// Where a row's sums go: [`Phase`]'s buffers, borrowed apart from its costs.
 enum Out<'a> {
     Store(&'a mut [u16]),
-    Finish {
-        vol: &'a [u16],
-        disp_int: &'a mut [u16],
-        raw: &'a mut [[u16; 4]],
-        support: &'a mut [i8],
-    },
+    Finish { vol: &'a [u16], disp_int: &'a mut [u16], raw: &'a mut [[u16; 4]], support: &'a mut [i8] },
 }
 
 #[inline(always)]
-fn row(
-    f: &Frame<'_>,
-    bands: Bands<'_>,
-    st: &mut BandState,
-    y: usize,
-    r0: usize,
-    forward: bool,
-    phase: &mut Phase<'_>,
-) {
+fn row(f: &Frame<'_>, bands: Bands<'_>, st: &mut BandState, y: usize, r0: usize, forward: bool, phase: &mut Phase<'_>) {
     let (w, h, dp) = (f.w, f.h, f.dp);
-    let BandState {
-        paths,
-        sum,
-        ring,
-        off,
-        done,
-    } = st;
+    let BandState { paths, sum, ring, off, done } = st;
     // The row's bands packed one after the other in its costs and sums.
     off.resize(w + 1, 0);
     for x in 0..w {
         off[x + 1] = off[x] + bands.at(y * w + x).1;
     }
     let off = &off[..];
-    let PathBufs {
-        prev,
-        cur,
-        prev_min,
-        cur_min,
-        hprev,
-        hcur,
-        hrow,
-        p1l,
-        p1r,
-        pad,
-    } = paths;
+    let PathBufs { prev, cur, prev_min, cur_min, hprev, hcur, hrow, p1l, p1r, pad } = paths;
     let (p1l, p1r, pad) = (&p1l[..], &p1r[..], &pad[..]);
     // What the buffers about to be written hold: row y ∓ 2's bands, the starting zeros (second
     // row), or nothing (first row).
@@ -437,50 +322,15 @@ fn row(
             band_costs(f, bands, y, off, c);
             (&*c, Out::Store(vol), None)
         }
-        Phase::Finish {
-            vol,
-            costs,
-            disp_int,
-            raw,
-            support,
-            top,
-        } => (
-            &costs[rr],
-            Out::Finish {
-                vol,
-                disp_int,
-                raw,
-                support,
-            },
-            Some(top),
-        ),
+        Phase::Finish { vol, costs, disp_int, raw, support, top } => (&costs[rr], Out::Finish { vol, disp_int, raw, support }, Some(top)),
     };
     let img = &f.img[y * w..(y + 1) * w];
-    let py = if forward {
-        y.checked_sub(1)
-    } else {
-        (y + 1 < h).then_some(y + 1)
-    };
+    let py = if forward { y.checked_sub(1) } else { (y + 1 < h).then_some(y + 1) };
     let pimg = &f.img[py.unwrap_or(y) * w..(py.unwrap_or(y) + 1) * w];
-    horizontal(
-        f, bands, y, off, row_costs, img, forward, hprev, hcur, hrow, p1l, p1r, pad,
-    );
+    horizontal(f, bands, y, off, row_costs, img, forward, hprev, hcur, hrow, p1l, p1r, pad);
     let hrow: &[u16] = hrow;
 
-    let ctx = RowCtx {
-        f,
-        off,
-        row_costs,
-        img,
-        pimg,
-        hrow,
-        p1l,
-        p1r,
-        pad,
-        y,
-        r0,
-        real: f.d.min(h - y),
-    };
+    let ctx = RowCtx { f, off, row_costs, img, pimg, hrow, p1l, p1r, pad, y, r0, real: f.d.min(h - y) };
     let [prev0, prev1, prev2] = &*prev;
     let pv = [&prev0[..], &prev1[..], &prev2[..]];
     let [cur0, cur1, cur2] = cur;
@@ -494,44 +344,16 @@ fn row(
         let (lo, n) = bands.at(y * w + x);
         // Nearly every band is one chunk: with `n` a constant the pixel's loops unroll.
         if n == CHUNK {
-            pixel(
-                &ctx,
-                x,
-                lo,
-                CHUNK,
-                pv,
-                &mut cu,
-                pm,
-                &mut cm,
-                &mut sum[..],
-                &mut out,
-                ring,
-            );
+            pixel(&ctx, x, lo, CHUNK, pv, &mut cu, pm, &mut cm, &mut sum[..], &mut out, ring);
         } else {
-            pixel(
-                &ctx,
-                x,
-                lo,
-                n,
-                pv,
-                &mut cu,
-                pm,
-                &mut cm,
-                &mut sum[..],
-                &mut out,
-                ring,
-            );
+            pixel(&ctx, x, lo, n, pv, &mut cu, pm, &mut cm, &mut sum[..], &mut out, ring);
         }
     }
     std::mem::swap(prev, cur);
     std::mem::swap(prev_min, cur_min);
 
     if let Some(top) = top {
-        let yt = if forward {
-            Some(y)
-        } else {
-            Some(y + f.d - 1).filter(|&t| t < h)
-        };
+        let yt = if forward { Some(y) } else { Some(y + f.d - 1).filter(|&t| t < h) };
         if let Some(yt) = yt {
             emit(f, ring, top, yt);
         }
@@ -558,19 +380,7 @@ struct RowCtx<'a> {
 /// sum, and the phase's store or winner-take-all.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn pixel(
-    r: &RowCtx<'_>,
-    x: usize,
-    lo: usize,
-    n: usize,
-    prev: [&[u16]; 3],
-    cur: &mut [&mut [u16]; 3],
-    pmin: [&[u16]; 3],
-    cmin: &mut [&mut [u16]; 3],
-    sum: &mut [u16],
-    out: &mut Out<'_>,
-    ring: &mut [u32],
-) {
+fn pixel(r: &RowCtx<'_>, x: usize, lo: usize, n: usize, prev: [&[u16]; 3], cur: &mut [&mut [u16]; 3], pmin: [&[u16]; 3], cmin: &mut [&mut [u16]; 3], sum: &mut [u16], out: &mut Out<'_>, ring: &mut [u32]) {
     let f = r.f;
     let (w, dp) = (f.w, f.dp);
     let (xl, xr) = (left(x, w), right(x, w));
@@ -579,68 +389,26 @@ fn pixel(
     let (tl, tr, tp) = (&r.p1l[lo..lo + n], &r.p1r[lo..lo + n], &r.pad[lo..lo + n]);
     let o = 1 + x * dp + lo;
     let img = r.img;
-    cmin[0][x] = u16::step(
-        c,
-        &prev[0][x * dp + lo..x * dp + lo + n + 2],
-        tl,
-        tr,
-        tp,
-        pmin[0][x],
-        p2(img[x], r.pimg[x]),
-        &mut cur[0][o..o + n],
-    );
+    cmin[0][x] = u16::step(c, &prev[0][x * dp + lo..x * dp + lo + n + 2], tl, tr, tp, pmin[0][x], p2(img[x], r.pimg[x]), &mut cur[0][o..o + n]);
     let lh = &r.hrow[x * dp + lo..x * dp + lo + n];
     let s = &mut sum[..n];
     if f.diag {
-        cmin[1][x] = u16::step(
-            c,
-            &prev[1][xl * dp + lo..xl * dp + lo + n + 2],
-            tl,
-            tr,
-            tp,
-            pmin[1][xl],
-            p2(img[x], r.pimg[xl]),
-            &mut cur[1][o..o + n],
-        );
-        cmin[2][x] = u16::step(
-            c,
-            &prev[2][xr * dp + lo..xr * dp + lo + n + 2],
-            tl,
-            tr,
-            tp,
-            pmin[2][xr],
-            p2(img[x], r.pimg[xr]),
-            &mut cur[2][o..o + n],
-        );
-        sum4(
-            s,
-            lh,
-            &cur[0][o..o + n],
-            &cur[1][o..o + n],
-            &cur[2][o..o + n],
-        );
+        cmin[1][x] = u16::step(c, &prev[1][xl * dp + lo..xl * dp + lo + n + 2], tl, tr, tp, pmin[1][xl], p2(img[x], r.pimg[xl]), &mut cur[1][o..o + n]);
+        cmin[2][x] = u16::step(c, &prev[2][xr * dp + lo..xr * dp + lo + n + 2], tl, tr, tp, pmin[2][xr], p2(img[x], r.pimg[xr]), &mut cur[2][o..o + n]);
+        sum4(s, lh, &cur[0][o..o + n], &cur[1][o..o + n], &cur[2][o..o + n]);
     } else {
         sum2(s, lh, &cur[0][o..o + n]);
     }
     let base = (r.y - r.r0) * w * dp + r.off[x];
     match out {
         Out::Store(vol) => copy_chunks(&mut vol[base..base + n], s),
-        Out::Finish {
-            vol,
-            disp_int,
-            raw,
-            support,
-        } => {
+        Out::Finish { vol, disp_int, raw, support } => {
             add_into(s, &vol[base..base + n]);
             // `lo < real` (see `pyramid::bands`): at least one real candidate.
             let k = (r.real - lo).min(n);
             let (b, rr, sup) = if n == CHUNK && k == CHUNK {
                 let (b, rr) = wta_chunk((&*s).try_into().expect("chunk"));
-                (
-                    b,
-                    rr,
-                    support_chunk(c.try_into().expect("chunk"), b as usize),
-                )
+                (b, rr, support_chunk(c.try_into().expect("chunk"), b as usize))
             } else {
                 let (b, rr) = wta_pixel(&s[..k], k);
                 (b, rr, pixel_support(c, b as usize))
@@ -689,13 +457,7 @@ fn support_chunk(c: &[u8; CHUNK], b: usize) -> i8 {
 /// Pixels whose winner lies on an inner edge of their band (`b = lo > 0`, or `b = lo + n − 1`
 /// below the last real candidate): the cost minimum may lie outside the band, so they are
 /// invalid (NaN in `disp`, the matched rows `w` wide).
-pub(crate) fn band_edge_rule(
-    disp: &mut [f32],
-    disp_int: &[u16],
-    bands: Bands<'_>,
-    w: usize,
-    d: usize,
-) {
+pub(crate) fn band_edge_rule(disp: &mut [f32], disp_int: &[u16], bands: Bands<'_>, w: usize, d: usize) {
     let h = disp.len() / w;
     for y in 0..h {
         let real = d.min(h - y);

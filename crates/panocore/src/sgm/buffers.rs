@@ -69,16 +69,7 @@ impl<T: Plain> Placed<T> {
         }
         // SAFETY: `fit` made `pages` hold `colour · 64 + len · size_of::<T>()` initialised
         // bytes; the start is 64-byte aligned (≥ align_of::<T>()); `T` is valid for any bits.
-        unsafe {
-            std::slice::from_raw_parts(
-                self.pages
-                    .as_ptr()
-                    .cast::<u8>()
-                    .add(self.colour * 64)
-                    .cast::<T>(),
-                self.len,
-            )
-        }
+        unsafe { std::slice::from_raw_parts(self.pages.as_ptr().cast::<u8>().add(self.colour * 64).cast::<T>(), self.len) }
     }
 
     pub fn as_mut_slice(&mut self) -> &mut [T] {
@@ -86,16 +77,7 @@ impl<T: Plain> Placed<T> {
             return &mut [];
         }
         // SAFETY: as in `as_slice`, with unique access through `&mut self`.
-        unsafe {
-            std::slice::from_raw_parts_mut(
-                self.pages
-                    .as_mut_ptr()
-                    .cast::<u8>()
-                    .add(self.colour * 64)
-                    .cast::<T>(),
-                self.len,
-            )
-        }
+        unsafe { std::slice::from_raw_parts_mut(self.pages.as_mut_ptr().cast::<u8>().add(self.colour * 64).cast::<T>(), self.len) }
     }
 }
 

@@ -18,34 +18,27 @@ pub(crate) fn consistency(
     diff: &mut [u16],
 ) {
     pool.install(|| {
-        disp.par_chunks_mut(w)
-            .zip(diff.par_chunks_mut(w))
-            .enumerate()
-            .for_each(|(y, (drow, frow))| {
-                for x in 0..w {
-                    frow[x] = 0;
-                    let Some(tol) = tolerance else { continue };
-                    if drow[x].is_nan() {
-                        continue;
-                    }
-                    let d = disp_int[y * w + x];
-                    let t = (y + d as usize) * w + x;
-                    let dt = (top_a[t].min(top_b[t]) & 0xFFFF) as u16;
-                    frow[x] = d.abs_diff(dt);
-                    if frow[x] > tol {
-                        drow[x] = f32::NAN;
-                    }
+        disp.par_chunks_mut(w).zip(diff.par_chunks_mut(w)).enumerate().for_each(|(y, (drow, frow))| {
+            for x in 0..w {
+                frow[x] = 0;
+                let Some(tol) = tolerance else { continue };
+                if drow[x].is_nan() {
+                    continue;
                 }
-            })
+                let d = disp_int[y * w + x];
+                let t = (y + d as usize) * w + x;
+                let dt = (top_a[t].min(top_b[t]) & 0xFFFF) as u16;
+                frow[x] = d.abs_diff(dt);
+                if frow[x] > tol {
+                    drow[x] = f32::NAN;
+                }
+            }
+        })
     });
 }
 
 /// The top winners (`d`) of the two key planes, for tests.
 #[cfg(test)]
 pub(crate) fn top_disparities(top_a: &[u32], top_b: &[u32]) -> Vec<u16> {
-    top_a
-        .iter()
-        .zip(top_b)
-        .map(|(a, b)| ((*a).min(*b) & 0xFFFF) as u16)
-        .collect()
+    top_a.iter().zip(top_b).map(|(a, b)| ((*a).min(*b) & 0xFFFF) as u16).collect()
 }

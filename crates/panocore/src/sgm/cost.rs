@@ -7,16 +7,7 @@
 /// Costs of row `y` into `out[x·dp + d]`: `d < min(D, H − y)` real, other `d < dp` = `max_cost`
 /// (impossible: `y + d` is below the image, or padding).
 #[inline(always)]
-pub(crate) fn cost_row(
-    bottom_row: &[u64],
-    top_t: &[u64],
-    h: usize,
-    y: usize,
-    d_count: usize,
-    dp: usize,
-    max_cost: u8,
-    out: &mut [u8],
-) {
+pub(crate) fn cost_row(bottom_row: &[u64], top_t: &[u64], h: usize, y: usize, d_count: usize, dp: usize, max_cost: u8, out: &mut [u8]) {
     let n = d_count.min(h - y);
     let w = bottom_row.len();
     for (x, (o, &cb)) in out.chunks_exact_mut(dp).zip(bottom_row).enumerate() {
@@ -43,11 +34,7 @@ pub(crate) fn prefetch(s: &[u64]) {
     #[cfg(target_arch = "x86_64")]
     for line in s.chunks(8) {
         // SAFETY: a prefetch is a hint that cannot fault; SSE is part of the x86_64 baseline.
-        unsafe {
-            std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
-                line.as_ptr().cast(),
-            )
-        };
+        unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(line.as_ptr().cast()) };
     }
     #[cfg(not(target_arch = "x86_64"))]
     let _ = s;

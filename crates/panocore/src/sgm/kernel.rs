@@ -35,12 +35,8 @@ pub(crate) struct Frame<'a> {
 /// `dp` lanes.
 pub(crate) fn lane_tables(p1: u16, d: usize, dp: usize) -> [Vec<u16>; 3] {
     [
-        (0..dp)
-            .map(|i| if i == 0 { u16::MAX } else { p1 })
-            .collect(),
-        (0..dp)
-            .map(|i| if i + 1 >= d { u16::MAX } else { p1 })
-            .collect(),
+        (0..dp).map(|i| if i == 0 { u16::MAX } else { p1 }).collect(),
+        (0..dp).map(|i| if i + 1 >= d { u16::MAX } else { p1 }).collect(),
         (0..dp).map(|i| if i >= d { u16::MAX } else { 0 }).collect(),
     ]
 }
@@ -58,10 +54,7 @@ pub(crate) enum Phase<'a> {
     /// Store it in `vol` (`[y − rows.start][x][dp]`). The auto-vectorised sweeps also store each
     /// row's matching costs in `costs` (same layout, `u8`), for the other sweep's phase 2; the
     /// AVX-512 kernels compute costs in registers and take an empty `costs`.
-    Store {
-        vol: &'a mut [u16],
-        costs: &'a mut [u8],
-    },
+    Store { vol: &'a mut [u16], costs: &'a mut [u8] },
     /// Add the other sweep's `vol`, then WTA: each pixel's winner into `disp_int` and its best
     /// cost, best cost more than a row away and the costs at `d ± 1` into `raw`
     /// (`[y − rows.start][x]`), for `wta::finish`; and the top image's winners into `top`
@@ -77,3 +70,4 @@ pub(crate) enum Phase<'a> {
         top: &'a mut [u32],
     },
 }
+

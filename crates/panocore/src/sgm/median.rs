@@ -46,34 +46,16 @@ fn or_centre(v: f32, c: f32) -> f32 {
     if v.is_nan() { c } else { v }
 }
 
-pub(crate) fn median(
-    isa: Isa,
-    pool: &rayon::ThreadPool,
-    src: &[f32],
-    w: usize,
-    h: usize,
-    out: &mut [f32],
-) {
+pub(crate) fn median(isa: Isa, pool: &rayon::ThreadPool, src: &[f32], w: usize, h: usize, out: &mut [f32]) {
     // A row beyond the image is all-NaN, i.e. the centre's value.
     let outside = vec![f32::NAN; w];
     pool.install(|| {
-        out[..w * h]
-            .par_chunks_mut(w)
-            .enumerate()
-            .for_each(|(y, orow)| {
-                let mid = &src[y * w..(y + 1) * w];
-                let up = if y > 0 {
-                    &src[(y - 1) * w..y * w]
-                } else {
-                    &outside
-                };
-                let down = if y + 1 < h {
-                    &src[(y + 1) * w..(y + 2) * w]
-                } else {
-                    &outside
-                };
-                median_row(isa, up, mid, down, orow);
-            })
+        out[..w * h].par_chunks_mut(w).enumerate().for_each(|(y, orow)| {
+            let mid = &src[y * w..(y + 1) * w];
+            let up = if y > 0 { &src[(y - 1) * w..y * w] } else { &outside };
+            let down = if y + 1 < h { &src[(y + 1) * w..(y + 2) * w] } else { &outside };
+            median_row(isa, up, mid, down, orow);
+        })
     });
 }
 
@@ -89,17 +71,7 @@ fn median_row_body(up: &[f32], mid: &[f32], down: &[f32], orow: &mut [f32]) {
         }
         let (l, r) = ((x + w - 1) % w, (x + 1) % w);
         let g = |row: &[f32], i: usize| or_centre(row[i], c);
-        median9([
-            g(up, l),
-            g(up, x),
-            g(up, r),
-            g(mid, l),
-            c,
-            g(mid, r),
-            g(down, l),
-            g(down, x),
-            g(down, r),
-        ])
+        median9([g(up, l), g(up, x), g(up, r), g(mid, l), c, g(mid, r), g(down, l), g(down, x), g(down, r)])
     };
     orow[0] = at(0);
     orow[w - 1] = at(w - 1);

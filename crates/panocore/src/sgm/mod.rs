@@ -48,14 +48,14 @@
 //! bottom band cannot be skipped the same way: its top rows are candidates of the rows above it.
 
 mod aggregate;
+mod buffers;
+mod banded;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
 #[cfg(target_arch = "x86_64")]
-mod avx512_schedule;
-#[cfg(target_arch = "x86_64")]
 mod avx512_u8;
-mod banded;
-mod buffers;
+#[cfg(target_arch = "x86_64")]
+mod avx512_schedule;
 pub mod census;
 mod consistency;
 mod cost;
@@ -95,8 +95,8 @@ use crate::geometry::VerticalRig;
 use crate::raster::{Plane, RgbImage};
 use crate::{Error, Result};
 use aggregate::{SweepState, sweep};
-use banded::{BandState, Bands};
 use kernel::{Frame, Phase};
+use banded::{BandState, Bands};
 use simd::dispatch;
 use workspace::Workspace;
 
@@ -119,11 +119,7 @@ pub struct SgmOutput {
 impl SgmOutput {
     /// The maps fusion anchors on.
     pub fn maps(&self) -> crate::fusion::SgmMaps<'_> {
-        crate::fusion::SgmMaps {
-            depth_m: self.depth_m.data(),
-            disparity_rad: self.disparity_rad.data(),
-            confidence: self.confidence.data(),
-        }
+        crate::fusion::SgmMaps { depth_m: self.depth_m.data(), disparity_rad: self.disparity_rad.data(), confidence: self.confidence.data() }
     }
 }
 
@@ -131,12 +127,7 @@ impl SgmOutput {
 /// in 14-bit fixed point, rounded), so that both matchers of the benchmark see the same pixels.
 pub fn luma(rgb: &RgbImage) -> Plane<u8> {
     let (w, h) = (rgb.width() as usize, rgb.height() as usize);
-    let data = rgb
-        .pixels()
-        .map(|p| {
-            ((p[0] as u32 * 4899 + p[1] as u32 * 9617 + p[2] as u32 * 1868 + (1 << 13)) >> 14) as u8
-        })
-        .collect();
+    let data = rgb.pixels().map(|p| ((p[0] as u32 * 4899 + p[1] as u32 * 9617 + p[2] as u32 * 1868 + (1 << 13)) >> 14) as u8).collect();
     Plane::from_vec(w, h, data)
 }
 
@@ -183,14 +174,7 @@ impl Sgm {
 
     /// A matcher on `isa` (which the CPU must support), without the start-up check.
     fn at_level(params: SgmParams, isa: Isa) -> Self {
-        Self {
-            params,
-            isa,
-            u8_paths: true,
-            ws: Workspace::default(),
-            pyramid: Pyramid::default(),
-            ws_bytes: 0,
-        }
+        Self { params, isa, u8_paths: true, ws: Workspace::default(), pyramid: Pyramid::default(), ws_bytes: 0 }
     }
 
     /// Allows (the default) or forbids the sweeps' `u8` path lanes. They run only where exact
@@ -207,13 +191,7 @@ impl Sgm {
     /// any `D`).
     pub fn uses_u8_paths(&self) -> bool {
         let p = &self.params;
-        self.u8_paths
-            && aggregate::uses_u8_paths(
-                self.isa,
-                lanes(p.num_disparities),
-                p.census.bits() as u8,
-                &p.p2_table(),
-            )
+        self.u8_paths && aggregate::uses_u8_paths(self.isa, lanes(p.num_disparities), p.census.bits() as u8, &p.p2_table())
     }
 
     /// Forces an instruction-set level (tests compare them; the default is the best detected).
@@ -244,91 +222,34 @@ impl Sgm {
     /// [`Error::InvalidInput`] when the images differ in size, the parameters do not fit the size
     /// (`D ≥ H`, …), the baseline is not positive or the workspace would exceed
     /// [`MAX_WORKSPACE_BYTES`]; [`Error::Geometry`] when the size is not equirectangular.
-    pub fn compute(
-        &mut self,
-        pool: &rayon::ThreadPool,
-        top: &Plane<u8>,
-        bottom: &Plane<u8>,
-        baseline_m: f64,
-    ) -> Result<SgmOutput> {
+    pub fn compute(&mut self, pool: &rayon::ThreadPool, top: &Plane<u8>, bottom: &Plane<u8>, baseline_m: f64) -> Result<SgmOutput> {
         let t_all = Instant::now();
         let size = self.check(top, bottom, baseline_m)?;
         let (w, h) = (size.width(), size.height());
         let mut t = SgmTimings::default();
-        let kernel = Kernel {
-            isa: self.isa,
-            narrow: self.uses_u8_paths(),
-        };
+        let kernel = Kernel { isa: self.isa, narrow: self.uses_u8_paths() };
         let p = &self.params;
         let banded = match self.plan(size) {
             Plan::Full => false,
             Plan::Pyramid => {
-                timed(&mut t.coarse_ms, || {
-                    coarse_level(
-                        pool,
-                        kernel,
-                        p,
-                        &mut self.pyramid,
-                        &mut self.ws,
-                        top.data(),
-                        bottom.data(),
-                        w,
-                        h,
-                    )
-                });
+                timed(&mut t.coarse_ms, || coarse_level(pool, kernel, p, &mut self.pyramid, &mut self.ws, top.data(), bottom.data(), w, h));
                 true
             }
         };
         let ws = &mut self.ws;
-        match_level(
-            pool,
-            kernel,
-            p,
-            ws,
-            top.data(),
-            bottom.data(),
-            w,
-            h,
-            banded,
-            &mut t,
-        );
+        match_level(pool, kernel, p, ws, top.data(), bottom.data(), w, h, banded, &mut t);
         timed(&mut t.filter_ms, || filters(pool, p, ws, w, h));
         let in_filtered = post_filters(pool, kernel.isa, p, ws, w, h, &mut t);
-        let disp = if in_filtered {
-            &ws.filtered[..w * h]
-        } else {
-            &ws.disp[..w * h]
-        };
+        let disp = if in_filtered { &ws.filtered[..w * h] } else { &ws.disp[..w * h] };
         let margin = if banded {
             let c = &self.pyramid.ws;
             let (wc, hc) = pyramid::coarse_size(w, h);
-            timed(&mut t.output_ms, || {
-                pyramid::whole_range_margin(
-                    pool,
-                    &ws.margin[..w * h],
-                    &c.margin[..wc * hc],
-                    w,
-                    wc,
-                    hc,
-                    &mut ws.margin_all,
-                )
-            });
+            timed(&mut t.output_ms, || pyramid::whole_range_margin(pool, &ws.margin[..w * h], &c.margin[..wc * hc], w, wc, hc, &mut ws.margin_all));
             &ws.margin_all[..w * h]
         } else {
             &ws.margin[..w * h]
         };
-        let out = timed(&mut t.output_ms, || {
-            outputs(
-                kernel.isa,
-                pool,
-                size,
-                baseline_m,
-                disp,
-                margin,
-                &ws.diff[..w * h],
-                p.consistency_tolerance_px,
-            )
-        });
+        let out = timed(&mut t.output_ms, || outputs(kernel.isa, pool, size, baseline_m, disp, margin, &ws.diff[..w * h], p.consistency_tolerance_px));
         t.total_ms = ms(t_all);
         Ok(SgmOutput { timings: t, ..out })
     }
@@ -357,9 +278,7 @@ impl Sgm {
         let p = &self.params;
         p.validate(size)?;
         if !(baseline_m.is_finite() && baseline_m > 0.0) {
-            return Err(Error::invalid(format!(
-                "baseline {baseline_m} m must be a positive number of metres"
-            )));
+            return Err(Error::invalid(format!("baseline {baseline_m} m must be a positive number of metres")));
         }
         let (w, h, d) = (size.width(), size.height(), p.num_disparities);
         let need = workspace_bytes(w, h, d);
@@ -428,17 +347,7 @@ fn coarse_params(p: &SgmParams, hc: usize) -> SgmParams {
 /// Matches the half-resolution pair and writes the bands of the full-resolution rows into
 /// `fine.band_lo` / `fine.band_n`.
 #[allow(clippy::too_many_arguments)]
-fn coarse_level(
-    pool: &rayon::ThreadPool,
-    kernel: Kernel,
-    p: &SgmParams,
-    pyr: &mut Pyramid,
-    fine: &mut Workspace,
-    top: &[u8],
-    bottom: &[u8],
-    w: usize,
-    h: usize,
-) {
+fn coarse_level(pool: &rayon::ThreadPool, kernel: Kernel, p: &SgmParams, pyr: &mut Pyramid, fine: &mut Workspace, top: &[u8], bottom: &[u8], w: usize, h: usize) {
     let (wc, hc) = pyramid::coarse_size(w, h);
     workspace::grow(&mut pyr.top, wc * hc);
     workspace::grow(&mut pyr.bottom, wc * hc);
@@ -446,30 +355,10 @@ fn coarse_level(
     pyramid::downsample(pool, bottom, w, &mut pyr.bottom[..wc * hc]);
     let cp = coarse_params(p, hc);
     let lut = cp.p2_table();
-    let narrow = kernel.narrow
-        && aggregate::uses_u8_paths(
-            kernel.isa,
-            lanes(cp.num_disparities),
-            cp.census.bits() as u8,
-            &lut,
-        );
+    let narrow = kernel.narrow && aggregate::uses_u8_paths(kernel.isa, lanes(cp.num_disparities), cp.census.bits() as u8, &lut);
     let mut t = SgmTimings::default();
-    let ck = Kernel {
-        isa: kernel.isa,
-        narrow,
-    };
-    match_level(
-        pool,
-        ck,
-        &cp,
-        &mut pyr.ws,
-        &pyr.top[..wc * hc],
-        &pyr.bottom[..wc * hc],
-        wc,
-        hc,
-        false,
-        &mut t,
-    );
+    let ck = Kernel { isa: kernel.isa, narrow };
+    match_level(pool, ck, &cp, &mut pyr.ws, &pyr.top[..wc * hc], &pyr.bottom[..wc * hc], wc, hc, false, &mut t);
     filters(pool, &cp, &mut pyr.ws, wc, hc);
     let y0 = polar::first_matched_row(h, p.polar_limit_deg);
     let coarse = pyramid::Coarse {
@@ -482,36 +371,14 @@ fn coarse_level(
     let d = p.num_disparities;
     workspace::grow(&mut fine.band_lo, w * h);
     workspace::grow(&mut fine.band_n, w * h);
-    pyramid::bands(
-        pool,
-        &coarse,
-        w,
-        h,
-        y0,
-        d,
-        lanes(d),
-        &mut pyr.bands,
-        &mut fine.band_lo,
-        &mut fine.band_n,
-    );
+    pyramid::bands(pool, &coarse, w, h, y0, d, lanes(d), &mut pyr.bands, &mut fine.band_lo, &mut fine.band_n);
 }
 
 /// One level's matching: census, the two sweeps with winner-take-all, the consistency check and
 /// the polar rule, into `ws.disp` (sub-pixel rows, NaN where invalid), `ws.margin`, `ws.diff`,
 /// `ws.disp_int` and `ws.support`. `banded`: over the bands in `ws.band_lo` / `ws.band_n`.
 #[allow(clippy::too_many_arguments)]
-fn match_level(
-    pool: &rayon::ThreadPool,
-    kernel: Kernel,
-    p: &SgmParams,
-    ws: &mut Workspace,
-    top: &[u8],
-    bottom: &[u8],
-    w: usize,
-    h: usize,
-    banded: bool,
-    timings: &mut SgmTimings,
-) {
+fn match_level(pool: &rayon::ThreadPool, kernel: Kernel, p: &SgmParams, ws: &mut Workspace, top: &[u8], bottom: &[u8], w: usize, h: usize, banded: bool, timings: &mut SgmTimings) {
     let (d, isa) = (p.num_disparities, kernel.isa);
     let dp = lanes(d);
     // The banded sweeps are the auto-vectorised ones, with `u16` lanes.
@@ -559,10 +426,7 @@ fn match_level(
         warmup: p.warmup(w),
         narrow,
     };
-    let bands = Bands {
-        lo: &ws.band_lo[..if banded { hc * w } else { 0 }],
-        n: &ws.band_n[..if banded { hc * w } else { 0 }],
-    };
+    let bands = Bands { lo: &ws.band_lo[..if banded { hc * w } else { 0 }], n: &ws.band_n[..if banded { hc * w } else { 0 }] };
     let mid = hc / 2;
     let [sa, sb] = &mut ws.sweeps;
     let [ba, bb] = &mut ws.band_sweeps;
@@ -574,11 +438,7 @@ fn match_level(
         sb.start(isa, w, d, dp, narrow);
     }
     // One sweep of either search.
-    let run = |st: &mut SweepState,
-               bst: &mut BandState,
-               rows: std::ops::Range<usize>,
-               forward: bool,
-               phase: &mut Phase<'_>| {
+    let run = |st: &mut SweepState, bst: &mut BandState, rows: std::ops::Range<usize>, forward: bool, phase: &mut Phase<'_>| {
         if banded {
             banded::sweep(isa, &frame, bands, bst, rows, forward, phase)
         } else {
@@ -590,30 +450,8 @@ fn match_level(
         let (vol_top, vol_bottom) = ws.vol.as_mut_slice()[..w * hc * dp].split_at_mut(mid * w * dp);
         let (c_top, c_bottom) = ws.costs.split_at_mut(if fast { 0 } else { mid * w * dp });
         pool.join(
-            || {
-                run(
-                    sa,
-                    ba,
-                    0..mid,
-                    true,
-                    &mut Phase::Store {
-                        vol: vol_top,
-                        costs: c_top,
-                    },
-                )
-            },
-            || {
-                run(
-                    sb,
-                    bb,
-                    mid..hc,
-                    false,
-                    &mut Phase::Store {
-                        vol: vol_bottom,
-                        costs: c_bottom,
-                    },
-                )
-            },
+            || run(sa, ba, 0..mid, true, &mut Phase::Store { vol: vol_top, costs: c_top }),
+            || run(sb, bb, mid..hc, false, &mut Phase::Store { vol: vol_bottom, costs: c_bottom }),
         );
     });
 
@@ -635,58 +473,24 @@ fn match_level(
             let top_b = &mut ws.top_b[y0 * w..w * h];
             pool.join(
                 || {
-                    let mut ph = Phase::Finish {
-                        vol: vol_bottom,
-                        costs: c_bottom,
-                        disp_int: di_bottom,
-                        raw: r_bottom,
-                        support: s_bottom,
-                        top: top_a,
-                    };
+                    let mut ph = Phase::Finish { vol: vol_bottom, costs: c_bottom, disp_int: di_bottom, raw: r_bottom, support: s_bottom, top: top_a };
                     run(sa, ba, mid..hc, true, &mut ph)
                 },
                 || {
-                    let mut ph = Phase::Finish {
-                        vol: vol_top,
-                        costs: c_top,
-                        disp_int: di_top,
-                        raw: r_top,
-                        support: s_top,
-                        top: top_b,
-                    };
+                    let mut ph = Phase::Finish { vol: vol_top, costs: c_top, disp_int: di_top, raw: r_top, support: s_top, top: top_b };
                     run(sb, bb, 0..mid, false, &mut ph)
                 },
             );
         }
         let m = y0 * w..w * h;
-        wta::finish(
-            isa,
-            pool,
-            &ws.raw[m.clone()],
-            &ws.disp_int[m.clone()],
-            w,
-            d,
-            p.uniqueness_pct,
-            p.subpixel,
-            &mut ws.disp[m.clone()],
-            &mut ws.margin[m.clone()],
-        );
+        wta::finish(isa, pool, &ws.raw[m.clone()], &ws.disp_int[m.clone()], w, d, p.uniqueness_pct, p.subpixel, &mut ws.disp[m.clone()], &mut ws.margin[m.clone()]);
         if banded {
             banded::band_edge_rule(&mut ws.disp[m.clone()], &ws.disp_int[m], bands, w, d);
         }
     });
 
     timed(&mut timings.consistency_ms, || {
-        consistency::consistency(
-            pool,
-            &mut ws.disp[..w * h],
-            &ws.disp_int[..w * h],
-            &ws.top_a[..w * h],
-            &ws.top_b[..w * h],
-            w,
-            p.consistency_tolerance_px,
-            &mut ws.diff[..w * h],
-        );
+        consistency::consistency(pool, &mut ws.disp[..w * h], &ws.disp_int[..w * h], &ws.top_a[..w * h], &ws.top_b[..w * h], w, p.consistency_tolerance_px, &mut ws.diff[..w * h]);
         // Polar rows take no part in the median either.
         for y in (0..h).filter(|&y| polar::row_is_polar(y, h, p.polar_limit_deg)) {
             ws.disp[y * w..(y + 1) * w].fill(f32::NAN);
@@ -697,37 +501,14 @@ fn match_level(
 /// The tests that only drop pixels: local support and speckles, on `ws.disp`.
 fn filters(pool: &rayon::ThreadPool, p: &SgmParams, ws: &mut Workspace, w: usize, h: usize) {
     if let Some(min_bits) = p.min_support_bits {
-        support::apply(
-            pool,
-            &mut ws.disp[..w * h],
-            &ws.support[..w * h],
-            w,
-            h,
-            min_bits,
-        );
+        support::apply(pool, &mut ws.disp[..w * h], &ws.support[..w * h], w, h, min_bits);
     }
-    speckle::filter(
-        pool,
-        &mut ws.disp[..w * h],
-        w,
-        h,
-        p.speckle_max_px,
-        p.speckle_range_rows,
-        &mut ws.speckle,
-    );
+    speckle::filter(pool, &mut ws.disp[..w * h], w, h, p.speckle_max_px, p.speckle_range_rows, &mut ws.speckle);
 }
 
 /// The median and the edge-aware smoothing; returns whether the result is in `ws.filtered`
 /// (else `ws.disp`: each filter writes the other buffer).
-fn post_filters(
-    pool: &rayon::ThreadPool,
-    isa: Isa,
-    p: &SgmParams,
-    ws: &mut Workspace,
-    w: usize,
-    h: usize,
-    t: &mut SgmTimings,
-) -> bool {
+fn post_filters(pool: &rayon::ThreadPool, isa: Isa, p: &SgmParams, ws: &mut Workspace, w: usize, h: usize, t: &mut SgmTimings) -> bool {
     let mut in_filtered = false;
     timed(&mut t.median_ms, || {
         if p.median {
@@ -737,18 +518,10 @@ fn post_filters(
     });
     timed(&mut t.smooth_ms, || {
         if p.smooth_radius > 0 {
-            let (src, dst) = if in_filtered {
-                (&ws.filtered, &mut ws.disp)
-            } else {
-                (&ws.disp, &mut ws.filtered)
-            };
+            let (src, dst) = if in_filtered { (&ws.filtered, &mut ws.disp) } else { (&ws.disp, &mut ws.filtered) };
             // On an image narrower than the window, the window shrinks to the image.
             let radius = p.smooth_radius.min((w - 1) / 2);
-            let win = smooth::Window {
-                radius,
-                range_rows: p.smooth_range_rows,
-                range_rel: p.smooth_range_rel,
-            };
+            let win = smooth::Window { radius, range_rows: p.smooth_range_rows, range_rel: p.smooth_range_rel };
             smooth::smooth(isa, pool, &src[..w * h], w, h, win, &mut dst[..w * h]);
             in_filtered = !in_filtered;
         }
@@ -762,26 +535,8 @@ fn post_filters(
 #[inline(always)]
 fn sin_cos_small<const C: usize>(a: &[f64; C]) -> ([f64; C], [f64; C]) {
     // sin b = b·(1 − b²/(2·3)·(1 − b²/(4·5)·(…))), cos b = 1 − b²/(1·2)·(1 − b²/(3·4)·(…)).
-    const INV_S: [f64; 8] = [
-        1.0 / 6.0,
-        1.0 / 20.0,
-        1.0 / 42.0,
-        1.0 / 72.0,
-        1.0 / 110.0,
-        1.0 / 156.0,
-        1.0 / 210.0,
-        1.0 / 272.0,
-    ];
-    const INV_C: [f64; 8] = [
-        1.0 / 2.0,
-        1.0 / 12.0,
-        1.0 / 30.0,
-        1.0 / 56.0,
-        1.0 / 90.0,
-        1.0 / 132.0,
-        1.0 / 182.0,
-        1.0 / 240.0,
-    ];
+    const INV_S: [f64; 8] = [1.0 / 6.0, 1.0 / 20.0, 1.0 / 42.0, 1.0 / 72.0, 1.0 / 110.0, 1.0 / 156.0, 1.0 / 210.0, 1.0 / 272.0];
+    const INV_C: [f64; 8] = [1.0 / 2.0, 1.0 / 12.0, 1.0 / 30.0, 1.0 / 56.0, 1.0 / 90.0, 1.0 / 132.0, 1.0 / 182.0, 1.0 / 240.0];
     let (mut s, mut c) = ([0f64; C], [0f64; C]);
     for j in 0..C {
         let b = a[j] * 0.25;
@@ -813,13 +568,7 @@ dispatch!(fn output_row(r: &OutRow<'_>, rad: &mut [MaybeUninit<f32>], depth: &mu
 
 /// Writes every element of `rad`, `depth`, `conf` and `valid` (as long as `r.disp`).
 #[inline(always)]
-fn output_row_body(
-    r: &OutRow<'_>,
-    rad: &mut [MaybeUninit<f32>],
-    depth: &mut [MaybeUninit<f32>],
-    conf: &mut [MaybeUninit<f32>],
-    valid: &mut [MaybeUninit<bool>],
-) {
+fn output_row_body(r: &OutRow<'_>, rad: &mut [MaybeUninit<f32>], depth: &mut [MaybeUninit<f32>], conf: &mut [MaybeUninit<f32>], valid: &mut [MaybeUninit<bool>]) {
     // Chunks of `C` pixels, each step a loop over the chunk's lanes into local arrays (one pixel
     // at a time, the loop stayed scalar: too many streams for LLVM's run-time overlap checks).
     const C: usize = 8;
@@ -851,14 +600,7 @@ fn put<T: Copy>(dst: &mut [MaybeUninit<T>], src: &[T]) {
 /// bottom↔top disagreements; `sl`, `cl`: sine and cosine of the row's latitude.
 #[inline(always)]
 #[allow(clippy::type_complexity)]
-fn out_pixels<const C: usize>(
-    r: &OutRow<'_>,
-    sl: f64,
-    cl: f64,
-    dpx: &[f32; C],
-    m: &[f32; C],
-    df: &[u16; C],
-) -> ([f32; C], [f32; C], [f32; C], [bool; C]) {
+fn out_pixels<const C: usize>(r: &OutRow<'_>, sl: f64, cl: f64, dpx: &[f32; C], m: &[f32; C], df: &[u16; C]) -> ([f32; C], [f32; C], [f32; C], [bool; C]) {
     use std::f64::consts::PI;
     let mut a = [0f64; C];
     for j in 0..C {
@@ -870,18 +612,10 @@ fn out_pixels<const C: usize>(
     for j in 0..C {
         let z = r.baseline_m * (cl * ca[j] + sl * sa[j]) / sa[j];
         // Beyond θ_top = −π/2 (or a ≥ π) no point in front of both cameras has this disparity.
-        let ok = (dpx[j] > 0.0)
-            & (r.lat - a[j] >= -PI / 2.0)
-            & (a[j] < PI)
-            & (z.abs() < f64::INFINITY)
-            & (z > 0.0);
+        let ok = (dpx[j] > 0.0) & (r.lat - a[j] >= -PI / 2.0) & (a[j] < PI) & (z.abs() < f64::INFINITY) & (z > 0.0);
         ra[j] = if ok { a[j] as f32 } else { f32::NAN };
         de[j] = if ok { z as f32 } else { f32::NAN };
-        co[j] = if ok {
-            (2.0 * m[j]).clamp(0.0, 1.0) * (1.0 - df[j] as f32 / (r.tol + 1.0))
-        } else {
-            0.0
-        };
+        co[j] = if ok { (2.0 * m[j]).clamp(0.0, 1.0) * (1.0 - df[j] as f32 / (r.tol + 1.0)) } else { 0.0 };
         va[j] = ok;
     }
     (ra, de, co, va)
@@ -906,22 +640,13 @@ pub(crate) fn outputs(
     // zeroed allocation (`vec![0.0; n]`) cost 2–4 ms per 1024×512 call under jemalloc, which
     // must clear reused memory, against ~2.3 ms for the whole stage.
     let n = w * h;
-    let (mut rad, mut depth, mut conf, mut valid) = (
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-    );
+    let (mut rad, mut depth, mut conf, mut valid) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
     let tol = tolerance.unwrap_or(0) as f32;
     pool.install(|| {
         rad.spare_capacity_mut()[..n]
             .par_chunks_mut(w)
             .zip(depth.spare_capacity_mut()[..n].par_chunks_mut(w))
-            .zip(
-                conf.spare_capacity_mut()[..n]
-                    .par_chunks_mut(w)
-                    .zip(valid.spare_capacity_mut()[..n].par_chunks_mut(w)),
-            )
+            .zip(conf.spare_capacity_mut()[..n].par_chunks_mut(w).zip(valid.spare_capacity_mut()[..n].par_chunks_mut(w)))
             .enumerate()
             .for_each(|(y, ((rr, dr), (cr, vr)))| {
                 let row = OutRow {

@@ -15,23 +15,11 @@ pub struct CensusWindow {
 
 impl CensusWindow {
     /// 9 columns × 7 rows (libSGM's window).
-    pub const W9H7: Self = Self {
-        width: 9,
-        height: 7,
-    };
+    pub const W9H7: Self = Self { width: 9, height: 7 };
     /// 7 columns × 9 rows (libSGM's window turned along the vertical epipolar lines).
-    pub const W7H9: Self = Self {
-        width: 7,
-        height: 9,
-    };
-    pub const W7H7: Self = Self {
-        width: 7,
-        height: 7,
-    };
-    pub const W5H5: Self = Self {
-        width: 5,
-        height: 5,
-    };
+    pub const W7H9: Self = Self { width: 7, height: 9 };
+    pub const W7H7: Self = Self { width: 7, height: 7 };
+    pub const W5H5: Self = Self { width: 5, height: 5 };
 
     /// Number of bits of one census descriptor (= the largest Hamming cost).
     pub fn bits(&self) -> usize {
@@ -79,9 +67,7 @@ impl std::str::FromStr for Search {
         match s {
             "pyramid" => Ok(Search::Pyramid),
             "full" => Ok(Search::Full),
-            _ => Err(Error::invalid(format!(
-                "search {s:?} must be `pyramid` or `full`"
-            ))),
+            _ => Err(Error::invalid(format!("search {s:?} must be `pyramid` or `full`"))),
         }
     }
 }
@@ -203,24 +189,14 @@ impl SgmParams {
     /// [`Error::InvalidInput`] naming the parameter to change.
     pub fn validate(&self, size: Equirect) -> Result<()> {
         let c = self.census;
-        if c.width % 2 == 0
-            || c.height % 2 == 0
-            || c.width == 0
-            || c.height == 0
-            || c.bits() > 64
-            || c.bits() == 0
-        {
+        if c.width % 2 == 0 || c.height % 2 == 0 || c.width == 0 || c.height == 0 || c.bits() > 64 || c.bits() == 0 {
             return Err(Error::invalid(format!(
                 "census window {}×{} must have odd sides and at most 65 pixels",
                 c.width, c.height
             )));
         }
         if c.width / 2 >= size.width() {
-            return Err(Error::invalid(format!(
-                "census window {} wide is too wide for width {}",
-                c.width,
-                size.width()
-            )));
+            return Err(Error::invalid(format!("census window {} wide is too wide for width {}", c.width, size.width())));
         }
         if self.num_disparities == 0 || self.num_disparities >= size.height() {
             return Err(Error::invalid(format!(
@@ -230,10 +206,7 @@ impl SgmParams {
             )));
         }
         if self.num_disparities > u16::MAX as usize {
-            return Err(Error::invalid(format!(
-                "number of disparities D = {} exceeds 65535",
-                self.num_disparities
-            )));
+            return Err(Error::invalid(format!("number of disparities D = {} exceeds 65535", self.num_disparities)));
         }
         if self.p1 == 0 || self.p2 <= self.p1 || self.p2 > MAX_P2 {
             return Err(Error::invalid(format!(
@@ -242,56 +215,32 @@ impl SgmParams {
             )));
         }
         if self.uniqueness_pct >= 100 {
-            return Err(Error::invalid(format!(
-                "uniqueness ratio {} % must be below 100",
-                self.uniqueness_pct
-            )));
+            return Err(Error::invalid(format!("uniqueness ratio {} % must be below 100", self.uniqueness_pct)));
         }
         if !(0.0..=90.0).contains(&self.polar_limit_deg) {
-            return Err(Error::invalid(format!(
-                "polar limit {}° must be within 0..=90",
-                self.polar_limit_deg
-            )));
+            return Err(Error::invalid(format!("polar limit {}° must be within 0..=90", self.polar_limit_deg)));
         }
         if let Some(s) = self.min_support_bits
             && !s.is_finite()
         {
-            return Err(Error::invalid(format!(
-                "minimum support {s} bits must be a finite number"
-            )));
+            return Err(Error::invalid(format!("minimum support {s} bits must be a finite number")));
         }
         if !(self.speckle_range_rows.is_finite() && self.speckle_range_rows >= 0.0) {
-            return Err(Error::invalid(format!(
-                "speckle range {} rows must be a non-negative number",
-                self.speckle_range_rows
-            )));
+            return Err(Error::invalid(format!("speckle range {} rows must be a non-negative number", self.speckle_range_rows)));
         }
         if self.smooth_radius > super::smooth::MAX_RADIUS {
-            return Err(Error::invalid(format!(
-                "smoothing radius {} must be at most {}",
-                self.smooth_radius,
-                super::smooth::MAX_RADIUS
-            )));
+            return Err(Error::invalid(format!("smoothing radius {} must be at most {}", self.smooth_radius, super::smooth::MAX_RADIUS)));
         }
         if !(self.smooth_range_rows.is_finite() && self.smooth_range_rows > 0.0) {
-            return Err(Error::invalid(format!(
-                "smoothing range {} rows must be a positive number",
-                self.smooth_range_rows
-            )));
+            return Err(Error::invalid(format!("smoothing range {} rows must be a positive number", self.smooth_range_rows)));
         }
         if !(self.smooth_range_rel.is_finite() && self.smooth_range_rel > 0.0) {
-            return Err(Error::invalid(format!(
-                "relative smoothing range {} must be a positive number",
-                self.smooth_range_rel
-            )));
+            return Err(Error::invalid(format!("relative smoothing range {} must be a positive number", self.smooth_range_rel)));
         }
         if let Some(k) = self.seam_warmup_px
             && k > size.width()
         {
-            return Err(Error::invalid(format!(
-                "seam warm-up {k} px exceeds the width {}",
-                size.width()
-            )));
+            return Err(Error::invalid(format!("seam warm-up {k} px exceeds the width {}", size.width())));
         }
         Ok(())
     }

@@ -13,8 +13,5 @@ pub fn row_is_polar(y: usize, h: usize, polar_limit_deg: f64) -> bool {
 /// The first bottom row that is matched: the rows above it, the top polar band, take no part in
 /// matching; `h − 1` where every row is polar.
 pub fn first_matched_row(h: usize, polar_limit_deg: f64) -> usize {
-    (0..h)
-        .find(|&y| !row_is_polar(y, h, polar_limit_deg))
-        .unwrap_or(h)
-        .min(h.saturating_sub(1))
+    (0..h).find(|&y| !row_is_polar(y, h, polar_limit_deg)).unwrap_or(h).min(h.saturating_sub(1))
 }

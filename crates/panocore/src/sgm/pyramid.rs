@@ -37,13 +37,9 @@ pub(crate) fn downsample(pool: &rayon::ThreadPool, src: &[u8], w: usize, out: &m
     let wc = w / 2;
     pool.install(|| {
         out.par_chunks_mut(wc).enumerate().for_each(|(y, row)| {
-            let (a, b) = (
-                &src[2 * y * w..(2 * y + 1) * w],
-                &src[(2 * y + 1) * w..(2 * y + 2) * w],
-            );
+            let (a, b) = (&src[2 * y * w..(2 * y + 1) * w], &src[(2 * y + 1) * w..(2 * y + 2) * w]);
             for (x, o) in row.iter_mut().enumerate() {
-                let s =
-                    a[2 * x] as u16 + a[2 * x + 1] as u16 + b[2 * x] as u16 + b[2 * x + 1] as u16;
+                let s = a[2 * x] as u16 + a[2 * x + 1] as u16 + b[2 * x] as u16 + b[2 * x + 1] as u16;
                 *o = ((s + 2) / 4) as u8;
             }
         })
@@ -68,18 +64,7 @@ pub(crate) struct Coarse<'a> {
 /// coarse pixel's band (the four full-resolution pixels it covers share it, up to that last
 /// rule).
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn bands(
-    pool: &rayon::ThreadPool,
-    c: &Coarse<'_>,
-    w: usize,
-    h: usize,
-    y0: usize,
-    d: usize,
-    dp: usize,
-    scratch: &mut Vec<(u16, u16)>,
-    lo: &mut [u16],
-    n: &mut [u16],
-) {
+pub(crate) fn bands(pool: &rayon::ThreadPool, c: &Coarse<'_>, w: usize, h: usize, y0: usize, d: usize, dp: usize, scratch: &mut Vec<(u16, u16)>, lo: &mut [u16], n: &mut [u16]) {
     let (wc, hc) = (c.w, c.h);
     scratch.resize(wc * hc, (0, dp as u16));
     pool.install(|| {
@@ -92,11 +77,7 @@ pub(crate) fn bands(
                     let own = c.disp_int[y * wc + x] as f32;
                     let (mut mn, mut mx) = (own, own);
                     for yy in y.saturating_sub(1).max(c.y0)..(y + 2).min(hc) {
-                        for xx in [
-                            if x == 0 { wc - 1 } else { x - 1 },
-                            x,
-                            if x + 1 == wc { 0 } else { x + 1 },
-                        ] {
+                        for xx in [if x == 0 { wc - 1 } else { x - 1 }, x, if x + 1 == wc { 0 } else { x + 1 }] {
                             let v = c.disp[yy * wc + xx];
                             if v.is_finite() {
                                 mn = mn.min(v);
@@ -116,19 +97,15 @@ pub(crate) fn bands(
     let hm = h - y0;
     let scratch = &scratch[..];
     pool.install(|| {
-        lo[..w * hm]
-            .par_chunks_mut(w)
-            .zip(n[..w * hm].par_chunks_mut(w))
-            .enumerate()
-            .for_each(|(ym, (lrow, nrow))| {
-                let last = (d.min(hm - ym) - 1) as u16;
-                let crow = &scratch[((y0 + ym) / 2).min(hc - 1) * wc..][..wc];
-                for (x, (l, k)) in lrow.iter_mut().zip(nrow.iter_mut()).enumerate() {
-                    let (a, width) = crow[(x / 2).min(wc - 1)];
-                    *l = a.min(last);
-                    *k = width;
-                }
-            })
+        lo[..w * hm].par_chunks_mut(w).zip(n[..w * hm].par_chunks_mut(w)).enumerate().for_each(|(ym, (lrow, nrow))| {
+            let last = (d.min(hm - ym) - 1) as u16;
+            let crow = &scratch[((y0 + ym) / 2).min(hc - 1) * wc..][..wc];
+            for (x, (l, k)) in lrow.iter_mut().zip(nrow.iter_mut()).enumerate() {
+                let (a, width) = crow[(x / 2).min(wc - 1)];
+                *l = a.min(last);
+                *k = width;
+            }
+        })
     });
 }
 
@@ -137,25 +114,13 @@ pub(crate) fn bands(
 /// the candidates near the coarse winner only, so a repeated texture matched one period off
 /// shows a sharp minimum within the band; the coarse level compared every disparity, and its
 /// margin is small wherever another period matched almost as well.
-pub(crate) fn whole_range_margin(
-    pool: &rayon::ThreadPool,
-    margin: &[f32],
-    coarse: &[f32],
-    w: usize,
-    wc: usize,
-    hc: usize,
-    out: &mut [f32],
-) {
+pub(crate) fn whole_range_margin(pool: &rayon::ThreadPool, margin: &[f32], coarse: &[f32], w: usize, wc: usize, hc: usize, out: &mut [f32]) {
     pool.install(|| {
-        out[..margin.len()]
-            .par_chunks_mut(w)
-            .zip(margin.par_chunks(w))
-            .enumerate()
-            .for_each(|(y, (o, m))| {
-                let c = &coarse[(y / 2).min(hc - 1) * wc..][..wc];
-                for (x, (o, &m)) in o.iter_mut().zip(m).enumerate() {
-                    *o = m.min(c[(x / 2).min(wc - 1)]);
-                }
-            })
+        out[..margin.len()].par_chunks_mut(w).zip(margin.par_chunks(w)).enumerate().for_each(|(y, (o, m))| {
+            let c = &coarse[(y / 2).min(hc - 1) * wc..][..wc];
+            for (x, (o, &m)) in o.iter_mut().zip(m).enumerate() {
+                *o = m.min(c[(x / 2).min(wc - 1)]);
+            }
+        })
     });
 }

@@ -12,16 +12,7 @@ use super::wta::subpixel_offset;
 
 /// `(dx, dy)` of the eight paths: a path in direction `(dx, dy)` reaches pixel `p` from `p − (dx, dy)`.
 /// The first four are the [`Paths::Four`] set.
-pub const DIRECTIONS: [(isize, isize); 8] = [
-    (1, 0),
-    (-1, 0),
-    (0, 1),
-    (0, -1),
-    (1, 1),
-    (-1, 1),
-    (1, -1),
-    (-1, -1),
-];
+pub const DIRECTIONS: [(isize, isize); 8] = [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, 1), (1, -1), (-1, -1)];
 
 fn wrap(x: isize, w: usize) -> usize {
     x.rem_euclid(w as isize) as usize
@@ -60,21 +51,13 @@ pub fn census(img: &Plane<u8>, width: usize, height: usize) -> Vec<u64> {
 
 /// Matching cost `C(x, y, d)` = Hamming distance between the bottom descriptor at `(x, y)` and the
 /// top descriptor at `(x, y + d)`; `max_cost` (the descriptor's bit count) where `y + d` is outside.
-pub fn cost_volume(
-    bottom: &[u64],
-    top: &[u64],
-    w: usize,
-    h: usize,
-    d_count: usize,
-    max_cost: u8,
-) -> Vec<u8> {
+pub fn cost_volume(bottom: &[u64], top: &[u64], w: usize, h: usize, d_count: usize, max_cost: u8) -> Vec<u8> {
     let mut out = vec![max_cost; w * h * d_count];
     for y in 0..h {
         for x in 0..w {
             for d in 0..d_count {
                 if y + d < h {
-                    out[(y * w + x) * d_count + d] =
-                        (bottom[y * w + x] ^ top[(y + d) * w + x]).count_ones() as u8;
+                    out[(y * w + x) * d_count + d] = (bottom[y * w + x] ^ top[(y + d) * w + x]).count_ones() as u8;
                 }
             }
         }
@@ -111,20 +94,12 @@ fn step(cost: &[u8], prev: Option<&[u16]>, p1: u16, p2: u16) -> Vec<u16> {
 /// runs `K` warm-up columns up to column `W − 1` without recording, then records columns
 /// `0..W` continuing the same chain across the seam; the path in `−x` mirrors this (start at
 /// column `K − 1`). `K = 0` means no warm-up (the first recorded pixel starts the path).
-pub fn aggregate_path(
-    cost: &[u8],
-    img: &Plane<u8>,
-    d_count: usize,
-    dir: (isize, isize),
-    params: &SgmParams,
-) -> Vec<u16> {
+pub fn aggregate_path(cost: &[u8], img: &Plane<u8>, d_count: usize, dir: (isize, isize), params: &SgmParams) -> Vec<u16> {
     let (w, h) = (img.width(), img.height());
     let lut = params.p2_table();
     let p1 = params.p1;
     let c = |x: usize, y: usize| &cost[(y * w + x) * d_count..(y * w + x + 1) * d_count];
-    let di = |a: (usize, usize), b: (usize, usize)| {
-        (*img.get(a.0, a.1) as i32 - *img.get(b.0, b.1) as i32).unsigned_abs() as usize
-    };
+    let di = |a: (usize, usize), b: (usize, usize)| (*img.get(a.0, a.1) as i32 - *img.get(b.0, b.1) as i32).unsigned_abs() as usize;
     let mut out = vec![0u16; w * h * d_count];
     let (dx, dy) = dir;
     if dy == 0 {
@@ -149,11 +124,7 @@ pub fn aggregate_path(
             }
         }
     } else {
-        let rows: Vec<usize> = if dy > 0 {
-            (0..h).collect()
-        } else {
-            (0..h).rev().collect()
-        };
+        let rows: Vec<usize> = if dy > 0 { (0..h).collect() } else { (0..h).rev().collect() };
         for (i, &y) in rows.iter().enumerate() {
             for x in 0..w {
                 let l = if i == 0 {
@@ -199,11 +170,7 @@ pub struct Wta {
 
 /// Winner-take-all with uniqueness test and equiangular sub-pixel refinement, over the candidates `d < min(D, H − y)`.
 pub fn wta(sum: &[u16], w: usize, h: usize, d_count: usize, params: &SgmParams) -> Wta {
-    let mut r = Wta {
-        disp_int: vec![0; w * h],
-        disp: vec![f32::NAN; w * h],
-        margin: vec![0.0; w * h],
-    };
+    let mut r = Wta { disp_int: vec![0; w * h], disp: vec![f32::NAN; w * h], margin: vec![0.0; w * h] };
     for y in 0..h {
         let n = d_count.min(h - y);
         for x in 0..w {
@@ -245,14 +212,7 @@ pub(crate) fn subpixel(s: &[u16], b: usize, enabled: bool) -> f32 {
 
 /// Local support of every pixel (see `sgm::support`): the smallest raw cost more than one row from
 /// the winner (the largest cost `max_cost` where there is none) minus the raw cost at the winner.
-pub fn support(
-    cost: &[u8],
-    disp_int: &[u16],
-    w: usize,
-    h: usize,
-    d_count: usize,
-    max_cost: u8,
-) -> Vec<i8> {
+pub fn support(cost: &[u8], disp_int: &[u16], w: usize, h: usize, d_count: usize, max_cost: u8) -> Vec<i8> {
     let mut out = vec![0i8; w * h];
     for y in 0..h {
         let n = d_count.min(h - y);
@@ -260,12 +220,7 @@ pub fn support(
             let i = y * w + x;
             let c = &cost[i * d_count..i * d_count + n];
             let b = disp_int[i] as usize;
-            let far = (0..n)
-                .filter(|d| d.abs_diff(b) > 1)
-                .map(|d| c[d])
-                .min()
-                .unwrap_or(max_cost)
-                .min(max_cost);
+            let far = (0..n).filter(|d| d.abs_diff(b) > 1).map(|d| c[d]).min().unwrap_or(max_cost).min(max_cost);
             out[i] = (far as i16 - c[b] as i16) as i8;
         }
     }
@@ -316,14 +271,7 @@ pub fn consistency(wta: &mut Wta, top: &[u16], w: usize, h: usize, tolerance: u1
 /// Edge-aware mean (see `sgm::smooth`): each valid pixel becomes the mean of the valid pixels in
 /// the `(2r + 1)²` window around it (columns wrap, rows beyond the image left out) whose disparity
 /// differs from its own `d` by at most `min(range_rows, range_rel · d)`. NaN pixels stay NaN.
-pub fn smooth(
-    disp: &[f32],
-    w: usize,
-    h: usize,
-    radius: usize,
-    range_rows: f32,
-    range_rel: f32,
-) -> Vec<f32> {
+pub fn smooth(disp: &[f32], w: usize, h: usize, radius: usize, range_rows: f32, range_rel: f32) -> Vec<f32> {
     let mut out = vec![f32::NAN; w * h];
     let r = radius as isize;
     for y in 0..h {
@@ -366,11 +314,7 @@ pub fn median(disp: &[f32], w: usize, h: usize) -> Vec<f32> {
             for dy in -1..=1 {
                 for dx in -1..=1 {
                     let yy = y as isize + dy;
-                    let d = if (0..h as isize).contains(&yy) {
-                        disp[yy as usize * w + wrap(x as isize + dx, w)]
-                    } else {
-                        f32::NAN
-                    };
+                    let d = if (0..h as isize).contains(&yy) { disp[yy as usize * w + wrap(x as isize + dx, w)] } else { f32::NAN };
                     v.push(if d.is_nan() { c } else { d });
                 }
             }
@@ -451,23 +395,11 @@ pub const OUT_OF_BAND: u16 = u16::MAX;
 /// One banded SGM step into `out` (`D` entries, [`OUT_OF_BAND`] outside `band`): for `d` in the
 /// band, `L(p, d) = C(p, d) + min(L(q, d), L(q, d ± 1) + P1, min L(q) + P2) − min L(q)` with
 /// `L(q, ·) = +∞` outside `q`'s band and `min L(q)` over it; `prev = None` starts the path.
-fn step_banded(
-    cost: &[u8],
-    band: std::ops::Range<usize>,
-    prev: Option<&[u16]>,
-    p1: u16,
-    p2: u16,
-) -> Vec<u16> {
+fn step_banded(cost: &[u8], band: std::ops::Range<usize>, prev: Option<&[u16]>, p1: u16, p2: u16) -> Vec<u16> {
     let n = cost.len();
     let mut out = vec![OUT_OF_BAND; n];
     let inf = u32::MAX / 2;
-    let val = |q: &[u16], d: usize| {
-        if q[d] == OUT_OF_BAND {
-            inf
-        } else {
-            q[d] as u32
-        }
-    };
+    let val = |q: &[u16], d: usize| if q[d] == OUT_OF_BAND { inf } else { q[d] as u32 };
     for d in band {
         out[d] = match prev {
             None => cost[d] as u16,
@@ -490,39 +422,24 @@ fn step_banded(
 
 /// [`aggregate_path`] over `bands`: the same chains (warm-up, seam, first rows), each step over
 /// the pixel's band ([`step_banded`]); [`OUT_OF_BAND`] outside the bands.
-pub fn aggregate_path_banded(
-    cost: &[u8],
-    img: &Plane<u8>,
-    d_count: usize,
-    dir: (isize, isize),
-    params: &SgmParams,
-    bands: BandsRef<'_>,
-) -> Vec<u16> {
+pub fn aggregate_path_banded(cost: &[u8], img: &Plane<u8>, d_count: usize, dir: (isize, isize), params: &SgmParams, bands: BandsRef<'_>) -> Vec<u16> {
     let (w, h) = (img.width(), img.height());
     let lut = params.p2_table();
     let p1 = params.p1;
     let c = |x: usize, y: usize| &cost[(y * w + x) * d_count..(y * w + x + 1) * d_count];
     let band = |x: usize, y: usize| bands.range(y * w + x, d_count);
-    let di = |a: (usize, usize), b: (usize, usize)| {
-        (*img.get(a.0, a.1) as i32 - *img.get(b.0, b.1) as i32).unsigned_abs() as usize
-    };
+    let di = |a: (usize, usize), b: (usize, usize)| (*img.get(a.0, a.1) as i32 - *img.get(b.0, b.1) as i32).unsigned_abs() as usize;
     let mut out = vec![OUT_OF_BAND; w * h * d_count];
     let (dx, dy) = dir;
     if dy == 0 {
         let k = params.warmup(w);
         for y in 0..h {
-            let order: Vec<usize> = if dx > 0 {
-                ((w - k)..w).chain(0..w).collect()
-            } else {
-                (0..k).rev().chain((0..w).rev()).collect()
-            };
+            let order: Vec<usize> = if dx > 0 { ((w - k)..w).chain(0..w).collect() } else { (0..k).rev().chain((0..w).rev()).collect() };
             let mut prev: Option<(Vec<u16>, usize)> = None;
             for (i, &x) in order.iter().enumerate() {
                 let l = match &prev {
                     None => step_banded(c(x, y), band(x, y), None, p1, 0),
-                    Some((pl, px)) => {
-                        step_banded(c(x, y), band(x, y), Some(pl), p1, lut[di((x, y), (*px, y))])
-                    }
+                    Some((pl, px)) => step_banded(c(x, y), band(x, y), Some(pl), p1, lut[di((x, y), (*px, y))]),
                 };
                 if i >= k {
                     out[(y * w + x) * d_count..(y * w + x + 1) * d_count].copy_from_slice(&l);
@@ -531,11 +448,7 @@ pub fn aggregate_path_banded(
             }
         }
     } else {
-        let rows: Vec<usize> = if dy > 0 {
-            (0..h).collect()
-        } else {
-            (0..h).rev().collect()
-        };
+        let rows: Vec<usize> = if dy > 0 { (0..h).collect() } else { (0..h).rev().collect() };
         for (i, &y) in rows.iter().enumerate() {
             for x in 0..w {
                 let l = if i == 0 {
@@ -553,31 +466,18 @@ pub fn aggregate_path_banded(
 }
 
 /// Sum over the paths of [`aggregate_path_banded`]; [`OUT_OF_BAND`] outside the bands.
-pub fn aggregate_banded(
-    cost: &[u8],
-    img: &Plane<u8>,
-    d_count: usize,
-    params: &SgmParams,
-    bands: BandsRef<'_>,
-) -> Vec<u16> {
+pub fn aggregate_banded(cost: &[u8], img: &Plane<u8>, d_count: usize, params: &SgmParams, bands: BandsRef<'_>) -> Vec<u16> {
     let n = match params.paths {
         Paths::Four => 4,
         Paths::Eight => 8,
     };
-    let paths: Vec<Vec<u16>> = DIRECTIONS[..n]
-        .iter()
-        .map(|&dir| aggregate_path_banded(cost, img, d_count, dir, params, bands))
-        .collect();
+    let paths: Vec<Vec<u16>> = DIRECTIONS[..n].iter().map(|&dir| aggregate_path_banded(cost, img, d_count, dir, params, bands)).collect();
     (0..cost.len())
         .map(|i| {
             if paths[0][i] == OUT_OF_BAND {
                 OUT_OF_BAND
             } else {
-                paths
-                    .iter()
-                    .map(|p| p[i])
-                    .try_fold(0u16, |a, v| a.checked_add(v))
-                    .expect("path sums fit u16 by the P2 bound")
+                paths.iter().map(|p| p[i]).try_fold(0u16, |a, v| a.checked_add(v)).expect("path sums fit u16 by the P2 bound")
             }
         })
         .collect()
@@ -586,19 +486,8 @@ pub fn aggregate_banded(
 /// [`wta`] over each pixel's band (of the candidates `d < min(D, H − y)`); a winner on an inner
 /// edge of its band (the band's first candidate above 0, or its last below the last candidate)
 /// is invalid: the cost minimum may lie outside the band.
-pub fn wta_banded(
-    sum: &[u16],
-    w: usize,
-    h: usize,
-    d_count: usize,
-    params: &SgmParams,
-    bands: BandsRef<'_>,
-) -> Wta {
-    let mut r = Wta {
-        disp_int: vec![0; w * h],
-        disp: vec![f32::NAN; w * h],
-        margin: vec![0.0; w * h],
-    };
+pub fn wta_banded(sum: &[u16], w: usize, h: usize, d_count: usize, params: &SgmParams, bands: BandsRef<'_>) -> Wta {
+    let mut r = Wta { disp_int: vec![0; w * h], disp: vec![f32::NAN; w * h], margin: vec![0.0; w * h] };
     for y in 0..h {
         let n = d_count.min(h - y);
         for x in 0..w {
@@ -611,11 +500,7 @@ pub fn wta_banded(
                     b = d;
                 }
             }
-            let second = band
-                .clone()
-                .filter(|d| d.abs_diff(b) > 1)
-                .map(|d| s[d])
-                .min();
+            let second = band.clone().filter(|d| d.abs_diff(b) > 1).map(|d| s[d]).min();
             r.disp_int[i] = b as u16;
             let best = s[b] as u32;
             let unique = match second {
@@ -626,8 +511,7 @@ pub fn wta_banded(
                 Some(sc) if sc > 0 => (sc as f32 - best as f32) / sc as f32,
                 _ => 0.0,
             };
-            let inner_edge =
-                (b == band.start && band.start > 0) || (b + 1 == band.end && band.end < n);
+            let inner_edge = (b == band.start && band.start > 0) || (b + 1 == band.end && band.end < n);
             if unique && !inner_edge {
                 r.disp[i] = subpixel(s, b, params.subpixel);
             }
@@ -638,13 +522,7 @@ pub fn wta_banded(
 
 /// [`top_wta`] over the bands: top pixel `(x, yt)` sees candidate `d` of bottom pixel
 /// `(x, yt − d)` only where `d` is in that pixel's band; `u16::MAX` where no band reaches it.
-pub fn top_wta_banded(
-    sum: &[u16],
-    w: usize,
-    h: usize,
-    d_count: usize,
-    bands: BandsRef<'_>,
-) -> Vec<u16> {
+pub fn top_wta_banded(sum: &[u16], w: usize, h: usize, d_count: usize, bands: BandsRef<'_>) -> Vec<u16> {
     let mut out = vec![u16::MAX; w * h];
     for yt in 0..h {
         for x in 0..w {
@@ -668,15 +546,7 @@ pub fn top_wta_banded(
 }
 
 /// [`support`] over each pixel's band.
-pub fn support_banded(
-    cost: &[u8],
-    disp_int: &[u16],
-    w: usize,
-    h: usize,
-    d_count: usize,
-    max_cost: u8,
-    bands: BandsRef<'_>,
-) -> Vec<i8> {
+pub fn support_banded(cost: &[u8], disp_int: &[u16], w: usize, h: usize, d_count: usize, max_cost: u8, bands: BandsRef<'_>) -> Vec<i8> {
     let mut out = vec![0i8; w * h];
     for y in 0..h {
         let n = d_count.min(h - y);
@@ -684,13 +554,7 @@ pub fn support_banded(
             let i = y * w + x;
             let c = &cost[i * d_count..i * d_count + n];
             let b = disp_int[i] as usize;
-            let far = bands
-                .range(i, n)
-                .filter(|d| d.abs_diff(b) > 1)
-                .map(|d| c[d])
-                .min()
-                .unwrap_or(max_cost)
-                .min(max_cost);
+            let far = bands.range(i, n).filter(|d| d.abs_diff(b) > 1).map(|d| c[d]).min().unwrap_or(max_cost).min(max_cost);
             out[i] = (far as i16 - c[b] as i16) as i8;
         }
     }

@@ -40,8 +40,7 @@ pub fn kernel_check() -> &'static KernelCheck {
 /// varying number of rows.
 fn pair(w: usize, h: usize) -> (Plane<u8>, Plane<u8>) {
     let noise = |x: usize, y: usize| {
-        let mut z = (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
-            ^ (y as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
+        let mut z = (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (y as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
         z = (z ^ (z >> 29)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
         (z >> 56) as u8
     };
@@ -58,39 +57,21 @@ fn pair(w: usize, h: usize) -> (Plane<u8>, Plane<u8>) {
 
 /// Where `isa` and the portable level disagree on the check pair, a description.
 fn compare(isa: Isa) -> Option<String> {
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .ok()?;
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().ok()?;
     let (w, h) = (160, 80);
     let (top, bottom) = pair(w, h);
     // D = 24 runs 32 lanes (the `u16` AVX-512 kernel), D = 40 runs 64 (the `u8` one).
     for d in [24, 40] {
         for search in [Search::Full, Search::Pyramid] {
-            let params = SgmParams {
-                num_disparities: d,
-                search,
-                ..SgmParams::default()
-            };
-            let run = |level: Isa| {
-                Sgm::at_level(params.clone(), level).compute(&pool, &top, &bottom, 0.26)
-            };
+            let params = SgmParams { num_disparities: d, search, ..SgmParams::default() };
+            let run = |level: Isa| Sgm::at_level(params.clone(), level).compute(&pool, &top, &bottom, 0.26);
             let (fast, portable) = match (run(isa), run(Isa::Portable)) {
                 (Ok(a), Ok(b)) => (a, b),
                 (a, b) => return Some(format!("D = {d}, {search}: {:?} / {:?}", a.err(), b.err())),
             };
-            let same = |a: &[f32], b: &[f32]| {
-                a.iter()
-                    .zip(b)
-                    .all(|(x, y)| x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan()))
-            };
-            if !(same(fast.disparity_rad.data(), portable.disparity_rad.data())
-                && same(fast.confidence.data(), portable.confidence.data())
-                && fast.valid == portable.valid)
-            {
-                return Some(format!(
-                    "{isa:?} and the portable level give different results at D = {d}, {search} search"
-                ));
+            let same = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan()));
+            if !(same(fast.disparity_rad.data(), portable.disparity_rad.data()) && same(fast.confidence.data(), portable.confidence.data()) && fast.valid == portable.valid) {
+                return Some(format!("{isa:?} and the portable level give different results at D = {d}, {search} search"));
             }
         }
     }

@@ -39,15 +39,7 @@ fn band_rows(h: usize, threads: usize) -> usize {
 
 /// Invalidates (NaN) the regions of `disp` (`w × h`) smaller than `max_px`. `max_px = 0` or `1`:
 /// nothing to do.
-pub(crate) fn filter(
-    pool: &rayon::ThreadPool,
-    disp: &mut [f32],
-    w: usize,
-    h: usize,
-    max_px: usize,
-    range: f32,
-    s: &mut Scratch,
-) {
+pub(crate) fn filter(pool: &rayon::ThreadPool, disp: &mut [f32], w: usize, h: usize, max_px: usize, range: f32, s: &mut Scratch) {
     let rows = band_rows(h, pool.current_num_threads());
     filter_bands(pool, disp, w, h, max_px, range, rows, s);
 }
@@ -92,14 +84,7 @@ fn union(parent: &mut [u32], a: u32, b: u32) {
 /// index, so the invariant holds); one joined to its upper neighbour is united with it unless the
 /// two are already connected around the square (left, the left one's up, the upper one's left) —
 /// inside a smooth region that is nearly every pixel, so few unions run.
-fn label_band(
-    disp: &[f32],
-    parent: &mut [u32],
-    size: &mut [u32],
-    w: usize,
-    off: usize,
-    range: f32,
-) {
+fn label_band(disp: &[f32], parent: &mut [u32], size: &mut [u32], w: usize, off: usize, range: f32) {
     let n = disp.len();
     for y in 0..n / w {
         let r = y * w;
@@ -110,11 +95,7 @@ fn label_band(
         if y == 0 {
             for x in 1..w {
                 let p = r + x;
-                cur = if joined(row[x], row[x - 1], range) {
-                    cur
-                } else {
-                    p as u32
-                };
+                cur = if joined(row[x], row[x - 1], range) { cur } else { p as u32 };
                 parent[p] = cur;
             }
         } else {
@@ -159,24 +140,12 @@ fn label_band(
 
 /// [`filter`] with bands of `rows` rows (any `rows ≥ 1` gives the same result).
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn filter_bands(
-    pool: &rayon::ThreadPool,
-    disp: &mut [f32],
-    w: usize,
-    h: usize,
-    max_px: usize,
-    range: f32,
-    rows: usize,
-    s: &mut Scratch,
-) {
+pub(crate) fn filter_bands(pool: &rayon::ThreadPool, disp: &mut [f32], w: usize, h: usize, max_px: usize, range: f32, rows: usize, s: &mut Scratch) {
     if max_px <= 1 || w == 0 || h == 0 {
         return;
     }
     let n = w * h;
-    assert!(
-        n <= u32::MAX as usize,
-        "speckle filter: image of {n} pixels"
-    );
+    assert!(n <= u32::MAX as usize, "speckle filter: image of {n} pixels");
     let rows = rows.clamp(1, h);
     let band = rows * w;
     s.parent.resize(n, 0);
@@ -186,11 +155,9 @@ pub(crate) fn filter_bands(
 
     // 1. Bands.
     pool.install(|| {
-        disp.par_chunks(band)
-            .zip(parent.par_chunks_mut(band))
-            .zip(size.par_chunks_mut(band))
-            .enumerate()
-            .for_each(|(b, ((d, p), sz))| label_band(d, p, sz, w, b * band, range))
+        disp.par_chunks(band).zip(parent.par_chunks_mut(band)).zip(size.par_chunks_mut(band)).enumerate().for_each(|(b, ((d, p), sz))| {
+            label_band(d, p, sz, w, b * band, range)
+        })
     });
 
     // 2. Borders.
@@ -217,14 +184,12 @@ pub(crate) fn filter_bands(
     // 3. Small regions out.
     let (parent, size) = (&*parent, &*size);
     pool.install(|| {
-        disp.par_chunks_mut(band)
-            .zip(parent.par_chunks(band))
-            .for_each(|(d, p)| {
-                for (v, &q) in d.iter_mut().zip(p) {
-                    if !v.is_nan() && (size[parent[q as usize] as usize] as usize) < max_px {
-                        *v = f32::NAN;
-                    }
+        disp.par_chunks_mut(band).zip(parent.par_chunks(band)).for_each(|(d, p)| {
+            for (v, &q) in d.iter_mut().zip(p) {
+                if !v.is_nan() && (size[parent[q as usize] as usize] as usize) < max_px {
+                    *v = f32::NAN;
                 }
-            })
+            }
+        })
     });
 }

@@ -34,14 +34,7 @@ pub(crate) fn pixel_support(c: &[u8], b: usize) -> i8 {
 /// slid by one row (add the entering row, subtract the leaving one), and along a row the window
 /// sum is slid over a copy of the column sums extended by the wrapped columns. Integer sums, so
 /// the result does not depend on the order or the bands.
-pub(crate) fn apply(
-    pool: &rayon::ThreadPool,
-    disp: &mut [f32],
-    support: &[i8],
-    w: usize,
-    h: usize,
-    min_bits: f32,
-) {
+pub(crate) fn apply(pool: &rayon::ThreadPool, disp: &mut [f32], support: &[i8], w: usize, h: usize, min_bits: f32) {
     if w == 0 || h == 0 {
         return;
     }
@@ -55,48 +48,45 @@ pub(crate) fn apply(
         }
     };
     pool.install(|| {
-        disp[..w * h]
-            .par_chunks_mut(rows * w)
-            .enumerate()
-            .for_each(|(band, drows)| {
-                let ys = band * rows;
-                let mut col = vec![0i32; w];
-                let mut ext = vec![0i32; w + k];
-                for yy in ys.saturating_sub(r)..(ys + r + 1).min(h) {
-                    add(&mut col, yy, 1);
-                }
-                for (j, drow) in drows.chunks_mut(w).enumerate() {
-                    let y = ys + j;
-                    if j > 0 {
-                        // Window rows move from y − 1 − r ..= y − 1 + r to y − r ..= y + r.
-                        if y + r < h {
-                            add(&mut col, y + r, 1);
-                        }
-                        if y > r {
-                            add(&mut col, y - 1 - r, -1);
-                        }
+        disp[..w * h].par_chunks_mut(rows * w).enumerate().for_each(|(band, drows)| {
+            let ys = band * rows;
+            let mut col = vec![0i32; w];
+            let mut ext = vec![0i32; w + k];
+            for yy in ys.saturating_sub(r)..(ys + r + 1).min(h) {
+                add(&mut col, yy, 1);
+            }
+            for (j, drow) in drows.chunks_mut(w).enumerate() {
+                let y = ys + j;
+                if j > 0 {
+                    // Window rows move from y − 1 − r ..= y − 1 + r to y − r ..= y + r.
+                    if y + r < h {
+                        add(&mut col, y + r, 1);
                     }
-                    let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
-                    // ext[i] = col[(i − lo) mod w]: the window of x is ext[x .. x + k].
-                    ext[..lo].copy_from_slice(&col[w - lo..]);
-                    ext[lo..lo + w].copy_from_slice(&col);
-                    ext[lo + w..].copy_from_slice(&col[..k - lo]);
-                    let mut sum: i32 = ext[..k].iter().sum();
-                    let n = ((y1 - y0) * k) as f32;
-                    // `mean < min` as `sum < min · n`.
-                    let limit = min_bits * n;
-                    if k == 2 * r + 1 {
-                        for (x, v) in drow.iter_mut().enumerate() {
-                            if (sum as f32) < limit {
-                                *v = f32::NAN;
-                            }
-                            sum += ext[x + k] - ext[x];
-                        }
-                    } else if (sum as f32) < limit {
-                        // Narrower than the window: every pixel's window is the whole row.
-                        drow.fill(f32::NAN);
+                    if y > r {
+                        add(&mut col, y - 1 - r, -1);
                     }
                 }
-            })
+                let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
+                // ext[i] = col[(i − lo) mod w]: the window of x is ext[x .. x + k].
+                ext[..lo].copy_from_slice(&col[w - lo..]);
+                ext[lo..lo + w].copy_from_slice(&col);
+                ext[lo + w..].copy_from_slice(&col[..k - lo]);
+                let mut sum: i32 = ext[..k].iter().sum();
+                let n = ((y1 - y0) * k) as f32;
+                // `mean < min` as `sum < min · n`.
+                let limit = min_bits * n;
+                if k == 2 * r + 1 {
+                    for (x, v) in drow.iter_mut().enumerate() {
+                        if (sum as f32) < limit {
+                            *v = f32::NAN;
+                        }
+                        sum += ext[x + k] - ext[x];
+                    }
+                } else if (sum as f32) < limit {
+                    // Narrower than the window: every pixel's window is the whole row.
+                    drow.fill(f32::NAN);
+                }
+            }
+        })
     });
 }

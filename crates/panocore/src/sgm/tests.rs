@@ -13,17 +13,11 @@ use crate::geometry::Equirect;
 
 /// The default parameters with the exhaustive search, which the reference implements.
 fn full_search() -> SgmParams {
-    SgmParams {
-        search: Search::Full,
-        ..SgmParams::default()
-    }
+    SgmParams { search: Search::Full, ..SgmParams::default() }
 }
 
 fn pool(n: usize) -> rayon::ThreadPool {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(n)
-        .build()
-        .unwrap()
+    rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap()
 }
 
 /// A random pair with some structure: the top image is the bottom one shifted down by a
@@ -80,13 +74,7 @@ fn census_matches_reference() {
 #[test]
 fn columns_layout() {
     let p = pool(2);
-    for (w, h, dp) in [
-        (8, 8, 32),
-        (24, 17, 64),
-        (13, 40, 32),
-        (70, 9, 96),
-        (5, 3, 32),
-    ] {
+    for (w, h, dp) in [(8, 8, 32), (24, 17, 64), (13, 40, 32), (70, 9, 96), (5, 3, 32)] {
         let mut rng = ChaCha8Rng::seed_from_u64((w * h) as u64);
         let src: Vec<u64> = (0..w * h).map(|_| rng.random()).collect();
         let hs = avx512::column_stride(h, dp);
@@ -117,24 +105,14 @@ fn cost_rows_match_reference() {
     for y in 0..h {
         cost::cost_row(&bc[y * w..(y + 1) * w], &tt, h, y, d, dp, 62, &mut row);
         for x in 0..w {
-            assert_eq!(
-                &row[x * dp..x * dp + d],
-                &want[(y * w + x) * d..(y * w + x + 1) * d],
-                "({x}, {y})"
-            );
+            assert_eq!(&row[x * dp..x * dp + d], &want[(y * w + x) * d..(y * w + x + 1) * d], "({x}, {y})");
         }
     }
 }
 
 /// The two fast sweeps run over the whole image in store mode, summed, against the reference sum;
 /// `narrow`: with `u8` path lanes where [`aggregate::uses_u8_paths`] allows them.
-fn fast_aggregate(
-    isa: Isa,
-    top: &Plane<u8>,
-    bottom: &Plane<u8>,
-    params: &SgmParams,
-    narrow: bool,
-) -> Vec<u16> {
+fn fast_aggregate(isa: Isa, top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, narrow: bool) -> Vec<u16> {
     let p = pool(1);
     let (w, h, d) = (bottom.width(), bottom.height(), params.num_disparities);
     let dp = lanes(d);
@@ -151,11 +129,7 @@ fn fast_aggregate(
         cols.fit_fill(w * avx512::column_stride(h, dp), 0);
         avx512::columns(&p, &tc, w, h, dp, cols.as_mut_slice());
     }
-    let tt: &[u64] = if aggregate::uses_avx512(isa, dp) {
-        cols.as_slice()
-    } else {
-        &tt
-    };
+    let tt: &[u64] = if aggregate::uses_avx512(isa, dp) { cols.as_slice() } else { &tt };
     let lut = params.p2_table();
     let narrow = narrow && aggregate::uses_u8_paths(isa, dp, params.census.bits() as u8, &lut);
     let [p1l, p1r, padmask] = aggregate::lane_tables(params.p1, d, dp);
@@ -178,39 +152,12 @@ fn fast_aggregate(
     };
     let mut fwd = vec![0u16; w * h * dp];
     let mut bwd = vec![0u16; w * h * dp];
-    let mut costs = vec![
-        0u8;
-        if aggregate::uses_avx512(isa, dp) {
-            0
-        } else {
-            w * h * dp
-        }
-    ];
+    let mut costs = vec![0u8; if aggregate::uses_avx512(isa, dp) { 0 } else { w * h * dp }];
     let mut st = SweepState::default();
     st.start(isa, w, d, dp, narrow);
-    sweep(
-        isa,
-        &f,
-        &mut st,
-        0..h,
-        true,
-        &mut Phase::Store {
-            vol: &mut fwd,
-            costs: &mut costs,
-        },
-    );
+    sweep(isa, &f, &mut st, 0..h, true, &mut Phase::Store { vol: &mut fwd, costs: &mut costs });
     st.start(isa, w, d, dp, narrow);
-    sweep(
-        isa,
-        &f,
-        &mut st,
-        0..h,
-        false,
-        &mut Phase::Store {
-            vol: &mut bwd,
-            costs: &mut costs,
-        },
-    );
+    sweep(isa, &f, &mut st, 0..h, false, &mut Phase::Store { vol: &mut bwd, costs: &mut costs });
     let mut out = vec![0u16; w * h * d];
     for px in 0..w * h {
         for k in 0..d {
@@ -235,13 +182,7 @@ fn aggregation_matches_reference() {
     for (i, &(h, d, paths, warm, k)) in cases.iter().enumerate() {
         let w = 2 * h;
         let (top, bottom) = random_pair(w, h, 10 + i as u64);
-        let params = SgmParams {
-            num_disparities: d,
-            paths,
-            seam_warmup_px: warm,
-            p2_intensity_scale: k,
-            ..full_search()
-        };
+        let params = SgmParams { num_disparities: d, paths, seam_warmup_px: warm, p2_intensity_scale: k, ..full_search() };
         let bc = r::census(&bottom, 9, 7);
         let tc = r::census(&top, 9, 7);
         let cost = r::cost_volume(&bc, &tc, w, h, d, 62);
@@ -249,11 +190,7 @@ fn aggregation_matches_reference() {
         for isa in Isa::available() {
             for narrow in [false, true] {
                 let got = fast_aggregate(isa, &top, &bottom, &params, narrow);
-                assert!(
-                    got == want,
-                    "{isa:?} u8 {narrow} case {i}: first difference at {:?}",
-                    got.iter().zip(&want).position(|(a, b)| a != b)
-                );
+                assert!(got == want, "{isa:?} u8 {narrow} case {i}: first difference at {:?}", got.iter().zip(&want).position(|(a, b)| a != b));
             }
         }
     }
@@ -261,22 +198,10 @@ fn aggregation_matches_reference() {
 
 /// One lane type's horizontal paths of every row of a random pair, both directions, against the
 /// reference chain; returns how many second-lap columns they ran in all.
-fn horizontal_rows<E: aggregate::PathLane>(
-    params: &SgmParams,
-    w: usize,
-    h: usize,
-    dp: usize,
-) -> usize {
+fn horizontal_rows<E: aggregate::PathLane>(params: &SgmParams, w: usize, h: usize, dp: usize) -> usize {
     let d = params.num_disparities;
     let (top, bottom) = random_pair(w, h, 77);
-    let cost = r::cost_volume(
-        &r::census(&bottom, 9, 7),
-        &r::census(&top, 9, 7),
-        w,
-        h,
-        d,
-        62,
-    );
+    let cost = r::cost_volume(&r::census(&bottom, 9, 7), &r::census(&top, 9, 7), w, h, d, 62);
     let lut = params.p2_table();
     let [p1l, p1r, padmask] = aggregate::lane_tables(params.p1, d, dp);
     let lanes = |t: &[u16]| t.iter().map(|&v| E::from_u16(v)).collect::<Vec<E>>();
@@ -298,10 +223,7 @@ fn horizontal_rows<E: aggregate::PathLane>(
         warmup: params.warmup(w),
         narrow: false,
     };
-    let (mut hprev, mut hcur) = (
-        buffers::Placed::<E>::default(),
-        buffers::Placed::<E>::default(),
-    );
+    let (mut hprev, mut hcur) = (buffers::Placed::<E>::default(), buffers::Placed::<E>::default());
     hprev.fit_fill(0, dp + 2, E::default());
     hcur.fit_fill(8, dp + 2, E::default());
     let mut hrow = vec![E::default(); w * dp];
@@ -309,26 +231,12 @@ fn horizontal_rows<E: aggregate::PathLane>(
     for (forward, dir) in [(true, (1, 0)), (false, (-1, 0))] {
         let want = r::aggregate_path(&cost, &bottom, d, dir, params);
         for y in 0..h {
-            let costs: Vec<u8> = (0..w * dp)
-                .map(|i| {
-                    if i % dp < d {
-                        cost[(y * w + i / dp) * d + i % dp]
-                    } else {
-                        62
-                    }
-                })
-                .collect();
+            let costs: Vec<u8> = (0..w * dp).map(|i| if i % dp < d { cost[(y * w + i / dp) * d + i % dp] } else { 62 }).collect();
             let img = &bottom.data()[y * w..(y + 1) * w];
-            second += aggregate::horizontal(
-                &f, &costs, img, forward, &mut hprev, &mut hcur, &mut hrow, &l1l, &l1r, &lpad,
-            );
+            second += aggregate::horizontal(&f, &costs, img, forward, &mut hprev, &mut hcur, &mut hrow, &l1l, &l1r, &lpad);
             for x in 0..w {
                 let got: Vec<u16> = hrow[x * dp..x * dp + d].iter().map(|v| v.wide()).collect();
-                assert_eq!(
-                    got,
-                    &want[(y * w + x) * d..(y * w + x + 1) * d],
-                    "forward {forward}, ({x}, {y})"
-                );
+                assert_eq!(got, &want[(y * w + x) * d..(y * w + x + 1) * d], "forward {forward}, ({x}, {y})");
             }
         }
     }
@@ -342,32 +250,18 @@ fn horizontal_rows<E: aggregate::PathLane>(
 fn horizontal_lap_stops_where_it_meets_the_warm_up() {
     let (h, dp) = (24, 32);
     let w = 2 * h;
-    let full = SgmParams {
-        num_disparities: 16,
-        ..full_search()
-    };
-    for second in [
-        horizontal_rows::<u8>(&full, w, h, dp),
-        horizontal_rows::<u16>(&full, w, h, dp),
-    ] {
+    let full = SgmParams { num_disparities: 16, ..full_search() };
+    for second in [horizontal_rows::<u8>(&full, w, h, dp), horizontal_rows::<u16>(&full, w, h, dp)] {
         // 2h rows (both directions): each ran at least one column, and together well under a lap each.
-        assert!(
-            second >= 2 * h && second < 2 * h * w / 2,
-            "second-lap columns {second} of {}",
-            2 * h * w
-        );
+        assert!(second >= 2 * h && second < 2 * h * w / 2, "second-lap columns {second} of {}", 2 * h * w);
     }
-    let partial = SgmParams {
-        seam_warmup_px: Some(5),
-        ..full
-    };
+    let partial = SgmParams { seam_warmup_px: Some(5), ..full };
     assert_eq!(horizontal_rows::<u16>(&partial, w, h, dp), 0);
 }
 
 /// Whether this CPU runs the `u8`-lane kernel at all (AVX-512 with VBMI).
 fn has_u8_kernel() -> bool {
-    Isa::available().contains(&Isa::Avx512)
-        && aggregate::uses_u8_paths(Isa::Avx512, 64, 62, &full_search().p2_table())
+    Isa::available().contains(&Isa::Avx512) && aggregate::uses_u8_paths(Isa::Avx512, 64, 62, &full_search().p2_table())
 }
 
 /// The selection rule for `u8` path lanes: census bits + the largest adaptive P2 ≤ 255, and on
@@ -376,56 +270,13 @@ fn has_u8_kernel() -> bool {
 fn u8_path_rule() {
     let p = full_search();
     assert!(p.path_costs_fit_u8(), "the defaults (62 + 120) fit");
-    assert!(
-        SgmParams {
-            p2: 193,
-            ..p.clone()
-        }
-        .path_costs_fit_u8(),
-        "62 + 193 = 255 fits"
-    );
-    assert!(
-        !SgmParams {
-            p2: 194,
-            ..p.clone()
-        }
-        .path_costs_fit_u8(),
-        "62 + 194 does not"
-    );
-    assert!(
-        !SgmParams {
-            p2: params::MAX_P2,
-            ..p.clone()
-        }
-        .path_costs_fit_u8()
-    );
-    assert!(
-        SgmParams {
-            census: CensusWindow::W5H5,
-            p2: 231,
-            ..p.clone()
-        }
-        .path_costs_fit_u8(),
-        "24 + 231"
-    );
-    assert!(
-        !SgmParams {
-            census: CensusWindow::W5H5,
-            p2: 232,
-            ..p.clone()
-        }
-        .path_costs_fit_u8()
-    );
+    assert!(SgmParams { p2: 193, ..p.clone() }.path_costs_fit_u8(), "62 + 193 = 255 fits");
+    assert!(!SgmParams { p2: 194, ..p.clone() }.path_costs_fit_u8(), "62 + 194 does not");
+    assert!(!SgmParams { p2: params::MAX_P2, ..p.clone() }.path_costs_fit_u8());
+    assert!(SgmParams { census: CensusWindow::W5H5, p2: 231, ..p.clone() }.path_costs_fit_u8(), "24 + 231");
+    assert!(!SgmParams { census: CensusWindow::W5H5, p2: 232, ..p.clone() }.path_costs_fit_u8());
     // The adaptive table never exceeds P2 itself, and P1 + 1 stays below it.
-    assert!(
-        SgmParams {
-            p2: 193,
-            p1: 192,
-            p2_intensity_scale: 1,
-            ..p.clone()
-        }
-        .path_costs_fit_u8()
-    );
+    assert!(SgmParams { p2: 193, p1: 192, p2_intensity_scale: 1, ..p.clone() }.path_costs_fit_u8());
     let lut = p.p2_table();
     assert!(kernel::u8_paths_fit(62, &lut) && !kernel::u8_paths_fit(136, &lut));
     // The kernel is exercised wherever the CPU has it (these tests would otherwise pass vacuously).
@@ -437,15 +288,7 @@ fn u8_path_rule() {
         // On AVX-512 (with VBMI), D = 64 and D = 40 (64 lanes) qualify, D = 16 (32 lanes) and
         // D = 70 (96 lanes) do not; the auto-vectorised sweeps (other levels) take any D. Past
         // the bound (P2 = 194) no level does.
-        let with = |d: usize, p2: u16| {
-            Sgm::new(SgmParams {
-                num_disparities: d,
-                p2,
-                ..full_search()
-            })
-            .with_isa(isa)
-            .uses_u8_paths()
-        };
+        let with = |d: usize, p2: u16| Sgm::new(SgmParams { num_disparities: d, p2, ..full_search() }).with_isa(isa).uses_u8_paths();
         let on = isa != Isa::Avx512 || has_u8_kernel();
         assert_eq!(with(64, 120), on, "{isa:?}");
         assert_eq!(with(40, 120), on, "{isa:?}");
@@ -453,12 +296,7 @@ fn u8_path_rule() {
         assert_eq!(with(16, 120), isa != Isa::Avx512, "{isa:?}");
         assert_eq!(with(70, 120), isa != Isa::Avx512, "{isa:?}");
         assert!(!with(64, 194), "{isa:?}");
-        assert!(
-            !Sgm::new(full_search())
-                .with_isa(isa)
-                .with_u8_paths(false)
-                .uses_u8_paths()
-        );
+        assert!(!Sgm::new(full_search()).with_isa(isa).with_u8_paths(false).uses_u8_paths());
     }
 }
 
@@ -472,99 +310,19 @@ fn u8_path_lanes_match_reference() {
         // (h, w, D, correlated, params)
         (37, 20, 33, true, SgmParams { ..default.clone() }),
         (70, 30, 64, true, SgmParams { ..default.clone() }),
-        (
-            69,
-            24,
-            64,
-            true,
-            SgmParams {
-                paths: Paths::Four,
-                seam_warmup_px: Some(5),
-                p2_intensity_scale: 0,
-                ..default.clone()
-            },
-        ),
-        (
-            66,
-            22,
-            64,
-            false,
-            SgmParams {
-                p2: 193,
-                p2_intensity_scale: 0,
-                ..default.clone()
-            },
-        ),
-        (
-            66,
-            22,
-            50,
-            false,
-            SgmParams {
-                p1: 150,
-                p2: 193,
-                p2_intensity_scale: 8,
-                ..default.clone()
-            },
-        ),
-        (
-            67,
-            21,
-            64,
-            false,
-            SgmParams {
-                census: CensusWindow::W5H5,
-                p2: 231,
-                p2_intensity_scale: 0,
-                seam_warmup_px: Some(0),
-                ..default.clone()
-            },
-        ),
-        (
-            110,
-            18,
-            100,
-            true,
-            SgmParams {
-                seam_warmup_px: Some(3),
-                p2_intensity_scale: 8,
-                ..default.clone()
-            },
-        ),
+        (69, 24, 64, true, SgmParams { paths: Paths::Four, seam_warmup_px: Some(5), p2_intensity_scale: 0, ..default.clone() }),
+        (66, 22, 64, false, SgmParams { p2: 193, p2_intensity_scale: 0, ..default.clone() }),
+        (66, 22, 50, false, SgmParams { p1: 150, p2: 193, p2_intensity_scale: 8, ..default.clone() }),
+        (67, 21, 64, false, SgmParams { census: CensusWindow::W5H5, p2: 231, p2_intensity_scale: 0, seam_warmup_px: Some(0), ..default.clone() }),
+        (110, 18, 100, true, SgmParams { seam_warmup_px: Some(3), p2_intensity_scale: 8, ..default.clone() }),
         (200, 12, 190, true, SgmParams { ..default.clone() }),
-        (
-            258,
-            9,
-            256,
-            false,
-            SgmParams {
-                paths: Paths::Four,
-                ..default.clone()
-            },
-        ),
-        (
-            66,
-            22,
-            64,
-            false,
-            SgmParams {
-                p2: 194,
-                p2_intensity_scale: 0,
-                ..default.clone()
-            },
-        ),
+        (258, 9, 256, false, SgmParams { paths: Paths::Four, ..default.clone() }),
+        (66, 22, 64, false, SgmParams { p2: 194, p2_intensity_scale: 0, ..default.clone() }),
     ];
     for (i, (h, w, d, correlated, params)) in cases.into_iter().enumerate() {
-        let params = SgmParams {
-            num_disparities: d,
-            ..params
-        };
+        let params = SgmParams { num_disparities: d, ..params };
         let (t, bottom) = random_pair(w, h, 70 + i as u64);
-        let top = if correlated {
-            t
-        } else {
-            random_pair(w, h, 170 + i as u64).1
-        };
+        let top = if correlated { t } else { random_pair(w, h, 170 + i as u64).1 };
         let c = params.census;
         let bc = r::census(&bottom, c.width, c.height);
         let tc = r::census(&top, c.width, c.height);
@@ -572,23 +330,11 @@ fn u8_path_lanes_match_reference() {
         let want = r::aggregate(&cost, &bottom, d, &params);
         let dp = lanes(d);
         let fits = params.path_costs_fit_u8();
-        assert_eq!(
-            fits,
-            i + 1 < cases_len(),
-            "case {i}: only the last case is past the bound"
-        );
-        assert_eq!(
-            aggregate::uses_u8_paths(Isa::Avx512, dp, c.bits() as u8, &params.p2_table()),
-            fits && has_u8_kernel(),
-            "case {i}"
-        );
+        assert_eq!(fits, i + 1 < cases_len(), "case {i}: only the last case is past the bound");
+        assert_eq!(aggregate::uses_u8_paths(Isa::Avx512, dp, c.bits() as u8, &params.p2_table()), fits && has_u8_kernel(), "case {i}");
         for isa in Isa::available() {
             let got = fast_aggregate(isa, &top, &bottom, &params, true);
-            assert!(
-                got == want,
-                "{isa:?} case {i}: first difference at {:?}",
-                got.iter().zip(&want).position(|(a, b)| a != b)
-            );
+            assert!(got == want, "{isa:?} case {i}: first difference at {:?}", got.iter().zip(&want).position(|(a, b)| a != b));
         }
     }
 }
@@ -606,12 +352,7 @@ struct RefRun {
     out: SgmOutput,
 }
 
-fn reference_run(
-    top: &Plane<u8>,
-    bottom: &Plane<u8>,
-    params: &SgmParams,
-    baseline_m: f64,
-) -> RefRun {
+fn reference_run(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, baseline_m: f64) -> RefRun {
     reference_run_in(top, bottom, params, baseline_m, None, None)
 }
 
@@ -623,14 +364,7 @@ struct CoarseMargins<'a> {
 }
 
 /// [`reference_run`], over per-pixel bands of the matched rows where `bands` are given.
-fn reference_run_in(
-    top: &Plane<u8>,
-    bottom: &Plane<u8>,
-    params: &SgmParams,
-    baseline_m: f64,
-    bands: Option<r::BandsRef<'_>>,
-    coarse: Option<CoarseMargins<'_>>,
-) -> RefRun {
+fn reference_run_in(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, baseline_m: f64, bands: Option<r::BandsRef<'_>>, coarse: Option<CoarseMargins<'_>>) -> RefRun {
     let (w, h, d) = (bottom.width(), bottom.height(), params.num_disparities);
     let bits = params.census.bits();
     let bc = r::census(bottom, params.census.width, params.census.height);
@@ -651,20 +385,12 @@ fn reference_run_in(
     fn rows_above<T: Clone>(n: usize, fill: T, v: &[T]) -> Vec<T> {
         [vec![fill; n], v.to_vec()].concat()
     }
-    let mut wta = r::Wta {
-        disp_int: rows_above(y0 * w, 0, &matched.disp_int),
-        disp: rows_above(y0 * w, f32::NAN, &matched.disp),
-        margin: rows_above(y0 * w, 0.0, &matched.margin),
-    };
+    let mut wta = r::Wta { disp_int: rows_above(y0 * w, 0, &matched.disp_int), disp: rows_above(y0 * w, f32::NAN, &matched.disp), margin: rows_above(y0 * w, 0.0, &matched.margin) };
     let wta_raw = wta.clone();
-    let topd = rows_above(
-        y0 * w,
-        u16::MAX,
-        &match bands {
-            None => r::top_wta(&sum, w, hc, d),
-            Some(b) => r::top_wta_banded(&sum, w, hc, d, b),
-        },
-    );
+    let topd = rows_above(y0 * w, u16::MAX, &match bands {
+        None => r::top_wta(&sum, w, hc, d),
+        Some(b) => r::top_wta_banded(&sum, w, hc, d, b),
+    });
     let diff = match params.consistency_tolerance_px {
         Some(t) => r::consistency(&mut wta, &topd, w, h, t),
         None => vec![0; w * h],
@@ -680,30 +406,9 @@ fn reference_run_in(
     if let Some(m) = params.min_support_bits {
         support::apply(&pool(1), &mut wta.disp, &sup, w, h, m);
     }
-    r::speckle(
-        &mut wta.disp,
-        w,
-        h,
-        params.speckle_max_px,
-        params.speckle_range_rows,
-    );
-    let disp = if params.median {
-        r::median(&wta.disp, w, h)
-    } else {
-        wta.disp.clone()
-    };
-    let disp = if params.smooth_radius > 0 {
-        r::smooth(
-            &disp,
-            w,
-            h,
-            params.smooth_radius,
-            params.smooth_range_rows,
-            params.smooth_range_rel,
-        )
-    } else {
-        disp
-    };
+    r::speckle(&mut wta.disp, w, h, params.speckle_max_px, params.speckle_range_rows);
+    let disp = if params.median { r::median(&wta.disp, w, h) } else { wta.disp.clone() };
+    let disp = if params.smooth_radius > 0 { r::smooth(&disp, w, h, params.smooth_radius, params.smooth_range_rows, params.smooth_range_rel) } else { disp };
     let mut margin = wta.margin.clone();
     if let Some(c) = coarse {
         for y in 0..h {
@@ -713,152 +418,52 @@ fn reference_run_in(
             }
         }
     }
-    let out = outputs(
-        Isa::Portable,
-        &pool(1),
-        Equirect::new(w, h).unwrap(),
-        baseline_m,
-        &disp,
-        &margin,
-        &diff,
-        params.consistency_tolerance_px,
-    );
-    RefRun {
-        wta: wta_raw,
-        top: topd,
-        support: sup,
-        out,
-    }
+    let out = outputs(Isa::Portable, &pool(1), Equirect::new(w, h).unwrap(), baseline_m, &disp, &margin, &diff, params.consistency_tolerance_px);
+    RefRun { wta: wta_raw, top: topd, support: sup, out }
 }
 
 fn same_f32(a: &[f32], b: &[f32]) -> bool {
-    a.len() == b.len()
-        && a.iter()
-            .zip(b)
-            .all(|(x, y)| x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan()))
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan()))
 }
 
 #[test]
 fn pipeline_matches_reference() {
     let cases = [
         (23, 9, full_search()),
-        (
-            19,
-            16,
-            SgmParams {
-                paths: Paths::Four,
-                median: false,
-                uniqueness_pct: 0,
-                ..full_search()
-            },
-        ),
-        (
-            25,
-            11,
-            SgmParams {
-                census: CensusWindow::W5H5,
-                consistency_tolerance_px: None,
-                polar_limit_deg: 90.0,
-                ..full_search()
-            },
-        ),
-        (
-            17,
-            5,
-            SgmParams {
-                seam_warmup_px: Some(7),
-                subpixel: false,
-                consistency_tolerance_px: Some(0),
-                ..full_search()
-            },
-        ),
+        (19, 16, SgmParams { paths: Paths::Four, median: false, uniqueness_pct: 0, ..full_search() }),
+        (25, 11, SgmParams { census: CensusWindow::W5H5, consistency_tolerance_px: None, polar_limit_deg: 90.0, ..full_search() }),
+        (17, 5, SgmParams { seam_warmup_px: Some(7), subpixel: false, consistency_tolerance_px: Some(0), ..full_search() }),
         // Two chunks per pixel, D above H/2 (the backward sweep's top rows reach past the middle);
         // one `u8` register with padding lanes.
         (45, 40, full_search()),
         // D = 64: one `u8` register, no padding.
         (70, 64, full_search()),
         // Filters off, and strong enough to remove much.
-        (
-            21,
-            9,
-            SgmParams {
-                min_support_bits: None,
-                speckle_max_px: 0,
-                ..full_search()
-            },
-        ),
-        (
-            27,
-            13,
-            SgmParams {
-                min_support_bits: Some(-1.5),
-                speckle_max_px: 12,
-                speckle_range_rows: 0.5,
-                ..full_search()
-            },
-        ),
+        (21, 9, SgmParams { min_support_bits: None, speckle_max_px: 0, ..full_search() }),
+        (27, 13, SgmParams { min_support_bits: Some(-1.5), speckle_max_px: 12, speckle_range_rows: 0.5, ..full_search() }),
         // A wide polar band: matching starts at row 8 and covers 15 rows, fewer than D.
-        (
-            23,
-            17,
-            SgmParams {
-                polar_limit_deg: 30.0,
-                speckle_max_px: 0,
-                ..full_search()
-            },
-        ),
+        (23, 17, SgmParams { polar_limit_deg: 30.0, speckle_max_px: 0, ..full_search() }),
     ];
     for (i, (h, d, params)) in cases.into_iter().enumerate() {
         let w = 2 * h;
-        let params = SgmParams {
-            num_disparities: d,
-            ..params
-        };
+        let params = SgmParams { num_disparities: d, ..params };
         let (top, bottom) = random_pair(w, h, 40 + i as u64);
         let want = reference_run(&top, &bottom, &params, 0.26);
-        for (isa, u8_paths) in Isa::available()
-            .into_iter()
-            .flat_map(|isa| [(isa, true), (isa, false)])
-        {
+        for (isa, u8_paths) in Isa::available().into_iter().flat_map(|isa| [(isa, true), (isa, false)]) {
             for threads in [1, 2, 3] {
-                let mut sgm = Sgm::new(params.clone())
-                    .with_isa(isa)
-                    .with_u8_paths(u8_paths);
+                let mut sgm = Sgm::new(params.clone()).with_isa(isa).with_u8_paths(u8_paths);
                 let got = sgm.compute(&pool(threads), &top, &bottom, 0.26).unwrap();
                 let ws = sgm.workspace();
-                assert_eq!(
-                    &ws.disp_int[..w * h],
-                    &want.wta.disp_int[..],
-                    "{isa:?} case {i}: integer WTA"
-                );
-                assert!(
-                    same_f32(&ws.margin[..w * h], &want.wta.margin),
-                    "{isa:?} case {i}: margin"
-                );
-                assert_eq!(
-                    &ws.support[..w * h],
-                    &want.support[..],
-                    "{isa:?} case {i}: support"
-                );
+                assert_eq!(&ws.disp_int[..w * h], &want.wta.disp_int[..], "{isa:?} case {i}: integer WTA");
+                assert!(same_f32(&ws.margin[..w * h], &want.wta.margin), "{isa:?} case {i}: margin");
+                assert_eq!(&ws.support[..w * h], &want.support[..], "{isa:?} case {i}: support");
                 let topd = consistency::top_disparities(&ws.top_a[..w * h], &ws.top_b[..w * h]);
                 assert_eq!(topd, want.top, "{isa:?} case {i}: top WTA");
-                assert!(
-                    same_f32(got.disparity_rad.data(), want.out.disparity_rad.data()),
-                    "{isa:?} case {i} disparity"
-                );
-                assert!(
-                    same_f32(got.depth_m.data(), want.out.depth_m.data()),
-                    "{isa:?} case {i} depth"
-                );
-                assert!(
-                    same_f32(got.confidence.data(), want.out.confidence.data()),
-                    "{isa:?} case {i} confidence"
-                );
+                assert!(same_f32(got.disparity_rad.data(), want.out.disparity_rad.data()), "{isa:?} case {i} disparity");
+                assert!(same_f32(got.depth_m.data(), want.out.depth_m.data()), "{isa:?} case {i} depth");
+                assert!(same_f32(got.confidence.data(), want.out.confidence.data()), "{isa:?} case {i} confidence");
                 assert_eq!(got.valid, want.out.valid, "{isa:?} case {i} valid");
-                assert!(
-                    got.valid.data().iter().any(|&v| v),
-                    "case {i}: something must match"
-                );
+                assert!(got.valid.data().iter().any(|&v| v), "case {i}: something must match");
                 // A second call on the same workspace gives the same result.
                 let again = sgm.compute(&pool(threads), &top, &bottom, 0.26).unwrap();
                 assert!(same_f32(again.depth_m.data(), got.depth_m.data()));
@@ -872,48 +477,18 @@ fn pipeline_matches_reference() {
 /// is the full search (tested above), so the bands agree across levels too.
 #[test]
 fn pyramid_matches_banded_reference() {
-    let pyr = SgmParams {
-        search: Search::Pyramid,
-        ..SgmParams::default()
-    };
+    let pyr = SgmParams { search: Search::Pyramid, ..SgmParams::default() };
     let cases = [
         (23, 9, pyr.clone()),
-        (
-            33,
-            20,
-            SgmParams {
-                paths: Paths::Four,
-                seam_warmup_px: Some(7),
-                subpixel: false,
-                ..pyr.clone()
-            },
-        ),
+        (33, 20, SgmParams { paths: Paths::Four, seam_warmup_px: Some(7), subpixel: false, ..pyr.clone() }),
         // Two chunks of 32 lanes, bands from 16 lanes to all 64.
         (45, 40, pyr.clone()),
-        (
-            70,
-            64,
-            SgmParams {
-                consistency_tolerance_px: Some(0),
-                ..pyr.clone()
-            },
-        ),
-        (
-            27,
-            13,
-            SgmParams {
-                polar_limit_deg: 30.0,
-                speckle_max_px: 0,
-                ..pyr.clone()
-            },
-        ),
+        (70, 64, SgmParams { consistency_tolerance_px: Some(0), ..pyr.clone() }),
+        (27, 13, SgmParams { polar_limit_deg: 30.0, speckle_max_px: 0, ..pyr.clone() }),
     ];
     for (i, (h, d, params)) in cases.into_iter().enumerate() {
         let w = 2 * h;
-        let params = SgmParams {
-            num_disparities: d,
-            ..params
-        };
+        let params = SgmParams { num_disparities: d, ..params };
         let (top, bottom) = random_pair(w, h, 140 + i as u64);
         let y0 = r::first_matched_row(h, params.polar_limit_deg);
         let mut first: Option<(Vec<u16>, Vec<u16>, RefRun)> = None;
@@ -922,56 +497,25 @@ fn pyramid_matches_banded_reference() {
                 let mut sgm = Sgm::new(params.clone()).with_isa(isa);
                 let got = sgm.compute(&pool(threads), &top, &bottom, 0.26).unwrap();
                 let ws = sgm.workspace();
-                let (lo, n) = (
-                    ws.band_lo[..(h - y0) * w].to_vec(),
-                    ws.band_n[..(h - y0) * w].to_vec(),
-                );
+                let (lo, n) = (ws.band_lo[..(h - y0) * w].to_vec(), ws.band_n[..(h - y0) * w].to_vec());
                 let (wc, hc) = pyramid::coarse_size(w, h);
-                let coarse = CoarseMargins {
-                    margin: &sgm.pyramid.ws.margin[..wc * hc],
-                    wc,
-                    hc,
-                };
+                let coarse = CoarseMargins { margin: &sgm.pyramid.ws.margin[..wc * hc], wc, hc };
                 let (blo, bn, want) = first.get_or_insert_with(|| {
                     let b = r::BandsRef { lo: &lo, n: &n };
-                    let want =
-                        reference_run_in(&top, &bottom, &params, 0.26, Some(b), Some(coarse));
+                    let want = reference_run_in(&top, &bottom, &params, 0.26, Some(b), Some(coarse));
                     (lo.clone(), n.clone(), want)
                 });
                 assert!(*blo == lo && *bn == n, "{isa:?} case {i}: bands");
-                assert!(
-                    n.iter().any(|&k| (k as usize) < lanes(d)),
-                    "case {i}: some band narrower than the range"
-                );
-                assert_eq!(
-                    &ws.disp_int[..w * h],
-                    &want.wta.disp_int[..],
-                    "{isa:?} case {i}: integer WTA"
-                );
-                assert!(
-                    same_f32(&ws.margin[..w * h], &want.wta.margin),
-                    "{isa:?} case {i}: margin"
-                );
-                assert_eq!(
-                    &ws.support[..w * h],
-                    &want.support[..],
-                    "{isa:?} case {i}: support"
-                );
+                assert!(n.iter().any(|&k| (k as usize) < lanes(d)), "case {i}: some band narrower than the range");
+                assert_eq!(&ws.disp_int[..w * h], &want.wta.disp_int[..], "{isa:?} case {i}: integer WTA");
+                assert!(same_f32(&ws.margin[..w * h], &want.wta.margin), "{isa:?} case {i}: margin");
+                assert_eq!(&ws.support[..w * h], &want.support[..], "{isa:?} case {i}: support");
                 let topd = consistency::top_disparities(&ws.top_a[..w * h], &ws.top_b[..w * h]);
                 assert_eq!(topd, want.top, "{isa:?} case {i}: top WTA");
-                assert!(
-                    same_f32(got.disparity_rad.data(), want.out.disparity_rad.data()),
-                    "{isa:?} case {i} disparity"
-                );
-                assert!(
-                    same_f32(got.confidence.data(), want.out.confidence.data()),
-                    "{isa:?} case {i} confidence"
-                );
+                assert!(same_f32(got.disparity_rad.data(), want.out.disparity_rad.data()), "{isa:?} case {i} disparity");
+                assert!(same_f32(got.confidence.data(), want.out.confidence.data()), "{isa:?} case {i} confidence");
                 assert_eq!(got.valid, want.out.valid, "{isa:?} case {i} valid");
-                assert!(
-                    got.valid.data().iter().any(|&v| v),
-                    "case {i}: something must match"
-                );
+                assert!(got.valid.data().iter().any(|&v| v), "case {i}: something must match");
             }
         }
     }
@@ -982,39 +526,18 @@ fn pyramid_matches_banded_reference() {
 fn whole_range_bands_are_the_full_search() {
     let (h, d) = (29, 21);
     let w = 2 * h;
-    let params = SgmParams {
-        num_disparities: d,
-        ..full_search()
-    };
+    let params = SgmParams { num_disparities: d, ..full_search() };
     let (top, bottom) = random_pair(w, h, 7);
     let y0 = r::first_matched_row(h, params.polar_limit_deg);
     let lo = vec![0u16; (h - y0) * w];
     let n = vec![lanes(d) as u16; (h - y0) * w];
-    let banded = reference_run_in(
-        &top,
-        &bottom,
-        &params,
-        0.26,
-        Some(r::BandsRef { lo: &lo, n: &n }),
-        None,
-    );
+    let banded = reference_run_in(&top, &bottom, &params, 0.26, Some(r::BandsRef { lo: &lo, n: &n }), None);
     let full = reference_run(&top, &bottom, &params, 0.26);
     let first = |a: &[u16], b: &[u16]| a.iter().zip(b).position(|(x, y)| x != y);
-    assert!(
-        banded.wta.disp_int == full.wta.disp_int,
-        "integer WTA differs at {:?}",
-        first(&banded.wta.disp_int, &full.wta.disp_int)
-    );
+    assert!(banded.wta.disp_int == full.wta.disp_int, "integer WTA differs at {:?}", first(&banded.wta.disp_int, &full.wta.disp_int));
     assert!(same_f32(&banded.wta.disp, &full.wta.disp), "WTA differs");
-    assert!(
-        same_f32(&banded.wta.margin, &full.wta.margin),
-        "margin differs"
-    );
-    assert!(
-        banded.top == full.top,
-        "top WTA differs at {:?}",
-        first(&banded.top, &full.top)
-    );
+    assert!(same_f32(&banded.wta.margin, &full.wta.margin), "margin differs");
+    assert!(banded.top == full.top, "top WTA differs at {:?}", first(&banded.top, &full.top));
     assert!(banded.support == full.support, "support differs");
     assert!(same_f32(banded.out.depth_m.data(), full.out.depth_m.data()));
 }
@@ -1025,38 +548,18 @@ fn whole_range_bands_are_the_full_search() {
 fn pipeline_d256_matches_reference() {
     let (h, d) = (257, 256);
     let w = 2 * h;
-    let params = SgmParams {
-        num_disparities: d,
-        ..full_search()
-    };
+    let params = SgmParams { num_disparities: d, ..full_search() };
     let (top, bottom) = random_pair(w, h, 90);
     let want = reference_run(&top, &bottom, &params, 0.26);
     for u8_paths in [true, false] {
         let mut sgm = Sgm::new(params.clone()).with_u8_paths(u8_paths);
         let got = sgm.compute(&pool(2), &top, &bottom, 0.26).unwrap();
         let ws = sgm.workspace();
-        assert_eq!(
-            &ws.disp_int[..w * h],
-            &want.wta.disp_int[..],
-            "u8 {u8_paths}: integer WTA"
-        );
-        assert!(
-            same_f32(&ws.margin[..w * h], &want.wta.margin),
-            "u8 {u8_paths}: margin"
-        );
-        assert_eq!(
-            &ws.support[..w * h],
-            &want.support[..],
-            "u8 {u8_paths}: support"
-        );
-        assert!(
-            same_f32(got.depth_m.data(), want.out.depth_m.data()),
-            "u8 {u8_paths}: depth"
-        );
-        assert!(
-            same_f32(got.confidence.data(), want.out.confidence.data()),
-            "u8 {u8_paths}: confidence"
-        );
+        assert_eq!(&ws.disp_int[..w * h], &want.wta.disp_int[..], "u8 {u8_paths}: integer WTA");
+        assert!(same_f32(&ws.margin[..w * h], &want.wta.margin), "u8 {u8_paths}: margin");
+        assert_eq!(&ws.support[..w * h], &want.support[..], "u8 {u8_paths}: support");
+        assert!(same_f32(got.depth_m.data(), want.out.depth_m.data()), "u8 {u8_paths}: depth");
+        assert!(same_f32(got.confidence.data(), want.out.confidence.data()), "u8 {u8_paths}: confidence");
         assert_eq!(got.valid, want.out.valid, "u8 {u8_paths}: valid");
     }
 }
@@ -1071,9 +574,7 @@ pub(crate) struct AnalyticRoom {
 }
 
 fn hash(ix: i64, iy: i64, seed: u64) -> f64 {
-    let mut z = (ix as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ (iy as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
-        ^ seed;
+    let mut z = (ix as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (iy as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F) ^ seed;
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
@@ -1092,36 +593,22 @@ fn value_noise(u: f64, v: f64, seed: u64) -> f64 {
 
 impl AnalyticRoom {
     pub fn new(seed: u64) -> Self {
-        Self {
-            radius: 2.6,
-            floor_z: -1.3,
-            ceiling_z: 1.5,
-            seed,
-        }
+        Self { radius: 2.6, floor_z: -1.3, ceiling_z: 1.5, seed }
     }
 
     /// Distance along the unit ray `v` from `(0, 0, oz)` to the room's surface, and the texture there.
     fn hit(&self, oz: f64, v: [f64; 3]) -> (f64, f64) {
         let horizontal = v[0].hypot(v[1]);
-        let mut t = if horizontal > 1e-12 {
-            self.radius / horizontal
-        } else {
-            f64::INFINITY
-        };
+        let mut t = if horizontal > 1e-12 { self.radius / horizontal } else { f64::INFINITY };
         let z = oz + t * v[2];
         let (u, w, seed) = if z > self.ceiling_z || z < self.floor_z {
-            let zp = if z > self.ceiling_z {
-                self.ceiling_z
-            } else {
-                self.floor_z
-            };
+            let zp = if z > self.ceiling_z { self.ceiling_z } else { self.floor_z };
             t = (zp - oz) / v[2];
             (t * v[0], t * v[1], self.seed ^ if zp > 0.0 { 1 } else { 2 })
         } else {
             (self.radius * v[1].atan2(v[0]), z, self.seed)
         };
-        let tex = 0.6 * value_noise(u / 0.035, w / 0.035, seed)
-            + 0.4 * value_noise(u / 0.2, w / 0.2, seed ^ 7);
+        let tex = 0.6 * value_noise(u / 0.035, w / 0.035, seed) + 0.4 * value_noise(u / 0.2, w / 0.2, seed ^ 7);
         (t, tex)
     }
 
@@ -1135,10 +622,7 @@ impl AnalyticRoom {
                 let mut acc = 0.0;
                 for sy in 0..3 {
                     for sx in 0..3 {
-                        let v = size.ray(
-                            x as f64 + (sx as f64 - 1.0) / 3.0,
-                            y as f64 + (sy as f64 - 1.0) / 3.0,
-                        );
+                        let v = size.ray(x as f64 + (sx as f64 - 1.0) / 3.0, y as f64 + (sy as f64 - 1.0) / 3.0);
                         acc += self.hit(oz, v).1;
                     }
                 }
@@ -1152,12 +636,7 @@ impl AnalyticRoom {
 
 /// Abs Rel, valid fraction of the non-polar pixels, and the fraction of valid pixels off by more
 /// than one row.
-fn score(
-    out: &SgmOutput,
-    gt: &Plane<f32>,
-    baseline_m: f64,
-    polar_limit_deg: f64,
-) -> (f64, f64, f64) {
+fn score(out: &SgmOutput, gt: &Plane<f32>, baseline_m: f64, polar_limit_deg: f64) -> (f64, f64, f64) {
     let (w, h) = (gt.width(), gt.height());
     let size = Equirect::new(w, h).unwrap();
     let rig = crate::geometry::VerticalRig::new(baseline_m);
@@ -1183,11 +662,7 @@ fn score(
             }
         }
     }
-    (
-        absrel / n as f64,
-        n as f64 / nonpolar as f64,
-        bad as f64 / n as f64,
-    )
+    (absrel / n as f64, n as f64 / nonpolar as f64, bad as f64 / n as f64)
 }
 
 #[test]
@@ -1198,32 +673,17 @@ fn analytic_room_is_accurate() {
     let (bottom, gt) = room.render(size, 0.0);
     let (top, _) = room.render(size, baseline);
     let d = SgmParams::disparities_for_min_depth(size, baseline, 1.0);
-    let params = SgmParams {
-        num_disparities: d,
-        ..full_search()
-    };
-    let out = Sgm::new(params.clone())
-        .compute(&pool(2), &top, &bottom, baseline)
-        .unwrap();
+    let params = SgmParams { num_disparities: d, ..full_search() };
+    let out = Sgm::new(params.clone()).compute(&pool(2), &top, &bottom, baseline).unwrap();
     let (absrel, valid, bad) = score(&out, &gt, baseline, params.polar_limit_deg);
-    eprintln!(
-        "analytic room 512×256 D={d}: AbsRel {absrel:.4}, valid {:.1} %, bad>1 {:.2} %",
-        valid * 100.0,
-        bad * 100.0
-    );
+    eprintln!("analytic room 512×256 D={d}: AbsRel {absrel:.4}, valid {:.1} %, bad>1 {:.2} %", valid * 100.0, bad * 100.0);
     assert!(absrel <= 0.03, "AbsRel {absrel}");
     assert!(valid >= 0.65, "valid {valid}");
     assert!(bad <= 0.05, "bad {bad}");
     let c = out.confidence.data();
     assert!(c.iter().all(|v| (0.0..=1.0).contains(v)));
     assert!(out.valid.data().iter().zip(c).all(|(&v, &c)| v || c == 0.0));
-    assert!(
-        out.depth_m
-            .data()
-            .iter()
-            .zip(out.valid.data())
-            .all(|(z, &v)| v == z.is_finite())
-    );
+    assert!(out.depth_m.data().iter().zip(out.valid.data()).all(|(z, &v)| v == z.is_finite()));
 }
 
 fn rotate<T: Copy>(p: &Plane<T>, k: usize) -> Plane<T> {
@@ -1244,9 +704,7 @@ fn equivariance(params: &SgmParams, top: &Plane<u8>, bottom: &Plane<u8>, shifts:
     let base = sgm.compute(&p, top, bottom, 0.26).unwrap();
     let (mut same, mut all) = (0usize, 0usize);
     for &k in shifts {
-        let out = sgm
-            .compute(&p, &rotate(top, k), &rotate(bottom, k), 0.26)
-            .unwrap();
+        let out = sgm.compute(&p, &rotate(top, k), &rotate(bottom, k), 0.26).unwrap();
         let want = rotate(&base.disparity_rad, k);
         for (a, b) in out.disparity_rad.data().iter().zip(want.data()) {
             all += 1;
@@ -1266,28 +724,11 @@ fn rotation_equivariance_across_the_seam() {
     let (top, _) = room.render(size, 0.26);
     let shifts = [1, 37, 96, 191];
     // Full warm-up lap (default): the horizontal chains forget their start within the lap.
-    let full = equivariance(
-        &SgmParams {
-            num_disparities: 24,
-            ..full_search()
-        },
-        &top,
-        &bottom,
-        &shifts,
-    );
+    let full = equivariance(&SgmParams { num_disparities: 24, ..full_search() }, &top, &bottom, &shifts);
     eprintln!("rotation equivariance, full warm-up lap: {:.5}", full);
     assert_eq!(full, 1.0, "a full warm-up lap should make rotation exact");
     // No warm-up: an artificial border at column 0 — visibly not equivariant (the test can fail).
-    let none = equivariance(
-        &SgmParams {
-            num_disparities: 24,
-            seam_warmup_px: Some(0),
-            ..full_search()
-        },
-        &top,
-        &bottom,
-        &shifts,
-    );
+    let none = equivariance(&SgmParams { num_disparities: 24, seam_warmup_px: Some(0), ..full_search() }, &top, &bottom, &shifts);
     eprintln!("rotation equivariance, no warm-up: {:.5}", none);
     assert!(none < 1.0);
 }
@@ -1307,24 +748,14 @@ fn support_window_matches_direct_mean() {
                 for x in 0..w as isize {
                     let (mut s, mut n) = (0i32, 0i32);
                     for yy in (y - r).max(0)..(y + r + 1).min(h as isize) {
-                        let xs: Vec<usize> = if 2 * r + 1 > w as isize {
-                            (0..w).collect()
-                        } else {
-                            (x - r..=x + r)
-                                .map(|v| v.rem_euclid(w as isize) as usize)
-                                .collect()
-                        };
+                        let xs: Vec<usize> = if 2 * r + 1 > w as isize { (0..w).collect() } else { (x - r..=x + r).map(|v| v.rem_euclid(w as isize) as usize).collect() };
                         for xx in xs {
                             s += sup[yy as usize * w + xx] as i32;
                             n += 1;
                         }
                     }
                     let keep = s as f32 >= min_bits * n as f32;
-                    assert_eq!(
-                        !disp[y as usize * w + x as usize].is_nan(),
-                        keep,
-                        "{w}×{h} ({x}, {y}) min {min_bits}"
-                    );
+                    assert_eq!(!disp[y as usize * w + x as usize].is_nan(), keep, "{w}×{h} ({x}, {y}) min {min_bits}");
                 }
             }
         }
@@ -1346,11 +777,7 @@ fn speckle_filter_removes_small_islands() {
     disp[7 * w + 10] = f32::NAN;
     let mut a = disp.clone();
     speckle::filter(&pool(2), &mut a, w, h, 4, 1.0, &mut Default::default());
-    assert!(
-        (0..w * h)
-            .all(|i| a[i].to_bits() == disp[i].to_bits() || a[i].is_nan() && disp[i].is_nan()),
-        "regions of 4 stay"
-    );
+    assert!((0..w * h).all(|i| a[i].to_bits() == disp[i].to_bits() || a[i].is_nan() && disp[i].is_nan()), "regions of 4 stay");
     let mut b = disp.clone();
     speckle::filter(&pool(2), &mut b, w, h, 5, 1.0, &mut Default::default());
     for i in 0..w * h {
@@ -1368,15 +795,7 @@ fn speckle_filter_removes_small_islands() {
 #[test]
 fn speckle_filter_matches_reference() {
     let mut rng = ChaCha8Rng::seed_from_u64(77);
-    let sizes = [
-        (1, 6),
-        (2, 7),
-        (3, 3),
-        (17, 9),
-        (40, 23),
-        (64, 33),
-        (31, 40),
-    ];
+    let sizes = [(1, 6), (2, 7), (3, 3), (17, 9), (40, 23), (64, 33), (31, 40)];
     for (case, &(w, h)) in sizes.iter().enumerate() {
         for kind in 0..4 {
             let disp: Vec<f32> = (0..w * h)
@@ -1389,10 +808,7 @@ fn speckle_filter_matches_reference() {
                         // Steps of 0.75 join, 1.5 do not.
                         0 | 2 => rng.random_range(0..4) as f32 * 0.75,
                         // Smooth bands with jumps, plus noise: long regions across borders and the seam.
-                        1 => {
-                            ((x + 2 * y) / 5 % 3) as f32 * 2.0
-                                + rng.random_range(0..3) as f32 * 0.25
-                        }
+                        1 => ((x + 2 * y) / 5 % 3) as f32 * 2.0 + rng.random_range(0..3) as f32 * 0.25,
                         // A stripe across the seam at every row, columns 0 and w − 1, else noise.
                         _ => {
                             if x == 0 || x + 1 == w {
@@ -1404,50 +820,19 @@ fn speckle_filter_matches_reference() {
                     }
                 })
                 .collect();
-            for &(max_px, range) in &[
-                (2, 1.0f32),
-                (5, 1.0),
-                (30, 1.0),
-                (200, 1.0),
-                (8, 0.0),
-                (12, 0.5),
-                (1000, 100.0),
-            ] {
+            for &(max_px, range) in &[(2, 1.0f32), (5, 1.0), (30, 1.0), (200, 1.0), (8, 0.0), (12, 0.5), (1000, 100.0)] {
                 let mut want = disp.clone();
                 r::speckle(&mut want, w, h, max_px, range);
                 for rows in [1, 2, 3, 5, 8, h] {
                     for threads in [1, 2, 3] {
                         let mut got = disp.clone();
-                        speckle::filter_bands(
-                            &pool(threads),
-                            &mut got,
-                            w,
-                            h,
-                            max_px,
-                            range,
-                            rows,
-                            &mut Default::default(),
-                        );
-                        assert!(
-                            same_f32(&got, &want),
-                            "case {case} kind {kind} {w}×{h} max {max_px} range {range} rows {rows} threads {threads}"
-                        );
+                        speckle::filter_bands(&pool(threads), &mut got, w, h, max_px, range, rows, &mut Default::default());
+                        assert!(same_f32(&got, &want), "case {case} kind {kind} {w}×{h} max {max_px} range {range} rows {rows} threads {threads}");
                     }
                 }
                 let mut got = disp.clone();
-                speckle::filter(
-                    &pool(2),
-                    &mut got,
-                    w,
-                    h,
-                    max_px,
-                    range,
-                    &mut Default::default(),
-                );
-                assert!(
-                    same_f32(&got, &want),
-                    "case {case} kind {kind} default bands"
-                );
+                speckle::filter(&pool(2), &mut got, w, h, max_px, range, &mut Default::default());
+                assert!(same_f32(&got, &want), "case {case} kind {kind} default bands");
             }
         }
     }
@@ -1466,101 +851,44 @@ fn speckle_filter_matches_reference() {
 #[test]
 fn bad_inputs_are_errors() {
     let p = pool(1);
-    let mut sgm = Sgm::new(SgmParams {
-        num_disparities: 8,
-        ..full_search()
-    });
+    let mut sgm = Sgm::new(SgmParams { num_disparities: 8, ..full_search() });
     let a = Plane::filled(32, 16, 0u8);
     let b = Plane::filled(30, 15, 0u8);
     let msg = sgm.compute(&p, &a, &b, 0.26).unwrap_err().to_string();
     assert!(msg.contains("same size"), "{msg}");
     let c = Plane::filled(30, 16, 0u8);
-    assert!(matches!(
-        sgm.compute(&p, &c, &c, 0.26),
-        Err(Error::Geometry(_))
-    ));
+    assert!(matches!(sgm.compute(&p, &c, &c, 0.26), Err(Error::Geometry(_))));
     let z = Plane::filled(0, 0, 0u8);
     assert!(sgm.compute(&p, &z, &z, 0.26).is_err());
-    let mut big_d = Sgm::new(SgmParams {
-        num_disparities: 16,
-        ..full_search()
-    });
+    let mut big_d = Sgm::new(SgmParams { num_disparities: 16, ..full_search() });
     let msg = big_d.compute(&p, &a, &a, 0.26).unwrap_err().to_string();
     assert!(msg.contains("D = 16"), "{msg}");
     assert!(sgm.compute(&p, &a, &a, 0.0).is_err());
     assert!(sgm.compute(&p, &a, &a, f64::NAN).is_err());
-    let mut bad = Sgm::new(SgmParams {
-        p2: 5,
-        ..full_search()
-    });
+    let mut bad = Sgm::new(SgmParams { p2: 5, ..full_search() });
     assert!(bad.compute(&p, &a, &a, 0.26).is_err());
     for (params, says) in [
-        (
-            SgmParams {
-                smooth_radius: 16,
-                ..full_search()
-            },
-            "smoothing radius 16",
-        ),
-        (
-            SgmParams {
-                smooth_range_rows: f32::NAN,
-                ..full_search()
-            },
-            "smoothing range",
-        ),
-        (
-            SgmParams {
-                smooth_range_rel: 0.0,
-                ..full_search()
-            },
-            "relative smoothing range",
-        ),
+        (SgmParams { smooth_radius: 16, ..full_search() }, "smoothing radius 16"),
+        (SgmParams { smooth_range_rows: f32::NAN, ..full_search() }, "smoothing range"),
+        (SgmParams { smooth_range_rel: 0.0, ..full_search() }, "relative smoothing range"),
     ] {
-        let msg = Sgm::new(SgmParams {
-            num_disparities: 8,
-            ..params
-        })
-        .compute(&p, &a, &a, 0.26)
-        .unwrap_err()
-        .to_string();
+        let msg = Sgm::new(SgmParams { num_disparities: 8, ..params }).compute(&p, &a, &a, 0.26).unwrap_err().to_string();
         assert!(msg.contains(says), "{msg}");
     }
     // A window wider than the image shrinks to it instead of failing.
     let tiny = Plane::filled(8, 4, 0u8);
-    assert!(
-        Sgm::new(SgmParams {
-            num_disparities: 2,
-            smooth_radius: 15,
-            ..full_search()
-        })
-        .compute(&p, &tiny, &tiny, 0.26)
-        .is_ok()
-    );
+    assert!(Sgm::new(SgmParams { num_disparities: 2, smooth_radius: 15, ..full_search() }).compute(&p, &tiny, &tiny, 0.26).is_ok());
     // Every row polar: one row is matched, nothing is valid, on every level.
     let (top, bottom) = random_pair(32, 16, 3);
     for isa in Isa::available() {
-        let out = Sgm::new(SgmParams {
-            num_disparities: 8,
-            polar_limit_deg: 0.0,
-            ..full_search()
-        })
-        .with_isa(isa)
-        .compute(&p, &top, &bottom, 0.26)
-        .unwrap();
+        let out = Sgm::new(SgmParams { num_disparities: 8, polar_limit_deg: 0.0, ..full_search() }).with_isa(isa).compute(&p, &top, &bottom, 0.26).unwrap();
         assert!(out.valid.data().iter().all(|&v| !v), "{isa:?}");
     }
 }
 
 #[test]
 fn luma_matches_opencv_weights() {
-    let img = RgbImage::from_fn(2, 1, |x, _| {
-        if x == 0 {
-            image::Rgb([255, 0, 0])
-        } else {
-            image::Rgb([10, 200, 30])
-        }
-    });
+    let img = RgbImage::from_fn(2, 1, |x, _| if x == 0 { image::Rgb([255, 0, 0]) } else { image::Rgb([10, 200, 30]) });
     let l = luma(&img);
     // (255·4899 + 8192) >> 14 = 76; (10·4899 + 200·9617 + 30·1868 + 8192) >> 14 = 124 (as cv2.cvtColor).
     assert_eq!(l.data(), &[76, 124]);
@@ -1571,28 +899,17 @@ fn luma_matches_opencv_weights() {
 #[test]
 #[ignore]
 fn timing_1024x512_d64() {
-    let height: usize = std::env::var("SGM_HEIGHT")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(512);
+    let height: usize = std::env::var("SGM_HEIGHT").ok().and_then(|s| s.parse().ok()).unwrap_or(512);
     let size = Equirect::with_height(height);
     let room = AnalyticRoom::new(5);
     let (bottom, gt) = room.render(size, 0.0);
     let (top, _) = room.render(size, 0.26);
-    let threads: usize = std::env::var("SGM_THREADS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(2);
+    let threads: usize = std::env::var("SGM_THREADS").ok().and_then(|s| s.parse().ok()).unwrap_or(2);
     let p = pool(threads);
     for paths in [Paths::Eight, Paths::Four] {
-        let params = SgmParams {
-            num_disparities: 64,
-            paths,
-            ..full_search()
-        };
+        let params = SgmParams { num_disparities: 64, paths, ..full_search() };
         // `SGM_U8=0`: the `u16` AVX-512 kernel even where `u8` path lanes would run.
-        let mut sgm =
-            Sgm::new(params.clone()).with_u8_paths(std::env::var("SGM_U8").as_deref() != Ok("0"));
+        let mut sgm = Sgm::new(params.clone()).with_u8_paths(std::env::var("SGM_U8").as_deref() != Ok("0"));
         if let Ok(isa) = std::env::var("SGM_ISA") {
             sgm = sgm.with_isa(match isa.as_str() {
                 "avx2" => Isa::Avx2,
@@ -1610,20 +927,14 @@ fn timing_1024x512_d64() {
         }
         let cpu_ms = (crate::cpu_time::process_cpu_ns() - cpu0) as f64 / 25.0 / 1e6;
         eprintln!("  CPU time per call (all threads): {cpu_ms:.2} ms");
-        eprintln!(
-            "  min ms: {}",
-            SgmTimings::per_stage(&all, Stat::Min).unwrap()
-        );
+        eprintln!("  min ms: {}", SgmTimings::per_stage(&all, Stat::Min).unwrap());
         all.sort_by(|a, b| a.total_ms.total_cmp(&b.total_ms));
         let t = all[all.len() / 2];
         let (absrel, valid, bad) = score(out.as_ref().unwrap(), &gt, 0.26, params.polar_limit_deg);
-        eprintln!(
-            "{paths:?} {:?} u8 paths {} threads={threads}: {t:?}\n  AbsRel {absrel:.4} valid {valid:.3} bad {bad:.4}",
-            sgm.isa(),
-            sgm.uses_u8_paths()
-        );
+        eprintln!("{paths:?} {:?} u8 paths {} threads={threads}: {t:?}\n  AbsRel {absrel:.4} valid {valid:.3} bad {bad:.4}", sgm.isa(), sgm.uses_u8_paths());
     }
 }
+
 
 /// The output stage's depth equals the exact law-of-sines triangulation of `geometry` (to f32
 /// rounding) on every ISA, validity included, for sub-pixel disparities over the whole range.
@@ -1644,16 +955,7 @@ fn output_depth_matches_geometry() {
         let margin = vec![0.25f32; w * h];
         let diff = vec![1u16; w * h];
         for isa in Isa::available() {
-            let out = outputs(
-                isa,
-                &pool(2),
-                size,
-                rig.baseline_m,
-                &disp,
-                &margin,
-                &diff,
-                Some(1),
-            );
+            let out = outputs(isa, &pool(2), size, rig.baseline_m, &disp, &margin, &diff, Some(1));
             for y in 0..h {
                 let lat = size.latitude(y as f64);
                 for x in 0..w {
@@ -1661,18 +963,10 @@ fn output_depth_matches_geometry() {
                     let a = size.disparity_rad(disp[i] as f64);
                     let z = rig.depth_from_disparity(lat, a);
                     let want_valid = disp[i].is_finite() && z.is_finite() && z > 0.0;
-                    assert_eq!(
-                        *out.valid.get(x, y),
-                        want_valid,
-                        "{isa:?} h={h} ({x}, {y}) d={} z={z}",
-                        disp[i]
-                    );
+                    assert_eq!(*out.valid.get(x, y), want_valid, "{isa:?} h={h} ({x}, {y}) d={} z={z}", disp[i]);
                     if want_valid {
                         let got = *out.depth_m.get(x, y) as f64;
-                        assert!(
-                            (got - z).abs() <= 1e-6 * z,
-                            "{isa:?} h={h} ({x}, {y}): {got} vs {z}"
-                        );
+                        assert!((got - z).abs() <= 1e-6 * z, "{isa:?} h={h} ({x}, {y}): {got} vs {z}");
                         assert_eq!(*out.disparity_rad.get(x, y), a as f32);
                         assert_eq!(*out.confidence.get(x, y), 0.25);
                     } else {
@@ -1684,45 +978,44 @@ fn output_depth_matches_geometry() {
     }
 }
 
+
+
+
+
+
+
+
+
+
 /// The local-support filter as it was before the banded version (per row: sum the window's rows,
 /// slide with `% w`), for [`timing_filters`].
 #[allow(clippy::needless_range_loop)]
-fn support_rowwise(
-    pool: &rayon::ThreadPool,
-    disp: &mut [f32],
-    support: &[i8],
-    w: usize,
-    h: usize,
-    min_bits: f32,
-) {
+fn support_rowwise(pool: &rayon::ThreadPool, disp: &mut [f32], support: &[i8], w: usize, h: usize, min_bits: f32) {
     use rayon::prelude::*;
     let r = params::SUPPORT_WINDOW / 2;
     pool.install(|| {
-        disp[..w * h]
-            .par_chunks_mut(w)
-            .enumerate()
-            .for_each(|(y, drow)| {
-                let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
-                let mut col = vec![0i32; w];
-                for yy in y0..y1 {
-                    for (c, &s) in col.iter_mut().zip(&support[yy * w..(yy + 1) * w]) {
-                        *c += s as i32;
-                    }
+        disp[..w * h].par_chunks_mut(w).enumerate().for_each(|(y, drow)| {
+            let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
+            let mut col = vec![0i32; w];
+            for yy in y0..y1 {
+                for (c, &s) in col.iter_mut().zip(&support[yy * w..(yy + 1) * w]) {
+                    *c += s as i32;
                 }
-                let k = (2 * r + 1).min(w);
-                let lo = r.min(w - 1);
-                let mut sum: i32 = (0..k).map(|i| col[(i + w - lo) % w]).sum();
-                let n = ((y1 - y0) * k) as f32;
-                let limit = min_bits * n;
-                for x in 0..w {
-                    if (sum as f32) < limit {
-                        drow[x] = f32::NAN;
-                    }
-                    if k == 2 * r + 1 {
-                        sum += col[(x + r + 1) % w] - col[(x + w - r) % w];
-                    }
+            }
+            let k = (2 * r + 1).min(w);
+            let lo = r.min(w - 1);
+            let mut sum: i32 = (0..k).map(|i| col[(i + w - lo) % w]).sum();
+            let n = ((y1 - y0) * k) as f32;
+            let limit = min_bits * n;
+            for x in 0..w {
+                if (sum as f32) < limit {
+                    drow[x] = f32::NAN;
                 }
-            })
+                if k == 2 * r + 1 {
+                    sum += col[(x + r + 1) % w] - col[(x + w - r) % w];
+                }
+            }
+        })
     });
 }
 
@@ -1739,10 +1032,7 @@ fn support_filter_matches_rowwise() {
             for threads in [1, 2, 3] {
                 let mut got = disp.clone();
                 support::apply(&pool(threads), &mut got, &sup, w, h, min_bits);
-                assert!(
-                    same_f32(&got, &want),
-                    "{w}×{h} min {min_bits} threads {threads}"
-                );
+                assert!(same_f32(&got, &want), "{w}×{h} min {min_bits} threads {threads}");
             }
         }
     }
@@ -1759,17 +1049,9 @@ fn timing_filters() {
     let (bottom, _) = room.render(size, 0.0);
     let (top, _) = room.render(size, 0.26);
     let (w, h) = (size.width(), size.height());
-    let threads: usize = std::env::var("SGM_THREADS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(2);
+    let threads: usize = std::env::var("SGM_THREADS").ok().and_then(|s| s.parse().ok()).unwrap_or(2);
     let p = pool(threads);
-    let params = SgmParams {
-        num_disparities: 64,
-        min_support_bits: None,
-        speckle_max_px: 0,
-        ..full_search()
-    };
+    let params = SgmParams { num_disparities: 64, min_support_bits: None, speckle_max_px: 0, ..full_search() };
     let mut sgm = Sgm::new(params);
     sgm.compute(&p, &top, &bottom, 0.26).unwrap();
     let ws = sgm.workspace();
@@ -1794,15 +1076,9 @@ fn timing_filters() {
     let after_support = a;
     let mut scratch = Default::default();
     let (t_sp_old, c) = time(&after_support, &mut |d| r::speckle(d, w, h, 100, 1.0));
-    let (t_sp_new, e) = time(&after_support, &mut |d| {
-        speckle::filter(&p, d, w, h, 100, 1.0, &mut scratch)
-    });
+    let (t_sp_new, e) = time(&after_support, &mut |d| speckle::filter(&p, d, w, h, 100, 1.0, &mut scratch));
     assert!(same_f32(&c, &e));
-    let removed = after_support
-        .iter()
-        .zip(&c)
-        .filter(|(x, y)| !x.is_nan() && y.is_nan())
-        .count();
+    let removed = after_support.iter().zip(&c).filter(|(x, y)| !x.is_nan() && y.is_nan()).count();
     eprintln!(
         "{threads} threads: support old {t_sup_old:.2} new {t_sup_new:.2}; speckle old (flood fill) {t_sp_old:.2} new {t_sp_new:.2} ms; speckle removed {removed} px"
     );
@@ -1813,35 +1089,12 @@ fn timing_filters() {
 /// than a band's 16 lanes).
 fn thin_and_near_scene() -> crate::synth::Scene {
     use crate::synth::{Aabb, Cylinder, Material, Pattern, Scene, Shape, Solid};
-    let wall = Material {
-        pattern: Pattern::Noise,
-        colors: [[0.7, 0.6, 0.5], [0.2, 0.25, 0.3], [0.9, 0.9, 0.8]],
-        scale_m: 0.15,
-        transposed: false,
-        seed: 11,
-    };
-    let near = Material {
-        pattern: Pattern::Stripes,
-        colors: [[0.95, 0.9, 0.8], [0.05, 0.05, 0.1], [0.9, 0.2, 0.1]],
-        scale_m: 0.04,
-        transposed: true,
-        seed: 5,
-    };
+    let wall = Material { pattern: Pattern::Noise, colors: [[0.7, 0.6, 0.5], [0.2, 0.25, 0.3], [0.9, 0.9, 0.8]], scale_m: 0.15, transposed: false, seed: 11 };
+    let near = Material { pattern: Pattern::Stripes, colors: [[0.95, 0.9, 0.8], [0.05, 0.05, 0.1], [0.9, 0.2, 0.1]], scale_m: 0.04, transposed: true, seed: 5 };
     let mut scene = Scene::bare_box([-8.0, -8.0, -1.3], [8.0, 8.0, 1.8], wall);
     scene.materials.push(near);
-    scene.solids.push(Solid {
-        shape: Shape::Cylinder(Cylinder {
-            centre: [POLE_M, 0.0],
-            radius: POLE_RADIUS_M,
-            z_lo: -1.3,
-            z_hi: 1.8,
-        }),
-        material: 1,
-    });
-    scene.solids.push(Solid {
-        shape: Shape::Box(Aabb::new([-1.1, -0.3, -0.5], [-0.8, 0.3, 0.3])),
-        material: 1,
-    });
+    scene.solids.push(Solid { shape: Shape::Cylinder(Cylinder { centre: [POLE_M, 0.0], radius: POLE_RADIUS_M, z_lo: -1.3, z_hi: 1.8 }), material: 1 });
+    scene.solids.push(Solid { shape: Shape::Box(Aabb::new([-1.1, -0.3, -0.5], [-0.8, 0.3, 0.3])), material: 1 });
     scene
 }
 
@@ -1851,13 +1104,7 @@ const POLE_RADIUS_M: f64 = POLE_M * 3.0 * std::f64::consts::PI / 512.0;
 
 /// Of the non-polar pixels where `select(longitude, latitude, true depth)`, the fraction valid
 /// and within one row of the exact disparity, and their number.
-fn recovered(
-    out: &SgmOutput,
-    gt: &Plane<f32>,
-    size: Equirect,
-    baseline_m: f64,
-    select: impl Fn(f64, f64, f64) -> bool,
-) -> (f64, usize) {
+fn recovered(out: &SgmOutput, gt: &Plane<f32>, size: Equirect, baseline_m: f64, select: impl Fn(f64, f64, f64) -> bool) -> (f64, usize) {
     let rig = crate::geometry::VerticalRig::new(baseline_m);
     let (mut n, mut good) = (0usize, 0usize);
     for y in 0..size.height() {
@@ -1893,38 +1140,17 @@ fn pyramid_keeps_thin_and_near_structures() {
     let top = crate::synth::render_view(&scene, size, [0.0, 0.0, baseline]);
     let d = SgmParams::disparities_for_min_depth(size, baseline, 0.7);
     let (tl, bl) = (luma(&top.color), luma(&bottom.color));
-    let run = |search| {
-        Sgm::new(SgmParams {
-            num_disparities: d,
-            search,
-            ..SgmParams::default()
-        })
-        .compute(&pool(2), &tl, &bl, baseline)
-        .unwrap()
-    };
+    let run = |search| Sgm::new(SgmParams { num_disparities: d, search, ..SgmParams::default() }).compute(&pool(2), &tl, &bl, baseline).unwrap();
     let (full, pyr) = (run(Search::Full), run(Search::Pyramid));
     // Points by their horizontal distance and height: the pole's surface, the box's near face.
-    let pole = |lon: f64, lat: f64, g: f64| {
-        lon.abs() < 0.05
-            && (g * lat.cos() - POLE_M).abs() < POLE_RADIUS_M + 0.01
-            && (-1.2..1.7).contains(&(g * lat.sin()))
-    };
-    let block = |lon: f64, lat: f64, g: f64| {
-        lon.abs() > 2.5 && g * lat.cos() < 1.2 && (-0.5..0.3).contains(&(g * lat.sin()))
-    };
+    let pole = |lon: f64, lat: f64, g: f64| lon.abs() < 0.05 && (g * lat.cos() - POLE_M).abs() < POLE_RADIUS_M + 0.01 && (-1.2..1.7).contains(&(g * lat.sin()));
+    let block = |lon: f64, lat: f64, g: f64| lon.abs() > 2.5 && g * lat.cos() < 1.2 && (-0.5..0.3).contains(&(g * lat.sin()));
     // What the full search itself recovers: a 3 px pole 15 rows in front of its background is
     // at the edge of a 9×7 census with path penalties; the box's face is easy.
-    for (name, select, full_least) in [
-        ("pole", &pole as &dyn Fn(f64, f64, f64) -> bool, 0.04),
-        ("box", &block, 0.5),
-    ] {
+    for (name, select, full_least) in [("pole", &pole as &dyn Fn(f64, f64, f64) -> bool, 0.04), ("box", &block, 0.5)] {
         let (f, n) = recovered(&full, &bottom.depth, size, baseline, select);
         let (p, _) = recovered(&pyr, &bottom.depth, size, baseline, select);
-        eprintln!(
-            "{name}: {n} px, recovered full {:.1} %, pyramid {:.1} %",
-            100.0 * f,
-            100.0 * p
-        );
+        eprintln!("{name}: {n} px, recovered full {:.1} %, pyramid {:.1} %", 100.0 * f, 100.0 * p);
         assert!(n > 100, "{name}: {n} pixels");
         assert!(f > full_least, "{name}: the full search recovers {f}");
         assert!(p >= f - 0.03, "{name}: pyramid {p} against full {f}");

@@ -26,18 +26,8 @@ pub struct SgmTimings {
 }
 
 /// The stages' printed names, in pipeline order (the order of [`SgmTimings::stages`]).
-pub const STAGE_NAMES: [&str; 10] = [
-    "coarse level",
-    "census",
-    "sweep phase 1",
-    "sweep phase 2 + WTA",
-    "consistency",
-    "support + speckle",
-    "median",
-    "smooth",
-    "output",
-    "total",
-];
+pub const STAGE_NAMES: [&str; 10] =
+    ["coarse level", "census", "sweep phase 1", "sweep phase 2 + WTA", "consistency", "support + speckle", "median", "smooth", "output", "total"];
 
 impl SgmTimings {
     /// The stages' milliseconds in the order of [`STAGE_NAMES`].
@@ -57,30 +47,8 @@ impl SgmTimings {
     }
 
     fn from_stages(s: [f64; 10]) -> Self {
-        let [
-            coarse_ms,
-            census_ms,
-            sweep_store_ms,
-            sweep_finish_ms,
-            consistency_ms,
-            filter_ms,
-            median_ms,
-            smooth_ms,
-            output_ms,
-            total_ms,
-        ] = s;
-        Self {
-            coarse_ms,
-            census_ms,
-            sweep_store_ms,
-            sweep_finish_ms,
-            consistency_ms,
-            filter_ms,
-            median_ms,
-            smooth_ms,
-            output_ms,
-            total_ms,
-        }
+        let [coarse_ms, census_ms, sweep_store_ms, sweep_finish_ms, consistency_ms, filter_ms, median_ms, smooth_ms, output_ms, total_ms] = s;
+        Self { coarse_ms, census_ms, sweep_store_ms, sweep_finish_ms, consistency_ms, filter_ms, median_ms, smooth_ms, output_ms, total_ms }
     }
 
     /// Each stage's `stat` over many calls, stage by stage (so the stages of a per-stage minimum
@@ -148,18 +116,10 @@ mod tests {
 
     #[test]
     fn stages_round_trip_and_display_in_pipeline_order() {
-        let x = SgmTimings {
-            census_ms: 2.6,
-            sweep_store_ms: 12.1,
-            total_ms: 42.5,
-            ..Default::default()
-        };
+        let x = SgmTimings { census_ms: 2.6, sweep_store_ms: 12.1, total_ms: 42.5, ..Default::default() };
         assert_eq!(SgmTimings::from_stages(x.stages()), x);
         let s = x.to_string();
         assert!(s.starts_with("coarse level 0.00, census 2.60, sweep phase 1 12.10, sweep phase 2 + WTA 0.00, consistency 0.00"), "{s}");
-        assert!(
-            s.ends_with(", median 0.00, smooth 0.00, output 0.00, total 42.50"),
-            "{s}"
-        );
+        assert!(s.ends_with(", median 0.00, smooth 0.00, output 0.00, total 42.50"), "{s}");
     }
 }

@@ -1,8 +1,8 @@
 //! Buffers reused from one call to the next; grown only when an image needs more.
 
 use super::aggregate::SweepState;
-use super::banded::BandState;
 use super::buffers::{Aligned, Placed};
+use super::banded::BandState;
 
 #[derive(Default)]
 pub(crate) struct Workspace {
@@ -49,10 +49,7 @@ impl Workspace {
     pub fn bytes_needed(w: usize, h: usize, d: usize, dp: usize) -> usize {
         let px = w * h;
         let q = w * (h + dp + 24) * 8;
-        px * dp * 3
-            + px * (3 * 8 + 2 + 4 + 4 + 8 + 1 + 4 + 4 + 2 + 4 + 12)
-            + q
-            + 2 * (w * (dp + 64) * 2 * (1 + 12) + w * (d + 64) * 8)
+        px * dp * 3 + px * (3 * 8 + 2 + 4 + 4 + 8 + 1 + 4 + 4 + 2 + 4 + 12) + q + 2 * (w * (dp + 64) * 2 * (1 + 12) + w * (d + 64) * 8)
     }
 
     /// Sizes the buffers for a `w × h` image with `dp` lanes; `costs`: for the auto-vectorised

@@ -4,6 +4,7 @@
 //! Candidates are compared as `u32` keys `cost << 16 | d`, so one vector `min` finds the smallest
 //! cost and, among equal costs, the smallest `d` — the same tie rule as the reference.
 
+
 /// WTA over the first `n ≥ 1` of the lanes of `s`: the winner `b` and the pixel's raw record
 /// `[best, second, s[b − 1], s[b + 1]]` for [`finish`] (`second` = `u16::MAX` where no candidate
 /// lies more than one row from `b`; the neighbours are only read where `0 < b < n − 1`).
@@ -67,53 +68,29 @@ pub(crate) fn finish(
     use rayon::prelude::*;
     let h = disp.len() / w;
     pool.install(|| {
-        disp.par_chunks_mut(w)
-            .zip(margin.par_chunks_mut(w))
-            .enumerate()
-            .for_each(|(y, (dr, mr))| {
-                let n = d.min(h - y);
-                let (r, b) = (&raw[y * w..(y + 1) * w], &disp_int[y * w..(y + 1) * w]);
-                finish_row(isa, r, b, n, uniqueness_pct, subpix, dr, mr);
-            })
+        disp.par_chunks_mut(w).zip(margin.par_chunks_mut(w)).enumerate().for_each(|(y, (dr, mr))| {
+            let n = d.min(h - y);
+            let (r, b) = (&raw[y * w..(y + 1) * w], &disp_int[y * w..(y + 1) * w]);
+            finish_row(isa, r, b, n, uniqueness_pct, subpix, dr, mr);
+        })
     });
 }
 
 super::simd::dispatch!(fn finish_row(raw: &[[u16; 4]], b: &[u16], n: usize, uniqueness_pct: u8, subpix: bool, disp: &mut [f32], margin: &mut [f32]) => finish_row_body);
 
 #[inline(always)]
-fn finish_row_body(
-    raw: &[[u16; 4]],
-    b: &[u16],
-    n: usize,
-    uniqueness_pct: u8,
-    subpix: bool,
-    disp: &mut [f32],
-    margin: &mut [f32],
-) {
+fn finish_row_body(raw: &[[u16; 4]], b: &[u16], n: usize, uniqueness_pct: u8, subpix: bool, disp: &mut [f32], margin: &mut [f32]) {
     let keep = 100 - uniqueness_pct as u32;
-    for (((r, &b), dp), mg) in raw
-        .iter()
-        .zip(b)
-        .zip(disp.iter_mut())
-        .zip(margin.iter_mut())
-    {
+    for (((r, &b), dp), mg) in raw.iter().zip(b).zip(disp.iter_mut()).zip(margin.iter_mut()) {
         let [best, second, l, rr] = *r;
         let (bc, sc) = (best as u32, second as u32);
         let none = second == u16::MAX;
         let unique = none || sc * keep >= bc * 100;
-        *mg = if none || sc == 0 {
-            0.0
-        } else {
-            (sc as f32 - bc as f32) / sc as f32
-        };
+        *mg = if none || sc == 0 { 0.0 } else { (sc as f32 - bc as f32) / sc as f32 };
         // As `reference::subpixel`.
         let refined = b as f32 + subpixel_offset(l as i32, best as i32, rr as i32);
         let bf = b as f32;
-        let v = if !subpix || b == 0 || b as usize + 1 >= n {
-            bf
-        } else {
-            refined
-        };
+        let v = if !subpix || b == 0 || b as usize + 1 >= n { bf } else { refined };
         *dp = if unique { v } else { f32::NAN };
     }
 }

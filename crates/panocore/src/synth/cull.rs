@@ -54,29 +54,16 @@ impl DirectionIndex {
             // Narrow the candidates face → row of cells → cell, so each box is tested against
             // each plane only while it is still in the running.
             let front = unit(axis, sign);
-            let in_face: Vec<usize> = (0..boxes.len())
-                .filter(|&i| !outside(&boxes[i], front))
-                .collect();
+            let in_face: Vec<usize> = (0..boxes.len()).filter(|&i| !outside(&boxes[i], front)).collect();
             for j in 0..n {
                 let (t0, t1) = edges(j);
-                let (lo_t, hi_t) = (
-                    edge_plane(b, axis, sign, t0, 1.0),
-                    edge_plane(b, axis, sign, t1, -1.0),
-                );
-                let in_row: Vec<usize> = in_face
-                    .iter()
-                    .copied()
-                    .filter(|&i| !outside(&boxes[i], lo_t) && !outside(&boxes[i], hi_t))
-                    .collect();
+                let (lo_t, hi_t) = (edge_plane(b, axis, sign, t0, 1.0), edge_plane(b, axis, sign, t1, -1.0));
+                let in_row: Vec<usize> =
+                    in_face.iter().copied().filter(|&i| !outside(&boxes[i], lo_t) && !outside(&boxes[i], hi_t)).collect();
                 for i in 0..n {
                     let (s0, s1) = edges(i);
-                    let (lo_s, hi_s) = (
-                        edge_plane(a, axis, sign, s0, 1.0),
-                        edge_plane(a, axis, sign, s1, -1.0),
-                    );
-                    let in_cell = in_row
-                        .iter()
-                        .filter(|&&k| !outside(&boxes[k], lo_s) && !outside(&boxes[k], hi_s));
+                    let (lo_s, hi_s) = (edge_plane(a, axis, sign, s0, 1.0), edge_plane(a, axis, sign, s1, -1.0));
+                    let in_cell = in_row.iter().filter(|&&k| !outside(&boxes[k], lo_s) && !outside(&boxes[k], hi_s));
                     items.extend(in_cell.map(|&k| k as u32));
                     offsets.push(items.len() as u32);
                 }
@@ -88,9 +75,7 @@ impl DirectionIndex {
     /// The solids a ray through the apex with direction `dir` (any length, not zero) may meet.
     pub(crate) fn candidates(&self, dir: Vec3) -> impl Iterator<Item = usize> + '_ {
         let c = cell(dir);
-        self.items[self.offsets[c] as usize..self.offsets[c + 1] as usize]
-            .iter()
-            .map(|&i| i as usize)
+        self.items[self.offsets[c] as usize..self.offsets[c + 1] as usize].iter().map(|&i| i as usize)
     }
 }
 
@@ -145,10 +130,7 @@ fn outside(b: &Aabb, n: Plane) -> bool {
 }
 
 fn relative(b: &Aabb, apex: Vec3) -> Aabb {
-    Aabb {
-        lo: std::array::from_fn(|k| b.lo[k] - apex[k]),
-        hi: std::array::from_fn(|k| b.hi[k] - apex[k]),
-    }
+    Aabb { lo: std::array::from_fn(|k| b.lo[k] - apex[k]), hi: std::array::from_fn(|k| b.hi[k] - apex[k]) }
 }
 
 #[cfg(test)]
@@ -184,11 +166,7 @@ mod tests {
         for index in 0..12 {
             let scene = Scene::generate(Preset::Standard, 21, index);
             let bounds: Vec<Aabb> = scene.solids.iter().map(|s| s.shape.bounds()).collect();
-            for apex in [
-                [0.0; 3],
-                [0.0, 0.0, scene.baseline_m],
-                scene.lights[0].position,
-            ] {
+            for apex in [[0.0; 3], [0.0, 0.0, scene.baseline_m], scene.lights[0].position] {
                 let grid = DirectionIndex::new(apex, &bounds);
                 let mut listed = 0;
                 for d in directions() {
@@ -198,27 +176,15 @@ mod tests {
                     for (i, s) in scene.solids.iter().enumerate() {
                         let meets = match s.shape {
                             crate::synth::Shape::Box(b) => b.entry(&ray, f64::INFINITY).is_some(),
-                            crate::synth::Shape::Cylinder(c) => {
-                                c.entry(&ray, f64::INFINITY).is_some()
-                            }
+                            crate::synth::Shape::Cylinder(c) => c.entry(&ray, f64::INFINITY).is_some(),
                         };
-                        assert!(
-                            !meets || candidates.contains(&i),
-                            "#{index} apex {apex:?} dir {d:?}: solid {i} missed"
-                        );
+                        assert!(!meets || candidates.contains(&i), "#{index} apex {apex:?} dir {d:?}: solid {i} missed");
                     }
-                    assert_eq!(
-                        scene.intersect(&ray),
-                        scene.intersect_among(&ray, grid.candidates(d))
-                    );
+                    assert_eq!(scene.intersect(&ray), scene.intersect_among(&ray, grid.candidates(d)));
                 }
                 // The point of the index: far fewer tests than all solids.
                 let mean = listed as f64 / directions().len() as f64;
-                assert!(
-                    mean < 0.5 * scene.solids.len().max(2) as f64,
-                    "#{index}: {mean} of {}",
-                    scene.solids.len()
-                );
+                assert!(mean < 0.5 * scene.solids.len().max(2) as f64, "#{index}: {mean} of {}", scene.solids.len());
             }
         }
     }
@@ -231,16 +197,10 @@ mod tests {
             assert!(c < 6 * CELLS_PER_EDGE * CELLS_PER_EDGE);
             let face = c / (CELLS_PER_EDGE * CELLS_PER_EDGE);
             let axis = face / 2;
-            assert!(
-                (0..3).all(|k| d[axis].abs() >= d[k].abs()),
-                "{d:?} in face {face}"
-            );
+            assert!((0..3).all(|k| d[axis].abs() >= d[k].abs()), "{d:?} in face {face}");
         }
         // A box straight ahead along +X is listed there and not behind.
-        let grid = DirectionIndex::new(
-            [1.0, 2.0, 3.0],
-            &[Aabb::new([3.0, 1.5, 2.5], [4.0, 2.5, 3.5])],
-        );
+        let grid = DirectionIndex::new([1.0, 2.0, 3.0], &[Aabb::new([3.0, 1.5, 2.5], [4.0, 2.5, 3.5])]);
         assert_eq!(grid.candidates([1.0, 0.0, 0.0]).count(), 1);
         assert_eq!(grid.candidates([-1.0, 0.0, 0.0]).count(), 0);
         assert_eq!(grid.candidates(sub([0.0; 3], [0.0, 1.0, 0.0])).count(), 0);

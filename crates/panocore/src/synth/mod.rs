@@ -23,10 +23,7 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 
 pub use preset::Preset;
-pub use render::{
-    ViewRender, apply_sensor_model, render_sample, render_sample_rotated, render_view,
-    render_view_rotated, view_centre,
-};
+pub use render::{ViewRender, apply_sensor_model, render_sample, render_sample_rotated, render_view, render_view_rotated, view_centre};
 pub use scene::{Aabb, CAMERA_MARGIN_M, Cylinder, Hit, Light, Ray, Recess, Scene, Shape, Solid};
 pub use texture::{Material, Pattern};
 
@@ -67,39 +64,19 @@ impl SynthOptions {
     /// # Errors
     /// [`Error::InvalidInput`] naming the argument: `count` must be ≥ 1; `width` even, ≥ 8 and
     /// ≤ [`MAX_WIDTH`]; the baseline finite and in `(0, MAX_BASELINE_M]`.
-    pub fn new(
-        out: impl Into<PathBuf>,
-        count: usize,
-        seed: u64,
-        width: usize,
-        baseline_m: Option<f64>,
-        preset: Preset,
-    ) -> Result<Self> {
+    pub fn new(out: impl Into<PathBuf>, count: usize, seed: u64, width: usize, baseline_m: Option<f64>, preset: Preset) -> Result<Self> {
         if count == 0 {
             return Err(Error::invalid("--count must be at least 1"));
         }
         if width < 8 || width % 2 != 0 || width > MAX_WIDTH {
-            return Err(Error::invalid(format!(
-                "--width {width}: must be even and between 8 and {MAX_WIDTH} (height = width / 2)"
-            )));
+            return Err(Error::invalid(format!("--width {width}: must be even and between 8 and {MAX_WIDTH} (height = width / 2)")));
         }
         let baseline_m = baseline_m.unwrap_or(preset.default_baseline_m());
         if !(baseline_m.is_finite() && baseline_m > 0.0 && baseline_m <= MAX_BASELINE_M) {
-            return Err(Error::invalid(format!(
-                "--baseline {baseline_m}: must be a distance in metres in (0, {MAX_BASELINE_M}]"
-            )));
+            return Err(Error::invalid(format!("--baseline {baseline_m}: must be a distance in metres in (0, {MAX_BASELINE_M}]")));
         }
         let size = Equirect::new(width, width / 2)?;
-        Ok(Self {
-            out: out.into(),
-            count,
-            seed,
-            size,
-            baseline_m,
-            preset,
-            sensor_noise: false,
-            top_rotation: Rotation::IDENTITY,
-        })
+        Ok(Self { out: out.into(), count, seed, size, baseline_m, preset, sensor_noise: false, top_rotation: Rotation::IDENTITY })
     }
 
     pub fn rig_info(&self) -> RigInfo {
@@ -176,11 +153,7 @@ impl RigInfo {
 
 /// The split-file line of sample `idx`: its nine paths, each prefixed with `./`.
 pub fn split_entry(idx: usize) -> String {
-    dataset::split_line(idx, SCENE_NAME)
-        .split(' ')
-        .map(|p| format!("./{p}"))
-        .collect::<Vec<_>>()
-        .join(" ")
+    dataset::split_line(idx, SCENE_NAME).split(' ').map(|p| format!("./{p}")).collect::<Vec<_>>().join(" ")
 }
 
 /// Renders `opts.count` samples (indices `0..count`) and writes, into `opts.out` (created if
@@ -194,8 +167,7 @@ pub fn write_dataset(opts: &SynthOptions, on_progress: impl Fn(usize)) -> Result
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
     for idx in 0..opts.count {
         let scene = Scene::generate_for_baseline(opts.preset, opts.seed, idx, opts.baseline_m);
-        let mut views =
-            render_sample_rotated(&scene, opts.size, opts.baseline_m, &opts.top_rotation);
+        let mut views = render_sample_rotated(&scene, opts.size, opts.baseline_m, &opts.top_rotation);
         // The three views' files are independent: write them in parallel (each file is
         // compressed on one thread, see `crate::io`); errors are reported in view order.
         let written: Vec<Result<()>> = View::ALL
@@ -203,16 +175,11 @@ pub fn write_dataset(opts: &SynthOptions, on_progress: impl Fn(usize)) -> Result
             .zip(views.par_iter_mut())
             .map(|(view, render)| {
                 if opts.sensor_noise {
-                    let seed =
-                        texture::hash(opts.seed as i64, (idx * 3 + view as usize) as i64, 0x5E45)
-                            as u32;
+                    let seed = texture::hash(opts.seed as i64, (idx * 3 + view as usize) as i64, 0x5E45) as u32;
                     let gain = 0.97 + 0.06 * texture::hash01(i64::from(seed), 1, 2);
                     apply_sensor_model(&mut render.color, gain, 1.0, seed);
                 }
-                let path = |kind| {
-                    opts.out
-                        .join(dataset::file_name(idx, SCENE_NAME, kind, view))
-                };
+                let path = |kind| opts.out.join(dataset::file_name(idx, SCENE_NAME, kind, view));
                 io::write_png(&path(Kind::Color), &render.color)?;
                 crate::io::write_depth_exr(&path(Kind::Depth), &render.depth)?;
                 crate::io::write_normal_exr(&path(Kind::Normal), &render.normal)
@@ -240,75 +207,23 @@ mod tests {
         assert_eq!(ok.size, Equirect::with_height(32));
         let msg = |r: Result<SynthOptions>| r.unwrap_err().to_string();
         assert!(msg(SynthOptions::new("o", 0, 1, 64, None, Preset::Standard)).contains("--count"));
-        assert!(
-            msg(SynthOptions::new("o", 1, 1, 63, None, Preset::Standard)).contains("--width 63")
-        );
+        assert!(msg(SynthOptions::new("o", 1, 1, 63, None, Preset::Standard)).contains("--width 63"));
         assert!(msg(SynthOptions::new("o", 1, 1, 6, None, Preset::Standard)).contains("--width 6"));
-        assert!(
-            msg(SynthOptions::new(
-                "o",
-                1,
-                1,
-                1 << 20,
-                None,
-                Preset::Standard
-            ))
-            .contains("8192")
-        );
-        assert!(
-            msg(SynthOptions::new(
-                "o",
-                1,
-                1,
-                64,
-                Some(0.0),
-                Preset::Standard
-            ))
-            .contains("--baseline")
-        );
-        assert!(
-            msg(SynthOptions::new(
-                "o",
-                1,
-                1,
-                64,
-                Some(f64::NAN),
-                Preset::Standard
-            ))
-            .contains("--baseline")
-        );
-        assert!(
-            msg(SynthOptions::new(
-                "o",
-                1,
-                1,
-                64,
-                Some(2.0),
-                Preset::Standard
-            ))
-            .contains("--baseline 2")
-        );
+        assert!(msg(SynthOptions::new("o", 1, 1, 1 << 20, None, Preset::Standard)).contains("8192"));
+        assert!(msg(SynthOptions::new("o", 1, 1, 64, Some(0.0), Preset::Standard)).contains("--baseline"));
+        assert!(msg(SynthOptions::new("o", 1, 1, 64, Some(f64::NAN), Preset::Standard)).contains("--baseline"));
+        assert!(msg(SynthOptions::new("o", 1, 1, 64, Some(2.0), Preset::Standard)).contains("--baseline 2"));
     }
 
     #[test]
     fn rig_info_round_trips_and_names_bad_keys() {
-        let mut info = SynthOptions::new("o", 3, 99, 128, Some(0.3), Preset::Shifted)
-            .unwrap()
-            .rig_info();
+        let mut info = SynthOptions::new("o", 3, 99, 128, Some(0.3), Preset::Shifted).unwrap().rig_info();
         info.baseline_m = 0.1 + 0.2; // not exactly representable in short decimal
         assert_eq!(RigInfo::parse(&info.to_json()).unwrap(), info);
-        assert!(info.to_json().starts_with(
-            "{\"format\":1,\"baseline_m\":0.30000000000000004,\"top_rotation_deg\":[0.0,0.0,0.0],"
-        ));
-        let err = RigInfo::parse("{\"format\":1,\"baseline_m\":0.26,\"top_rotation_deg\":[0,0,0]}")
-            .unwrap_err();
+        assert!(info.to_json().starts_with("{\"format\":1,\"baseline_m\":0.30000000000000004,\"top_rotation_deg\":[0.0,0.0,0.0],"));
+        let err = RigInfo::parse("{\"format\":1,\"baseline_m\":0.26,\"top_rotation_deg\":[0,0,0]}").unwrap_err();
         assert!(err.contains("preset"), "{err}");
-        let err = RigInfo::parse(
-            &info
-                .to_json()
-                .replace("\"preset\":\"shifted\"", "\"preset\":\"x\""),
-        )
-        .unwrap_err();
+        let err = RigInfo::parse(&info.to_json().replace("\"preset\":\"shifted\"", "\"preset\":\"x\"")).unwrap_err();
         assert!(err.contains("preset"), "{err}");
     }
 

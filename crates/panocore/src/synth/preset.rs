@@ -55,9 +55,7 @@ impl FromStr for Preset {
         match s.to_ascii_lowercase().as_str() {
             "standard" => Ok(Preset::Standard),
             "shifted" => Ok(Preset::Shifted),
-            _ => Err(Error::invalid(format!(
-                "unknown preset {s:?}: use `standard` or `shifted`"
-            ))),
+            _ => Err(Error::invalid(format!("unknown preset {s:?}: use `standard` or `shifted`"))),
         }
     }
 }
@@ -113,12 +111,7 @@ static STANDARD: PresetParams = PresetParams {
         [0.30, 0.30, 0.32], // charcoal
         [0.65, 0.55, 0.50], // taupe
     ],
-    wood: &[
-        [0.55, 0.36, 0.20],
-        [0.70, 0.52, 0.32],
-        [0.40, 0.25, 0.14],
-        [0.78, 0.64, 0.45],
-    ],
+    wood: &[[0.55, 0.36, 0.20], [0.70, 0.52, 0.32], [0.40, 0.25, 0.14], [0.78, 0.64, 0.45]],
     light_tint: [1.0, 0.94, 0.84],
     texture_scale: 1.0,
 };

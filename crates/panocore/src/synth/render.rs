@@ -71,12 +71,7 @@ pub fn render_view(scene: &Scene, size: Equirect, camera_centre: Vec3) -> ViewRe
 /// the rig frame, see [`crate::rig`]): the pixel at direction `u` shows the scene along `R·u`.
 /// Depth stays the radial distance from the centre; normals stay in the rig frame. `None` or the
 /// identity renders exactly what [`render_view`] does.
-pub fn render_view_rotated(
-    scene: &Scene,
-    size: Equirect,
-    camera_centre: Vec3,
-    rotation: Option<&Rotation>,
-) -> ViewRender {
+pub fn render_view_rotated(scene: &Scene, size: Equirect, camera_centre: Vec3, rotation: Option<&Rotation>) -> ViewRender {
     Tracer::new(scene).render(size, camera_centre, orientation(rotation))
 }
 
@@ -86,19 +81,10 @@ pub fn render_sample(scene: &Scene, size: Equirect, baseline_m: f64) -> [ViewRen
 }
 
 /// As [`render_sample`] with the `Up` camera turned by `top_rotation`.
-pub fn render_sample_rotated(
-    scene: &Scene,
-    size: Equirect,
-    baseline_m: f64,
-    top_rotation: &Rotation,
-) -> [ViewRender; 3] {
+pub fn render_sample_rotated(scene: &Scene, size: Equirect, baseline_m: f64, top_rotation: &Rotation) -> [ViewRender; 3] {
     let tracer = Tracer::new(scene);
     View::ALL.map(|view| {
-        let turn = if view == View::Up {
-            orientation(Some(top_rotation))
-        } else {
-            None
-        };
+        let turn = if view == View::Up { orientation(Some(top_rotation)) } else { None };
         tracer.render(size, view_centre(view, baseline_m), turn)
     })
 }
@@ -119,16 +105,8 @@ struct Tracer<'a> {
 impl<'a> Tracer<'a> {
     fn new(scene: &'a Scene) -> Self {
         let bounds: Vec<Aabb> = scene.solids.iter().map(|s| s.shape.bounds()).collect();
-        let lights = scene
-            .lights
-            .iter()
-            .map(|l| DirectionIndex::new(l.position, &bounds))
-            .collect();
-        Self {
-            scene,
-            bounds,
-            lights,
-        }
+        let lights = scene.lights.iter().map(|l| DirectionIndex::new(l.position, &bounds)).collect();
+        Self { scene, bounds, lights }
     }
 
     /// Light arriving at `p` on `hit`, each shadow ray testing only the solids its light's index
@@ -164,31 +142,17 @@ impl<'a> Tracer<'a> {
                 *hit = view.cast(x, CENTRE, y, CENTRE).1;
             }
         });
-        let depth = hits
-            .iter()
-            .map(|hit| hit.map_or(f32::INFINITY, |hit| hit.t as f32))
-            .collect();
-        let normal = hits
-            .iter()
-            .map(|hit| hit.map_or([0.0; 3], |hit| hit.normal.map(|c| c as f32)))
-            .collect();
-        let faces: Vec<Option<u64>> = hits
-            .iter()
-            .map(|hit| hit.and_then(|hit| hit.face_key()))
-            .collect();
+        let depth = hits.iter().map(|hit| hit.map_or(f32::INFINITY, |hit| hit.t as f32)).collect();
+        let normal = hits.iter().map(|hit| hit.map_or([0.0; 3], |hit| hit.normal.map(|c| c as f32))).collect();
+        let faces: Vec<Option<u64>> = hits.iter().map(|hit| hit.and_then(|hit| hit.face_key())).collect();
         // Pass 2: colour.
         let mut color = vec![0u8; w * h * 3];
-        color
-            .par_chunks_mut(w * 3)
-            .enumerate()
-            .for_each(|(y, row)| {
-                for (x, rgb) in row.chunks_exact_mut(3).enumerate() {
-                    let inside_face = view.inside_face(&faces, x, y);
-                    rgb.copy_from_slice(
-                        &view.color(hits[y * w + x], inside_face, x, y).map(encode),
-                    );
-                }
-            });
+        color.par_chunks_mut(w * 3).enumerate().for_each(|(y, row)| {
+            for (x, rgb) in row.chunks_exact_mut(3).enumerate() {
+                let inside_face = view.inside_face(&faces, x, y);
+                rgb.copy_from_slice(&view.color(hits[y * w + x], inside_face, x, y).map(encode));
+            }
+        });
         ViewRender {
             color: RgbImage::from_raw(w as u32, h as u32, color).expect("buffer matches the size"),
             depth: Plane::from_vec(w, h, depth),
@@ -218,12 +182,7 @@ impl ViewCaster<'_, '_> {
     /// Casts the ray through `(x + OFFSETS[dx], y + OFFSETS[dy])` against the whole scene.
     fn cast(&self, x: usize, dx: usize, y: usize, dy: usize) -> (Ray, Option<Hit>) {
         let ray = Ray::new(self.centre, self.direction(x, dx, y, dy));
-        (
-            ray,
-            self.tracer
-                .scene
-                .intersect_among(&ray, self.index.candidates(ray.dir)),
-        )
+        (ray, self.tracer.scene.intersect_among(&ray, self.index.candidates(ray.dir)))
     }
 
     /// Whether pixel `(x, y)`'s centre ray and those of its eight neighbours (wrapping in
@@ -237,15 +196,8 @@ impl ViewCaster<'_, '_> {
         if centre.is_none() || y == 0 || y + 1 == h {
             return false;
         }
-        let (left, right) = (
-            if x == 0 { w - 1 } else { x - 1 },
-            if x + 1 == w { 0 } else { x + 1 },
-        );
-        [y - 1, y, y + 1].iter().all(|&ny| {
-            [left, x, right]
-                .iter()
-                .all(|&nx| faces[ny * w + nx] == centre)
-        })
+        let (left, right) = (if x == 0 { w - 1 } else { x - 1 }, if x + 1 == w { 0 } else { x + 1 });
+        [y - 1, y, y + 1].iter().all(|&ny| [left, x, right].iter().all(|&nx| faces[ny * w + nx] == centre))
     }
 
     /// Linear-RGB colour of pixel `(x, y)`, whose centre ray hit `centre`: the mean radiance of
@@ -259,35 +211,19 @@ impl ViewCaster<'_, '_> {
     fn color(&self, centre: Option<Hit>, inside_face: bool, x: usize, y: usize) -> Rgb {
         let scene = self.tracer.scene;
         let lit = centre.map(|hit| {
-            let p = add(
-                self.centre,
-                scale(self.direction(x, CENTRE, y, CENTRE), hit.t),
-            );
+            let p = add(self.centre, scale(self.direction(x, CENTRE, y, CENTRE), hit.t));
             (hit, self.tracer.irradiance(p, &hit), p)
         });
         let mut sum = [0.0f64; 3];
         for (dx, dy) in SUBPIXELS {
             let dir = self.direction(x, dx, y, dy);
             // Inside a face the ray meets the face's plane, through the centre's point.
-            let on_face = lit
-                .as_ref()
-                .filter(|_| inside_face)
-                .and_then(|(hit, light, p)| {
-                    let t = scene.distance_on_face(self.centre, dir, hit, p[hit.plane_axis()?])?;
-                    Some(times(
-                        scene.albedo(add(self.centre, scale(dir, t)), hit),
-                        *light,
-                    ))
-                });
-            let radiance = on_face.unwrap_or_else(|| {
-                self.radiance(
-                    x,
-                    dx,
-                    y,
-                    dy,
-                    lit.as_ref().map(|(hit, light, _)| (hit, *light)),
-                )
+            let on_face = lit.as_ref().filter(|_| inside_face).and_then(|(hit, light, p)| {
+                let t = scene.distance_on_face(self.centre, dir, hit, p[hit.plane_axis()?])?;
+                Some(times(scene.albedo(add(self.centre, scale(dir, t)), hit), *light))
             });
+            let radiance =
+                on_face.unwrap_or_else(|| self.radiance(x, dx, y, dy, lit.as_ref().map(|(hit, light, _)| (hit, *light))));
             for c in 0..3 {
                 sum[c] += radiance[c];
             }
@@ -297,14 +233,7 @@ impl ViewCaster<'_, '_> {
 
     /// Radiance along the sub-pixel ray `(dx, dy)` of pixel `(x, y)`, cast against the whole
     /// scene; `centre` is the centre ray's hit and irradiance, reused on the same surface.
-    fn radiance(
-        &self,
-        x: usize,
-        dx: usize,
-        y: usize,
-        dy: usize,
-        centre: Option<(&Hit, Rgb)>,
-    ) -> Rgb {
+    fn radiance(&self, x: usize, dx: usize, y: usize, dy: usize, centre: Option<(&Hit, Rgb)>) -> Rgb {
         let (ray, hit) = self.cast(x, dx, y, dy);
         let Some(hit) = hit else { return [0.0; 3] };
         let p = ray.at(hit.t);
@@ -334,12 +263,8 @@ struct RayTable {
 
 impl RayTable {
     fn new(size: Equirect) -> Self {
-        let rows = (0..size.height())
-            .map(|y| OFFSETS.map(|d| size.latitude(y as f64 + d).sin_cos()))
-            .collect();
-        let columns = (0..size.width())
-            .map(|x| OFFSETS.map(|d| size.longitude(x as f64 + d).sin_cos()))
-            .collect();
+        let rows = (0..size.height()).map(|y| OFFSETS.map(|d| size.latitude(y as f64 + d).sin_cos())).collect();
+        let columns = (0..size.width()).map(|x| OFFSETS.map(|d| size.longitude(x as f64 + d).sin_cos())).collect();
         Self { rows, columns }
     }
 
@@ -370,11 +295,7 @@ fn encode(linear: f64) -> u8 {
 /// The formula [`encode`] tabulates.
 fn encode_exact(linear: f64) -> u8 {
     let mapped = 1.0 - (-linear).exp();
-    let srgb = if mapped <= 0.003_130_8 {
-        12.92 * mapped
-    } else {
-        1.055 * mapped.powf(1.0 / 2.4) - 0.055
-    };
+    let srgb = if mapped <= 0.003_130_8 { 12.92 * mapped } else { 1.055 * mapped.powf(1.0 / 2.4) - 0.055 };
     (srgb * 255.0 + 0.5).clamp(0.0, 255.0) as u8
 }
 
@@ -390,11 +311,7 @@ fn encode_thresholds() -> &'static [f64; 255] {
             let (mut lo, mut hi) = (0u64, f64::INFINITY.to_bits());
             while hi - lo > 1 {
                 let mid = lo + (hi - lo) / 2;
-                if encode_exact(f64::from_bits(mid)) >= level {
-                    hi = mid
-                } else {
-                    lo = mid
-                }
+                if encode_exact(f64::from_bits(mid)) >= level { hi = mid } else { lo = mid }
             }
             f64::from_bits(hi)
         })
@@ -407,10 +324,7 @@ fn encode_thresholds() -> &'static [f64; 255] {
 pub fn apply_sensor_model(image: &mut RgbImage, gain: f64, noise_sigma: f64, seed: u32) {
     for (i, v) in image.as_mut().iter_mut().enumerate() {
         // Sum of four uniforms: a cheap, smooth approximation of a Gaussian (variance 4/12).
-        let n: f64 = (0..4)
-            .map(|k| super::texture::hash01(i as i64, k, seed))
-            .sum::<f64>()
-            - 2.0;
+        let n: f64 = (0..4).map(|k| super::texture::hash01(i as i64, k, seed)).sum::<f64>() - 2.0;
         let noisy = f64::from(*v) * gain + n * noise_sigma * 3f64.sqrt();
         *v = noisy.round().clamp(0.0, 255.0) as u8;
     }
@@ -424,13 +338,7 @@ mod tests {
 
     #[test]
     fn depth_of_a_known_wall_is_the_analytic_distance() {
-        let m = Material {
-            pattern: Pattern::Noise,
-            colors: [[0.8; 3], [0.2; 3], [0.5; 3]],
-            scale_m: 0.2,
-            transposed: false,
-            seed: 9,
-        };
+        let m = Material { pattern: Pattern::Noise, colors: [[0.8; 3], [0.2; 3], [0.5; 3]], scale_m: 0.2, transposed: false, seed: 9 };
         // The camera 1.5 m from the +X wall, 2.5 m from −X, 2 m from ±Y, 1.2 m above the floor.
         let scene = crate::synth::Scene::bare_box([-2.5, -2.0, -1.2], [1.5, 2.0, 1.6], m);
         let size = Equirect::with_height(64);
@@ -444,19 +352,10 @@ mod tests {
                     let lo = [-2.5, -2.0, -1.2];
                     let hi = [1.5, 2.0, 1.6];
                     let t = (0..3)
-                        .map(|a| {
-                            if d[a] > 0.0 {
-                                (hi[a] - c[a]) / d[a]
-                            } else {
-                                (lo[a] - c[a]) / d[a]
-                            }
-                        })
+                        .map(|a| if d[a] > 0.0 { (hi[a] - c[a]) / d[a] } else { (lo[a] - c[a]) / d[a] })
                         .fold(f64::INFINITY, f64::min);
                     let got = *r.depth.get(x, y) as f64;
-                    assert!(
-                        (got - t).abs() < 1e-5 * t,
-                        "{view:?} ({x},{y}): {got} vs {t}"
-                    );
+                    assert!((got - t).abs() < 1e-5 * t, "{view:?} ({x},{y}): {got} vs {t}");
                     let n = r.normal.get(x, y).map(f64::from);
                     assert!((norm(n) - 1.0).abs() < 1e-6 && dot(n, d) < 0.0);
                 }
@@ -469,15 +368,9 @@ mod tests {
         let scene = crate::synth::Scene::generate(Preset::Standard, 5, 2);
         let size = Equirect::with_height(32);
         let a = render_sample(&scene, size, 0.26);
-        let single = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .unwrap();
+        let single = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
         let b = single.install(|| render_sample(&scene, size, 0.26));
-        let three = rayon::ThreadPoolBuilder::new()
-            .num_threads(3)
-            .build()
-            .unwrap();
+        let three = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
         let c = three.install(|| render_sample(&scene, size, 0.26));
         assert_eq!(a, b);
         assert_eq!(a, c);
@@ -492,22 +385,12 @@ mod tests {
                 let scene = crate::synth::Scene::generate(preset, 11, index);
                 for r in render_sample(&scene, size, preset.default_baseline_m()) {
                     let d = r.depth.data();
-                    assert!(
-                        d.iter().all(|v| v.is_finite()),
-                        "closed rooms have no holes"
-                    );
+                    assert!(d.iter().all(|v| v.is_finite()), "closed rooms have no holes");
                     let min = d.iter().copied().fold(f32::INFINITY, f32::min);
                     let max = d.iter().copied().fold(0.0, f32::max);
-                    assert!(
-                        min >= 0.49 && max < 60.0,
-                        "{preset} #{index}: depth {min}..{max}"
-                    );
-                    let mean = r.color.as_raw().iter().map(|&v| f64::from(v)).sum::<f64>()
-                        / r.color.as_raw().len() as f64;
-                    assert!(
-                        (40.0..220.0).contains(&mean),
-                        "{preset} #{index}: mean grey {mean}"
-                    );
+                    assert!(min >= 0.49 && max < 60.0, "{preset} #{index}: depth {min}..{max}");
+                    let mean = r.color.as_raw().iter().map(|&v| f64::from(v)).sum::<f64>() / r.color.as_raw().len() as f64;
+                    assert!((40.0..220.0).contains(&mean), "{preset} #{index}: mean grey {mean}");
                 }
             }
         }
@@ -537,10 +420,7 @@ mod tests {
             for x in 0..40 {
                 for (dy, oy) in OFFSETS.iter().enumerate() {
                     for (dx, ox) in OFFSETS.iter().enumerate() {
-                        assert_eq!(
-                            table.direction(x, dx, y, dy),
-                            size.ray(x as f64 + ox, y as f64 + oy)
-                        );
+                        assert_eq!(table.direction(x, dx, y, dy), size.ray(x as f64 + ox, y as f64 + oy));
                     }
                 }
             }

@@ -46,11 +46,7 @@ pub struct Ray {
 
 impl Ray {
     pub fn new(origin: Vec3, dir: Vec3) -> Self {
-        Self {
-            origin,
-            dir,
-            inv: [1.0 / dir[0], 1.0 / dir[1], 1.0 / dir[2]],
-        }
+        Self { origin, dir, inv: [1.0 / dir[0], 1.0 / dir[1], 1.0 / dir[2]] }
     }
     pub fn at(&self, t: f64) -> Vec3 {
         add(self.origin, scale(self.dir, t))
@@ -101,11 +97,7 @@ impl Aabb {
             if ray.dir[a] == 0.0 {
                 continue;
             }
-            let bound = if ray.dir[a] > 0.0 {
-                self.hi[a]
-            } else {
-                self.lo[a]
-            };
+            let bound = if ray.dir[a] > 0.0 { self.hi[a] } else { self.lo[a] };
             let t = (bound - ray.origin[a]) * ray.inv[a];
             if t < t_far {
                 t_far = t;
@@ -128,9 +120,7 @@ impl Aabb {
 
     /// Distance from an inside point to the nearest face.
     pub fn inner_clearance(&self, p: Vec3) -> f64 {
-        (0..3)
-            .map(|a| (p[a] - self.lo[a]).min(self.hi[a] - p[a]))
-            .fold(f64::INFINITY, f64::min)
+        (0..3).map(|a| (p[a] - self.lo[a]).min(self.hi[a] - p[a])).fold(f64::INFINITY, f64::min)
     }
 
     pub fn overlaps(&self, other: &Aabb, gap: f64) -> bool {
@@ -138,10 +128,7 @@ impl Aabb {
     }
 
     fn union(&self, other: &Aabb) -> Aabb {
-        Aabb::new(
-            std::array::from_fn(|a| self.lo[a].min(other.lo[a])),
-            std::array::from_fn(|a| self.hi[a].max(other.hi[a])),
-        )
+        Aabb::new(std::array::from_fn(|a| self.lo[a].min(other.lo[a])), std::array::from_fn(|a| self.hi[a].max(other.hi[a])))
     }
 
     fn translated(&self, by: Vec3) -> Aabb {
@@ -162,10 +149,7 @@ pub struct Cylinder {
 impl Cylinder {
     /// Nearest entry of a ray starting outside, before `t_max`: distance and outward normal.
     pub fn entry(&self, ray: &Ray, t_max: f64) -> Option<(f64, Vec3)> {
-        let (ox, oy) = (
-            ray.origin[0] - self.centre[0],
-            ray.origin[1] - self.centre[1],
-        );
+        let (ox, oy) = (ray.origin[0] - self.centre[0], ray.origin[1] - self.centre[1]);
         let (dx, dy) = (ray.dir[0], ray.dir[1]);
         let mut best: Option<(f64, Vec3)> = None;
         // Side: |o + t·d|² = r² in the horizontal plane; the entry is the smaller root.
@@ -178,28 +162,13 @@ impl Cylinder {
                 let t = (-b - disc.sqrt()) / a;
                 let z = ray.origin[2] + t * ray.dir[2];
                 if t > T_MIN && t < t_max && z >= self.z_lo && z <= self.z_hi {
-                    let n = [
-                        (ox + t * dx) / self.radius,
-                        (oy + t * dy) / self.radius,
-                        0.0,
-                    ];
+                    let n = [(ox + t * dx) / self.radius, (oy + t * dy) / self.radius, 0.0];
                     best = Some((t, n));
                 }
             }
         }
         // Caps: the top one for a ray coming down from above, the bottom one from below.
-        let caps = [
-            (
-                self.z_hi,
-                ray.dir[2] < 0.0 && ray.origin[2] > self.z_hi,
-                1.0,
-            ),
-            (
-                self.z_lo,
-                ray.dir[2] > 0.0 && ray.origin[2] < self.z_lo,
-                -1.0,
-            ),
-        ];
+        let caps = [(self.z_hi, ray.dir[2] < 0.0 && ray.origin[2] > self.z_hi, 1.0), (self.z_lo, ray.dir[2] > 0.0 && ray.origin[2] < self.z_lo, -1.0)];
         for (z, facing, nz) in caps {
             if !facing {
                 continue;
@@ -225,19 +194,11 @@ impl Cylinder {
 
     fn bounds(&self) -> Aabb {
         let r = self.radius;
-        Aabb::new(
-            [self.centre[0] - r, self.centre[1] - r, self.z_lo],
-            [self.centre[0] + r, self.centre[1] + r, self.z_hi],
-        )
+        Aabb::new([self.centre[0] - r, self.centre[1] - r, self.z_lo], [self.centre[0] + r, self.centre[1] + r, self.z_hi])
     }
 
     fn translated(&self, by: Vec3) -> Cylinder {
-        Cylinder {
-            centre: [self.centre[0] + by[0], self.centre[1] + by[1]],
-            z_lo: self.z_lo + by[2],
-            z_hi: self.z_hi + by[2],
-            ..*self
-        }
+        Cylinder { centre: [self.centre[0] + by[0], self.centre[1] + by[1]], z_lo: self.z_lo + by[2], z_hi: self.z_hi + by[2], ..*self }
     }
 }
 
@@ -293,10 +254,7 @@ impl Recess {
     /// Whether a point on the recess's wall plane lies inside the opening.
     fn opening_contains(&self, p: Vec3) -> bool {
         let along = 1 - self.face / 2;
-        p[along] > self.volume.lo[along]
-            && p[along] < self.volume.hi[along]
-            && p[2] > self.volume.lo[2]
-            && p[2] < self.volume.hi[2]
+        p[along] > self.volume.lo[along] && p[along] < self.volume.hi[along] && p[2] > self.volume.lo[2] && p[2] < self.volume.hi[2]
     }
 }
 
@@ -313,10 +271,7 @@ pub struct Light {
 enum Surface {
     /// An axis-aligned face whose normal is along this axis.
     Plane(usize),
-    CylinderSide {
-        centre: [f64; 2],
-        radius: f64,
-    },
+    CylinderSide { centre: [f64; 2], radius: f64 },
 }
 
 /// The nearest surface along a ray.
@@ -338,9 +293,7 @@ impl Hit {
     /// Whether two hits lie on the same flat or curved surface piece (same material, normal and
     /// recess), so that lighting computed at one is a good estimate at the other.
     pub(crate) fn same_surface(&self, other: &Hit) -> bool {
-        self.material == other.material
-            && self.recess == other.recess
-            && self.normal == other.normal
+        self.material == other.material && self.recess == other.recess && self.normal == other.normal
     }
 
     /// The axis of a flat hit's normal; `None` on a cylinder's side.
@@ -356,9 +309,7 @@ impl Hit {
     /// two hits lie on the same face exactly when their keys are equal; `None` on a cylinder's
     /// side. Cheaper to store and compare per pixel than whole hits.
     pub(crate) fn face_key(&self) -> Option<u64> {
-        let Surface::Plane(axis) = self.surface else {
-            return None;
-        };
+        let Surface::Plane(axis) = self.surface else { return None };
         // Which object: 0 = the room, 1 + r = recess r, 1 + 2³² + s = solid s.
         let object = match (self.recess, self.solid) {
             (Some(r), _) => 1 + r as u64,
@@ -377,9 +328,7 @@ impl Hit {
             Surface::Plane(0) => (p[1], p[2]),
             Surface::Plane(1) => (p[0], p[2]),
             Surface::Plane(_) => (p[0], p[1]),
-            Surface::CylinderSide { centre, radius } => {
-                ((p[1] - centre[1]).atan2(p[0] - centre[0]) * radius, p[2])
-            }
+            Surface::CylinderSide { centre, radius } => ((p[1] - centre[1]).atan2(p[0] - centre[0]) * radius, p[2]),
         }
     }
 }
@@ -417,16 +366,8 @@ impl Scene {
     /// Like [`Scene::generate`], with the camera placed so that a rig of `baseline_m` keeps the
     /// margin (the room itself does not depend on the baseline). `baseline_m` must be in
     /// `(0, 1]` (the CLI validates this).
-    pub fn generate_for_baseline(
-        preset: Preset,
-        seed: u64,
-        index: usize,
-        baseline_m: f64,
-    ) -> Scene {
-        assert!(
-            baseline_m > 0.0 && baseline_m <= 1.0,
-            "baseline {baseline_m} m outside (0, 1]"
-        );
+    pub fn generate_for_baseline(preset: Preset, seed: u64, index: usize, baseline_m: f64) -> Scene {
+        assert!(baseline_m > 0.0 && baseline_m <= 1.0, "baseline {baseline_m} m outside (0, 1]");
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(index as u64);
         Builder::new(preset, preset.params(), &mut rng).build(seed, index, baseline_m)
@@ -445,10 +386,7 @@ impl Scene {
             room_materials: [0; 6],
             solids: Vec::new(),
             recesses: Vec::new(),
-            lights: vec![Light {
-                position: [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, hi[2] - 0.3],
-                intensity: [8.0; 3],
-            }],
+            lights: vec![Light { position: [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, hi[2] - 0.3], intensity: [8.0; 3] }],
             ambient: [0.1; 3],
             materials: vec![material],
         }
@@ -463,11 +401,7 @@ impl Scene {
     /// [`Scene::solids`], ascending): the renderer passes the few its culling index says the ray
     /// can meet. Any superset of the solids the ray meets gives the same hit as testing all,
     /// because solids are tried in the same order and a skipped one could not have won.
-    pub(crate) fn intersect_among(
-        &self,
-        ray: &Ray,
-        candidates: impl IntoIterator<Item = usize>,
-    ) -> Option<Hit> {
+    pub(crate) fn intersect_among(&self, ray: &Ray, candidates: impl IntoIterator<Item = usize>) -> Option<Hit> {
         let (t_room, axis) = self.room.exit(ray);
         if !(t_room > T_MIN && t_room.is_finite() && self.room.contains(ray.origin)) {
             return None;
@@ -483,21 +417,9 @@ impl Scene {
         };
         if face < 4 {
             let p = ray.at(t_room);
-            if let Some((i, r)) = self
-                .recesses
-                .iter()
-                .enumerate()
-                .find(|(_, r)| r.face == face && r.opening_contains(p))
-            {
+            if let Some((i, r)) = self.recesses.iter().enumerate().find(|(_, r)| r.face == face && r.opening_contains(p)) {
                 let (t, ax) = r.volume.exit(ray);
-                best = Hit {
-                    t,
-                    normal: axis_normal(ax, -ray.dir[ax].signum()),
-                    material: r.material,
-                    recess: Some(i),
-                    solid: None,
-                    surface: Surface::Plane(ax),
-                };
+                best = Hit { t, normal: axis_normal(ax, -ray.dir[ax].signum()), material: r.material, recess: Some(i), solid: None, surface: Surface::Plane(ax) };
             }
         }
         for index in candidates {
@@ -505,34 +427,13 @@ impl Scene {
             match solid.shape {
                 Shape::Box(b) => {
                     if let Some((t, ax)) = b.entry(ray, best.t) {
-                        best = Hit {
-                            t,
-                            normal: axis_normal(ax, -ray.dir[ax].signum()),
-                            material: solid.material,
-                            recess: None,
-                            solid: Some(index),
-                            surface: Surface::Plane(ax),
-                        };
+                        best = Hit { t, normal: axis_normal(ax, -ray.dir[ax].signum()), material: solid.material, recess: None, solid: Some(index), surface: Surface::Plane(ax) };
                     }
                 }
                 Shape::Cylinder(c) => {
                     if let Some((t, n)) = c.entry(ray, best.t) {
-                        let surface = if n[2] == 0.0 {
-                            Surface::CylinderSide {
-                                centre: c.centre,
-                                radius: c.radius,
-                            }
-                        } else {
-                            Surface::Plane(2)
-                        };
-                        best = Hit {
-                            t,
-                            normal: n,
-                            material: solid.material,
-                            recess: None,
-                            solid: Some(index),
-                            surface,
-                        };
+                        let surface = if n[2] == 0.0 { Surface::CylinderSide { centre: c.centre, radius: c.radius } } else { Surface::Plane(2) };
+                        best = Hit { t, normal: n, material: solid.material, recess: None, solid: Some(index), surface };
                     }
                 }
             }
@@ -549,16 +450,8 @@ impl Scene {
     /// face is convex, so they land on it too — unless something thinner than the pixel spacing
     /// stands in front, which the depth map (from centre rays) does not show either. The room's
     /// walls are not convex (openings are cut into them), hence the opening check.
-    pub(crate) fn distance_on_face(
-        &self,
-        origin: Vec3,
-        dir: Vec3,
-        face: &Hit,
-        plane: f64,
-    ) -> Option<f64> {
-        let Surface::Plane(axis) = face.surface else {
-            return None;
-        };
+    pub(crate) fn distance_on_face(&self, origin: Vec3, dir: Vec3, face: &Hit, plane: f64) -> Option<f64> {
+        let Surface::Plane(axis) = face.surface else { return None };
         let t = (plane - origin[axis]) / dir[axis];
         if !(t > T_MIN && t.is_finite()) {
             return None;
@@ -566,11 +459,7 @@ impl Scene {
         if face.solid.is_none() && face.recess.is_none() && axis < 2 {
             let wall = 2 * axis + usize::from(dir[axis] > 0.0);
             let p = add(origin, scale(dir, t));
-            if self
-                .recesses
-                .iter()
-                .any(|r| r.face == wall && r.opening_contains(p))
-            {
+            if self.recesses.iter().any(|r| r.face == wall && r.opening_contains(p)) {
                 return None;
             }
         }
@@ -591,13 +480,7 @@ impl Scene {
 
     /// [`Scene::occluded`] testing only the solids `candidates` (any superset of the solids that
     /// meet the segment from [`Scene::shadow_origin`] to the light gives the same answer).
-    pub(crate) fn occluded_among(
-        &self,
-        p: Vec3,
-        hit: &Hit,
-        light: Vec3,
-        candidates: impl IntoIterator<Item = usize>,
-    ) -> bool {
+    pub(crate) fn occluded_among(&self, p: Vec3, hit: &Hit, light: Vec3, candidates: impl IntoIterator<Item = usize>) -> bool {
         let origin = Self::shadow_origin(p, hit);
         let to_light = sub(light, origin);
         let dist = norm(to_light);
@@ -637,19 +520,12 @@ impl Scene {
     /// (The renderer calls [`Scene::irradiance_with`] with culled shadow tests.)
     #[cfg(test)]
     pub(crate) fn irradiance(&self, p: Vec3, hit: &Hit) -> Rgb {
-        self.irradiance_with(p, hit, |light| {
-            self.occluded(p, hit, self.lights[light].position)
-        })
+        self.irradiance_with(p, hit, |light| self.occluded(p, hit, self.lights[light].position))
     }
 
     /// [`Scene::irradiance`] with the shadow test supplied: `occluded(i)` says whether light `i`
     /// is blocked from `p` (asked only for lights in front of the surface).
-    pub(crate) fn irradiance_with(
-        &self,
-        p: Vec3,
-        hit: &Hit,
-        occluded: impl Fn(usize) -> bool,
-    ) -> Rgb {
+    pub(crate) fn irradiance_with(&self, p: Vec3, hit: &Hit, occluded: impl Fn(usize) -> bool) -> Rgb {
         let mut irradiance = self.ambient;
         for (i, light) in self.lights.iter().enumerate() {
             let to_light = sub(light.position, p);
@@ -669,15 +545,8 @@ impl Scene {
     /// Distance from `p` to the nearest surface of the room or its solids (recesses only lie
     /// further away, behind walls).
     pub fn clearance(&self, p: Vec3) -> f64 {
-        let room = if self.room.distance(p) > 0.0 {
-            0.0
-        } else {
-            self.room.inner_clearance(p)
-        };
-        self.solids
-            .iter()
-            .map(|s| s.shape.distance(p))
-            .fold(room, f64::min)
+        let room = if self.room.distance(p) > 0.0 { 0.0 } else { self.room.inner_clearance(p) };
+        self.solids.iter().map(|s| s.shape.distance(p)).fold(room, f64::min)
     }
 }
 
@@ -744,15 +613,7 @@ impl<'a> Builder<'a> {
         let sy = (sx * self.uniform((0.5, 2.0))).clamp(p.room_side_m.0, p.room_side_m.1);
         let sz = self.uniform(p.ceiling_m);
         self.room = Aabb::new([0.0; 3], [sx, sy, sz]);
-        let room_materials = [
-            Use::Wall,
-            Use::Wall,
-            Use::Wall,
-            Use::Wall,
-            Use::Floor,
-            Use::Ceiling,
-        ]
-        .map(|u| self.material(u));
+        let room_materials = [Use::Wall, Use::Wall, Use::Wall, Use::Wall, Use::Floor, Use::Ceiling].map(|u| self.material(u));
         self.add_structure();
         self.add_recesses();
         let target = self.rng.random_range(p.furniture.0..=p.furniture.1);
@@ -765,15 +626,7 @@ impl<'a> Builder<'a> {
 
         // Move everything into the rig frame: the reference camera at the origin.
         let by = scale(camera, -1.0);
-        let solids = self
-            .structure
-            .iter()
-            .chain(self.furniture.iter().flat_map(|g| g.solids.iter()))
-            .map(|s| Solid {
-                shape: s.shape.translated(by),
-                material: s.material,
-            })
-            .collect();
+        let solids = self.structure.iter().chain(self.furniture.iter().flat_map(|g| g.solids.iter())).map(|s| Solid { shape: s.shape.translated(by), material: s.material }).collect();
         let ambient_level = self.uniform((0.06, 0.14));
         Scene {
             preset: self.preset,
@@ -784,21 +637,8 @@ impl<'a> Builder<'a> {
             room: self.room.translated(by),
             room_materials,
             solids,
-            recesses: self
-                .recesses
-                .iter()
-                .map(|r| Recess {
-                    volume: r.volume.translated(by),
-                    ..*r
-                })
-                .collect(),
-            lights: lights
-                .into_iter()
-                .map(|l| Light {
-                    position: add(l.position, by),
-                    ..l
-                })
-                .collect(),
+            recesses: self.recesses.iter().map(|r| Recess { volume: r.volume.translated(by), ..*r }).collect(),
+            lights: lights.into_iter().map(|l| Light { position: add(l.position, by), ..l }).collect(),
             ambient: p.light_tint.map(|c| c * ambient_level),
             materials: self.materials,
         }
@@ -812,24 +652,10 @@ impl<'a> Builder<'a> {
     fn material(&mut self, purpose: Use) -> usize {
         use Pattern::*;
         let choices: &[(Pattern, f64)] = match purpose {
-            Use::Wall => &[
-                (Wallpaper, 0.25),
-                (Plain, 0.15),
-                (Stripes, 0.15),
-                (Noise, 0.25),
-                (Tiles, 0.1),
-                (Wood, 0.1),
-            ],
+            Use::Wall => &[(Wallpaper, 0.25), (Plain, 0.15), (Stripes, 0.15), (Noise, 0.25), (Tiles, 0.1), (Wood, 0.1)],
             Use::Floor => &[(Wood, 0.45), (Tiles, 0.35), (Noise, 0.2)],
             Use::Ceiling => &[(Plain, 0.45), (Noise, 0.35), (Tiles, 0.2)],
-            Use::Furniture => &[
-                (Wood, 0.35),
-                (Noise, 0.25),
-                (Stripes, 0.15),
-                (Wallpaper, 0.1),
-                (Tiles, 0.05),
-                (Plain, 0.1),
-            ],
+            Use::Furniture => &[(Wood, 0.35), (Noise, 0.25), (Stripes, 0.15), (Wallpaper, 0.1), (Tiles, 0.05), (Plain, 0.1)],
             Use::Outside => &[(Noise, 1.0)],
         };
         let mut x = self.rng.random::<f64>() * choices.iter().map(|c| c.1).sum::<f64>();
@@ -853,11 +679,7 @@ impl<'a> Builder<'a> {
             let other = self.pick_color(p.palette);
             let t = self.uniform((0.3, 0.8));
             let c1: Rgb = std::array::from_fn(|c| c0[c] + (other[c] - c0[c]) * t);
-            let c2 = if self.rng.random_bool(0.5) {
-                c0.map(|c| c * 0.35)
-            } else {
-                self.pick_color(p.palette)
-            };
+            let c2 = if self.rng.random_bool(0.5) { c0.map(|c| c * 0.35) } else { self.pick_color(p.palette) };
             [c0, c1, c2]
         };
         let base_scale = match pattern {
@@ -868,13 +690,7 @@ impl<'a> Builder<'a> {
             Noise => self.uniform((0.08, 0.5)),
             Stripes => self.uniform((0.05, 0.3)),
         };
-        let material = Material {
-            pattern,
-            colors,
-            scale_m: base_scale * p.texture_scale,
-            transposed: self.rng.random_bool(0.5),
-            seed: self.rng.random(),
-        };
+        let material = Material { pattern, colors, scale_m: base_scale * p.texture_scale, transposed: self.rng.random_bool(0.5), seed: self.rng.random() };
         self.materials.push(material);
         self.materials.len() - 1
     }
@@ -898,25 +714,11 @@ impl<'a> Builder<'a> {
     fn add_structure(&mut self) {
         let [sx, sy, sz] = self.room.hi;
         if self.rng.random_bool(self.p.l_shape_probability) && sx.min(sy) > 3.0 {
-            let (wx, wy) = (
-                sx * self.uniform((0.3, 0.55)),
-                sy * self.uniform((0.3, 0.55)),
-            );
-            let x0 = if self.rng.random_bool(0.5) {
-                0.0
-            } else {
-                sx - wx
-            };
-            let y0 = if self.rng.random_bool(0.5) {
-                0.0
-            } else {
-                sy - wy
-            };
+            let (wx, wy) = (sx * self.uniform((0.3, 0.55)), sy * self.uniform((0.3, 0.55)));
+            let x0 = if self.rng.random_bool(0.5) { 0.0 } else { sx - wx };
+            let y0 = if self.rng.random_bool(0.5) { 0.0 } else { sy - wy };
             let material = self.material(Use::Wall);
-            self.structure.push(Solid {
-                shape: Shape::Box(Aabb::new([x0, y0, 0.0], [x0 + wx, y0 + wy, sz])),
-                material,
-            });
+            self.structure.push(Solid { shape: Shape::Box(Aabb::new([x0, y0, 0.0], [x0 + wx, y0 + wy, sz])), material });
         }
         if self.rng.random_bool(self.p.inner_wall_probability) && sx.max(sy) > 4.0 {
             let thick = self.uniform((0.1, 0.2));
@@ -925,49 +727,21 @@ impl<'a> Builder<'a> {
             let at = long * self.uniform((0.35, 0.65));
             let reach = short * self.uniform((0.35, 0.65));
             let from_low = self.rng.random_bool(0.5);
-            let (s0, s1) = if from_low {
-                (0.0, reach)
-            } else {
-                (short - reach, short)
-            };
-            let b = if along_x {
-                Aabb::new([at, s0, 0.0], [at + thick, s1, sz])
-            } else {
-                Aabb::new([s0, at, 0.0], [s1, at + thick, sz])
-            };
+            let (s0, s1) = if from_low { (0.0, reach) } else { (short - reach, short) };
+            let b = if along_x { Aabb::new([at, s0, 0.0], [at + thick, s1, sz]) } else { Aabb::new([s0, at, 0.0], [s1, at + thick, sz]) };
             let material = self.material(Use::Wall);
-            self.structure.push(Solid {
-                shape: Shape::Box(b),
-                material,
-            });
+            self.structure.push(Solid { shape: Shape::Box(b), material });
         }
     }
 
     /// Box against wall `face` (0 = −X … 3 = +Y): `[t0, t1]` along the wall, `depth` into the
     /// room (negative: behind the wall), `[z0, z1]` high. `inset` moves it away from the wall.
-    fn wall_box(
-        &self,
-        face: usize,
-        t0: f64,
-        t1: f64,
-        inset: f64,
-        depth: f64,
-        z0: f64,
-        z1: f64,
-    ) -> Aabb {
+    fn wall_box(&self, face: usize, t0: f64, t1: f64, inset: f64, depth: f64, z0: f64, z1: f64) -> Aabb {
         let axis = face / 2;
-        let (plane, into) = if face % 2 == 0 {
-            (self.room.lo[axis], 1.0)
-        } else {
-            (self.room.hi[axis], -1.0)
-        };
+        let (plane, into) = if face % 2 == 0 { (self.room.lo[axis], 1.0) } else { (self.room.hi[axis], -1.0) };
         let (a, b) = (plane + into * inset, plane + into * (inset + depth));
         let (n0, n1) = (a.min(b), a.max(b));
-        if axis == 0 {
-            Aabb::new([n0, t0, z0], [n1, t1, z1])
-        } else {
-            Aabb::new([t0, n0, z0], [t1, n1, z1])
-        }
+        if axis == 0 { Aabb::new([n0, t0, z0], [n1, t1, z1]) } else { Aabb::new([t0, n0, z0], [t1, n1, z1]) }
     }
 
     fn wall_length(&self, face: usize) -> f64 {
@@ -982,11 +756,7 @@ impl<'a> Builder<'a> {
             let count = self.rng.random_range(0..=2) + usize::from(length > 6.0);
             for _ in 0..count {
                 let door = self.rng.random_bool(0.45);
-                let width = if door {
-                    self.uniform(self.p.door_width_m)
-                } else {
-                    self.uniform((0.6, 2.0))
-                };
+                let width = if door { self.uniform(self.p.door_width_m) } else { self.uniform((0.6, 2.0)) };
                 if width > length - 0.8 {
                     continue;
                 }
@@ -997,43 +767,17 @@ impl<'a> Builder<'a> {
                     let sill = self.uniform((0.6, 1.1));
                     (sill, (sill + self.uniform((0.8, 1.6))).min(sz - 0.15))
                 };
-                let depth = if door && self.rng.random_bool(0.3) {
-                    self.uniform((1.0, 3.0))
-                } else {
-                    self.uniform((0.12, 0.45))
-                };
+                let depth = if door && self.rng.random_bool(0.3) { self.uniform((1.0, 3.0)) } else { self.uniform((0.12, 0.45)) };
                 let volume = self.wall_box(face, t0, t0 + width, 0.0, -depth, z0, z1);
-                let doorway = self.wall_box(
-                    face,
-                    t0,
-                    t0 + width,
-                    0.0,
-                    if door { 0.8 } else { 0.3 },
-                    z0,
-                    z1,
-                );
-                let clashes = self
-                    .recesses
-                    .iter()
-                    .any(|r| r.face == face && r.volume.overlaps(&volume, 0.3))
-                    || self
-                        .structure
-                        .iter()
-                        .any(|s| s.shape.bounds().overlaps(&doorway, 0.05));
+                let doorway = self.wall_box(face, t0, t0 + width, 0.0, if door { 0.8 } else { 0.3 }, z0, z1);
+                let clashes = self.recesses.iter().any(|r| r.face == face && r.volume.overlaps(&volume, 0.3))
+                    || self.structure.iter().any(|s| s.shape.bounds().overlaps(&doorway, 0.05));
                 if clashes {
                     continue;
                 }
-                let purpose = if door || self.rng.random_bool(0.3) {
-                    Use::Wall
-                } else {
-                    Use::Outside
-                };
+                let purpose = if door || self.rng.random_bool(0.3) { Use::Wall } else { Use::Outside };
                 let material = self.material(purpose);
-                self.recesses.push(Recess {
-                    face,
-                    volume,
-                    material,
-                });
+                self.recesses.push(Recess { face, volume, material });
                 self.doorways.push(doorway);
             }
         }
@@ -1043,18 +787,9 @@ impl<'a> Builder<'a> {
     fn add_furniture(&mut self) {
         for _ in 0..20 {
             let group = self.draw_group();
-            let inside = (0..3).all(|a| {
-                group.bounds.lo[a] >= self.room.lo[a] - 1e-9
-                    && group.bounds.hi[a] <= self.room.hi[a] + 1e-9
-            });
-            let free = !self
-                .structure
-                .iter()
-                .any(|s| s.shape.bounds().overlaps(&group.bounds, 0.02))
-                && !self
-                    .furniture
-                    .iter()
-                    .any(|g| g.bounds.overlaps(&group.bounds, 0.05))
+            let inside = (0..3).all(|a| group.bounds.lo[a] >= self.room.lo[a] - 1e-9 && group.bounds.hi[a] <= self.room.hi[a] + 1e-9);
+            let free = !self.structure.iter().any(|s| s.shape.bounds().overlaps(&group.bounds, 0.02))
+                && !self.furniture.iter().any(|g| g.bounds.overlaps(&group.bounds, 0.05))
                 && !self.doorways.iter().any(|d| d.overlaps(&group.bounds, 0.0));
             if inside && free {
                 self.furniture.push(group);
@@ -1065,14 +800,8 @@ impl<'a> Builder<'a> {
     }
 
     fn group(&mut self, parts: Vec<(Shape, usize)>) -> Group {
-        let solids: Vec<Solid> = parts
-            .into_iter()
-            .map(|(shape, material)| Solid { shape, material })
-            .collect();
-        let bounds = solids
-            .iter()
-            .skip(1)
-            .fold(solids[0].shape.bounds(), |b, s| b.union(&s.shape.bounds()));
+        let solids: Vec<Solid> = parts.into_iter().map(|(shape, material)| Solid { shape, material }).collect();
+        let bounds = solids.iter().skip(1).fold(solids[0].shape.bounds(), |b, s| b.union(&s.shape.bounds()));
         Group { bounds, solids }
     }
 
@@ -1086,12 +815,7 @@ impl<'a> Builder<'a> {
             let (x, y) = (self.uniform((0.5, sx - 0.5)), self.uniform((0.5, sy - 0.5)));
             let r = self.uniform((0.15, 0.4));
             let shape = if self.rng.random_bool(0.6) {
-                Shape::Cylinder(Cylinder {
-                    centre: [x, y],
-                    radius: r,
-                    z_lo: 0.0,
-                    z_hi: sz,
-                })
+                Shape::Cylinder(Cylinder { centre: [x, y], radius: r, z_lo: 0.0, z_hi: sz })
             } else {
                 Shape::Box(Aabb::new([x - r, y - r, 0.0], [x + r, y + r, sz]))
             };
@@ -1115,51 +839,25 @@ impl<'a> Builder<'a> {
                 let (x, y) = (self.uniform((0.0, sx - w)), self.uniform((0.0, sy - d)));
                 let h = self.uniform((0.7, 0.78));
                 let (thick, leg) = (self.uniform((0.03, 0.06)), self.uniform((0.04, 0.07)));
-                let mut parts = vec![(
-                    Shape::Box(Aabb::new([x, y, h - thick], [x + w, y + d, h])),
-                    top_m,
-                )];
-                for (lx, ly) in [
-                    (x, y),
-                    (x + w - leg, y),
-                    (x, y + d - leg),
-                    (x + w - leg, y + d - leg),
-                ] {
-                    parts.push((
-                        Shape::Box(Aabb::new([lx, ly, 0.0], [lx + leg, ly + leg, h - thick])),
-                        leg_m,
-                    ));
+                let mut parts = vec![(Shape::Box(Aabb::new([x, y, h - thick], [x + w, y + d, h])), top_m)];
+                for (lx, ly) in [(x, y), (x + w - leg, y), (x, y + d - leg), (x + w - leg, y + d - leg)] {
+                    parts.push((Shape::Box(Aabb::new([lx, ly, 0.0], [lx + leg, ly + leg, h - thick])), leg_m));
                 }
                 self.group(parts)
             }
             2 => {
                 // Round table on a pedestal.
-                let (top_m, foot_m) =
-                    (self.material(Use::Furniture), self.material(Use::Furniture));
+                let (top_m, foot_m) = (self.material(Use::Furniture), self.material(Use::Furniture));
                 let r = self.uniform((0.3, 0.6));
                 let (x, y) = (self.uniform((r, sx - r)), self.uniform((r, sy - r)));
                 let h = self.uniform((0.65, 0.78));
-                let top = Cylinder {
-                    centre: [x, y],
-                    radius: r,
-                    z_lo: h - 0.04,
-                    z_hi: h,
-                };
-                let foot = Cylinder {
-                    centre: [x, y],
-                    radius: self.uniform((0.04, 0.09)),
-                    z_lo: 0.0,
-                    z_hi: h - 0.04,
-                };
-                self.group(vec![
-                    (Shape::Cylinder(top), top_m),
-                    (Shape::Cylinder(foot), foot_m),
-                ])
+                let top = Cylinder { centre: [x, y], radius: r, z_lo: h - 0.04, z_hi: h };
+                let foot = Cylinder { centre: [x, y], radius: self.uniform((0.04, 0.09)), z_lo: 0.0, z_hi: h - 0.04 };
+                self.group(vec![(Shape::Cylinder(top), top_m), (Shape::Cylinder(foot), foot_m)])
             }
             3 => {
                 // Sofa or bed: seat and back against a wall.
-                let (seat_m, back_m) =
-                    (self.material(Use::Furniture), self.material(Use::Furniture));
+                let (seat_m, back_m) = (self.material(Use::Furniture), self.material(Use::Furniture));
                 let w = self.uniform((1.2, 2.4)).min(length - 0.2);
                 let t0 = self.uniform((0.0, length - w));
                 let d = self.uniform((0.8, 2.0));
@@ -1176,15 +874,7 @@ impl<'a> Builder<'a> {
                 let r = self.uniform((0.15, 0.35));
                 let (x, y) = (self.uniform((r, sx - r)), self.uniform((r, sy - r)));
                 let h = self.uniform((0.3, 0.8));
-                self.group(vec![(
-                    Shape::Cylinder(Cylinder {
-                        centre: [x, y],
-                        radius: r,
-                        z_lo: 0.0,
-                        z_hi: h,
-                    }),
-                    m,
-                )])
+                self.group(vec![(Shape::Cylinder(Cylinder { centre: [x, y], radius: r, z_lo: 0.0, z_hi: h }), m)])
             }
             5 => {
                 // Picture frame or panel on a wall.
@@ -1212,11 +902,7 @@ impl<'a> Builder<'a> {
 
     fn clearance(&self, p: Vec3) -> f64 {
         let room = self.room.inner_clearance(p);
-        self.structure
-            .iter()
-            .chain(self.furniture.iter().flat_map(|g| g.solids.iter()))
-            .map(|s| s.shape.distance(p))
-            .fold(room, f64::min)
+        self.structure.iter().chain(self.furniture.iter().flat_map(|g| g.solids.iter())).map(|s| s.shape.distance(p)).fold(room, f64::min)
     }
 
     /// A reference-camera position where all three rig centres keep [`CAMERA_MARGIN_M`];
@@ -1229,16 +915,8 @@ impl<'a> Builder<'a> {
         let (lo, hi) = (lo.min(z_max).max(margin), hi.min(z_max).max(margin));
         loop {
             for _ in 0..300 {
-                let c = [
-                    self.uniform((margin, sx - margin)),
-                    self.uniform((margin + baseline_m, sy - margin)),
-                    self.uniform((lo, hi)),
-                ];
-                let rig = [
-                    c,
-                    add(c, [0.0, 0.0, baseline_m]),
-                    add(c, [0.0, -baseline_m, 0.0]),
-                ];
+                let c = [self.uniform((margin, sx - margin)), self.uniform((margin + baseline_m, sy - margin)), self.uniform((lo, hi))];
+                let rig = [c, add(c, [0.0, 0.0, baseline_m]), add(c, [0.0, -baseline_m, 0.0])];
                 if rig.iter().all(|&q| self.clearance(q) >= margin) {
                     return c;
                 }
@@ -1256,35 +934,24 @@ impl<'a> Builder<'a> {
         let [sx, sy, sz] = self.room.hi;
         let count = (1 + (sx * sy / 20.0) as usize).min(4);
         // Power so that a surface at the typical distance gets irradiance ~1 from all lights.
-        let typical_r2 =
-            (sx * sx + sy * sy) / 8.0 + sz * sz / 2.0 + LIGHT_SOFTENING_M * LIGHT_SOFTENING_M;
+        let typical_r2 = (sx * sx + sy * sy) / 8.0 + sz * sz / 2.0 + LIGHT_SOFTENING_M * LIGHT_SOFTENING_M;
         let power = self.uniform((1.2, 2.0)) * typical_r2 / count as f64;
         let mut lights = Vec::new();
         for _ in 0..count * 50 {
             if lights.len() == count {
                 break;
             }
-            let pos = [
-                self.uniform((0.3, sx - 0.3)),
-                self.uniform((0.3, sy - 0.3)),
-                sz - self.uniform((0.3, 0.7)),
-            ];
+            let pos = [self.uniform((0.3, sx - 0.3)), self.uniform((0.3, sy - 0.3)), sz - self.uniform((0.3, 0.7))];
             // Keep lights off solids and off the cameras' immediate surroundings.
             let top = add(camera, [0.0, 0.0, baseline_m]);
             if self.clearance(pos) < 0.15 || norm(sub(pos, top)) < 0.4 {
                 continue;
             }
             let tint = self.p.light_tint;
-            lights.push(Light {
-                position: pos,
-                intensity: tint.map(|c| c * power),
-            });
+            lights.push(Light { position: pos, intensity: tint.map(|c| c * power) });
         }
         if lights.is_empty() {
-            lights.push(Light {
-                position: [sx / 2.0, sy / 2.0, sz - 0.2],
-                intensity: self.p.light_tint.map(|c| c * power),
-            });
+            lights.push(Light { position: [sx / 2.0, sy / 2.0, sz - 0.2], intensity: self.p.light_tint.map(|c| c * power) });
         }
         lights
     }
@@ -1303,28 +970,17 @@ mod tests {
     fn box_entry_and_exit_match_hand_values() {
         let b = Aabb::new([1.0, -1.0, -1.0], [3.0, 1.0, 2.0]);
         // Straight along +X from the origin: enters at x = 1, leaves at x = 3.
-        assert_eq!(
-            b.entry(&ray([0.0; 3], [1.0, 0.0, 0.0]), f64::INFINITY),
-            Some((1.0, 0))
-        );
+        assert_eq!(b.entry(&ray([0.0; 3], [1.0, 0.0, 0.0]), f64::INFINITY), Some((1.0, 0)));
         assert_eq!(b.exit(&ray([0.0; 3], [1.0, 0.0, 0.0])), (3.0, 0));
         // Diagonal (1,1,0)/√2 from (0,-1.5,0): x = 1 at t = √2 (y = −0.5, inside) → enters the X face.
-        let (t, axis) = b
-            .entry(&ray([0.0, -1.5, 0.0], [1.0, 1.0, 0.0]), f64::INFINITY)
-            .unwrap();
+        let (t, axis) = b.entry(&ray([0.0, -1.5, 0.0], [1.0, 1.0, 0.0]), f64::INFINITY).unwrap();
         assert!((t - 2f64.sqrt()).abs() < 1e-12 && axis == 0);
         // ... and leaves through y = 1 at t = 2.5·√2.
         let (t, axis) = b.exit(&ray([0.0, -1.5, 0.0], [1.0, 1.0, 0.0]));
         assert!((t - 2.5 * 2f64.sqrt()).abs() < 1e-12 && axis == 1);
         // Misses: passes above, points away, or the box is beyond t_max.
-        assert_eq!(
-            b.entry(&ray([0.0, 0.0, 2.5], [1.0, 0.0, 0.0]), f64::INFINITY),
-            None
-        );
-        assert_eq!(
-            b.entry(&ray([0.0; 3], [-1.0, 0.0, 0.0]), f64::INFINITY),
-            None
-        );
+        assert_eq!(b.entry(&ray([0.0, 0.0, 2.5], [1.0, 0.0, 0.0]), f64::INFINITY), None);
+        assert_eq!(b.entry(&ray([0.0; 3], [-1.0, 0.0, 0.0]), f64::INFINITY), None);
         assert_eq!(b.entry(&ray([0.0; 3], [1.0, 0.0, 0.0]), 0.9), None);
         assert!((b.distance([0.0, 0.0, 3.0]) - 2f64.sqrt()).abs() < 1e-12);
         assert_eq!(b.distance([2.0, 0.0, 0.0]), 0.0);
@@ -1332,70 +988,36 @@ mod tests {
 
     #[test]
     fn cylinder_side_and_cap_hits_match_hand_values() {
-        let c = Cylinder {
-            centre: [2.0, 0.0],
-            radius: 0.5,
-            z_lo: 0.0,
-            z_hi: 1.0,
-        };
+        let c = Cylinder { centre: [2.0, 0.0], radius: 0.5, z_lo: 0.0, z_hi: 1.0 };
         // Horizontal ray at z = 0.5 hits the side at x = 1.5 with normal −X.
-        let (t, n) = c
-            .entry(&ray([0.0, 0.0, 0.5], [1.0, 0.0, 0.0]), f64::INFINITY)
-            .unwrap();
-        assert!(
-            (t - 1.5).abs() < 1e-12 && (n[0] + 1.0).abs() < 1e-12 && n[2] == 0.0,
-            "{t} {n:?}"
-        );
+        let (t, n) = c.entry(&ray([0.0, 0.0, 0.5], [1.0, 0.0, 0.0]), f64::INFINITY).unwrap();
+        assert!((t - 1.5).abs() < 1e-12 && (n[0] + 1.0).abs() < 1e-12 && n[2] == 0.0, "{t} {n:?}");
         // Off-centre by 0.3: x = 2 − √(0.25 − 0.09) = 1.6.
-        let (t, _) = c
-            .entry(&ray([0.0, 0.3, 0.5], [1.0, 0.0, 0.0]), f64::INFINITY)
-            .unwrap();
+        let (t, _) = c.entry(&ray([0.0, 0.3, 0.5], [1.0, 0.0, 0.0]), f64::INFINITY).unwrap();
         assert!((t - 1.6).abs() < 1e-12, "{t}");
         // Straight down onto the top cap from z = 3: t = 2, normal +Z.
-        let (t, n) = c
-            .entry(&ray([2.1, 0.1, 3.0], [0.0, 0.0, -1.0]), f64::INFINITY)
-            .unwrap();
+        let (t, n) = c.entry(&ray([2.1, 0.1, 3.0], [0.0, 0.0, -1.0]), f64::INFINITY).unwrap();
         assert!((t - 2.0).abs() < 1e-12 && n == [0.0, 0.0, 1.0]);
         // Down at 45° from (0,0,2): the side would be hit at z = 0.5 but the cap at z = 1 comes
         // first? At the side x = 1.5 ⇒ z = 0.5 (below the top): side hit at t = 1.5·√2.
-        let (t, n) = c
-            .entry(&ray([0.0, 0.0, 2.0], [1.0, 0.0, -1.0]), f64::INFINITY)
-            .unwrap();
+        let (t, n) = c.entry(&ray([0.0, 0.0, 2.0], [1.0, 0.0, -1.0]), f64::INFINITY).unwrap();
         assert!((t - 1.5 * 2f64.sqrt()).abs() < 1e-12 && n[2] == 0.0);
         // From (0,0,3) at 45° down, reaching z = 1 at x = 2 (inside the cap) before the side.
-        let (t, n) = c
-            .entry(&ray([0.0, 0.0, 3.0], [1.0, 0.0, -1.0]), f64::INFINITY)
-            .unwrap();
-        assert!(
-            (t - 2.0 * 2f64.sqrt()).abs() < 1e-12 && n == [0.0, 0.0, 1.0],
-            "{t} {n:?}"
-        );
-        assert_eq!(
-            c.entry(&ray([0.0, 0.0, 1.5], [1.0, 0.0, 0.0]), f64::INFINITY),
-            None
-        );
+        let (t, n) = c.entry(&ray([0.0, 0.0, 3.0], [1.0, 0.0, -1.0]), f64::INFINITY).unwrap();
+        assert!((t - 2.0 * 2f64.sqrt()).abs() < 1e-12 && n == [0.0, 0.0, 1.0], "{t} {n:?}");
+        assert_eq!(c.entry(&ray([0.0, 0.0, 1.5], [1.0, 0.0, 0.0]), f64::INFINITY), None);
         assert!((c.distance([0.0, 0.0, 0.5]) - 1.5).abs() < 1e-12);
     }
 
     fn plain() -> Material {
-        Material {
-            pattern: Pattern::Plain,
-            colors: [[0.5; 3]; 3],
-            scale_m: 1.0,
-            transposed: false,
-            seed: 1,
-        }
+        Material { pattern: Pattern::Plain, colors: [[0.5; 3]; 3], scale_m: 1.0, transposed: false, seed: 1 }
     }
 
     #[test]
     fn room_recess_and_solid_hits_are_exact() {
         let mut scene = Scene::bare_box([-2.0, -3.0, -1.5], [4.0, 3.0, 1.5], plain());
         // A window recess 0.3 m deep behind the +X wall, y ∈ [−0.5, 0.5], z ∈ [−0.2, 0.6].
-        scene.recesses.push(Recess {
-            face: 1,
-            volume: Aabb::new([4.0, -0.5, -0.2], [4.3, 0.5, 0.6]),
-            material: 0,
-        });
+        scene.recesses.push(Recess { face: 1, volume: Aabb::new([4.0, -0.5, -0.2], [4.3, 0.5, 0.6]), material: 0 });
         // Straight at the opening: the back of the recess at x = 4.3.
         let h = scene.intersect(&ray([0.0; 3], [1.0, 0.0, 0.0])).unwrap();
         assert!((h.t - 4.3).abs() < 1e-12 && h.normal == [-1.0, 0.0, 0.0] && h.recess == Some(0));
@@ -1409,58 +1031,35 @@ mod tests {
         // Direction (4, 0.48, 0): crosses the jamb y = 0.5 at x = 4.1667 < 4.3 → jamb, normal −Y.
         let h = scene.intersect(&ray([0.0; 3], [4.0, 0.48, 0.0])).unwrap();
         let t = 0.5 / 0.48 * norm([4.0, 0.48, 0.0]);
-        assert!(
-            (h.t - t).abs() < 1e-12 && h.normal == [0.0, -1.0, 0.0],
-            "{h:?}"
-        );
+        assert!((h.t - t).abs() < 1e-12 && h.normal == [0.0, -1.0, 0.0], "{h:?}");
         // Floor below: 1.5 m, normal up.
         let h = scene.intersect(&ray([0.0; 3], [0.0, 0.0, -1.0])).unwrap();
         assert!((h.t - 1.5).abs() < 1e-12 && h.normal == [0.0, 0.0, 1.0]);
         // A box in front of the window hides it.
-        scene.solids.push(Solid {
-            shape: Shape::Box(Aabb::new([2.0, -0.2, -1.5], [2.5, 0.2, 0.5])),
-            material: 0,
-        });
+        scene.solids.push(Solid { shape: Shape::Box(Aabb::new([2.0, -0.2, -1.5], [2.5, 0.2, 0.5])), material: 0 });
         let h = scene.intersect(&ray([0.0; 3], [1.0, 0.0, 0.0])).unwrap();
         assert!((h.t - 2.0).abs() < 1e-12 && h.normal == [-1.0, 0.0, 0.0] && h.recess.is_none());
         // Outside the room: no hit.
-        assert!(
-            scene
-                .intersect(&ray([10.0, 0.0, 0.0], [1.0, 0.0, 0.0]))
-                .is_none()
-        );
+        assert!(scene.intersect(&ray([10.0, 0.0, 0.0], [1.0, 0.0, 0.0])).is_none());
     }
 
     #[test]
     fn shadows_are_cast_by_solids_and_recess_jambs() {
         let mut scene = Scene::bare_box([-2.0, -2.0, -1.0], [2.0, 2.0, 2.0], plain());
-        scene.lights = vec![Light {
-            position: [0.0, 0.0, 1.7],
-            intensity: [5.0; 3],
-        }];
+        scene.lights = vec![Light { position: [0.0, 0.0, 1.7], intensity: [5.0; 3] }];
         let floor_hit = scene.intersect(&ray([0.0; 3], [0.0, 0.0, -1.0])).unwrap();
         let p = [0.0, 0.0, -1.0];
         let lit = scene.shade(p, &floor_hit);
-        scene.solids.push(Solid {
-            shape: Shape::Box(Aabb::new([-0.1, -0.1, 0.5], [0.1, 0.1, 0.6])),
-            material: 0,
-        });
+        scene.solids.push(Solid { shape: Shape::Box(Aabb::new([-0.1, -0.1, 0.5], [0.1, 0.1, 0.6])), material: 0 });
         let shadowed = scene.shade(p, &floor_hit);
         // Ambient only (albedo 0.5 with ±1.5 % paint noise, ambient 0.1).
-        assert!(
-            (shadowed[0] - 0.5 * 0.1).abs() < 0.002,
-            "only ambient in the shadow: {shadowed:?}"
-        );
+        assert!((shadowed[0] - 0.5 * 0.1).abs() < 0.002, "only ambient in the shadow: {shadowed:?}");
         assert!(lit[0] > 3.0 * shadowed[0]);
         // A deep low corridor (top at z = 0.2) behind the −X wall. From its far end at
         // (−4, 0, −0.5) the segment to the ceiling light crosses the wall plane x = −2 at
         // z = −0.5 + 2.2/2 = 0.6 (above the opening: blocked by the lintel); the segment to a
         // light at (−1, 0, 0) crosses it at z = −0.5 + 0.5·2/3 ≈ −0.17 (through the opening).
-        scene.recesses.push(Recess {
-            face: 0,
-            volume: Aabb::new([-4.0, -0.5, -1.0], [-2.0, 0.5, 0.2]),
-            material: 0,
-        });
+        scene.recesses.push(Recess { face: 0, volume: Aabb::new([-4.0, -0.5, -1.0], [-2.0, 0.5, 0.2]), material: 0 });
         let h = scene.intersect(&ray([0.0; 3], [-1.0, 0.0, 0.0])).unwrap();
         assert_eq!(h.recess, Some(0));
         assert!((h.t - 4.0).abs() < 1e-12);
@@ -1479,18 +1078,9 @@ mod tests {
                 assert_eq!(s, Scene::generate(preset, 7, index), "not deterministic");
                 assert_eq!(s.baseline_m, b);
                 for c in [[0.0, 0.0, 0.0], [0.0, 0.0, b], [0.0, -b, 0.0]] {
-                    assert!(
-                        s.clearance(c) >= CAMERA_MARGIN_M - 1e-9,
-                        "{preset} #{index}: centre {c:?} too close"
-                    );
+                    assert!(s.clearance(c) >= CAMERA_MARGIN_M - 1e-9, "{preset} #{index}: centre {c:?} too close");
                 }
-                let size = s
-                    .room
-                    .hi
-                    .iter()
-                    .zip(s.room.lo)
-                    .map(|(h, l)| h - l)
-                    .collect::<Vec<_>>();
+                let size = s.room.hi.iter().zip(s.room.lo).map(|(h, l)| h - l).collect::<Vec<_>>();
                 let (side, ceiling) = preset.params().room_side_m;
                 let _ = ceiling;
                 assert!(size[0] >= side - 1e-9 && size[1] <= preset.params().room_side_m.1 + 1e-9);
@@ -1498,50 +1088,21 @@ mod tests {
                 assert!(size[2] >= zlo && size[2] <= zhi);
                 assert!(s.camera_height_m >= CAMERA_MARGIN_M && !s.lights.is_empty());
                 assert!(s.lights.iter().all(|l| s.clearance(l.position) > 0.1));
-                plain += s
-                    .materials
-                    .iter()
-                    .filter(|m| m.pattern == Pattern::Plain)
-                    .count();
+                plain += s.materials.iter().filter(|m| m.pattern == Pattern::Plain).count();
                 total += s.materials.len();
-                assert!(
-                    s.materials
-                        .iter()
-                        .filter(|m| m.pattern == Pattern::Plain)
-                        .count()
-                        * 5
-                        <= s.materials.len()
-                );
+                assert!(s.materials.iter().filter(|m| m.pattern == Pattern::Plain).count() * 5 <= s.materials.len());
             }
-            assert!(
-                plain > 0,
-                "{preset}: some plain walls must exist ({plain}/{total})"
-            );
+            assert!(plain > 0, "{preset}: some plain walls must exist ({plain}/{total})");
         }
-        assert_ne!(
-            Scene::generate(Preset::Standard, 1, 0),
-            Scene::generate(Preset::Standard, 2, 0)
-        );
-        assert_ne!(
-            Scene::generate(Preset::Standard, 1, 0),
-            Scene::generate(Preset::Standard, 1, 1)
-        );
+        assert_ne!(Scene::generate(Preset::Standard, 1, 0), Scene::generate(Preset::Standard, 2, 0));
+        assert_ne!(Scene::generate(Preset::Standard, 1, 0), Scene::generate(Preset::Standard, 1, 1));
     }
 
     #[test]
     fn scenes_vary_in_shape() {
-        let scenes: Vec<Scene> = (0..60)
-            .map(|i| Scene::generate(Preset::Standard, 3, i))
-            .collect();
+        let scenes: Vec<Scene> = (0..60).map(|i| Scene::generate(Preset::Standard, 3, i)).collect();
         let with_recesses = scenes.iter().filter(|s| !s.recesses.is_empty()).count();
-        let with_cylinders = scenes
-            .iter()
-            .filter(|s| {
-                s.solids
-                    .iter()
-                    .any(|x| matches!(x.shape, Shape::Cylinder(_)))
-            })
-            .count();
+        let with_cylinders = scenes.iter().filter(|s| s.solids.iter().any(|x| matches!(x.shape, Shape::Cylinder(_)))).count();
         let full_height = scenes.iter().filter(|s| s.solids.iter().any(|x| matches!(x.shape, Shape::Box(b) if b.hi[2] >= s.room.hi[2] - 1e-9 && b.lo[2] <= s.room.lo[2] + 1e-9))).count();
         assert!(with_recesses > 50, "{with_recesses}");
         assert!(with_cylinders > 20, "{with_cylinders}");

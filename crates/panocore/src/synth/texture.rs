@@ -44,8 +44,7 @@ impl Material {
         match self.pattern {
             Pattern::Plain => {
                 // Roller-paint noise: mostly fine, a little medium scale.
-                let n = 0.7 * (fbm(u / 0.02, v / 0.02, 2, seed) - 0.5)
-                    + 0.3 * (fbm(u / 0.3, v / 0.3, 2, seed ^ 7) - 0.5);
+                let n = 0.7 * (fbm(u / 0.02, v / 0.02, 2, seed) - 0.5) + 0.3 * (fbm(u / 0.3, v / 0.3, 2, seed ^ 7) - 0.5);
                 mul(c0, 1.0 + 0.03 * n)
             }
             Pattern::Wood => {
@@ -57,16 +56,10 @@ impl Material {
                 let local_v = v / s - row;
                 let local_u = (u + offset) / plank_len - col;
                 let warp = fbm(u / (0.4 * s), v / (0.2 * s), 3, seed ^ 0x99);
-                let grain =
-                    0.5 + 0.5 * (std::f64::consts::TAU * (local_v * 5.0 + 2.5 * warp)).sin();
+                let grain = 0.5 + 0.5 * (std::f64::consts::TAU * (local_v * 5.0 + 2.5 * warp)).sin();
                 let base = mix(c0, c1, tone);
-                let edge = local_v.min(1.0 - local_v) * s < 0.003
-                    || local_u.min(1.0 - local_u) * plank_len < 0.003;
-                if edge {
-                    mul(base, 0.45)
-                } else {
-                    mul(base, 0.78 + 0.22 * grain)
-                }
+                let edge = local_v.min(1.0 - local_v) * s < 0.003 || local_u.min(1.0 - local_u) * plank_len < 0.003;
+                if edge { mul(base, 0.45) } else { mul(base, 0.78 + 0.22 * grain) }
             }
             Pattern::Tiles => {
                 let (iu, iv) = (floor(u / s), floor(v / s));
@@ -76,28 +69,14 @@ impl Material {
                     return mul(c2, 0.9 + 0.2 * fbm(u / 0.01, v / 0.01, 1, seed));
                 }
                 let tone = hash01(iu as i64, iv as i64, seed);
-                let base = mix(
-                    c0,
-                    c1,
-                    if tone < 0.5 {
-                        0.2 * tone
-                    } else {
-                        0.6 + 0.4 * tone
-                    },
-                );
-                mul(
-                    base,
-                    0.9 + 0.2 * fbm(u / (0.3 * s), v / (0.3 * s), 2, seed ^ 3),
-                )
+                let base = mix(c0, c1, if tone < 0.5 { 0.2 * tone } else { 0.6 + 0.4 * tone });
+                mul(base, 0.9 + 0.2 * fbm(u / (0.3 * s), v / (0.3 * s), 2, seed ^ 3))
             }
             Pattern::Wallpaper => {
                 let stripe = (floor(u / s) as i64).rem_euclid(2) == 0;
                 let base = if stripe { c0 } else { c1 };
                 let period = 0.5 * s;
-                let (cu, cv) = (
-                    u / period - floor(u / period) - 0.5,
-                    v / period - floor(v / period) - 0.5,
-                );
+                let (cu, cv) = (u / period - floor(u / period) - 0.5, v / period - floor(v / period) - 0.5);
                 let dot = cu * cu + cv * cv < 0.06;
                 let fine = 0.92 + 0.16 * fbm(u / 0.015, v / 0.015, 1, seed);
                 mul(if dot { c2 } else { base }, fine)
@@ -112,13 +91,7 @@ impl Material {
                 let k = floor(u / s) as i64;
                 let f = u / s - k as f64;
                 let pick = hash01(k, 17, seed);
-                let base = if pick < 0.4 {
-                    c0
-                } else if pick < 0.8 {
-                    c1
-                } else {
-                    c2
-                };
+                let base = if pick < 0.4 { c0 } else if pick < 0.8 { c1 } else { c2 };
                 // A narrow line of the next colour inside some bands, so band widths vary.
                 let line = f > 0.8 && hash01(k, 3, seed) < 0.5;
                 let fine = 0.94 + 0.12 * fbm(u / 0.03, v / 0.03, 1, seed);
@@ -129,11 +102,7 @@ impl Material {
 }
 
 fn mix(a: Rgb, b: Rgb, t: f64) -> Rgb {
-    [
-        a[0] + (b[0] - a[0]) * t,
-        a[1] + (b[1] - a[1]) * t,
-        a[2] + (b[2] - a[2]) * t,
-    ]
+    [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t, a[2] + (b[2] - a[2]) * t]
 }
 
 fn mul(a: Rgb, s: f64) -> Rgb {
@@ -143,9 +112,7 @@ fn mul(a: Rgb, s: f64) -> Rgb {
 /// A well-mixed 64-bit hash of a lattice point and a seed (SplitMix64 finaliser).
 pub(crate) fn hash(a: i64, b: i64, seed: u32) -> u64 {
     let mut z = (a as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ (b as u64)
-            .wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
-            .rotate_left(31)
+        ^ (b as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F).rotate_left(31)
         ^ (u64::from(seed)).wrapping_mul(0x1656_67B1_9E37_79F9);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
@@ -194,11 +161,7 @@ fn lattice(a: i32, b: i32, seed: u32) -> f64 {
 /// A value in `[0, 1)` per square cell of side `cell_m` metres (like [`hash01`] of the cell, but
 /// with the cheap lattice hash, for patterns evaluated at every sub-pixel ray).
 fn cell_value(u: f64, v: f64, cell_m: f64, seed: u32) -> f64 {
-    lattice(
-        floor_split(u / cell_m).0,
-        floor_split(v / cell_m).0,
-        seed.wrapping_mul(0xC2B2_AE3D),
-    )
+    lattice(floor_split(u / cell_m).0, floor_split(v / cell_m).0, seed.wrapping_mul(0xC2B2_AE3D))
 }
 
 /// Smoothly interpolated lattice noise in `[0, 1]`.
@@ -218,9 +181,7 @@ fn value_noise(u: f64, v: f64, seed: u32) -> f64 {
 fn fbm(u: f64, v: f64, octaves: u32, seed: u32) -> f64 {
     let (mut sum, mut amp, mut total, mut f) = (0.0, 1.0, 0.0, 1.0);
     for o in 0..octaves {
-        let octave_seed = seed
-            .wrapping_add(o.wrapping_mul(0x9E37))
-            .wrapping_mul(0xC2B2_AE3D);
+        let octave_seed = seed.wrapping_add(o.wrapping_mul(0x9E37)).wrapping_mul(0xC2B2_AE3D);
         sum += amp * value_noise(u * f, v * f, octave_seed);
         total += amp;
         amp *= 0.5;
@@ -245,10 +206,8 @@ mod tests {
 
     /// Standard deviation of the albedo's green channel over a 1 m × 1 m patch sampled at 1 cm.
     fn spread(m: &Material) -> f64 {
-        let vals: Vec<f64> = (0..100)
-            .flat_map(|i| (0..100).map(move |j| (i as f64 * 0.01, j as f64 * 0.01)))
-            .map(|(u, v)| m.albedo(u, v)[1])
-            .collect();
+        let vals: Vec<f64> =
+            (0..100).flat_map(|i| (0..100).map(move |j| (i as f64 * 0.01, j as f64 * 0.01))).map(|(u, v)| m.albedo(u, v)[1]).collect();
         let mean = vals.iter().sum::<f64>() / vals.len() as f64;
         (vals.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / vals.len() as f64).sqrt()
     }
@@ -256,17 +215,8 @@ mod tests {
     #[test]
     fn plain_paint_is_faint_and_patterns_are_textured() {
         let plain = spread(&material(Pattern::Plain));
-        assert!(
-            plain > 1e-4 && plain < 0.01,
-            "paint noise should be faint but present: {plain}"
-        );
-        for p in [
-            Pattern::Wood,
-            Pattern::Tiles,
-            Pattern::Wallpaper,
-            Pattern::Noise,
-            Pattern::Stripes,
-        ] {
+        assert!(plain > 1e-4 && plain < 0.01, "paint noise should be faint but present: {plain}");
+        for p in [Pattern::Wood, Pattern::Tiles, Pattern::Wallpaper, Pattern::Noise, Pattern::Stripes] {
             let s = spread(&material(p));
             assert!(s > 0.03, "{p:?} should carry texture: {s}");
         }
@@ -274,14 +224,7 @@ mod tests {
 
     #[test]
     fn albedo_is_a_pure_function_in_range() {
-        for p in [
-            Pattern::Plain,
-            Pattern::Wood,
-            Pattern::Tiles,
-            Pattern::Wallpaper,
-            Pattern::Noise,
-            Pattern::Stripes,
-        ] {
+        for p in [Pattern::Plain, Pattern::Wood, Pattern::Tiles, Pattern::Wallpaper, Pattern::Noise, Pattern::Stripes] {
             let m = material(p);
             for k in 0..500 {
                 let (u, v) = (k as f64 * 0.37 - 90.0, k as f64 * 0.11 - 20.0);
@@ -294,21 +237,7 @@ mod tests {
 
     #[test]
     fn fast_floor_is_floor() {
-        for x in [
-            -3.5,
-            -3.0,
-            -2.999_999,
-            -1e-300,
-            -0.0,
-            0.0,
-            1e-300,
-            0.5,
-            1.0,
-            7.25,
-            1e15 + 0.5,
-            -1e15 - 0.5,
-            4.5e15,
-        ] {
+        for x in [-3.5, -3.0, -2.999_999, -1e-300, -0.0, 0.0, 1e-300, 0.5, 1.0, 7.25, 1e15 + 0.5, -1e15 - 0.5, 4.5e15] {
             assert_eq!(floor(x), x.floor(), "{x}");
         }
         for k in -2000..2000 {
@@ -325,22 +254,7 @@ mod tests {
             assert_eq!(f64::from(cell), x.floor(), "{x}");
             assert_eq!(frac, x - x.floor(), "{x}");
         }
-        for x in [
-            -2.5,
-            -2.0,
-            -1.5,
-            -0.5,
-            -0.0,
-            0.0,
-            0.5,
-            1.5,
-            2.5,
-            -1e-300,
-            1e-300,
-            0.999_999_999_999_999_9,
-            -2e9,
-            2e9 + 0.5,
-        ] {
+        for x in [-2.5, -2.0, -1.5, -0.5, -0.0, 0.0, 0.5, 1.5, 2.5, -1e-300, 1e-300, 0.999_999_999_999_999_9, -2e9, 2e9 + 0.5] {
             let (cell, frac) = floor_split(x);
             assert_eq!((f64::from(cell), frac), (x.floor(), x - x.floor()), "{x}");
         }
@@ -348,9 +262,7 @@ mod tests {
 
     #[test]
     fn lattice_values_are_spread_evenly() {
-        let vals: Vec<f64> = (-50..50)
-            .flat_map(|a| (-50..50).map(move |b| lattice(a, b, 7)))
-            .collect();
+        let vals: Vec<f64> = (-50..50).flat_map(|a| (-50..50).map(move |b| lattice(a, b, 7))).collect();
         let mean = vals.iter().sum::<f64>() / vals.len() as f64;
         assert!((mean - 0.5).abs() < 0.01, "{mean}");
         let mut bins = [0usize; 10];
@@ -360,35 +272,16 @@ mod tests {
         assert!(bins.iter().all(|&n| (900..1100).contains(&n)), "{bins:?}");
         // Neighbours (which value noise interpolates between) are uncorrelated, also across
         // neighbouring seeds once mixed as `fbm` mixes them.
-        let centred =
-            |a: i32, b: i32, seed: u32| lattice(a, b, seed.wrapping_mul(0xC2B2_AE3D)) - 0.5;
+        let centred = |a: i32, b: i32, seed: u32| lattice(a, b, seed.wrapping_mul(0xC2B2_AE3D)) - 0.5;
         let pairs = (-50..50).flat_map(|a| (-50..50).map(move |b| (a, b)));
         let n = 10_000.0;
-        let right = pairs
-            .clone()
-            .map(|(a, b)| centred(a, b, 7) * centred(a + 1, b, 7))
-            .sum::<f64>()
-            / n;
-        let up = pairs
-            .clone()
-            .map(|(a, b)| centred(a, b, 7) * centred(a, b + 1, 7))
-            .sum::<f64>()
-            / n;
-        let diagonal = pairs
-            .clone()
-            .map(|(a, b)| centred(a, b, 7) * centred(a + 1, b + 1, 7))
-            .sum::<f64>()
-            / n;
-        let seeds = pairs
-            .map(|(a, b)| centred(a, b, 7) * centred(a, b, 8))
-            .sum::<f64>()
-            / n;
+        let right = pairs.clone().map(|(a, b)| centred(a, b, 7) * centred(a + 1, b, 7)).sum::<f64>() / n;
+        let up = pairs.clone().map(|(a, b)| centred(a, b, 7) * centred(a, b + 1, 7)).sum::<f64>() / n;
+        let diagonal = pairs.clone().map(|(a, b)| centred(a, b, 7) * centred(a + 1, b + 1, 7)).sum::<f64>() / n;
+        let seeds = pairs.map(|(a, b)| centred(a, b, 7) * centred(a, b, 8)).sum::<f64>() / n;
         // Variance is 1/12 ≈ 0.083; the sampling error of these means is ≈ 0.0008.
         for c in [right, up, diagonal, seeds] {
-            assert!(
-                c.abs() < 0.004,
-                "correlation {c} (right {right}, up {up}, diagonal {diagonal}, seeds {seeds})"
-            );
+            assert!(c.abs() < 0.004, "correlation {c} (right {right}, up {up}, diagonal {diagonal}, seeds {seeds})");
         }
         assert_ne!(lattice(3, 4, 1), lattice(3, 4, 2));
         assert_ne!(lattice(3, 4, 1), lattice(4, 3, 1));
@@ -396,10 +289,7 @@ mod tests {
 
     #[test]
     fn value_noise_is_continuous_across_cells() {
-        let (a, b) = (
-            value_noise(2.999_999, 5.5, 1),
-            value_noise(3.000_001, 5.5, 1),
-        );
+        let (a, b) = (value_noise(2.999_999, 5.5, 1), value_noise(3.000_001, 5.5, 1));
         assert!((a - b).abs() < 1e-4);
     }
 }
