@@ -12,9 +12,9 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Context;
-use panocore::cpu_time::process_cpu_ns;
 use panocore::dataset::Dataset;
 use panocore::fusion::{self, AnchoredParams, FusionParams};
+use panocore::cpu_time::process_cpu_ns;
 use panocore::geometry::{Equirect, VerticalRig};
 use panocore::metrics::{self, MetricOptions, MetricsAggregate};
 use panocore::raster::Plane;
@@ -94,48 +94,24 @@ impl AnchoredArgs {
     }
 }
 
-const METHODS: [&str; 4] = [
-    "median",
-    "membrane (SGM only)",
-    "local grid 16×8",
-    "anchored",
-];
+const METHODS: [&str; 4] = ["median", "membrane (SGM only)", "local grid 16×8", "anchored"];
 
 /// Runs one method on one estimate's maps; `None` when it cannot anchor.
-fn fuse(
-    method: usize,
-    est: &Estimate,
-    disparity: &[f32],
-    guide: &[u8],
-    params: &FusionParams,
-) -> anyhow::Result<Option<Vec<f32>>> {
+fn fuse(method: usize, est: &Estimate, disparity: &[f32], guide: &[u8], params: &FusionParams) -> anyhow::Result<Option<Vec<f32>>> {
     let net = est.network_depth_m.as_ref().context("network depth")?;
     let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
     let conf = est.confidence.as_ref().context("SGM confidence")?;
     let size = Equirect::new(net.width(), net.height())?;
     let inv: Vec<f32> = net.data().iter().map(|d| 1.0 / d).collect();
-    let maps = fusion::SgmMaps {
-        depth_m: sgm.data(),
-        disparity_rad: disparity,
-        confidence: conf.data(),
-    };
+    let maps = fusion::SgmMaps { depth_m: sgm.data(), disparity_rad: disparity, confidence: conf.data() };
     let r = match method {
-        0 => fusion::median_scale(&inv, sgm.data(), conf.data(), params)
-            .map(|s| fusion::fused_depth(&inv, s.scale)),
+        0 => fusion::median_scale(&inv, sgm.data(), conf.data(), params).map(|s| fusion::fused_depth(&inv, s.scale)),
         1 => {
             let mut p = *params;
             p.anchored.use_network = false;
             fusion::anchored_fusion(size, &inv, &maps, guide, &p).map(|a| a.depth_m)
         }
-        2 => fusion::local_grid::local_grid_fusion(
-            size,
-            &inv,
-            sgm.data(),
-            conf.data(),
-            16,
-            8,
-            params,
-        ),
+        2 => fusion::local_grid::local_grid_fusion(size, &inv, sgm.data(), conf.data(), 16, 8, params),
         _ => fusion::anchored_fusion(size, &inv, &maps, guide, params).map(|a| a.depth_m),
     };
     match r {
@@ -153,13 +129,7 @@ fn sgm_disparity(sgm: &Plane<f32>, rig: &Rig) -> Vec<f32> {
     sgm.data()
         .iter()
         .enumerate()
-        .map(|(i, &d)| {
-            if d.is_finite() {
-                geometry.disparity_from_depth(size.latitude((i / w) as f64), f64::from(d)) as f32
-            } else {
-                f32::NAN
-            }
-        })
+        .map(|(i, &d)| if d.is_finite() { geometry.disparity_from_depth(size.latitude((i / w) as f64), f64::from(d)) as f32 } else { f32::NAN })
         .collect()
 }
 
@@ -171,23 +141,13 @@ struct Cost {
 }
 
 /// Times `repeat` runs of a method; returns the last result and the run of median wall time.
-fn timed(
-    method: usize,
-    est: &Estimate,
-    disparity: &[f32],
-    guide: &[u8],
-    params: &FusionParams,
-    repeat: usize,
-) -> anyhow::Result<(Option<Vec<f32>>, Cost)> {
+fn timed(method: usize, est: &Estimate, disparity: &[f32], guide: &[u8], params: &FusionParams, repeat: usize) -> anyhow::Result<(Option<Vec<f32>>, Cost)> {
     let mut costs = Vec::new();
     let mut out = None;
     for _ in 0..repeat.max(1) {
         let (t, cpu) = (Instant::now(), process_cpu_ns());
         out = fuse(method, est, disparity, guide, params)?;
-        costs.push(Cost {
-            wall_ms: t.elapsed().as_secs_f64() * 1e3,
-            cpu_ms: (process_cpu_ns() - cpu) as f64 / 1e6,
-        });
+        costs.push(Cost { wall_ms: t.elapsed().as_secs_f64() * 1e3, cpu_ms: (process_cpu_ns() - cpu) as f64 / 1e6 });
     }
     Ok((out, median_cost(&mut costs)))
 }
@@ -197,18 +157,12 @@ fn median_cost(costs: &mut [Cost]) -> Cost {
     costs.sort_by(|a, b| a.wall_ms.total_cmp(&b.wall_ms));
     let wall_ms = costs[costs.len() / 2].wall_ms;
     costs.sort_by(|a, b| a.cpu_ms.total_cmp(&b.cpu_ms));
-    Cost {
-        wall_ms,
-        cpu_ms: costs[costs.len() / 2].cpu_ms,
-    }
+    Cost { wall_ms, cpu_ms: costs[costs.len() / 2].cpu_ms }
 }
 
 pub fn run(args: FusionBenchArgs) -> anyhow::Result<()> {
     let pipeline = args.model.pipeline()?;
-    let params = FusionParams {
-        anchored: args.anchored.params(),
-        ..FusionParams::default()
-    };
+    let params = FusionParams { anchored: args.anchored.params(), ..FusionParams::default() };
     if let Some(dir) = &args.data {
         bench_dataset(&pipeline, dir, &args, &params)?;
     }
@@ -233,147 +187,64 @@ struct Tally {
 }
 
 fn selected(args: &FusionBenchArgs, method: usize) -> bool {
-    args.only.as_ref().is_none_or(|only| {
-        only.split(',')
-            .any(|o| METHODS[method].starts_with(o.trim()))
-    })
+    args.only.as_ref().is_none_or(|only| only.split(',').any(|o| METHODS[method].starts_with(o.trim())))
 }
 
-fn bench_dataset(
-    pipeline: &Pipeline,
-    dir: &Path,
-    args: &FusionBenchArgs,
-    params: &FusionParams,
-) -> anyhow::Result<()> {
-    let data = if dir.is_dir() {
-        Dataset::open_dir(dir)?
-    } else {
-        Dataset::open(dir, None)?
-    };
+fn bench_dataset(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params: &FusionParams) -> anyhow::Result<()> {
+    let data = if dir.is_dir() { Dataset::open_dir(dir)? } else { Dataset::open(dir, None)? };
     let n = args.max_samples.map_or(data.len(), |m| m.min(data.len()));
-    let rig = Rig::new(data.baseline_m(), Rig::DEFAULT_MIN_DEPTH_M)?
-        .with_top_rotation(data.top_rotation());
+    let rig = Rig::new(data.baseline_m(), Rig::DEFAULT_MIN_DEPTH_M)?.with_top_rotation(data.top_rotation());
     let opts = MetricOptions::default();
     let mut tallies: Vec<Tally> = (0..=METHODS.len()).map(|_| Tally::default()).collect();
     let (mut sgm_outlier_err, mut sgm_outliers) = (0.0, 0usize);
     for i in 0..n {
         let s = data.load(i)?;
-        let est = pipeline
-            .estimate(&s.top, &s.bottom, &rig, Mode::Fused)
-            .with_context(|| format!("sample {}", s.name))?;
+        let est = pipeline.estimate(&s.top, &s.bottom, &rig, Mode::Fused).with_context(|| format!("sample {}", s.name))?;
         let guide = luma(&s.bottom);
         let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
         let disparity = sgm_disparity(sgm, &rig);
         let (w, h) = (sgm.width(), sgm.height());
         let sgm_valid: Vec<bool> = sgm.data().iter().map(|d| d.is_finite()).collect();
-        let mask = |on_sgm: bool| {
-            Plane::from_vec(
-                w,
-                h,
-                s.valid
-                    .data()
-                    .iter()
-                    .zip(&sgm_valid)
-                    .map(|(v, sv)| *v && *sv == on_sgm)
-                    .collect(),
-            )
-        };
+        let mask = |on_sgm: bool| Plane::from_vec(w, h, s.valid.data().iter().zip(&sgm_valid).map(|(v, sv)| *v && *sv == on_sgm).collect());
         let (m_sgm, m_holes) = (mask(true), mask(false));
         let size = Equirect::new(w, h)?;
         let cap = |y: usize| size.latitude(y as f64).abs() > 70f64.to_radians();
-        let split = |in_cap: bool| {
-            Plane::from_vec(
-                w,
-                h,
-                m_holes
-                    .data()
-                    .iter()
-                    .enumerate()
-                    .map(|(p, &m)| m && cap(p / w) == in_cap)
-                    .collect(),
-            )
-        };
+        let split = |in_cap: bool| Plane::from_vec(w, h, m_holes.data().iter().enumerate().map(|(p, &m)| m && cap(p / w) == in_cap).collect());
         let (m_caps, m_other) = (split(true), split(false));
         let gross: Vec<usize> = (0..w * h)
-            .filter(|&p| {
-                sgm_valid[p]
-                    && s.valid.data()[p]
-                    && (sgm.data()[p] / s.depth_m.data()[p] - 1.0).abs() > 0.25
-            })
+            .filter(|&p| sgm_valid[p] && s.valid.data()[p] && (sgm.data()[p] / s.depth_m.data()[p] - 1.0).abs() > 0.25)
             .collect();
         sgm_outliers += gross.len();
-        sgm_outlier_err += gross
-            .iter()
-            .map(|&p| f64::from((sgm.data()[p] / s.depth_m.data()[p] - 1.0).abs()))
-            .sum::<f64>();
+        sgm_outlier_err += gross.iter().map(|&p| f64::from((sgm.data()[p] / s.depth_m.data()[p] - 1.0).abs())).sum::<f64>();
         // The last tally is SGM alone on its own pixels.
-        tallies[METHODS.len()]
-            .on_sgm
-            .add(&metrics::compute(sgm, &s.depth_m, Some(&m_sgm), &opts)?);
+        tallies[METHODS.len()].on_sgm.add(&metrics::compute(sgm, &s.depth_m, Some(&m_sgm), &opts)?);
         for (m, tally) in tallies.iter_mut().enumerate().take(METHODS.len()) {
             if !selected(args, m) {
                 continue;
             }
             let (out, cost) = timed(m, &est, &disparity, guide.data(), params, args.repeat)?;
             // A method that cannot anchor answers with the network at its own scale.
-            let depth = Plane::from_vec(
-                w,
-                h,
-                out.unwrap_or_else(|| est.network_depth_m.clone().expect("network").into_vec()),
-            );
-            tally.all.add(&metrics::compute(
-                &depth,
-                &s.depth_m,
-                Some(&s.valid),
-                &opts,
-            )?);
-            tally
-                .on_sgm
-                .add(&metrics::compute(&depth, &s.depth_m, Some(&m_sgm), &opts)?);
-            tally.on_holes.add(&metrics::compute(
-                &depth,
-                &s.depth_m,
-                Some(&m_holes),
-                &opts,
-            )?);
-            tally
-                .on_caps
-                .add(&metrics::compute(&depth, &s.depth_m, Some(&m_caps), &opts)?);
-            tally.on_other_holes.add(&metrics::compute(
-                &depth,
-                &s.depth_m,
-                Some(&m_other),
-                &opts,
-            )?);
+            let depth = Plane::from_vec(w, h, out.unwrap_or_else(|| est.network_depth_m.clone().expect("network").into_vec()));
+            tally.all.add(&metrics::compute(&depth, &s.depth_m, Some(&s.valid), &opts)?);
+            tally.on_sgm.add(&metrics::compute(&depth, &s.depth_m, Some(&m_sgm), &opts)?);
+            tally.on_holes.add(&metrics::compute(&depth, &s.depth_m, Some(&m_holes), &opts)?);
+            tally.on_caps.add(&metrics::compute(&depth, &s.depth_m, Some(&m_caps), &opts)?);
+            tally.on_other_holes.add(&metrics::compute(&depth, &s.depth_m, Some(&m_other), &opts)?);
             tally.outliers += gross.len();
-            tally.outlier_err += gross
-                .iter()
-                .map(|&p| f64::from((depth.data()[p] / s.depth_m.data()[p] - 1.0).abs()))
-                .sum::<f64>();
+            tally.outlier_err += gross.iter().map(|&p| f64::from((depth.data()[p] / s.depth_m.data()[p] - 1.0).abs())).sum::<f64>();
             tally.costs.push(cost);
         }
         eprint!("\r{}/{n}", i + 1);
     }
     eprintln!();
-    println!(
-        "{} samples of {}, {} timed runs per method\n",
-        n,
-        dir.display(),
-        args.repeat
-    );
-    println!(
-        "| method | Abs Rel | δ1 | on SGM Abs Rel | on holes Abs Rel | on holes δ1 | caps Abs Rel | other holes Abs Rel | SGM gross outliers: mean error | fusion ms | fusion CPU ms |"
-    );
+    println!("{} samples of {}, {} timed runs per method\n", n, dir.display(), args.repeat);
+    println!("| method | Abs Rel | δ1 | on SGM Abs Rel | on holes Abs Rel | on holes δ1 | caps Abs Rel | other holes Abs Rel | SGM gross outliers: mean error | fusion ms | fusion CPU ms |");
     println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for (m, t) in tallies.iter_mut().enumerate().take(METHODS.len()) {
         if !selected(args, m) {
             continue;
         }
-        let (all, on, holes) = (
-            t.all.mean().context("scored")?,
-            t.on_sgm.mean().context("scored")?,
-            t.on_holes.mean().context("scored")?,
-        );
+        let (all, on, holes) = (t.all.mean().context("scored")?, t.on_sgm.mean().context("scored")?, t.on_holes.mean().context("scored")?);
         let cost = median_cost(&mut t.costs);
         println!(
             "| {} | {:.4} | {:.1} % | {:.4} | {:.4} | {:.1} % | {:.4} | {:.4} | {:.3} | {:.2} | {:.2} |",
@@ -400,33 +271,21 @@ fn bench_dataset(
     Ok(())
 }
 
-fn bench_real(
-    pipeline: &Pipeline,
-    dir: &Path,
-    args: &FusionBenchArgs,
-    params: &FusionParams,
-) -> anyhow::Result<()> {
+fn bench_real(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params: &FusionParams) -> anyhow::Result<()> {
     let mut pairs = Vec::new();
     for set in std::fs::read_dir(dir).with_context(|| dir.display().to_string())? {
         let set = set?.path();
-        let Ok(tops) = std::fs::read_dir(set.join("top")) else {
-            continue;
-        };
+        let Ok(tops) = std::fs::read_dir(set.join("top")) else { continue };
         for top in tops {
             let top = top?.path();
-            let bottom = set
-                .join("bottom")
-                .join(top.file_name().context("file name")?);
+            let bottom = set.join("bottom").join(top.file_name().context("file name")?);
             if bottom.is_file() {
                 pairs.push((top, bottom));
             }
         }
     }
     pairs.sort();
-    println!(
-        "\n| pair | SGM (its pixels) | {} | anchored, SGM's pixels | anchored, holes |",
-        METHODS.join(" | ")
-    );
+    println!("\n| pair | SGM (its pixels) | {} | anchored, SGM's pixels | anchored, holes |", METHODS.join(" | "));
     println!("|---|---|{}---|---|", "---|".repeat(METHODS.len()));
     let rig = Rig::new(args.real_baseline, Rig::DEFAULT_MIN_DEPTH_M)?;
     let mut sums = vec![0.0; METHODS.len()];
@@ -437,30 +296,17 @@ fn bench_real(
         let guide = luma(&bottom);
         let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
         let disparity = sgm_disparity(sgm, &rig);
-        let ratio = |d: &Plane<f32>| {
-            evaluation::reprojection_error(&top, &bottom, d, rig.baseline_m(), 60.0)
-                .map(|r| r.ratio())
-        };
+        let ratio = |d: &Plane<f32>| evaluation::reprojection_error(&top, &bottom, d, rig.baseline_m(), 60.0).map(|r| r.ratio());
         let name = format!(
             "{}/{}",
-            top_path
-                .parent()
-                .and_then(Path::parent)
-                .and_then(Path::file_name)
-                .map_or(String::new(), |s| s.to_string_lossy().into_owned()),
-            top_path
-                .file_stem()
-                .map_or(String::new(), |s| s.to_string_lossy().into_owned())
+            top_path.parent().and_then(Path::parent).and_then(Path::file_name).map_or(String::new(), |s| s.to_string_lossy().into_owned()),
+            top_path.file_stem().map_or(String::new(), |s| s.to_string_lossy().into_owned())
         );
         let mut row = format!("| {name} | {:.3} |", ratio(sgm)?);
         let mut split = String::new();
         for (m, sum) in sums.iter_mut().enumerate() {
             let (out, _) = timed(m, &est, &disparity, guide.data(), params, 1)?;
-            let depth = Plane::from_vec(
-                sgm.width(),
-                sgm.height(),
-                out.unwrap_or_else(|| est.network_depth_m.clone().expect("network").into_vec()),
-            );
+            let depth = Plane::from_vec(sgm.width(), sgm.height(), out.unwrap_or_else(|| est.network_depth_m.clone().expect("network").into_vec()));
             let r = ratio(&depth)?;
             *sum += r;
             row.push_str(&format!(" {r:.3} |"));
@@ -468,12 +314,7 @@ fn bench_real(
                 // Where the default's error sits: on SGM's pixels and on the holes, each scored
                 // on its own.
                 let part = |on_sgm: bool| {
-                    let masked = depth
-                        .data()
-                        .iter()
-                        .zip(sgm.data())
-                        .map(|(&d, &s)| if s.is_finite() == on_sgm { d } else { f32::NAN })
-                        .collect();
+                    let masked = depth.data().iter().zip(sgm.data()).map(|(&d, &s)| if s.is_finite() == on_sgm { d } else { f32::NAN }).collect();
                     ratio(&Plane::from_vec(sgm.width(), sgm.height(), masked))
                 };
                 split.push_str(&format!(" {:.3} | {:.3} |", part(true)?, part(false)?));
@@ -481,10 +322,7 @@ fn bench_real(
         }
         println!("{row}{split}");
     }
-    let means: Vec<String> = sums
-        .iter()
-        .map(|s| format!("{:.3}", s / pairs.len().max(1) as f64))
-        .collect();
+    let means: Vec<String> = sums.iter().map(|s| format!("{:.3}", s / pairs.len().max(1) as f64)).collect();
     println!("| mean | — | {} |", means.join(" | "));
     Ok(())
 }

@@ -22,11 +22,7 @@ struct Case {
 
 impl Case {
     fn maps(&self) -> SgmMaps<'_> {
-        SgmMaps {
-            depth_m: &self.sgm,
-            disparity_rad: &self.disparity,
-            confidence: &self.confidence,
-        }
+        SgmMaps { depth_m: &self.sgm, disparity_rad: &self.disparity, confidence: &self.confidence }
     }
 }
 
@@ -54,15 +50,7 @@ fn room(width: usize, seed: u64, hole: impl Fn(usize, usize) -> bool) -> Case {
         }
     }
     let disparity = disparities(size, &sgm_depth);
-    Case {
-        size,
-        truth,
-        guide,
-        network_inv,
-        sgm: sgm_depth,
-        disparity,
-        confidence,
-    }
+    Case { size, truth, guide, network_inv, sgm: sgm_depth, disparity, confidence }
 }
 
 /// The rendered rooms' baseline.
@@ -72,11 +60,7 @@ const BASELINE_M: f64 = 0.26;
 fn disparities(size: Equirect, depth_m: &[f32]) -> Vec<f32> {
     let rig = VerticalRig::new(BASELINE_M);
     let w = size.width();
-    depth_m
-        .iter()
-        .enumerate()
-        .map(|(i, &d)| rig.disparity_from_depth(size.latitude((i / w) as f64), f64::from(d)) as f32)
-        .collect()
+    depth_m.iter().enumerate().map(|(i, &d)| rig.disparity_from_depth(size.latitude((i / w) as f64), f64::from(d)) as f32).collect()
 }
 
 fn fuse(c: &Case, params: &FusionParams) -> Anchored {
@@ -85,21 +69,14 @@ fn fuse(c: &Case, params: &FusionParams) -> Anchored {
 
 /// Mean |pred/truth − 1| over the pixels `keep` selects.
 fn abs_rel(pred: &[f32], truth: &[f32], keep: impl Fn(usize) -> bool) -> f64 {
-    let (sum, n) = (0..truth.len())
-        .filter(|&i| keep(i))
-        .fold((0.0, 0usize), |(s, n), i| {
-            (s + f64::from((pred[i] / truth[i] - 1.0).abs()), n + 1)
-        });
+    let (sum, n) = (0..truth.len()).filter(|&i| keep(i)).fold((0.0, 0usize), |(s, n), i| (s + f64::from((pred[i] / truth[i] - 1.0).abs()), n + 1));
     assert!(n > 0, "no pixel selected");
     sum / n as f64
 }
 
 /// A block hole left of centre, well inside the non-polar band.
 fn block(width: usize) -> impl Fn(usize, usize) -> bool {
-    move |x, y| {
-        (width / 8..width / 8 + width / 6).contains(&x)
-            && (width / 8..width / 8 + width / 8).contains(&y)
-    }
+    move |x, y| (width / 8..width / 8 + width / 6).contains(&x) && (width / 8..width / 8 + width / 8).contains(&y)
 }
 
 #[test]
@@ -114,27 +91,11 @@ fn recovers_the_true_depth_in_holes_from_the_networks_shape() {
         let cap_err = abs_rel(&fused.depth_m, &c.truth, cap);
         let kept_err = abs_rel(&fused.depth_m, &c.truth, |i| c.sgm[i].is_finite());
         // The network alone, at the global median scale, is off by the scale field's ±25 %.
-        let median = median_scale(
-            &c.network_inv,
-            &c.sgm,
-            &c.confidence,
-            &FusionParams::default(),
-        )
-        .unwrap();
-        let median_err = abs_rel(
-            &fused_depth(&c.network_inv, median.scale),
-            &c.truth,
-            in_hole,
-        );
-        assert!(
-            hole_err < 0.02 && cap_err < 0.01,
-            "{width}: hole {hole_err:.4}, caps {cap_err:.4} (median rule {median_err:.4})"
-        );
+        let median = median_scale(&c.network_inv, &c.sgm, &c.confidence, &FusionParams::default()).unwrap();
+        let median_err = abs_rel(&fused_depth(&c.network_inv, median.scale), &c.truth, in_hole);
+        assert!(hole_err < 0.02 && cap_err < 0.01, "{width}: hole {hole_err:.4}, caps {cap_err:.4} (median rule {median_err:.4})");
         assert!(kept_err < 0.002, "{width}: SGM's pixels {kept_err:.4}");
-        assert!(
-            median_err > 5.0 * hole_err,
-            "{width}: the median rule {median_err:.4} should be far worse than {hole_err:.4}"
-        );
+        assert!(median_err > 5.0 * hole_err, "{width}: the median rule {median_err:.4} should be far worse than {hole_err:.4}");
         assert_eq!(fused.rejected, 0, "{width}: exact anchors rejected");
         assert!(fused.depth_m.iter().all(|d| d.is_finite() && *d > 0.0));
     }
@@ -146,18 +107,11 @@ fn the_networks_shape_beats_a_membrane_of_sgm_alone_in_a_hole() {
     let c = room(width, 5, block(width));
     let w = c.size.width();
     let in_hole = |i: usize| block(width)(i % w, i / w);
-    let with = abs_rel(
-        &fuse(&c, &FusionParams::default()).depth_m,
-        &c.truth,
-        in_hole,
-    );
+    let with = abs_rel(&fuse(&c, &FusionParams::default()).depth_m, &c.truth, in_hole);
     let mut p = FusionParams::default();
     p.anchored.use_network = false;
     let without = abs_rel(&fuse(&c, &p).depth_m, &c.truth, in_hole);
-    assert!(
-        with < 0.5 * without,
-        "with the network {with:.4}, without {without:.4}"
-    );
+    assert!(with < 0.5 * without, "with the network {with:.4}, without {without:.4}");
 }
 
 #[test]
@@ -177,15 +131,8 @@ fn confident_outliers_do_not_become_anchors() {
     let fused = fuse(&c, &FusionParams::default());
     let sgm_err = abs_rel(&c.sgm, &c.truth, patch);
     let fused_err = abs_rel(&fused.depth_m, &c.truth, patch);
-    assert!(
-        fused_err < 0.1 * sgm_err,
-        "on the outlier patch: fused {fused_err:.4}, SGM {sgm_err:.4}"
-    );
-    assert!(
-        fused.rejected >= 56 * 56 * 9 / 10,
-        "rejected only {}",
-        fused.rejected
-    );
+    assert!(fused_err < 0.1 * sgm_err, "on the outlier patch: fused {fused_err:.4}, SGM {sgm_err:.4}");
+    assert!(fused.rejected >= 56 * 56 * 9 / 10, "rejected only {}", fused.rejected);
 }
 
 #[test]
@@ -193,16 +140,8 @@ fn rotating_the_inputs_rotates_the_answer() {
     let c = room(512, 3, block(512));
     let fused = fuse(&c, &FusionParams::default());
     let (w, h) = (c.size.width(), c.size.height());
-    let roll = |v: &[f32], k: usize| -> Vec<f32> {
-        (0..w * h)
-            .map(|i| v[(i / w) * w + (i % w + w - k) % w])
-            .collect()
-    };
-    let roll_u8 = |v: &[u8], k: usize| -> Vec<u8> {
-        (0..w * h)
-            .map(|i| v[(i / w) * w + (i % w + w - k) % w])
-            .collect()
-    };
+    let roll = |v: &[f32], k: usize| -> Vec<f32> { (0..w * h).map(|i| v[(i / w) * w + (i % w + w - k) % w]).collect() };
+    let roll_u8 = |v: &[u8], k: usize| -> Vec<u8> { (0..w * h).map(|i| v[(i / w) * w + (i % w + w - k) % w]).collect() };
     for k in [1, 8, 37, 256, 511] {
         let r = Case {
             size: c.size,
@@ -215,26 +154,10 @@ fn rotating_the_inputs_rotates_the_answer() {
         };
         let rotated = fuse(&r, &FusionParams::default());
         let expected = roll(&fused.depth_m, k);
-        let worst = rotated
-            .depth_m
-            .iter()
-            .zip(&expected)
-            .map(|(a, b)| (a.ln() - b.ln()).abs())
-            .fold(0.0, f32::max);
-        assert!(
-            worst < 1e-3,
-            "rotated by {k} columns: worst log-depth difference {worst}"
-        );
-        let worst = rotated
-            .confidence
-            .iter()
-            .zip(&roll(&fused.confidence, k))
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f32::max);
-        assert!(
-            worst < 1e-3,
-            "rotated by {k} columns: worst confidence difference {worst}"
-        );
+        let worst = rotated.depth_m.iter().zip(&expected).map(|(a, b)| (a.ln() - b.ln()).abs()).fold(0.0, f32::max);
+        assert!(worst < 1e-3, "rotated by {k} columns: worst log-depth difference {worst}");
+        let worst = rotated.confidence.iter().zip(&roll(&fused.confidence, k)).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        assert!(worst < 1e-3, "rotated by {k} columns: worst confidence difference {worst}");
     }
 }
 
@@ -248,18 +171,9 @@ fn the_seam_is_continuous() {
     let w = c.size.width();
     let in_hole = |i: usize| seam(i % w, i / w);
     assert!(abs_rel(&fused.depth_m, &c.truth, in_hole) < 0.01);
-    let jump: f32 = (60..140)
-        .map(|y| (fused.depth_m[y * w].ln() - fused.depth_m[y * w + w - 1].ln()).abs())
-        .sum::<f32>()
-        / 80.0;
-    let truth_jump: f32 = (60..140)
-        .map(|y| (c.truth[y * w].ln() - c.truth[y * w + w - 1].ln()).abs())
-        .sum::<f32>()
-        / 80.0;
-    assert!(
-        jump < truth_jump + 0.005,
-        "mean step across the seam {jump}, truth {truth_jump}"
-    );
+    let jump: f32 = (60..140).map(|y| (fused.depth_m[y * w].ln() - fused.depth_m[y * w + w - 1].ln()).abs()).sum::<f32>() / 80.0;
+    let truth_jump: f32 = (60..140).map(|y| (c.truth[y * w].ln() - c.truth[y * w + w - 1].ln()).abs()).sum::<f32>() / 80.0;
+    assert!(jump < truth_jump + 0.005, "mean step across the seam {jump}, truth {truth_jump}");
 }
 
 #[test]
@@ -282,14 +196,8 @@ fn hard_cases_give_finite_answers_or_a_typed_error() {
     assert!(f.confidence.iter().all(|c| (0.0..=1.0).contains(c)));
     let median = median_scale(&c.network_inv, &c.sgm, &c.confidence, &params).unwrap();
     let half = |i: usize| i % width >= width / 2;
-    let (fused_err, median_err) = (
-        abs_rel(&f.depth_m, &c.truth, half),
-        abs_rel(&fused_depth(&c.network_inv, median.scale), &c.truth, half),
-    );
-    assert!(
-        fused_err < 0.7 * median_err,
-        "textureless half: fused {fused_err:.4}, median rule {median_err:.4}"
-    );
+    let (fused_err, median_err) = (abs_rel(&f.depth_m, &c.truth, half), abs_rel(&fused_depth(&c.network_inv, median.scale), &c.truth, half));
+    assert!(fused_err < 0.7 * median_err, "textureless half: fused {fused_err:.4}, median rule {median_err:.4}");
     // Nothing confident: the typed error the pipeline turns into its fallback.
     let mut c = room(width, 2, |_, _| true);
     c.sgm[1000] = 2.0;
@@ -297,8 +205,7 @@ fn hard_cases_give_finite_answers_or_a_typed_error() {
     let err = anchored_fusion(c.size, &c.network_inv, &c.maps(), &c.guide, &params).unwrap_err();
     assert!(matches!(err, crate::Error::NoMetricAnchor { .. }), "{err}");
     // Maps of the wrong size name the sizes.
-    let err =
-        anchored_fusion(c.size, &c.network_inv[1..], &c.maps(), &c.guide, &params).unwrap_err();
+    let err = anchored_fusion(c.size, &c.network_inv[1..], &c.maps(), &c.guide, &params).unwrap_err();
     assert!(err.to_string().contains("network"), "{err}");
     // A network with holes of its own (NaN, 0): filled from the anchors, never NaN.
     let mut c = room(width, 2, block(width));
@@ -325,15 +232,8 @@ fn confidence_falls_with_distance_from_the_anchors_and_with_disagreement() {
     // Kept anchors carry SGM's confidence.
     assert!((at(10, 128) - 0.9).abs() < 1e-6);
     // The caps are anchored all around their rim: less confident than the rim, not nothing.
-    let rim_row = (0..c.size.height())
-        .find(|&y| c.size.latitude(y as f64).abs() < 70f64.to_radians())
-        .unwrap();
-    assert!(
-        at(100, 0) < at(100, rim_row) - 0.05 && at(100, 0) > 0.2,
-        "pole {}, cap rim {}",
-        at(100, 0),
-        at(100, rim_row)
-    );
+    let rim_row = (0..c.size.height()).find(|&y| c.size.latitude(y as f64).abs() < 70f64.to_radians()).unwrap();
+    assert!(at(100, 0) < at(100, rim_row) - 0.05 && at(100, 0) > 0.2, "pole {}, cap rim {}", at(100, 0), at(100, rim_row));
     // The same hole where the network disagrees with the surrounding anchors (a shape error the
     // scale field cannot explain): lower confidence.
     let mut bad = room(width, 11, block(width));
@@ -343,11 +243,7 @@ fn confidence_falls_with_distance_from_the_anchors_and_with_disagreement() {
         }
     }
     let fb = fuse(&bad, &FusionParams::default());
-    assert!(
-        fb.confidence[(y0 + width / 16) * w + x0 + 1] < rim - 0.05,
-        "disagreeing rim {}",
-        fb.confidence[(y0 + width / 16) * w + x0 + 1]
-    );
+    assert!(fb.confidence[(y0 + width / 16) * w + x0 + 1] < rim - 0.05, "disagreeing rim {}", fb.confidence[(y0 + width / 16) * w + x0 + 1]);
 }
 
 #[test]
