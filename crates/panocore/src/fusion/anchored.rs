@@ -267,7 +267,6 @@ pub fn anchored_fusion(
     }
     let reference = reference.expect("the schedule is not empty");
 
-    // Anchors whose residual against that alignment is within `outlier_log` are kept.
     // The confidence's reach, the nearby anchors' squared residuals (every anchor, each in units
     // of its own noise), and the same residuals weighted by the final Cauchy weight: the typical
     // disagreement of the anchors that agree best, around each node.
@@ -283,7 +282,7 @@ pub fn anchored_fusion(
             (a.weight, [1.0, e, c, c * e])
         })
     });
-    let mut reach = grid.solve(&robust, p.smoothness, acc, screening, None);
+    let reach = grid.solve(&robust, p.smoothness, acc, screening, None);
     let typical: Vec<f32> = reach[2]
         .iter()
         .zip(&reach[3])
@@ -312,10 +311,9 @@ pub fn anchored_fusion(
     // Per node of the reach grid: the anchors' mean squared residual `m`, and the confidence of
     // the answer away from the anchors, `z · exp(−m / (2 (2τ₀)²))`.
     let agreement = (1.0 / (2.0 * (2.0 * p.robust_scale).powi(2))) as f32;
-    let residual2 = std::mem::take(&mut reach[1]);
     let (nearby, off_anchor): (Vec<f32>, Vec<f32>) = reach[0]
         .iter()
-        .zip(&residual2)
+        .zip(&reach[1])
         .map(|(&z, &m)| {
             let z = z.clamp(0.0, 1.0);
             if z > 1e-6 {
