@@ -1,14 +1,14 @@
 //! A hostile client's corpus against the real binary on loopback: lying and truncated JPEGs,
 //! forged and oversized request ids, malformed protobuf bodies, expired deadlines, rigs whose
 //! disparity search does not fit, requests over the memory bound, idle and half-open sockets,
-//! descriptor exhaustion, a health watch held open across SIGTERM, reflection v1alpha, bearer
+//! connections left idle after their calls, descriptor exhaustion, a health watch held open across SIGTERM, reflection v1alpha, bearer
 //! tokens. Each is answered with the right code and a message naming what to change, counted
 //! under that code, and the server keeps serving. Resource checks use generous bounds: they catch
 //! leaks and spins, not speed.
 
 mod service_support;
 
-use std::io::Read;
+use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::time::{Duration, Instant};
 
@@ -401,6 +401,48 @@ async fn idle_sockets_are_capped_and_closed_and_clients_are_served_after() {
         };
         assert!(closed, "an idle socket stayed open");
     }
+}
+
+/// Reads `socket` until the server closes it (end of file or a reset), or `limit` passes.
+fn closed_within(socket: &mut TcpStream, limit: Duration) -> bool {
+    socket.set_read_timeout(Some(limit)).unwrap();
+    let mut buf = [0u8; 64];
+    loop {
+        match socket.read(&mut buf) {
+            Ok(0) => return true,
+            Ok(_) => continue,
+            Err(e) => return !matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut),
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn connections_without_calls_are_closed_after_the_idle_timeout_and_open_calls_keep_theirs() {
+    use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
+    let server = Server::start_serving(&["--idle-timeout-s", "1", "--http2-keepalive-interval-s", "0.2"]).await;
+    // A health Watch on its own connection: a call open longer than the idle timeout.
+    let mut health = HealthClient::new(client::channel(&server.url).await.unwrap());
+    let mut watch = health.watch(HealthCheckRequest { service: panodepth::server::SERVICE_NAME.into() }).await.unwrap().into_inner();
+    assert_eq!(watch.message().await.unwrap().unwrap().status, 1);
+    // A connection that completes the HTTP/2 preface and its SETTINGS, answers nothing after
+    // (the server's keepalive pings go unanswered too, but their timeout is 20 s), and never calls.
+    let mut idle = TcpStream::connect(server.addr()).unwrap();
+    idle.write_all(b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n\0\0\0\x04\0\0\0\0\0").unwrap();
+    let t = Instant::now();
+    assert!(closed_within(&mut idle, Duration::from_secs(10)), "an idle connection stayed open 10 s");
+    let waited = t.elapsed();
+    assert!(waited >= Duration::from_millis(900) && waited < Duration::from_secs(5), "closed after {waited:?} (timeout 1 s)");
+    // A connection that made a call is closed a timeout after the call's end, not before.
+    let mut c = client::connect(&server.url).await.unwrap();
+    c.estimate(request("then-idle", &pair(9), Mode::Sgm)).await.expect("served");
+    // The Watch outlived the timeout and still hears the server: its stream has not ended.
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let pending = tokio::time::timeout(Duration::from_millis(300), watch.message()).await;
+    assert!(pending.is_err(), "the open Watch ended: {pending:?}");
+    let closed = Server::metric(&server.scrape(), "panodepth_connections_idle_closed_total").unwrap_or(0.0);
+    assert!(closed >= 2.0, "idle closes counted: {closed} (the raw socket and the finished client)");
+    // A closed idle connection costs its client nothing: the next call reconnects.
+    c.estimate(request("after-idle-close", &pair(9), Mode::Sgm)).await.expect("served after the idle close");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

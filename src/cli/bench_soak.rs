@@ -223,6 +223,12 @@ pub fn run(args: SoakArgs) -> anyhow::Result<()> {
             mb(peak.rss),
             peak.at_s,
         );
+        let minutes: Vec<String> = (0..)
+            .map(|m| median(m as f64 * 60.0, (m + 1) as f64 * 60.0))
+            .take_while(Option::is_some)
+            .map(|v| format!("{:.0}", mb(v.expect("taken while some"))))
+            .collect();
+        println!("  RSS median by minute, MB: {}", minutes.join(" "));
         println!("  file descriptors: {fd_min} … {fd_max}");
     }
     anyhow::ensure!(tally.unexpected == 0, "{} calls failed other than as intended", tally.unexpected);

@@ -92,6 +92,10 @@ pub struct ServeArgs {
     /// connection preface (without); slower ones are closed.
     #[arg(long, env = "PANODEPTH_HANDSHAKE_TIMEOUT_S", default_value_t = 10.0)]
     pub handshake_timeout_s: f64,
+    /// Seconds a connection may stay open with no call in progress before the server closes it
+    /// (0 = never). Keepalive pings do not count as calls; an open stream or health Watch does.
+    #[arg(long, env = "PANODEPTH_IDLE_TIMEOUT_S", default_value_t = 300.0)]
+    pub idle_timeout_s: f64,
     /// Seconds between HTTP/2 keepalive pings the server sends on every connection (0 = none).
     #[arg(long, env = "PANODEPTH_HTTP2_KEEPALIVE_INTERVAL_S", default_value_t = 60.0)]
     pub http2_keepalive_interval_s: f64,
@@ -178,6 +182,7 @@ impl ServeArgs {
         }
         for (flag, value) in [
             ("--drain-timeout-s", self.drain_timeout_s),
+            ("--idle-timeout-s", self.idle_timeout_s),
             ("--http2-keepalive-interval-s", self.http2_keepalive_interval_s),
             ("--http2-keepalive-timeout-s", self.http2_keepalive_timeout_s),
         ] {

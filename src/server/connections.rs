@@ -11,17 +11,27 @@
 //!   of the HTTP/2 connection preface (or, with TLS, of its handshake) in that time is closed, so
 //!   idle and half-open sockets do not hold permits. The TLS handshake itself is bounded by
 //!   tonic's handshake timeout, set to the same value.
+//! * **An idle timeout** (`--idle-timeout-s`): an established connection with no call open for that
+//!   long is closed (its reads end), so clients that connect and then sit silent cannot keep
+//!   permits for ever. Keepalive pings do not count as activity — a ping proves the peer is alive,
+//!   not that it still wants the connection. Calls are counted per connection by [`CallTracker`],
+//!   a layer that finds the connection's [`Activity`] in the request's extensions (tonic puts
+//!   each connection's `connect_info` there) and holds it until the response body ends; a health
+//!   Watch or a long stream therefore keeps its connection open however long it runs.
 
 use std::io;
 use std::pin::Pin;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
 
 use futures::Stream;
 use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
-use tonic::transport::server::Connected;
+use tonic::body::Body;
+use tonic::codegen::http;
+use tonic::transport::server::{Connected, TcpConnectInfo, UdsConnectInfo};
 
 /// Bytes of the HTTP/2 client connection preface (RFC 9113 §3.4).
 const PREFACE_BYTES: usize = 24;
@@ -59,6 +69,8 @@ impl Listener for tokio::net::UnixListener {
 pub struct ConnectionLimits {
     pub max_connections: usize,
     pub preface_timeout: Duration,
+    /// `None`: connections without calls stay open.
+    pub idle_timeout: Option<Duration>,
 }
 
 /// The accepted connections of `listener`, within `limits` (never yields an error: failures are
@@ -80,7 +92,7 @@ pub fn incoming<L: Listener>(listener: L, limits: ConnectionLimits, permits: Arc
                 Ok(io) => {
                     st.backoff = FIRST_BACKOFF;
                     super::metrics::connection_opened();
-                    return Some((Ok(Limited::new(io, permit, st.limits.preface_timeout)), st));
+                    return Some((Ok(Limited::new(io, permit, &st.limits)), st));
                 }
                 Err(err) => {
                     st.failures += 1;
@@ -99,18 +111,102 @@ pub fn incoming<L: Listener>(listener: L, limits: ConnectionLimits, permits: Arc
     })
 }
 
-/// An accepted connection: holds its permit until it is closed, and fails its reads once the
-/// preface timeout passes before [`PREFACE_BYTES`] have arrived.
+/// The calls of one connection, shared by its [`Limited`] stream and the [`CallTracker`] layer.
+#[derive(Debug, Clone)]
+pub struct Activity(Arc<ActivityState>);
+
+#[derive(Debug)]
+struct ActivityState {
+    /// Calls open on the connection (from the request to the end of its response body).
+    open: AtomicUsize,
+    /// When the last call ended, in milliseconds after `epoch`.
+    last_end_ms: AtomicU64,
+    epoch: Instant,
+}
+
+impl Activity {
+    fn new() -> Self {
+        Self(Arc::new(ActivityState { open: AtomicUsize::new(0), last_end_ms: AtomicU64::new(0), epoch: Instant::now() }))
+    }
+
+    /// When the connection became idle (no call open since), or `None` while a call is open.
+    fn idle_since(&self) -> Option<Instant> {
+        (self.0.open.load(Ordering::Acquire) == 0)
+            .then(|| self.0.epoch + Duration::from_millis(self.0.last_end_ms.load(Ordering::Acquire)))
+    }
+
+    fn call_started(&self) -> CallGuard {
+        self.0.open.fetch_add(1, Ordering::AcqRel);
+        CallGuard(self.clone())
+    }
+}
+
+/// One open call; its drop marks the end of the call.
+#[derive(Debug)]
+struct CallGuard(Activity);
+
+impl Drop for CallGuard {
+    fn drop(&mut self) {
+        let state = &self.0.0;
+        // The end time first: a reader that sees no call open also sees when the last one ended.
+        state.last_end_ms.fetch_max(state.epoch.elapsed().as_millis() as u64, Ordering::AcqRel);
+        state.open.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
+/// What an accepted connection reports to tonic (which puts it into every request's extensions):
+/// the transport's own info (a client's address) and the connection's [`Activity`].
+#[derive(Debug, Clone)]
+pub struct LimitedInfo<C> {
+    pub transport: C,
+    activity: Activity,
+}
+
+/// An accepted connection: holds its permit until it is closed, fails its reads once the preface
+/// timeout passes before [`PREFACE_BYTES`] have arrived, and ends its reads once it has had no
+/// call open for the idle timeout.
 pub struct Limited<T> {
     inner: T,
     _permit: OwnedSemaphorePermit,
     read: usize,
     preface_deadline: Option<Pin<Box<tokio::time::Sleep>>>,
+    activity: Activity,
+    idle_timeout: Option<Duration>,
+    idle_deadline: Option<Pin<Box<tokio::time::Sleep>>>,
 }
 
 impl<T> Limited<T> {
-    fn new(inner: T, permit: OwnedSemaphorePermit, preface_timeout: Duration) -> Self {
-        Self { inner, _permit: permit, read: 0, preface_deadline: Some(Box::pin(tokio::time::sleep(preface_timeout))) }
+    fn new(inner: T, permit: OwnedSemaphorePermit, limits: &ConnectionLimits) -> Self {
+        let activity = Activity::new();
+        let idle_deadline = limits.idle_timeout.map(|t| Box::pin(tokio::time::sleep(t)));
+        Self {
+            inner,
+            _permit: permit,
+            read: 0,
+            preface_deadline: Some(Box::pin(tokio::time::sleep(limits.preface_timeout))),
+            activity,
+            idle_timeout: limits.idle_timeout,
+            idle_deadline,
+        }
+    }
+
+    /// Whether the idle timeout has passed with no call open. Otherwise the deadline is moved to
+    /// the earliest moment it could pass, and its timer registered with `cx`: the connection's
+    /// task is woken then and reads again.
+    fn idle_expired(&mut self, cx: &mut Context<'_>) -> bool {
+        let (Some(timeout), Some(deadline)) = (self.idle_timeout, self.idle_deadline.as_mut()) else { return false };
+        loop {
+            if deadline.as_mut().poll(cx).is_pending() {
+                return false;
+            }
+            let next = match self.activity.idle_since() {
+                Some(since) if since + timeout <= Instant::now() => return true,
+                Some(since) => since + timeout,
+                // A call is open: look again a timeout from now (it may have ended by then).
+                None => Instant::now() + timeout,
+            };
+            deadline.as_mut().reset(next.into());
+        }
     }
 }
 
@@ -121,14 +217,20 @@ impl<T> Drop for Limited<T> {
 }
 
 impl<T: Connected> Connected for Limited<T> {
-    type ConnectInfo = T::ConnectInfo;
+    type ConnectInfo = LimitedInfo<T::ConnectInfo>;
     fn connect_info(&self) -> Self::ConnectInfo {
-        self.inner.connect_info()
+        LimitedInfo { transport: self.inner.connect_info(), activity: self.activity.clone() }
     }
 }
 
 impl<T: AsyncRead + Unpin> AsyncRead for Limited<T> {
     fn poll_read(mut self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &mut ReadBuf<'_>) -> Poll<io::Result<()>> {
+        if self.idle_expired(cx) {
+            // End of stream: the HTTP/2 connection ends as if the client had closed it. No call is
+            // open, so nothing is cut short.
+            super::metrics::connection_idle_closed();
+            return Poll::Ready(Ok(()));
+        }
         let before = buf.filled().len();
         let polled = Pin::new(&mut self.inner).poll_read(cx, buf);
         if let Poll::Ready(Ok(())) = polled {
@@ -160,5 +262,110 @@ impl<T: AsyncWrite + Unpin> AsyncWrite for Limited<T> {
     }
     fn is_write_vectored(&self) -> bool {
         self.inner.is_write_vectored()
+    }
+}
+
+/// The layer (`Server::layer`) that counts each connection's open calls for the idle timeout: a
+/// call counts from its request until its response body is dropped (a stream's end).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CallTracker;
+
+impl<S> tower::Layer<S> for CallTracker {
+    type Service = Tracked<S>;
+    fn layer(&self, inner: S) -> Self::Service {
+        Tracked(inner)
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct Tracked<S>(S);
+
+/// The connection's activity from the request's extensions (TCP or Unix socket; under TLS tonic
+/// inserts the inner connection's info as well).
+fn activity_of<B>(request: &http::Request<B>) -> Option<&Activity> {
+    let ext = request.extensions();
+    ext.get::<LimitedInfo<TcpConnectInfo>>()
+        .map(|i| &i.activity)
+        .or_else(|| ext.get::<LimitedInfo<UdsConnectInfo>>().map(|i| &i.activity))
+}
+
+impl<S, ReqBody> tower::Service<http::Request<ReqBody>> for Tracked<S>
+where
+    S: tower::Service<http::Request<ReqBody>, Response = http::Response<Body>>,
+    S::Future: Send + 'static,
+{
+    type Response = http::Response<Body>;
+    type Error = S::Error;
+    type Future = futures::future::BoxFuture<'static, Result<Self::Response, Self::Error>>;
+
+    fn poll_ready(&mut self, cx: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+        self.0.poll_ready(cx)
+    }
+
+    fn call(&mut self, request: http::Request<ReqBody>) -> Self::Future {
+        let guard = activity_of(&request).map(Activity::call_started);
+        let response = self.0.call(request);
+        Box::pin(async move {
+            let response = response.await?;
+            Ok(match guard {
+                Some(guard) => response.map(|body| Body::new(GuardedBody { inner: body, _guard: guard })),
+                None => response,
+            })
+        })
+    }
+}
+
+/// A response body that holds its call's [`CallGuard`] until it is dropped.
+struct GuardedBody {
+    inner: Body,
+    _guard: CallGuard,
+}
+
+impl http_body::Body for GuardedBody {
+    type Data = bytes::Bytes;
+    type Error = tonic::Status;
+    fn poll_frame(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Option<Result<http_body::Frame<Self::Data>, Self::Error>>> {
+        Pin::new(&mut self.inner).poll_frame(cx)
+    }
+    fn is_end_stream(&self) -> bool {
+        self.inner.is_end_stream()
+    }
+    fn size_hint(&self) -> http_body::SizeHint {
+        self.inner.size_hint()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_connection_is_idle_only_with_no_call_open_and_since_the_last_one_ended() {
+        let activity = Activity::new();
+        let idle_at_start = activity.idle_since().expect("idle before any call");
+        let first = activity.call_started();
+        let second = activity.call_started();
+        assert!(activity.idle_since().is_none(), "two calls open");
+        std::thread::sleep(Duration::from_millis(5));
+        drop(first);
+        assert!(activity.idle_since().is_none(), "one call still open");
+        drop(second);
+        let since = activity.idle_since().expect("idle once both calls ended");
+        assert!(since >= idle_at_start + Duration::from_millis(5), "idle since the last call ended, not since the start");
+    }
+
+    #[test]
+    fn the_activity_is_found_for_tcp_and_unix_connections() {
+        let activity = Activity::new();
+        let tcp = LimitedInfo { transport: TcpConnectInfo { local_addr: None, remote_addr: None }, activity: activity.clone() };
+        let mut request = http::Request::new(());
+        assert!(activity_of(&request).is_none());
+        request.extensions_mut().insert(tcp);
+        let _call = activity_of(&request).expect("tcp").call_started();
+        assert!(activity.idle_since().is_none(), "the call was counted on the connection's activity");
+        let unix = LimitedInfo { transport: UdsConnectInfo { peer_addr: None, peer_cred: None }, activity: Activity::new() };
+        let mut request = http::Request::new(());
+        request.extensions_mut().insert(unix);
+        assert!(activity_of(&request).is_some(), "unix");
     }
 }

@@ -14,6 +14,7 @@
 //! | `panodepth_model_info` | gauge (1) | `name`, `version`, `native_width`, `native_height` |
 //! | `panodepth_connections_open` | gauge | |
 //! | `panodepth_accept_failures_total` | counter | |
+//! | `panodepth_connections_idle_closed_total` | counter | connections closed by `--idle-timeout-s` |
 //! | `panodepth_sgm_workspace_bytes` | gauge | SGM workspace kept between requests |
 //! | `panodepth_sgm_coverage_low_total` | counter | requests whose SGM valid fraction fell below half the usual |
 //! | `panodepth_fusion_unanchored_total` | counter | fused requests SGM could not anchor |
@@ -40,6 +41,7 @@ pub const PROVIDER_INFO: &str = "panodepth_execution_provider_info";
 pub const MODEL_INFO: &str = "panodepth_model_info";
 pub const CONNECTIONS_OPEN: &str = "panodepth_connections_open";
 pub const ACCEPT_FAILURES_TOTAL: &str = "panodepth_accept_failures_total";
+pub const CONNECTIONS_IDLE_CLOSED_TOTAL: &str = "panodepth_connections_idle_closed_total";
 pub const SGM_WORKSPACE_BYTES: &str = "panodepth_sgm_workspace_bytes";
 pub const SGM_KERNEL_MISMATCH_TOTAL: &str = "panodepth_sgm_kernel_mismatch_total";
 
@@ -72,6 +74,7 @@ pub fn describe() {
     describe_gauge!(MODEL_INFO, "The model being served (value 1).");
     describe_gauge!(CONNECTIONS_OPEN, "Client connections open (TCP and Unix socket).");
     describe_counter!(ACCEPT_FAILURES_TOTAL, "Failed accept calls (each followed by a back-off).");
+    describe_counter!(CONNECTIONS_IDLE_CLOSED_TOTAL, "Connections closed after --idle-timeout-s without a call.");
     describe_gauge!(SGM_WORKSPACE_BYTES, "Bytes of SGM workspace kept between requests (within --sgm-workspace-budget).");
     describe_counter!(
         crate::coverage::COVERAGE_LOW_METRIC,
@@ -116,6 +119,10 @@ pub fn connection_closed() {
 
 pub fn sgm_workspace(bytes: usize) {
     gauge!(SGM_WORKSPACE_BYTES).set(bytes as f64);
+}
+
+pub fn connection_idle_closed() {
+    counter!(CONNECTIONS_IDLE_CLOSED_TOTAL).increment(1);
 }
 
 pub fn accept_failed() {

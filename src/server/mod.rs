@@ -119,6 +119,7 @@ pub async fn run(listener: TcpListener, args: ServeArgs, shutdown: impl Future<O
     let seconds = |s: f64| (s > 0.0).then(|| Duration::from_secs_f64(s));
     let handshake_timeout = Duration::from_secs_f64(args.handshake_timeout_s);
     let mut builder = Server::builder()
+        .layer(connections::CallTracker)
         .initial_stream_window_size(HTTP2_STREAM_WINDOW)
         .initial_connection_window_size(HTTP2_CONNECTION_WINDOW)
         .max_frame_size(args.http2_max_frame_bytes)
@@ -129,7 +130,11 @@ pub async fn run(listener: TcpListener, args: ServeArgs, shutdown: impl Future<O
         builder = builder.tls_config(tls.timeout(handshake_timeout)).context("configuring TLS")?;
     }
     let local = listener.local_addr().context("reading the listen address")?;
-    let connection_limits = connections::ConnectionLimits { max_connections: args.max_connections, preface_timeout: handshake_timeout };
+    let connection_limits = connections::ConnectionLimits {
+        max_connections: args.max_connections,
+        preface_timeout: handshake_timeout,
+        idle_timeout: seconds(args.idle_timeout_s),
+    };
     let incoming = connections::incoming(listener, connection_limits.clone(), Arc::new(tokio::sync::Semaphore::new(args.max_connections)));
     // One stop signal for every listener: a watch channel whose receivers resolve on the send.
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(());
