@@ -3,9 +3,15 @@
 //! from several panorama sizes, rigs (distinct `min_depth_m` included, so the server sees many SGM
 //! workspaces) and modes, plus a few requests meant to be refused (a disparity search that does not
 //! fit) — while the server's RSS and open file descriptors are sampled from `/proc/PID`. Prints
-//! the calls by outcome, the RSS drift (median of a window after the warm-up against the same
-//! window at the end), the peak and the descriptor range; exits
-//! non-zero when a call failed other than as intended.
+//! the calls by outcome, the RSS drift, the peak (beside the largest request of the mix as
+//! README § Memory estimates it) and the descriptor range; exits non-zero when a call failed other
+//! than as intended.
+//!
+//! RSS at any instant includes whatever requests are in flight, so single samples and even
+//! minute medians swing by tens of percent with the mix. The drift is therefore the least-squares
+//! trend of every sample after the warm-up, over the run's length, as a share of their mean: a
+//! leak shows as a steady rise; the in-flight swings average out. The medians of the first and
+//! last windows and of each minute are printed beside it.
 
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
@@ -75,6 +81,35 @@ impl Mix {
         let rig = Rig::new(pair.2, min_depth_m).expect("the mix's rigs are valid");
         (client::request(&format!("soak-{caller}-{n}"), &pair.0, &pair.1, &rig, mode), intended_refusal)
     }
+}
+
+impl Mix {
+    /// The largest estimated peak of the mix's requests (`convert`'s per-request model), bytes.
+    fn largest_estimate(&self) -> u64 {
+        self.pairs
+            .iter()
+            .flat_map(|(bottom, _, baseline)| MIN_DEPTHS_M.iter().map(move |&m| (bottom.width() as usize, *baseline, m)))
+            .filter_map(|(w, baseline, min_depth)| {
+                let size = panocore::geometry::Equirect::new(w, w / 2).ok()?;
+                let d = panocore::sgm::SgmParams::disparities_for_min_depth(size, baseline, min_depth);
+                Some(crate::server::convert::PER_PIXEL_BYTES * (w * w / 2) as u64 + panocore::sgm::workspace_bytes(w, w / 2, d) as u64)
+            })
+            .max()
+            .unwrap_or(0)
+    }
+}
+
+/// The least-squares slope of `(t, v)` times the span of `t`, over the mean of `v`, and that span:
+/// how much `v` rose over the run as a share of its level. `None` with fewer than 3 points.
+fn trend_share(points: &[(f64, f64)]) -> Option<(f64, f64)> {
+    if points.len() < 3 {
+        return None;
+    }
+    let n = points.len() as f64;
+    let (mt, mv) = (points.iter().map(|p| p.0).sum::<f64>() / n, points.iter().map(|p| p.1).sum::<f64>() / n);
+    let (stt, stv) = points.iter().fold((0.0, 0.0), |(tt, tv), &(t, v)| (tt + (t - mt) * (t - mt), tv + (t - mt) * (v - mv)));
+    let span = points[points.len() - 1].0 - points[0].0;
+    (stt > 0.0 && mv > 0.0).then(|| (stv / stt * span / mv, span))
 }
 
 #[derive(Default)]
@@ -207,22 +242,26 @@ pub fn run(args: SoakArgs) -> anyhow::Result<()> {
             v.sort_unstable();
             v.get(v.len() / 2).copied()
         };
+        let settled: Vec<(f64, f64)> = samples.iter().filter(|s| s.at_s >= args.warmup_s).map(|s| (s.at_s, s.rss as f64)).collect();
+        let trend = trend_share(&settled);
         let early = median(args.warmup_s, args.warmup_s + window_s).unwrap_or(first.rss);
         let late = median(last.at_s - window_s, f64::INFINITY).unwrap_or(last.rss);
         let peak = samples.iter().max_by_key(|s| s.rss).expect("a sample");
         let (fd_min, fd_max) = samples.iter().fold((usize::MAX, 0), |(lo, hi), s| (lo.min(s.fds), hi.max(s.fds)));
         let mb = |b: u64| b as f64 / 1e6;
         println!(
-            "  RSS: start {:.0} MB, median of {window_s:.0} s after the {:.0} s warm-up {:.0} MB, median of the last {window_s:.0} s {:.0} MB \
-             (drift {:+.1} %), peak {:.0} MB at {:.0} s",
+            "  RSS: start {:.0} MB; after the {:.0} s warm-up: drift {} over {:.0} s (least-squares trend / mean); \
+             median of the first {window_s:.0} s {:.0} MB, of the last {window_s:.0} s {:.0} MB; peak {:.0} MB at {:.0} s",
             mb(first.rss),
             args.warmup_s,
+            trend.map_or_else(|| "n/a".to_string(), |(share, _)| format!("{:+.1} %", share * 100.0)),
+            trend.map_or(0.0, |(_, span)| span),
             mb(early),
             mb(late),
-            (late as f64 / early as f64 - 1.0) * 100.0,
             mb(peak.rss),
             peak.at_s,
         );
+        println!("  largest request of the mix: {:.0} MB estimated (README § Memory: the peak stays under base + workers × that + --sgm-workspace-budget + messages in flight)", mb(mix.largest_estimate()));
         let minutes: Vec<String> = (0..)
             .map(|m| median(m as f64 * 60.0, (m + 1) as f64 * 60.0))
             .take_while(Option::is_some)
@@ -233,4 +272,21 @@ pub fn run(args: SoakArgs) -> anyhow::Result<()> {
     }
     anyhow::ensure!(tally.unexpected == 0, "{} calls failed other than as intended", tally.unexpected);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::trend_share;
+
+    #[test]
+    fn the_trend_sees_a_steady_rise_and_not_a_swing() {
+        // 10 % over the run, under a swing of ±20 % that repeats.
+        let rising: Vec<(f64, f64)> = (0..600).map(|t| (t as f64, 100.0 + 10.0 * t as f64 / 599.0 + if t % 20 < 10 { 20.0 } else { -20.0 })).collect();
+        let (share, span) = trend_share(&rising).unwrap();
+        assert!((share - 0.095).abs() < 0.025, "{share}");
+        assert_eq!(span, 599.0);
+        let flat: Vec<(f64, f64)> = (0..600).map(|t| (t as f64, 300.0 + if t % 37 < 5 { 150.0 } else { 0.0 })).collect();
+        assert!(trend_share(&flat).unwrap().0.abs() < 0.02);
+        assert!(trend_share(&flat[..2]).is_none());
+    }
 }
