@@ -47,6 +47,8 @@
 //! the agreement of the nearby anchors with the aligned network, `exp(−m / (2 (2τ₀)²))`, `m`
 //! their weighted mean squared residual.
 
+use std::mem::MaybeUninit;
+
 use rayon::prelude::*;
 
 use crate::fusion::approx::{exp, ln};
@@ -205,40 +207,37 @@ pub fn anchored_fusion(
     let median_inv = scale.median_sgm_inv;
     let rows_per_rad = (h as f64 / std::f64::consts::PI) as f32;
     let (floor, matching) = (p.sgm_noise_log as f32, p.disparity_noise_px as f32);
-    let mut aligned = vec![0f32; n];
-    let mut anchor = vec![Anchor::default(); n];
-    aligned
-        .par_chunks_mut(w)
-        .zip(anchor.par_chunks_mut(w))
-        .enumerate()
-        .for_each(|(y, (aligned, anchor))| {
-            let row = y * w..(y + 1) * w;
-            let (net, depth) = (&network_inv_depth[row.clone()], &sgm.depth_m[row.clone()]);
-            let (disparity, confidence) = (&sgm.disparity_rad[row.clone()], &sgm.confidence[row]);
-            for x in 0..w {
-                let q = net[x];
-                aligned[x] = if p.use_network && q.is_finite() && q > 0.0 {
-                    q * scale.scale
+    let (aligned, anchor): (Vec<f32>, Vec<Anchor>) = planes_by_rows(size, |y| {
+        let row = y * w..(y + 1) * w;
+        let (net, depth) = (&network_inv_depth[row.clone()], &sgm.depth_m[row.clone()]);
+        let (disparity, confidence) = (&sgm.disparity_rad[row.clone()], &sgm.confidence[row]);
+        move |x| {
+            let q = net[x];
+            let aligned = if p.use_network && q.is_finite() && q > 0.0 {
+                q * scale.scale
+            } else {
+                median_inv
+            };
+            let (d, c) = (depth[x], confidence[x]);
+            let anchor = if d.is_finite() && d > 0.0 && c > 0.0 {
+                let rows = disparity[x] * rows_per_rad;
+                let spread = if rows.is_finite() && rows > 0.0 {
+                    matching / (rows * floor)
                 } else {
-                    median_inv
+                    0.0
                 };
-                let (d, c) = (depth[x], confidence[x]);
-                if d.is_finite() && d > 0.0 && c > 0.0 {
-                    let rows = disparity[x] * rows_per_rad;
-                    let spread = if rows.is_finite() && rows > 0.0 {
-                        matching / (rows * floor)
-                    } else {
-                        0.0
-                    };
-                    let noise = 1.0 + spread * spread;
-                    anchor[x] = Anchor {
-                        target: ln(d * aligned[x]),
-                        weight: c.min(1.0) / noise,
-                        noise,
-                    };
+                let noise = 1.0 + spread * spread;
+                Anchor {
+                    target: ln(d * aligned),
+                    weight: c.min(1.0) / noise,
+                    noise,
                 }
-            }
-        });
+            } else {
+                Anchor::default()
+            };
+            (aligned, anchor)
+        }
+    });
     let anchors = anchor.iter().filter(|a| a.weight > 0.0).count();
 
     let grid = Grid::new(size, guide, p);
@@ -328,43 +327,38 @@ pub fn anchored_fusion(
     // The answer: on kept anchors SGM averaged with the aligned network by their noise (the
     // network's from its local disagreement with the anchors), the aligned network elsewhere.
     let floor2 = floor * floor;
-    let mut depth_m = vec![0f32; n];
-    let mut confidence = vec![0f32; n];
-    depth_m
-        .par_chunks_mut(w)
-        .zip(confidence.par_chunks_mut(w))
-        .enumerate()
-        .for_each(|(y, (depth, conf))| {
-            let d = fine.row_sampler(&delta, y);
-            let (m, c) = (
-                robust.row_sampler(&nearby, y),
-                robust.row_sampler(&off_anchor, y),
-            );
-            let row = y * w..(y + 1) * w;
-            let (kept, anchor, aligned, sgm_confidence) = (
-                &kept[row.clone()],
-                &anchor[row.clone()],
-                &aligned[row.clone()],
-                &sgm.confidence[row],
-            );
-            for x in 0..w {
-                let delta = d.at(&fine, x);
-                let a = anchor[x];
-                let log = if kept[x] {
-                    let sgm_var = floor2 * a.noise;
-                    let share = sgm_var / (sgm_var + m.at(&robust, x) + floor2);
-                    delta + (1.0 - share) * (a.target - delta)
-                } else {
-                    delta
-                };
-                depth[x] = exp(log) / aligned[x];
-                conf[x] = if kept[x] {
-                    sgm_confidence[x].min(1.0)
-                } else {
-                    c.at(&robust, x).clamp(0.0, 1.0)
-                };
-            }
-        });
+    let (depth_m, confidence) = planes_by_rows(size, |y| {
+        let d = fine.row_sampler(&delta, y);
+        let (m, c) = (
+            robust.row_sampler(&nearby, y),
+            robust.row_sampler(&off_anchor, y),
+        );
+        let row = y * w..(y + 1) * w;
+        let (kept, anchor, aligned, sgm_confidence) = (
+            &kept[row.clone()],
+            &anchor[row.clone()],
+            &aligned[row.clone()],
+            &sgm.confidence[row],
+        );
+        let (fine, robust) = (&fine, &robust);
+        move |x| {
+            let delta = d.at(fine, x);
+            let a = anchor[x];
+            let log = if kept[x] {
+                let sgm_var = floor2 * a.noise;
+                let share = sgm_var / (sgm_var + m.at(robust, x) + floor2);
+                delta + (1.0 - share) * (a.target - delta)
+            } else {
+                delta
+            };
+            let confidence = if kept[x] {
+                sgm_confidence[x].min(1.0)
+            } else {
+                c.at(robust, x).clamp(0.0, 1.0)
+            };
+            (exp(log) / aligned[x], confidence)
+        }
+    });
     Ok(Anchored {
         depth_m,
         confidence,
@@ -372,6 +366,38 @@ pub fn anchored_fusion(
         anchors,
         rejected,
     })
+}
+
+/// Two planes of `size`'s pixels, rows in parallel: `row(y)` gives the function that makes the
+/// values of pixel `x` of row `y`, called once for every `x`.
+///
+/// The planes are not zeroed first: a zeroed allocation of a few MB makes jemalloc clear the
+/// reused memory (or the kernel fault fresh zero pages in), which costs as much as a pass.
+fn planes_by_rows<A: Send, B: Send, G: FnMut(usize) -> (A, B)>(
+    size: Equirect,
+    row: impl Fn(usize) -> G + Sync,
+) -> (Vec<A>, Vec<B>) {
+    let (w, n) = (size.width(), size.pixels());
+    let (mut a, mut b) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    a.spare_capacity_mut()[..n]
+        .par_chunks_mut(w)
+        .zip(b.spare_capacity_mut()[..n].par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, (ra, rb)): (usize, (&mut [MaybeUninit<A>], &mut [MaybeUninit<B>]))| {
+            let mut values = row(y);
+            for (x, (oa, ob)) in ra.iter_mut().zip(rb.iter_mut()).enumerate() {
+                let (va, vb) = values(x);
+                oa.write(va);
+                ob.write(vb);
+            }
+        });
+    // SAFETY: the rows (`w` long, `n / w` of them) cover `0..n`, and every element of every row
+    // was written above.
+    unsafe {
+        a.set_len(n);
+        b.set_len(n);
+    }
+    (a, b)
 }
 
 /// The anchors' mean squared residual where none is near: large enough that SGM keeps its value.
@@ -607,7 +633,7 @@ impl<'a> Grid<'a> {
     }
 
     /// `f(pixel, field a at the pixel, field b at the pixel)` for every pixel, rows in parallel.
-    fn interpolate<T: Copy + Default + Send>(
+    fn interpolate<T: Copy + Send>(
         &self,
         level: &Level,
         a: &[f32],
@@ -615,14 +641,12 @@ impl<'a> Grid<'a> {
         f: impl Fn(usize, f32, f32) -> T + Sync,
     ) -> Vec<T> {
         let w = self.size.width();
-        let mut out = vec![T::default(); self.size.pixels()];
-        out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let f = &f;
+        planes_by_rows(self.size, |y| {
             let (sa, sb) = (level.row_sampler(a, y), level.row_sampler(b, y));
-            for (x, o) in row.iter_mut().enumerate() {
-                *o = f(y * w + x, sa.at(level, x), sb.at(level, x));
-            }
-        });
-        out
+            move |x| (f(y * w + x, sa.at(level, x), sb.at(level, x)), ())
+        })
+        .0
     }
 
     /// The image-edge factor `k(ΔI)` of the edge between pixels `i` and `j`.

@@ -69,13 +69,15 @@ pub fn median_scale(
             sgm_confidence.len()
         )));
     }
-    let (mut net, mut sgm): (Vec<f32>, Vec<f32>) = network_inv_depth
-        .iter()
-        .zip(sgm_depth_m)
-        .zip(sgm_confidence)
-        .filter(|&((&q, &d), &c)| c >= params.min_confidence && d.is_finite() && d > 0.0 && q.is_finite() && q > 0.0)
-        .map(|((&q, &d), _)| (q, 1.0 / d))
-        .unzip();
+    // Reserved whole: grown by doubling, the two vectors were copied and faulted in again at
+    // every step.
+    let (mut net, mut sgm) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    for ((&q, &d), &c) in network_inv_depth.iter().zip(sgm_depth_m).zip(sgm_confidence) {
+        if c >= params.min_confidence && d.is_finite() && d > 0.0 && q.is_finite() && q > 0.0 {
+            net.push(q);
+            sgm.push(1.0 / d);
+        }
+    }
     let support = net.len();
     let needed = ((params.min_support_fraction * n as f32).ceil() as usize).max(1);
     if support < needed {
