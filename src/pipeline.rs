@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use image::RgbImage;
 use panocore::fusion::{self, FusionParams, Scale};
+use rayon::prelude::*;
 use panocore::geometry::Equirect;
 use panocore::raster::Plane;
 use panocore::rectify::{Rectifier, rectified_pair};
@@ -238,14 +239,15 @@ impl Pipeline {
         }
 
         let t_fuse = Instant::now();
+        // The per-pixel passes from here on run on the SGM pool, idle by now.
         let sgm_valid_fraction = sgm.as_ref().map_or(0.0, |s| {
-            s.valid.data().iter().filter(|v| **v).count() as f32 / size.pixels() as f32
+            self.sgm_pool.install(|| s.valid.data().par_iter().filter(|v| **v).count()) as f32 / size.pixels() as f32
         });
         let coverage = if sgm.is_some() { self.coverage.observe(sgm_valid_fraction) } else { CoverageCheck::default() };
         // The network's own depth is the fused formula at scale 1 (one inversion rule for both).
         let network_depth_m = net
             .as_ref()
-            .map(|(inv, _)| Plane::from_vec(size.width(), size.height(), fusion::fused_depth(inv.data(), 1.0)));
+            .map(|(inv, _)| Plane::from_vec(size.width(), size.height(), self.sgm_pool.install(|| fusion::fused_depth(inv.data(), 1.0))));
         let plane = |data: Vec<f32>| Plane::from_vec(size.width(), size.height(), data);
         let (mut fused_confidence, mut anchored) = (None, false);
         let (depth_m, scale) = match mode {
@@ -255,13 +257,12 @@ impl Pipeline {
                 let (inv, _) = net.as_ref().expect("network ran");
                 let s = sgm.as_ref().expect("SGM ran");
                 let scale = fusion::median_scale(inv.data(), s.depth_m.data(), s.confidence.data(), &self.fusion)?;
-                (plane(fusion::fused_depth(inv.data(), scale.scale)), Some(scale))
+                (plane(self.sgm_pool.install(|| fusion::fused_depth(inv.data(), scale.scale))), Some(scale))
             }
             Mode::Fused => {
                 let (inv, _) = net.as_ref().expect("network ran");
                 let s = sgm.as_ref().expect("SGM ran");
                 let guide = guide.as_ref().expect("SGM ran");
-                // The solve's row loops run on the SGM pool, idle by now.
                 let fused = self.sgm_pool.install(|| {
                     fusion::anchored_fusion(size, inv.data(), &s.maps(), guide.data(), &self.fusion)
                 });

@@ -88,9 +88,10 @@ pub fn median_scale(
 }
 
 /// Fused depth in metres: the network's inverse depth times the scale, inverted. Non-positive or
-/// non-finite network values become NaN (unknown).
+/// non-finite network values become NaN (unknown). In parallel on the current rayon pool.
 pub fn fused_depth(network_inv_depth: &[f32], scale: f32) -> Vec<f32> {
-    network_inv_depth.iter().map(|&q| if q.is_finite() && q > 0.0 { 1.0 / (q * scale) } else { f32::NAN }).collect()
+    use rayon::prelude::*;
+    network_inv_depth.par_iter().map(|&q| if q.is_finite() && q > 0.0 { 1.0 / (q * scale) } else { f32::NAN }).collect()
 }
 
 /// Median by selection (O(n)); the mean of the two middle values for an even count.
