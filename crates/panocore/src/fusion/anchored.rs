@@ -327,11 +327,17 @@ pub fn anchored_fusion(
     // The answer: on kept anchors SGM averaged with the aligned network by their noise (the
     // network's from its local disagreement with the anchors), the aligned network elsewhere.
     let floor2 = floor * floor;
+    // Each row's three coarse fields are brought to its pixels first (the gathers), so that the
+    // per-pixel arithmetic reads contiguous lanes and runs branch-free, in SIMD lanes.
     let (depth_m, confidence) = planes_by_rows(size, |y| {
-        let d = fine.row_sampler(&delta, y);
-        let (m, c) = (
-            robust.row_sampler(&nearby, y),
-            robust.row_sampler(&off_anchor, y),
+        let at_pixels = |level: &Level, field: &[f32]| -> Vec<f32> {
+            let sampler = level.row_sampler(field, y);
+            (0..w).map(|x| sampler.at(level, x)).collect()
+        };
+        let (d, m, c) = (
+            at_pixels(&fine, &delta),
+            at_pixels(&robust, &nearby),
+            at_pixels(&robust, &off_anchor),
         );
         let row = y * w..(y + 1) * w;
         let (kept, anchor, aligned, sgm_confidence) = (
@@ -340,21 +346,16 @@ pub fn anchored_fusion(
             &aligned[row.clone()],
             &sgm.confidence[row],
         );
-        let (fine, robust) = (&fine, &robust);
         move |x| {
-            let delta = d.at(fine, x);
+            let delta = d[x];
             let a = anchor[x];
-            let log = if kept[x] {
-                let sgm_var = floor2 * a.noise;
-                let share = sgm_var / (sgm_var + m.at(robust, x) + floor2);
-                delta + (1.0 - share) * (a.target - delta)
+            let sgm_var = floor2 * a.noise;
+            let share = sgm_var / (sgm_var + m[x] + floor2);
+            let blended = delta + (1.0 - share) * (a.target - delta);
+            let (log, confidence) = if kept[x] {
+                (blended, sgm_confidence[x].min(1.0))
             } else {
-                delta
-            };
-            let confidence = if kept[x] {
-                sgm_confidence[x].min(1.0)
-            } else {
-                c.at(robust, x).clamp(0.0, 1.0)
+                (delta, c[x].clamp(0.0, 1.0))
             };
             (exp(log) / aligned[x], confidence)
         }
