@@ -497,12 +497,23 @@ impl<'a> Grid<'a> {
             .map(|y| size.latitude(y as f64 + 0.5).cos())
             .collect();
         let w = size.width();
-        let mut sums = vec![0u64; w];
-        for row in guide.chunks_exact(w) {
-            for (s, &v) in sums.iter_mut().zip(row) {
-                *s += u64::from(v);
-            }
-        }
+        // Column sums, bands of rows in parallel (integers: the order does not matter).
+        let sums = guide
+            .par_chunks(w * 32)
+            .map(|band| {
+                let mut sums = vec![0u64; w];
+                for row in band.chunks_exact(w) {
+                    for (s, &v) in sums.iter_mut().zip(row) {
+                        *s += u64::from(v);
+                    }
+                }
+                sums
+            })
+            .reduce_with(|mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                a
+            })
+            .unwrap_or_else(|| vec![0; w]);
         let origin = (0..w)
             .max_by_key(|&x| (sums[x], std::cmp::Reverse(x)))
             .unwrap_or(0);
@@ -567,24 +578,28 @@ impl<'a> Grid<'a> {
             south: Vec::new(),
         };
         // Only the fine edges that cross between blocks survive aggregation.
+        // Block rows in parallel; within a block each sum is taken in the same order as serially.
         let mut east = vec![0.0; cw * ch];
         let mut south = vec![0.0; cw * ch];
-        for y in 0..h {
-            let cy = y >> shift;
-            for cx in 0..cw {
-                let x = level.column(((cx + 1) << shift).min(w) - 1);
-                let next = if x + 1 == w { 0 } else { x + 1 };
-                east[cy * cw + cx] += self.edge(y * w + x, y * w + next) / self.cos_row[y];
-            }
-        }
-        for cy in 0..ch.saturating_sub(1) {
-            let y = ((cy + 1) << shift) - 1;
-            let row = &mut south[cy * cw..(cy + 1) * cw];
-            for x in 0..w {
-                row[level.col_block[x]] +=
-                    self.edge(y * w + x, (y + 1) * w + x) * self.cos_below[y];
-            }
-        }
+        east.par_chunks_mut(cw)
+            .zip(south.par_chunks_mut(cw))
+            .enumerate()
+            .for_each(|(cy, (east, south))| {
+                for y in (cy << shift)..((cy + 1) << shift).min(h) {
+                    for (cx, e) in east.iter_mut().enumerate() {
+                        let x = level.column(((cx + 1) << shift).min(w) - 1);
+                        let next = if x + 1 == w { 0 } else { x + 1 };
+                        *e += self.edge(y * w + x, y * w + next) / self.cos_row[y];
+                    }
+                }
+                if cy + 1 < ch {
+                    let y = ((cy + 1) << shift) - 1;
+                    for x in 0..w {
+                        south[level.col_block[x]] +=
+                            self.edge(y * w + x, (y + 1) * w + x) * self.cos_below[y];
+                    }
+                }
+            });
         level.east = east;
         level.south = south;
         level
