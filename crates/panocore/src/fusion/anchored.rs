@@ -218,20 +218,23 @@ pub fn anchored_fusion(
             } else {
                 median_inv
             };
+            // Computed for every pixel and kept where SGM has a value: branch-free, so that the
+            // row runs in SIMD lanes (`ln` of a value that is not kept is harmless bit arithmetic).
             let (d, c) = (depth[x], confidence[x]);
+            let rows = disparity[x] * rows_per_rad;
+            let spread = if rows.is_finite() && rows > 0.0 {
+                matching / (rows * floor)
+            } else {
+                0.0
+            };
+            let noise = 1.0 + spread * spread;
+            let candidate = Anchor {
+                target: ln(d * aligned),
+                weight: c.min(1.0) / noise,
+                noise,
+            };
             let anchor = if d.is_finite() && d > 0.0 && c > 0.0 {
-                let rows = disparity[x] * rows_per_rad;
-                let spread = if rows.is_finite() && rows > 0.0 {
-                    matching / (rows * floor)
-                } else {
-                    0.0
-                };
-                let noise = 1.0 + spread * spread;
-                Anchor {
-                    target: ln(d * aligned),
-                    weight: c.min(1.0) / noise,
-                    noise,
-                }
+                candidate
             } else {
                 Anchor::default()
             };
