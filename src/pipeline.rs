@@ -15,12 +15,12 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use image::RgbImage;
 use panocore::fusion::{self, FusionParams, Scale};
-use rayon::prelude::*;
 use panocore::geometry::Equirect;
 use panocore::raster::Plane;
 use panocore::rectify::{Rectifier, rectified_pair};
 use panocore::rig::Rotation;
 use panocore::sgm::{self, SgmOutput, SgmParams};
+use rayon::prelude::*;
 
 use crate::coverage::{CoverageCheck, CoverageWatch};
 use crate::matchers::MatcherPool;

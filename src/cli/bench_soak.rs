@@ -81,18 +81,16 @@ impl Mix {
         let rig = Rig::new(pair.2, min_depth_m).expect("the mix's rigs are valid");
         (client::request(&format!("soak-{caller}-{n}"), &pair.0, &pair.1, &rig, mode), intended_refusal)
     }
-}
 
-impl Mix {
-    /// The largest estimated peak of the mix's requests (`convert`'s per-request model), bytes.
+    /// The largest estimated peak of the mix's requests (`convert::peak_bytes`), bytes.
     fn largest_estimate(&self) -> u64 {
         self.pairs
             .iter()
             .flat_map(|(bottom, _, baseline)| MIN_DEPTHS_M.iter().map(move |&m| (bottom.width() as usize, *baseline, m)))
             .filter_map(|(w, baseline, min_depth)| {
-                let size = panocore::geometry::Equirect::new(w, w / 2).ok()?;
-                let d = panocore::sgm::SgmParams::disparities_for_min_depth(size, baseline, min_depth);
-                Some(crate::server::convert::PER_PIXEL_BYTES * (w * w / 2) as u64 + panocore::sgm::workspace_bytes(w, w / 2, d) as u64)
+                let rig = Rig::new(baseline, min_depth).ok()?;
+                let (per_pixel, sgm, _) = crate::server::convert::peak_bytes(w, w / 2, &rig, Mode::Sgm);
+                Some(per_pixel + sgm)
             })
             .max()
             .unwrap_or(0)

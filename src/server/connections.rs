@@ -171,22 +171,19 @@ pub struct Limited<T> {
     read: usize,
     preface_deadline: Option<Pin<Box<tokio::time::Sleep>>>,
     activity: Activity,
-    idle_timeout: Option<Duration>,
-    idle_deadline: Option<Pin<Box<tokio::time::Sleep>>>,
+    /// The idle timeout and its timer (`None`: connections without calls stay open).
+    idle: Option<(Duration, Pin<Box<tokio::time::Sleep>>)>,
 }
 
 impl<T> Limited<T> {
     fn new(inner: T, permit: OwnedSemaphorePermit, limits: &ConnectionLimits) -> Self {
-        let activity = Activity::new();
-        let idle_deadline = limits.idle_timeout.map(|t| Box::pin(tokio::time::sleep(t)));
         Self {
             inner,
             _permit: permit,
             read: 0,
             preface_deadline: Some(Box::pin(tokio::time::sleep(limits.preface_timeout))),
-            activity,
-            idle_timeout: limits.idle_timeout,
-            idle_deadline,
+            activity: Activity::new(),
+            idle: limits.idle_timeout.map(|t| (t, Box::pin(tokio::time::sleep(t)))),
         }
     }
 
@@ -194,7 +191,8 @@ impl<T> Limited<T> {
     /// the earliest moment it could pass, and its timer registered with `cx`: the connection's
     /// task is woken then and reads again.
     fn idle_expired(&mut self, cx: &mut Context<'_>) -> bool {
-        let (Some(timeout), Some(deadline)) = (self.idle_timeout, self.idle_deadline.as_mut()) else { return false };
+        let Some((timeout, deadline)) = self.idle.as_mut() else { return false };
+        let timeout = *timeout;
         loop {
             if deadline.as_mut().poll(cx).is_pending() {
                 return false;

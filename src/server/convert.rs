@@ -210,16 +210,21 @@ fn check_rig(rig: Option<proto::Rig>, default_rotation: Rotation) -> Result<Rig,
 /// sampling map (~13), rounded up.
 pub const PER_PIXEL_BYTES: u64 = 208;
 
-/// A request's estimated peak memory in bytes (see README § Memory): its SGM workspace (from
-/// `W·H·D`, zero in network-only mode) plus [`PER_PIXEL_BYTES`] per pixel.
+/// A request's estimated peak memory in bytes (see README § Memory): [`peak_bytes`] of its
+/// bottom image's size, rig and mode.
 pub fn request_peak_bytes(req: &CheckedRequest) -> (u64, u64, usize) {
-    let (w, h) = (req.bottom.width as usize, req.bottom.height as usize);
+    peak_bytes(req.bottom.width as usize, req.bottom.height as usize, &req.rig, req.mode)
+}
+
+/// The estimated peak memory of a `w × h` request with `rig` in `mode`: [`PER_PIXEL_BYTES`] per
+/// pixel, SGM's workspace (from `W·H·D`, zero in network-only mode), and `D`.
+pub fn peak_bytes(w: usize, h: usize, rig: &Rig, mode: Mode) -> (u64, u64, usize) {
     let per_pixel = PER_PIXEL_BYTES * (w * h) as u64;
-    if req.mode == Mode::Network {
+    if mode == Mode::Network {
         return (per_pixel, 0, 0);
     }
     let Ok(size) = Equirect::new(w, h) else { return (per_pixel, 0, 0) };
-    let d = SgmParams::disparities_for_min_depth(size, req.rig.baseline_m(), req.rig.min_depth_m());
+    let d = SgmParams::disparities_for_min_depth(size, rig.baseline_m(), rig.min_depth_m());
     (per_pixel, panocore::sgm::workspace_bytes(w, h, d) as u64, d)
 }
 

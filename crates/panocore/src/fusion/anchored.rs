@@ -218,8 +218,8 @@ pub fn anchored_fusion(
             } else {
                 median_inv
             };
-            // Computed for every pixel and kept where SGM has a value: branch-free, so that the
-            // row runs in SIMD lanes (`ln` of a value that is not kept is harmless bit arithmetic).
+            // Computed for every pixel and kept where SGM has a value, so that the loop has no
+            // branch on validity (`ln` of a value that is not kept is harmless bit arithmetic).
             let (d, c) = (depth[x], confidence[x]);
             let rows = disparity[x] * rows_per_rad;
             let spread = if rows.is_finite() && rows > 0.0 {
@@ -331,7 +331,8 @@ pub fn anchored_fusion(
     // network's from its local disagreement with the anchors), the aligned network elsewhere.
     let floor2 = floor * floor;
     // Each row's three coarse fields are brought to its pixels first (the gathers), so that the
-    // per-pixel arithmetic reads contiguous lanes and runs branch-free, in SIMD lanes.
+    // per-pixel arithmetic reads contiguous rows and chooses between its two answers without a
+    // branch.
     let (depth_m, confidence) = planes_by_rows(size, |y| {
         let at_pixels = |level: &Level, field: &[f32]| -> Vec<f32> {
             let sampler = level.row_sampler(field, y);

@@ -69,8 +69,7 @@ pub fn median_scale(
             sgm_confidence.len()
         )));
     }
-    // Reserved whole: grown by doubling, the two vectors were copied and faulted in again at
-    // every step.
+    // Reserved whole, so that the vectors are not copied and faulted in again as they grow.
     let (mut net, mut sgm) = (Vec::with_capacity(n), Vec::with_capacity(n));
     for ((&q, &d), &c) in network_inv_depth.iter().zip(sgm_depth_m).zip(sgm_confidence) {
         if c >= params.min_confidence && d.is_finite() && d > 0.0 && q.is_finite() && q > 0.0 {
