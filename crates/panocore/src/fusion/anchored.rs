@@ -663,8 +663,8 @@ impl<'a> Grid<'a> {
         let w = self.size.width();
         let f = &f;
         planes_by_rows(self.size, |y| {
-            let (sa, sb) = (level.row_sampler(a, y), level.row_sampler(b, y));
-            move |x| (f(y * w + x, sa.at(level, x), sb.at(level, x)), ())
+            let (row_a, row_b) = (level.row_sampler(a, y), level.row_sampler(b, y));
+            move |x| (f(y * w + x, row_a.at(level, x), row_b.at(level, x)), ())
         })
         .0
     }

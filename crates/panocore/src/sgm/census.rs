@@ -84,7 +84,7 @@ fn neighbours(win: CensusWindow) -> impl Iterator<Item = (usize, usize)> {
 mod avx512 {
     use std::arch::x86_64::*;
 
-    use super::super::avx512::lanes4x4;
+    use crate::sgm::aggregate::avx512::columns::lanes4x4;
     use super::{CensusWindow, neighbours};
 
     /// Pixels per block (one `zmm` of bytes).

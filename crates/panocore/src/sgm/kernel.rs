@@ -16,7 +16,7 @@ pub(crate) struct Frame<'a> {
     pub bcen: &'a [u64],
     /// Top census, column-major: stride `H` for this file's sweeps ([`super::census::transpose`]),
     /// `avx512::column_stride` for the AVX-512 ones (`avx512::columns`).
-    pub tcen_t: &'a [u64],
+    pub top_census_cols: &'a [u64],
     pub max_cost: u8,
     /// `P1`, but `u16::MAX` at `d = 0` (penalty for coming from `d − 1`).
     pub p1l: &'a [u16],
@@ -27,8 +27,8 @@ pub(crate) struct Frame<'a> {
     pub lut: &'a [u16; 256],
     pub diag: bool,
     pub warmup: usize,
-    /// Run the sweeps with `u8` path lanes (the `avx512_u8` kernel on AVX-512); only where `aggregate::uses_u8_paths`.
-    pub narrow: bool,
+    /// Run the sweeps with `u8` path lanes (the `avx512::u8_paths` kernel on AVX-512); only where `aggregate::uses_u8_paths`.
+    pub u8_paths: bool,
 }
 
 /// [`Frame::p1l`], [`Frame::p1r`] and [`Frame::padmask`] for penalty `p1`, `d` candidates and
@@ -42,7 +42,7 @@ pub(crate) fn lane_tables(p1: u16, d: usize, dp: usize) -> [Vec<u16>; 3] {
 }
 
 /// Whether every path cost fits `u8` for census costs up to `max_cost` and the adaptive P2 table
-/// `lut`: path costs lie in `0 ..= max C + max P2` (see `avx512_u8`), so the rule is
+/// `lut`: path costs lie in `0 ..= max C + max P2` (see `avx512::u8_paths`), so the rule is
 /// `max_cost + max(lut) ≤ 255`. (P1 < P2 needs no term of its own.)
 pub(crate) fn u8_paths_fit(max_cost: u8, lut: &[u16; 256]) -> bool {
     let p2 = lut.iter().copied().max().unwrap_or(0);

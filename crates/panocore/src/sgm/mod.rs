@@ -8,7 +8,7 @@
 //! | coarse level | `pyramid.rs` | (pyramid search) the stages below at half resolution over the whole range, then each pixel's band |
 //! | census | [`census`] | 9×7 census (configurable), columns wrap across the seam, rows clamp |
 //! | cost | `cost.rs` | Hamming distance, computed per row inside the sweeps; `y + d ≥ H` costs the maximum |
-//! | aggregation | `aggregate.rs`, `banded.rs` | 8 (or 4) paths, P1 and intensity-adaptive P2, horizontal paths wrap the seam after a warm-up lap; over the whole range, or over each pixel's band |
+//! | aggregation | `aggregate/` (`portable`, `banded`, `avx512/`) | 8 (or 4) paths, P1 and intensity-adaptive P2, horizontal paths wrap the seam after a warm-up lap; over the whole range, or over each pixel's band |
 //! | winner-take-all | `wta.rs` | smallest cost, uniqueness ratio, equiangular sub-pixel; top winners for the consistency check; each pixel's raw-cost support `c_far − c_b` |
 //! | consistency | `consistency.rs` | bottom↔top check from the same volume |
 //! | local support | `support.rs` | invalid where, over a 7×7 window, the pixels' own census costs prefer another disparity than the winner (textureless / repetitive surfaces filled in by the penalties) |
@@ -49,13 +49,6 @@
 
 mod aggregate;
 mod buffers;
-mod banded;
-#[cfg(target_arch = "x86_64")]
-mod avx512;
-#[cfg(target_arch = "x86_64")]
-mod avx512_u8;
-#[cfg(target_arch = "x86_64")]
-mod avx512_schedule;
 pub mod census;
 mod consistency;
 mod cost;
@@ -94,9 +87,9 @@ use crate::geometry::Equirect;
 use crate::geometry::VerticalRig;
 use crate::raster::{Plane, RgbImage};
 use crate::{Error, Result};
+use aggregate::banded::{self, BandState, Bands};
 use aggregate::{SweepState, sweep};
 use kernel::{Frame, Phase};
-use banded::{BandState, Bands};
 use simd::dispatch;
 use workspace::Workspace;
 
@@ -227,7 +220,7 @@ impl Sgm {
         let size = self.check(top, bottom, baseline_m)?;
         let (w, h) = (size.width(), size.height());
         let mut t = SgmTimings::default();
-        let kernel = Kernel { isa: self.isa, narrow: self.uses_u8_paths() };
+        let kernel = Kernel { isa: self.isa, u8_paths: self.uses_u8_paths() };
         let p = &self.params;
         let banded = match self.plan(size) {
             Plan::Full => false,
@@ -304,7 +297,7 @@ impl Sgm {
 #[derive(Clone, Copy)]
 struct Kernel {
     isa: Isa,
-    narrow: bool,
+    u8_paths: bool,
 }
 
 enum Plan {
@@ -355,9 +348,9 @@ fn coarse_level(pool: &rayon::ThreadPool, kernel: Kernel, p: &SgmParams, pyr: &m
     pyramid::downsample(pool, bottom, w, &mut pyr.bottom[..wc * hc]);
     let cp = coarse_params(p, hc);
     let lut = cp.p2_table();
-    let narrow = kernel.narrow && aggregate::uses_u8_paths(kernel.isa, lanes(cp.num_disparities), cp.census.bits() as u8, &lut);
+    let u8_paths = kernel.u8_paths && aggregate::uses_u8_paths(kernel.isa, lanes(cp.num_disparities), cp.census.bits() as u8, &lut);
     let mut t = SgmTimings::default();
-    let ck = Kernel { isa: kernel.isa, narrow };
+    let ck = Kernel { isa: kernel.isa, u8_paths };
     match_level(pool, ck, &cp, &mut pyr.ws, &pyr.top[..wc * hc], &pyr.bottom[..wc * hc], wc, hc, false, &mut t);
     filters(pool, &cp, &mut pyr.ws, wc, hc);
     let y0 = polar::first_matched_row(h, p.polar_limit_deg);
@@ -382,9 +375,9 @@ fn match_level(pool: &rayon::ThreadPool, kernel: Kernel, p: &SgmParams, ws: &mut
     let (d, isa) = (p.num_disparities, kernel.isa);
     let dp = lanes(d);
     // The banded sweeps are the auto-vectorised ones, with `u16` lanes.
-    let narrow = kernel.narrow && !banded;
-    let fast = !banded && aggregate::uses_avx512(isa, dp);
-    ws.ensure(w, h, dp, !fast);
+    let u8_paths = kernel.u8_paths && !banded;
+    let avx512 = !banded && aggregate::uses_avx512(isa, dp);
+    ws.ensure(w, h, dp, !avx512);
 
     // Matched rows: `y0..h` (see § Polar rows), `hc` of them; the sweeps and WTA see them as
     // an image of their own (row `y0` is its row 0), which the planes below are cut to.
@@ -396,19 +389,19 @@ fn match_level(pool: &rayon::ThreadPool, kernel: Kernel, p: &SgmParams, ws: &mut
         census::census(isa, pool, top, w, h, p.census, &mut ws.tcen);
         let tcen = &ws.tcen[y0 * w..w * h];
         #[cfg(target_arch = "x86_64")]
-        if fast {
-            let hs = avx512::column_stride(hc, dp);
-            ws.tcen_t.grow(w * hs);
-            avx512::columns(pool, tcen, w, hc, dp, ws.tcen_t.as_mut_slice());
+        if avx512 {
+            let hs = aggregate::avx512::column_stride(hc, dp);
+            ws.top_census_cols.grow(w * hs);
+            aggregate::avx512::columns(pool, tcen, w, hc, dp, ws.top_census_cols.as_mut_slice());
         }
-        if !fast {
-            ws.tcen_t.grow(w * hc);
-            census::transpose(pool, tcen, w, hc, ws.tcen_t.as_mut_slice());
+        if !avx512 {
+            ws.top_census_cols.grow(w * hc);
+            census::transpose(pool, tcen, w, hc, ws.top_census_cols.as_mut_slice());
         }
     });
 
     let lut = p.p2_table();
-    let [p1l, p1r, padmask] = aggregate::lane_tables(p.p1, d, dp);
+    let [p1l, p1r, padmask] = kernel::lane_tables(p.p1, d, dp);
     let frame = Frame {
         w,
         h: hc,
@@ -416,7 +409,7 @@ fn match_level(pool: &rayon::ThreadPool, kernel: Kernel, p: &SgmParams, ws: &mut
         dp,
         img: &bottom[y0 * w..],
         bcen: &ws.bcen[y0 * w..w * h],
-        tcen_t: ws.tcen_t.as_slice(),
+        top_census_cols: ws.top_census_cols.as_slice(),
         max_cost: p.census.bits() as u8,
         p1l: &p1l,
         p1r: &p1r,
@@ -424,18 +417,19 @@ fn match_level(pool: &rayon::ThreadPool, kernel: Kernel, p: &SgmParams, ws: &mut
         lut: &lut,
         diag: p.paths == Paths::Eight,
         warmup: p.warmup(w),
-        narrow,
+        u8_paths,
     };
     let bands = Bands { lo: &ws.band_lo[..if banded { hc * w } else { 0 }], n: &ws.band_n[..if banded { hc * w } else { 0 }] };
     let mid = hc / 2;
-    let [sa, sb] = &mut ws.sweeps;
-    let [ba, bb] = &mut ws.band_sweeps;
+    // `down`: the forward sweep (rows top to bottom), `up`: the backward one.
+    let [down, up] = &mut ws.sweeps;
+    let [down_bands, up_bands] = &mut ws.band_sweeps;
     if banded {
-        ba.start(w, d, dp);
-        bb.start(w, d, dp);
+        down_bands.start(w, d, dp);
+        up_bands.start(w, d, dp);
     } else {
-        sa.start(isa, w, d, dp, narrow);
-        sb.start(isa, w, d, dp, narrow);
+        down.start(isa, w, d, dp, u8_paths);
+        up.start(isa, w, d, dp, u8_paths);
     }
     // One sweep of either search.
     let run = |st: &mut SweepState, bst: &mut BandState, rows: std::ops::Range<usize>, forward: bool, phase: &mut Phase<'_>| {
@@ -448,10 +442,10 @@ fn match_level(pool: &rayon::ThreadPool, kernel: Kernel, p: &SgmParams, ws: &mut
 
     timed(&mut timings.sweep_store_ms, || {
         let (vol_top, vol_bottom) = ws.vol.as_mut_slice()[..w * hc * dp].split_at_mut(mid * w * dp);
-        let (c_top, c_bottom) = ws.costs.split_at_mut(if fast { 0 } else { mid * w * dp });
+        let (c_top, c_bottom) = ws.costs.split_at_mut(if avx512 { 0 } else { mid * w * dp });
         pool.join(
-            || run(sa, ba, 0..mid, true, &mut Phase::Store { vol: vol_top, costs: c_top }),
-            || run(sb, bb, mid..hc, false, &mut Phase::Store { vol: vol_bottom, costs: c_bottom }),
+            || run(down, down_bands, 0..mid, true, &mut Phase::Store { vol: vol_top, costs: c_top }),
+            || run(up, up_bands, mid..hc, false, &mut Phase::Store { vol: vol_bottom, costs: c_bottom }),
         );
     });
 
@@ -463,7 +457,7 @@ fn match_level(pool: &rayon::ThreadPool, kernel: Kernel, p: &SgmParams, ws: &mut
         ws.margin[..y0 * w].fill(0.0);
         {
             let (vol_top, vol_bottom) = ws.vol.as_slice()[..w * hc * dp].split_at(mid * w * dp);
-            let (c_top, c_bottom) = ws.costs.split_at(if fast { 0 } else { mid * w * dp });
+            let (c_top, c_bottom) = ws.costs.split_at(if avx512 { 0 } else { mid * w * dp });
             let (di_top, di_bottom) = ws.disp_int[y0 * w..w * h].split_at_mut(mid * w);
             let (r_top, r_bottom) = ws.raw[y0 * w..w * h].split_at_mut(mid * w);
             let (s_top, s_bottom) = ws.support[y0 * w..w * h].split_at_mut(mid * w);
@@ -474,11 +468,11 @@ fn match_level(pool: &rayon::ThreadPool, kernel: Kernel, p: &SgmParams, ws: &mut
             pool.join(
                 || {
                     let mut ph = Phase::Finish { vol: vol_bottom, costs: c_bottom, disp_int: di_bottom, raw: r_bottom, support: s_bottom, top: top_a };
-                    run(sa, ba, mid..hc, true, &mut ph)
+                    run(down, down_bands, mid..hc, true, &mut ph)
                 },
                 || {
                     let mut ph = Phase::Finish { vol: vol_top, costs: c_top, disp_int: di_top, raw: r_top, support: s_top, top: top_b };
-                    run(sb, bb, 0..mid, false, &mut ph)
+                    run(up, up_bands, 0..mid, false, &mut ph)
                 },
             );
         }
@@ -607,10 +601,10 @@ fn out_pixels<const C: usize>(r: &OutRow<'_>, sl: f64, cl: f64, dpx: &[f32; C], 
         // NaN, and disparities ≤ 0 (at or beyond infinity: no finite depth), are invalid.
         a[j] = if dpx[j] > 0.0 { dpx[j] as f64 } else { 1.0 } * r.rad_per_px;
     }
-    let (sa, ca) = sin_cos_small(&a);
+    let (sin_a, cos_a) = sin_cos_small(&a);
     let (mut ra, mut de, mut co, mut va) = ([0f32; C], [0f32; C], [0f32; C], [false; C]);
     for j in 0..C {
-        let z = r.baseline_m * (cl * ca[j] + sl * sa[j]) / sa[j];
+        let z = r.baseline_m * (cl * cos_a[j] + sl * sin_a[j]) / sin_a[j];
         // Beyond θ_top = −π/2 (or a ≥ π) no point in front of both cameras has this disparity.
         let ok = (dpx[j] > 0.0) & (r.lat - a[j] >= -PI / 2.0) & (a[j] < PI) & (z.abs() < f64::INFINITY) & (z > 0.0);
         ra[j] = if ok { a[j] as f32 } else { f32::NAN };

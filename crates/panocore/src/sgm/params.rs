@@ -250,7 +250,7 @@ impl SgmParams {
         self.seam_warmup_px.unwrap_or(width).min(width)
     }
 
-    /// Whether every path cost fits `u8` (`bits + max P2 ≤ 255`, see `sgm::avx512_u8`), so
+    /// Whether every path cost fits `u8` (`bits + max P2 ≤ 255`, see `sgm::aggregate::avx512::u8_paths`), so
     /// that the AVX-512 sweeps can use `u8` path lanes (the default 9×7 census with P2 = 120:
     /// 62 + 120). Above that the `u16` kernel runs; P2 may go up to [`MAX_P2`].
     pub fn path_costs_fit_u8(&self) -> bool {

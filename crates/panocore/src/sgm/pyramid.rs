@@ -11,7 +11,7 @@
 
 use rayon::prelude::*;
 
-use super::banded::CHUNK;
+use super::aggregate::banded::CHUNK;
 
 /// Rows added to each side of a band: the coarse disparity, doubled, is within about a row of
 /// the full-resolution one, and the sub-pixel fit at full resolution needs the winner's

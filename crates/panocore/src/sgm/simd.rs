@@ -9,7 +9,7 @@
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Isa {
     /// AVX-512 F/BW/VL/VPOPCNTDQ (+ AVX2, BMI1/2, POPCNT, FMA): the hand-written kernels of
-    /// `sgm::avx512` for the sweeps.
+    /// `sgm::aggregate::avx512` for the sweeps.
     Avx512,
     /// AVX2 (+ BMI2, POPCNT, FMA).
     Avx2,

@@ -6,7 +6,10 @@ use std::f64::consts::PI;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::aggregate::{self, Frame, Phase, SweepState, sweep};
+use super::aggregate::{self, SweepState, portable, sweep};
+#[cfg(target_arch = "x86_64")]
+use super::aggregate::avx512;
+use super::kernel::{Frame, Phase};
 use super::reference as r;
 use super::*;
 use crate::geometry::Equirect;
@@ -111,8 +114,8 @@ fn cost_rows_match_reference() {
 }
 
 /// The two fast sweeps run over the whole image in store mode, summed, against the reference sum;
-/// `narrow`: with `u8` path lanes where [`aggregate::uses_u8_paths`] allows them.
-fn fast_aggregate(isa: Isa, top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, narrow: bool) -> Vec<u16> {
+/// `u8_paths`: with `u8` path lanes where [`aggregate::uses_u8_paths`] allows them.
+fn fast_aggregate(isa: Isa, top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, u8_paths: bool) -> Vec<u16> {
     let p = pool(1);
     let (w, h, d) = (bottom.width(), bottom.height(), params.num_disparities);
     let dp = lanes(d);
@@ -131,8 +134,8 @@ fn fast_aggregate(isa: Isa, top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmPar
     }
     let tt: &[u64] = if aggregate::uses_avx512(isa, dp) { cols.as_slice() } else { &tt };
     let lut = params.p2_table();
-    let narrow = narrow && aggregate::uses_u8_paths(isa, dp, params.census.bits() as u8, &lut);
-    let [p1l, p1r, padmask] = aggregate::lane_tables(params.p1, d, dp);
+    let u8_paths = u8_paths && aggregate::uses_u8_paths(isa, dp, params.census.bits() as u8, &lut);
+    let [p1l, p1r, padmask] = kernel::lane_tables(params.p1, d, dp);
     let f = Frame {
         w,
         h,
@@ -140,7 +143,7 @@ fn fast_aggregate(isa: Isa, top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmPar
         dp,
         img: bottom.data(),
         bcen: &bc,
-        tcen_t: tt,
+        top_census_cols: tt,
         max_cost: params.census.bits() as u8,
         p1l: &p1l,
         p1r: &p1r,
@@ -148,15 +151,15 @@ fn fast_aggregate(isa: Isa, top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmPar
         lut: &lut,
         diag: params.paths == Paths::Eight,
         warmup: params.warmup(w),
-        narrow,
+        u8_paths,
     };
     let mut fwd = vec![0u16; w * h * dp];
     let mut bwd = vec![0u16; w * h * dp];
     let mut costs = vec![0u8; if aggregate::uses_avx512(isa, dp) { 0 } else { w * h * dp }];
     let mut st = SweepState::default();
-    st.start(isa, w, d, dp, narrow);
+    st.start(isa, w, d, dp, u8_paths);
     sweep(isa, &f, &mut st, 0..h, true, &mut Phase::Store { vol: &mut fwd, costs: &mut costs });
-    st.start(isa, w, d, dp, narrow);
+    st.start(isa, w, d, dp, u8_paths);
     sweep(isa, &f, &mut st, 0..h, false, &mut Phase::Store { vol: &mut bwd, costs: &mut costs });
     let mut out = vec![0u16; w * h * d];
     for px in 0..w * h {
@@ -188,9 +191,9 @@ fn aggregation_matches_reference() {
         let cost = r::cost_volume(&bc, &tc, w, h, d, 62);
         let want = r::aggregate(&cost, &bottom, d, &params);
         for isa in Isa::available() {
-            for narrow in [false, true] {
-                let got = fast_aggregate(isa, &top, &bottom, &params, narrow);
-                assert!(got == want, "{isa:?} u8 {narrow} case {i}: first difference at {:?}", got.iter().zip(&want).position(|(a, b)| a != b));
+            for u8_paths in [false, true] {
+                let got = fast_aggregate(isa, &top, &bottom, &params, u8_paths);
+                assert!(got == want, "{isa:?} u8 {u8_paths} case {i}: first difference at {:?}", got.iter().zip(&want).position(|(a, b)| a != b));
             }
         }
     }
@@ -198,12 +201,12 @@ fn aggregation_matches_reference() {
 
 /// One lane type's horizontal paths of every row of a random pair, both directions, against the
 /// reference chain; returns how many second-lap columns they ran in all.
-fn horizontal_rows<E: aggregate::PathLane>(params: &SgmParams, w: usize, h: usize, dp: usize) -> usize {
+fn horizontal_rows<E: portable::PathLane>(params: &SgmParams, w: usize, h: usize, dp: usize) -> usize {
     let d = params.num_disparities;
     let (top, bottom) = random_pair(w, h, 77);
     let cost = r::cost_volume(&r::census(&bottom, 9, 7), &r::census(&top, 9, 7), w, h, d, 62);
     let lut = params.p2_table();
-    let [p1l, p1r, padmask] = aggregate::lane_tables(params.p1, d, dp);
+    let [p1l, p1r, padmask] = kernel::lane_tables(params.p1, d, dp);
     let lanes = |t: &[u16]| t.iter().map(|&v| E::from_u16(v)).collect::<Vec<E>>();
     let (l1l, l1r, lpad) = (lanes(&p1l), lanes(&p1r), lanes(&padmask));
     let f = Frame {
@@ -213,7 +216,7 @@ fn horizontal_rows<E: aggregate::PathLane>(params: &SgmParams, w: usize, h: usiz
         dp,
         img: bottom.data(),
         bcen: &[],
-        tcen_t: &[],
+        top_census_cols: &[],
         max_cost: 62,
         p1l: &p1l,
         p1r: &p1r,
@@ -221,7 +224,7 @@ fn horizontal_rows<E: aggregate::PathLane>(params: &SgmParams, w: usize, h: usiz
         lut: &lut,
         diag: true,
         warmup: params.warmup(w),
-        narrow: false,
+        u8_paths: false,
     };
     let (mut hprev, mut hcur) = (buffers::Placed::<E>::default(), buffers::Placed::<E>::default());
     hprev.fit_fill(0, dp + 2, E::default());
@@ -233,7 +236,7 @@ fn horizontal_rows<E: aggregate::PathLane>(params: &SgmParams, w: usize, h: usiz
         for y in 0..h {
             let costs: Vec<u8> = (0..w * dp).map(|i| if i % dp < d { cost[(y * w + i / dp) * d + i % dp] } else { 62 }).collect();
             let img = &bottom.data()[y * w..(y + 1) * w];
-            second += aggregate::horizontal(&f, &costs, img, forward, &mut hprev, &mut hcur, &mut hrow, &l1l, &l1r, &lpad);
+            second += portable::horizontal(&f, &costs, img, forward, &mut hprev, &mut hcur, &mut hrow, &l1l, &l1r, &lpad);
             for x in 0..w {
                 let got: Vec<u16> = hrow[x * dp..x * dp + d].iter().map(|v| v.wide()).collect();
                 assert_eq!(got, &want[(y * w + x) * d..(y * w + x + 1) * d], "forward {forward}, ({x}, {y})");

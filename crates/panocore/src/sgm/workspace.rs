@@ -1,15 +1,15 @@
 //! Buffers reused from one call to the next; grown only when an image needs more.
 
 use super::aggregate::SweepState;
-use super::buffers::{Aligned, Placed};
-use super::banded::BandState;
+use super::aggregate::banded::BandState;
+use super::buffers::{Aligned, Placed, line_offsets};
 
 #[derive(Default)]
 pub(crate) struct Workspace {
     pub bcen: Vec<u64>,
     pub tcen: Vec<u64>,
-    /// Top census column-major (`Frame::tcen_t`), 64-byte aligned (`avx512_u8` reads whole lines).
-    pub tcen_t: Aligned<u64>,
+    /// Top census column-major (`Frame::top_census_cols`), 64-byte aligned (`avx512::u8_paths` reads whole lines).
+    pub top_census_cols: Aligned<u64>,
     /// 4-path sums of both halves: `[y][x][dp]`.
     pub vol: Aligned<u16>,
     /// Matching costs `[y][x][dp]`, stored by phase 1 of the auto-vectorised sweeps
@@ -57,7 +57,7 @@ impl Workspace {
     pub fn ensure(&mut self, w: usize, h: usize, dp: usize, costs: bool) {
         let px = w * h;
         if costs {
-            self.costs.fit(super::aggregate::colours::COSTS, px * dp);
+            self.costs.fit(line_offsets::COSTS, px * dp);
         } else {
             self.costs = Placed::default();
         }

@@ -1,5 +1,5 @@
 //! The row schedule of the AVX-512 sweeps, written once for both path-lane types: `u16` lanes
-//! ([`super::avx512`], any P2) and `u8` lanes ([`super::avx512_u8`], half the arithmetic where
+//! ([`super::u16_paths`], any P2) and `u8` lanes ([`super::u8_paths`], half the arithmetic where
 //! every path cost fits a byte). A kernel supplies its arithmetic through [`Lanes`]; this module
 //! holds what they share: the buffers, the pipelined horizontal chain, the early-stopping second
 //! lap of a full warm-up, the diagonals' in-place row buffers, the volume stores and the finish.
@@ -18,11 +18,9 @@
 use std::arch::x86_64::*;
 use std::ops::Range;
 
-use super::kernel::Phase;
-use super::avx512::{Ctx, FinishOut, FinishScratch, LANES, PREFETCH, adds, col, finish_pixel, key, load, prefetch_vol, store, stream, valid_masks};
-use super::buffers::{Aligned, Plain};
-
-type V = __m512i;
+use crate::sgm::buffers::{Aligned, Plain};
+use crate::sgm::kernel::Phase;
+use super::vector::{FinishOut, FinishScratch, LANES, PREFETCH, SweepInputs, V, adds, col, finish_pixel, key, load, prefetch_vol, store, stream, valid_masks};
 
 /// A kernel's path-lane arithmetic, for the `N` `u16` chunks (`dp = 32N` lanes) of the sums.
 ///
@@ -38,7 +36,7 @@ pub(super) trait Lanes<const N: usize> {
     type M: Copy;
 
     /// The sweep's frame, direction and constants.
-    fn ctx(&self) -> &Ctx<'_, N>;
+    fn ctx(&self) -> &SweepInputs<'_, N>;
     /// Valid-lane masks for `n` real candidates; `none` for no row at all.
     fn masks(n: usize) -> Self::M;
     fn none() -> Self::M;
@@ -62,7 +60,7 @@ pub(super) trait Lanes<const N: usize> {
     /// [`row`] for this kernel, as a function of its own compiled with the kernel's features.
     /// (Inlined into the whole sweep instead, the per-pixel `finish_pixel` was no longer inlined
     /// into it, and the sweep measured 4–6 % slower.)
-    unsafe fn row(&self, st: &mut State<Self::E>, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>);
+    unsafe fn row(&self, st: &mut SweepBuffers<Self::E>, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>);
 }
 
 /// Elements of one register: the margin before and after each path row and scratch slot (the
@@ -76,7 +74,7 @@ fn margin<E>() -> usize {
 /// buffer is updated in place: column `x` of the next row replaces column `x` of the current one
 /// as soon as it has been read.
 #[derive(Default)]
-pub(crate) struct State<E: Plain> {
+pub(crate) struct SweepBuffers<E: Plain> {
     /// Matching costs, `dp` bytes per pixel (in the kernel's `store_costs` layout).
     cost: Aligned<u8>,
     /// Horizontal path, `dp` per pixel.
@@ -94,7 +92,7 @@ pub(crate) struct State<E: Plain> {
     vd: Aligned<u8>,
 }
 
-impl<E: Plain + Default> State<E> {
+impl<E: Plain + Default> SweepBuffers<E> {
     /// Sizes the buffers and clears the path state so that the first row starts every path.
     pub fn start(&mut self, w: usize, dp: usize) {
         let m = margin::<E>();
@@ -111,16 +109,16 @@ impl<E: Plain + Default> State<E> {
     }
 }
 
-/// One sweep over `rows` (see [`super::aggregate::sweep`]).
+/// One sweep over `rows` (see [`aggregate::sweep`](crate::sgm::aggregate::sweep)).
 ///
 /// # Safety
 /// As the kernel's `sweep`: its CPU features, a frame it supports, `st` `start`ed for the frame.
 #[inline(always)]
-pub(super) unsafe fn sweep<K: Lanes<N>, const N: usize>(k: &K, st: &mut State<K::E>, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
+pub(super) unsafe fn sweep<K: Lanes<N>, const N: usize>(k: &K, st: &mut SweepBuffers<K::E>, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
     let c = k.ctx();
     let f = c.f;
     let (w, h, dp) = (f.w, f.h, f.dp);
-    assert!(f.tcen_t.len() >= w * c.hs && f.bcen.len() >= w * h && f.img.len() >= w * h);
+    assert!(f.top_census_cols.len() >= w * c.hs && f.bcen.len() >= w * h && f.img.len() >= w * h);
     let finish = matches!(phase, Phase::Finish { .. });
     let vs = dp + LANES;
     if finish {
@@ -236,13 +234,13 @@ unsafe fn row_prologue<K: Lanes<N>, const N: usize>(k: &K, y: usize, cost: &mut 
 /// # Safety
 /// As [`sweep`], from the kernel's [`Lanes::row`].
 #[inline(always)]
-pub(super) unsafe fn row<K: Lanes<N>, const N: usize>(k: &K, st: &mut State<K::E>, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>) {
+pub(super) unsafe fn row<K: Lanes<N>, const N: usize>(k: &K, st: &mut SweepBuffers<K::E>, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>) {
     let c = k.ctx();
     let f = c.f;
     let (w, h, dp) = (f.w, f.h, f.dp);
     let forward = c.forward;
     let mg = margin::<K::E>();
-    let State { cost, hor, paths, mins, scratch, vc, vd } = st;
+    let SweepBuffers { cost, hor, paths, mins, scratch, vc, vd } = st;
     let costp = cost.as_mut_slice().as_mut_ptr();
     let horp = hor.as_mut_slice().as_mut_ptr();
     let pp: [*mut K::E; 3] = {
@@ -300,7 +298,7 @@ pub(super) unsafe fn row<K: Lanes<N>, const N: usize>(k: &K, st: &mut State<K::E
             // The census columns are a page apart: no hardware prefetcher follows them.
             let ip = i + PREFETCH;
             let (xp, _) = col(forward, w, if ip >= w { ip - w } else { ip });
-            let pf = f.tcen_t.as_ptr().wrapping_add(xp * c.hs + yn);
+            let pf = f.top_census_cols.as_ptr().wrapping_add(xp * c.hs + yn);
             // SAFETY: the kernel's features; x < W, yn < H, pixel x's lanes in bounds (prefetches
             // never fault).
             unsafe {

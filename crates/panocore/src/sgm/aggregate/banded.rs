@@ -18,17 +18,17 @@
 //! These sweeps are the auto-vectorised ones (compiled per ISA by `simd::dispatch!`, AVX-512
 //! included), with `u16` lanes; the matching costs of the band's lanes are computed once per
 //! row in phase 1 and stored for phase 2, as in `aggregate`.
-//! [`super::reference::aggregate_banded`] is the plain version they equal bit for bit.
+//! [`crate::sgm::reference::aggregate_banded`] is the plain version they equal bit for bit.
 
 use std::ops::Range;
 
-use super::aggregate::{PathBufs, PathLane, absdiff, add_into, colours, emit, left, right, sum2, sum4};
-use super::simd::{Isa, dispatch};
-use super::support::pixel_support;
-use super::buffers::Placed;
-use super::cost::{PREFETCH, prefetch};
-use super::kernel::{Frame, Phase};
-use super::wta::wta_pixel;
+use crate::sgm::buffers::{Placed, line_offsets};
+use crate::sgm::cost::{PREFETCH, prefetch};
+use crate::sgm::kernel::{Frame, Phase};
+use crate::sgm::simd::{Isa, dispatch};
+use crate::sgm::support::pixel_support;
+use crate::sgm::wta::wta_pixel;
+use super::portable::{PathBufs, PathLane, absdiff, add_into, emit, left, right, sum2, sum4};
 
 /// Band widths are multiples of this many lanes (one chunk of the `u16` step).
 pub(crate) const CHUNK: usize = 16;
@@ -67,14 +67,14 @@ impl BandState {
         for c in self.paths.cur.iter_mut() {
             c.fill(u16::MAX);
         }
-        self.sum.fit_fill(colours::SUM, dp, 0);
-        self.ring.fit_fill(colours::RING, w * d, u32::MAX);
+        self.sum.fit_fill(line_offsets::SUM, dp, 0);
+        self.ring.fit_fill(line_offsets::RING, w * d, u32::MAX);
         self.done = 0;
     }
 }
 
 /// Runs one banded sweep over `rows` (`forward`: ascending, else descending); as
-/// `aggregate::sweep`, with `tcen_t` column-major of stride `H` (`census::transpose`) and
+/// `aggregate::sweep`, with `top_census_cols` column-major of stride `H` (`census::transpose`) and
 /// `Phase::Store::costs` / `Phase::Finish::costs` `W·H·dp` long.
 pub(crate) fn sweep(isa: Isa, f: &Frame<'_>, bands: Bands<'_>, st: &mut BandState, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
     if let Phase::Finish { .. } = phase {
@@ -118,10 +118,10 @@ fn band_costs(f: &Frame<'_>, bands: Bands<'_>, y: usize, off: &[usize], out: &mu
         if x + PREFETCH < w {
             let (pl, pn) = bands.at(y * w + x + PREFETCH);
             let a = (x + PREFETCH) * h + y + pl;
-            prefetch(&f.tcen_t[a..(a + pn).min(f.tcen_t.len())]);
+            prefetch(&f.top_census_cols[a..(a + pn).min(f.top_census_cols.len())]);
         }
         let k = real.saturating_sub(lo).min(n);
-        let col = &f.tcen_t[x * h + y + lo..x * h + y + lo + k];
+        let col = &f.top_census_cols[x * h + y + lo..x * h + y + lo + k];
         for (c, &t) in o[..k].iter_mut().zip(col) {
             *c = (cb ^ t).count_ones() as u8;
         }

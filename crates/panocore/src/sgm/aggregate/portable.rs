@@ -1,80 +1,21 @@
-//! Path aggregation, fused with the matching cost and with winner-take-all.
-//!
-//! # Schedule
-//! Two sweeps run side by side on the pool, each owning four of the eight paths:
-//! * the **forward** sweep goes down the rows and carries the paths that arrive from above or from
-//!   the left: `+x` (horizontal, left → right), `+y` (vertical), and the diagonals from
-//!   `(x − 1, y − 1)` and `(x + 1, y − 1)`;
-//! * the **backward** sweep goes up the rows with the mirror set: `−x`, `−y`, and the diagonals
-//!   from `(x + 1, y + 1)` and `(x − 1, y + 1)`.
-//!
-//! Each sweep keeps only the previous row of its three vertical/diagonal paths (`W·dp` lanes each)
-//! and one vector for its horizontal path, has the costs of the row it is on ([`cost_row`]),
-//! and adds its four paths into one sum per pixel. The image is cut at the middle row `H/2`:
-//! * phase 1: forward does rows `0..H/2`, backward does rows `H−1..H/2`; each stores its 4-path
-//!   sum for its half in the shared `u16` volume (and, in this file's sweeps, the rows' costs);
-//! * phase 2: forward continues `H/2..H` and backward `H/2−1..0`, each adding the other sweep's
-//!   stored sums, so the 8-path total of every pixel appears in registers exactly once, where
-//!   winner-take-all ([`wta_pixel`], completed over whole rows by [`super::wta::finish`]) and the
-//!   top image's running winner ([`ring_update`]) are
-//!   done on the spot. The volume is written once and read once, and never as a whole 8-path sum.
-//!
-//! With more than two threads the census stages and the post-processing use them; the sweeps use
-//! two.
-//!
-//! # Seam
-//! Columns wrap: the diagonals read column `x ± 1 mod W` of the previous row, and each horizontal
-//! path first runs `K` warm-up columns (a full lap by default) ending just before the seam, then
-//! records a full lap continuing the same chain (see [`super::reference::aggregate_path`]; with
-//! a full warm-up lap, the recorded lap stops where it meets the warm-up lap: [`horizontal`]).
-//!
-//! # Arithmetic
-//! Path costs per pixel are `dp` lanes (`D` rounded up to 32) of saturating `u16`, or of `u8`
-//! where every path cost fits a byte ([`PathLane`], [`uses_u8_paths`]); sums and the volume are
-//! `u16`. The `d ± 1` neighbours are unaligned loads at offset ±1 of the previous vector;
-//! lane-constant penalty vectors (`P1`, or the lane type's maximum at `d = 0` from the left and at
-//! `d ≥ D − 1` from the right) keep neighbouring pixels' lanes and padding out of the minimum
-//! without any branch.
-//!
-//! What keeps these sweeps fast on AVX2:
-//! * `u8` lanes where exact, loops over zipped exact chunks (indexed chunks are bounds-checked
-//!   every chunk), winner-take-all and the local support as minima over contiguous slices (the
-//!   masked-lane loops stay scalar), and a prefetch of the top census column ahead in
-//!   [`cost_row`] (columns are a page apart);
-//! * each row's costs computed once, in phase 1, and stored for the other sweep's phase 2
-//!   ([`Phase::Store`]`::costs`, `W·H·dp` bytes): AVX2 has no vector popcount, and 64 popcounts
-//!   per pixel cost more than a store and a reload;
-//! * [`step`] and the sums computing each chunk into a local array and copying it out once:
-//!   written in place, LLVM cannot rule out that the output overlaps the inputs, guards each
-//!   loop with run-time overlap checks and a scalar fallback, and keeps the running minimum in
-//!   memory;
-//! * the buffers walked at the same pixel index placed at their own offsets within a page
-//!   ([`colours`], `buffers::Placed`): jemalloc, the service's allocator, starts each at a random
-//!   line within its page, so buffers could share an offset and loads wait on unrelated older
-//!   stores (4K aliasing);
-//! * each row's horizontal path computed before the row's pixel loop, with the recorded lap
-//!   stopping where it meets the warm-up lap ([`horizontal`]).
-//!
-//! # Kernels
-//! Which one runs: the AVX-512 kernel with `u8` path lanes (`avx512_u8`) where
-//! [`uses_u8_paths`] (AVX-512 + VBMI, `dp` a multiple of 64, every path cost within `u8`, and not
-//! forbidden by `Sgm::with_u8_paths`), else the AVX-512 `u16` kernel (`avx512`) where
-//! [`uses_avx512`], else the auto-vectorised sweeps of this file, with `u8` lanes where
-//! [`uses_u8_paths`]. All give the same bits.
+//! The auto-vectorised sweeps (every instruction-set level; see the parent module for the
+//! schedule, the seam and the arithmetic): path costs in `u16` lanes, or `u8` ones where every
+//! path cost fits a byte ([`PathLane`]), written so that LLVM vectorises them for the level
+//! `simd::dispatch` compiles them for. The banded sweeps reuse their row helpers.
 
 use std::ops::Range;
 
-use super::buffers::{Placed, Plain};
-use super::cost::cost_row;
-pub(crate) use super::kernel::{Frame, Phase, lane_tables, u8_paths_fit};
-use super::simd::{Isa, dispatch};
-use super::support::pixel_support;
-use super::wta::{ring_update, wta_pixel};
+use crate::sgm::buffers::{Placed, Plain, line_offsets};
+use crate::sgm::cost::cost_row;
+use crate::sgm::kernel::{Frame, Phase, u8_paths_fit};
+use crate::sgm::simd::{Isa, dispatch};
+use crate::sgm::support::pixel_support;
+use crate::sgm::wta::{ring_update, wta_pixel};
 
 /// A path-cost lane of the auto-vectorised sweeps: `u16` (any P2) or `u8` where every path cost
 /// fits a byte ([`u8_paths_fit`]): half the bytes, so twice the lanes per instruction. The step
 /// is computed as `C + sat(v − min L(q))`, the order in which no intermediate exceeds
-/// `max C + P2` (see `avx512_u8` for why this is exact in `u8`).
+/// `max C + P2` (see `avx512::u8_paths` for why this is exact in `u8`).
 pub(crate) trait PathLane: Plain + Default + Ord + Send + Sync {
     const MAX: Self;
     fn from_cost(c: u8) -> Self;
@@ -148,10 +89,10 @@ pub(crate) struct PathBufs<E> {
 }
 
 impl<E: PathLane> PathBufs<E> {
-    pub(super) fn start(&mut self, w: usize, dp: usize) {
-        // Six buffers, each at its own colour, five lines apart (see [`colours`]).
+    pub(crate) fn start(&mut self, w: usize, dp: usize) {
+        // Six buffers, each at its own colour, five lines apart (see `line_offsets`).
         for (k, v) in self.prev.iter_mut().chain(self.cur.iter_mut()).enumerate() {
-            v.fit_fill(colours::PATHS + 5 * k, w * dp + 2, E::default());
+            v.fit_fill(line_offsets::PATHS + 5 * k, w * dp + 2, E::default());
         }
         for v in self.prev_min.iter_mut().chain(self.cur_min.iter_mut()) {
             fit(v, w, E::default());
@@ -159,14 +100,14 @@ impl<E: PathLane> PathBufs<E> {
         for v in &mut self.prev_min {
             v.fill(E::default());
         }
-        self.hprev.fit_fill(colours::HPREV, dp + 2, E::default());
-        self.hcur.fit_fill(colours::HCUR, dp + 2, E::default());
-        self.hrow.fit_fill(colours::HROW, w * dp, E::default());
+        self.hprev.fit_fill(line_offsets::HPREV, dp + 2, E::default());
+        self.hcur.fit_fill(line_offsets::HCUR, dp + 2, E::default());
+        self.hrow.fit_fill(line_offsets::HROW, w * dp, E::default());
     }
 
     /// The frame's penalty tables in this lane type.
-    pub(super) fn tables(&mut self, f: &Frame<'_>) {
-        let tables = [(&mut self.p1l, f.p1l, colours::P1L), (&mut self.p1r, f.p1r, colours::P1R), (&mut self.pad, f.padmask, colours::PAD)];
+    pub(crate) fn tables(&mut self, f: &Frame<'_>) {
+        let tables = [(&mut self.p1l, f.p1l, line_offsets::P1L), (&mut self.p1r, f.p1r, line_offsets::P1R), (&mut self.pad, f.padmask, line_offsets::PAD)];
         for (out, src, colour) in tables {
             out.fit(colour, src.len());
             for (o, &v) in out.iter_mut().zip(src) {
@@ -176,23 +117,6 @@ impl<E: PathLane> PathBufs<E> {
     }
 }
 
-/// Reusable buffers of one sweep.
-#[derive(Default)]
-pub(crate) struct SweepState {
-    cost: Placed<u8>,
-    /// The auto-vectorised sweeps' path state: `u16` lanes, or `u8` ones (`narrow`).
-    wide: PathBufs<u16>,
-    bytes: PathBufs<u8>,
-    sum: Placed<u16>,
-    ring: Placed<u32>,
-    /// The AVX-512 sweeps' buffers.
-    #[cfg(target_arch = "x86_64")]
-    fast: super::avx512::State,
-    /// The `u8`-lane AVX-512 sweeps' buffers.
-    #[cfg(target_arch = "x86_64")]
-    narrow: super::avx512_u8::State,
-}
-
 fn fit<T: Clone>(v: &mut Vec<T>, n: usize, value: T) {
     if v.len() != n {
         v.clear();
@@ -200,116 +124,46 @@ fn fit<T: Clone>(v: &mut Vec<T>, n: usize, value: T) {
     }
 }
 
-impl SweepState {
-    /// Sizes the buffers (reusing their allocations) and clears the path state so that the first
-    /// row starts every path (`L = C`), for the kernel that [`sweep`] picks for `isa`, `dp` and
-    /// `narrow` ([`Frame::narrow`]).
-    pub fn start(&mut self, isa: Isa, w: usize, d: usize, dp: usize, narrow: bool) {
-        #[cfg(target_arch = "x86_64")]
-        if uses_avx512(isa, dp) {
-            if narrow {
-                self.narrow.start(w, dp);
-            } else {
-                self.fast.start(w, dp);
-            }
-            return;
-        }
-        let _ = isa;
-        self.cost.fit_fill(colours::COST_ROW, w * dp, 0);
-        if narrow {
-            self.bytes.start(w, dp);
+/// Reusable buffers of one portable sweep.
+#[derive(Default)]
+pub(crate) struct Buffers {
+    cost: Placed<u8>,
+    /// The path state in `u16` lanes, or in `u8` ones ([`Frame::u8_paths`]).
+    u16_lanes: PathBufs<u16>,
+    u8_lanes: PathBufs<u8>,
+    sum: Placed<u16>,
+    ring: Placed<u32>,
+}
+
+impl Buffers {
+    /// Sizes the buffers (reusing their allocations) and clears the path state of the lane type
+    /// that `u8_paths` picks.
+    pub(crate) fn start(&mut self, w: usize, d: usize, dp: usize, u8_paths: bool) {
+        self.cost.fit_fill(line_offsets::COST_ROW, w * dp, 0);
+        if u8_paths {
+            self.u8_lanes.start(w, dp);
         } else {
-            self.wide.start(w, dp);
+            self.u16_lanes.start(w, dp);
         }
-        self.sum.fit_fill(colours::SUM, dp, 0);
-        self.ring.fit_fill(colours::RING, w * d, u32::MAX);
+        self.sum.fit_fill(line_offsets::SUM, dp, 0);
+        self.ring.fit_fill(line_offsets::RING, w * d, u32::MAX);
     }
-}
-
-/// Whether [`sweep`] runs the AVX-512 kernel (whose `Frame::tcen_t` is laid out by
-/// `avx512::columns`) for this level and `dp`.
-pub(crate) fn uses_avx512(isa: Isa, dp: usize) -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        isa == Isa::Avx512 && super::avx512::supports(dp)
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        let _ = (isa, dp);
-        false
-    }
-}
-
-/// Whether the sweeps run with `u8` path lanes: every path cost fits ([`u8_paths_fit`]), and on
-/// the AVX-512 level `dp` is a whole number of 64-byte registers and the CPU has AVX512_VBMI
-/// (else the AVX-512 `u16` kernel runs); the auto-vectorised sweeps take any `dp`.
-pub(crate) fn uses_u8_paths(isa: Isa, dp: usize, max_cost: u8, lut: &[u16; 256]) -> bool {
-    if !u8_paths_fit(max_cost, lut) {
-        return false;
-    }
-    #[cfg(target_arch = "x86_64")]
-    if uses_avx512(isa, dp) {
-        return super::avx512_u8::supports(dp) && super::avx512_u8::detected();
-    }
-    let _ = (isa, dp);
-    true
-}
-
-/// The [`Placed`] colours (cache lines past a page boundary) of the buffers the sweeps walk at
-/// the same pixel index, 5 lines (320 bytes) apart so that the neighbouring pixels' lanes
-/// (±`dp` lanes, 64 bytes at D = 64) do not meet either.
-pub(crate) mod colours {
-    /// The vertical path and the two diagonals, previous and current row: 6 colours from here.
-    pub const PATHS: usize = 0;
-    /// The row's matching costs.
-    pub const COST_ROW: usize = 30;
-    /// The stored costs of both halves (`Workspace::costs`).
-    pub const COSTS: usize = 35;
-    /// The small per-pixel buffers: the horizontal chain, the sum, the penalty tables (a line or
-    /// two each at D = 64; their own pages).
-    pub const HPREV: usize = 40;
-    pub const HCUR: usize = 42;
-    pub const SUM: usize = 44;
-    pub const P1L: usize = 46;
-    pub const P1R: usize = 48;
-    pub const PAD: usize = 50;
-    /// The top winners in progress.
-    pub const RING: usize = 52;
-    /// The row's horizontal path.
-    pub const HROW: usize = 57;
 }
 
 /// Runs one sweep over `rows` (`forward`: ascending, else descending).
-pub(crate) fn sweep(isa: Isa, f: &Frame<'_>, st: &mut SweepState, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
-    #[cfg(target_arch = "x86_64")]
-    if f.narrow && uses_avx512(isa, f.dp) {
-        // Checked here (once per sweep) so that the kernel's preconditions never rest on the caller.
-        assert!(uses_u8_paths(isa, f.dp, f.max_cost, f.lut), "u8 path lanes requested where they are not exact");
-        // SAFETY: as below, plus AVX512_VBMI detected, `avx512_u8::supports(dp)` and every path
-        // cost within `u8` (all asserted just above); `start` was called with `narrow`.
-        unsafe { super::avx512_u8::sweep(f, &mut st.narrow, rows, forward, phase) };
-        return;
-    }
-    #[cfg(target_arch = "x86_64")]
-    if uses_avx512(isa, f.dp) {
-        // SAFETY: `Isa::Avx512` is only chosen after detecting every feature the kernel uses;
-        // `supports(dp)` holds; callers lay `tcen_t` out with `avx512::columns` whenever `uses_avx512` and `start` the
-        // state with the same level.
-        unsafe { super::avx512::sweep(f, &mut st.fast, rows, forward, phase) };
-        return;
-    }
+pub(crate) fn sweep(isa: Isa, f: &Frame<'_>, st: &mut Buffers, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
     if let Phase::Finish { .. } = phase {
         st.ring.fill(u32::MAX);
     }
-    let SweepState { cost, wide, bytes, sum, ring, .. } = st;
-    let common = Common { cost, sum, ring };
-    if f.narrow {
+    let Buffers { cost, u16_lanes, u8_lanes, sum, ring } = st;
+    let row_bufs = RowBufs { cost, sum, ring };
+    if f.u8_paths {
         assert!(u8_paths_fit(f.max_cost, f.lut), "u8 path lanes requested where they are not exact");
-        bytes.tables(f);
-        sweep_u8(isa, f, common, bytes, rows.clone(), forward, phase);
+        u8_lanes.tables(f);
+        sweep_u8(isa, f, row_bufs, u8_lanes, rows.clone(), forward, phase);
     } else {
-        wide.tables(f);
-        sweep_u16(isa, f, common, wide, rows.clone(), forward, phase);
+        u16_lanes.tables(f);
+        sweep_u16(isa, f, row_bufs, u16_lanes, rows.clone(), forward, phase);
     }
     // The backward sweep's last rows: top rows 0..D−1 got all their candidates only now.
     if let Phase::Finish { top, .. } = phase
@@ -322,18 +176,19 @@ pub(crate) fn sweep(isa: Isa, f: &Frame<'_>, st: &mut SweepState, rows: Range<us
     }
 }
 
-/// The buffers of the auto-vectorised sweeps that do not depend on the lane type.
-struct Common<'a> {
+/// The buffers of one sweep that do not depend on the lane type: the row's costs, a pixel's sum
+/// and the top winners in progress.
+struct RowBufs<'a> {
     cost: &'a mut Placed<u8>,
     sum: &'a mut Placed<u16>,
     ring: &'a mut Placed<u32>,
 }
 
-dispatch!(fn sweep_u16(f: &Frame<'_>, c: Common<'_>, b: &mut PathBufs<u16>, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) => sweep_body::<u16>);
-dispatch!(fn sweep_u8(f: &Frame<'_>, c: Common<'_>, b: &mut PathBufs<u8>, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) => sweep_body::<u8>);
+dispatch!(fn sweep_u16(f: &Frame<'_>, c: RowBufs<'_>, b: &mut PathBufs<u16>, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) => sweep_body::<u16>);
+dispatch!(fn sweep_u8(f: &Frame<'_>, c: RowBufs<'_>, b: &mut PathBufs<u8>, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) => sweep_body::<u8>);
 
 #[inline(always)]
-fn sweep_body<E: PathLane>(f: &Frame<'_>, mut c: Common<'_>, b: &mut PathBufs<E>, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
+fn sweep_body<E: PathLane>(f: &Frame<'_>, mut c: RowBufs<'_>, b: &mut PathBufs<E>, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
     let r0 = rows.start;
     for i in 0..rows.len() {
         let y = if forward { rows.start + i } else { rows.end - 1 - i };
@@ -379,7 +234,7 @@ fn step<E: PathLane, const N: usize>(c: &[u8], prev: &[E], p1l: &[E], p1r: &[E],
 
 /// `s = a + b + c + d` (`u16`, saturating), zipped exact chunks (no bounds checks in the loop).
 #[inline(always)]
-pub(super) fn sum4<E: PathLane>(s: &mut [u16], a: &[E], b: &[E], c: &[E], d: &[E]) {
+pub(crate) fn sum4<E: PathLane>(s: &mut [u16], a: &[E], b: &[E], c: &[E], d: &[E]) {
     let n = s.len();
     let ab = a[..n].chunks_exact(LANES).zip(b[..n].chunks_exact(LANES));
     let cd = c[..n].chunks_exact(LANES).zip(d[..n].chunks_exact(LANES));
@@ -395,7 +250,7 @@ pub(super) fn sum4<E: PathLane>(s: &mut [u16], a: &[E], b: &[E], c: &[E], d: &[E
 
 /// `s = a + b` (`u16`, saturating).
 #[inline(always)]
-pub(super) fn sum2<E: PathLane>(s: &mut [u16], a: &[E], b: &[E]) {
+pub(crate) fn sum2<E: PathLane>(s: &mut [u16], a: &[E], b: &[E]) {
     let n = s.len();
     for (o, (a, b)) in s.chunks_exact_mut(LANES).zip(a[..n].chunks_exact(LANES).zip(b[..n].chunks_exact(LANES))) {
         let mut t = [0u16; LANES];
@@ -408,7 +263,7 @@ pub(super) fn sum2<E: PathLane>(s: &mut [u16], a: &[E], b: &[E]) {
 
 /// `s += a` (saturating).
 #[inline(always)]
-pub(super) fn add_into(s: &mut [u16], a: &[u16]) {
+pub(crate) fn add_into(s: &mut [u16], a: &[u16]) {
     let n = s.len();
     for (o, a) in s.chunks_exact_mut(LANES).zip(a[..n].chunks_exact(LANES)) {
         let mut t = [0u16; LANES];
@@ -421,23 +276,23 @@ pub(super) fn add_into(s: &mut [u16], a: &[u16]) {
 
 /// The columns left and right of `x` across the seam (a compare, not a division per pixel).
 #[inline(always)]
-pub(super) fn left(x: usize, w: usize) -> usize {
+pub(crate) fn left(x: usize, w: usize) -> usize {
     if x == 0 { w - 1 } else { x - 1 }
 }
 
 #[inline(always)]
-pub(super) fn right(x: usize, w: usize) -> usize {
+pub(crate) fn right(x: usize, w: usize) -> usize {
     if x + 1 == w { 0 } else { x + 1 }
 }
 
 #[inline(always)]
-pub(super) fn absdiff(a: u8, b: u8) -> usize {
+pub(crate) fn absdiff(a: u8, b: u8) -> usize {
     a.abs_diff(b) as usize
 }
 
 /// Writes the finished top row `yt` from the ring and clears its slot.
 #[inline(always)]
-pub(super) fn emit(f: &Frame<'_>, ring: &mut [u32], top: &mut [u32], yt: usize) {
+pub(crate) fn emit(f: &Frame<'_>, ring: &mut [u32], top: &mut [u32], yt: usize) {
     let slot = yt % f.d;
     let row = &mut top[yt * f.w..(yt + 1) * f.w];
     for (x, t) in row.iter_mut().enumerate() {
@@ -447,7 +302,7 @@ pub(super) fn emit(f: &Frame<'_>, ring: &mut [u32], top: &mut [u32], yt: usize) 
 }
 
 /// The horizontal path of one row into `hrow` (`dp` lanes per pixel) from the row's `costs`, as
-/// the reference chains it (see [`super::reference::aggregate_path`]): `K` warm-up columns ending
+/// the reference chains it (see [`aggregate_path`](crate::sgm::reference::aggregate_path)): `K` warm-up columns ending
 /// just before the seam, then a recorded lap. With a full warm-up lap (`K = W`, the default) the
 /// warm-up lap itself is recorded first, and the recorded lap then runs only until it meets it:
 /// from the first column where both laps hold the same lanes, the chain depends only on that
@@ -502,16 +357,16 @@ pub(crate) fn horizontal<E: PathLane>(f: &Frame<'_>, costs: &[u8], img: &[u8], f
 
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn row<'p, E: PathLane>(f: &Frame<'_>, c: &mut Common<'_>, b: &mut PathBufs<E>, y: usize, r0: usize, forward: bool, phase: &mut Phase<'p>) {
+fn row<'p, E: PathLane>(f: &Frame<'_>, c: &mut RowBufs<'_>, b: &mut PathBufs<E>, y: usize, r0: usize, forward: bool, phase: &mut Phase<'p>) {
     let (w, h, dp) = (f.w, f.h, f.dp);
-    let Common { cost, sum, ring } = c;
+    let RowBufs { cost, sum, ring } = c;
     let PathBufs { prev, cur, prev_min, cur_min, hprev, hcur, hrow, p1l, p1r, pad } = b;
     let (p1l, p1r, pad) = (&p1l[..], &p1r[..], &pad[..]);
     // Each row's costs are computed once, by the sweep that reaches it in phase 1, and reloaded by
     // the other sweep in phase 2 (see the module docs). `row_costs` is the row's costs.
     let row_costs: &[u8] = match phase {
         Phase::Store { costs, .. } => {
-            cost_row(&f.bcen[y * w..(y + 1) * w], f.tcen_t, h, y, f.d, dp, f.max_cost, cost);
+            cost_row(&f.bcen[y * w..(y + 1) * w], f.top_census_cols, h, y, f.d, dp, f.max_cost, cost);
             costs[(y - r0) * w * dp..(y - r0 + 1) * w * dp].copy_from_slice(cost);
             cost
         }

@@ -1,10 +1,10 @@
-//! The AVX-512 sweeps of [`super::avx512`] with **`u8` path lanes**: one pixel's path costs are
+//! The AVX-512 sweeps of [`super::u16_paths`] with **`u8` path lanes**: one pixel's path costs are
 //! `dp / 64` `zmm` of `u8` instead of `dp / 32` of `u16`, which halves the arithmetic of every
 //! path step and the bytes of every per-row path buffer. The row schedule is the one both kernels
-//! share ([`super::avx512_schedule`]: pipelined horizontal chain, early-stopping second lap,
+//! share ([`super::schedule`]: pipelined horizontal chain, early-stopping second lap,
 //! in-place row buffers, top winners in registers); this module supplies its `u8` arithmetic
-//! ([`avx512_schedule::Lanes`]), with the same results bit for bit. The 4-path sums, the volume and
-//! winner-take-all stay `u16` (the finish of a pixel is `avx512`'s own `finish_pixel`).
+//! ([`schedule::Lanes`]), with the same results bit for bit. The 4-path sums, the volume and
+//! winner-take-all stay `u16` (the finish of a pixel is [`super::vector::finish_pixel`]).
 //!
 //! # Why `u8` is exact
 //! The reference step is `L(p, d) = C(p, d) + v(d) − m` with `m = min L(q)` over the real lanes and
@@ -20,25 +20,24 @@
 //! * `v − m ≥ 0` on real lanes and `C + (v − m) ≤ max C + P2 ≤ 255`.
 //!
 //! So every real lane holds exactly the reference's value, provided `max C + max P2 ≤ 255`
-//! ([`SgmParams::path_costs_fit_u8`](super::SgmParams::path_costs_fit_u8)). Padding lanes
+//! ([`SgmParams::path_costs_fit_u8`](crate::sgm::SgmParams::path_costs_fit_u8)). Padding lanes
 //! (`d ≥ D`) may saturate; they never reach a real lane (the penalty tables) nor a minimum (the
-//! padding mask), exactly as in `avx512`.
+//! padding mask), exactly as in [`super::u16_paths`].
 //!
 //! # Lane order
 //! Costs are computed straight into `u8` natural order from aligned census lines (`vpopcntq`,
 //! then `vpermt2b` gathers the counts: this needs AVX512_VBMI, checked at run time, see
-//! [`super::aggregate::uses_u8_paths`]). The sum of a sweep's paths
+//! [`aggregate::uses_u8_paths`](crate::sgm::aggregate::uses_u8_paths)). The sum of a sweep's paths
 //! widens each path to `u16` as even and odd byte lanes (`and`, `shift`: no shuffle), adds them,
 //! and interleaves the two sums back to natural order with two `vpermt2w` per 64 lanes.
 
 use std::arch::x86_64::*;
 use std::ops::Range;
 
-use super::kernel::{Frame, Phase};
-use super::avx512::{Ctx, LANES, column_stride};
-use super::avx512_schedule;
-
-type V = __m512i;
+use crate::sgm::kernel::{Frame, Phase};
+use super::columns::column_stride;
+use super::schedule::{self, SweepBuffers};
+use super::vector::{LANES, SweepInputs, V};
 
 /// `u8` lanes of one chunk (one `zmm`).
 pub(crate) const BLANES: usize = 64;
@@ -56,16 +55,16 @@ pub(crate) fn detected() -> bool {
     is_x86_feature_detected!("avx512vbmi")
 }
 
-/// Reusable buffers of one sweep with `u8` path lanes (see [`avx512_schedule::State`]).
-pub(crate) type State = avx512_schedule::State<u8>;
+/// Reusable buffers of one sweep with `u8` path lanes (see [`schedule::Buffers`]).
+pub(crate) type Buffers = SweepBuffers<u8>;
 
-/// Runs one sweep (see [`super::aggregate::sweep`]).
+/// Runs one sweep (see [`aggregate::sweep`](crate::sgm::aggregate::sweep)).
 ///
 /// # Safety
 /// The CPU must support [`super::simd::Isa::Avx512`] and AVX512_VBMI ([`detected`]);
-/// `supports(f.dp)`; every path cost fits `u8` (`f.max_cost + max(f.lut) ≤ 255`); `f.tcen_t` is
+/// `supports(f.dp)`; every path cost fits `u8` (`f.max_cost + max(f.lut) ≤ 255`); `f.top_census_cols` is
 /// laid out by `avx512::columns`; `st` was `start`ed for this frame.
-pub(crate) unsafe fn sweep(f: &Frame<'_>, st: &mut State, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
+pub(crate) unsafe fn sweep(f: &Frame<'_>, st: &mut Buffers, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
     // SAFETY (all arms): the caller guarantees the features and the frame.
     unsafe {
         match f.dp / BLANES {
@@ -91,10 +90,10 @@ struct Consts<const B: usize> {
     gather: [V; 8],
 }
 
-/// Everything of one sweep that the row kernels read: `avx512`'s context of the `N = 2B` `u16`
+/// Everything of one sweep that the row kernels read: the `u16` kernel's inputs ([`SweepInputs`]) of the `N = 2B` `u16`
 /// chunks (frame, direction, census stride; the finish) and the `u8` constants.
-struct Ctx8<'a, const B: usize, const N: usize> {
-    c: Ctx<'a, N>,
+struct SweepInputsU8<'a, const B: usize, const N: usize> {
+    c: SweepInputs<'a, N>,
     k: Consts<B>,
 }
 
@@ -178,15 +177,15 @@ fn gather_index(s: usize) -> [u8; BLANES] {
 /// row's [`gather_index`] gather them, three blends join the groups.
 ///
 /// # Safety
-/// `x < W`, `y < H`, and `f.tcen_t` holds `avx512::columns` for this frame, 64-byte aligned.
+/// `x < W`, `y < H`, and `f.top_census_cols` holds `avx512::columns` for this frame, 64-byte aligned.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
-unsafe fn costs8<const B: usize, const N: usize>(c: &Ctx8<'_, B, N>, x: usize, y: usize, valid: &[u64; B]) -> [V; B] {
+unsafe fn costs8<const B: usize, const N: usize>(c: &SweepInputsU8<'_, B, N>, x: usize, y: usize, valid: &[u64; B]) -> [V; B] {
     let f = c.c.f;
     let b = _mm512_set1_epi64(f.bcen[y * f.w + x] as i64);
     let s = y % 8;
     // The aligned line holding descriptor (x, y): column x starts on a line (hs ≡ 0 mod 8).
-    let line = f.tcen_t.as_ptr().wrapping_add(x * c.c.hs + y - s);
+    let line = f.top_census_cols.as_ptr().wrapping_add(x * c.c.hs + y - s);
     let idx = c.k.gather[s];
     let mut out = [_mm512_setzero_si512(); B];
     for (i, o) in out.iter_mut().enumerate() {
@@ -342,13 +341,13 @@ fn same8<const B: usize>(a: &[V; B], b: &[V; B]) -> bool {
 }
 
 /// The `u8` lanes' arithmetic for the shared row schedule.
-impl<const B: usize, const N: usize> avx512_schedule::Lanes<N> for Ctx8<'_, B, N> {
+impl<const B: usize, const N: usize> schedule::Lanes<N> for SweepInputsU8<'_, B, N> {
     type E = u8;
     type P = [V; B];
     type M = [u64; B];
 
     #[inline(always)]
-    fn ctx(&self) -> &Ctx<'_, N> {
+    fn ctx(&self) -> &SweepInputs<'_, N> {
         &self.c
     }
     #[inline(always)]
@@ -415,21 +414,21 @@ impl<const B: usize, const N: usize> avx512_schedule::Lanes<N> for Ctx8<'_, B, N
         unsafe { widen(c) }
     }
     #[inline(always)]
-    unsafe fn row(&self, st: &mut State, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>) {
+    unsafe fn row(&self, st: &mut Buffers, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>) {
         // SAFETY: as above.
         unsafe { row_n(self, st, y, next, r0, phase) }
     }
 }
 
-/// One row of the shared schedule with `u8` lanes (see [`avx512_schedule::Lanes::row`]).
+/// One row of the shared schedule with `u8` lanes (see [`schedule::Lanes::row`]).
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
-unsafe fn row_n<const B: usize, const N: usize>(c: &Ctx8<'_, B, N>, st: &mut State, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>) {
+unsafe fn row_n<const B: usize, const N: usize>(c: &SweepInputsU8<'_, B, N>, st: &mut Buffers, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>) {
     // SAFETY: this function's features; the caller's row and state.
-    unsafe { avx512_schedule::row(c, st, y, next, r0, phase) }
+    unsafe { schedule::row(c, st, y, next, r0, phase) }
 }
 
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx512vbmi,popcnt,bmi1,bmi2,avx2")]
-unsafe fn sweep_n<const B: usize, const N: usize>(f: &Frame<'_>, st: &mut State, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
+unsafe fn sweep_n<const B: usize, const N: usize>(f: &Frame<'_>, st: &mut Buffers, rows: Range<usize>, forward: bool, phase: &mut Phase<'_>) {
     if rows.is_empty() {
         return;
     }
@@ -449,10 +448,10 @@ unsafe fn sweep_n<const B: usize, const N: usize>(f: &Frame<'_>, st: &mut State,
             gather: std::array::from_fn(|s| _mm512_loadu_si512(gather_index(s).as_ptr().cast())),
         }
     };
-    let c = Ctx8 { c: Ctx::<N>::new(f, forward), k };
-    assert!(f.tcen_t.len() >= w * c.c.hs && f.bcen.len() >= w * h && f.img.len() >= w * h);
+    let c = SweepInputsU8 { c: SweepInputs::<N>::new(f, forward), k };
+    assert!(f.top_census_cols.len() >= w * c.c.hs && f.bcen.len() >= w * h && f.img.len() >= w * h);
     assert_eq!(c.c.hs, column_stride(h, dp));
-    assert!((f.tcen_t.as_ptr() as usize).is_multiple_of(64) && c.c.hs.is_multiple_of(8), "costs8 loads whole aligned lines");
+    assert!((f.top_census_cols.as_ptr() as usize).is_multiple_of(64) && c.c.hs.is_multiple_of(8), "costs8 loads whole aligned lines");
     // SAFETY: this function's features; the caller's frame and state.
-    unsafe { avx512_schedule::sweep(&c, st, rows, forward, phase) };
+    unsafe { schedule::sweep(&c, st, rows, forward, phase) };
 }
