@@ -13,7 +13,7 @@
 //! Rooms hold up to a few dozen solids (a table alone is five); a cell lists only those in its
 //! direction, so a ray tests a few instead of all.
 
-use super::scene::Aabb;
+use super::shapes::Aabb;
 use crate::geometry::Vec3;
 
 /// Cells along each edge of a cube face. 16 gives cells of about 4–6° (6–8 pixels at 512 × 256):

@@ -11,11 +11,21 @@
 //!
 //! Everything is a pure function of `(preset, seed, index, size, baseline)`: the same arguments
 //! give byte-identical files on any machine and any number of threads.
+//!
+//! | module | holds |
+//! |---|---|
+//! | `shapes` | rays, boxes, cylinders, solids and recesses with their exact intersections |
+//! | `scene` | a room ([`Scene`]): ray casting, shadows and shading |
+//! | `room` | drawing a room from a preset ([`Scene::generate`]) and placing the rig |
+//! | `preset`, `texture` | the presets' distributions; procedural materials |
+//! | `render`, `cull` | rendering views (anti-aliasing, sensor model); per-view culling of what a ray can hit |
 
 mod cull;
 mod preset;
 mod render;
+mod room;
 mod scene;
+mod shapes;
 mod texture;
 
 use std::path::{Path, PathBuf};
@@ -24,7 +34,9 @@ use rayon::prelude::*;
 
 pub use preset::Preset;
 pub use render::{ViewRender, apply_sensor_model, render_sample, render_sample_rotated, render_view, render_view_rotated, view_centre};
-pub use scene::{Aabb, CAMERA_MARGIN_M, Cylinder, Hit, Light, Ray, Recess, Scene, Shape, Solid};
+pub use room::CAMERA_MARGIN_M;
+pub use scene::{Hit, Light, Scene};
+pub use shapes::{Aabb, Cylinder, Ray, Recess, Shape, Solid};
 pub use texture::{Material, Pattern};
 
 use crate::dataset::{self, Kind, View};

@@ -70,7 +70,7 @@ pub(crate) struct PresetParams {
     pub room_side_m: (f64, f64),
     pub ceiling_m: (f64, f64),
     /// Height of the bottom (reference) camera above the floor; clamped so that every camera
-    /// keeps [`super::scene::CAMERA_MARGIN_M`] from floor and ceiling.
+    /// keeps [`super::room::CAMERA_MARGIN_M`] from floor and ceiling.
     pub camera_height_m: (f64, f64),
     /// Number of furniture groups attempted (some are dropped when they do not fit).
     pub furniture: (usize, usize),

@@ -26,7 +26,8 @@ use rayon::prelude::*;
 
 use super::cull::DirectionIndex;
 use super::preset::Rgb;
-use super::scene::{Aabb, Hit, Ray, Scene};
+use super::scene::{Hit, Scene};
+use super::shapes::{Aabb, Ray};
 use crate::dataset::View;
 use crate::geometry::{Equirect, Vec3, add, scale, sub};
 use crate::raster::{DepthMap, NormalMap, Plane, RgbImage};
