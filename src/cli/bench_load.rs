@@ -11,10 +11,9 @@
 //! previous answer arrived (or the run's start) — not from when the caller's thread got round to
 //! it. With both cores busy computing the next request, a caller thread that has just been
 //! answered can wait milliseconds for a CPU before it reads the clock again; timing from that
-//! late reading hides the wait (coordinated omission). In-process callers, one OS thread each,
-//! hid 6–9 ms of a ~128 ms latency that way at concurrency 4 (their mean latency was 5–7 % under
-//! concurrency ÷ throughput, which a closed loop cannot be), and the service looked 7–9 % slower
-//! than the in-process pipeline at the same throughput.
+//! late reading hides the wait (coordinated omission), which would make the in-process callers'
+//! latency look shorter than concurrency ÷ throughput — impossible for a closed loop — and the
+//! service slower than the in-process pipeline at the same throughput.
 
 use std::path::PathBuf;
 use std::sync::Arc;

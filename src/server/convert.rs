@@ -424,8 +424,8 @@ fn extend_le(data: &mut Vec<u8>, values: &[f32]) {
 /// Little-endian bytes (any alignment, length a multiple of 4) to floats. One loop for every
 /// byte order: on little-endian machines LLVM turns it into a plain copy. It fills a vector made
 /// with its exact capacity rather than a zeroed one (as `bytemuck::pod_collect_to_vec` does):
-/// for a 0.5 MB tensor, jemalloc zeroes a reused block by handing its pages back to the kernel,
-/// and faulting them in again was a third of the client's CPU per request.
+/// for a tensor this size jemalloc zeroes a reused block by handing its pages back to the kernel,
+/// which the client then faults in again.
 fn f32s_from_le(bytes: &[u8]) -> Vec<f32> {
     bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
 }

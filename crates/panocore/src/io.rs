@@ -128,9 +128,8 @@ pub fn read_depth_exr_limited(path: &Path, max_pixels: usize) -> Result<DepthMap
 }
 
 /// Depth EXRs: ZIP, 16 scan lines per block. Depth varies smoothly, so only deflate shrinks it
-/// (516 → 209 KiB at 512 × 256; RLE does not shrink it at all). Measured at 512 × 256 while
-/// rendering synthetic rooms, release build: `Uncompressed` would save ≈ 7 % of a whole sample's
-/// CPU time for 2.5 times the depth files.
+/// (to about 40 %; RLE does not shrink it at all), for a few per cent of a sample's rendering
+/// time.
 const DEPTH_COMPRESSION: Compression = Compression::ZIP16;
 
 /// Normal EXRs: RLE. Normals are constant over each face, so run lengths alone shrink them

@@ -630,9 +630,8 @@ pub(crate) fn outputs(
     tolerance: Option<u16>,
 ) -> SgmOutput {
     let (w, h) = (size.width(), size.height());
-    // Fresh planes every call (the caller owns them), written without zeroing them first: a
-    // zeroed allocation (`vec![0.0; n]`) cost 2–4 ms per 1024×512 call under jemalloc, which
-    // must clear reused memory, against ~2.3 ms for the whole stage.
+    // Fresh planes every call (the caller owns them), written without zeroing them first: under
+    // jemalloc a zeroed allocation of this size clears reused memory, a pass of its own.
     let n = w * h;
     let (mut rad, mut depth, mut conf, mut valid) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
     let tol = tolerance.unwrap_or(0) as f32;

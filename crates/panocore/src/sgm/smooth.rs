@@ -12,11 +12,8 @@
 //! Why: after the median, what is left of SGM's error on smooth surfaces is the sub-pixel noise of
 //! the census costs, about 0.15 rows per pixel. Far walls sit at 2–8 rows of disparity, where that
 //! is 2–8 % of depth. Averaging over the surface cuts it; the range keeps depth edges (steps of
-//! more than `range_rows`, the speckle filter's notion of one surface) out of the mean. Measured on
-//! the synthetic rooms at 512×256 (seed 7, defaults r = 3, 1 row, 30 %): Abs Rel 0.0191 / 0.0309
-//! / 0.0150 / 0.0198 / 0.0337 / 0.0348 → 0.0166 / 0.0276 / 0.0117 / 0.0170 / 0.0257 / 0.0271 for
-//! rooms 0–5, with fewer pixels off by more than a row. Larger windows bias curved surfaces
-//! (r = 5 made rooms 0–3 worse again).
+//! more than `range_rows`, the speckle filter's notion of one surface) out of the mean. Larger
+//! windows than the default r = 3 bias curved surfaces.
 //!
 //! Invalid pixels stay invalid and valid ones stay valid: the filter only moves values.
 

@@ -26,7 +26,7 @@ pub(crate) trait PathLane: Plain + Default + Ord + Send + Sync {
     fn wide(self) -> u16;
     /// [`step`] with the chunk length that fits this lane type's registers: 16 `u16` or 32 `u8`,
     /// one `ymm` per operand (with two, the step's operands no longer fit the 16 registers and
-    /// spill: 32 `u16` lanes measured about 1.8× slower).
+    /// spill).
     #[allow(clippy::too_many_arguments)]
     fn step(c: &[u8], prev: &[Self], p1l: &[Self], p1r: &[Self], pad: &[Self], prev_min: Self, p2: Self, out: &mut [Self]) -> Self;
 }
@@ -219,7 +219,7 @@ fn step<E: PathLane, const N: usize>(c: &[u8], prev: &[E], p1l: &[E], p1r: &[E],
     for (((o, cc), ((pl, pc), pr)), ((a, b), pd)) in lanes {
         // Into a local array, then one copy out: written in place, LLVM could not rule out that
         // `o` overlaps the inputs, added run-time overlap checks with a scalar fallback and kept
-        // `m` in memory (1.3× slower sweeps).
+        // `m` in memory.
         let mut l = [E::default(); N];
         for j in 0..N {
             let v = pc[j].min(pl[j].sat_add(a[j])).min(pr[j].sat_add(b[j])).min(cap);
@@ -309,10 +309,8 @@ pub(crate) fn emit(f: &Frame<'_>, ring: &mut [u32], top: &mut [u32], yt: usize) 
 /// state and the costs, so the rest of the laps agree too. Returns how many columns that second
 /// lap ran (0 with `K < W`).
 ///
-/// On the benchmark room (1024×512, D = 64) about half the rows meet, after ~65 columns on
-/// average; the others run the whole lap (the states of flat stretches can differ for good). The
-/// sweeps took 2–5 % less time and CPU than with the warm-up lap run in full, interleaved call
-/// by call (a full warm-up lap costs ~10 % of the 8-path sweeps, against none).
+/// Rows of textured surfaces meet within a few dozen columns; the states of flat stretches can
+/// differ for good, and those rows run the whole lap.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn horizontal<E: PathLane>(f: &Frame<'_>, costs: &[u8], img: &[u8], forward: bool, hprev: &mut Placed<E>, hcur: &mut Placed<E>, hrow: &mut [E], p1l: &[E], p1r: &[E], pad: &[E]) -> usize {

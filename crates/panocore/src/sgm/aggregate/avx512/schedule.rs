@@ -58,8 +58,7 @@ pub(super) trait Lanes<const N: usize> {
     /// Matching costs as `u16` chunks, for the finish.
     unsafe fn widen(c: &Self::P) -> [V; N];
     /// [`row`] for this kernel, as a function of its own compiled with the kernel's features.
-    /// (Inlined into the whole sweep instead, the per-pixel `finish_pixel` was no longer inlined
-    /// into it, and the sweep measured 4–6 % slower.)
+    /// (Inlined into the whole sweep instead, LLVM stops inlining the per-pixel `finish_pixel`.)
     unsafe fn row(&self, st: &mut SweepBuffers<Self::E>, y: usize, next: Option<usize>, r0: usize, phase: &mut Phase<'_>);
 }
 

@@ -20,8 +20,8 @@ pub(super) const MAX_CHUNKS: usize = 8;
 const VOL_PREFETCH: usize = 24;
 
 /// Prefetches the stored 4-path sums [`VOL_PREFETCH`] pixels ahead of `px` in the sweep's order
-/// (`forward`: ascending addresses, else descending). The volume streams from memory once, and
-/// measured without this the read of it took about a third of phase 2.
+/// (`forward`: ascending addresses, else descending). The volume streams from memory once:
+/// without a prefetch phase 2 waits on each of its reads.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,popcnt,bmi1,bmi2,avx2")]
 pub(super) fn prefetch_vol(vol: &[u16], px: usize, dp: usize, forward: bool) {
