@@ -322,7 +322,7 @@ pub fn reprojection_error(
     if depths.is_empty() {
         anyhow::bail!("no pixel with a finite depth within ±{max_lat_deg}° latitude");
     }
-    let constant = f64::from(panocore::fusion::median(&mut depths));
+    let constant = f64::from(panocore::stats::median(&mut depths));
     let (mut e_depth, mut e_const, mut n) = (0.0, 0.0, 0usize);
     for y in 0..h {
         let lat_b = size.latitude(y as f64);

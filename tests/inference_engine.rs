@@ -141,7 +141,7 @@ fn median_mode_takes_sgm_scale_and_the_network_shape() {
     // and SGM itself is metric: its median inverse depth is close to the truth's.
     let mut sgm_inv: Vec<f32> = sgm.data().iter().zip(&truth).filter(|(d, _)| d.is_finite()).map(|(d, _)| 1.0 / d).collect();
     let mut true_inv: Vec<f32> = sgm.data().iter().zip(&truth).filter(|(d, _)| d.is_finite()).map(|(_, t)| 1.0 / t).collect();
-    let (m_sgm, m_true) = (panocore::fusion::median(&mut sgm_inv), panocore::fusion::median(&mut true_inv));
+    let (m_sgm, m_true) = (panocore::stats::median(&mut sgm_inv), panocore::stats::median(&mut true_inv));
     assert!((m_sgm / m_true - 1.0).abs() < 0.05, "SGM median {m_sgm} vs truth {m_true}");
     assert!((s.median_network_inv * s.scale / s.median_sgm_inv - 1.0).abs() < 1e-5);
 

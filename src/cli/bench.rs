@@ -17,6 +17,7 @@ use anyhow::{Context, bail};
 use panocore::geometry::{Equirect, VerticalRig};
 use panocore::raster::Plane;
 use clap::builder::TypedValueParser;
+use panocore::stats::median;
 use panocore::sgm::{Paths, Search, Sgm, SgmParams, SgmTimings, Stat, luma};
 use panocore::synth::{Preset, Scene, render_view};
 
@@ -138,11 +139,6 @@ fn score(size: Equirect, rig: VerticalRig, gt_depth: &Plane<f32>, disp_rows: &[f
         }
     }
     s
-}
-
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    if v.is_empty() { f64::NAN } else { v[v.len() / 2] }
 }
 
 struct Pair {

@@ -14,7 +14,7 @@ use std::time::Instant;
 use anyhow::Context;
 use panocore::dataset::Dataset;
 use panocore::fusion::{self, AnchoredParams, FusionParams};
-use panocore::cpu_time::process_cpu_ns;
+use panocore::stats::{median, process_cpu_ns};
 use panocore::geometry::{Equirect, VerticalRig};
 use panocore::metrics::{self, MetricOptions, MetricsAggregate};
 use panocore::raster::Plane;
@@ -149,15 +149,13 @@ fn timed(method: usize, est: &Estimate, disparity: &[f32], guide: &[u8], params:
         out = fuse(method, est, disparity, guide, params)?;
         costs.push(Cost { wall_ms: t.elapsed().as_secs_f64() * 1e3, cpu_ms: (process_cpu_ns() - cpu) as f64 / 1e6 });
     }
-    Ok((out, median_cost(&mut costs)))
+    Ok((out, median_cost(&costs)))
 }
 
 /// Medians of wall and of CPU time, each on its own.
-fn median_cost(costs: &mut [Cost]) -> Cost {
-    costs.sort_by(|a, b| a.wall_ms.total_cmp(&b.wall_ms));
-    let wall_ms = costs[costs.len() / 2].wall_ms;
-    costs.sort_by(|a, b| a.cpu_ms.total_cmp(&b.cpu_ms));
-    Cost { wall_ms, cpu_ms: costs[costs.len() / 2].cpu_ms }
+fn median_cost(costs: &[Cost]) -> Cost {
+    let over = |f: fn(&Cost) -> f64| median(&mut costs.iter().map(f).collect::<Vec<f64>>());
+    Cost { wall_ms: over(|c| c.wall_ms), cpu_ms: over(|c| c.cpu_ms) }
 }
 
 pub fn run(args: FusionBenchArgs) -> anyhow::Result<()> {

@@ -26,6 +26,7 @@ use image::RgbImage;
 use crate::inference::{Device, Engine, EngineConfig};
 use crate::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
 use crate::server::{client, convert};
+use panocore::stats::{median, percentile, process_cpu_ns};
 
 #[derive(clap::Args, Debug)]
 pub struct LoadArgs {
@@ -127,28 +128,15 @@ impl Breakdown {
     }
 }
 
-/// CPU time of this process so far (user + system, every thread that ever ran, exited ones
-/// included), in milliseconds; from `/proc/self/stat` (clock ticks), 0 where unavailable.
+/// CPU time of this process so far, in milliseconds (see [`process_cpu_ns`]).
 fn process_cpu_ms() -> f64 {
-    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else { return 0.0 };
-    // Fields after the command name (which may hold spaces) start at state (field 3).
-    let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else { return 0.0 };
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    let ticks = |i: usize| fields.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-    // utime is field 14 and stime field 15, i.e. indices 11 and 12 after the state field; 100 ticks/s.
-    (ticks(11) + ticks(12)) * 10.0
+    process_cpu_ns() as f64 / 1e6
 }
 
 /// Nearest-rank percentiles of `latencies_ms` over a run of `wall_s` seconds.
 pub fn summarise(mut latencies_ms: Vec<f64>, wall_s: f64, errors: usize) -> Summary {
     latencies_ms.sort_by(f64::total_cmp);
-    let pct = |p: f64| {
-        if latencies_ms.is_empty() {
-            return f64::NAN;
-        }
-        let rank = ((p / 100.0) * latencies_ms.len() as f64).ceil() as usize;
-        latencies_ms[rank.clamp(1, latencies_ms.len()) - 1]
-    };
+    let pct = |p: f64| percentile(&latencies_ms, p);
     let n = latencies_ms.len();
     Summary {
         throughput_per_s: n as f64 / wall_s,
@@ -272,16 +260,6 @@ pub fn run(args: LoadArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
-}
-
-/// The median of `v` (NaN when empty); sorts `v`.
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    match v.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => v[n / 2],
-        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
-    }
 }
 
 /// Each figure's median over rounds (errors summed).

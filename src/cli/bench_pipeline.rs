@@ -15,6 +15,7 @@ use panocore::synth::{Preset, Scene, render_view, render_view_rotated};
 use crate::inference::{Device, Engine, EngineConfig};
 use crate::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
 use clap::builder::TypedValueParser;
+use panocore::stats::median;
 use panocore::sgm::{Search, SgmParams};
 
 #[derive(clap::Args, Debug)]
@@ -113,7 +114,3 @@ pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}

@@ -259,7 +259,7 @@ fn ort_latency() {
         for _ in 0..3 {
             run_ort(&mut s, dims, &data);
         }
-        let cpu0 = panocore::cpu_time::process_cpu_ns();
+        let cpu0 = panocore::stats::process_cpu_ns();
         let mut times: Vec<f64> = (0..runs)
             .map(|_| {
                 let t = Instant::now();
@@ -267,7 +267,7 @@ fn ort_latency() {
                 t.elapsed().as_secs_f64() * 1e3
             })
             .collect();
-        let cpu_per_run = (panocore::cpu_time::process_cpu_ns() - cpu0) as f64 / 1e6 / runs as f64;
+        let cpu_per_run = (panocore::stats::process_cpu_ns() - cpu0) as f64 / 1e6 / runs as f64;
         times.sort_by(f64::total_cmp);
         let cost = config.cost(256, 512);
         println!(

@@ -113,11 +113,11 @@ fn quick(args: &[String]) {
     // Round-robin, so that the configurations share whatever else the machine is doing.
     for _ in 0..calls {
         for (k, (_, sgm)) in configs.iter_mut().enumerate() {
-            let cpu0 = panocore::cpu_time::process_cpu_ns();
+            let cpu0 = panocore::stats::process_cpu_ns();
             let t = Instant::now();
             let out = sgm.compute(&pool, &top, &bottom, rig.baseline_m).unwrap();
             wall[k].push(t.elapsed().as_secs_f64() * 1e3);
-            cpu[k] += panocore::cpu_time::process_cpu_ns() - cpu0;
+            cpu[k] += panocore::stats::process_cpu_ns() - cpu0;
             stages[k].push(out.timings);
         }
     }

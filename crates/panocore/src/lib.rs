@@ -17,9 +17,10 @@
 //! | [`rig`] | the checked rig (baseline, nearest depth, top camera's rotation) and `rig.json` |
 //! | [`rectify`] | the top panorama resampled into the bottom camera's orientation |
 //! | [`calibrate`] | the top camera's rotation estimated from image pairs |
+//! | [`stats`] | the median, percentiles and process CPU time that metrics, fusion and the benchmarks share |
 
 pub mod calibrate;
-pub mod cpu_time;
+pub mod stats;
 pub mod dataset;
 pub mod error;
 pub mod fusion;

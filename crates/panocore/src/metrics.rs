@@ -24,6 +24,7 @@
 use std::fmt;
 
 use crate::raster::{DepthMap, Plane};
+use crate::stats::median;
 use crate::{Error, Result};
 
 /// Which pixels are scored and how the prediction is treated.
@@ -188,18 +189,6 @@ pub fn compute(pred: &DepthMap, gt: &DepthMap, mask: Option<&Plane<bool>>, opts:
         eligible_pixels: eligible,
         scale,
     })
-}
-
-/// Median of a non-empty slice (mean of the two middle values for an even count); reorders it.
-fn median(values: &mut [f64]) -> f64 {
-    let n = values.len();
-    let (_, &mut upper, _) = values.select_nth_unstable_by(n / 2, f64::total_cmp);
-    if n % 2 == 1 {
-        return upper;
-    }
-    // After the selection every value left of n/2 is ≤ upper: the lower middle is their maximum.
-    let lower = values[..n / 2].iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    0.5 * (lower + upper)
 }
 
 /// Mean of per-image metrics over a data set, with pixel totals.
@@ -372,14 +361,6 @@ mod tests {
         assert!(m.abs_rel < 1e-6 && m.delta1 == 1.0 && close(m.scale, 4.0, 1e-6), "{m:?}");
     }
 
-    #[test]
-    fn median_of_an_even_count_is_the_mean_of_the_middle_pair() {
-        assert_eq!(median(&mut [4.0, 1.0, 3.0, 2.0]), 2.5);
-        assert_eq!(median(&mut [5.0, 1.0, 3.0]), 3.0);
-        let opts = MetricOptions { median_scaling: true, ..Default::default() };
-        let m = compute(&plane(&[1.0; 4]), &plane(&[1.0, 4.0, 2.0, 3.0]), None, &opts).unwrap();
-        assert_eq!(m.scale, 2.5);
-    }
 
     #[test]
     fn clamping_limits_the_prediction() {

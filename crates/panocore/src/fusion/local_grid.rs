@@ -3,7 +3,8 @@
 //! measured alternative to [`super::anchored`]: it aligns the network locally but knows nothing of
 //! image edges, and a tile's median is only as robust as its count of anchors.
 
-use crate::fusion::median::{FusionParams, median, median_scale};
+use crate::fusion::median::{FusionParams, median_scale};
+use crate::stats::median;
 use crate::geometry::Equirect;
 use crate::Result;
 

@@ -14,6 +14,7 @@
 //! Medians are robust to SGM's outliers and holes, which is why the paper chose them.
 
 use crate::fusion::AnchoredParams;
+use crate::stats::median;
 use crate::{Error, Result};
 
 /// What fusion needs to know besides the maps.
@@ -93,33 +94,10 @@ pub fn fused_depth(network_inv_depth: &[f32], scale: f32) -> Vec<f32> {
     network_inv_depth.par_iter().map(|&q| if q.is_finite() && q > 0.0 { 1.0 / (q * scale) } else { f32::NAN }).collect()
 }
 
-/// Median by selection (O(n)); the mean of the two middle values for an even count.
-///
-/// # Panics
-/// On an empty slice (callers check the support first).
-pub fn median(values: &mut [f32]) -> f32 {
-    assert!(!values.is_empty(), "median of nothing");
-    let mid = values.len() / 2;
-    let (_, upper, _) = values.select_nth_unstable_by(mid, f32::total_cmp);
-    let upper = *upper;
-    if values.len() % 2 == 1 {
-        upper
-    } else {
-        let lower = values[..mid].iter().copied().fold(f32::NEG_INFINITY, f32::max);
-        0.5 * (lower + upper)
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    #[test]
-    fn median_of_odd_and_even_counts() {
-        assert_eq!(median(&mut [3.0, 1.0, 2.0]), 2.0);
-        assert_eq!(median(&mut [4.0, 1.0, 3.0, 2.0]), 2.5);
-        assert_eq!(median(&mut [5.0]), 5.0);
-    }
 
     #[test]
     fn recovers_a_known_scale_despite_outliers_and_holes() {

@@ -922,13 +922,13 @@ fn timing_1024x512_d64() {
         }
         let mut all = Vec::new();
         let mut out = None;
-        let cpu0 = crate::cpu_time::process_cpu_ns();
+        let cpu0 = crate::stats::process_cpu_ns();
         for _ in 0..25 {
             let o = sgm.compute(&p, &top, &bottom, 0.26).unwrap();
             all.push(o.timings);
             out = Some(o);
         }
-        let cpu_ms = (crate::cpu_time::process_cpu_ns() - cpu0) as f64 / 25.0 / 1e6;
+        let cpu_ms = (crate::stats::process_cpu_ns() - cpu0) as f64 / 25.0 / 1e6;
         eprintln!("  CPU time per call (all threads): {cpu_ms:.2} ms");
         eprintln!("  min ms: {}", SgmTimings::per_stage(&all, Stat::Min).unwrap());
         all.sort_by(|a, b| a.total_ms.total_cmp(&b.total_ms));
