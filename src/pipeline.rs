@@ -12,10 +12,9 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, bail};
 use image::RgbImage;
 use panocore::fusion::{self, FusionParams, Scale};
-use panocore::geometry::Equirect;
+use panocore::geometry::{Equirect, GeometryError};
 use panocore::raster::Plane;
 use panocore::rectify::{Rectifier, rectified_pair};
 use panocore::rig::Rotation;
@@ -27,7 +26,7 @@ use crate::matchers::MatcherPool;
 
 pub use crate::inference::Cancel;
 use crate::inference::batcher::{BATCH_SIZE_METRIC, BatchError, BatchStatsSnapshot};
-use crate::inference::{BatchConfig, Batcher, Engine, preprocess};
+use crate::inference::{self, BatchConfig, Batcher, Engine, preprocess};
 
 /// What to compute.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -51,6 +50,48 @@ crate::choice::choice!(Mode {
 });
 
 pub use panocore::rig::Rig;
+
+/// Why a pipeline could not be built or a pair not estimated.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// The two images differ in size.
+    #[error("top image is {}×{} but bottom image is {}×{}: the pair must have the same size", top.0, top.1, bottom.0, bottom.1)]
+    PairSizes { top: (u32, u32), bottom: (u32, u32) },
+    /// The images are not equirectangular (2:1) or too small.
+    #[error(transparent)]
+    Size(#[from] GeometryError),
+    /// SGM or fusion refused the pair (a baseline or search range that does not fit the image, too
+    /// few confident SGM pixels to anchor median mode's scale) or failed.
+    #[error(transparent)]
+    Core(#[from] panocore::Error),
+    /// The network failed (ONNX Runtime, the batch it ran in) or could not be set up.
+    #[error(transparent)]
+    Network(inference::Error),
+    /// The caller's [`Cancel`] fired before its network batch ran; nothing was computed for it.
+    #[error("{}", BatchError::Cancelled)]
+    Cancelled,
+    /// The SGM thread pool could not be started.
+    #[error("building the SGM thread pool")]
+    SgmPool(#[source] rayon::ThreadPoolBuildError),
+    /// `batch_max` is 0.
+    #[error("batch size must be at least 1")]
+    BatchSize,
+}
+
+impl From<inference::Error> for Error {
+    fn from(err: inference::Error) -> Self {
+        match err {
+            inference::Error::Batch(BatchError::Cancelled) => Self::Cancelled,
+            other => Self::Network(other),
+        }
+    }
+}
+
+impl From<BatchError> for Error {
+    fn from(err: BatchError) -> Self {
+        inference::Error::Batch(err).into()
+    }
+}
 
 /// Wall-clock time of each stage, in milliseconds. Network and SGM overlap, so `total_ms` is
 /// close to `max(network, sgm)` plus decode and fusion, not their sum.
@@ -141,13 +182,15 @@ pub struct Pipeline {
 pub const RECTIFIER_CACHE_BYTES: usize = 16 << 20;
 
 impl Pipeline {
-    pub fn new(engine: Engine, config: PipelineConfig) -> anyhow::Result<Self> {
+    pub fn new(engine: Engine, config: PipelineConfig) -> Result<Self, Error> {
         let sgm_pool = rayon::ThreadPoolBuilder::new()
             .num_threads(config.sgm_threads.max(1))
             .thread_name(|i| format!("sgm-{i}"))
             .build()
-            .context("building the SGM thread pool")?;
-        anyhow::ensure!(config.batch_max >= 1, "batch size must be at least 1");
+            .map_err(Error::SgmPool)?;
+        if config.batch_max == 0 {
+            return Err(Error::BatchSize);
+        }
         let engine = Arc::new(engine);
         let batcher = if config.batch_max > 1 {
             let runner = engine.clone();
@@ -188,21 +231,19 @@ impl Pipeline {
     /// Sizes that differ or are not 2:1, an SGM search range that does not fit the image, a network failure, or (median mode) too few confident
     /// SGM pixels to anchor the scale. Fused mode answers that case with the network at its
     /// training scale and `anchored = false`.
-    pub fn estimate(&self, top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode) -> anyhow::Result<Estimate> {
+    pub fn estimate(&self, top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode) -> Result<Estimate, Error> {
         self.estimate_cancellable(top, bottom, rig, mode, &Cancel::never())
     }
 
     /// As [`Pipeline::estimate`] for a caller that may leave: once `cancel` fires, its frame no
-    /// longer takes a seat in a network batch (the error then has a [`BatchError::Cancelled`] in
-    /// its chain, see [`is_cancelled`]).
+    /// longer takes a seat in a network batch (the error is then [`Error::Cancelled`]).
     ///
     /// # Errors
     /// As [`Pipeline::estimate`], and `cancel` firing before the network ran.
-    pub fn estimate_cancellable(&self, top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode, cancel: &Cancel) -> anyhow::Result<Estimate> {
+    pub fn estimate_cancellable(&self, top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode, cancel: &Cancel) -> Result<Estimate, Error> {
         let t_all = Instant::now();
         if top.dimensions() != bottom.dimensions() {
-            bail!("top image is {}×{} but bottom image is {}×{}: the pair must have the same size",
-                top.width(), top.height(), bottom.width(), bottom.height());
+            return Err(Error::PairSizes { top: top.dimensions(), bottom: bottom.dimensions() });
         }
         let size = Equirect::new(bottom.width() as usize, bottom.height() as usize)?;
         let need_net = mode != Mode::Sgm;
@@ -293,7 +334,7 @@ impl Pipeline {
     }
 
     /// Network inverse depth resized to the input size, and its wall time.
-    fn run_network(&self, bottom: &RgbImage, size: Equirect, cancel: &Cancel) -> anyhow::Result<(Plane<f32>, f64)> {
+    fn run_network(&self, bottom: &RgbImage, size: Equirect, cancel: &Cancel) -> Result<(Plane<f32>, f64), Error> {
         let t = Instant::now();
         let c = self.engine.contract();
         let inv = match &self.batcher {
@@ -304,7 +345,8 @@ impl Pipeline {
             }
             None => {
                 metrics::histogram!(BATCH_SIZE_METRIC).record(1.0);
-                self.engine.infer(&[bottom])?.pop().context("the network returned no output")?
+                let output = self.engine.infer(&[bottom])?.pop();
+                output.ok_or_else(|| inference::Error::Output("the network returned no output".into()))?
             }
         };
         let resized = preprocess::resize_map(inv.data(), c.native_width, c.native_height, size.width(), size.height());
@@ -331,7 +373,7 @@ impl Pipeline {
     /// SGM on the pair, the top image first rectified into the bottom camera's orientation (a
     /// turned top camera; nothing is resampled for an aligned rig), with the rectification's
     /// wall time. Runs on the SGM pool.
-    fn run_sgm(&self, top: &RgbImage, bottom: &Plane<u8>, size: Equirect, rig: &Rig) -> anyhow::Result<(SgmOutput, f64)> {
+    fn run_sgm(&self, top: &RgbImage, bottom: &Plane<u8>, size: Equirect, rig: &Rig) -> Result<(SgmOutput, f64), Error> {
         let mut params = self.sgm_params.clone();
         params.num_disparities = SgmParams::disparities_for_min_depth(size, rig.baseline_m(), rig.min_depth_m());
         let top = sgm::luma(top);
@@ -354,9 +396,4 @@ impl Pipeline {
         self.matchers.give_back(matcher);
         Ok((result?, rectify_ms))
     }
-}
-
-/// Whether `err` says the caller's [`Cancel`] fired before its network batch ran.
-pub fn is_cancelled(err: &anyhow::Error) -> bool {
-    err.chain().any(|cause| cause.downcast_ref::<BatchError>() == Some(&BatchError::Cancelled))
 }

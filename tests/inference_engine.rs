@@ -64,12 +64,12 @@ fn bad_models_are_refused_with_a_reason() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = EngineConfig::default();
     let missing = dir.path().join("nope.onnx");
-    let err = format!("{:#}", Engine::load(&missing, &cfg).err().unwrap());
+    let err = format!("{:#}", anyhow::Error::from(Engine::load(&missing, &cfg).err().unwrap()));
     assert!(err.contains("nope.onnx"), "{err}");
 
     let corrupt = dir.path().join("corrupt.onnx");
     std::fs::write(&corrupt, b"this is not a protobuf model at all").unwrap();
-    let err = format!("{:#}", Engine::load(&corrupt, &cfg).err().unwrap());
+    let err = format!("{:#}", anyhow::Error::from(Engine::load(&corrupt, &cfg).err().unwrap()));
     assert!(err.contains("corrupt.onnx"), "{err}");
 
     // Same graph, contract key renamed (same length, so the protobuf stays valid).
@@ -79,7 +79,7 @@ fn bad_models_are_refused_with_a_reason() {
     bytes[at + key.len() - 1] = b'X';
     let renamed = dir.path().join("no-contract.onnx");
     std::fs::write(&renamed, &bytes).unwrap();
-    let err = format!("{:#}", Engine::load(&renamed, &cfg).err().unwrap());
+    let err = format!("{:#}", anyhow::Error::from(Engine::load(&renamed, &cfg).err().unwrap()));
     assert!(err.contains("panodepth.contract_version") && err.contains("not a panodepth model"), "{err}");
 }
 
@@ -327,7 +327,7 @@ fn a_cancelled_caller_is_not_computed() {
     let rig = Rig::new(0.26, Rig::DEFAULT_MIN_DEPTH_M).unwrap();
     let cancel = panodepth::pipeline::Cancel::new(None, Some(std::time::Instant::now()));
     let err = pipeline.estimate_cancellable(&img, &img, &rig, Mode::Network, &cancel).unwrap_err();
-    assert!(panodepth::pipeline::is_cancelled(&err), "{err:#}");
+    assert!(matches!(err, panodepth::pipeline::Error::Cancelled), "{err:#}");
     assert_eq!(pipeline.batch_stats().unwrap().inputs, 0);
     // The pipeline still serves.
     pipeline.estimate(&img, &img, &rig, Mode::Network).unwrap();

@@ -60,7 +60,7 @@ impl ModelArgs {
     pub fn pipeline(&self) -> anyhow::Result<Pipeline> {
         let config = EngineConfig { device: self.device, sessions: 1, intra_threads: self.threads };
         let engine = Engine::load(&self.model, &config)?;
-        Pipeline::new(engine, PipelineConfig { sgm_threads: self.threads, sgm: SgmParams { search: self.search, ..SgmParams::default() }, ..PipelineConfig::default() })
+        Ok(Pipeline::new(engine, PipelineConfig { sgm_threads: self.threads, sgm: SgmParams { search: self.search, ..SgmParams::default() }, ..PipelineConfig::default() })?)
     }
 }
 

@@ -25,6 +25,8 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use super::Error;
+
 /// Name of the Prometheus histogram of requests per network call.
 pub const BATCH_SIZE_METRIC: &str = "panodepth_batch_size";
 
@@ -121,7 +123,8 @@ impl BatchStats {
     }
 }
 
-type Runner<I, O> = dyn Fn(Vec<I>) -> anyhow::Result<Vec<O>> + Send + Sync;
+/// The runner as the workers call it: its error already turned into the message callers get.
+type Runner<I, O> = dyn Fn(Vec<I>) -> Result<Vec<O>, String> + Send + Sync;
 
 struct Job<I, O> {
     input: I,
@@ -139,16 +142,22 @@ pub struct Batcher<I, O> {
 
 impl<I: Send + 'static, O: Send + 'static> Batcher<I, O> {
     /// Starts `config.workers` threads that call `run` with batches of 1 to `config.max` inputs;
-    /// `run` must return one output per input, in order.
+    /// `run` must return one output per input, in order. Its error's message (with its causes
+    /// where the error's alternate form shows them) is what every caller of the batch gets.
     ///
     /// # Errors
     /// A zero `max` or `workers`, or a thread that cannot be spawned.
-    pub fn start(config: BatchConfig, run: impl Fn(Vec<I>) -> anyhow::Result<Vec<O>> + Send + Sync + 'static) -> anyhow::Result<Self> {
-        anyhow::ensure!(config.max >= 1 && config.workers >= 1, "batch size and batch workers must be at least 1");
+    pub fn start<E: std::fmt::Display>(
+        config: BatchConfig,
+        run: impl Fn(Vec<I>) -> Result<Vec<O>, E> + Send + Sync + 'static,
+    ) -> Result<Self, Error> {
+        if config.max == 0 || config.workers == 0 {
+            return Err(Error::Config("batch size and batch workers must be at least 1"));
+        }
         let capacity = if config.queue == 0 { 4 * config.max * config.workers } else { config.queue };
         let (tx, rx) = sync_channel::<Job<I, O>>(capacity);
         let rx = Arc::new(Mutex::new(rx));
-        let run: Arc<Runner<I, O>> = Arc::new(run);
+        let run: Arc<Runner<I, O>> = Arc::new(move |inputs| run(inputs).map_err(|err| format!("{err:#}")));
         let stats = Arc::new(BatchStats::default());
         let mut workers = Vec::with_capacity(config.workers);
         for i in 0..config.workers {
@@ -156,7 +165,7 @@ impl<I: Send + 'static, O: Send + 'static> Batcher<I, O> {
             let handle = std::thread::Builder::new()
                 .name(format!("batch-{i}"))
                 .spawn(move || worker(&rx, &*run, &stats, config.max, config.wait))
-                .map_err(|e| anyhow::anyhow!("spawning batch worker {i}: {e}"))?;
+                .map_err(|e| Error::Spawn { index: i, message: e.to_string() })?;
             workers.push(handle);
         }
         Ok(Self { queue: Some(tx), workers, stats, config })
@@ -244,7 +253,7 @@ fn worker<I, O>(queue: &Mutex<Receiver<Job<I, O>>>, run: &Runner<I, O>, stats: &
         let outcome = match catch_unwind(AssertUnwindSafe(|| run(inputs))) {
             Ok(Ok(outputs)) if outputs.len() == n => Ok(outputs),
             Ok(Ok(outputs)) => Err(format!("the network returned {} outputs for a batch of {n}", outputs.len())),
-            Ok(Err(err)) => Err(format!("{err:#}")),
+            Ok(Err(message)) => Err(message),
             Err(_) => Err("the network call panicked".to_owned()),
         };
         match outcome {
@@ -397,7 +406,7 @@ mod tests {
                 let _ = gate.lock().unwrap().recv();
             }
             seen.lock().unwrap().extend(inputs.iter().copied());
-            Ok(inputs.into_iter().map(|x| 2 * x).collect())
+            Ok::<_, std::convert::Infallible>(inputs.into_iter().map(|x| 2 * x).collect())
         })
         .unwrap();
         // Already cancelled: refused before queueing.
@@ -432,7 +441,7 @@ mod tests {
         // A batch of 2 that would wait 10 s for its second seat.
         let batcher = Batcher::start(BatchConfig::new(2, Duration::from_secs(10), 1), move |inputs: Vec<u32>| {
             seen.lock().unwrap().push(inputs.clone());
-            Ok(inputs)
+            Ok::<_, std::convert::Infallible>(inputs)
         })
         .unwrap();
         let flag = Arc::new(AtomicBool::new(false));
@@ -492,7 +501,8 @@ mod tests {
 
     #[test]
     fn zero_sizes_are_refused() {
-        assert!(Batcher::<u32, u32>::start(BatchConfig::new(0, Duration::ZERO, 1), |v| Ok(v)).is_err());
-        assert!(Batcher::<u32, u32>::start(BatchConfig::new(1, Duration::ZERO, 0), |v| Ok(v)).is_err());
+        let echo = |v| Ok::<_, std::convert::Infallible>(v);
+        assert!(Batcher::<u32, u32>::start(BatchConfig::new(0, Duration::ZERO, 1), echo).is_err());
+        assert!(Batcher::<u32, u32>::start(BatchConfig::new(1, Duration::ZERO, 0), echo).is_err());
     }
 }

@@ -4,7 +4,7 @@
 
 use std::collections::HashMap;
 
-use anyhow::{Context, bail};
+use super::Error;
 
 /// The contract version this service understands.
 pub const CONTRACT_VERSION: &str = "1";
@@ -32,29 +32,31 @@ impl ModelContract {
     /// # Errors
     /// A missing key, an unknown contract version, an unexpected layout/unit, or a native size that
     /// is not 2:1 with multiples of 16, each named.
-    pub fn from_metadata(props: &HashMap<String, String>) -> anyhow::Result<Self> {
-        let get = |key: &str| -> anyhow::Result<&str> {
-            props.get(key).map(String::as_str).with_context(|| {
-                format!("model metadata lacks `{key}`: not a panodepth model (export it with `panodepth-train export`)")
+    pub fn from_metadata(props: &HashMap<String, String>) -> Result<Self, Error> {
+        let get = |key: &str| -> Result<&str, Error> {
+            props.get(key).map(String::as_str).ok_or_else(|| {
+                Error::Contract(format!("model metadata lacks `{key}`: not a panodepth model (export it with `panodepth-train export`)"))
             })
         };
         let version = get("panodepth.contract_version")?;
         if version != CONTRACT_VERSION {
-            bail!("model contract version {version} is not supported (this service reads version {CONTRACT_VERSION})");
+            return Err(Error::Contract(format!(
+                "model contract version {version} is not supported (this service reads version {CONTRACT_VERSION})"
+            )));
         }
         for (key, want) in [("input_layout", "NCHW"), ("input_dtype", "float32"), ("input_channels", "RGB"), ("output_unit", OUTPUT_UNIT)] {
             let got = get(key)?;
             if got != want {
-                bail!("model metadata `{key}` is `{got}`, this service needs `{want}`");
+                return Err(Error::Contract(format!("model metadata `{key}` is `{got}`, this service needs `{want}`")));
             }
         }
-        let number = |key: &str| -> anyhow::Result<f64> {
-            get(key)?.trim().parse::<f64>().with_context(|| format!("model metadata `{key}` is not a number"))
+        let number = |key: &str| -> Result<f64, Error> {
+            get(key)?.trim().parse::<f64>().map_err(|source| Error::ContractNumber { key: key.to_owned(), source })
         };
         let native_width = number("native_width")? as usize;
         let native_height = number("native_height")? as usize;
         if native_height == 0 || native_width != 2 * native_height || native_height % 16 != 0 {
-            bail!("model native size {native_width}×{native_height} must be 2:1 with multiples of 16");
+            return Err(Error::Contract(format!("model native size {native_width}×{native_height} must be 2:1 with multiples of 16")));
         }
         Ok(Self {
             model_name: get("model_name")?.to_owned(),

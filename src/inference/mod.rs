@@ -5,13 +5,16 @@
 //! * [`engine`] holds a pool of sessions on the chosen execution provider and runs batches.
 //! * [`batcher`] collects concurrent requests into one network call (dynamic batching).
 //! * [`preprocess`] turns RGB8 panoramas into the model's input tensor and its output back into maps.
+//! * [`Error`] says what went wrong in any of them.
 
 pub mod batcher;
 pub mod contract;
 pub mod engine;
+mod error;
 pub mod preprocess;
 pub mod runtime;
 
 pub use batcher::{BatchConfig, BatchError, Batcher, Cancel};
 pub use contract::ModelContract;
 pub use engine::{Device, Engine, EngineConfig, ExecutionProvider};
+pub use error::Error;

@@ -5,6 +5,8 @@ use image::imageops::{self, FilterType};
 use image::RgbImage;
 use ndarray::Array4;
 
+use super::Error;
+
 /// Packs images into one `[N, 3, height, width]` tensor of RGB / 255, resizing each to the model's
 /// native size first (triangle filter: bilinear when enlarging, area-weighted when shrinking, so a
 /// 1024×512 input is not aliased down to 512×256).
@@ -38,14 +40,16 @@ pub fn input_frame(image: &RgbImage, width: usize, height: usize) -> Vec<f32> {
 ///
 /// # Errors
 /// A frame whose length is not `3 · width · height`.
-pub fn stack_frames(frames: &[Vec<f32>], width: usize, height: usize) -> anyhow::Result<Array4<f32>> {
+pub fn stack_frames(frames: &[Vec<f32>], width: usize, height: usize) -> Result<Array4<f32>, Error> {
     let len = 3 * width * height;
     let mut data = Vec::with_capacity(frames.len() * len);
     for (i, frame) in frames.iter().enumerate() {
-        anyhow::ensure!(frame.len() == len, "input frame {i} has {} values, expected 3×{height}×{width} = {len}", frame.len());
+        if frame.len() != len {
+            return Err(Error::Frame(format!("input frame {i} has {} values, expected 3×{height}×{width} = {len}", frame.len())));
+        }
         data.extend_from_slice(frame);
     }
-    Ok(Array4::from_shape_vec((frames.len(), 3, height, width), data)?)
+    Array4::from_shape_vec((frames.len(), 3, height, width), data).map_err(|e| Error::Frame(e.to_string()))
 }
 
 /// Resizes a single-channel map (row-major `height × width`) to `out_width × out_height`

@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use anyhow::{Context, anyhow};
+use super::Error;
 
 /// What to run when the library is missing.
 pub const FETCH_SCRIPT: &str = "scripts/fetch-onnxruntime.sh";
@@ -43,26 +43,25 @@ pub fn candidates() -> Vec<PathBuf> {
 /// # Errors
 /// When no candidate exists, or the library found cannot be loaded (wrong version, wrong file):
 /// the message lists where it looked and names [`FETCH_SCRIPT`].
-pub fn environment() -> anyhow::Result<ort::environment::Environment> {
+pub fn environment() -> Result<ort::environment::Environment, Error> {
     static ENV: OnceLock<Result<ort::environment::Environment, String>> = OnceLock::new();
-    ENV.get_or_init(|| load().map_err(|e| format!("{e:#}")))
-        .clone()
-        .map_err(|e| anyhow!(e))
+    ENV.get_or_init(load).clone().map_err(Error::Runtime)
 }
 
-fn load() -> anyhow::Result<ort::environment::Environment> {
+/// The library's environment, or the whole message of why not (kept for every later caller).
+fn load() -> Result<ort::environment::Environment, String> {
     let tried = candidates();
     let path = tried.iter().find(|p| p.is_file()).cloned().ok_or_else(|| {
-        anyhow!(
+        format!(
             "ONNX Runtime library not found (looked for {}); run `{FETCH_SCRIPT}` from the repository root \
              or set ORT_DYLIB_PATH to a libonnxruntime.so of version ≥ 1.31",
             tried.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
         )
     })?;
     let builder = ort::init_from(&path).map_err(|e| {
-        anyhow!("cannot load ONNX Runtime from {}: {e}; run `{FETCH_SCRIPT}` to fetch the pinned version", path.display())
+        format!("cannot load ONNX Runtime from {}: {e}; run `{FETCH_SCRIPT}` to fetch the pinned version", path.display())
     })?;
-    let env = builder.with_name("panodepth").build().context("creating the ONNX Runtime environment")?;
+    let env = builder.with_name("panodepth").build().map_err(|e| format!("creating the ONNX Runtime environment: {e}"))?;
     tracing::info!(library = %path.display(), "ONNX Runtime loaded");
     Ok(env)
 }

@@ -1,5 +1,7 @@
 //! What can go wrong in a call, and the one place it becomes a gRPC status code.
 
+use crate::pipeline;
+
 /// A failed call. Every message says what to fix.
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
@@ -25,28 +27,6 @@ impl ServiceError {
         Self::InvalidArgument(message.into())
     }
 
-    /// Classifies a pipeline error: panocore's input and geometry errors (sizes, baseline, an SGM
-    /// search that does not fit, too little SGM support to anchor fusion) are the caller's to fix;
-    /// anything else is ours.
-    pub fn from_pipeline(err: anyhow::Error) -> Self {
-        let message = format!("{err:#}");
-        if crate::pipeline::is_cancelled(&err) {
-            return Self::DeadlineExceeded(message);
-        }
-        let callers = err.chain().any(|cause| {
-            matches!(
-                cause.downcast_ref::<panocore::Error>(),
-                Some(
-                    panocore::Error::InvalidInput(_)
-                        | panocore::Error::NoMetricAnchor { .. }
-                        | panocore::Error::Geometry(_)
-                        | panocore::Error::Decode { .. }
-                )
-            ) || cause.downcast_ref::<panocore::geometry::GeometryError>().is_some()
-        });
-        if callers { Self::InvalidArgument(message) } else { Self::Internal(message) }
-    }
-
     /// The status code's name as Prometheus labels and logs show it.
     pub fn code(&self) -> tonic::Code {
         match self {
@@ -57,6 +37,43 @@ impl ServiceError {
             Self::Internal(_) => tonic::Code::Internal,
         }
     }
+}
+
+/// Classifies a pipeline error: a pair the pipeline refuses (sizes, baseline, an SGM search that
+/// does not fit, too little SGM support to anchor median mode) is the caller's to fix, a caller
+/// that left is past its deadline, anything else is ours. The message is the error with its
+/// causes.
+impl From<pipeline::Error> for ServiceError {
+    fn from(err: pipeline::Error) -> Self {
+        let message = with_causes(&err);
+        match err {
+            pipeline::Error::Cancelled => Self::DeadlineExceeded(message),
+            pipeline::Error::PairSizes { .. }
+            | pipeline::Error::Size(_)
+            | pipeline::Error::Core(
+                panocore::Error::InvalidInput(_)
+                | panocore::Error::NoMetricAnchor { .. }
+                | panocore::Error::Geometry(_)
+                | panocore::Error::Decode { .. },
+            ) => Self::InvalidArgument(message),
+            pipeline::Error::Core(panocore::Error::Io { .. } | panocore::Error::Format { .. })
+            | pipeline::Error::Network(_)
+            | pipeline::Error::SgmPool(_)
+            | pipeline::Error::BatchSize => Self::Internal(message),
+        }
+    }
+}
+
+/// `err: cause: cause…`, as the command line prints an error.
+fn with_causes(err: &dyn std::error::Error) -> String {
+    let mut message = err.to_string();
+    let mut cause = err.source();
+    while let Some(c) = cause {
+        message.push_str(": ");
+        message.push_str(&c.to_string());
+        cause = c.source();
+    }
+    message
 }
 
 /// The one mapping from service errors to gRPC statuses.

@@ -198,7 +198,7 @@ fn compute(
     let decode_ms = t_all.elapsed().as_secs_f64() * 1e3;
     still_wanted("the pipeline")?;
     let cancel = Cancel::new(Some(abandoned.flag()), deadline);
-    let est = pipeline.estimate_cancellable(&top, &bottom, &req.rig, req.mode, &cancel).map_err(ServiceError::from_pipeline)?;
+    let est = pipeline.estimate_cancellable(&top, &bottom, &req.rig, req.mode, &cancel)?;
 
     let t_encode = Instant::now();
     let size = req.outputs.size;
