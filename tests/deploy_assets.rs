@@ -587,8 +587,8 @@ async fn health_command_exits_zero_only_when_serving() {
     assert!(!out.status.success(), "unreachable server: {}", describe(&out));
     assert!(String::from_utf8_lossy(&out.stderr).contains("connecting to"), "unreachable server: {}", describe(&out));
 
-    // Loading (held for a while by the test-only delay): NOT_SERVING, non-zero.
-    let server = Server::start(&["--debug-load-delay-ms", "4000"]);
+    // Loading (held for a while by a model that arrives late): NOT_SERVING, non-zero.
+    let server = Server::start_loading_slowly(Duration::from_secs(4), &[]);
     let out = health(&server.url);
     assert!(!out.status.success(), "server still loading: {}", describe(&out));
     assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "NOT_SERVING", "{}", describe(&out));

@@ -17,7 +17,7 @@ const SERVICE: &str = panodepth::server::SERVICE_NAME;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn health_transitions_and_sigterm_under_load_loses_no_accepted_call() {
-    let mut server = Server::start(&["--debug-load-delay-ms", "1500", "--max-in-flight", "64"]);
+    let mut server = Server::start_loading_slowly(Duration::from_millis(1500), &["--max-in-flight", "64"]);
     // Loading: the health service answers, but NOT_SERVING; Estimate is UNAVAILABLE.
     assert_eq!(client::health(&server.url, SERVICE).await.unwrap(), ServingStatus::NotServing);
     assert_eq!(client::health(&server.url, "").await.unwrap(), ServingStatus::NotServing);

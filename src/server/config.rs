@@ -118,9 +118,6 @@ pub struct ServeArgs {
     /// PEM CA that client certificates must chain to (mutual TLS).
     #[arg(long, env = "PANODEPTH_TLS_CLIENT_CA")]
     pub tls_client_ca: Option<PathBuf>,
-    /// Tests only: extra delay before the model loads, so the NOT_SERVING phase can be observed.
-    #[arg(long, hide = true, default_value_t = 0)]
-    pub debug_load_delay_ms: u64,
     /// Logs as JSON lines (one object per event, request spans included).
     #[arg(long, env = "PANODEPTH_LOG_JSON")]
     pub log_json: bool,

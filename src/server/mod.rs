@@ -214,7 +214,6 @@ pub async fn run(listener: TcpListener, args: ServeArgs, shutdown: impl Future<O
 
 /// Loads the engine, builds the pipeline and warms every session (blocking).
 fn load_pipeline(args: &ServeArgs) -> anyhow::Result<Pipeline> {
-    std::thread::sleep(Duration::from_millis(args.debug_load_delay_ms));
     let engine = Engine::load(&args.model, &EngineConfig { device: args.device, sessions: args.sessions, intra_threads: args.intra_threads })?;
     engine.warm_up_batch(args.batch_max).context("warming up the model")?;
     metrics::model_loaded(&engine);

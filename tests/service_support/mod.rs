@@ -4,7 +4,7 @@
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
@@ -37,6 +37,8 @@ pub struct Server {
     pub url: String,
     pub metrics_addr: String,
     pub log: Arc<Mutex<Vec<String>>>,
+    /// The folder of a model served from a named pipe ([`Server::start_loading_slowly`]).
+    model_dir: Option<tempfile::TempDir>,
 }
 
 impl Server {
@@ -48,6 +50,31 @@ impl Server {
     /// As [`Server::start`], run through `wrapper` (a command that execs the rest, such as
     /// `prlimit --nofile=128 --`), so that the child's pid is the server's.
     pub fn start_wrapped(wrapper: &[&str], extra: &[&str]) -> Server {
+        Self::launch(wrapper, &model_path(), extra)
+    }
+
+    /// As [`Server::start`], with a model that takes `delay` to load, so that the loading phase
+    /// (NOT_SERVING) can be observed: the server reads the model from a named pipe, and blocks
+    /// there until the test writes the model into it, `delay` after the server reported its
+    /// address.
+    pub fn start_loading_slowly(delay: Duration, extra: &[&str]) -> Server {
+        let dir = tempfile::tempdir().unwrap();
+        let pipe = dir.path().join("model.onnx");
+        let made = Command::new("mkfifo").arg(&pipe).status().expect("running mkfifo");
+        assert!(made.success(), "mkfifo {}", pipe.display());
+        let model = std::fs::read(model_path()).unwrap();
+        let mut server = Self::launch(&[], &pipe, extra);
+        server.model_dir = Some(dir);
+        std::thread::spawn(move || {
+            std::thread::sleep(delay);
+            // Opening the pipe waits for the server to open its end; a server that is gone by
+            // then leaves this thread waiting, which ends with the test process.
+            let _ = std::fs::write(&pipe, model);
+        });
+        server
+    }
+
+    fn launch(wrapper: &[&str], model: &Path, extra: &[&str]) -> Server {
         let metrics_addr = format!("127.0.0.1:{}", free_port());
         let mut command = match wrapper {
             [] => Command::new(env!("CARGO_BIN_EXE_panodepth")),
@@ -59,7 +86,7 @@ impl Server {
         };
         let mut child = command
             .args(["serve", "--listen", "127.0.0.1:0", "--metrics-listen", &metrics_addr, "--model"])
-            .arg(model_path())
+            .arg(model)
             .args(extra)
             .env("RUST_LOG", "info")
             .stdout(Stdio::null())
@@ -84,7 +111,7 @@ impl Server {
         let addr = rx.recv_timeout(Duration::from_secs(30)).unwrap_or_else(|_| {
             panic!("server did not report its address; log:\n{}", log.lock().unwrap().join("\n"))
         });
-        Server { child, url: format!("http://{addr}"), metrics_addr, log }
+        Server { child, url: format!("http://{addr}"), metrics_addr, log, model_dir: None }
     }
 
     /// Starts a server and waits for SERVING.
