@@ -25,7 +25,7 @@ use crate::coverage::{CoverageCheck, CoverageWatch};
 use crate::matchers::MatcherPool;
 
 pub use crate::inference::Cancel;
-use crate::inference::batcher::{BATCH_SIZE_METRIC, BatchError, BatchStatsSnapshot};
+use crate::inference::batcher::{BATCH_SIZE_METRIC, BatchError};
 use crate::inference::{self, BatchConfig, Batcher, Engine, preprocess};
 
 /// What to compute.
@@ -213,11 +213,6 @@ impl Pipeline {
 
     pub fn fusion_params(&self) -> &FusionParams {
         &self.fusion
-    }
-
-    /// Batching counts since start; `None` when batching is off.
-    pub fn batch_stats(&self) -> Option<BatchStatsSnapshot> {
-        self.batcher.as_ref().map(Batcher::stats)
     }
 
     /// Most requests per network call (1 = no batching).
