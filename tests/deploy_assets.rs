@@ -7,9 +7,10 @@
 //! - `panodepth health --server URL` exits 0 on a SERVING server and non-zero on a NOT_SERVING
 //!   (still loading) or unreachable one.
 //!
-//! No JSON or YAML crate is a dev-dependency, so a small JSON parser and a PromQL identifier scanner
-//! live here; the rules file is read line by line (promtool, run by `deploy/check.sh`, validates
-//! its YAML and PromQL fully, and a real Prometheus evaluates it there).
+//! The dashboard is read with `serde_json`; no YAML crate is a dependency, so the rules file is
+//! read line by line, and a PromQL identifier scanner lives here (promtool, run by
+//! `deploy/check.sh`, validates the YAML and PromQL fully, and a real Prometheus evaluates it
+//! there).
 
 mod service_support;
 
@@ -20,6 +21,7 @@ use std::time::{Duration, Instant};
 
 use panodepth::pipeline::Mode;
 use panodepth::server::client;
+use serde_json::Value;
 use service_support::{Server, free_port, pair, request};
 
 fn deploy_file(rel: &str) -> PathBuf {
@@ -29,200 +31,6 @@ fn deploy_file(rel: &str) -> PathBuf {
 fn read(rel: &str) -> String {
     let path = deploy_file(rel);
     std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()))
-}
-
-// ------------------------------------------------------------------------------------------------
-// A small JSON parser (RFC 8259; numbers as f64).
-
-#[derive(Debug, Clone, PartialEq)]
-enum Json {
-    Null,
-    Bool(bool),
-    Num(f64),
-    Str(String),
-    Arr(Vec<Json>),
-    Obj(Vec<(String, Json)>),
-}
-
-impl Json {
-    fn get(&self, key: &str) -> Option<&Json> {
-        match self {
-            Json::Obj(fields) => fields.iter().find(|(k, _)| k == key).map(|(_, v)| v),
-            _ => None,
-        }
-    }
-
-    fn as_str(&self) -> Option<&str> {
-        match self {
-            Json::Str(s) => Some(s),
-            _ => None,
-        }
-    }
-
-    fn as_arr(&self) -> &[Json] {
-        match self {
-            Json::Arr(a) => a,
-            _ => &[],
-        }
-    }
-}
-
-struct Parser<'a> {
-    s: &'a [u8],
-    i: usize,
-}
-
-fn parse_json(text: &str) -> Result<Json, String> {
-    let mut p = Parser { s: text.as_bytes(), i: 0 };
-    let v = p.value()?;
-    p.ws();
-    if p.i != p.s.len() {
-        return Err(p.err("trailing characters"));
-    }
-    Ok(v)
-}
-
-impl Parser<'_> {
-    fn err(&self, what: &str) -> String {
-        let line = self.s[..self.i.min(self.s.len())].iter().filter(|&&b| b == b'\n').count() + 1;
-        format!("{what} at byte {} (line {line})", self.i)
-    }
-
-    fn ws(&mut self) {
-        while self.i < self.s.len() && matches!(self.s[self.i], b' ' | b'\t' | b'\n' | b'\r') {
-            self.i += 1;
-        }
-    }
-
-    fn eat(&mut self, lit: &str) -> Result<(), String> {
-        if self.s[self.i..].starts_with(lit.as_bytes()) {
-            self.i += lit.len();
-            Ok(())
-        } else {
-            Err(self.err(&format!("expected `{lit}`")))
-        }
-    }
-
-    fn value(&mut self) -> Result<Json, String> {
-        self.ws();
-        match self.s.get(self.i).copied() {
-            Some(b'{') => {
-                self.i += 1;
-                let mut fields = Vec::new();
-                self.ws();
-                if self.s.get(self.i) == Some(&b'}') {
-                    self.i += 1;
-                    return Ok(Json::Obj(fields));
-                }
-                loop {
-                    self.ws();
-                    let key = self.string()?;
-                    self.ws();
-                    self.eat(":")?;
-                    let v = self.value()?;
-                    fields.push((key, v));
-                    self.ws();
-                    match self.s.get(self.i) {
-                        Some(b',') => self.i += 1,
-                        Some(b'}') => {
-                            self.i += 1;
-                            return Ok(Json::Obj(fields));
-                        }
-                        _ => return Err(self.err("expected `,` or `}`")),
-                    }
-                }
-            }
-            Some(b'[') => {
-                self.i += 1;
-                let mut items = Vec::new();
-                self.ws();
-                if self.s.get(self.i) == Some(&b']') {
-                    self.i += 1;
-                    return Ok(Json::Arr(items));
-                }
-                loop {
-                    items.push(self.value()?);
-                    self.ws();
-                    match self.s.get(self.i) {
-                        Some(b',') => self.i += 1,
-                        Some(b']') => {
-                            self.i += 1;
-                            return Ok(Json::Arr(items));
-                        }
-                        _ => return Err(self.err("expected `,` or `]`")),
-                    }
-                }
-            }
-            Some(b'"') => Ok(Json::Str(self.string()?)),
-            Some(b't') => self.eat("true").map(|()| Json::Bool(true)),
-            Some(b'f') => self.eat("false").map(|()| Json::Bool(false)),
-            Some(b'n') => self.eat("null").map(|()| Json::Null),
-            Some(b'-' | b'0'..=b'9') => {
-                let start = self.i;
-                while self.i < self.s.len() && matches!(self.s[self.i], b'-' | b'+' | b'.' | b'e' | b'E' | b'0'..=b'9') {
-                    self.i += 1;
-                }
-                let text = std::str::from_utf8(&self.s[start..self.i]).unwrap();
-                text.parse().map(Json::Num).map_err(|_| self.err(&format!("bad number `{text}`")))
-            }
-            _ => Err(self.err("expected a value")),
-        }
-    }
-
-    fn hex4(&mut self) -> Result<u32, String> {
-        let hex = self.s.get(self.i..self.i + 4).ok_or_else(|| self.err("short \\u escape"))?;
-        let v = u32::from_str_radix(std::str::from_utf8(hex).map_err(|_| self.err("bad \\u escape"))?, 16)
-            .map_err(|_| self.err("bad \\u escape"))?;
-        self.i += 4;
-        Ok(v)
-    }
-
-    fn string(&mut self) -> Result<String, String> {
-        self.eat("\"")?;
-        let mut out = String::new();
-        loop {
-            let start = self.i;
-            while self.i < self.s.len() && !matches!(self.s[self.i], b'"' | b'\\') {
-                if self.s[self.i] < 0x20 {
-                    return Err(self.err("control character in string"));
-                }
-                self.i += 1;
-            }
-            out.push_str(std::str::from_utf8(&self.s[start..self.i]).map_err(|_| self.err("invalid UTF-8"))?);
-            match self.s.get(self.i) {
-                Some(b'"') => {
-                    self.i += 1;
-                    return Ok(out);
-                }
-                Some(b'\\') => {
-                    self.i += 1;
-                    let c = *self.s.get(self.i).ok_or_else(|| self.err("unterminated escape"))?;
-                    self.i += 1;
-                    match c {
-                        b'"' => out.push('"'),
-                        b'\\' => out.push('\\'),
-                        b'/' => out.push('/'),
-                        b'b' => out.push('\u{8}'),
-                        b'f' => out.push('\u{c}'),
-                        b'n' => out.push('\n'),
-                        b'r' => out.push('\r'),
-                        b't' => out.push('\t'),
-                        b'u' => {
-                            let mut cp = self.hex4()?;
-                            if (0xD800..0xDC00).contains(&cp) {
-                                self.eat("\\u")?;
-                                let lo = self.hex4()?;
-                                cp = 0x10000 + ((cp - 0xD800) << 10) + (lo - 0xDC00);
-                            }
-                            out.push(char::from_u32(cp).ok_or_else(|| self.err("bad code point"))?);
-                        }
-                        _ => return Err(self.err("unknown escape")),
-                    }
-                }
-                _ => return Err(self.err("unterminated string")),
-            }
-        }
-    }
 }
 
 // ------------------------------------------------------------------------------------------------
@@ -348,11 +156,11 @@ fn variable_promql(query: &str) -> Option<String> {
 }
 
 /// (where, expr) for every `expr` field anywhere in the dashboard and every variable query.
-fn dashboard_exprs(dashboard: &Json) -> Vec<(String, String)> {
-    fn walk(v: &Json, title: &str, out: &mut Vec<(String, String)>) {
+fn dashboard_exprs(dashboard: &Value) -> Vec<(String, String)> {
+    fn walk(v: &Value, title: &str, out: &mut Vec<(String, String)>) {
         match v {
-            Json::Obj(fields) => {
-                let title = v.get("title").and_then(Json::as_str).unwrap_or(title).to_owned();
+            Value::Object(fields) => {
+                let title = v.get("title").and_then(Value::as_str).unwrap_or(title).to_owned();
                 for (k, x) in fields {
                     if k == "expr" {
                         if let Some(e) = x.as_str() {
@@ -363,21 +171,21 @@ fn dashboard_exprs(dashboard: &Json) -> Vec<(String, String)> {
                     }
                 }
             }
-            Json::Arr(items) => items.iter().for_each(|x| walk(x, title, out)),
+            Value::Array(items) => items.iter().for_each(|x| walk(x, title, out)),
             _ => {}
         }
     }
     let mut out = Vec::new();
     walk(dashboard.get("panels").expect("dashboard has no panels"), "", &mut out);
     if let Some(vars) = dashboard.get("templating").and_then(|t| t.get("list")) {
-        for v in vars.as_arr() {
-            if v.get("type").and_then(Json::as_str) != Some("query") {
+        for v in vars.as_array().map_or(&[][..], Vec::as_slice) {
+            if v.get("type").and_then(Value::as_str) != Some("query") {
                 continue;
             }
-            let name = v.get("name").and_then(Json::as_str).unwrap_or("?");
+            let name = v.get("name").and_then(Value::as_str).unwrap_or("?");
             let query = match v.get("query") {
-                Some(Json::Str(s)) => s.clone(),
-                Some(q @ Json::Obj(_)) => q.get("query").and_then(Json::as_str).unwrap_or_default().to_owned(),
+                Some(Value::String(s)) => s.clone(),
+                Some(q @ Value::Object(_)) => q.get("query").and_then(Value::as_str).unwrap_or_default().to_owned(),
                 _ => String::new(),
             };
             if let Some(e) = variable_promql(&query) {
@@ -488,8 +296,8 @@ const PROMETHEUS_SYNTHETIC: &[&str] = &["up"];
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dashboard_and_rules_name_only_exported_metrics() {
-    let dashboard = parse_json(&read("grafana/dashboards/panodepth.json")).expect("the Grafana dashboard is not valid JSON");
-    assert!(dashboard.get("uid").and_then(Json::as_str).is_some(), "the dashboard needs a uid (provisioning keys on it)");
+    let dashboard: Value = serde_json::from_str(&read("grafana/dashboards/panodepth.json")).expect("the Grafana dashboard is not valid JSON");
+    assert!(dashboard.get("uid").and_then(Value::as_str).is_some(), "the dashboard needs a uid (provisioning keys on it)");
     let rules = parse_rules(&read("prometheus/rules/panodepth.yml"));
     let dash = dashboard_exprs(&dashboard);
     assert!(dash.len() >= 15, "only {} dashboard queries found: {dash:?}", dash.len());
@@ -547,10 +355,11 @@ fn metric_name_scanner_skips_functions_labels_and_variables() {
 
 #[test]
 fn json_parser_and_rules_reader_handle_what_the_assets_use() {
-    let v = parse_json(r#"{"a": [1, -2.5e3, true, null, "x\"\u00e9\ud83d\ude00"], "b": {}}"#).unwrap();
-    assert_eq!(v.get("a").unwrap().as_arr()[4], Json::Str("x\"é😀".into()));
-    assert_eq!(v.get("a").unwrap().as_arr()[1], Json::Num(-2500.0));
-    assert!(parse_json(r#"{"a": 1,}"#).is_err() && parse_json("[1] 2").is_err());
+    let parse = serde_json::from_str::<Value>;
+    let v = parse(r#"{"a": [1, -2.5e3, true, null, "x\"\u00e9\ud83d\ude00"], "b": {}}"#).unwrap();
+    assert_eq!(v["a"][4], Value::from("x\"é😀"));
+    assert_eq!(v["a"][1].as_f64(), Some(-2500.0));
+    assert!(parse(r#"{"a": 1,}"#).is_err() && parse("[1] 2").is_err());
     let rules = parse_rules(
         "groups:\n  - name: g\n    rules:\n      - record: a:b\n        expr: sum(x)\n      - alert: A\n        expr: |\n          y\n            > 1\n        for: 1m\n      - alert: B\n        expr: \"z == 0\"\n",
     );

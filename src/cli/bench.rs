@@ -9,6 +9,7 @@
 //! coverage on the non-polar pixels; with several D, how each configuration's time grows; with
 //! `--record FILE`, one dated Markdown row per configuration appended to FILE.
 
+use std::collections::HashMap;
 use std::path::PathBuf;
 use std::process::Command;
 use std::time::Instant;
@@ -278,8 +279,11 @@ fn bench_one_d(a: &SgmBenchArgs, d: usize, size: Equirect, rig: VerticalRig, bas
         }
         let stdout = String::from_utf8_lossy(&output.stdout);
         let line = stdout.lines().last().context("OpenCV script printed nothing")?;
+        // `{"MODE": [ms per pair, …], …}`
+        let timings: HashMap<String, Vec<f64>> =
+            serde_json::from_str(line).with_context(|| format!("the OpenCV script's last line is not its timings: {line}"))?;
         for (m, mode) in modes.iter().enumerate() {
-            let per_pair = json_list(line, mode).with_context(|| format!("no timings for {mode} in {line}"))?;
+            let per_pair = timings.get(mode).cloned().with_context(|| format!("no timings for {mode} in {line}"))?;
             if per_pair.len() != a.pairs {
                 bail!("{mode}: {} timings for {} pairs in {line}", per_pair.len(), a.pairs);
             }
@@ -430,14 +434,5 @@ impl Ours {
         };
         format!("panodepth {paths}-path {}{}", p.search, if self.sgm.uses_u8_paths() && p.search == Search::Full { " (u8)" } else { "" })
     }
-}
-
-/// The numbers of `"key": [a, b, …]` in a one-line JSON object (the script's output).
-fn json_list(line: &str, key: &str) -> Option<Vec<f64>> {
-    let start = line.find(&format!("\"{key}\""))?;
-    let rest = &line[start..];
-    let open = rest.find('[')?;
-    let close = rest.find(']')?;
-    rest[open + 1..close].split(',').map(|s| s.trim().parse().ok()).collect()
 }
 

@@ -396,9 +396,8 @@ fn check_column(written: &str, kind: Kind, view: View) -> std::result::Result<()
     Ok(())
 }
 
-/// Reads `"baseline_m": <number>` from a flat JSON object such as `rig.json`. Other keys are
-/// ignored, so any tool can write the file.
-/// The rig of a `rig.json` ([`RigFile`]): a positive baseline and a rotation within bounds.
+/// The rig of a `rig.json` ([`RigFile`]): a positive baseline and a rotation within bounds. Other
+/// keys are ignored, so any tool can write the file.
 fn read_rig(path: &Path) -> Result<(f64, Rotation)> {
     let file = RigFile::read(path)?;
     if !(file.baseline_m.is_finite() && file.baseline_m > 0.0) {
