@@ -76,7 +76,8 @@ pub struct ConnectionLimits {
 /// The accepted connections of `listener`, within `limits` (never yields an error: failures are
 /// retried after a back-off, see the module docs).
 pub fn incoming<L: Listener>(listener: L, limits: ConnectionLimits, permits: Arc<Semaphore>) -> impl Stream<Item = io::Result<Limited<L::Io>>> {
-    struct State<L> {
+    /// The listener, the connection permits and limits, and the back-off after failed accepts.
+    struct Acceptor<L> {
         listener: L,
         permits: Arc<Semaphore>,
         limits: ConnectionLimits,
@@ -84,27 +85,27 @@ pub fn incoming<L: Listener>(listener: L, limits: ConnectionLimits, permits: Arc
         failures: u64,
         last_log: Option<Instant>,
     }
-    let state = State { listener, permits, limits, backoff: FIRST_BACKOFF, failures: 0, last_log: None };
-    futures::stream::unfold(state, |mut st| async move {
-        let permit = st.permits.clone().acquire_owned().await.ok()?;
+    let acceptor = Acceptor { listener, permits, limits, backoff: FIRST_BACKOFF, failures: 0, last_log: None };
+    futures::stream::unfold(acceptor, |mut acceptor| async move {
+        let permit = acceptor.permits.clone().acquire_owned().await.ok()?;
         loop {
-            match std::future::poll_fn(|cx| st.listener.poll_accept(cx)).await {
+            match std::future::poll_fn(|cx| acceptor.listener.poll_accept(cx)).await {
                 Ok(io) => {
-                    st.backoff = FIRST_BACKOFF;
+                    acceptor.backoff = FIRST_BACKOFF;
                     super::metrics::connection_opened();
-                    return Some((Ok(Limited::new(io, permit, &st.limits)), st));
+                    return Some((Ok(Limited::new(io, permit, &acceptor.limits)), acceptor));
                 }
                 Err(err) => {
-                    st.failures += 1;
+                    acceptor.failures += 1;
                     super::metrics::accept_failed();
-                    if st.last_log.is_none_or(|t| t.elapsed() >= LOG_EVERY) {
-                        tracing::warn!(error = %err, failures = st.failures, retry_ms = st.backoff.as_millis() as u64,
+                    if acceptor.last_log.is_none_or(|t| t.elapsed() >= LOG_EVERY) {
+                        tracing::warn!(error = %err, failures = acceptor.failures, retry_ms = acceptor.backoff.as_millis() as u64,
                             "accepting a connection failed (out of file descriptors? see ulimit -n and --max-connections); backing off");
-                        st.last_log = Some(Instant::now());
-                        st.failures = 0;
+                        acceptor.last_log = Some(Instant::now());
+                        acceptor.failures = 0;
                     }
-                    tokio::time::sleep(st.backoff).await;
-                    st.backoff = (st.backoff * 2).min(MAX_BACKOFF);
+                    tokio::time::sleep(acceptor.backoff).await;
+                    acceptor.backoff = (acceptor.backoff * 2).min(MAX_BACKOFF);
                 }
             }
         }

@@ -99,7 +99,7 @@ pub async fn run(listener: TcpListener, args: ServeArgs, shutdown: impl Future<O
     let reflection_v1alpha = reflection().build_v1alpha().context("building the reflection service (v1alpha)")?;
     let token = read_token(&args)?;
 
-    let state = Arc::new(service::State::new(&args).context("starting the compute threads")?);
+    let state = Arc::new(service::ServiceState::new(&args).context("starting the compute threads")?);
     let depth_service = edge::Edge::new(
         proto::depth_estimation_server::DepthEstimationServer::from_arc(Arc::new(service::DepthService::new(state.clone())))
             .max_decoding_message_size(args.max_message_bytes)

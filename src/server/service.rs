@@ -35,7 +35,7 @@ use panocore::rig::{RigFile, Rotation};
 use crate::pipeline::{Cancel, Mode, Pipeline};
 
 /// What all calls share.
-pub struct State {
+pub struct ServiceState {
     pipeline: OnceLock<Arc<Pipeline>>,
     limits: Limits,
     /// One thread per worker slot (`--sessions` × `--batch-max`): a request holding a slot never
@@ -53,7 +53,7 @@ pub struct State {
     info_limits: proto::Limits,
 }
 
-impl State {
+impl ServiceState {
     /// # Errors
     /// The compute threads could not be started.
     pub fn new(args: &ServeArgs) -> anyhow::Result<Self> {
@@ -314,11 +314,11 @@ impl<S: Stream<Item = Result<proto::EstimateResponse, Status>> + Unpin> Stream f
 
 /// The tonic service object.
 pub struct DepthService {
-    state: Arc<State>,
+    state: Arc<ServiceState>,
 }
 
 impl DepthService {
-    pub fn new(state: Arc<State>) -> Self {
+    pub fn new(state: Arc<ServiceState>) -> Self {
         Self { state }
     }
 }
@@ -429,7 +429,7 @@ mod tests {
     #[test]
     fn one_compute_thread_per_worker_slot() {
         let cli = Cli::parse_from(["serve", "--sessions", "2", "--batch-max", "3"]);
-        let state = State::new(&cli.serve).unwrap();
+        let state = ServiceState::new(&cli.serve).unwrap();
         assert_eq!(state.compute_threads.current_num_threads(), 6);
         let name = state.compute_threads.install(|| std::thread::current().name().map(str::to_owned));
         assert!(name.as_deref().is_some_and(|n| n.starts_with("compute-")), "ran on {name:?}");
