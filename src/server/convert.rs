@@ -11,7 +11,8 @@ use panocore::raster::Plane;
 
 use super::error::ServiceError;
 use super::proto;
-use crate::pipeline::{Mode, Rig};
+use crate::pipeline::{Estimate, Mode, Rig, StageTimings};
+use panocore::fusion::Scale;
 use panocore::rig::{MAX_ROTATION_DEG, Rotation};
 use panocore::geometry::Equirect;
 use panocore::sgm::SgmParams;
@@ -396,6 +397,50 @@ pub fn tensor(plane: &Plane<f32>, unit: &str, size: Option<(usize, usize)>) -> p
         }
     }
     proto::Tensor { shape: vec![h as u32, w as u32], data: data.into(), unit: unit.to_owned() }
+}
+
+/// The answer for one estimate: its depth, the optional maps `outputs` asks for (at its size),
+/// the fusion's scale (zeros when there is none) and SGM's coverage. The caller adds the
+/// [`timings`], which include the time this takes.
+pub fn response(request_id: String, est: &Estimate, outputs: Outputs, model_version: String) -> proto::EstimateResponse {
+    let size = outputs.size;
+    let want = |on: bool, plane: &Option<Plane<f32>>, unit: &str| {
+        if on { plane.as_ref().map(|p| tensor(p, unit, size)) } else { None }
+    };
+    let scale = est.scale.unwrap_or(Scale { scale: 0.0, median_network_inv: 0.0, median_sgm_inv: 0.0, support: 0 });
+    proto::EstimateResponse {
+        request_id,
+        depth: Some(tensor(&est.depth_m, "m", size)),
+        network_depth: want(outputs.network_depth, &est.network_depth_m, "m"),
+        sgm_depth: want(outputs.sgm_depth, &est.sgm_depth_m, "m"),
+        confidence: want(outputs.confidence, &est.confidence, "1"),
+        fused_confidence: want(outputs.confidence, &est.fused_confidence, "1"),
+        anchored: est.anchored,
+        scale: scale.scale,
+        median_network: scale.median_network_inv,
+        median_sgm: scale.median_sgm_inv,
+        scale_support: scale.support as u32,
+        sgm_valid_fraction: est.sgm_valid_fraction,
+        sgm_coverage_low: est.coverage.low,
+        sgm_usual_valid_fraction: est.coverage.usual,
+        timings: None,
+        model_version,
+        error: None,
+    }
+}
+
+/// A response's timings: the pipeline's stages and the service's own (milliseconds).
+pub fn timings(pipeline: &StageTimings, decode_ms: f64, queue_ms: f64, encode_ms: f64, total_ms: f64) -> proto::Timings {
+    proto::Timings {
+        decode_ms,
+        network_ms: pipeline.network_ms,
+        sgm_ms: pipeline.sgm_ms,
+        fusion_ms: pipeline.fusion_ms,
+        total_ms,
+        queue_ms,
+        encode_ms,
+        rectify_ms: pipeline.rectify_ms,
+    }
 }
 
 /// Reads a tensor back into a plane (clients and tests).

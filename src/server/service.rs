@@ -32,7 +32,7 @@ use super::proto;
 use anyhow::Context;
 use panocore::rig::{RigFile, Rotation};
 
-use crate::pipeline::{Cancel, Mode, Pipeline};
+use crate::pipeline::{Cancel, Estimate, Mode, Pipeline};
 
 /// What all calls share.
 pub struct ServiceState {
@@ -201,44 +201,19 @@ fn compute(
     let est = pipeline.estimate_cancellable(&top, &bottom, &req.rig, req.mode, &cancel)?;
 
     let t_encode = Instant::now();
-    let size = req.outputs.size;
-    let want = |on: bool, plane: &Option<panocore::raster::Plane<f32>>, unit: &str| {
-        if on { plane.as_ref().map(|p| convert::tensor(p, unit, size)) } else { None }
-    };
-    let scale = est.scale.unwrap_or(panocore::fusion::Scale { scale: 0.0, median_network_inv: 0.0, median_sgm_inv: 0.0, support: 0 });
-    let mut response = proto::EstimateResponse {
-        request_id: req.request_id,
-        depth: Some(convert::tensor(&est.depth_m, "m", size)),
-        network_depth: want(req.outputs.network_depth, &est.network_depth_m, "m"),
-        sgm_depth: want(req.outputs.sgm_depth, &est.sgm_depth_m, "m"),
-        confidence: want(req.outputs.confidence, &est.confidence, "1"),
-        fused_confidence: want(req.outputs.confidence, &est.fused_confidence, "1"),
-        anchored: est.anchored,
-        scale: scale.scale,
-        median_network: scale.median_network_inv,
-        median_sgm: scale.median_sgm_inv,
-        scale_support: scale.support as u32,
-        sgm_valid_fraction: est.sgm_valid_fraction,
-        sgm_coverage_low: est.coverage.low,
-        sgm_usual_valid_fraction: est.coverage.usual,
-        timings: None,
-        model_version: pipeline.engine().contract().model_version.clone(),
-        error: None,
-    };
+    let model_version = pipeline.engine().contract().model_version.clone();
+    let mut response = convert::response(req.request_id, &est, req.outputs, model_version);
     let encode_ms = t_encode.elapsed().as_secs_f64() * 1e3;
     let total_ms = t_all.elapsed().as_secs_f64() * 1e3;
+    response.timings = Some(convert::timings(&est.timings, decode_ms, queue_ms, encode_ms, total_ms));
+    record_estimate(&est, req.mode, decode_ms, encode_ms, total_ms, queue_ms);
+    Ok(response)
+}
+
+/// The metrics and log lines of one computed request.
+fn record_estimate(est: &Estimate, mode: Mode, decode_ms: f64, encode_ms: f64, total_ms: f64, queue_ms: f64) {
     let t = est.timings;
-    response.timings = Some(proto::Timings {
-        decode_ms,
-        network_ms: t.network_ms,
-        sgm_ms: t.sgm_ms,
-        fusion_ms: t.fusion_ms,
-        total_ms,
-        queue_ms,
-        encode_ms,
-        rectify_ms: t.rectify_ms,
-    });
-    let (ran_network, ran_sgm) = (req.mode != Mode::Sgm, req.mode != Mode::Network);
+    let (ran_network, ran_sgm) = (mode != Mode::Sgm, mode != Mode::Network);
     metrics::stages(decode_ms, &t, ran_network, ran_sgm, encode_ms, total_ms);
     if ran_sgm {
         metrics::sgm_valid_fraction(est.sgm_valid_fraction);
@@ -249,7 +224,6 @@ fn compute(
         tracing::warn!(sgm_valid_fraction = est.sgm_valid_fraction, usual = est.coverage.usual,
             "SGM found far fewer pixels than usual: the rig may have moved (recalibrate with panodepth calibrate)");
     }
-    Ok(response)
 }
 
 /// Records a call's outcome when it ends — also when the handler is dropped before it answers:
