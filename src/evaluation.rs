@@ -9,6 +9,7 @@
 
 use anyhow::Context;
 use image::RgbImage;
+use panocore::pair::StereoPair;
 use panocore::dataset::{Dataset, StereoSample};
 use panocore::fusion;
 use panocore::geometry::{Equirect, VerticalRig};
@@ -140,7 +141,7 @@ pub fn evaluate_dataset(
     let (mut valid_sum, mut unanchored) = (0.0, 0);
     for i in 0..n {
         let s = data.load(i)?;
-        let est = pipeline.estimate(&s.top, &s.bottom, &rig, opts.mode.pipeline_mode()).with_context(|| format!("sample {} ({})", i, s.name))?;
+        let est = pipeline.estimate(StereoPair::new(&s.top, &s.bottom)?, &rig, opts.mode.pipeline_mode()).with_context(|| format!("sample {} ({})", i, s.name))?;
         let masks = est.sgm_depth_m.as_ref().map(|d| {
             let split = |valid: bool| Plane::from_vec(d.width(), d.height(), d.data().iter().zip(s.valid.data()).map(|(v, ok)| *ok && v.is_finite() == valid).collect());
             (split(true), split(false))

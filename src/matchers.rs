@@ -65,7 +65,7 @@ mod tests {
         let params = SgmParams { num_disparities: d, ..SgmParams::default() };
         let mut m = pool.take(&params);
         let img = Plane::from_vec(64, 32, (0..64 * 32).map(|i| (i * 37 % 251) as u8).collect());
-        m.compute(threads, &img, &img, 0.2).unwrap();
+        m.compute(threads, panocore::pair::StereoPair::new(&img, &img).unwrap(), &panocore::rig::Rig::new(0.2, panocore::rig::Rig::DEFAULT_MIN_DEPTH_M).unwrap()).unwrap();
         pool.give_back(m);
     }
 

@@ -14,7 +14,8 @@ use std::time::{Duration, Instant};
 
 use image::RgbImage;
 use panocore::fusion::{self, FusionParams, Scale};
-use panocore::geometry::{Equirect, GeometryError};
+use panocore::geometry::Equirect;
+use panocore::pair::StereoPair;
 use panocore::raster::Plane;
 use panocore::rectify::{Rectifier, rectified_pair};
 use panocore::rig::Rotation;
@@ -54,12 +55,6 @@ pub use panocore::rig::Rig;
 /// Why a pipeline could not be built or a pair not estimated.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// The two images differ in size.
-    #[error("top image is {}×{} but bottom image is {}×{}: the pair must have the same size", top.0, top.1, bottom.0, bottom.1)]
-    PairSizes { top: (u32, u32), bottom: (u32, u32) },
-    /// The images are not equirectangular (2:1) or too small.
-    #[error(transparent)]
-    Size(#[from] GeometryError),
     /// SGM or fusion refused the pair (a baseline or search range that does not fit the image, too
     /// few confident SGM pixels to anchor median mode's scale) or failed.
     #[error(transparent)]
@@ -220,14 +215,15 @@ impl Pipeline {
         self.batcher.as_ref().map_or(1, |b| b.config().max)
     }
 
-    /// Estimates depth for one pair (top = `Up`, bottom = `Left_Down`, same 2:1 size).
+    /// Estimates depth for one pair (top = `Up`, bottom = `Left_Down`; [`StereoPair`] checked their
+    /// sizes, [`Rig`] the rig).
     ///
     /// # Errors
-    /// Sizes that differ or are not 2:1, an SGM search range that does not fit the image, a network failure, or (median mode) too few confident
-    /// SGM pixels to anchor the scale. Fused mode answers that case with the network at its
+    /// An SGM search range that does not fit the image, a network failure, or (median mode) too
+    /// few confident SGM pixels to anchor the scale. Fused mode answers that case with the network at its
     /// training scale and `anchored = false`.
-    pub fn estimate(&self, top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode) -> Result<Estimate, Error> {
-        self.estimate_cancellable(top, bottom, rig, mode, &Cancel::never())
+    pub fn estimate(&self, pair: StereoPair<&RgbImage>, rig: &Rig, mode: Mode) -> Result<Estimate, Error> {
+        self.estimate_cancellable(pair, rig, mode, &Cancel::never())
     }
 
     /// As [`Pipeline::estimate`] for a caller that may leave: once `cancel` fires, its frame no
@@ -235,12 +231,10 @@ impl Pipeline {
     ///
     /// # Errors
     /// As [`Pipeline::estimate`], and `cancel` firing before the network ran.
-    pub fn estimate_cancellable(&self, top: &RgbImage, bottom: &RgbImage, rig: &Rig, mode: Mode, cancel: &Cancel) -> Result<Estimate, Error> {
+    pub fn estimate_cancellable(&self, pair: StereoPair<&RgbImage>, rig: &Rig, mode: Mode, cancel: &Cancel) -> Result<Estimate, Error> {
         let t_all = Instant::now();
-        if top.dimensions() != bottom.dimensions() {
-            return Err(Error::PairSizes { top: top.dimensions(), bottom: bottom.dimensions() });
-        }
-        let size = Equirect::new(bottom.width() as usize, bottom.height() as usize)?;
+        let size = pair.size();
+        let (top, bottom) = pair.into_parts();
         let need_net = mode != Mode::Sgm;
         let need_sgm = mode != Mode::Network;
 
@@ -387,7 +381,7 @@ impl Pipeline {
         // Reuse a matcher (and its buffers) made for the same parameters; the search range only
         // changes with the image size or rig, so a steady stream of frames always finds one.
         let mut matcher = self.matchers.take(&params);
-        let result = matcher.compute(&self.sgm_pool, &top, bottom, rig.baseline_m());
+        let result = StereoPair::new(&top, bottom).and_then(|pair| matcher.compute(&self.sgm_pool, pair, &rig.aligned()));
         self.matchers.give_back(matcher);
         Ok((result?, rectify_ms))
     }

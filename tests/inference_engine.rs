@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use image::RgbImage;
+use panocore::pair::StereoPair;
 use panocore::geometry::{Equirect, VerticalRig};
 use panocore::synth::{self, Preset};
 use panodepth::inference::{Device, Engine, EngineConfig, ExecutionProvider};
@@ -127,7 +128,7 @@ fn median_mode_takes_sgm_scale_and_the_network_shape() {
     let pipeline = Pipeline::new(engine(1), PipelineConfig { sgm_threads: 2, ..PipelineConfig::default() }).unwrap();
     let (top, bottom, truth) = room(256, 11);
     let rig = Rig::new(Preset::Standard.default_baseline_m(), Rig::DEFAULT_MIN_DEPTH_M).unwrap();
-    let fused = pipeline.estimate(&top, &bottom, &rig, Mode::Median).unwrap();
+    let fused = pipeline.estimate(StereoPair::new(&top, &bottom).unwrap(), &rig, Mode::Median).unwrap();
     let net = fused.network_depth_m.as_ref().unwrap();
     let sgm = fused.sgm_depth_m.as_ref().unwrap();
     let s = fused.scale.unwrap();
@@ -145,10 +146,10 @@ fn median_mode_takes_sgm_scale_and_the_network_shape() {
     assert!((m_sgm / m_true - 1.0).abs() < 0.05, "SGM median {m_sgm} vs truth {m_true}");
     assert!((s.median_network_inv * s.scale / s.median_sgm_inv - 1.0).abs() < 1e-5);
 
-    let network_only = pipeline.estimate(&top, &bottom, &rig, Mode::Network).unwrap();
+    let network_only = pipeline.estimate(StereoPair::new(&top, &bottom).unwrap(), &rig, Mode::Network).unwrap();
     assert!(network_only.sgm_depth_m.is_none() && network_only.scale.is_none());
     assert_eq!(network_only.depth_m.data(), net.data());
-    let sgm_only = pipeline.estimate(&top, &bottom, &rig, Mode::Sgm).unwrap();
+    let sgm_only = pipeline.estimate(StereoPair::new(&top, &bottom).unwrap(), &rig, Mode::Sgm).unwrap();
     assert!(sgm_only.network_depth_m.is_none());
     let same = sgm_only.depth_m.data().iter().zip(sgm.data()).all(|(a, b)| a == b || (a.is_nan() && b.is_nan()));
     assert!(same, "SGM mode and median mode's SGM differ");
@@ -166,8 +167,8 @@ fn fused_mode_beats_both_of_its_inputs() {
     let rig = Rig::new(Preset::Standard.default_baseline_m(), Rig::DEFAULT_MIN_DEPTH_M).unwrap();
     for (height, seed) in [(128, 3), (256, 11), (512, 4)] {
         let (top, bottom, truth) = room(height, seed);
-        let fused = pipeline.estimate(&top, &bottom, &rig, Mode::Fused).unwrap();
-        let median = pipeline.estimate(&top, &bottom, &rig, Mode::Median).unwrap();
+        let fused = pipeline.estimate(StereoPair::new(&top, &bottom).unwrap(), &rig, Mode::Fused).unwrap();
+        let median = pipeline.estimate(StereoPair::new(&top, &bottom).unwrap(), &rig, Mode::Median).unwrap();
         let sgm = fused.sgm_depth_m.as_ref().unwrap().data();
         assert!(fused.anchored);
         assert!(fused.depth_m.data().iter().all(|d| d.is_finite() && *d > 0.0), "{height}: fused depth has holes");
@@ -195,25 +196,23 @@ fn a_pair_sgm_cannot_anchor_falls_back_to_the_network_in_fused_mode_only() {
     let rig = Rig::new(0.26, 0.5).unwrap();
     // A blank wall: nothing for SGM to match.
     let blank = RgbImage::from_pixel(256, 128, image::Rgb([90, 90, 90]));
-    let fused = pipeline.estimate(&blank, &blank, &rig, Mode::Fused).unwrap();
+    let fused = pipeline.estimate(StereoPair::new(&blank, &blank).unwrap(), &rig, Mode::Fused).unwrap();
     assert!(!fused.anchored && fused.scale.is_none());
     assert_eq!(fused.depth_m.data(), fused.network_depth_m.as_ref().unwrap().data(), "not the network's own depth");
     assert!(fused.depth_m.data().iter().all(|d| d.is_finite() && *d > 0.0));
     assert!(fused.fused_confidence.as_ref().unwrap().data().iter().all(|c| *c == 0.0));
-    let err = pipeline.estimate(&blank, &blank, &rig, Mode::Median).unwrap_err();
+    let err = pipeline.estimate(StereoPair::new(&blank, &blank).unwrap(), &rig, Mode::Median).unwrap_err();
     assert!(format!("{err:#}").contains("confident pixels"), "{err:#}");
 }
 
 #[test]
 fn bad_pairs_are_errors() {
-    let pipeline = Pipeline::new(engine(1), PipelineConfig::default()).unwrap();
-    let rig = Rig::new(0.26, 0.5).unwrap();
+    // A pair or rig that breaks its rules cannot be built, so it never reaches the pipeline.
     let a = noise_image(128, 64, 1);
-    let err = pipeline.estimate(&a, &noise_image(256, 128, 1), &rig, Mode::Fused).unwrap_err().to_string();
+    let err = StereoPair::new(&a, &noise_image(256, 128, 1)).unwrap_err().to_string();
     assert!(err.contains("same size"), "{err}");
-    let err = pipeline.estimate(&noise_image(100, 64, 1), &noise_image(100, 64, 1), &rig, Mode::Fused).unwrap_err().to_string();
+    let err = StereoPair::new(&noise_image(100, 64, 1), &noise_image(100, 64, 1)).unwrap_err().to_string();
     assert!(err.contains("width = 2 × height"), "{err}");
-    // A rig that breaks its rules cannot be built, so it never reaches the pipeline.
     assert!(Rig::new(-1.0, 0.5).unwrap_err().to_string().contains("baseline"));
     assert!(Rig::new(0.26, f64::NAN).unwrap_err().to_string().contains("min_depth"));
 }

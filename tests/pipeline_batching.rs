@@ -13,6 +13,7 @@ use metrics_exporter_prometheus::{Matcher, PrometheusBuilder, PrometheusHandle};
 use panodepth::inference::batcher::BATCH_SIZE_METRIC;
 use panodepth::inference::{Device, Engine, EngineConfig};
 use panodepth::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
+use panocore::pair::StereoPair;
 
 fn engine(sessions: usize) -> Engine {
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny-padenet.onnx");
@@ -66,7 +67,7 @@ fn concurrent_estimates(pipeline: &Pipeline, pairs: &[(RgbImage, RgbImage)], rig
                 let barrier = &barrier;
                 s.spawn(move || {
                     barrier.wait();
-                    pipeline.estimate(top, bottom, rig, mode).unwrap()
+                    pipeline.estimate(StereoPair::new(top, bottom).unwrap(), rig, mode).unwrap()
                 })
             })
             .collect();
@@ -92,7 +93,7 @@ fn dynamic_batching_groups_concurrent_requests_and_answers_each_with_its_own_ima
     let rig = Rig::new(0.26, Rig::DEFAULT_MIN_DEPTH_M).unwrap();
     let alone = Pipeline::new(engine(1), PipelineConfig::default()).unwrap();
     assert_eq!(alone.batch_max(), 1);
-    let want: Vec<_> = pairs.iter().map(|(t, b)| alone.estimate(t, b, &rig, Mode::Network).unwrap()).collect();
+    let want: Vec<_> = pairs.iter().map(|(t, b)| alone.estimate(StereoPair::new(t, b).unwrap(), &rig, Mode::Network).unwrap()).collect();
     // batch_max = 1 with concurrent callers answers exactly as before, one network call each:
     // the unbatched pipeline.
     let before = batch_totals(&metrics);
@@ -119,9 +120,10 @@ fn dynamic_batching_groups_concurrent_requests_and_answers_each_with_its_own_ima
         }
     }
     // Fused mode through the batcher: SGM runs per request beside the batched network.
-    let fused_alone: Vec<_> = pairs.iter().map(|(t, b)| alone.estimate(t, b, &rig, Mode::Fused)).collect();
+    let fused_alone: Vec<_> = pairs.iter().map(|(t, b)| alone.estimate(StereoPair::new(t, b).unwrap(), &rig, Mode::Fused)).collect();
     let fused = std::thread::scope(|s| {
-        let hs: Vec<_> = pairs.iter().map(|(t, b)| s.spawn(|| batched.estimate(t, b, &rig, Mode::Fused))).collect();
+        let (batched, rig) = (&batched, &rig);
+        let hs: Vec<_> = pairs.iter().map(|(t, b)| s.spawn(move || batched.estimate(StereoPair::new(t, b).unwrap(), rig, Mode::Fused))).collect();
         hs.into_iter().map(|h| h.join().unwrap()).collect::<Vec<_>>()
     });
     for (got, want) in fused.iter().zip(&fused_alone) {
@@ -145,10 +147,10 @@ fn a_cancelled_caller_is_not_computed() {
     let rig = Rig::new(0.26, Rig::DEFAULT_MIN_DEPTH_M).unwrap();
     let cancel = panodepth::pipeline::Cancel::new(None, Some(std::time::Instant::now()));
     let before = batch_totals(&metrics);
-    let err = pipeline.estimate_cancellable(&img, &img, &rig, Mode::Network, &cancel).unwrap_err();
+    let err = pipeline.estimate_cancellable(StereoPair::new(&img, &img).unwrap(), &rig, Mode::Network, &cancel).unwrap_err();
     assert!(matches!(err, panodepth::pipeline::Error::Cancelled), "{err:#}");
     assert_eq!(batch_delta(&metrics, before).0, 0.0);
     // The pipeline still serves.
-    pipeline.estimate(&img, &img, &rig, Mode::Network).unwrap();
+    pipeline.estimate(StereoPair::new(&img, &img).unwrap(), &rig, Mode::Network).unwrap();
     assert_eq!(batch_delta(&metrics, before).0, 1.0);
 }

@@ -11,6 +11,7 @@ use panodepth::server::convert::plane_from_tensor;
 use panodepth::server::{client, proto};
 use service_support::{Server, pair, png_bytes, png_claiming, request};
 use tonic::Code;
+use panocore::pair::StereoPair;
 
 /// One server for the whole file (each test would otherwise load the model again).
 const FLAGS: &[&str] = &["--max-pixels", "200000", "--max-message-bytes", "1000000", "--stream-window", "3"];
@@ -39,7 +40,7 @@ async fn service_end_to_end() {
     // --- unary, every mode: the service answers exactly what the in-process pipeline computes.
     for mode in [Mode::Fused, Mode::Network, Mode::Sgm] {
         let r = c.estimate(request("u1", &room1, mode)).await.unwrap().into_inner();
-        let want = pipeline.estimate(&room1.0, &room1.1, &rig(&room1), mode).unwrap();
+        let want = pipeline.estimate(StereoPair::new(&room1.0, &room1.1).unwrap(), &rig(&room1), mode).unwrap();
         assert_eq!(r.request_id, "u1");
         let depth = r.depth.as_ref().unwrap();
         assert_eq!((depth.shape.clone(), depth.unit.as_str()), (vec![64, 128], "m"));

@@ -6,6 +6,7 @@ mod service_support;
 
 use std::time::Duration;
 
+use panocore::pair::StereoPair;
 use panocore::raster::Plane;
 use panodepth::inference::{Device, Engine, EngineConfig};
 use panodepth::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
@@ -61,7 +62,7 @@ async fn concurrent_requests_share_network_batches_and_each_gets_its_own_answer(
     let alone = Pipeline::new(engine, PipelineConfig::default()).unwrap();
     let rig = |p: &Room| Rig::new(p.2, Rig::DEFAULT_MIN_DEPTH_M).unwrap();
     let rooms: Vec<Room> = (0..8).map(|i| pair(20 + i)).collect();
-    let want: Vec<_> = rooms.iter().map(|r| alone.estimate(&r.0, &r.1, &rig(r), Mode::Network).unwrap().depth_m).collect();
+    let want: Vec<_> = rooms.iter().map(|r| alone.estimate(StereoPair::new(&r.0, &r.1).unwrap(), &rig(r), Mode::Network).unwrap().depth_m).collect();
 
     // --- eight different rooms at once: batched, and each answer is its own room's.
     let (sum0, count0) = batch_totals(&server);
@@ -84,7 +85,7 @@ async fn concurrent_requests_share_network_batches_and_each_gets_its_own_answer(
     let fused = concurrent(&c, &rooms[..4], Mode::Fused, "fused").await;
     for (i, r) in fused.iter().enumerate() {
         let room = &rooms[i];
-        let w = alone.estimate(&room.0, &room.1, &rig(room), Mode::Fused).unwrap();
+        let w = alone.estimate(StereoPair::new(&room.0, &room.1).unwrap(), &rig(room), Mode::Fused).unwrap();
         let sgm = plane_from_tensor(r.sgm_depth.as_ref().unwrap()).unwrap();
         assert!(worst_difference(&sgm, w.sgm_depth_m.as_ref().unwrap()) < 1e-4, "fused room {i}: SGM differs");
         let net = plane_from_tensor(r.network_depth.as_ref().unwrap()).unwrap();

@@ -80,7 +80,7 @@ fn room(height: usize, index: usize) -> Room {
 impl Room {
     /// SGM with `params` on this room's pair, and its score against the true depth.
     fn matched(&self, pool: &rayon::ThreadPool, params: &SgmParams) -> (SgmOutput, Score) {
-        let out = Sgm::new(params.clone()).compute(pool, &luma(&self.top.color), &luma(&self.bottom.color), self.rig.baseline_m).unwrap();
+        let out = Sgm::new(params.clone()).compute(pool, panocore::pair::StereoPair::new(&luma(&self.top.color), &luma(&self.bottom.color)).unwrap(), &panocore::rig::Rig::new(self.rig.baseline_m, panocore::rig::Rig::DEFAULT_MIN_DEPTH_M).unwrap()).unwrap();
         let s = score(&out, &self.bottom.depth, self.rig, params.polar_limit_deg);
         (out, s)
     }
@@ -150,7 +150,7 @@ fn diagnose() {
     let Room { size, rig, bottom, top, params, .. } = room(diag_setting("SGM_DIAG_HEIGHT", 256), index);
     let d = params.num_disparities;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
-    let out = Sgm::new(params.clone()).compute(&pool, &luma(&top.color), &luma(&bottom.color), rig.baseline_m).unwrap();
+    let out = Sgm::new(params.clone()).compute(&pool, panocore::pair::StereoPair::new(&luma(&top.color), &luma(&bottom.color)).unwrap(), &panocore::rig::Rig::new(rig.baseline_m, panocore::rig::Rig::DEFAULT_MIN_DEPTH_M).unwrap()).unwrap();
     let (w, h) = (size.width(), size.height());
     let mut err = image::RgbImage::new(w as u32, h as u32);
     let (mut bad_rows, mut bad_cols) = (vec![0usize; h], vec![0usize; w]);
@@ -223,7 +223,7 @@ fn variants() {
         ("no median", SgmParams { median: false, ..b.clone() }),
     ];
     for (name, p) in variants {
-        let out = Sgm::new(p.clone()).compute(&pool, &tl, &bl, rig.baseline_m).unwrap();
+        let out = Sgm::new(p.clone()).compute(&pool, panocore::pair::StereoPair::new(&tl, &bl).unwrap(), &panocore::rig::Rig::new(rig.baseline_m, panocore::rig::Rig::DEFAULT_MIN_DEPTH_M).unwrap()).unwrap();
         let s = score(&out, &bottom.depth, rig, p.polar_limit_deg);
         eprintln!("room {index} {name:<12} AbsRel {:.4} valid {:5.1} % bad {:5.2} %", s.abs_rel, s.valid * 100.0, s.bad * 100.0);
     }
@@ -351,7 +351,7 @@ fn reliability() {
         let scene = Scene::generate_for_baseline(Preset::Standard, 4242, index, rig.baseline_m);
         let bottom = render_view(&scene, size, [0.0; 3]);
         let top = render_view(&scene, size, rig.top_centre());
-        let out = sgm.compute(&pool, &luma(&top.color), &luma(&bottom.color), rig.baseline_m).unwrap();
+        let out = sgm.compute(&pool, panocore::pair::StereoPair::new(&luma(&top.color), &luma(&bottom.color)).unwrap(), &panocore::rig::Rig::new(rig.baseline_m, panocore::rig::Rig::DEFAULT_MIN_DEPTH_M).unwrap()).unwrap();
         let (mut room_hi, mut room_hi_off) = (0usize, 0usize);
         for_each_scored(&out, &bottom.depth, params.polar_limit_deg, |x, y, _, g, ok| {
             scored += 1;

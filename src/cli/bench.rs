@@ -15,6 +15,8 @@ use std::process::Command;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
+use panocore::pair::StereoPair;
+use panocore::rig::Rig;
 use panocore::geometry::{Equirect, VerticalRig};
 use panocore::raster::Plane;
 use clap::builder::TypedValueParser;
@@ -245,14 +247,15 @@ fn bench_one_d(a: &SgmBenchArgs, d: usize, size: Equirect, rig: VerticalRig, bas
         .collect();
     let modes: Vec<String> = a.modes.split(',').map(str::to_owned).collect();
     let mut cv_ms: Vec<Vec<Vec<f64>>> = vec![vec![Vec::new(); a.pairs]; modes.len()];
+    let sgm_rig = Rig::new(baseline, Rig::DEFAULT_MIN_DEPTH_M)?;
     for round in 0..a.rounds {
         for o in ours.iter_mut() {
             eprintln!("D = {d}, round {}/{}: ours ({}) …", round + 1, a.rounds, o.name());
             for (i, p) in pairs.iter().enumerate() {
-                o.sgm.compute(pool, &p.top, &p.bottom, baseline)?; // warm-up (workspace, caches)
+                o.sgm.compute(pool, StereoPair::new(&p.top, &p.bottom)?, &sgm_rig)?; // warm-up (workspace, caches)
                 for _ in 0..a.repeat {
                     let t = Instant::now();
-                    let out = o.sgm.compute(pool, &p.top, &p.bottom, baseline)?;
+                    let out = o.sgm.compute(pool, StereoPair::new(&p.top, &p.bottom)?, &sgm_rig)?;
                     o.ms[i].push(t.elapsed().as_secs_f64() * 1e3);
                     o.stages.push(out.timings);
                     if o.disp[i].is_empty() {

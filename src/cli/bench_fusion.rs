@@ -12,6 +12,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Context;
+use panocore::pair::StereoPair;
 use panocore::dataset::Dataset;
 use panocore::fusion::{self, AnchoredParams, FusionParams};
 use panocore::stats::{median, process_cpu_ns};
@@ -197,7 +198,7 @@ fn bench_dataset(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params
     let (mut sgm_outlier_err, mut sgm_outliers) = (0.0, 0usize);
     for i in 0..n {
         let s = data.load(i)?;
-        let est = pipeline.estimate(&s.top, &s.bottom, &rig, Mode::Fused).with_context(|| format!("sample {}", s.name))?;
+        let est = pipeline.estimate(StereoPair::new(&s.top, &s.bottom)?, &rig, Mode::Fused).with_context(|| format!("sample {}", s.name))?;
         let guide = luma(&s.bottom);
         let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
         let disparity = sgm_disparity(sgm, &rig);
@@ -290,7 +291,7 @@ fn bench_real(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params: &
     for (top_path, bottom_path) in &pairs {
         let top = panocore::io::read_rgb(top_path, 1 << 26)?;
         let bottom = panocore::io::read_rgb(bottom_path, 1 << 26)?;
-        let est = pipeline.estimate(&top, &bottom, &rig, Mode::Fused)?;
+        let est = pipeline.estimate(StereoPair::new(&top, &bottom)?, &rig, Mode::Fused)?;
         let guide = luma(&bottom);
         let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
         let disparity = sgm_disparity(sgm, &rig);

@@ -26,6 +26,7 @@ use image::RgbImage;
 use crate::inference::{Device, Engine, EngineConfig};
 use crate::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
 use crate::server::{client, convert};
+use panocore::pair::StereoPair;
 use panocore::stats::{median, percentile, process_cpu_ns};
 
 #[derive(clap::Args, Debug)]
@@ -390,8 +391,9 @@ fn in_process(
     bottom: &RgbImage,
     rig: &Rig,
 ) -> anyhow::Result<(Summary, Breakdown)> {
+    let pair = StereoPair::new(top, bottom)?;
     for _ in 0..args.warmup {
-        pipeline.estimate(top, bottom, rig, args.mode)?;
+        pipeline.estimate(pair, rig, args.mode)?;
     }
     let next = AtomicUsize::new(0);
     // C callers, at most `workers` computing at once (the server's worker slots = sessions ×
@@ -408,7 +410,7 @@ fn in_process(
                     let mut due = start;
                     while next.fetch_add(1, Ordering::Relaxed) < args.requests {
                         let _slot = slots.acquire();
-                        let result = pipeline.estimate(top, bottom, rig, args.mode);
+                        let result = pipeline.estimate(pair, rig, args.mode);
                         let done = Instant::now();
                         let latency_ms = (done - due).as_secs_f64() * 1e3;
                         due = done;

@@ -8,6 +8,7 @@
 use std::path::PathBuf;
 
 use anyhow::bail;
+use panocore::pair::StereoPair;
 use panocore::geometry::{Equirect, VerticalRig};
 use panocore::rig::Rotation;
 use panocore::synth::{Preset, Scene, render_view, render_view_rotated};
@@ -72,19 +73,19 @@ pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
 
     let (mut net, mut sgm, mut fused, mut overlapped, mut fusion) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut sgm_turned, mut rectify) = (Vec::new(), Vec::new());
-    pipeline.estimate(&top, &bottom, &rig, Mode::Fused)?; // warm the SGM workspace
+    pipeline.estimate(StereoPair::new(&top, &bottom)?, &rig, Mode::Fused)?; // warm the SGM workspace
     if let Some((top, rig)) = &turned {
-        pipeline.estimate(top, &bottom, rig, Mode::Sgm)?; // and the rectification map
+        pipeline.estimate(StereoPair::new(top, &bottom)?, rig, Mode::Sgm)?; // and the rectification map
     }
     for _ in 0..args.repeat {
         if let Some((top, rig)) = &turned {
-            let t = pipeline.estimate(top, &bottom, rig, Mode::Sgm)?.timings;
+            let t = pipeline.estimate(StereoPair::new(top, &bottom)?, rig, Mode::Sgm)?.timings;
             sgm_turned.push(t.total_ms);
             rectify.push(t.rectify_ms);
         }
-        net.push(pipeline.estimate(&top, &bottom, &rig, Mode::Network)?.timings.total_ms);
-        sgm.push(pipeline.estimate(&top, &bottom, &rig, Mode::Sgm)?.timings.total_ms);
-        let t = pipeline.estimate(&top, &bottom, &rig, Mode::Fused)?.timings;
+        net.push(pipeline.estimate(StereoPair::new(&top, &bottom)?, &rig, Mode::Network)?.timings.total_ms);
+        sgm.push(pipeline.estimate(StereoPair::new(&top, &bottom)?, &rig, Mode::Sgm)?.timings.total_ms);
+        let t = pipeline.estimate(StereoPair::new(&top, &bottom)?, &rig, Mode::Fused)?.timings;
         fused.push(t.total_ms);
         // The concurrent section alone: everything before the fusion stage starts.
         overlapped.push(t.total_ms - t.fusion_ms);

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Context;
+use panocore::pair::StereoPair;
 use panocore::calibrate::{Calibration, calibrate};
 use panocore::geometry::Equirect;
 use panocore::raster::Plane;
@@ -106,10 +107,10 @@ fn valid_fractions(top: &Plane<u8>, bottom: &Plane<u8>, rig: &Rig) -> anyhow::Re
     let params = SgmParams { num_disparities: SgmParams::disparities_for_min_depth(size, rig.baseline_m(), rig.min_depth_m()), ..SgmParams::default() };
     let pool = rayon::ThreadPoolBuilder::new().build()?;
     let mut sgm = Sgm::new(params);
-    let out = sgm.compute(&pool, top, bottom, rig.baseline_m())?;
+    let out = sgm.compute(&pool, StereoPair::new(top, bottom)?, &rig.aligned())?;
     let before = out.valid.data().iter().filter(|v| **v).count() as f64 / size.pixels() as f64;
     let (top, bottom) = pool.install(|| rectified_pair(&Rectifier::new(size, rig.top_rotation()), top.clone(), bottom.clone()));
-    let out = sgm.compute(&pool, &top, &bottom, rig.baseline_m())?;
+    let out = sgm.compute(&pool, StereoPair::new(&top, &bottom)?, &rig.aligned())?;
     let after = out.valid.data().iter().filter(|v| **v).count() as f64 / size.pixels() as f64;
     Ok((before, after))
 }

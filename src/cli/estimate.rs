@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
+use panocore::pair::StereoPair;
 use panocore::io;
 use panocore::raster::Plane;
 
@@ -94,7 +95,7 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
                 args.tls.is_default(),
                 "--tls-* and --auth-token-file are for --server; without --server the estimate runs in-process"
             );
-            args.model.pipeline()?.estimate(&top, &bottom, &rig, args.mode)?
+            args.model.pipeline()?.estimate(StereoPair::new(&top, &bottom)?, &rig, args.mode)?
         }
     };
 

@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 
 use indicatif::{ProgressBar, ProgressStyle};
+use panocore::pair::StereoPair;
 use panocore::dataset::Dataset;
 use panocore::metrics::MetricOptions;
 
@@ -79,7 +80,7 @@ pub struct ReprojectionArgs {
 pub fn run_reprojection(args: ReprojectionArgs) -> anyhow::Result<()> {
     let (top, bottom, rig) = args.pair.load()?;
     let pipeline = args.model.pipeline()?;
-    let est = pipeline.estimate(&top, &bottom, &rig, args.mode)?;
+    let est = pipeline.estimate(StereoPair::new(&top, &bottom)?, &rig, args.mode)?;
     // The depth is in the bottom camera's grid and orientation; the top image is turned into it.
     let size = panocore::geometry::Equirect::new(bottom.width() as usize, bottom.height() as usize)?;
     let top = panocore::rectify::Rectifier::new(size, rig.top_rotation()).rgb(&top);

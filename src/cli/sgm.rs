@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::builder::TypedValueParser;
-use panocore::geometry::Equirect;
+use panocore::pair::StereoPair;
 use panocore::rectify::{Rectifier, rectified_pair};
 use panocore::sgm::{Paths, Search, Sgm, SgmParams, luma};
 
@@ -58,19 +58,10 @@ pub fn run(args: SgmArgs) -> anyhow::Result<()> {
     }
     let top = panocore::io::read_rgb(&args.top, MAX_PIXELS)?;
     let bottom = panocore::io::read_rgb(&args.bottom, MAX_PIXELS)?;
-    if top.dimensions() != bottom.dimensions() {
-        bail!(
-            "{} is {}×{} but {} is {}×{}: the pair must have the same size",
-            args.top.display(),
-            top.width(),
-            top.height(),
-            args.bottom.display(),
-            bottom.width(),
-            bottom.height()
-        );
-    }
-    let size = Equirect::new(bottom.width() as usize, bottom.height() as usize)
-        .with_context(|| format!("{}", args.bottom.display()))?;
+    // The pair is checked once here (same size, 2:1); every step after relies on it.
+    let pair = StereoPair::new(top, bottom).with_context(|| format!("{} and {}", args.top.display(), args.bottom.display()))?;
+    let size = pair.size();
+    let (top, bottom) = pair.into_parts();
     let rig = args.rig.rig(args.min_depth.unwrap_or(panocore::rig::Rig::DEFAULT_MIN_DEPTH_M))?;
     let num_disparities = match args.max_disparity {
         Some(d) => d,
@@ -96,7 +87,7 @@ pub fn run(args: SgmArgs) -> anyhow::Result<()> {
     let mut out = None;
     for _ in 0..args.repeat {
         let t = Instant::now();
-        let o = sgm.compute(&pool, &top, &bottom, rig.baseline_m())?;
+        let o = sgm.compute(&pool, StereoPair::new(&top, &bottom)?, &rig.aligned())?;
         times.push(t.elapsed().as_secs_f64() * 1e3);
         out = Some(o);
     }

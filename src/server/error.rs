@@ -48,9 +48,7 @@ impl From<pipeline::Error> for ServiceError {
         let message = with_causes(&err);
         match err {
             pipeline::Error::Cancelled => Self::DeadlineExceeded(message),
-            pipeline::Error::PairSizes { .. }
-            | pipeline::Error::Size(_)
-            | pipeline::Error::Core(
+            pipeline::Error::Core(
                 panocore::Error::InvalidInput(_)
                 | panocore::Error::NoMetricAnchor { .. }
                 | panocore::Error::Geometry(_)

@@ -30,6 +30,7 @@ use super::limits::{self, Abandoned, CancelOnDrop, Limits};
 use super::metrics;
 use super::proto;
 use anyhow::Context;
+use panocore::pair::StereoPair;
 use panocore::rig::{RigFile, Rotation};
 
 use crate::pipeline::{Cancel, Estimate, Mode, Pipeline};
@@ -198,7 +199,7 @@ fn compute(
     let decode_ms = t_all.elapsed().as_secs_f64() * 1e3;
     still_wanted("the pipeline")?;
     let cancel = Cancel::new(Some(abandoned.flag()), deadline);
-    let est = pipeline.estimate_cancellable(&top, &bottom, &req.rig, req.mode, &cancel)?;
+    let est = pipeline.estimate_cancellable(StereoPair::new(&top, &bottom).map_err(crate::pipeline::Error::from)?, &req.rig, req.mode, &cancel)?;
 
     let t_encode = Instant::now();
     let model_version = pipeline.engine().contract().model_version.clone();

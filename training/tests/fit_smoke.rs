@@ -206,7 +206,7 @@ fn fusion_fixes_the_scale_of_a_briefly_trained_network_on_rooms_of_another_scale
 
             let mut params = SgmParams::default();
             params.num_disparities = SgmParams::disparities_for_min_depth(size, baseline_m, 0.3 * f64::from(k));
-            let out = Sgm::new(params).compute(&pool, &sgm::luma(&s.top), &sgm::luma(&s.bottom), baseline_m).unwrap();
+            let out = Sgm::new(params).compute(&pool, panocore::pair::StereoPair::new(&sgm::luma(&s.top), &sgm::luma(&s.bottom)).unwrap(), &panocore::rig::Rig::new(baseline_m, panocore::rig::Rig::DEFAULT_MIN_DEPTH_M).unwrap()).unwrap();
             let scale =
                 panocore::fusion::median_scale(&inv, out.depth_m.data(), out.confidence.data(), &Default::default()).unwrap();
             net_err += abs_rel(&panocore::fusion::fused_depth(&inv, 1.0), &gt, &s.valid);

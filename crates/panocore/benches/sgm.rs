@@ -22,7 +22,9 @@ use std::time::Instant;
 
 use criterion::{Criterion, criterion_group};
 use panocore::geometry::{Equirect, VerticalRig};
+use panocore::pair::StereoPair;
 use panocore::raster::Plane;
+use panocore::rig::Rig;
 use panocore::sgm::{Isa, Paths, Sgm, SgmParams, SgmTimings, Stat, luma};
 use panocore::synth::{Preset, Scene, render_view};
 
@@ -52,7 +54,7 @@ fn bench(c: &mut Criterion) {
     group.sample_size(20);
     for (name, paths) in [("8paths", Paths::Eight), ("4paths", Paths::Four)] {
         let mut sgm = Sgm::new(SgmParams { num_disparities: 64, paths, ..SgmParams::default() });
-        group.bench_function(name, |b| b.iter(|| sgm.compute(&pool, &top, &bottom, rig.baseline_m).unwrap()));
+        group.bench_function(name, |b| b.iter(|| sgm.compute(&pool, StereoPair::new(&top, &bottom).unwrap(), &Rig::new(rig.baseline_m, Rig::DEFAULT_MIN_DEPTH_M).unwrap()).unwrap()));
     }
     group.finish();
 }
@@ -108,14 +110,14 @@ fn quick(args: &[String]) {
     let mut stages: Vec<Vec<SgmTimings>> = vec![Vec::new(); configs.len()];
     let mut cpu = vec![0u64; configs.len()];
     for (_, sgm) in &mut configs {
-        sgm.compute(&pool, &top, &bottom, rig.baseline_m).unwrap();
+        sgm.compute(&pool, StereoPair::new(&top, &bottom).unwrap(), &Rig::new(rig.baseline_m, Rig::DEFAULT_MIN_DEPTH_M).unwrap()).unwrap();
     }
     // Round-robin, so that the configurations share whatever else the machine is doing.
     for _ in 0..calls {
         for (k, (_, sgm)) in configs.iter_mut().enumerate() {
             let cpu0 = panocore::stats::process_cpu_ns();
             let t = Instant::now();
-            let out = sgm.compute(&pool, &top, &bottom, rig.baseline_m).unwrap();
+            let out = sgm.compute(&pool, StereoPair::new(&top, &bottom).unwrap(), &Rig::new(rig.baseline_m, Rig::DEFAULT_MIN_DEPTH_M).unwrap()).unwrap();
             wall[k].push(t.elapsed().as_secs_f64() * 1e3);
             cpu[k] += panocore::stats::process_cpu_ns() - cpu0;
             stages[k].push(out.timings);

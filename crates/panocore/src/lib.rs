@@ -7,6 +7,7 @@
 //! |---|---|
 //! | [`geometry`] | equirectangular pixel ↔ ray, vertical-stereo triangulation (law of sines), back-projection |
 //! | [`raster`] | the image/plane types every module passes around |
+//! | [`pair`] | the stereo pair checked once: same size, an equirectangular grid |
 //! | [`io`] | PNG and EXR reading/writing with errors that name the file |
 //! | [`jpeg`] | whether a JPEG's scan data holds every block its header declares (truncated or lying files) |
 //! | [`synth`] | deterministic ray-cast stereo rooms with exact depth (3D60-style trinocular rig) |
@@ -20,7 +21,6 @@
 //! | [`stats`] | the median, percentiles and process CPU time that metrics, fusion and the benchmarks share |
 
 pub mod calibrate;
-pub mod stats;
 pub mod dataset;
 pub mod error;
 pub mod fusion;
@@ -28,10 +28,12 @@ pub mod geometry;
 pub mod io;
 pub mod jpeg;
 pub mod metrics;
+pub mod pair;
 pub mod raster;
 pub mod rectify;
 pub mod rig;
 pub mod sgm;
+pub mod stats;
 pub mod synth;
 
 pub use error::{Error, Result};

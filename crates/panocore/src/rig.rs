@@ -168,6 +168,11 @@ impl Rig {
     pub fn top_rotation(&self) -> Rotation {
         self.top_rotation
     }
+    /// This rig after rectification: the same baseline and nearest depth, the top camera turned
+    /// into the bottom camera's orientation (what [`crate::sgm::Sgm::compute`] matches).
+    pub fn aligned(&self) -> Self {
+        Self { top_rotation: Rotation::IDENTITY, ..*self }
+    }
     /// The aligned geometry the matcher works in (after rectification).
     pub fn vertical(&self) -> VerticalRig {
         VerticalRig::new(self.baseline_m)

@@ -85,7 +85,9 @@ pub use timings::{STAGE_NAMES, SgmTimings, Stat};
 use crate::geometry::Equirect;
 #[cfg(doc)]
 use crate::geometry::VerticalRig;
+use crate::pair::StereoPair;
 use crate::raster::{Plane, RgbImage};
+use crate::rig::Rig;
 use crate::{Error, Result};
 use aggregate::banded::{self, BandState, Bands};
 use aggregate::{SweepState, sweep};
@@ -209,15 +211,17 @@ impl Sgm {
         self.ws_bytes
     }
 
-    /// Matches one pair. `top` and `bottom` are grey images of the same equirectangular size.
+    /// Matches one pair of grey images of an aligned (or rectified) rig.
     ///
     /// # Errors
-    /// [`Error::InvalidInput`] when the images differ in size, the parameters do not fit the size
-    /// (`D ≥ H`, …), the baseline is not positive or the workspace would exceed
-    /// [`MAX_WORKSPACE_BYTES`]; [`Error::Geometry`] when the size is not equirectangular.
-    pub fn compute(&mut self, pool: &rayon::ThreadPool, top: &Plane<u8>, bottom: &Plane<u8>, baseline_m: f64) -> Result<SgmOutput> {
+    /// [`Error::InvalidInput`] when the parameters do not fit the size (`D ≥ H`, …), the rig's top
+    /// camera is turned (rectify the top image and pass [`Rig::aligned`]) or the workspace would
+    /// exceed [`MAX_WORKSPACE_BYTES`].
+    pub fn compute(&mut self, pool: &rayon::ThreadPool, pair: StereoPair<&Plane<u8>>, rig: &Rig) -> Result<SgmOutput> {
         let t_all = Instant::now();
-        let size = self.check(top, bottom, baseline_m)?;
+        let size = self.check(pair.size(), rig)?;
+        let (top, bottom) = pair.into_parts();
+        let baseline_m = rig.baseline_m();
         let (w, h) = (size.width(), size.height());
         let mut t = SgmTimings::default();
         let kernel = Kernel { isa: self.isa, u8_paths: self.uses_u8_paths() };
@@ -256,22 +260,16 @@ impl Sgm {
         }
     }
 
-    /// Checks the pair, the parameters and the workspace size, and notes the workspace's size.
-    fn check(&mut self, top: &Plane<u8>, bottom: &Plane<u8>, baseline_m: f64) -> Result<Equirect> {
-        if (top.width(), top.height()) != (bottom.width(), bottom.height()) {
-            return Err(Error::invalid(format!(
-                "top image is {}×{} but bottom image is {}×{}: the pair must have the same size",
-                top.width(),
-                top.height(),
-                bottom.width(),
-                bottom.height()
-            )));
-        }
-        let size = Equirect::new(bottom.width(), bottom.height())?;
+    /// Checks the parameters against the size, the rig's orientation and the workspace size, and
+    /// notes the workspace's size.
+    fn check(&mut self, size: Equirect, rig: &Rig) -> Result<Equirect> {
         let p = &self.params;
         p.validate(size)?;
-        if !(baseline_m.is_finite() && baseline_m > 0.0) {
-            return Err(Error::invalid(format!("baseline {baseline_m} m must be a positive number of metres")));
+        if !rig.top_rotation().is_identity() {
+            return Err(Error::invalid(format!(
+                "the rig's top camera is turned by {:?}°: SGM matches a rectified pair (rectify the top image and pass the aligned rig)",
+                rig.top_rotation().degrees()
+            )));
         }
         let (w, h, d) = (size.width(), size.height(), p.num_disparities);
         let need = workspace_bytes(w, h, d);

@@ -9,7 +9,9 @@
 use std::sync::OnceLock;
 
 use super::{Isa, Search, Sgm, SgmParams};
+use crate::pair::StereoPair;
 use crate::raster::Plane;
+use crate::rig::Rig;
 
 /// The outcome of the start-up check.
 #[derive(Clone, Debug, PartialEq)]
@@ -60,11 +62,12 @@ fn compare(isa: Isa) -> Option<String> {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().ok()?;
     let (w, h) = (160, 80);
     let (top, bottom) = pair(w, h);
+    let (pair, rig) = (StereoPair::new(&top, &bottom).ok()?, Rig::new(0.26, Rig::DEFAULT_MIN_DEPTH_M).ok()?);
     // D = 24 runs 32 lanes (the `u16` AVX-512 kernel), D = 40 runs 64 (the `u8` one).
     for d in [24, 40] {
         for search in [Search::Full, Search::Pyramid] {
             let params = SgmParams { num_disparities: d, search, ..SgmParams::default() };
-            let run = |level: Isa| Sgm::at_level(params.clone(), level).compute(&pool, &top, &bottom, 0.26);
+            let run = |level: Isa| Sgm::at_level(params.clone(), level).compute(&pool, pair, &rig);
             let (fast, portable) = match (run(isa), run(Isa::Portable)) {
                 (Ok(a), Ok(b)) => (a, b),
                 (a, b) => return Some(format!("D = {d}, {search}: {:?} / {:?}", a.err(), b.err())),

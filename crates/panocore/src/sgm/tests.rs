@@ -14,6 +14,20 @@ use super::reference as r;
 use super::*;
 use crate::geometry::Equirect;
 
+/// [`Sgm::compute`] on two planes and a baseline, through the checked pair and rig (whose
+/// constructors refuse mismatched sizes and bad baselines).
+trait ComputeImages {
+    fn compute_images(&mut self, pool: &rayon::ThreadPool, top: &Plane<u8>, bottom: &Plane<u8>, baseline_m: f64) -> crate::Result<SgmOutput>;
+}
+
+impl ComputeImages for Sgm {
+    fn compute_images(&mut self, pool: &rayon::ThreadPool, top: &Plane<u8>, bottom: &Plane<u8>, baseline_m: f64) -> crate::Result<SgmOutput> {
+        let rig = crate::rig::Rig::new(baseline_m, crate::rig::Rig::DEFAULT_MIN_DEPTH_M)?;
+        self.compute(pool, crate::pair::StereoPair::new(top, bottom)?, &rig)
+    }
+}
+
+
 /// The default parameters with the exhaustive search, which the reference implements.
 fn full_search() -> SgmParams {
     SgmParams { search: Search::Full, ..SgmParams::default() }
@@ -455,7 +469,7 @@ fn pipeline_matches_reference() {
         for (isa, u8_paths) in Isa::available().into_iter().flat_map(|isa| [(isa, true), (isa, false)]) {
             for threads in [1, 2, 3] {
                 let mut sgm = Sgm::new(params.clone()).with_isa(isa).with_u8_paths(u8_paths);
-                let got = sgm.compute(&pool(threads), &top, &bottom, 0.26).unwrap();
+                let got = sgm.compute_images(&pool(threads), &top, &bottom, 0.26).unwrap();
                 let ws = sgm.workspace();
                 assert_eq!(&ws.disp_int[..w * h], &want.wta.disp_int[..], "{isa:?} case {i}: integer WTA");
                 assert!(same_f32(&ws.margin[..w * h], &want.wta.margin), "{isa:?} case {i}: margin");
@@ -468,7 +482,7 @@ fn pipeline_matches_reference() {
                 assert_eq!(got.valid, want.out.valid, "{isa:?} case {i} valid");
                 assert!(got.valid.data().iter().any(|&v| v), "case {i}: something must match");
                 // A second call on the same workspace gives the same result.
-                let again = sgm.compute(&pool(threads), &top, &bottom, 0.26).unwrap();
+                let again = sgm.compute_images(&pool(threads), &top, &bottom, 0.26).unwrap();
                 assert!(same_f32(again.depth_m.data(), got.depth_m.data()));
             }
         }
@@ -498,7 +512,7 @@ fn pyramid_matches_banded_reference() {
         for isa in Isa::available() {
             for threads in [1, 2] {
                 let mut sgm = Sgm::new(params.clone()).with_isa(isa);
-                let got = sgm.compute(&pool(threads), &top, &bottom, 0.26).unwrap();
+                let got = sgm.compute_images(&pool(threads), &top, &bottom, 0.26).unwrap();
                 let ws = sgm.workspace();
                 let (lo, n) = (ws.band_lo[..(h - y0) * w].to_vec(), ws.band_n[..(h - y0) * w].to_vec());
                 let (wc, hc) = pyramid::coarse_size(w, h);
@@ -556,7 +570,7 @@ fn pipeline_d256_matches_reference() {
     let want = reference_run(&top, &bottom, &params, 0.26);
     for u8_paths in [true, false] {
         let mut sgm = Sgm::new(params.clone()).with_u8_paths(u8_paths);
-        let got = sgm.compute(&pool(2), &top, &bottom, 0.26).unwrap();
+        let got = sgm.compute_images(&pool(2), &top, &bottom, 0.26).unwrap();
         let ws = sgm.workspace();
         assert_eq!(&ws.disp_int[..w * h], &want.wta.disp_int[..], "u8 {u8_paths}: integer WTA");
         assert!(same_f32(&ws.margin[..w * h], &want.wta.margin), "u8 {u8_paths}: margin");
@@ -677,7 +691,7 @@ fn analytic_room_is_accurate() {
     let (top, _) = room.render(size, baseline);
     let d = SgmParams::disparities_for_min_depth(size, baseline, 1.0);
     let params = SgmParams { num_disparities: d, ..full_search() };
-    let out = Sgm::new(params.clone()).compute(&pool(2), &top, &bottom, baseline).unwrap();
+    let out = Sgm::new(params.clone()).compute_images(&pool(2), &top, &bottom, baseline).unwrap();
     let (absrel, valid, bad) = score(&out, &gt, baseline, params.polar_limit_deg);
     eprintln!("analytic room 512×256 D={d}: AbsRel {absrel:.4}, valid {:.1} %, bad>1 {:.2} %", valid * 100.0, bad * 100.0);
     assert!(absrel <= 0.03, "AbsRel {absrel}");
@@ -704,10 +718,10 @@ fn rotate<T: Copy>(p: &Plane<T>, k: usize) -> Plane<T> {
 fn equivariance(params: &SgmParams, top: &Plane<u8>, bottom: &Plane<u8>, shifts: &[usize]) -> f64 {
     let p = pool(2);
     let mut sgm = Sgm::new(params.clone());
-    let base = sgm.compute(&p, top, bottom, 0.26).unwrap();
+    let base = sgm.compute_images(&p, top, bottom, 0.26).unwrap();
     let (mut same, mut all) = (0usize, 0usize);
     for &k in shifts {
-        let out = sgm.compute(&p, &rotate(top, k), &rotate(bottom, k), 0.26).unwrap();
+        let out = sgm.compute_images(&p, &rotate(top, k), &rotate(bottom, k), 0.26).unwrap();
         let want = rotate(&base.disparity_rad, k);
         for (a, b) in out.disparity_rad.data().iter().zip(want.data()) {
             all += 1;
@@ -857,34 +871,34 @@ fn bad_inputs_are_errors() {
     let mut sgm = Sgm::new(SgmParams { num_disparities: 8, ..full_search() });
     let a = Plane::filled(32, 16, 0u8);
     let b = Plane::filled(30, 15, 0u8);
-    let msg = sgm.compute(&p, &a, &b, 0.26).unwrap_err().to_string();
+    let msg = sgm.compute_images(&p, &a, &b, 0.26).unwrap_err().to_string();
     assert!(msg.contains("same size"), "{msg}");
     let c = Plane::filled(30, 16, 0u8);
-    assert!(matches!(sgm.compute(&p, &c, &c, 0.26), Err(Error::Geometry(_))));
+    assert!(matches!(sgm.compute_images(&p, &c, &c, 0.26), Err(Error::Geometry(_))));
     let z = Plane::filled(0, 0, 0u8);
-    assert!(sgm.compute(&p, &z, &z, 0.26).is_err());
+    assert!(sgm.compute_images(&p, &z, &z, 0.26).is_err());
     let mut big_d = Sgm::new(SgmParams { num_disparities: 16, ..full_search() });
-    let msg = big_d.compute(&p, &a, &a, 0.26).unwrap_err().to_string();
+    let msg = big_d.compute_images(&p, &a, &a, 0.26).unwrap_err().to_string();
     assert!(msg.contains("D = 16"), "{msg}");
-    assert!(sgm.compute(&p, &a, &a, 0.0).is_err());
-    assert!(sgm.compute(&p, &a, &a, f64::NAN).is_err());
+    assert!(sgm.compute_images(&p, &a, &a, 0.0).is_err());
+    assert!(sgm.compute_images(&p, &a, &a, f64::NAN).is_err());
     let mut bad = Sgm::new(SgmParams { p2: 5, ..full_search() });
-    assert!(bad.compute(&p, &a, &a, 0.26).is_err());
+    assert!(bad.compute_images(&p, &a, &a, 0.26).is_err());
     for (params, says) in [
         (SgmParams { smooth_radius: 16, ..full_search() }, "smoothing radius 16"),
         (SgmParams { smooth_range_rows: f32::NAN, ..full_search() }, "smoothing range"),
         (SgmParams { smooth_range_rel: 0.0, ..full_search() }, "relative smoothing range"),
     ] {
-        let msg = Sgm::new(SgmParams { num_disparities: 8, ..params }).compute(&p, &a, &a, 0.26).unwrap_err().to_string();
+        let msg = Sgm::new(SgmParams { num_disparities: 8, ..params }).compute_images(&p, &a, &a, 0.26).unwrap_err().to_string();
         assert!(msg.contains(says), "{msg}");
     }
     // A window wider than the image shrinks to it instead of failing.
     let tiny = Plane::filled(8, 4, 0u8);
-    assert!(Sgm::new(SgmParams { num_disparities: 2, smooth_radius: 15, ..full_search() }).compute(&p, &tiny, &tiny, 0.26).is_ok());
+    assert!(Sgm::new(SgmParams { num_disparities: 2, smooth_radius: 15, ..full_search() }).compute_images(&p, &tiny, &tiny, 0.26).is_ok());
     // Every row polar: one row is matched, nothing is valid, on every level.
     let (top, bottom) = random_pair(32, 16, 3);
     for isa in Isa::available() {
-        let out = Sgm::new(SgmParams { num_disparities: 8, polar_limit_deg: 0.0, ..full_search() }).with_isa(isa).compute(&p, &top, &bottom, 0.26).unwrap();
+        let out = Sgm::new(SgmParams { num_disparities: 8, polar_limit_deg: 0.0, ..full_search() }).with_isa(isa).compute_images(&p, &top, &bottom, 0.26).unwrap();
         assert!(out.valid.data().iter().all(|&v| !v), "{isa:?}");
     }
 }
@@ -924,7 +938,7 @@ fn timing_1024x512_d64() {
         let mut out = None;
         let cpu0 = crate::stats::process_cpu_ns();
         for _ in 0..25 {
-            let o = sgm.compute(&p, &top, &bottom, 0.26).unwrap();
+            let o = sgm.compute_images(&p, &top, &bottom, 0.26).unwrap();
             all.push(o.timings);
             out = Some(o);
         }
@@ -1056,7 +1070,7 @@ fn timing_filters() {
     let p = pool(threads);
     let params = SgmParams { num_disparities: 64, min_support_bits: None, speckle_max_px: 0, ..full_search() };
     let mut sgm = Sgm::new(params);
-    sgm.compute(&p, &top, &bottom, 0.26).unwrap();
+    sgm.compute_images(&p, &top, &bottom, 0.26).unwrap();
     let ws = sgm.workspace();
     let disp0 = ws.disp[..w * h].to_vec();
     let sup = ws.support[..w * h].to_vec();
@@ -1143,7 +1157,7 @@ fn pyramid_keeps_thin_and_near_structures() {
     let top = crate::synth::render_view(&scene, size, [0.0, 0.0, baseline]);
     let d = SgmParams::disparities_for_min_depth(size, baseline, 0.7);
     let (tl, bl) = (luma(&top.color), luma(&bottom.color));
-    let run = |search| Sgm::new(SgmParams { num_disparities: d, search, ..SgmParams::default() }).compute(&pool(2), &tl, &bl, baseline).unwrap();
+    let run = |search| Sgm::new(SgmParams { num_disparities: d, search, ..SgmParams::default() }).compute_images(&pool(2), &tl, &bl, baseline).unwrap();
     let (full, pyr) = (run(Search::Full), run(Search::Pyramid));
     // Points by their horizontal distance and height: the pole's surface, the box's near face.
     let pole = |lon: f64, lat: f64, g: f64| lon.abs() < 0.05 && (g * lat.cos() - POLE_M).abs() < POLE_RADIUS_M + 0.01 && (-1.2..1.7).contains(&(g * lat.sin()));
