@@ -9,6 +9,7 @@
 //! | [`evaluation`] | `eval`'s data-set metrics and the no-ground-truth reprojection check |
 //! | [`inference`] | ONNX Runtime loading, the model contract, the session pool, pre/post-processing |
 //! | [`pipeline`] | network ∥ SGM on one pair, then the anchored fusion (or the paper's median rule) |
+//! | [`cancel`] | one request's cancellation: its caller gone or its deadline passed, checked per stage |
 //! | [`choice`] | modes and devices chosen by name: names, help, `Display`, `FromStr` (no CLI parser) |
 //! | [`matchers`] | SGM matchers kept between requests within `--sgm-workspace-budget` |
 //! | [`server`] | the gRPC service (`serve`): API, validation, limits, metrics, health, shutdown |
@@ -16,6 +17,7 @@
 //!
 //! Pure computation (geometry, synthetic rooms, 3D60 I/O, metrics, SGM, fusion) lives in `panocore`.
 
+pub mod cancel;
 pub mod choice;
 pub mod cli;
 pub mod coverage;

@@ -25,7 +25,7 @@ use rayon::prelude::*;
 use crate::coverage::{CoverageCheck, CoverageWatch};
 use crate::matchers::MatcherPool;
 
-pub use crate::inference::Cancel;
+use crate::cancel::Cancel;
 use crate::inference::batcher::{BATCH_SIZE_METRIC, BatchError};
 use crate::inference::{self, BatchConfig, Batcher, Engine, preprocess};
 

@@ -145,7 +145,7 @@ fn a_cancelled_caller_is_not_computed() {
     let pipeline = Pipeline::new(engine(1), config).unwrap();
     let img = noise_image(128, 64, 3);
     let rig = Rig::new(0.26, Rig::DEFAULT_MIN_DEPTH_M).unwrap();
-    let cancel = panodepth::pipeline::Cancel::new(None, Some(std::time::Instant::now()));
+    let cancel = panodepth::cancel::Cancel::at(std::time::Instant::now());
     let before = batch_totals(&metrics);
     let err = pipeline.estimate_cancellable(StereoPair::new(&img, &img).unwrap(), &rig, Mode::Network, &cancel).unwrap_err();
     assert!(matches!(err, panodepth::pipeline::Error::Cancelled), "{err:#}");

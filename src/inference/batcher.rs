@@ -19,43 +19,20 @@
 //! Every batch run is counted in [`BatchStats`] and recorded as `panodepth_batch_size`.
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use super::Error;
+use crate::cancel::Cancel;
 
 /// Name of the Prometheus histogram of requests per network call.
 pub const BATCH_SIZE_METRIC: &str = "panodepth_batch_size";
 
 /// How often a waiting caller looks at its [`Cancel`], and a blocked sender retries a full queue.
 const POLL: Duration = Duration::from_millis(5);
-
-/// When a caller no longer wants its answer: a flag someone else raises (the service raises it
-/// when tonic drops the call) and/or a deadline. The default never fires.
-#[derive(Clone, Debug, Default)]
-pub struct Cancel {
-    flag: Option<Arc<AtomicBool>>,
-    deadline: Option<Instant>,
-}
-
-impl Cancel {
-    /// Never fires.
-    pub fn never() -> Self {
-        Self::default()
-    }
-
-    /// Fires when `flag` is raised or `deadline` passes.
-    pub fn new(flag: Option<Arc<AtomicBool>>, deadline: Option<Instant>) -> Self {
-        Self { flag, deadline }
-    }
-
-    pub fn is_cancelled(&self) -> bool {
-        self.flag.as_ref().is_some_and(|f| f.load(Ordering::Relaxed)) || self.deadline.is_some_and(|d| Instant::now() >= d)
-    }
-}
 
 /// Why [`Batcher::submit`] returned no output.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
@@ -410,14 +387,14 @@ mod tests {
         })
         .unwrap();
         // Already cancelled: refused before queueing.
-        let gone = Cancel::new(Some(Arc::new(AtomicBool::new(true))), None);
+        let (gone, guard) = Cancel::on_drop(None);
+        drop(guard);
         assert_eq!(batcher.submit(1, &gone), Err(BatchError::Cancelled));
-        let expired = Cancel::new(None, Some(Instant::now()));
+        let expired = Cancel::at(Instant::now());
         assert_eq!(batcher.submit(1, &expired), Err(BatchError::Cancelled));
         // Cancelled while queued: answered at once, dropped before any batch runs, the others
         // are computed.
-        let flag = Arc::new(AtomicBool::new(false));
-        let leaving = Cancel::new(Some(flag.clone()), None);
+        let (leaving, leaves) = Cancel::on_drop(None);
         let results = std::thread::scope(|s| {
             let blocker = s.spawn(|| batcher.submit(0, &Cancel::never()));
             while batcher.stats().batches == 0 {
@@ -425,7 +402,7 @@ mod tests {
             }
             let quitter = s.spawn(|| batcher.submit(100, &leaving));
             let stayer = s.spawn(|| batcher.submit(7, &Cancel::never()));
-            flag.store(true, Ordering::Relaxed);
+            drop(leaves);
             let quit = quitter.join().unwrap();
             release.send(()).unwrap();
             (blocker.join().unwrap(), quit, stayer.join().unwrap())
@@ -444,13 +421,12 @@ mod tests {
             Ok::<_, std::convert::Infallible>(inputs)
         })
         .unwrap();
-        let flag = Arc::new(AtomicBool::new(false));
-        let leaving = Cancel::new(Some(flag.clone()), None);
+        let (leaving, leaves) = Cancel::on_drop(None);
         let results = std::thread::scope(|s| {
             let quitter = s.spawn(|| batcher.submit(100, &leaving));
             // The quitter is queued or already seated when it leaves.
             std::thread::sleep(Duration::from_millis(20));
-            flag.store(true, Ordering::Relaxed);
+            drop(leaves);
             let quit = quitter.join().unwrap();
             let a = s.spawn(|| batcher.submit(7, &Cancel::never()));
             let b = s.spawn(|| batcher.submit(8, &Cancel::never()));

@@ -14,7 +14,7 @@ mod error;
 pub mod preprocess;
 pub mod runtime;
 
-pub use batcher::{BatchConfig, BatchError, Batcher, Cancel};
+pub use batcher::{BatchConfig, BatchError, Batcher};
 pub use contract::ModelContract;
 pub use engine::{Device, Engine, EngineConfig, ExecutionProvider};
 pub use error::Error;

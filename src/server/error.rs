@@ -1,5 +1,6 @@
 //! What can go wrong in a call, and the one place it becomes a gRPC status code.
 
+use crate::cancel::Cancelled;
 use crate::pipeline;
 
 /// A failed call. Every message says what to fix.
@@ -75,6 +76,13 @@ fn with_causes(err: &dyn std::error::Error) -> String {
 }
 
 /// The one mapping from service errors to gRPC statuses.
+/// A request whose caller left or whose deadline passed before a stage is past its deadline.
+impl From<Cancelled> for ServiceError {
+    fn from(err: Cancelled) -> Self {
+        Self::DeadlineExceeded(err.to_string())
+    }
+}
+
 impl From<ServiceError> for tonic::Status {
     fn from(err: ServiceError) -> Self {
         tonic::Status::new(err.code(), err.to_string())

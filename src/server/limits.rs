@@ -6,11 +6,11 @@
 //!   `--sessions` × `--batch-max` worker slots (so that dynamic batches can fill); the wait is the
 //!   queue time.
 //! * **Abandonment**: tonic drops a handler's future when its client cancels or its
-//!   `grpc-timeout` passes. A [`CancelOnDrop`] guard then raises a flag that the blocking worker
-//!   checks before each stage, so abandoned work stops costing CPU at the next stage boundary.
+//!   `grpc-timeout` passes. The handler's [`CancelOnDrop`](crate::cancel::CancelOnDrop) guard then
+//!   fires the request's [`Cancel`](crate::cancel::Cancel), which the blocking worker checks
+//!   before each stage, so abandoned work stops costing CPU at the next stage boundary.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
@@ -66,45 +66,6 @@ impl Limits {
     }
 }
 
-/// A flag the handler raises when its future is dropped (client gone, deadline passed).
-#[derive(Debug, Clone, Default)]
-pub struct Abandoned(Arc<AtomicBool>);
-
-impl Abandoned {
-    pub fn is_set(&self) -> bool {
-        self.0.load(Ordering::Relaxed)
-    }
-    /// The shared flag itself (handed to the pipeline's batcher as a [`crate::pipeline::Cancel`]).
-    pub fn flag(&self) -> Arc<AtomicBool> {
-        self.0.clone()
-    }
-}
-
-/// Raises its [`Abandoned`] flag on drop unless disarmed (the handler finished normally).
-#[derive(Debug)]
-pub struct CancelOnDrop {
-    flag: Abandoned,
-    armed: bool,
-}
-
-impl CancelOnDrop {
-    pub fn new() -> (Self, Abandoned) {
-        let flag = Abandoned::default();
-        (Self { flag: flag.clone(), armed: true }, flag)
-    }
-    pub fn disarm(mut self) {
-        self.armed = false;
-    }
-}
-
-impl Drop for CancelOnDrop {
-    fn drop(&mut self) {
-        if self.armed {
-            self.flag.0.store(true, Ordering::Relaxed);
-        }
-    }
-}
-
 /// The call's deadline from its `grpc-timeout` header (`<digits><unit>`, unit one of H M S m u n).
 pub fn deadline(metadata: &tonic::metadata::MetadataMap, now: Instant) -> Option<Instant> {
     now.checked_add(parse_timeout(metadata.get("grpc-timeout")?.to_str().ok()?)?)
@@ -154,14 +115,4 @@ mod tests {
         assert_eq!(deadline(&md, now), None);
     }
 
-    #[test]
-    fn dropping_an_armed_guard_raises_the_flag() {
-        let (guard, flag) = CancelOnDrop::new();
-        assert!(!flag.is_set());
-        drop(guard);
-        assert!(flag.is_set());
-        let (guard, flag) = CancelOnDrop::new();
-        guard.disarm();
-        assert!(!flag.is_set());
-    }
 }

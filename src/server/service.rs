@@ -26,14 +26,15 @@ use super::config::ServeArgs;
 use super::convert::{self, CheckedRequest};
 use super::edge::CallEdge;
 use super::error::ServiceError;
-use super::limits::{self, Abandoned, CancelOnDrop, Limits};
+use super::limits::{self, Limits};
 use super::metrics;
 use super::proto;
 use anyhow::Context;
 use panocore::pair::StereoPair;
 use panocore::rig::{RigFile, Rotation};
 
-use crate::pipeline::{Cancel, Estimate, Mode, Pipeline};
+use crate::cancel::Cancel;
+use crate::pipeline::{Estimate, Mode, Pipeline};
 
 /// What all calls share.
 pub struct ServiceState {
@@ -155,13 +156,13 @@ impl ServiceState {
             )));
         }
 
-        let (guard, abandoned) = CancelOnDrop::new();
+        let (cancel, guard) = Cancel::on_drop(deadline);
         let state = self.clone();
         let (answer, answered) = tokio::sync::oneshot::channel();
         self.compute_threads.spawn(move || {
             let _slots = (admission, worker);
             let _enter = span.enter();
-            let result = compute(&pipeline, checked, state.max_pixels, deadline, &abandoned, queue_ms);
+            let result = compute(&pipeline, checked, state.max_pixels, &cancel, queue_ms);
             drop(_slots);
             metrics::in_flight(state.limits.in_flight());
             metrics::sgm_workspace(pipeline.idle_sgm_workspace_bytes());
@@ -179,27 +180,16 @@ fn compute(
     pipeline: &Pipeline,
     req: CheckedRequest,
     max_pixels: usize,
-    deadline: Option<Instant>,
-    abandoned: &Abandoned,
+    cancel: &Cancel,
     queue_ms: f64,
 ) -> Result<proto::EstimateResponse, ServiceError> {
-    let still_wanted = |stage: &str| -> Result<(), ServiceError> {
-        if abandoned.is_set() {
-            return Err(ServiceError::DeadlineExceeded(format!("the caller left (cancelled or past its deadline) before {stage}")));
-        }
-        if deadline.is_some_and(|d| Instant::now() >= d) {
-            return Err(ServiceError::DeadlineExceeded(format!("the deadline passed before {stage}")));
-        }
-        Ok(())
-    };
     let t_all = Instant::now();
-    still_wanted("decoding")?;
+    cancel.check("decoding")?;
     let top = convert::decode(&req.top, max_pixels)?;
     let bottom = convert::decode(&req.bottom, max_pixels)?;
     let decode_ms = t_all.elapsed().as_secs_f64() * 1e3;
-    still_wanted("the pipeline")?;
-    let cancel = Cancel::new(Some(abandoned.flag()), deadline);
-    let est = pipeline.estimate_cancellable(StereoPair::new(&top, &bottom).map_err(crate::pipeline::Error::from)?, &req.rig, req.mode, &cancel)?;
+    cancel.check("the pipeline")?;
+    let est = pipeline.estimate_cancellable(StereoPair::new(&top, &bottom).map_err(crate::pipeline::Error::from)?, &req.rig, req.mode, cancel)?;
 
     let t_encode = Instant::now();
     let model_version = pipeline.engine().contract().model_version.clone();
