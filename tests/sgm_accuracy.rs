@@ -3,15 +3,11 @@
 //! pixels more than one row off the exact disparity.
 
 use panocore::geometry::{Equirect, VerticalRig};
+use panocore::metrics::DisparityScore;
 use panocore::raster::Plane;
 use panocore::sgm::{Sgm, SgmOutput, SgmParams, luma};
 use panocore::synth::{Preset, Scene, ViewRender, render_view};
 
-struct Score {
-    abs_rel: f64,
-    valid: f64,
-    bad: f64,
-}
 
 /// Calls `f(x, y, latitude, true depth, valid)` for every scored pixel: within the polar limit,
 /// with a finite positive ground truth.
@@ -31,23 +27,6 @@ fn for_each_scored(out: &SgmOutput, gt: &Plane<f32>, polar_limit_deg: f64, mut f
     }
 }
 
-fn score(out: &SgmOutput, gt: &Plane<f32>, rig: VerticalRig, polar_limit_deg: f64) -> Score {
-    let size = Equirect::new(gt.width(), gt.height()).unwrap();
-    let (mut abs_rel, mut n, mut bad, mut evaluated) = (0.0, 0usize, 0usize, 0usize);
-    for_each_scored(out, gt, polar_limit_deg, |x, y, lat, g, valid| {
-        evaluated += 1;
-        if !valid {
-            return;
-        }
-        n += 1;
-        abs_rel += (*out.depth_m.get(x, y) as f64 - g).abs() / g;
-        let gd = size.disparity_rows(rig.disparity_from_depth(lat, g));
-        if (size.disparity_rows(*out.disparity_rad.get(x, y) as f64) - gd).abs() > 1.0 {
-            bad += 1;
-        }
-    });
-    Score { abs_rel: abs_rel / n.max(1) as f64, valid: n as f64 / evaluated.max(1) as f64, bad: bad as f64 / n.max(1) as f64 }
-}
 
 /// One standard-preset room (seed 7, sample `index`) seen by a 0.26 m rig, with the default SGM
 /// parameters and D sized from the nearest surface seen within the polar limit (as a rig's
@@ -79,9 +58,9 @@ fn room(height: usize, index: usize) -> Room {
 
 impl Room {
     /// SGM with `params` on this room's pair, and its score against the true depth.
-    fn matched(&self, pool: &rayon::ThreadPool, params: &SgmParams) -> (SgmOutput, Score) {
+    fn matched(&self, pool: &rayon::ThreadPool, params: &SgmParams) -> (SgmOutput, DisparityScore) {
         let out = Sgm::new(params.clone()).compute(pool, panocore::pair::StereoPair::new(&luma(&self.top.color), &luma(&self.bottom.color)).unwrap(), &panocore::rig::Rig::new(self.rig.baseline_m, panocore::rig::Rig::DEFAULT_MIN_DEPTH_M).unwrap()).unwrap();
-        let s = score(&out, &self.bottom.depth, self.rig, params.polar_limit_deg);
+        let s = out.score(&self.bottom.depth, self.rig, params.polar_limit_deg);
         (out, s)
     }
 }
@@ -100,13 +79,13 @@ fn check(height: usize, index: usize, max_abs_rel: f64, max_bad: f64) {
         "room {index} at {}×{} (min depth {min_depth:.2} m, D = {d}): AbsRel {:.4}, valid {:.1} %, bad>1 {:.2} %",
         size.width(),
         size.height(),
-        s.abs_rel,
-        s.valid * 100.0,
-        s.bad * 100.0
+        s.abs_rel(),
+        s.valid_fraction() * 100.0,
+        s.bad_fraction() * 100.0
     );
-    assert!(s.abs_rel <= max_abs_rel, "room {index}: AbsRel {}", s.abs_rel);
-    assert!(s.valid >= 0.65, "room {index}: valid {}", s.valid);
-    assert!(s.bad <= max_bad, "room {index}: bad {}", s.bad);
+    assert!(s.abs_rel() <= max_abs_rel, "room {index}: AbsRel {}", s.abs_rel());
+    assert!(s.valid_fraction() >= 0.65, "room {index}: valid {}", s.valid_fraction());
+    assert!(s.bad_fraction() <= max_bad, "room {index}: bad {}", s.bad_fraction());
 }
 
 /// All six rooms meet the 512×256 targets. Rooms 1, 4 and 5 did not before the
@@ -130,7 +109,7 @@ fn smoothing_averages_out_sub_pixel_noise_on_a_far_room() {
     let (with, s) = room.matched(&pool, &room.params);
     let (without, r) = room.matched(&pool, &SgmParams { smooth_radius: 0, ..room.params.clone() });
     assert_eq!(with.valid.data(), without.valid.data());
-    assert!(s.abs_rel < 0.85 * r.abs_rel, "AbsRel {} smoothed vs {} not", s.abs_rel, r.abs_rel);
+    assert!(s.abs_rel() < 0.85 * r.abs_rel(), "AbsRel {} smoothed vs {} not", s.abs_rel(), r.abs_rel());
 }
 
 #[test]
@@ -179,8 +158,8 @@ fn diagnose() {
     panocore::io::write_png(&dir.join(format!("room{index}_bottom.png")), &bottom.color).unwrap();
     panocore::io::write_png(&dir.join(format!("room{index}_top.png")), &top.color).unwrap();
     panocore::io::write_png(&dir.join(format!("room{index}_error.png")), &err).unwrap();
-    let s = score(&out, &bottom.depth, rig, params.polar_limit_deg);
-    eprintln!("room {index}: D = {d}, AbsRel {:.4}, valid {:.1} %, bad {:.2} %", s.abs_rel, s.valid * 100.0, s.bad * 100.0);
+    let s = out.score(&bottom.depth, rig, params.polar_limit_deg);
+    eprintln!("room {index}: D = {d}, AbsRel {:.4}, valid {:.1} %, bad {:.2} %", s.abs_rel(), s.valid_fraction() * 100.0, s.bad_fraction() * 100.0);
     eprintln!("bad pixels: {n_bad}, their AbsRel sum {abs_rel_bad:.1} (mean {:.3})", abs_rel_bad / n_bad.max(1) as f64);
     let band = |v: &[usize], k: usize| v.chunks(k).map(|c| c.iter().sum::<usize>()).collect::<Vec<_>>();
     eprintln!("bad per 16 rows: {:?}", band(&bad_rows, 16));
@@ -224,8 +203,8 @@ fn variants() {
     ];
     for (name, p) in variants {
         let out = Sgm::new(p.clone()).compute(&pool, panocore::pair::StereoPair::new(&tl, &bl).unwrap(), &panocore::rig::Rig::new(rig.baseline_m, panocore::rig::Rig::DEFAULT_MIN_DEPTH_M).unwrap()).unwrap();
-        let s = score(&out, &bottom.depth, rig, p.polar_limit_deg);
-        eprintln!("room {index} {name:<12} AbsRel {:.4} valid {:5.1} % bad {:5.2} %", s.abs_rel, s.valid * 100.0, s.bad * 100.0);
+        let s = out.score(&bottom.depth, rig, p.polar_limit_deg);
+        eprintln!("room {index} {name:<12} AbsRel {:.4} valid {:5.1} % bad {:5.2} %", s.abs_rel(), s.valid_fraction() * 100.0, s.bad_fraction() * 100.0);
     }
 }
 
@@ -259,9 +238,9 @@ fn room_survey() {
             size.width(),
             size.height(),
             params.num_disparities,
-            s.abs_rel,
-            s.valid * 100.0,
-            s.bad * 100.0
+            s.abs_rel(),
+            s.valid_fraction() * 100.0,
+            s.bad_fraction() * 100.0
         );
         if std::env::var("SGM_DETAIL").is_ok_and(|v| v == "1") {
             detail(&out, &room.bottom.depth, size, rig, params.polar_limit_deg);

@@ -15,6 +15,7 @@ use std::process::Command;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
+use panocore::metrics::DisparityScore;
 use panocore::pair::StereoPair;
 use panocore::rig::Rig;
 use panocore::geometry::{Equirect, VerticalRig};
@@ -96,54 +97,6 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     }
 }
 
-/// Accuracy of a disparity map (rows, NaN invalid) on the non-polar pixels with finite truth.
-#[derive(Default, Clone, Copy)]
-struct Score {
-    evaluated: usize,
-    valid: usize,
-    bad: usize,
-    abs_rel: f64,
-}
-
-impl Score {
-    fn add(&mut self, other: Score) {
-        self.evaluated += other.evaluated;
-        self.valid += other.valid;
-        self.bad += other.bad;
-        self.abs_rel += other.abs_rel;
-    }
-}
-
-fn score(size: Equirect, rig: VerticalRig, gt_depth: &Plane<f32>, disp_rows: &[f32], polar_limit_deg: f64) -> Score {
-    let mut s = Score::default();
-    let (w, h) = (size.width(), size.height());
-    for y in 0..h {
-        let lat = size.latitude(y as f64);
-        if lat.abs() > polar_limit_deg.to_radians() {
-            continue;
-        }
-        for x in 0..w {
-            let g = *gt_depth.get(x, y) as f64;
-            if !(g.is_finite() && g > 0.0) {
-                continue;
-            }
-            s.evaluated += 1;
-            let d = disp_rows[y * w + x] as f64;
-            if !d.is_finite() {
-                continue;
-            }
-            let gd = size.disparity_rows(rig.disparity_from_depth(lat, g));
-            s.valid += 1;
-            if (d - gd).abs() > 1.0 {
-                s.bad += 1;
-            }
-            let z = rig.depth_from_disparity(lat, size.disparity_rad(d));
-            s.abs_rel += if z.is_finite() { ((z - g).abs() / g).min(1.0) } else { 1.0 };
-        }
-    }
-    s
-}
-
 struct Pair {
     top: Plane<u8>,
     bottom: Plane<u8>,
@@ -222,7 +175,7 @@ struct Row {
     name: String,
     ours: bool,
     ms: f64,
-    score: Score,
+    score: DisparityScore,
     /// Our rows: `ms` over OpenCV HH's and SGBM_3WAY's in the same run.
     vs_hh: Option<f64>,
     vs_3way: Option<f64>,
@@ -296,14 +249,14 @@ fn bench_one_d(a: &SgmBenchArgs, d: usize, size: Equirect, rig: VerticalRig, bas
     let mean_of_medians = |v: &mut [Vec<f64>]| v.iter_mut().map(|v| median(v)).sum::<f64>() / a.pairs as f64;
     let mut rows: Vec<Row> = Vec::new();
     for o in ours.iter_mut() {
-        let mut s = Score::default();
+        let mut s = DisparityScore::default();
         for (i, p) in pairs.iter().enumerate() {
-            s.add(score(size, rig, &p.gt, &o.disp[i], polar));
+            s.add(DisparityScore::of(size, rig, &p.gt, &o.disp[i], polar));
         }
         rows.push(Row { name: o.name(), ours: true, ms: mean_of_medians(&mut o.ms), score: s, vs_hh: None, vs_3way: None });
     }
     for (m, mode) in modes.iter().enumerate() {
-        let mut s = Score::default();
+        let mut s = DisparityScore::default();
         for (i, p) in pairs.iter().enumerate() {
             let path = dir.join(format!("{mode}_{i}.npy"));
             let dm: ndarray::Array2<f32> = ndarray_npy::read_npy(&path).with_context(|| format!("reading {}", path.display()))?;
@@ -311,7 +264,7 @@ fn bench_one_d(a: &SgmBenchArgs, d: usize, size: Equirect, rig: VerticalRig, bas
                 bail!("{} is {:?}, expected {}×{}", path.display(), dm.dim(), size.height(), size.width());
             }
             let v: Vec<f32> = dm.iter().copied().collect();
-            s.add(score(size, rig, &p.gt, &v, polar));
+            s.add(DisparityScore::of(size, rig, &p.gt, &v, polar));
         }
         rows.push(Row { name: format!("OpenCV {mode}"), ours: false, ms: mean_of_medians(&mut cv_ms[m]), score: s, vs_hh: None, vs_3way: None });
     }
@@ -344,7 +297,7 @@ fn bench_one_d(a: &SgmBenchArgs, d: usize, size: Equirect, rig: VerticalRig, bas
             ratio(r.vs_3way),
             pct(r.score.bad, r.score.valid),
             pct(r.score.valid, r.score.evaluated),
-            r.score.abs_rel / r.score.valid.max(1) as f64
+            r.score.abs_rel()
         );
     }
     for o in &ours {

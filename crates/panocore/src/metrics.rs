@@ -23,6 +23,7 @@
 
 use std::fmt;
 
+use crate::geometry::{Equirect, VerticalRig};
 use crate::raster::{DepthMap, Plane};
 use crate::stats::median;
 use crate::{Error, Result};
@@ -260,6 +261,71 @@ impl Extend<DepthMetrics> for MetricsAggregate {
         for m in iter {
             self.add(&m);
         }
+    }
+}
+
+/// How well a disparity map matches exact depth: over the pixels within the polar limit that have
+/// a finite positive true depth (`evaluated`), how many the matcher kept (`valid`), how many of
+/// those are more than one row off the exact disparity (`bad`), and their Abs Rel (each pixel's
+/// capped at 1, a disparity at infinity counting 1). Sums, so that scenes add up.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct DisparityScore {
+    pub evaluated: usize,
+    pub valid: usize,
+    pub bad: usize,
+    pub abs_rel_sum: f64,
+}
+
+impl DisparityScore {
+    /// Scores `disparity_rows` (row-major, NaN where invalid) of a `size` image against
+    /// `gt_depth`, radial metres from the bottom camera of `rig`.
+    pub fn of(size: Equirect, rig: VerticalRig, gt_depth: &Plane<f32>, disparity_rows: &[f32], polar_limit_deg: f64) -> Self {
+        let mut s = Self::default();
+        let (w, h) = (size.width(), size.height());
+        for y in 0..h {
+            let lat = size.latitude(y as f64);
+            if lat.abs() > polar_limit_deg.to_radians() {
+                continue;
+            }
+            for x in 0..w {
+                let g = f64::from(*gt_depth.get(x, y));
+                if !(g.is_finite() && g > 0.0) {
+                    continue;
+                }
+                s.evaluated += 1;
+                let d = f64::from(disparity_rows[y * w + x]);
+                if !d.is_finite() {
+                    continue;
+                }
+                s.valid += 1;
+                if (d - size.disparity_rows(rig.disparity_from_depth(lat, g))).abs() > 1.0 {
+                    s.bad += 1;
+                }
+                let z = rig.depth_from_disparity(lat, size.disparity_rad(d));
+                s.abs_rel_sum += if z.is_finite() { ((z - g).abs() / g).min(1.0) } else { 1.0 };
+            }
+        }
+        s
+    }
+
+    pub fn add(&mut self, other: Self) {
+        self.evaluated += other.evaluated;
+        self.valid += other.valid;
+        self.bad += other.bad;
+        self.abs_rel_sum += other.abs_rel_sum;
+    }
+
+    /// Abs Rel over the valid pixels.
+    pub fn abs_rel(&self) -> f64 {
+        self.abs_rel_sum / self.valid.max(1) as f64
+    }
+    /// Share of the evaluated pixels that are valid.
+    pub fn valid_fraction(&self) -> f64 {
+        self.valid as f64 / self.evaluated.max(1) as f64
+    }
+    /// Share of the valid pixels more than one row off.
+    pub fn bad_fraction(&self) -> f64 {
+        self.bad as f64 / self.valid.max(1) as f64
     }
 }
 

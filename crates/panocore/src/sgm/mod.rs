@@ -82,9 +82,8 @@ pub use selfcheck::{KernelCheck, kernel_check};
 pub use simd::Isa;
 pub use timings::{STAGE_NAMES, SgmTimings, Stat};
 
-use crate::geometry::Equirect;
-#[cfg(doc)]
-use crate::geometry::VerticalRig;
+use crate::geometry::{Equirect, VerticalRig};
+use crate::metrics::DisparityScore;
 use crate::pair::StereoPair;
 use crate::raster::{Plane, RgbImage};
 use crate::rig::Rig;
@@ -112,6 +111,14 @@ pub struct SgmOutput {
 }
 
 impl SgmOutput {
+    /// This result against the exact depth `gt_depth` of the bottom camera of `rig`, within
+    /// `polar_limit_deg` ([`DisparityScore`]).
+    pub fn score(&self, gt_depth: &Plane<f32>, rig: VerticalRig, polar_limit_deg: f64) -> DisparityScore {
+        let size = Equirect::new(gt_depth.width(), gt_depth.height()).expect("the output's own grid");
+        let rows: Vec<f32> = self.disparity_rad.data().iter().map(|&r| size.disparity_rows(f64::from(r)) as f32).collect();
+        DisparityScore::of(size, rig, gt_depth, &rows, polar_limit_deg)
+    }
+
     /// The maps fusion anchors on.
     pub fn maps(&self) -> crate::fusion::SgmMaps<'_> {
         crate::fusion::SgmMaps { depth_m: self.depth_m.data(), disparity_rad: self.disparity_rad.data(), confidence: self.confidence.data() }

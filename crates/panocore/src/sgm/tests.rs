@@ -654,32 +654,8 @@ impl AnalyticRoom {
 /// Abs Rel, valid fraction of the non-polar pixels, and the fraction of valid pixels off by more
 /// than one row.
 fn score(out: &SgmOutput, gt: &Plane<f32>, baseline_m: f64, polar_limit_deg: f64) -> (f64, f64, f64) {
-    let (w, h) = (gt.width(), gt.height());
-    let size = Equirect::new(w, h).unwrap();
-    let rig = crate::geometry::VerticalRig::new(baseline_m);
-    let (mut absrel, mut n, mut bad, mut nonpolar) = (0.0, 0usize, 0usize, 0usize);
-    for y in 0..h {
-        if r::row_is_polar(y, h, polar_limit_deg) {
-            continue;
-        }
-        let lat = size.latitude(y as f64);
-        for x in 0..w {
-            nonpolar += 1;
-            if !*out.valid.get(x, y) {
-                continue;
-            }
-            let g = *gt.get(x, y) as f64;
-            let z = *out.depth_m.get(x, y) as f64;
-            absrel += (z - g).abs() / g;
-            n += 1;
-            let gd = size.disparity_rows(rig.disparity_from_depth(lat, g));
-            let dd = size.disparity_rows(*out.disparity_rad.get(x, y) as f64);
-            if (gd - dd).abs() > 1.0 {
-                bad += 1;
-            }
-        }
-    }
-    (absrel / n as f64, n as f64 / nonpolar as f64, bad as f64 / n as f64)
+    let s = out.score(gt, crate::geometry::VerticalRig::new(baseline_m), polar_limit_deg);
+    (s.abs_rel(), s.valid_fraction(), s.bad_fraction())
 }
 
 #[test]
