@@ -9,25 +9,21 @@ pub trait Float: Copy {
     fn mean2(a: Self, b: Self) -> Self;
 }
 
-impl Float for f32 {
-    const NAN: Self = f32::NAN;
-    fn total_cmp(&self, other: &Self) -> std::cmp::Ordering {
-        f32::total_cmp(self, other)
-    }
-    fn mean2(a: Self, b: Self) -> Self {
-        0.5 * (a + b)
-    }
+macro_rules! float {
+    ($t:ty) => {
+        impl Float for $t {
+            const NAN: Self = <$t>::NAN;
+            fn total_cmp(&self, other: &Self) -> std::cmp::Ordering {
+                <$t>::total_cmp(self, other)
+            }
+            fn mean2(a: Self, b: Self) -> Self {
+                0.5 * (a + b)
+            }
+        }
+    };
 }
-
-impl Float for f64 {
-    const NAN: Self = f64::NAN;
-    fn total_cmp(&self, other: &Self) -> std::cmp::Ordering {
-        f64::total_cmp(self, other)
-    }
-    fn mean2(a: Self, b: Self) -> Self {
-        0.5 * (a + b)
-    }
-}
+float!(f32);
+float!(f64);
 
 /// The median by selection (O(n), reorders `values`): the mean of the two middle values for an
 /// even count, NaN for none.
