@@ -15,6 +15,9 @@ use panodepth::inference::{Device, Engine, EngineConfig};
 use panodepth::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
 use panocore::pair::StereoPair;
 
+mod service_support;
+use service_support::Server;
+
 fn engine(sessions: usize) -> Engine {
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny-padenet.onnx");
     Engine::load(&model, &EngineConfig { device: Device::Auto, sessions, intra_threads: 1 }).expect("tiny model loads")
@@ -47,7 +50,7 @@ fn recorder() -> MutexGuard<'static, PrometheusHandle> {
 /// `(frames, calls)`: the sum and count of `panodepth_batch_size` so far.
 fn batch_totals(metrics: &PrometheusHandle) -> (f64, f64) {
     let scrape = metrics.render();
-    let get = |name: &str| scrape.lines().find_map(|line| line.strip_prefix(name)?.strip_prefix(' ')?.trim().parse().ok()).unwrap_or(0.0);
+    let get = |name: &str| Server::metric(&scrape, name).unwrap_or(0.0);
     (get(&format!("{BATCH_SIZE_METRIC}_sum")), get(&format!("{BATCH_SIZE_METRIC}_count")))
 }
 

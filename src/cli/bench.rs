@@ -205,10 +205,11 @@ fn bench_one_d(a: &SgmBenchArgs, d: usize, size: Equirect, rig: VerticalRig, bas
         for o in ours.iter_mut() {
             eprintln!("D = {d}, round {}/{}: ours ({}) …", round + 1, a.rounds, o.name());
             for (i, p) in pairs.iter().enumerate() {
-                o.sgm.compute(pool, StereoPair::new(&p.top, &p.bottom)?, &sgm_rig)?; // warm-up (workspace, caches)
+                let pair = StereoPair::new(&p.top, &p.bottom)?;
+                o.sgm.compute(pool, pair, &sgm_rig)?; // warm-up (workspace, caches)
                 for _ in 0..a.repeat {
                     let t = Instant::now();
-                    let out = o.sgm.compute(pool, StereoPair::new(&p.top, &p.bottom)?, &sgm_rig)?;
+                    let out = o.sgm.compute(pool, pair, &sgm_rig)?;
                     o.ms[i].push(t.elapsed().as_secs_f64() * 1e3);
                     o.stages.push(out.timings);
                     if o.disp[i].is_empty() {

@@ -75,7 +75,6 @@ fn with_causes(err: &dyn std::error::Error) -> String {
     message
 }
 
-/// The one mapping from service errors to gRPC statuses.
 /// A request whose caller left or whose deadline passed before a stage is past its deadline.
 impl From<Cancelled> for ServiceError {
     fn from(err: Cancelled) -> Self {
@@ -83,6 +82,7 @@ impl From<Cancelled> for ServiceError {
     }
 }
 
+/// The one mapping from service errors to gRPC statuses.
 impl From<ServiceError> for tonic::Status {
     fn from(err: ServiceError) -> Self {
         tonic::Status::new(err.code(), err.to_string())

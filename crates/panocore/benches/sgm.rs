@@ -49,12 +49,13 @@ fn pair_saved(height: usize, save: Option<&std::path::Path>) -> (Plane<u8>, Plan
 
 fn bench(c: &mut Criterion) {
     let (top, bottom, rig) = pair(512);
+    let (stereo, sgm_rig) = (StereoPair::new(&top, &bottom).unwrap(), Rig::new(rig.baseline_m, Rig::DEFAULT_MIN_DEPTH_M).unwrap());
     let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
     let mut group = c.benchmark_group("sgm_1024x512_d64_2threads");
     group.sample_size(20);
     for (name, paths) in [("8paths", Paths::Eight), ("4paths", Paths::Four)] {
         let mut sgm = Sgm::new(SgmParams { num_disparities: 64, paths, ..SgmParams::default() });
-        group.bench_function(name, |b| b.iter(|| sgm.compute(&pool, StereoPair::new(&top, &bottom).unwrap(), &Rig::new(rig.baseline_m, Rig::DEFAULT_MIN_DEPTH_M).unwrap()).unwrap()));
+        group.bench_function(name, |b| b.iter(|| sgm.compute(&pool, stereo, &sgm_rig).unwrap()));
     }
     group.finish();
 }
@@ -82,6 +83,7 @@ fn quick(args: &[String]) {
     // `--save-pairs DIR`: also write the pair as PNG for OpenCV.
     let save = arg(args, "--save-pairs", String::new());
     let (top, bottom, rig) = pair_saved(height, (!save.is_empty()).then(|| std::path::Path::new(&save)));
+    let (stereo, sgm_rig) = (StereoPair::new(&top, &bottom).unwrap(), Rig::new(rig.baseline_m, Rig::DEFAULT_MIN_DEPTH_M).unwrap());
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
     println!("{}×{height}, D = {d}, {threads} thread(s), {calls} calls per configuration, interleaved (ms)", 2 * height);
     println!(
@@ -110,14 +112,14 @@ fn quick(args: &[String]) {
     let mut stages: Vec<Vec<SgmTimings>> = vec![Vec::new(); configs.len()];
     let mut cpu = vec![0u64; configs.len()];
     for (_, sgm) in &mut configs {
-        sgm.compute(&pool, StereoPair::new(&top, &bottom).unwrap(), &Rig::new(rig.baseline_m, Rig::DEFAULT_MIN_DEPTH_M).unwrap()).unwrap();
+        sgm.compute(&pool, stereo, &sgm_rig).unwrap();
     }
     // Round-robin, so that the configurations share whatever else the machine is doing.
     for _ in 0..calls {
         for (k, (_, sgm)) in configs.iter_mut().enumerate() {
             let cpu0 = panocore::stats::process_cpu_ns();
             let t = Instant::now();
-            let out = sgm.compute(&pool, StereoPair::new(&top, &bottom).unwrap(), &Rig::new(rig.baseline_m, Rig::DEFAULT_MIN_DEPTH_M).unwrap()).unwrap();
+            let out = sgm.compute(&pool, stereo, &sgm_rig).unwrap();
             wall[k].push(t.elapsed().as_secs_f64() * 1e3);
             cpu[k] += panocore::stats::process_cpu_ns() - cpu0;
             stages[k].push(out.timings);

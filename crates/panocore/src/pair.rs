@@ -64,10 +64,6 @@ impl<I> StereoPair<I> {
     pub fn size(&self) -> Equirect {
         self.size
     }
-    /// The pair borrowed.
-    pub fn as_ref(&self) -> StereoPair<&I> {
-        StereoPair { top: &self.top, bottom: &self.bottom, size: self.size }
-    }
     pub fn into_parts(self) -> (I, I) {
         (self.top, self.bottom)
     }

@@ -226,7 +226,8 @@ impl Sgm {
     /// exceed [`MAX_WORKSPACE_BYTES`].
     pub fn compute(&mut self, pool: &rayon::ThreadPool, pair: StereoPair<&Plane<u8>>, rig: &Rig) -> Result<SgmOutput> {
         let t_all = Instant::now();
-        let size = self.check(pair.size(), rig)?;
+        let size = pair.size();
+        self.check(size, rig)?;
         let (top, bottom) = pair.into_parts();
         let baseline_m = rig.baseline_m();
         let (w, h) = (size.width(), size.height());
@@ -269,7 +270,7 @@ impl Sgm {
 
     /// Checks the parameters against the size, the rig's orientation and the workspace size, and
     /// notes the workspace's size.
-    fn check(&mut self, size: Equirect, rig: &Rig) -> Result<Equirect> {
+    fn check(&mut self, size: Equirect, rig: &Rig) -> Result<()> {
         let p = &self.params;
         p.validate(size)?;
         if !rig.top_rotation().is_identity() {
@@ -288,7 +289,7 @@ impl Sgm {
             )));
         }
         self.ws_bytes = self.ws_bytes.max(need);
-        Ok(size)
+        Ok(())
     }
 
     /// Intermediate results of the last [`Sgm::compute`], for the stage tests.
