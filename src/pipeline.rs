@@ -108,6 +108,8 @@ pub struct Estimate {
     pub depth_m: Plane<f32>,
     pub network_depth_m: Option<Plane<f32>>,
     pub sgm_depth_m: Option<Plane<f32>>,
+    /// SGM's weak matches, NaN elsewhere (`SgmOutput::weak_depth_m`: fusion's weak anchors).
+    pub sgm_weak_depth_m: Option<Plane<f32>>,
     /// SGM's confidence.
     pub confidence: Option<Plane<f32>>,
     /// Fused mode: the confidence of `depth_m` (see `panocore::fusion::anchored`); zeros when
@@ -315,11 +317,11 @@ impl Pipeline {
         };
         timings.fusion_ms = t_fuse.elapsed().as_secs_f64() * 1e3;
         timings.total_ms = t_all.elapsed().as_secs_f64() * 1e3;
-        let (sgm_depth_m, confidence) = match sgm {
-            Some(s) => (Some(s.depth_m), Some(s.confidence)),
-            None => (None, None),
+        let (sgm_depth_m, sgm_weak_depth_m, confidence) = match sgm {
+            Some(s) => (Some(s.depth_m), Some(s.weak_depth_m), Some(s.confidence)),
+            None => (None, None, None),
         };
-        Ok(Estimate { depth_m, network_depth_m, sgm_depth_m, confidence, fused_confidence, anchored, scale, sgm_valid_fraction, coverage, timings })
+        Ok(Estimate { depth_m, network_depth_m, sgm_depth_m, sgm_weak_depth_m, confidence, fused_confidence, anchored, scale, sgm_valid_fraction, coverage, timings })
     }
 
     /// Network inverse depth resized to the input size, and its wall time.

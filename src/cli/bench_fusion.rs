@@ -75,6 +75,8 @@ pub struct AnchoredArgs {
     sgm_noise_log: f64,
     #[arg(long, default_value_t = AnchoredParams::default().disparity_noise_px)]
     disparity_noise_px: f64,
+    #[arg(long, default_value_t = AnchoredParams::default().weak_confidence)]
+    weak_confidence: f64,
 }
 
 impl AnchoredArgs {
@@ -91,6 +93,7 @@ impl AnchoredArgs {
             reach_px: self.reach_px,
             sgm_noise_log: self.sgm_noise_log,
             disparity_noise_px: self.disparity_noise_px,
+            weak_confidence: self.weak_confidence,
         }
     }
 }
@@ -98,13 +101,14 @@ impl AnchoredArgs {
 const METHODS: [&str; 4] = ["median", "membrane (SGM only)", "local grid 16×8", "anchored"];
 
 /// Runs one method on one estimate's maps; `None` when it cannot anchor.
-fn fuse(method: usize, est: &Estimate, disparity: &[f32], guide: &[u8], params: &FusionParams) -> anyhow::Result<Option<Vec<f32>>> {
+fn fuse(method: usize, est: &Estimate, disparity: &Disparities, guide: &[u8], params: &FusionParams) -> anyhow::Result<Option<Vec<f32>>> {
     let net = est.network_depth_m.as_ref().context("network depth")?;
     let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
     let conf = est.confidence.as_ref().context("SGM confidence")?;
+    let weak = est.sgm_weak_depth_m.as_ref().context("SGM weak matches")?;
     let size = Equirect::new(net.width(), net.height())?;
     let inv: Vec<f32> = net.data().iter().map(|d| 1.0 / d).collect();
-    let maps = fusion::SgmMaps { depth_m: sgm.data(), disparity_rad: disparity, confidence: conf.data() };
+    let maps = fusion::SgmMaps { depth_m: sgm.data(), disparity_rad: &disparity.strong, confidence: conf.data(), weak_depth_m: weak.data(), weak_disparity_rad: &disparity.weak };
     let r = match method {
         0 => fusion::median_scale(&inv, sgm.data(), conf.data(), params).map(|s| fusion::fused_depth(&inv, s.scale)),
         1 => {
@@ -119,6 +123,19 @@ fn fuse(method: usize, est: &Estimate, disparity: &[f32], guide: &[u8], params: 
         Ok(d) => Ok(Some(d)),
         Err(panocore::Error::NoMetricAnchor { .. }) => Ok(None),
         Err(e) => Err(e.into()),
+    }
+}
+
+/// SGM's angular disparities, of its answer and of its weak matches.
+struct Disparities {
+    strong: Vec<f32>,
+    weak: Vec<f32>,
+}
+
+impl Disparities {
+    fn of(est: &Estimate, rig: &Rig) -> anyhow::Result<Self> {
+        let plane = |p: &Option<Plane<f32>>| p.as_ref().map(|p| sgm_disparity(p, rig)).context("SGM's maps");
+        Ok(Self { strong: plane(&est.sgm_depth_m)?, weak: plane(&est.sgm_weak_depth_m)? })
     }
 }
 
@@ -142,7 +159,7 @@ struct Cost {
 }
 
 /// Times `repeat` runs of a method; returns the last result and the run of median wall time.
-fn timed(method: usize, est: &Estimate, disparity: &[f32], guide: &[u8], params: &FusionParams, repeat: usize) -> anyhow::Result<(Option<Vec<f32>>, Cost)> {
+fn timed(method: usize, est: &Estimate, disparity: &Disparities, guide: &[u8], params: &FusionParams, repeat: usize) -> anyhow::Result<(Option<Vec<f32>>, Cost)> {
     let mut costs = Vec::new();
     let mut out = None;
     for _ in 0..repeat.max(1) {
@@ -201,7 +218,7 @@ fn bench_dataset(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params
         let est = pipeline.estimate(StereoPair::new(&s.top, &s.bottom)?, &rig, Mode::Fused).with_context(|| format!("sample {}", s.name))?;
         let guide = luma(&s.bottom);
         let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
-        let disparity = sgm_disparity(sgm, &rig);
+        let disparity = Disparities::of(&est, &rig)?;
         let (w, h) = (sgm.width(), sgm.height());
         let sgm_valid: Vec<bool> = sgm.data().iter().map(|d| d.is_finite()).collect();
         let mask = |on_sgm: bool| Plane::from_vec(w, h, s.valid.data().iter().zip(&sgm_valid).map(|(v, sv)| *v && *sv == on_sgm).collect());
@@ -294,7 +311,7 @@ fn bench_real(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params: &
         let est = pipeline.estimate(StereoPair::new(&top, &bottom)?, &rig, Mode::Fused)?;
         let guide = luma(&bottom);
         let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
-        let disparity = sgm_disparity(sgm, &rig);
+        let disparity = Disparities::of(&est, &rig)?;
         let ratio = |d: &Plane<f32>| evaluation::reprojection_error(&top, &bottom, d, rig.baseline_m(), 60.0).map(|r| r.ratio());
         let name = format!(
             "{}/{}",

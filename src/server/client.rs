@@ -337,6 +337,8 @@ pub fn estimate_from_response(r: &proto::EstimateResponse, mode: Mode) -> anyhow
         depth_m: plane_from_tensor(depth)?,
         network_depth_m: optional(&r.network_depth)?,
         sgm_depth_m: optional(&r.sgm_depth)?,
+        // The service does not send SGM's weak matches.
+        sgm_weak_depth_m: None,
         confidence: optional(&r.confidence)?,
         fused_confidence: optional(&r.fused_confidence)?,
         anchored: r.anchored,

@@ -9,7 +9,8 @@
 //! minimise  Σ_p cos φ_p · w_p · (δ_p − (a_p − g_p))²  +  λ Σ_(p,q) s_pq · k(ΔI_pq) · (δ_p − δ_q)²
 //! ```
 //!
-//! - `w_p`: SGM's confidence on a kept anchor (below), zero elsewhere.
+//! - `w_p`: SGM's confidence on a kept anchor (below; weak matches: `weak_confidence`), zero
+//!   elsewhere.
 //! - `s_pq`: the sphere's metric — `cos φ` on edges along a column, `1 / cos φ` on edges along a
 //!   row — so that the energy is the Dirichlet energy of the sphere, not of the image: a polar
 //!   row is a tiny ring and is pulled to one value, and the longitude seam is an ordinary edge.
@@ -34,6 +35,13 @@
 //! alone, while where the network's shape is what is wrong, every anchor around disagrees alike
 //! and SGM stays.
 //!
+//! **Weak anchors.** SGM's weak matches (pixels that passed every test but the local support:
+//! textureless or repetitive surfaces, filled in by its path penalties) are anchors too, with
+//! the small confidence `weak_confidence` and half the outlier distance. Where SGM's answer has
+//! a hole they are the only evidence of the surface there besides the network, and on real
+//! photographs, far from the network's training rooms, they carry the shapes it misses. A hole
+//! covered only by wrong weak matches follows them; a wrong patch among right ones is dropped.
+//!
 //! **Anchor noise.** A match is off by about the same fraction of a pixel whatever its
 //! disparity, so its error in log-depth is that fraction over the disparity: an anchor's variance
 //! is `σ₀² (1 + (disparity_noise_px / (σ₀ · disparity in rows))²)`. Its data weight is its
@@ -41,7 +49,7 @@
 //! network on kept anchors: a wall 10 m away, matched at a pixel and a half, is mostly the
 //! network's shape aligned to its surroundings; a table 1.5 m away is SGM's.
 //!
-//! **Confidence of the answer.** On a kept anchor: SGM's confidence. Off the anchors: the
+//! **Confidence of the answer.** On a kept anchor: SGM's confidence. Off the anchors (weak ones included): the
 //! anchors' *reach* `z` (a screened membrane `(A + μ) z = w` on the coarse grid: 1 beside dense
 //! anchors, falling with distance over about `reach_px` pixels, sooner across image edges) times
 //! the agreement of the nearby anchors with the aligned network, `exp(−m / (2 (2τ₀)²))`, `m`
@@ -68,6 +76,9 @@ pub struct SgmMaps<'a> {
     pub disparity_rad: &'a [f32],
     /// In `[0, 1]`, 0 where invalid.
     pub confidence: &'a [f32],
+    /// SGM's weak matches (`SgmOutput::weak_depth_m`, `weak_disparity_rad`): NaN where none.
+    pub weak_depth_m: &'a [f32],
+    pub weak_disparity_rad: &'a [f32],
 }
 
 /// The fused answer.
@@ -79,7 +90,7 @@ pub struct Anchored {
     pub confidence: Vec<f32>,
     /// The global median alignment the solve starts from.
     pub scale: Scale,
-    /// SGM's valid pixels (the candidate anchors).
+    /// SGM's valid pixels and weak matches (the candidate anchors).
     pub anchors: usize,
     /// Candidate anchors the robust test dropped (filled like holes).
     pub rejected: usize,
@@ -117,6 +128,10 @@ pub struct AnchoredParams {
     /// is `σ₀² + (disparity_noise_px / disparity in rows)²`: far and polar points, whose
     /// disparity is a pixel or two, weigh little; near ones weigh fully.
     pub disparity_noise_px: f64,
+    /// The confidence given to SGM's weak matches (pixels that passed every test but the local
+    /// support): anchors with a small vote, subject to the same robust test, that tell a hole's
+    /// surfaces apart where the network cannot (real photographs far from its training rooms).
+    pub weak_confidence: f64,
     /// Use the network's shape; `false` fills holes from SGM alone (a membrane of log-depth).
     pub use_network: bool,
     /// Distance over which the confidence falls off away from anchors, in pixels at 512 wide.
@@ -135,6 +150,7 @@ impl Default for AnchoredParams {
             outlier_log: 0.5,
             sgm_noise_log: 0.035,
             disparity_noise_px: 0.2,
+            weak_confidence: 0.05,
             use_network: true,
             reach_px: 24.0,
         }
@@ -145,6 +161,10 @@ impl Default for AnchoredParams {
 /// `outlier_log`) is an outlier.
 const LOCAL_OUTLIER_RATIO: f32 = 16.0;
 
+/// A weak match is dropped beyond this fraction of `outlier_log` (with the same test against
+/// its neighbours): it was carried in by SGM's path penalties, so it must agree more closely.
+const WEAK_OUTLIER_FRACTION: f32 = 0.5;
+
 /// The robust alignment and the confidence's reach visit every second pixel of every second row.
 const COARSE_STRIDE: usize = 2;
 
@@ -154,6 +174,8 @@ const ROBUST_SCHEDULE: [f32; 3] = [4.0, 2.0, 1.0];
 /// One pixel's anchor: its target offset, weight, and its variance relative to σ₀².
 #[derive(Clone, Copy, Default)]
 struct Anchor {
+    /// A weak match rather than one of SGM's valid pixels.
+    weak: bool,
     /// `t = a − g`: SGM's log-depth minus the network's (0 off the anchors).
     target: f32,
     /// `confidence / noise`; 0 off SGM's valid pixels.
@@ -185,12 +207,14 @@ pub fn anchored_fusion(
         sgm.depth_m.len(),
         sgm.disparity_rad.len(),
         sgm.confidence.len(),
+        sgm.weak_depth_m.len(),
+        sgm.weak_disparity_rad.len(),
         guide.len(),
     ];
     if lengths.iter().any(|&l| l != n) {
         return Err(Error::invalid(format!(
-            "fusion maps must all have {w}×{h} = {n} pixels: network {}, SGM depth {}, disparity {}, confidence {}, guide {}",
-            lengths[0], lengths[1], lengths[2], lengths[3], lengths[4]
+            "fusion maps must all have {w}×{h} = {n} pixels: network {}, SGM depth {}, disparity {}, confidence {}, weak depth {}, weak disparity {}, guide {}",
+            lengths[0], lengths[1], lengths[2], lengths[3], lengths[4], lengths[5], lengths[6]
         )));
     }
     if w < MIN_RING {
@@ -207,10 +231,12 @@ pub fn anchored_fusion(
     let median_inv = scale.median_sgm_inv;
     let rows_per_rad = (h as f64 / std::f64::consts::PI) as f32;
     let (floor, matching) = (p.sgm_noise_log as f32, p.disparity_noise_px as f32);
+    let weak_confidence = p.weak_confidence.clamp(0.0, 1.0) as f32;
     let (aligned, anchor): (Vec<f32>, Vec<Anchor>) = planes_by_rows(size, |y| {
         let row = y * w..(y + 1) * w;
-        let (net, depth) = (&network_inv_depth[row.clone()], &sgm.depth_m[row.clone()]);
-        let (disparity, confidence) = (&sgm.disparity_rad[row.clone()], &sgm.confidence[row]);
+        let (net, strong_depth) = (&network_inv_depth[row.clone()], &sgm.depth_m[row.clone()]);
+        let (strong_disparity, confidence) = (&sgm.disparity_rad[row.clone()], &sgm.confidence[row.clone()]);
+        let (weak_depth, weak_disparity) = (&sgm.weak_depth_m[row.clone()], &sgm.weak_disparity_rad[row]);
         move |x| {
             let q = net[x];
             let aligned = if p.use_network && q.is_finite() && q > 0.0 {
@@ -220,8 +246,13 @@ pub fn anchored_fusion(
             };
             // Computed for every pixel and kept where SGM has a value, so that the loop has no
             // branch on validity (`ln` of a value that is not kept is harmless bit arithmetic).
-            let (d, c) = (depth[x], confidence[x]);
-            let rows = disparity[x] * rows_per_rad;
+            let strong = strong_depth[x].is_finite();
+            let (d, c, disparity) = if strong {
+                (strong_depth[x], confidence[x], strong_disparity[x])
+            } else {
+                (weak_depth[x], weak_confidence, weak_disparity[x])
+            };
+            let rows = disparity * rows_per_rad;
             let spread = if rows.is_finite() && rows > 0.0 {
                 matching / (rows * floor)
             } else {
@@ -229,6 +260,7 @@ pub fn anchored_fusion(
             };
             let noise = 1.0 + spread * spread;
             let candidate = Anchor {
+                weak: !strong,
                 target: ln(d * aligned),
                 weight: c.min(1.0) / noise,
                 noise,
@@ -294,12 +326,13 @@ pub fn anchored_fusion(
     // An anchor is dropped when it is beyond `outlier_log` from the robust alignment *and* far
     // beyond its neighbours' typical disagreement: a patch matched one period off disagrees
     // alone, while where the network itself is wrong (real photographs far from its training
-    // rooms) every anchor around disagrees alike and SGM is kept.
+    // rooms) every anchor around disagrees alike and SGM is kept. Weak matches: half the distance.
     let outlier2 = (p.outlier_log * p.outlier_log) as f32;
+    let weak_outlier2 = outlier2 * WEAK_OUTLIER_FRACTION * WEAK_OUTLIER_FRACTION;
     let kept: Vec<bool> = grid.interpolate(&robust, &reference, &typical, |i, delta, typical| {
         let a = anchor[i];
         let r = a.target - delta;
-        a.weight > 0.0 && (r * r <= outlier2 || r * r / a.noise <= LOCAL_OUTLIER_RATIO * typical)
+        a.weight > 0.0 && (r * r <= if a.weak { weak_outlier2 } else { outlier2 } || r * r / a.noise <= LOCAL_OUTLIER_RATIO * typical)
     });
     let rejected = anchors - kept.iter().filter(|k| **k).count();
 
@@ -356,8 +389,12 @@ pub fn anchored_fusion(
             let sgm_var = floor2 * a.noise;
             let share = sgm_var / (sgm_var + m[x] + floor2);
             let blended = delta + (1.0 - share) * (a.target - delta);
-            let (log, confidence) = if kept[x] {
+            // A weak match is SGM's guess in a hole: the answer follows it, but is only as sure
+            // of it as of a hole's fill.
+            let (log, confidence) = if kept[x] && !a.weak {
                 (blended, sgm_confidence[x].min(1.0))
+            } else if kept[x] {
+                (blended, c[x].clamp(0.0, 1.0))
             } else {
                 (delta, c[x].clamp(0.0, 1.0))
             };

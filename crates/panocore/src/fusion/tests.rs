@@ -18,11 +18,14 @@ struct Case {
     sgm: Vec<f32>,
     disparity: Vec<f32>,
     confidence: Vec<f32>,
+    /// SGM's weak matches (none unless a test plants them).
+    weak: Vec<f32>,
+    weak_disparity: Vec<f32>,
 }
 
 impl Case {
     fn maps(&self) -> SgmMaps<'_> {
-        SgmMaps { depth_m: &self.sgm, disparity_rad: &self.disparity, confidence: &self.confidence }
+        SgmMaps { depth_m: &self.sgm, disparity_rad: &self.disparity, confidence: &self.confidence, weak_depth_m: &self.weak, weak_disparity_rad: &self.weak_disparity }
     }
 }
 
@@ -50,7 +53,8 @@ fn room(width: usize, seed: u64, hole: impl Fn(usize, usize) -> bool) -> Case {
         }
     }
     let disparity = disparities(size, &sgm_depth);
-    Case { size, truth, guide, network_inv, sgm: sgm_depth, disparity, confidence }
+    let none = vec![f32::NAN; w * h];
+    Case { size, truth, guide, network_inv, sgm: sgm_depth, disparity, confidence, weak: none.clone(), weak_disparity: none }
 }
 
 /// The rendered rooms' baseline.
@@ -114,6 +118,55 @@ fn the_networks_shape_beats_a_membrane_of_sgm_alone_in_a_hole() {
     assert!(with < 0.5 * without, "with the network {with:.4}, without {without:.4}");
 }
 
+/// The network as it is on real photographs, a smooth blob: inside the hole it says "the same
+/// depth everywhere". SGM's weak matches there carry the surface the network misses, and the
+/// answer follows them, with the low confidence of a hole.
+#[test]
+fn weak_matches_give_a_hole_the_surface_the_network_misses() {
+    let width = 256;
+    let mut c = room(width, 11, block(width));
+    let w = c.size.width();
+    let in_hole = |i: usize| block(width)(i % w, i / w);
+    let hole: Vec<usize> = (0..c.truth.len()).filter(|&i| in_hole(i)).collect();
+    let mean_inv = hole.iter().map(|&i| c.network_inv[i]).sum::<f32>() / hole.len() as f32;
+    for &i in &hole {
+        c.network_inv[i] = mean_inv;
+    }
+    let without = fuse(&c, &FusionParams::default());
+    for &i in &hole {
+        c.weak[i] = c.truth[i];
+    }
+    c.weak_disparity = disparities(c.size, &c.weak);
+    let with = fuse(&c, &FusionParams::default());
+    let (err_with, err_without) = (abs_rel(&with.depth_m, &c.truth, in_hole), abs_rel(&without.depth_m, &c.truth, in_hole));
+    assert!(err_with < 0.5 * err_without, "in the hole: with weak matches {err_with:.4}, without {err_without:.4}");
+    assert!(err_with < 0.05, "in the hole: {err_with:.4}");
+    let mean_conf = hole.iter().map(|&i| f64::from(with.confidence[i])).sum::<f64>() / hole.len() as f64;
+    assert!(mean_conf < 0.9, "weak matches answered with SGM's confidence: {mean_conf:.3}");
+    // SGM's own pixels are not disturbed by the weak matches beside them.
+    let kept_err = abs_rel(&with.depth_m, &c.truth, |i| c.sgm[i].is_finite());
+    assert!(kept_err < 0.002, "SGM's pixels {kept_err:.4}");
+}
+
+/// A patch of weak matches a period off among right ones (a dotted stretch of a wall): it
+/// disagrees alone, so the robust test drops it and the patch is filled like a hole. (A hole
+/// covered by wrong weak matches alone follows them: they are all the evidence there is.)
+#[test]
+fn a_wrong_patch_of_weak_matches_is_outvoted() {
+    let width = 256;
+    let mut c = room(width, 11, block(width));
+    let w = c.size.width();
+    let in_hole = |i: usize| block(width)(i % w, i / w);
+    let patch = |i: usize| in_hole(i) && in_hole(i - 12 * w - 12) && in_hole(i + 12 * w + 12);
+    for i in (0..c.truth.len()).filter(|&i| in_hole(i)) {
+        c.weak[i] = if patch(i) { 1.6 * c.truth[i] } else { c.truth[i] };
+    }
+    c.weak_disparity = disparities(c.size, &c.weak);
+    let fused = fuse(&c, &FusionParams::default());
+    let err = abs_rel(&fused.depth_m, &c.truth, patch);
+    assert!(err < 0.05, "on the patch 60 % off: {err:.4}");
+}
+
 #[test]
 fn confident_outliers_do_not_become_anchors() {
     // A 3,136-pixel patch SGM matched one period off reads 9.5× too far (18 m for 1.9 m), at
@@ -137,7 +190,13 @@ fn confident_outliers_do_not_become_anchors() {
 
 #[test]
 fn rotating_the_inputs_rotates_the_answer() {
-    let c = room(512, 3, block(512));
+    let mut c = room(512, 3, block(512));
+    // Weak matches over the hole's left half, slightly off.
+    let w = c.size.width();
+    for i in (0..c.truth.len()).filter(|&i| block(512)(i % w, i / w) && block(512)(i % w + 512 / 12, i / w)) {
+        c.weak[i] = 1.05 * c.truth[i];
+    }
+    c.weak_disparity = disparities(c.size, &c.weak);
     let fused = fuse(&c, &FusionParams::default());
     let (w, h) = (c.size.width(), c.size.height());
     let roll = |v: &[f32], k: usize| -> Vec<f32> { (0..w * h).map(|i| v[(i / w) * w + (i % w + w - k) % w]).collect() };
@@ -151,6 +210,8 @@ fn rotating_the_inputs_rotates_the_answer() {
             sgm: roll(&c.sgm, k),
             disparity: roll(&c.disparity, k),
             confidence: roll(&c.confidence, k),
+            weak: roll(&c.weak, k),
+            weak_disparity: roll(&c.weak_disparity, k),
         };
         let rotated = fuse(&r, &FusionParams::default());
         let expected = roll(&fused.depth_m, k);

@@ -11,11 +11,11 @@
 //! | aggregation | `aggregate/` (`portable`, `banded`, `avx512/`) | 8 (or 4) paths, P1 and intensity-adaptive P2, horizontal paths wrap the seam after a warm-up lap; over the whole range, or over each pixel's band |
 //! | winner-take-all | `wta.rs` | smallest cost, uniqueness ratio, equiangular sub-pixel; top winners for the consistency check; each pixel's raw-cost support `c_far − c_b` |
 //! | consistency | `consistency.rs` | bottom↔top check from the same volume |
-//! | local support | `support.rs` | invalid where, over a 7×7 window, the pixels' own census costs prefer another disparity than the winner (textureless / repetitive surfaces filled in by the penalties) |
 //! | speckle | `speckle.rs` | 4-connected regions (wrapping in x) of < 100 pixels whose steps are ≤ 1 row are invalid (OpenCV's `filterSpeckles`) |
 //! | median | `median.rs` | 3×3 of valid pixels (invalid neighbours count as the centre), wrapping in x |
 //! | smoothing | `smooth.rs` | each valid pixel → mean of the valid pixels of its 7×7 window within 1 row and 30 % of its disparity (its own surface): averages out the sub-pixel noise |
-//! | output | here | rows → radians, exact triangulation, confidence, validity (polar rows out) |
+//! | local support | `support.rs` | over a 7×7 window, do the pixels' own census costs prefer the winner? Those that do not (textureless / repetitive surfaces filled in by the penalties) leave the answer for the weak matches |
+//! | output | here | rows → radians, exact triangulation, confidence, validity (polar rows out); the weak matches' radians and depth |
 //!
 //! [`reference`] holds a plain implementation of every stage that the fast one is tested against
 //! (only the tests use it). `kernel` and `buffers` hold what the kernels share; `selfcheck`
@@ -29,6 +29,13 @@
 //!
 //! The local-support and speckle tests only invalidate pixels (confidence 0); they do not enter
 //! the confidence of the pixels they keep.
+//!
+//! # Weak matches
+//! The pixels that pass every test but the local support are not part of the answer, but are
+//! returned apart (`SgmOutput::weak_*`): on a textureless wall the penalties' fill is often right
+//! and sometimes a period off, and fusion takes them as weak anchors. The support test runs after
+//! the filters so that they are filtered like the answer (the speckle, median and smoothing
+//! passes see them as valid pixels).
 //!
 //! # Validity
 //! A pixel is valid when it passes the uniqueness test, the consistency check, the local-support
@@ -92,7 +99,7 @@ use aggregate::banded::{self, BandState, Bands};
 use aggregate::{SweepState, sweep};
 use kernel::{Frame, Phase};
 use simd::dispatch;
-use workspace::Workspace;
+use workspace::{Workspace, grow};
 
 /// The largest workspace one call may allocate.
 pub const MAX_WORKSPACE_BYTES: usize = 8 << 30;
@@ -107,6 +114,12 @@ pub struct SgmOutput {
     /// In `[0, 1]`, 0 where invalid (see the module docs).
     pub confidence: Plane<f32>,
     pub valid: Plane<bool>,
+    /// The matches that passed every test but the local support (a textureless or repetitive
+    /// surface, filled in by the path penalties): angular disparity and depth as above, NaN
+    /// elsewhere. Often right, sometimes a period off: not part of the answer, but fusion takes
+    /// them as weak anchors where SGM has nothing better.
+    pub weak_disparity_rad: Plane<f32>,
+    pub weak_depth_m: Plane<f32>,
     pub timings: SgmTimings,
 }
 
@@ -121,7 +134,13 @@ impl SgmOutput {
 
     /// The maps fusion anchors on.
     pub fn maps(&self) -> crate::fusion::SgmMaps<'_> {
-        crate::fusion::SgmMaps { depth_m: self.depth_m.data(), disparity_rad: self.disparity_rad.data(), confidence: self.confidence.data() }
+        crate::fusion::SgmMaps {
+            depth_m: self.depth_m.data(),
+            disparity_rad: self.disparity_rad.data(),
+            confidence: self.confidence.data(),
+            weak_depth_m: self.weak_depth_m.data(),
+            weak_disparity_rad: self.weak_disparity_rad.data(),
+        }
     }
 }
 
@@ -243,9 +262,18 @@ impl Sgm {
         };
         let ws = &mut self.ws;
         match_level(pool, kernel, p, ws, top.data(), bottom.data(), w, h, banded, &mut t);
-        timed(&mut t.filter_ms, || filters(pool, p, ws, w, h));
+        // The local-support test comes after the filters, so that what it rejects has been
+        // filtered like the answer: those pixels become the weak matches.
+        let supported = timed(&mut t.filter_ms, || {
+            speckle_filter(pool, p, ws, w, h);
+            p.min_support_bits.map(|min_bits| {
+                grow(&mut ws.supported, w * h);
+                support::verdicts(pool, &mut ws.supported[..w * h], &ws.support[..w * h], w, h, min_bits);
+            })
+        });
         let in_filtered = post_filters(pool, kernel.isa, p, ws, w, h, &mut t);
         let disp = if in_filtered { &ws.filtered[..w * h] } else { &ws.disp[..w * h] };
+        let supported = supported.map(|()| &ws.supported[..w * h]);
         let margin = if banded {
             let c = &self.pyramid.ws;
             let (wc, hc) = pyramid::coarse_size(w, h);
@@ -254,7 +282,7 @@ impl Sgm {
         } else {
             &ws.margin[..w * h]
         };
-        let out = timed(&mut t.output_ms, || outputs(kernel.isa, pool, size, baseline_m, disp, margin, &ws.diff[..w * h], p.consistency_tolerance_px));
+        let out = timed(&mut t.output_ms, || outputs(kernel.isa, pool, size, baseline_m, disp, margin, &ws.diff[..w * h], p.consistency_tolerance_px, supported));
         t.total_ms = ms(t_all);
         Ok(SgmOutput { timings: t, ..out })
     }
@@ -498,11 +526,16 @@ fn match_level(pool: &rayon::ThreadPool, kernel: Kernel, p: &SgmParams, ws: &mut
     });
 }
 
-/// The tests that only drop pixels: local support and speckles, on `ws.disp`.
+/// The tests that only drop pixels, local support and speckles, on `ws.disp`: the coarse level
+/// of the pyramid, whose bands must not follow unsupported matches.
 fn filters(pool: &rayon::ThreadPool, p: &SgmParams, ws: &mut Workspace, w: usize, h: usize) {
     if let Some(min_bits) = p.min_support_bits {
         support::apply(pool, &mut ws.disp[..w * h], &ws.support[..w * h], w, h, min_bits);
     }
+    speckle_filter(pool, p, ws, w, h);
+}
+
+fn speckle_filter(pool: &rayon::ThreadPool, p: &SgmParams, ws: &mut Workspace, w: usize, h: usize) {
     speckle::filter(pool, &mut ws.disp[..w * h], w, h, p.speckle_max_px, p.speckle_range_rows, &mut ws.speckle);
 }
 
@@ -562,13 +595,25 @@ struct OutRow<'a> {
     disp: &'a [f32],
     margin: &'a [f32],
     diff: &'a [u16],
+    /// Per pixel, whether it passed the local-support test (`None`: no test).
+    supported: Option<&'a [bool]>,
 }
 
-dispatch!(fn output_row(r: &OutRow<'_>, rad: &mut [MaybeUninit<f32>], depth: &mut [MaybeUninit<f32>], conf: &mut [MaybeUninit<f32>], valid: &mut [MaybeUninit<bool>]) => output_row_body);
+/// One row of each output plane, written by the output stage.
+struct OutPlanes<'a> {
+    rad: &'a mut [MaybeUninit<f32>],
+    depth: &'a mut [MaybeUninit<f32>],
+    conf: &'a mut [MaybeUninit<f32>],
+    valid: &'a mut [MaybeUninit<bool>],
+    weak_rad: &'a mut [MaybeUninit<f32>],
+    weak_depth: &'a mut [MaybeUninit<f32>],
+}
 
-/// Writes every element of `rad`, `depth`, `conf` and `valid` (as long as `r.disp`).
+dispatch!(fn output_row(r: &OutRow<'_>, o: OutPlanes<'_>) => output_row_body);
+
+/// Writes every element of the row's planes (as long as `r.disp`).
 #[inline(always)]
-fn output_row_body(r: &OutRow<'_>, rad: &mut [MaybeUninit<f32>], depth: &mut [MaybeUninit<f32>], conf: &mut [MaybeUninit<f32>], valid: &mut [MaybeUninit<bool>]) {
+fn output_row_body(r: &OutRow<'_>, o: OutPlanes<'_>) {
     // Chunks of `C` pixels, each step a loop over the chunk's lanes into local arrays (one pixel
     // at a time, the loop stayed scalar: too many streams for LLVM's run-time overlap checks).
     const C: usize = 8;
@@ -580,11 +625,22 @@ fn output_row_body(r: &OutRow<'_>, rad: &mut [MaybeUninit<f32>], depth: &mut [Ma
         dpx[..len].copy_from_slice(&r.disp[k..k + len]);
         m[..len].copy_from_slice(&r.margin[k..k + len]);
         df[..len].copy_from_slice(&r.diff[k..k + len]);
-        let (ra, de, co, va) = out_pixels(r, sl, cl, &dpx, &m, &df);
-        put(&mut rad[k..k + len], &ra[..len]);
-        put(&mut depth[k..k + len], &de[..len]);
-        put(&mut conf[k..k + len], &co[..len]);
-        put(&mut valid[k..k + len], &va[..len]);
+        let (mut ra, mut de, mut co, mut va) = out_pixels(r, sl, cl, &dpx, &m, &df);
+        let (mut wr, mut wd) = ([f32::NAN; C], [f32::NAN; C]);
+        if let Some(s) = r.supported {
+            for j in 0..len {
+                if !s[k + j] {
+                    (wr[j], wd[j]) = (ra[j], de[j]);
+                    (ra[j], de[j], co[j], va[j]) = (f32::NAN, f32::NAN, 0.0, false);
+                }
+            }
+        }
+        put(&mut o.rad[k..k + len], &ra[..len]);
+        put(&mut o.depth[k..k + len], &de[..len]);
+        put(&mut o.conf[k..k + len], &co[..len]);
+        put(&mut o.valid[k..k + len], &va[..len]);
+        put(&mut o.weak_rad[k..k + len], &wr[..len]);
+        put(&mut o.weak_depth[k..k + len], &wd[..len]);
     }
 }
 
@@ -621,7 +677,8 @@ fn out_pixels<const C: usize>(r: &OutRow<'_>, sl: f64, cl: f64, dpx: &[f32; C], 
     (ra, de, co, va)
 }
 
-/// Rows → radians → depth, confidence and validity of every pixel. Depth is the exact law-of-sines
+/// Rows → radians → depth, confidence and validity of every pixel; the pixels `supported` marks
+/// `false` go to the weak planes instead. Depth is the exact law-of-sines
 /// triangulation of [`VerticalRig::depth_from_disparity`], `B·cos(θ − a)/sin a`, evaluated as
 /// `B·(cos θ·cos a + sin θ·sin a)/sin a` with per-row `θ` and [`sin_cos_small`].
 #[allow(clippy::too_many_arguments)]
@@ -634,20 +691,23 @@ pub(crate) fn outputs(
     margin: &[f32],
     diff: &[u16],
     tolerance: Option<u16>,
+    supported: Option<&[bool]>,
 ) -> SgmOutput {
     let (w, h) = (size.width(), size.height());
     // Fresh planes every call (the caller owns them), written without zeroing them first: under
     // jemalloc a zeroed allocation of this size clears reused memory, a pass of its own.
     let n = w * h;
     let (mut rad, mut depth, mut conf, mut valid) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
+    let (mut weak_rad, mut weak_depth) = (Vec::with_capacity(n), Vec::with_capacity(n));
     let tol = tolerance.unwrap_or(0) as f32;
     pool.install(|| {
         rad.spare_capacity_mut()[..n]
             .par_chunks_mut(w)
             .zip(depth.spare_capacity_mut()[..n].par_chunks_mut(w))
             .zip(conf.spare_capacity_mut()[..n].par_chunks_mut(w).zip(valid.spare_capacity_mut()[..n].par_chunks_mut(w)))
+            .zip(weak_rad.spare_capacity_mut()[..n].par_chunks_mut(w).zip(weak_depth.spare_capacity_mut()[..n].par_chunks_mut(w)))
             .enumerate()
-            .for_each(|(y, ((rr, dr), (cr, vr)))| {
+            .for_each(|(y, (((rad, depth), (conf, valid)), (weak_rad, weak_depth)))| {
                 let row = OutRow {
                     rad_per_px: size.rad_per_px(),
                     baseline_m,
@@ -656,8 +716,9 @@ pub(crate) fn outputs(
                     disp: &disp_rows[y * w..(y + 1) * w],
                     margin: &margin[y * w..(y + 1) * w],
                     diff: &diff[y * w..(y + 1) * w],
+                    supported: supported.map(|s| &s[y * w..(y + 1) * w]),
                 };
-                output_row(isa, &row, rr, dr, cr, vr);
+                output_row(isa, &row, OutPlanes { rad, depth, conf, valid, weak_rad, weak_depth });
             })
     });
     // SAFETY: `output_row` wrote every element of every row (`output_row_body` covers `0..w`),
@@ -667,12 +728,16 @@ pub(crate) fn outputs(
         depth.set_len(n);
         conf.set_len(n);
         valid.set_len(n);
+        weak_rad.set_len(n);
+        weak_depth.set_len(n);
     }
     SgmOutput {
         disparity_rad: Plane::from_vec(w, h, rad),
         depth_m: Plane::from_vec(w, h, depth),
         confidence: Plane::from_vec(w, h, conf),
         valid: Plane::from_vec(w, h, valid),
+        weak_disparity_rad: Plane::from_vec(w, h, weak_rad),
+        weak_depth_m: Plane::from_vec(w, h, weak_depth),
         timings: SgmTimings::default(),
     }
 }

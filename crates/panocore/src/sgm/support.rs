@@ -29,12 +29,26 @@ pub(crate) fn pixel_support(c: &[u8], b: usize) -> i8 {
 }
 
 /// Sets `disp` to NaN where the window mean of `support` (`w × h`) is below `min_bits`.
+pub(crate) fn apply(pool: &rayon::ThreadPool, disp: &mut [f32], support: &[i8], w: usize, h: usize, min_bits: f32) {
+    window_test(pool, disp, support, w, h, min_bits, |v, keep| {
+        if !keep {
+            *v = f32::NAN;
+        }
+    });
+}
+
+/// Writes into `keep` whether the window mean of `support` (`w × h`) reaches `min_bits`.
+pub(crate) fn verdicts(pool: &rayon::ThreadPool, keep: &mut [bool], support: &[i8], w: usize, h: usize, min_bits: f32) {
+    window_test(pool, keep, support, w, h, min_bits, |v, k| *v = k);
+}
+
+/// Calls `verdict(element, passes)` once for each of the `w × h` elements of `plane`.
 ///
 /// Rows go in bands (in parallel); down a band the per-column sums over the window's rows are
 /// slid by one row (add the entering row, subtract the leaving one), and along a row the window
 /// sum is slid over a copy of the column sums extended by the wrapped columns. Integer sums, so
 /// the result does not depend on the order or the bands.
-pub(crate) fn apply(pool: &rayon::ThreadPool, disp: &mut [f32], support: &[i8], w: usize, h: usize, min_bits: f32) {
+fn window_test<T: Send>(pool: &rayon::ThreadPool, plane: &mut [T], support: &[i8], w: usize, h: usize, min_bits: f32, verdict: impl Fn(&mut T, bool) + Sync) {
     if w == 0 || h == 0 {
         return;
     }
@@ -48,7 +62,7 @@ pub(crate) fn apply(pool: &rayon::ThreadPool, disp: &mut [f32], support: &[i8], 
         }
     };
     pool.install(|| {
-        disp[..w * h].par_chunks_mut(rows * w).enumerate().for_each(|(band, drows)| {
+        plane[..w * h].par_chunks_mut(rows * w).enumerate().for_each(|(band, drows)| {
             let ys = band * rows;
             let mut col = vec![0i32; w];
             let mut ext = vec![0i32; w + k];
@@ -77,14 +91,13 @@ pub(crate) fn apply(pool: &rayon::ThreadPool, disp: &mut [f32], support: &[i8], 
                 let limit = min_bits * n;
                 if k == 2 * r + 1 {
                     for (x, v) in drow.iter_mut().enumerate() {
-                        if (sum as f32) < limit {
-                            *v = f32::NAN;
-                        }
+                        verdict(v, (sum as f32) >= limit);
                         sum += ext[x + k] - ext[x];
                     }
-                } else if (sum as f32) < limit {
+                } else {
                     // Narrower than the window: every pixel's window is the whole row.
-                    drow.fill(f32::NAN);
+                    let keep = (sum as f32) >= limit;
+                    drow.iter_mut().for_each(|v| verdict(v, keep));
                 }
             }
         })

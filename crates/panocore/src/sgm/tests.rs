@@ -420,9 +420,6 @@ fn reference_run_in(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, bas
         Some(b) => r::support_banded(&cost, &matched.disp_int, w, hc, d, bits as u8, b),
     };
     let sup = rows_above(y0 * w, 0, &sup);
-    if let Some(m) = params.min_support_bits {
-        support::apply(&pool(1), &mut wta.disp, &sup, w, h, m);
-    }
     r::speckle(&mut wta.disp, w, h, params.speckle_max_px, params.speckle_range_rows);
     let disp = if params.median { r::median(&wta.disp, w, h) } else { wta.disp.clone() };
     let disp = if params.smooth_radius > 0 { r::smooth(&disp, w, h, params.smooth_radius, params.smooth_range_rows, params.smooth_range_rel) } else { disp };
@@ -435,7 +432,13 @@ fn reference_run_in(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, bas
             }
         }
     }
-    let out = outputs(Isa::Portable, &pool(1), Equirect::new(w, h).unwrap(), baseline_m, &disp, &margin, &diff, params.consistency_tolerance_px);
+    // The local support decides last, between the answer and the weak matches.
+    let supported = params.min_support_bits.map(|m| {
+        let mut keep = vec![false; w * h];
+        support::verdicts(&pool(1), &mut keep, &sup, w, h, m);
+        keep
+    });
+    let out = outputs(Isa::Portable, &pool(1), Equirect::new(w, h).unwrap(), baseline_m, &disp, &margin, &diff, params.consistency_tolerance_px, supported.as_deref());
     RefRun { wta: wta_raw, top: topd, support: sup, out }
 }
 
@@ -480,6 +483,9 @@ fn pipeline_matches_reference() {
                 assert!(same_f32(got.depth_m.data(), want.out.depth_m.data()), "{isa:?} case {i} depth");
                 assert!(same_f32(got.confidence.data(), want.out.confidence.data()), "{isa:?} case {i} confidence");
                 assert_eq!(got.valid, want.out.valid, "{isa:?} case {i} valid");
+                assert!(same_f32(got.weak_depth_m.data(), want.out.weak_depth_m.data()), "{isa:?} case {i} weak depth");
+                assert!(same_f32(got.weak_disparity_rad.data(), want.out.weak_disparity_rad.data()), "{isa:?} case {i} weak disparity");
+                assert!(got.valid.data().iter().zip(got.weak_depth_m.data()).all(|(&v, w)| !(v && w.is_finite())), "case {i}: a pixel both valid and weak");
                 assert!(got.valid.data().iter().any(|&v| v), "case {i}: something must match");
                 // A second call on the same workspace gives the same result.
                 let again = sgm.compute_images(&pool(threads), &top, &bottom, 0.26).unwrap();
@@ -532,6 +538,9 @@ fn pyramid_matches_banded_reference() {
                 assert!(same_f32(got.disparity_rad.data(), want.out.disparity_rad.data()), "{isa:?} case {i} disparity");
                 assert!(same_f32(got.confidence.data(), want.out.confidence.data()), "{isa:?} case {i} confidence");
                 assert_eq!(got.valid, want.out.valid, "{isa:?} case {i} valid");
+                assert!(same_f32(got.weak_depth_m.data(), want.out.weak_depth_m.data()), "{isa:?} case {i} weak depth");
+                assert!(same_f32(got.weak_disparity_rad.data(), want.out.weak_disparity_rad.data()), "{isa:?} case {i} weak disparity");
+                assert!(got.valid.data().iter().zip(got.weak_depth_m.data()).all(|(&v, w)| !(v && w.is_finite())), "case {i}: a pixel both valid and weak");
                 assert!(got.valid.data().iter().any(|&v| v), "case {i}: something must match");
             }
         }
@@ -948,7 +957,7 @@ fn output_depth_matches_geometry() {
         let margin = vec![0.25f32; w * h];
         let diff = vec![1u16; w * h];
         for isa in Isa::available() {
-            let out = outputs(isa, &pool(2), size, rig.baseline_m, &disp, &margin, &diff, Some(1));
+            let out = outputs(isa, &pool(2), size, rig.baseline_m, &disp, &margin, &diff, Some(1), None);
             for y in 0..h {
                 let lat = size.latitude(y as f64);
                 for x in 0..w {
