@@ -37,10 +37,11 @@
 //!
 //! **Weak anchors.** SGM's weak matches (pixels that passed every test but the local support:
 //! textureless or repetitive surfaces, filled in by its path penalties) are anchors too, with
-//! the small confidence `weak_confidence` and half the outlier distance. Where SGM's answer has
-//! a hole they are the only evidence of the surface there besides the network, and on real
-//! photographs, far from the network's training rooms, they carry the shapes it misses. A hole
-//! covered only by wrong weak matches follows them; a wrong patch among right ones is dropped.
+//! the small confidence `weak_confidence`, judged by the same test at half the outlier distance
+//! against the robust alignment of SGM's answer alone (they never shape it). Where SGM's answer
+//! has a hole they are the only evidence of the surface there besides the network, and on real
+//! photographs, far from the network's training rooms, they carry the shapes it misses; a wall
+//! of them matched a period off disagrees with the alignment and is dropped.
 //!
 //! **Anchor noise.** A match is off by about the same fraction of a pixel whatever its
 //! disparity, so its error in log-depth is that fraction over the disparity: an anchor's variance
@@ -283,13 +284,15 @@ pub fn anchored_fusion(
         grid.level(p.solve_width)
     };
 
-    // Robust alignment on the coarse grid, reweighted from the global alignment (δ = 0).
+    // Robust alignment on the coarse grid, reweighted from the global alignment (δ = 0), from
+    // SGM's answer only: the weak matches are judged against it, never shape it (a wall of them
+    // matched a period off would otherwise carry the alignment along).
     let mut reference: Option<Vec<f32>> = None;
     for factor in ROBUST_SCHEDULE {
         let inv_tau2 = 1.0 / (factor * p.robust_scale as f32).powi(2);
         let acc = grid.accumulate(&robust, reference.as_deref(), COARSE_STRIDE, |i, delta| {
             let a = anchor[i];
-            (a.weight > 0.0).then(|| {
+            (a.weight > 0.0 && !a.weak).then(|| {
                 let r = a.target - delta;
                 (a.weight / (1.0 + r * r * inv_tau2), [a.target])
             })
@@ -301,15 +304,15 @@ pub fn anchored_fusion(
     }
     let reference = reference.expect("the schedule is not empty");
 
-    // The confidence's reach, the nearby anchors' squared residuals (every anchor, each in units
-    // of its own noise), and the same residuals weighted by the final Cauchy weight: the typical
-    // disagreement of the anchors that agree best, around each node.
+    // The confidence's reach, the nearby anchors' squared residuals (every anchor of SGM's
+    // answer, each in units of its own noise), and the same residuals weighted by the final
+    // Cauchy weight: the typical disagreement of the anchors that agree best, around each node.
     let screening = p.smoothness / (p.reach_px * p.reach_px);
     let inv_tau2 =
         1.0 / (ROBUST_SCHEDULE[ROBUST_SCHEDULE.len() - 1] * p.robust_scale as f32).powi(2);
     let acc = grid.accumulate(&robust, Some(&reference), COARSE_STRIDE, |i, delta| {
         let a = anchor[i];
-        (a.weight > 0.0).then(|| {
+        (a.weight > 0.0 && !a.weak).then(|| {
             let r = a.target - delta;
             let e = r * r / a.noise;
             let c = 1.0 / (1.0 + r * r * inv_tau2);
@@ -332,7 +335,8 @@ pub fn anchored_fusion(
     let kept: Vec<bool> = grid.interpolate(&robust, &reference, &typical, |i, delta, typical| {
         let a = anchor[i];
         let r = a.target - delta;
-        a.weight > 0.0 && (r * r <= if a.weak { weak_outlier2 } else { outlier2 } || r * r / a.noise <= LOCAL_OUTLIER_RATIO * typical)
+        let limit2 = if a.weak { weak_outlier2 } else { outlier2 };
+        a.weight > 0.0 && (r * r <= limit2 || r * r / a.noise <= LOCAL_OUTLIER_RATIO * typical)
     });
     let rejected = anchors - kept.iter().filter(|k| **k).count();
 

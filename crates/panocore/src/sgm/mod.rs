@@ -11,10 +11,10 @@
 //! | aggregation | `aggregate/` (`portable`, `banded`, `avx512/`) | 8 (or 4) paths, P1 and intensity-adaptive P2, horizontal paths wrap the seam after a warm-up lap; over the whole range, or over each pixel's band |
 //! | winner-take-all | `wta.rs` | smallest cost, uniqueness ratio, equiangular sub-pixel; top winners for the consistency check; each pixel's raw-cost support `c_far − c_b` |
 //! | consistency | `consistency.rs` | bottom↔top check from the same volume |
+//! | local support | `support.rs` | invalid where, over a 7×7 window, the pixels' own census costs prefer another disparity than the winner (textureless / repetitive surfaces filled in by the penalties); those pixels' matches are kept apart as the weak matches |
 //! | speckle | `speckle.rs` | 4-connected regions (wrapping in x) of < 100 pixels whose steps are ≤ 1 row are invalid (OpenCV's `filterSpeckles`) |
 //! | median | `median.rs` | 3×3 of valid pixels (invalid neighbours count as the centre), wrapping in x |
 //! | smoothing | `smooth.rs` | each valid pixel → mean of the valid pixels of its 7×7 window within 1 row and 30 % of its disparity (its own surface): averages out the sub-pixel noise |
-//! | local support | `support.rs` | over a 7×7 window, do the pixels' own census costs prefer the winner? Those that do not (textureless / repetitive surfaces filled in by the penalties) leave the answer for the weak matches |
 //! | output | here | rows → radians, exact triangulation, confidence, validity (polar rows out); the weak matches' radians and depth |
 //!
 //! [`reference`] holds a plain implementation of every stage that the fast one is tested against
@@ -31,11 +31,11 @@
 //! the confidence of the pixels they keep.
 //!
 //! # Weak matches
-//! The pixels that pass every test but the local support are not part of the answer, but are
-//! returned apart (`SgmOutput::weak_*`): on a textureless wall the penalties' fill is often right
-//! and sometimes a period off, and fusion takes them as weak anchors. The support test runs after
-//! the filters so that they are filtered like the answer (the speckle, median and smoothing
-//! passes see them as valid pixels).
+//! The pixels that pass the uniqueness and consistency tests but not the local support are not
+//! part of the answer, but their matches are returned apart (`SgmOutput::weak_*`, unfiltered):
+//! on a textureless wall the penalties' fill is often right and sometimes a period off, and
+//! fusion takes them as weak anchors. They take no part in the filters, so the answer is the
+//! same with or without them.
 //!
 //! # Validity
 //! A pixel is valid when it passes the uniqueness test, the consistency check, the local-support
@@ -114,10 +114,10 @@ pub struct SgmOutput {
     /// In `[0, 1]`, 0 where invalid (see the module docs).
     pub confidence: Plane<f32>,
     pub valid: Plane<bool>,
-    /// The matches that passed every test but the local support (a textureless or repetitive
-    /// surface, filled in by the path penalties): angular disparity and depth as above, NaN
-    /// elsewhere. Often right, sometimes a period off: not part of the answer, but fusion takes
-    /// them as weak anchors where SGM has nothing better.
+    /// The matches that passed the uniqueness and consistency tests but not the local support (a
+    /// textureless or repetitive surface, filled in by the path penalties), unfiltered: angular
+    /// disparity and depth as above, NaN elsewhere. Often right, sometimes a period off: not
+    /// part of the answer, but fusion takes them as weak anchors where SGM has nothing better.
     pub weak_disparity_rad: Plane<f32>,
     pub weak_depth_m: Plane<f32>,
     pub timings: SgmTimings,
@@ -262,18 +262,10 @@ impl Sgm {
         };
         let ws = &mut self.ws;
         match_level(pool, kernel, p, ws, top.data(), bottom.data(), w, h, banded, &mut t);
-        // The local-support test comes after the filters, so that what it rejects has been
-        // filtered like the answer: those pixels become the weak matches.
-        let supported = timed(&mut t.filter_ms, || {
-            speckle_filter(pool, p, ws, w, h);
-            p.min_support_bits.map(|min_bits| {
-                grow(&mut ws.supported, w * h);
-                support::verdicts(pool, &mut ws.supported[..w * h], &ws.support[..w * h], w, h, min_bits);
-            })
-        });
+        let weak = timed(&mut t.filter_ms, || filters(pool, p, ws, w, h, true));
         let in_filtered = post_filters(pool, kernel.isa, p, ws, w, h, &mut t);
         let disp = if in_filtered { &ws.filtered[..w * h] } else { &ws.disp[..w * h] };
-        let supported = supported.map(|()| &ws.supported[..w * h]);
+        let weak = weak.then(|| &ws.weak[..w * h]);
         let margin = if banded {
             let c = &self.pyramid.ws;
             let (wc, hc) = pyramid::coarse_size(w, h);
@@ -282,7 +274,7 @@ impl Sgm {
         } else {
             &ws.margin[..w * h]
         };
-        let out = timed(&mut t.output_ms, || outputs(kernel.isa, pool, size, baseline_m, disp, margin, &ws.diff[..w * h], p.consistency_tolerance_px, supported));
+        let out = timed(&mut t.output_ms, || outputs(kernel.isa, pool, size, baseline_m, disp, margin, &ws.diff[..w * h], p.consistency_tolerance_px, weak));
         t.total_ms = ms(t_all);
         Ok(SgmOutput { timings: t, ..out })
     }
@@ -386,7 +378,7 @@ fn coarse_level(pool: &rayon::ThreadPool, kernel: Kernel, p: &SgmParams, pyr: &m
     let mut t = SgmTimings::default();
     let ck = Kernel { isa: kernel.isa, u8_paths };
     match_level(pool, ck, &cp, &mut pyr.ws, &pyr.top[..wc * hc], &pyr.bottom[..wc * hc], wc, hc, false, &mut t);
-    filters(pool, &cp, &mut pyr.ws, wc, hc);
+    filters(pool, &cp, &mut pyr.ws, wc, hc, false);
     let y0 = polar::first_matched_row(h, p.polar_limit_deg);
     let coarse = pyramid::Coarse {
         w: wc,
@@ -526,17 +518,33 @@ fn match_level(pool: &rayon::ThreadPool, kernel: Kernel, p: &SgmParams, ws: &mut
     });
 }
 
-/// The tests that only drop pixels, local support and speckles, on `ws.disp`: the coarse level
-/// of the pyramid, whose bands must not follow unsupported matches.
-fn filters(pool: &rayon::ThreadPool, p: &SgmParams, ws: &mut Workspace, w: usize, h: usize) {
-    if let Some(min_bits) = p.min_support_bits {
-        support::apply(pool, &mut ws.disp[..w * h], &ws.support[..w * h], w, h, min_bits);
-    }
-    speckle_filter(pool, p, ws, w, h);
-}
-
-fn speckle_filter(pool: &rayon::ThreadPool, p: &SgmParams, ws: &mut Workspace, w: usize, h: usize) {
-    speckle::filter(pool, &mut ws.disp[..w * h], w, h, p.speckle_max_px, p.speckle_range_rows, &mut ws.speckle);
+/// The tests that only drop pixels, local support and speckles, on `ws.disp`. With `keep_weak`
+/// the matches the local support drops move to `ws.weak` (NaN elsewhere); returns whether they
+/// did (there is no such test without [`SgmParams::min_support_bits`]).
+fn filters(pool: &rayon::ThreadPool, p: &SgmParams, ws: &mut Workspace, w: usize, h: usize, keep_weak: bool) -> bool {
+    let n = w * h;
+    let weak = match p.min_support_bits {
+        Some(min_bits) if keep_weak => {
+            grow(&mut ws.supported, n);
+            grow(&mut ws.weak, n);
+            support::verdicts(pool, &mut ws.supported[..n], &ws.support[..n], w, h, min_bits);
+            pool.install(|| {
+                ws.disp[..n].par_chunks_mut(w).zip(ws.weak[..n].par_chunks_mut(w)).zip(ws.supported[..n].par_chunks(w)).for_each(|((d, wk), s)| {
+                    for ((d, wk), &s) in d.iter_mut().zip(wk).zip(s) {
+                        (*d, *wk) = if s { (*d, f32::NAN) } else { (f32::NAN, *d) };
+                    }
+                })
+            });
+            true
+        }
+        Some(min_bits) => {
+            support::apply(pool, &mut ws.disp[..n], &ws.support[..n], w, h, min_bits);
+            false
+        }
+        None => false,
+    };
+    speckle::filter(pool, &mut ws.disp[..n], w, h, p.speckle_max_px, p.speckle_range_rows, &mut ws.speckle);
+    weak
 }
 
 /// The median and the edge-aware smoothing; returns whether the result is in `ws.filtered`
@@ -595,8 +603,8 @@ struct OutRow<'a> {
     disp: &'a [f32],
     margin: &'a [f32],
     diff: &'a [u16],
-    /// Per pixel, whether it passed the local-support test (`None`: no test).
-    supported: Option<&'a [bool]>,
+    /// The weak matches' rows, NaN elsewhere (`None`: no local-support test).
+    weak: Option<&'a [f32]>,
 }
 
 /// One row of each output plane, written by the output stage.
@@ -625,14 +633,22 @@ fn output_row_body(r: &OutRow<'_>, o: OutPlanes<'_>) {
         dpx[..len].copy_from_slice(&r.disp[k..k + len]);
         m[..len].copy_from_slice(&r.margin[k..k + len]);
         df[..len].copy_from_slice(&r.diff[k..k + len]);
+        // A pixel is in the answer or a weak match, never both: one triangulation for either.
+        let mut is_weak = [false; C];
+        if let Some(weak) = r.weak {
+            for j in 0..len {
+                is_weak[j] = dpx[j].is_nan() && !weak[k + j].is_nan();
+                if is_weak[j] {
+                    dpx[j] = weak[k + j];
+                }
+            }
+        }
         let (mut ra, mut de, mut co, mut va) = out_pixels(r, sl, cl, &dpx, &m, &df);
         let (mut wr, mut wd) = ([f32::NAN; C], [f32::NAN; C]);
-        if let Some(s) = r.supported {
-            for j in 0..len {
-                if !s[k + j] {
-                    (wr[j], wd[j]) = (ra[j], de[j]);
-                    (ra[j], de[j], co[j], va[j]) = (f32::NAN, f32::NAN, 0.0, false);
-                }
+        for j in 0..len {
+            if is_weak[j] {
+                (wr[j], wd[j]) = (ra[j], de[j]);
+                (ra[j], de[j], co[j], va[j]) = (f32::NAN, f32::NAN, 0.0, false);
             }
         }
         put(&mut o.rad[k..k + len], &ra[..len]);
@@ -677,8 +693,8 @@ fn out_pixels<const C: usize>(r: &OutRow<'_>, sl: f64, cl: f64, dpx: &[f32; C], 
     (ra, de, co, va)
 }
 
-/// Rows → radians → depth, confidence and validity of every pixel; the pixels `supported` marks
-/// `false` go to the weak planes instead. Depth is the exact law-of-sines
+/// Rows → radians → depth, confidence and validity of every pixel, and radians and depth of the
+/// weak matches (`weak`: their rows where `disp_rows` is NaN). Depth is the exact law-of-sines
 /// triangulation of [`VerticalRig::depth_from_disparity`], `B·cos(θ − a)/sin a`, evaluated as
 /// `B·(cos θ·cos a + sin θ·sin a)/sin a` with per-row `θ` and [`sin_cos_small`].
 #[allow(clippy::too_many_arguments)]
@@ -691,7 +707,7 @@ pub(crate) fn outputs(
     margin: &[f32],
     diff: &[u16],
     tolerance: Option<u16>,
-    supported: Option<&[bool]>,
+    weak: Option<&[f32]>,
 ) -> SgmOutput {
     let (w, h) = (size.width(), size.height());
     // Fresh planes every call (the caller owns them), written without zeroing them first: under
@@ -716,7 +732,7 @@ pub(crate) fn outputs(
                     disp: &disp_rows[y * w..(y + 1) * w],
                     margin: &margin[y * w..(y + 1) * w],
                     diff: &diff[y * w..(y + 1) * w],
-                    supported: supported.map(|s| &s[y * w..(y + 1) * w]),
+                    weak: weak.map(|s| &s[y * w..(y + 1) * w]),
                 };
                 output_row(isa, &row, OutPlanes { rad, depth, conf, valid, weak_rad, weak_depth });
             })

@@ -30,8 +30,8 @@ pub(crate) fn pixel_support(c: &[u8], b: usize) -> i8 {
 
 /// Sets `disp` to NaN where the window mean of `support` (`w × h`) is below `min_bits`.
 pub(crate) fn apply(pool: &rayon::ThreadPool, disp: &mut [f32], support: &[i8], w: usize, h: usize, min_bits: f32) {
-    window_test(pool, disp, support, w, h, min_bits, |v, keep| {
-        if !keep {
+    window_test(pool, disp, support, w, h, |v, sum, n| {
+        if sum < min_bits * n {
             *v = f32::NAN;
         }
     });
@@ -39,16 +39,17 @@ pub(crate) fn apply(pool: &rayon::ThreadPool, disp: &mut [f32], support: &[i8], 
 
 /// Writes into `keep` whether the window mean of `support` (`w × h`) reaches `min_bits`.
 pub(crate) fn verdicts(pool: &rayon::ThreadPool, keep: &mut [bool], support: &[i8], w: usize, h: usize, min_bits: f32) {
-    window_test(pool, keep, support, w, h, min_bits, |v, k| *v = k);
+    window_test(pool, keep, support, w, h, |v, sum, n| *v = sum >= min_bits * n);
 }
 
-/// Calls `verdict(element, passes)` once for each of the `w × h` elements of `plane`.
+/// Calls `verdict(element, window sum, window size)` once for each of the `w × h` elements of
+/// `plane` (the sum and size as `f32`: the tests compare `sum < min · n`, exact for these sizes).
 ///
 /// Rows go in bands (in parallel); down a band the per-column sums over the window's rows are
 /// slid by one row (add the entering row, subtract the leaving one), and along a row the window
 /// sum is slid over a copy of the column sums extended by the wrapped columns. Integer sums, so
 /// the result does not depend on the order or the bands.
-fn window_test<T: Send>(pool: &rayon::ThreadPool, plane: &mut [T], support: &[i8], w: usize, h: usize, min_bits: f32, verdict: impl Fn(&mut T, bool) + Sync) {
+fn window_test<T: Send>(pool: &rayon::ThreadPool, plane: &mut [T], support: &[i8], w: usize, h: usize, verdict: impl Fn(&mut T, f32, f32) + Sync) {
     if w == 0 || h == 0 {
         return;
     }
@@ -87,17 +88,14 @@ fn window_test<T: Send>(pool: &rayon::ThreadPool, plane: &mut [T], support: &[i8
                 ext[lo + w..].copy_from_slice(&col[..k - lo]);
                 let mut sum: i32 = ext[..k].iter().sum();
                 let n = ((y1 - y0) * k) as f32;
-                // `mean < min` as `sum < min · n`.
-                let limit = min_bits * n;
                 if k == 2 * r + 1 {
                     for (x, v) in drow.iter_mut().enumerate() {
-                        verdict(v, (sum as f32) >= limit);
+                        verdict(v, sum as f32, n);
                         sum += ext[x + k] - ext[x];
                     }
                 } else {
                     // Narrower than the window: every pixel's window is the whole row.
-                    let keep = (sum as f32) >= limit;
-                    drow.iter_mut().for_each(|v| verdict(v, keep));
+                    drow.iter_mut().for_each(|v| verdict(v, sum as f32, n));
                 }
             }
         })

@@ -420,6 +420,12 @@ fn reference_run_in(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, bas
         Some(b) => r::support_banded(&cost, &matched.disp_int, w, hc, d, bits as u8, b),
     };
     let sup = rows_above(y0 * w, 0, &sup);
+    // The matches the local support drops are the weak matches, unfiltered.
+    let weak = params.min_support_bits.map(|m| {
+        let before = wta.disp.clone();
+        support::apply(&pool(1), &mut wta.disp, &sup, w, h, m);
+        before.iter().zip(&wta.disp).map(|(&b, &a)| if a.is_nan() { b } else { f32::NAN }).collect::<Vec<f32>>()
+    });
     r::speckle(&mut wta.disp, w, h, params.speckle_max_px, params.speckle_range_rows);
     let disp = if params.median { r::median(&wta.disp, w, h) } else { wta.disp.clone() };
     let disp = if params.smooth_radius > 0 { r::smooth(&disp, w, h, params.smooth_radius, params.smooth_range_rows, params.smooth_range_rel) } else { disp };
@@ -432,13 +438,7 @@ fn reference_run_in(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, bas
             }
         }
     }
-    // The local support decides last, between the answer and the weak matches.
-    let supported = params.min_support_bits.map(|m| {
-        let mut keep = vec![false; w * h];
-        support::verdicts(&pool(1), &mut keep, &sup, w, h, m);
-        keep
-    });
-    let out = outputs(Isa::Portable, &pool(1), Equirect::new(w, h).unwrap(), baseline_m, &disp, &margin, &diff, params.consistency_tolerance_px, supported.as_deref());
+    let out = outputs(Isa::Portable, &pool(1), Equirect::new(w, h).unwrap(), baseline_m, &disp, &margin, &diff, params.consistency_tolerance_px, weak.as_deref());
     RefRun { wta: wta_raw, top: topd, support: sup, out }
 }
 

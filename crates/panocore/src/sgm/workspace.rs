@@ -20,9 +20,11 @@ pub(crate) struct Workspace {
     pub margin: Vec<f32>,
     /// The AVX-512 kernel's WTA intermediates (`kernel::Phase::Finish`).
     pub raw: Vec<[u16; 4]>,
-    /// Local support of each pixel (`sgm::support`), and whether its window passes the test.
+    /// Local support of each pixel (`sgm::support`), whether its window passes the test, and
+    /// the rows of the matches that do not (the weak matches).
     pub support: Vec<i8>,
     pub supported: Vec<bool>,
+    pub weak: Vec<f32>,
     pub speckle: super::speckle::Scratch,
     pub top_a: Vec<u32>,
     pub top_b: Vec<u32>,
@@ -50,7 +52,7 @@ impl Workspace {
     pub fn bytes_needed(w: usize, h: usize, d: usize, dp: usize) -> usize {
         let px = w * h;
         let q = w * (h + dp + 24) * 8;
-        px * dp * 3 + px * (3 * 8 + 2 + 4 + 4 + 8 + 1 + 1 + 4 + 4 + 2 + 4 + 12) + q + 2 * (w * (dp + 64) * 2 * (1 + 12) + w * (d + 64) * 8)
+        px * dp * 3 + px * (3 * 8 + 2 + 4 + 4 + 8 + 1 + 1 + 4 + 4 + 4 + 2 + 4 + 12) + q + 2 * (w * (dp + 64) * 2 * (1 + 12) + w * (d + 64) * 8)
     }
 
     /// Sizes the buffers for a `w × h` image with `dp` lanes; `costs`: for the auto-vectorised
