@@ -1,6 +1,6 @@
 //! Closed sets of values chosen by name (pipeline modes, evaluation modes, devices): their names,
 //! one line of help each, `Display` and `FromStr`, so that the library's types need no CLI
-//! parser. `cli::choice_parser` offers them to clap.
+//! parser. With the `clap` feature, [`choice_parser`] offers them to clap.
 
 /// A value chosen by name from a closed set.
 pub trait Choice: Copy + PartialEq + Send + Sync + 'static {
@@ -23,8 +23,17 @@ pub fn parse<T: Choice>(s: &str) -> Result<T, String> {
         })
 }
 
+/// The values of a [`Choice`] as clap's possible values, each with its help.
+#[cfg(any(test, feature = "clap"))]
+pub fn choice_parser<T: Choice>() -> impl clap::builder::TypedValueParser<Value = T> {
+    use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
+    PossibleValuesParser::new(T::ALL.iter().map(|v| PossibleValue::new(v.name()).help(v.help())))
+        .map(|name| parse::<T>(&name).expect("a listed name"))
+}
+
 /// Implements [`Choice`], `Display` and `FromStr` for an enum from `Variant => "name": "help"`
-/// lines, one per variant.
+/// lines, one per variant (exported: the binary's evaluation modes are a `Choice` too).
+#[macro_export]
 macro_rules! choice {
     ($ty:ident { $($variant:ident => $name:literal : $help:literal),+ $(,)? }) => {
         impl $crate::choice::Choice for $ty {
@@ -49,36 +58,4 @@ macro_rules! choice {
         }
     };
 }
-pub(crate) use choice;
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::evaluation::EvalMode;
-    use crate::inference::Device;
-    use crate::pipeline::Mode;
-
-    fn round_trips<
-        T: Choice + std::fmt::Debug + std::str::FromStr<Err = String> + std::fmt::Display,
-    >() {
-        for &v in T::ALL {
-            assert_eq!(v.to_string().parse::<T>(), Ok(v));
-            assert!(!v.help().is_empty());
-        }
-        let err = "no-such-value".parse::<T>().unwrap_err();
-        assert!(
-            err.contains("no-such-value") && T::ALL.iter().all(|v| err.contains(v.name())),
-            "{err}"
-        );
-    }
-
-    #[test]
-    fn every_choice_round_trips_through_its_name_and_unknown_names_list_the_choices() {
-        round_trips::<Mode>();
-        round_trips::<EvalMode>();
-        round_trips::<Device>();
-        assert_eq!(Mode::default().name(), "fused");
-        assert_eq!(Mode::ALL.len(), 4);
-        assert_eq!(EvalMode::ALL.len(), 5);
-    }
-}
+pub use choice;

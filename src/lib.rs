@@ -1,30 +1,27 @@
 //! # panodepth — the service package
 //!
-//! The binary (`src/main.rs`) only parses arguments and dispatches to [`cli`]; the library holds
-//! what the subcommands (and the integration tests in `tests/`) share:
+//! The library of the depth service; the `panodepth` binary and its tools (subcommands,
+//! benchmarks, evaluation, file writers) are the `panodepth-cli` package (`crates/panodepth-cli`).
 //!
 //! | module | what it holds |
 //! |---|---|
-//! | [`cli`] | one module per subcommand (`synth`, `sgm`, `estimate`, `eval`, `serve`, `health`, `bench`) |
-//! | [`evaluation`] | `eval`'s data-set metrics and the no-ground-truth reprojection check |
 //! | [`inference`] | ONNX Runtime loading, the model contract, the session pool, pre/post-processing |
 //! | [`pipeline`] | network ∥ SGM on one pair, then the anchored fusion (or the paper's median rule) |
 //! | [`cancel`] | one request's cancellation: its caller gone or its deadline passed, checked per stage |
-//! | [`choice`] | modes and devices chosen by name: names, help, `Display`, `FromStr` (no CLI parser) |
+//! | [`choice`] | modes and devices chosen by name: names, help, `Display`, `FromStr` (clap's parser only with the `clap` feature) |
 //! | [`matchers`] | SGM matchers kept between requests within `--sgm-workspace-budget` |
 //! | [`server`] | the gRPC service (`serve`): API, validation, limits, metrics, health, shutdown |
-//! | [`output`] | `.npy`, colourised depth PNG and PLY writers |
+//!
+//! The `clap` feature derives `serve`'s and the client's flags ([`server::ServeArgs`],
+//! [`server::client::ClientTls`]); without it the library does not depend on clap.
 //!
 //! Pure computation (geometry, synthetic rooms, 3D60 I/O, metrics, SGM, fusion) lives in `panocore`.
 
 pub mod cancel;
 pub mod choice;
-pub mod cli;
 pub mod coverage;
-pub mod evaluation;
 pub mod inference;
 pub mod matchers;
-pub mod output;
 pub mod pipeline;
 pub mod server;
 

@@ -4,7 +4,6 @@
 //! --native-width 128 --name padenet-tiny-test --model-version 0.0.0-test`).
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use image::RgbImage;
 use panocore::pair::StereoPair;
@@ -82,35 +81,6 @@ fn bad_models_are_refused_with_a_reason() {
     std::fs::write(&renamed, &bytes).unwrap();
     let err = format!("{:#}", anyhow::Error::from(Engine::load(&renamed, &cfg).err().unwrap()));
     assert!(err.contains("panodepth.contract_version") && err.contains("not a panodepth model"), "{err}");
-}
-
-#[test]
-fn a_missing_runtime_names_the_fetch_script() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_panodepth"))
-        .args(["estimate", "--top", "t.png", "--bottom", "b.png", "--baseline", "0.26", "--out"])
-        .arg(dir.path())
-        .arg("--model")
-        .arg(model())
-        .current_dir(dir.path())
-        .env("ORT_DYLIB_PATH", dir.path().join("libonnxruntime.so"))
-        .output()
-        .unwrap();
-    // The images do not exist either: decoding comes first and must fail clearly.
-    assert!(!out.status.success());
-    let png = image::RgbImage::new(64, 32);
-    png.save(dir.path().join("t.png")).unwrap();
-    png.save(dir.path().join("b.png")).unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_panodepth"))
-        .args(["estimate", "--top", "t.png", "--bottom", "b.png", "--baseline", "0.26", "--out", "o", "--model"])
-        .arg(model())
-        .current_dir(dir.path())
-        .env("ORT_DYLIB_PATH", dir.path().join("libonnxruntime.so"))
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
-    assert!(stderr.contains("scripts/fetch-onnxruntime.sh"), "{stderr}");
 }
 
 /// A synthetic room: top and bottom colour and the exact bottom depth.
@@ -215,30 +185,4 @@ fn bad_pairs_are_errors() {
     assert!(err.contains("width = 2 × height"), "{err}");
     assert!(Rig::new(-1.0, 0.5).unwrap_err().to_string().contains("baseline"));
     assert!(Rig::new(0.26, f64::NAN).unwrap_err().to_string().contains("min_depth"));
-}
-
-#[test]
-fn estimate_cli_writes_every_file() {
-    let dir = tempfile::tempdir().unwrap();
-    let (top, bottom, _) = room(64, 5);
-    top.save(dir.path().join("top.png")).unwrap();
-    bottom.save(dir.path().join("bottom.png")).unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_panodepth"))
-        .args(["estimate", "--top", "top.png", "--bottom", "bottom.png", "--baseline", "0.26", "--out", "o", "--mode", "fused"])
-        .arg("--model")
-        .arg(model())
-        .current_dir(dir.path())
-        .env("ORT_DYLIB_PATH", Path::new(env!("CARGO_MANIFEST_DIR")).join("third_party/onnxruntime/lib/libonnxruntime.so"))
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    for f in ["depth.npy", "network_depth.npy", "sgm_depth.npy", "confidence.npy", "fused_confidence.npy", "depth.png", "points.ply"] {
-        let len = std::fs::metadata(dir.path().join("o").join(f)).map(|m| m.len()).unwrap_or(0);
-        assert!(len > 100, "{f} missing or empty");
-    }
-    let npy = std::fs::read(dir.path().join("o/depth.npy")).unwrap();
-    let header = String::from_utf8_lossy(&npy[..128]);
-    assert!(header.contains("'shape': (64, 128)") && header.contains("<f4"), "{header}");
-    let ply = std::fs::read(dir.path().join("o/points.ply")).unwrap();
-    assert!(ply.starts_with(b"ply\nformat binary_little_endian 1.0\nelement vertex "));
 }

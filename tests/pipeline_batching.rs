@@ -15,8 +15,8 @@ use panodepth::inference::{Device, Engine, EngineConfig};
 use panodepth::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
 use panocore::pair::StereoPair;
 
-mod service_support;
-use service_support::Server;
+#[path = "../crates/panodepth-cli/tests/service_support/scrape.rs"]
+mod scrape;
 
 fn engine(sessions: usize) -> Engine {
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny-padenet.onnx");
@@ -50,7 +50,7 @@ fn recorder() -> MutexGuard<'static, PrometheusHandle> {
 /// `(frames, calls)`: the sum and count of `panodepth_batch_size` so far.
 fn batch_totals(metrics: &PrometheusHandle) -> (f64, f64) {
     let scrape = metrics.render();
-    let get = |name: &str| Server::metric(&scrape, name).unwrap_or(0.0);
+    let get = |name: &str| scrape::metric(&scrape, name).unwrap_or(0.0);
     (get(&format!("{BATCH_SIZE_METRIC}_sum")), get(&format!("{BATCH_SIZE_METRIC}_count")))
 }
 

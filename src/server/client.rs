@@ -52,24 +52,25 @@ impl Interceptor for BearerToken {
 const MAX_RESPONSE_BYTES: usize = 256 << 20;
 
 /// How a client talks TLS to an `https://` server (flags of `estimate --server` and `bench load`).
-#[derive(clap::Args, Debug, Clone, Default)]
+#[derive(Debug, Clone, Default)]
+#[cfg_attr(feature = "clap", derive(clap::Args))]
 pub struct ClientTls {
     /// PEM CA certificate(s) the server's certificate must chain to (needed for https://: this
     /// build carries no system roots).
-    #[arg(long = "tls-ca", env = "PANODEPTH_CLIENT_TLS_CA")]
+    #[cfg_attr(feature = "clap", arg(long = "tls-ca", env = "PANODEPTH_CLIENT_TLS_CA"))]
     pub ca: Option<PathBuf>,
     /// PEM client certificate, for a server with --tls-client-ca (mutual TLS).
-    #[arg(long = "tls-cert", env = "PANODEPTH_CLIENT_TLS_CERT", requires = "key")]
+    #[cfg_attr(feature = "clap", arg(long = "tls-cert", env = "PANODEPTH_CLIENT_TLS_CERT", requires = "key"))]
     pub cert: Option<PathBuf>,
     /// PEM private key of --tls-cert.
-    #[arg(long = "tls-key", env = "PANODEPTH_CLIENT_TLS_KEY", requires = "cert")]
+    #[cfg_attr(feature = "clap", arg(long = "tls-key", env = "PANODEPTH_CLIENT_TLS_KEY", requires = "cert"))]
     pub key: Option<PathBuf>,
     /// Name to verify the server's certificate against (default: the host of the URL).
-    #[arg(long = "tls-domain")]
+    #[cfg_attr(feature = "clap", arg(long = "tls-domain"))]
     pub domain: Option<String>,
     /// File holding the bearer token of a server started with --auth-token-file; sent with every
     /// depth call (over TLS, or a trusted network: the token travels as plain metadata).
-    #[arg(long = "auth-token-file", env = "PANODEPTH_CLIENT_AUTH_TOKEN_FILE")]
+    #[cfg_attr(feature = "clap", arg(long = "auth-token-file", env = "PANODEPTH_CLIENT_AUTH_TOKEN_FILE"))]
     pub auth_token_file: Option<PathBuf>,
 }
 

@@ -8,118 +8,121 @@ use anyhow::bail;
 
 use crate::inference::Device;
 
-#[derive(clap::Args, Debug, Clone)]
+// Flags only with the `clap` feature (the binary's), and in this crate's unit tests, which build
+// a server's state from parsed flags so that they get `serve`'s defaults.
+#[derive(Debug, Clone)]
+#[cfg_attr(any(test, feature = "clap"), derive(clap::Args))]
 pub struct ServeArgs {
     /// gRPC listen address (port 0 picks a free port; the chosen address is logged).
-    #[arg(long, env = "PANODEPTH_LISTEN", default_value = "127.0.0.1:50051")]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_LISTEN", default_value = "127.0.0.1:50051"))]
     pub listen: SocketAddr,
     /// Also serve on this Unix domain socket, for clients on the same machine (they connect with
     /// `--server unix:PATH`): no TCP/IP stack between robot and server. A stale socket file left by
     /// a server that is gone is replaced; one that a live server answers on is an error.
-    #[arg(long, env = "PANODEPTH_LISTEN_UNIX")]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_LISTEN_UNIX"))]
     pub listen_unix: Option<PathBuf>,
     /// Prometheus scrape endpoint (`/metrics`).
-    #[arg(long, env = "PANODEPTH_METRICS_LISTEN", default_value = "127.0.0.1:9090")]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_METRICS_LISTEN", default_value = "127.0.0.1:9090"))]
     pub metrics_listen: Option<SocketAddr>,
     /// ONNX model exported by `panodepth-train export`.
-    #[arg(long, env = "PANODEPTH_MODEL", default_value = crate::DEFAULT_MODEL)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_MODEL", default_value = crate::DEFAULT_MODEL))]
     pub model: PathBuf,
     /// Execution provider for the network.
-    #[arg(long, env = "PANODEPTH_DEVICE", default_value_t = Device::Auto, value_parser = crate::cli::choice_parser::<Device>())]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_DEVICE", default_value_t = Device::Auto, value_parser = crate::choice::choice_parser::<Device>()))]
     pub device: Device,
     /// ONNX Runtime sessions = requests computed at once (each also runs SGM concurrently).
-    #[arg(long, env = "PANODEPTH_SESSIONS", default_value_t = 1)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_SESSIONS", default_value_t = 1))]
     pub sessions: usize,
     /// ONNX Runtime intra-op threads per session.
-    #[arg(long, env = "PANODEPTH_INTRA_THREADS", default_value_t = 1)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_INTRA_THREADS", default_value_t = 1))]
     pub intra_threads: usize,
     /// Threads of the SGM pool (shared by all requests).
-    #[arg(long, env = "PANODEPTH_SGM_THREADS", default_value_t = 1)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_SGM_THREADS", default_value_t = 1))]
     pub sgm_threads: usize,
     /// rig.json (from `panodepth calibrate`): its top-camera rotation is used for requests whose
     /// rig has no `top_rotation` (requests always carry their own baseline).
-    #[arg(long, env = "PANODEPTH_RIG")]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_RIG"))]
     pub rig: Option<PathBuf>,
     /// SGM disparity search: `pyramid` (coarse to fine, per-pixel bands) or `full` (every pixel over the whole range).
-    #[arg(long = "search", env = "PANODEPTH_SGM_SEARCH", default_value_t = panocore::sgm::SgmParams::default().search, value_parser = clap::builder::TypedValueParser::map(clap::builder::PossibleValuesParser::new(["pyramid", "full"]), |s| s.parse::<panocore::sgm::Search>().unwrap()))]
+    #[cfg_attr(any(test, feature = "clap"), arg(long = "search", env = "PANODEPTH_SGM_SEARCH", default_value_t = panocore::sgm::SgmParams::default().search, value_parser = clap::builder::TypedValueParser::map(clap::builder::PossibleValuesParser::new(["pyramid", "full"]), |s| s.parse::<panocore::sgm::Search>().unwrap())))]
     pub sgm_search: panocore::sgm::Search,
     /// Largest image accepted, in pixels per image; checked from the header before decoding.
-    #[arg(long, env = "PANODEPTH_MAX_PIXELS", default_value_t = 4096 * 2048)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_MAX_PIXELS", default_value_t = 4096 * 2048))]
     pub max_pixels: usize,
     /// Largest request message accepted, in bytes (two raw 4096×2048 RGB8 images are 48 MiB).
-    #[arg(long, env = "PANODEPTH_MAX_MESSAGE_BYTES", default_value_t = 64 << 20)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_MAX_MESSAGE_BYTES", default_value_t = 64 << 20))]
     pub max_message_bytes: usize,
     /// Requests admitted at once (computing + queued); one more gets RESOURCE_EXHAUSTED at once.
-    #[arg(long, env = "PANODEPTH_MAX_IN_FLIGHT", default_value_t = 16)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_MAX_IN_FLIGHT", default_value_t = 16))]
     pub max_in_flight: usize,
     /// Most frames of one stream computed ahead of the one being answered (answers stay in order).
-    #[arg(long, env = "PANODEPTH_STREAM_WINDOW", default_value_t = 2)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_STREAM_WINDOW", default_value_t = 2))]
     pub stream_window: usize,
     /// Per-frame deadline in streams, milliseconds: a frame not done by then is answered with a
     /// DEADLINE_EXCEEDED frame error so one slow frame cannot stall the stream. 0 = none.
-    #[arg(long, env = "PANODEPTH_STREAM_FRAME_TIMEOUT_MS", default_value_t = 10_000)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_STREAM_FRAME_TIMEOUT_MS", default_value_t = 10_000))]
     pub stream_frame_timeout_ms: u64,
     /// Dynamic batching: most requests per network call (1 = off). With B > 1, B × --sessions
     /// requests compute at once so that batches can fill. See README (measured on CPU).
-    #[arg(long, env = "PANODEPTH_BATCH_MAX", default_value_t = 1)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_BATCH_MAX", default_value_t = 1))]
     pub batch_max: usize,
     /// Dynamic batching: longest wait for a batch to fill, milliseconds.
-    #[arg(long, env = "PANODEPTH_BATCH_WAIT_MS", default_value_t = 2)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_BATCH_WAIT_MS", default_value_t = 2))]
     pub batch_wait_ms: u64,
     /// Largest HTTP/2 frame this server accepts, in bytes (16384 … 16777215). HTTP/2's default of
     /// 16 KiB cuts a request of two raw 512×256 panoramas (0.8 MB) into ~50 DATA frames, each
     /// read and handled on its own; with 1 MiB it arrives in one.
-    #[arg(long, env = "PANODEPTH_HTTP2_MAX_FRAME_BYTES", default_value_t = super::HTTP2_MAX_FRAME_BYTES)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_HTTP2_MAX_FRAME_BYTES", default_value_t = super::HTTP2_MAX_FRAME_BYTES))]
     pub http2_max_frame_bytes: u32,
     /// Bytes of SGM workspace kept between requests (idle matchers, reused by later requests of the
     /// same size and rig), e.g. `128MiB`, `1GB`, `0`. Beyond it the least recently used are freed;
     /// a workspace larger than the budget is freed after its request. See README § Memory.
-    #[arg(long, env = "PANODEPTH_SGM_WORKSPACE_BUDGET", default_value = "128MiB", value_parser = parse_bytes)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_SGM_WORKSPACE_BUDGET", default_value = "128MiB", value_parser = parse_bytes))]
     pub sgm_workspace_budget: u64,
     /// Largest peak memory one request may need, in bytes (e.g. `2GiB`): its SGM workspace
     /// (pixels × disparities) plus its per-pixel buffers, estimated before decoding. A request over
     /// it is INVALID_ARGUMENT naming what to change. See README § Memory.
-    #[arg(long, env = "PANODEPTH_MAX_REQUEST_MEMORY", default_value = "2GiB", value_parser = parse_bytes)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_MAX_REQUEST_MEMORY", default_value = "2GiB", value_parser = parse_bytes))]
     pub max_request_memory: u64,
     /// Most client connections open at once (TCP and Unix socket each); further clients wait in the
     /// listen backlog until one closes.
-    #[arg(long, env = "PANODEPTH_MAX_CONNECTIONS", default_value_t = 256)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_MAX_CONNECTIONS", default_value_t = 256))]
     pub max_connections: usize,
     /// Most concurrent HTTP/2 streams (calls) per connection (SETTINGS_MAX_CONCURRENT_STREAMS).
-    #[arg(long, env = "PANODEPTH_HTTP2_MAX_CONCURRENT_STREAMS", default_value_t = 64)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_HTTP2_MAX_CONCURRENT_STREAMS", default_value_t = 64))]
     pub http2_max_concurrent_streams: u32,
     /// Seconds a new connection has to complete its TLS handshake (with TLS) or to send the HTTP/2
     /// connection preface (without); slower ones are closed.
-    #[arg(long, env = "PANODEPTH_HANDSHAKE_TIMEOUT_S", default_value_t = 10.0)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_HANDSHAKE_TIMEOUT_S", default_value_t = 10.0))]
     pub handshake_timeout_s: f64,
     /// Seconds a connection may stay open with no call in progress before the server closes it
     /// (0 = never). Keepalive pings do not count as calls; an open stream or health Watch does.
-    #[arg(long, env = "PANODEPTH_IDLE_TIMEOUT_S", default_value_t = 300.0)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_IDLE_TIMEOUT_S", default_value_t = 300.0))]
     pub idle_timeout_s: f64,
     /// Seconds between HTTP/2 keepalive pings the server sends on every connection (0 = none).
-    #[arg(long, env = "PANODEPTH_HTTP2_KEEPALIVE_INTERVAL_S", default_value_t = 60.0)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_HTTP2_KEEPALIVE_INTERVAL_S", default_value_t = 60.0))]
     pub http2_keepalive_interval_s: f64,
     /// Seconds a keepalive ping may go unanswered before its connection is closed.
-    #[arg(long, env = "PANODEPTH_HTTP2_KEEPALIVE_TIMEOUT_S", default_value_t = 20.0)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_HTTP2_KEEPALIVE_TIMEOUT_S", default_value_t = 20.0))]
     pub http2_keepalive_timeout_s: f64,
     /// File holding a bearer token: every DepthEstimation call must then carry
     /// `authorization: Bearer <token>` (else UNAUTHENTICATED). Health and reflection stay open.
-    #[arg(long, env = "PANODEPTH_AUTH_TOKEN_FILE")]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_AUTH_TOKEN_FILE"))]
     pub auth_token_file: Option<PathBuf>,
     /// On SIGTERM/SIGINT, longest wait for in-flight calls to finish, seconds.
-    #[arg(long, env = "PANODEPTH_DRAIN_TIMEOUT_S", default_value_t = 30.0)]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_DRAIN_TIMEOUT_S", default_value_t = 30.0))]
     pub drain_timeout_s: f64,
     /// PEM server certificate (TLS on when given with --tls-key).
-    #[arg(long, env = "PANODEPTH_TLS_CERT")]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_TLS_CERT"))]
     pub tls_cert: Option<PathBuf>,
     /// PEM private key of --tls-cert.
-    #[arg(long, env = "PANODEPTH_TLS_KEY")]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_TLS_KEY"))]
     pub tls_key: Option<PathBuf>,
     /// PEM CA that client certificates must chain to (mutual TLS).
-    #[arg(long, env = "PANODEPTH_TLS_CLIENT_CA")]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_TLS_CLIENT_CA"))]
     pub tls_client_ca: Option<PathBuf>,
     /// Logs as JSON lines (one object per event, request spans included).
-    #[arg(long, env = "PANODEPTH_LOG_JSON")]
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_LOG_JSON"))]
     pub log_json: bool,
 }
 

@@ -14,11 +14,18 @@ use panodepth::pipeline::{Mode, Rig};
 use panodepth::server::client;
 use panodepth::server::proto;
 
+pub mod scrape;
+
+/// The repository root: the test model, the deployment files and ONNX Runtime live there.
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
 /// The test model: `PANODEPTH_TEST_MODEL`, else the committed tiny random-weight model.
 pub fn model_path() -> PathBuf {
     let path = std::env::var_os("PANODEPTH_TEST_MODEL")
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny-padenet.onnx"));
+        .unwrap_or_else(|| repo_root().join("tests/data/tiny-padenet.onnx"));
     assert!(
         path.exists(),
         "test model {} missing: export one with `cargo run -p panodepth-train -- export --random-init --seed 0 --variant lite --out X.onnx` and set PANODEPTH_TEST_MODEL=X.onnx",
@@ -142,11 +149,6 @@ impl Server {
     /// `host:port` the server listens on.
     pub fn addr(&self) -> &str {
         self.url.trim_start_matches("http://")
-    }
-
-    /// The value of an unlabelled series (`name value`) in a scrape, if present.
-    pub fn metric(scrape: &str, name: &str) -> Option<f64> {
-        scrape.lines().find_map(|line| line.strip_prefix(name)?.strip_prefix(' ')?.trim().parse().ok())
     }
 
     /// The server's resident memory (VmRSS), in bytes.

@@ -1,16 +1,16 @@
-//! `panodepth serve`: the gRPC depth service (see `src/server/`).
+//! `panodepth serve`: the gRPC depth service (the library's `panodepth::server`).
 
 use anyhow::Context;
 
-pub use crate::server::ServeArgs;
+pub use panodepth::server::ServeArgs;
 
 pub fn run(args: ServeArgs) -> anyhow::Result<()> {
     init_tracing(args.log_json);
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().thread_name("grpc").build().context("starting tokio")?;
     runtime.block_on(async move {
-        let shutdown = crate::server::shutdown::signal().context("installing signal handlers")?;
+        let shutdown = panodepth::server::shutdown::signal().context("installing signal handlers")?;
         let listener = tokio::net::TcpListener::bind(args.listen).await.with_context(|| format!("binding {}", args.listen))?;
-        crate::server::run(listener, args, shutdown).await
+        panodepth::server::run(listener, args, shutdown).await
     })
 }
 

@@ -23,9 +23,9 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use image::RgbImage;
 
-use crate::inference::{Device, Engine, EngineConfig};
-use crate::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
-use crate::server::{client, convert};
+use panodepth::inference::{Device, Engine, EngineConfig};
+use panodepth::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
+use panodepth::server::{client, convert};
 use panocore::pair::StereoPair;
 use panocore::stats::{median, percentile, process_cpu_ns};
 
@@ -76,7 +76,7 @@ pub struct LoadArgs {
     all_outputs: bool,
     /// Largest HTTP/2 frame the client accepts (the server's own limit is `serve
     /// --http2-max-frame-bytes`); 16384 is HTTP/2's default.
-    #[arg(long, default_value_t = crate::server::HTTP2_MAX_FRAME_BYTES)]
+    #[arg(long, default_value_t = panodepth::server::HTTP2_MAX_FRAME_BYTES)]
     http2_max_frame_bytes: u32,
     /// Threads of the client's async runtime (1: a current-thread runtime).
     #[arg(long, default_value_t = 1)]
@@ -189,7 +189,7 @@ pub fn run(args: LoadArgs) -> anyhow::Result<()> {
     let batching = runtime.block_on(async {
         let limits = client::connect_with(&args.server, &args.tls)
             .await?
-            .get_model_info(crate::server::proto::GetModelInfoRequest {})
+            .get_model_info(panodepth::server::proto::GetModelInfoRequest {})
             .await
             .map_err(|s| anyhow::anyhow!("GetModelInfo: {}", s.message()))?
             .into_inner()

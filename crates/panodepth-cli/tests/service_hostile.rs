@@ -17,6 +17,7 @@ use image::RgbImage;
 use panodepth::pipeline::Mode;
 use panodepth::server::{client, proto};
 use prost::Message;
+use service_support::scrape::metric;
 use service_support::{Server, pair, request};
 use tonic::Code;
 use tonic::codec::{Codec, DecodeBuf, Decoder, EncodeBuf, Encoder};
@@ -327,7 +328,7 @@ async fn twenty_rigs_at_512x256_keep_sgm_workspaces_within_the_budget() {
             after_first = rss;
         }
         peak = peak.max(rss);
-        let kept = Server::metric(&server.scrape(), "panodepth_sgm_workspace_bytes").unwrap();
+        let kept = metric(&server.scrape(), "panodepth_sgm_workspace_bytes").unwrap();
         assert!(kept as u64 <= budget, "{kept} bytes of idle SGM workspace, over the 128 MiB budget");
     }
     let last = server.rss_bytes();
@@ -439,7 +440,7 @@ async fn connections_without_calls_are_closed_after_the_idle_timeout_and_open_ca
     tokio::time::sleep(Duration::from_millis(1500)).await;
     let pending = tokio::time::timeout(Duration::from_millis(300), watch.message()).await;
     assert!(pending.is_err(), "the open Watch ended: {pending:?}");
-    let closed = Server::metric(&server.scrape(), "panodepth_connections_idle_closed_total").unwrap_or(0.0);
+    let closed = metric(&server.scrape(), "panodepth_connections_idle_closed_total").unwrap_or(0.0);
     assert!(closed >= 2.0, "idle closes counted: {closed} (the raw socket and the finished client)");
     // A closed idle connection costs its client nothing: the next call reconnects.
     c.estimate(request("after-idle-close", &pair(9), Mode::Sgm)).await.expect("served after the idle close");

@@ -7,9 +7,9 @@ use panocore::pair::StereoPair;
 use panocore::io;
 use panocore::raster::Plane;
 
-use crate::inference::{Device, Engine, EngineConfig};
+use panodepth::inference::{Device, Engine, EngineConfig};
 use crate::output;
-use crate::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
+use panodepth::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
 use clap::builder::TypedValueParser;
 use panocore::sgm::{Search, SgmParams};
 
@@ -45,7 +45,7 @@ impl PairArgs {
 #[derive(clap::Args, Debug)]
 pub struct ModelArgs {
     /// ONNX model exported by `panodepth-train export`.
-    #[arg(long, env = "PANODEPTH_MODEL", default_value = crate::DEFAULT_MODEL)]
+    #[arg(long, env = "PANODEPTH_MODEL", default_value = panodepth::DEFAULT_MODEL)]
     model: PathBuf,
     #[arg(long, default_value_t = Device::Auto, value_parser = super::choice_parser::<Device>())]
     device: Device,
@@ -83,13 +83,13 @@ pub struct EstimateArgs {
     server: Option<String>,
     /// TLS to an https:// --server.
     #[command(flatten)]
-    tls: crate::server::client::ClientTls,
+    tls: panodepth::server::client::ClientTls,
 }
 
 pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
     let (top, bottom, rig) = args.pair.load()?;
     let est = match &args.server {
-        Some(url) => crate::server::client::estimate_blocking_with(url, &args.tls, &top, &bottom, &rig, args.mode)?,
+        Some(url) => panodepth::server::client::estimate_blocking_with(url, &args.tls, &top, &bottom, &rig, args.mode)?,
         None => {
             anyhow::ensure!(
                 args.tls.is_default(),

@@ -10,7 +10,7 @@ use panocore::metrics::MetricOptions;
 
 use crate::evaluation::{self, EvalMode, EvalOptions};
 use super::estimate::ModelArgs;
-use crate::pipeline::{Mode, Rig};
+use panodepth::pipeline::{Mode, Rig};
 
 #[derive(clap::Args, Debug)]
 pub struct EvalArgs {

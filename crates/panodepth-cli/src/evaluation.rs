@@ -17,7 +17,7 @@ use panocore::metrics::{self, DepthMetrics, MetricOptions, MetricsAggregate};
 use panocore::raster::Plane;
 use serde_json::{Value, json};
 
-use crate::pipeline::{Estimate, Mode, Pipeline, Rig};
+use panodepth::pipeline::{Estimate, Mode, Pipeline, Rig};
 
 /// Which results `eval` scores.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -34,7 +34,7 @@ pub enum EvalMode {
     All,
 }
 
-crate::choice::choice!(EvalMode {
+panodepth::choice::choice!(EvalMode {
     Network => "network": "the network alone (its training-rig scale)",
     Sgm => "sgm": "SGM alone, over its valid pixels",
     Fused => "fused": "the anchored fusion (the product's default)",

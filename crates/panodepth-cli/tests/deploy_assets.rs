@@ -15,7 +15,7 @@
 mod service_support;
 
 use std::collections::BTreeSet;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
@@ -25,7 +25,7 @@ use serde_json::Value;
 use service_support::{Server, free_port, pair, request};
 
 fn deploy_file(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy").join(rel)
+    service_support::repo_root().join("deploy").join(rel)
 }
 
 fn read(rel: &str) -> String {

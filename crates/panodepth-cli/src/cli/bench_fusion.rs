@@ -23,7 +23,7 @@ use panocore::sgm::luma;
 
 use super::estimate::ModelArgs;
 use crate::evaluation;
-use crate::pipeline::{Estimate, Mode, Pipeline, Rig};
+use panodepth::pipeline::{Estimate, Mode, Pipeline, Rig};
 
 #[derive(clap::Args, Debug)]
 pub struct FusionBenchArgs {

@@ -41,11 +41,12 @@ pub enum BenchCommand {
 
 #[derive(clap::Args, Debug)]
 pub struct SgmBenchArgs {
+    // Both defaults are in the repository, two folders above this package.
     /// Python with numpy and opencv-python-headless (see scripts/setup-bench-venv.sh).
-    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/.venvs/bench/bin/python"))]
+    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/../../.venvs/bench/bin/python"))]
     pub python: PathBuf,
     /// The OpenCV side of the benchmark.
-    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/opencv_sgbm.py"))]
+    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/../../scripts/opencv_sgbm.py"))]
     pub script: PathBuf,
     /// Image width (height = width / 2).
     #[arg(long, default_value_t = 1024)]

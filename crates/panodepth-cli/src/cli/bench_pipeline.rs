@@ -13,8 +13,8 @@ use panocore::geometry::{Equirect, VerticalRig};
 use panocore::rig::Rotation;
 use panocore::synth::{Preset, Scene, render_view, render_view_rotated};
 
-use crate::inference::{Device, Engine, EngineConfig};
-use crate::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
+use panodepth::inference::{Device, Engine, EngineConfig};
+use panodepth::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
 use clap::builder::TypedValueParser;
 use panocore::stats::median;
 use panocore::sgm::{Search, SgmParams};
@@ -22,7 +22,7 @@ use panocore::sgm::{Search, SgmParams};
 #[derive(clap::Args, Debug)]
 pub struct PipelineBenchArgs {
     /// ONNX model (any exported PadeNet; weights do not change the timing).
-    #[arg(long, default_value = crate::DEFAULT_MODEL)]
+    #[arg(long, default_value = panodepth::DEFAULT_MODEL)]
     pub model: PathBuf,
     /// Input width (height = width / 2); the network runs at the model's native size.
     #[arg(long, default_value_t = 512)]

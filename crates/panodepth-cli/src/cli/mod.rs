@@ -16,7 +16,7 @@ mod synth;
 
 use clap::{Parser, Subcommand};
 
-use crate::choice::Choice;
+pub use panodepth::choice::choice_parser;
 
 #[derive(Parser, Debug)]
 #[command(name = "panodepth", version, about = "Dense metric depth from a vertical pair of 360° cameras")]
@@ -63,10 +63,35 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
-/// The values of a [`Choice`] as clap's possible values, each with its help (the library's types
-/// know nothing of clap).
-pub fn choice_parser<T: Choice>() -> impl clap::builder::TypedValueParser<Value = T> {
-    use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
-    PossibleValuesParser::new(T::ALL.iter().map(|v| PossibleValue::new(v.name()).help(v.help())))
-        .map(|name| crate::choice::parse::<T>(&name).expect("a listed name"))
+#[cfg(test)]
+mod tests {
+    use panodepth::choice::Choice;
+    use panodepth::inference::Device;
+    use panodepth::pipeline::Mode;
+
+    use crate::evaluation::EvalMode;
+
+    fn round_trips<
+        T: Choice + std::fmt::Debug + std::str::FromStr<Err = String> + std::fmt::Display,
+    >() {
+        for &v in T::ALL {
+            assert_eq!(v.to_string().parse::<T>(), Ok(v));
+            assert!(!v.help().is_empty());
+        }
+        let err = "no-such-value".parse::<T>().unwrap_err();
+        assert!(
+            err.contains("no-such-value") && T::ALL.iter().all(|v| err.contains(v.name())),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn every_choice_round_trips_through_its_name_and_unknown_names_list_the_choices() {
+        round_trips::<Mode>();
+        round_trips::<EvalMode>();
+        round_trips::<Device>();
+        assert_eq!(Mode::default().name(), "fused");
+        assert_eq!(Mode::ALL.len(), 4);
+        assert_eq!(EvalMode::ALL.len(), 5);
+    }
 }

@@ -12,6 +12,7 @@ use panodepth::inference::{Device, Engine, EngineConfig};
 use panodepth::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
 use panodepth::server::convert::plane_from_tensor;
 use panodepth::server::{client, proto};
+use service_support::scrape::metric;
 use service_support::{Server, pair, request};
 use tonic::Code;
 
@@ -26,7 +27,7 @@ fn worst_difference(a: &Plane<f32>, b: &Plane<f32>) -> f32 {
 /// the first network call).
 fn batch_totals(server: &Server) -> (f64, f64) {
     let scrape = server.scrape();
-    let get = |name| Server::metric(&scrape, name).unwrap_or(0.0);
+    let get = |name| metric(&scrape, name).unwrap_or(0.0);
     (get("panodepth_batch_size_sum"), get("panodepth_batch_size_count"))
 }
 

@@ -21,8 +21,8 @@ use anyhow::Context;
 use futures::StreamExt;
 use image::RgbImage;
 
-use crate::pipeline::{Mode, Rig};
-use crate::server::{client, proto};
+use panodepth::pipeline::{Mode, Rig};
+use panodepth::server::{client, proto};
 
 #[derive(clap::Args, Debug)]
 pub struct SoakArgs {
@@ -89,7 +89,7 @@ impl Mix {
             .flat_map(|(bottom, _, baseline)| MIN_DEPTHS_M.iter().map(move |&m| (bottom.width() as usize, *baseline, m)))
             .filter_map(|(w, baseline, min_depth)| {
                 let rig = Rig::new(baseline, min_depth).ok()?;
-                let (per_pixel, sgm, _) = crate::server::convert::peak_bytes(w, w / 2, &rig, Mode::Sgm);
+                let (per_pixel, sgm, _) = panodepth::server::convert::peak_bytes(w, w / 2, &rig, Mode::Sgm);
                 Some(per_pixel + sgm)
             })
             .max()
@@ -119,7 +119,7 @@ struct Tally {
 impl Tally {
     fn record(&mut self, code: tonic::Code, intended_refusal: bool) {
         let expected = if intended_refusal { code == tonic::Code::InvalidArgument } else { code == tonic::Code::Ok };
-        let label = format!("{}{}", crate::server::metrics::code_name(code), if intended_refusal { " (intended)" } else { "" });
+        let label = format!("{}{}", panodepth::server::metrics::code_name(code), if intended_refusal { " (intended)" } else { "" });
         *self.by_outcome.entry(label).or_default() += 1;
         if !expected {
             self.unexpected += 1;
