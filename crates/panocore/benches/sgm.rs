@@ -12,7 +12,7 @@
 //!   that they share the machine's load alike; on a shared machine the minimum and the CPU time
 //!   are the steadier figures.
 
-/// The service's allocator (see `src/main.rs`), so that both SGM benchmarks time what it runs:
+/// The service's allocator (see `crates/panodepth-cli/src/main.rs`), so that both SGM benchmarks time what it runs:
 /// where buffers land changes the sweeps' speed (see `sgm::buffers::Placed`).
 #[cfg(all(unix, not(target_env = "musl")))]
 #[global_allocator]

@@ -3,8 +3,8 @@
 # Loaded by deploy/prometheus/prometheus.yml (compose); the same groups are in
 # deploy/k8s/prometheusrule.yaml for the Prometheus Operator (deploy/check.sh fails when they differ).
 # Checked by deploy/check.sh: promtool check rules, promtool test rules (tests/), a real Prometheus
-# evaluating them against the running service; tests/deploy_assets.rs checks every metric named here
-# is one the service exports.
+# evaluating them against the running service; crates/panodepth-cli/tests/deploy_assets.rs checks
+# every metric named here is one the service exports.
 #
 # Status codes: server-side failures are UNKNOWN, INTERNAL, UNAVAILABLE, DATA_LOSS and
 # DEADLINE_EXCEEDED; RESOURCE_EXHAUSTED is load shedding (--max-in-flight reached); the other codes
