@@ -22,7 +22,7 @@ REGIMENS=${REGIMENS:-"supervised unsupervised fused"}
 VERSION=${VERSION:-$(date -u +%Y.%m.%d)}
 
 bash scripts/fetch-onnxruntime.sh
-cargo build --locked --bin panodepth --bin panodepth-train
+cargo build --locked --workspace --bin panodepth --bin panodepth-train
 PD=$PWD/target/debug/panodepth
 PT=$PWD/target/debug/panodepth-train
 
