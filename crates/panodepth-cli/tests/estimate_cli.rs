@@ -7,7 +7,6 @@ mod service_support;
 use std::path::PathBuf;
 use std::process::Command;
 
-use image::RgbImage;
 use panocore::geometry::{Equirect, VerticalRig};
 use panocore::synth::{self, Preset};
 
@@ -44,22 +43,15 @@ fn a_missing_runtime_names_the_fetch_script() {
     assert!(stderr.contains("scripts/fetch-onnxruntime.sh"), "{stderr}");
 }
 
-/// A synthetic room: top and bottom colour and the exact bottom depth.
-fn room(height: usize, seed: u64) -> (RgbImage, RgbImage, Vec<f32>) {
-    let size = Equirect::with_height(height);
-    let scene = synth::Scene::generate(Preset::Standard, seed, 0);
-    let b = Preset::Standard.default_baseline_m();
-    let bottom = synth::render_view(&scene, size, [0.0, 0.0, 0.0]);
-    let top = synth::render_view(&scene, size, VerticalRig::new(b).top_centre());
-    (top.color, bottom.color, bottom.depth.into_vec())
-}
-
 #[test]
 fn estimate_cli_writes_every_file() {
     let dir = tempfile::tempdir().unwrap();
-    let (top, bottom, _) = room(64, 5);
-    top.save(dir.path().join("top.png")).unwrap();
-    bottom.save(dir.path().join("bottom.png")).unwrap();
+    // A synthetic room seen by the standard rig's two cameras.
+    let scene = synth::Scene::generate(Preset::Standard, 5, 0);
+    let size = Equirect::with_height(64);
+    for (name, centre) in [("top.png", VerticalRig::new(0.26).top_centre()), ("bottom.png", [0.0; 3])] {
+        synth::render_view(&scene, size, centre).color.save(dir.path().join(name)).unwrap();
+    }
     let out = Command::new(env!("CARGO_BIN_EXE_panodepth"))
         .args(["estimate", "--top", "top.png", "--bottom", "bottom.png", "--baseline", "0.26", "--out", "o", "--mode", "fused"])
         .arg("--model")
