@@ -442,6 +442,19 @@ fn reference_run_in(top: &Plane<u8>, bottom: &Plane<u8>, params: &SgmParams, bas
     RefRun { wta: wta_raw, top: topd, support: sup, out }
 }
 
+/// Every output plane of `got` bit-identical to `want`'s; the answer and the weak matches
+/// disjoint; something matched.
+fn assert_same_outputs(got: &SgmOutput, want: &SgmOutput, what: &str) {
+    assert!(same_f32(got.disparity_rad.data(), want.disparity_rad.data()), "{what}: disparity");
+    assert!(same_f32(got.depth_m.data(), want.depth_m.data()), "{what}: depth");
+    assert!(same_f32(got.confidence.data(), want.confidence.data()), "{what}: confidence");
+    assert_eq!(got.valid, want.valid, "{what}: valid");
+    assert!(same_f32(got.weak_depth_m.data(), want.weak_depth_m.data()), "{what}: weak depth");
+    assert!(same_f32(got.weak_disparity_rad.data(), want.weak_disparity_rad.data()), "{what}: weak disparity");
+    assert!(got.valid.data().iter().zip(got.weak_depth_m.data()).all(|(&v, w)| !(v && w.is_finite())), "{what}: a pixel both valid and weak");
+    assert!(got.valid.data().iter().any(|&v| v), "{what}: something must match");
+}
+
 fn same_f32(a: &[f32], b: &[f32]) -> bool {
     a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan()))
 }
@@ -479,14 +492,7 @@ fn pipeline_matches_reference() {
                 assert_eq!(&ws.support[..w * h], &want.support[..], "{isa:?} case {i}: support");
                 let topd = consistency::top_disparities(&ws.top_a[..w * h], &ws.top_b[..w * h]);
                 assert_eq!(topd, want.top, "{isa:?} case {i}: top WTA");
-                assert!(same_f32(got.disparity_rad.data(), want.out.disparity_rad.data()), "{isa:?} case {i} disparity");
-                assert!(same_f32(got.depth_m.data(), want.out.depth_m.data()), "{isa:?} case {i} depth");
-                assert!(same_f32(got.confidence.data(), want.out.confidence.data()), "{isa:?} case {i} confidence");
-                assert_eq!(got.valid, want.out.valid, "{isa:?} case {i} valid");
-                assert!(same_f32(got.weak_depth_m.data(), want.out.weak_depth_m.data()), "{isa:?} case {i} weak depth");
-                assert!(same_f32(got.weak_disparity_rad.data(), want.out.weak_disparity_rad.data()), "{isa:?} case {i} weak disparity");
-                assert!(got.valid.data().iter().zip(got.weak_depth_m.data()).all(|(&v, w)| !(v && w.is_finite())), "case {i}: a pixel both valid and weak");
-                assert!(got.valid.data().iter().any(|&v| v), "case {i}: something must match");
+                assert_same_outputs(&got, &want.out, &format!("{isa:?} case {i}"));
                 // A second call on the same workspace gives the same result.
                 let again = sgm.compute_images(&pool(threads), &top, &bottom, 0.26).unwrap();
                 assert!(same_f32(again.depth_m.data(), got.depth_m.data()));
@@ -535,13 +541,7 @@ fn pyramid_matches_banded_reference() {
                 assert_eq!(&ws.support[..w * h], &want.support[..], "{isa:?} case {i}: support");
                 let topd = consistency::top_disparities(&ws.top_a[..w * h], &ws.top_b[..w * h]);
                 assert_eq!(topd, want.top, "{isa:?} case {i}: top WTA");
-                assert!(same_f32(got.disparity_rad.data(), want.out.disparity_rad.data()), "{isa:?} case {i} disparity");
-                assert!(same_f32(got.confidence.data(), want.out.confidence.data()), "{isa:?} case {i} confidence");
-                assert_eq!(got.valid, want.out.valid, "{isa:?} case {i} valid");
-                assert!(same_f32(got.weak_depth_m.data(), want.out.weak_depth_m.data()), "{isa:?} case {i} weak depth");
-                assert!(same_f32(got.weak_disparity_rad.data(), want.out.weak_disparity_rad.data()), "{isa:?} case {i} weak disparity");
-                assert!(got.valid.data().iter().zip(got.weak_depth_m.data()).all(|(&v, w)| !(v && w.is_finite())), "case {i}: a pixel both valid and weak");
-                assert!(got.valid.data().iter().any(|&v| v), "case {i}: something must match");
+                assert_same_outputs(&got, &want.out, &format!("{isa:?} case {i}"));
             }
         }
     }
