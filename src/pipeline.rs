@@ -288,7 +288,7 @@ impl Pipeline {
             Mode::Median => {
                 let (inv, _) = net.as_ref().expect("network ran");
                 let s = sgm.as_ref().expect("SGM ran");
-                let scale = fusion::median_scale(inv.data(), s.depth_m.data(), s.confidence.data(), &self.fusion)?;
+                let scale = self.sgm_pool.install(|| fusion::median_scale(inv.data(), s.depth_m.data(), s.confidence.data(), &self.fusion))?;
                 (plane(self.sgm_pool.install(|| fusion::fused_depth(inv.data(), scale.scale))), Some(scale))
             }
             Mode::Fused => {

@@ -173,16 +173,33 @@ const COARSE_STRIDE: usize = 2;
 const ROBUST_SCHEDULE: [f32; 3] = [4.0, 2.0, 1.0];
 
 /// One pixel's anchor: its target offset, weight, and its variance relative to σ₀².
+///
+/// Twelve bytes, the weak flag in the variance's sign: the fusion's per-pixel passes are bound
+/// by memory traffic, and a separate flag would pad the record to sixteen.
 #[derive(Clone, Copy, Default)]
 struct Anchor {
-    /// A weak match rather than one of SGM's valid pixels.
-    weak: bool,
     /// `t = a − g`: SGM's log-depth minus the network's (0 off the anchors).
     target: f32,
-    /// `confidence / noise`; 0 off SGM's valid pixels.
+    /// `confidence / noise`; 0 off SGM's valid pixels and weak matches.
     weight: f32,
-    /// The anchor's variance over σ₀² (≥ 1).
-    noise: f32,
+    /// The anchor's variance over σ₀² (≥ 1), negated for a weak match.
+    signed_noise: f32,
+}
+
+impl Anchor {
+    /// A weak match rather than one of SGM's valid pixels.
+    fn weak(&self) -> bool {
+        self.signed_noise < 0.0
+    }
+
+    /// One of SGM's valid pixels.
+    fn strong(&self) -> bool {
+        self.weight > 0.0 && self.signed_noise > 0.0
+    }
+
+    fn noise(&self) -> f32 {
+        self.signed_noise.abs()
+    }
 }
 
 /// Fuses the network's inverse depth with SGM's depth into a dense metric answer.
@@ -226,55 +243,54 @@ pub fn anchored_fusion(
     let scale = median_scale(network_inv_depth, sgm.depth_m, sgm.confidence, params)?;
     let p = &params.anchored;
 
-    // The network's inverse depth at the global scale, `e^(−g)`; where it has no value (or is not
-    // used), the global median, so that the solve fills from the anchors alone. The answer off
-    // the anchors is `e^(g + δ) = e^δ / aligned`: no logarithm of the network is ever taken.
+    // `e^(−g)`: the network's inverse depth at the global scale; where it has no value (or is
+    // not used), the global median, so that the solve fills from the anchors alone. The answer
+    // off the anchors is `e^(g + δ) = e^δ · e^(−g)⁻¹`: no logarithm of the network is ever taken.
     let median_inv = scale.median_sgm_inv;
     let rows_per_rad = (h as f64 / std::f64::consts::PI) as f32;
     let (floor, matching) = (p.sgm_noise_log as f32, p.disparity_noise_px as f32);
     let weak_confidence = p.weak_confidence.clamp(0.0, 1.0) as f32;
-    let (aligned, anchor): (Vec<f32>, Vec<Anchor>) = planes_by_rows(size, |y| {
-        let row = y * w..(y + 1) * w;
-        let (net, strong_depth) = (&network_inv_depth[row.clone()], &sgm.depth_m[row.clone()]);
-        let (strong_disparity, confidence) = (&sgm.disparity_rad[row.clone()], &sgm.confidence[row.clone()]);
-        let (weak_depth, weak_disparity) = (&sgm.weak_depth_m[row.clone()], &sgm.weak_disparity_rad[row]);
-        move |x| {
-            let q = net[x];
-            let aligned = if p.use_network && q.is_finite() && q > 0.0 {
-                q * scale.scale
-            } else {
-                median_inv
-            };
-            // Computed for every pixel and kept where SGM has a value, so that the loop has no
-            // branch on validity (`ln` of a value that is not kept is harmless bit arithmetic).
-            let strong = strong_depth[x].is_finite();
-            let (d, c, disparity) = if strong {
-                (strong_depth[x], confidence[x], strong_disparity[x])
-            } else {
-                (weak_depth[x], weak_confidence, weak_disparity[x])
-            };
-            let rows = disparity * rows_per_rad;
-            let spread = if rows.is_finite() && rows > 0.0 {
-                matching / (rows * floor)
-            } else {
-                0.0
-            };
-            let noise = 1.0 + spread * spread;
-            let candidate = Anchor {
-                weak: !strong,
-                target: ln(d * aligned),
-                weight: c.min(1.0) / noise,
-                noise,
-            };
-            let anchor = if d.is_finite() && d > 0.0 && c > 0.0 {
-                candidate
-            } else {
-                Anchor::default()
-            };
-            (aligned, anchor)
-        }
-    });
-    let anchors = anchor.iter().filter(|a| a.weight > 0.0).count();
+    // The network's inverse depth at the global scale, `e^(−g)`: computed where it is needed
+    // rather than kept, one plane less to write and read back.
+    let align = |q: f32| if p.use_network && q.is_finite() && q > 0.0 { q * scale.scale } else { median_inv };
+    let mut anchor: Vec<Anchor> = Vec::with_capacity(n);
+    let anchors: usize = anchor.spare_capacity_mut()[..n]
+        .par_chunks_mut(w)
+        .enumerate()
+        .map(|(y, out)| {
+            let row = y * w..(y + 1) * w;
+            let (net, strong_depth) = (&network_inv_depth[row.clone()], &sgm.depth_m[row.clone()]);
+            let (strong_disparity, confidence) = (&sgm.disparity_rad[row.clone()], &sgm.confidence[row.clone()]);
+            let (weak_depth, weak_disparity) = (&sgm.weak_depth_m[row.clone()], &sgm.weak_disparity_rad[row]);
+            let mut count = 0;
+            for (x, out) in out.iter_mut().enumerate() {
+                // Computed for every pixel and kept where SGM has a value, so that the loop has
+                // no branch on validity (`ln` of a value that is not kept is harmless bit
+                // arithmetic).
+                let strong = strong_depth[x].is_finite();
+                let (d, c, disparity) = if strong {
+                    (strong_depth[x], confidence[x], strong_disparity[x])
+                } else {
+                    (weak_depth[x], weak_confidence, weak_disparity[x])
+                };
+                let rows = disparity * rows_per_rad;
+                let spread = if rows.is_finite() && rows > 0.0 { matching / (rows * floor) } else { 0.0 };
+                let noise = 1.0 + spread * spread;
+                let candidate = Anchor {
+                    target: ln(d * align(net[x])),
+                    weight: c.min(1.0) / noise,
+                    signed_noise: if strong { noise } else { -noise },
+                };
+                let anchor = if d.is_finite() && d > 0.0 && c > 0.0 { candidate } else { Anchor::default() };
+                count += usize::from(anchor.weight > 0.0);
+                out.write(anchor);
+            }
+            count
+        })
+        .sum();
+    // SAFETY: the rows (`w` long, `n / w` of them) cover `0..n`, and every element of every row
+    // was written above.
+    unsafe { anchor.set_len(n) };
 
     let grid = Grid::new(size, guide, p);
     let robust = grid.level(p.robust_width);
@@ -287,12 +303,14 @@ pub fn anchored_fusion(
     // Robust alignment on the coarse grid, reweighted from the global alignment (δ = 0), from
     // SGM's answer only: the weak matches are judged against it, never shape it (a wall of them
     // matched a period off would otherwise carry the alignment along).
+    let zeros = vec![0.0; robust.width * robust.height];
     let mut reference: Option<Vec<f32>> = None;
     for factor in ROBUST_SCHEDULE {
         let inv_tau2 = 1.0 / (factor * p.robust_scale as f32).powi(2);
-        let acc = grid.accumulate(&robust, reference.as_deref(), COARSE_STRIDE, |i, delta| {
+        let field = reference.as_deref().unwrap_or(&zeros);
+        let acc = grid.accumulate(&robust, [(&robust, field)], COARSE_STRIDE, |i, [delta]| {
             let a = anchor[i];
-            (a.weight > 0.0 && !a.weak).then(|| {
+            a.strong().then(|| {
                 let r = a.target - delta;
                 (a.weight / (1.0 + r * r * inv_tau2), [a.target])
             })
@@ -310,11 +328,11 @@ pub fn anchored_fusion(
     let screening = p.smoothness / (p.reach_px * p.reach_px);
     let inv_tau2 =
         1.0 / (ROBUST_SCHEDULE[ROBUST_SCHEDULE.len() - 1] * p.robust_scale as f32).powi(2);
-    let acc = grid.accumulate(&robust, Some(&reference), COARSE_STRIDE, |i, delta| {
+    let acc = grid.accumulate(&robust, [(&robust, &reference)], COARSE_STRIDE, |i, [delta]| {
         let a = anchor[i];
-        (a.weight > 0.0 && !a.weak).then(|| {
+        a.strong().then(|| {
             let r = a.target - delta;
-            let e = r * r / a.noise;
+            let e = r * r / a.noise();
             let c = 1.0 / (1.0 + r * r * inv_tau2);
             (a.weight, [1.0, e, c, c * e])
         })
@@ -330,19 +348,20 @@ pub fn anchored_fusion(
     // beyond its neighbours' typical disagreement: a patch matched one period off disagrees
     // alone, while where the network itself is wrong (real photographs far from its training
     // rooms) every anchor around disagrees alike and SGM is kept. Weak matches: half the distance.
+    // The test is made where it is needed (the solve's data, the answer), not kept as a plane.
     let outlier2 = (p.outlier_log * p.outlier_log) as f32;
     let weak_outlier2 = outlier2 * WEAK_OUTLIER_FRACTION * WEAK_OUTLIER_FRACTION;
-    let kept: Vec<bool> = grid.interpolate(&robust, &reference, &typical, |i, delta, typical| {
-        let a = anchor[i];
-        let r = a.target - delta;
-        let limit2 = if a.weak { weak_outlier2 } else { outlier2 };
-        a.weight > 0.0 && (r * r <= limit2 || r * r / a.noise <= LOCAL_OUTLIER_RATIO * typical)
+    let kept = |a: &Anchor, reference: f32, typical: f32| {
+        let r = a.target - reference;
+        let limit2 = if a.weak() { weak_outlier2 } else { outlier2 };
+        a.weight > 0.0 && (r * r <= limit2 || r * r / a.noise() <= LOCAL_OUTLIER_RATIO * typical)
+    };
+    let test_fields = [(&robust, reference.as_slice()), (&robust, typical.as_slice())];
+    let acc = grid.accumulate(&fine, test_fields, 1, |i, [reference, typical]| {
+        let a = &anchor[i];
+        kept(a, reference, typical).then(|| (a.weight, [a.target]))
     });
-    let rejected = anchors - kept.iter().filter(|k| **k).count();
-
-    let acc = grid.accumulate(&fine, None, 1, |i, _| {
-        kept[i].then(|| (anchor[i].weight, [anchor[i].target]))
-    });
+    let rejected = anchors - acc.count;
     let delta = grid
         .solve(&fine, p.smoothness, acc, 0.0, Some(&reference))
         .swap_remove(0);
@@ -367,42 +386,42 @@ pub fn anchored_fusion(
     // The answer: on kept anchors SGM averaged with the aligned network by their noise (the
     // network's from its local disagreement with the anchors), the aligned network elsewhere.
     let floor2 = floor * floor;
-    // Each row's three coarse fields are brought to its pixels first (the gathers), so that the
-    // per-pixel arithmetic reads contiguous rows and chooses between its two answers without a
+    // Each row's coarse fields are brought to its pixels first (the gathers), so that the
+    // per-pixel arithmetic reads contiguous rows and chooses between its answers without a
     // branch.
     let (depth_m, confidence) = planes_by_rows(size, |y| {
         let at_pixels = |level: &Level, field: &[f32]| -> Vec<f32> {
             let sampler = level.row_sampler(field, y);
             (0..w).map(|x| sampler.at(level, x)).collect()
         };
-        let (d, m, c) = (
+        let (d, m, c, r, t) = (
             at_pixels(&fine, &delta),
             at_pixels(&robust, &nearby),
             at_pixels(&robust, &off_anchor),
+            at_pixels(&robust, &reference),
+            at_pixels(&robust, &typical),
         );
         let row = y * w..(y + 1) * w;
-        let (kept, anchor, aligned, sgm_confidence) = (
-            &kept[row.clone()],
-            &anchor[row.clone()],
-            &aligned[row.clone()],
-            &sgm.confidence[row],
-        );
+        let (anchor, net, sgm_confidence) =
+            (&anchor[row.clone()], &network_inv_depth[row.clone()], &sgm.confidence[row]);
+        let kept = &kept;
         move |x| {
             let delta = d[x];
             let a = anchor[x];
-            let sgm_var = floor2 * a.noise;
+            let sgm_var = floor2 * a.noise();
             let share = sgm_var / (sgm_var + m[x] + floor2);
             let blended = delta + (1.0 - share) * (a.target - delta);
+            let kept = kept(&a, r[x], t[x]);
             // A weak match is SGM's guess in a hole: the answer follows it, but is only as sure
             // of it as of a hole's fill.
-            let (log, confidence) = if kept[x] && !a.weak {
+            let (log, confidence) = if kept && !a.weak() {
                 (blended, sgm_confidence[x].min(1.0))
-            } else if kept[x] {
+            } else if kept {
                 (blended, c[x].clamp(0.0, 1.0))
             } else {
                 (delta, c[x].clamp(0.0, 1.0))
             };
-            (exp(log) / aligned[x], confidence)
+            (exp(log) / align(net[x]), confidence)
         }
     });
     Ok(Anchored {
@@ -519,6 +538,8 @@ impl RowSampler {
 struct Accumulator {
     data: Vec<f64>,
     rhs: Vec<Vec<f64>>,
+    /// The pixels that contributed.
+    count: usize,
 }
 
 /// The sphere's weights of one image, and the solves on its coarser grids.
@@ -651,63 +672,52 @@ impl<'a> Grid<'a> {
     }
 
     /// Sums, per block of `level`, `cos φ · weight` and `cos φ · weight · target_k` over the
-    /// pixels for which `f(pixel, field at the pixel)` gives `Some((weight, targets))` (the field
-    /// is 0 without one). With `stride` > 1 only every `stride`-th pixel of every `stride`-th row
-    /// is visited (counted `stride²` times): the coarse alignments need no more. Block rows are
+    /// pixels for which `f(pixel, fields at the pixel)` gives `Some((weight, targets))`, and
+    /// counts those pixels. Each field is a coarse grid's values, bilinear between its block
+    /// centres. With `stride` > 1 only every `stride`-th pixel of every `stride`-th row is
+    /// visited (counted `stride²` times): the coarse alignments need no more. Block rows are
     /// summed in parallel on the current rayon pool.
-    fn accumulate<const K: usize>(
+    fn accumulate<const F: usize, const K: usize>(
         &self,
         level: &Level,
-        field: Option<&[f32]>,
+        fields: [(&Level, &[f32]); F],
         stride: usize,
-        f: impl Fn(usize, f32) -> Option<(f32, [f32; K])> + Sync,
+        f: impl Fn(usize, [f32; F]) -> Option<(f32, [f32; K])> + Sync,
     ) -> Accumulator {
         let (w, h) = (self.size.width(), self.size.height());
         let (cw, step) = (level.width, 1usize << level.shift);
         let mut data = vec![0.0; cw * level.height];
         let mut rhs = vec![0.0; cw * level.height * K];
         let count = (stride * stride) as f64;
-        data.par_chunks_mut(cw)
+        let visited = data
+            .par_chunks_mut(cw)
             .zip(rhs.par_chunks_mut(cw * K))
             .enumerate()
-            .for_each(|(cy, (data, rhs))| {
+            .map(|(cy, (data, rhs))| {
+                let mut visited = 0;
                 for y in (cy * step..((cy + 1) * step).min(h)).step_by(stride) {
                     let cos = self.cos_row[y] * count;
-                    let sample = field.map(|field| level.row_sampler(field, y));
+                    let samplers = fields.map(|(l, field)| (l, l.row_sampler(field, y)));
                     // Columns counted from the origin, so that a rotation visits the same pixels.
                     for x in (0..w).step_by(stride).map(|k| level.column(k)) {
-                        let v = sample.as_ref().map_or(0.0, |s| s.at(level, x));
-                        if let Some((wt, targets)) = f(y * w + x, v) {
+                        let values = samplers.each_ref().map(|(l, s)| s.at(l, x));
+                        if let Some((wt, targets)) = f(y * w + x, values) {
                             let (cx, wc) = (level.col_block[x], cos * f64::from(wt));
                             data[cx] += wc;
                             for (k, t) in targets.into_iter().enumerate() {
                                 rhs[cx * K + k] += wc * f64::from(t);
                             }
+                            visited += 1;
                         }
                     }
                 }
-            });
+                visited
+            })
+            .sum();
         let rhs = (0..K)
             .map(|k| rhs.iter().skip(k).step_by(K).copied().collect())
             .collect();
-        Accumulator { data, rhs }
-    }
-
-    /// `f(pixel, field a at the pixel, field b at the pixel)` for every pixel, rows in parallel.
-    fn interpolate<T: Copy + Send>(
-        &self,
-        level: &Level,
-        a: &[f32],
-        b: &[f32],
-        f: impl Fn(usize, f32, f32) -> T + Sync,
-    ) -> Vec<T> {
-        let w = self.size.width();
-        let f = &f;
-        planes_by_rows(self.size, |y| {
-            let (row_a, row_b) = (level.row_sampler(a, y), level.row_sampler(b, y));
-            move |x| (f(y * w + x, row_a.at(level, x), row_b.at(level, x)), ())
-        })
-        .0
+        Accumulator { data, rhs, count: visited }
     }
 
     /// The image-edge factor `k(ΔI)` of the edge between pixels `i` and `j`.

@@ -13,6 +13,8 @@
 //!
 //! Medians are robust to SGM's outliers and holes, which is why the paper chose them.
 
+use rayon::prelude::*;
+
 use crate::fusion::AnchoredParams;
 use crate::stats::median;
 use crate::{Error, Result};
@@ -70,14 +72,15 @@ pub fn median_scale(
             sgm_confidence.len()
         )));
     }
-    // Reserved whole, so that the vectors are not copied and faulted in again as they grow.
-    let (mut net, mut sgm) = (Vec::with_capacity(n), Vec::with_capacity(n));
-    for ((&q, &d), &c) in network_inv_depth.iter().zip(sgm_depth_m).zip(sgm_confidence) {
-        if c >= params.min_confidence && d.is_finite() && d > 0.0 && q.is_finite() && q > 0.0 {
-            net.push(q);
-            sgm.push(1.0 / d);
-        }
-    }
+    // The voters, in parallel on the current rayon pool (their order does not change a median).
+    let (mut net, mut sgm): (Vec<f32>, Vec<f32>) = network_inv_depth
+        .par_iter()
+        .zip(sgm_depth_m)
+        .zip(sgm_confidence)
+        .filter_map(|((&q, &d), &c)| {
+            (c >= params.min_confidence && d.is_finite() && d > 0.0 && q.is_finite() && q > 0.0).then(|| (q, 1.0 / d))
+        })
+        .unzip();
     let support = net.len();
     let needed = ((params.min_support_fraction * n as f32).ceil() as usize).max(1);
     if support < needed {
@@ -90,7 +93,6 @@ pub fn median_scale(
 /// Fused depth in metres: the network's inverse depth times the scale, inverted. Non-positive or
 /// non-finite network values become NaN (unknown). In parallel on the current rayon pool.
 pub fn fused_depth(network_inv_depth: &[f32], scale: f32) -> Vec<f32> {
-    use rayon::prelude::*;
     network_inv_depth.par_iter().map(|&q| if q.is_finite() && q > 0.0 { 1.0 / (q * scale) } else { f32::NAN }).collect()
 }
 
