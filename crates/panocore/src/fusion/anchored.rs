@@ -390,10 +390,7 @@ pub fn anchored_fusion(
     // per-pixel arithmetic reads contiguous rows and chooses between its answers without a
     // branch.
     let (depth_m, confidence) = planes_by_rows(size, |y| {
-        let at_pixels = |level: &Level, field: &[f32]| -> Vec<f32> {
-            let sampler = level.row_sampler(field, y);
-            (0..w).map(|x| sampler.at(level, x)).collect()
-        };
+        let at_pixels = |level: &Level, field: &[f32]| level.row_values(field, y);
         let (d, m, c, r, t) = (
             at_pixels(&fine, &delta),
             at_pixels(&robust, &nearby),
@@ -482,8 +479,9 @@ struct Level {
     height: usize,
     /// Per column: its block.
     col_block: Vec<usize>,
-    /// Per column: left block, right block, weight of the right one.
-    cols: Vec<(u32, u32, f32)>,
+    /// The weight of the right block centre for each of the `2^shift` columns from one centre
+    /// to the next.
+    taps: Vec<f32>,
     /// Per row: upper block row, lower block row, weight of the lower one.
     rows: Vec<(usize, usize, f32)>,
     /// Per block: the summed image-edge weights of the fine edges to its east and south
@@ -503,34 +501,35 @@ impl Level {
         }
     }
 
-    /// `field` interpolated between the two block rows around pixel row `y`: what remains is
-    /// one interpolation along the row per pixel.
-    fn row_sampler(&self, field: &[f32], y: usize) -> RowSampler {
+    /// `field` at every pixel of row `y` (image-column order): bilinear between the centres of
+    /// the blocks around it, wrapping in longitude.
+    ///
+    /// Between two block centres the column weights are the same `2^shift` values whatever
+    /// the pair (`taps`), so the row is made run by run, columns counted from the origin, and
+    /// turned into image order at the end: no per-pixel lookup of its taps.
+    fn row_values(&self, field: &[f32], y: usize) -> Vec<f32> {
         let (y0, y1, s) = self.rows[y];
-        let (upper, lower) = (
-            &field[y0 * self.width..(y0 + 1) * self.width],
-            &field[y1 * self.width..(y1 + 1) * self.width],
-        );
-        RowSampler {
-            row: upper
-                .iter()
-                .zip(lower)
-                .map(|(&a, &b)| a + s * (b - a))
-                .collect(),
+        let cw = self.width;
+        let (upper, lower) = (&field[y0 * cw..(y0 + 1) * cw], &field[y1 * cw..(y1 + 1) * cw]);
+        let coarse: Vec<f32> = upper.iter().zip(lower).map(|(&a, &b)| a + s * (b - a)).collect();
+        let w = self.col_block.len();
+        let (step, half) = (self.taps.len(), self.taps.len() / 2);
+        let mut out = Vec::with_capacity(w);
+        let run = |out: &mut Vec<f32>, a: f32, b: f32, taps: &[f32]| {
+            out.extend(taps.iter().map(|&t| a + t * (b - a)));
+        };
+        // Before the first centre: between the last block and the first (the seam).
+        run(&mut out, coarse[cw - 1], coarse[0], &self.taps[step - half..step - half + half.min(w)]);
+        for j in 0..cw {
+            let start = j * step + half;
+            if start >= w {
+                break;
+            }
+            let next = if j + 1 == cw { 0 } else { j + 1 };
+            run(&mut out, coarse[j], coarse[next], &self.taps[..step.min(w - start)]);
         }
-    }
-}
-
-struct RowSampler {
-    row: Vec<f32>,
-}
-
-impl RowSampler {
-    #[inline]
-    fn at(&self, level: &Level, x: usize) -> f32 {
-        let (x0, x1, t) = level.cols[x];
-        let (a, b) = (self.row[x0 as usize], self.row[x1 as usize]);
-        a + t * (b - a)
+        out.rotate_right(self.origin);
+        out
     }
 }
 
@@ -613,12 +612,12 @@ impl<'a> Grid<'a> {
         let origin = self.origin;
         let shifted = |x: usize| (x + w - origin) % w;
         let col_block = (0..w).map(|x| shifted(x) >> shift).collect();
-        let cols = (0..w)
-            .map(|x| {
-                let f = (shifted(x) as f32 + 0.5) / step - 0.5;
-                let x0 = f.floor();
-                let x0i = (x0 as isize).rem_euclid(cw as isize) as usize;
-                (x0i as u32, ((x0i + 1) % cw) as u32, f - x0)
+        // Exact in f32 (sums and quotients of small multiples of a power of two): each tap is the
+        // same whichever pair of centres it lies between.
+        let taps = (0..1usize << shift)
+            .map(|i| {
+                let f = (((1usize << shift) / 2 + i) as f32 + 0.5) / step - 0.5;
+                f - f.floor()
             })
             .collect();
         let rows = (0..h)
@@ -638,7 +637,7 @@ impl<'a> Grid<'a> {
             width: cw,
             height: ch,
             col_block,
-            cols,
+            taps,
             rows,
             east: Vec::new(),
             south: Vec::new(),
@@ -697,10 +696,10 @@ impl<'a> Grid<'a> {
                 let mut visited = 0;
                 for y in (cy * step..((cy + 1) * step).min(h)).step_by(stride) {
                     let cos = self.cos_row[y] * count;
-                    let samplers = fields.map(|(l, field)| (l, l.row_sampler(field, y)));
+                    let rows = fields.map(|(l, field)| l.row_values(field, y));
                     // Columns counted from the origin, so that a rotation visits the same pixels.
                     for x in (0..w).step_by(stride).map(|k| level.column(k)) {
-                        let values = samplers.each_ref().map(|(l, s)| s.at(l, x));
+                        let values = rows.each_ref().map(|row| row[x]);
                         if let Some((wt, targets)) = f(y * w + x, values) {
                             let (cx, wc) = (level.col_block[x], cos * f64::from(wt));
                             data[cx] += wc;

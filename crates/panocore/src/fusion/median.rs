@@ -16,7 +16,6 @@
 use rayon::prelude::*;
 
 use crate::fusion::AnchoredParams;
-use crate::stats::median;
 use crate::{Error, Result};
 
 /// What fusion needs to know besides the maps.
@@ -72,22 +71,94 @@ pub fn median_scale(
             sgm_confidence.len()
         )));
     }
-    // The voters, in parallel on the current rayon pool (their order does not change a median).
-    let (mut net, mut sgm): (Vec<f32>, Vec<f32>) = network_inv_depth
-        .par_iter()
-        .zip(sgm_depth_m)
-        .zip(sgm_confidence)
-        .filter_map(|((&q, &d), &c)| {
-            (c >= params.min_confidence && d.is_finite() && d > 0.0 && q.is_finite() && q > 0.0).then(|| (q, 1.0 / d))
-        })
-        .unzip();
-    let support = net.len();
+    let voter = |i: usize| {
+        let (q, d, c) = (network_inv_depth[i], sgm_depth_m[i], sgm_confidence[i]);
+        (c >= params.min_confidence && d.is_finite() && d > 0.0 && q.is_finite() && q > 0.0).then(|| [q, 1.0 / d])
+    };
+    let histograms = voter_histograms(n, &voter);
+    let support = histograms[0].total;
     let needed = ((params.min_support_fraction * n as f32).ceil() as usize).max(1);
     if support < needed {
         return Err(Error::NoMetricAnchor { support, needed, pixels: n });
     }
-    let (median_network_inv, median_sgm_inv) = rayon::join(|| median(&mut net), || median(&mut sgm));
+    let [median_network_inv, median_sgm_inv] = middle_values(n, &voter, &histograms);
     Ok(Scale { scale: median_sgm_inv / median_network_inv, median_network_inv, median_sgm_inv, support })
+}
+
+/// Voters are visited in bands of this many pixels, in parallel.
+const BAND: usize = 1 << 14;
+
+/// Histogram bins: the leading 12 bits of a positive float (its exponent and 4 bits of its
+/// mantissa). A positive float's bits order like its value, so the bins are ordered too.
+const BIN_SHIFT: u32 = 19;
+const BINS: usize = 1 << (31 - BIN_SHIFT);
+
+/// How many voters' values fall in each bin, for one of the two values a voter gives.
+#[derive(Clone)]
+struct Histogram {
+    counts: Vec<u32>,
+    total: usize,
+}
+
+fn bin(value: f32) -> usize {
+    (value.to_bits() >> BIN_SHIFT) as usize
+}
+
+/// The histograms of the voters' two values, pixels in bands in parallel.
+fn voter_histograms(n: usize, voter: &(impl Fn(usize) -> Option<[f32; 2]> + Sync)) -> [Histogram; 2] {
+    let empty = || std::array::from_fn(|_| Histogram { counts: vec![0; BINS], total: 0 });
+    (0..n.div_ceil(BAND))
+        .into_par_iter()
+        .fold(empty, |mut h: [Histogram; 2], band| {
+            for values in (band * BAND..((band + 1) * BAND).min(n)).filter_map(voter) {
+                for (h, v) in h.iter_mut().zip(values) {
+                    h.counts[bin(v)] += 1;
+                    h.total += 1;
+                }
+            }
+            h
+        })
+        .reduce(empty, |mut a, b| {
+            for (a, b) in a.iter_mut().zip(&b) {
+                a.counts.iter_mut().zip(&b.counts).for_each(|(x, y)| *x += y);
+                a.total += b.total;
+            }
+            a
+        })
+}
+
+/// The exact median of each of the voters' two values (the mean of the two middle values for
+/// an even count), found without gathering every voter: the histogram gives the bins of the
+/// middle ranks, and only the values in those bins are gathered and selected.
+fn middle_values(n: usize, voter: &(impl Fn(usize) -> Option<[f32; 2]> + Sync), histograms: &[Histogram; 2]) -> [f32; 2] {
+    std::array::from_fn(|k| {
+        let h = &histograms[k];
+        let (lower_rank, upper_rank) = ((h.total - 1) / 2, h.total / 2);
+        // The bin holding a rank, and the count of values in the bins before it.
+        let locate = |rank: usize| {
+            let mut below = 0;
+            for (b, &c) in h.counts.iter().enumerate() {
+                if below + c as usize > rank {
+                    return (b, below);
+                }
+                below += c as usize;
+            }
+            unreachable!("rank {rank} is below the total {}", h.total)
+        };
+        let ((first, below), (last, _)) = (locate(lower_rank), locate(upper_rank));
+        let mut middle: Vec<f32> = (0..n.div_ceil(BAND))
+            .into_par_iter()
+            .flat_map_iter(|band| {
+                (band * BAND..((band + 1) * BAND).min(n)).filter_map(|i| voter(i).map(|v| v[k])).filter(|&v| (first..=last).contains(&bin(v)))
+            })
+            .collect();
+        let (_, &mut upper, _) = middle.select_nth_unstable_by(upper_rank - below, f32::total_cmp);
+        if lower_rank == upper_rank {
+            return upper;
+        }
+        let (_, &mut lower, _) = middle.select_nth_unstable_by(lower_rank - below, f32::total_cmp);
+        0.5 * (lower + upper)
+    })
 }
 
 /// Fused depth in metres: the network's inverse depth times the scale, inverted. Non-positive or
@@ -124,6 +195,24 @@ mod tests {
         let fused = fused_depth(&net, s.scale);
         let worst = fused.iter().zip(&truth_m).map(|(f, t)| (f / t - 1.0).abs()).fold(0.0, f32::max);
         assert!(worst < 0.03, "worst relative error {worst}");
+    }
+
+    #[test]
+    fn the_histogram_median_equals_a_selection() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        // Odd and even counts, across several bands, with ties and a wide range of values.
+        for n in [1usize, 2, 3, 1000, 40_001, 40_002] {
+            let values: Vec<[f32; 2]> = (0..n)
+                .map(|_| [rng.random_range(0.01f32..100.0), (rng.random_range(0..50) as f32) * 0.37 + 0.1])
+                .collect();
+            let voter = |i: usize| Some(values[i]);
+            let got = middle_values(n, &voter, &voter_histograms(n, &voter));
+            for k in 0..2 {
+                let mut column: Vec<f32> = values.iter().map(|v| v[k]).collect();
+                assert_eq!(got[k], crate::stats::median(&mut column), "n {n}, value {k}");
+            }
+        }
     }
 
     #[test]
