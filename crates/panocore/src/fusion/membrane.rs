@@ -26,8 +26,12 @@
 //! The smoother relaxes whole **rows** at a time (a periodic tridiagonal solve per row, factored
 //! once per level). On the sphere the horizontal edges of a polar row are far stronger than its
 //! vertical ones (they scale like `1/cos(latitude)` against `cos(latitude)`): point relaxation
-//! would stall there, line relaxation solves each such ring exactly. A forward sweep before the
-//! coarse correction and a backward sweep after it keep the preconditioner symmetric.
+//! would stall there, line relaxation solves each such ring exactly. The rows are relaxed in
+//! **red-black** order, the even rows then the odd ones: the rows of one colour only couple to
+//! rows of the other, so they are solved together, their tridiagonal recurrences interleaved,
+//! where one row at a time would leave the CPU waiting on each recurrence's chain of dependent
+//! operations. Red-then-black sweeps before the coarse correction and black-then-red ones after
+//! it keep the preconditioner symmetric.
 
 /// One level of the problem: weights of a `width × height` grid, row-major.
 #[derive(Clone, Debug)]
@@ -97,156 +101,199 @@ impl Membrane {
         c
     }
 
+    /// The rows that hold row `y`'s vertical neighbours: `(row of the north edge's weights, row
+    /// above, row below)`. At the poles the missing neighbour is the row itself, reached through
+    /// an edge of weight zero (the last row's `south`, zero by construction), so the formulas
+    /// need no special case.
+    fn neighbours(&self, y: usize) -> (usize, usize, usize) {
+        let h = self.height;
+        if y > 0 { (y - 1, y - 1, (y + 1).min(h - 1)) } else { (h - 1, 0, 1.min(h - 1)) }
+    }
+
+    /// Row `y` of `A x`.
+    fn apply_row(&self, y: usize, x: &[f64], o: &mut [f64]) {
+        let w = self.width;
+        let (north, up, down) = self.neighbours(y);
+        let row = |v, r| row(v, w, r);
+        let (xr, xu, xd) = (row(x, y), row(x, up), row(x, down));
+        let (data, east, sn, ss) = (row(&self.data, y), row(&self.east, y), row(&self.south, north), row(&self.south, y));
+        let o = &mut o[..w];
+        for cx in 0..w {
+            o[cx] = data[cx] * xr[cx] + sn[cx] * (xr[cx] - xu[cx]) + ss[cx] * (xr[cx] - xd[cx]);
+        }
+        for cx in 1..w - 1 {
+            o[cx] += east[cx] * (xr[cx] - xr[cx + 1]) + east[cx - 1] * (xr[cx] - xr[cx - 1]);
+        }
+        o[0] += east[0] * (xr[0] - xr[1]) + east[w - 1] * (xr[0] - xr[w - 1]);
+        o[w - 1] += east[w - 1] * (xr[w - 1] - xr[0]) + east[w - 2] * (xr[w - 1] - xr[w - 2]);
+    }
+
     /// `A x`.
     fn apply(&self, x: &[f64], out: &mut [f64]) {
-        let (w, h) = (self.width, self.height);
-        for y in 0..h {
-            let r = y * w..(y + 1) * w;
-            let (xr, east, data) = (&x[r.clone()], &self.east[r.clone()], &self.data[r.clone()]);
-            let o = &mut out[r];
-            for cx in 0..w {
-                let (west, next) = (if cx == 0 { w - 1 } else { cx - 1 }, if cx + 1 == w { 0 } else { cx + 1 });
-                o[cx] = data[cx] * xr[cx] + east[cx] * (xr[cx] - xr[next]) + east[west] * (xr[cx] - xr[west]);
-            }
-            if y > 0 {
-                let (above, south) = (&x[(y - 1) * w..y * w], &self.south[(y - 1) * w..y * w]);
-                for cx in 0..w {
-                    o[cx] += south[cx] * (xr[cx] - above[cx]);
-                }
-            }
-            if y + 1 < h {
-                let (below, south) = (&x[(y + 1) * w..(y + 2) * w], &self.south[y * w..(y + 1) * w]);
-                for cx in 0..w {
-                    o[cx] += south[cx] * (xr[cx] - below[cx]);
-                }
-            }
+        let w = self.width;
+        for (y, o) in out.chunks_exact_mut(w).enumerate() {
+            self.apply_row(y, x, o);
         }
     }
 }
 
-/// A row's periodic tridiagonal system, factored for repeated solves (Thomas' algorithm on the
-/// system with its corners removed, and the Sherman–Morrison correction that puts them back).
+/// How many rows are relaxed together. Each row's tridiagonal solve is a chain of dependent
+/// multiply-adds, so one row alone leaves the CPU waiting on latency; the rows of one colour are
+/// independent, and interleaving a few of them lane by lane (`[cx][lane]` storage) overlaps
+/// their chains and lets the compiler vectorise across them.
+const LANES: usize = 4;
+type Lanes = [f64; LANES];
+
+/// The periodic tridiagonal systems of up to [`LANES`] rows of one colour, factored for repeated
+/// solves (Thomas' algorithm on each system with its corners removed, and the Sherman–Morrison
+/// correction that puts them back).
 #[derive(Clone, Debug)]
-struct RowFactor {
-    /// Forward-elimination multipliers `c'_i` and reciprocal pivots, per cell.
-    upper: Vec<f64>,
-    inv_pivot: Vec<f64>,
-    /// The solution of the corner-free system for the rank-one vector `u = [γ, 0, …, 0, α]`.
-    z: Vec<f64>,
+struct RowGroup {
+    /// The row of each lane, and the rows of its `(north edge weights, row above, row below)`
+    /// (see [`Membrane::neighbours`]). Lanes past `count` repeat the last row: computed
+    /// alongside, never stored.
+    rows: [usize; LANES],
+    neighbours: [(usize, usize, usize); LANES],
+    count: usize,
+    /// Per cell and lane: the forward-elimination factor `e_{cx−1} / pivot_cx`, the reciprocal
+    /// pivot, the back-substitution multiplier `c'_cx`, and `z_cx`, the solution of the
+    /// corner-free system for the rank-one vector `u = [γ, 0, …, 0, α]`.
+    cells: Vec<[Lanes; 4]>,
     /// `β / γ` and `1 / (1 + z_0 + (β/γ) z_{W−1})`.
-    beta_over_gamma: f64,
-    inv_denominator: f64,
+    beta_over_gamma: Lanes,
+    inv_denominator: Lanes,
 }
 
-/// A level with its row factorisations.
+/// Values this small are flushed to zero: `z` decays geometrically away from the ring's ends, and
+/// its far entries would become subnormal numbers, which cost the CPU a hundred cycles per
+/// operation, for no effect on the result.
+const FLUSH: f64 = 1e-200;
+
+fn factor_group(m: &Membrane, rows: &[usize]) -> RowGroup {
+    let w = m.width;
+    let last = *rows.last().expect("a group has a row");
+    let lane_rows: [usize; LANES] = std::array::from_fn(|l| rows.get(l).copied().unwrap_or(last));
+    let neighbours = lane_rows.map(|y| m.neighbours(y));
+    let at = |v: &[f64], r: usize, cx: usize| v[r * w + cx];
+    // The diagonal and the off-diagonal `−e_cx = A[cx][cx+1]` (`A[W−1][0]` for `cx = W−1`).
+    let mut main = vec![[0.0; LANES]; w];
+    let mut east = vec![[0.0; LANES]; w];
+    for l in 0..LANES {
+        let (y, (north, _, _)) = (lane_rows[l], neighbours[l]);
+        for cx in 0..w {
+            let west = if cx == 0 { w - 1 } else { cx - 1 };
+            east[cx][l] = at(&m.east, y, cx);
+            main[cx][l] = at(&m.data, y, cx) + at(&m.east, y, cx) + at(&m.east, y, west) + at(&m.south, north, cx) + at(&m.south, y, cx);
+        }
+    }
+    // Corners: A[0][W−1] = β = A[W−1][0] = α = −e_{W−1}; γ = −diag(0) keeps it stable.
+    let alpha: Lanes = std::array::from_fn(|l| -east[w - 1][l]);
+    let gamma: Lanes = std::array::from_fn(|l| -main[0][l]);
+    for l in 0..LANES {
+        main[0][l] -= gamma[l];
+        main[w - 1][l] -= alpha[l] * alpha[l] / gamma[l];
+    }
+    let mut cells = vec![[[0.0; LANES]; 4]; w];
+    let mut upper = [0.0; LANES];
+    for cx in 0..w {
+        let sub = if cx == 0 { [0.0; LANES] } else { east[cx - 1] };
+        let c = &mut cells[cx];
+        for l in 0..LANES {
+            let inv_pivot = 1.0 / (main[cx][l] + sub[l] * upper[l]);
+            upper[l] = if cx + 1 < w { -east[cx][l] * inv_pivot } else { 0.0 };
+            c[0][l] = sub[l] * inv_pivot;
+            c[1][l] = inv_pivot;
+            c[2][l] = upper[l];
+        }
+    }
+    let mut prev = [0.0; LANES];
+    for cx in 0..w {
+        let c = &mut cells[cx];
+        for l in 0..LANES {
+            let u = if cx == 0 { gamma[l] } else if cx == w - 1 { alpha[l] } else { 0.0 };
+            let v = u * c[1][l] + c[0][l] * prev[l];
+            prev[l] = if v.abs() < FLUSH { 0.0 } else { v };
+            c[3][l] = prev[l];
+        }
+    }
+    for cx in (0..w - 1).rev() {
+        for l in 0..LANES {
+            let v = cells[cx][3][l] - cells[cx][2][l] * prev[l];
+            prev[l] = if v.abs() < FLUSH { 0.0 } else { v };
+            cells[cx][3][l] = prev[l];
+        }
+    }
+    let beta_over_gamma: Lanes = std::array::from_fn(|l| alpha[l] / gamma[l]);
+    let inv_denominator = std::array::from_fn(|l| 1.0 / (1.0 + cells[0][3][l] + beta_over_gamma[l] * cells[w - 1][3][l]));
+    RowGroup { rows: lane_rows, neighbours, count: rows.len(), cells, beta_over_gamma, inv_denominator }
+}
+
+/// The even rows, then the odd ones: each colour's rows only couple to the other colour's.
+const RED: usize = 0;
+const BLACK: usize = 1;
+
+/// A level with its row factorisations, grouped by colour.
 #[derive(Clone, Debug)]
 struct Level {
     membrane: Membrane,
-    rows: Vec<RowFactor>,
+    groups: [Vec<RowGroup>; 2],
 }
 
 impl Level {
     fn new(membrane: Membrane) -> Self {
-        let rows = (0..membrane.height).map(|y| factor_row(&membrane, y)).collect();
-        Self { membrane, rows }
+        let colour = |c: usize| {
+            let rows: Vec<usize> = (c..membrane.height).step_by(2).collect();
+            rows.chunks(LANES).map(|rows| factor_group(&membrane, rows)).collect()
+        };
+        let groups = [colour(RED), colour(BLACK)];
+        Self { membrane, groups }
     }
 
-    /// Relaxes row `y` exactly given the rows above and below.
-    fn relax_row(&self, y: usize, x: &mut [f64], b: &[f64], scratch: &mut Vec<f64>) {
+    /// Relaxes every row of one colour exactly given the rows of the other.
+    fn relax(&self, colour: usize, x: &mut [f64], b: &[f64], t: &mut Vec<Lanes>) {
         let m = &self.membrane;
         let w = m.width;
-        scratch.clear();
-        scratch.extend((0..w).map(|cx| {
-            let i = y * w + cx;
-            let mut r = b[i];
-            if y > 0 {
-                r += m.south[i - w] * x[i - w];
+        t.resize(w, [0.0; LANES]);
+        let t = &mut t[..w];
+        for g in &self.groups[colour] {
+            // Forward elimination, gathering each lane's right-hand side as it goes.
+            {
+                let row = |v, r| row(v, w, r);
+                let br: [&[f64]; LANES] = std::array::from_fn(|l| row(b, g.rows[l]));
+                let ss: [&[f64]; LANES] = std::array::from_fn(|l| row(&m.south, g.rows[l]));
+                let sn: [&[f64]; LANES] = std::array::from_fn(|l| row(&m.south, g.neighbours[l].0));
+                let xu: [&[f64]; LANES] = std::array::from_fn(|l| row(x, g.neighbours[l].1));
+                let xd: [&[f64]; LANES] = std::array::from_fn(|l| row(x, g.neighbours[l].2));
+                let mut prev = [0.0; LANES];
+                for cx in 0..w {
+                    let c = &g.cells[cx];
+                    let mut s = [0.0; LANES];
+                    for l in 0..LANES {
+                        s[l] = br[l][cx] + sn[l][cx] * xu[l][cx] + ss[l][cx] * xd[l][cx];
+                    }
+                    for l in 0..LANES {
+                        prev[l] = s[l] * c[1][l] + c[0][l] * prev[l];
+                    }
+                    t[cx] = prev;
+                }
             }
-            if y + 1 < m.height {
-                r += m.south[i] * x[i + w];
+            let mut next = t[w - 1];
+            for cx in (0..w - 1).rev() {
+                let c = &g.cells[cx];
+                for l in 0..LANES {
+                    next[l] = t[cx][l] - c[2][l] * next[l];
+                }
+                t[cx] = next;
             }
-            r
-        }));
-        let f = &self.rows[y];
-        // Thomas' algorithm on the corner-free system, then the rank-one correction.
-        let row = &mut x[y * w..(y + 1) * w];
-        let mut prev = 0.0;
-        for cx in 0..w {
-            let sub = if cx == 0 { 0.0 } else { -m.east[y * w + cx - 1] };
-            prev = (scratch[cx] - sub * prev) * f.inv_pivot[cx];
-            row[cx] = prev;
-        }
-        for cx in (0..w - 1).rev() {
-            row[cx] -= f.upper[cx] * row[cx + 1];
-        }
-        let k = (row[0] + f.beta_over_gamma * row[w - 1]) * f.inv_denominator;
-        for (v, z) in row.iter_mut().zip(&f.z) {
-            *v -= k * z;
+            let k: Lanes = std::array::from_fn(|l| (t[0][l] + g.beta_over_gamma[l] * t[w - 1][l]) * g.inv_denominator[l]);
+            for l in 0..g.count {
+                let out = &mut x[g.rows[l] * w..(g.rows[l] + 1) * w];
+                for cx in 0..w {
+                    out[cx] = t[cx][l] - k[l] * g.cells[cx][3][l];
+                }
+            }
         }
     }
-
-    fn sweep(&self, x: &mut [f64], b: &[f64], forward: bool, scratch: &mut Vec<f64>) {
-        let h = self.membrane.height;
-        for k in 0..h {
-            let y = if forward { k } else { h - 1 - k };
-            self.relax_row(y, x, b, scratch);
-        }
-    }
-}
-
-fn factor_row(m: &Membrane, y: usize) -> RowFactor {
-    let w = m.width;
-    let diag = |cx: usize| {
-        let i = y * w + cx;
-        let mut d = m.data[i] + m.east[i] + m.east[y * w + (cx + w - 1) % w];
-        if y > 0 {
-            d += m.south[i - w];
-        }
-        if y + 1 < m.height {
-            d += m.south[i];
-        }
-        d
-    };
-    let off = |cx: usize| -m.east[y * w + cx]; // A[cx][cx+1], and A[W−1][0] for cx = W−1
-    // Corners: A[0][W−1] = β = A[W−1][0] = α = −east[W−1]; γ = −diag(0) keeps it stable.
-    let alpha = off(w - 1);
-    let beta = alpha;
-    let gamma = -diag(0);
-    let mut main: Vec<f64> = (0..w).map(diag).collect();
-    main[0] -= gamma;
-    main[w - 1] -= alpha * beta / gamma;
-    let mut upper = vec![0.0; w];
-    let mut inv_pivot = vec![0.0; w];
-    for cx in 0..w {
-        let sub = if cx == 0 { 0.0 } else { off(cx - 1) };
-        let pivot = main[cx] - sub * if cx == 0 { 0.0 } else { upper[cx - 1] };
-        inv_pivot[cx] = 1.0 / pivot;
-        upper[cx] = if cx + 1 < w { off(cx) / pivot } else { 0.0 };
-    }
-    let mut z = vec![0.0; w];
-    let mut prev = 0.0;
-    for cx in 0..w {
-        let sub = if cx == 0 { 0.0 } else { off(cx - 1) };
-        let u = if cx == 0 { gamma } else if cx == w - 1 { alpha } else { 0.0 };
-        prev = (u - sub * prev) * inv_pivot[cx];
-        if prev.abs() < 1e-200 {
-            prev = 0.0;
-        }
-        z[cx] = prev;
-    }
-    for cx in (0..w - 1).rev() {
-        z[cx] -= upper[cx] * z[cx + 1];
-    }
-    // z decays geometrically away from the ring's ends; its far entries would become subnormal
-    // numbers, which cost the CPU a hundred cycles per operation, for no effect on the result.
-    for v in &mut z {
-        if v.abs() < 1e-200 {
-            *v = 0.0;
-        }
-    }
-    let beta_over_gamma = beta / gamma;
-    let inv_denominator = 1.0 / (1.0 + z[0] + beta_over_gamma * z[w - 1]);
-    RowFactor { upper, inv_pivot, z, beta_over_gamma, inv_denominator }
 }
 
 /// How far to solve.
@@ -282,6 +329,21 @@ pub struct Multigrid {
 /// symmetric operator.
 const COARSEST_CELLS: usize = 64;
 const COARSEST_SWEEPS: usize = 8;
+/// Red-black sweeps before the coarse correction, and as many black-red ones after it.
+const SWEEPS: usize = 2;
+/// The factor on the coarse correction. Piecewise-constant prolongation makes the coarse grid
+/// too stiff for smooth errors (a field stepped at every block face has more edge energy than
+/// the smooth one it stands for), so the plain correction falls short of them; any factor in
+/// (0, 2) keeps the V-cycle a contraction, hence the preconditioner positive definite.
+const OVER_CORRECTION: f64 = 1.5;
+
+/// The buffers of the V-cycle: the right-hand side and correction of each coarse level, a row of
+/// residual, and the lanes of the row solves.
+struct Scratch {
+    coarse: Vec<(Vec<f64>, Vec<f64>)>,
+    residual: Vec<f64>,
+    lanes: Vec<Lanes>,
+}
 
 impl Multigrid {
     pub fn new(finest: Membrane) -> Self {
@@ -301,6 +363,12 @@ impl Multigrid {
         &self.levels[0].membrane
     }
 
+    fn scratch(&self) -> Scratch {
+        let n = |l: &Level| l.membrane.width * l.membrane.height;
+        let coarse = self.levels[1..].iter().map(|l| (vec![0.0; n(l)], vec![0.0; n(l)])).collect();
+        Scratch { coarse, residual: vec![0.0; self.levels[0].membrane.width], lanes: Vec::new() }
+    }
+
     /// Solves `A x = b` by preconditioned conjugate gradients from the start `x`.
     pub fn solve(&self, b: &[f64], x: &mut [f64], opts: &SolveOptions) -> SolveReport {
         let a = &self.levels[0].membrane;
@@ -311,13 +379,14 @@ impl Multigrid {
             x.fill(0.0);
             return SolveReport { iterations: 0, relative_residual: 0.0 };
         }
+        let mut scratch = self.scratch();
         let mut r = vec![0.0; n];
         a.apply(x, &mut r);
         for (ri, bi) in r.iter_mut().zip(b) {
             *ri = bi - *ri;
         }
         let mut z = vec![0.0; n];
-        self.precondition(&r, &mut z);
+        self.vcycle(0, &r, &mut z, &mut scratch.coarse, &mut scratch.residual, &mut scratch.lanes);
         let mut p = z.clone();
         let mut ap = vec![0.0; n];
         let mut rz = dot(&r, &z);
@@ -335,7 +404,7 @@ impl Multigrid {
             if rel <= opts.tolerance {
                 break;
             }
-            self.precondition(&r, &mut z);
+            self.vcycle(0, &r, &mut z, &mut scratch.coarse, &mut scratch.residual, &mut scratch.lanes);
             let rz_new = dot(&r, &z);
             let beta = rz_new / rz;
             rz = rz_new;
@@ -346,46 +415,69 @@ impl Multigrid {
         SolveReport { iterations: it, relative_residual: rel }
     }
 
-    /// One symmetric V-cycle from zero: `z ≈ A⁻¹ r`.
-    fn precondition(&self, r: &[f64], z: &mut [f64]) {
-        let mut scratch = Vec::new();
-        self.vcycle(0, r, z, &mut scratch);
-    }
-
-    fn vcycle(&self, l: usize, b: &[f64], x: &mut [f64], scratch: &mut Vec<f64>) {
+    /// One symmetric V-cycle from zero, `x ≈ A⁻¹ b`: red then black rows on the way down, black
+    /// then red on the way up (the same sweeps transposed).
+    fn vcycle(
+        &self,
+        l: usize,
+        b: &[f64],
+        x: &mut [f64],
+        coarse: &mut [(Vec<f64>, Vec<f64>)],
+        residual: &mut [f64],
+        lanes: &mut Vec<Lanes>,
+    ) {
         let level = &self.levels[l];
         x.fill(0.0);
-        if l + 1 == self.levels.len() {
+        let Some(((bc, xc), coarser)) = coarse.split_first_mut() else {
+            // Symmetric Gauss–Seidel sweeps, red-black-black-red each; relaxing a colour twice in
+            // a row changes nothing, so they collapse to red, then black-red pairs.
+            level.relax(RED, x, b, lanes);
             for _ in 0..COARSEST_SWEEPS {
-                level.sweep(x, b, true, scratch);
-                level.sweep(x, b, false, scratch);
+                level.relax(BLACK, x, b, lanes);
+                level.relax(RED, x, b, lanes);
             }
             return;
+        };
+        for _ in 0..SWEEPS {
+            level.relax(RED, x, b, lanes);
+            level.relax(BLACK, x, b, lanes);
         }
-        level.sweep(x, b, true, scratch);
+        // The black rows were just solved exactly, so their residual is zero: only the red
+        // (even) rows' residual reaches the coarse grid, each red row into its own coarse row.
         let m = &level.membrane;
-        let mut residual = vec![0.0; b.len()];
-        m.apply(x, &mut residual);
-        for (ri, bi) in residual.iter_mut().zip(b) {
-            *ri = bi - *ri;
-        }
-        let coarse = &self.levels[l + 1].membrane;
-        let cw = coarse.width;
-        let mut rc = vec![0.0; cw * coarse.height];
-        for y in 0..m.height {
-            for cx in 0..m.width {
-                rc[(y / 2) * cw + cx / 2] += residual[y * m.width + cx];
+        let (w, cw) = (m.width, self.levels[l + 1].membrane.width);
+        let residual = &mut residual[..w];
+        for (cy, rc) in bc.chunks_exact_mut(cw).enumerate() {
+            let y = 2 * cy;
+            m.apply_row(y, x, residual);
+            let br = &b[y * w..(y + 1) * w];
+            for (c, pair) in rc.iter_mut().zip(residual.chunks(2).zip(br.chunks(2))) {
+                *c = match pair {
+                    ([r0, r1], [b0, b1]) => (b0 - r0) + (b1 - r1),
+                    (r, b) => b[0] - r[0],
+                };
             }
         }
-        let mut xc = vec![0.0; rc.len()];
-        self.vcycle(l + 1, &rc, &mut xc, scratch);
-        for y in 0..m.height {
-            for cx in 0..m.width {
-                x[y * m.width + cx] += xc[(y / 2) * cw + cx / 2];
+        self.vcycle(l + 1, bc, xc, coarser, residual, lanes);
+        for (y, row) in x.chunks_exact_mut(w).enumerate() {
+            let xr = &xc[(y / 2) * cw..(y / 2 + 1) * cw];
+            for (pair, v) in row.chunks_mut(2).zip(xr) {
+                for p in pair {
+                    *p += OVER_CORRECTION * v;
+                }
             }
         }
-        level.sweep(x, b, false, scratch);
+        for _ in 0..SWEEPS {
+            level.relax(BLACK, x, b, lanes);
+            level.relax(RED, x, b, lanes);
+        }
     }
+}
+
+
+/// Row `r` of a grid `w` cells wide.
+fn row(v: &[f64], w: usize, r: usize) -> &[f64] {
+    &v[r * w..(r + 1) * w]
 }
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {
