@@ -263,21 +263,26 @@ pub fn anchored_fusion(
             let (strong_disparity, confidence) = (&sgm.disparity_rad[row.clone()], &sgm.confidence[row.clone()]);
             let (weak_depth, weak_disparity) = (&sgm.weak_depth_m[row.clone()], &sgm.weak_disparity_rad[row]);
             let mut count = 0;
-            for (x, out) in out.iter_mut().enumerate() {
+            // Iterators in step rather than indices, so that the loop carries no bounds checks.
+            let strong = strong_depth.iter().zip(strong_disparity).zip(confidence);
+            let weak = weak_depth.iter().zip(weak_disparity);
+            for (((out, &q), ((&strong_depth, &strong_disparity), &confidence)), (&weak_depth, &weak_disparity)) in
+                out.iter_mut().zip(net).zip(strong).zip(weak)
+            {
                 // Computed for every pixel and kept where SGM has a value, so that the loop has
                 // no branch on validity (`ln` of a value that is not kept is harmless bit
                 // arithmetic).
-                let strong = strong_depth[x].is_finite();
+                let strong = strong_depth.is_finite();
                 let (d, c, disparity) = if strong {
-                    (strong_depth[x], confidence[x], strong_disparity[x])
+                    (strong_depth, confidence, strong_disparity)
                 } else {
-                    (weak_depth[x], weak_confidence, weak_disparity[x])
+                    (weak_depth, weak_confidence, weak_disparity)
                 };
                 let rows = disparity * rows_per_rad;
                 let spread = if rows.is_finite() && rows > 0.0 { matching / (rows * floor) } else { 0.0 };
                 let noise = 1.0 + spread * spread;
                 let candidate = Anchor {
-                    target: ln(d * align(net[x])),
+                    target: ln(d * align(q)),
                     weight: c.min(1.0) / noise,
                     signed_noise: if strong { noise } else { -noise },
                 };
@@ -389,38 +394,52 @@ pub fn anchored_fusion(
     // Each row's coarse fields are brought to its pixels first (the gathers), so that the
     // per-pixel arithmetic reads contiguous rows and chooses between its answers without a
     // branch.
-    let (depth_m, confidence) = planes_by_rows(size, |y| {
-        let at_pixels = |level: &Level, field: &[f32]| level.row_values(field, y);
-        let (d, m, c, r, t) = (
-            at_pixels(&fine, &delta),
-            at_pixels(&robust, &nearby),
-            at_pixels(&robust, &off_anchor),
-            at_pixels(&robust, &reference),
-            at_pixels(&robust, &typical),
-        );
-        let row = y * w..(y + 1) * w;
-        let (anchor, net, sgm_confidence) =
-            (&anchor[row.clone()], &network_inv_depth[row.clone()], &sgm.confidence[row]);
-        let kept = &kept;
-        move |x| {
-            let delta = d[x];
-            let a = anchor[x];
-            let sgm_var = floor2 * a.noise();
-            let share = sgm_var / (sgm_var + m[x] + floor2);
-            let blended = delta + (1.0 - share) * (a.target - delta);
-            let kept = kept(&a, r[x], t[x]);
-            // A weak match is SGM's guess in a hole: the answer follows it, but is only as sure
-            // of it as of a hole's fill.
-            let (log, confidence) = if kept && !a.weak() {
-                (blended, sgm_confidence[x].min(1.0))
-            } else if kept {
-                (blended, c[x].clamp(0.0, 1.0))
-            } else {
-                (delta, c[x].clamp(0.0, 1.0))
-            };
-            (exp(log) / align(net[x]), confidence)
-        }
-    });
+    let (mut depth_m, mut confidence) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    depth_m.spare_capacity_mut()[..n]
+        .par_chunks_mut(w)
+        .zip(confidence.spare_capacity_mut()[..n].par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, (out_depth, out_confidence)): (usize, (&mut [MaybeUninit<f32>], &mut [MaybeUninit<f32>]))| {
+            let at_pixels = |level: &Level, field: &[f32]| level.row_values(field, y);
+            let (d, m, c, r, t) = (
+                at_pixels(&fine, &delta),
+                at_pixels(&robust, &nearby),
+                at_pixels(&robust, &off_anchor),
+                at_pixels(&robust, &reference),
+                at_pixels(&robust, &typical),
+            );
+            let row = y * w..(y + 1) * w;
+            let (anchor, net, sgm_confidence) =
+                (&anchor[row.clone()], &network_inv_depth[row.clone()], &sgm.confidence[row]);
+            // Iterators in step rather than indices, so that the loop carries no bounds checks.
+            let fields = d.iter().zip(&m).zip(&c).zip(r.iter().zip(&t));
+            let pixels = anchor.iter().zip(net).zip(sgm_confidence);
+            for (((out_depth, out_confidence), ((&a, &q), &sgm_confidence)), (((&delta, &m), &c), (&r, &t))) in
+                out_depth.iter_mut().zip(out_confidence.iter_mut()).zip(pixels).zip(fields)
+            {
+                let sgm_var = floor2 * a.noise();
+                let share = sgm_var / (sgm_var + m + floor2);
+                let blended = delta + (1.0 - share) * (a.target - delta);
+                let kept = kept(&a, r, t);
+                // A weak match is SGM's guess in a hole: the answer follows it, but is only as
+                // sure of it as of a hole's fill.
+                let (log, confidence) = if kept && !a.weak() {
+                    (blended, sgm_confidence.min(1.0))
+                } else if kept {
+                    (blended, c.clamp(0.0, 1.0))
+                } else {
+                    (delta, c.clamp(0.0, 1.0))
+                };
+                out_depth.write(exp(log) / align(q));
+                out_confidence.write(confidence);
+            }
+        });
+    // SAFETY: the rows (`w` long, `n / w` of them) cover `0..n`, and every element of every row
+    // was written above.
+    unsafe {
+        depth_m.set_len(n);
+        confidence.set_len(n);
+    }
     Ok(Anchored {
         depth_m,
         confidence,
@@ -428,38 +447,6 @@ pub fn anchored_fusion(
         anchors,
         rejected,
     })
-}
-
-/// Two planes of `size`'s pixels, rows in parallel: `row(y)` gives the function that makes the
-/// values of pixel `x` of row `y`, called once for every `x`.
-///
-/// The planes are not zeroed first: a zeroed allocation of a few MB makes jemalloc clear the
-/// reused memory (or the kernel fault fresh zero pages in), which costs as much as a pass.
-fn planes_by_rows<A: Send, B: Send, G: FnMut(usize) -> (A, B)>(
-    size: Equirect,
-    row: impl Fn(usize) -> G + Sync,
-) -> (Vec<A>, Vec<B>) {
-    let (w, n) = (size.width(), size.pixels());
-    let (mut a, mut b) = (Vec::with_capacity(n), Vec::with_capacity(n));
-    a.spare_capacity_mut()[..n]
-        .par_chunks_mut(w)
-        .zip(b.spare_capacity_mut()[..n].par_chunks_mut(w))
-        .enumerate()
-        .for_each(|(y, (ra, rb)): (usize, (&mut [MaybeUninit<A>], &mut [MaybeUninit<B>]))| {
-            let mut values = row(y);
-            for (x, (oa, ob)) in ra.iter_mut().zip(rb.iter_mut()).enumerate() {
-                let (va, vb) = values(x);
-                oa.write(va);
-                ob.write(vb);
-            }
-        });
-    // SAFETY: the rows (`w` long, `n / w` of them) cover `0..n`, and every element of every row
-    // was written above.
-    unsafe {
-        a.set_len(n);
-        b.set_len(n);
-    }
-    (a, b)
 }
 
 /// The anchors' mean squared residual where none is near: large enough that SGM keeps its value.
