@@ -257,7 +257,10 @@ impl Pipeline {
             }
             need_net.then(|| self.run_network(bottom, size, cancel))
         });
-        let net = net.transpose()?;
+        let (net, network_depth_m) = match net.transpose()? {
+            Some((inv, depth, ms)) => (Some((inv, ms)), Some(depth)),
+            None => (None, None),
+        };
         let (sgm, guide) = match sgm.transpose()? {
             Some((out, rectify_ms, guide)) => {
                 timings.rectify_ms = rectify_ms;
@@ -276,10 +279,6 @@ impl Pipeline {
             self.sgm_pool.install(|| s.valid.data().par_iter().filter(|v| **v).count()) as f32 / size.pixels() as f32
         });
         let coverage = if sgm.is_some() { self.coverage.observe(sgm_valid_fraction) } else { CoverageCheck::default() };
-        // The network's own depth is the fused formula at scale 1 (one inversion rule for both).
-        let network_depth_m = net
-            .as_ref()
-            .map(|(inv, _)| Plane::from_vec(size.width(), size.height(), self.sgm_pool.install(|| fusion::fused_depth(inv.data(), 1.0))));
         let plane = |data: Vec<f32>| Plane::from_vec(size.width(), size.height(), data);
         let (mut fused_confidence, mut anchored) = (None, false);
         let (depth_m, scale) = match mode {
@@ -324,8 +323,8 @@ impl Pipeline {
         Ok(Estimate { depth_m, network_depth_m, sgm_depth_m, sgm_weak_depth_m, confidence, fused_confidence, anchored, scale, sgm_valid_fraction, coverage, timings })
     }
 
-    /// Network inverse depth resized to the input size, and its wall time.
-    fn run_network(&self, bottom: &RgbImage, size: Equirect, cancel: &Cancel) -> Result<(Plane<f32>, f64), Error> {
+    /// Network inverse depth resized to the input size, the network's depth, and their wall time.
+    fn run_network(&self, bottom: &RgbImage, size: Equirect, cancel: &Cancel) -> Result<(Plane<f32>, Plane<f32>, f64), Error> {
         let t = Instant::now();
         let c = self.engine.contract();
         let inv = match &self.batcher {
@@ -341,7 +340,11 @@ impl Pipeline {
             }
         };
         let resized = preprocess::resize_map(inv.data(), c.native_width, c.native_height, size.width(), size.height());
-        Ok((Plane::from_vec(size.width(), size.height(), resized), t.elapsed().as_secs_f64() * 1e3))
+        // The network's own depth is the fused formula at scale 1 (one inversion rule for both),
+        // made here, while SGM is still running, rather than after both.
+        let depth = resized.iter().map(|&q| fusion::depth_from_inverse(q, 1.0)).collect();
+        let (inv, depth) = (Plane::from_vec(size.width(), size.height(), resized), Plane::from_vec(size.width(), size.height(), depth));
+        Ok((inv, depth, t.elapsed().as_secs_f64() * 1e3))
     }
 
     /// The rectifier for `size` and `rotation`: the last sampling map made is kept (a rig sends

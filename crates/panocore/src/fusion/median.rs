@@ -164,7 +164,14 @@ fn middle_values(n: usize, voter: &(impl Fn(usize) -> Option<[f32; 2]> + Sync), 
 /// Fused depth in metres: the network's inverse depth times the scale, inverted. Non-positive or
 /// non-finite network values become NaN (unknown). In parallel on the current rayon pool.
 pub fn fused_depth(network_inv_depth: &[f32], scale: f32) -> Vec<f32> {
-    network_inv_depth.par_iter().map(|&q| if q.is_finite() && q > 0.0 { 1.0 / (q * scale) } else { f32::NAN }).collect()
+    network_inv_depth.par_iter().map(|&q| depth_from_inverse(q, scale)).collect()
+}
+
+/// [`fused_depth`] of one value.
+#[inline]
+pub fn depth_from_inverse(network_inv_depth: f32, scale: f32) -> f32 {
+    let q = network_inv_depth;
+    if q.is_finite() && q > 0.0 { 1.0 / (q * scale) } else { f32::NAN }
 }
 
 #[cfg(test)]

@@ -15,7 +15,7 @@ pub mod median;
 pub mod membrane;
 
 pub use anchored::{Anchored, AnchoredParams, SgmMaps, anchored_fusion};
-pub use median::{FusionParams, Scale, fused_depth, median_scale};
+pub use median::{FusionParams, Scale, depth_from_inverse, fused_depth, median_scale};
 
 #[cfg(test)]
 mod tests;
