@@ -313,8 +313,7 @@ pub fn anchored_fusion(
     for factor in ROBUST_SCHEDULE {
         let inv_tau2 = 1.0 / (factor * p.robust_scale as f32).powi(2);
         let field = reference.as_deref().unwrap_or(&zeros);
-        let acc = grid.accumulate(&robust, [(&robust, field)], COARSE_STRIDE, |i, [delta]| {
-            let a = anchor[i];
+        let acc = grid.accumulate(&robust, &mut anchor, [(&robust, field)], COARSE_STRIDE, |a, [delta]| {
             a.strong().then(|| {
                 let r = a.target - delta;
                 (a.weight / (1.0 + r * r * inv_tau2), [a.target])
@@ -333,8 +332,7 @@ pub fn anchored_fusion(
     let screening = p.smoothness / (p.reach_px * p.reach_px);
     let inv_tau2 =
         1.0 / (ROBUST_SCHEDULE[ROBUST_SCHEDULE.len() - 1] * p.robust_scale as f32).powi(2);
-    let acc = grid.accumulate(&robust, [(&robust, &reference)], COARSE_STRIDE, |i, [delta]| {
-        let a = anchor[i];
+    let acc = grid.accumulate(&robust, &mut anchor, [(&robust, &reference)], COARSE_STRIDE, |a, [delta]| {
         a.strong().then(|| {
             let r = a.target - delta;
             let e = r * r / a.noise();
@@ -353,7 +351,8 @@ pub fn anchored_fusion(
     // beyond its neighbours' typical disagreement: a patch matched one period off disagrees
     // alone, while where the network itself is wrong (real photographs far from its training
     // rooms) every anchor around disagrees alike and SGM is kept. Weak matches: half the distance.
-    // The test is made where it is needed (the solve's data, the answer), not kept as a plane.
+    // The test is made once, as the answer's solve gathers its data: a dropped anchor loses its
+    // weight there, and is filled like a hole.
     let outlier2 = (p.outlier_log * p.outlier_log) as f32;
     let weak_outlier2 = outlier2 * WEAK_OUTLIER_FRACTION * WEAK_OUTLIER_FRACTION;
     let kept = |a: &Anchor, reference: f32, typical: f32| {
@@ -362,9 +361,15 @@ pub fn anchored_fusion(
         a.weight > 0.0 && (r * r <= limit2 || r * r / a.noise() <= LOCAL_OUTLIER_RATIO * typical)
     };
     let test_fields = [(&robust, reference.as_slice()), (&robust, typical.as_slice())];
-    let acc = grid.accumulate(&fine, test_fields, 1, |i, [reference, typical]| {
-        let a = &anchor[i];
-        kept(a, reference, typical).then(|| (a.weight, [a.target]))
+    let acc = grid.accumulate(&fine, &mut anchor, test_fields, 1, |a, [reference, typical]| {
+        if a.weight == 0.0 {
+            None
+        } else if kept(a, reference, typical) {
+            Some((a.weight, [a.target]))
+        } else {
+            a.weight = 0.0;
+            None
+        }
     });
     let rejected = anchors - acc.count;
     let delta = grid
@@ -401,26 +406,20 @@ pub fn anchored_fusion(
         .enumerate()
         .for_each(|(y, (out_depth, out_confidence)): (usize, (&mut [MaybeUninit<f32>], &mut [MaybeUninit<f32>]))| {
             let at_pixels = |level: &Level, field: &[f32]| level.row_values(field, y);
-            let (d, m, c, r, t) = (
-                at_pixels(&fine, &delta),
-                at_pixels(&robust, &nearby),
-                at_pixels(&robust, &off_anchor),
-                at_pixels(&robust, &reference),
-                at_pixels(&robust, &typical),
-            );
+            let (d, m, c) = (at_pixels(&fine, &delta), at_pixels(&robust, &nearby), at_pixels(&robust, &off_anchor));
             let row = y * w..(y + 1) * w;
             let (anchor, net, sgm_confidence) =
                 (&anchor[row.clone()], &network_inv_depth[row.clone()], &sgm.confidence[row]);
             // Iterators in step rather than indices, so that the loop carries no bounds checks.
-            let fields = d.iter().zip(&m).zip(&c).zip(r.iter().zip(&t));
+            let fields = d.iter().zip(&m).zip(&c);
             let pixels = anchor.iter().zip(net).zip(sgm_confidence);
-            for (((out_depth, out_confidence), ((&a, &q), &sgm_confidence)), (((&delta, &m), &c), (&r, &t))) in
+            for (((out_depth, out_confidence), ((&a, &q), &sgm_confidence)), ((&delta, &m), &c)) in
                 out_depth.iter_mut().zip(out_confidence.iter_mut()).zip(pixels).zip(fields)
             {
                 let sgm_var = floor2 * a.noise();
                 let share = sgm_var / (sgm_var + m + floor2);
                 let blended = delta + (1.0 - share) * (a.target - delta);
-                let kept = kept(&a, r, t);
+                let kept = a.weight > 0.0;
                 // A weak match is SGM's guess in a hole: the answer follows it, but is only as
                 // sure of it as of a hole's fill.
                 let (log, confidence) = if kept && !a.weak() {
@@ -659,16 +658,17 @@ impl<'a> Grid<'a> {
 
     /// Sums, per block of `level`, `cos φ · weight` and `cos φ · weight · target_k` over the
     /// pixels for which `f(pixel, fields at the pixel)` gives `Some((weight, targets))`, and
-    /// counts those pixels. Each field is a coarse grid's values, bilinear between its block
+    /// counts those pixels. `pixels` is the image's plane of what `f` reads (and may change). Each field is a coarse grid's values, bilinear between its block
     /// centres. With `stride` > 1 only every `stride`-th pixel of every `stride`-th row is
     /// visited (counted `stride²` times): the coarse alignments need no more. Block rows are
     /// summed in parallel on the current rayon pool.
-    fn accumulate<const F: usize, const K: usize>(
+    fn accumulate<P: Send, const F: usize, const K: usize>(
         &self,
         level: &Level,
+        pixels: &mut [P],
         fields: [(&Level, &[f32]); F],
         stride: usize,
-        f: impl Fn(usize, [f32; F]) -> Option<(f32, [f32; K])> + Sync,
+        f: impl Fn(&mut P, [f32; F]) -> Option<(f32, [f32; K])> + Sync,
     ) -> Accumulator {
         let (w, h) = (self.size.width(), self.size.height());
         let (cw, step) = (level.width, 1usize << level.shift);
@@ -678,16 +678,18 @@ impl<'a> Grid<'a> {
         let visited = data
             .par_chunks_mut(cw)
             .zip(rhs.par_chunks_mut(cw * K))
+            .zip(pixels.par_chunks_mut(w * step))
             .enumerate()
-            .map(|(cy, (data, rhs))| {
+            .map(|(cy, ((data, rhs), pixels))| {
                 let mut visited = 0;
                 for y in (cy * step..((cy + 1) * step).min(h)).step_by(stride) {
                     let cos = self.cos_row[y] * count;
                     let rows = fields.map(|(l, field)| l.row_values(field, y));
+                    let line = &mut pixels[(y - cy * step) * w..][..w];
                     // Columns counted from the origin, so that a rotation visits the same pixels.
                     for x in (0..w).step_by(stride).map(|k| level.column(k)) {
                         let values = rows.each_ref().map(|row| row[x]);
-                        if let Some((wt, targets)) = f(y * w + x, values) {
+                        if let Some((wt, targets)) = f(&mut line[x], values) {
                             let (cx, wc) = (level.col_block[x], cos * f64::from(wt));
                             data[cx] += wc;
                             for (k, t) in targets.into_iter().enumerate() {
