@@ -104,9 +104,14 @@ impl Rectifier {
 
     fn resample<const C: usize>(&self, src: &[u8]) -> Vec<u8> {
         let (w, h) = (self.size.width(), self.size.height());
-        let mut out = vec![0u8; w * h * C];
+        if matches!(self.map, Map::Identity) {
+            return src.to_vec();
+        }
+        // Written whole below, so not zeroed first (a pass of its own).
+        let mut out: Vec<u8> = Vec::with_capacity(w * h * C);
+        let spare = &mut out.spare_capacity_mut()[..w * h * C];
         match &self.map {
-            Map::Identity => out.copy_from_slice(src),
+            Map::Identity => unreachable!("returned above"),
             Map::Yaw { shift } => {
                 // One shift and one set of weights for every pixel: each row is copied once with
                 // its wrap-around (from one column before the first tap), then filtered in place
@@ -114,28 +119,33 @@ impl Rectifier {
                 let k = shift.floor() as i64 - 1;
                 let wts = cubic_weights(shift - shift.floor());
                 let start = k.rem_euclid(w as i64) as usize;
-                out.par_chunks_mut(w * C).zip(src.par_chunks(w * C)).for_each(|(row, line)| {
+                spare.par_chunks_mut(w * C).zip(src.par_chunks(w * C)).for_each(|(row, line)| {
+                    // Columns `start, start + 1, …` around the ring, and its first three again.
                     let mut ext = Vec::with_capacity((w + 3) * C);
-                    for j in 0..w + 3 {
-                        let at = (start + j) % w * C;
-                        ext.extend_from_slice(&line[at..at + C]);
+                    ext.extend_from_slice(&line[start * C..]);
+                    ext.extend_from_slice(&line[..start * C]);
+                    for j in 0..3 {
+                        let at = j % w * C;
+                        ext.extend_from_within(at..at + C);
                     }
                     for (x, px) in row.chunks_exact_mut(C).enumerate() {
                         for c in 0..C {
                             let at = x * C + c;
                             let v = wts[0] * f32::from(ext[at]) + wts[1] * f32::from(ext[at + C]) + wts[2] * f32::from(ext[at + 2 * C])
                                 + wts[3] * f32::from(ext[at + 3 * C]);
-                            px[c] = (v + 0.5).clamp(0.0, 255.0) as u8;
+                            px[c].write((v + 0.5).clamp(0.0, 255.0) as u8);
                         }
                     }
                 });
             }
-            Map::General(map) => out.par_chunks_mut(w * C).zip(map.par_chunks(w)).for_each(|(row, taps)| {
+            Map::General(map) => spare.par_chunks_mut(w * C).zip(map.par_chunks(w)).for_each(|(row, taps)| {
                 for (px, tap) in row.chunks_exact_mut(C).zip(taps) {
                     tap.sample::<C>(src, w, px);
                 }
             }),
         }
+        // SAFETY: both maps write every byte of every row above.
+        unsafe { out.set_len(w * h * C) };
         out
     }
 }
@@ -209,7 +219,7 @@ impl Tap {
 
     /// The sample, in integer arithmetic (weights out of 256 per axis, rounded once).
     #[inline]
-    fn sample<const C: usize>(&self, src: &[u8], w: usize, out: &mut [u8]) {
+    fn sample<const C: usize>(&self, src: &[u8], w: usize, out: &mut [std::mem::MaybeUninit<u8>]) {
         let at = self.at as usize;
         let right = if self.wrap { at + 1 - w } else { at + 1 };
         let down = if self.clamp { 0 } else { w };
@@ -218,7 +228,7 @@ impl Tap {
             let v = |i: usize| u32::from(src[i * C + c]);
             let upper = v(at) * (256 - fx) + v(right) * fx;
             let lower = v(at + down) * (256 - fx) + v(right + down) * fx;
-            out[c] = ((upper * (256 - fy) + lower * fy + (1 << 15)) >> 16) as u8;
+            out[c].write(((upper * (256 - fy) + lower * fy + (1 << 15)) >> 16) as u8);
         }
     }
 }
@@ -293,25 +303,30 @@ fn three_tap(p: &Plane<u8>, a: f32) -> Plane<u8> {
     // a column sum is ≤ 256 × that (a u32), rounded back by a shift of 16.
     let side = (a * 256.0).round() as u16;
     let centre = 256 - 2 * side;
-    let mut rows = vec![0u16; w * h];
-    rows.par_chunks_mut(w).zip(src.par_chunks(w)).for_each(|(out, line)| {
+    // Both planes are written whole, so they are not zeroed first (a pass of its own).
+    let mut rows: Vec<u16> = Vec::with_capacity(w * h);
+    rows.spare_capacity_mut()[..w * h].par_chunks_mut(w).zip(src.par_chunks(w)).for_each(|(out, line)| {
         let at = |i: usize| u16::from(line[i]);
-        out[0] = side * (at(w - 1) + at(1)) + centre * at(0);
+        out[0].write(side * (at(w - 1) + at(1)) + centre * at(0));
         for x in 1..w - 1 {
-            out[x] = side * (at(x - 1) + at(x + 1)) + centre * at(x);
+            out[x].write(side * (at(x - 1) + at(x + 1)) + centre * at(x));
         }
-        out[w - 1] = side * (at(w - 2) + at(0)) + centre * at(w - 1);
+        out[w - 1].write(side * (at(w - 2) + at(0)) + centre * at(w - 1));
     });
+    // SAFETY: every row of `w · h` was written above.
+    unsafe { rows.set_len(w * h) };
     let (side, centre) = (u32::from(side), u32::from(centre));
-    let mut out = vec![0u8; w * h];
-    out.par_chunks_mut(w).enumerate().for_each(|(y, line)| {
+    let mut out: Vec<u8> = Vec::with_capacity(w * h);
+    out.spare_capacity_mut()[..w * h].par_chunks_mut(w).enumerate().for_each(|(y, line)| {
         let up = &rows[y.saturating_sub(1) * w..][..w];
         let down = &rows[(y + 1).min(h - 1) * w..][..w];
         let here = &rows[y * w..][..w];
         for (((o, u), d), c) in line.iter_mut().zip(up).zip(down).zip(here) {
-            *o = ((side * (u32::from(*u) + u32::from(*d)) + centre * u32::from(*c) + (1 << 15)) >> 16) as u8;
+            o.write(((side * (u32::from(*u) + u32::from(*d)) + centre * u32::from(*c) + (1 << 15)) >> 16) as u8);
         }
     });
+    // SAFETY: every row of `w · h` was written above.
+    unsafe { out.set_len(w * h) };
     Plane::from_vec(w, h, out)
 }
 
