@@ -104,14 +104,13 @@ impl Rectifier {
 
     fn resample<const C: usize>(&self, src: &[u8]) -> Vec<u8> {
         let (w, h) = (self.size.width(), self.size.height());
-        if matches!(self.map, Map::Identity) {
-            return src.to_vec();
-        }
         // Written whole below, so not zeroed first (a pass of its own).
         let mut out: Vec<u8> = Vec::with_capacity(w * h * C);
         let spare = &mut out.spare_capacity_mut()[..w * h * C];
         match &self.map {
-            Map::Identity => unreachable!("returned above"),
+            Map::Identity => spare.iter_mut().zip(src).for_each(|(o, &v)| {
+                o.write(v);
+            }),
             Map::Yaw { shift } => {
                 // One shift and one set of weights for every pixel: each row is copied once with
                 // its wrap-around (from one column before the first tap), then filtered in place
@@ -144,7 +143,7 @@ impl Rectifier {
                 }
             }),
         }
-        // SAFETY: both maps write every byte of every row above.
+        // SAFETY: every arm writes every byte of every row above.
         unsafe { out.set_len(w * h * C) };
         out
     }

@@ -253,6 +253,9 @@ pub fn anchored_fusion(
     // The network's inverse depth at the global scale, `e^(−g)`: computed where it is needed
     // rather than kept, one plane less to write and read back.
     let align = |q: f32| if p.use_network && q.is_finite() && q > 0.0 { q * scale.scale } else { median_inv };
+    // This plane and the answer's are written whole, row by row, and not zeroed first: a zeroed
+    // allocation of a few MB makes jemalloc clear the reused memory (or the kernel fault fresh
+    // zero pages in), which costs as much as a pass.
     let mut anchor: Vec<Anchor> = Vec::with_capacity(n);
     let anchors: usize = anchor.spare_capacity_mut()[..n]
         .par_chunks_mut(w)
@@ -358,7 +361,7 @@ pub fn anchored_fusion(
     let kept = |a: &Anchor, reference: f32, typical: f32| {
         let r = a.target - reference;
         let limit2 = if a.weak() { weak_outlier2 } else { outlier2 };
-        a.weight > 0.0 && (r * r <= limit2 || r * r / a.noise() <= LOCAL_OUTLIER_RATIO * typical)
+        r * r <= limit2 || r * r / a.noise() <= LOCAL_OUTLIER_RATIO * typical
     };
     let test_fields = [(&robust, reference.as_slice()), (&robust, typical.as_slice())];
     let acc = grid.accumulate(&fine, &mut anchor, test_fields, 1, |a, [reference, typical]| {
@@ -658,10 +661,11 @@ impl<'a> Grid<'a> {
 
     /// Sums, per block of `level`, `cos φ · weight` and `cos φ · weight · target_k` over the
     /// pixels for which `f(pixel, fields at the pixel)` gives `Some((weight, targets))`, and
-    /// counts those pixels. `pixels` is the image's plane of what `f` reads (and may change). Each field is a coarse grid's values, bilinear between its block
-    /// centres. With `stride` > 1 only every `stride`-th pixel of every `stride`-th row is
-    /// visited (counted `stride²` times): the coarse alignments need no more. Block rows are
-    /// summed in parallel on the current rayon pool.
+    /// counts those pixels. `pixels` is the image's plane of what `f` reads (and may change);
+    /// each field is a coarse grid's values, bilinear between its block centres. With
+    /// `stride` > 1 only every `stride`-th pixel of every `stride`-th row is visited (counted
+    /// `stride²` times): the coarse alignments need no more. Block rows are summed in parallel
+    /// on the current rayon pool.
     fn accumulate<P: Send, const F: usize, const K: usize>(
         &self,
         level: &Level,
