@@ -61,6 +61,7 @@ use std::mem::MaybeUninit;
 use rayon::prelude::*;
 
 use crate::fusion::approx::{exp, ln};
+use crate::fusion::caps::Caps;
 use crate::fusion::median::{FusionParams, Scale, median_scale};
 use crate::fusion::membrane::{Membrane, Multigrid, SolveOptions};
 use crate::geometry::Equirect;
@@ -137,6 +138,10 @@ pub struct AnchoredParams {
     pub use_network: bool,
     /// Distance over which the confidence falls off away from anchors, in pixels at 512 wide.
     pub reach_px: f64,
+    /// In the polar caps, where SGM has no match, move the answer off SGM's pixels towards the
+    /// planes of the floor and the ceiling fitted to SGM's points around them
+    /// ([`super::caps`]).
+    pub planar_caps: bool,
 }
 
 impl Default for AnchoredParams {
@@ -154,6 +159,7 @@ impl Default for AnchoredParams {
             weak_confidence: 0.05,
             use_network: true,
             reach_px: 24.0,
+            planar_caps: true,
         }
     }
 }
@@ -195,6 +201,11 @@ impl Anchor {
     /// One of SGM's valid pixels.
     fn strong(&self) -> bool {
         self.weight > 0.0 && self.signed_noise > 0.0
+    }
+
+    /// One of SGM's valid pixels that the robust test kept: the answer there is SGM's.
+    fn kept_strong(&self) -> bool {
+        self.weight > 0.0 && !self.weak()
     }
 
     fn noise(&self) -> f32 {
@@ -441,6 +452,16 @@ pub fn anchored_fusion(
     unsafe {
         depth_m.set_len(n);
         confidence.set_len(n);
+    }
+
+    // The polar caps, off SGM's own pixels: towards the floor's and the ceiling's planes.
+    if p.planar_caps {
+        let caps = Caps::fit(size, sgm.depth_m, sgm.confidence);
+        depth_m.par_chunks_mut(w).zip(anchor.par_chunks(w)).enumerate().for_each(|(y, (depth, anchor))| {
+            if let Some(cap) = caps.row(size, y) {
+                cap.mix(depth, |x| !anchor[x].kept_strong());
+            }
+        });
     }
     Ok(Anchored {
         depth_m,

@@ -4,12 +4,14 @@
 //! |---|---|
 //! | [`median`] | the paper's rule: one scale, `median(1/ρ_sgm) / median(1/ρ_net)` over confident pixels |
 //! | [`anchored`] | the default answer: SGM kept where it is a confident inlier, the network's shape aligned to the anchors *locally* everywhere else (a robust screened-Poisson solve in log-depth on the sphere) |
+//! | `caps` | the floor's and the ceiling's planes, fitted to SGM's points around the polar caps: the shape of the answer where SGM cannot see |
 //! | `approx` | `ln` and `exp` for `f32` as vectorisable polynomials (one of each per pixel) |
 //! | [`membrane`] | the weighted membrane on the equirectangular grid and its multigrid-preconditioned solver |
 //! | [`local_grid`] | a baseline kept for the design comparison: the network scaled by a smooth grid of per-tile median scales |
 
 pub mod anchored;
 mod approx;
+mod caps;
 pub mod local_grid;
 pub mod median;
 pub mod membrane;

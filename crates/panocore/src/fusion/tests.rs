@@ -105,6 +105,30 @@ fn recovers_the_true_depth_in_holes_from_the_networks_shape() {
     }
 }
 
+/// The network's shape is wrong in the polar caps (a ripple of ±30 % beyond 60°, as a network
+/// errs where the equirectangular image is most stretched): the floor's and the ceiling's
+/// planes, fitted to SGM's points around them, give the caps back; without them the ripple
+/// stays.
+#[test]
+fn the_caps_follow_the_floor_and_ceiling_planes() {
+    for width in [256, 512] {
+        let mut c = room(width, 2, |_, _| false);
+        let w = c.size.width();
+        for (i, inv) in c.network_inv.iter_mut().enumerate() {
+            let (lat, lon) = (c.size.latitude((i / w) as f64) as f32, c.size.longitude((i % w) as f64) as f32);
+            if lat.abs() > 60f32.to_radians() {
+                *inv *= 1.0 + 0.3 * (3.0 * lon).sin();
+            }
+        }
+        let cap = |i: usize| c.size.latitude((i / w) as f64).abs() > 70f64.to_radians();
+        let with = abs_rel(&fuse(&c, &FusionParams::default()).depth_m, &c.truth, cap);
+        let mut p = FusionParams::default();
+        p.anchored.planar_caps = false;
+        let without = abs_rel(&fuse(&c, &p).depth_m, &c.truth, cap);
+        assert!(with < 1e-3 && without > 0.1, "{width}: caps with the planes {with:.4}, without {without:.4}");
+    }
+}
+
 #[test]
 fn the_networks_shape_beats_a_membrane_of_sgm_alone_in_a_hole() {
     let width = 256;
@@ -313,7 +337,7 @@ fn noisy_far_anchors_lean_on_the_network_and_precise_near_ones_do_not() {
     // SGM off by 0.5 px of disparity (a fixed pixel error: far points, with small disparities, are
     // the noisiest in log-depth); the network is the truth under its smooth scale field.
     let width = 512;
-    let mut c = room(width, 11, |_, _| false);
+    let mut c = room(width, 2, |_, _| false);
     let rows_per_rad = c.size.height() as f32 / PI;
     let mut state = 0x9e37_79b9_u32;
     let mut uniform = move || {

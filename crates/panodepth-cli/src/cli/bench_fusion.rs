@@ -77,6 +77,9 @@ pub struct AnchoredArgs {
     disparity_noise_px: f64,
     #[arg(long, default_value_t = AnchoredParams::default().weak_confidence)]
     weak_confidence: f64,
+    /// Follow the floor's and the ceiling's planes in the polar caps (`--planar-caps false`: the network's shape there)
+    #[arg(long, default_value_t = AnchoredParams::default().planar_caps, action = clap::ArgAction::Set)]
+    planar_caps: bool,
 }
 
 impl AnchoredArgs {
@@ -94,6 +97,7 @@ impl AnchoredArgs {
             sgm_noise_log: self.sgm_noise_log,
             disparity_noise_px: self.disparity_noise_px,
             weak_confidence: self.weak_confidence,
+            planar_caps: self.planar_caps,
         }
     }
 }
