@@ -11,7 +11,7 @@
 //! hemisphere's plane is fitted to SGM's points `X_i = d_i r_i` with `|latitude| ≥ 50°` by
 //! reweighted least squares from the level plane at their median height, `min Σ w_i (p·X_i − 1)²` (`p·X_i − 1` is the point's residual in
 //! log-depth, to first order), `w_i` its confidence times `cos φ` (its share of the sphere),
-//! reweighted by a Cauchy weight of the log-depth residual on a shrinking scale so that
+//! reweighted by a Cauchy weight of that residual on a shrinking scale so that
 //! furniture and walls in the rim lose their votes. A plane is used only when most of its points
 //! agree with it (median |residual| ≤ [`MAX_MEDIAN_RESIDUAL`]) and it lies in front of the
 //! camera over its whole cap. The fused answer off SGM's kept pixels then moves, in inverse
@@ -114,7 +114,8 @@ impl Caps {
         if (points.len() as f64) < MIN_RIM_COVERAGE * rim_pixels as f64 || points.len() < 16 {
             return None;
         }
-        let residual = |p: &[f64; 3], x: &[f64; 3]| dot(p, x).max(1e-6).ln();
+        // `p·X − 1`: the log-depth residual to first order, without a logarithm per point.
+        let residual = |p: &[f64; 3], x: &[f64; 3]| dot(p, x) - 1.0;
         // Start from the level plane at the points' median height: a plain least-squares start
         // is dragged by the furniture and walls it should outvote. The reweighted fits find the
         // tilt.
