@@ -321,24 +321,27 @@ pub fn anchored_fusion(
 
     // Robust alignment on the coarse grid, reweighted from the global alignment (δ = 0), from
     // SGM's answer only: the weak matches are judged against it, never shape it (a wall of them
-    // matched a period off would otherwise carry the alignment along).
-    let zeros = vec![0.0; robust.width * robust.height];
-    let mut reference: Option<Vec<f32>> = None;
-    for factor in ROBUST_SCHEDULE {
-        let inv_tau2 = 1.0 / (factor * p.robust_scale as f32).powi(2);
-        let field = reference.as_deref().unwrap_or(&zeros);
-        let acc = grid.accumulate(&robust, &mut anchor, [(&robust, field)], COARSE_STRIDE, |a, [delta]| {
-            a.strong().then(|| {
-                let r = a.target - delta;
-                (a.weight / (1.0 + r * r * inv_tau2), [a.target])
-            })
-        });
-        reference = Some(
-            grid.solve(&robust, p.robust_smoothness, acc, 0.0, reference.as_deref())
-                .swap_remove(0),
-        );
-    }
-    let reference = reference.expect("the schedule is not empty");
+    // matched a period off would otherwise carry the alignment along). The caps' planes are
+    // fitted meanwhile: they read SGM's maps only, and the alignment's solves leave a core idle.
+    let (caps, reference) = rayon::join(
+        || if p.planar_caps { Caps::fit(size, sgm.depth_m, sgm.confidence) } else { Caps::default() },
+        || {
+            let zeros = vec![0.0; robust.width * robust.height];
+            let mut reference: Option<Vec<f32>> = None;
+            for factor in ROBUST_SCHEDULE {
+                let inv_tau2 = 1.0 / (factor * p.robust_scale as f32).powi(2);
+                let field = reference.as_deref().unwrap_or(&zeros);
+                let acc = grid.accumulate(&robust, &mut anchor, [(&robust, field)], COARSE_STRIDE, |a, [delta]| {
+                    a.strong().then(|| {
+                        let r = a.target - delta;
+                        (a.weight / (1.0 + r * r * inv_tau2), [a.target])
+                    })
+                });
+                reference = Some(grid.solve(&robust, p.robust_smoothness, acc, 0.0, reference.as_deref()).swap_remove(0));
+            }
+            reference.expect("the schedule is not empty")
+        },
+    );
 
     // The confidence's reach, the nearby anchors' squared residuals (every anchor of SGM's
     // answer, each in units of its own noise), and the same residuals weighted by the final
@@ -455,14 +458,11 @@ pub fn anchored_fusion(
     }
 
     // The polar caps, off SGM's own pixels: towards the floor's and the ceiling's planes.
-    if p.planar_caps {
-        let caps = Caps::fit(size, sgm.depth_m, sgm.confidence);
-        depth_m.par_chunks_mut(w).zip(anchor.par_chunks(w)).enumerate().for_each(|(y, (depth, anchor))| {
-            if let Some(cap) = caps.row(size, y) {
-                cap.mix(depth, |x| !anchor[x].kept_strong());
-            }
-        });
-    }
+    depth_m.par_chunks_mut(w).zip(anchor.par_chunks(w)).enumerate().for_each(|(y, (depth, anchor))| {
+        if let Some(cap) = caps.row(size, y) {
+            cap.mix(depth, |x| !anchor[x].kept_strong());
+        }
+    });
     Ok(Anchored {
         depth_m,
         confidence,

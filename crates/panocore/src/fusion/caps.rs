@@ -44,7 +44,7 @@ const CAUCHY_SCHEDULE: [f64; 3] = [0.2, 0.1, 0.05];
 
 /// The rim is read every this many rows per 256 rows of image: a few thousand points per
 /// hemisphere at any size.
-const ROWS_PER_SAMPLE_AT_256: usize = 2;
+const ROWS_PER_SAMPLE_AT_256: usize = 4;
 
 /// The two caps' planes (`None` where the rim is not a plane).
 #[derive(Clone, Debug, Default)]
@@ -130,10 +130,9 @@ impl Caps {
                 (x, w / (1.0 + r * r * inv_tau2))
             }))?;
         }
-        let mut residuals: Vec<f64> = points.iter().map(|(x, _)| residual(&plane, x).abs()).collect();
-        let middle = residuals.len() / 2;
-        let (_, &mut median, _) = residuals.select_nth_unstable_by(middle, f64::total_cmp);
-        if median > MAX_MEDIAN_RESIDUAL {
+        // The median residual is within the limit when half of the points are.
+        let within = points.iter().filter(|(x, _)| residual(&plane, x).abs() <= MAX_MEDIAN_RESIDUAL).count();
+        if 2 * within < points.len() {
             return None;
         }
         // In front of the camera over the whole blend zone: `p·r` is linear in `r`, so if it is
