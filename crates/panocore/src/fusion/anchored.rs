@@ -50,6 +50,10 @@
 //! network on kept anchors: a wall 10 m away, matched at a pixel and a half, is mostly the
 //! network's shape aligned to its surroundings; a table 1.5 m away is SGM's.
 //!
+//! **Polar caps.** Beyond SGM's polar limit the answer off the anchors moves towards the planes
+//! of the floor and the ceiling fitted to SGM's points around the caps, where those are planes
+//! ([`super::caps`]).
+//!
 //! **Confidence of the answer.** On a kept anchor: SGM's confidence. Off the anchors (weak ones included): the
 //! anchors' *reach* `z` (a screened membrane `(A + μ) z = w` on the coarse grid: 1 beside dense
 //! anchors, falling with distance over about `reach_px` pixels, sooner across image edges) times
