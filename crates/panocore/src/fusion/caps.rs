@@ -13,8 +13,8 @@
 //! log-depth, to first order), `w_i` its confidence times `cos φ` (its share of the sphere),
 //! reweighted by a Cauchy weight of that residual on a shrinking scale so that
 //! furniture and walls in the rim lose their votes. A plane is used only when most of its points
-//! agree with it (median |residual| ≤ [`MAX_MEDIAN_RESIDUAL`]) and it lies in front of the
-//! camera over its whole cap. The fused answer off SGM's kept pixels then moves, in inverse
+//! agree with it (median |residual| ≤ [`MAX_MEDIAN_RESIDUAL`]), it is within [`MAX_TILT_DEG`] of
+//! level and it lies in front of the camera over its whole cap. The fused answer off SGM's kept pixels then moves, in inverse
 //! depth, from the solve's to the plane's between [`BLEND_FROM_DEG`] and [`BLEND_TO_DEG`]; SGM's
 //! own pixels keep their answer. Where the rim is not a plane (a cluttered room, a wall beside
 //! the camera) the solve's answer is kept.
@@ -35,6 +35,10 @@ const BLEND_TO_DEG: f64 = 70.0;
 /// A plane is used when half of its rim's points lie within this of it, in log-depth: a few
 /// times SGM's noise there.
 const MAX_MEDIAN_RESIDUAL: f64 = 0.05;
+
+/// A floor or ceiling is within this of level in the camera's frame: a steeper "plane" is a
+/// fit to something else (a ramp, a wall, a few points on one side of the rim).
+const MAX_TILT_DEG: f64 = 25.0;
 
 /// A plane needs SGM's points on at least this fraction of its rim's pixels.
 const MIN_RIM_COVERAGE: f64 = 0.05;
@@ -129,6 +133,10 @@ impl Caps {
                 let r = residual(&plane, &x);
                 (x, w / (1.0 + r * r * inv_tau2))
             }))?;
+        }
+        let norm = dot(&plane, &plane).sqrt();
+        if !(plane[2].abs() >= MAX_TILT_DEG.to_radians().cos() * norm) {
+            return None;
         }
         // The median residual is within the limit when half of the points are.
         let within = points.iter().filter(|(x, _)| residual(&plane, x).abs() <= MAX_MEDIAN_RESIDUAL).count();
@@ -283,6 +291,36 @@ mod tests {
         }
         // Rows outside the blend zone keep the network's shape.
         assert!(caps.row(size, h / 2).is_none());
+    }
+
+    /// A plane tilted 40° fits its rim exactly, but no floor is that steep: no plane.
+    #[test]
+    fn a_steep_plane_is_not_a_floor() {
+        let size = Equirect::new(256, 128).unwrap();
+        let (w, h) = (size.width(), size.height());
+        let tilt = 40f64.to_radians();
+        let p = [tilt.sin() / 1.4, 0.0, -tilt.cos() / 1.4];
+        let mut depth = vec![f32::NAN; w * h];
+        for y in 0..h {
+            let lat = size.latitude(y as f64);
+            for x in 0..w {
+                let lon = size.longitude(x as f64);
+                let inv = p[0] * lat.cos() * lon.cos() + p[2] * lat.sin();
+                if lat < 0.0 && lat.abs().to_degrees() <= 70.0 && inv > 0.0 {
+                    depth[y * w + x] = (1.0 / inv) as f32;
+                }
+            }
+        }
+        let caps = Caps::fit(size, &depth, &vec![1.0; w * h]);
+        assert_eq!(caps.planes(), 0);
+        // The same plane, level, is a floor.
+        let level: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let lat = size.latitude((i / w) as f64);
+                if lat < 0.0 && lat.abs().to_degrees() <= 70.0 { (1.4 / -lat.sin()) as f32 } else { f32::NAN }
+            })
+            .collect();
+        assert_eq!(Caps::fit(size, &level, &vec![1.0; w * h]).planes(), 1);
     }
 
     /// A rim that is no plane (a random scatter of depths) gives no plane, and the cap keeps
