@@ -70,11 +70,25 @@ fn diag_setting(name: &str, default: usize) -> usize {
     std::env::var(name).ok().and_then(|s| s.parse().ok()).unwrap_or(default)
 }
 
-fn check(height: usize, index: usize, max_abs_rel: f64, max_bad: f64) {
+/// The valid pixels with confidence ≥ 0.9, and how many of them are more than 25 % off the true
+/// depth.
+fn confident_and_off(out: &SgmOutput, gt: &Plane<f32>, polar_limit_deg: f64) -> (usize, usize) {
+    let (mut confident, mut off) = (0, 0);
+    for_each_scored(out, gt, polar_limit_deg, |x, y, _, g, ok| {
+        if ok && *out.confidence.get(x, y) >= 0.9 {
+            confident += 1;
+            off += usize::from((f64::from(*out.depth_m.get(x, y)) - g).abs() / g > 0.25);
+        }
+    });
+    (confident, off)
+}
+
+/// Checks one room against the targets; returns [`confident_and_off`].
+fn check(height: usize, index: usize, max_abs_rel: f64, max_bad: f64) -> (usize, usize) {
     let room = room(height, index);
     let (size, min_depth, d) = (room.size, room.min_depth_m, room.params.num_disparities);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
-    let (_, s) = room.matched(&pool, &room.params);
+    let (out, s) = room.matched(&pool, &room.params);
     eprintln!(
         "room {index} at {}×{} (min depth {min_depth:.2} m, D = {d}): AbsRel {:.4}, valid {:.1} %, bad>1 {:.2} %",
         size.width(),
@@ -86,6 +100,7 @@ fn check(height: usize, index: usize, max_abs_rel: f64, max_bad: f64) {
     assert!(s.abs_rel() <= max_abs_rel, "room {index}: AbsRel {}", s.abs_rel());
     assert!(s.valid_fraction() >= 0.65, "room {index}: valid {}", s.valid_fraction());
     assert!(s.bad_fraction() <= max_bad, "room {index}: bad {}", s.bad_fraction());
+    confident_and_off(&out, &room.bottom.depth, room.params.polar_limit_deg)
 }
 
 /// All six rooms meet the 512×256 targets. Rooms 1, 4 and 5 did not before the
@@ -93,11 +108,18 @@ fn check(height: usize, index: usize, max_abs_rel: f64, max_bad: f64) {
 /// disparity at this size) under a textureless ceiling, rooms 4 and 5 large rooms whose far walls
 /// sit at 2–8 rows, where the sub-pixel noise (≈ 0.15 rows) was 2–8 % of depth.
 /// `cargo test --release --test sgm_accuracy room_survey -- --ignored --nocapture` prints all.
+/// Confidence means what it says: of their pixels with confidence ≥ 0.9, at most 1 in 1,000 is
+/// more than 25 % off (the reliability table over 24 rooms: `reliability`).
 #[test]
 fn rooms_512x256() {
+    let (mut confident, mut off) = (0, 0);
     for index in 0..6 {
-        check(256, index, 0.03, 0.05);
+        let (c, o) = check(256, index, 0.03, 0.05);
+        (confident, off) = (confident + c, off + o);
     }
+    let rate = off as f64 / confident as f64;
+    eprintln!("confidence ≥ 0.9: {confident} px, {:.3} % more than 25 % off", 100.0 * rate);
+    assert!(rate <= 1e-3, "{off} of {confident} pixels with confidence ≥ 0.9 are more than 25 % off");
 }
 
 /// The smoothing is what brought the far rooms under 0.03: without it room 5 reads 0.035, with
@@ -114,7 +136,8 @@ fn smoothing_averages_out_sub_pixel_noise_on_a_far_room() {
 
 #[test]
 fn room_1024x512() {
-    check(512, 3, 0.03, 0.05);
+    let (confident, off) = check(512, 3, 0.03, 0.05);
+    assert!(off as f64 <= 1e-3 * confident as f64, "{off} of {confident} pixels with confidence ≥ 0.9 are more than 25 % off");
 }
 
 /// Diagnostics of one room (not a check): writes the bottom image, the valid mask and the error

@@ -9,8 +9,9 @@
 //! minimise  Σ_p cos φ_p · w_p · (δ_p − (a_p − g_p))²  +  λ Σ_(p,q) s_pq · k(ΔI_pq) · (δ_p − δ_q)²
 //! ```
 //!
-//! - `w_p`: SGM's confidence on a kept anchor (below; weak matches: `weak_confidence`), zero
-//!   elsewhere.
+//! - `w_p`: SGM's confidence on a kept anchor, without its precision factor
+//!   ([`crate::sgm::precision`]: the anchor noise below models that), over the anchor's noise
+//!   (weak matches: `weak_confidence`), zero elsewhere.
 //! - `s_pq`: the sphere's metric — `cos φ` on edges along a column, `1 / cos φ` on edges along a
 //!   row — so that the energy is the Dirichlet energy of the sphere, not of the image: a polar
 //!   row is a tiny ring and is pulled to one value, and the longitude seam is an ordinary edge.
@@ -69,6 +70,7 @@ use crate::fusion::caps::Caps;
 use crate::fusion::median::{FusionParams, Scale, median_scale};
 use crate::fusion::membrane::{Membrane, Multigrid, SolveOptions};
 use crate::geometry::Equirect;
+use crate::sgm;
 use crate::{Error, Result};
 
 /// SGM's answer as fusion reads it: maps in the bottom camera's grid, `size.pixels()` long.
@@ -291,12 +293,10 @@ pub fn anchored_fusion(
                 // no branch on validity (`ln` of a value that is not kept is harmless bit
                 // arithmetic).
                 let strong = strong_depth.is_finite();
-                let (d, c, disparity) = if strong {
-                    (strong_depth, confidence, strong_disparity)
-                } else {
-                    (weak_depth, weak_confidence, weak_disparity)
-                };
+                let (d, disparity) = if strong { (strong_depth, strong_disparity) } else { (weak_depth, weak_disparity) };
                 let rows = disparity * rows_per_rad;
+                // SGM's confidence without its precision factor: the noise below models that.
+                let c = if strong { confidence / sgm::precision(rows) } else { weak_confidence };
                 let spread = if rows.is_finite() && rows > 0.0 { matching / (rows * floor) } else { 0.0 };
                 let noise = 1.0 + spread * spread;
                 let candidate = Anchor {

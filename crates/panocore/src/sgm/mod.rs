@@ -22,10 +22,15 @@
 //! compares the CPU's kernels with the portable ones once per process ([`kernel_check`]).
 //!
 //! # Confidence
-//! For a valid pixel, `confidence = min(1, 2·m) · (1 − Δ / (t + 1))` where `m = (c₂ − c₁)/c₂` is
-//! the uniqueness margin between the best cost `c₁` and the best cost `c₂` more than one row away,
-//! `Δ` the bottom↔top disagreement in rows and `t` the consistency tolerance (`Δ = 0` without the
-//! check). Invalid pixels have confidence 0.
+//! For a valid pixel, `confidence = min(1, m / 0.85) · d² / (d² + 1.25²) · (1 − Δ / (t + 1))`
+//! where `m = (c₂ − c₁)/c₂` is the uniqueness margin between the best cost `c₁` and the best cost
+//! `c₂` more than one row away, `d` the disparity in rows, `Δ` the bottom↔top disagreement in
+//! rows and `t` the consistency tolerance (`Δ = 0` without the check). Invalid pixels have
+//! confidence 0. The disparity's factor is the match's own precision: a match is off by a
+//! fraction of a row, now and then by a whole one, so a depth from a disparity of a row or two is
+//! uncertain by tens of per cent however unique the match. On synthetic rooms, 1 in 1,000 of the
+//! pixels with confidence ≥ 0.9 or fewer is more than 25 % off (`sgm_accuracy`'s reliability
+//! table).
 //!
 //! The local-support and speckle tests only invalidate pixels (confidence 0); they do not enter
 //! the confidence of the pixels they keep.
@@ -687,10 +692,33 @@ fn out_pixels<const C: usize>(r: &OutRow<'_>, sl: f64, cl: f64, dpx: &[f32; C], 
         let ok = (dpx[j] > 0.0) & (r.lat - a[j] >= -PI / 2.0) & (a[j] < PI) & (z.abs() < f64::INFINITY) & (z > 0.0);
         ra[j] = if ok { a[j] as f32 } else { f32::NAN };
         de[j] = if ok { z as f32 } else { f32::NAN };
-        co[j] = if ok { (2.0 * m[j]).clamp(0.0, 1.0) * (1.0 - df[j] as f32 / (r.tol + 1.0)) } else { 0.0 };
+        co[j] = if ok { confidence(m[j], dpx[j], df[j], r.tol) } else { 0.0 };
         va[j] = ok;
     }
     (ra, de, co, va)
+}
+
+/// The uniqueness margin at which a match counts as unique (see the module docs).
+const FULL_MARGIN: f32 = 0.85;
+
+/// The disparity, in rows, below which a match's own precision halves its confidence: a match is
+/// off by a fraction of a row (and now and then by a row), so at a disparity of a row or two the
+/// depth is uncertain by tens of per cent whatever the margin.
+const HALF_PRECISION_ROWS: f32 = 1.25;
+
+/// The factor of a match's confidence that its disparity (rows) sets, `d² / (d² + 1.25²)`: the
+/// precision of the depth it gives. Fusion, which models that precision itself, divides it out.
+#[inline(always)]
+pub fn precision(disparity_rows: f32) -> f32 {
+    let d2 = disparity_rows * disparity_rows;
+    d2 / (d2 + HALF_PRECISION_ROWS * HALF_PRECISION_ROWS)
+}
+
+/// A valid pixel's confidence from its margin `m`, disparity (rows) and bottom↔top disagreement
+/// `diff` under the consistency tolerance `tol` (see the module docs).
+#[inline(always)]
+fn confidence(m: f32, disparity: f32, diff: u16, tol: f32) -> f32 {
+    (m / FULL_MARGIN).clamp(0.0, 1.0) * precision(disparity) * (1.0 - f32::from(diff) / (tol + 1.0))
 }
 
 /// Rows → radians → depth, confidence and validity of every pixel, and radians and depth of the

@@ -970,7 +970,11 @@ fn output_depth_matches_geometry() {
                         let got = *out.depth_m.get(x, y) as f64;
                         assert!((got - z).abs() <= 1e-6 * z, "{isa:?} h={h} ({x}, {y}): {got} vs {z}");
                         assert_eq!(*out.disparity_rad.get(x, y), a as f32);
-                        assert_eq!(*out.confidence.get(x, y), 0.25);
+                        // min(1, m / 0.85) · d² / (d² + 1.25²) · (1 − Δ / (t + 1)), m = 0.25, Δ = t = 1.
+                        let d2 = f64::from(disp[i]).powi(2);
+                        let want = 0.25 / 0.85 * d2 / (d2 + 1.5625) * 0.5;
+                        let got = f64::from(*out.confidence.get(x, y));
+                        assert!((got - want).abs() <= 1e-6, "{isa:?} h={h} ({x}, {y}) d={}: confidence {got} vs {want}", disp[i]);
                     } else {
                         assert!(out.depth_m.get(x, y).is_nan() && *out.confidence.get(x, y) == 0.0);
                     }
