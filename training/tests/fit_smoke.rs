@@ -27,7 +27,11 @@ const WIDTH: usize = 128;
 /// Renders `count` rooms once per (preset, seed) into a shared temp folder.
 fn rooms(name: &str, preset: Preset, seed: u64, count: usize) -> PathBuf {
     static ROOT: OnceLock<tempfile::TempDir> = OnceLock::new();
+    // The tests run in parallel and share the sets: one writes a set while the others wait, or
+    // one would read rooms another is still writing.
+    static WRITING: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let dir = ROOT.get_or_init(|| tempfile::tempdir().unwrap()).path().join(name);
+    let _writing = WRITING.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
     if !dir.join("split.txt").exists() {
         let opts = SynthOptions::new(&dir, count, seed, WIDTH, None, preset).unwrap();
         write_dataset(&opts, |_| ()).unwrap();
