@@ -25,7 +25,7 @@ use rayon::prelude::*;
 use crate::geometry::{Equirect, Vec3, cross, dot, normalize};
 use crate::raster::Plane;
 use crate::rectify::Rectifier;
-use crate::rig::{Mat3, Rig, Rotation, apply, apply_transpose, axis_angle, mat_mul};
+use crate::rig::{Mat3, Rig, Rotation, apply, apply_transpose, axis_angle, invert3, mat_mul, solve3};
 use crate::{Error, Result};
 
 /// Largest rotation per axis the coarse search covers, degrees.
@@ -452,29 +452,6 @@ fn jackknife(rays: &[(Vec3, Vec3)], weights: &[f64], r: &Mat3) -> Option<[f64; 3
     };
     // ω about X, Y, Z → yaw (Z), pitch (Y), roll (X).
     Some([std(2), std(1), std(0)])
-}
-
-fn det3(m: &Mat3) -> f64 {
-    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
-}
-
-fn invert3(m: &Mat3) -> Option<Mat3> {
-    let det = det3(m);
-    if !(det.abs() > 1e-300) || !det.is_finite() {
-        return None;
-    }
-    let c = |i: usize, j: usize| {
-        let (r0, r1) = ((i + 1) % 3, (i + 2) % 3);
-        let (c0, c1) = ((j + 1) % 3, (j + 2) % 3);
-        m[r0][c0] * m[r1][c1] - m[r0][c1] * m[r1][c0]
-    };
-    Some([0, 1, 2].map(|i| [0, 1, 2].map(|j| c(j, i) / det)))
-}
-
-fn solve3(m: &Mat3, b: &Vec3) -> Option<Vec3> {
-    let inv = invert3(m)?;
-    Some(apply(&inv, *b))
 }
 
 #[cfg(test)]

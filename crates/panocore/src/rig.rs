@@ -110,6 +110,32 @@ pub fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
     out
 }
 
+/// The determinant of `m`.
+pub(crate) fn det3(m: &Mat3) -> f64 {
+    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+}
+
+/// `m⁻¹`, or `None` where `m` is singular.
+pub(crate) fn invert3(m: &Mat3) -> Option<Mat3> {
+    let det = det3(m);
+    if !(det.abs() > 1e-300) || !det.is_finite() {
+        return None;
+    }
+    let c = |i: usize, j: usize| {
+        let (r0, r1) = ((i + 1) % 3, (i + 2) % 3);
+        let (c0, c1) = ((j + 1) % 3, (j + 2) % 3);
+        m[r0][c0] * m[r1][c1] - m[r0][c1] * m[r1][c0]
+    };
+    Some([0, 1, 2].map(|i| [0, 1, 2].map(|j| c(j, i) / det)))
+}
+
+/// The `x` with `m · x = b`, or `None` where `m` is singular.
+pub(crate) fn solve3(m: &Mat3, b: &Vec3) -> Option<Vec3> {
+    let inv = invert3(m)?;
+    Some(apply(&inv, *b))
+}
+
 /// The rotation by angle |w| about axis w (radians; Rodrigues' formula).
 pub fn axis_angle(w: Vec3) -> Mat3 {
     let theta = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();

@@ -209,11 +209,6 @@ impl Anchor {
         self.weight > 0.0 && self.signed_noise > 0.0
     }
 
-    /// One of SGM's valid pixels that the robust test kept: the answer there is SGM's.
-    fn kept_strong(&self) -> bool {
-        self.weight > 0.0 && !self.weak()
-    }
-
     fn noise(&self) -> f32 {
         self.signed_noise.abs()
     }
@@ -464,7 +459,8 @@ pub fn anchored_fusion(
     // The polar caps, off SGM's own pixels: towards the floor's and the ceiling's planes.
     depth_m.par_chunks_mut(w).zip(anchor.par_chunks(w)).enumerate().for_each(|(y, (depth, anchor))| {
         if let Some(cap) = caps.row(size, y) {
-            cap.mix(depth, |x| !anchor[x].kept_strong());
+            // After the outlier test a strong anchor is a kept one (a dropped one has no weight).
+            cap.mix(depth, |x| !anchor[x].strong());
         }
     });
     Ok(Anchored {

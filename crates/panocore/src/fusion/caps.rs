@@ -9,12 +9,13 @@
 //!
 //! A plane `{X : p·X = 1}` has the inverse depth `p·r` along the ray `r`, linear in `p`. Each
 //! hemisphere's plane is fitted to SGM's points `X_i = d_i r_i` with `|latitude| ≥ 50°` by
-//! reweighted least squares from the level plane at their median height, `min Σ w_i (p·X_i − 1)²` (`p·X_i − 1` is the point's residual in
-//! log-depth, to first order), `w_i` its confidence times `cos φ` (its share of the sphere),
-//! reweighted by a Cauchy weight of that residual on a shrinking scale so that
-//! furniture and walls in the rim lose their votes. A plane is used only when most of its points
-//! agree with it (median |residual| ≤ [`MAX_MEDIAN_RESIDUAL`]), it is within [`MAX_TILT_DEG`] of
-//! level and it lies in front of the camera over its whole cap. The fused answer off SGM's kept pixels then moves, in inverse
+//! reweighted least squares from the level plane at their median height,
+//! `min Σ w_i (p·X_i − 1)²` (`p·X_i − 1` is the point's residual in log-depth, to first order),
+//! `w_i` its confidence times `cos φ` (its share of the sphere), reweighted by a Cauchy weight of
+//! that residual on a shrinking scale so that furniture and walls in the rim lose their votes. A
+//! plane is used only when most of its points agree with it (median |residual| ≤
+//! [`MAX_MEDIAN_RESIDUAL`]), it is within [`MAX_TILT_DEG`] of level and it lies in front of the
+//! camera over its whole cap. The fused answer off SGM's kept pixels then moves, in inverse
 //! depth, from the solve's to the plane's between [`BLEND_FROM_DEG`] and [`BLEND_TO_DEG`]; SGM's
 //! own pixels keep their answer. Where the rim is not a plane (a cluttered room, a wall beside
 //! the camera) the solve's answer is kept.
@@ -22,7 +23,8 @@
 //! The fit reads whole rows (every column), so the caps turn with the image: the fusion of a
 //! panorama rotated in longitude is the rotated fusion.
 
-use crate::geometry::Equirect;
+use crate::geometry::{Equirect, direction, dot};
+use crate::rig::{det3, solve3};
 
 /// SGM's points poleward of this latitude are the rim the plane is fitted to.
 const RIM_FROM_DEG: f64 = 50.0;
@@ -63,7 +65,7 @@ pub(crate) struct Caps {
 impl Caps {
     /// Fits both caps' planes to SGM's valid pixels (`depth_m` NaN where invalid).
     pub(crate) fn fit(size: Equirect, depth_m: &[f32], confidence: &[f32]) -> Self {
-        let (w, h) = (size.width(), size.height());
+        let w = size.width();
         let (cos_lon, sin_lon) = (0..w)
             .map(|x| {
                 let lon = size.longitude(x as f64);
@@ -71,31 +73,24 @@ impl Caps {
             })
             .unzip();
         let mut caps = Self { planes: [None, None], cos_lon, sin_lon };
-        let stride = (h * ROWS_PER_SAMPLE_AT_256 / 256).max(1);
-        let rim = |north: bool| {
-            (0..h).step_by(stride).filter(move |&y| {
-                let lat = size.latitude(y as f64);
-                (if north { lat } else { -lat }) >= RIM_FROM_DEG.to_radians()
-            })
-        };
         let (north, south) = rayon::join(
-            || caps.fit_one(size, rim(true), depth_m, confidence, true),
-            || caps.fit_one(size, rim(false), depth_m, confidence, false),
+            || caps.fit_one(size, depth_m, confidence, true),
+            || caps.fit_one(size, depth_m, confidence, false),
         );
         caps.planes = [north, south];
         caps
     }
 
-    fn fit_one(
-        &self,
-        size: Equirect,
-        rows: impl Iterator<Item = usize>,
-        depth_m: &[f32],
-        confidence: &[f32],
-        north: bool,
-    ) -> Option<[f64; 3]> {
-        let w = size.width();
-        // Each point: X (metres) and its weight.
+    /// The plane of the northern (or southern) cap, from its rim's rows.
+    fn fit_one(&self, size: Equirect, depth_m: &[f32], confidence: &[f32], north: bool) -> Option<[f64; 3]> {
+        let (w, h) = (size.width(), size.height());
+        let stride = (h * ROWS_PER_SAMPLE_AT_256 / 256).max(1);
+        let rows = (0..h).step_by(stride).filter(|&y| {
+            let lat = size.latitude(y as f64);
+            (if north { lat } else { -lat }) >= RIM_FROM_DEG.to_radians()
+        });
+        // Each point: X (metres) and its weight. Its ray comes from the longitude tables rather
+        // than `geometry::direction`: thousands of points, two fewer sines each.
         let mut points: Vec<([f64; 3], f64)> = Vec::new();
         let mut rim_pixels = 0usize;
         for y in rows {
@@ -119,7 +114,7 @@ impl Caps {
             return None;
         }
         // `p·X − 1`: the log-depth residual to first order, without a logarithm per point.
-        let residual = |p: &[f64; 3], x: &[f64; 3]| dot(p, x) - 1.0;
+        let residual = |p: &[f64; 3], x: &[f64; 3]| dot(*p, *x) - 1.0;
         // Start from the level plane at the points' median height: a plain least-squares start
         // is dragged by the furniture and walls it should outvote. The reweighted fits find the
         // tilt.
@@ -134,7 +129,7 @@ impl Caps {
                 (x, w / (1.0 + r * r * inv_tau2))
             }))?;
         }
-        let norm = dot(&plane, &plane).sqrt();
+        let norm = dot(plane, plane).sqrt();
         if !(plane[2].abs() >= MAX_TILT_DEG.to_radians().cos() * norm) {
             return None;
         }
@@ -146,22 +141,13 @@ impl Caps {
         // In front of the camera over the whole blend zone: `p·r` is linear in `r`, so if it is
         // positive at the pole and on the zone's rim circle, the great circle where it changes
         // sign does not cross the zone.
-        let rim_lat = BLEND_FROM_DEG.to_radians();
-        let (rim_z, pole_z) = if north { (rim_lat.sin(), 1.0) } else { (-rim_lat.sin(), -1.0) };
-        let in_front = plane[2] * pole_z > 0.0
-            && (0..w).all(|x| {
-                let r = [
-                    rim_lat.cos() * f64::from(self.cos_lon[x]),
-                    rim_lat.cos() * f64::from(self.sin_lon[x]),
-                    rim_z,
-                ];
-                dot(&plane, &r) > 0.0
-            });
+        let (rim_lat, pole_z) = if north { (BLEND_FROM_DEG.to_radians(), 1.0) } else { (-BLEND_FROM_DEG.to_radians(), -1.0) };
+        let in_front = plane[2] * pole_z > 0.0 && (0..w).all(|x| dot(plane, direction(size.longitude(x as f64), rim_lat)) > 0.0);
         in_front.then_some(plane)
     }
 
-    /// The plane of row `y`'s cap and its share of the shape there, or `None` where the shape
-    /// is the network's.
+    /// The plane of row `y`'s cap and its share of the answer there, or `None` where the answer
+    /// is the solve's.
     pub(crate) fn row(&self, size: Equirect, y: usize) -> Option<CapRow<'_>> {
         let lat = size.latitude(y as f64);
         let share = ((lat.abs().to_degrees() - BLEND_FROM_DEG) / (BLEND_TO_DEG - BLEND_FROM_DEG)).clamp(0.0, 1.0);
@@ -184,7 +170,7 @@ impl Caps {
 
 /// One row of a cap with a plane.
 pub(crate) struct CapRow<'a> {
-    /// The plane's share of the shape, in `(0, 1]`.
+    /// The plane's share of the answer, in `(0, 1]`.
     share: f32,
     /// `p_x cos φ`, `p_y cos φ`, and `p_z sin φ`: the plane's inverse depth at column `x` is
     /// `horizontal · (cos λ_x, sin λ_x) + vertical`.
@@ -212,12 +198,8 @@ impl CapRow<'_> {
 /// not infinitely far.
 const MIN_INV_DEPTH: f32 = 1e-3;
 
-fn dot(a: &[f64; 3], b: &[f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-/// `argmin_p Σ w (p·x − 1)²`: the 3×3 normal equations, solved by Cramer's rule; `None` when
-/// they are singular (the points do not span a plane).
+/// `argmin_p Σ w (p·x − 1)²`: the 3×3 normal equations; `None` when they are singular (the
+/// points do not span a plane).
 fn least_squares(points: impl Iterator<Item = ([f64; 3], f64)>) -> Option<[f64; 3]> {
     let (mut a, mut b) = ([[0.0f64; 3]; 3], [0.0f64; 3]);
     for (x, w) in points {
@@ -228,24 +210,11 @@ fn least_squares(points: impl Iterator<Item = ([f64; 3], f64)>) -> Option<[f64; 
             }
         }
     }
-    let det = |m: &[[f64; 3]; 3]| {
-        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
-    };
-    let d = det(&a);
-    let scale = a[0][0] * a[1][1] * a[2][2];
-    if !(d.abs() > 1e-12 * scale.abs()) || !d.is_finite() {
+    let d = det3(&a);
+    if !(d.abs() > 1e-12 * (a[0][0] * a[1][1] * a[2][2]).abs()) || !d.is_finite() {
         return None;
     }
-    let mut p = [0.0; 3];
-    for (k, p) in p.iter_mut().enumerate() {
-        let mut m = a;
-        for i in 0..3 {
-            m[i][k] = b[i];
-        }
-        *p = det(&m) / d;
-    }
-    Some(p)
+    solve3(&a, &b)
 }
 
 #[cfg(test)]

@@ -28,8 +28,8 @@
 //! rows and `t` the consistency tolerance (`Δ = 0` without the check). Invalid pixels have
 //! confidence 0. The disparity's factor is the match's own precision: a match is off by a
 //! fraction of a row, now and then by a whole one, so a depth from a disparity of a row or two is
-//! uncertain by tens of per cent however unique the match. On synthetic rooms, 1 in 1,000 of the
-//! pixels with confidence ≥ 0.9 or fewer is more than 25 % off (`sgm_accuracy`'s reliability
+//! uncertain by tens of per cent however unique the match. On synthetic rooms at most 1 in 1,000
+//! of the pixels with confidence ≥ 0.9 is more than 25 % off (`sgm_accuracy`'s reliability
 //! table).
 //!
 //! The local-support and speckle tests only invalidate pixels (confidence 0); they do not enter
