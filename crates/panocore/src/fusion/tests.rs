@@ -337,7 +337,7 @@ fn noisy_far_anchors_lean_on_the_network_and_precise_near_ones_do_not() {
     // SGM off by 0.5 px of disparity (a fixed pixel error: far points, with small disparities, are
     // the noisiest in log-depth); the network is the truth under its smooth scale field.
     let width = 512;
-    let mut c = room(width, 2, |_, _| false);
+    let mut c = room(width, 11, |_, _| false);
     let rows_per_rad = c.size.height() as f32 / PI;
     let mut state = 0x9e37_79b9_u32;
     let mut uniform = move || {
