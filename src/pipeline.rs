@@ -140,8 +140,11 @@ pub struct PipelineConfig {
     pub sgm_workspace_budget: usize,
 }
 
-/// The default `sgm_workspace_budget` (the service's `--sgm-workspace-budget`).
-pub const DEFAULT_SGM_WORKSPACE_BUDGET: usize = 128 << 20;
+/// The default `sgm_workspace_budget` (the service's `--sgm-workspace-budget`): room for one
+/// 1024×512 matcher of a 0.26 m rig at 0.5 m (237 MiB) beside two at 512×256 (46 MiB each). A stream
+/// whose workspace does not fit allocates it afresh on every request, and at 1024×512 first
+/// touching those pages costs more than the matching itself.
+pub const DEFAULT_SGM_WORKSPACE_BUDGET: usize = 384 << 20;
 
 impl Default for PipelineConfig {
     fn default() -> Self {

@@ -75,9 +75,10 @@ pub struct ServeArgs {
     #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_HTTP2_MAX_FRAME_BYTES", default_value_t = super::HTTP2_MAX_FRAME_BYTES))]
     pub http2_max_frame_bytes: u32,
     /// Bytes of SGM workspace kept between requests (idle matchers, reused by later requests of the
-    /// same size and rig), e.g. `128MiB`, `1GB`, `0`. Beyond it the least recently used are freed;
-    /// a workspace larger than the budget is freed after its request. See README § Memory.
-    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_SGM_WORKSPACE_BUDGET", default_value = "128MiB", value_parser = parse_bytes))]
+    /// same size and rig), e.g. `384MiB`, `1GB`, `0`. Beyond it the least recently used are freed;
+    /// a workspace larger than the budget is freed after its request (and the next such request
+    /// allocates it again: keep the budget above a steady stream's workspace). See README § Memory.
+    #[cfg_attr(any(test, feature = "clap"), arg(long, env = "PANODEPTH_SGM_WORKSPACE_BUDGET", default_value = "384MiB", value_parser = parse_bytes))]
     pub sgm_workspace_budget: u64,
     /// Largest peak memory one request may need, in bytes (e.g. `2GiB`): its SGM workspace
     /// (pixels × disparities) plus its per-pixel buffers, estimated before decoding. A request over

@@ -399,4 +399,11 @@ mod tests {
         let name = state.compute_threads.install(|| std::thread::current().name().map(str::to_owned));
         assert!(name.as_deref().is_some_and(|n| n.starts_with("compute-")), "ran on {name:?}");
     }
+
+    /// `serve` and the library's pipeline keep the same workspace budget by default.
+    #[test]
+    fn the_default_workspace_budget_is_the_pipelines() {
+        let cli = Cli::parse_from(["serve"]);
+        assert_eq!(cli.serve.sgm_workspace_budget, crate::pipeline::DEFAULT_SGM_WORKSPACE_BUDGET as u64);
+    }
 }

@@ -310,8 +310,7 @@ async fn messages_name_the_field_and_the_range_that_is_accepted() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn twenty_rigs_at_512x256_keep_sgm_workspaces_within_the_budget() {
-    // Default flags: the budget is 128 MiB.
-    let server = Server::start_serving(&[]).await;
+    let server = Server::start_serving(&["--sgm-workspace-budget", "128MiB"]).await;
     let mut c = client::connect(&server.url).await.unwrap();
     let room = client::synthetic_pair(512, 6).unwrap();
     let budget = 128u64 << 20;

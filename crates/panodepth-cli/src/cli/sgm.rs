@@ -101,22 +101,15 @@ pub fn run(args: SgmArgs) -> anyhow::Result<()> {
     write_npy(&args.out.join("confidence.npy"), &out.confidence)?;
     write_depth_png(&args.out.join("depth.png"), &out.depth_m)?;
     let valid = out.valid.data().iter().filter(|&&v| v).count() as f64 / out.valid.data().len() as f64;
-    let t = out.timings;
     println!(
-        "{}×{} D={} paths={} search={} threads={threads} valid={:.1}% stages(ms): coarse={:.2} census={:.2} sweep_store={:.2} sweep_finish={:.2} consistency={:.2} median={:.2} output={:.2}",
+        "{}×{} D={} paths={} search={} threads={threads} valid={:.1}% stages (ms, last run): {}",
         size.width(),
         size.height(),
         sgm.params().num_disparities,
         args.paths,
         args.search,
         valid * 100.0,
-        t.coarse_ms,
-        t.census_ms,
-        t.sweep_store_ms,
-        t.sweep_finish_ms,
-        t.consistency_ms,
-        t.median_ms,
-        t.output_ms
+        out.timings
     );
     if !rig.top_rotation().is_identity() {
         println!("rectify_ms={rectify_ms:.2}");
