@@ -13,6 +13,8 @@
 //!
 //! Medians are robust to SGM's outliers and holes, which is why the paper chose them.
 
+use std::ops::Range;
+
 use rayon::prelude::*;
 
 use crate::fusion::AnchoredParams;
@@ -71,21 +73,30 @@ pub fn median_scale(
             sgm_confidence.len()
         )));
     }
-    let voter = |i: usize| {
-        let (q, d, c) = (network_inv_depth[i], sgm_depth_m[i], sgm_confidence[i]);
-        (c >= params.min_confidence && d.is_finite() && d > 0.0 && q.is_finite() && q > 0.0).then(|| [q, 1.0 / d])
+    // The voters of a band of pixels: SGM valid and confident, the network positive. One test
+    // of `&` (not `&&`), so that a pixel costs one branch.
+    let min_confidence = params.min_confidence;
+    let voters_in = |band: Range<usize>| {
+        let mut voters = Vec::with_capacity(band.len());
+        let pixels = network_inv_depth[band.clone()].iter().zip(&sgm_depth_m[band.clone()]).zip(&sgm_confidence[band]);
+        for ((&q, &d), &c) in pixels {
+            if (c >= min_confidence) & (d > 0.0) & (d < f32::INFINITY) & (q > 0.0) & (q < f32::INFINITY) {
+                voters.push([q, 1.0 / d]);
+            }
+        }
+        voters
     };
-    let histograms = voter_histograms(n, &voter);
+    let (voters, histograms) = gather_voters(n, &voters_in);
     let support = histograms[0].total;
     let needed = ((params.min_support_fraction * n as f32).ceil() as usize).max(1);
     if support < needed {
         return Err(Error::NoMetricAnchor { support, needed, pixels: n });
     }
-    let [median_network_inv, median_sgm_inv] = middle_values(n, &voter, &histograms);
+    let [median_network_inv, median_sgm_inv] = middle_values(&voters, &histograms);
     Ok(Scale { scale: median_sgm_inv / median_network_inv, median_network_inv, median_sgm_inv, support })
 }
 
-/// Voters are visited in bands of this many pixels, in parallel.
+/// Voters are gathered in bands of this many pixels, in parallel.
 const BAND: usize = 1 << 14;
 
 /// Histogram bins: the leading 12 bits of a positive float (its exponent and 4 bits of its
@@ -104,33 +115,48 @@ fn bin(value: f32) -> usize {
     (value.to_bits() >> BIN_SHIFT) as usize
 }
 
-/// The histograms of the voters' two values, pixels in bands in parallel.
-fn voter_histograms(n: usize, voter: &(impl Fn(usize) -> Option<[f32; 2]> + Sync)) -> [Histogram; 2] {
-    let empty = || std::array::from_fn(|_| Histogram { counts: vec![0; BINS], total: 0 });
-    (0..n.div_ceil(BAND))
+/// The voters' two values, band by band, and their histograms: each pixel's test is made once,
+/// and the selection that follows reads only the voters. Bands in parallel, each counted while
+/// its voters are still in cache.
+fn gather_voters(n: usize, voters_in: &(impl Fn(Range<usize>) -> Vec<[f32; 2]> + Sync)) -> (Vec<Vec<[f32; 2]>>, [Histogram; 2]) {
+    // Neighbouring pixels mostly fall in the same bin: alternate voters count into two copies
+    // of each histogram, so that one increment need not wait for the previous one's store.
+    let empty = || (Vec::new(), std::array::from_fn(|_| vec![0u32; 2 * BINS]));
+    let (voters, counts): (Vec<Vec<[f32; 2]>>, [Vec<u32>; 2]) = (0..n.div_ceil(BAND))
         .into_par_iter()
-        .fold(empty, |mut h: [Histogram; 2], band| {
-            for values in (band * BAND..((band + 1) * BAND).min(n)).filter_map(voter) {
-                for (h, v) in h.iter_mut().zip(values) {
-                    h.counts[bin(v)] += 1;
-                    h.total += 1;
+        .fold(empty, |(mut voters, mut h): (Vec<Vec<[f32; 2]>>, [Vec<u32>; 2]), band| {
+            let band = voters_in(band * BAND..((band + 1) * BAND).min(n));
+            let mut pairs = band.chunks_exact(2);
+            for pair in &mut pairs {
+                for (k, h) in h.iter_mut().enumerate() {
+                    h[bin(pair[0][k])] += 1;
+                    h[BINS + bin(pair[1][k])] += 1;
                 }
             }
-            h
-        })
-        .reduce(empty, |mut a, b| {
-            for (a, b) in a.iter_mut().zip(&b) {
-                a.counts.iter_mut().zip(&b.counts).for_each(|(x, y)| *x += y);
-                a.total += b.total;
+            for v in pairs.remainder() {
+                for (h, &v) in h.iter_mut().zip(v) {
+                    h[bin(v)] += 1;
+                }
             }
-            a
+            voters.push(band);
+            (voters, h)
         })
+        .reduce(empty, |(mut voters, mut a), (more, b)| {
+            voters.extend(more);
+            for (a, b) in a.iter_mut().zip(&b) {
+                a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
+            }
+            (voters, a)
+        });
+    let total = voters.iter().map(Vec::len).sum();
+    let histograms = counts.map(|c| Histogram { counts: c[..BINS].iter().zip(&c[BINS..]).map(|(a, b)| a + b).collect(), total });
+    (voters, histograms)
 }
 
 /// The exact median of each of the voters' two values (the mean of the two middle values for
-/// an even count), found without gathering every voter: the histogram gives the bins of the
+/// an even count), found without sorting every voter: the histogram gives the bins of the
 /// middle ranks, and only the values in those bins are gathered and selected.
-fn middle_values(n: usize, voter: &(impl Fn(usize) -> Option<[f32; 2]> + Sync), histograms: &[Histogram; 2]) -> [f32; 2] {
+fn middle_values(voters: &[Vec<[f32; 2]>], histograms: &[Histogram; 2]) -> [f32; 2] {
     std::array::from_fn(|k| {
         let h = &histograms[k];
         let (lower_rank, upper_rank) = ((h.total - 1) / 2, h.total / 2);
@@ -146,11 +172,9 @@ fn middle_values(n: usize, voter: &(impl Fn(usize) -> Option<[f32; 2]> + Sync), 
             unreachable!("rank {rank} is below the total {}", h.total)
         };
         let ((first, below), (last, _)) = (locate(lower_rank), locate(upper_rank));
-        let mut middle: Vec<f32> = (0..n.div_ceil(BAND))
-            .into_par_iter()
-            .flat_map_iter(|band| {
-                (band * BAND..((band + 1) * BAND).min(n)).filter_map(|i| voter(i).map(|v| v[k])).filter(|&v| (first..=last).contains(&bin(v)))
-            })
+        let mut middle: Vec<f32> = voters
+            .par_iter()
+            .flat_map_iter(|band| band.iter().map(|v| v[k]).filter(|&v| (first..=last).contains(&bin(v))))
             .collect();
         let (_, &mut upper, _) = middle.select_nth_unstable_by(upper_rank - below, f32::total_cmp);
         if lower_rank == upper_rank {
@@ -213,8 +237,8 @@ mod tests {
             let values: Vec<[f32; 2]> = (0..n)
                 .map(|_| [rng.random_range(0.01f32..100.0), (rng.random_range(0..50) as f32) * 0.37 + 0.1])
                 .collect();
-            let voter = |i: usize| Some(values[i]);
-            let got = middle_values(n, &voter, &voter_histograms(n, &voter));
+            let (voters, histograms) = gather_voters(n, &|band: Range<usize>| values[band].to_vec());
+            let got = middle_values(&voters, &histograms);
             for k in 0..2 {
                 let mut column: Vec<f32> = values.iter().map(|v| v[k]).collect();
                 assert_eq!(got[k], crate::stats::median(&mut column), "n {n}, value {k}");
