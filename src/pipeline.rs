@@ -17,8 +17,7 @@ use panocore::fusion::{self, FusionParams, Scale};
 use panocore::geometry::Equirect;
 use panocore::pair::StereoPair;
 use panocore::raster::Plane;
-use panocore::rectify::{Rectifier, rectified_pair};
-use panocore::rig::Rotation;
+use panocore::rectify::Rectification;
 use panocore::sgm::{self, SgmOutput, SgmParams};
 use rayon::prelude::*;
 
@@ -175,10 +174,11 @@ pub struct Pipeline {
     matchers: MatcherPool,
     coverage: CoverageWatch,
     /// The last rectifier made (a turned top camera), see [`Pipeline::rectifier`].
-    last_rectifier: Mutex<Option<Arc<Rectifier>>>,
+    last_rectifier: Mutex<Option<Arc<Rectification>>>,
 }
 
-/// Largest sampling map kept between requests: a 2048×1024 rig's (8 bytes per pixel).
+/// Largest sampling maps kept between requests: a 2048×1024 turned camera's, or a 1024×512
+/// tilted baseline's three (8 bytes per pixel each).
 pub const RECTIFIER_CACHE_BYTES: usize = 16 << 20;
 
 impl Pipeline {
@@ -350,15 +350,15 @@ impl Pipeline {
         Ok((inv, depth, t.elapsed().as_secs_f64() * 1e3))
     }
 
-    /// The rectifier for `size` and `rotation`: the last sampling map made is kept (a rig sends
-    /// the same rotation with every frame, so its map is computed once), up to
-    /// [`RECTIFIER_CACHE_BYTES`].
-    fn rectifier(&self, size: Equirect, rotation: Rotation) -> Arc<Rectifier> {
+    /// The rectification for `size` and `rig`: the last one with sampling maps is kept (a rig
+    /// sends the same rotation and baseline with every frame, so its maps are computed once), up
+    /// to [`RECTIFIER_CACHE_BYTES`].
+    fn rectification(&self, size: Equirect, rig: &Rig) -> Arc<Rectification> {
         let mut last = self.last_rectifier.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-        if let Some(r) = last.as_ref().filter(|r| r.is_for(size, rotation)) {
+        if let Some(r) = last.as_ref().filter(|r| r.is_for(size, rig)) {
             return r.clone();
         }
-        let made = Arc::new(Rectifier::new(size, rotation));
+        let made = Arc::new(Rectification::new(size, rig));
         // Only a sampling map is worth keeping: an aligned or yaw-only rig's rectifier costs
         // nothing to make, and must not push out another rig's map.
         if (1..=RECTIFIER_CACHE_BYTES).contains(&made.bytes()) {
@@ -368,29 +368,35 @@ impl Pipeline {
     }
 
     /// SGM on the pair, the top image first rectified into the bottom camera's orientation (a
-    /// turned top camera; nothing is resampled for an aligned rig), with the rectification's
-    /// wall time. Runs on the SGM pool.
+    /// turned top camera; nothing is resampled for an aligned rig) and, for a tilted baseline,
+    /// both into the baseline's frame and SGM's maps back, with the rectification's wall time.
+    /// Runs on the SGM pool.
     fn run_sgm(&self, top: &RgbImage, bottom: &Plane<u8>, size: Equirect, rig: &Rig) -> Result<(SgmOutput, f64), Error> {
         let mut params = self.sgm_params.clone();
         params.num_disparities = SgmParams::disparities_for_min_depth(size, rig.baseline_m(), rig.min_depth_m());
         let top = sgm::luma(top);
         let t = Instant::now();
-        let rectifier = self.rectifier(size, rig.top_rotation());
+        let rectification = self.rectification(size, rig);
         // An aligned rig matches the grey images as they are (the bottom one is also fusion's
         // guide, so it is only copied when it is to be filtered).
-        let (top, filtered_bottom) = if rectifier.is_identity() {
+        let (top, filtered_bottom) = if rectification.is_identity() {
             (top, None)
         } else {
-            let (top, bottom) = rectified_pair(&rectifier, top, bottom.clone());
+            let (top, bottom) = rectification.grey_pair(top, bottom.clone());
             (top, Some(bottom))
         };
         let bottom = filtered_bottom.as_ref().unwrap_or(bottom);
-        let rectify_ms = if filtered_bottom.is_some() { t.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
+        let mut rectify_ms = if filtered_bottom.is_some() { t.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
         // Reuse a matcher (and its buffers) made for the same parameters; the search range only
         // changes with the image size or rig, so a steady stream of frames always finds one.
         let mut matcher = self.matchers.take(&params);
         let result = StereoPair::new(&top, bottom).and_then(|pair| matcher.compute(&self.sgm_pool, pair, &rig.aligned()));
         self.matchers.give_back(matcher);
-        Ok((result?, rectify_ms))
+        let t = Instant::now();
+        let result = result?.into_bottom_grid(&rectification);
+        if rectification.is_tilted() {
+            rectify_ms += t.elapsed().as_secs_f64() * 1e3;
+        }
+        Ok((result, rectify_ms))
     }
 }

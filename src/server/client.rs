@@ -254,6 +254,8 @@ pub fn request(request_id: &str, top: &RgbImage, bottom: &RgbImage, rig: &Rig, m
                 pitch_deg: r.pitch_deg,
                 roll_deg: r.roll_deg,
             }),
+            // Likewise a vertical baseline, so the server's --rig direction applies.
+            baseline_direction: Some(rig.baseline_direction()).filter(|_| !rig.is_vertical()).map(|[x, y, z]| proto::Direction { x, y, z }),
         }),
         mode: proto_mode(mode) as i32,
         return_network_depth: mode != Mode::Sgm,

@@ -13,8 +13,8 @@ use super::error::ServiceError;
 use super::proto;
 use crate::pipeline::{Estimate, Mode, Rig, StageTimings};
 use panocore::fusion::Scale;
-use panocore::rig::{MAX_ROTATION_DEG, Rotation};
-use panocore::geometry::Equirect;
+use panocore::rig::{MAX_ROTATION_DEG, Rotation, VERTICAL};
+use panocore::geometry::{Equirect, Vec3};
 use panocore::sgm::SgmParams;
 
 /// Where one image's pixels are, once its size has been checked.
@@ -99,12 +99,28 @@ pub fn escape_for_log(text: &str) -> String {
     out
 }
 
-/// Checks a request against the limits. A request without `rig.top_rotation` gets
-/// `default_rotation` (the server's `--rig`).
+/// What a request's rig takes from the server's `--rig` where it leaves a field out.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RigDefaults {
+    pub top_rotation: Rotation,
+    pub baseline_direction: Vec3,
+}
+
+impl RigDefaults {
+    /// No `--rig`: an aligned rig with a vertical baseline.
+    pub const ALIGNED: Self = Self { top_rotation: Rotation::IDENTITY, baseline_direction: VERTICAL };
+
+    pub fn of(rig: &Rig) -> Self {
+        Self { top_rotation: rig.top_rotation(), baseline_direction: rig.baseline_direction() }
+    }
+}
+
+/// Checks a request against the limits. A request without `rig.top_rotation` or
+/// `rig.baseline_direction` gets the server's (`defaults`, from `--rig`).
 ///
 /// # Errors
 /// [`ServiceError::InvalidArgument`] naming the field to fix.
-pub fn check_request(req: proto::EstimateRequest, max_pixels: usize, default_rotation: Rotation) -> Result<CheckedRequest, ServiceError> {
+pub fn check_request(req: proto::EstimateRequest, max_pixels: usize, defaults: RigDefaults) -> Result<CheckedRequest, ServiceError> {
     check_request_id(&req.request_id)?;
     let top = check_image(req.top, "top", max_pixels)?;
     let bottom = check_image(req.bottom, "bottom", max_pixels)?;
@@ -128,7 +144,7 @@ pub fn check_request(req: proto::EstimateRequest, max_pixels: usize, default_rot
             2 * MIN_HEIGHT
         )));
     }
-    let rig = check_rig(req.rig, default_rotation)?;
+    let rig = check_rig(req.rig, defaults)?;
     let mode = match proto::Mode::try_from(req.mode) {
         Ok(proto::Mode::Unspecified | proto::Mode::Fused) => Mode::Fused,
         Ok(proto::Mode::Network) => Mode::Network,
@@ -178,7 +194,7 @@ pub fn check_request(req: proto::EstimateRequest, max_pixels: usize, default_rot
 }
 
 /// The request's rig as a checked [`Rig`]; `rig.min_depth_m = 0` takes the default.
-fn check_rig(rig: Option<proto::Rig>, default_rotation: Rotation) -> Result<Rig, ServiceError> {
+fn check_rig(rig: Option<proto::Rig>, defaults: RigDefaults) -> Result<Rig, ServiceError> {
     let rig = rig.ok_or_else(|| ServiceError::invalid("rig is missing: set rig.baseline_m (metres between the camera centres)"))?;
     let min_depth_m = if rig.min_depth_m == 0.0 { Rig::DEFAULT_MIN_DEPTH_M } else { f64::from(rig.min_depth_m) };
     let checked = Rig::new(f64::from(rig.baseline_m), min_depth_m).map_err(|e| {
@@ -197,9 +213,13 @@ fn check_rig(rig: Option<proto::Rig>, default_rotation: Rotation) -> Result<Rig,
                 r.yaw_deg, r.pitch_deg, r.roll_deg
             ))
         })?,
-        None => default_rotation,
+        None => defaults.top_rotation,
     };
-    Ok(checked.with_top_rotation(rotation))
+    let direction = rig.baseline_direction.map_or(defaults.baseline_direction, |d| [d.x, d.y, d.z]);
+    checked.with_top_rotation(rotation).with_baseline_direction(direction).map_err(|e| match e {
+        panocore::Error::InvalidInput(message) => ServiceError::invalid(format!("rig.{message}")),
+        other => ServiceError::invalid(other.to_string()),
+    })
 }
 
 /// Bytes a request holds per pixel of its panorama, besides SGM's workspace: the request message
@@ -510,16 +530,30 @@ mod tests {
 
     #[test]
     fn a_request_rotation_wins_over_the_server_default_and_none_means_the_default() {
-        let default = Rotation::new(1.5, -0.5, 0.25).unwrap();
-        let rig = |top_rotation| Some(proto::Rig { baseline_m: 0.2, min_depth_m: 0.0, top_rotation });
+        let default = RigDefaults { top_rotation: Rotation::new(1.5, -0.5, 0.25).unwrap(), ..RigDefaults::ALIGNED };
+        let rig = |top_rotation| Some(proto::Rig { baseline_m: 0.2, min_depth_m: 0.0, top_rotation, baseline_direction: None });
         let checked = check_rig(rig(None), default).unwrap();
-        assert_eq!(checked.top_rotation(), default);
+        assert_eq!(checked.top_rotation(), default.top_rotation);
         assert_eq!(checked.min_depth_m(), Rig::DEFAULT_MIN_DEPTH_M);
         let own = proto::Rotation { yaw_deg: 0.0, pitch_deg: 0.0, roll_deg: 0.0 };
         assert!(check_rig(rig(Some(own)), default).unwrap().top_rotation().is_identity());
         let err = check_rig(rig(Some(proto::Rotation { yaw_deg: 0.0, pitch_deg: 0.0, roll_deg: -31.0 })), default).unwrap_err();
         assert!(err.to_string().contains("rig.top_rotation"), "{err}");
-        let err = check_rig(Some(proto::Rig { baseline_m: 0.2, min_depth_m: -1.0, top_rotation: None }), default).unwrap_err();
+        let err = check_rig(Some(proto::Rig { baseline_m: 0.2, min_depth_m: -1.0, top_rotation: None, baseline_direction: None }), default).unwrap_err();
         assert!(err.to_string().contains("rig.min_depth_m"), "{err}");
+    }
+
+    #[test]
+    fn a_request_baseline_direction_wins_over_the_server_default_and_is_checked() {
+        let tilted = RigDefaults { baseline_direction: [0.0, 0.05, 1.0], ..RigDefaults::ALIGNED };
+        let rig = |baseline_direction| Some(proto::Rig { baseline_m: 0.2, min_depth_m: 0.0, top_rotation: None, baseline_direction });
+        let from_server = check_rig(rig(None), tilted).unwrap().baseline_direction();
+        assert!((from_server[1] - 0.05 / 1.0025f64.sqrt()).abs() < 1e-12, "{from_server:?}");
+        assert!(check_rig(rig(Some(proto::Direction { x: 0.0, y: 0.0, z: 1.0 })), tilted).unwrap().is_vertical());
+        assert!(check_rig(rig(None), RigDefaults::ALIGNED).unwrap().is_vertical());
+        for (x, y, z) in [(0.0, 0.0, 0.0), (1.0, 0.0, 1.0), (f64::NAN, 0.0, 1.0)] {
+            let err = check_rig(rig(Some(proto::Direction { x, y, z })), tilted).unwrap_err();
+            assert!(err.to_string().contains("rig.baseline_direction"), "{err}");
+        }
     }
 }

@@ -23,7 +23,7 @@ use tonic::{Request, Response, Status, Streaming};
 use tracing::Instrument;
 
 use super::config::ServeArgs;
-use super::convert::{self, CheckedRequest};
+use super::convert::{self, CheckedRequest, RigDefaults};
 use super::edge::CallEdge;
 use super::error::ServiceError;
 use super::limits::{self, Limits};
@@ -31,7 +31,7 @@ use super::metrics;
 use super::proto;
 use anyhow::Context;
 use panocore::pair::StereoPair;
-use panocore::rig::{RigFile, Rotation};
+use panocore::rig::{Rig, RigFile};
 
 use crate::cancel::Cancel;
 use crate::pipeline::{Estimate, Mode, Pipeline};
@@ -46,8 +46,8 @@ pub struct ServiceState {
     draining: AtomicBool,
     next_id: AtomicU64,
     max_pixels: usize,
-    /// The top camera's rotation for requests that give none (`--rig`).
-    default_rotation: Rotation,
+    /// The top camera's rotation and the baseline's direction for requests that give none (`--rig`).
+    rig_defaults: RigDefaults,
     max_message_bytes: usize,
     max_request_memory: u64,
     stream_window: usize,
@@ -68,16 +68,14 @@ impl ServiceState {
                 tracing::error!(panic = what.unwrap_or("(not a string)"), "a request's computation panicked");
             })
             .build()?;
-        let default_rotation = match &args.rig {
-            Some(path) => {
-                let file = RigFile::read(path)?;
-                let [y, p, r] = file.top_rotation_deg;
-                Rotation::new(y, p, r).with_context(|| format!("--rig {}", path.display()))?
-            }
-            None => Rotation::IDENTITY,
+        // The file's baseline is the rig's, but each request brings its own: only the orientation
+        // and the baseline's direction are defaults.
+        let rig_defaults = match &args.rig {
+            Some(path) => RigDefaults::of(&RigFile::read(path)?.rig(Rig::DEFAULT_MIN_DEPTH_M).with_context(|| format!("--rig {}", path.display()))?),
+            None => RigDefaults::ALIGNED,
         };
         Ok(Self {
-            default_rotation,
+            rig_defaults,
             pipeline: OnceLock::new(),
             limits: Limits::new(args.max_in_flight, args.workers()),
             compute_threads,
@@ -138,7 +136,7 @@ impl ServiceState {
             req.request_id = format!("srv-{}", self.next_id.fetch_add(1, Ordering::Relaxed));
         }
         let span = tracing::info_span!("request", request_id = %req.request_id);
-        let checked = convert::check_request(req, self.max_pixels, self.default_rotation)
+        let checked = convert::check_request(req, self.max_pixels, self.rig_defaults)
             .and_then(|checked| convert::check_request_memory(&checked, self.max_request_memory).map(|()| checked))
             .inspect_err(|e| {
                 tracing::info!(parent: &span, error = %convert::escape_for_log(&e.to_string()), "rejected");

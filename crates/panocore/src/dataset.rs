@@ -22,14 +22,15 @@
 //! # Baseline
 //! 3D60's vertical baseline is [`VerticalRig::BASELINE_3D60_M`] (0.26 m). `panodepth synth` writes
 //! `rig.json` ([`RigFile`]) next to `split.txt`; if that file exists in the split file's folder (or
-//! the root), its `"baseline_m"` and `"top_rotation_deg"` are used, otherwise 0.26 m and an aligned rig.
+//! the root), its rig is used (`"baseline_m"`, `"top_rotation_deg"`, `"baseline_direction"`),
+//! otherwise 0.26 m and an aligned, vertical rig.
 
 use std::path::{Path, PathBuf};
 
 use crate::geometry::{Equirect, VerticalRig};
 use crate::io;
 use crate::raster::{DepthMap, NormalMap, Plane, RgbImage};
-use crate::rig::{RigFile, Rotation};
+use crate::rig::{Rig, RigFile, Rotation};
 use crate::{Error, Result};
 
 /// The three views of a 3D60 sample.
@@ -167,8 +168,8 @@ pub struct Dataset {
     split_file: PathBuf,
     root: PathBuf,
     samples: Vec<SampleFiles>,
-    baseline_m: f64,
-    top_rotation: Rotation,
+    /// At [`Rig::DEFAULT_MIN_DEPTH_M`]; see [`Dataset::rig_at`].
+    rig: Rig,
     max_pixels: usize,
 }
 
@@ -188,15 +189,15 @@ impl Dataset {
         if samples.is_empty() {
             return Err(Error::decode(split_file, "the split file lists no samples"));
         }
-        let (mut baseline_m, mut top_rotation) = (VerticalRig::BASELINE_3D60_M, Rotation::IDENTITY);
+        let mut rig = Rig::new(VerticalRig::BASELINE_3D60_M, Rig::DEFAULT_MIN_DEPTH_M)?;
         for dir in [&split_dir, &root] {
-            let rig = dir.join(RIG_FILE_NAME);
-            if rig.is_file() {
-                (baseline_m, top_rotation) = read_rig(&rig)?;
+            let file = dir.join(RIG_FILE_NAME);
+            if file.is_file() {
+                rig = read_rig(&file)?;
                 break;
             }
         }
-        Ok(Self { split_file: split_file.to_path_buf(), root, samples, baseline_m, top_rotation, max_pixels: io::DEFAULT_MAX_PIXELS })
+        Ok(Self { split_file: split_file.to_path_buf(), root, samples, rig, max_pixels: io::DEFAULT_MAX_PIXELS })
     }
 
     /// Opens a `panodepth synth` output folder: `{dir}/split.txt`, paths relative to `dir`.
@@ -227,14 +228,21 @@ impl Dataset {
     }
     /// The vertical (`Left_Down`–`Up`) baseline in metres: `rig.json`'s, else 3D60's 0.26 m.
     pub fn baseline_m(&self) -> f64 {
-        self.baseline_m
+        self.rig.baseline_m()
     }
     pub fn rig(&self) -> VerticalRig {
-        VerticalRig::new(self.baseline_m)
+        VerticalRig::new(self.rig.baseline_m())
     }
     /// The top camera's rotation: `rig.json`'s `top_rotation_deg`, else the identity.
     pub fn top_rotation(&self) -> Rotation {
-        self.top_rotation
+        self.rig.top_rotation()
+    }
+    /// The rig that took the samples (`rig.json`'s, else 3D60's), resolving `min_depth_m`.
+    ///
+    /// # Errors
+    /// As [`Rig::new`] for `min_depth_m`.
+    pub fn rig_at(&self, min_depth_m: f64) -> Result<Rig> {
+        Rig::new(self.rig.baseline_m(), min_depth_m).and_then(|r| r.with_top_rotation(self.rig.top_rotation()).with_baseline_direction(self.rig.baseline_direction()))
     }
 
     /// Splits into the first `mid` samples and the rest (e.g. a held-out validation tail).
@@ -396,16 +404,10 @@ fn check_column(written: &str, kind: Kind, view: View) -> std::result::Result<()
     Ok(())
 }
 
-/// The rig of a `rig.json` ([`RigFile`]): a positive baseline and a rotation within bounds. Other
-/// keys are ignored, so any tool can write the file.
-fn read_rig(path: &Path) -> Result<(f64, Rotation)> {
-    let file = RigFile::read(path)?;
-    if !(file.baseline_m.is_finite() && file.baseline_m > 0.0) {
-        return Err(Error::decode(path, format!("baseline_m must be a positive distance in metres, not {}", file.baseline_m)));
-    }
-    let [y, p, r] = file.top_rotation_deg;
-    let rotation = Rotation::new(y, p, r).map_err(|e| Error::decode(path, e))?;
-    Ok((file.baseline_m, rotation))
+/// The rig of a `rig.json` ([`RigFile`]): a positive baseline, a rotation and a baseline direction
+/// within bounds. Other keys are ignored, so any tool can write the file.
+fn read_rig(path: &Path) -> Result<Rig> {
+    RigFile::read(path)?.rig(Rig::DEFAULT_MIN_DEPTH_M).map_err(|e| Error::decode(path, e))
 }
 
 #[cfg(test)]
@@ -467,11 +469,14 @@ mod tests {
             std::fs::write(&path, text).unwrap();
             read_rig(&path).map_err(|e| e.to_string())
         };
-        assert_eq!(read("{\"baseline_m\": 0.3}"), Ok((0.3, Rotation::IDENTITY)));
-        let (b, r) = read("{\"format\":1,\"baseline_m\":0.30000000000000004,\"top_rotation_deg\":[1.5,0,-2],\"seed\":2}\n").unwrap();
-        assert_eq!((b, r.degrees()), (0.1 + 0.2, [1.5, 0.0, -2.0]));
+        assert_eq!(read("{\"baseline_m\": 0.3}"), Ok(Rig::new(0.3, Rig::DEFAULT_MIN_DEPTH_M).unwrap()));
+        let rig = read("{\"format\":1,\"baseline_m\":0.30000000000000004,\"top_rotation_deg\":[1.5,0,-2],\"baseline_direction\":[0,0.1,1],\"seed\":2}\n").unwrap();
+        assert_eq!((rig.baseline_m(), rig.top_rotation().degrees()), (0.1 + 0.2, [1.5, 0.0, -2.0]));
+        assert!((rig.baseline_direction()[1] - 0.1 / 1.01f64.sqrt()).abs() < 1e-12);
+        assert!(read("{\"baseline_m\": 0.2, \"baseline_direction\": [1, 0, 0]}").unwrap_err().contains("baseline_direction"));
         assert!(read("{\"base\": 1}").unwrap_err().contains("baseline_m"));
         assert!(read("{\"baseline_m\": \"x\"}").unwrap_err().contains("baseline_m"));
+        assert!(read("{\"baseline_m\": -1}").unwrap_err().contains("baseline_m"));
         assert!(read("{\"baseline_m\": 0.2, \"top_rotation_deg\": [0, 90, 0]}").unwrap_err().contains("pitch"));
         assert!(read("0.26").is_err());
     }

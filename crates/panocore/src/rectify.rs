@@ -8,23 +8,30 @@
 //! A rotation about the vertical axis alone (yaw) keeps rows: it is a shift of every row by the
 //! same fraction of a column, done without trigonometry and sampled by a cubic (Keys, a = −½), so
 //! whole columns are copied exactly and fractions lose little. With pitch or roll every pixel has
-//! its own source, sampled bilinearly: [`rectified_pair`] filters both images with the binomial
+//! its own source, sampled bilinearly: [`Rectification::grey_pair`] filters both images with the binomial
 //! then, whose passband is narrower than either interpolator's, so the cubic's extra sharpness
 //! would not survive it and its four times as many taps are not spent. The identity changes
 //! nothing (the input is copied bit for bit), and so does a rotation that moves no pixel by
 //! [`NEGLIGIBLE_PX`].
+//!
+//! A tilted baseline ([`crate::rig`]) bends the epipolar curves of both images, so
+//! [`Rectification`] also turns the bottom image, into the frame whose +Z is the baseline (the
+//! smallest rotation from the bottom camera's frame, [`baseline_frame`]). SGM then matches in that
+//! frame, and its maps are brought back to the bottom camera's own grid by each pixel's nearest
+//! value ([`Rectification::to_bottom_grid`]): depth is a distance from the bottom camera's centre,
+//! which the rotation does not change, and nearest values mix no depths across an edge.
 
 use std::f32::consts::PI;
 
 use rayon::prelude::*;
 
-use crate::geometry::Equirect;
+use crate::geometry::{Equirect, Vec3, cross, norm};
 use crate::raster::{Plane, RgbImage};
-use crate::rig::{Rotation, apply_transpose};
+use crate::rig::{Mat3, Rig, Rotation, VERTICAL, apply_transpose, axis_angle, mat_mul};
 
 /// A rotation that moves no pixel by more than this (pixels) is not resampled, and pitch and roll
 /// that together move none by more are treated as zero (the yaw alone is a shift of rows): the
-/// resampling and the filter of [`rectified_pair`] would cost SGM more than a tenth of a pixel of
+/// resampling and the filter of [`Rectification::grey_pair`] would cost SGM more than a tenth of a pixel of
 /// misalignment does (a disparity bias of 0.1 row, under 0.5 % of depth at the disparities SGM
 /// keeps).
 pub const NEGLIGIBLE_PX: f64 = 0.1;
@@ -100,6 +107,26 @@ impl Rectifier {
         assert_eq!((image.width() as usize, image.height() as usize), (self.size.width(), self.size.height()), "rectifier size");
         let data = self.resample::<3>(image.as_raw());
         RgbImage::from_raw(image.width(), image.height(), data).expect("buffer matches the size")
+    }
+
+    /// Each pixel's nearest source value, for maps whose values must not be mixed (depths across
+    /// an edge, validity).
+    ///
+    /// # Panics
+    /// If `plane` is not this rectifier's size.
+    pub fn nearest<T: Copy + Send + Sync>(&self, plane: &Plane<T>) -> Plane<T> {
+        let (w, h) = (self.size.width(), self.size.height());
+        assert_eq!((plane.width(), plane.height()), (w, h), "rectifier size");
+        let src = plane.data();
+        let data: Vec<T> = match &self.map {
+            Map::Identity => src.to_vec(),
+            Map::Yaw { shift } => {
+                let k = shift.round() as i64;
+                (0..w * h).into_par_iter().map(|i| src[i / w * w + (i as i64 % w as i64 + k).rem_euclid(w as i64) as usize]).collect()
+            }
+            Map::General(map) => map.par_iter().map(|tap| src[tap.nearest(w)]).collect(),
+        };
+        Plane::from_vec(w, h, data)
     }
 
     fn resample<const C: usize>(&self, src: &[u8]) -> Vec<u8> {
@@ -216,6 +243,14 @@ impl Tap {
         Self { at: (y0 * w + x0) as u32, fx, fy, wrap: x0 + 1 == w, clamp }
     }
 
+    /// The index of the source pixel nearest the sample.
+    fn nearest(&self, w: usize) -> usize {
+        let at = self.at as usize;
+        let right = if self.wrap { at + 1 - w } else { at + 1 };
+        let at = if self.fx >= 128 { right } else { at };
+        if self.fy >= 128 && !self.clamp { at + w } else { at }
+    }
+
     /// The sample, in integer arithmetic (weights out of 256 per axis, rounded once).
     #[inline]
     fn sample<const C: usize>(&self, src: &[u8], w: usize, out: &mut [std::mem::MaybeUninit<u8>]) {
@@ -256,24 +291,8 @@ fn atan2(y: f32, x: f32) -> f32 {
     if y < 0.0 { -r } else { r }
 }
 
-/// The grey pair SGM matches for a turned top camera: the top image rectified, then both images
-/// filtered alike by the 3-tap kernel `[a, 1 − 2a, a]` along each axis ([`Rectifier::blur`]).
-///
-/// Resampling between pixels removes the finest detail (half-way, the Nyquist frequency entirely)
-/// from the top image only, so its census no longer agrees with the bottom image's where texture
-/// is fine; removing the same detail from both restores their agreement. An aligned rig
-/// (identity) returns the images unchanged, bit for bit.
-pub fn rectified_pair(rectifier: &Rectifier, top: Plane<u8>, bottom: Plane<u8>) -> (Plane<u8>, Plane<u8>) {
-    if rectifier.is_identity() {
-        return (top, bottom);
-    }
-    let top = rectifier.grey(&top);
-    let a = rectifier.blur();
-    rayon::join(|| three_tap(&top, a), || three_tap(&bottom, a))
-}
-
 impl Rectifier {
-    /// The weight `a` of [`rectified_pair`]'s filter. A yaw alone shifts every row by the same
+    /// The weight `a` of [`Rectification::grey_pair`]'s filter. A yaw alone shifts every row by the same
     /// fraction `t` of a column: `a = t·(1 − t)`, from 0 for whole columns (nothing lost, nothing
     /// filtered) to ¼ half-way (the binomial `[1 2 1]/4`). With pitch or roll the fractions vary
     /// over the image and the top image is also turned within itself (by up to the roll angle near
@@ -289,6 +308,107 @@ impl Rectifier {
             Map::General(_) => 0.25,
         }
     }
+}
+
+/// The rotation from the rectified frame, whose +Z is the baseline, to the bottom camera's frame:
+/// the smallest rotation taking +Z to the unit vector `direction` (the identity for a vertical
+/// baseline), so that the rectified images keep the bottom camera's longitudes as far as they can.
+pub fn baseline_frame(direction: Vec3) -> Mat3 {
+    let axis = cross(VERTICAL, direction);
+    let sin = norm(axis);
+    if sin == 0.0 {
+        return axis_angle([0.0; 3]);
+    }
+    let angle = sin.atan2(direction[2]);
+    axis_angle(axis.map(|c| c * angle / sin))
+}
+
+/// Everything that takes one rig's pair into the frame SGM matches in, and SGM's maps back: the
+/// top image's rectifier and, for a tilted baseline, the bottom image's and the way back.
+pub struct Rectification {
+    size: Equirect,
+    rig: Rig,
+    top: Rectifier,
+    /// `None` for a vertical baseline: the bottom image and SGM's maps stay where they are.
+    tilt: Option<Tilt>,
+}
+
+struct Tilt {
+    bottom: Rectifier,
+    /// From the bottom camera's grid into the rectified one (SGM's maps back).
+    back: Rectifier,
+}
+
+impl Rectification {
+    /// The rectification of `rig`'s images of `size`. With `B` the [`baseline_frame`] and `R` the
+    /// top camera's rotation, the rectified bottom image at the direction `v` is the raw one at
+    /// `B·v`, and the rectified top image is the raw one at `Rᵀ·B·v`.
+    pub fn new(size: Equirect, rig: &Rig) -> Self {
+        let r = rig.top_rotation();
+        let b = baseline_frame(rig.baseline_direction());
+        let tilt = (moves_pixels_by(size, Rotation::from_matrix(&b)) >= NEGLIGIBLE_PX).then(|| Tilt {
+            bottom: Rectifier::new(size, Rotation::from_matrix(&transpose(&b))),
+            back: Rectifier::new(size, Rotation::from_matrix(&b)),
+        });
+        let top = match tilt {
+            // The rectifier of rotation `M` samples the raw image at `Mᵀ·v`: `M = Bᵀ·R`.
+            Some(_) => Rectifier::new(size, Rotation::from_matrix(&mat_mul(&transpose(&b), &r.matrix()))),
+            None => Rectifier::new(size, r),
+        };
+        Self { size, rig: *rig, top, tilt }
+    }
+
+    /// Nothing is resampled: the rig is aligned (or too nearly so to matter).
+    pub fn is_identity(&self) -> bool {
+        self.top.is_identity() && self.tilt.is_none()
+    }
+
+    /// Whether the baseline is tilted enough for both images to be resampled.
+    pub fn is_tilted(&self) -> bool {
+        self.tilt.is_some()
+    }
+
+    /// Whether this is the rectification of `rig` at `size` (a cached one can be reused).
+    pub fn is_for(&self, size: Equirect, rig: &Rig) -> bool {
+        self.size == size && self.rig.top_rotation() == rig.top_rotation() && self.rig.baseline_direction() == rig.baseline_direction()
+    }
+
+    /// Bytes held by the sampling maps.
+    pub fn bytes(&self) -> usize {
+        self.top.bytes() + self.tilt.as_ref().map_or(0, |t| t.bottom.bytes() + t.back.bytes())
+    }
+
+    /// The grey pair SGM matches: both images in the rectified frame, then filtered alike by the
+    /// 3-tap kernel `[a, 1 − 2a, a]` along each axis ([`Rectifier::blur`]).
+    ///
+    /// Resampling between pixels removes the finest detail (half-way, the Nyquist frequency
+    /// entirely), and by different amounts in the two images, so their censuses no longer agree
+    /// where texture is fine; removing the same detail from both restores their agreement. An
+    /// aligned rig returns the images unchanged, bit for bit.
+    pub fn grey_pair(&self, top: Plane<u8>, bottom: Plane<u8>) -> (Plane<u8>, Plane<u8>) {
+        if self.is_identity() {
+            return (top, bottom);
+        }
+        let (top, bottom) = match &self.tilt {
+            Some(t) => rayon::join(|| self.top.grey(&top), || t.bottom.grey(&bottom)),
+            None => (self.top.grey(&top), bottom),
+        };
+        let a = self.tilt.as_ref().map_or(0.0, |t| t.bottom.blur()).max(self.top.blur());
+        rayon::join(|| three_tap(&top, a), || three_tap(&bottom, a))
+    }
+
+    /// A map of the rectified frame (SGM's) in the bottom camera's own grid, each pixel taking
+    /// its nearest value; unchanged for a vertical baseline.
+    pub fn to_bottom_grid<T: Copy + Send + Sync>(&self, plane: Plane<T>) -> Plane<T> {
+        match &self.tilt {
+            Some(t) => t.back.nearest(&plane),
+            None => plane,
+        }
+    }
+}
+
+fn transpose(m: &Mat3) -> Mat3 {
+    [0, 1, 2].map(|i| [0, 1, 2].map(|j| m[j][i]))
 }
 
 /// `[a, 1 − 2a, a]` along rows (wrapping at the seam) and then columns (clamped at the poles).
@@ -429,19 +549,20 @@ mod tests {
         let size = Equirect::new(128, 64).unwrap();
         let (top, bottom) = (render(size, pattern), render(size, |v| pattern([v[1], v[2], v[0]])));
         // Identity: both unchanged, bit for bit.
-        let same = rectified_pair(&Rectifier::new(size, Rotation::IDENTITY), top.clone(), bottom.clone());
+        let rig = |yaw: f64| Rig::new(0.2, 0.5).unwrap().with_top_rotation(Rotation::new(yaw, 0.0, 0.0).unwrap());
+        let same = Rectification::new(size, &rig(0.0)).grey_pair(top.clone(), bottom.clone());
         assert_eq!(same, (top.clone(), bottom.clone()));
         // Whole columns: an exact shift, and neither image is filtered.
         let whole = Rectifier::new(size, Rotation::new(360.0 / 128.0 * 5.0, 0.0, 0.0).unwrap());
         assert_eq!(whole.blur(), 0.0);
-        let (t, b) = rectified_pair(&whole, top.clone(), bottom.clone());
+        let (t, b) = Rectification::new(size, &rig(360.0 / 128.0 * 5.0)).grey_pair(top.clone(), bottom.clone());
         assert_eq!(b, bottom);
         assert_eq!(t, whole.grey(&top));
         // Half a column: the binomial on both; pitch or roll: the binomial on both.
         let half = Rectifier::new(size, Rotation::new(360.0 / 128.0 * 2.5, 0.0, 0.0).unwrap());
         assert!((half.blur() - 0.25).abs() < 1e-6);
         assert_eq!(Rectifier::new(size, Rotation::new(0.0, 0.5, 0.0).unwrap()).blur(), 0.25);
-        let (_, b) = rectified_pair(&half, top, bottom.clone());
+        let (_, b) = Rectification::new(size, &rig(360.0 / 128.0 * 2.5)).grey_pair(top, bottom.clone());
         let expected = |x: usize, y: usize| {
             let at = |dx: i64, dy: i64| f64::from(*bottom.get((x as i64 + dx).rem_euclid(128) as usize, (y as i64 + dy).clamp(0, 63) as usize));
             let row = |dy| (at(-1, dy) + 2.0 * at(0, dy) + at(1, dy)) / 4.0;
@@ -465,5 +586,107 @@ mod tests {
         assert!(matches!(yaw.map, Map::Yaw { .. }));
         // At half the width the same angle is half as many pixels.
         assert!(Rectifier::new(Equirect::new(512, 256).unwrap(), Rotation::new(0.0, 0.0, 0.04).unwrap()).is_identity());
+    }
+
+    #[test]
+    fn the_baseline_frame_takes_up_to_the_baseline_by_the_smallest_rotation() {
+        assert_eq!(baseline_frame(VERTICAL), axis_angle([0.0; 3]));
+        let d = crate::rig::baseline_direction([0.05, -0.08, 1.0]).unwrap();
+        let b = baseline_frame(d);
+        let up = apply(&b, VERTICAL);
+        assert!((0..3).all(|i| (up[i] - d[i]).abs() < 1e-12), "{up:?} vs {d:?}");
+        // A rotation (orthonormal, det 1) about an axis in the horizontal plane: the horizontal
+        // direction across that axis is the one that tilts, the axis itself stays.
+        let bt = transpose(&b);
+        let id = mat_mul(&b, &bt);
+        assert!((0..3).all(|i| (0..3).all(|j| (id[i][j] - f64::from(u8::from(i == j))).abs() < 1e-12)));
+        assert!((crate::rig::det3(&b) - 1.0).abs() < 1e-12);
+        let axis = crate::geometry::normalize(cross(VERTICAL, d));
+        let kept = apply(&b, axis);
+        assert!((0..3).all(|i| (kept[i] - axis[i]).abs() < 1e-12));
+    }
+
+    #[test]
+    fn a_vertical_aligned_rig_resamples_nothing_and_maps_come_back_unchanged() {
+        let size = Equirect::new(64, 32).unwrap();
+        let rig = Rig::new(0.2, 0.5).unwrap();
+        let r = Rectification::new(size, &rig);
+        assert!(r.is_identity() && !r.is_tilted() && r.bytes() == 0);
+        let (top, bottom) = (render(size, pattern), render(size, |v| pattern([v[1], v[2], v[0]])));
+        assert_eq!(r.grey_pair(top.clone(), bottom.clone()), (top, bottom));
+        let depth = Plane::from_vec(64, 32, (0..64 * 32).map(|i| i as f32).collect());
+        assert_eq!(r.to_bottom_grid(depth.clone()), depth);
+        // A tilt under a tenth of a pixel is no tilt.
+        let tiny = rig.with_baseline_direction([1e-5, 0.0, 1.0]).unwrap();
+        assert!(Rectification::new(size, &tiny).is_identity());
+    }
+
+    /// The nearest-value map back from the rectified frame takes each pixel to the rectified
+    /// pixel nearest its own direction: a map of every pixel's direction, turned into the
+    /// baseline's frame and back, reads each pixel's own direction to within a pixel.
+    #[test]
+    fn maps_come_back_to_the_bottom_grid_by_their_nearest_pixel() {
+        let size = Equirect::new(256, 128).unwrap();
+        let rig = Rig::new(0.2, 0.5).unwrap().with_baseline_direction([0.06, 0.03, 1.0]).unwrap();
+        let r = Rectification::new(size, &rig);
+        assert!(r.is_tilted() && !r.is_identity());
+        let b = baseline_frame(rig.baseline_direction());
+        // The rectified frame's map of its pixels' directions in the bottom camera's frame.
+        let (w, h) = (size.width(), size.height());
+        let rectified: Vec<[f32; 3]> = (0..w * h).map(|i| apply(&b, size.ray((i % w) as f64, (i / w) as f64)).map(|c| c as f32)).collect();
+        let back = r.to_bottom_grid(Plane::from_vec(w, h, rectified));
+        let px = size.rad_per_px();
+        for y in 4..h - 4 {
+            for x in 0..w {
+                let v = back.get(x, y).map(f64::from);
+                let angle = dot(v, size.ray(x as f64, y as f64)).clamp(-1.0, 1.0).acos();
+                assert!(angle <= 0.75 * px, "({x}, {y}): {:.2} px away", angle / px);
+            }
+        }
+    }
+
+    /// A baseline tilted by 3° bends the epipolar curves off the columns: SGM on the images as
+    /// they are loses most of its matches, and through the rectification it matches as on a
+    /// vertical rig, its depth back in the bottom camera's grid against the exact depth.
+    #[test]
+    fn a_tilted_baseline_is_matched_in_its_own_frame() {
+        use crate::sgm::{Sgm, SgmParams, luma};
+        use crate::synth::{Preset, Scene, render_view};
+        let size = Equirect::new(512, 256).unwrap();
+        let baseline = 0.26;
+        let scene = Scene::generate(Preset::Standard, 31, 0);
+        let bottom = render_view(&scene, size, [0.0; 3]);
+        let vertical = Rig::new(baseline, 0.5).unwrap();
+        let tilted = vertical.with_baseline_direction([0.04, -0.035, 1.0]).unwrap();
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        let params = SgmParams { num_disparities: SgmParams::disparities_for_min_depth(size, baseline, 0.5), ..SgmParams::default() };
+        // Abs Rel and coverage of the valid pixels within 60° of the horizon.
+        let score = |rig: &Rig, rectify: bool| {
+            let top = render_view(&scene, size, rig.baseline_direction().map(|c| c * baseline));
+            let r = Rectification::new(size, if rectify { rig } else { &vertical });
+            let (t, b) = pool.install(|| r.grey_pair(luma(&top.color), luma(&bottom.color)));
+            let out = Sgm::new(params.clone()).compute(&pool, crate::pair::StereoPair::new(&t, &b).unwrap(), &rig.aligned()).unwrap();
+            let out = pool.install(|| out.into_bottom_grid(&r));
+            let (mut err, mut valid, mut n) = (0.0, 0, 0);
+            for y in size.height() / 6..size.height() * 5 / 6 {
+                for x in 0..size.width() {
+                    let (d, g) = (f64::from(*out.depth_m.get(x, y)), f64::from(*bottom.depth.get(x, y)));
+                    n += 1;
+                    if d.is_finite() && g.is_finite() && g > 0.0 {
+                        valid += 1;
+                        err += (d - g).abs() / g;
+                    }
+                }
+            }
+            (err / valid.max(1) as f64, valid as f64 / n as f64)
+        };
+        let (reference, reference_cov) = score(&vertical, true);
+        let (as_vertical, as_vertical_cov) = score(&tilted, false);
+        let (rectified, rectified_cov) = score(&tilted, true);
+        eprintln!("vertical {reference:.4} ({reference_cov:.3}), tilted as vertical {as_vertical:.4} ({as_vertical_cov:.3}), rectified {rectified:.4} ({rectified_cov:.3})");
+        assert!(reference < 0.03, "{reference}");
+        assert!(as_vertical_cov < 0.75 * reference_cov || as_vertical > 2.0 * reference, "a tilted baseline taken as vertical: {as_vertical} ({as_vertical_cov})");
+        assert!(rectified < 1.6 * reference && rectified < 0.035, "rectified Abs Rel {rectified} against {reference}");
+        assert!(rectified_cov > 0.8 * reference_cov, "rectified coverage {rectified_cov} against {reference_cov}");
     }
 }

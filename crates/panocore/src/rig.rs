@@ -1,12 +1,19 @@
-//! The rig that took a pair, checked once where it enters the program: baseline, nearest depth and
-//! the orientation of the top camera relative to the bottom one; and `rig.json`, the one file that
-//! describes a rig (written by `synth` and `calibrate`, read by every command that takes `--rig`).
+//! The rig that took a pair, checked once where it enters the program: baseline, nearest depth,
+//! the orientation of the top camera relative to the bottom one and the direction of the baseline;
+//! and `rig.json`, the one file that describes a rig (written by `synth` and `calibrate`, read by
+//! every command that takes `--rig`).
 //!
 //! # Rotation convention
 //! [`Rotation`] takes directions in the top camera's frame to the bottom camera's frame. It is
 //! given as yaw (about +Z, up), pitch (about +Y) and roll (about +X), intrinsic Z-Y-X, right-handed:
 //! `R = Rz(yaw) · Ry(pitch) · Rx(roll)`. With yaw +1° a scene point appears in the top image at a
 //! longitude 1° lower than in the bottom one (2.84 columns to the left at width 1024).
+//!
+//! # Baseline direction
+//! The direction from the bottom camera's centre to the top one's, in the bottom camera's frame
+//! (+Z up, +X towards longitude 0, +Y towards longitude 90°): `[0, 0, 1]` for a vertical
+//! baseline. A tilted baseline bends the epipolar curves away from the columns of both images, so
+//! both are resampled into a frame whose vertical is the baseline ([`crate::rectify`]).
 
 use std::path::Path;
 
@@ -19,6 +26,13 @@ pub type Mat3 = [[f64; 3]; 3];
 /// Largest angle accepted per axis, degrees: a rig off by more than this is not a stereo rig to
 /// rectify but a mounting error to fix.
 pub const MAX_ROTATION_DEG: f64 = 30.0;
+
+/// Largest angle accepted between the baseline and the bottom camera's vertical, degrees (the
+/// same reasoning as [`MAX_ROTATION_DEG`]).
+pub const MAX_BASELINE_TILT_DEG: f64 = 30.0;
+
+/// The baseline of a vertically stacked rig: straight up from the bottom camera.
+pub const VERTICAL: Vec3 = [0.0, 0.0, 1.0];
 
 /// The top camera's orientation in the bottom camera's frame (see the module's convention).
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -87,6 +101,36 @@ impl Rotation {
         let roll = m[2][1].atan2(m[2][2]);
         Self { yaw_deg: yaw.to_degrees(), pitch_deg: pitch.to_degrees(), roll_deg: roll.to_degrees() }
     }
+}
+
+/// The unit baseline direction along `direction` (any length).
+///
+/// # Errors
+/// [`Error::InvalidInput`] naming `baseline_direction` when it is not a finite non-zero vector
+/// within [`MAX_BASELINE_TILT_DEG`] of the vertical.
+pub fn baseline_direction(direction: Vec3) -> Result<Vec3> {
+    let length = direction.iter().map(|c| c * c).sum::<f64>().sqrt();
+    let bad = |why: &str| Error::invalid(format!("baseline_direction {direction:?}: {why}"));
+    if !(length.is_finite() && length > 0.0) {
+        return Err(bad("must be a finite, non-zero vector (bottom camera's frame, +Z up)"));
+    }
+    let unit = direction.map(|c| c / length);
+    let tilt = unit[2].clamp(-1.0, 1.0).acos().to_degrees();
+    if tilt > MAX_BASELINE_TILT_DEG {
+        return Err(bad(&format!("tilted {tilt:.1}° from the vertical; at most {MAX_BASELINE_TILT_DEG}° is accepted")));
+    }
+    // Exactly vertical stays exactly vertical, so that an aligned rig resamples nothing.
+    Ok(if unit[0] == 0.0 && unit[1] == 0.0 { VERTICAL } else { unit })
+}
+
+/// Parses `X,Y,Z` (the CLI's `--baseline-direction`) into the unit baseline direction.
+///
+/// # Errors
+/// As [`baseline_direction`], and text that is not three comma-separated numbers.
+pub fn parse_baseline_direction(text: &str) -> Result<Vec3> {
+    let bad = || Error::invalid(format!("baseline direction {text:?}: give X,Y,Z (bottom camera's frame, +Z up), e.g. 0,0.05,1"));
+    let v: Vec<f64> = text.split(',').map(|p| p.trim().parse::<f64>().map_err(|_| bad())).collect::<Result<_>>()?;
+    baseline_direction(v.try_into().map_err(|_| bad())?)
 }
 
 /// `m · v`.
@@ -159,6 +203,8 @@ pub struct Rig {
     baseline_m: f64,
     min_depth_m: f64,
     top_rotation: Rotation,
+    /// A unit vector (see the module's convention).
+    baseline_direction: Vec3,
 }
 
 impl Rig {
@@ -177,7 +223,17 @@ impl Rig {
         if !(min_depth_m.is_finite() && min_depth_m > 0.0) {
             return Err(Error::invalid(format!("min_depth_m = {min_depth_m}: must be a finite number of metres > 0")));
         }
-        Ok(Self { baseline_m, min_depth_m, top_rotation: Rotation::IDENTITY })
+        Ok(Self { baseline_m, min_depth_m, top_rotation: Rotation::IDENTITY, baseline_direction: VERTICAL })
+    }
+
+    /// The same rig with its baseline along `direction` (bottom camera's frame; any length, it is
+    /// normalised).
+    ///
+    /// # Errors
+    /// [`Error::InvalidInput`] naming `baseline_direction` when it is not a finite non-zero
+    /// vector within [`MAX_BASELINE_TILT_DEG`] of the vertical.
+    pub fn with_baseline_direction(self, direction: Vec3) -> Result<Self> {
+        Ok(Self { baseline_direction: baseline_direction(direction)?, ..self })
     }
 
     /// The same rig with the top camera turned by `rotation` (checked by [`Rotation::new`]).
@@ -194,10 +250,19 @@ impl Rig {
     pub fn top_rotation(&self) -> Rotation {
         self.top_rotation
     }
+    /// The unit vector from the bottom camera's centre to the top one's, bottom camera's frame.
+    pub fn baseline_direction(&self) -> Vec3 {
+        self.baseline_direction
+    }
+    /// Whether the baseline is exactly vertical.
+    pub fn is_vertical(&self) -> bool {
+        self.baseline_direction == VERTICAL
+    }
     /// This rig after rectification: the same baseline and nearest depth, the top camera turned
-    /// into the bottom camera's orientation (what [`crate::sgm::Sgm::compute`] matches).
+    /// into the bottom camera's orientation and the baseline vertical (what
+    /// [`crate::sgm::Sgm::compute`] matches).
     pub fn aligned(&self) -> Self {
-        Self { top_rotation: Rotation::IDENTITY, ..*self }
+        Self { top_rotation: Rotation::IDENTITY, baseline_direction: VERTICAL, ..*self }
     }
     /// The aligned geometry the matcher works in (after rectification).
     pub fn vertical(&self) -> VerticalRig {
@@ -205,31 +270,39 @@ impl Rig {
     }
 }
 
-/// `rig.json`: `{"baseline_m": B, "top_rotation_deg": [yaw, pitch, roll]}`, plus whatever the
-/// writer adds (`synth`: its render settings; `calibrate`: residual and confidence). Readers take
-/// the two rig keys and ignore the rest, so one schema serves every command.
+/// `rig.json`: `{"baseline_m": B, "top_rotation_deg": [yaw, pitch, roll], "baseline_direction":
+/// [x, y, z]}`, plus whatever the writer adds (`synth`: its render settings; `calibrate`: residual
+/// and confidence). Readers take the rig keys and ignore the rest, so one schema serves every
+/// command.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RigFile {
     pub baseline_m: f64,
     /// Absent in a file: the aligned rig.
     #[serde(default)]
     pub top_rotation_deg: [f64; 3],
+    /// Absent in a file: a vertical baseline, `[0, 0, 1]`.
+    #[serde(default = "vertical")]
+    pub baseline_direction: [f64; 3],
+}
+
+fn vertical() -> [f64; 3] {
+    VERTICAL
 }
 
 impl RigFile {
     pub const FILE_NAME: &'static str = "rig.json";
 
     pub fn of(rig: &Rig) -> Self {
-        Self { baseline_m: rig.baseline_m, top_rotation_deg: rig.top_rotation.degrees() }
+        Self { baseline_m: rig.baseline_m, top_rotation_deg: rig.top_rotation.degrees(), baseline_direction: rig.baseline_direction }
     }
 
     /// The checked rig this file describes, with `min_depth_m` from the command line.
     ///
     /// # Errors
-    /// As [`Rig::new`] and [`Rotation::new`].
+    /// As [`Rig::new`], [`Rotation::new`] and [`Rig::with_baseline_direction`].
     pub fn rig(&self, min_depth_m: f64) -> Result<Rig> {
         let [y, p, r] = self.top_rotation_deg;
-        Ok(Rig::new(self.baseline_m, min_depth_m)?.with_top_rotation(Rotation::new(y, p, r)?))
+        Rig::new(self.baseline_m, min_depth_m)?.with_top_rotation(Rotation::new(y, p, r)?).with_baseline_direction(self.baseline_direction)
     }
 
     /// Reads a `rig.json` (a file, or a folder holding one).
@@ -240,7 +313,7 @@ impl RigFile {
         let path = if path.is_dir() { path.join(Self::FILE_NAME) } else { path.to_path_buf() };
         let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
         serde_json::from_str(&text).map_err(|e| {
-            Error::decode(&path, format!("{e} (a rig file is {{\"baseline_m\": metres, \"top_rotation_deg\": [yaw, pitch, roll]}})"))
+            Error::decode(&path, format!("{e} (a rig file is {{\"baseline_m\": metres, \"top_rotation_deg\": [yaw, pitch, roll], \"baseline_direction\": [x, y, z]}})"))
         })
     }
 }
@@ -296,5 +369,24 @@ mod tests {
         let aligned: RigFile = serde_json::from_str(r#"{"baseline_m":0.26}"#).unwrap();
         assert!(aligned.rig(0.5).unwrap().top_rotation().is_identity());
         assert!(serde_json::from_str::<RigFile>(r#"{"top_rotation_deg":[0,0,0]}"#).is_err());
+        assert!(aligned.rig(0.5).unwrap().is_vertical());
+        let tilted: RigFile = serde_json::from_str(r#"{"baseline_m":0.2,"baseline_direction":[0,0.1,2]}"#).unwrap();
+        let d = tilted.rig(0.5).unwrap().baseline_direction();
+        assert!((d[1] - 0.1 / 2.0025f64.sqrt()).abs() < 1e-12 && (d.iter().map(|c| c * c).sum::<f64>() - 1.0).abs() < 1e-12, "{d:?}");
+        let back = RigFile::of(&tilted.rig(0.5).unwrap());
+        assert_eq!(back.rig(0.5).unwrap(), tilted.rig(0.5).unwrap());
+    }
+
+    #[test]
+    fn a_bad_baseline_direction_is_named() {
+        let rig = Rig::new(0.2, 0.5).unwrap();
+        for bad in [[0.0; 3], [f64::NAN, 0.0, 1.0], [1.0, 0.0, 1.0], [0.0, 0.0, -1.0]] {
+            let e = rig.with_baseline_direction(bad).unwrap_err().to_string();
+            assert!(e.contains("baseline_direction"), "{e}");
+        }
+        assert!(rig.with_baseline_direction([0.0, 0.0, 3.0]).unwrap().is_vertical());
+        assert!(parse_baseline_direction("0,0.05").is_err() && parse_baseline_direction("0,x,1").is_err());
+        assert_eq!(parse_baseline_direction(" 0, 0, 2").unwrap(), VERTICAL);
+        assert!(rig.with_baseline_direction([0.01, 0.0, 1.0]).unwrap().aligned().is_vertical());
     }
 }

@@ -12,12 +12,12 @@ use image::RgbImage;
 use panocore::pair::StereoPair;
 use panocore::dataset::{Dataset, StereoSample};
 use panocore::fusion;
-use panocore::geometry::{Equirect, VerticalRig};
+use panocore::geometry::{Equirect, Vec3, lon_lat, sub};
 use panocore::metrics::{self, DepthMetrics, MetricOptions, MetricsAggregate};
 use panocore::raster::Plane;
 use serde_json::{Value, json};
 
-use panodepth::pipeline::{Estimate, Mode, Pipeline, Rig};
+use panodepth::pipeline::{Estimate, Mode, Pipeline};
 
 /// Which results `eval` scores.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -135,7 +135,7 @@ pub fn evaluate_dataset(
     mut progress: impl FnMut(usize, usize),
 ) -> anyhow::Result<EvalReport> {
     let n = opts.max_samples.map_or(data.len(), |m| m.min(data.len()));
-    let rig = Rig::new(data.baseline_m(), opts.min_depth_m)?.with_top_rotation(data.top_rotation());
+    let rig = data.rig_at(opts.min_depth_m)?;
     let (mut net, mut fused, mut median) = (SplitAggregate::default(), SplitAggregate::default(), SplitAggregate::default());
     let mut sgm = MetricsAggregate::new();
     let (mut valid_sum, mut unanchored) = (0.0, 0);
@@ -296,9 +296,10 @@ impl ReprojectionError {
 }
 
 /// Rebuilds the bottom view from the top view through `depth_m` (radial depth from the bottom
-/// camera, bottom grid) with the exact geometry, over the pixels with |latitude| < `max_lat_deg`
-/// and a finite depth whose sample falls inside the top image, and compares with a constant
-/// depth (the median of `depth_m` over those pixels) on the same pixels.
+/// camera, bottom grid) with the exact geometry — the top camera's centre at `top_centre_m` in the
+/// bottom camera's frame, its image turned into the bottom camera's orientation — over the pixels
+/// with |latitude| < `max_lat_deg` and a finite depth whose sample falls inside the top image, and
+/// compares with a constant depth (the median of `depth_m` over those pixels) on the same pixels.
 ///
 /// # Errors
 /// Sizes that differ or are not 2:1; no pixel to compare.
@@ -306,14 +307,13 @@ pub fn reprojection_error(
     top: &RgbImage,
     bottom: &RgbImage,
     depth_m: &Plane<f32>,
-    baseline_m: f64,
+    top_centre_m: Vec3,
     max_lat_deg: f64,
 ) -> anyhow::Result<ReprojectionError> {
     let size = Equirect::new(bottom.width() as usize, bottom.height() as usize)?;
     if top.dimensions() != bottom.dimensions() || (depth_m.width(), depth_m.height()) != (size.width(), size.height()) {
         anyhow::bail!("top, bottom and depth must have the same size");
     }
-    let rig = VerticalRig::new(baseline_m);
     let (w, h) = (size.width(), size.height());
     let eligible = |x: usize, y: usize| {
         let d = *depth_m.get(x, y);
@@ -324,16 +324,19 @@ pub fn reprojection_error(
         anyhow::bail!("no pixel with a finite depth within ±{max_lat_deg}° latitude");
     }
     let constant = f64::from(panocore::stats::median(&mut depths));
+    // Where the top camera sees the point `depth` along the bottom camera's ray `ray`.
+    let seen = |ray: Vec3, depth: f64| {
+        let (lon, lat) = lon_lat(sub(ray.map(|c| c * depth), top_centre_m));
+        sample(top, size.column(lon), size.row(lat))
+    };
     let (mut e_depth, mut e_const, mut n) = (0.0, 0.0, 0usize);
     for y in 0..h {
-        let lat_b = size.latitude(y as f64);
-        let row_const = size.row(rig.top_latitude(lat_b, constant));
         for x in 0..w {
             if !eligible(x, y) {
                 continue;
             }
-            let row = size.row(rig.top_latitude(lat_b, f64::from(*depth_m.get(x, y))));
-            let (Some(a), Some(b)) = (sample_column(top, x, row), sample_column(top, x, row_const)) else {
+            let ray = size.ray(x as f64, y as f64);
+            let (Some(a), Some(b)) = (seen(ray, f64::from(*depth_m.get(x, y))), seen(ray, constant)) else {
                 continue;
             };
             let p = bottom.get_pixel(x as u32, y as u32).0;
@@ -349,21 +352,27 @@ pub fn reprojection_error(
     Ok(ReprojectionError { depth_error: e_depth / n as f64, constant_error: e_const / n as f64, constant_depth_m: constant, pixels: n })
 }
 
-/// Linear interpolation of `img` between rows at fractional row `row` of column `x`.
-fn sample_column(img: &RgbImage, x: usize, row: f64) -> Option<[f64; 3]> {
-    let h = img.height() as f64;
+/// Bilinear sample of `img` at fractional pixel coordinates, wrapping in longitude at the seam;
+/// `None` beyond the first or last row's centre.
+fn sample(img: &RgbImage, column: f64, row: f64) -> Option<[f64; 3]> {
+    let (w, h) = (img.width() as i64, img.height() as f64);
     if !(0.0..=h - 1.0).contains(&row) {
         return None;
     }
     let r0 = (row.floor() as u32).min(img.height() - 2);
     let t = row - f64::from(r0);
-    let (a, b) = (img.get_pixel(x as u32, r0).0, img.get_pixel(x as u32, r0 + 1).0);
-    Some([0, 1, 2].map(|c| f64::from(a[c]) * (1.0 - t) + f64::from(b[c]) * t))
+    let c0 = column.floor();
+    let u = column - c0;
+    let (c0, c1) = ((c0 as i64).rem_euclid(w) as u32, (c0 as i64 + 1).rem_euclid(w) as u32);
+    let px = |c: u32, r: u32| img.get_pixel(c, r).0.map(f64::from);
+    let (a, b, c, d) = (px(c0, r0), px(c1, r0), px(c0, r0 + 1), px(c1, r0 + 1));
+    Some([0, 1, 2].map(|k| (a[k] * (1.0 - u) + b[k] * u) * (1.0 - t) + (c[k] * (1.0 - u) + d[k] * u) * t))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use panocore::geometry::VerticalRig;
     use panocore::synth::{Preset, Scene, render_view};
 
     /// On a synthetic pair, the exact depth explains the stereo pair far better than a constant
@@ -374,9 +383,16 @@ mod tests {
         let size = Equirect::new(256, 128).unwrap();
         let bottom = render_view(&scene, size, [0.0, 0.0, 0.0]);
         let top = render_view(&scene, size, VerticalRig::new(0.26).top_centre());
-        let r = reprojection_error(&top.color, &bottom.color, &bottom.depth, 0.26, 60.0).unwrap();
+        let r = reprojection_error(&top.color, &bottom.color, &bottom.depth, [0.0, 0.0, 0.26], 60.0).unwrap();
         assert!(r.ratio() < 0.5, "{r:?}");
-        let wrong = reprojection_error(&top.color, &bottom.color, &bottom.depth, 0.13, 60.0).unwrap();
+        let wrong = reprojection_error(&top.color, &bottom.color, &bottom.depth, [0.0, 0.0, 0.13], 60.0).unwrap();
         assert!(wrong.depth_error > 1.3 * r.depth_error, "{wrong:?} vs {r:?}");
+        // A tilted baseline: the exact depth explains the pair through the tilted geometry, and
+        // far worse through a vertical one.
+        let centre = [0.02, -0.015, 0.259];
+        let tilted = render_view(&scene, size, centre);
+        let r = reprojection_error(&tilted.color, &bottom.color, &bottom.depth, centre, 60.0).unwrap();
+        let as_vertical = reprojection_error(&tilted.color, &bottom.color, &bottom.depth, [0.0, 0.0, 0.26], 60.0).unwrap();
+        assert!(r.ratio() < 0.5 && as_vertical.depth_error > 1.3 * r.depth_error, "{r:?} vs {as_vertical:?}");
     }
 }

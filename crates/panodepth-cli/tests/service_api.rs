@@ -94,7 +94,7 @@ async fn service_end_to_end() {
 
     // --- a bad frame in a stream is answered in place; the stream goes on.
     let mut bad = request("bad", &room1, Mode::Sgm);
-    bad.rig = Some(proto::Rig { baseline_m: -1.0, min_depth_m: 0.0, top_rotation: None });
+    bad.rig = Some(proto::Rig { baseline_m: -1.0, min_depth_m: 0.0, top_rotation: None, baseline_direction: None });
     let frames = vec![request("a", &room1, Mode::Sgm), bad, request("c", &room2, Mode::Sgm)];
     let mut answers = c.estimate_stream(futures::stream::iter(frames)).await.unwrap().into_inner();
     let mut got = Vec::new();
@@ -112,8 +112,8 @@ async fn service_end_to_end() {
         ("sizes differ", Box::new(move |r| r.top = Some(raw(64, 32, 64 * 32 * 3))), "same size"),
         ("not 2:1", Box::new(move |r| { r.top = Some(raw(90, 60, 90 * 60 * 3)); r.bottom = Some(raw(90, 60, 90 * 60 * 3)); }), "twice as wide"),
         ("raw length", Box::new(move |r| r.top = Some(raw(128, 64, 100))), "width·height·3"),
-        ("baseline nan", Box::new(|r| r.rig = Some(proto::Rig { baseline_m: f32::NAN, min_depth_m: 0.0, top_rotation: None })), "baseline_m"),
-        ("baseline zero", Box::new(|r| r.rig = Some(proto::Rig { baseline_m: 0.0, min_depth_m: 0.0, top_rotation: None })), "baseline_m"),
+        ("baseline nan", Box::new(|r| r.rig = Some(proto::Rig { baseline_m: f32::NAN, min_depth_m: 0.0, top_rotation: None, baseline_direction: None })), "baseline_m"),
+        ("baseline zero", Box::new(|r| r.rig = Some(proto::Rig { baseline_m: 0.0, min_depth_m: 0.0, top_rotation: None, baseline_direction: None })), "baseline_m"),
         ("no rig", Box::new(|r| r.rig = None), "rig"),
         ("rotation out of range", Box::new(|r| {
             let rot = proto::Rotation { yaw_deg: 0.0, pitch_deg: 95.0, roll_deg: 0.0 };

@@ -276,22 +276,22 @@ async fn messages_name_the_field_and_the_range_that_is_accepted() {
     let room = pair(4);
     // A minimum depth too near for a 128×64 panorama: the message says how near is allowed…
     let mut near = request("near", &room, Mode::Sgm);
-    near.rig = Some(proto::Rig { baseline_m: room.2 as f32, min_depth_m: 0.05, top_rotation: None });
+    near.rig = Some(proto::Rig { baseline_m: room.2 as f32, min_depth_m: 0.05, top_rotation: None, baseline_direction: None });
     let status = c.estimate(near.clone()).await.expect_err("D ≥ H was accepted");
     assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
     let m = status.message();
     assert!(m.contains("rig.min_depth_m") && m.contains("128×64") && !m.contains("D = "), "{m}");
     // …and that advice is right: the suggested value is accepted.
-    near.rig = Some(proto::Rig { baseline_m: room.2 as f32, min_depth_m: number_after(m, "at least"), top_rotation: None });
+    near.rig = Some(proto::Rig { baseline_m: room.2 as f32, min_depth_m: number_after(m, "at least"), top_rotation: None, baseline_direction: None });
     c.estimate(near).await.expect("the minimum depth the message suggested");
     // The same for an absurd baseline.
     let mut wide = request("wide", &room, Mode::Sgm);
-    wide.rig = Some(proto::Rig { baseline_m: 1e30, min_depth_m: 0.0, top_rotation: None });
+    wide.rig = Some(proto::Rig { baseline_m: 1e30, min_depth_m: 0.0, top_rotation: None, baseline_direction: None });
     let m = c.estimate(wide).await.unwrap_err().message().to_owned();
     assert!(m.contains("rig.baseline_m") && m.contains("at most"), "{m}");
     // Network-only requests need no disparity search.
     let mut net = request("net", &room, Mode::Network);
-    net.rig = Some(proto::Rig { baseline_m: room.2 as f32, min_depth_m: 0.05, top_rotation: None });
+    net.rig = Some(proto::Rig { baseline_m: room.2 as f32, min_depth_m: 0.05, top_rotation: None, baseline_direction: None });
     c.estimate(net).await.expect("network mode has no disparity limit");
     // Too small to match: the smallest size accepted is named.
     let tiny = RgbImage::new(2, 1);
@@ -320,7 +320,7 @@ async fn twenty_rigs_at_512x256_keep_sgm_workspaces_within_the_budget() {
     for i in 0..20 {
         let min_depth_m = 2.0 * 0.1f32.powf(i as f32 / 19.0);
         let mut req = request(&format!("rig-{i}"), &room, Mode::Sgm);
-        req.rig = Some(proto::Rig { baseline_m: room.2 as f32, min_depth_m, top_rotation: None });
+        req.rig = Some(proto::Rig { baseline_m: room.2 as f32, min_depth_m, top_rotation: None, baseline_direction: None });
         c.estimate(req).await.unwrap_or_else(|s| panic!("min_depth_m {min_depth_m}: {s:?}"));
         let rss = server.rss_bytes();
         if i == 0 {
@@ -362,7 +362,7 @@ async fn the_largest_default_request_peaks_inside_the_model_and_leaves_no_residu
     });
     let room = (noise.clone(), noise, 0.26);
     let req = request("largest", &room, Mode::Sgm);
-    let checked = panodepth::server::convert::check_request(req.clone(), 4096 * 2048, panocore::rig::Rotation::IDENTITY).unwrap();
+    let checked = panodepth::server::convert::check_request(req.clone(), 4096 * 2048, panodepth::server::convert::RigDefaults::ALIGNED).unwrap();
     let (per_pixel, sgm, _) = panodepth::server::convert::request_peak_bytes(&checked);
     assert!(per_pixel + sgm <= 2 << 30 && sgm > 0, "the model says {} MiB", (per_pixel + sgm) >> 20);
     let before = server.rss_bytes();

@@ -109,7 +109,8 @@ use workspace::{Workspace, grow};
 /// The largest workspace one call may allocate.
 pub const MAX_WORKSPACE_BYTES: usize = 8 << 30;
 
-/// The matcher's result, in the bottom camera's pixel grid.
+/// The matcher's result, in the bottom camera's pixel grid (of the rectified frame for a tilted
+/// baseline until [`SgmOutput::into_bottom_grid`]).
 #[derive(Clone, Debug)]
 pub struct SgmOutput {
     /// Angular disparity `θ_bottom − θ_top` in radians (`rows · π/H`); NaN where invalid.
@@ -135,6 +136,21 @@ impl SgmOutput {
         let size = Equirect::new(gt_depth.width(), gt_depth.height()).expect("the output's own grid");
         let rows: Vec<f32> = self.disparity_rad.data().iter().map(|&r| size.disparity_rows(f64::from(r)) as f32).collect();
         DisparityScore::of(size, rig, gt_depth, &rows, polar_limit_deg)
+    }
+
+    /// A result matched in `rectification`'s frame, in the bottom camera's own grid (each map by
+    /// its pixels' nearest values); unchanged for a vertical baseline. Disparities stay those of
+    /// the rectified frame, where they were measured.
+    pub fn into_bottom_grid(self, rectification: &crate::rectify::Rectification) -> Self {
+        if !rectification.is_tilted() {
+            return self;
+        }
+        let r = rectification;
+        let ((disparity_rad, depth_m), (confidence, (valid, (weak_disparity_rad, weak_depth_m)))) = rayon::join(
+            || (r.to_bottom_grid(self.disparity_rad), r.to_bottom_grid(self.depth_m)),
+            || (r.to_bottom_grid(self.confidence), (r.to_bottom_grid(self.valid), (r.to_bottom_grid(self.weak_disparity_rad), r.to_bottom_grid(self.weak_depth_m)))),
+        );
+        Self { disparity_rad, depth_m, confidence, valid, weak_disparity_rad, weak_depth_m, timings: self.timings }
     }
 
     /// The maps fusion anchors on.

@@ -40,7 +40,7 @@ pub use shapes::{Aabb, Cylinder, Ray, Recess, Shape, Solid};
 pub use texture::{Material, Pattern};
 
 use crate::dataset::{self, Kind, View};
-use crate::geometry::Equirect;
+use crate::geometry::{Equirect, Vec3};
 use crate::rig::Rotation;
 use crate::{Error, Result, io};
 
@@ -68,6 +68,8 @@ pub struct SynthOptions {
     pub sensor_noise: bool,
     /// The `Up` camera's rotation (its frame → the rig frame). Default: the identity (aligned).
     pub top_rotation: Rotation,
+    /// Unit vector from the `Left_Down` camera to the `Up` one. Default: vertical.
+    pub baseline_direction: Vec3,
 }
 
 impl SynthOptions {
@@ -88,7 +90,7 @@ impl SynthOptions {
             return Err(Error::invalid(format!("--baseline {baseline_m}: must be a distance in metres in (0, {MAX_BASELINE_M}]")));
         }
         let size = Equirect::new(width, width / 2)?;
-        Ok(Self { out: out.into(), count, seed, size, baseline_m, preset, sensor_noise: false, top_rotation: Rotation::IDENTITY })
+        Ok(Self { out: out.into(), count, seed, size, baseline_m, preset, sensor_noise: false, top_rotation: Rotation::IDENTITY, baseline_direction: crate::rig::VERTICAL })
     }
 
     pub fn rig_info(&self) -> RigInfo {
@@ -96,6 +98,7 @@ impl SynthOptions {
             format: 1,
             baseline_m: self.baseline_m,
             top_rotation_deg: self.top_rotation.degrees(),
+            baseline_direction: self.baseline_direction,
             preset: self.preset,
             seed: self.seed,
             count: self.count,
@@ -112,12 +115,16 @@ impl SynthOptions {
 /// schema every command reads), followed by the render settings, e.g.
 /// `{"format":1,"baseline_m":0.26,"top_rotation_deg":[0.0,0.0,0.0],"preset":"standard","seed":1,"count":8,"width":512,"height":256,"scene":"synth","sensor_noise":false}`.
 /// `baseline_m` is the `Left_Down`–`Up` (and `Left_Down`–`Right`) distance in metres;
-/// `top_rotation_deg` the `Up` camera's yaw, pitch and roll (see [`crate::rig`]).
+/// `top_rotation_deg` the `Up` camera's yaw, pitch and roll, `baseline_direction` the unit
+/// vector towards it (see [`crate::rig`]).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RigInfo {
     pub format: u32,
     pub baseline_m: f64,
     pub top_rotation_deg: [f64; 3],
+    /// Absent in files written before it was recorded: vertical.
+    #[serde(default = "vertical")]
+    pub baseline_direction: [f64; 3],
     #[serde(with = "preset_name")]
     pub preset: Preset,
     pub seed: u64,
@@ -126,6 +133,10 @@ pub struct RigInfo {
     pub height: usize,
     pub scene: String,
     pub sensor_noise: bool,
+}
+
+fn vertical() -> [f64; 3] {
+    crate::rig::VERTICAL
 }
 
 /// A preset as its name in JSON.
@@ -179,7 +190,7 @@ pub fn write_dataset(opts: &SynthOptions, on_progress: impl Fn(usize)) -> Result
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
     for idx in 0..opts.count {
         let scene = Scene::generate_for_baseline(opts.preset, opts.seed, idx, opts.baseline_m);
-        let mut views = render_sample_rotated(&scene, opts.size, opts.baseline_m, &opts.top_rotation);
+        let mut views = render_sample_rotated(&scene, opts.size, opts.baseline_m, opts.baseline_direction, &opts.top_rotation);
         // The three views' files are independent: write them in parallel (each file is
         // compressed on one thread, see `crate::io`); errors are reported in view order.
         let written: Vec<Result<()>> = View::ALL

@@ -78,15 +78,19 @@ pub fn render_view_rotated(scene: &Scene, size: Equirect, camera_centre: Vec3, r
 
 /// Renders the three views of the rig in [`View::ALL`] order (`Left_Down`, `Right`, `Up`).
 pub fn render_sample(scene: &Scene, size: Equirect, baseline_m: f64) -> [ViewRender; 3] {
-    render_sample_rotated(scene, size, baseline_m, &Rotation::IDENTITY)
+    render_sample_rotated(scene, size, baseline_m, crate::rig::VERTICAL, &Rotation::IDENTITY)
 }
 
-/// As [`render_sample`] with the `Up` camera turned by `top_rotation`.
-pub fn render_sample_rotated(scene: &Scene, size: Equirect, baseline_m: f64, top_rotation: &Rotation) -> [ViewRender; 3] {
+/// As [`render_sample`] with the `Up` camera `baseline_m` along the unit vector
+/// `baseline_direction` (see [`crate::rig`]) and turned by `top_rotation`.
+pub fn render_sample_rotated(scene: &Scene, size: Equirect, baseline_m: f64, baseline_direction: Vec3, top_rotation: &Rotation) -> [ViewRender; 3] {
     let tracer = Tracer::new(scene);
     View::ALL.map(|view| {
-        let turn = if view == View::Up { orientation(Some(top_rotation)) } else { None };
-        tracer.render(size, view_centre(view, baseline_m), turn)
+        let (turn, centre) = match view {
+            View::Up => (orientation(Some(top_rotation)), baseline_direction.map(|c| c * baseline_m)),
+            _ => (None, view_centre(view, baseline_m)),
+        };
+        tracer.render(size, centre, turn)
     })
 }
 

@@ -213,7 +213,7 @@ fn selected(args: &FusionBenchArgs, method: usize) -> bool {
 fn bench_dataset(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params: &FusionParams) -> anyhow::Result<()> {
     let data = if dir.is_dir() { Dataset::open_dir(dir)? } else { Dataset::open(dir, None)? };
     let n = args.max_samples.map_or(data.len(), |m| m.min(data.len()));
-    let rig = Rig::new(data.baseline_m(), Rig::DEFAULT_MIN_DEPTH_M)?.with_top_rotation(data.top_rotation());
+    let rig = data.rig_at(Rig::DEFAULT_MIN_DEPTH_M)?;
     let opts = MetricOptions::default();
     let mut tallies: Vec<Tally> = (0..=METHODS.len()).map(|_| Tally::default()).collect();
     let (mut sgm_outlier_err, mut sgm_outliers) = (0.0, 0usize);
@@ -316,7 +316,7 @@ fn bench_real(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params: &
         let guide = luma(&bottom);
         let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
         let disparity = Disparities::of(&est, &rig)?;
-        let ratio = |d: &Plane<f32>| evaluation::reprojection_error(&top, &bottom, d, rig.baseline_m(), 60.0).map(|r| r.ratio());
+        let ratio = |d: &Plane<f32>| evaluation::reprojection_error(&top, &bottom, d, rig.baseline_direction().map(|c| c * rig.baseline_m()), 60.0).map(|r| r.ratio());
         let name = format!(
             "{}/{}",
             top_path.parent().and_then(Path::parent).and_then(Path::file_name).map_or(String::new(), |s| s.to_string_lossy().into_owned()),

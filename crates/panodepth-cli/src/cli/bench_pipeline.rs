@@ -45,10 +45,19 @@ pub struct PipelineBenchArgs {
     /// through a rig with that rotation (rectification included), interleaved with the others.
     #[arg(long, value_parser = parse_rotation, allow_negative_numbers = true)]
     pub top_rotation: Option<Rotation>,
+    /// Also time SGM on the pair rendered with the top camera along X,Y,Z from the bottom one (a
+    /// tilted baseline: both images resampled, SGM's maps brought back), with `--top-rotation`
+    /// if given.
+    #[arg(long, value_parser = parse_direction, allow_negative_numbers = true)]
+    pub baseline_direction: Option<[f64; 3]>,
 }
 
 fn parse_rotation(s: &str) -> Result<Rotation, String> {
     Rotation::parse(s).map_err(|e| e.to_string())
+}
+
+fn parse_direction(s: &str) -> Result<[f64; 3], String> {
+    panocore::rig::parse_baseline_direction(s).map_err(|e| e.to_string())
 }
 
 pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
@@ -66,10 +75,14 @@ pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
     let bottom = render_view(&scene, size, [0.0; 3]).color;
     let top = render_view(&scene, size, VerticalRig::new(b).top_centre()).color;
     let rig = Rig::new(b, Rig::DEFAULT_MIN_DEPTH_M)?;
-    let turned = args.top_rotation.map(|r| {
-        let top = render_view_rotated(&scene, size, VerticalRig::new(b).top_centre(), Some(&r)).color;
-        (top, rig.with_top_rotation(r))
-    });
+    let turned = if args.top_rotation.is_some() || args.baseline_direction.is_some() {
+        let r = args.top_rotation.unwrap_or(Rotation::IDENTITY);
+        let turned = rig.with_top_rotation(r).with_baseline_direction(args.baseline_direction.unwrap_or(panocore::rig::VERTICAL))?;
+        let top = render_view_rotated(&scene, size, turned.baseline_direction().map(|c| c * b), Some(&r)).color;
+        Some((top, turned))
+    } else {
+        None
+    };
 
     let (mut net, mut sgm, mut fused, mut overlapped, mut fusion) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut sgm_turned, mut rectify) = (Vec::new(), Vec::new());
@@ -107,8 +120,9 @@ pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
     if let Some((_, rig)) = &turned {
         let t = median(&mut sgm_turned);
         let [y, p, r] = rig.top_rotation().degrees();
+        let [dx, dy, dz] = rig.baseline_direction();
         println!(
-            "sgm_turned_ms_median={t:.1} (top camera turned by {y}, {p}, {r}°) rectify_ms_median={:.2} (the rectification inside it)",
+            "sgm_turned_ms_median={t:.1} (top camera turned by {y}, {p}, {r}°, baseline along {dx:.4}, {dy:.4}, {dz:.4}) rectify_ms_median={:.2} (the rectification inside it)",
             median(&mut rectify)
         );
     }

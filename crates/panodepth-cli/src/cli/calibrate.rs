@@ -9,7 +9,7 @@ use panocore::pair::StereoPair;
 use panocore::calibrate::{Calibration, calibrate};
 use panocore::geometry::Equirect;
 use panocore::raster::Plane;
-use panocore::rectify::{Rectifier, rectified_pair};
+use panocore::rectify::Rectification;
 use panocore::rig::{Rig, RigFile};
 use panocore::sgm::{Sgm, SgmParams, luma};
 
@@ -109,7 +109,7 @@ fn valid_fractions(top: &Plane<u8>, bottom: &Plane<u8>, rig: &Rig) -> anyhow::Re
     let mut sgm = Sgm::new(params);
     let out = sgm.compute(&pool, StereoPair::new(top, bottom)?, &rig.aligned())?;
     let before = out.valid.data().iter().filter(|v| **v).count() as f64 / size.pixels() as f64;
-    let (top, bottom) = pool.install(|| rectified_pair(&Rectifier::new(size, rig.top_rotation()), top.clone(), bottom.clone()));
+    let (top, bottom) = pool.install(|| Rectification::new(size, rig).grey_pair(top.clone(), bottom.clone()));
     let out = sgm.compute(&pool, StereoPair::new(&top, &bottom)?, &rig.aligned())?;
     let after = out.valid.data().iter().filter(|v| **v).count() as f64 / size.pixels() as f64;
     Ok((before, after))

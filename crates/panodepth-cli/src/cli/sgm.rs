@@ -9,7 +9,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use clap::builder::TypedValueParser;
 use panocore::pair::StereoPair;
-use panocore::rectify::{Rectifier, rectified_pair};
+use panocore::rectify::Rectification;
 use panocore::sgm::{Paths, Search, Sgm, SgmParams, luma};
 
 use crate::output::{write_depth_png, write_npy};
@@ -79,7 +79,8 @@ pub fn run(args: SgmArgs) -> anyhow::Result<()> {
     }
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().context("starting the thread pool")?;
     let t_rectify = Instant::now();
-    let (top, bottom) = pool.install(|| rectified_pair(&Rectifier::new(size, rig.top_rotation()), luma(&top), luma(&bottom)));
+    let rectification = Rectification::new(size, &rig);
+    let (top, bottom) = pool.install(|| rectification.grey_pair(luma(&top), luma(&bottom)));
     let rectify_ms = t_rectify.elapsed().as_secs_f64() * 1e3;
 
     let mut sgm = Sgm::new(params);
@@ -91,7 +92,10 @@ pub fn run(args: SgmArgs) -> anyhow::Result<()> {
         times.push(t.elapsed().as_secs_f64() * 1e3);
         out = Some(o);
     }
-    let out = out.expect("repeat ≥ 1");
+    // A tilted baseline's maps back into the bottom camera's grid, counted with the rectification.
+    let t_back = Instant::now();
+    let out = pool.install(|| out.expect("repeat ≥ 1").into_bottom_grid(&rectification));
+    let rectify_ms = rectify_ms + t_back.elapsed().as_secs_f64() * 1e3;
     times.sort_by(f64::total_cmp);
     let median = times[times.len() / 2];
 
@@ -111,7 +115,7 @@ pub fn run(args: SgmArgs) -> anyhow::Result<()> {
         valid * 100.0,
         out.timings
     );
-    if !rig.top_rotation().is_identity() {
+    if !rectification.is_identity() {
         println!("rectify_ms={rectify_ms:.2}");
     }
     println!("sgm_ms_median={median:.3}");

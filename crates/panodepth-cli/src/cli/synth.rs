@@ -35,6 +35,15 @@ pub struct SynthArgs {
     /// `panodepth calibrate`). Depth is unchanged; rig.json records the rotation.
     #[arg(long, value_parser = parse_rotation, allow_negative_numbers = true)]
     top_rotation: Option<Rotation>,
+    /// Render the top camera along X,Y,Z from the bottom one (any length; within 30° of +Z up,
+    /// e.g. 0,0.05,1 for a baseline tilted 2.9° towards longitude 90°) instead of straight above
+    /// it. rig.json records the unit vector.
+    #[arg(long, value_parser = parse_direction, allow_negative_numbers = true)]
+    baseline_direction: Option<[f64; 3]>,
+}
+
+fn parse_direction(s: &str) -> Result<[f64; 3], String> {
+    panocore::rig::parse_baseline_direction(s).map_err(|e| e.to_string())
 }
 
 fn parse_rotation(s: &str) -> Result<Rotation, String> {
@@ -49,6 +58,7 @@ pub fn run(args: SynthArgs) -> anyhow::Result<()> {
     let mut opts = SynthOptions::new(&args.out, args.count, args.seed, args.width, args.baseline, args.preset)?;
     opts.sensor_noise = args.sensor_noise;
     opts.top_rotation = args.top_rotation.unwrap_or(Rotation::IDENTITY);
+    opts.baseline_direction = args.baseline_direction.unwrap_or(panocore::rig::VERTICAL);
     let bar = ProgressBar::new(opts.count as u64);
     bar.set_style(
         ProgressStyle::with_template("{spinner} rendering {pos}/{len} rooms [{bar:30}] {elapsed_precise} (eta {eta})")
