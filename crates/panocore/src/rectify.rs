@@ -109,24 +109,18 @@ impl Rectifier {
         RgbImage::from_raw(image.width(), image.height(), data).expect("buffer matches the size")
     }
 
-    /// Each pixel's nearest source value, for maps whose values must not be mixed (depths across
-    /// an edge, validity).
-    ///
-    /// # Panics
-    /// If `plane` is not this rectifier's size.
-    pub fn nearest<T: Copy + Send + Sync>(&self, plane: &Plane<T>) -> Plane<T> {
+    /// Each pixel's nearest source pixel (row-major indices), for maps whose values must not be
+    /// mixed (depths across an edge, validity).
+    fn nearest_sources(&self) -> Vec<u32> {
         let (w, h) = (self.size.width(), self.size.height());
-        assert_eq!((plane.width(), plane.height()), (w, h), "rectifier size");
-        let src = plane.data();
-        let data: Vec<T> = match &self.map {
-            Map::Identity => src.to_vec(),
+        match &self.map {
+            Map::Identity => (0..(w * h) as u32).collect(),
             Map::Yaw { shift } => {
                 let k = shift.round() as i64;
-                (0..w * h).into_par_iter().map(|i| src[i / w * w + (i as i64 % w as i64 + k).rem_euclid(w as i64) as usize]).collect()
+                (0..w * h).map(|i| (i / w * w + (i as i64 % w as i64 + k).rem_euclid(w as i64) as usize) as u32).collect()
             }
-            Map::General(map) => map.par_iter().map(|tap| src[tap.nearest(w)]).collect(),
-        };
-        Plane::from_vec(w, h, data)
+            Map::General(map) => map.par_iter().map(|tap| tap.nearest(w) as u32).collect(),
+        }
     }
 
     fn resample<const C: usize>(&self, src: &[u8]) -> Vec<u8> {
@@ -335,8 +329,8 @@ pub struct Rectification {
 
 struct Tilt {
     bottom: Rectifier,
-    /// From the bottom camera's grid into the rectified one (SGM's maps back).
-    back: Rectifier,
+    /// Each bottom-grid pixel's nearest pixel of the rectified frame (SGM's maps back).
+    back: Vec<u32>,
 }
 
 impl Rectification {
@@ -348,7 +342,7 @@ impl Rectification {
         let b = baseline_frame(rig.baseline_direction());
         let tilt = (moves_pixels_by(size, Rotation::from_matrix(&b)) >= NEGLIGIBLE_PX).then(|| Tilt {
             bottom: Rectifier::new(size, Rotation::from_matrix(&transpose(&b))),
-            back: Rectifier::new(size, Rotation::from_matrix(&b)),
+            back: Rectifier::new(size, Rotation::from_matrix(&b)).nearest_sources(),
         });
         let top = match tilt {
             // The rectifier of rotation `M` samples the raw image at `Mᵀ·v`: `M = Bᵀ·R`.
@@ -375,7 +369,7 @@ impl Rectification {
 
     /// Bytes held by the sampling maps.
     pub fn bytes(&self) -> usize {
-        self.top.bytes() + self.tilt.as_ref().map_or(0, |t| t.bottom.bytes() + t.back.bytes())
+        self.top.bytes() + self.tilt.as_ref().map_or(0, |t| t.bottom.bytes() + std::mem::size_of_val(t.back.as_slice()))
     }
 
     /// The grey pair SGM matches: both images in the rectified frame, then filtered alike by the
@@ -399,11 +393,15 @@ impl Rectification {
 
     /// A map of the rectified frame (SGM's) in the bottom camera's own grid, each pixel taking
     /// its nearest value; unchanged for a vertical baseline.
+    ///
+    /// # Panics
+    /// If `plane` is not this rectification's size.
     pub fn to_bottom_grid<T: Copy + Send + Sync>(&self, plane: Plane<T>) -> Plane<T> {
-        match &self.tilt {
-            Some(t) => t.back.nearest(&plane),
-            None => plane,
-        }
+        let Some(t) = &self.tilt else { return plane };
+        let (w, h) = (self.size.width(), self.size.height());
+        assert_eq!((plane.width(), plane.height()), (w, h), "rectification size");
+        let src = plane.data();
+        Plane::from_vec(w, h, t.back.par_iter().map(|&i| src[i as usize]).collect())
     }
 }
 
