@@ -229,8 +229,9 @@ fn check_rig(rig: Option<proto::Rig>, defaults: RigDefaults) -> Result<Rig, Serv
 /// fusion's per-pixel planes (its anchors, 12, and its answer and confidence, 8: its solves run
 /// on grids of a few thousand cells, its caps' fit on a sample of 1 row in 64, under 1), and for
 /// a turned top camera the rectified grey pair, its filter's u16 rows and the sampling map
-/// (~13): about 130, the rest headroom for what is not counted plane by plane (the allocator's
-/// size classes and per-thread caches, the encoders' and decoders' buffers).
+/// (~13), for a tilted baseline also the bottom image's map, the map back and SGM's planes
+/// brought back (~38 more): about 170, the rest headroom for what is not counted plane by plane
+/// (the allocator's size classes and per-thread caches, the encoders' and decoders' buffers).
 pub const PER_PIXEL_BYTES: u64 = 216;
 
 /// A request's estimated peak memory in bytes (see README § Memory): [`peak_bytes`] of its

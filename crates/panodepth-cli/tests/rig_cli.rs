@@ -1,5 +1,6 @@
 //! A turned top camera end to end: `synth --top-rotation` renders it, `calibrate` finds the
-//! rotation from the images alone, and `sgm --rig` matches through it as well as on an aligned rig.
+//! rotation from the images alone, and `sgm --rig` matches through it as well as on an aligned rig;
+//! and a tilted baseline: `synth --baseline-direction` renders it and `sgm --rig` matches through it.
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -66,4 +67,35 @@ fn a_turned_top_camera_is_calibrated_and_rectified() {
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--rig"));
     let o = run(&["synth", "--count", "1", "--seed", "1", "--out", "x", "--top-rotation=1,2"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("YAW,PITCH,ROLL"));
+}
+
+#[test]
+fn a_tilted_baseline_is_rendered_recorded_and_matched_through() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (tilted, aligned) = (tmp.path().join("tilted"), tmp.path().join("aligned"));
+    for (dir, extra) in [(&tilted, Some("--baseline-direction=0.05,-0.03,1")), (&aligned, None)] {
+        let mut args = vec!["synth", "--count", "1", "--seed", "32", "--width", "512", "--out", dir.to_str().unwrap()];
+        args.extend(extra);
+        ok(&args);
+    }
+    // synth records the unit vector it rendered along.
+    let rig: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(tilted.join("rig.json")).unwrap()).unwrap();
+    let d: Vec<f64> = (0..3).map(|i| rig["baseline_direction"][i].as_f64().unwrap()).collect();
+    let n = (0.05f64 * 0.05 + 0.03 * 0.03 + 1.0).sqrt();
+    assert!((d[0] - 0.05 / n).abs() < 1e-12 && (d[1] + 0.03 / n).abs() < 1e-12 && (d[2] - 1.0 / n).abs() < 1e-12, "{d:?}");
+    let sgm = |dir: &Path, rig: &[&str]| {
+        let out = tmp.path().join("sgm");
+        let mut args = vec!["sgm".to_owned(), "--top".to_owned(), view(dir, "Up"), "--bottom".to_owned(), view(dir, "Left_Down"), "--out".to_owned(), out.to_str().unwrap().to_owned()];
+        args.extend(rig.iter().map(|s| s.to_string()));
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let printed = ok(&args);
+        (valid_percent(&printed), printed.contains("rectify_ms="))
+    };
+    let (reference, _) = sgm(&aligned, &["--baseline", "0.26"]);
+    let (as_vertical, _) = sgm(&tilted, &["--baseline", "0.26"]);
+    let (rectified, timed) = sgm(&tilted, &["--rig", tilted.join("rig.json").to_str().unwrap()]);
+    assert!(as_vertical < 0.75 * reference, "a tilted baseline taken as vertical: {as_vertical} % vs {reference} %");
+    assert!(rectified > 0.8 * reference && timed, "through the tilted rig: {rectified} % vs vertical rig {reference} %");
+    let o = run(&["synth", "--count", "1", "--seed", "1", "--out", "x", "--baseline-direction=1,0,1"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("baseline_direction"));
 }
