@@ -148,7 +148,7 @@ fn unix_paths_default_root_and_rig_json() {
 
     std::fs::write(fx.root.join("rig.json"), "{\"baseline_m\": -2}").unwrap();
     let err = Dataset::open(&split, None).unwrap_err().to_string();
-    assert!(err.contains("rig.json") && err.contains("positive"), "{err}");
+    assert!(err.contains("rig.json") && err.contains("baseline_m") && err.contains("> 0"), "{err}");
 }
 
 fn assert_names(err: &Error, file: &Path) {

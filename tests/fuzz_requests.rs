@@ -22,7 +22,7 @@ const MAX_PIXELS: usize = 1 << 16;
 
 /// Every check the service makes before computing, then decoding both images.
 fn validate_and_decode(req: proto::EstimateRequest) -> Result<(), ServiceError> {
-    let checked: CheckedRequest = convert::check_request(req, MAX_PIXELS, panocore::rig::Rotation::IDENTITY)?;
+    let checked: CheckedRequest = convert::check_request(req, MAX_PIXELS, convert::RigDefaults::ALIGNED)?;
     convert::check_request_memory(&checked, 1 << 30)?;
     for image in [&checked.top, &checked.bottom] {
         let decoded = convert::decode(image, MAX_PIXELS)?;
@@ -99,12 +99,22 @@ fn request() -> impl Strategy<Value = proto::EstimateRequest> {
         4 => (0.01f32..2.0, 0.0f32..5.0).prop_map(Some),
         1 => (any::<f32>(), any::<f32>()).prop_map(Some),
     ];
-    (id, image_field(), prop::option::of(image_field()), rig, -2i32..6, (0u32..400, 0u32..400))
-        .prop_map(|(request_id, top, other, rig, mode, (ow, oh))| proto::EstimateRequest {
+    let direction = prop_oneof![
+        3 => Just(None),
+        1 => (-2.0f64..2.0, -2.0f64..2.0, -2.0f64..2.0).prop_map(Some),
+        1 => (any::<f64>(), any::<f64>(), any::<f64>()).prop_map(Some),
+    ];
+    (id, image_field(), prop::option::of(image_field()), rig, direction, -2i32..6, (0u32..400, 0u32..400))
+        .prop_map(|(request_id, top, other, rig, direction, mode, (ow, oh))| proto::EstimateRequest {
             request_id,
             bottom: other.unwrap_or_else(|| top.clone()),
             top,
-            rig: rig.map(|(baseline_m, min_depth_m)| proto::Rig { baseline_m, min_depth_m, top_rotation: None }),
+            rig: rig.map(|(baseline_m, min_depth_m)| proto::Rig {
+                baseline_m,
+                min_depth_m,
+                top_rotation: None,
+                baseline_direction: direction.map(|(x, y, z)| proto::Direction { x, y, z }),
+            }),
             mode,
             return_network_depth: ow % 2 == 0,
             return_sgm_depth: oh % 2 == 0,

@@ -114,7 +114,8 @@ pub fn baseline_direction(direction: Vec3) -> Result<Vec3> {
     if !(length.is_finite() && length > 0.0) {
         return Err(bad("must be a finite, non-zero vector (bottom camera's frame, +Z up)"));
     }
-    let unit = direction.map(|c| c / length);
+    // A unit vector (as written to rig.json) is kept as it is, so that it reads back bit for bit.
+    let unit = if (length - 1.0).abs() <= 4.0 * f64::EPSILON { direction } else { direction.map(|c| c / length) };
     let tilt = unit[2].clamp(-1.0, 1.0).acos().to_degrees();
     if tilt > MAX_BASELINE_TILT_DEG {
         return Err(bad(&format!("tilted {tilt:.1}° from the vertical; at most {MAX_BASELINE_TILT_DEG}° is accepted")));
@@ -372,7 +373,7 @@ mod tests {
         assert!(aligned.rig(0.5).unwrap().is_vertical());
         let tilted: RigFile = serde_json::from_str(r#"{"baseline_m":0.2,"baseline_direction":[0,0.1,2]}"#).unwrap();
         let d = tilted.rig(0.5).unwrap().baseline_direction();
-        assert!((d[1] - 0.1 / 2.0025f64.sqrt()).abs() < 1e-12 && (d.iter().map(|c| c * c).sum::<f64>() - 1.0).abs() < 1e-12, "{d:?}");
+        assert!((d[1] - 0.1 / 4.01f64.sqrt()).abs() < 1e-12 && (d.iter().map(|c| c * c).sum::<f64>() - 1.0).abs() < 1e-12, "{d:?}");
         let back = RigFile::of(&tilted.rig(0.5).unwrap());
         assert_eq!(back.rig(0.5).unwrap(), tilted.rig(0.5).unwrap());
     }

@@ -77,6 +77,29 @@ async fn service_end_to_end() {
         assert!(a.to_bits() == b.to_bits(), "resampled ({x},{y}) = {a}, source {b}");
     }
 
+    // --- a tilted baseline per request: matched through it as in process, far better than taken
+    // as vertical, and against the exact depth about as well as a vertical rig of the same room.
+    let size = panocore::geometry::Equirect::new(256, 128).unwrap();
+    let scene = panocore::synth::Scene::generate(panocore::synth::Preset::Standard, 33, 0);
+    let tilted_rig = Rig::new(0.26, Rig::DEFAULT_MIN_DEPTH_M).unwrap().with_baseline_direction([0.07, -0.05, 1.0]).unwrap();
+    let bottom = panocore::synth::render_view(&scene, size, [0.0; 3]);
+    let top = panocore::synth::render_view(&scene, size, tilted_rig.baseline_direction().map(|c| c * 0.26)).color;
+    let tilted = c.estimate(client::request("tilted", &top, &bottom.color, &tilted_rig, Mode::Sgm)).await.unwrap().into_inner();
+    let as_vertical = c.estimate(client::request("vertical", &top, &bottom.color, &tilted_rig.aligned(), Mode::Sgm)).await.unwrap().into_inner();
+    assert!(tilted.sgm_valid_fraction > 1.3 * as_vertical.sgm_valid_fraction, "tilted {} vs as vertical {}", tilted.sgm_valid_fraction, as_vertical.sgm_valid_fraction);
+    let sgm_depth = plane_from_tensor(tilted.sgm_depth.as_ref().unwrap()).unwrap();
+    let want = pipeline.estimate(StereoPair::new(&top, &bottom.color).unwrap(), &tilted_rig, Mode::Sgm).unwrap();
+    assert_same(&sgm_depth, want.sgm_depth_m.as_ref().unwrap(), "tilted sgm depth");
+    let abs_rel = |depth: &panocore::raster::Plane<f32>| {
+        let (err, n) = depth.data().iter().zip(bottom.depth.data()).filter(|(d, g)| d.is_finite() && g.is_finite() && **g > 0.0).fold((0.0, 0), |(e, n), (d, g)| (e + f64::from((d - g).abs() / g), n + 1));
+        assert!(n > 1000, "{n} px");
+        err / f64::from(n)
+    };
+    let vertical_top = panocore::synth::render_view(&scene, size, [0.0, 0.0, 0.26]).color;
+    let vertical = c.estimate(client::request("vertical rig", &vertical_top, &bottom.color, &tilted_rig.aligned(), Mode::Sgm)).await.unwrap().into_inner();
+    let (tilted_error, vertical_error) = (abs_rel(&sgm_depth), abs_rel(&plane_from_tensor(vertical.sgm_depth.as_ref().unwrap()).unwrap()));
+    assert!(tilted_error < 1.6 * vertical_error, "tilted Abs Rel {tilted_error} against a vertical rig's {vertical_error}");
+
     // --- streaming: 50 frames, two rooms interleaved, answered in order with the right depth.
     let want1 = plane_from_tensor(c.estimate(request("w1", &room1, Mode::Sgm)).await.unwrap().into_inner().depth.as_ref().unwrap()).unwrap();
     let want2 = plane_from_tensor(c.estimate(request("w2", &room2, Mode::Sgm)).await.unwrap().into_inner().depth.as_ref().unwrap()).unwrap();
@@ -123,6 +146,9 @@ async fn service_end_to_end() {
             let rot = proto::Rotation { yaw_deg: f64::NAN, pitch_deg: 0.0, roll_deg: 0.0 };
             r.rig.as_mut().unwrap().top_rotation = Some(rot);
         }), "yaw_deg"),
+        ("baseline direction", Box::new(|r| {
+            r.rig.as_mut().unwrap().baseline_direction = Some(proto::Direction { x: 1.0, y: 0.0, z: 1.0 });
+        }), "rig.baseline_direction"),
         ("no top", Box::new(|r| r.top = None), "top image is missing"),
         ("garbage", Box::new(|r| r.top = Some(proto::Image { data: Some(proto::image::Data::Encoded(Bytes::from_static(b"not an image"))) })), "PNG or JPEG"),
         ("truncated png", Box::new(move |r| {
