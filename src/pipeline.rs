@@ -173,12 +173,13 @@ pub struct Pipeline {
     /// Matchers with their workspaces, reused across calls within a byte budget.
     matchers: MatcherPool,
     coverage: CoverageWatch,
-    /// The last rectifier made (a turned top camera), see [`Pipeline::rectifier`].
+    /// The last rectification made (a turned top camera or a tilted baseline), see
+    /// [`Pipeline::rectification`].
     last_rectifier: Mutex<Option<Arc<Rectification>>>,
 }
 
-/// Largest sampling maps kept between requests: a 2048×1024 turned camera's, or a 1024×512
-/// tilted baseline's three (8 bytes per pixel each).
+/// Largest sampling maps kept between requests: a 2048×1024 turned camera's (8 bytes per pixel),
+/// or a 1024×512 tilted baseline's (8 + 8 + 4).
 pub const RECTIFIER_CACHE_BYTES: usize = 16 << 20;
 
 impl Pipeline {
