@@ -25,7 +25,7 @@ use rayon::prelude::*;
 use crate::geometry::{Equirect, Vec3, cross, dot, normalize};
 use crate::raster::Plane;
 use crate::rectify::Rectifier;
-use crate::rig::{Mat3, Rig, Rotation, apply, apply_transpose, axis_angle, invert3, mat_mul, solve3};
+use crate::rig::{Mat3, Rig, Rotation, apply, apply_transpose, axis_angle, invert3, mat_mul, solve3, transpose};
 use crate::{Error, Result};
 
 /// Largest rotation per axis the coarse search covers, degrees.
@@ -442,7 +442,7 @@ fn jackknife(rays: &[(Vec3, Vec3)], weights: &[f64], r: &Mat3) -> Option<[f64; 3
             rk = mat_mul(&axis_angle(step.map(|v| -v)), &rk);
         }
         // The small rotation from r to r_k, as a vector (the skew part of r_k·rᵀ).
-        let d = mat_mul(&rk, &[0, 1, 2].map(|i| [0, 1, 2].map(|j| r[j][i])));
+        let d = mat_mul(&rk, &transpose(&r));
         deltas.push([(d[2][1] - d[1][2]) / 2.0, (d[0][2] - d[2][0]) / 2.0, (d[1][0] - d[0][1]) / 2.0]);
     }
     let k = deltas.len() as f64;

@@ -27,7 +27,7 @@ use rayon::prelude::*;
 
 use crate::geometry::{Equirect, Vec3, cross, norm};
 use crate::raster::{Plane, RgbImage};
-use crate::rig::{Mat3, Rig, Rotation, VERTICAL, apply_transpose, axis_angle, mat_mul};
+use crate::rig::{Mat3, Rig, Rotation, VERTICAL, apply_transpose, axis_angle, mat_mul, transpose};
 
 /// A rotation that moves no pixel by more than this (pixels) is not resampled, and pitch and roll
 /// that together move none by more are treated as zero (the yaw alone is a shift of rows): the
@@ -405,10 +405,6 @@ impl Rectification {
     }
 }
 
-fn transpose(m: &Mat3) -> Mat3 {
-    [0, 1, 2].map(|i| [0, 1, 2].map(|j| m[j][i]))
-}
-
 /// `[a, 1 − 2a, a]` along rows (wrapping at the seam) and then columns (clamped at the poles).
 fn three_tap(p: &Plane<u8>, a: f32) -> Plane<u8> {
     let (w, h) = (p.width(), p.height());
@@ -515,7 +511,7 @@ mod tests {
         let turned = Rectifier::new(size, rot).grey(&img);
         // The inverse of Rz·Ry·Rx as angles: read back from the transposed matrix.
         let m = rot.matrix();
-        let inverse = Rotation::from_matrix(&[0, 1, 2].map(|i| [0, 1, 2].map(|j| m[j][i])));
+        let inverse = Rotation::from_matrix(&transpose(&m));
         let back = Rectifier::new(size, inverse).grey(&turned);
         let err = mean_abs(&back, &img, 4..124);
         assert!(err < 0.7, "mean error {err} grey levels");
@@ -660,7 +656,7 @@ mod tests {
         let params = SgmParams { num_disparities: SgmParams::disparities_for_min_depth(size, baseline, 0.5), ..SgmParams::default() };
         // Abs Rel and coverage of the valid pixels within 60° of the horizon.
         let score = |rig: &Rig, rectify: bool| {
-            let top = render_view(&scene, size, rig.baseline_direction().map(|c| c * baseline));
+            let top = render_view(&scene, size, rig.top_centre());
             let r = Rectification::new(size, if rectify { rig } else { &vertical });
             let (t, b) = pool.install(|| r.grey_pair(luma(&top.color), luma(&bottom.color)));
             let out = Sgm::new(params.clone()).compute(&pool, crate::pair::StereoPair::new(&t, &b).unwrap(), &rig.aligned()).unwrap();

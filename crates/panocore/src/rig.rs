@@ -109,7 +109,7 @@ impl Rotation {
 /// [`Error::InvalidInput`] naming `baseline_direction` when it is not a finite non-zero vector
 /// within [`MAX_BASELINE_TILT_DEG`] of the vertical.
 pub fn baseline_direction(direction: Vec3) -> Result<Vec3> {
-    let length = direction.iter().map(|c| c * c).sum::<f64>().sqrt();
+    let length = crate::geometry::norm(direction);
     let bad = |why: &str| Error::invalid(format!("baseline_direction {direction:?}: {why}"));
     if !(length.is_finite() && length > 0.0) {
         return Err(bad("must be a finite, non-zero vector (bottom camera's frame, +Z up)"));
@@ -153,6 +153,11 @@ pub fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
         }
     }
     out
+}
+
+/// `mᵀ` (for a rotation, its inverse).
+pub fn transpose(m: &Mat3) -> Mat3 {
+    [0, 1, 2].map(|i| [0, 1, 2].map(|j| m[j][i]))
 }
 
 /// The determinant of `m`.
@@ -254,6 +259,11 @@ impl Rig {
     /// The unit vector from the bottom camera's centre to the top one's, bottom camera's frame.
     pub fn baseline_direction(&self) -> Vec3 {
         self.baseline_direction
+    }
+    /// The top camera's centre in the bottom camera's frame, metres: the baseline along its
+    /// direction.
+    pub fn top_centre(&self) -> Vec3 {
+        self.baseline_direction.map(|c| c * self.baseline_m)
     }
     /// Whether the baseline is exactly vertical.
     pub fn is_vertical(&self) -> bool {

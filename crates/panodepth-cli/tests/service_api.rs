@@ -83,7 +83,7 @@ async fn service_end_to_end() {
     let scene = panocore::synth::Scene::generate(panocore::synth::Preset::Standard, 33, 0);
     let tilted_rig = Rig::new(0.26, Rig::DEFAULT_MIN_DEPTH_M).unwrap().with_baseline_direction([0.07, -0.05, 1.0]).unwrap();
     let bottom = panocore::synth::render_view(&scene, size, [0.0; 3]);
-    let top = panocore::synth::render_view(&scene, size, tilted_rig.baseline_direction().map(|c| c * 0.26)).color;
+    let top = panocore::synth::render_view(&scene, size, tilted_rig.top_centre()).color;
     let tilted = c.estimate(client::request("tilted", &top, &bottom.color, &tilted_rig, Mode::Sgm)).await.unwrap().into_inner();
     let as_vertical = c.estimate(client::request("vertical", &top, &bottom.color, &tilted_rig.aligned(), Mode::Sgm)).await.unwrap().into_inner();
     assert!(tilted.sgm_valid_fraction > 1.3 * as_vertical.sgm_valid_fraction, "tilted {} vs as vertical {}", tilted.sgm_valid_fraction, as_vertical.sgm_valid_fraction);

@@ -316,7 +316,7 @@ fn bench_real(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params: &
         let guide = luma(&bottom);
         let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
         let disparity = Disparities::of(&est, &rig)?;
-        let ratio = |d: &Plane<f32>| evaluation::reprojection_error(&top, &bottom, d, rig.baseline_direction().map(|c| c * rig.baseline_m()), 60.0).map(|r| r.ratio());
+        let ratio = |d: &Plane<f32>| evaluation::reprojection_error(&top, &bottom, d, rig.top_centre(), 60.0).map(|r| r.ratio());
         let name = format!(
             "{}/{}",
             top_path.parent().and_then(Path::parent).and_then(Path::file_name).map_or(String::new(), |s| s.to_string_lossy().into_owned()),

@@ -3,7 +3,8 @@
 //! alone, SGM alone, and the fused pipeline (both concurrently + fusion), and prints the medians
 //! with `fused / max(network, sgm)` and `fused / (network + sgm)`, and the same ratios for the
 //! concurrent section alone (the fused run up to its fusion stage: ≈ 1 × max when they overlap).
-//! With `--top-rotation`, SGM on a pair with a turned top camera too: the cost of rectification.
+//! With `--top-rotation` or `--baseline-direction`, SGM on a pair of a turned top camera or a tilted
+//! baseline too: the cost of rectification.
 
 use std::path::PathBuf;
 
@@ -18,6 +19,8 @@ use panodepth::pipeline::{Mode, Pipeline, PipelineConfig, Rig};
 use clap::builder::TypedValueParser;
 use panocore::stats::median;
 use panocore::sgm::{Search, SgmParams};
+
+use super::rig_args::{parse_direction, parse_rotation};
 
 #[derive(clap::Args, Debug)]
 pub struct PipelineBenchArgs {
@@ -52,14 +55,6 @@ pub struct PipelineBenchArgs {
     pub baseline_direction: Option<[f64; 3]>,
 }
 
-fn parse_rotation(s: &str) -> Result<Rotation, String> {
-    Rotation::parse(s).map_err(|e| e.to_string())
-}
-
-fn parse_direction(s: &str) -> Result<[f64; 3], String> {
-    panocore::rig::parse_baseline_direction(s).map_err(|e| e.to_string())
-}
-
 pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
     if args.width < 64 || args.width % 2 != 0 || args.repeat == 0 {
         bail!("--width must be even and ≥ 64, --repeat ≥ 1");
@@ -78,7 +73,7 @@ pub fn run(args: PipelineBenchArgs) -> anyhow::Result<()> {
     let turned = if args.top_rotation.is_some() || args.baseline_direction.is_some() {
         let r = args.top_rotation.unwrap_or(Rotation::IDENTITY);
         let turned = rig.with_top_rotation(r).with_baseline_direction(args.baseline_direction.unwrap_or(panocore::rig::VERTICAL))?;
-        let top = render_view_rotated(&scene, size, turned.baseline_direction().map(|c| c * b), Some(&r)).color;
+        let top = render_view_rotated(&scene, size, turned.top_centre(), Some(&r)).color;
         Some((top, turned))
     } else {
         None

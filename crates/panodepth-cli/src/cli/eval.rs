@@ -84,7 +84,7 @@ pub fn run_reprojection(args: ReprojectionArgs) -> anyhow::Result<()> {
     // The depth is in the bottom camera's grid and orientation; the top image is turned into it.
     let size = panocore::geometry::Equirect::new(bottom.width() as usize, bottom.height() as usize)?;
     let top = panocore::rectify::Rectifier::new(size, rig.top_rotation()).rgb(&top);
-    let r = evaluation::reprojection_error(&top, &bottom, &est.depth_m, rig.baseline_direction().map(|c| c * rig.baseline_m()), args.max_latitude)?;
+    let r = evaluation::reprojection_error(&top, &bottom, &est.depth_m, rig.top_centre(), args.max_latitude)?;
     println!(
         "depth_error={:.4} constant_error={:.4} (constant {:.2} m) pixels={}",
         r.depth_error, r.constant_error, r.constant_depth_m, r.pixels

@@ -7,6 +7,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use panocore::rig::Rotation;
 use panocore::synth::{self, Preset, SynthOptions};
 
+use super::rig_args::{parse_direction, parse_rotation};
+
 #[derive(clap::Args, Debug)]
 pub struct SynthArgs {
     /// Output folder (created if needed): 9 files per sample, split.txt and rig.json.
@@ -40,14 +42,6 @@ pub struct SynthArgs {
     /// it. rig.json records the unit vector.
     #[arg(long, value_parser = parse_direction, allow_negative_numbers = true)]
     baseline_direction: Option<[f64; 3]>,
-}
-
-fn parse_direction(s: &str) -> Result<[f64; 3], String> {
-    panocore::rig::parse_baseline_direction(s).map_err(|e| e.to_string())
-}
-
-fn parse_rotation(s: &str) -> Result<Rotation, String> {
-    Rotation::parse(s).map_err(|e| e.to_string())
 }
 
 fn parse_preset(s: &str) -> Result<Preset, String> {
