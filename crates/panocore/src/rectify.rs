@@ -3,16 +3,21 @@
 //!
 //! The rectified top image at the direction `v` (bottom camera's frame) is the raw top image at
 //! `Rᵀ·v`, `R` the rig's [`Rotation`] (top frame → bottom frame). The mapping is the exact
-//! spherical rotation; the sampling wraps in longitude at the seam and clamps at the poles. Only the top image moves, so every output stays in the bottom camera's own grid.
+//! spherical rotation; the sampling is bilinear, wraps in longitude at the seam and clamps at the
+//! poles. Only the top image moves, so every output stays in the bottom camera's own grid.
 //!
 //! A rotation about the vertical axis alone (yaw) keeps rows: it is a shift of every row by the
-//! same fraction of a column, done without trigonometry and sampled by a cubic (Keys, a = −½), so
-//! whole columns are copied exactly and fractions lose little. With pitch or roll every pixel has
-//! its own source, sampled bilinearly: [`Rectification::grey_pair`] filters both images with the binomial
-//! then, whose passband is narrower than either interpolator's, so the cubic's extra sharpness
-//! would not survive it and its four times as many taps are not spent. The identity changes
-//! nothing (the input is copied bit for bit), and so does a rotation that moves no pixel by
-//! [`NEGLIGIBLE_PX`].
+//! same fraction of a column, done without trigonometry, so whole columns are copied exactly. With
+//! pitch or roll every pixel has its own source. The identity changes nothing (the input is copied
+//! bit for bit), and so does a rotation that moves no pixel by [`NEGLIGIBLE_PX`].
+//!
+//! Sampling between pixels blurs: a bilinear sample a fraction `f` past a pixel is a two-tap
+//! kernel of variance `f·(1 − f)` along that axis, and `f` varies over the image. The census of a
+//! blurred image no longer matches the census of a sharp one where texture is fine, so
+//! [`Rectification::grey_pair`] gives each pixel of the less blurred image the three-tap kernel
+//! `[a, 1 − 2a, a]` (variance `2a`) that makes up the difference, per pixel and per axis. Both
+//! images then carry the same blur everywhere and no more: the sharpness that SGM's accuracy
+//! depends on is kept wherever the resampling did not take it.
 //!
 //! A tilted baseline ([`crate::rig`]) bends the epipolar curves of both images, so
 //! [`Rectification`] also turns the bottom image, into the frame whose +Z is the baseline (the
@@ -116,7 +121,8 @@ impl Rectifier {
         match &self.map {
             Map::Identity => (0..(w * h) as u32).collect(),
             Map::Yaw { shift } => {
-                let k = shift.round() as i64;
+                let (k, q) = split_256(*shift);
+                let k = k + i64::from(q >= 128);
                 (0..w * h).map(|i| (i / w * w + (i as i64 % w as i64 + k).rem_euclid(w as i64) as usize) as u32).collect()
             }
             Map::General(map) => map.par_iter().map(|tap| tap.nearest(w) as u32).collect(),
@@ -133,28 +139,20 @@ impl Rectifier {
                 o.write(v);
             }),
             Map::Yaw { shift } => {
-                // One shift and one set of weights for every pixel: each row is copied once with
-                // its wrap-around (from one column before the first tap), then filtered in place
-                // of a gather.
-                let k = shift.floor() as i64 - 1;
-                let wts = cubic_weights(shift - shift.floor());
+                // One shift and one pair of weights for every pixel: each row is copied once
+                // around its ring (from the first tap's column), then blended with its neighbour
+                // in place of a gather.
+                let (k, q) = split_256(*shift);
                 let start = k.rem_euclid(w as i64) as usize;
+                let (q, p) = (u16::from(q), 256 - u16::from(q));
                 spare.par_chunks_mut(w * C).zip(src.par_chunks(w * C)).for_each(|(row, line)| {
-                    // Columns `start, start + 1, …` around the ring, and its first three again.
-                    let mut ext = Vec::with_capacity((w + 3) * C);
+                    // Columns `start, start + 1, …` around the ring, and its first again.
+                    let mut ext = Vec::with_capacity((w + 1) * C);
                     ext.extend_from_slice(&line[start * C..]);
                     ext.extend_from_slice(&line[..start * C]);
-                    for j in 0..3 {
-                        let at = j % w * C;
-                        ext.extend_from_within(at..at + C);
-                    }
-                    for (x, px) in row.chunks_exact_mut(C).enumerate() {
-                        for c in 0..C {
-                            let at = x * C + c;
-                            let v = wts[0] * f32::from(ext[at]) + wts[1] * f32::from(ext[at + C]) + wts[2] * f32::from(ext[at + 2 * C])
-                                + wts[3] * f32::from(ext[at + 3 * C]);
-                            px[c].write((v + 0.5).clamp(0.0, 255.0) as u8);
-                        }
+                    ext.extend_from_within(..C);
+                    for (at, px) in row.iter_mut().enumerate() {
+                        px.write(((p * u16::from(ext[at]) + q * u16::from(ext[at + C]) + 128) >> 8) as u8);
                     }
                 });
             }
@@ -194,14 +192,12 @@ fn general_map(size: Equirect, rotation: Rotation) -> Vec<Tap> {
     map
 }
 
-/// Keys' cubic convolution weights (a = −½, Catmull–Rom) of the four taps around a sample at
-/// fraction `t` ∈ [0, 1) past the second tap. Bilinear weights low-pass the image where the
-/// sample falls between pixels — at half a pixel they average two — and the census of the blurred
-/// top image no longer matches the sharp bottom one; the cubic keeps more of the passband.
-#[inline]
-fn cubic_weights(t: f32) -> [f32; 4] {
-    let (t2, t3) = (t * t, t * t * t);
-    [-0.5 * t3 + t2 - 0.5 * t, 1.5 * t3 - 2.5 * t2 + 1.0, -1.5 * t3 + 2.0 * t2 + 0.5 * t, 0.5 * t3 - 0.5 * t2]
+/// A continuous coordinate as the pixel before it and the fraction past that pixel in 1/256, a
+/// fraction that rounds to 256 moving to the next pixel.
+fn split_256(v: f32) -> (i64, u8) {
+    let f = v.floor();
+    let q = ((v - f) * 256.0).round() as i64;
+    if q == 256 { (f as i64 + 1, 0) } else { (f as i64, q as u8) }
 }
 
 /// One rectified pixel's bilinear source, found once per rotation: the index of the upper-left
@@ -218,14 +214,8 @@ struct Tap {
 
 impl Tap {
     fn new(w: usize, h: usize, x: f32, y: f32) -> Self {
-        // Fractions in 1/256, a fraction that rounds to 256 moving to the next pixel.
-        let split = |v: f32| {
-            let f = v.floor();
-            let q = ((v - f) * 256.0).round() as i64;
-            if q == 256 { (f as i64 + 1, 0u8) } else { (f as i64, q as u8) }
-        };
-        let (xi, fx) = split(x);
-        let (yi, fy) = split(y);
+        let (xi, fx) = split_256(x);
+        let (yi, fy) = split_256(y);
         let x0 = xi.rem_euclid(w as i64) as usize;
         let (y0, fy, clamp) = if yi < 0 {
             (0, 0, false)
@@ -286,22 +276,47 @@ fn atan2(y: f32, x: f32) -> f32 {
 }
 
 impl Rectifier {
-    /// The weight `a` of [`Rectification::grey_pair`]'s filter. A yaw alone shifts every row by the same
-    /// fraction `t` of a column: `a = t·(1 − t)`, from 0 for whole columns (nothing lost, nothing
-    /// filtered) to ¼ half-way (the binomial `[1 2 1]/4`). With pitch or roll the fractions vary
-    /// over the image and the top image is also turned within itself (by up to the roll angle near
-    /// its axis), so a census window no longer covers the same pixels in both images: the full
-    /// binomial makes both censuses tolerant of that.
-    pub fn blur(&self) -> f32 {
+    /// Each rectified pixel's sampling fractions (columns, rows) in 1/256: how far between pixels
+    /// its bilinear sample fell, which sets how much it was blurred.
+    fn fractions(&self) -> Fractions<'_> {
         match &self.map {
-            Map::Identity => 0.0,
-            Map::Yaw { shift } => {
-                let t = shift - shift.floor();
-                t * (1.0 - t)
-            }
-            Map::General(_) => 0.25,
+            Map::Identity => Fractions::Whole,
+            Map::Yaw { shift } => Fractions::Constant([split_256(*shift).1, 0]),
+            Map::General(map) => Fractions::PerPixel(map),
         }
     }
+}
+
+/// Where between pixels a rectified image's samples fell (see [`Rectifier::fractions`]).
+#[derive(Clone, Copy)]
+enum Fractions<'a> {
+    /// On pixels: the image is not resampled.
+    Whole,
+    /// The same for every pixel (a yaw).
+    Constant([u8; 2]),
+    PerPixel(&'a [Tap]),
+}
+
+impl Fractions<'_> {
+    #[inline]
+    fn at(self, i: usize) -> [u8; 2] {
+        match self {
+            Self::Whole => [0, 0],
+            Self::Constant(f) => f,
+            Self::PerPixel(map) => [map[i].fx, map[i].fy],
+        }
+    }
+}
+
+/// The weight `a`, in 1/256, of the kernel `[a, 1 − 2a, a]` that brings a sample at fraction
+/// `own` (1/256) up to the blur of one at `other`: a bilinear sample at fraction `f` has variance
+/// `f·(1 − f)`, the kernel `2a`, and variances add. 0 where `own` is already the more blurred;
+/// at most 32 (⅛, half-way against a whole pixel).
+#[inline]
+fn make_up_weight(own: u8, other: u8) -> u32 {
+    let variance = |q: u8| u32::from(q) * (256 - u32::from(q));
+    // Variances in 1/65536 px²; a = Δ/2 px² is Δ/512 in 1/256, rounded.
+    (variance(other).saturating_sub(variance(own)) + 256) / 512
 }
 
 /// The rotation from the rectified frame, whose +Z is the baseline, to the bottom camera's frame:
@@ -372,13 +387,10 @@ impl Rectification {
         self.top.bytes() + self.tilt.as_ref().map_or(0, |t| t.bottom.bytes() + std::mem::size_of_val(t.back.as_slice()))
     }
 
-    /// The grey pair SGM matches: both images in the rectified frame, then filtered alike by the
-    /// 3-tap kernel `[a, 1 − 2a, a]` along each axis ([`Rectifier::blur`]).
-    ///
-    /// Resampling between pixels removes the finest detail (half-way, the Nyquist frequency
-    /// entirely), and by different amounts in the two images, so their censuses no longer agree
-    /// where texture is fine; removing the same detail from both restores their agreement. An
-    /// aligned rig returns the images unchanged, bit for bit.
+    /// The grey pair SGM matches: both images in the rectified frame, and each pixel of the less
+    /// blurred image given the blur the other's resampling put there (see the module docs), so
+    /// their censuses agree where texture is fine. An aligned rig returns the images unchanged,
+    /// bit for bit.
     pub fn grey_pair(&self, top: Plane<u8>, bottom: Plane<u8>) -> (Plane<u8>, Plane<u8>) {
         if self.is_identity() {
             return (top, bottom);
@@ -387,8 +399,8 @@ impl Rectification {
             Some(t) => rayon::join(|| self.top.grey(&top), || t.bottom.grey(&bottom)),
             None => (self.top.grey(&top), bottom),
         };
-        let a = self.tilt.as_ref().map_or(0.0, |t| t.bottom.blur()).max(self.top.blur());
-        rayon::join(|| three_tap(&top, a), || three_tap(&bottom, a))
+        let (t, b) = (self.top.fractions(), self.tilt.as_ref().map_or(Fractions::Whole, |t| t.bottom.fractions()));
+        rayon::join(|| make_up(top, t, b), || make_up(bottom, b, t))
     }
 
     /// A map of the rectified frame (SGM's) in the bottom camera's own grid, each pixel taking
@@ -405,37 +417,38 @@ impl Rectification {
     }
 }
 
-/// `[a, 1 − 2a, a]` along rows (wrapping at the seam) and then columns (clamped at the poles).
-fn three_tap(p: &Plane<u8>, a: f32) -> Plane<u8> {
+/// `p`, sampled at the fractions `own`, given per pixel the kernel `[a, 1 − 2a, a]` that brings it
+/// up to the blur of the fractions `other` ([`make_up_weight`]): along rows (wrapping at the seam),
+/// then along columns (clamped at the poles). Unchanged where `other` is on whole pixels.
+fn make_up(p: Plane<u8>, own: Fractions<'_>, other: Fractions<'_>) -> Plane<u8> {
     let (w, h) = (p.width(), p.height());
-    if w < 3 {
-        return p.clone();
+    if matches!(other, Fractions::Whole) || w < 3 {
+        return p;
     }
     let src = p.data();
+    let weight = |i: usize, axis: usize| make_up_weight(own.at(i)[axis], other.at(i)[axis]);
     // Fixed point, weights out of 256: rows hold 256 × the row-filtered value (≤ 65 280, a u16);
     // a column sum is ≤ 256 × that (a u32), rounded back by a shift of 16.
-    let side = (a * 256.0).round() as u16;
-    let centre = 256 - 2 * side;
     // Both planes are written whole, so they are not zeroed first (a pass of its own).
     let mut rows: Vec<u16> = Vec::with_capacity(w * h);
-    rows.spare_capacity_mut()[..w * h].par_chunks_mut(w).zip(src.par_chunks(w)).for_each(|(out, line)| {
-        let at = |i: usize| u16::from(line[i]);
-        out[0].write(side * (at(w - 1) + at(1)) + centre * at(0));
-        for x in 1..w - 1 {
-            out[x].write(side * (at(x - 1) + at(x + 1)) + centre * at(x));
+    rows.spare_capacity_mut()[..w * h].par_chunks_mut(w).zip(src.par_chunks(w)).enumerate().for_each(|(y, (out, line))| {
+        let at = |x: usize| u32::from(line[x]);
+        for (x, o) in out.iter_mut().enumerate() {
+            let a = weight(y * w + x, 0);
+            let (left, right) = (at(if x == 0 { w - 1 } else { x - 1 }), at(if x + 1 == w { 0 } else { x + 1 }));
+            o.write((a * (left + right) + (256 - 2 * a) * at(x)) as u16);
         }
-        out[w - 1].write(side * (at(w - 2) + at(0)) + centre * at(w - 1));
     });
     // SAFETY: every row of `w · h` was written above.
     unsafe { rows.set_len(w * h) };
-    let (side, centre) = (u32::from(side), u32::from(centre));
     let mut out: Vec<u8> = Vec::with_capacity(w * h);
     out.spare_capacity_mut()[..w * h].par_chunks_mut(w).enumerate().for_each(|(y, line)| {
         let up = &rows[y.saturating_sub(1) * w..][..w];
         let down = &rows[(y + 1).min(h - 1) * w..][..w];
         let here = &rows[y * w..][..w];
-        for (((o, u), d), c) in line.iter_mut().zip(up).zip(down).zip(here) {
-            o.write(((side * (u32::from(*u) + u32::from(*d)) + centre * u32::from(*c) + (1 << 15)) >> 16) as u8);
+        for (x, (((o, u), d), c)) in line.iter_mut().zip(up).zip(down).zip(here).enumerate() {
+            let a = weight(y * w + x, 1);
+            o.write(((a * (u32::from(*u) + u32::from(*d)) + (256 - 2 * a) * u32::from(*c) + (1 << 15)) >> 16) as u8);
         }
     });
     // SAFETY: every row of `w · h` was written above.
@@ -539,32 +552,76 @@ mod tests {
     }
 
     #[test]
-    fn the_pair_is_filtered_only_as_far_as_the_top_image_was_resampled() {
+    fn the_bottom_image_is_blurred_only_as_far_as_the_top_image_was_resampled() {
         let size = Equirect::new(128, 64).unwrap();
         let (top, bottom) = (render(size, pattern), render(size, |v| pattern([v[1], v[2], v[0]])));
-        // Identity: both unchanged, bit for bit.
         let rig = |yaw: f64| Rig::new(0.2, 0.5).unwrap().with_top_rotation(Rotation::new(yaw, 0.0, 0.0).unwrap());
+        // Identity: both unchanged, bit for bit.
         let same = Rectification::new(size, &rig(0.0)).grey_pair(top.clone(), bottom.clone());
         assert_eq!(same, (top.clone(), bottom.clone()));
-        // Whole columns: an exact shift, and neither image is filtered.
+        // Whole columns: an exact shift, and the bottom image is not filtered.
         let whole = Rectifier::new(size, Rotation::new(360.0 / 128.0 * 5.0, 0.0, 0.0).unwrap());
-        assert_eq!(whole.blur(), 0.0);
         let (t, b) = Rectification::new(size, &rig(360.0 / 128.0 * 5.0)).grey_pair(top.clone(), bottom.clone());
         assert_eq!(b, bottom);
         assert_eq!(t, whole.grey(&top));
-        // Half a column: the binomial on both; pitch or roll: the binomial on both.
-        let half = Rectifier::new(size, Rotation::new(360.0 / 128.0 * 2.5, 0.0, 0.0).unwrap());
-        assert!((half.blur() - 0.25).abs() < 1e-6);
-        assert_eq!(Rectifier::new(size, Rotation::new(0.0, 0.5, 0.0).unwrap()).blur(), 0.25);
-        let (_, b) = Rectification::new(size, &rig(360.0 / 128.0 * 2.5)).grey_pair(top, bottom.clone());
-        let expected = |x: usize, y: usize| {
-            let at = |dx: i64, dy: i64| f64::from(*bottom.get((x as i64 + dx).rem_euclid(128) as usize, (y as i64 + dy).clamp(0, 63) as usize));
-            let row = |dy| (at(-1, dy) + 2.0 * at(0, dy) + at(1, dy)) / 4.0;
-            (row(-1) + 2.0 * row(0) + row(1)) / 4.0
-        };
+        // Half a column: the top image is the mean of two columns (variance ¼ along rows), the
+        // bottom image gets [⅛, ¾, ⅛] along rows (variance ¼) and nothing along columns.
+        let (t, b) = Rectification::new(size, &rig(360.0 / 128.0 * 2.5)).grey_pair(top.clone(), bottom.clone());
+        let at = |p: &Plane<u8>, x: i64, y: usize| f64::from(*p.get(x.rem_euclid(128) as usize, y));
         for (x, y) in [(0, 0), (5, 17), (127, 40), (64, 63)] {
-            assert!((f64::from(*b.get(x, y)) - expected(x, y)).abs() <= 0.5 + 1e-9, "({x}, {y})");
+            let xi = x as i64;
+            // The source column of x is x − 2.5 (the scene turns by −yaw in the raw image).
+            let expected_top = (at(&top, xi - 3, y) + at(&top, xi - 2, y)) / 2.0;
+            assert!((f64::from(*t.get(x, y)) - expected_top).abs() <= 0.5 + 1e-9, "top ({x}, {y})");
+            let expected_bottom = (at(&bottom, xi - 1, y) + 6.0 * at(&bottom, xi, y) + at(&bottom, xi + 1, y)) / 8.0;
+            assert!((f64::from(*b.get(x, y)) - expected_bottom).abs() <= 0.5 + 1e-9, "bottom ({x}, {y})");
         }
+    }
+
+    /// With pitch and roll each bottom pixel gets, along each axis, the variance that the top
+    /// image's bilinear sample has there: `f·(1 − f)` for the fraction `f` of its source, found
+    /// here from the rotation in double precision.
+    #[test]
+    fn each_bottom_pixel_gets_the_blur_of_its_top_sample() {
+        let size = Equirect::new(128, 64).unwrap();
+        let (top, bottom) = (render(size, pattern), render(size, |v| pattern([v[1], v[2], v[0]])));
+        let rot = Rotation::new(0.7, 2.0, -1.5).unwrap();
+        let rig = Rig::new(0.2, 0.5).unwrap().with_top_rotation(rot);
+        let (_, b) = Rectification::new(size, &rig).grey_pair(top, bottom.clone());
+        let m = rot.matrix();
+        let at = |x: i64, y: i64| f64::from(*bottom.get(x.rem_euclid(128) as usize, y.clamp(0, 63) as usize));
+        let mut checked = 0;
+        for (x, y) in [(3usize, 20usize), (40, 31), (77, 12), (100, 45), (127, 33), (64, 50)] {
+            let (lon, lat) = crate::geometry::lon_lat(apply_transpose(&m, size.ray(x as f64, y as f64)));
+            let frac = |v: f64| v - v.floor();
+            let (fx, fy) = (frac(size.column(lon)), frac(size.row(lat)));
+            let (ax, ay) = (fx * (1.0 - fx) / 2.0, fy * (1.0 - fy) / 2.0);
+            let row = |dy: i64| ax * (at(x as i64 - 1, y as i64 + dy) + at(x as i64 + 1, y as i64 + dy)) + (1.0 - 2.0 * ax) * at(x as i64, y as i64 + dy);
+            let expected = ay * (row(-1) + row(1)) + (1.0 - 2.0 * ay) * row(0);
+            // Weights in 1/256: within a grey level of the exact kernel.
+            assert!((f64::from(*b.get(x, y)) - expected).abs() <= 1.0, "({x}, {y}): {} against {expected:.2}", b.get(x, y));
+            checked += usize::from(ax > 0.02 || ay > 0.02);
+        }
+        assert!(checked >= 3, "the pixels checked must be blurred");
+    }
+
+    /// A scene at infinity (no parallax) seen by a turned top camera: rectified, the top image is
+    /// the bottom image up to the resampling's blur, and the bottom image given that blur agrees
+    /// with it better than the sharp one does.
+    #[test]
+    fn the_made_up_blur_brings_the_pair_together() {
+        let size = Equirect::new(256, 128).unwrap();
+        // Fine texture: a few pixels per period, where the bilinear blur shows.
+        let fine = |v: Vec3| 127.5 + 60.0 * (40.0 * v[0] + 13.0 * v[2]).sin() + 40.0 * (31.0 * v[1] - 17.0 * v[2]).cos();
+        let rot = Rotation::new(1.3, -2.2, 1.7).unwrap();
+        let m = rot.matrix();
+        let raw_top = render(size, |u| fine(apply(&m, u)));
+        let bottom = render(size, fine);
+        let rig = Rig::new(0.2, 0.5).unwrap().with_top_rotation(rot);
+        let (t, b) = Rectification::new(size, &rig).grey_pair(raw_top, bottom.clone());
+        let (sharp, made_up) = (mean_abs(&t, &bottom, 8..120), mean_abs(&t, &b, 8..120));
+        eprintln!("rectified top against the bottom image: sharp {sharp:.3}, made up {made_up:.3} grey levels");
+        assert!(made_up < 0.5 * sharp, "made up {made_up} against sharp {sharp}");
     }
 
     #[test]
@@ -680,7 +737,7 @@ mod tests {
         eprintln!("vertical {reference:.4} ({reference_cov:.3}), tilted as vertical {as_vertical:.4} ({as_vertical_cov:.3}), rectified {rectified:.4} ({rectified_cov:.3})");
         assert!(reference < 0.03, "{reference}");
         assert!(as_vertical_cov < 0.75 * reference_cov || as_vertical > 2.0 * reference, "a tilted baseline taken as vertical: {as_vertical} ({as_vertical_cov})");
-        assert!(rectified < 1.6 * reference && rectified < 0.035, "rectified Abs Rel {rectified} against {reference}");
+        assert!(rectified < 1.3 * reference && rectified < 0.03, "rectified Abs Rel {rectified} against {reference}");
         assert!(rectified_cov > 0.8 * reference_cov, "rectified coverage {rectified_cov} against {reference_cov}");
     }
 }
