@@ -5,8 +5,10 @@ For every pair ROOT/<set>/top/<name>.png + ROOT/<set>/bottom/<name>.png, the top
 by a few known rotations -- yaw by whole-column shifts, pitch and roll by OpenCV's remap (a
 resampler independent of panodepth's own) -- then `panodepth calibrate` estimates the rotation and
 `panodepth sgm --rig` matches the turned pair through it. Prints, per case, the rotation found, its
-error per axis, and SGM's valid fraction for the unturned pair, the turned pair taken as aligned and
-the turned pair rectified. With --as-is, every pair is also calibrated as it is (a captured rig).
+error per axis, SGM's valid fraction for the unturned pair, the turned pair taken as aligned and
+the turned pair rectified, and how far the rectified pair's depth is from the unturned pair's (the
+mean relative difference on the pixels both keep: what resampling costs SGM's accuracy). With
+--as-is, every pair is also calibrated as it is (a captured rig).
 
   scripts/rig-check.py ROOT [--baseline 0.2] [--panodepth target/release/panodepth] [--as-is]
 
@@ -67,6 +69,16 @@ def valid(pd, top, bottom, rig_args, out):
     return float(re.search(r"valid=([0-9.]+)%", text).group(1))
 
 
+def depth(out):
+    return np.load(pathlib.Path(out) / "depth.npy")
+
+
+def difference(a, b):
+    """Mean relative difference of two depth maps on the pixels both keep."""
+    both = np.isfinite(a) & np.isfinite(b)
+    return float(np.mean(np.abs(a[both] / b[both] - 1.0)))
+
+
 def calibrate(pd, top, bottom, baseline, out):
     text = run([pd, "calibrate", "--top", top, "--bottom", bottom, "--baseline", str(baseline), "--out", out])
     found = json.loads(pathlib.Path(out).read_text())
@@ -85,8 +97,8 @@ def main():
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="rig-check-"))
     pd = args.panodepth
     print("| pair | turned by (yaw, pitch, roll) ° | found ° | error ° (max) | calibrate ms | "
-          "SGM valid: unturned / turned as aligned / rectified |")
-    print("|---|---|---|---|---|---|")
+          "SGM valid: unturned / turned as aligned / rectified | rectified depth vs unturned |")
+    print("|---|---|---|---|---|---|---|")
     for top_path in sorted(args.root.glob("*/top/*.png")):
         bottom_path = top_path.parent.parent / "bottom" / top_path.name
         if not bottom_path.is_file():
@@ -94,12 +106,13 @@ def main():
         name = f"{top_path.parent.parent.name}/{top_path.stem}"
         aligned = [ "--baseline", str(args.baseline)]
         base = valid(pd, str(top_path), str(bottom_path), aligned, str(tmp / "sgm"))
+        unturned = depth(tmp / "sgm")
         if args.as_is:
             found, ms, _ = calibrate(pd, str(top_path), str(bottom_path), args.baseline, str(tmp / "rig.json"))
             rect = valid(pd, str(top_path), str(bottom_path), ["--rig", str(tmp / "rig.json")], str(tmp / "sgm"))
             f = found["top_rotation_deg"]
             print(f"| {name} | as captured | {f[0]:+.3f}, {f[1]:+.3f}, {f[2]:+.3f} (σ {max(found['std_deg']):.3f}) | – | "
-                  f"{ms:.0f} | {base:.1f} / – / {rect:.1f} |")
+                  f"{ms:.0f} | {base:.1f} / – / {rect:.1f} | {difference(depth(tmp / 'sgm'), unturned):.4f} |")
         img = cv2.imread(str(top_path), cv2.IMREAD_COLOR)
         w = img.shape[1]
         for yaw_cols, pitch, roll in cases:
@@ -112,7 +125,8 @@ def main():
             as_aligned = valid(pd, str(turned), str(bottom_path), aligned, str(tmp / "sgm"))
             rect = valid(pd, str(turned), str(bottom_path), ["--rig", str(tmp / "rig.json")], str(tmp / "sgm"))
             print(f"| {name} | {truth[0]:+.3f}, {truth[1]:+.3f}, {truth[2]:+.3f} | {f[0]:+.3f}, {f[1]:+.3f}, {f[2]:+.3f} | "
-                  f"{err.max():.3f} | {ms:.0f} | {base:.1f} / {as_aligned:.1f} / {rect:.1f} |")
+                  f"{err.max():.3f} | {ms:.0f} | {base:.1f} / {as_aligned:.1f} / {rect:.1f} | "
+                  f"{difference(depth(tmp / 'sgm'), unturned):.4f} |")
 
 
 if __name__ == "__main__":
