@@ -94,7 +94,8 @@ pub struct StageTimings {
     pub network_ms: f64,
     /// SGM, rectification included.
     pub sgm_ms: f64,
-    /// Rectifying a turned top camera's pair for SGM (0 for an aligned rig).
+    /// Rectifying the pair for SGM (a turned top camera or a tilted baseline; 0 for an aligned
+    /// rig). A tilted baseline's maps are read back into the bottom grid by SGM's output stage.
     pub rectify_ms: f64,
     pub fusion_ms: f64,
     pub total_ms: f64,
@@ -178,9 +179,10 @@ pub struct Pipeline {
     last_rectifier: Mutex<Option<Arc<Rectification>>>,
 }
 
-/// Largest sampling maps kept between requests: a 2048×1024 turned camera's (8 bytes per pixel),
-/// or a 1024×512 tilted baseline's (8 + 8 + 4).
-pub const RECTIFIER_CACHE_BYTES: usize = 16 << 20;
+/// Largest rectification kept between requests: a 2048×1024 turned camera's (its sampling map, 8
+/// bytes per pixel, and the bottom image's make-up weights, 2), or a 1024×512 tilted baseline's
+/// (two maps, 8 + 8, the map back, 4, and two images' weights, 2 + 2).
+pub const RECTIFIER_CACHE_BYTES: usize = 24 << 20;
 
 impl Pipeline {
     pub fn new(engine: Engine, config: PipelineConfig) -> Result<Self, Error> {
@@ -370,7 +372,7 @@ impl Pipeline {
 
     /// SGM on the pair, the top image first rectified into the bottom camera's orientation (a
     /// turned top camera; nothing is resampled for an aligned rig) and, for a tilted baseline,
-    /// both into the baseline's frame and SGM's maps back, with the rectification's wall time.
+    /// both into the baseline's frame and SGM's maps read back, with the rectification's wall time.
     /// Runs on the SGM pool.
     fn run_sgm(&self, top: &RgbImage, bottom: &Plane<u8>, size: Equirect, rig: &Rig) -> Result<(SgmOutput, f64), Error> {
         let mut params = self.sgm_params.clone();
@@ -387,17 +389,12 @@ impl Pipeline {
             (top, Some(bottom))
         };
         let bottom = filtered_bottom.as_ref().unwrap_or(bottom);
-        let mut rectify_ms = if filtered_bottom.is_some() { t.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
+        let rectify_ms = if filtered_bottom.is_some() { t.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
         // Reuse a matcher (and its buffers) made for the same parameters; the search range only
         // changes with the image size or rig, so a steady stream of frames always finds one.
         let mut matcher = self.matchers.take(&params);
-        let result = StereoPair::new(&top, bottom).and_then(|pair| matcher.compute(&self.sgm_pool, pair, &rig.aligned()));
+        let result = StereoPair::new(&top, bottom).and_then(|pair| matcher.compute_rectified(&self.sgm_pool, pair, &rectification));
         self.matchers.give_back(matcher);
-        let t = Instant::now();
-        let result = result?.into_bottom_grid(&rectification);
-        if rectification.is_tilted() {
-            rectify_ms += t.elapsed().as_secs_f64() * 1e3;
-        }
-        Ok((result, rectify_ms))
+        Ok((result?, rectify_ms))
     }
 }

@@ -228,9 +228,10 @@ fn check_rig(rig: Option<proto::Rig>, defaults: RigDefaults) -> Result<Rig, Serv
 /// (depth, network depth, SGM depth, confidence: 16 as planes, 16 more as encoded tensors),
 /// fusion's per-pixel planes (its anchors, 12, and its answer and confidence, 8: its solves run
 /// on grids of a few thousand cells, its caps' fit on a sample of 1 row in 64, under 1), and for
-/// a turned top camera the rectified grey pair, its filter's u16 rows and the sampling map
-/// (~13), for a tilted baseline also the bottom image's map, the map back and SGM's planes
-/// brought back (~38 more): about 170, the rest headroom for what is not counted plane by plane
+/// a turned top camera the rectified grey pair, its filter's u16 rows, the sampling map and the
+/// bottom image's make-up weights (~15), for a tilted baseline also the bottom image's map and
+/// the top image's weights, the map back and SGM's planes read back (~40 more): about 174, the
+/// rest headroom for what is not counted plane by plane
 /// (the allocator's size classes and per-thread caches, the encoders' and decoders' buffers).
 pub const PER_PIXEL_BYTES: u64 = 216;
 

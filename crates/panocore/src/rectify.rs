@@ -23,7 +23,7 @@
 //! [`Rectification`] also turns the bottom image, into the frame whose +Z is the baseline (the
 //! smallest rotation from the bottom camera's frame, [`baseline_frame`]). SGM then matches in that
 //! frame, and its maps are brought back to the bottom camera's own grid by each pixel's nearest
-//! value ([`Rectification::to_bottom_grid`]): depth is a distance from the bottom camera's centre,
+//! value ([`crate::sgm::Sgm::compute_rectified`]): depth is a distance from the bottom camera's centre,
 //! which the rotation does not change, and nearest values mix no depths across an edge.
 
 use std::f32::consts::PI;
@@ -308,6 +308,23 @@ impl Fractions<'_> {
     }
 }
 
+/// Per pixel of an image sampled at the fractions `own`, the weights (1/256, along rows and along
+/// columns) of the kernels that bring it up to the blur of the fractions `other`
+/// ([`make_up_weight`]); `None` where no pixel needs any.
+fn make_up_weights(size: Equirect, own: Fractions<'_>, other: Fractions<'_>) -> Option<Vec<[u8; 2]>> {
+    if matches!(other, Fractions::Whole) || size.width() < 3 {
+        return None;
+    }
+    let weights: Vec<[u8; 2]> = (0..size.pixels())
+        .into_par_iter()
+        .map(|i| {
+            let (a, b) = (own.at(i), other.at(i));
+            [0, 1].map(|axis| make_up_weight(a[axis], b[axis]) as u8)
+        })
+        .collect();
+    weights.iter().any(|&w| w != [0, 0]).then_some(weights)
+}
+
 /// The weight `a`, in 1/256, of the kernel `[a, 1 − 2a, a]` that brings a sample at fraction
 /// `own` (1/256) up to the blur of one at `other`: a bilinear sample at fraction `f` has variance
 /// `f·(1 − f)`, the kernel `2a`, and variances add. 0 where `own` is already the more blurred;
@@ -340,6 +357,8 @@ pub struct Rectification {
     top: Rectifier,
     /// `None` for a vertical baseline: the bottom image and SGM's maps stay where they are.
     tilt: Option<Tilt>,
+    /// The top and the bottom image's make-up weights ([`make_up_weights`]), found once.
+    make_up: [Option<Vec<[u8; 2]>>; 2],
 }
 
 struct Tilt {
@@ -364,7 +383,9 @@ impl Rectification {
             Some(_) => Rectifier::new(size, Rotation::from_matrix(&mat_mul(&transpose(&b), &r.matrix()))),
             None => Rectifier::new(size, r),
         };
-        Self { size, rig: *rig, top, tilt }
+        let (t, b) = (top.fractions(), tilt.as_ref().map_or(Fractions::Whole, |t| t.bottom.fractions()));
+        let make_up = [make_up_weights(size, t, b), make_up_weights(size, b, t)];
+        Self { size, rig: *rig, top, tilt, make_up }
     }
 
     /// Nothing is resampled: the rig is aligned (or too nearly so to matter).
@@ -382,9 +403,10 @@ impl Rectification {
         self.size == size && self.rig.top_rotation() == rig.top_rotation() && self.rig.baseline_direction() == rig.baseline_direction()
     }
 
-    /// Bytes held by the sampling maps.
+    /// Bytes held by the sampling maps and the make-up weights.
     pub fn bytes(&self) -> usize {
-        self.top.bytes() + self.tilt.as_ref().map_or(0, |t| t.bottom.bytes() + std::mem::size_of_val(t.back.as_slice()))
+        let make_up: usize = self.make_up.iter().flatten().map(|w| std::mem::size_of_val(w.as_slice())).sum();
+        self.top.bytes() + self.tilt.as_ref().map_or(0, |t| t.bottom.bytes() + std::mem::size_of_val(t.back.as_slice())) + make_up
     }
 
     /// The grey pair SGM matches: both images in the rectified frame, and each pixel of the less
@@ -399,55 +421,54 @@ impl Rectification {
             Some(t) => rayon::join(|| self.top.grey(&top), || t.bottom.grey(&bottom)),
             None => (self.top.grey(&top), bottom),
         };
-        let (t, b) = (self.top.fractions(), self.tilt.as_ref().map_or(Fractions::Whole, |t| t.bottom.fractions()));
-        rayon::join(|| make_up(top, t, b), || make_up(bottom, b, t))
+        let [t, b] = &self.make_up;
+        rayon::join(|| make_up(top, t.as_deref()), || make_up(bottom, b.as_deref()))
     }
 
-    /// A map of the rectified frame (SGM's) in the bottom camera's own grid, each pixel taking
-    /// its nearest value; unchanged for a vertical baseline.
-    ///
-    /// # Panics
-    /// If `plane` is not this rectification's size.
-    pub fn to_bottom_grid<T: Copy + Send + Sync>(&self, plane: Plane<T>) -> Plane<T> {
-        let Some(t) = &self.tilt else { return plane };
-        let (w, h) = (self.size.width(), self.size.height());
-        assert_eq!((plane.width(), plane.height()), (w, h), "rectification size");
-        let src = plane.data();
-        Plane::from_vec(w, h, t.back.par_iter().map(|&i| src[i as usize]).collect())
+    /// The rig this rectification is for.
+    pub fn rig(&self) -> &Rig {
+        &self.rig
+    }
+
+    /// For a tilted baseline, each bottom-grid pixel's nearest pixel of the rectified frame
+    /// (row-major indices): where [`crate::sgm::Sgm::compute_rectified`] reads its maps.
+    pub(crate) fn bottom_grid_sources(&self) -> Option<&[u32]> {
+        self.tilt.as_ref().map(|t| t.back.as_slice())
     }
 }
 
-/// `p`, sampled at the fractions `own`, given per pixel the kernel `[a, 1 − 2a, a]` that brings it
-/// up to the blur of the fractions `other` ([`make_up_weight`]): along rows (wrapping at the seam),
-/// then along columns (clamped at the poles). Unchanged where `other` is on whole pixels.
-fn make_up(p: Plane<u8>, own: Fractions<'_>, other: Fractions<'_>) -> Plane<u8> {
+/// `p` given per pixel the kernels `[a, 1 − 2a, a]` of `weights` (1/256; see
+/// [`make_up_weights`]): along rows (wrapping at the seam), then along columns (clamped at the
+/// poles). Unchanged without weights.
+fn make_up(p: Plane<u8>, weights: Option<&[[u8; 2]]>) -> Plane<u8> {
+    let Some(weights) = weights else { return p };
     let (w, h) = (p.width(), p.height());
-    if matches!(other, Fractions::Whole) || w < 3 {
-        return p;
-    }
     let src = p.data();
-    let weight = |i: usize, axis: usize| make_up_weight(own.at(i)[axis], other.at(i)[axis]);
     // Fixed point, weights out of 256: rows hold 256 × the row-filtered value (≤ 65 280, a u16);
     // a column sum is ≤ 256 × that (a u32), rounded back by a shift of 16.
     // Both planes are written whole, so they are not zeroed first (a pass of its own).
     let mut rows: Vec<u16> = Vec::with_capacity(w * h);
-    rows.spare_capacity_mut()[..w * h].par_chunks_mut(w).zip(src.par_chunks(w)).enumerate().for_each(|(y, (out, line))| {
+    rows.spare_capacity_mut()[..w * h].par_chunks_mut(w).zip(src.par_chunks(w)).zip(weights.par_chunks(w)).for_each(|((out, line), wts)| {
         let at = |x: usize| u32::from(line[x]);
-        for (x, o) in out.iter_mut().enumerate() {
-            let a = weight(y * w + x, 0);
-            let (left, right) = (at(if x == 0 { w - 1 } else { x - 1 }), at(if x + 1 == w { 0 } else { x + 1 }));
-            o.write((a * (left + right) + (256 - 2 * a) * at(x)) as u16);
+        let tap = |x: usize, left: u32, right: u32| {
+            let a = u32::from(wts[x][0]);
+            (a * (left + right) + (256 - 2 * a) * at(x)) as u16
+        };
+        out[0].write(tap(0, at(w - 1), at(1)));
+        for x in 1..w - 1 {
+            out[x].write(tap(x, at(x - 1), at(x + 1)));
         }
+        out[w - 1].write(tap(w - 1, at(w - 2), at(0)));
     });
     // SAFETY: every row of `w · h` was written above.
     unsafe { rows.set_len(w * h) };
     let mut out: Vec<u8> = Vec::with_capacity(w * h);
-    out.spare_capacity_mut()[..w * h].par_chunks_mut(w).enumerate().for_each(|(y, line)| {
+    out.spare_capacity_mut()[..w * h].par_chunks_mut(w).zip(weights.par_chunks(w)).enumerate().for_each(|(y, (line, wts))| {
         let up = &rows[y.saturating_sub(1) * w..][..w];
         let down = &rows[(y + 1).min(h - 1) * w..][..w];
         let here = &rows[y * w..][..w];
-        for (x, (((o, u), d), c)) in line.iter_mut().zip(up).zip(down).zip(here).enumerate() {
-            let a = weight(y * w + x, 1);
+        for ((((o, u), d), c), wt) in line.iter_mut().zip(up).zip(down).zip(here).zip(wts) {
+            let a = u32::from(wt[1]);
             o.write(((a * (u32::from(*u) + u32::from(*d)) + (256 - 2 * a) * u32::from(*c) + (1 << 15)) >> 16) as u8);
         }
     });
@@ -665,8 +686,7 @@ mod tests {
         assert!(r.is_identity() && !r.is_tilted() && r.bytes() == 0);
         let (top, bottom) = (render(size, pattern), render(size, |v| pattern([v[1], v[2], v[0]])));
         assert_eq!(r.grey_pair(top.clone(), bottom.clone()), (top, bottom));
-        let depth = Plane::from_vec(64, 32, (0..64 * 32).map(|i| i as f32).collect());
-        assert_eq!(r.to_bottom_grid(depth.clone()), depth);
+        assert!(r.bottom_grid_sources().is_none());
         // A tilt under a tenth of a pixel is no tilt.
         let tiny = rig.with_baseline_direction([1e-5, 0.0, 1.0]).unwrap();
         assert!(Rectification::new(size, &tiny).is_identity());
@@ -684,12 +704,13 @@ mod tests {
         let b = baseline_frame(rig.baseline_direction());
         // The rectified frame's map of its pixels' directions in the bottom camera's frame.
         let (w, h) = (size.width(), size.height());
-        let rectified: Vec<[f32; 3]> = (0..w * h).map(|i| apply(&b, size.ray((i % w) as f64, (i / w) as f64)).map(|c| c as f32)).collect();
-        let back = r.to_bottom_grid(Plane::from_vec(w, h, rectified));
+        let sources = r.bottom_grid_sources().expect("a tilted baseline's map back");
         let px = size.rad_per_px();
         for y in 4..h - 4 {
             for x in 0..w {
-                let v = back.get(x, y).map(f64::from);
+                // The source pixel's direction in the rectified frame, in the bottom camera's.
+                let s = sources[y * w + x] as usize;
+                let v = apply(&b, size.ray((s % w) as f64, (s / w) as f64));
                 let angle = dot(v, size.ray(x as f64, y as f64)).clamp(-1.0, 1.0).acos();
                 assert!(angle <= 0.75 * px, "({x}, {y}): {:.2} px away", angle / px);
             }
@@ -716,8 +737,7 @@ mod tests {
             let top = render_view(&scene, size, rig.top_centre());
             let r = Rectification::new(size, if rectify { rig } else { &vertical });
             let (t, b) = pool.install(|| r.grey_pair(luma(&top.color), luma(&bottom.color)));
-            let out = Sgm::new(params.clone()).compute(&pool, crate::pair::StereoPair::new(&t, &b).unwrap(), &rig.aligned()).unwrap();
-            let out = pool.install(|| out.into_bottom_grid(&r));
+            let out = Sgm::new(params.clone()).compute_rectified(&pool, crate::pair::StereoPair::new(&t, &b).unwrap(), &r).unwrap();
             let (mut err, mut valid, mut n) = (0.0, 0, 0);
             for y in size.height() / 6..size.height() * 5 / 6 {
                 for x in 0..size.width() {

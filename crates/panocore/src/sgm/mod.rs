@@ -109,8 +109,8 @@ use workspace::{Workspace, grow};
 /// The largest workspace one call may allocate.
 pub const MAX_WORKSPACE_BYTES: usize = 8 << 30;
 
-/// The matcher's result, in the bottom camera's pixel grid (of the rectified frame for a tilted
-/// baseline until [`SgmOutput::into_bottom_grid`]).
+/// The matcher's result, in the bottom camera's pixel grid ([`Sgm::compute_rectified`] brings a
+/// tilted baseline's back from the frame it was matched in).
 #[derive(Clone, Debug)]
 pub struct SgmOutput {
     /// Angular disparity `θ_bottom − θ_top` in radians (`rows · π/H`); NaN where invalid.
@@ -138,19 +138,48 @@ impl SgmOutput {
         DisparityScore::of(size, rig, gt_depth, &rows, polar_limit_deg)
     }
 
-    /// A result matched in `rectification`'s frame, in the bottom camera's own grid (each map by
-    /// its pixels' nearest values); unchanged for a vertical baseline. Disparities stay those of
-    /// the rectified frame, where they were measured.
-    pub fn into_bottom_grid(self, rectification: &crate::rectify::Rectification) -> Self {
-        if !rectification.is_tilted() {
-            return self;
+    /// Every map read through `back` (output pixel `i` takes the value at `back[i]`), in one pass.
+    fn read_through(self, back: &[u32]) -> Self {
+        let (w, h) = (self.depth_m.width(), self.depth_m.height());
+        let n = w * h;
+        let (mut rad, mut depth, mut conf, mut valid) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
+        let (mut weak_rad, mut weak_depth) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        let src = (self.disparity_rad.data(), self.depth_m.data(), self.confidence.data(), self.valid.data(), self.weak_disparity_rad.data(), self.weak_depth_m.data());
+        rad.spare_capacity_mut()[..n]
+            .par_chunks_mut(w)
+            .zip(depth.spare_capacity_mut()[..n].par_chunks_mut(w))
+            .zip(conf.spare_capacity_mut()[..n].par_chunks_mut(w).zip(valid.spare_capacity_mut()[..n].par_chunks_mut(w)))
+            .zip(weak_rad.spare_capacity_mut()[..n].par_chunks_mut(w).zip(weak_depth.spare_capacity_mut()[..n].par_chunks_mut(w)))
+            .zip(back.par_chunks(w))
+            .for_each(|((((rad, depth), (conf, valid)), (weak_rad, weak_depth)), back)| {
+                for (x, &s) in back.iter().enumerate() {
+                    let s = s as usize;
+                    rad[x].write(src.0[s]);
+                    depth[x].write(src.1[s]);
+                    conf[x].write(src.2[s]);
+                    valid[x].write(src.3[s]);
+                    weak_rad[x].write(src.4[s]);
+                    weak_depth[x].write(src.5[s]);
+                }
+            });
+        // SAFETY: every element of every row was written above.
+        unsafe {
+            rad.set_len(n);
+            depth.set_len(n);
+            conf.set_len(n);
+            valid.set_len(n);
+            weak_rad.set_len(n);
+            weak_depth.set_len(n);
         }
-        let r = rectification;
-        let ((disparity_rad, depth_m), (confidence, (valid, (weak_disparity_rad, weak_depth_m)))) = rayon::join(
-            || (r.to_bottom_grid(self.disparity_rad), r.to_bottom_grid(self.depth_m)),
-            || (r.to_bottom_grid(self.confidence), (r.to_bottom_grid(self.valid), (r.to_bottom_grid(self.weak_disparity_rad), r.to_bottom_grid(self.weak_depth_m)))),
-        );
-        Self { disparity_rad, depth_m, confidence, valid, weak_disparity_rad, weak_depth_m, timings: self.timings }
+        Self {
+            disparity_rad: Plane::from_vec(w, h, rad),
+            depth_m: Plane::from_vec(w, h, depth),
+            confidence: Plane::from_vec(w, h, conf),
+            valid: Plane::from_vec(w, h, valid),
+            weak_disparity_rad: Plane::from_vec(w, h, weak_rad),
+            weak_depth_m: Plane::from_vec(w, h, weak_depth),
+            timings: self.timings,
+        }
     }
 
     /// The maps fusion anchors on.
@@ -265,6 +294,25 @@ impl Sgm {
     /// camera is turned (rectify the top image and pass [`Rig::aligned`]) or the workspace would
     /// exceed [`MAX_WORKSPACE_BYTES`].
     pub fn compute(&mut self, pool: &rayon::ThreadPool, pair: StereoPair<&Plane<u8>>, rig: &Rig) -> Result<SgmOutput> {
+        self.run(pool, pair, rig, None)
+    }
+
+    /// Matches the pair that `rectification` made ([`crate::rectify::Rectification::grey_pair`])
+    /// and returns its maps in the bottom camera's own grid: for a tilted baseline the output
+    /// stage reads them back, each bottom pixel taking the value of its nearest pixel of the frame
+    /// it was matched in (depth is a distance from the bottom camera's centre, unchanged by the
+    /// rotation, and a nearest value mixes no depths across an edge); disparities stay those of
+    /// that frame, where they were measured.
+    ///
+    /// # Errors
+    /// As [`Sgm::compute`].
+    pub fn compute_rectified(&mut self, pool: &rayon::ThreadPool, pair: StereoPair<&Plane<u8>>, rectification: &crate::rectify::Rectification) -> Result<SgmOutput> {
+        self.run(pool, pair, &rectification.rig().aligned(), rectification.bottom_grid_sources())
+    }
+
+    /// [`Sgm::compute`], the outputs read through `back` (each output pixel's index in the
+    /// matched frame) when given.
+    fn run(&mut self, pool: &rayon::ThreadPool, pair: StereoPair<&Plane<u8>>, rig: &Rig, back: Option<&[u32]>) -> Result<SgmOutput> {
         let t_all = Instant::now();
         let size = pair.size();
         self.check(size, rig)?;
@@ -295,7 +343,13 @@ impl Sgm {
         } else {
             &ws.margin[..w * h]
         };
-        let out = timed(&mut t.output_ms, || outputs(kernel.isa, pool, size, baseline_m, disp, margin, &ws.diff[..w * h], p.consistency_tolerance_px, weak));
+        let out = timed(&mut t.output_ms, || {
+            let out = outputs(kernel.isa, pool, size, baseline_m, disp, margin, &ws.diff[..w * h], p.consistency_tolerance_px, weak);
+            match back {
+                Some(back) => pool.install(|| out.read_through(back)),
+                None => out,
+            }
+        });
         t.total_ms = ms(t_all);
         Ok(SgmOutput { timings: t, ..out })
     }

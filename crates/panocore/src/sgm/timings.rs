@@ -20,7 +20,8 @@ pub struct SgmTimings {
     pub median_ms: f64,
     /// Edge-aware smoothing of the sub-pixel disparity.
     pub smooth_ms: f64,
-    /// Polar rule, radians, triangulation, confidence.
+    /// Polar rule, radians, triangulation, confidence (and a tilted baseline's maps read back into
+    /// the bottom camera's grid).
     pub output_ms: f64,
     pub total_ms: f64,
 }

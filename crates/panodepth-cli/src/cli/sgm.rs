@@ -88,14 +88,11 @@ pub fn run(args: SgmArgs) -> anyhow::Result<()> {
     let mut out = None;
     for _ in 0..args.repeat {
         let t = Instant::now();
-        let o = sgm.compute(&pool, StereoPair::new(&top, &bottom)?, &rig.aligned())?;
+        let o = sgm.compute_rectified(&pool, StereoPair::new(&top, &bottom)?, &rectification)?;
         times.push(t.elapsed().as_secs_f64() * 1e3);
         out = Some(o);
     }
-    // A tilted baseline's maps back into the bottom camera's grid, counted with the rectification.
-    let t_back = Instant::now();
-    let out = pool.install(|| out.expect("repeat ≥ 1").into_bottom_grid(&rectification));
-    let rectify_ms = rectify_ms + t_back.elapsed().as_secs_f64() * 1e3;
+    let out = out.expect("repeat ≥ 1");
     times.sort_by(f64::total_cmp);
     let median = times[times.len() / 2];
 
