@@ -255,55 +255,32 @@ pub fn anchored_fusion(
     let scale = median_scale(network_inv_depth, sgm.depth_m, sgm.confidence, params)?;
     let p = &params.anchored;
 
-    // `e^(−g)`: the network's inverse depth at the global scale; where it has no value (or is
-    // not used), the global median, so that the solve fills from the anchors alone. The answer
-    // off the anchors is `e^(g + δ) = e^δ · e^(−g)⁻¹`: no logarithm of the network is ever taken.
-    let median_inv = scale.median_sgm_inv;
+    // The answer off the anchors is `e^(g + δ) = e^δ · e^(−g)⁻¹`: no logarithm of the network is
+    // ever taken.
+    let align = Alignment { use_network: p.use_network, scale: scale.scale, median_inv: scale.median_sgm_inv };
     let rows_per_rad = (h as f64 / std::f64::consts::PI) as f32;
     let (floor, matching) = (p.sgm_noise_log as f32, p.disparity_noise_px as f32);
     let weak_confidence = p.weak_confidence.clamp(0.0, 1.0) as f32;
-    // The network's inverse depth at the global scale, `e^(−g)`: computed where it is needed
-    // rather than kept, one plane less to write and read back.
-    let align = |q: f32| if p.use_network && q.is_finite() && q > 0.0 { q * scale.scale } else { median_inv };
     // This plane and the answer's are written whole, row by row, and not zeroed first: a zeroed
     // allocation of a few MB makes jemalloc clear the reused memory (or the kernel fault fresh
     // zero pages in), which costs as much as a pass.
     let mut anchor: Vec<Anchor> = Vec::with_capacity(n);
+    let pass = AnchorPass { align, rows_per_rad, floor, matching, weak_confidence };
+    let isa = sgm::Isa::detect();
     let anchors: usize = anchor.spare_capacity_mut()[..n]
         .par_chunks_mut(w)
         .enumerate()
         .map(|(y, out)| {
             let row = y * w..(y + 1) * w;
-            let (net, strong_depth) = (&network_inv_depth[row.clone()], &sgm.depth_m[row.clone()]);
-            let (strong_disparity, confidence) = (&sgm.disparity_rad[row.clone()], &sgm.confidence[row.clone()]);
-            let (weak_depth, weak_disparity) = (&sgm.weak_depth_m[row.clone()], &sgm.weak_disparity_rad[row]);
-            let mut count = 0;
-            // Iterators in step rather than indices, so that the loop carries no bounds checks.
-            let strong = strong_depth.iter().zip(strong_disparity).zip(confidence);
-            let weak = weak_depth.iter().zip(weak_disparity);
-            for (((out, &q), ((&strong_depth, &strong_disparity), &confidence)), (&weak_depth, &weak_disparity)) in
-                out.iter_mut().zip(net).zip(strong).zip(weak)
-            {
-                // Computed for every pixel and kept where SGM has a value, so that the loop has
-                // no branch on validity (`ln` of a value that is not kept is harmless bit
-                // arithmetic).
-                let strong = strong_depth.is_finite();
-                let (d, disparity) = if strong { (strong_depth, strong_disparity) } else { (weak_depth, weak_disparity) };
-                let rows = disparity * rows_per_rad;
-                // SGM's confidence without its precision factor: the noise below models that.
-                let c = if strong { confidence / sgm::precision(rows) } else { weak_confidence };
-                let spread = if rows.is_finite() && rows > 0.0 { matching / (rows * floor) } else { 0.0 };
-                let noise = 1.0 + spread * spread;
-                let candidate = Anchor {
-                    target: ln(d * align(q)),
-                    weight: c.min(1.0) / noise,
-                    signed_noise: if strong { noise } else { -noise },
-                };
-                let anchor = if d.is_finite() && d > 0.0 && c > 0.0 { candidate } else { Anchor::default() };
-                count += usize::from(anchor.weight > 0.0);
-                out.write(anchor);
-            }
-            count
+            let planes = [
+                &network_inv_depth[row.clone()],
+                &sgm.depth_m[row.clone()],
+                &sgm.disparity_rad[row.clone()],
+                &sgm.confidence[row.clone()],
+                &sgm.weak_depth_m[row.clone()],
+                &sgm.weak_disparity_rad[row],
+            ];
+            anchor_row(isa, &pass, planes, out)
         })
         .sum();
     // SAFETY: the rows (`w` long, `n / w` of them) cover `0..n`, and every element of every row
@@ -411,7 +388,7 @@ pub fn anchored_fusion(
 
     // The answer: on kept anchors SGM averaged with the aligned network by their noise (the
     // network's from its local disagreement with the anchors), the aligned network elsewhere.
-    let floor2 = floor * floor;
+    let answer = AnswerPass { align, floor2: floor * floor };
     // Each row's coarse fields are brought to its pixels first (the gathers), so that the
     // per-pixel arithmetic reads contiguous rows and chooses between its answers without a
     // branch.
@@ -424,30 +401,8 @@ pub fn anchored_fusion(
             let at_pixels = |level: &Level, field: &[f32]| level.row_values(field, y);
             let (d, m, c) = (at_pixels(&fine, &delta), at_pixels(&robust, &nearby), at_pixels(&robust, &off_anchor));
             let row = y * w..(y + 1) * w;
-            let (anchor, net, sgm_confidence) =
-                (&anchor[row.clone()], &network_inv_depth[row.clone()], &sgm.confidence[row]);
-            // Iterators in step rather than indices, so that the loop carries no bounds checks.
-            let fields = d.iter().zip(&m).zip(&c);
-            let pixels = anchor.iter().zip(net).zip(sgm_confidence);
-            for (((out_depth, out_confidence), ((&a, &q), &sgm_confidence)), ((&delta, &m), &c)) in
-                out_depth.iter_mut().zip(out_confidence.iter_mut()).zip(pixels).zip(fields)
-            {
-                let sgm_var = floor2 * a.noise();
-                let share = sgm_var / (sgm_var + m + floor2);
-                let blended = delta + (1.0 - share) * (a.target - delta);
-                let kept = a.weight > 0.0;
-                // A weak match is SGM's guess in a hole: the answer follows it, but is only as
-                // sure of it as of a hole's fill.
-                let (log, confidence) = if kept && !a.weak() {
-                    (blended, sgm_confidence.min(1.0))
-                } else if kept {
-                    (blended, c.clamp(0.0, 1.0))
-                } else {
-                    (delta, c.clamp(0.0, 1.0))
-                };
-                out_depth.write(exp(log) / align(q));
-                out_confidence.write(confidence);
-            }
+            let inputs = (&anchor[row.clone()], &network_inv_depth[row.clone()], &sgm.confidence[row]);
+            answer_row(isa, &answer, inputs, [&d, &m, &c], out_depth, out_confidence);
         });
     // SAFETY: the rows (`w` long, `n / w` of them) cover `0..n`, and every element of every row
     // was written above.
@@ -470,6 +425,110 @@ pub fn anchored_fusion(
         anchors,
         rejected,
     })
+}
+
+/// `e^(−g)`: the network's inverse depth at the global scale; where it has no value (or is not
+/// used), the global median, so that the solve fills from the anchors alone.
+#[derive(Clone, Copy)]
+struct Alignment {
+    use_network: bool,
+    /// The network's global scale.
+    scale: f32,
+    /// The global median of SGM's inverse depth.
+    median_inv: f32,
+}
+
+impl Alignment {
+    #[inline(always)]
+    fn inv(&self, q: f32) -> f32 {
+        if self.use_network && q.is_finite() && q > 0.0 { q * self.scale } else { self.median_inv }
+    }
+}
+
+/// The anchors pass's constants (see [`anchored_fusion`]).
+struct AnchorPass {
+    align: Alignment,
+    rows_per_rad: f32,
+    /// The noise floor σ₀ and SGM's matching noise in rows.
+    floor: f32,
+    matching: f32,
+    weak_confidence: f32,
+}
+
+crate::sgm::simd::dispatch!(fn anchor_row(pass: &AnchorPass, planes: [&[f32]; 6], out: &mut [MaybeUninit<Anchor>]) -> usize => anchor_row_body);
+
+/// One row of anchors from the row's network inverse depth and SGM's depth, disparity,
+/// confidence, weak depth and weak disparity (`planes`); returns how many have a weight.
+#[inline(always)]
+fn anchor_row_body(pass: &AnchorPass, planes: [&[f32]; 6], out: &mut [MaybeUninit<Anchor>]) -> usize {
+    let [net, strong_depth, strong_disparity, confidence, weak_depth, weak_disparity] = planes;
+    let mut count = 0;
+    // Iterators in step rather than indices, so that the loop carries no bounds checks.
+    let strong = strong_depth.iter().zip(strong_disparity).zip(confidence);
+    let weak = weak_depth.iter().zip(weak_disparity);
+    for (((out, &q), ((&strong_depth, &strong_disparity), &confidence)), (&weak_depth, &weak_disparity)) in
+        out.iter_mut().zip(net).zip(strong).zip(weak)
+    {
+        // Computed for every pixel and kept where SGM has a value, so that the loop has no
+        // branch on validity (`ln` of a value that is not kept is harmless bit arithmetic).
+        let strong = strong_depth.is_finite();
+        let (d, disparity) = if strong { (strong_depth, strong_disparity) } else { (weak_depth, weak_disparity) };
+        let rows = disparity * pass.rows_per_rad;
+        // SGM's confidence without its precision factor: the noise below models that.
+        let c = if strong { confidence / sgm::precision(rows) } else { pass.weak_confidence };
+        let spread = if rows.is_finite() && rows > 0.0 { pass.matching / (rows * pass.floor) } else { 0.0 };
+        let noise = 1.0 + spread * spread;
+        let candidate = Anchor {
+            target: ln(d * pass.align.inv(q)),
+            weight: c.min(1.0) / noise,
+            signed_noise: if strong { noise } else { -noise },
+        };
+        let anchor = if d.is_finite() && d > 0.0 && c > 0.0 { candidate } else { Anchor::default() };
+        count += usize::from(anchor.weight > 0.0);
+        out.write(anchor);
+    }
+    count
+}
+
+/// The answer pass's constants (see [`anchored_fusion`]).
+struct AnswerPass {
+    align: Alignment,
+    /// σ₀².
+    floor2: f32,
+}
+
+crate::sgm::simd::dispatch!(fn answer_row(pass: &AnswerPass, pixels: (&[Anchor], &[f32], &[f32]), fields: [&[f32]; 3], out_depth: &mut [MaybeUninit<f32>], out_confidence: &mut [MaybeUninit<f32>]) => answer_row_body);
+
+/// One row of the answer from the row's anchors, network inverse depth and SGM confidence
+/// (`pixels`) and the coarse fields at its pixels (`fields`: the offset δ, the anchors' mean
+/// squared residual, the confidence off the anchors).
+#[inline(always)]
+fn answer_row_body(pass: &AnswerPass, pixels: (&[Anchor], &[f32], &[f32]), fields: [&[f32]; 3], out_depth: &mut [MaybeUninit<f32>], out_confidence: &mut [MaybeUninit<f32>]) {
+    let (anchor, net, sgm_confidence) = pixels;
+    let [d, m, c] = fields;
+    let floor2 = pass.floor2;
+    // Iterators in step rather than indices, so that the loop carries no bounds checks.
+    let fields = d.iter().zip(m).zip(c);
+    let pixels = anchor.iter().zip(net).zip(sgm_confidence);
+    for (((out_depth, out_confidence), ((&a, &q), &sgm_confidence)), ((&delta, &m), &c)) in
+        out_depth.iter_mut().zip(out_confidence.iter_mut()).zip(pixels).zip(fields)
+    {
+        let sgm_var = floor2 * a.noise();
+        let share = sgm_var / (sgm_var + m + floor2);
+        let blended = delta + (1.0 - share) * (a.target - delta);
+        let kept = a.weight > 0.0;
+        // A weak match is SGM's guess in a hole: the answer follows it, but is only as sure of
+        // it as of a hole's fill.
+        let (log, confidence) = if kept && !a.weak() {
+            (blended, sgm_confidence.min(1.0))
+        } else if kept {
+            (blended, c.clamp(0.0, 1.0))
+        } else {
+            (delta, c.clamp(0.0, 1.0))
+        };
+        out_depth.write(exp(log) / pass.align.inv(q));
+        out_confidence.write(confidence);
+    }
 }
 
 /// The anchors' mean squared residual where none is near: large enough that SGM keeps its value.

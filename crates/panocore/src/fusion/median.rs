@@ -96,8 +96,9 @@ pub fn median_scale(
     Ok(Scale { scale: median_sgm_inv / median_network_inv, median_network_inv, median_sgm_inv, support })
 }
 
-/// Voters are gathered in bands of this many pixels, in parallel.
-const BAND: usize = 1 << 14;
+/// Voters are gathered in bands of this many pixels, in parallel: few enough that each band's
+/// histograms (64 KB, zeroed and summed once per band) cost little beside its pixels.
+const BAND: usize = 1 << 16;
 
 /// Histogram bins: the leading 12 bits of a positive float (its exponent and 4 bits of its
 /// mantissa). A positive float's bits order like its value, so the bins are ordered too.
@@ -233,7 +234,7 @@ mod tests {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         // Odd and even counts, across several bands, with ties and a wide range of values.
-        for n in [1usize, 2, 3, 1000, 40_001, 40_002] {
+        for n in [1usize, 2, 3, 1000, 140_001, 140_002] {
             let values: Vec<[f32; 2]> = (0..n)
                 .map(|_| [rng.random_range(0.01f32..100.0), (rng.random_range(0..50) as f32) * 0.37 + 0.1])
                 .collect();
