@@ -832,8 +832,9 @@ impl<'a> Grid<'a> {
         }
         let total: f64 = data.iter().sum();
         let mg = Multigrid::new(m);
+        // The right-hand sides are independent solves of one system: in parallel.
         acc.rhs
-            .into_iter()
+            .into_par_iter()
             .map(|b| {
                 // Start from the given field (a previous solve of a nearby problem) or from the
                 // weighted mean, the membrane's answer far from every anchor.

@@ -100,9 +100,10 @@ pub fn median_scale(
 /// histograms (64 KB, zeroed and summed once per band) cost little beside its pixels.
 const BAND: usize = 1 << 16;
 
-/// Histogram bins: the leading 12 bits of a positive float (its exponent and 4 bits of its
-/// mantissa). A positive float's bits order like its value, so the bins are ordered too.
-const BIN_SHIFT: u32 = 19;
+/// Histogram bins: the leading 11 bits of a positive float (its exponent and 3 bits of its
+/// mantissa). A positive float's bits order like its value, so the bins are ordered too. Two
+/// values' double histograms then fill 32 KB, the size of a core's first-level cache.
+const BIN_SHIFT: u32 = 20;
 const BINS: usize = 1 << (31 - BIN_SHIFT);
 
 /// How many voters' values fall in each bin, for one of the two values a voter gives.
