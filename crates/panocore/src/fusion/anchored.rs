@@ -864,3 +864,69 @@ impl<'a> Grid<'a> {
             .collect()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The per-row passes give the same bits at every vector level the CPU offers, on rows with
+    /// every kind of pixel: SGM's, weak matches, holes, and a network with and without values.
+    #[test]
+    fn the_row_passes_are_the_same_at_every_vector_level() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let n = 1000;
+        let pick = |rng: &mut rand_chacha::ChaCha8Rng, p: f64, v: f32| if rng.random_bool(p) { v } else { f32::NAN };
+        let mut planes: [Vec<f32>; 6] = std::array::from_fn(|_| Vec::with_capacity(n));
+        for _ in 0..n {
+            let net = if rng.random_bool(0.9) { rng.random_range(0.05f32..3.0) } else { 0.0 };
+            let (d, wd) = (rng.random_range(0.3f32..20.0), rng.random_range(0.3f32..20.0));
+            let depth = pick(&mut rng, 0.6, d);
+            let weak = pick(&mut rng, 0.5, wd);
+            // Disparities (radians) and confidence where the depths have values.
+            let (disparity, weak_disparity) = (rng.random_range(0.001f32..0.3), rng.random_range(0.001f32..0.3));
+            let confidence = rng.random_range(0.0f32..1.0);
+            let values = [
+                net,
+                depth,
+                if depth.is_finite() { disparity } else { f32::NAN },
+                if depth.is_finite() { confidence } else { 0.0 },
+                weak,
+                if weak.is_finite() { weak_disparity } else { f32::NAN },
+            ];
+            for (p, v) in planes.iter_mut().zip(values) {
+                p.push(v);
+            }
+        }
+        let align = Alignment { use_network: true, scale: 0.8, median_inv: 0.4 };
+        let pass = AnchorPass { align, rows_per_rad: 256.0 / std::f32::consts::PI, floor: 0.035, matching: 0.2, weak_confidence: 0.05 };
+        let planes = planes.each_ref().map(Vec::as_slice);
+        let anchors = |isa| {
+            let mut out = vec![MaybeUninit::uninit(); n];
+            let count = anchor_row(isa, &pass, planes, &mut out);
+            // SAFETY: `anchor_row` writes every element.
+            let out: Vec<Anchor> = out.into_iter().map(|a| unsafe { a.assume_init() }).collect();
+            (count, out)
+        };
+        let fields: [Vec<f32>; 3] = std::array::from_fn(|k| (0..n).map(|_| rng.random_range(-0.5f32..0.5) * if k == 2 { -2.0 } else { 1.0 }).collect());
+        let answer = |isa, anchor: &[Anchor]| {
+            let (mut depth, mut confidence) = (vec![MaybeUninit::uninit(); n], vec![MaybeUninit::uninit(); n]);
+            let pass = AnswerPass { align, floor2: 0.035 * 0.035 };
+            answer_row(isa, &pass, (anchor, planes[0], planes[3]), fields.each_ref().map(Vec::as_slice), &mut depth, &mut confidence);
+            // SAFETY: `answer_row` writes every element of both.
+            let bits = |v: Vec<MaybeUninit<f32>>| v.into_iter().map(|x| unsafe { x.assume_init() }.to_bits()).collect::<Vec<u32>>();
+            (bits(depth), bits(confidence))
+        };
+        let (count, portable) = anchors(sgm::Isa::Portable);
+        assert!(count > n / 2 && count < n, "{count} anchors: the rows must mix every kind of pixel");
+        let portable_answer = answer(sgm::Isa::Portable, &portable);
+        for isa in sgm::Isa::available() {
+            let (c, got) = anchors(isa);
+            assert_eq!(c, count, "{isa:?}");
+            for (a, b) in got.iter().zip(&portable) {
+                assert_eq!([a.target, a.weight, a.signed_noise].map(f32::to_bits), [b.target, b.weight, b.signed_noise].map(f32::to_bits), "{isa:?}");
+            }
+            assert_eq!(answer(isa, &got), portable_answer, "{isa:?}");
+        }
+    }
+}
