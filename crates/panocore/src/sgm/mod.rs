@@ -141,45 +141,22 @@ impl SgmOutput {
     /// Every map read through `back` (output pixel `i` takes the value at `back[i]`), in one pass.
     fn read_through(self, back: &[u32]) -> Self {
         let (w, h) = (self.depth_m.width(), self.depth_m.height());
-        let n = w * h;
-        let (mut rad, mut depth, mut conf, mut valid) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
-        let (mut weak_rad, mut weak_depth) = (Vec::with_capacity(n), Vec::with_capacity(n));
         let src = (self.disparity_rad.data(), self.depth_m.data(), self.confidence.data(), self.valid.data(), self.weak_disparity_rad.data(), self.weak_depth_m.data());
-        rad.spare_capacity_mut()[..n]
-            .par_chunks_mut(w)
-            .zip(depth.spare_capacity_mut()[..n].par_chunks_mut(w))
-            .zip(conf.spare_capacity_mut()[..n].par_chunks_mut(w).zip(valid.spare_capacity_mut()[..n].par_chunks_mut(w)))
-            .zip(weak_rad.spare_capacity_mut()[..n].par_chunks_mut(w).zip(weak_depth.spare_capacity_mut()[..n].par_chunks_mut(w)))
-            .zip(back.par_chunks(w))
-            .for_each(|((((rad, depth), (conf, valid)), (weak_rad, weak_depth)), back)| {
-                for (x, &s) in back.iter().enumerate() {
+        // SAFETY: every element of every row is written.
+        let out = unsafe {
+            written_by_rows(w, h, |y, o| {
+                for (x, &s) in back[y * w..(y + 1) * w].iter().enumerate() {
                     let s = s as usize;
-                    rad[x].write(src.0[s]);
-                    depth[x].write(src.1[s]);
-                    conf[x].write(src.2[s]);
-                    valid[x].write(src.3[s]);
-                    weak_rad[x].write(src.4[s]);
-                    weak_depth[x].write(src.5[s]);
+                    o.rad[x].write(src.0[s]);
+                    o.depth[x].write(src.1[s]);
+                    o.conf[x].write(src.2[s]);
+                    o.valid[x].write(src.3[s]);
+                    o.weak_rad[x].write(src.4[s]);
+                    o.weak_depth[x].write(src.5[s]);
                 }
-            });
-        // SAFETY: every element of every row was written above.
-        unsafe {
-            rad.set_len(n);
-            depth.set_len(n);
-            conf.set_len(n);
-            valid.set_len(n);
-            weak_rad.set_len(n);
-            weak_depth.set_len(n);
-        }
-        Self {
-            disparity_rad: Plane::from_vec(w, h, rad),
-            depth_m: Plane::from_vec(w, h, depth),
-            confidence: Plane::from_vec(w, h, conf),
-            valid: Plane::from_vec(w, h, valid),
-            weak_disparity_rad: Plane::from_vec(w, h, weak_rad),
-            weak_depth_m: Plane::from_vec(w, h, weak_depth),
-            timings: self.timings,
-        }
+            })
+        };
+        Self { timings: self.timings, ..out }
     }
 
     /// The maps fusion anchors on.
@@ -808,35 +785,46 @@ pub(crate) fn outputs(
     weak: Option<&[f32]>,
 ) -> SgmOutput {
     let (w, h) = (size.width(), size.height());
-    // Fresh planes every call (the caller owns them), written without zeroing them first: under
-    // jemalloc a zeroed allocation of this size clears reused memory, a pass of its own.
+    let tol = tolerance.unwrap_or(0) as f32;
+    // SAFETY: `output_row` writes every element of the row's planes (`output_row_body` covers
+    // `0..w`).
+    pool.install(|| unsafe {
+        written_by_rows(w, h, |y, planes| {
+            let row = OutRow {
+                rad_per_px: size.rad_per_px(),
+                baseline_m,
+                lat: size.latitude(y as f64),
+                tol,
+                disp: &disp_rows[y * w..(y + 1) * w],
+                margin: &margin[y * w..(y + 1) * w],
+                diff: &diff[y * w..(y + 1) * w],
+                weak: weak.map(|s| &s[y * w..(y + 1) * w]),
+            };
+            output_row(isa, &row, planes);
+        })
+    })
+}
+
+/// A result's six `w × h` planes made row by row (in parallel on the current pool) by
+/// `fill(row, its planes)`. Fresh planes every call (the caller owns them), written without
+/// zeroing them first: under jemalloc a zeroed allocation of this size clears reused memory, a
+/// pass of its own.
+///
+/// # Safety
+/// `fill` must write every element of the six rows it is given.
+unsafe fn written_by_rows(w: usize, h: usize, fill: impl Fn(usize, OutPlanes<'_>) + Sync) -> SgmOutput {
     let n = w * h;
     let (mut rad, mut depth, mut conf, mut valid) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
     let (mut weak_rad, mut weak_depth) = (Vec::with_capacity(n), Vec::with_capacity(n));
-    let tol = tolerance.unwrap_or(0) as f32;
-    pool.install(|| {
-        rad.spare_capacity_mut()[..n]
-            .par_chunks_mut(w)
-            .zip(depth.spare_capacity_mut()[..n].par_chunks_mut(w))
-            .zip(conf.spare_capacity_mut()[..n].par_chunks_mut(w).zip(valid.spare_capacity_mut()[..n].par_chunks_mut(w)))
-            .zip(weak_rad.spare_capacity_mut()[..n].par_chunks_mut(w).zip(weak_depth.spare_capacity_mut()[..n].par_chunks_mut(w)))
-            .enumerate()
-            .for_each(|(y, (((rad, depth), (conf, valid)), (weak_rad, weak_depth)))| {
-                let row = OutRow {
-                    rad_per_px: size.rad_per_px(),
-                    baseline_m,
-                    lat: size.latitude(y as f64),
-                    tol,
-                    disp: &disp_rows[y * w..(y + 1) * w],
-                    margin: &margin[y * w..(y + 1) * w],
-                    diff: &diff[y * w..(y + 1) * w],
-                    weak: weak.map(|s| &s[y * w..(y + 1) * w]),
-                };
-                output_row(isa, &row, OutPlanes { rad, depth, conf, valid, weak_rad, weak_depth });
-            })
-    });
-    // SAFETY: `output_row` wrote every element of every row (`output_row_body` covers `0..w`),
-    // and the rows cover `0..n`.
+    rad.spare_capacity_mut()[..n]
+        .par_chunks_mut(w)
+        .zip(depth.spare_capacity_mut()[..n].par_chunks_mut(w))
+        .zip(conf.spare_capacity_mut()[..n].par_chunks_mut(w).zip(valid.spare_capacity_mut()[..n].par_chunks_mut(w)))
+        .zip(weak_rad.spare_capacity_mut()[..n].par_chunks_mut(w).zip(weak_depth.spare_capacity_mut()[..n].par_chunks_mut(w)))
+        .enumerate()
+        .for_each(|(y, (((rad, depth), (conf, valid)), (weak_rad, weak_depth)))| fill(y, OutPlanes { rad, depth, conf, valid, weak_rad, weak_depth }));
+    // SAFETY: `fill` wrote every element of every row (the caller's contract), and the rows
+    // cover `0..n`.
     unsafe {
         rad.set_len(n);
         depth.set_len(n);
