@@ -393,7 +393,7 @@ impl Pipeline {
         // Reuse a matcher (and its buffers) made for the same parameters; the search range only
         // changes with the image size or rig, so a steady stream of frames always finds one.
         let mut matcher = self.matchers.take(&params);
-        let result = StereoPair::new(&top, bottom).and_then(|pair| matcher.compute_rectified(&self.sgm_pool, pair, &rectification));
+        let result = StereoPair::new(&top, bottom).and_then(|pair| matcher.compute_rectified(&self.sgm_pool, pair, rig, &rectification));
         self.matchers.give_back(matcher);
         Ok((result?, rectify_ms))
     }

@@ -442,7 +442,7 @@ fn jackknife(rays: &[(Vec3, Vec3)], weights: &[f64], r: &Mat3) -> Option<[f64; 3
             rk = mat_mul(&axis_angle(step.map(|v| -v)), &rk);
         }
         // The small rotation from r to r_k, as a vector (the skew part of r_k·rᵀ).
-        let d = mat_mul(&rk, &transpose(&r));
+        let d = mat_mul(&rk, &transpose(r));
         deltas.push([(d[2][1] - d[1][2]) / 2.0, (d[0][2] - d[2][0]) / 2.0, (d[1][0] - d[0][1]) / 2.0]);
     }
     let k = deltas.len() as f64;

@@ -353,7 +353,10 @@ pub fn baseline_frame(direction: Vec3) -> Mat3 {
 /// top image's rectifier and, for a tilted baseline, the bottom image's and the way back.
 pub struct Rectification {
     size: Equirect,
-    rig: Rig,
+    /// The orientation it was made for: the top camera's rotation and the baseline's direction
+    /// (a rig's baseline and nearest depth do not enter it).
+    top_rotation: Rotation,
+    baseline_direction: Vec3,
     top: Rectifier,
     /// `None` for a vertical baseline: the bottom image and SGM's maps stay where they are.
     tilt: Option<Tilt>,
@@ -385,7 +388,7 @@ impl Rectification {
         };
         let (t, b) = (top.fractions(), tilt.as_ref().map_or(Fractions::Whole, |t| t.bottom.fractions()));
         let make_up = [make_up_weights(size, t, b), make_up_weights(size, b, t)];
-        Self { size, rig: *rig, top, tilt, make_up }
+        Self { size, top_rotation: r, baseline_direction: rig.baseline_direction(), top, tilt, make_up }
     }
 
     /// Nothing is resampled: the rig is aligned (or too nearly so to matter).
@@ -398,9 +401,10 @@ impl Rectification {
         self.tilt.is_some()
     }
 
-    /// Whether this is the rectification of `rig` at `size` (a cached one can be reused).
+    /// Whether this is the rectification of `rig`'s orientation at `size` (a cached one can be
+    /// reused for any rig of that orientation).
     pub fn is_for(&self, size: Equirect, rig: &Rig) -> bool {
-        self.size == size && self.rig.top_rotation() == rig.top_rotation() && self.rig.baseline_direction() == rig.baseline_direction()
+        self.size == size && self.top_rotation == rig.top_rotation() && self.baseline_direction == rig.baseline_direction()
     }
 
     /// Bytes held by the sampling maps and the make-up weights.
@@ -423,11 +427,6 @@ impl Rectification {
         };
         let [t, b] = &self.make_up;
         rayon::join(|| make_up(top, t.as_deref()), || make_up(bottom, b.as_deref()))
-    }
-
-    /// The rig this rectification is for.
-    pub fn rig(&self) -> &Rig {
-        &self.rig
     }
 
     /// For a tilted baseline, each bottom-grid pixel's nearest pixel of the rectified frame
@@ -717,6 +716,35 @@ mod tests {
         }
     }
 
+    /// A rectification depends on the rig's orientation only, so one made (and cached) for one rig
+    /// serves another of the same orientation: the depth must come from the rig matched, not from
+    /// the one the rectification was made for.
+    #[test]
+    fn a_rectification_serves_every_rig_of_its_orientation() {
+        use crate::sgm::{Sgm, SgmParams, luma};
+        use crate::synth::{Preset, Scene, render_view};
+        let size = Equirect::new(256, 128).unwrap();
+        let short = Rig::new(0.26, 0.5).unwrap().with_baseline_direction([0.04, -0.035, 1.0]).unwrap();
+        let long = Rig::new(0.52, 0.5).unwrap().with_baseline_direction([0.04, -0.035, 1.0]).unwrap();
+        let r = Rectification::new(size, &short);
+        assert!(r.is_tilted() && r.is_for(size, &long));
+        let scene = Scene::generate(Preset::Standard, 31, 0);
+        let (top, bottom) = (render_view(&scene, size, short.top_centre()), render_view(&scene, size, [0.0; 3]));
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        let (t, b) = pool.install(|| r.grey_pair(luma(&top.color), luma(&bottom.color)));
+        let params = SgmParams { num_disparities: SgmParams::disparities_for_min_depth(size, 0.26, 0.5), ..SgmParams::default() };
+        let depth = |rig: &Rig| Sgm::new(params.clone()).compute_rectified(&pool, crate::pair::StereoPair::new(&t, &b).unwrap(), rig, &r).unwrap().depth_m;
+        let (near, far) = (depth(&short), depth(&long));
+        let mut valid = 0;
+        for (n, f) in near.data().iter().zip(far.data()) {
+            if n.is_finite() {
+                valid += 1;
+                assert!((f / n - 2.0).abs() < 1e-5, "{f} against {n}: the depth of twice the baseline");
+            }
+        }
+        assert!(valid > 1000, "{valid} valid pixels");
+    }
+
     /// A baseline tilted by 3° bends the epipolar curves off the columns: SGM on the images as
     /// they are loses most of its matches, and through the rectification it matches as on a
     /// vertical rig, its depth back in the bottom camera's grid against the exact depth.
@@ -735,9 +763,11 @@ mod tests {
         // Abs Rel and coverage of the valid pixels within 60° of the horizon.
         let score = |rig: &Rig, rectify: bool| {
             let top = render_view(&scene, size, rig.top_centre());
-            let r = Rectification::new(size, if rectify { rig } else { &vertical });
+            // Taken as vertical: matched through the vertical rig's (empty) rectification.
+            let matched = if rectify { rig } else { &vertical };
+            let r = Rectification::new(size, matched);
             let (t, b) = pool.install(|| r.grey_pair(luma(&top.color), luma(&bottom.color)));
-            let out = Sgm::new(params.clone()).compute_rectified(&pool, crate::pair::StereoPair::new(&t, &b).unwrap(), &r).unwrap();
+            let out = Sgm::new(params.clone()).compute_rectified(&pool, crate::pair::StereoPair::new(&t, &b).unwrap(), matched, &r).unwrap();
             let (mut err, mut valid, mut n) = (0.0, 0, 0);
             for y in size.height() / 6..size.height() * 5 / 6 {
                 for x in 0..size.width() {

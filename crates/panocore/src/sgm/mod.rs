@@ -275,16 +275,22 @@ impl Sgm {
     }
 
     /// Matches the pair that `rectification` made ([`crate::rectify::Rectification::grey_pair`])
-    /// and returns its maps in the bottom camera's own grid: for a tilted baseline the output
-    /// stage reads them back, each bottom pixel taking the value of its nearest pixel of the frame
-    /// it was matched in (depth is a distance from the bottom camera's centre, unchanged by the
-    /// rotation, and a nearest value mixes no depths across an edge); disparities stay those of
-    /// that frame, where they were measured.
+    /// for `rig`, and returns its maps in the bottom camera's own grid: for a tilted baseline the
+    /// output stage reads them back, each bottom pixel taking the value of its nearest pixel of
+    /// the frame it was matched in (depth is a distance from the bottom camera's centre,
+    /// unchanged by the rotation, and a nearest value mixes no depths across an edge);
+    /// disparities stay those of that frame, where they were measured. The rectification depends
+    /// on the rig's orientation only, so one made for another rig of the same orientation serves
+    /// (the pipeline caches it); the depth is triangulated with `rig`'s own baseline.
     ///
     /// # Errors
-    /// As [`Sgm::compute`].
-    pub fn compute_rectified(&mut self, pool: &rayon::ThreadPool, pair: StereoPair<&Plane<u8>>, rectification: &crate::rectify::Rectification) -> Result<SgmOutput> {
-        self.run(pool, pair, &rectification.rig().aligned(), rectification.bottom_grid_sources())
+    /// As [`Sgm::compute`]; [`Error::InvalidInput`] when `rectification` is not for `rig`'s
+    /// orientation and the pair's size.
+    pub fn compute_rectified(&mut self, pool: &rayon::ThreadPool, pair: StereoPair<&Plane<u8>>, rig: &Rig, rectification: &crate::rectify::Rectification) -> Result<SgmOutput> {
+        if !rectification.is_for(pair.size(), rig) {
+            return Err(Error::invalid("the rectification was made for another rig orientation or image size"));
+        }
+        self.run(pool, pair, &rig.aligned(), rectification.bottom_grid_sources())
     }
 
     /// [`Sgm::compute`], the outputs read through `back` (each output pixel's index in the

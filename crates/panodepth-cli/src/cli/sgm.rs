@@ -88,7 +88,7 @@ pub fn run(args: SgmArgs) -> anyhow::Result<()> {
     let mut out = None;
     for _ in 0..args.repeat {
         let t = Instant::now();
-        let o = sgm.compute_rectified(&pool, StereoPair::new(&top, &bottom)?, &rectification)?;
+        let o = sgm.compute_rectified(&pool, StereoPair::new(&top, &bottom)?, &rig, &rectification)?;
         times.push(t.elapsed().as_secs_f64() * 1e3);
         out = Some(o);
     }
