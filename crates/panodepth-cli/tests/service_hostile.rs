@@ -238,16 +238,22 @@ async fn malformed_messages_oversized_frames_and_deadlines_get_their_real_codes(
         let (code, message) = h2_call(server.addr(), ESTIMATE, &body, &format!("{}m", 1 + i % 3)).await;
         assert_eq!(code, Code::DeadlineExceeded as i32, "call {i}: code {code}: {message}");
     }
-    // …also when the deadline passes while the call waits behind others.
-    let hogs: Vec<_> = (0..3)
+    // …also when the deadline passes while the call waits behind others: six calls that each
+    // take `one` alone, then one whose deadline is half of that (timed on this machine, so that
+    // the call is still queued when it passes however fast the machine is).
+    let t = Instant::now();
+    c.estimate(request("alone", &big, Mode::Sgm)).await.unwrap();
+    let one = t.elapsed();
+    let hogs: Vec<_> = (0..6)
         .map(|i| {
             let (mut c, req) = (c.clone(), request(&format!("hog{i}"), &big, Mode::Sgm));
             tokio::spawn(async move { c.estimate(req).await })
         })
         .collect();
-    tokio::time::sleep(Duration::from_millis(20)).await;
-    let (code, message) = h2_call(server.addr(), ESTIMATE, &request("queued", &room, Mode::Fused).encode_to_vec(), "40m").await;
-    assert_eq!(code, Code::DeadlineExceeded as i32, "{message}");
+    tokio::time::sleep(one / 4).await;
+    let deadline = format!("{}m", (one.as_millis() / 2).max(2));
+    let (code, message) = h2_call(server.addr(), ESTIMATE, &request("queued", &room, Mode::Fused).encode_to_vec(), &deadline).await;
+    assert_eq!(code, Code::DeadlineExceeded as i32, "deadline {deadline} (one call alone {one:?}): {message}");
     for hog in hogs {
         hog.await.unwrap().unwrap();
     }
