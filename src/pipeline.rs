@@ -258,7 +258,7 @@ impl Pipeline {
             if need_sgm {
                 scope.spawn(|_| {
                     let guide = sgm::luma(bottom);
-                    sgm = Some(self.run_sgm(top, &guide, size, rig).map(|(out, ms)| (out, ms, guide)));
+                    sgm = Some(self.run_sgm(top, &guide, size, rig).map(|(out, top, ms)| (out, ms, guide, top)));
                 });
             }
             need_net.then(|| self.run_network(bottom, size, cancel))
@@ -267,13 +267,13 @@ impl Pipeline {
             Some((inv, depth, ms)) => (Some((inv, ms)), Some(depth)),
             None => (None, None),
         };
-        let (sgm, guide) = match sgm.transpose()? {
-            Some((out, rectify_ms, guide)) => {
+        let (sgm, guide, top_grey) = match sgm.transpose()? {
+            Some((out, rectify_ms, guide, top)) => {
                 timings.rectify_ms = rectify_ms;
                 timings.sgm_ms = rectify_ms + out.timings.total_ms;
-                (Some(out), Some(guide))
+                (Some(out), Some(guide), top)
             }
-            None => (None, None),
+            None => (None, None, None),
         };
         if let Some((_, ms)) = &net {
             timings.network_ms = *ms;
@@ -301,7 +301,8 @@ impl Pipeline {
                 let s = sgm.as_ref().expect("SGM ran");
                 let guide = guide.as_ref().expect("SGM ran");
                 let fused = self.sgm_pool.install(|| {
-                    fusion::anchored_fusion(size, inv.data(), &s.maps(), guide.data(), &self.fusion)
+                    let maps = fusion::SgmMaps { top_grey: top_grey.as_ref().map(Plane::data), ..s.maps() };
+                    fusion::anchored_fusion(size, inv.data(), &maps, guide.data(), &self.fusion)
                 });
                 match fused {
                     Ok(f) => {
@@ -372,9 +373,10 @@ impl Pipeline {
 
     /// SGM on the pair, the top image first rectified into the bottom camera's orientation (a
     /// turned top camera; nothing is resampled for an aligned rig) and, for a tilted baseline,
-    /// both into the baseline's frame and SGM's maps read back, with the rectification's wall time.
-    /// Runs on the SGM pool.
-    fn run_sgm(&self, top: &RgbImage, bottom: &Plane<u8>, size: Equirect, rig: &Rig) -> Result<(SgmOutput, f64), Error> {
+    /// both into the baseline's frame and SGM's maps read back; with the top image's grey levels
+    /// it matched where they are in the bottom camera's grid (not for a tilted baseline: fusion's
+    /// photometric check reads them) and the rectification's wall time. Runs on the SGM pool.
+    fn run_sgm(&self, top: &RgbImage, bottom: &Plane<u8>, size: Equirect, rig: &Rig) -> Result<(SgmOutput, Option<Plane<u8>>, f64), Error> {
         let mut params = self.sgm_params.clone();
         params.num_disparities = SgmParams::disparities_for_min_depth(size, rig.baseline_m(), rig.min_depth_m());
         let top = sgm::luma(top);
@@ -395,6 +397,6 @@ impl Pipeline {
         let mut matcher = self.matchers.take(&params);
         let result = StereoPair::new(&top, bottom).and_then(|pair| matcher.compute_rectified(&self.sgm_pool, pair, rig, &rectification));
         self.matchers.give_back(matcher);
-        Ok((result?, rectify_ms))
+        Ok((result?, (!rectification.is_tilted()).then_some(top), rectify_ms))
     }
 }

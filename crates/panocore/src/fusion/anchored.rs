@@ -34,7 +34,10 @@
 //! beyond `outlier_log` *and* beyond four times their neighbours' typical residual (the
 //! Cauchy-weighted mean around them) are dropped and filled like holes: a wrong patch disagrees
 //! alone, while where the network's shape is what is wrong, every anchor around disagrees alike
-//! and SGM stays.
+//! and SGM stays. An anchor both tests would drop is still kept when the images side with SGM
+//! ([`super::photometric`], given the top image SGM matched): a window around it matches the top
+//! image through SGM's depth far better than through the alignment's. A match a period off is
+//! an ambiguity, which the images cannot break; a network that is wrong is not.
 //!
 //! **Weak anchors.** SGM's weak matches (pixels that passed every test but the local support:
 //! textureless or repetitive surfaces, filled in by its path penalties) are anchors too, with
@@ -69,6 +72,7 @@ use crate::fusion::approx::{exp, ln};
 use crate::fusion::caps::Caps;
 use crate::fusion::median::{FusionParams, Scale, median_scale};
 use crate::fusion::membrane::{Membrane, Multigrid, SolveOptions};
+use crate::fusion::photometric::GreyPair;
 use crate::geometry::Equirect;
 use crate::sgm;
 use crate::{Error, Result};
@@ -87,6 +91,11 @@ pub struct SgmMaps<'a> {
     /// SGM's weak matches (`SgmOutput::weak_depth_m`, `weak_disparity_rad`): NaN where none.
     pub weak_depth_m: &'a [f32],
     pub weak_disparity_rad: &'a [f32],
+    /// The grey levels of the top image SGM matched, when it matched in the bottom camera's grid
+    /// (an aligned rig or a turned top camera; not a tilted baseline). With it, an anchor the
+    /// outlier test would drop is kept unless the network's depth matches the images as well
+    /// ([`super::photometric`]); without it, the test alone decides.
+    pub top_grey: Option<&'a [u8]>,
 }
 
 /// The fused answer.
@@ -307,7 +316,7 @@ pub fn anchored_fusion(
             for factor in ROBUST_SCHEDULE {
                 let inv_tau2 = 1.0 / (factor * p.robust_scale as f32).powi(2);
                 let field = reference.as_deref().unwrap_or(&zeros);
-                let acc = grid.accumulate(&robust, &mut anchor, [(&robust, field)], COARSE_STRIDE, |a, [delta]| {
+                let acc = grid.accumulate(&robust, &mut anchor, [(&robust, field)], COARSE_STRIDE, |a, [delta], _| {
                     a.strong().then(|| {
                         let r = a.target - delta;
                         (a.weight / (1.0 + r * r * inv_tau2), [a.target])
@@ -325,7 +334,7 @@ pub fn anchored_fusion(
     let screening = p.smoothness / (p.reach_px * p.reach_px);
     let inv_tau2 =
         1.0 / (ROBUST_SCHEDULE[ROBUST_SCHEDULE.len() - 1] * p.robust_scale as f32).powi(2);
-    let acc = grid.accumulate(&robust, &mut anchor, [(&robust, &reference)], COARSE_STRIDE, |a, [delta]| {
+    let acc = grid.accumulate(&robust, &mut anchor, [(&robust, &reference)], COARSE_STRIDE, |a, [delta], _| {
         a.strong().then(|| {
             let r = a.target - delta;
             let e = r * r / a.noise();
@@ -348,16 +357,26 @@ pub fn anchored_fusion(
     // weight there, and is filled like a hole.
     let outlier2 = (p.outlier_log * p.outlier_log) as f32;
     let weak_outlier2 = outlier2 * WEAK_OUTLIER_FRACTION * WEAK_OUTLIER_FRACTION;
-    let kept = |a: &Anchor, reference: f32, typical: f32| {
+    // An anchor that fails both is still kept when the images side with SGM: its match explains
+    // them, the network's depth (the alignment's) does not.
+    let pair = sgm.top_grey.map(|top| GreyPair { size, bottom: guide, top });
+    let kept = |a: &Anchor, reference: f32, typical: f32, i: usize| {
         let r = a.target - reference;
         let limit2 = if a.weak() { weak_outlier2 } else { outlier2 };
-        r * r <= limit2 || r * r / a.noise() <= LOCAL_OUTLIER_RATIO * typical
+        if r * r <= limit2 || r * r / a.noise() <= LOCAL_OUTLIER_RATIO * typical {
+            return true;
+        }
+        pair.is_some_and(|pair| {
+            let (depth, disparity) = if a.weak() { (sgm.weak_depth_m[i], sgm.weak_disparity_rad[i]) } else { (sgm.depth_m[i], sgm.disparity_rad[i]) };
+            // `r` is SGM's log-depth minus the alignment's.
+            !pair.explains_as_well(i, depth, disparity, depth * exp(-r))
+        })
     };
     let test_fields = [(&robust, reference.as_slice()), (&robust, typical.as_slice())];
-    let acc = grid.accumulate(&fine, &mut anchor, test_fields, 1, |a, [reference, typical]| {
+    let acc = grid.accumulate(&fine, &mut anchor, test_fields, 1, |a, [reference, typical], i| {
         if a.weight == 0.0 {
             None
-        } else if kept(a, reference, typical) {
+        } else if kept(a, reference, typical, i) {
             Some((a.weight, [a.target]))
         } else {
             a.weight = 0.0;
@@ -740,7 +759,7 @@ impl<'a> Grid<'a> {
     }
 
     /// Sums, per block of `level`, `cos φ · weight` and `cos φ · weight · target_k` over the
-    /// pixels for which `f(pixel, fields at the pixel)` gives `Some((weight, targets))`, and
+    /// pixels for which `f(pixel, fields at the pixel, its index)` gives `Some((weight, targets))`, and
     /// counts those pixels. `pixels` is the image's plane of what `f` reads (and may change);
     /// each field is a coarse grid's values, bilinear between its block centres. With
     /// `stride` > 1 only every `stride`-th pixel of every `stride`-th row is visited (counted
@@ -752,7 +771,7 @@ impl<'a> Grid<'a> {
         pixels: &mut [P],
         fields: [(&Level, &[f32]); F],
         stride: usize,
-        f: impl Fn(&mut P, [f32; F]) -> Option<(f32, [f32; K])> + Sync,
+        f: impl Fn(&mut P, [f32; F], usize) -> Option<(f32, [f32; K])> + Sync,
     ) -> Accumulator {
         let (w, h) = (self.size.width(), self.size.height());
         let (cw, step) = (level.width, 1usize << level.shift);
@@ -773,7 +792,7 @@ impl<'a> Grid<'a> {
                     // Columns counted from the origin, so that a rotation visits the same pixels.
                     for x in (0..w).step_by(stride).map(|k| level.column(k)) {
                         let values = rows.each_ref().map(|row| row[x]);
-                        if let Some((wt, targets)) = f(&mut line[x], values) {
+                        if let Some((wt, targets)) = f(&mut line[x], values, y * w + x) {
                             let (cx, wc) = (level.col_block[x], cos * f64::from(wt));
                             data[cx] += wc;
                             for (k, t) in targets.into_iter().enumerate() {

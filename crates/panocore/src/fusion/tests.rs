@@ -21,11 +21,13 @@ struct Case {
     /// SGM's weak matches (none unless a test plants them).
     weak: Vec<f32>,
     weak_disparity: Vec<f32>,
+    /// The top camera's grey image, for the photometric check (none unless a test renders it).
+    top: Option<Vec<u8>>,
 }
 
 impl Case {
     fn maps(&self) -> SgmMaps<'_> {
-        SgmMaps { depth_m: &self.sgm, disparity_rad: &self.disparity, confidence: &self.confidence, weak_depth_m: &self.weak, weak_disparity_rad: &self.weak_disparity }
+        SgmMaps { depth_m: &self.sgm, disparity_rad: &self.disparity, confidence: &self.confidence, weak_depth_m: &self.weak, weak_disparity_rad: &self.weak_disparity, top_grey: self.top.as_deref() }
     }
 }
 
@@ -54,7 +56,14 @@ fn room(width: usize, seed: u64, hole: impl Fn(usize, usize) -> bool) -> Case {
     }
     let disparity = disparities(size, &sgm_depth);
     let none = vec![f32::NAN; w * h];
-    Case { size, truth, guide, network_inv, sgm: sgm_depth, disparity, confidence, weak: none.clone(), weak_disparity: none }
+    Case { size, truth, guide, network_inv, sgm: sgm_depth, disparity, confidence, weak: none.clone(), weak_disparity: none, top: None }
+}
+
+/// The top camera's grey image of [`room`]`(width, seed, …)`.
+fn top_image(width: usize, seed: u64) -> Vec<u8> {
+    let size = Equirect::new(width, width / 2).unwrap();
+    let view = render_view(&Scene::generate(Preset::Standard, seed, 0), size, VerticalRig::new(BASELINE_M).top_centre());
+    sgm::luma(&view.color).into_vec()
 }
 
 /// The rendered rooms' baseline.
@@ -206,11 +215,60 @@ fn confident_outliers_do_not_become_anchors() {
         c.confidence[i] = 1.0;
     }
     c.disparity = disparities(c.size, &c.sgm);
-    let fused = fuse(&c, &FusionParams::default());
-    let sgm_err = abs_rel(&c.sgm, &c.truth, patch);
-    let fused_err = abs_rel(&fused.depth_m, &c.truth, patch);
-    assert!(fused_err < 0.1 * sgm_err, "on the outlier patch: fused {fused_err:.4}, SGM {sgm_err:.4}");
-    assert!(fused.rejected >= 56 * 56 * 9 / 10, "rejected only {}", fused.rejected);
+    // With the top image the images side with the network: SGM's depth does not explain them.
+    for top in [None, Some(top_image(width, 21))] {
+        c.top = top;
+        let fused = fuse(&c, &FusionParams::default());
+        let sgm_err = abs_rel(&c.sgm, &c.truth, patch);
+        let fused_err = abs_rel(&fused.depth_m, &c.truth, patch);
+        let images = c.top.is_some();
+        assert!(fused_err < 0.1 * sgm_err, "on the outlier patch (images {images}): fused {fused_err:.4}, SGM {sgm_err:.4}");
+        assert!(fused.rejected >= 56 * 56 * 9 / 10, "rejected only {} (images {images})", fused.rejected);
+    }
+}
+
+/// The network's shape is what is wrong over a patch (2.5× too near, as on a real photograph's
+/// object the network does not see), and SGM is right there: the patch's anchors disagree with
+/// the alignment alone, so the outlier test drops them; the images, which SGM's depth explains
+/// and the network's does not, keep them. The patch (a stretch of floor, 7–8 rows of disparity)
+/// is painted with a texture of incommensurate waves, in the top image through the true
+/// disparity, so that the images have something to say there.
+#[test]
+fn the_images_keep_sgm_where_the_networks_shape_is_wrong() {
+    let width = 512;
+    let mut c = room(width, 21, |_, _| false);
+    let (w, h) = (c.size.width(), c.size.height());
+    let (cols, rows) = (300..340, 185..215);
+    let patch = |i: usize| cols.contains(&(i % w)) && rows.contains(&(i / w));
+    let texture = |x: f32, y: f32| 128.0 + 35.0 * ((0.5 * y + 0.7 * x).sin() + (0.8 * y - 0.4 * x + 2.0).sin() + (1.1 * y + 0.3 * x + 1.0).sin());
+    let rows_per_rad = h as f32 / PI;
+    let disparity_rows = |x: usize, y: f32| c.disparity[(y.round() as usize).clamp(rows.start, rows.end - 1) * w + x] * rows_per_rad;
+    let mut top = top_image(width, 21);
+    for x in cols.clone() {
+        for y in rows.clone() {
+            c.guide[y * w + x] = texture(x as f32, y as f32).round() as u8;
+        }
+        // Top row `r` sees bottom row `y` with `y + d(y) = r`: two fixed-point steps.
+        let shift = disparity_rows(x, rows.start as f32);
+        for r in (rows.start + shift as usize + 1)..(rows.end + shift as usize - 1) {
+            let mut y = r as f32 - shift;
+            for _ in 0..2 {
+                y = r as f32 - disparity_rows(x, y);
+            }
+            top[r * w + x] = texture(x as f32, y).round() as u8;
+        }
+    }
+    for i in (0..c.truth.len()).filter(|&i| patch(i)) {
+        c.network_inv[i] *= 2.5;
+    }
+    let without = fuse(&c, &FusionParams::default());
+    c.top = Some(top);
+    let with = fuse(&c, &FusionParams::default());
+    let (err_without, err_with) = (abs_rel(&without.depth_m, &c.truth, patch), abs_rel(&with.depth_m, &c.truth, patch));
+    let n = cols.len() * rows.len();
+    assert!(without.rejected > n / 2, "the outlier test alone dropped only {} of {n} anchors", without.rejected);
+    assert!(with.rejected < without.rejected / 4, "with the images {} dropped, without {}", with.rejected, without.rejected);
+    assert!(err_with < 0.02 && err_without > 5.0 * err_with, "on the patch: with the images {err_with:.4}, without {err_without:.4}");
 }
 
 #[test]
@@ -237,6 +295,7 @@ fn rotating_the_inputs_rotates_the_answer() {
             confidence: roll(&c.confidence, k),
             weak: roll(&c.weak, k),
             weak_disparity: roll(&c.weak_disparity, k),
+            top: None,
         };
         let rotated = fuse(&r, &FusionParams::default());
         let expected = roll(&fused.depth_m, k);

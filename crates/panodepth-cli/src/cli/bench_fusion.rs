@@ -105,29 +105,37 @@ impl AnchoredArgs {
 const METHODS: [&str; 4] = ["median", "membrane (SGM only)", "local grid 16×8", "anchored"];
 
 /// Runs one method on one estimate's maps; `None` when it cannot anchor.
-fn fuse(method: usize, est: &Estimate, disparity: &Disparities, guide: &[u8], params: &FusionParams) -> anyhow::Result<Option<Vec<f32>>> {
+fn fuse(method: usize, est: &Estimate, disparity: &Disparities, images: Images<'_>, params: &FusionParams) -> anyhow::Result<Option<Vec<f32>>> {
     let net = est.network_depth_m.as_ref().context("network depth")?;
     let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
     let conf = est.confidence.as_ref().context("SGM confidence")?;
     let weak = est.sgm_weak_depth_m.as_ref().context("SGM weak matches")?;
     let size = Equirect::new(net.width(), net.height())?;
     let inv: Vec<f32> = net.data().iter().map(|d| 1.0 / d).collect();
-    let maps = fusion::SgmMaps { depth_m: sgm.data(), disparity_rad: &disparity.strong, confidence: conf.data(), weak_depth_m: weak.data(), weak_disparity_rad: &disparity.weak };
+    let maps = fusion::SgmMaps { depth_m: sgm.data(), disparity_rad: &disparity.strong, confidence: conf.data(), weak_depth_m: weak.data(), weak_disparity_rad: &disparity.weak, top_grey: images.top };
     let r = match method {
         0 => fusion::median_scale(&inv, sgm.data(), conf.data(), params).map(|s| fusion::fused_depth(&inv, s.scale)),
         1 => {
             let mut p = *params;
             p.anchored.use_network = false;
-            fusion::anchored_fusion(size, &inv, &maps, guide, &p).map(|a| a.depth_m)
+            fusion::anchored_fusion(size, &inv, &maps, images.bottom, &p).map(|a| a.depth_m)
         }
         2 => fusion::local_grid::local_grid_fusion(size, &inv, sgm.data(), conf.data(), 16, 8, params),
-        _ => fusion::anchored_fusion(size, &inv, &maps, guide, params).map(|a| a.depth_m),
+        _ => fusion::anchored_fusion(size, &inv, &maps, images.bottom, params).map(|a| a.depth_m),
     };
     match r {
         Ok(d) => Ok(Some(d)),
         Err(panocore::Error::NoMetricAnchor { .. }) => Ok(None),
         Err(e) => Err(e.into()),
     }
+}
+
+/// The grey images fusion reads: the bottom one (its edge guide) and, for an aligned rig, the
+/// top one SGM matched (its photometric check).
+#[derive(Clone, Copy)]
+struct Images<'a> {
+    bottom: &'a [u8],
+    top: Option<&'a [u8]>,
 }
 
 /// SGM's angular disparities, of its answer and of its weak matches.
@@ -163,12 +171,12 @@ struct Cost {
 }
 
 /// Times `repeat` runs of a method; returns the last result and the run of median wall time.
-fn timed(method: usize, est: &Estimate, disparity: &Disparities, guide: &[u8], params: &FusionParams, repeat: usize) -> anyhow::Result<(Option<Vec<f32>>, Cost)> {
+fn timed(method: usize, est: &Estimate, disparity: &Disparities, images: Images<'_>, params: &FusionParams, repeat: usize) -> anyhow::Result<(Option<Vec<f32>>, Cost)> {
     let mut costs = Vec::new();
     let mut out = None;
     for _ in 0..repeat.max(1) {
         let (t, cpu) = (Instant::now(), process_cpu_ns());
-        out = fuse(method, est, disparity, guide, params)?;
+        out = fuse(method, est, disparity, images, params)?;
         costs.push(Cost { wall_ms: t.elapsed().as_secs_f64() * 1e3, cpu_ms: (process_cpu_ns() - cpu) as f64 / 1e6 });
     }
     Ok((out, median_cost(&costs)))
@@ -221,6 +229,9 @@ fn bench_dataset(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params
         let s = data.load(i)?;
         let est = pipeline.estimate(StereoPair::new(&s.top, &s.bottom)?, &rig, Mode::Fused).with_context(|| format!("sample {}", s.name))?;
         let guide = luma(&s.bottom);
+        // The photometric check needs the top image in the bottom camera's grid: an aligned rig's.
+        let top_grey = (rig.is_vertical() && rig.top_rotation().is_identity()).then(|| luma(&s.top));
+        let images = Images { bottom: guide.data(), top: top_grey.as_ref().map(Plane::data) };
         let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
         let disparity = Disparities::of(&est, &rig)?;
         let (w, h) = (sgm.width(), sgm.height());
@@ -242,7 +253,7 @@ fn bench_dataset(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params
             if !selected(args, m) {
                 continue;
             }
-            let (out, cost) = timed(m, &est, &disparity, guide.data(), params, args.repeat)?;
+            let (out, cost) = timed(m, &est, &disparity, images, params, args.repeat)?;
             // A method that cannot anchor answers with the network at its own scale.
             let depth = Plane::from_vec(w, h, out.unwrap_or_else(|| est.network_depth_m.clone().expect("network").into_vec()));
             tally.all.add(&metrics::compute(&depth, &s.depth_m, Some(&s.valid), &opts)?);
@@ -313,7 +324,8 @@ fn bench_real(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params: &
         let top = panocore::io::read_rgb(top_path, 1 << 26)?;
         let bottom = panocore::io::read_rgb(bottom_path, 1 << 26)?;
         let est = pipeline.estimate(StereoPair::new(&top, &bottom)?, &rig, Mode::Fused)?;
-        let guide = luma(&bottom);
+        let (guide, top_grey) = (luma(&bottom), luma(&top));
+        let images = Images { bottom: guide.data(), top: Some(top_grey.data()) };
         let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
         let disparity = Disparities::of(&est, &rig)?;
         let ratio = |d: &Plane<f32>| evaluation::reprojection_error(&top, &bottom, d, rig.top_centre(), 60.0).map(|r| r.ratio());
@@ -325,7 +337,7 @@ fn bench_real(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params: &
         let mut row = format!("| {name} | {:.3} |", ratio(sgm)?);
         let mut split = String::new();
         for (m, sum) in sums.iter_mut().enumerate() {
-            let (out, _) = timed(m, &est, &disparity, guide.data(), params, 1)?;
+            let (out, _) = timed(m, &est, &disparity, images, params, 1)?;
             let depth = Plane::from_vec(sgm.width(), sgm.height(), out.unwrap_or_else(|| est.network_depth_m.clone().expect("network").into_vec()));
             let r = ratio(&depth)?;
             *sum += r;
