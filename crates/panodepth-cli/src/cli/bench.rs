@@ -7,7 +7,7 @@
 //! Python process with `time.perf_counter`, same D, block size 5), and prints a table of times,
 //! ratios to OpenCV HH and SGBM_3WAY, bad-pixel rates (> 1 row off the exact disparity) and
 //! coverage on the non-polar pixels; with several D, how each configuration's time grows; with
-//! `--record FILE`, one dated Markdown row per configuration appended to FILE.
+//! `--record FILE`, one dated Markdown row per configuration added to FILE's SGM speed table.
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -82,8 +82,8 @@ pub struct SgmBenchArgs {
     /// Keep the PNGs and disparities in this folder instead of a temporary one.
     #[arg(long)]
     pub keep: Option<PathBuf>,
-    /// Append one dated Markdown row per configuration (date, commit, CPU, command, figures) to
-    /// this file (e.g. docs/performance.md).
+    /// Add one dated Markdown row per configuration (date, commit, CPU, command, figures) to the
+    /// SGM speed table of this file (e.g. docs/performance.md; the table is made if missing).
     #[arg(long)]
     pub record: Option<PathBuf>,
 }
@@ -163,7 +163,7 @@ fn bench_sgm(a: SgmBenchArgs) -> anyhow::Result<()> {
     }
     if let Some(path) = &a.record {
         record_rows(path, &a, size, &recorded)?;
-        eprintln!("appended {} rows to {}", recorded.iter().map(|(_, r)| r.iter().filter(|r| r.ours).count()).sum::<usize>(), path.display());
+        eprintln!("added {} rows to the SGM speed table of {}", recorded.iter().map(|(_, r)| r.iter().filter(|r| r.ours).count()).sum::<usize>(), path.display());
     }
     if a.keep.is_none() {
         let _ = std::fs::remove_dir_all(&dir);
@@ -310,10 +310,29 @@ fn bench_one_d(a: &SgmBenchArgs, d: usize, size: Equirect, rig: VerticalRig, bas
     Ok(rows)
 }
 
-/// Appends one Markdown row per configuration of every D to `path`: date, commit, CPU, the
-/// command line, and the figures.
+/// The header of the table `--record` writes to.
+const RECORD_HEADER: &str = "| date | commit | CPU | W × H | D | method | ms | × HH (HH ms) | × 3WAY (3WAY ms) | bad (OpenCV's) | coverage | command |";
+
+/// `text` with `rows` added at the end of the table headed by [`RECORD_HEADER`] (its last row
+/// before the first line that is not a table row), or as a new table at the end of `text`.
+fn with_rows(text: &str, rows: &[String]) -> String {
+    let lines: Vec<&str> = text.lines().collect();
+    let Some(header) = lines.iter().position(|l| l.trim_end() == RECORD_HEADER) else {
+        let gap = if text.is_empty() || text.ends_with("\n\n") { "" } else if text.ends_with('\n') { "\n" } else { "\n\n" };
+        let separator = "|---".repeat(RECORD_HEADER.matches(" | ").count() + 1) + "|";
+        return format!("{text}{gap}{RECORD_HEADER}\n{separator}\n{}\n", rows.join("\n"));
+    };
+    let end = lines[header..].iter().position(|l| !l.starts_with('|')).map_or(lines.len(), |k| header + k);
+    let mut out: Vec<&str> = lines[..end].to_vec();
+    out.extend(rows.iter().map(String::as_str));
+    out.extend(&lines[end..]);
+    out.join("\n") + "\n"
+}
+
+/// Adds one Markdown row per configuration of every D to the SGM speed table of `path` (see
+/// [`with_rows`]): date, commit, CPU, the command line, and the figures.
 fn record_rows(path: &std::path::Path, a: &SgmBenchArgs, size: Equirect, recorded: &[(usize, Vec<Row>)]) -> anyhow::Result<()> {
-    use std::io::Write;
+    use std::fmt::Write;
     let commit = Command::new("git")
         .args(["rev-parse", "--short", "HEAD"])
         .output()
@@ -327,15 +346,16 @@ fn record_rows(path: &std::path::Path, a: &SgmBenchArgs, size: Equirect, recorde
     let cpu = format!("{cpu} ({:?}), {} thread(s)", panocore::sgm::Isa::detect(), a.threads);
     let command = std::env::args().map(|s| s.rsplit('/').next().unwrap_or(&s).to_owned()).collect::<Vec<_>>().join(" ");
     let date = utc_date();
-    let mut f = std::fs::OpenOptions::new().append(true).create(true).open(path).with_context(|| format!("opening {}", path.display()))?;
+    let mut rows_out = Vec::new();
     let pct = |n: usize, d: usize| 100.0 * n as f64 / d.max(1) as f64;
     let find = |rows: &[Row], name: &str| rows.iter().find(|r| r.name == name).map_or(f64::NAN, |r| r.ms);
     for (d, rows) in recorded {
         let (hh, three) = (find(rows, "OpenCV HH"), find(rows, "OpenCV SGBM_3WAY"));
         let cv_bad = |name: &str| rows.iter().find(|r| r.name == name).map_or(f64::NAN, |r| pct(r.score.bad, r.score.valid));
         for r in rows.iter().filter(|r| r.ours) {
-            writeln!(
-                f,
+            let mut row = String::new();
+            write!(
+                row,
                 "| {date} | {commit} | {cpu} | {}×{} | {d} | {} | {:.1} ms | {:.3} ({hh:.1} ms) | {:.3} ({three:.1} ms) | {:.2} % (HH {:.2} %, 3WAY {:.2} %) | {:.1} % | `{command}` |",
                 size.width(),
                 size.height(),
@@ -348,9 +368,15 @@ fn record_rows(path: &std::path::Path, a: &SgmBenchArgs, size: Equirect, recorde
                 cv_bad("OpenCV SGBM_3WAY"),
                 pct(r.score.valid, r.score.evaluated),
             )?;
+            rows_out.push(row);
         }
     }
-    Ok(())
+    let text = match std::fs::read_to_string(path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    std::fs::write(path, with_rows(&text, &rows_out)).with_context(|| format!("writing {}", path.display()))
 }
 
 /// Today's date (UTC) as `YYYY-MM-DD`.
@@ -390,3 +416,20 @@ impl Ours {
     }
 }
 
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn recorded_rows_join_their_table_not_the_end_of_the_file() {
+        let separator = "|---".repeat(12) + "|";
+        let text = format!("# Performance\n\n## SGM speed\n\n{RECORD_HEADER}\n{separator}\n| old |\n\nA paragraph.\n\n| other | table |\n");
+        let out = with_rows(&text, &["| new 1 |".to_owned(), "| new 2 |".to_owned()]);
+        assert_eq!(out, format!("# Performance\n\n## SGM speed\n\n{RECORD_HEADER}\n{separator}\n| old |\n| new 1 |\n| new 2 |\n\nA paragraph.\n\n| other | table |\n"));
+        // A file without the table gets it, with its header, at the end.
+        let out = with_rows("# Performance\n", &["| new |".to_owned()]);
+        assert_eq!(out, format!("# Performance\n\n{RECORD_HEADER}\n{separator}\n| new |\n"));
+        assert_eq!(with_rows("", &["| new |".to_owned()]), format!("{RECORD_HEADER}\n{separator}\n| new |\n"));
+    }
+}
