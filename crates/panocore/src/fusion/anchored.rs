@@ -249,11 +249,12 @@ pub fn anchored_fusion(
         sgm.weak_depth_m.len(),
         sgm.weak_disparity_rad.len(),
         guide.len(),
+        sgm.top_grey.map_or(n, <[u8]>::len),
     ];
     if lengths.iter().any(|&l| l != n) {
         return Err(Error::invalid(format!(
-            "fusion maps must all have {w}×{h} = {n} pixels: network {}, SGM depth {}, disparity {}, confidence {}, weak depth {}, weak disparity {}, guide {}",
-            lengths[0], lengths[1], lengths[2], lengths[3], lengths[4], lengths[5], lengths[6]
+            "fusion maps must all have {w}×{h} = {n} pixels: network {}, SGM depth {}, disparity {}, confidence {}, weak depth {}, weak disparity {}, guide {}, top grey {}",
+            lengths[0], lengths[1], lengths[2], lengths[3], lengths[4], lengths[5], lengths[6], lengths[7]
         )));
     }
     if w < MIN_RING {

@@ -280,7 +280,15 @@ fn rotating_the_inputs_rotates_the_answer() {
         c.weak[i] = 1.05 * c.truth[i];
     }
     c.weak_disparity = disparities(c.size, &c.weak);
+    // A patch SGM matched far off, across the seam, and the top image: the outlier test flags
+    // the patch and the images' check looks at it through windows that wrap at the seam.
+    for i in (0..c.truth.len()).filter(|&i| (100..130).contains(&(i / w)) && !(20..500).contains(&(i % w))) {
+        c.sgm[i] = 3.0 * c.truth[i];
+    }
+    c.disparity = disparities(c.size, &c.sgm);
+    c.top = Some(top_image(512, 3));
     let fused = fuse(&c, &FusionParams::default());
+    assert!(fused.rejected > 0, "the outlier test flagged nothing");
     let (w, h) = (c.size.width(), c.size.height());
     let roll = |v: &[f32], k: usize| -> Vec<f32> { (0..w * h).map(|i| v[(i / w) * w + (i % w + w - k) % w]).collect() };
     let roll_u8 = |v: &[u8], k: usize| -> Vec<u8> { (0..w * h).map(|i| v[(i / w) * w + (i % w + w - k) % w]).collect() };
@@ -295,7 +303,7 @@ fn rotating_the_inputs_rotates_the_answer() {
             confidence: roll(&c.confidence, k),
             weak: roll(&c.weak, k),
             weak_disparity: roll(&c.weak_disparity, k),
-            top: None,
+            top: c.top.as_deref().map(|t| roll_u8(t, k)),
         };
         let rotated = fuse(&r, &FusionParams::default());
         let expected = roll(&fused.depth_m, k);
@@ -352,6 +360,10 @@ fn hard_cases_give_finite_answers_or_a_typed_error() {
     // Maps of the wrong size name the sizes.
     let err = anchored_fusion(c.size, &c.network_inv[1..], &c.maps(), &c.guide, &params).unwrap_err();
     assert!(err.to_string().contains("network"), "{err}");
+    c.top = Some(vec![0; c.guide.len() - 1]);
+    let err = anchored_fusion(c.size, &c.network_inv, &c.maps(), &c.guide, &params).unwrap_err();
+    assert!(err.to_string().contains("top grey"), "{err}");
+    c.top = None;
     // A network with holes of its own (NaN, 0): filled from the anchors, never NaN.
     let mut c = room(width, 2, block(width));
     for v in c.network_inv.iter_mut().step_by(7) {
