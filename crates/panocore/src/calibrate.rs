@@ -1,5 +1,5 @@
-//! Self-calibration: the top camera's rotation relative to the bottom one, from ordinary image
-//! pairs (no target).
+//! Self-calibration: the top camera's rotation relative to the bottom one (and, on request, the
+//! baseline's direction), from ordinary image pairs (no target).
 //!
 //! For an aligned vertical rig the epipolar plane of a point contains the vertical axis, so the
 //! point has the same longitude in both panoramas (only its latitude changes, by the disparity).
@@ -19,6 +19,14 @@
 //!
 //! The answer carries the residual (RMS angle of the kept matches off their epipolar planes) and
 //! each axis's standard error from the fit's covariance: the measure of how far to trust it.
+//!
+//! **The baseline's direction** ([`Unknowns::RotationAndBaselineDirection`]): with the top
+//! camera's centre along a unit `t` instead of +Z, the epipolar plane of `v` contains `t`, so the
+//! constraint is `n(t, v)·R·u = 0` with `n(t, v)` the unit normal of `t × v`; each Gauss–Newton
+//! iteration then also steps `t` in its tangent plane. A far point constrains only `R`; `t` is
+//! seen in the parallax of near ones. In a room nearness follows latitude (floor and ceiling are
+//! near, walls farther), so a tilt and a pitch or roll move the matches much alike: the standard
+//! errors come from a jackknife that refits both, and several pairs pin `t` far better than one.
 
 use rayon::prelude::*;
 
@@ -59,6 +67,21 @@ pub struct Calibration {
     /// Matches found at the finest level, and how many the robust fit kept.
     pub matches: usize,
     pub inliers: usize,
+    /// The baseline's unit direction in the bottom camera's frame: +Z unless it was estimated
+    /// ([`Unknowns::RotationAndBaselineDirection`]).
+    pub baseline_direction: Vec3,
+    /// The direction's standard error (the angle it is uncertain by), degrees, when estimated.
+    pub direction_std_deg: Option<f64>,
+}
+
+/// What [`calibrate`] estimates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Unknowns {
+    /// The top camera's rotation; the baseline is taken as vertical.
+    Rotation,
+    /// The rotation and the baseline's direction (2 DoF more): the epipolar plane of a match
+    /// then contains the baseline, not the vertical axis.
+    RotationAndBaselineDirection,
 }
 
 impl Calibration {
@@ -116,7 +139,7 @@ struct Match {
 /// # Errors
 /// [`Error::InvalidInput`] when a pair's images differ in size or are not 2:1, or when the pairs
 /// hold too little texture to find enough matches.
-pub fn calibrate(pairs: &[(Plane<u8>, Plane<u8>)], rig: &Rig) -> Result<Calibration> {
+pub fn calibrate(pairs: &[(Plane<u8>, Plane<u8>)], rig: &Rig, unknowns: Unknowns) -> Result<Calibration> {
     if pairs.is_empty() {
         return Err(Error::invalid("calibration needs at least one --top/--bottom pair"));
     }
@@ -158,8 +181,9 @@ pub fn calibrate(pairs: &[(Plane<u8>, Plane<u8>)], rig: &Rig) -> Result<Calibrat
         matches.extend(found);
     }
     let mut rotation = identity();
-    let mut fit = fit_rotation(&pyramids, coarse, &matches, &rotation)?;
-    rotation = fit.matrix;
+    let mut direction = VERTICAL;
+    let mut fit = fit_rig(&pyramids, coarse, &matches, &rotation, direction, unknowns)?;
+    (rotation, direction) = (fit.matrix, fit.direction);
     matches = fit.kept(&matches);
 
     // Finer levels: follow the kept matches in the top image rectified so far.
@@ -192,8 +216,8 @@ pub fn calibrate(pairs: &[(Plane<u8>, Plane<u8>)], rig: &Rig) -> Result<Calibrat
                     })
                 })
                 .collect();
-            fit = fit_rotation(&pyramids, level, &matches, &rotation)?;
-            rotation = fit.matrix;
+            fit = fit_rig(&pyramids, level, &matches, &rotation, direction, unknowns)?;
+            (rotation, direction) = (fit.matrix, fit.direction);
             matches = fit.kept(&matches);
         }
     }
@@ -203,8 +227,12 @@ pub fn calibrate(pairs: &[(Plane<u8>, Plane<u8>)], rig: &Rig) -> Result<Calibrat
         std_deg: fit.std_rad.map(f64::to_degrees),
         matches: fit.weights.len(),
         inliers: fit.weights.iter().filter(|w| **w > 0.5).count(),
+        baseline_direction: fit.direction,
+        direction_std_deg: fit.direction_std_rad.map(f64::to_degrees),
     })
 }
+
+const VERTICAL: Vec3 = [0.0, 0.0, 1.0];
 
 fn identity() -> Mat3 {
     [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
@@ -297,12 +325,14 @@ fn best_match(bottom: &Plane<u8>, top: &Plane<u8>, x: usize, y: usize, r: i64, d
     Some(((dxs.0 + bx as i64) as f64 + sx, (dys.0 + by as i64) as f64 + sy))
 }
 
-/// A robust rotation fit and the weight each match ended with.
+/// A robust fit of the rig and the weight each match ended with.
 struct Fit {
     matrix: Mat3,
+    direction: Vec3,
     weights: Vec<f64>,
     rms_rad: f64,
     std_rad: [f64; 3],
+    direction_std_rad: Option<f64>,
 }
 
 impl Fit {
@@ -311,15 +341,16 @@ impl Fit {
     }
 }
 
-/// Fits `R` to matches found at `level` in the top image rectified by `current` (the identity:
-/// the raw image), starting from `current`.
-fn fit_rotation(pyramids: &[Pyramid], level: usize, matches: &[Match], current: &Mat3) -> Result<Fit> {
+/// Fits `R` (and the baseline's direction, if it is unknown) to matches found at `level` in the
+/// top image rectified by `current` (the identity: the raw image), starting from `current` and
+/// `direction`.
+fn fit_rig(pyramids: &[Pyramid], level: usize, matches: &[Match], current: &Mat3, direction: Vec3, unknowns: Unknowns) -> Result<Fit> {
     let rays = rays_of(pyramids, level, matches, current);
-    solve(&rays, current)
+    solve(&rays, current, direction, unknowns)
 }
 
-/// (epipolar-plane normal of the bottom ray, raw top ray) of each match; `rectified_by` is the
-/// rotation the top image was rectified with (identity: raw).
+/// (bottom ray, raw top ray) of each match; `rectified_by` is the rotation the top image was
+/// rectified with (identity: raw).
 fn rays_of(pyramids: &[Pyramid], level: usize, matches: &[Match], rectified_by: &Mat3) -> Vec<(Vec3, Vec3)> {
     matches
         .iter()
@@ -327,16 +358,30 @@ fn rays_of(pyramids: &[Pyramid], level: usize, matches: &[Match], rectified_by: 
             let b = &pyramids[m.pair].bottom[level];
             let size = Equirect::new(b.width(), b.height()).expect("2:1 pyramid");
             let v = size.ray(m.x as f64, m.y as f64);
-            let n = normalize(cross([0.0, 0.0, 1.0], v));
             let u_rectified = size.ray(m.x as f64 + m.dx, m.y as f64 + m.dy);
-            (n, apply_transpose(rectified_by, u_rectified))
+            (v, apply_transpose(rectified_by, u_rectified))
         })
         .collect()
 }
 
-/// Gauss–Newton on `R = exp([ω]×)·R₀` minimising Σ ρ(n·R·u) with a Cauchy ρ whose scale follows
-/// the residuals' median absolute deviation; weights below ½ mark outliers.
-fn solve(rays: &[(Vec3, Vec3)], start: &Mat3) -> Result<Fit> {
+/// The unit normal of the epipolar plane of bottom ray `v` for a baseline along `t`.
+fn normal(t: Vec3, v: Vec3) -> Vec3 {
+    normalize(cross(t, v))
+}
+
+/// Two unit vectors orthogonal to the unit vector `t` and to each other: the directions a small
+/// change of `t` moves along.
+fn tangents(t: Vec3) -> (Vec3, Vec3) {
+    let helper = if t[0].abs() < 0.9 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
+    let e1 = normalize(cross(helper, t));
+    (e1, cross(t, e1))
+}
+
+/// Gauss–Newton on `R = exp([ω]×)·R₀` minimising Σ ρ(n(t, v)·R·u) with a Cauchy ρ whose scale
+/// follows the residuals' median absolute deviation; weights below ½ mark outliers. With the
+/// baseline's direction unknown, each iteration also takes a Gauss–Newton step on `t` (2 DoF, in
+/// the plane tangent to it) with `R` and the weights held.
+fn solve(rays: &[(Vec3, Vec3)], start: &Mat3, direction: Vec3, unknowns: Unknowns) -> Result<Fit> {
     const MIN_MATCHES: usize = 30;
     if rays.len() < MIN_MATCHES {
         return Err(Error::invalid(format!(
@@ -346,10 +391,14 @@ fn solve(rays: &[(Vec3, Vec3)], start: &Mat3) -> Result<Fit> {
         )));
     }
     let mut r = *start;
+    let mut t = direction;
     let mut weights = vec![1.0; rays.len()];
     let mut scale = f64::INFINITY;
-    for iteration in 0..12 {
-        let residuals: Vec<f64> = rays.iter().map(|(n, u)| dot(*n, apply(&r, *u))).collect();
+    let residual = |r: &Mat3, t: Vec3, (v, u): &(Vec3, Vec3)| dot(normal(t, *v), apply(r, *u));
+    // The direction's steps couple with the rotation's: more iterations when it is unknown.
+    let iterations = if unknowns == Unknowns::Rotation { 12 } else { 30 };
+    for iteration in 0..iterations {
+        let residuals: Vec<f64> = rays.iter().map(|ray| residual(&r, t, ray)).collect();
         let mut abs: Vec<f64> = residuals.iter().map(|e| e.abs()).collect();
         abs.sort_by(f64::total_cmp);
         // σ from the median absolute residual, never below the sampling floor (0.01 px at 1024).
@@ -357,9 +406,9 @@ fn solve(rays: &[(Vec3, Vec3)], start: &Mat3) -> Result<Fit> {
         scale = if iteration == 0 { 4.0 * sigma } else { (2.5 * sigma).min(scale) };
         let mut jtj = [[0.0f64; 3]; 3];
         let mut jtr = [0.0f64; 3];
-        for (k, ((n, u), e)) in rays.iter().zip(&residuals).enumerate() {
+        for (k, ((v, u), e)) in rays.iter().zip(&residuals).enumerate() {
             let ru = apply(&r, *u);
-            let j = cross(ru, *n);
+            let j = cross(ru, normal(t, *v));
             let wgt = 1.0 / (1.0 + (e / scale).powi(2));
             weights[k] = wgt;
             for a in 0..3 {
@@ -371,19 +420,26 @@ fn solve(rays: &[(Vec3, Vec3)], start: &Mat3) -> Result<Fit> {
         }
         let step = solve3(&jtj, &jtr).ok_or_else(|| Error::invalid("the matches do not constrain the rotation: give pairs with texture away from the horizon"))?;
         r = mat_mul(&axis_angle(step.map(|s| -s)), &r);
-        if step.iter().map(|s| s.abs()).fold(0.0, f64::max) < 1e-9 && iteration > 2 {
+        let mut largest = step.iter().map(|s| s.abs()).fold(0.0, f64::max);
+        if unknowns == Unknowns::RotationAndBaselineDirection {
+            let (jtj, jtr, (e1, e2)) = direction_normal_equations(rays, &weights, &r, t);
+            let step = solve2(&jtj, &jtr).ok_or_else(|| Error::invalid("the matches do not constrain the baseline's direction: give pairs with near and far texture"))?;
+            t = normalize([0, 1, 2].map(|c| t[c] - step[0] * e1[c] - step[1] * e2[c]));
+            largest = largest.max(step[0].abs()).max(step[1].abs());
+        }
+        if largest < 1e-9 && iteration > 2 {
             break;
         }
     }
     // Final residuals, weights and covariance at the solution.
-    let residuals: Vec<f64> = rays.iter().map(|(n, u)| dot(*n, apply(&r, *u))).collect();
+    let residuals: Vec<f64> = rays.iter().map(|ray| residual(&r, t, ray)).collect();
     let mut jtj = [[0.0f64; 3]; 3];
     let (mut sum_w, mut sum_we2) = (0.0f64, 0.0f64);
-    for (k, ((n, u), e)) in rays.iter().zip(&residuals).enumerate() {
+    for (k, ((v, u), e)) in rays.iter().zip(&residuals).enumerate() {
         let wgt = 1.0 / (1.0 + (e / scale).powi(2));
         weights[k] = wgt;
         if wgt > 0.5 {
-            let j = cross(apply(&r, *u), *n);
+            let j = cross(apply(&r, *u), normal(t, *v));
             for a in 0..3 {
                 for b in 0..3 {
                     jtj[a][b] += j[a] * j[b];
@@ -400,9 +456,111 @@ fn solve(rays: &[(Vec3, Vec3)], start: &Mat3) -> Result<Fit> {
     // sampling errors; the spread of the fits that each leave out one sector of longitude counts
     // those. The larger of the two is reported.
     let independent = [2, 1, 0].map(|a| (rms * rms * inv[a][a]).max(0.0).sqrt());
-    let sectors = jackknife(rays, &weights, &r);
+    let (sectors, direction_std_rad) = match unknowns {
+        Unknowns::Rotation => {
+            let normals: Vec<(Vec3, Vec3)> = rays.iter().map(|(v, u)| (normal(t, *v), *u)).collect();
+            (jackknife(&normals, &weights, &r), None)
+        }
+        // The direction's: the angle whose variance is the trace of its 2×2 covariance (inliers
+        // only), or the joint jackknife's spread, whichever is larger. Rotation and direction
+        // are refitted together there: in a room, where nearness follows latitude, a pitch or a
+        // roll and a tilt of the baseline move the matches alike, and only the joint fit shows it.
+        Unknowns::RotationAndBaselineDirection => {
+            let inliers: Vec<f64> = weights.iter().map(|w| if *w > 0.5 { 1.0 } else { 0.0 }).collect();
+            let (m, _, _) = direction_normal_equations(rays, &inliers, &r, t);
+            let det = m[0][0] * m[1][1] - m[0][1] * m[1][0];
+            let independent = if det > 0.0 { (rms * rms * (m[0][0] + m[1][1]) / det).max(0.0).sqrt() } else { f64::INFINITY };
+            let joint = joint_jackknife(rays, &weights, &r, t);
+            (joint.map(|(rotation, _)| rotation), Some(independent.max(joint.map_or(0.0, |(_, direction)| direction))))
+        }
+    };
     let std_rad = [0, 1, 2].map(|i| independent[i].max(sectors.map_or(0.0, |s| s[i])));
-    Ok(Fit { matrix: r, weights, rms_rad: rms, std_rad })
+    Ok(Fit { matrix: r, direction: t, weights, rms_rad: rms, std_rad, direction_std_rad })
+}
+
+/// The weighted normal equations `(JᵀWJ, JᵀWe)` of the residuals `e = n(t, v)·R·u` in the two
+/// directions `(e1, e2)` tangent to `t`: with `w = v × R·u` and `s = |t × v|`, `e = t·w / s` and
+/// `∂e/∂t_i = e_i·w / s + (t·w)(t·v)(e_i·v) / s³`.
+fn direction_normal_equations(rays: &[(Vec3, Vec3)], weights: &[f64], r: &Mat3, t: Vec3) -> ([[f64; 2]; 2], [f64; 2], (Vec3, Vec3)) {
+    let (e1, e2) = tangents(t);
+    let (mut jtj, mut jtr) = ([[0.0f64; 2]; 2], [0.0f64; 2]);
+    for ((v, u), wgt) in rays.iter().zip(weights) {
+        let w = cross(*v, apply(r, *u));
+        let s = {
+            let m = cross(t, *v);
+            dot(m, m).sqrt()
+        };
+        if s < 1e-6 {
+            continue;
+        }
+        let (tw, tv) = (dot(t, w), dot(t, *v));
+        let e = tw / s;
+        let j = [e1, e2].map(|ei| dot(ei, w) / s + tw * tv * dot(ei, *v) / (s * s * s));
+        for a in 0..2 {
+            jtr[a] += wgt * j[a] * e;
+            for b in 0..2 {
+                jtj[a][b] += wgt * j[a] * j[b];
+            }
+        }
+    }
+    (jtj, jtr, (e1, e2))
+}
+
+/// The jackknife standard errors of the rotation (yaw, pitch, roll) and of the baseline's
+/// direction (an angle), radians, over [`SECTORS`] sectors of the bottom rays' longitude: the
+/// inliers' rotation and direction refitted together without each sector. `None` when a
+/// sector-less fit is not determined.
+fn joint_jackknife(rays: &[(Vec3, Vec3)], weights: &[f64], r: &Mat3, t: Vec3) -> Option<([f64; 3], f64)> {
+    let sector = |v: &Vec3| {
+        let lon = v[1].atan2(v[0]) + std::f64::consts::PI;
+        ((lon / (2.0 * std::f64::consts::PI) * SECTORS as f64) as usize).min(SECTORS - 1)
+    };
+    let (e1, e2) = tangents(t);
+    let mut deltas = Vec::with_capacity(SECTORS);
+    for left_out in 0..SECTORS {
+        let kept: Vec<(Vec3, Vec3)> = rays.iter().zip(weights).filter(|((v, _), w)| **w > 0.5 && sector(v) != left_out).map(|(ray, _)| *ray).collect();
+        if kept.len() < 30 {
+            return None;
+        }
+        let ones = vec![1.0; kept.len()];
+        let (mut rk, mut tk) = (*r, t);
+        for _ in 0..6 {
+            let (mut jtj, mut jtr) = ([[0.0f64; 3]; 3], [0.0f64; 3]);
+            for (v, u) in &kept {
+                let (n, ru) = (normal(tk, *v), apply(&rk, *u));
+                let (e, j) = (dot(n, ru), cross(ru, n));
+                for a in 0..3 {
+                    jtr[a] += j[a] * e;
+                    for b in 0..3 {
+                        jtj[a][b] += j[a] * j[b];
+                    }
+                }
+            }
+            let step = solve3(&jtj, &jtr)?;
+            rk = mat_mul(&axis_angle(step.map(|v| -v)), &rk);
+            let (jtj, jtr, (a, b)) = direction_normal_equations(&kept, &ones, &rk, tk);
+            let step = solve2(&jtj, &jtr)?;
+            tk = normalize([0, 1, 2].map(|c| tk[c] - step[0] * a[c] - step[1] * b[c]));
+        }
+        // The small rotation from r to r_k, as a vector (the skew part of r_k·rᵀ), and the
+        // direction's move in the plane tangent to t.
+        let d = mat_mul(&rk, &transpose(r));
+        deltas.push([(d[2][1] - d[1][2]) / 2.0, (d[0][2] - d[2][0]) / 2.0, (d[1][0] - d[0][1]) / 2.0, dot(tk, e1), dot(tk, e2)]);
+    }
+    let k = deltas.len() as f64;
+    let var = |axis: usize| {
+        let mean = deltas.iter().map(|d| d[axis]).sum::<f64>() / k;
+        (k - 1.0) / k * deltas.iter().map(|d| (d[axis] - mean).powi(2)).sum::<f64>()
+    };
+    // ω about X, Y, Z → yaw (Z), pitch (Y), roll (X).
+    Some(([var(2).sqrt(), var(1).sqrt(), var(0).sqrt()], (var(3) + var(4)).sqrt()))
+}
+
+/// `x` with `a·x = b` for a 2×2 `a`; `None` when it is singular.
+fn solve2(a: &[[f64; 2]; 2], b: &[f64; 2]) -> Option<[f64; 2]> {
+    let det = a[0][0] * a[1][1] - a[0][1] * a[1][0];
+    let norm = a[0][0].abs().max(a[1][1].abs());
+    (det.abs() > 1e-12 * norm * norm && det.is_finite()).then(|| [(b[0] * a[1][1] - b[1] * a[0][1]) / det, (a[0][0] * b[1] - a[1][0] * b[0]) / det])
 }
 
 /// Longitude sectors of the jackknife.
@@ -470,11 +628,36 @@ mod tests {
         let bottom = render_view(&scene, size, [0.0; 3]).color;
         let top = render_view_rotated(&scene, size, VerticalRig::new(b).top_centre(), Some(&truth)).color;
         let rig = Rig::new(b, 0.5).unwrap();
-        let c = calibrate(&[(luma(&top), luma(&bottom))], &rig).unwrap();
+        let c = calibrate(&[(luma(&top), luma(&bottom))], &rig, Unknowns::Rotation).unwrap();
         for (found, want) in c.rotation.degrees().iter().zip(truth.degrees()) {
             assert!((found - want).abs() < 0.1, "found {:?}, rendered {:?} ({c:?})", c.rotation, truth);
         }
         assert!(c.inliers > 100 && c.residual_deg < 0.1, "{c:?}");
+    }
+
+    /// A tilted baseline (3.3°) with a turned top camera: both are recovered; taking the baseline
+    /// as vertical instead biases the rotation.
+    #[test]
+    fn recovers_the_baseline_direction_with_the_rotation() {
+        let size = Equirect::new(512, 256).unwrap();
+        let b = 0.26;
+        let truth = Rotation::new(1.2, -0.8, 1.5).unwrap();
+        let direction = normalize([0.03, 0.05, 1.0]);
+        let scene = Scene::generate_for_baseline(Preset::Standard, 11, 0, b);
+        let bottom = luma(&render_view(&scene, size, [0.0; 3]).color);
+        let top = luma(&render_view_rotated(&scene, size, direction.map(|c| c * b), Some(&truth)).color);
+        let rig = Rig::new(b, 0.5).unwrap();
+        let angle_deg = |a: Vec3, b: Vec3| dot(a, b).clamp(-1.0, 1.0).acos().to_degrees();
+        let c = calibrate(&[(top.clone(), bottom.clone())], &rig, Unknowns::RotationAndBaselineDirection).unwrap();
+        let rotation_err = c.rotation.degrees().iter().zip(truth.degrees()).map(|(f, w)| (f - w).abs()).fold(0.0, f64::max);
+        let direction_err = angle_deg(c.baseline_direction, direction);
+        assert!(rotation_err < 0.1 && direction_err < 0.3, "rotation off by {rotation_err:.3}°, direction by {direction_err:.3}° ({c:?})");
+        // The reported uncertainty covers the error found, and is not wildly above it.
+        assert!(c.direction_std_deg.is_some_and(|s| s > direction_err && s < 1.0), "{c:?}");
+        let vertical = calibrate(&[(top, bottom)], &rig, Unknowns::Rotation).unwrap();
+        let vertical_err = vertical.rotation.degrees().iter().zip(truth.degrees()).map(|(f, w)| (f - w).abs()).fold(0.0, f64::max);
+        assert!(vertical_err > 3.0 * rotation_err && vertical.residual_deg > c.residual_deg, "taken as vertical: {vertical:?}");
+        assert_eq!(vertical.baseline_direction, VERTICAL);
     }
 
     #[test]
@@ -485,11 +668,11 @@ mod tests {
         let bottom = luma(&render_view(&scene, size, [0.0; 3]).color);
         let top = luma(&render_view(&scene, size, VerticalRig::new(b).top_centre()).color);
         let rig = Rig::new(b, 0.5).unwrap();
-        let c = calibrate(&[(top.clone(), bottom.clone())], &rig).unwrap();
+        let c = calibrate(&[(top.clone(), bottom.clone())], &rig, Unknowns::Rotation).unwrap();
         assert!(c.rotation.degrees().iter().all(|a| a.abs() < 0.15), "{c:?}");
         let small = Plane::filled(64, 32, 0u8);
-        assert!(calibrate(&[(small, bottom)], &rig).unwrap_err().to_string().contains("pair 1"));
+        assert!(calibrate(&[(small, bottom)], &rig, Unknowns::Rotation).unwrap_err().to_string().contains("pair 1"));
         let blank = Plane::filled(256, 128, 128u8);
-        assert!(calibrate(&[(blank.clone(), blank)], &rig).unwrap_err().to_string().contains("matches"));
+        assert!(calibrate(&[(blank.clone(), blank)], &rig, Unknowns::Rotation).unwrap_err().to_string().contains("matches"));
     }
 }

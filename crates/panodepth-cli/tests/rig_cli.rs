@@ -96,6 +96,25 @@ fn a_tilted_baseline_is_rendered_recorded_and_matched_through() {
     let (rectified, timed) = sgm(&tilted, &["--rig", tilted.join("rig.json").to_str().unwrap()]);
     assert!(as_vertical < 0.75 * reference, "a tilted baseline taken as vertical: {as_vertical} % vs {reference} %");
     assert!(rectified > 0.8 * reference && timed, "through the tilted rig: {rectified} % vs vertical rig {reference} %");
+    // calibrate finds the direction on request and writes it; without the request it keeps the
+    // baseline vertical.
+    let cal = tmp.path().join("cal.json");
+    let (up, down) = (view(&tilted, "Up"), view(&tilted, "Left_Down"));
+    let calibrate = |extra: &[&str]| {
+        let mut args = vec!["calibrate", "--top", &up, "--bottom", &down, "--baseline", "0.26", "--out", cal.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        let printed = ok(&args);
+        let found: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
+        let f: Vec<f64> = (0..3).map(|i| found["baseline_direction"][i].as_f64().unwrap()).collect();
+        (f, printed)
+    };
+    // One 512-wide pair pins the direction to a degree or so (the baseline is 3.3° off vertical):
+    // in a room a tilt and a pitch or roll move the matches much alike (more pairs, finer images).
+    let (found, printed) = calibrate(&["--estimate-baseline-direction"]);
+    let angle = found.iter().zip(&d).map(|(a, b)| a * b).sum::<f64>().clamp(-1.0, 1.0).acos().to_degrees();
+    assert!(angle < 1.0 && printed.contains("from vertical"), "direction {found:?} is {angle:.3}° off {d:?}\n{printed}");
+    let (found, _) = calibrate(&[]);
+    assert_eq!(found, [0.0, 0.0, 1.0]);
     let o = run(&["synth", "--count", "1", "--seed", "1", "--out", "x", "--baseline-direction=1,0,1"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("baseline_direction"));
 }

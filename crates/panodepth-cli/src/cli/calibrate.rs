@@ -1,12 +1,12 @@
-//! `panodepth calibrate`: the top camera's rotation from one or more ordinary image pairs
-//! (`panocore::calibrate`), written as `rig.json` for `--rig`.
+//! `panodepth calibrate`: the top camera's rotation (and, on request, the baseline's direction)
+//! from one or more ordinary image pairs (`panocore::calibrate`), written as `rig.json` for `--rig`.
 
 use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Context;
 use panocore::pair::StereoPair;
-use panocore::calibrate::{Calibration, calibrate};
+use panocore::calibrate::{Calibration, Unknowns, calibrate};
 use panocore::geometry::Equirect;
 use panocore::raster::Plane;
 use panocore::rectify::Rectification;
@@ -33,6 +33,10 @@ pub struct CalibrateArgs {
     /// Nearest depth in the scenes, metres (sizes the disparity search).
     #[arg(long, default_value_t = Rig::DEFAULT_MIN_DEPTH_M)]
     min_depth: f64,
+    /// Also estimate the baseline's direction (a baseline that is not exactly vertical; 2 DoF
+    /// more, so give pairs with both near and far texture), written as `baseline_direction`.
+    #[arg(long)]
+    estimate_baseline_direction: bool,
     /// Where to write rig.json.
     #[arg(long)]
     out: PathBuf,
@@ -45,6 +49,8 @@ struct CalibratedRig {
     rig: RigFile,
     residual_deg: f64,
     std_deg: [f64; 3],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    direction_std_deg: Option<f64>,
     matches: usize,
     inliers: usize,
     pairs: usize,
@@ -65,11 +71,17 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
         pairs.push((luma(&top), luma(&bottom)));
     }
     let t = Instant::now();
-    let c = calibrate(&pairs, &rig)?;
+    let unknowns = if args.estimate_baseline_direction { Unknowns::RotationAndBaselineDirection } else { Unknowns::Rotation };
+    let c = calibrate(&pairs, &rig, unknowns)?;
     let ms = t.elapsed().as_secs_f64() * 1e3;
-    let rig = rig.with_top_rotation(c.rotation);
+    let rig = rig.with_top_rotation(c.rotation).with_baseline_direction(c.baseline_direction).context("the estimated baseline direction")?;
     let [y, p, r] = c.rotation.degrees();
     println!("top_rotation_deg: yaw {y:+.3} pitch {p:+.3} roll {r:+.3}");
+    if let Some(std) = c.direction_std_deg {
+        let [dx, dy, dz] = c.baseline_direction;
+        let tilt = dz.clamp(-1.0, 1.0).acos().to_degrees();
+        println!("baseline_direction: [{dx:.5}, {dy:.5}, {dz:.5}], {tilt:.3}° from vertical, std {std:.3}°");
+    }
     println!(
         "std_deg: yaw {:.3} pitch {:.3} roll {:.3}; residual {:.4}°; {} of {} matches kept; {ms:.0} ms",
         c.std_deg[0], c.std_deg[1], c.std_deg[2], c.residual_deg, c.inliers, c.matches
@@ -78,8 +90,8 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
         let (before, after) = valid_fractions(top, bottom, &rig)?;
         println!("pair {}: SGM valid {:.1} % as aligned, {:.1} % rectified", i + 1, 100.0 * before, 100.0 * after);
     }
-    if c.std_deg.iter().any(|s| *s > WEAK_STD_DEG) || c.inlier_fraction() < 0.5 {
-        println!("confidence: low (an axis is uncertain by more than {WEAK_STD_DEG}°, or most matches disagreed): add pairs with texture above and below the horizon");
+    if c.std_deg.iter().chain(&c.direction_std_deg).any(|s| *s > WEAK_STD_DEG) || c.inlier_fraction() < 0.5 {
+        println!("confidence: low (an axis or the baseline's direction is uncertain by more than {WEAK_STD_DEG}°, or most matches disagreed): add pairs with texture above and below the horizon");
     } else {
         println!("confidence: high");
     }
@@ -91,6 +103,7 @@ fn write(path: &std::path::Path, c: &Calibration, rig: &Rig, pairs: usize) -> an
         rig: RigFile::of(rig),
         residual_deg: c.residual_deg,
         std_deg: c.std_deg,
+        direction_std_deg: c.direction_std_deg,
         matches: c.matches,
         inliers: c.inliers,
         pairs,
