@@ -33,7 +33,7 @@ use rayon::prelude::*;
 use crate::geometry::{Equirect, Vec3, cross, dot, normalize};
 use crate::raster::Plane;
 use crate::rectify::Rectifier;
-use crate::rig::{Mat3, Rig, Rotation, apply, apply_transpose, axis_angle, invert3, mat_mul, solve3, transpose};
+use crate::rig::{Mat3, Rig, Rotation, VERTICAL, apply, apply_transpose, axis_angle, invert3, mat_mul, solve3, transpose};
 use crate::{Error, Result};
 
 /// Largest rotation per axis the coarse search covers, degrees.
@@ -231,8 +231,6 @@ pub fn calibrate(pairs: &[(Plane<u8>, Plane<u8>)], rig: &Rig, unknowns: Unknowns
         direction_std_deg: fit.direction_std_rad.map(f64::to_degrees),
     })
 }
-
-const VERTICAL: Vec3 = [0.0, 0.0, 1.0];
 
 fn identity() -> Mat3 {
     [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
@@ -525,19 +523,7 @@ fn joint_jackknife(rays: &[(Vec3, Vec3)], weights: &[f64], r: &Mat3, t: Vec3) ->
         let ones = vec![1.0; kept.len()];
         let (mut rk, mut tk) = (*r, t);
         for _ in 0..6 {
-            let (mut jtj, mut jtr) = ([[0.0f64; 3]; 3], [0.0f64; 3]);
-            for (v, u) in &kept {
-                let (n, ru) = (normal(tk, *v), apply(&rk, *u));
-                let (e, j) = (dot(n, ru), cross(ru, n));
-                for a in 0..3 {
-                    jtr[a] += j[a] * e;
-                    for b in 0..3 {
-                        jtj[a][b] += j[a] * j[b];
-                    }
-                }
-            }
-            let step = solve3(&jtj, &jtr)?;
-            rk = mat_mul(&axis_angle(step.map(|v| -v)), &rk);
+            rk = rotation_step(kept.iter().map(|(v, u)| (normal(tk, *v), *u)), &rk)?;
             let (jtj, jtr, (a, b)) = direction_normal_equations(&kept, &ones, &rk, tk);
             let step = solve2(&jtj, &jtr)?;
             tk = normalize([0, 1, 2].map(|c| tk[c] - step[0] * a[c] - step[1] * b[c]));
@@ -563,6 +549,24 @@ fn solve2(a: &[[f64; 2]; 2], b: &[f64; 2]) -> Option<[f64; 2]> {
     (det.abs() > 1e-12 * norm * norm && det.is_finite()).then(|| [(b[0] * a[1][1] - b[1] * a[0][1]) / det, (a[0][0] * b[1] - a[1][0] * b[0]) / det])
 }
 
+/// One plain (unweighted) Gauss–Newton step of `r` on the residuals `n·r·u` of `(n, u)`; `None`
+/// when they do not determine it.
+fn rotation_step(rays: impl Iterator<Item = (Vec3, Vec3)>, r: &Mat3) -> Option<Mat3> {
+    let (mut jtj, mut jtr) = ([[0.0f64; 3]; 3], [0.0f64; 3]);
+    for (n, u) in rays {
+        let ru = apply(r, u);
+        let (e, j) = (dot(n, ru), cross(ru, n));
+        for a in 0..3 {
+            jtr[a] += j[a] * e;
+            for b in 0..3 {
+                jtj[a][b] += j[a] * j[b];
+            }
+        }
+    }
+    let step = solve3(&jtj, &jtr)?;
+    Some(mat_mul(&axis_angle(step.map(|v| -v)), r))
+}
+
 /// Longitude sectors of the jackknife.
 const SECTORS: usize = 8;
 
@@ -585,19 +589,7 @@ fn jackknife(rays: &[(Vec3, Vec3)], weights: &[f64], r: &Mat3) -> Option<[f64; 3
         // Three Gauss–Newton steps from the full solution (plain least squares on the inliers).
         let mut rk = *r;
         for _ in 0..3 {
-            let (mut jtj, mut jtr) = ([[0.0f64; 3]; 3], [0.0f64; 3]);
-            for (n, u) in &kept {
-                let ru = apply(&rk, *u);
-                let (e, j) = (dot(*n, ru), cross(ru, *n));
-                for a in 0..3 {
-                    jtr[a] += j[a] * e;
-                    for b in 0..3 {
-                        jtj[a][b] += j[a] * j[b];
-                    }
-                }
-            }
-            let step = solve3(&jtj, &jtr)?;
-            rk = mat_mul(&axis_angle(step.map(|v| -v)), &rk);
+            rk = rotation_step(kept.iter().copied(), &rk)?;
         }
         // The small rotation from r to r_k, as a vector (the skew part of r_k·rᵀ).
         let d = mat_mul(&rk, &transpose(r));
