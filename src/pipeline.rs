@@ -18,6 +18,7 @@ use panocore::geometry::Equirect;
 use panocore::pair::StereoPair;
 use panocore::raster::Plane;
 use panocore::rectify::Rectification;
+use panocore::rig::transpose;
 use panocore::sgm::{self, SgmOutput, SgmParams};
 use rayon::prelude::*;
 
@@ -301,7 +302,11 @@ impl Pipeline {
                 let s = sgm.as_ref().expect("SGM ran");
                 let guide = guide.as_ref().expect("SGM ran");
                 let fused = self.sgm_pool.install(|| {
-                    let maps = fusion::SgmMaps { top_grey: top_grey.as_ref().map(Plane::data), ..s.maps() };
+                    let top = top_grey.as_ref().map(|t| match t {
+                        TopGrey::Matched(grey) => fusion::TopView::InBottomGrid(grey.data()),
+                        TopGrey::Own(grey) => fusion::TopView::Own { grey: grey.data(), centre: rig.top_centre(), to_top: transpose(&rig.top_rotation().matrix()) },
+                    });
+                    let maps = fusion::SgmMaps { top, ..s.maps() };
                     fusion::anchored_fusion(size, inv.data(), &maps, guide.data(), &self.fusion)
                 });
                 match fused {
@@ -374,9 +379,8 @@ impl Pipeline {
     /// SGM on the pair, the top image first rectified into the bottom camera's orientation (a
     /// turned top camera; nothing is resampled for an aligned rig) and, for a tilted baseline,
     /// both into the baseline's frame and SGM's maps read back; with the top image's grey levels
-    /// it matched where they are in the bottom camera's grid (not for a tilted baseline: fusion's
-    /// photometric check reads them) and the rectification's wall time. Runs on the SGM pool.
-    fn run_sgm(&self, top: &RgbImage, bottom: &Plane<u8>, size: Equirect, rig: &Rig) -> Result<(SgmOutput, Option<Plane<u8>>, f64), Error> {
+    /// for fusion's photometric check and the rectification's wall time. Runs on the SGM pool.
+    fn run_sgm(&self, top: &RgbImage, bottom: &Plane<u8>, size: Equirect, rig: &Rig) -> Result<(SgmOutput, Option<TopGrey>, f64), Error> {
         let mut params = self.sgm_params.clone();
         params.num_disparities = SgmParams::disparities_for_min_depth(size, rig.baseline_m(), rig.min_depth_m());
         let top = sgm::luma(top);
@@ -384,6 +388,9 @@ impl Pipeline {
         let rectification = self.rectification(size, rig);
         // An aligned rig matches the grey images as they are (the bottom one is also fusion's
         // guide, so it is only copied when it is to be filtered).
+        // A tilted baseline is matched in the baseline's frame: fusion then reads the top camera's
+        // own image, through the rig.
+        let own = rectification.is_tilted().then(|| top.clone());
         let (top, filtered_bottom) = if rectification.is_identity() {
             (top, None)
         } else {
@@ -397,6 +404,14 @@ impl Pipeline {
         let mut matcher = self.matchers.take(&params);
         let result = StereoPair::new(&top, bottom).and_then(|pair| matcher.compute_rectified(&self.sgm_pool, pair, rig, &rectification));
         self.matchers.give_back(matcher);
-        Ok((result?, (!rectification.is_tilted()).then_some(top), rectify_ms))
+        Ok((result?, Some(own.map_or(TopGrey::Matched(top), TopGrey::Own)), rectify_ms))
     }
+}
+
+/// The top image's grey levels kept for fusion's photometric check.
+enum TopGrey {
+    /// The image SGM matched, in the bottom camera's grid (an aligned rig, a turned top camera).
+    Matched(Plane<u8>),
+    /// The top camera's own image (a tilted baseline, matched in the baseline's frame).
+    Own(Plane<u8>),
 }

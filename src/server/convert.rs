@@ -224,7 +224,7 @@ fn check_rig(rig: Option<proto::Rig>, defaults: RigDefaults) -> Result<Rig, Serv
 
 /// Bytes a request holds per pixel of its panorama, besides SGM's workspace: the request message
 /// and the two decoded RGB8 images (12), SGM's grey images (the top one kept through fusion, for
-/// its photometric check) and output planes (disparity,
+/// its photometric check; for a tilted baseline also its unrectified copy) and output planes (disparity,
 /// confidence, depth, validity, the weak matches' disparity and depth: ~32), the network's input-size inverse depth and the outputs
 /// (depth, network depth, SGM depth, confidence: 16 as planes, 16 more as encoded tensors),
 /// fusion's per-pixel planes (its anchors, 12, and its answer and confidence, 8: its solves run

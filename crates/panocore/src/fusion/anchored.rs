@@ -35,7 +35,7 @@
 //! Cauchy-weighted mean around them) are dropped and filled like holes: a wrong patch disagrees
 //! alone, while where the network's shape is what is wrong, every anchor around disagrees alike
 //! and SGM stays. An anchor both tests would drop is still kept when the images side with SGM
-//! ([`super::photometric`], given the top image SGM matched): a window around it matches the top
+//! ([`super::photometric`], given the top camera's image): a window around it matches the top
 //! image through SGM's depth far better than through the alignment's. A match a period off is
 //! an ambiguity, which the images cannot break; a network that is wrong is not.
 //!
@@ -72,7 +72,7 @@ use crate::fusion::approx::{exp, ln};
 use crate::fusion::caps::Caps;
 use crate::fusion::median::{FusionParams, Scale, median_scale};
 use crate::fusion::membrane::{Membrane, Multigrid, SolveOptions};
-use crate::fusion::photometric::GreyPair;
+use crate::fusion::photometric::{GreyPair, TopView};
 use crate::geometry::Equirect;
 use crate::sgm;
 use crate::{Error, Result};
@@ -91,11 +91,11 @@ pub struct SgmMaps<'a> {
     /// SGM's weak matches (`SgmOutput::weak_depth_m`, `weak_disparity_rad`): NaN where none.
     pub weak_depth_m: &'a [f32],
     pub weak_disparity_rad: &'a [f32],
-    /// The grey levels of the top image SGM matched, when it matched in the bottom camera's grid
-    /// (an aligned rig or a turned top camera; not a tilted baseline). With it, an anchor the
-    /// outlier test would drop is kept unless the network's depth matches the images as well
+    /// The top camera's grey image ([`TopView`]: the one SGM matched in the bottom camera's
+    /// grid, or the camera's own with the rig's geometry). With it, an anchor the outlier test
+    /// would drop is kept unless the network's depth matches the images as well
     /// ([`super::photometric`]); without it, the test alone decides.
-    pub top_grey: Option<&'a [u8]>,
+    pub top: Option<TopView<'a>>,
 }
 
 /// The fused answer.
@@ -249,7 +249,7 @@ pub fn anchored_fusion(
         sgm.weak_depth_m.len(),
         sgm.weak_disparity_rad.len(),
         guide.len(),
-        sgm.top_grey.map_or(n, <[u8]>::len),
+        sgm.top.map_or(n, |t| t.grey().len()),
     ];
     if lengths.iter().any(|&l| l != n) {
         return Err(Error::invalid(format!(
@@ -360,7 +360,7 @@ pub fn anchored_fusion(
     let weak_outlier2 = outlier2 * WEAK_OUTLIER_FRACTION * WEAK_OUTLIER_FRACTION;
     // An anchor that fails both is still kept when the images side with SGM: its match explains
     // them, the network's depth (the alignment's) does not.
-    let pair = sgm.top_grey.map(|top| GreyPair { size, bottom: guide, top });
+    let pair = sgm.top.map(|top| GreyPair { size, bottom: guide, top });
     let kept = |a: &Anchor, reference: f32, typical: f32, i: usize| {
         let r = a.target - reference;
         let limit2 = if a.weak() { weak_outlier2 } else { outlier2 };

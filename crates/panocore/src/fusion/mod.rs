@@ -19,7 +19,7 @@ pub mod membrane;
 pub mod photometric;
 
 pub use anchored::{Anchored, AnchoredParams, SgmMaps, anchored_fusion};
-pub use photometric::GreyPair;
+pub use photometric::{GreyPair, TopView};
 pub use median::{FusionParams, Scale, depth_from_inverse, fused_depth, median_scale};
 
 #[cfg(test)]

@@ -9,11 +9,14 @@
 //! dropped only if a window around it, seen through the network's depth, matches the top image
 //! about as well as through SGM's.
 //!
-//! Both grey images are in the bottom camera's grid with the baseline vertical (an aligned rig,
-//! or the top image rectified into the bottom camera's orientation), so a depth is a shift along
-//! the column: the top pixel of bottom pixel `(x, y)` at a disparity of `d` rows is `(x, y + d)`.
+//! The top image is either the one SGM matched, in the bottom camera's grid with the baseline
+//! vertical (an aligned rig, or the top image rectified into the bottom camera's orientation), so
+//! that a depth is a shift along the column — the top pixel of bottom pixel `(x, y)` at a
+//! disparity of `d` rows is `(x, y + d)` — or the top camera's own image with the rig's geometry
+//! (a tilted baseline, matched in another grid): a depth is then a point projected into it.
 
-use crate::geometry::Equirect;
+use crate::geometry::{Equirect, Vec3};
+use crate::rig::{Mat3, apply};
 
 /// Half-size of the compared window (5 × 5 pixels).
 const RADIUS: isize = 2;
@@ -32,12 +35,31 @@ const NETWORK_STEPS: usize = 4;
 const COST_RATIO: f32 = 3.0;
 const MARGIN_GREY: f32 = 1.0;
 
-/// The grey pair SGM matched, in the bottom camera's grid.
+/// The top camera's grey image as the check reads it.
+#[derive(Clone, Copy, Debug)]
+pub enum TopView<'a> {
+    /// The image SGM matched, in the bottom camera's grid with the baseline vertical.
+    InBottomGrid(&'a [u8]),
+    /// The top camera's own image: `centre` is its centre in the bottom camera's frame (metres),
+    /// `to_top` turns the bottom camera's directions into its own.
+    Own { grey: &'a [u8], centre: Vec3, to_top: Mat3 },
+}
+
+impl TopView<'_> {
+    /// The grey levels, `W·H` of them.
+    pub fn grey(&self) -> &[u8] {
+        match self {
+            TopView::InBottomGrid(grey) | TopView::Own { grey, .. } => grey,
+        }
+    }
+}
+
+/// The bottom camera's grey image and the top camera's view.
 #[derive(Clone, Copy, Debug)]
 pub struct GreyPair<'a> {
     pub size: Equirect,
     pub bottom: &'a [u8],
-    pub top: &'a [u8],
+    pub top: TopView<'a>,
 }
 
 impl GreyPair<'_> {
@@ -47,6 +69,10 @@ impl GreyPair<'_> {
     pub fn explains_as_well(&self, i: usize, sgm_m: f32, sgm_rad: f32, alternative_m: f32) -> bool {
         let (w, h) = (self.size.width(), self.size.height());
         let (x, y) = (i % w, i / w);
+        let top = match self.top {
+            TopView::InBottomGrid(top) => top,
+            TopView::Own { grey, centre, to_top } => return self.explains_as_well_own(grey, centre, &to_top, x, y, sgm_m, alternative_m),
+        };
         let lat = self.size.latitude(y as f64) as f32;
         let rows_per_rad = h as f32 / std::f32::consts::PI;
         // The law of sines of the rig's triangle, `depth = b cos(φ − α) / sin α`, gives the
@@ -58,9 +84,50 @@ impl GreyPair<'_> {
         }
         let window = Window::at(self, x, y);
         let (sgm_rows, alternative_rows) = (sgm_rad * rows_per_rad, alternative_rad * rows_per_rad);
-        let limit = COST_RATIO * window.best_cost(self, sgm_rows, SGM_SEARCH_ROWS, 1) + MARGIN_GREY;
-        window.any_within(self, alternative_rows, (NETWORK_SEARCH * alternative_rows).max(1.0), NETWORK_STEPS, limit)
+        let cost = |d: f32| window.cost(self, top, d);
+        let limit = COST_RATIO * around(sgm_rows, SGM_SEARCH_ROWS, 1, 0.0).map(cost).fold(f32::INFINITY, f32::min) + MARGIN_GREY;
+        around(alternative_rows, (NETWORK_SEARCH * alternative_rows).max(1.0), NETWORK_STEPS, 0.0).any(|d| cost(d) <= limit)
     }
+
+    /// [`GreyPair::explains_as_well`] through the rig's geometry: each depth is the bottom ray's
+    /// point at that depth projected into the top camera's own image, searched in inverse depth
+    /// (in which parallax is about linear) over the same spans as in the bottom grid.
+    #[allow(clippy::too_many_arguments)]
+    fn explains_as_well_own(&self, grey: &[u8], centre: Vec3, to_top: &Mat3, x: usize, y: usize, sgm_m: f32, alternative_m: f32) -> bool {
+        let w = self.size.width() as f64;
+        let v = self.size.ray(x as f64, y as f64);
+        let project = |q: f64| self.size.pixel(apply(to_top, [0, 1, 2].map(|c| v[c] / q - centre[c])));
+        let (q_sgm, q_alternative) = (1.0 / f64::from(sgm_m), 1.0 / f64::from(alternative_m));
+        if !(q_sgm.is_finite() && q_sgm > 0.0 && q_alternative.is_finite() && q_alternative > 0.0) {
+            return true;
+        }
+        // Pixels of parallax per unit of inverse depth, at SGM's depth.
+        let ((x0, y0), (x1, y1)) = (project(q_sgm), project(1.01 * q_sgm));
+        let dx = (x1 - x0 + 1.5 * w).rem_euclid(w) - 0.5 * w;
+        let per_q = dx.hypot(y1 - y0) / (0.01 * q_sgm);
+        if !(per_q.is_finite() && per_q > 0.0) {
+            return true;
+        }
+        let window = Window::at(self, x, y);
+        let cost = |q: f64| {
+            let (tx, ty) = project(q);
+            window.cost_at(self, grey, tx as f32, ty as f32)
+        };
+        let floor = 1e-3 * q_sgm.min(q_alternative);
+        let around = |q: f64, half: f64, steps: usize| around(q as f32, half as f32, steps, floor as f32).map(f64::from);
+        let limit = COST_RATIO * around(q_sgm, f64::from(SGM_SEARCH_ROWS) / per_q, 1).map(cost).fold(f32::INFINITY, f32::min) + MARGIN_GREY;
+        let half = (f64::from(NETWORK_SEARCH) * q_alternative).max(1.0 / per_q);
+        around(q_alternative, half, NETWORK_STEPS).any(|q| cost(q) <= limit)
+    }
+}
+
+/// `centre ± half` in `2·steps + 1` steps, from the middle out, none below `floor`.
+fn around(centre: f32, half: f32, steps: usize, floor: f32) -> impl Iterator<Item = f32> {
+    let step = half / steps as f32;
+    (0..=2 * steps).map(move |k| {
+        let offset = k.div_ceil(2) as f32 * step;
+        (if k % 2 == 0 { centre + offset } else { centre - offset }).max(floor)
+    })
 }
 
 /// The bottom image's window around `(x, y)`, without its mean.
@@ -79,39 +146,49 @@ impl Window {
         Self { x, y, values }
     }
 
-    /// The smallest cost over disparities `rows ± half`, in `2·steps + 1` steps (none below 0).
-    fn best_cost(&self, pair: &GreyPair<'_>, rows: f32, half: f32, steps: usize) -> f32 {
-        Self::disparities(rows, half, steps).map(|d| self.cost(pair, d)).fold(f32::INFINITY, f32::min)
-    }
-
-    /// Whether any of those disparities costs at most `limit` (the search stops at the first).
-    fn any_within(&self, pair: &GreyPair<'_>, rows: f32, half: f32, steps: usize, limit: f32) -> bool {
-        Self::disparities(rows, half, steps).any(|d| self.cost(pair, d) <= limit)
-    }
-
-    /// `rows ± half` in `2·steps + 1` steps, from the middle out (none below 0).
-    fn disparities(rows: f32, half: f32, steps: usize) -> impl Iterator<Item = f32> {
-        let step = half / steps as f32;
-        (0..=2 * steps).map(move |k| {
-            let offset = k.div_ceil(2) as f32 * step;
-            (if k % 2 == 0 { rows + offset } else { rows - offset }).max(0.0)
-        })
-    }
-
-    /// Mean absolute difference with the top window `d` rows lower (linear between rows), the
-    /// top window's mean removed.
-    fn cost(&self, pair: &GreyPair<'_>, d: f32) -> f32 {
+    /// Mean absolute difference with the window of `top` (in the bottom grid) `d` rows lower
+    /// (linear between rows), the top window's mean removed.
+    fn cost(&self, pair: &GreyPair<'_>, top: &[u8], d: f32) -> f32 {
         let (w, h) = (pair.size.width(), pair.size.height());
-        let mut top = [0f32; N];
+        let mut t = [0f32; N];
         pair.visit(self.x, self.y, |k, row, col| {
             let r = (row as f32 + d).min((h - 1) as f32);
             let r0 = (r as usize).min(h - 2);
             let f = r - r0 as f32;
-            let (t0, t1) = (f32::from(pair.top[r0 * w + col]), f32::from(pair.top[(r0 + 1) * w + col]));
-            top[k] = t0 + f * (t1 - t0);
+            let (t0, t1) = (f32::from(top[r0 * w + col]), f32::from(top[(r0 + 1) * w + col]));
+            t[k] = t0 + f * (t1 - t0);
         });
+        self.difference(&t)
+    }
+
+    /// The same with the window of `top` centred on its continuous pixel `(tx, ty)` (bilinear;
+    /// columns wrap at the seam, rows clamp).
+    fn cost_at(&self, pair: &GreyPair<'_>, top: &[u8], tx: f32, ty: f32) -> f32 {
+        let (w, h) = (pair.size.width(), pair.size.height());
+        let at = |r: usize, c: isize| f32::from(top[r * w + c.rem_euclid(w as isize) as usize]);
+        let mut t = [0f32; N];
+        let mut k = 0;
+        for j in -RADIUS..=RADIUS {
+            let r = (ty + j as f32).clamp(0.0, (h - 1) as f32);
+            let r0 = (r as usize).min(h - 2);
+            let fr = r - r0 as f32;
+            for i in -RADIUS..=RADIUS {
+                let c = tx + i as f32;
+                let c0 = c.floor();
+                let fc = c - c0;
+                let c0 = c0 as isize;
+                let row = |r: usize| at(r, c0) + fc * (at(r, c0 + 1) - at(r, c0));
+                t[k] = row(r0) + fr * (row(r0 + 1) - row(r0));
+                k += 1;
+            }
+        }
+        self.difference(&t)
+    }
+
+    /// Mean absolute difference of this window and `top` with its mean removed.
+    fn difference(&self, top: &[f32; N]) -> f32 {
         let mean = top.iter().sum::<f32>() / N as f32;
-        self.values.iter().zip(&top).map(|(&b, &t)| (b - (t - mean)).abs()).sum::<f32>() / N as f32
+        self.values.iter().zip(top).map(|(&b, &t)| (b - (t - mean)).abs()).sum::<f32>() / N as f32
     }
 }
 
@@ -167,11 +244,16 @@ mod tests {
             ("random texture, the match itself", &random, 4.0, true),
         ] {
             let top = shifted(bottom, w, h, shift);
-            let pair = GreyPair { size, bottom, top: &top };
-            for (x, y) in [(0, 20), (60, 30), (127, 40)] {
-                let (sgm_m, sgm_rad) = depth_at(size, &rig, y, shift as f64);
-                let (alternative_m, _) = depth_at(size, &rig, y, alternative_rows);
-                assert_eq!(pair.explains_as_well(y * w + x, sgm_m, sgm_rad, alternative_m), as_well, "{name} at ({x}, {y})");
+            // The same verdicts in the bottom grid and through the rig's geometry on the top
+            // camera's own image (here the same image: an aligned rig).
+            let own = TopView::Own { grey: &top, centre: rig.top_centre(), to_top: crate::rig::Rotation::IDENTITY.matrix() };
+            for view in [TopView::InBottomGrid(&top), own] {
+                let pair = GreyPair { size, bottom, top: view };
+                for (x, y) in [(0, 20), (60, 30), (127, 40)] {
+                    let (sgm_m, sgm_rad) = depth_at(size, &rig, y, shift as f64);
+                    let (alternative_m, _) = depth_at(size, &rig, y, alternative_rows);
+                    assert_eq!(pair.explains_as_well(y * w + x, sgm_m, sgm_rad, alternative_m), as_well, "{name} at ({x}, {y}), {view:?}");
+                }
             }
         }
     }

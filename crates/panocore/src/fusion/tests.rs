@@ -27,7 +27,7 @@ struct Case {
 
 impl Case {
     fn maps(&self) -> SgmMaps<'_> {
-        SgmMaps { depth_m: &self.sgm, disparity_rad: &self.disparity, confidence: &self.confidence, weak_depth_m: &self.weak, weak_disparity_rad: &self.weak_disparity, top_grey: self.top.as_deref() }
+        SgmMaps { depth_m: &self.sgm, disparity_rad: &self.disparity, confidence: &self.confidence, weak_depth_m: &self.weak, weak_disparity_rad: &self.weak_disparity, top: self.top.as_deref().map(TopView::InBottomGrid) }
     }
 }
 
@@ -269,6 +269,13 @@ fn the_images_keep_sgm_where_the_networks_shape_is_wrong() {
     assert!(without.rejected > n / 2, "the outlier test alone dropped only {} of {n} anchors", without.rejected);
     assert!(with.rejected < without.rejected / 4, "with the images {} dropped, without {}", with.rejected, without.rejected);
     assert!(err_with < 0.02 && err_without > 5.0 * err_with, "on the patch: with the images {err_with:.4}, without {err_without:.4}");
+    // The same through the rig's geometry on the top camera's own image (what a tilted baseline
+    // gets): the same anchors kept.
+    let top = c.top.as_deref().unwrap();
+    let own = TopView::Own { grey: top, centre: VerticalRig::new(BASELINE_M).top_centre(), to_top: crate::rig::Rotation::IDENTITY.matrix() };
+    let through_rig = anchored_fusion(c.size, &c.network_inv, &SgmMaps { top: Some(own), ..c.maps() }, &c.guide, &FusionParams::default()).unwrap();
+    let err_rig = abs_rel(&through_rig.depth_m, &c.truth, patch);
+    assert!(through_rig.rejected.abs_diff(with.rejected) <= n / 20 && err_rig < 0.02, "through the rig: {} dropped, error {err_rig:.4}", through_rig.rejected);
 }
 
 #[test]

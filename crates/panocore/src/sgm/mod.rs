@@ -167,7 +167,7 @@ impl SgmOutput {
             confidence: self.confidence.data(),
             weak_depth_m: self.weak_depth_m.data(),
             weak_disparity_rad: self.weak_disparity_rad.data(),
-            top_grey: None,
+            top: None,
         }
     }
 }

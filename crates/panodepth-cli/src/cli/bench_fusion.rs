@@ -112,7 +112,7 @@ fn fuse(method: usize, est: &Estimate, disparity: &Disparities, images: Images<'
     let weak = est.sgm_weak_depth_m.as_ref().context("SGM weak matches")?;
     let size = Equirect::new(net.width(), net.height())?;
     let inv: Vec<f32> = net.data().iter().map(|d| 1.0 / d).collect();
-    let maps = fusion::SgmMaps { depth_m: sgm.data(), disparity_rad: &disparity.strong, confidence: conf.data(), weak_depth_m: weak.data(), weak_disparity_rad: &disparity.weak, top_grey: images.top };
+    let maps = fusion::SgmMaps { depth_m: sgm.data(), disparity_rad: &disparity.strong, confidence: conf.data(), weak_depth_m: weak.data(), weak_disparity_rad: &disparity.weak, top: images.top };
     let r = match method {
         0 => fusion::median_scale(&inv, sgm.data(), conf.data(), params).map(|s| fusion::fused_depth(&inv, s.scale)),
         1 => {
@@ -130,12 +130,25 @@ fn fuse(method: usize, est: &Estimate, disparity: &Disparities, images: Images<'
     }
 }
 
-/// The grey images fusion reads: the bottom one (its edge guide) and, for an aligned rig, the
-/// top one SGM matched (its photometric check).
+/// The grey images fusion reads: the bottom one (its edge guide) and the top camera's (its
+/// photometric check).
 #[derive(Clone, Copy)]
 struct Images<'a> {
     bottom: &'a [u8],
-    top: Option<&'a [u8]>,
+    top: Option<fusion::TopView<'a>>,
+}
+
+impl<'a> Images<'a> {
+    /// For `rig`: an aligned rig's top image is the one SGM matched, in the bottom grid; any other
+    /// rig's is read through its geometry.
+    fn of(bottom: &'a Plane<u8>, top: &'a Plane<u8>, rig: &Rig) -> Self {
+        let top = if rig.is_vertical() && rig.top_rotation().is_identity() {
+            fusion::TopView::InBottomGrid(top.data())
+        } else {
+            fusion::TopView::Own { grey: top.data(), centre: rig.top_centre(), to_top: panocore::rig::transpose(&rig.top_rotation().matrix()) }
+        };
+        Self { bottom: bottom.data(), top: Some(top) }
+    }
 }
 
 /// SGM's angular disparities, of its answer and of its weak matches.
@@ -229,9 +242,8 @@ fn bench_dataset(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params
         let s = data.load(i)?;
         let est = pipeline.estimate(StereoPair::new(&s.top, &s.bottom)?, &rig, Mode::Fused).with_context(|| format!("sample {}", s.name))?;
         let guide = luma(&s.bottom);
-        // The photometric check needs the top image in the bottom camera's grid: an aligned rig's.
-        let top_grey = (rig.is_vertical() && rig.top_rotation().is_identity()).then(|| luma(&s.top));
-        let images = Images { bottom: guide.data(), top: top_grey.as_ref().map(Plane::data) };
+        let top_grey = luma(&s.top);
+        let images = Images::of(&guide, &top_grey, &rig);
         let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
         let disparity = Disparities::of(&est, &rig)?;
         let (w, h) = (sgm.width(), sgm.height());
@@ -325,7 +337,7 @@ fn bench_real(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params: &
         let bottom = panocore::io::read_rgb(bottom_path, 1 << 26)?;
         let est = pipeline.estimate(StereoPair::new(&top, &bottom)?, &rig, Mode::Fused)?;
         let (guide, top_grey) = (luma(&bottom), luma(&top));
-        let images = Images { bottom: guide.data(), top: Some(top_grey.data()) };
+        let images = Images::of(&guide, &top_grey, &rig);
         let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
         let disparity = Disparities::of(&est, &rig)?;
         let ratio = |d: &Plane<f32>| evaluation::reprojection_error(&top, &bottom, d, rig.top_centre(), 60.0).map(|r| r.ratio());
