@@ -18,7 +18,6 @@ use panocore::geometry::Equirect;
 use panocore::pair::StereoPair;
 use panocore::raster::Plane;
 use panocore::rectify::Rectification;
-use panocore::rig::transpose;
 use panocore::sgm::{self, SgmOutput, SgmParams};
 use rayon::prelude::*;
 
@@ -272,7 +271,7 @@ impl Pipeline {
             Some((out, rectify_ms, guide, top)) => {
                 timings.rectify_ms = rectify_ms;
                 timings.sgm_ms = rectify_ms + out.timings.total_ms;
-                (Some(out), Some(guide), top)
+                (Some(out), Some(guide), Some(top))
             }
             None => (None, None, None),
         };
@@ -304,7 +303,7 @@ impl Pipeline {
                 let fused = self.sgm_pool.install(|| {
                     let top = top_grey.as_ref().map(|t| match t {
                         TopGrey::Matched(grey) => fusion::TopView::InBottomGrid(grey.data()),
-                        TopGrey::Own(grey) => fusion::TopView::Own { grey: grey.data(), centre: rig.top_centre(), to_top: transpose(&rig.top_rotation().matrix()) },
+                        TopGrey::Own(grey) => fusion::TopView::own(grey.data(), rig),
                     });
                     let maps = fusion::SgmMaps { top, ..s.maps() };
                     fusion::anchored_fusion(size, inv.data(), &maps, guide.data(), &self.fusion)
@@ -380,7 +379,7 @@ impl Pipeline {
     /// turned top camera; nothing is resampled for an aligned rig) and, for a tilted baseline,
     /// both into the baseline's frame and SGM's maps read back; with the top image's grey levels
     /// for fusion's photometric check and the rectification's wall time. Runs on the SGM pool.
-    fn run_sgm(&self, top: &RgbImage, bottom: &Plane<u8>, size: Equirect, rig: &Rig) -> Result<(SgmOutput, Option<TopGrey>, f64), Error> {
+    fn run_sgm(&self, top: &RgbImage, bottom: &Plane<u8>, size: Equirect, rig: &Rig) -> Result<(SgmOutput, TopGrey, f64), Error> {
         let mut params = self.sgm_params.clone();
         params.num_disparities = SgmParams::disparities_for_min_depth(size, rig.baseline_m(), rig.min_depth_m());
         let top = sgm::luma(top);
@@ -404,7 +403,7 @@ impl Pipeline {
         let mut matcher = self.matchers.take(&params);
         let result = StereoPair::new(&top, bottom).and_then(|pair| matcher.compute_rectified(&self.sgm_pool, pair, rig, &rectification));
         self.matchers.give_back(matcher);
-        Ok((result?, Some(own.map_or(TopGrey::Matched(top), TopGrey::Own)), rectify_ms))
+        Ok((result?, own.map_or(TopGrey::Matched(top), TopGrey::Own), rectify_ms))
     }
 }
 

@@ -420,9 +420,8 @@ fn solve(rays: &[(Vec3, Vec3)], start: &Mat3, direction: Vec3, unknowns: Unknown
         r = mat_mul(&axis_angle(step.map(|s| -s)), &r);
         let mut largest = step.iter().map(|s| s.abs()).fold(0.0, f64::max);
         if unknowns == Unknowns::RotationAndBaselineDirection {
-            let (jtj, jtr, (e1, e2)) = direction_normal_equations(rays, &weights, &r, t);
-            let step = solve2(&jtj, &jtr).ok_or_else(|| Error::invalid("the matches do not constrain the baseline's direction: give pairs with near and far texture"))?;
-            t = normalize([0, 1, 2].map(|c| t[c] - step[0] * e1[c] - step[1] * e2[c]));
+            let step;
+            (t, step) = direction_step(rays, &weights, &r, t).ok_or_else(|| Error::invalid("the matches do not constrain the baseline's direction: give pairs with near and far texture"))?;
             largest = largest.max(step[0].abs()).max(step[1].abs());
         }
         if largest < 1e-9 && iteration > 2 {
@@ -509,10 +508,6 @@ fn direction_normal_equations(rays: &[(Vec3, Vec3)], weights: &[f64], r: &Mat3, 
 /// inliers' rotation and direction refitted together without each sector. `None` when a
 /// sector-less fit is not determined.
 fn joint_jackknife(rays: &[(Vec3, Vec3)], weights: &[f64], r: &Mat3, t: Vec3) -> Option<([f64; 3], f64)> {
-    let sector = |v: &Vec3| {
-        let lon = v[1].atan2(v[0]) + std::f64::consts::PI;
-        ((lon / (2.0 * std::f64::consts::PI) * SECTORS as f64) as usize).min(SECTORS - 1)
-    };
     let (e1, e2) = tangents(t);
     let mut deltas = Vec::with_capacity(SECTORS);
     for left_out in 0..SECTORS {
@@ -524,22 +519,43 @@ fn joint_jackknife(rays: &[(Vec3, Vec3)], weights: &[f64], r: &Mat3, t: Vec3) ->
         let (mut rk, mut tk) = (*r, t);
         for _ in 0..6 {
             rk = rotation_step(kept.iter().map(|(v, u)| (normal(tk, *v), *u)), &rk)?;
-            let (jtj, jtr, (a, b)) = direction_normal_equations(&kept, &ones, &rk, tk);
-            let step = solve2(&jtj, &jtr)?;
-            tk = normalize([0, 1, 2].map(|c| tk[c] - step[0] * a[c] - step[1] * b[c]));
+            (tk, _) = direction_step(&kept, &ones, &rk, tk)?;
         }
-        // The small rotation from r to r_k, as a vector (the skew part of r_k·rᵀ), and the
-        // direction's move in the plane tangent to t.
-        let d = mat_mul(&rk, &transpose(r));
-        deltas.push([(d[2][1] - d[1][2]) / 2.0, (d[0][2] - d[2][0]) / 2.0, (d[1][0] - d[0][1]) / 2.0, dot(tk, e1), dot(tk, e2)]);
+        // The rotation's and the direction's moves (the latter in the plane tangent to t).
+        let [a, b, c] = rotation_delta(&rk, r);
+        deltas.push([a, b, c, dot(tk, e1), dot(tk, e2)]);
     }
-    let k = deltas.len() as f64;
-    let var = |axis: usize| {
-        let mean = deltas.iter().map(|d| d[axis]).sum::<f64>() / k;
-        (k - 1.0) / k * deltas.iter().map(|d| (d[axis] - mean).powi(2)).sum::<f64>()
-    };
+    let var = |axis: usize| jackknife_variance(deltas.iter().map(|d| d[axis]));
     // ω about X, Y, Z → yaw (Z), pitch (Y), roll (X).
     Some(([var(2).sqrt(), var(1).sqrt(), var(0).sqrt()], (var(3) + var(4)).sqrt()))
+}
+
+/// One Gauss–Newton step of the baseline's direction `t` (`R` and the weights held): the new
+/// direction and the step taken along `t`'s two tangents; `None` when the matches do not
+/// determine it.
+fn direction_step(rays: &[(Vec3, Vec3)], weights: &[f64], r: &Mat3, t: Vec3) -> Option<(Vec3, [f64; 2])> {
+    let (jtj, jtr, (e1, e2)) = direction_normal_equations(rays, weights, r, t);
+    let step = solve2(&jtj, &jtr)?;
+    Some((normalize([0, 1, 2].map(|c| t[c] - step[0] * e1[c] - step[1] * e2[c])), step))
+}
+
+/// The jackknife sector of a direction by its longitude (of [`SECTORS`]).
+fn sector(v: &Vec3) -> usize {
+    let lon = v[1].atan2(v[0]) + std::f64::consts::PI;
+    ((lon / (2.0 * std::f64::consts::PI) * SECTORS as f64) as usize).min(SECTORS - 1)
+}
+
+/// The small rotation from `r` to `rk`, as a vector about X, Y, Z (the skew part of `rk·rᵀ`).
+fn rotation_delta(rk: &Mat3, r: &Mat3) -> [f64; 3] {
+    let d = mat_mul(rk, &transpose(r));
+    [(d[2][1] - d[1][2]) / 2.0, (d[0][2] - d[2][0]) / 2.0, (d[1][0] - d[0][1]) / 2.0]
+}
+
+/// The jackknife variance of the leave-one-out estimates `values`: `(k − 1)/k · Σ (v − mean)²`.
+fn jackknife_variance(values: impl Iterator<Item = f64> + Clone) -> f64 {
+    let k = values.clone().count() as f64;
+    let mean = values.clone().sum::<f64>() / k;
+    (k - 1.0) / k * values.map(|v| (v - mean).powi(2)).sum::<f64>()
 }
 
 /// `x` with `a·x = b` for a 2×2 `a`; `None` when it is singular.
@@ -574,11 +590,8 @@ const SECTORS: usize = 8;
 /// rays' longitude: the inliers' fit repeated without each sector, from the solution `r`. `None`
 /// when a sector-less fit is not determined (too few inliers).
 fn jackknife(rays: &[(Vec3, Vec3)], weights: &[f64], r: &Mat3) -> Option<[f64; 3]> {
-    let sector = |n: &Vec3| {
-        // n is horizontal and perpendicular to the ray's vertical plane: its longitude is the ray's + 90°.
-        let lon = n[1].atan2(n[0]) + std::f64::consts::PI;
-        ((lon / (2.0 * std::f64::consts::PI) * SECTORS as f64) as usize).min(SECTORS - 1)
-    };
+    // The sectors are of the epipolar planes' normals: horizontal for a vertical baseline and
+    // perpendicular to the ray's plane, so a normal's longitude is its ray's + 90°.
     let mut deltas = Vec::with_capacity(SECTORS);
     for left_out in 0..SECTORS {
         let kept: Vec<(Vec3, Vec3)> =
@@ -591,15 +604,9 @@ fn jackknife(rays: &[(Vec3, Vec3)], weights: &[f64], r: &Mat3) -> Option<[f64; 3
         for _ in 0..3 {
             rk = rotation_step(kept.iter().copied(), &rk)?;
         }
-        // The small rotation from r to r_k, as a vector (the skew part of r_k·rᵀ).
-        let d = mat_mul(&rk, &transpose(r));
-        deltas.push([(d[2][1] - d[1][2]) / 2.0, (d[0][2] - d[2][0]) / 2.0, (d[1][0] - d[0][1]) / 2.0]);
+        deltas.push(rotation_delta(&rk, r));
     }
-    let k = deltas.len() as f64;
-    let std = |axis: usize| {
-        let mean = deltas.iter().map(|d| d[axis]).sum::<f64>() / k;
-        ((k - 1.0) / k * deltas.iter().map(|d| (d[axis] - mean).powi(2)).sum::<f64>()).sqrt()
-    };
+    let std = |axis: usize| jackknife_variance(deltas.iter().map(|d| d[axis])).sqrt();
     // ω about X, Y, Z → yaw (Z), pitch (Y), roll (X).
     Some([std(2), std(1), std(0)])
 }

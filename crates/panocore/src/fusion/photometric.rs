@@ -15,8 +15,8 @@
 //! disparity of `d` rows is `(x, y + d)` — or the top camera's own image with the rig's geometry
 //! (a tilted baseline, matched in another grid): a depth is then a point projected into it.
 
-use crate::geometry::{Equirect, Vec3};
-use crate::rig::{Mat3, apply};
+use crate::geometry::{Equirect, Vec3, VerticalRig, sub};
+use crate::rig::{Mat3, Rig, apply, transpose};
 
 /// Half-size of the compared window (5 × 5 pixels).
 const RADIUS: isize = 2;
@@ -45,7 +45,12 @@ pub enum TopView<'a> {
     Own { grey: &'a [u8], centre: Vec3, to_top: Mat3 },
 }
 
-impl TopView<'_> {
+impl<'a> TopView<'a> {
+    /// The top camera's own image `grey`, read through `rig`'s geometry.
+    pub fn own(grey: &'a [u8], rig: &Rig) -> Self {
+        TopView::Own { grey, centre: rig.top_centre(), to_top: transpose(&rig.top_rotation().matrix()) }
+    }
+
     /// The grey levels, `W·H` of them.
     pub fn grey(&self) -> &[u8] {
         match self {
@@ -73,13 +78,17 @@ impl GreyPair<'_> {
             TopView::InBottomGrid(top) => top,
             TopView::Own { grey, centre, to_top } => return self.explains_as_well_own(grey, centre, &to_top, x, y, sgm_m, alternative_m),
         };
-        let lat = self.size.latitude(y as f64) as f32;
+        let lat = self.size.latitude(y as f64);
         let rows_per_rad = h as f32 / std::f32::consts::PI;
         // The law of sines of the rig's triangle, `depth = b cos(φ − α) / sin α`, gives the
         // baseline from SGM's own pair of depth and disparity, then the alternative's disparity.
-        let baseline = sgm_m * sgm_rad.sin() / (lat - sgm_rad).cos();
-        let alternative_rad = (baseline * lat.cos()).atan2(alternative_m - baseline * lat.sin());
-        if !(baseline.is_finite() && baseline > 0.0 && alternative_rad.is_finite()) {
+        let (sgm_d, sgm_a) = (f64::from(sgm_m), f64::from(sgm_rad));
+        let baseline = sgm_d * sgm_a.sin() / (lat - sgm_a).cos();
+        if !(baseline.is_finite() && baseline > 0.0) {
+            return true;
+        }
+        let alternative_rad = VerticalRig::new(baseline).disparity_from_depth(lat, f64::from(alternative_m)) as f32;
+        if !alternative_rad.is_finite() {
             return true;
         }
         let window = Window::at(self, x, y);
@@ -96,7 +105,7 @@ impl GreyPair<'_> {
     fn explains_as_well_own(&self, grey: &[u8], centre: Vec3, to_top: &Mat3, x: usize, y: usize, sgm_m: f32, alternative_m: f32) -> bool {
         let w = self.size.width() as f64;
         let v = self.size.ray(x as f64, y as f64);
-        let project = |q: f64| self.size.pixel(apply(to_top, [0, 1, 2].map(|c| v[c] / q - centre[c])));
+        let project = |q: f64| self.size.pixel(apply(to_top, sub(v.map(|c| c / q), centre)));
         let (q_sgm, q_alternative) = (1.0 / f64::from(sgm_m), 1.0 / f64::from(alternative_m));
         if !(q_sgm.is_finite() && q_sgm > 0.0 && q_alternative.is_finite() && q_alternative > 0.0) {
             return true;
@@ -246,7 +255,7 @@ mod tests {
             let top = shifted(bottom, w, h, shift);
             // The same verdicts in the bottom grid and through the rig's geometry on the top
             // camera's own image (here the same image: an aligned rig).
-            let own = TopView::Own { grey: &top, centre: rig.top_centre(), to_top: crate::rig::Rotation::IDENTITY.matrix() };
+            let own = TopView::own(&top, &Rig::new(rig.baseline_m, 0.5).unwrap());
             for view in [TopView::InBottomGrid(&top), own] {
                 let pair = GreyPair { size, bottom, top: view };
                 for (x, y) in [(0, 20), (60, 30), (127, 40)] {

@@ -272,7 +272,7 @@ fn the_images_keep_sgm_where_the_networks_shape_is_wrong() {
     // The same through the rig's geometry on the top camera's own image (what a tilted baseline
     // gets): the same anchors kept.
     let top = c.top.as_deref().unwrap();
-    let own = TopView::Own { grey: top, centre: VerticalRig::new(BASELINE_M).top_centre(), to_top: crate::rig::Rotation::IDENTITY.matrix() };
+    let own = TopView::own(top, &crate::rig::Rig::new(BASELINE_M, 0.5).unwrap());
     let through_rig = anchored_fusion(c.size, &c.network_inv, &SgmMaps { top: Some(own), ..c.maps() }, &c.guide, &FusionParams::default()).unwrap();
     let err_rig = abs_rel(&through_rig.depth_m, &c.truth, patch);
     assert!(through_rig.rejected.abs_diff(with.rejected) <= n / 20 && err_rig < 0.02, "through the rig: {} dropped, error {err_rig:.4}", through_rig.rejected);

@@ -145,7 +145,7 @@ impl<'a> Images<'a> {
         let top = if rig.is_vertical() && rig.top_rotation().is_identity() {
             fusion::TopView::InBottomGrid(top.data())
         } else {
-            fusion::TopView::Own { grey: top.data(), centre: rig.top_centre(), to_top: panocore::rig::transpose(&rig.top_rotation().matrix()) }
+            fusion::TopView::own(top.data(), rig)
         };
         Self { bottom: bottom.data(), top: Some(top) }
     }
