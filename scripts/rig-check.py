@@ -10,7 +10,11 @@ the turned pair rectified, and how far the rectified pair's depth is from the un
 mean relative difference on the pixels both keep: what resampling costs SGM's accuracy). With
 --as-is, every pair is also calibrated as it is (a captured rig).
 
-  scripts/rig-check.py ROOT [--baseline 0.2] [--panodepth target/release/panodepth] [--as-is]
+With --optics SIGMA both images first go through a Gaussian lens blur of SIGMA pixels, as a real
+camera's optics would: the rendered pairs are sharp to the pixel, so that no resampler can turn
+one and turn it back without loss, where a camera's band-limited image can be.
+
+  scripts/rig-check.py ROOT [--baseline 0.2] [--panodepth target/release/panodepth] [--as-is] [--optics SIGMA]
 
 Needs numpy and opencv-python-headless (scripts/setup-bench-venv.sh makes .venvs/bench with both).
 Rotation convention (rig.json's top_rotation_deg): R = Rz(yaw) Ry(pitch) Rx(roll) takes directions
@@ -57,6 +61,16 @@ def turn(img, yaw_cols, pitch, roll):
     return cv2.remap(out, map_x, map_y, interpolation=cv2.INTER_CUBIC, borderMode=cv2.BORDER_WRAP)
 
 
+def lens(path, sigma, out):
+    """The image at `path` through a Gaussian lens blur of `sigma` pixels (wrapping at the seam), saved to `out`."""
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    w = img.shape[1]
+    pad = int(np.ceil(4 * sigma))
+    wide = np.concatenate([img[:, w - pad:], img, img[:, :pad]], axis=1)
+    cv2.imwrite(str(out), cv2.GaussianBlur(wide, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)[:, pad:pad + w])
+    return out
+
+
 def run(cmd):
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
@@ -92,6 +106,7 @@ def main():
     ap.add_argument("--baseline", type=float, default=0.2)
     ap.add_argument("--panodepth", default="target/release/panodepth")
     ap.add_argument("--as-is", action="store_true")
+    ap.add_argument("--optics", type=float, default=0.0, metavar="SIGMA")
     args = ap.parse_args()
     cases = [(3, 0.0, 0.0), (-8, 0.0, 0.0), (0, 2.0, 0.0), (0, 0.0, -2.5), (5, -1.5, 2.0), (-7, 2.8, -2.9)]
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="rig-check-"))
@@ -104,6 +119,8 @@ def main():
         if not bottom_path.is_file():
             continue
         name = f"{top_path.parent.parent.name}/{top_path.stem}"
+        if args.optics > 0:
+            top_path, bottom_path = (lens(p, args.optics, tmp / f"lens-{p.parent.name}.png") for p in (top_path, bottom_path))
         aligned = [ "--baseline", str(args.baseline)]
         base = valid(pd, str(top_path), str(bottom_path), aligned, str(tmp / "sgm"))
         unturned = depth(tmp / "sgm")
