@@ -26,7 +26,8 @@ import sys
 import tempfile
 
 import cv2
-import numpy as np
+
+from lens import lens
 
 
 def run(cmd):
@@ -41,15 +42,6 @@ def synth(pd, out, args, width, rotation):
     if rotation:
         cmd.append(f"--top-rotation={rotation}")
     run(cmd)
-
-
-def lens(img, sigma):
-    """`img` through a Gaussian blur of `sigma` pixels, wrapping at the seam."""
-    if sigma <= 0:
-        return img
-    w, pad = img.shape[1], int(np.ceil(4 * sigma))
-    wide = np.concatenate([img[:, w - pad:], img, img[:, :pad]], axis=1)
-    return cv2.GaussianBlur(wide, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)[:, pad:pad + w]
 
 
 def sensor(wide, narrow, out, width, sigma):

@@ -32,6 +32,8 @@ import tempfile
 import cv2
 import numpy as np
 
+from lens import lens
+
 
 def rotation(yaw, pitch, roll):
     y, p, r = np.radians([yaw, pitch, roll])
@@ -61,13 +63,9 @@ def turn(img, yaw_cols, pitch, roll):
     return cv2.remap(out, map_x, map_y, interpolation=cv2.INTER_CUBIC, borderMode=cv2.BORDER_WRAP)
 
 
-def lens(path, sigma, out):
-    """The image at `path` through a Gaussian lens blur of `sigma` pixels (wrapping at the seam), saved to `out`."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    w = img.shape[1]
-    pad = int(np.ceil(4 * sigma))
-    wide = np.concatenate([img[:, w - pad:], img, img[:, :pad]], axis=1)
-    cv2.imwrite(str(out), cv2.GaussianBlur(wide, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)[:, pad:pad + w])
+def blurred(path, sigma, out):
+    """The image at `path` through a lens of `sigma` pixels, saved to `out`."""
+    cv2.imwrite(str(out), lens(cv2.imread(str(path), cv2.IMREAD_COLOR), sigma))
     return out
 
 
@@ -120,7 +118,7 @@ def main():
             continue
         name = f"{top_path.parent.parent.name}/{top_path.stem}"
         if args.optics > 0:
-            top_path, bottom_path = (lens(p, args.optics, tmp / f"lens-{p.parent.name}.png") for p in (top_path, bottom_path))
+            top_path, bottom_path = (blurred(p, args.optics, tmp / f"lens-{p.parent.name}.png") for p in (top_path, bottom_path))
         aligned = [ "--baseline", str(args.baseline)]
         base = valid(pd, str(top_path), str(bottom_path), aligned, str(tmp / "sgm"))
         unturned = depth(tmp / "sgm")
