@@ -8,8 +8,9 @@ resampler recovers the aligned view from the turned one. A sensor integrates the
 pixel's area, behind optics that blur further, so its images are band-limited. This script renders
 the same rooms (same seed) aligned and turned, once at the width asked and once at FACTOR times it,
 blurs the wide renders by a Gaussian lens of OPTICS pixels (at the width asked), reduces them to
-the width asked by pixel-area averaging (the sensor's integration), and prints `panodepth eval --mode sgm` (Abs Rel and valid fraction) for the four sets, with the
-turned rig's ratios to the aligned one.
+the width asked by pixel-area averaging (the sensor's integration), and prints
+`panodepth eval --mode sgm` (Abs Rel and valid fraction) for the four sets, with the turned rig's
+ratios to the aligned one. The renders go to a temporary folder, removed at the end.
 
   scripts/optics-check.py [--seed 920] [--count 16] [--width 512] [--factor 4] [--optics 0.5]
                           [--top-rotation 1.5,2.5,-1.5] [--panodepth target/release/panodepth]
@@ -73,14 +74,15 @@ def main():
     ap.add_argument("--panodepth", default="target/release/panodepth")
     args = ap.parse_args()
     pd = args.panodepth
-    tmp = pathlib.Path(tempfile.mkdtemp(prefix="optics-check-"))
     rows = {}
-    for name, rotation in [("aligned", None), ("turned", args.top_rotation)]:
-        narrow, wide = tmp / f"{name}-{args.width}", tmp / f"{name}-wide"
-        synth(pd, narrow, args, args.width, rotation)
-        synth(pd, wide, args, args.width * args.factor, rotation)
-        sensor(wide, narrow, tmp / f"{name}-sensor", args.width, args.optics)
-        rows[name] = {"rendered": score(pd, narrow), "sensor": score(pd, tmp / f"{name}-sensor")}
+    with tempfile.TemporaryDirectory(prefix="optics-check-") as tmp:
+        tmp = pathlib.Path(tmp)
+        for name, rotation in [("aligned", None), ("turned", args.top_rotation)]:
+            narrow, wide = tmp / f"{name}-{args.width}", tmp / f"{name}-wide"
+            synth(pd, narrow, args, args.width, rotation)
+            synth(pd, wide, args, args.width * args.factor, rotation)
+            sensor(wide, narrow, tmp / f"{name}-sensor", args.width, args.optics)
+            rows[name] = {"rendered": score(pd, narrow), "sensor": score(pd, tmp / f"{name}-sensor")}
     print(f"seed {args.seed}, {args.count} rooms at {args.width}×{args.width // 2}; turned by "
           f"({args.top_rotation})°; sensor: rendered at {args.factor}×, a lens of {args.optics} px, area-reduced")
     print("| images | aligned Abs Rel / valid | turned Abs Rel / valid | turned ÷ aligned |")
