@@ -42,8 +42,8 @@ pub enum Search {
     /// Coarse to fine: a half-resolution level over the whole range, then the full resolution
     /// over a per-pixel band around the coarse result (see `sgm::pyramid`). Images whose half
     /// resolution is under 8 rows run [`Search::Full`]. Its cost hardly grows with D and it
-    /// keeps more pixels, but at the usual ranges it is slower than the full search: a pixel's
-    /// paths cost about as much over a band of 16 candidates as over a whole vector register of
+    /// keeps more pixels, but at the usual ranges it is slower than the full search: on AVX-512 a
+    /// pixel's paths cost about as much over a band of 16 candidates as over a whole register of
     /// them, and the coarse level comes on top (see ARCHITECTURE.md and docs/performance.md).
     Pyramid,
     /// Every pixel over the whole range `0..D` (the default: the fastest at the usual ranges).
