@@ -301,11 +301,7 @@ impl Pipeline {
                 let s = sgm.as_ref().expect("SGM ran");
                 let guide = guide.as_ref().expect("SGM ran");
                 let fused = self.sgm_pool.install(|| {
-                    let top = top_grey.as_ref().map(|t| match t {
-                        TopGrey::Matched(grey) => fusion::TopView::InBottomGrid(grey.data()),
-                        TopGrey::Own(grey) => fusion::TopView::own(grey.data(), rig),
-                    });
-                    let maps = fusion::SgmMaps { top, ..s.maps() };
+                    let maps = fusion::SgmMaps { top: top_grey.as_ref().map(|g| g.top_view(rig)), ..s.maps() };
                     fusion::anchored_fusion(size, inv.data(), &maps, guide.data(), &self.fusion)
                 });
                 match fused {
@@ -379,38 +375,56 @@ impl Pipeline {
     /// turned top camera; nothing is resampled for an aligned rig) and, for a tilted baseline,
     /// both into the baseline's frame and SGM's maps read back; with the top image's grey levels
     /// for fusion's photometric check and the rectification's wall time. Runs on the SGM pool.
-    fn run_sgm(&self, top: &RgbImage, bottom: &Plane<u8>, size: Equirect, rig: &Rig) -> Result<(SgmOutput, TopGrey, f64), Error> {
+    fn run_sgm(&self, top: &RgbImage, bottom: &Plane<u8>, size: Equirect, rig: &Rig) -> Result<(SgmOutput, MatchedGrey, f64), Error> {
         let mut params = self.sgm_params.clone();
         params.num_disparities = SgmParams::disparities_for_min_depth(size, rig.baseline_m(), rig.min_depth_m());
         let top = sgm::luma(top);
         let t = Instant::now();
         let rectification = self.rectification(size, rig);
-        // An aligned rig matches the grey images as they are (the bottom one is also fusion's
-        // guide, so it is only copied when it is to be filtered).
-        // A tilted baseline is matched in the baseline's frame: fusion then reads the top camera's
-        // own image, through the rig.
-        let own = rectification.is_tilted().then(|| top.clone());
-        let (top, filtered_bottom) = if rectification.is_identity() {
-            (top, None)
-        } else {
-            let (top, bottom) = rectification.grey_pair(top, bottom.clone());
-            (top, Some(bottom))
-        };
-        let bottom = filtered_bottom.as_ref().unwrap_or(bottom);
-        let rectify_ms = if filtered_bottom.is_some() { t.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
+        let mut grey = MatchedGrey::new(&rectification, top, bottom);
+        let rectify_ms = if grey.bottom.is_some() { t.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
         // Reuse a matcher (and its buffers) made for the same parameters; the search range only
         // changes with the image size or rig, so a steady stream of frames always finds one.
         let mut matcher = self.matchers.take(&params);
-        let result = StereoPair::new(&top, bottom).and_then(|pair| matcher.compute_rectified(&self.sgm_pool, pair, rig, &rectification));
+        let result = StereoPair::new(&grey.top, grey.bottom.as_ref().unwrap_or(bottom)).and_then(|pair| matcher.compute_rectified(&self.sgm_pool, pair, rig, &rectification));
         self.matchers.give_back(matcher);
-        Ok((result?, own.map_or(TopGrey::Matched(top), TopGrey::Own), rectify_ms))
+        // Fusion reads the unfiltered bottom image (its guide): the filtered copy goes now.
+        grey.bottom = None;
+        Ok((result?, grey, rectify_ms))
     }
 }
 
-/// The top image's grey levels kept for fusion's photometric check.
-enum TopGrey {
-    /// The image SGM matched, in the bottom camera's grid (an aligned rig, a turned top camera).
-    Matched(Plane<u8>),
-    /// The top camera's own image (a tilted baseline, matched in the baseline's frame).
-    Own(Plane<u8>),
+/// The grey images SGM matches for a rig, and the top image that fusion's photometric check
+/// reads: made once per request by the pipeline, and by `bench fusion` to hand fusion the same.
+pub struct MatchedGrey {
+    /// The top image SGM matches: as it is for an aligned rig, else rectified into the bottom
+    /// camera's orientation (and, for a tilted baseline, both images into the baseline's frame).
+    pub top: Plane<u8>,
+    /// The bottom image SGM matches where the rectification filtered it (`None`: as it is).
+    pub bottom: Option<Plane<u8>>,
+    /// For a tilted baseline, the top camera's own image: SGM matched another grid.
+    own_top: Option<Plane<u8>>,
+}
+
+impl MatchedGrey {
+    /// The pair `rectification` makes of the grey images `top` and `bottom`. An aligned rig's
+    /// images are matched as they are: the bottom one, also fusion's guide, is only copied when
+    /// it is to be filtered.
+    pub fn new(rectification: &Rectification, top: Plane<u8>, bottom: &Plane<u8>) -> Self {
+        let own_top = rectification.is_tilted().then(|| top.clone());
+        if rectification.is_identity() {
+            return Self { top, bottom: None, own_top };
+        }
+        let (top, bottom) = rectification.grey_pair(top, bottom.clone());
+        Self { top, bottom: Some(bottom), own_top }
+    }
+
+    /// The top camera's image as fusion's photometric check reads it: the image SGM matched, in
+    /// the bottom camera's grid, or for a tilted baseline the camera's own through `rig`.
+    pub fn top_view(&self, rig: &Rig) -> fusion::TopView<'_> {
+        match &self.own_top {
+            Some(own) => fusion::TopView::own(own.data(), rig),
+            None => fusion::TopView::InBottomGrid(self.top.data()),
+        }
+    }
 }

@@ -18,12 +18,13 @@ use panocore::fusion::{self, AnchoredParams, FusionParams};
 use panocore::stats::{median, process_cpu_ns};
 use panocore::geometry::{Equirect, VerticalRig};
 use panocore::metrics::{self, MetricOptions, MetricsAggregate};
-use panocore::raster::Plane;
+use panocore::raster::{Plane, RgbImage};
+use panocore::rectify::Rectification;
 use panocore::sgm::luma;
 
 use super::estimate::ModelArgs;
 use crate::evaluation;
-use panodepth::pipeline::{Estimate, Mode, Pipeline, Rig};
+use panodepth::pipeline::{Estimate, MatchedGrey, Mode, Pipeline, Rig};
 
 #[derive(clap::Args, Debug)]
 pub struct FusionBenchArgs {
@@ -139,16 +140,17 @@ struct Images<'a> {
 }
 
 impl<'a> Images<'a> {
-    /// For `rig`: an aligned rig's top image is the one SGM matched, in the bottom grid; any other
-    /// rig's is read through its geometry.
-    fn of(bottom: &'a Plane<u8>, top: &'a Plane<u8>, rig: &Rig) -> Self {
-        let top = if rig.is_vertical() && rig.top_rotation().is_identity() {
-            fusion::TopView::InBottomGrid(top.data())
-        } else {
-            fusion::TopView::own(top.data(), rig)
-        };
-        Self { bottom: bottom.data(), top: Some(top) }
+    /// What the pipeline hands fusion for `rig` ([`MatchedGrey::top_view`]), `top` the top
+    /// camera's grey image made into the pair SGM matched.
+    fn of(bottom: &'a Plane<u8>, top: &'a MatchedGrey, rig: &Rig) -> Self {
+        Self { bottom: bottom.data(), top: Some(top.top_view(rig)) }
     }
+}
+
+/// The grey images SGM matched for `rig`, as the pipeline makes them.
+fn matched_grey(top: &RgbImage, bottom: &Plane<u8>, rig: &Rig) -> anyhow::Result<MatchedGrey> {
+    let size = Equirect::new(bottom.width(), bottom.height())?;
+    Ok(MatchedGrey::new(&Rectification::new(size, rig), luma(top), bottom))
 }
 
 /// SGM's angular disparities, of its answer and of its weak matches.
@@ -242,7 +244,7 @@ fn bench_dataset(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params
         let s = data.load(i)?;
         let est = pipeline.estimate(StereoPair::new(&s.top, &s.bottom)?, &rig, Mode::Fused).with_context(|| format!("sample {}", s.name))?;
         let guide = luma(&s.bottom);
-        let top_grey = luma(&s.top);
+        let top_grey = matched_grey(&s.top, &guide, &rig)?;
         let images = Images::of(&guide, &top_grey, &rig);
         let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
         let disparity = Disparities::of(&est, &rig)?;
@@ -336,7 +338,8 @@ fn bench_real(pipeline: &Pipeline, dir: &Path, args: &FusionBenchArgs, params: &
         let top = panocore::io::read_rgb(top_path, 1 << 26)?;
         let bottom = panocore::io::read_rgb(bottom_path, 1 << 26)?;
         let est = pipeline.estimate(StereoPair::new(&top, &bottom)?, &rig, Mode::Fused)?;
-        let (guide, top_grey) = (luma(&bottom), luma(&top));
+        let guide = luma(&bottom);
+        let top_grey = matched_grey(&top, &guide, &rig)?;
         let images = Images::of(&guide, &top_grey, &rig);
         let sgm = est.sgm_depth_m.as_ref().context("SGM depth")?;
         let disparity = Disparities::of(&est, &rig)?;
