@@ -30,7 +30,7 @@
 
 use rayon::prelude::*;
 
-use crate::geometry::{Equirect, Vec3, cross, dot, normalize};
+use crate::geometry::{Equirect, Vec3, cross, dot, norm, normalize};
 use crate::raster::Plane;
 use crate::rectify::Rectifier;
 use crate::rig::{Mat3, Rig, Rotation, VERTICAL, apply, apply_transpose, axis_angle, invert3, mat_mul, solve3, transpose};
@@ -483,10 +483,7 @@ fn direction_normal_equations(rays: &[(Vec3, Vec3)], weights: &[f64], r: &Mat3, 
     let (mut jtj, mut jtr) = ([[0.0f64; 2]; 2], [0.0f64; 2]);
     for ((v, u), wgt) in rays.iter().zip(weights) {
         let w = cross(*v, apply(r, *u));
-        let s = {
-            let m = cross(t, *v);
-            dot(m, m).sqrt()
-        };
+        let s = norm(cross(t, *v));
         if s < 1e-6 {
             continue;
         }

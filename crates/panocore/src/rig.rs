@@ -103,6 +103,11 @@ impl Rotation {
     }
 }
 
+/// The angle of the unit direction `unit` from the vertical (+Z), degrees.
+pub fn tilt_deg(unit: Vec3) -> f64 {
+    unit[2].clamp(-1.0, 1.0).acos().to_degrees()
+}
+
 /// The unit baseline direction along `direction` (any length).
 ///
 /// # Errors
@@ -116,7 +121,7 @@ pub fn baseline_direction(direction: Vec3) -> Result<Vec3> {
     }
     // A unit vector (as written to rig.json) is kept as it is, so that it reads back bit for bit.
     let unit = if (length - 1.0).abs() <= 4.0 * f64::EPSILON { direction } else { direction.map(|c| c / length) };
-    let tilt = unit[2].clamp(-1.0, 1.0).acos().to_degrees();
+    let tilt = tilt_deg(unit);
     if tilt > MAX_BASELINE_TILT_DEG {
         return Err(bad(&format!("tilted {tilt:.1}° from the vertical; at most {MAX_BASELINE_TILT_DEG}° is accepted")));
     }

@@ -416,7 +416,6 @@ impl Ours {
     }
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -79,7 +79,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
     println!("top_rotation_deg: yaw {y:+.3} pitch {p:+.3} roll {r:+.3}");
     if let Some(std) = c.direction_std_deg {
         let [dx, dy, dz] = c.baseline_direction;
-        let tilt = dz.clamp(-1.0, 1.0).acos().to_degrees();
+        let tilt = panocore::rig::tilt_deg(c.baseline_direction);
         println!("baseline_direction: [{dx:.5}, {dy:.5}, {dz:.5}], {tilt:.3}° from vertical, std {std:.3}°");
     }
     println!(
